@@ -1,0 +1,1 @@
+"""gaitlab: data-driven geometric gait analysis (Bittner, Hatton & Revzen 2018)."""
