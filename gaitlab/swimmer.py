@@ -1,0 +1,267 @@
+"""N-link viscous swimmer under resistive force theory (paper sec. 3 eq. 1-2, sec. 6.2).
+
+A chain of N equal links (total length `total_length`) with joint angles r_j = alpha_{j+1} - alpha_j,
+links numbered tail (0) to head (N-1). A link of length L moving with body velocity (u, v, w) in its own
+frame feels force and torque -(c_t L u, c_n L v, c_n L^3/12 w) about its centre, with c_t = 1 and
+c_n = drag_ratio. With no inertia (Stokes flow) the net force and torque on the chain vanish, which fixes
+the body velocity xi = A(r) r_dot (eq. 1, no minus sign), and the dissipated power is
+P = r_dot^T M(r) r_dot, the metric of the cost s = integral sqrt(P) dt (eq. 2).
+
+Computation (vectorized over leading axes of r): link poses are built in the frame of link 0; each
+link's body velocity is a linear map J_i of q = (xi_tail, r_dot); the drag forms give
+Q = sum_i J_i^T D_i J_i; force balance Q_gg xi + Q_gr r_dot = 0 gives A_tail = -Q_gg^-1 Q_gr and the
+Schur complement M = Q_rr - Q_rg Q_gg^-1 Q_gr. A is then moved to the requested body frame with the
+frame's pose h(r) relative to link 0: A = Ad_{h^-1} A_tail + h^-1 dh/dr. Every step is complex-analytic,
+so the shape derivatives of A and M are taken by complex-step differentiation (exact to rounding).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from numbers import Integral
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from gaitlab import se2
+
+__all__ = ["Swimmer", "CycleEvaluation", "FRAMES"]
+
+FRAMES = ("com", "middle", "tail", "head")
+_BLOCK = 8192  # shapes per block (bounds the memory of the per-link Jacobians)
+_STEP = 1e-20  # complex-step size
+_DIRECTIONS = {"x": 0, "y": 1, "theta": 2}
+
+
+@dataclass(frozen=True)
+class CycleEvaluation:
+    """Result of one closed gait: net displacement g_net (..., 3) in the body frame at the cycle's
+    start, cost s (...) (eq. 2) and efficiency gamma = g_net[direction] / s (...) (sec. 3.1)."""
+
+    displacement: NDArray
+    cost: NDArray
+    efficiency: NDArray
+
+
+def _perp(x: NDArray) -> NDArray:
+    """Rotate the trailing 2-vectors by +90 degrees: (x, y) -> (-y, x)."""
+    return np.stack([-x[..., 1], x[..., 0]], axis=-1)
+
+
+class Swimmer:
+    """N-link viscous (resistive-force-theory) swimmer.
+
+    Parameters
+    ----------
+    links : number of links N >= 2 (shape dimension d = N - 1).
+    total_length : total chain length (> 0); each link has length total_length / N.
+    drag_ratio : c_n / c_t, lateral over longitudinal drag per unit length (> 0), c_t = 1.
+    frame : body frame whose velocity the connection gives:
+        "com"    - centre of mass of the links (length-weighted mean of link centres), oriented along the
+                   length-weighted mean of the link orientations alpha (default);
+        "middle" - centre and orientation of the middle link (N odd only);
+        "tail"   - centre and orientation of link 0;
+        "head"   - centre and orientation of link N-1.
+    """
+
+    def __init__(self, links: int, total_length: float = 1.0, drag_ratio: float = 2.0, frame: str = "com"):
+        if isinstance(links, bool) or not isinstance(links, Integral) or links < 2:
+            raise ValueError(f"links must be an integer >= 2; got {links!r}")
+        if not np.isfinite(total_length) or total_length <= 0:
+            raise ValueError(f"total_length must be a positive finite number; got {total_length!r}")
+        if not np.isfinite(drag_ratio) or drag_ratio <= 0:
+            raise ValueError(f"drag_ratio must be a positive finite number; got {drag_ratio!r}")
+        if frame not in FRAMES:
+            raise ValueError(f"frame must be one of {FRAMES}; got {frame!r}")
+        if frame == "middle" and links % 2 == 0:
+            raise ValueError(f"frame 'middle' needs an odd number of links; got links={links}")
+        self.links = int(links)
+        self.total_length = float(total_length)
+        self.drag_ratio = float(drag_ratio)
+        self.frame = frame
+
+    def __repr__(self) -> str:
+        return (
+            f"Swimmer(links={self.links}, total_length={self.total_length}, "
+            f"drag_ratio={self.drag_ratio}, frame={self.frame!r})"
+        )
+
+    @property
+    def dim(self) -> int:
+        """Shape-space dimension d = links - 1."""
+        return self.links - 1
+
+    # ------------------------------------------------------------------ input checks
+    def _shapes(self, r: ArrayLike, name: str = "r") -> NDArray:
+        arr = np.asarray(r)
+        if not np.iscomplexobj(arr):
+            arr = arr.astype(float)
+        if arr.ndim < 1 or arr.shape[-1] != self.dim:
+            raise ValueError(
+                f"{name} must have a trailing axis of length d = {self.dim} (links - 1); got shape {arr.shape}"
+            )
+        if not np.all(np.isfinite(arr)):
+            raise ValueError(f"{name} contains NaN or infinite values")
+        return arr
+
+    # ------------------------------------------------------------------ geometry
+    def _chain(self, r: NDArray) -> dict[str, NDArray]:
+        """Geometry in the frame of link 0, for r of shape (n, d)."""
+        n_links, L = self.links, self.total_length / self.links
+        zero = np.zeros(r.shape[:-1] + (1,), dtype=r.dtype)
+        phi = np.concatenate([zero, np.cumsum(r, axis=-1)], axis=-1)  # (n, N) link orientations
+        e = np.stack([np.cos(phi), np.sin(phi)], axis=-1)  # (n, N, 2) link directions
+        steps = 0.5 * L * (e[:, :-1] + e[:, 1:])
+        centres = np.concatenate([np.zeros_like(e[:, :1]), np.cumsum(steps, axis=1)], axis=1)  # (n, N, 2)
+        joints = centres[:, :-1] + 0.5 * L * e[:, :-1]  # (n, d, 2): joint j between links j and j+1
+        mask = np.tril(np.ones((n_links, self.dim)), -1)  # mask[i, j] = 1 if link i is beyond joint j
+        # d centre_i / d r_j = mask[i, j] * perp(centre_i - joint_j): (n, N, 2, d)
+        dcentres = mask[None, :, None, :] * np.swapaxes(_perp(centres[:, :, None, :] - joints[:, None, :, :]), -1, -2)
+        return {"phi": phi, "e": e, "centres": centres, "joints": joints, "mask": mask, "dcentres": dcentres}
+
+    def _frame(self, geo: dict[str, NDArray]) -> tuple[NDArray, NDArray, NDArray]:
+        """Pose h (n, 3) of the body frame relative to link 0, and its derivatives dp/dr (n, 2, d),
+        dbeta/dr (d,)."""
+        phi, centres, dcentres, mask = geo["phi"], geo["centres"], geo["dcentres"], geo["mask"]
+        if self.frame == "com":
+            p, beta = centres.mean(axis=1), phi.mean(axis=1)
+            dp, dbeta = dcentres.mean(axis=1), mask.mean(axis=0)
+        else:
+            k = {"tail": 0, "head": self.links - 1, "middle": (self.links - 1) // 2}[self.frame]
+            p, beta, dp, dbeta = centres[:, k], phi[:, k], dcentres[:, k], mask[k]
+        return np.concatenate([p, beta[:, None]], axis=-1), dp, dbeta
+
+    # ------------------------------------------------------------------ physics
+    def _connection_metric_block(self, r: NDArray) -> tuple[NDArray, NDArray]:
+        """A (n, 3, d) in the swimmer's frame and M (n, d, d) for r of shape (n, d)."""
+        d, L = self.dim, self.total_length / self.links
+        geo = self._chain(r)
+        e, centres, dcentres, mask = geo["e"], geo["centres"], geo["dcentres"], geo["mask"]
+        n = r.shape[0]
+        # velocity of link centre i in link-0 coordinates: G_i q, q = (v_x, v_y, w, r_dot): (n, N, 2, 3+d)
+        eye = np.broadcast_to(np.eye(2, dtype=r.dtype), (n, self.links, 2, 2))
+        G = np.concatenate([eye, _perp(centres)[..., None], dcentres], axis=-1)
+        normal = _perp(e)
+        u_row = np.einsum("nia,niaq->niq", e, G)
+        v_row = np.einsum("nia,niaq->niq", normal, G)
+        w_row = np.broadcast_to(np.concatenate([np.array([0.0, 0.0, 1.0]), np.zeros(d)]) + np.pad(mask, ((0, 0), (3, 0))),
+                                (n, self.links, 3 + d))
+        c_t, c_n = 1.0, self.drag_ratio
+        weights = np.sqrt([c_t * L, c_n * L, c_n * L**3 / 12.0])
+        J = np.stack([weights[0] * u_row, weights[1] * v_row, weights[2] * w_row], axis=-2)
+        J = J.reshape(n, 3 * self.links, 3 + d)
+        Q = np.swapaxes(J, -1, -2) @ J  # (n, 3+d, 3+d); plain transpose keeps complex-step analytic
+        A_tail = -np.linalg.solve(Q[:, :3, :3], Q[:, :3, 3:])
+        M = Q[:, 3:, 3:] + np.swapaxes(Q[:, :3, 3:], -1, -2) @ A_tail
+        M = 0.5 * (M + np.swapaxes(M, -1, -2))
+        if self.frame == "tail":
+            return A_tail, M
+        h, dp, dbeta = self._frame(geo)
+        Ad = se2.adjoint(se2.inverse(h))
+        c, s = np.cos(h[:, 2]), np.sin(h[:, 2])
+        Rinv = np.stack([np.stack([c, s], -1), np.stack([-s, c], -1)], -2)  # R(-beta)
+        frame_rate = np.concatenate([Rinv @ dp, np.broadcast_to(dbeta, (n, 1, d))], axis=1)
+        return Ad @ A_tail + frame_rate, M
+
+    def _blockwise(self, r: NDArray) -> tuple[NDArray, NDArray]:
+        lead, d = r.shape[:-1], self.dim
+        flat = r.reshape(-1, d)
+        if flat.shape[0] == 0:
+            return np.zeros(lead + (3, d), r.dtype), np.zeros(lead + (d, d), r.dtype)
+        parts = [self._connection_metric_block(flat[i : i + _BLOCK]) for i in range(0, flat.shape[0], _BLOCK)]
+        A = np.concatenate([p[0] for p in parts])
+        M = np.concatenate([p[1] for p in parts])
+        return A.reshape(lead + (3, d)), M.reshape(lead + (d, d))
+
+    def connection_and_metric(self, r: ArrayLike) -> tuple[NDArray, NDArray]:
+        """(A (..., 3, d), M (..., d, d)) in one pass."""
+        return self._blockwise(self._shapes(r))
+
+    def connection(self, r: ArrayLike) -> NDArray:
+        """Local connection A(r) (..., 3, d): body velocity xi = A r_dot, rows (x, y, theta) (eq. 1)."""
+        return self.connection_and_metric(r)[0]
+
+    def metric(self, r: ArrayLike) -> NDArray:
+        """Power metric M(r) (..., d, d), symmetric positive definite: P = r_dot^T M r_dot (eq. 2)."""
+        return self.connection_and_metric(r)[1]
+
+    def _complex_step(self, r: ArrayLike) -> tuple[NDArray, NDArray]:
+        """Derivatives of A and M along each shape direction: (..., d_j, 3, d) and (..., d_j, d, d)."""
+        r = self._shapes(r)
+        if np.iscomplexobj(r):
+            raise ValueError("shape derivatives need real r")
+        d = self.dim
+        perturbed = r[..., None, :] + 1j * _STEP * np.eye(d)
+        A, M = self._blockwise(perturbed)
+        return A.imag / _STEP, M.imag / _STEP
+
+    def connection_derivative(self, r: ArrayLike) -> NDArray:
+        """dA[..., k, i, j] = d A^k_i / d r_j, shape (..., 3, d, d) (complex-step, exact to rounding)."""
+        dA = self._complex_step(r)[0]  # (..., j, k, i)
+        return np.moveaxis(dA, -3, -1)
+
+    def metric_derivative(self, r: ArrayLike) -> NDArray:
+        """dM[..., i, j, k] = d M_ij / d r_k, shape (..., d, d, d) (complex-step, exact to rounding)."""
+        dM = self._complex_step(r)[1]  # (..., k, i, j)
+        return np.moveaxis(dM, -3, -1)
+
+    # ------------------------------------------------------------------ gaits
+    def evaluate_cycle(self, shapes: ArrayLike, direction: str = "x") -> CycleEvaluation:
+        """Net displacement, cost and efficiency of one closed gait sampled as shapes (..., K+1, d).
+
+        First and last samples must coincide. Per segment k: midpoint shape r_mid, xi_k = A(r_mid) dr_k,
+        cost increment sqrt(dr_k^T M(r_mid) dr_k); g_net is the exact SE(2) product of exp(xi_k) (eq. 5),
+        in the body frame at the start. Second-order accurate in the segment length. Efficiency
+        g_net[direction] / s (sec. 3.1); 0 where the cost is 0 (no motion).
+        """
+        if direction not in _DIRECTIONS:
+            raise ValueError(f"direction must be one of {tuple(_DIRECTIONS)}; got {direction!r}")
+        shapes = self._shapes(shapes, "shapes")
+        if shapes.ndim < 2 or shapes.shape[-2] < 2:
+            raise ValueError(f"shapes must have shape (..., K+1, d) with K >= 1; got shape {shapes.shape}")
+        gap = np.max(np.abs(shapes[..., -1, :] - shapes[..., 0, :]), initial=0.0)
+        scale = max(1.0, float(np.max(np.abs(shapes), initial=0.0)))
+        if gap > 1e-8 * scale:
+            raise ValueError(f"shapes must be a closed cycle (first sample == last); largest gap is {gap:.3g}")
+        mid = 0.5 * (shapes[..., 1:, :] + shapes[..., :-1, :])
+        dr = np.diff(shapes, axis=-2)
+        A, M = self._blockwise(mid)
+        xi = np.einsum("...kij,...kj->...ki", A, dr)
+        g_net = se2.path_product(xi)
+        power = np.einsum("...ki,...kij,...kj->...k", dr, M, dr)
+        cost = np.sqrt(np.maximum(power, 0.0)).sum(axis=-1)
+        forward = g_net[..., _DIRECTIONS[direction]]
+        efficiency = np.divide(forward, cost, out=np.zeros_like(cost), where=cost > 0)
+        return CycleEvaluation(displacement=g_net, cost=cost, efficiency=efficiency)
+
+    # ------------------------------------------------------------------ drawing
+    def link_poses(self, r: ArrayLike) -> NDArray:
+        """Pose (x, y, orientation) of every link centre in the body frame: (..., links, 3)."""
+        r = self._shapes(r)
+        lead = r.shape[:-1]
+        geo = self._chain(r.reshape(-1, self.dim))
+        h = self._frame(geo)[0]
+        poses = np.concatenate([geo["centres"], geo["phi"][..., None]], axis=-1)
+        rel = se2.compose(se2.inverse(h)[:, None, :], poses)
+        return rel.reshape(lead + (self.links, 3))
+
+    def chain_points(self, r: ArrayLike, pose: ArrayLike | None = None) -> NDArray:
+        """World positions (..., links+1, 2) of the tail end, the joints and the head end, for a body
+        frame at world pose `pose` (..., 3) (default: the origin); r and pose broadcast."""
+        r = self._shapes(r)
+        pose = np.zeros(3) if pose is None else pose
+        pose = np.asarray(pose, dtype=float)
+        if pose.ndim < 1 or pose.shape[-1] != 3 or not np.all(np.isfinite(pose)):
+            raise ValueError(f"pose must be finite with a trailing axis of length 3; got shape {pose.shape}")
+        lead = r.shape[:-1]
+        geo = self._chain(r.reshape(-1, self.dim))
+        L = self.total_length / self.links
+        e, centres = geo["e"], geo["centres"]
+        ends = np.concatenate(
+            [centres[:, :1] - 0.5 * L * e[:, :1], geo["joints"], centres[:, -1:] + 0.5 * L * e[:, -1:]], axis=1
+        )
+        h = self._frame(geo)[0]
+        body = se2.compose(se2.inverse(h)[:, None, :], np.concatenate([ends, np.zeros_like(ends[..., :1])], -1))
+        body = body.reshape(lead + (self.links + 1, 3))
+        world = se2.compose(pose[..., None, :], body)
+        return world[..., :2]
