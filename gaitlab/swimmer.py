@@ -28,7 +28,7 @@ from gaitlab import se2
 __all__ = ["Swimmer", "CycleEvaluation", "FRAMES"]
 
 FRAMES = ("com", "middle", "tail", "head")
-_BLOCK = 8192  # shapes per block (bounds the memory of the per-link Jacobians)
+_BLOCK = 1024  # shapes per block (bounds the memory of the per-link Jacobians)
 _STEP = 1e-20  # complex-step size
 _DIRECTIONS = {"x": 0, "y": 1, "theta": 2}
 
@@ -41,11 +41,6 @@ class CycleEvaluation:
     displacement: NDArray
     cost: NDArray
     efficiency: NDArray
-
-
-def _perp(x: NDArray) -> NDArray:
-    """Rotate the trailing 2-vectors by +90 degrees: (x, y) -> (-y, x)."""
-    return np.stack([-x[..., 1], x[..., 0]], axis=-1)
 
 
 class Swimmer:
@@ -115,20 +110,24 @@ class Swimmer:
         centres = np.concatenate([np.zeros_like(e[:, :1]), np.cumsum(steps, axis=1)], axis=1)  # (n, N, 2)
         joints = centres[:, :-1] + 0.5 * L * e[:, :-1]  # (n, d, 2): joint j between links j and j+1
         mask = np.tril(np.ones((n_links, self.dim)), -1)  # mask[i, j] = 1 if link i is beyond joint j
-        # d centre_i / d r_j = mask[i, j] * perp(centre_i - joint_j): (n, N, 2, d)
-        dcentres = mask[None, :, None, :] * np.swapaxes(_perp(centres[:, :, None, :] - joints[:, None, :, :]), -1, -2)
-        return {"phi": phi, "e": e, "centres": centres, "joints": joints, "mask": mask, "dcentres": dcentres}
+        return {"phi": phi, "e": e, "centres": centres, "joints": joints, "mask": mask}
 
     def _frame(self, geo: dict[str, NDArray]) -> tuple[NDArray, NDArray, NDArray]:
         """Pose h (n, 3) of the body frame relative to link 0, and its derivatives dp/dr (n, 2, d),
         dbeta/dr (d,)."""
-        phi, centres, dcentres, mask = geo["phi"], geo["centres"], geo["dcentres"], geo["mask"]
+        phi, centres, joints, mask = geo["phi"], geo["centres"], geo["joints"], geo["mask"]
+        # the frame's weights over links: p = sum_i w_i centre_i, beta = sum_i w_i phi_i
         if self.frame == "com":
-            p, beta = centres.mean(axis=1), phi.mean(axis=1)
-            dp, dbeta = dcentres.mean(axis=1), mask.mean(axis=0)
+            w = np.full(self.links, 1.0 / self.links)
         else:
-            k = {"tail": 0, "head": self.links - 1, "middle": (self.links - 1) // 2}[self.frame]
-            p, beta, dp, dbeta = centres[:, k], phi[:, k], dcentres[:, k], mask[k]
+            w = np.zeros(self.links)
+            w[{"tail": 0, "head": self.links - 1, "middle": (self.links - 1) // 2}[self.frame]] = 1.0
+        p, beta = np.einsum("i,nia->na", w, centres), phi @ w
+        # dbeta/dr_j = sum_i w_i mask_ij; dp/dr_j = sum_i w_i mask_ij perp(centre_i - joint_j)
+        weights = w[:, None] * mask
+        dbeta = weights.sum(axis=0)
+        dp = np.einsum("ij,nia->naj", weights, centres) - dbeta[None, None, :] * np.swapaxes(joints, 1, 2)
+        dp = np.stack([-dp[:, 1], dp[:, 0]], axis=1)
         return np.concatenate([p, beta[:, None]], axis=-1), dp, dbeta
 
     # ------------------------------------------------------------------ physics
@@ -136,21 +135,25 @@ class Swimmer:
         """A (n, 3, d) in the swimmer's frame and M (n, d, d) for r of shape (n, d)."""
         d, L = self.dim, self.total_length / self.links
         geo = self._chain(r)
-        e, centres, dcentres, mask = geo["e"], geo["centres"], geo["dcentres"], geo["mask"]
-        n = r.shape[0]
-        # velocity of link centre i in link-0 coordinates: G_i q, q = (v_x, v_y, w, r_dot): (n, N, 2, 3+d)
-        eye = np.broadcast_to(np.eye(2, dtype=r.dtype), (n, self.links, 2, 2))
-        G = np.concatenate([eye, _perp(centres)[..., None], dcentres], axis=-1)
-        normal = _perp(e)
-        u_row = np.einsum("nia,niaq->niq", e, G)
-        v_row = np.einsum("nia,niaq->niq", normal, G)
-        w_row = np.broadcast_to(np.concatenate([np.array([0.0, 0.0, 1.0]), np.zeros(d)]) + np.pad(mask, ((0, 0), (3, 0))),
-                                (n, self.links, 3 + d))
+        e, centres, joints, mask = geo["e"], geo["centres"], geo["joints"], geo["mask"]
+        n, N = r.shape[0], self.links
+        # Rows of J_i (link i's body velocity (u, v, w) as a linear map of q = (xi_tail, r_dot)), using
+        # d centre_i / d r_j = mask_ij perp(centre_i - joint_j), e.perp(x) = cross(x, e), n.perp(x) = e.x
+        ex, ey = e[..., 0], e[..., 1]
+        rel = centres[:, :, None, :] - joints[:, None, :, :]  # (n, N, d, 2)
         c_t, c_n = 1.0, self.drag_ratio
-        weights = np.sqrt([c_t * L, c_n * L, c_n * L**3 / 12.0])
-        J = np.stack([weights[0] * u_row, weights[1] * v_row, weights[2] * w_row], axis=-2)
-        J = J.reshape(n, 3 * self.links, 3 + d)
-        Q = np.swapaxes(J, -1, -2) @ J  # (n, 3+d, 3+d); plain transpose keeps complex-step analytic
+        wu, wv, ww = np.sqrt([c_t * L, c_n * L, c_n * L**3 / 12.0])
+        J = np.zeros((n, N, 3, 3 + d), dtype=r.dtype)
+        J[:, :, 0, 0], J[:, :, 0, 1] = wu * ex, wu * ey
+        J[:, :, 0, 2] = wu * (centres[..., 0] * ey - centres[..., 1] * ex)
+        J[:, :, 0, 3:] = wu * mask * (rel[..., 0] * ey[..., None] - rel[..., 1] * ex[..., None])
+        J[:, :, 1, 0], J[:, :, 1, 1] = -wv * ey, wv * ex
+        J[:, :, 1, 2] = wv * (centres[..., 0] * ex + centres[..., 1] * ey)
+        J[:, :, 1, 3:] = wv * mask * (rel[..., 0] * ex[..., None] + rel[..., 1] * ey[..., None])
+        J[:, :, 2, 2] = ww
+        J[:, :, 2, 3:] = ww * mask
+        J = J.reshape(n, 3 * N, 3 + d)
+        Q = np.ascontiguousarray(np.swapaxes(J, -1, -2)) @ J  # (n, 3+d, 3+d); no conjugation (complex step)
         A_tail = -np.linalg.solve(Q[:, :3, :3], Q[:, :3, 3:])
         M = Q[:, 3:, 3:] + np.swapaxes(Q[:, :3, 3:], -1, -2) @ A_tail
         M = 0.5 * (M + np.swapaxes(M, -1, -2))
@@ -166,11 +169,11 @@ class Swimmer:
     def _blockwise(self, r: NDArray) -> tuple[NDArray, NDArray]:
         lead, d = r.shape[:-1], self.dim
         flat = r.reshape(-1, d)
-        if flat.shape[0] == 0:
-            return np.zeros(lead + (3, d), r.dtype), np.zeros(lead + (d, d), r.dtype)
-        parts = [self._connection_metric_block(flat[i : i + _BLOCK]) for i in range(0, flat.shape[0], _BLOCK)]
-        A = np.concatenate([p[0] for p in parts])
-        M = np.concatenate([p[1] for p in parts])
+        A = np.empty((flat.shape[0], 3, d), dtype=r.dtype)
+        M = np.empty((flat.shape[0], d, d), dtype=r.dtype)
+        for start in range(0, flat.shape[0], _BLOCK):
+            block = slice(start, start + _BLOCK)
+            A[block], M[block] = self._connection_metric_block(flat[block])
         return A.reshape(lead + (3, d)), M.reshape(lead + (d, d))
 
     def connection_and_metric(self, r: ArrayLike) -> tuple[NDArray, NDArray]:
