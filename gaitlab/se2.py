@@ -45,7 +45,7 @@ def _sinc_terms(w: NDArray) -> tuple[NDArray, NDArray]:
     ws = np.where(small, 1.0, w)
     w2 = w * w
     s = np.where(small, 1.0 - w2 / 6.0 + w2 * w2 / 120.0, np.sin(ws) / ws)
-    c = np.where(small, w / 2.0 - w * w2 / 24.0 + w * w2 * w2 / 720.0, (1.0 - np.cos(ws)) / ws)
+    c = np.where(small, w / 2.0 - w * w2 / 24.0 + w * w2 * w2 / 720.0, 2.0 * np.sin(0.5 * ws) ** 2 / ws)
     return s, c
 
 
@@ -69,8 +69,7 @@ def log(g: ArrayLike) -> NDArray:
     small = np.abs(w) < _SMALL
     ws = np.where(small, 1.0, w)
     w2 = w * w
-    # a = (w/2) cot(w/2) = (w/2) sin(w) / (1 - cos(w))
-    a = np.where(small, 1.0 - w2 / 12.0 - w2 * w2 / 720.0, 0.5 * ws * np.sin(ws) / (1.0 - np.cos(ws)))
+    a = np.where(small, 1.0 - w2 / 12.0 - w2 * w2 / 720.0, 0.5 * ws / np.tan(0.5 * ws))  # (w/2) cot(w/2)
     half = 0.5 * w
     return np.stack([a * x + half * y, -half * x + a * y, w], axis=-1)
 
