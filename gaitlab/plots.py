@@ -1,0 +1,182 @@
+"""PNG plots (optional extra ``plots``: matplotlib, imported lazily, Agg backend, no pyplot state).
+
+- ``plot_optimization``: cost against net displacement of every trial of an optimization run, where a
+  cost of transport is a slope (the paper's fig. 7), with the true-model optimum marked;
+- ``plot_accuracy``: held-out RMS error of the x body velocity against noise for the data-driven,
+  analytic and template models (figs. 4c and 5), from the accuracy experiment's results.json;
+- ``plot_phase_portrait``: a table's shapes in the plane of their first two principal components
+  coloured by phase, and each shape channel against its velocity.
+
+Each writes a PNG atomically (temp file + rename) and returns None.
+"""
+
+from __future__ import annotations
+
+import io
+import os
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+
+from gaitlab.io import atomic_write_bytes
+
+_MODEL_STYLE = {
+    "data_driven": ("data-driven (eq. 12)", "teal", "o"),
+    "analytic": ("analytic Taylor (eq. 16)", "tab:red", "s"),
+    "template": ("template (eq. 17)", "black", "^"),
+}
+
+
+def _figure(width: float, height: float) -> Any:
+    try:
+        from matplotlib.backends.backend_agg import FigureCanvasAgg
+        from matplotlib.figure import Figure
+    except ImportError as exc:  # pragma: no cover - depends on the environment
+        raise ImportError("plots need matplotlib: pip install 'gaitlab[plots]'") from exc
+    fig = Figure(figsize=(width, height), dpi=100, layout="constrained")
+    FigureCanvasAgg(fig)
+    return fig
+
+
+def _save(fig: Any, path: str | os.PathLike[str]) -> None:
+    buffer = io.BytesIO()
+    fig.savefig(buffer, format="png")
+    atomic_write_bytes(path, buffer.getvalue())
+
+
+def plot_optimization(
+    result: Mapping[str, Any], path: str | os.PathLike[str], swimmer: Any = None, direction: str = "x"
+) -> None:
+    """Cost (horizontal) against net displacement in ``direction`` (vertical) of each trial's commanded
+    gait, coloured by iteration; lines through the origin mark the start's, the final and the optimum's
+    cost of transport (COT = cost / displacement, a line of slope 1/COT); the true-model optimum is a star.
+
+    Per-trial cost and displacement are taken from the history (``cost``, ``displacement``) or, failing
+    that, from ``swimmer.evaluate_cycle`` of the commanded gaits (required then).
+    """
+    from gaitlab.recording import commanded_gaits
+
+    k = {"x": 0, "y": 1, "theta": 2}.get(direction)
+    if k is None:
+        raise ValueError(f"direction must be x, y or theta, got {direction!r}")
+    gaits = commanded_gaits(result)
+    history = result["history"]
+    cost = np.array([h["cost"] for h in history], dtype=float) if all("cost" in h for h in history) else None
+    disp = (
+        np.array([h["displacement"] for h in history], dtype=float)
+        if all("displacement" in h for h in history)
+        else None
+    )
+    if cost is None or disp is None:
+        if swimmer is None:
+            raise ValueError("history has no cost/displacement per trial: pass the swimmer to evaluate the gaits")
+        truth = swimmer.evaluate_cycle(gaits.closed)
+        cost, disp = np.asarray(truth.cost), np.asarray(truth.displacement)
+    forward = disp[:, k] if disp.ndim == 2 else disp
+
+    fig = _figure(7.0, 5.0)
+    ax = fig.add_subplot()
+    ax.plot(cost, forward, color="0.6", lw=0.8, zorder=1)
+    points = ax.scatter(cost, forward, c=gaits.iteration, cmap="viridis", s=28, zorder=2)
+    fig.colorbar(points, ax=ax, label="iteration")
+    slopes = {"final": forward[-1] / cost[-1] if cost[-1] > 0 else np.nan}
+    optimum = result.get("optimum") or {}
+    star = None
+    if optimum.get("params") is not None and swimmer is not None:
+        best = swimmer.evaluate_cycle(gaits.shapes(optimum["params"]))
+        star = (float(best.cost), float(np.asarray(best.displacement)[k]))
+    elif optimum.get("cost") is not None and optimum.get("displacement") is not None:
+        star = (float(optimum["cost"]), float(np.asarray(optimum["displacement"], dtype=float).reshape(-1)[k]))
+    if star is not None:
+        ax.scatter([star[0]], [star[1]], marker="*", s=220, color="tab:orange", edgecolor="k", zorder=3,
+                   label="true-model optimum")
+        slopes["optimum"] = star[1] / star[0] if star[0] > 0 else np.nan
+    elif optimum.get("efficiency") is not None:
+        slopes["optimum"] = float(optimum["efficiency"])
+    top = max(float(np.nanmax(cost)), star[0] if star else 0.0) * 1.05
+    for (name, slope), style in zip(slopes.items(), ("--", ":")):
+        if np.isfinite(slope) and slope != 0:
+            ax.plot([0, top], [0, slope * top], style, color="k", lw=1,
+                    label=f"{name}: COT = {1 / slope:.3g}")
+    ax.set_xlim(0, top)
+    ax.set_xlabel("cost s per cycle")
+    ax.set_ylabel(f"net displacement {direction} per cycle (body lengths)")
+    ax.set_title("optimization: cost against displacement (COT is a slope)")
+    ax.axhline(0, color="0.8", lw=0.6, zorder=0)
+    ax.legend(loc="best", fontsize=8)
+    _save(fig, path)
+
+
+def plot_accuracy(results: Mapping[str, Any], path: str | os.PathLike[str]) -> None:
+    """Held-out RMS error of the x body velocity against noise, one panel per swimmer (figs. 4c, 5).
+
+    ``results`` is the accuracy experiment's results.json:
+    ``{"links": {"3": {"noise": [...], "rms": {"data_driven": [...], "analytic": [...], "template": [...]}}}}``.
+    """
+    links = results.get("links") if isinstance(results, Mapping) else None
+    if not links:
+        raise ValueError("results must have a non-empty 'links' mapping")
+    fig = _figure(4.5 * len(links), 4.0)
+    axes = fig.subplots(1, len(links), squeeze=False)[0]
+    for ax, (name, entry) in zip(axes, sorted(links.items(), key=lambda kv: int(kv[0]))):
+        noise = np.asarray(entry.get("noise", []), dtype=float)
+        rms = entry.get("rms") or {}
+        if noise.size == 0 or not rms:
+            raise ValueError(f"results['links']['{name}'] needs 'noise' and 'rms'")
+        for model, values in rms.items():
+            values = np.asarray(values, dtype=float)
+            if values.shape != noise.shape:
+                raise ValueError(
+                    f"results['links']['{name}']['rms']['{model}'] has {values.size} values for {noise.size} noise levels"
+                )
+            label, color, marker = _MODEL_STYLE.get(model, (model, None, "x"))
+            ax.plot(noise, values, marker=marker, color=color, label=label)
+        ax.set_yscale("log")
+        ax.set_xlabel("noise (multiples of eta)")
+        ax.set_ylabel("held-out RMS error of x body velocity")
+        ax.set_title(f"{name}-link swimmer")
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend(fontsize=8)
+    _save(fig, path)
+
+
+def plot_phase_portrait(
+    table: Any, path: str | os.PathLike[str], phase: Any = None, channels: int = 4
+) -> None:
+    """Left: shapes in the plane of their first two principal components, coloured by phase (``phase``,
+    one value per row, wrapped) or by time. Right: the first ``channels`` shape channels against their
+    velocities (``table.shape_velocities()``)."""
+    shapes = np.asarray(table.shapes(), dtype=float)
+    n = len(shapes)
+    if phase is not None:
+        phase = np.asarray(phase, dtype=float)
+        if phase.shape != (n,):
+            raise ValueError(f"phase must have one value per table row ({n}), got shape {phase.shape}")
+    centred = shapes - shapes.mean(axis=0)
+    _, _, vt = np.linalg.svd(centred, full_matrices=False)
+    pcs = centred @ vt[:2].T
+    if pcs.shape[1] < 2:
+        pcs = np.hstack([pcs, np.zeros((n, 1))])
+    velocities = np.asarray(table.shape_velocities(), dtype=float)
+
+    fig = _figure(11.0, 4.8)
+    left, right = fig.subplots(1, 2)
+    if phase is not None:
+        colour, cmap, label = np.mod(phase, 2 * np.pi), "hsv", "phase (rad)"
+    else:
+        colour, cmap, label = np.asarray(table.times(), dtype=float), "viridis", "time (s)"
+    dots = left.scatter(pcs[:, 0], pcs[:, 1], c=colour, cmap=cmap, s=2, linewidths=0)
+    fig.colorbar(dots, ax=left, label=label)
+    left.set_xlabel("PC1")
+    left.set_ylabel("PC2")
+    left.set_title("shapes on their first two principal components")
+    left.set_aspect("equal", adjustable="datalim")
+    names = list(table.shape_columns)
+    for i in range(min(channels, shapes.shape[1])):
+        right.plot(shapes[:, i], velocities[:, i], lw=0.5, label=names[i])
+    right.set_xlabel("shape r_i")
+    right.set_ylabel("shape velocity dr_i/dt")
+    right.set_title("phase portrait per channel")
+    right.legend(fontsize=8, markerscale=4)
+    _save(fig, path)

@@ -1,0 +1,513 @@
+"""Rerun recordings (.rrd) of trajectory tables, fitted local models, gait scores and optimization runs.
+
+Each public function builds one explicit ``rerun.RecordingStream`` (never the global one), logs whole
+series with ``send_columns`` (one call per entity, no loop over samples), adds a default blueprint so
+the file opens laid out, and either writes the .rrd atomically (temp file + fsync + rename) or returns
+its bytes (for HTTP) when ``path`` is None.
+
+Timelines: ``time`` (seconds, the table's own clock, per trial), ``sample`` (row index in the table),
+``phase`` (integer degrees 0..359 along the fitted cycle), ``iteration`` (one step per optimization trial).
+Shape-space pictures use the plane of the first two principal components of the recorded shapes.
+"""
+
+from __future__ import annotations
+
+import os
+import uuid
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import rerun as rr
+import rerun.blueprint as rrb
+
+from gaitlab.io import atomic_write_bytes
+
+APPLICATION_ID = "gaitlab"
+PHASE_STEPS = 360
+"""Samples along the cycle on the ``phase`` timeline (one per degree)."""
+MAX_BODY_FRAMES = 3000
+"""At most this many samples per trial get the swimmer's links drawn (evenly strided)."""
+MAX_FOLDED_POINTS = 20000
+"""At most this many samples are drawn folded onto the cycle in the principal-component plane."""
+ELLIPSES = 24
+"""Noise-covariance ellipses drawn along the cycle."""
+_ELLIPSE_POINTS = 48
+_COMPONENTS = ("x", "y", "theta")
+_TWO_PI = 2.0 * np.pi
+
+
+class _Recording:
+    """One recording stream buffered in memory, with the views collected for its blueprint, per tab."""
+
+    def __init__(self, name: str) -> None:
+        self.rec = rr.RecordingStream(APPLICATION_ID, recording_id=uuid.uuid4())
+        self._stream = self.rec.binary_stream()
+        self.rec.send_recording_name(name)
+        self.tabs: dict[str, list[Any]] = {}
+        self.timeline = "time"
+
+    def view(self, tab: str, view: Any) -> None:
+        self.tabs.setdefault(tab, []).append(view)
+
+    def finish(self, path: str | os.PathLike[str] | None) -> bytes | None:
+        containers = [_arrange(name, views) for name, views in self.tabs.items()]
+        self.rec.send_blueprint(
+            rrb.Blueprint(rrb.Tabs(*containers), rrb.TimePanel(timeline=self.timeline), collapse_panels=False)
+        )
+        self.rec.flush()
+        data = self._stream.read() or b""
+        self.rec.disconnect()
+        if path is None:
+            return data
+        atomic_write_bytes(path, data)
+        return None
+
+
+def _arrange(name: str, views: list[Any]) -> Any:
+    """Lay out a tab: spatial views on the left, time series stacked on the right."""
+    spatial = [v for v in views if isinstance(v, rrb.Spatial2DView)]
+    series = [v for v in views if not isinstance(v, rrb.Spatial2DView)]
+    if spatial and series:
+        left = spatial[0] if len(spatial) == 1 else rrb.Vertical(*spatial)
+        return rrb.Horizontal(left, rrb.Vertical(*series), name=name)
+    return rrb.Vertical(*(spatial or series), name=name)
+
+
+# ---------------------------------------------------------------------------------------------- helpers
+
+
+def _time_indexes(t: np.ndarray, rows: np.ndarray) -> list[rr.TimeColumn]:
+    return [rr.TimeColumn("time", duration=t), rr.TimeColumn("sample", sequence=rows)]
+
+
+def _phase_indexes(steps: int = PHASE_STEPS) -> tuple[np.ndarray, list[rr.TimeColumn]]:
+    phis = _TWO_PI * np.arange(steps) / steps
+    return phis, [rr.TimeColumn("phase", sequence=np.round(np.degrees(phis)).astype(np.int64))]
+
+
+def _series(
+    rec: rr.RecordingStream, entity: str, indexes: list[rr.TimeColumn], values: np.ndarray, names: Sequence[str]
+) -> None:
+    """Log an (n, m) array as m named scalar series on one entity."""
+    values = np.asarray(values, dtype=float).reshape(len(values), -1)
+    rec.log(entity, rr.SeriesLines(names=list(names)), static=True)
+    rec.send_columns(entity, indexes=indexes, columns=rr.Scalars.columns(scalars=values))
+
+
+def _hue_colors(phi: np.ndarray) -> np.ndarray:
+    """RGB (n, 3) uint8 colours cycling once per 2 pi of phase (HSV hue, s = 0.75, v = 0.9)."""
+    h = (np.mod(phi, _TWO_PI) / _TWO_PI) * 6.0
+    s, v = 0.75, 0.9
+    c = v * s
+    x = c * (1.0 - np.abs(np.mod(h, 2.0) - 1.0))
+    sector = np.floor(h).astype(int) % 6
+    zero = np.zeros_like(h)
+    table = np.stack(
+        [
+            np.stack([c + zero, x, zero], -1),
+            np.stack([x, c + zero, zero], -1),
+            np.stack([zero, c + zero, x], -1),
+            np.stack([zero, x, c + zero], -1),
+            np.stack([x, zero, c + zero], -1),
+            np.stack([c + zero, zero, x], -1),
+        ],
+        axis=0,
+    )
+    rgb = table[sector, np.arange(len(h))] + (v - c)
+    return np.round(255 * rgb).astype(np.uint8)
+
+
+class _Plane:
+    """Projection onto the first two principal components of a set of shapes (d = 1: PC1 and 0)."""
+
+    def __init__(self, shapes: np.ndarray) -> None:
+        shapes = np.asarray(shapes, dtype=float)
+        self.mean = shapes.mean(axis=0)
+        _, _, vt = np.linalg.svd(shapes - self.mean, full_matrices=False)
+        basis = vt[:2].T
+        if basis.shape[1] < 2:
+            basis = np.hstack([basis, np.zeros((basis.shape[0], 2 - basis.shape[1]))])
+        self.basis = basis  # (d, 2)
+
+    def points(self, r: np.ndarray) -> np.ndarray:
+        return (np.asarray(r, dtype=float) - self.mean) @ self.basis
+
+    def vectors(self, v: np.ndarray) -> np.ndarray:
+        return np.asarray(v, dtype=float) @ self.basis
+
+    def covariances(self, cov: np.ndarray) -> np.ndarray:
+        return np.einsum("ia,...ij,jb->...ab", self.basis, cov, self.basis)
+
+
+def _ellipses(centers: np.ndarray, cov2: np.ndarray, scale: float = 1.0) -> np.ndarray:
+    """Closed ellipses (m, P, 2) of ``scale`` standard deviations for 2x2 covariances (m, 2, 2)."""
+    w, u = np.linalg.eigh(cov2)
+    radii = np.sqrt(np.clip(w, 0.0, None)) * scale
+    a = np.linspace(0.0, _TWO_PI, _ELLIPSE_POINTS)
+    circle = np.stack([np.cos(a), np.sin(a)], axis=-1)  # (P, 2)
+    return centers[:, None, :] + np.einsum("mij,mj,pj->mpi", u, radii, circle)
+
+
+def _trial_rows(table: Any) -> list[tuple[str, np.ndarray]]:
+    """(entity name, row indices) per trial, in the table's row order."""
+    frame = table.data
+    if "trial" not in frame.columns:
+        return [("trial_0", np.arange(len(frame)))]
+    trial = frame["trial"].to_numpy()
+    return [(f"trial_{int(k)}", np.flatnonzero(trial == k)) for k in np.unique(trial)]
+
+
+def _check_rows(name: str, values: Any, n: int) -> np.ndarray:
+    values = np.asarray(values, dtype=float)
+    if values.ndim != 1 or len(values) != n:
+        raise ValueError(f"{name} must be a 1-D array with one value per table row ({n}), got shape {values.shape}")
+    return values
+
+
+def _check_swimmer(swimmer: Any, dim: int) -> None:
+    if swimmer is not None and swimmer.dim != dim:
+        raise ValueError(f"swimmer has shape dimension {swimmer.dim} but the data has {dim} shape columns")
+
+
+def _table_swimmer(table: Any, swimmer: Any) -> Any:
+    """The given swimmer, else the simulator's swimmer named in the table's metadata, else None."""
+    if swimmer is not None:
+        _check_swimmer(swimmer, table.dim)
+        return swimmer
+    meta = table.metadata or {}
+    if meta.get("source") != "simulator" or meta.get("links") != table.dim + 1:
+        return None
+    from gaitlab.swimmer import Swimmer
+
+    keys = ("total_length", "drag_ratio", "frame")
+    return Swimmer(int(meta["links"]), **{k: meta[k] for k in keys if k in meta})
+
+
+def _scale_to(vectors: np.ndarray, length: float) -> np.ndarray:
+    """Scale a set of vectors so that the longest has ``length`` (zero vectors stay zero)."""
+    longest = float(np.max(np.linalg.norm(vectors, axis=-1))) if vectors.size else 0.0
+    return vectors * (length / longest) if longest > 0 else vectors
+
+
+def _extent(points: np.ndarray) -> float:
+    """Diagonal of the bounding box of (..., 2) points (1 when degenerate)."""
+    flat = points.reshape(-1, 2)
+    size = float(np.linalg.norm(flat.max(axis=0) - flat.min(axis=0))) if len(flat) else 0.0
+    return size if size > 0 else 1.0
+
+
+# ------------------------------------------------------------------------------------------ the data
+
+
+def _log_table(R: _Recording, table: Any, phase: np.ndarray | None, swimmer: Any) -> None:
+    """Shapes over time, phase over time, body path in the plane and the swimmer's links (per trial)."""
+    rec = R.rec
+    shapes, times = table.shapes(), table.times()
+    poses = table.poses() if table.has_pose else None
+    names = list(table.shape_columns)
+    for trial, rows in _trial_rows(table):
+        idx = _time_indexes(times[rows], rows)
+        _series(rec, f"shape/{trial}", idx, shapes[rows], names)
+        if phase is not None:
+            _series(rec, f"phase/{trial}", idx, np.mod(phase[rows], _TWO_PI), ["phase (rad, wrapped)"])
+        if poses is None:
+            continue
+        pose = poses[rows]
+        rec.log(f"world/{trial}/path", rr.LineStrips2D([pose[:, :2]], radii=rr.Radius.ui_points(1.0)), static=True)
+        rec.send_columns(f"world/{trial}/position", indexes=idx, columns=rr.Points2D.columns(positions=pose[:, :2]))
+        sub = rows[:: max(1, int(np.ceil(len(rows) / MAX_BODY_FRAMES)))]
+        sub_idx = _time_indexes(times[sub], sub)
+        if swimmer is not None:
+            links = swimmer.chain_points(shapes[sub], poses[sub])
+            rec.send_columns(f"world/{trial}/body", indexes=sub_idx, columns=rr.LineStrips2D.columns(strips=links))
+        else:
+            length = 0.05 * _extent(pose[:, :2])
+            heading = length * np.stack([np.cos(poses[sub, 2]), np.sin(poses[sub, 2])], axis=-1)
+            rec.send_columns(
+                f"world/{trial}/heading",
+                indexes=sub_idx,
+                columns=rr.Arrows2D.columns(origins=poses[sub, :2], vectors=heading),
+            )
+    R.view("data", rrb.TimeSeriesView(origin="/shape", name="shape"))
+    if phase is not None:
+        R.view("data", rrb.TimeSeriesView(origin="/phase", name="phase"))
+    if poses is not None:
+        R.view("data", rrb.Spatial2DView(origin="/world", name="body in the plane"))
+
+
+def record_table(
+    table: Any,
+    path: str | os.PathLike[str] | None = None,
+    phase: Any = None,
+    swimmer: Any = None,
+) -> bytes | None:
+    """Record a trajectory table: shape channels over time, body path and links in the plane.
+
+    ``phase`` (one value per row, e.g. ``Phaser.transform`` or ``LocalModel.phase_``) adds the phase
+    over time; ``swimmer`` (a ``Swimmer`` with ``dim`` equal to the table's; default: the simulator's
+    swimmer named in the table's metadata) draws its links at each sample from ``chain_points(r, pose)``
+    (at most ``MAX_BODY_FRAMES`` per trial); without one, heading arrows are drawn. Returns the .rrd
+    bytes when ``path`` is None, else writes ``path`` atomically and returns None.
+    """
+    n = len(table.data)
+    phase = None if phase is None else _check_rows("phase", phase, n)
+    R = _Recording("gaitlab table")
+    _log_table(R, table, phase, _table_swimmer(table, swimmer))
+    return R.finish(path)
+
+
+# --------------------------------------------------------------------------------------- the model
+
+
+def _log_cycle(R: _Recording, model: Any, table: Any, plane: _Plane) -> np.ndarray:
+    """Data folded by phase onto the limit cycle, noise ellipses (eq. 22's C(phi)) and the connection
+    (eq. 12) along the cycle in the principal-component plane; returns the cycle's projected points."""
+    rec = R.rec
+    cycle = model.cycle_
+    phis, pidx = _phase_indexes()
+    theta = np.asarray(cycle.shape(phis), dtype=float)
+    cyc = plane.points(theta)
+    size = _extent(cyc)
+    rec.log("cycle/limit_cycle", rr.LineStrips2D([np.vstack([cyc, cyc[:1]])], colors=[[20, 20, 20]]), static=True)
+
+    phase = np.asarray(model.phase_, dtype=float)
+    shapes = table.shapes()
+    keep = np.arange(len(shapes))[:: max(1, int(np.ceil(len(shapes) / MAX_FOLDED_POINTS)))]
+    rec.log(
+        "cycle/data",
+        rr.Points2D(plane.points(shapes[keep]), colors=_hue_colors(phase[keep]), radii=rr.Radius.ui_points(1.5)),
+        static=True,
+    )
+
+    at = np.linspace(0, PHASE_STEPS, ELLIPSES, endpoint=False).astype(int)
+    cov = np.asarray(model.covariance(phis[at]), dtype=float)
+    rings = _ellipses(cyc[at], plane.covariances(cov))
+    rec.log("cycle/noise_1sd", rr.LineStrips2D(rings, colors=_hue_colors(phis[at])), static=True)
+
+    coef = model.coefficients(phis)
+    A, dA, C = np.asarray(coef.A), np.asarray(coef.dA), np.asarray(coef.C)
+    rec.send_columns("cycle/current", indexes=pidx, columns=rr.Points2D.columns(positions=cyc, radii=[0.01 * size]))
+    arrows = np.stack([_scale_to(plane.vectors(A[:, k]), 0.2 * size) for k in range(3)], axis=1)  # (K, 3, 2)
+    rec.send_columns(
+        "cycle/connection_rows",
+        indexes=pidx,
+        columns=rr.Arrows2D.columns(
+            origins=np.repeat(cyc, 3, axis=0),
+            vectors=arrows.reshape(-1, 2),
+            colors=np.tile([[230, 60, 60], [60, 160, 60], [60, 90, 230]], (PHASE_STEPS, 1)),
+            labels=np.tile(["A_x", "A_y", "A_theta"], PHASE_STEPS),
+        ).partition(np.full(PHASE_STEPS, 3)),
+    )
+    d = A.shape[-1]
+    for k, comp in enumerate(_COMPONENTS):
+        _series(rec, f"connection/A/{comp}", pidx, A[:, k], [f"A_{comp}[{i}]" for i in range(d)])
+        _series(
+            rec,
+            f"connection/dA/{comp}",
+            pidx,
+            dA[:, k].reshape(PHASE_STEPS, -1),
+            [f"dA_{comp}[{i},{j}]" for i in range(d) for j in range(d)],
+        )
+    _series(rec, "connection/C", pidx, C, [f"C_{comp}" for comp in _COMPONENTS])
+    R.view("cycle", rrb.Spatial2DView(origin="/cycle", name="cycle (PC1, PC2)"))
+    for comp in _COMPONENTS:
+        R.view("connection", rrb.TimeSeriesView(origin=f"/connection/A/{comp}", name=f"A, {comp} row"))
+    for comp in _COMPONENTS:
+        R.view("connection", rrb.TimeSeriesView(origin=f"/connection/dA/{comp}", name=f"dA/dr, {comp} row"))
+    R.view("cycle", rrb.TimeSeriesView(origin="/connection/C", name="C = A(theta) theta_dot"))
+    return cyc
+
+
+def _log_velocities(R: _Recording, model: Any, table: Any, swimmer: Any) -> None:
+    """Measured, data-driven (eq. 12), template (eq. 17) and, with a swimmer, ground-truth (eq. 15)
+    body velocities over time, one plot per component."""
+    rec = R.rec
+    phase = np.asarray(model.phase_, dtype=float)
+    r, rdot = table.shapes(), table.shape_velocities()
+    columns = {"data-driven (eq. 12)": np.asarray(model.predict(phase, r, rdot)[0], dtype=float)}
+    columns["template (eq. 17)"] = np.asarray(model.coefficients(np.mod(phase, _TWO_PI)).C, dtype=float)
+    if swimmer is not None:
+        columns["ground truth (eq. 15)"] = np.einsum("nkd,nd->nk", swimmer.connection(r), rdot)
+    if table.has_pose:
+        columns = {"measured": np.asarray(table.body_velocities(), dtype=float), **columns}
+    names = list(columns)
+    stacked = np.stack([columns[name] for name in names], axis=-1)  # (n, 3, m)
+    times = table.times()
+    for trial, rows in _trial_rows(table):
+        idx = _time_indexes(times[rows], rows)
+        for k, comp in enumerate(_COMPONENTS):
+            _series(rec, f"velocity/{comp}/{trial}", idx, stacked[rows, k], names)
+    for comp in _COMPONENTS:
+        R.view("body velocity", rrb.TimeSeriesView(origin=f"/velocity/{comp}", name=f"body velocity {comp}"))
+
+
+def _model_recording(name: str, model: Any, table: Any, swimmer: Any) -> tuple[_Recording, _Plane, np.ndarray]:
+    phase = _check_rows("model.phase_", model.phase_, len(table.data))
+    swimmer = _table_swimmer(table, swimmer)
+    R = _Recording(name)
+    _log_table(R, table, phase, swimmer)
+    plane = _Plane(table.shapes())
+    cyc = _log_cycle(R, model, table, plane)
+    _log_velocities(R, model, table, swimmer)
+    return R, plane, cyc
+
+
+def record_model(
+    model: Any, table: Any, path: str | os.PathLike[str] | None = None, swimmer: Any = None
+) -> bytes | None:
+    """Record a fitted ``LocalModel`` with the table it was fitted on.
+
+    Adds to ``record_table``: the data folded by phase onto the limit cycle in the plane of the first two
+    principal components of the shapes, one-standard-deviation ellipses of the noise covariance C(phi)
+    projected on that plane, the connection A, dA/dr and C along the cycle (``phase`` timeline, also as
+    arrows of A's rows at the current cycle point), and the measured / data-driven / template /
+    ground-truth (with ``swimmer``) body velocities over time.
+    """
+    R, _, _ = _model_recording("gaitlab model", model, table, swimmer)
+    return R.finish(path)
+
+
+# -------------------------------------------------------------------------------- optimization runs
+
+_GAIT_SAMPLES = 120
+"""Samples per cycle for drawing gaits."""
+_EVALUATION_SAMPLES = 720
+"""Samples per cycle for the swimmer's evaluation of a commanded gait (second-order accurate)."""
+
+
+def _closed(strips: np.ndarray) -> np.ndarray:
+    return np.concatenate([strips, strips[..., :1, :]], axis=-2)
+
+
+def _floats(history: Sequence[Mapping[str, Any]], key: str) -> np.ndarray | None:
+    """history[i][key] as floats (None -> NaN), or None when no entry has the key."""
+    if not any(key in h for h in history):
+        return None
+    return np.array([np.nan if h.get(key) is None else float(h[key]) for h in history])
+
+
+@dataclass(frozen=True)
+class CommandedGaits:
+    """The gaits of an optimization result: parameterization, params per trial (I, n), iteration numbers,
+    closed shape samples (I, K+1, d) and the proposed next gait of each trial (the next trial's, the
+    final one for the last)."""
+
+    parameterization: Any
+    params: np.ndarray
+    iteration: np.ndarray
+    proposed: np.ndarray
+    phis: np.ndarray
+
+    def shapes(self, params: Any) -> np.ndarray:
+        """Closed samples (..., K+1, d) of the gait(s) with these parameters."""
+        return _closed(self.parameterization.shapes(np.asarray(params, dtype=float), self.phis))
+
+    @property
+    def closed(self) -> np.ndarray:
+        return self.shapes(self.params)
+
+
+def commanded_gaits(result: Mapping[str, Any], samples: int = _GAIT_SAMPLES) -> CommandedGaits:
+    """Validate an optimization result's history and rebuild its gaits (ValueError naming what is wrong)."""
+    from gaitlab.gaits import parameterization_from_dict
+
+    history = result.get("history") if isinstance(result, Mapping) else None
+    if not history or not all(isinstance(h, Mapping) and "params" in h for h in history):
+        raise ValueError("result['history'] must be a non-empty list of entries with 'params'")
+    if "parameterization" not in result:
+        raise ValueError("result has no 'parameterization'")
+    param = parameterization_from_dict(result["parameterization"])
+    params = np.array([h["params"] for h in history], dtype=float)
+    if params.ndim != 2 or params.shape[-1] != param.n_params:
+        raise ValueError(
+            f"result['history'] params have shape {params.shape[1:]} but the parameterization takes {param.n_params}"
+        )
+    final = (result.get("final") or {}).get("params", params[-1])
+    proposed = np.vstack([params[1:], np.asarray(final, dtype=float).reshape(1, -1)])
+    iteration = np.array([int(h.get("iteration", i)) for i, h in enumerate(history)], dtype=np.int64)
+    phis = _TWO_PI * np.arange(samples) / samples
+    return CommandedGaits(param, params, iteration, proposed, phis)
+
+
+def record_optimization(
+    result: Mapping[str, Any], path: str | os.PathLike[str] | None = None, swimmer: Any = None
+) -> bytes | None:
+    """Record an optimization run (the result JSON of ``run_simulated_optimization``), one step per trial
+    on the ``iteration`` timeline: the commanded gait and the proposed next one in the plane of the first
+    two principal components of all commanded gaits (with the start and the true-model optimum as
+    references), COT, net displacement and cost of the commanded gait, step size, Z (eq. 22) and the
+    true / measured / predicted efficiency.
+
+    Displacement and cost come from the history entries when they hold ``displacement`` / ``cost``;
+    otherwise from ``swimmer.evaluate_cycle`` of the commanded gaits (the noiseless truth) when a swimmer
+    is given. Returns the .rrd bytes when ``path`` is None.
+    """
+    commanded = commanded_gaits(result)
+    history = result["history"]
+    _check_swimmer(swimmer, commanded.parameterization.dim)
+    optimum = result.get("optimum") or {}
+    gaits = commanded.closed  # (I, K+1, d)
+    plane = _Plane(gaits[:, :-1].reshape(-1, gaits.shape[-1]))
+    n = len(history)
+    idx = [rr.TimeColumn("iteration", sequence=commanded.iteration)]
+
+    R = _Recording("gaitlab optimization")
+    R.timeline = "iteration"
+    rec = R.rec
+    rec.log(
+        "gait/start", rr.LineStrips2D([plane.points(gaits[0])], colors=[[150, 150, 150]]), static=True
+    )
+    if optimum.get("params") is not None:
+        best = plane.points(commanded.shapes(optimum["params"]))
+        rec.log("gait/optimum", rr.LineStrips2D([best], colors=[[240, 170, 0]]), static=True)
+    rec.send_columns(
+        "gait/commanded",
+        indexes=idx,
+        columns=rr.LineStrips2D.columns(strips=plane.points(gaits), colors=np.tile([[30, 90, 200]], (n, 1))),
+    )
+    rec.send_columns(
+        "gait/proposed_next",
+        indexes=idx,
+        columns=rr.LineStrips2D.columns(
+            strips=plane.points(commanded.shapes(commanded.proposed)), colors=np.tile([[220, 50, 50]], (n, 1))
+        ),
+    )
+    R.view("optimization", rrb.Spatial2DView(origin="/gait", name="gait (PC1, PC2)"))
+
+    efficiency = {
+        name: values
+        for name, values in (
+            ("true", _floats(history, "true_efficiency")),
+            ("measured", _floats(history, "measured_efficiency")),
+            ("predicted", _floats(history, "predicted_efficiency")),
+        )
+        if values is not None
+    }
+    if optimum.get("efficiency") is not None:
+        efficiency["true-model optimum"] = np.full(n, float(optimum["efficiency"]))
+    if efficiency:
+        _series(rec, "efficiency", idx, np.stack(list(efficiency.values()), axis=-1), list(efficiency))
+        R.view("optimization", rrb.TimeSeriesView(origin="/efficiency", name="efficiency"))
+
+    displacement = np.array([h["displacement"] for h in history], dtype=float) if all(
+        "displacement" in h for h in history
+    ) else None
+    cost = _floats(history, "cost")
+    if swimmer is not None and (displacement is None or cost is None):
+        truth = swimmer.evaluate_cycle(commanded_gaits(result, _EVALUATION_SAMPLES).closed)
+        displacement = np.asarray(truth.displacement) if displacement is None else displacement
+        cost = np.asarray(truth.cost) if cost is None else cost
+    cot = _floats(history, "cot")
+    for entity, values, names in (
+        ("cot", cot, ["COT"]),
+        ("displacement", displacement, ["x", "y", "theta"]),
+        ("cost", cost, ["cost"]),
+        ("step", _floats(history, "step"), ["step size"]),
+        ("Z", _floats(history, "Z"), ["Z (eq. 22)"]),
+    ):
+        if values is not None:
+            _series(rec, entity, idx, values, names)
+            R.view("progress", rrb.TimeSeriesView(origin=f"/{entity}", name=names[0] if len(names) == 1 else entity))
+    return R.finish(path)

@@ -1,0 +1,146 @@
+"""Recordings read back with rerun.chunk.RrdReader: entity paths, timelines, row counts and values
+against what was logged; `rerun rrd verify` where the CLI is installed."""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+import sys
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+import pytest
+from rerun.chunk import RrdReader
+
+from gaitlab import gaits, recording
+from gaitlab.swimmer import Swimmer
+
+
+def _rerun_cli() -> str | None:
+    beside = Path(sys.executable).parent / "rerun"
+    return str(beside) if beside.exists() else shutil.which("rerun")
+
+
+def read_back(path: Path) -> dict[str, dict]:
+    """Per entity: temporal row count, timelines, static row count and temporal columns (as Python lists,
+    sorted by the first timeline)."""
+    out: dict[str, dict] = defaultdict(lambda: {"rows": 0, "static": 0, "timelines": set(), "columns": defaultdict(list)})
+    reader = RrdReader(path)
+    assert len(reader.recordings()) == 1
+    for chunk in reader.store().stream():
+        entry = out[chunk.entity_path]
+        if chunk.is_static:
+            entry["static"] += chunk.num_rows
+            continue
+        entry["rows"] += chunk.num_rows
+        entry["timelines"] |= set(chunk.timeline_names)
+        batch = chunk.to_record_batch()
+        for name in batch.schema.names:
+            if name != "rerun.controls.RowId":
+                entry["columns"][name].extend(batch.column(name).to_pylist())
+    return dict(out)
+
+
+def verify(path: Path) -> None:
+    cli = _rerun_cli()
+    if cli is None:
+        pytest.skip("rerun CLI not installed")
+    done = subprocess.run([cli, "rrd", "verify", str(path)], capture_output=True, text=True, timeout=60)
+    assert done.returncode == 0, done.stderr
+
+
+def blueprint_count(path: Path) -> int:
+    return len(RrdReader(path).blueprints())
+
+
+# ---------------------------------------------------------------------------------- optimization
+
+
+def _result(dim: int = 2, trials: int = 7, seed: int = 0) -> dict:
+    param, p0 = gaits.parse_gait_spec("pair:0,1", dim)
+    rng = np.random.default_rng(seed)
+    params = np.asarray(p0, dtype=float) + 0.05 * np.cumsum(rng.standard_normal((trials, param.n_params)), axis=0)
+    history = [
+        {
+            "iteration": i,
+            "params": params[i].tolist(),
+            "true_efficiency": 0.01 * i,
+            "measured_efficiency": 0.01 * i + 0.002,
+            "predicted_efficiency": None if i == 0 else 0.011 * i,
+            "cot": 100.0 / (i + 1),
+            "step": 0.1 + 0.01 * i,
+            "Z": 9.5,
+        }
+        for i in range(trials)
+    ]
+    final = params[-1] + 0.01
+    return {
+        "parameterization": param.to_dict(),
+        "history": history,
+        "final": {"params": final.tolist(), "true_efficiency": 0.1, "cot": 10.0},
+        "optimum": {"params": final.tolist(), "efficiency": 0.2},
+    }
+
+
+def test_optimization_one_row_per_trial(tmp_path: Path) -> None:
+    result = _result()
+    swimmer = Swimmer(3)
+    target = tmp_path / "opt.rrd"
+    assert recording.record_optimization(result, target, swimmer=swimmer) is None
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["opt.rrd"]  # no temp file left behind
+    got = read_back(target)
+    n = len(result["history"])
+    for entity in ("/gait/commanded", "/gait/proposed_next", "/efficiency", "/cot", "/displacement", "/cost", "/step", "/Z"):
+        assert got[entity]["rows"] == n, entity
+        assert got[entity]["timelines"] == {"iteration"}, entity
+        assert got[entity]["columns"]["iteration"] == list(range(n))
+    assert got["/gait/start"]["static"] == 1 and got["/gait/optimum"]["static"] == 1
+    # the values are what the run says, and displacement/cost are the swimmer's truth for each gait
+    eff = np.array(got["/efficiency"]["columns"]["Scalars:scalars"], dtype=float)
+    assert eff.shape == (n, 4)
+    np.testing.assert_allclose(eff[:, 0], [h["true_efficiency"] for h in result["history"]])
+    assert np.isnan(eff[0, 2]) and eff[1, 2] == pytest.approx(0.011)
+    np.testing.assert_allclose(eff[:, 3], 0.2)
+    param = gaits.parameterization_from_dict(result["parameterization"])
+    P = np.array([h["params"] for h in result["history"]])
+    K = recording._EVALUATION_SAMPLES
+    same = swimmer.evaluate_cycle(param.shapes(P, 2 * np.pi * np.arange(K + 1) / K))
+    fine = swimmer.evaluate_cycle(param.shapes(P, np.linspace(0, 2 * np.pi, 4 * K + 1)))
+    disp = np.array(got["/displacement"]["columns"]["Scalars:scalars"], dtype=float)
+    cost = np.array(got["/cost"]["columns"]["Scalars:scalars"], dtype=float)[:, 0]
+    np.testing.assert_allclose(disp, same.displacement, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(cost, same.cost, rtol=1e-9)
+    # and the sampling is fine enough: within 1 % of a 4x finer evaluation
+    np.testing.assert_allclose(disp, fine.displacement, atol=1e-2 * np.abs(fine.displacement).max())
+    np.testing.assert_allclose(cost, fine.cost, rtol=1e-2)
+    # each commanded gait is one closed strip; the proposal of trial i is the gait of trial i+1
+    strips = got["/gait/commanded"]["columns"]["LineStrips2D:strips"]
+    proposed = got["/gait/proposed_next"]["columns"]["LineStrips2D:strips"]
+    assert all(len(s) == 1 and np.allclose(s[0][0], s[0][-1]) for s in strips)
+    np.testing.assert_allclose(np.array(proposed[0][0]), np.array(strips[1][0]), atol=1e-5)
+    assert blueprint_count(target) == 1
+    verify(target)
+
+
+def test_optimization_bytes_match_file(tmp_path: Path) -> None:
+    data = recording.record_optimization(_result(trials=3))
+    assert isinstance(data, bytes) and len(data) > 0
+    target = tmp_path / "bytes.rrd"
+    target.write_bytes(data)
+    got = read_back(target)
+    assert got["/gait/commanded"]["rows"] == 3
+    assert "/displacement" not in got  # no swimmer and no displacement in the history: nothing invented
+    assert blueprint_count(target) == 1
+    verify(target)
+
+
+def test_optimization_bad_input() -> None:
+    result = _result()
+    with pytest.raises(ValueError, match="history"):
+        recording.record_optimization({**result, "history": []})
+    bad = {**result, "history": [{**h, "params": h["params"][:-1]} for h in result["history"]]}
+    with pytest.raises(ValueError, match="parameterization takes"):
+        recording.record_optimization(bad)
+    with pytest.raises(ValueError, match="shape dimension"):
+        recording.record_optimization(result, swimmer=Swimmer(4))
