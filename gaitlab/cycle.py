@@ -1,0 +1,377 @@
+"""Limit-cycle model theta(phi) of a rhythmic shape trajectory (paper sec. 4).
+
+Two Fourier series are fitted against phase: theta0(phi) ~ r to the shapes, and omega(phi) ~ dr/dphi =
+r_dot / phi_dot to the shape velocities.  The analytic integral of omega is a second estimate of every
+non-constant harmonic of the cycle; the two are combined harmonic by harmonic with inverse-variance
+weights (the matched filter of sec. 4), the constant term coming from theta0 alone.  The order is chosen by
+cross-validation over whole cycles.  The per-phase covariance C(phi) of the offset delta = r - theta(phi)
+(used by the step-size rule, eq. 22) is estimated in phase bins and Fourier-smoothed through its Cholesky
+factor, so it stays symmetric positive definite.
+
+Fourier coefficient layout used throughout: column 0 is the constant, columns 2n-1 and 2n the cosine and
+sine of harmonic n, i.e. theta(phi) = c_0 + sum_n (c_{2n-1} cos n phi + c_{2n} sin n phi).
+
+The helpers `fourier_design`, `cycle_groups` and `select_order` are shared with gaitlab.phase.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import numpy.typing as npt
+import scipy.linalg
+
+TWO_PI = 2.0 * np.pi
+
+__all__ = ["LimitCycle", "fourier_design", "fourier_derivative_design", "cycle_groups", "select_order"]
+
+
+def fourier_design(phi: npt.ArrayLike, order: int) -> np.ndarray:
+    """Fourier design matrix (..., 2*order+1): [1, cos phi, sin phi, ..., cos K phi, sin K phi]."""
+    phi = np.asarray(phi, dtype=float)
+    n = np.arange(1, order + 1)
+    angles = phi[..., None] * n
+    out = np.empty(phi.shape + (2 * order + 1,))
+    out[..., 0] = 1.0
+    out[..., 1::2] = np.cos(angles)
+    out[..., 2::2] = np.sin(angles)
+    return out
+
+
+def fourier_derivative_design(phi: npt.ArrayLike, order: int) -> np.ndarray:
+    """d/dphi of `fourier_design`: [0, -sin phi, cos phi, ..., -K sin K phi, K cos K phi]."""
+    phi = np.asarray(phi, dtype=float)
+    n = np.arange(1, order + 1)
+    angles = phi[..., None] * n
+    out = np.empty(phi.shape + (2 * order + 1,))
+    out[..., 0] = 0.0
+    out[..., 1::2] = -n * np.sin(angles)
+    out[..., 2::2] = n * np.cos(angles)
+    return out
+
+
+def cycle_groups(phase: npt.ArrayLike) -> np.ndarray:
+    """Integer cycle label per sample: a new cycle starts where floor(phase / 2 pi) changes or the phase
+    jumps by more than pi (a wrap of wrapped phase, or the start of another trial)."""
+    phase = np.asarray(phase, dtype=float)
+    turn = np.floor(phase / TWO_PI)
+    new = (np.diff(turn) != 0) | (np.abs(np.diff(phase)) > np.pi)
+    return np.concatenate([[0], np.cumsum(new)])
+
+
+def _fold_labels(groups: np.ndarray, n_folds: int) -> np.ndarray:
+    """Contiguous blocks of whole cycles as folds (limits leakage from slowly correlated noise)."""
+    _, inverse = np.unique(groups, return_inverse=True)
+    n_groups = inverse.max() + 1
+    return (inverse * n_folds) // n_groups
+
+
+def _fold_grams(X: np.ndarray, Y: np.ndarray, folds: np.ndarray, n_folds: int, weights: np.ndarray | None):
+    """Per-fold X^T W X (F,p,p), X^T W Y (F,p,m), sum W Y^2 (F,m), sum W (F,)."""
+    w = np.ones(len(X)) if weights is None else weights
+    p, m = X.shape[1], Y.shape[1]
+    G = np.zeros((n_folds, p, p))
+    B = np.zeros((n_folds, p, m))
+    YY = np.zeros((n_folds, m))
+    W = np.zeros(n_folds)
+    for f in range(n_folds):  # loop over folds only; each fold product is vectorized over samples
+        sel = folds == f
+        Xw = X[sel] * w[sel, None]
+        G[f] = Xw.T @ X[sel]
+        B[f] = Xw.T @ Y[sel]
+        YY[f] = w[sel] @ (Y[sel] ** 2)
+        W[f] = w[sel].sum()
+    return G, B, YY, W
+
+
+def _smallest_adequate(fold_errors: np.ndarray) -> int:
+    """One-standard-error rule: the smallest order whose mean held-out error is within one standard error
+    (over folds) of the best order's."""
+    mean = fold_errors.mean(axis=1)
+    best = int(np.nanargmin(mean))
+    n_folds = fold_errors.shape[1]
+    se = fold_errors[best].std(ddof=1) / np.sqrt(n_folds) if n_folds > 1 else 0.0
+    return int(np.flatnonzero(mean <= mean[best] + se)[0])
+
+
+def select_order(
+    phi: np.ndarray,
+    Y: np.ndarray,
+    groups: np.ndarray,
+    max_order: int,
+    n_folds: int = 5,
+    weights: np.ndarray | None = None,
+    min_order: int = 0,
+) -> tuple[int, np.ndarray]:
+    """Fourier order in [min_order, max_order] for Y ~ series(phi) by cross-validation, folds being contiguous
+    blocks of whole cycles (`groups`), with the one-standard-error rule.  Returns (order, mean cv error per
+    order, NaN below min_order)."""
+    Y = Y.reshape(len(Y), -1)
+    folds = _fold_labels(groups, n_folds)
+    n_folds = int(folds.max()) + 1
+    X = fourier_design(phi, max_order)
+    G, B, YY, W = _fold_grams(X, Y, folds, n_folds, weights)
+    scale = np.maximum(Y.var(axis=0), 1e-300)
+    Gt, Bt = G.sum(0), B.sum(0)
+    errors = np.full((max_order + 1, n_folds), np.nan)
+    for k in range(min_order, max_order + 1):
+        p = 2 * k + 1
+        for f in range(n_folds):
+            Gtr = (Gt - G[f])[:p, :p]
+            beta = np.linalg.lstsq(Gtr, (Bt - B[f])[:p], rcond=None)[0]
+            sse = YY[f] - 2 * np.einsum("pm,pm->m", beta, B[f, :p]) + np.einsum("pm,pq,qm->m", beta, G[f, :p, :p], beta)
+            errors[k, f] = np.sum(sse / scale) / W[f]
+    return _smallest_adequate(errors), errors.mean(axis=1)
+
+
+def _integral_coefficients(omega: np.ndarray) -> np.ndarray:
+    """Coefficients of the antiderivative of a Fourier series (constant term dropped -> 0):
+    a cos n phi + b sin n phi integrates to (-b/n) cos n phi + (a/n) sin n phi."""
+    order = (omega.shape[0] - 1) // 2
+    n = np.arange(1, order + 1)[:, None]
+    out = np.zeros_like(omega)
+    out[1::2] = -omega[2::2] / n
+    out[2::2] = omega[1::2] / n
+    return out
+
+
+def _integral_variances(var_omega: np.ndarray) -> np.ndarray:
+    order = (var_omega.shape[0] - 1) // 2
+    n2 = (np.arange(1, order + 1) ** 2)[:, None]
+    out = np.full_like(var_omega, np.inf)
+    out[1::2] = var_omega[2::2] / n2
+    out[2::2] = var_omega[1::2] / n2
+    return out
+
+
+def _cluster_variance(X: np.ndarray, resid: np.ndarray, groups: np.ndarray, gram_inv: np.ndarray) -> np.ndarray:
+    """Cluster-robust (sandwich) variance of least-squares coefficients, clusters = cycles: (p, m).
+
+    Residuals within a cycle are correlated (slow shape noise), so the i.i.d. formula sigma^2 (X^T X)^-1
+    would understate the variance of theta0 relative to that of the integrated omega."""
+    starts = np.concatenate([[0], np.flatnonzero(np.diff(groups)) + 1])  # groups are contiguous runs
+    n_groups = len(starts)
+    p, m = X.shape[1], resid.shape[1]
+    u = np.empty((n_groups, p, m))
+    for j in range(m):  # loop over shape dimensions only
+        u[:, :, j] = np.add.reduceat(X * resid[:, j : j + 1], starts, axis=0) @ gram_inv.T
+    correction = n_groups / max(n_groups - 1, 1)
+    return correction * np.sum(u**2, axis=0)
+
+
+def _as_phase_rate(phase_rate: npt.ArrayLike, n: int) -> np.ndarray:
+    rate = np.asarray(phase_rate, dtype=float)
+    if rate.ndim == 0:
+        rate = np.full(n, float(rate))
+    if rate.shape != (n,):
+        raise ValueError(f"phase_rate must be a scalar or shape ({n},), got shape {rate.shape}")
+    if not np.all(np.isfinite(rate)) or np.any(rate <= 0):
+        bad = np.flatnonzero(~np.isfinite(rate) | (rate <= 0))
+        raise ValueError(f"phase_rate must be finite and positive; rows {bad[0]}..{bad[-1]} are not")
+    return rate
+
+
+class LimitCycle:
+    """Limit cycle theta(phi) from theta0 (fit to r) and the integral of omega (fit to dr/dphi), matched-filtered.
+
+    Parameters
+    ----------
+    order : Fourier order; None chooses it by cross-validation over cycles (orders 1..max_order).
+    max_order : largest order considered when `order` is None.
+    covariance_bins : number of phase bins for C(phi); None picks from the data (8..32).
+    covariance_order : Fourier order used to smooth the Cholesky factor of C(phi) across bins; None -> bins//6.
+
+    Learned: `order_`, `coefficients_` (2K+1, d) combined, `theta0_coefficients_`, `omega_coefficients_`,
+    `coefficient_variances_` (theta0 and integral-of-omega variances), `phase_rate_` (mean dphi/dt),
+    `residual_std_` (d,) of r - theta(phi), `rate_residual_std_` (d,) of dr/dphi - theta'(phi),
+    `cv_errors_`, `covariance_bins_`, `covariance_coefficients_`.
+    """
+
+    def __init__(
+        self,
+        order: int | None = None,
+        max_order: int = 20,
+        covariance_bins: int | None = None,
+        covariance_order: int | None = None,
+    ) -> None:
+        self.order = order
+        self.max_order = max_order
+        self.covariance_bins = covariance_bins
+        self.covariance_order = covariance_order
+
+    # ------------------------------------------------------------------ fitting
+    def fit(self, phase: npt.ArrayLike, r: npt.ArrayLike, r_dot: npt.ArrayLike, phase_rate: npt.ArrayLike) -> "LimitCycle":
+        """Fit theta(phi) (sec. 4): phase (n,) wrapped or unwrapped, r and r_dot (n, d), phase_rate dphi/dt."""
+        phase = np.asarray(phase, dtype=float)
+        if phase.ndim != 1:
+            raise ValueError(f"phase must be 1-D (n,), got shape {phase.shape}")
+        n = len(phase)
+        r = np.asarray(r, dtype=float)
+        r_dot = np.asarray(r_dot, dtype=float)
+        if r.ndim == 1:
+            r = r[:, None]
+        if r_dot.ndim == 1:
+            r_dot = r_dot[:, None]
+        for name, arr in (("r", r), ("r_dot", r_dot)):
+            if arr.shape[0] != n or arr.ndim != 2:
+                raise ValueError(f"{name} must have shape ({n}, d) to match phase, got {arr.shape}")
+        if r.shape != r_dot.shape:
+            raise ValueError(f"r {r.shape} and r_dot {r_dot.shape} must have the same shape")
+        for name, arr in (("phase", phase), ("r", r), ("r_dot", r_dot)):
+            bad = ~np.isfinite(arr.reshape(n, -1)).all(axis=1)
+            if bad.any():
+                rows = np.flatnonzero(bad)
+                raise ValueError(f"{name} has non-finite values in rows {rows[0]}..{rows[-1]}")
+        rate = _as_phase_rate(phase_rate, n)
+        groups = cycle_groups(phase)
+        n_cycles = int(groups.max()) + 1
+        if self.order is None:
+            if n_cycles < 2:
+                raise ValueError("order selection needs at least 2 cycles of phase; pass order= explicitly")
+            max_order = int(min(self.max_order, max((n // 8 - 1) // 2, 1)))
+            self.order_, self.cv_errors_ = self._select(phase, r, r_dot / rate[:, None], groups, max_order)
+        else:
+            if int(self.order) < 1:
+                raise ValueError(f"order must be >= 1, got {self.order}")
+            self.order_, self.cv_errors_ = int(self.order), None
+        if n < 2 * (2 * self.order_ + 1):
+            raise ValueError(f"{n} samples are too few for Fourier order {self.order_} (need >= {2 * (2 * self.order_ + 1)})")
+        phi = np.mod(phase, TWO_PI)
+        y = r_dot / rate[:, None]
+        X = fourier_design(phi, self.order_)
+        gram_inv = np.linalg.pinv(X.T @ X)
+        theta0 = gram_inv @ (X.T @ r)
+        omega = gram_inv @ (X.T @ y)
+        var0 = _cluster_variance(X, r - X @ theta0, groups, gram_inv)
+        var_w = _cluster_variance(X, y - X @ omega, groups, gram_inv)
+        self.theta0_coefficients_ = theta0
+        self.omega_coefficients_ = omega
+        self.coefficients_, var_int = self._combine(theta0, omega, var0, var_w)
+        self.coefficient_variances_ = {"theta0": var0, "integral": var_int}
+        self.phase_rate_ = float(np.mean(rate))
+        self.dim_ = r.shape[1]
+        self.residual_std_ = np.std(r - X @ self.coefficients_, axis=0)
+        self.rate_residual_std_ = np.std(y - fourier_derivative_design(phi, self.order_) @ self.coefficients_, axis=0)
+        self._fit_covariance(phi, r - X @ self.coefficients_)
+        return self
+
+    @staticmethod
+    def _combine(theta0, omega, var0, var_w):
+        """Matched filter: inverse-variance average of theta0 and integral(omega), harmonic by harmonic."""
+        integral = _integral_coefficients(omega)
+        var_int = _integral_variances(var_w)
+        w0 = 1.0 / np.maximum(var0, 1e-300)
+        w1 = np.where(np.isfinite(var_int), 1.0 / np.maximum(var_int, 1e-300), 0.0)
+        return (w0 * theta0 + w1 * integral) / (w0 + w1), var_int
+
+    def _select(self, phase, r, y, groups, max_order):
+        """Order by cross-validation over blocks of cycles of the matched-filter estimate, scored on held-out
+        r and dr/dphi, each normalized by its variance (i.i.d. variances inside the CV for speed)."""
+        phi = np.mod(phase, TWO_PI)
+        folds = _fold_labels(groups, 5)
+        n_folds = int(folds.max()) + 1
+        X = fourier_design(phi, max_order)
+        D = fourier_derivative_design(phi, max_order)
+        d = r.shape[1]
+        G, Br, RR, _ = _fold_grams(X, r, folds, n_folds, None)
+        _, By, YY, _ = _fold_grams(X, y, folds, n_folds, None)
+        # held-out dr/dphi error needs D^T D and D^T y per fold
+        GD = np.zeros((n_folds,) + G.shape[1:])
+        BD = np.zeros_like(Br)
+        counts = np.zeros(n_folds)
+        for f in range(n_folds):
+            sel = folds == f
+            GD[f] = D[sel].T @ D[sel]
+            BD[f] = D[sel].T @ y[sel]
+            counts[f] = sel.sum()
+        scale_r = np.maximum(r.var(axis=0), 1e-300)
+        scale_y = np.maximum(y.var(axis=0), 1e-300)
+        Gt, Brt, Byt, RRt, YYt = G.sum(0), Br.sum(0), By.sum(0), RR.sum(0), YY.sum(0)
+        errors = np.full((max_order + 1, n_folds), np.nan)
+        for k in range(1, max_order + 1):
+            p = 2 * k + 1
+            for f in range(n_folds):
+                Gtr = (Gt - G[f])[:p, :p]
+                gi = np.linalg.pinv(Gtr)
+                ntr = counts.sum() - counts[f]
+                t0 = gi @ (Brt - Br[f])[:p]
+                om = gi @ (Byt - By[f])[:p]
+                s0 = (RRt - RR[f] - np.einsum("pm,pm->m", t0, (Brt - Br[f])[:p])) / max(ntr - p, 1)
+                sw = (YYt - YY[f] - np.einsum("pm,pm->m", om, (Byt - By[f])[:p])) / max(ntr - p, 1)
+                var0 = np.diag(gi)[:, None] * s0
+                varw = np.diag(gi)[:, None] * sw
+                theta, _ = self._combine(t0, om, var0, varw)
+                sse_r = RR[f] - 2 * np.einsum("pm,pm->m", theta, Br[f, :p]) + np.einsum("pm,pq,qm->m", theta, G[f, :p, :p], theta)
+                sse_y = YY[f] - 2 * np.einsum("pm,pm->m", theta, BD[f, :p]) + np.einsum("pm,pq,qm->m", theta, GD[f, :p, :p], theta)
+                errors[k, f] = (np.sum(sse_r / scale_r) + np.sum(sse_y / scale_y)) / (counts[f] * 2 * d)
+        return _smallest_adequate(errors), errors.mean(axis=1)
+
+    def _fit_covariance(self, phi: np.ndarray, delta: np.ndarray) -> None:
+        """Per-bin covariance of delta about the bin mean, Cholesky factor smoothed by a Fourier series."""
+        n, d = delta.shape
+        bins = self.covariance_bins
+        if bins is None:
+            bins = int(np.clip(n // (10 * (d + 1) ** 2), 8, 32))
+        bins = int(bins)
+        if bins < 3:
+            raise ValueError(f"covariance_bins must be >= 3, got {bins}")
+        label = np.minimum((phi / TWO_PI * bins).astype(int), bins - 1)
+        counts = np.bincount(label, minlength=bins)
+        if counts.min() < d + 1:
+            raise ValueError(
+                f"phase bin {int(np.argmin(counts))} of {bins} holds {counts.min()} samples; "
+                f"need >= {d + 1} for a {d}x{d} covariance (fewer covariance_bins or more data)"
+            )
+        sums = np.zeros((bins, d))
+        np.add.at(sums, label, delta)
+        means = sums / counts[:, None]
+        centred = delta - means[label]
+        outer = np.zeros((bins, d, d))
+        np.add.at(outer, label, centred[:, :, None] * centred[:, None, :])
+        cov = outer / (counts - 1)[:, None, None]
+        floor = 1e-9 * max(float(np.mean(np.trace(cov, axis1=1, axis2=2))) / d, 1e-300)
+        chol = np.linalg.cholesky(cov + floor * np.eye(d))
+        centres = (np.arange(bins) + 0.5) * TWO_PI / bins
+        k = self.covariance_order if self.covariance_order is not None else max(bins // 6, 1)
+        k = int(min(k, (bins - 1) // 2))
+        X = fourier_design(centres, k)
+        tril = np.tril_indices(d)
+        coef = scipy.linalg.lstsq(X, chol[:, tril[0], tril[1]])[0]
+        self.covariance_bins_ = bins
+        self.covariance_bin_values_ = cov
+        self.covariance_coefficients_ = coef
+        self._covariance_floor = floor
+        self._tril = tril
+
+    # ------------------------------------------------------------------ evaluation
+    def _check(self) -> None:
+        if not hasattr(self, "coefficients_"):
+            raise ValueError("LimitCycle is not fitted; call fit(phase, r, r_dot, phase_rate) first")
+
+    def shape(self, phi: npt.ArrayLike) -> np.ndarray:
+        """theta(phi) -> (..., d)."""
+        self._check()
+        return fourier_design(phi, self.order_) @ self.coefficients_
+
+    def derivative(self, phi: npt.ArrayLike) -> np.ndarray:
+        """d theta / d phi -> (..., d) (analytic derivative of the series)."""
+        self._check()
+        return fourier_derivative_design(phi, self.order_) @ self.coefficients_
+
+    def offset(self, phase: npt.ArrayLike, r: npt.ArrayLike) -> np.ndarray:
+        """delta = r - theta(phase) -> (n, d)."""
+        r = np.asarray(r, dtype=float)
+        theta = self.shape(phase)
+        if r.shape != theta.shape:
+            raise ValueError(f"r must have shape {theta.shape} to match phase, got {r.shape}")
+        return r - theta
+
+    def covariance(self, phi: npt.ArrayLike) -> np.ndarray:
+        """Noise covariance C(phi) of delta -> (..., d, d), symmetric positive definite."""
+        self._check()
+        phi = np.asarray(phi, dtype=float)
+        k = (self.covariance_coefficients_.shape[0] - 1) // 2
+        values = fourier_design(phi, k) @ self.covariance_coefficients_
+        d = self.dim_
+        L = np.zeros(phi.shape + (d, d))
+        L[..., self._tril[0], self._tril[1]] = values
+        return L @ np.swapaxes(L, -1, -2) + self._covariance_floor * np.eye(d)

@@ -1,0 +1,456 @@
+"""Phase estimation for rhythmic multichannel recordings (paper sec. 4).
+
+`Phaser` is our own implementation of the Phaser algorithm of Revzen & Guckenheimer (2008), "Estimating the
+phase of synchronized oscillators", as summarized in DESIGN.md pipeline step 2:
+
+1. z-score every channel (training mean and standard deviation); remove each trial's own mean;
+2. protophase per channel: angle of the analytic signal (Hilbert transform), unwrapped;
+3. per channel, a Fourier-series correction that makes phase advance uniformly: fit the protophase rate
+   d theta/dt as a Fourier series f(theta) (order by cross-validation over cycles, or `order`), invert to
+   dt/dtheta = 1/f, normalize its mean to 1 and integrate term by term:
+   phi = theta + sum_{n != 0} c_n / (i n) e^{i n theta}, with c_n the Fourier coefficients of dt/dtheta;
+4. align the channels at a Poincare section: the upward zero crossings of the low-passed section channel
+   (default channel 0); each channel's phase is shifted to have circular mean 0 there;
+5. combine the channels by the leading (complex) principal component of their phasors rho_c e^{i phi_c};
+   its angle is a combined protophase;
+6. apply one more Fourier correction (step 3) to it and shift it to be zero at the section.
+The result is unwrapped phase; the learned z-score, corrections, offsets and weights apply to any new trial.
+
+Edge effects of the Hilbert transform: the FFT treats a record as periodic, so the jump between its two
+ends distorts the analytic signal near both ends.  `analytic_signal` pads each end with whole periods of
+the record's own first and last cycles (the local period at each end is chosen by matching the record
+against itself near the period of the dominant spectral peak), so the padded record continues smoothly and
+the distortion is pushed into the discarded padding.  Records shorter than about 1.5 periods, or without a
+spectral peak, are mirror-padded instead.
+
+Simpler estimators for comparison: `hilbert_phase` (plain Hilbert angle of the first principal component)
+and `kralemann_phase` (Kralemann et al. 2008 protophase-to-phase transform of that angle).
+"""
+
+from __future__ import annotations
+
+import warnings
+from typing import Any, NamedTuple
+
+import numpy as np
+import numpy.typing as npt
+import scipy.fft
+import scipy.linalg
+import scipy.signal
+
+from gaitlab.cycle import TWO_PI, cycle_groups, fourier_design, select_order
+
+__all__ = [
+    "Phaser",
+    "PhaseDiagnostics",
+    "analytic_signal",
+    "hilbert_phase",
+    "kralemann_phase",
+    "circular_rms_error",
+]
+
+_GRID = 512  # grid on which dt/dtheta = 1/f(theta) is sampled for its Fourier coefficients
+_MAX_CORRECTION_HARMONICS = 64
+_CV_SAMPLES = 200_000  # order selection uses at most this many (strided) samples
+
+
+# ---------------------------------------------------------------------------------------------- helpers
+def _wrap(angle: np.ndarray) -> np.ndarray:
+    return np.angle(np.exp(1j * angle))
+
+
+def circular_rms_error(estimated: npt.ArrayLike, true: npt.ArrayLike) -> float:
+    """RMS of the wrapped difference estimated - true after removing its circular-mean offset (radians)."""
+    estimated = np.asarray(estimated, dtype=float)
+    true = np.asarray(true, dtype=float)
+    if estimated.shape != true.shape:
+        raise ValueError(f"estimated {estimated.shape} and true {true.shape} phases must have the same shape")
+    diff = estimated - true
+    offset = np.angle(np.mean(np.exp(1j * diff)))
+    return float(np.sqrt(np.mean(_wrap(diff - offset) ** 2)))
+
+
+def _dominant_period(Z: np.ndarray) -> float | None:
+    """Period (samples) of the largest peak of the summed power spectrum; None below two cycles."""
+    n = len(Z)
+    power = np.sum(np.abs(scipy.fft.rfft(Z - Z.mean(axis=0), axis=0)) ** 2, axis=1)
+    power[0] = 0.0
+    k = int(np.argmax(power))
+    if k < 2 or k >= len(power) - 1:
+        return None
+    a, b, c = np.log(power[k - 1 : k + 2] + 1e-300)
+    denom = a - 2 * b + c
+    shift = 0.5 * (a - c) / denom if denom < 0 else 0.0
+    return n / (k + float(np.clip(shift, -0.5, 0.5)))
+
+
+def _local_period(Z: np.ndarray, period: float, at_end: bool) -> int:
+    """Lag q near `period` at which the record best repeats itself at its start (or end)."""
+    n = len(Z)
+    w = max(2, int(round(period / 4)))
+    lags = np.arange(max(2, int(0.8 * period)), min(int(np.ceil(1.2 * period)), n - w) + 1)
+    if at_end:
+        ref = Z[n - w :]
+        idx = n - w - lags[:, None] + np.arange(w)
+    else:
+        ref = Z[:w]
+        idx = lags[:, None] + np.arange(w)
+    mismatch = np.sum((Z[idx] - ref) ** 2, axis=(1, 2))
+    return int(lags[np.argmin(mismatch)])
+
+
+def analytic_signal(Z: npt.ArrayLike) -> np.ndarray:
+    """Analytic signal (n, c) of each column of Z (n, c) via scipy.signal.hilbert, with periodic padding
+    (whole local periods at each end; mirror padding for records under ~1.5 periods) against edge effects."""
+    Z = np.asarray(Z, dtype=float)
+    squeeze = Z.ndim == 1
+    Z = Z[:, None] if squeeze else Z
+    n = len(Z)
+    period = _dominant_period(Z) if n >= 8 else None
+    pad = int(round(2 * period)) if period is not None else n // 2
+    total = scipy.fft.next_fast_len(n + 2 * pad, real=True)
+    front = pad + (total - n - 2 * pad) // 2
+    back = total - n - front
+    if period is not None and n >= 1.5 * period + period / 4 + 2:
+        q1 = _local_period(Z, period, at_end=False)
+        q2 = _local_period(Z, period, at_end=True)
+        index = np.concatenate([np.arange(-front, 0) % q1, np.arange(n), n - q2 + np.arange(back) % q2])
+    else:
+        # mirror padding (reflect about the end samples), repeated if the pad exceeds the record
+        base = np.concatenate([np.arange(n), np.arange(n - 2, 0, -1)]) if n > 1 else np.zeros(1, dtype=int)
+        index = base[np.arange(-front, n + back) % len(base)]
+    out = scipy.signal.hilbert(Z[index], axis=0)[front : front + n]
+    return out[:, 0] if squeeze else out
+
+
+def _first_pc(Z: np.ndarray) -> np.ndarray:
+    """Scores on the first principal component of the z-scored columns of Z (sign: largest loading > 0)."""
+    Z = np.asarray(Z, dtype=float)
+    Z = Z[:, None] if Z.ndim == 1 else Z
+    std = Z.std(axis=0)
+    if np.any(std == 0) or not np.all(np.isfinite(Z)):
+        raise ValueError("every channel must be finite and non-constant")
+    Z = (Z - Z.mean(axis=0)) / std
+    _, _, vt = np.linalg.svd(Z, full_matrices=False)
+    v = vt[0] * np.sign(vt[0][np.argmax(np.abs(vt[0]))])
+    return Z @ v
+
+
+def hilbert_phase(X: npt.ArrayLike) -> np.ndarray:
+    """Plain estimator: unwrapped angle of the analytic signal of the first principal component of X."""
+    return np.unwrap(np.angle(analytic_signal(_first_pc(X))))
+
+
+def kralemann_phase(X: npt.ArrayLike, order: int = 10) -> np.ndarray:
+    """Kralemann et al. (2008) protophase-to-phase transform of the Hilbert protophase theta of the first PC:
+    phi = theta + sum_{0<|n|<=order} S_n / (i n) (e^{i n theta} - 1), S_n = <e^{-i n theta}> over samples."""
+    theta = hilbert_phase(X)
+    n = np.arange(1, order + 1)
+    S = np.mean(np.exp(-1j * n[:, None] * theta[None, :]), axis=1)
+    terms = (S / (1j * n))[:, None] * (np.exp(1j * n[:, None] * theta[None, :]) - 1.0)
+    return theta + 2.0 * np.real(terms.sum(axis=0))
+
+
+# ---------------------------------------------------------------------------------- Fourier correction
+class _Correction(NamedTuple):
+    """phi = theta + sum_n 2 Re(c_n / (i n) (e^{i n theta} - 1)), c_n Fourier coefficients of dt/dtheta."""
+
+    harmonics: np.ndarray  # c_1..c_K (complex)
+    order: int  # order of the fitted rate series f(theta)
+    floored: bool  # f(theta) had to be floored (rate near zero or negative somewhere)
+
+    def apply(self, theta: np.ndarray) -> np.ndarray:
+        e = np.exp(1j * theta)
+        power = e.copy()
+        acc = np.zeros(theta.shape, dtype=complex)
+        for n, c in enumerate(self.harmonics, start=1):  # loop over harmonics, vectorized over samples
+            acc += (c / (1j * n)) * (power - 1.0)
+            power *= e
+        return theta + 2.0 * acc.real
+
+
+def _fit_correction(thetas: list[np.ndarray], times: list[np.ndarray], order: int | None, max_order: int) -> _Correction:
+    """Fit d theta/dt ~ f(theta mod 2 pi) (Fourier series), invert to dt/dtheta and take its coefficients."""
+    theta = np.concatenate(thetas)
+    rate = np.concatenate([np.gradient(th, t) for th, t in zip(thetas, times)])
+    groups = np.concatenate([cycle_groups(th) + 1_000_000 * k for k, th in enumerate(thetas)])
+    phi = np.mod(theta, TWO_PI)
+    if order is None:
+        stride = max(1, len(theta) // _CV_SAMPLES)
+        order, _ = select_order(phi[::stride], rate[::stride], groups[::stride], max_order, min_order=0)
+    beta = scipy.linalg.lstsq(fourier_design(phi, order), rate)[0]
+    grid = np.arange(_GRID) * TWO_PI / _GRID
+    f = fourier_design(grid, order) @ beta
+    mean_rate = beta[0]
+    if mean_rate <= 0:
+        return _Correction(np.zeros(0, dtype=complex), order, True)
+    floor = 0.05 * mean_rate
+    floored = bool(np.any(f < floor))
+    h = 1.0 / np.maximum(f, floor)
+    c = np.fft.rfft(h / h.mean())[1:] / _GRID
+    keep = np.flatnonzero(2 * np.abs(c) / np.arange(1, len(c) + 1) > 1e-7)
+    K = min(int(keep[-1]) + 1 if len(keep) else 0, _MAX_CORRECTION_HARMONICS)
+    return _Correction(c[:K], order, floored)
+
+
+# ------------------------------------------------------------------------------------------- Phaser
+class PhaseDiagnostics(NamedTuple):
+    """Per-sample phase diagnostics (see Phaser.diagnose)."""
+
+    phase: np.ndarray  # unwrapped phase (n,)
+    rate: np.ndarray  # locally smoothed d phase/dt (n,), rad per time unit (per sample without times)
+    amplitude: np.ndarray  # combined phasor amplitude rho / its training median (n,)
+    reversal: np.ndarray  # bool (n,): phase running backwards
+    pause: np.ndarray  # bool (n,): amplitude below pause_threshold (the oscillation stalls)
+
+
+class Phaser:
+    """Phaser phase estimator (Revzen & Guckenheimer 2008) trained on a list of trials.
+
+    Parameters
+    ----------
+    order : Fourier order of every phase correction; None chooses each by cross-validation over cycles.
+    section : index of the channel whose low-passed upward zero crossing defines phase zero (default 0).
+    max_order : largest correction order considered when `order` is None.
+    min_cycles : fewer cycles than this in a trial triggers a warning.
+    pause_threshold : combined amplitude below this fraction of its median counts as a pause.
+
+    Learned: `n_channels_`, `mean_`, `scale_`, `channel_corrections_`, `channel_offsets_`, `weights_`
+    (complex principal-component weights), `correction_`, `offset_`, `period_` (samples per cycle),
+    `quality_` (dict), `warnings_` (list of str).
+    """
+
+    def __init__(
+        self,
+        order: int | None = None,
+        section: int | None = None,
+        max_order: int = 12,
+        min_cycles: float = 7.0,
+        pause_threshold: float = 0.25,
+    ) -> None:
+        self.order = order
+        self.section = section
+        self.max_order = max_order
+        self.min_cycles = min_cycles
+        self.pause_threshold = pause_threshold
+
+    # ---------------------------------------------------------------- input handling
+    @staticmethod
+    def _split(X: Any, times: Any = None) -> tuple[list[np.ndarray], list[np.ndarray | None], list[np.ndarray] | None]:
+        """(arrays, times, row indices) per trial from a TrajectoryTable, a list of arrays or one array."""
+        if hasattr(X, "shapes") and hasattr(X, "data"):  # TrajectoryTable (duck-typed: no import cycle)
+            shapes = np.asarray(X.shapes(), dtype=float)
+            t = np.asarray(X.times(), dtype=float)
+            if "trial" in X.data.columns:
+                labels = X.data["trial"].to_numpy()
+                rows = [np.flatnonzero(labels == k) for k in np.unique(labels)]
+            else:
+                rows = [np.arange(len(shapes))]
+            return [shapes[i] for i in rows], [t[i] for i in rows], rows
+        if isinstance(X, np.ndarray) or not isinstance(X, (list, tuple)):
+            arrays = [np.asarray(X, dtype=float)]
+            times = None if times is None else [times]
+        else:
+            arrays = [np.asarray(x, dtype=float) for x in X]
+        if times is None:
+            times = [None] * len(arrays)
+        if len(times) != len(arrays):
+            raise ValueError(f"times has {len(times)} entries for {len(arrays)} trials")
+        return arrays, list(times), None
+
+    def _prepare(self, arrays: list[np.ndarray], times: list[np.ndarray | None], fitting: bool):
+        if not arrays:
+            raise ValueError("no trials given")
+        out_x, out_t = [], []
+        for k, (x, t) in enumerate(zip(arrays, times)):
+            x = x[:, None] if x.ndim == 1 else x
+            if x.ndim != 2:
+                raise ValueError(f"trial {k} must be a (n, channels) array, got shape {x.shape}")
+            if len(x) < 16:
+                raise ValueError(f"trial {k} has {len(x)} samples; at least 16 are needed")
+            if not fitting and x.shape[1] != self.n_channels_:
+                raise ValueError(f"trial {k} has {x.shape[1]} channels; the Phaser was fitted on {self.n_channels_}")
+            bad = ~np.isfinite(x).all(axis=1)
+            if bad.any():
+                rows = np.flatnonzero(bad)
+                raise ValueError(f"trial {k} has non-finite values in rows {rows[0]}..{rows[-1]}")
+            if t is None:
+                t = np.arange(len(x), dtype=float)
+            t = np.asarray(t, dtype=float)
+            if t.shape != (len(x),) or np.any(np.diff(t) <= 0):
+                raise ValueError(f"times of trial {k} must be strictly increasing with one entry per sample")
+            out_x.append(x)
+            out_t.append(t)
+        if len({x.shape[1] for x in out_x}) != 1:
+            raise ValueError("all trials must have the same number of channels")
+        return out_x, out_t
+
+    # ---------------------------------------------------------------- the algorithm
+    def _protophases(self, x: np.ndarray):
+        """Per-channel unwrapped protophase theta (n, c), amplitude rho (n, c), z-scored centred channels."""
+        z = (x - self.mean_) / self.scale_
+        z = z - z.mean(axis=0)
+        a = analytic_signal(z)
+        return np.unwrap(np.angle(a), axis=0), np.abs(a), z
+
+    def _section_crossings(self, z: np.ndarray, period: float) -> np.ndarray:
+        """Fractional sample positions of upward zero crossings of the low-passed section channel."""
+        s = z[:, self._section]
+        wn = 3.0 / period  # cutoff 1.5 x the fundamental, relative to Nyquist
+        if wn < 1.0 and len(s) > 15:
+            s = scipy.signal.sosfiltfilt(scipy.signal.butter(2, wn, output="sos"), s)
+        i = np.flatnonzero((s[:-1] < 0) & (s[1:] >= 0))
+        return i + (-s[i] / (s[i + 1] - s[i]))
+
+    @staticmethod
+    def _at(values: np.ndarray, positions: np.ndarray) -> np.ndarray:
+        """Linear interpolation of values (n, ...) at fractional sample positions."""
+        i = np.minimum(np.floor(positions).astype(int), len(values) - 2)
+        a = (positions - i).reshape((-1,) + (1,) * (values.ndim - 1))
+        return values[i] * (1 - a) + values[i + 1] * a
+
+    def _channel_phases(self, theta: np.ndarray) -> np.ndarray:
+        return np.stack([c.apply(theta[:, j]) for j, c in enumerate(self.channel_corrections_)], axis=1) - self.channel_offsets_
+
+    def _combine(self, phi: np.ndarray, rho: np.ndarray) -> np.ndarray:
+        return (rho * np.exp(1j * phi)) @ self.weights_
+
+    def fit(self, trials: Any, times: list[npt.ArrayLike] | None = None) -> "Phaser":
+        """Learn z-score, corrections, section offsets and channel weights from trials (list of (n_k, c)
+        arrays, one array, or a TrajectoryTable using its shape columns per trial); `times` optional."""
+        arrays, ts, _ = self._split(trials, times)
+        xs, ts = self._prepare(arrays, ts, fitting=True)
+        allx = np.concatenate(xs)
+        self.n_channels_ = allx.shape[1]
+        section = 0 if self.section is None else int(self.section)
+        if not 0 <= section < self.n_channels_:
+            raise ValueError(f"section must be a channel index in 0..{self.n_channels_ - 1}, got {self.section}")
+        self._section = section
+        self.mean_ = allx.mean(axis=0)
+        self.scale_ = allx.std(axis=0)
+        flat = np.flatnonzero(~(self.scale_ > 0))
+        if len(flat):
+            raise ValueError(f"channel(s) {flat.tolist()} are constant; drop them before phase estimation")
+        proto = [self._protophases(x) for x in xs]
+        thetas = [p[0] for p in proto]
+        # 3. per-channel corrections
+        self.channel_corrections_ = [
+            _fit_correction([th[:, j] for th in thetas], ts, self.order, self.max_order) for j in range(self.n_channels_)
+        ]
+        self.channel_offsets_ = np.zeros(self.n_channels_)
+        phis = [self._channel_phases(th) for th in thetas]
+        # 4. align at the Poincare section
+        rate = np.mean([np.mean(np.diff(th[:, section])) for th in thetas])
+        self.period_ = float(TWO_PI / rate) if rate > 0 else float(len(allx))
+        crossings = [self._section_crossings(p[2], self.period_) for p in proto]
+        at = [self._at(ph, c) for ph, c in zip(phis, crossings) if len(c)]
+        if not at:
+            raise ValueError(f"section channel {section} never crosses zero upward; the data are not rhythmic")
+        at = np.concatenate(at)
+        self.channel_offsets_ = np.angle(np.mean(np.exp(1j * at), axis=0))
+        phis = [ph - self.channel_offsets_ for ph in phis]
+        # 5. leading complex principal component of the phasors
+        Zc = np.concatenate([p[1] * np.exp(1j * ph) for p, ph in zip(proto, phis)])
+        _, vecs = np.linalg.eigh(Zc.conj().T @ Zc)
+        v = vecs[:, -1]
+        self.weights_ = v * np.exp(-1j * np.angle(v.sum()))
+        combined = [self._combine(ph, p[1]) for ph, p in zip(phis, proto)]
+        psis = [np.unwrap(np.angle(u)) for u in combined]
+        # 6. final correction, phase zero at the section
+        self.correction_ = _fit_correction(psis, ts, self.order, self.max_order)
+        self.offset_ = 0.0
+        final = [self.correction_.apply(psi) for psi in psis]
+        at = np.concatenate([self._at(ph, c) for ph, c in zip(final, crossings) if len(c)])
+        self.offset_ = float(np.angle(np.mean(np.exp(1j * at))))
+        self._amplitude_median = float(np.median(np.abs(np.concatenate(combined))))
+        self._quality([ph - self.offset_ for ph in final], [np.abs(u) for u in combined], ts, times is None and not hasattr(trials, "data"))
+        return self
+
+    def _transform_one(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        theta, rho, _ = self._protophases(x)
+        u = self._combine(self._channel_phases(theta), rho)
+        return self.correction_.apply(np.unwrap(np.angle(u))) - self.offset_, np.abs(u)
+
+    def _check(self) -> None:
+        if not hasattr(self, "correction_"):
+            raise ValueError("Phaser is not fitted; call fit(trials) first")
+
+    def transform(self, X: Any, times: npt.ArrayLike | None = None) -> np.ndarray:
+        """Unwrapped phase (n,) of one trial (n, c), or of every row of a TrajectoryTable (per trial)."""
+        self._check()
+        arrays, ts, rows = self._split(X, times)
+        xs, _ = self._prepare(arrays, ts, fitting=False)
+        if rows is None:
+            return self._transform_one(xs[0])[0] if len(xs) == 1 else np.concatenate([self._transform_one(x)[0] for x in xs])
+        out = np.empty(sum(len(r) for r in rows))
+        for x, r in zip(xs, rows):
+            out[r] = self._transform_one(x)[0]
+        return out
+
+    def fit_transform(self, trials: Any, times: list[npt.ArrayLike] | None = None) -> np.ndarray:
+        """fit(trials) then the phase of every sample (trials concatenated, or table rows)."""
+        return self.fit(trials, times).transform(trials, times)
+
+    # ---------------------------------------------------------------- quality
+    def _local_rate(self, phase: np.ndarray, t: np.ndarray) -> np.ndarray:
+        """d phase/dt by a centred difference over about 1/16 cycle (edges one-sided)."""
+        n = len(phase)
+        w = max(1, int(round(self.period_ / 16)))
+        hi = np.minimum(np.arange(n) + w, n - 1)
+        lo = np.maximum(np.arange(n) - w, 0)
+        return (phase[hi] - phase[lo]) / (t[hi] - t[lo])
+
+    def diagnose(self, X: Any, times: npt.ArrayLike | None = None) -> PhaseDiagnostics:
+        """Per-sample phase, local phase rate, normalized amplitude, and reversal / pause flags for one trial
+        (or every row of a TrajectoryTable)."""
+        self._check()
+        arrays, ts, rows = self._split(X, times)
+        xs, ts = self._prepare(arrays, ts, fitting=False)
+        parts = []
+        for x, t in zip(xs, ts):
+            phase, rho = self._transform_one(x)
+            parts.append((phase, self._local_rate(phase, t), rho / self._amplitude_median))
+        order = np.argsort(np.concatenate(rows)) if rows is not None else slice(None)
+        phase, rate, amp = (np.concatenate([p[i] for p in parts])[order] for i in range(3))
+        return PhaseDiagnostics(phase, rate, amp, rate < 0, amp < self.pause_threshold)
+
+    def _quality(self, phases, amplitudes, ts, per_sample: bool) -> None:
+        cycles = [float((ph[-1] - ph[0]) / TWO_PI) for ph in phases]
+        rates = np.concatenate([self._local_rate(ph, t) for ph, t in zip(phases, ts)])
+        amp = np.concatenate(amplitudes) / self._amplitude_median
+        mean_rate = float(np.mean(rates))
+        q = {
+            "cycles_per_trial": cycles,
+            "mean_phase_rate": mean_rate,
+            "phase_rate_units": "rad/sample" if per_sample else "rad/s",
+            "phase_rate_cv": float(np.std(rates) / abs(mean_rate)) if mean_rate != 0 else float("inf"),
+            "reversal_fraction": float(np.mean(rates < 0)),
+            "pause_fraction": float(np.mean(amp < self.pause_threshold)),
+            "correction_orders": [c.order for c in self.channel_corrections_] + [self.correction_.order],
+            "channel_weights": np.abs(self.weights_).tolist(),
+        }
+        msgs = []
+        short = [k for k, c in enumerate(cycles) if c < self.min_cycles]
+        if short:
+            msgs.append(
+                f"trial(s) {short} have fewer than {self.min_cycles:g} cycles "
+                f"(min {min(cycles):.1f}); the phase estimate and its corrections are unreliable"
+            )
+        if q["phase_rate_cv"] > 0.5 or mean_rate <= 0:
+            msgs.append(
+                f"the signal is not rhythmic enough: phase-rate coefficient of variation {q['phase_rate_cv']:.2f} (> 0.5)"
+            )
+        if q["reversal_fraction"] > 0.01:
+            msgs.append(f"phase runs backwards in {100 * q['reversal_fraction']:.1f}% of samples (reversals)")
+        if q["pause_fraction"] > 0.01:
+            msgs.append(
+                f"oscillation amplitude is below {self.pause_threshold:g} x median in "
+                f"{100 * q['pause_fraction']:.1f}% of samples (pauses)"
+            )
+        if any(c.floored for c in self.channel_corrections_ + [self.correction_]):
+            msgs.append("the protophase rate came near zero or negative at some phase; its correction was floored")
+        q["warnings"] = msgs
+        self.quality_ = q
+        self.warnings_ = msgs
+        for m in msgs:
+            warnings.warn(m, stacklevel=3)
