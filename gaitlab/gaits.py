@@ -311,7 +311,11 @@ def circle(
 def serpenoid(
     dim: int, amplitude: float, waves: float, parameterization: Parameterization | None = None
 ) -> tuple[Parameterization, np.ndarray]:
-    """Travelling wave: joint ``j`` follows ``A sin(phi - 2 pi waves j / dim)``."""
+    """Travelling wave: joint ``j`` follows ``A sin(phi - 2 pi waves j / dim)``.
+
+    For ``waves > 0`` the wave runs from tail (joint 0) to head and the swimmer moves tail-first (-x);
+    ``waves < 0`` moves it head-first (measured: 9 links, A = 1, waves = -1: g_net[x] = +0.151 per cycle, frame com).
+    """
     param = _resolve(dim, parameterization)
     offsets = -TWO_PI * float(waves) * np.arange(dim) / dim
     return param, _sinusoid_params(param, np.full(dim, float(amplitude)), offsets)

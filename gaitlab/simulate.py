@@ -107,7 +107,7 @@ def simulate(
     dim = int(swimmer.dim)
     gait_dim = np.shape(gait.shape(np.zeros(1)))
     if gait_dim != (1, dim):
-        raise ValueError(f"gait shape has dimension {gait_dim[-1:]} but the swimmer has {dim} joints")
+        raise ValueError(f"gait.shape gives shape {gait_dim} for one phase; the swimmer's dimension needs (1, {dim})")
 
     n = cycles * samples_per_cycle + 1
     h = TWO_PI / (phase_rate * samples_per_cycle)

@@ -161,9 +161,23 @@ def test_bad_arguments(kwargs):
 
 
 def test_bad_swimmer_or_gait():
-    with pytest.raises(ValueError, match="dimension"):
+    with pytest.raises(ValueError, match="dimension needs"):
         simulate(Swimmer(4), CIRCLE, 1, 0)
     with pytest.raises(ValueError, match="gait"):
         simulate(THREE, object(), 1, 0)
     with pytest.raises(ValueError, match="swimmer"):
         simulate(object(), CIRCLE, 1, 0)
+
+
+def test_theta_is_unwrapped_for_a_turning_gait():
+    param, p = circle(1.0)
+    p = p.copy()
+    p[[0, param.n_params // 2]] = 1.0  # c_0 = c_1 = 1: the circle centred at (1, 1) turns the body each cycle
+    gait = Gait(param, p)
+    cycles, spc = 20, 40
+    df = simulate(THREE, gait, cycles, seed=2, eta=0.0, samples_per_cycle=spc)
+    theta = df["theta"].to_numpy()
+    turn = THREE.evaluate_cycle(gait.shape(np.linspace(0, 2 * np.pi, 2 * spc + 1))).displacement[2]
+    assert abs(turn) > 0.3
+    np.testing.assert_allclose(theta[::spc], turn * np.arange(cycles + 1), atol=1e-9)
+    assert abs(theta[-1]) > 2 * np.pi and np.abs(np.diff(theta)).max() < 0.2
