@@ -239,8 +239,9 @@ class Gait:
         if not isinstance(d, dict) or set(d) != {"parameterization", "params"}:
             raise ValueError('gait must be a dict with exactly keys "parameterization" and "params"')
         params = d["params"]
-        if not isinstance(params, list) or not all(
-            isinstance(v, (int, float)) and not isinstance(v, bool) for v in params
+        numeric_array = isinstance(params, np.ndarray) and params.dtype.kind in "iuf"
+        if not numeric_array and not (
+            isinstance(params, list) and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in params)
         ):
             raise ValueError("gait params must be a list of numbers")
         return cls(parameterization_from_dict(d["parameterization"]), np.asarray(params, dtype=float))

@@ -163,6 +163,15 @@ def test_dict_and_file_round_trip(tmp_path):
     assert list(tmp_path.iterdir()) == [tmp_path / "g.json"]  # no temporary files left
 
 
+def test_from_dict_accepts_numeric_arrays_only():
+    param, p = serpenoid(3, 1.0, 1.0)
+    gait = Gait.from_dict({"parameterization": param.to_dict(), "params": p})
+    np.testing.assert_array_equal(gait.params, p)
+    for bad in (p.astype(str), p.astype(str).tolist(), [True] * len(p), "1,2"):
+        with pytest.raises(ValueError, match="list of numbers"):
+            Gait.from_dict({"parameterization": param.to_dict(), "params": bad})
+
+
 def test_parse_gait_spec_forms():
     pz, p = parse_gait_spec("pair:1,3", 4)
     r = Gait(pz, p).shape(PHI)
