@@ -10,10 +10,13 @@ from collections import defaultdict
 from pathlib import Path
 
 import numpy as np
+import pyarrow as pa
 import pytest
 from rerun.chunk import RrdReader
 
 from gaitlab import gaits, recording
+from gaitlab.simulate import simulate
+from gaitlab.table import from_frame, read_table
 from gaitlab.swimmer import Swimmer
 
 
@@ -37,8 +40,13 @@ def read_back(path: Path) -> dict[str, dict]:
         entry["timelines"] |= set(chunk.timeline_names)
         batch = chunk.to_record_batch()
         for name in batch.schema.names:
-            if name != "rerun.controls.RowId":
-                entry["columns"][name].extend(batch.column(name).to_pylist())
+            column = batch.column(name)
+            if name == "rerun.controls.RowId":
+                continue
+            if pa.types.is_duration(column.type):  # the "time" timeline, back to seconds
+                entry["columns"][name].extend((column.cast(pa.int64()).to_numpy() / 1e9).tolist())
+            else:
+                entry["columns"][name].extend(column.to_pylist())
     return dict(out)
 
 
@@ -52,6 +60,105 @@ def verify(path: Path) -> None:
 
 def blueprint_count(path: Path) -> int:
     return len(RrdReader(path).blueprints())
+
+
+def blueprint_origins(path: Path) -> set[str]:
+    """Space origins of the views in the file's blueprint."""
+    reader = RrdReader(path)
+    (store,) = reader.blueprints()
+    origins = set()
+    for chunk in reader.store(store=store).stream():
+        batch = chunk.to_record_batch()
+        if "ViewBlueprint:space_origin" in batch.schema.names:
+            origins.update(v[0] for v in batch.column("ViewBlueprint:space_origin").to_pylist())
+    return origins
+
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def swimmer3() -> Swimmer:
+    return Swimmer(3)
+
+
+@pytest.fixture(scope="module")
+def sim_table(swimmer3: Swimmer):
+    """Two simulated trials of a 3-link swimmer (4 cycles x 50 samples each)."""
+    param, p = gaits.parse_gait_spec("circle:1.0", 2)
+    frame = simulate(swimmer3, gaits.Gait(param, p), cycles=4, seed=3, samples_per_cycle=50, trials=2)
+    return from_frame(frame)
+
+
+# ------------------------------------------------------------------------------------------ tables
+
+
+def test_table_entities_timelines_and_values(tmp_path: Path, sim_table, swimmer3: Swimmer, monkeypatch) -> None:
+    monkeypatch.setattr(recording, "MAX_BODY_FRAMES", 40)
+    target = tmp_path / "table.rrd"
+    phase = sim_table.true_phase()
+    recording.record_table(sim_table, target, phase=phase, swimmer=swimmer3)
+    got = read_back(target)
+    trial = sim_table.data["trial"].to_numpy()
+    t, r, poses = sim_table.times(), sim_table.shapes(), sim_table.poses()
+    for k in sim_table.trial_ids:
+        rows = np.flatnonzero(trial == k)
+        for entity in (f"/shape/trial_{k}", f"/phase/trial_{k}", f"/world/trial_{k}/position"):
+            assert got[entity]["rows"] == len(rows), entity
+            assert got[entity]["timelines"] == {"time", "sample"}, entity
+        shape = got[f"/shape/trial_{k}"]["columns"]
+        np.testing.assert_array_equal(shape["sample"], rows)
+        np.testing.assert_allclose(shape["time"], t[rows], atol=1e-9)
+        np.testing.assert_allclose(np.array(shape["Scalars:scalars"]), r[rows])
+        wrapped = np.array(got[f"/phase/trial_{k}"]["columns"]["Scalars:scalars"])[:, 0]
+        assert wrapped.min() >= 0 and wrapped.max() < 2 * np.pi
+        np.testing.assert_allclose(np.cos(wrapped), np.cos(phase[rows]), atol=1e-9)
+        # the body is drawn at a strided subset of at most MAX_BODY_FRAMES samples
+        body = got[f"/world/trial_{k}/body"]
+        stride = int(np.ceil(len(rows) / 40))
+        assert body["rows"] == len(rows[::stride]) <= 40
+        np.testing.assert_array_equal(body["columns"]["sample"], rows[::stride])
+        chains = np.array([strips[0] for strips in body["columns"]["LineStrips2D:strips"]])  # (m, links+1, 2)
+        assert chains.shape[1:] == (swimmer3.links + 1, 2)
+        links = np.linalg.norm(np.diff(chains, axis=1), axis=-1)
+        np.testing.assert_allclose(links, swimmer3.total_length / swimmer3.links, rtol=1e-5)
+        np.testing.assert_allclose(chains, swimmer3.chain_points(r[rows[::stride]], poses[rows[::stride]]), atol=1e-5)
+        path = got[f"/world/trial_{k}/path"]
+        assert path["static"] == 1 and path["rows"] == 0
+    assert {"/shape", "/phase", "/world"} <= blueprint_origins(target)
+    verify(target)
+
+
+def test_table_swimmer_from_metadata_else_headings(tmp_path: Path, sim_table) -> None:
+    simulated, plain = tmp_path / "sim.rrd", tmp_path / "plain.rrd"
+    simulated.write_bytes(recording.record_table(sim_table))  # the simulator's swimmer, from the metadata
+    assert "/world/trial_1/body" in read_back(simulated)
+    bare = from_frame(sim_table.data, metadata={"source": "recording"})
+    plain.write_bytes(recording.record_table(bare))
+    got = read_back(plain)
+    assert not any(entity.endswith("/body") for entity in got)
+    heading = got["/world/trial_0/heading"]
+    vectors = np.array([v[0] for v in heading["columns"]["Arrows2D:vectors"]])
+    theta = bare.poses()[heading["columns"]["sample"], 2]
+    np.testing.assert_allclose(np.arctan2(vectors[:, 1], vectors[:, 0]), np.angle(np.exp(1j * theta)), atol=1e-5)
+
+
+def test_shape_only_table(tmp_path: Path) -> None:
+    worm = read_table(REPO / "datasets" / "celegans_N2_brown2013_eigenworms.parquet")
+    target = tmp_path / "worm.rrd"
+    recording.record_table(worm, target)
+    got = read_back(target)
+    assert not any(entity.startswith("/world") for entity in got)
+    assert sum(v["rows"] for e, v in got.items() if e.startswith("/shape/")) == worm.n_rows
+    assert "/world" not in blueprint_origins(target)
+    verify(target)
+
+
+def test_table_bad_input(sim_table) -> None:
+    with pytest.raises(ValueError, match="phase"):
+        recording.record_table(sim_table, phase=np.zeros(3))
+    with pytest.raises(ValueError, match="shape dimension"):
+        recording.record_table(sim_table, swimmer=Swimmer(5))
 
 
 # ---------------------------------------------------------------------------------- optimization
