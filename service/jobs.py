@@ -1,0 +1,150 @@
+"""The job runner: CPU work in a process pool (or on a Dask cluster), never on the event loop.
+
+Jobs live in SQLite. A job is ``queued`` until a worker slot takes it, ``running`` while it is in the
+executor, then ``done`` or ``failed`` with a reason. At start, jobs a crash left ``queued`` run again and
+jobs left ``running`` run again until ``job_max_attempts`` starts were interrupted, then are marked failed.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import multiprocessing
+from concurrent.futures import Executor, ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
+from typing import Any, Callable
+
+from . import tasks
+from .settings import Settings
+from .storage import Storage
+
+log = logging.getLogger("gaitlab.service")
+
+
+def make_executor(settings: Settings) -> tuple[Executor, Any]:
+    """A process pool, or a Dask ``ClientExecutor`` when ``GAITLAB_DASK_SCHEDULER`` names a scheduler."""
+    if settings.dask_scheduler:
+        from distributed import Client
+
+        client = Client(settings.dask_scheduler, timeout="10s")
+        return client.get_executor(pure=False), client
+    context = multiprocessing.get_context("forkserver")
+    context.set_forkserver_preload(["service.tasks", *tasks.LIBRARY_MODULES])
+    return ProcessPoolExecutor(max_workers=settings.workers, mp_context=context), None
+
+
+class JobRunner:
+    """Dispatches persisted jobs to the executor with at most ``settings.workers`` running at once."""
+
+    def __init__(self, storage: Storage, settings: Settings) -> None:
+        self.storage = storage
+        self.settings = settings
+        self.executor: Executor | None = None
+        self._client: Any = None
+        self._queue: asyncio.Queue[str] = asyncio.Queue()
+        self._slots: list[asyncio.Task] = []
+        self._events: dict[str, asyncio.Event] = {}
+        self._warm: asyncio.Task | None = None
+
+    async def start(self) -> dict[str, int]:
+        self.executor, self._client = make_executor(self.settings)
+        recovered = {"requeued": 0, "failed": 0}
+        for job in self.storage.active_jobs():
+            if job["status"] == "running":
+                if job["attempts"] >= self.settings.job_max_attempts:
+                    self.storage.finish_job(job["id"], None, {
+                        "status": 500, "title": "Job interrupted",
+                        "detail": f"the server stopped during each of {job['attempts']} attempts; not retried"})
+                    recovered["failed"] += 1
+                    continue
+                self.storage.requeue(job["id"], f"attempt {job['attempts']} interrupted by a server stop; re-run")
+            recovered["requeued"] += 1
+            self._queue.put_nowait(job["id"])
+        self._warm = asyncio.create_task(self._warm_up())
+        self._slots = [asyncio.create_task(self._slot()) for _ in range(self.settings.workers)]
+        return recovered
+
+    async def _warm_up(self) -> None:
+        """Start every worker process and import the library there before answering ready."""
+        await asyncio.gather(*(self.call(tasks.warm) for _ in range(self.settings.workers)))
+
+    async def stop(self) -> None:
+        for slot in [*self._slots, self._warm]:
+            slot.cancel()
+        await asyncio.gather(*self._slots, return_exceptions=True)
+        if self.executor is not None:
+            self.executor.shutdown(wait=False, cancel_futures=True)
+        if self._client is not None:
+            self._client.close()
+
+    @property
+    def ready(self) -> bool:
+        return (self.executor is not None and self._warm is not None and self._warm.done()
+                and not self._warm.exception() and all(not s.done() for s in self._slots))
+
+    def submit(self, job_id: str) -> None:
+        """Queue a job already stored as ``queued``."""
+        self._queue.put_nowait(job_id)
+
+    async def wait(self, job_id: str, timeout: float) -> None:
+        """Return when the job ends or ``timeout`` passes."""
+        event = self._events.setdefault(job_id, asyncio.Event())
+        job = self.storage.get_job(job_id)
+        if job is None or job["status"] not in ("queued", "running"):
+            return
+        try:
+            await asyncio.wait_for(event.wait(), timeout)
+        except TimeoutError:
+            pass
+
+    async def call(self, fn: Callable[..., Any], *args: Any) -> Any:
+        """Run one function in the executor and await it (for short synchronous requests)."""
+        loop = asyncio.get_running_loop()
+        try:
+            return await loop.run_in_executor(self.executor, fn, *args)
+        except BrokenProcessPool:
+            self._renew()
+            raise
+
+    def _renew(self) -> None:
+        log.error("a worker process died; starting a new pool")
+        if self._client is None:
+            old = self.executor
+            self.executor, _ = make_executor(self.settings)
+            if old is not None:
+                old.shutdown(wait=False, cancel_futures=True)
+
+    async def _slot(self) -> None:
+        while True:
+            job_id = await self._queue.get()
+            try:
+                await self._run(job_id)
+            except asyncio.CancelledError:
+                raise
+            except Exception:  # a bug in the runner must not stop the slot
+                log.exception("job %s: runner error", job_id)
+            finally:
+                event = self._events.pop(job_id, None)
+                if event is not None:
+                    event.set()
+
+    async def _run(self, job_id: str) -> None:
+        job = self.storage.get_job(job_id)
+        if job is None or job["status"] != "queued":
+            return
+        self.storage.mark_running(job_id)
+        try:
+            outcome = await asyncio.wait_for(
+                self.call(tasks.run_job, job["kind"], str(self.storage.root), job_id, job["params"]),
+                self.settings.job_timeout_s)
+        except TimeoutError:
+            outcome = {"error": {"status": 504, "title": "Job timed out",
+                                 "detail": f"no result within {self.settings.job_timeout_s} s"}}
+        except BrokenProcessPool:
+            outcome = {"error": {"status": 500, "title": "Worker died",
+                                 "detail": "the worker process running this job died (out of memory?)"}}
+        except Exception as exc:
+            log.exception("job %s failed in the executor", job_id)
+            outcome = {"error": {"status": 500, "title": "Job failed", "detail": f"{type(exc).__name__}: {exc}"}}
+        self.storage.finish_job(job_id, outcome.get("result"), outcome.get("error"))
+        log.info("job %s %s", job_id, "failed" if outcome.get("error") else "done")

@@ -1,0 +1,39 @@
+"""Recordings: the .rrd files (Rerun) written by finished analyses and simulated optimization runs."""
+
+from __future__ import annotations
+
+from fastapi import APIRouter
+from fastapi.responses import FileResponse
+
+from ..deps import Store, Tenant
+from ..problems import Problem, not_found
+from .datasets import PROBLEMS
+
+router = APIRouter(tags=["recordings"])
+RRD = {200: {"content": {"application/octet-stream": {}}, "description": "an .rrd for the Rerun viewer"},
+       409: {"description": "not finished yet"}, **PROBLEMS}
+
+
+def _file(storage, job: dict | None, kind: str, ident: str) -> FileResponse:
+    if job is None:
+        raise not_found(kind, ident)
+    if job["status"] != "done":
+        raise Problem(409, f"{kind} {ident} is {job['status']}; its recording exists once it is done")
+    path = storage.recording_path(job["id"])
+    if not path.is_file():
+        raise Problem(404, f"{kind} {ident} has no recording", title="No recording")
+    return FileResponse(path, media_type="application/octet-stream", filename=f"{ident}.rrd")
+
+
+@router.get("/analyses/{analysis_id}/recording", summary="The analysis as an .rrd", response_class=FileResponse,
+            responses=RRD)
+async def analysis_recording(analysis_id: str, tenant: Tenant, storage: Store) -> FileResponse:
+    return _file(storage, storage.get_job(analysis_id, tenant, "analysis"), "analysis", analysis_id)
+
+
+@router.get("/optimizations/{session_id}/recording", summary="A simulated optimization run as an .rrd",
+            response_class=FileResponse, responses=RRD)
+async def optimization_recording(session_id: str, tenant: Tenant, storage: Store) -> FileResponse:
+    session = storage.get_session(tenant, session_id)
+    job = storage.get_job(session["job_id"]) if session and session["job_id"] else None
+    return _file(storage, job, "optimization", session_id)

@@ -1,0 +1,61 @@
+"""Request bodies (pydantic); responses are the stored JSON resources."""
+
+from __future__ import annotations
+
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+GaitSpec = str | dict[str, Any]
+Direction = Literal["x", "y", "theta"]
+
+
+class Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class ParameterizationSpec(Strict):
+    kind: Literal["ellipse_bumps", "fourier"]
+    dim: int = Field(ge=1, le=64)
+    order: int = Field(ge=0, le=200)
+
+
+class SimulationRequest(Strict):
+    links: int = Field(3, ge=2, le=33, description="number of swimmer links (shape dimension links-1)")
+    gait: GaitSpec = Field("serpenoid:1,1", description="pair:I,J | circle:A | serpenoid:A,WAVES, or "
+                                                         "{parameterization, params}")
+    cycles: int = Field(30, ge=1, le=10_000)
+    trials: int = Field(1, ge=1, le=1000)
+    samples_per_cycle: int = Field(200, ge=8, le=10_000)
+    noise_scale: float = Field(1.0, ge=0, le=100)
+    drag_ratio: float = Field(2.0, gt=0, le=1000)
+    seed: int = Field(0, ge=0, le=2**63 - 1)
+    name: str = Field("simulation", max_length=200)
+
+
+class MatrixCostSpec(Strict):
+    kind: Literal["matrix"]
+    matrix: list[list[float]] = Field(description="symmetric positive definite d x d metric")
+
+
+class AnalysisRequest(Strict):
+    dataset_id: str = Field(max_length=64)
+    cost: str | MatrixCostSpec = Field("measured", description="measured | identity | diagonal:w1,..,wd | "
+                                                             "swimmer[:RATIO] | {kind: matrix, matrix: [[..]]}")
+    direction: Direction = "x"
+    parameterization: ParameterizationSpec | None = Field(None, description="gait parameters to differentiate "
+                                                                            "against (default: Fourier of the observed cycle)")
+    options: dict[str, Any] = Field(default_factory=dict, description="further options of the library's scorer")
+
+
+class OptimizationRequest(Strict):
+    links: int = Field(3, ge=2, le=33)
+    start: GaitSpec = Field("pair:0,1", description="initial gait: pair:I,J | circle:A | serpenoid:A,WAVES | "
+                                                    "{parameterization, params}")
+    parameterization: ParameterizationSpec | None = None
+    step: str = Field("paper", max_length=40)
+    simulate: bool = Field(False, description="run the whole loop on the built-in simulator as a job")
+    iterations: int = Field(10, ge=1, le=500, description="simulate: trials to run")
+    cycles: int = Field(30, ge=1, le=1000, description="simulate: cycles per trial")
+    noise_scale: float = Field(1.0, ge=0, le=100)
+    seed: int = Field(0, ge=0, le=2**63 - 1)

@@ -1,0 +1,221 @@
+"""Work that runs in the executor's worker processes: each function takes and returns plain JSON-able data.
+
+The service holds no science: every number here comes from a gaitlab library call. Input errors raised by
+the library (``ValueError``, including ``gaitlab.table.TableError``) come back as problem dicts with status
+422; anything else as status 500 with the exception type, so the server can answer or record it.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import re
+import traceback
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+LIBRARY_MODULES = ("gaitlab.table", "gaitlab.gaits", "gaitlab.swimmer", "gaitlab.simulate",
+                   "gaitlab.optimize", "gaitlab.recording")
+GAIT_SPEC = re.compile(r"^(pair|circle|serpenoid):[-+0-9.,eE ]+$")
+
+
+def _default(value: Any) -> Any:
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, (set, tuple, range)):
+        return list(value)
+    return str(value)
+
+
+def _clean(value: Any) -> Any:
+    """Replace NaN/inf by None recursively (JSON has no such numbers)."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: _clean(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_clean(v) for v in value]
+    return value
+
+
+def _safe(value: Any) -> Any:
+    """Numpy scalars/arrays to plain JSON, NaN/inf to null."""
+    return _clean(json.loads(json.dumps(value, default=_default)))
+
+
+def input_error(exc: BaseException, title: str) -> dict[str, Any]:
+    problems = getattr(exc, "problems", None) or []
+    out = {"status": 422, "title": title, "detail": str(exc)}
+    if problems:
+        out["problems"] = _safe(problems)
+        out["columns"] = sorted({str(p.get("column")) for p in problems if isinstance(p, dict) and p.get("column")})
+    return out
+
+
+def internal_error(exc: BaseException) -> dict[str, Any]:
+    return {"status": 500, "title": "Internal error", "detail": f"{type(exc).__name__}: {exc}",
+            "trace": traceback.format_exc(limit=4)}
+
+
+def _guard(fn, *args: Any) -> dict[str, Any]:
+    try:
+        return {"result": _safe(fn(*args))}
+    except ValueError as exc:
+        return {"error": input_error(exc, "Invalid input")}
+    except Exception as exc:
+        return {"error": internal_error(exc)}
+
+
+def warm() -> int:
+    """Import the library in a worker process (so the first request does not pay for it)."""
+    import importlib
+
+    for name in LIBRARY_MODULES:
+        importlib.import_module(name)
+    return os.getpid()
+
+
+# -- tables ----------------------------------------------------------------------------------------------
+def summarize(table) -> dict[str, Any]:
+    """gaitlab.table.describe plus the table's own metadata (source, units, ...)."""
+    from gaitlab.table import describe
+
+    meta = {k: v for k, v in (table.metadata or {}).items() if k != "warnings"}
+    return {**describe(table), "columns": [str(c) for c in table.data.columns], "metadata": _safe(meta)}
+
+
+def inspect_table(path: str) -> dict[str, Any]:
+    """Validate a stored Parquet file with gaitlab.table and summarize it."""
+    from gaitlab.table import read_table
+
+    try:
+        table = read_table(path)
+    except ValueError as exc:
+        return {"error": input_error(exc, "Invalid trajectory table")}
+    except Exception as exc:  # pyarrow errors on damaged pages
+        return {"error": {"status": 422, "title": "Unreadable Parquet file", "detail": f"{type(exc).__name__}: {exc}"}}
+    return {"result": summarize(table)}
+
+
+def _gait(spec: Any, dim: int):
+    from gaitlab.gaits import Gait, parse_gait_spec
+
+    if isinstance(spec, str):
+        if not GAIT_SPEC.match(spec):
+            raise ValueError(f"gait spec {spec!r}: expected pair:I,J, circle:A or serpenoid:A,WAVES "
+                             "(or an object with parameterization and params)")
+        parameterization, params = parse_gait_spec(spec, dim)
+        return Gait(parameterization, params)
+    gait = Gait.from_dict(spec)
+    if gait.dim != dim:
+        raise ValueError(f"gait has dim {gait.dim}, the swimmer's shape space has dim {dim}")
+    return gait
+
+
+def simulate_table(params: dict[str, Any], out_path: str) -> dict[str, Any]:
+    """Simulate the noisy swimmer (gaitlab.simulate) and write the validated table to ``out_path``."""
+    def work() -> dict[str, Any]:
+        from gaitlab.simulate import simulate
+        from gaitlab.swimmer import Swimmer
+        from gaitlab.table import validate, write_table
+
+        swimmer = Swimmer(params["links"], drag_ratio=params["drag_ratio"])
+        gait = _gait(params["gait"], swimmer.dim)
+        frame = simulate(swimmer, gait, cycles=params["cycles"], seed=params["seed"],
+                         noise_scale=params["noise_scale"], samples_per_cycle=params["samples_per_cycle"],
+                         trials=params["trials"])
+        table = validate(frame, frame.attrs.get("gaitlab"))
+        write_table(table, out_path)
+        return summarize(table)
+    return _guard(work)
+
+
+# -- jobs ------------------------------------------------------------------------------------------------
+def run_job(kind: str, data_dir: str, job_id: str, params: dict[str, Any]) -> dict[str, Any]:
+    """Entry point of a persisted job (re-runnable: outputs are keyed by job id and written atomically)."""
+    root = Path(data_dir)
+    if kind == "analysis":
+        return _guard(_analysis, root, job_id, params)
+    if kind == "optimization":
+        return _guard(_optimization_run, root, job_id, params)
+    return {"error": {"status": 500, "title": "Unknown job kind", "detail": kind}}
+
+
+def _write_recording(root: Path, job_id: str, build) -> str | None:
+    """Write a recording via ``build(path)`` to a temp path, fsync, rename into recordings/."""
+    target = root / "recordings" / f"{job_id}.rrd"
+    tmp = root / "tmp" / f"{job_id}.{os.getpid()}.rrd"
+    build(str(tmp))
+    with open(tmp, "rb") as handle:
+        os.fsync(handle.fileno())
+    os.replace(tmp, target)
+    return target.name
+
+
+def _analysis(root: Path, job_id: str, params: dict[str, Any]) -> dict[str, Any]:
+    from gaitlab import optimize, recording
+    from gaitlab.table import read_table
+
+    table = read_table(root / "datasets" / f"{params['dataset_id']}.parquet")
+    result = optimize.score_gait(table, cost=params["cost"], direction=params["direction"],
+                                 **params.get("options", {}))
+    _write_recording(root, job_id, lambda path: recording.record_score(result, table, path=path))
+    return result
+
+
+def _optimization_run(root: Path, job_id: str, params: dict[str, Any]) -> dict[str, Any]:
+    from gaitlab import optimize, recording
+
+    result = optimize.run_simulated_optimization(
+        links=params["links"], start=params["start"], iterations=params["iterations"], cycles=params["cycles"],
+        seed=params["seed"], noise_scale=params["noise_scale"], step=params["step"])
+    _write_recording(root, job_id, lambda path: recording.record_optimization(result, path=path))
+    return result
+
+
+# -- ask/tell sessions -----------------------------------------------------------------------------------
+def optimizer_new(config: dict[str, Any]) -> dict[str, Any]:
+    def work() -> dict[str, Any]:
+        from gaitlab.gaits import parameterization_from_dict
+        from gaitlab.optimize import GaitOptimizer
+
+        dim = config["links"] - 1
+        gait = _gait(config["start"], dim)
+        parameterization = (parameterization_from_dict(config["parameterization"])
+                            if config.get("parameterization") else gait.parameterization)
+        if parameterization.to_dict() != gait.parameterization.to_dict():
+            raise ValueError("the start gait's parameterization differs from the session's parameterization")
+        optimizer = GaitOptimizer(parameterization, np.asarray(gait.params), step=config["step"])
+        return {"state": optimizer.to_json(), "parameterization": parameterization.to_dict()}
+    return _guard(work)
+
+
+def _command(optimizer, samples: int) -> dict[str, Any]:
+    """The gait ``ask()`` proposes: its parameters and one cycle sampled at ``samples`` phases."""
+    gait = optimizer.ask()
+    phi = 2 * np.pi * np.arange(samples) / samples
+    return {**gait.to_dict(), "phase": phi, "shapes": gait.shape(phi)}
+
+
+def optimizer_next(state: str, samples: int) -> dict[str, Any]:
+    def work() -> dict[str, Any]:
+        from gaitlab.optimize import GaitOptimizer
+
+        return _command(GaitOptimizer.from_json(state), samples)
+    return _guard(work)
+
+
+def optimizer_tell(state: str, table_path: str, samples: int) -> dict[str, Any]:
+    def work() -> dict[str, Any]:
+        from gaitlab.optimize import GaitOptimizer
+        from gaitlab.table import read_table
+
+        optimizer = GaitOptimizer.from_json(state)
+        report = optimizer.tell(read_table(table_path))
+        return {"state": optimizer.to_json(), "report": report, "next": _command(optimizer, samples)}
+    return _guard(work)

@@ -1,0 +1,110 @@
+"""A real uvicorn server in a subprocess on a free loopback port, with a temporary data directory."""
+
+from __future__ import annotations
+
+import io
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import httpx
+import pandas as pd
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+KEY_A = "test-key-alpha-0123456789abcdef"
+KEY_B = "test-key-bravo-0123456789abcdef"
+PARQUET = {"Content-Type": "application/vnd.apache.parquet"}
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class Server:
+    """Start, kill -9 (the whole process group) and restart ``python -m service.server``."""
+
+    def __init__(self, data_dir: Path, env: dict[str, str] | None = None, workers: int = 1) -> None:
+        self.data_dir = data_dir
+        self.env = {**os.environ, "PYTHONPATH": str(ROOT), **(env or {})}
+        self.workers = workers
+        self.port = free_port()
+        self.proc: subprocess.Popen | None = None
+        self.log = data_dir.parent / f"server-{self.port}.log"
+
+    @property
+    def url(self) -> str:
+        return f"http://127.0.0.1:{self.port}"
+
+    def start(self, timeout: float = 60.0) -> "Server":
+        log = open(self.log, "ab")
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "service.server", "--host", "127.0.0.1", "--port", str(self.port),
+             "--data-dir", str(self.data_dir), "--workers", str(self.workers)],
+            cwd=ROOT, env=self.env, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if self.proc.poll() is not None:
+                raise RuntimeError(f"server exited with {self.proc.returncode}:\n{self.log.read_text()[-3000:]}")
+            try:
+                if httpx.get(self.url + "/readyz", timeout=1).status_code == 200:
+                    return self
+            except httpx.TransportError:
+                pass
+            time.sleep(0.1)
+        raise RuntimeError(f"server did not become ready:\n{self.log.read_text()[-3000:]}")
+
+    def kill(self) -> None:
+        """SIGKILL the server and its worker processes at once (a crash, not a shutdown)."""
+        if self.proc is not None and self.proc.poll() is None:
+            os.killpg(self.proc.pid, signal.SIGKILL)
+            self.proc.wait(10)
+
+    def stop(self) -> None:
+        if self.proc is not None and self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+            try:
+                self.proc.wait(15)
+            except subprocess.TimeoutExpired:
+                self.kill()
+        if self.proc is not None:
+            try:  # worker processes left in the group
+                os.killpg(self.proc.pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+
+    def client(self, key: str | None = KEY_A, timeout: float = 60.0) -> httpx.Client:
+        headers = {"Authorization": f"Bearer {key}"} if key else {}
+        return httpx.Client(base_url=self.url, headers=headers, timeout=timeout)
+
+
+def parquet_bytes(frame: pd.DataFrame, **kwargs) -> bytes:
+    buffer = io.BytesIO()
+    frame.to_parquet(buffer, index=False, **kwargs)
+    return buffer.getvalue()
+
+
+def simulated_frame(links: int = 3, cycles: int = 12, seed: int = 1, gait: str = "serpenoid:1,1",
+                    samples_per_cycle: int = 100) -> pd.DataFrame:
+    from gaitlab.gaits import Gait, parse_gait_spec
+    from gaitlab.simulate import simulate
+    from gaitlab.swimmer import Swimmer
+
+    swimmer = Swimmer(links)
+    return simulate(swimmer, Gait(*parse_gait_spec(gait, swimmer.dim)), cycles=cycles, seed=seed,
+                    samples_per_cycle=samples_per_cycle)
+
+
+@pytest.fixture(scope="module")
+def keyed_server(tmp_path_factory):
+    """One server for a test module, two tenants (KEY_A, KEY_B)."""
+    root = tmp_path_factory.mktemp("svc")
+    server = Server(root / "data", env={"GAITLAB_API_KEYS": f"{KEY_A},{KEY_B}"}).start()
+    yield server
+    server.stop()
