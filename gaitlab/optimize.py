@@ -319,5 +319,509 @@ def true_optimum(
             return 0.0, np.zeros_like(p)
         return -gamma, -np.einsum("kd,kdn->n", grad, parameterization.jacobian(p, phi))
 
-    res = sp_optimize.minimize(objective, p0, jac=True, method="L-BFGS-B", options={"maxiter": maxiter})
+    res = sp_optimize.minimize(objective, p0, jac=True, method="L-BFGS-B", options={"maxiter": maxiter, "ftol": 1e-13, "gtol": 1e-9})
     return res.x, float(-res.fun)
+
+
+# ------------------------------------------------------------------------------- step size (eq. 22)
+def _covariance_inverse(covariance: Any, phi: NDArray, offset: float = 0.0) -> NDArray:
+    C = np.asarray(covariance(phi + offset) if callable(covariance) else covariance, dtype=float)
+    if C.ndim != 3 or C.shape[0] != phi.size or C.shape[1] != C.shape[2]:
+        raise ValueError(f"covariance must give (K, d, d) = ({phi.size}, d, d) matrices; got shape {C.shape}")
+    return np.linalg.inv(C)
+
+
+def mahalanobis_distance(
+    parameterization: Any,
+    p0: ArrayLike,
+    p: ArrayLike,
+    covariance: Any,
+    samples: int = DEFAULT_SAMPLES,
+    phase_offset: float = 0.0,
+) -> NDArray:
+    """Z = (1 / 2 pi) integral (theta_p - theta_p0)^T C^-1 (theta_p - theta_p0) dphi (eq. 22).
+
+    ``covariance`` is a callable phi -> C(phi) (K, d, d) in model phase (e.g. ``LocalModel.covariance``,
+    evaluated at gait phase + ``phase_offset``) or an array (K, d, d) at phi_k = 2 pi k / K.
+    ``p`` may have leading batch axes; returns Z of shape ``p.shape[:-1]``.
+    """
+    phi = np.linspace(0.0, TWO_PI, samples, endpoint=False)
+    return _mahalanobis(parameterization, np.asarray(p0, float), np.asarray(p, float), _covariance_inverse(covariance, phi, phase_offset), phi)
+
+
+def _mahalanobis(parameterization: Any, p0: NDArray, p: NDArray, c_inv: NDArray, phi: NDArray) -> NDArray:
+    diff = parameterization.shapes(p, phi) - parameterization.shapes(p0, phi)
+    return np.einsum("...ki,kij,...kj->...", diff, c_inv, diff) / phi.size
+
+
+def _step_to_threshold(
+    z_of: Callable[[float], float], threshold: float, tolerance: float, max_iter: int = 100
+) -> tuple[float, float]:
+    """Bisection for alpha with |Z(alpha) / threshold - 1| <= tolerance (Z presumed increasing, sec. 7.2)."""
+    z1 = z_of(1.0)
+    if not np.isfinite(z1) or z1 <= 0:
+        raise ValueError("the step direction does not change the gait (Z = 0): no step size can be chosen")
+    hi = float(np.sqrt(threshold / z1))  # exact when the gait is linear in the parameters
+    z_hi = z_of(hi)
+    lo = 0.0
+    while z_hi < threshold:
+        lo, hi = hi, 2.0 * hi
+        z_hi = z_of(hi)
+    if abs(z_hi / threshold - 1.0) <= tolerance:
+        return hi, z_hi
+    for _ in range(max_iter):
+        mid = 0.5 * (lo + hi)
+        z_mid = z_of(mid)
+        if abs(z_mid / threshold - 1.0) <= tolerance:
+            return mid, z_mid
+        if z_mid < threshold:
+            lo = mid
+        else:
+            hi = mid
+    return mid, z_mid
+
+
+def paper_step(
+    parameterization: Any,
+    p0: ArrayLike,
+    gradient: ArrayLike,
+    covariance: Any,
+    threshold: float = 9.5,
+    tolerance: float = 0.05,
+    samples: int = DEFAULT_SAMPLES,
+    phase_offset: float = 0.0,
+) -> tuple[NDArray, float, float]:
+    """The paper's step (sec. 7.2): p_alpha = p0 + alpha grad with Z(alpha) = threshold within tolerance
+    (bisection). Returns (p_alpha, alpha, Z(alpha))."""
+    p0 = np.asarray(p0, dtype=float)
+    gradient = np.asarray(gradient, dtype=float)
+    phi = np.linspace(0.0, TWO_PI, samples, endpoint=False)
+    c_inv = _covariance_inverse(covariance, phi, phase_offset)
+    alpha, z = _step_to_threshold(
+        lambda a: float(_mahalanobis(parameterization, p0, p0 + a * gradient, c_inv, phi)), threshold, tolerance
+    )
+    return p0 + alpha * gradient, alpha, z
+
+
+def preconditioned_direction(
+    parameterization: Any, p0: ArrayLike, gradient: ArrayLike, covariance: Any,
+    samples: int = DEFAULT_SAMPLES, phase_offset: float = 0.0,
+) -> NDArray:
+    """Steepest-ascent direction of gamma in the Mahalanobis metric of eq. 22: G^+ grad with
+    G = (1/K) sum_k J_k^T C_k^-1 J_k (Z(p0 + dp) ~ dp^T G dp). It moves the gait most where the trial's
+    noise explored most, which is where the local model has data."""
+    p0 = np.asarray(p0, dtype=float)
+    phi = np.linspace(0.0, TWO_PI, samples, endpoint=False)
+    c_inv = _covariance_inverse(covariance, phi, phase_offset)
+    chol = np.linalg.cholesky(c_inv)  # C^-1 = L L^T
+    jac = parameterization.jacobian(p0, phi)  # (K, d, n)
+    white = np.einsum("kji,kjn->kin", chol, jac).reshape(-1, jac.shape[-1])
+    G = white.T @ white / phi.size
+    vals, vecs = np.linalg.eigh(G)
+    keep = vals > 1e-10 * vals.max()
+    return vecs[:, keep] @ ((vecs[:, keep].T @ np.asarray(gradient, float)) / vals[keep])
+
+
+# --------------------------------------------------------------------------- measured efficiency (data)
+@dataclass(frozen=True)
+class MeasuredCycles:
+    """Per-cycle net displacement (n, 3) (body frame at each cycle's start) and cost (n,) from a table's
+    poses and power, cycles cut where the estimated phase crosses multiples of 2 pi."""
+
+    displacement: NDArray
+    cost: NDArray
+    direction: str
+
+    @property
+    def efficiency(self) -> float:
+        """Ratio of sums: total displacement along the direction over total cost."""
+        return float(self.displacement[:, DIRECTIONS[self.direction]].sum() / self.cost.sum())
+
+    @property
+    def standard_error(self) -> float:
+        """Delta-method standard error of the ratio of sums over independent cycles."""
+        d = self.displacement[:, DIRECTIONS[self.direction]]
+        resid = d - self.efficiency * self.cost
+        n = d.size
+        return float(np.sqrt(np.sum(resid**2) * n / max(n - 1, 1)) / self.cost.sum())
+
+    def resample(self, index: NDArray) -> float:
+        """Efficiency of the cycles ``index`` (..., n) (bootstrap replicates)."""
+        d = self.displacement[:, DIRECTIONS[self.direction]]
+        return d[index].sum(-1) / self.cost[index].sum(-1)
+
+
+def measured_cycles(table: Any, phase: ArrayLike, direction: str = "x", cost: Any = None) -> MeasuredCycles:
+    """Cut a table into whole cycles by its (unwrapped, per-sample) estimated phase and measure each cycle:
+    g_start^-1 g_end from the poses and integral sqrt(P) dt (trapezoid) from the power column, or from
+    ``cost.metric(r, phase)`` applied to the shape velocities when the table has no power."""
+    _direction_index(direction)
+    phase = np.asarray(phase, dtype=float)
+    if phase.shape != (table.n_rows,):
+        raise ValueError(f"phase must have one value per row ({table.n_rows}); got shape {phase.shape}")
+    if not table.has_pose:
+        raise ValueError("the table has no pose columns (x, y, theta): displacement cannot be measured")
+    poses, t = table.poses(), table.times()
+    if table.has_power:
+        power = table.power()
+    elif cost is not None:
+        rdot = table.shape_velocities()
+        power = np.einsum("ni,nij,nj->n", rdot, np.asarray(cost.metric(table.shapes(), phase)), rdot)
+    else:
+        raise ValueError("the table has no power column and no cost model was given")
+    rate = np.sqrt(np.maximum(power, 0.0))
+    trial = table.data["trial"].to_numpy() if "trial" in table.data.columns else np.zeros(table.n_rows, int)
+    displacement, cycle_cost = [], []
+    for tid in np.unique(trial):
+        rows = np.flatnonzero(trial == tid)
+        count = np.floor(phase[rows] / TWO_PI)
+        cut = rows[np.flatnonzero(np.diff(count) > 0) + 1]
+        if cut.size < 2:
+            continue
+        tt, ss = t[rows], rate[rows]
+        cum = np.zeros(rows.size)
+        cum[1:] = np.cumsum(0.5 * (ss[1:] + ss[:-1]) * np.diff(tt))
+        local = cut - rows[0]
+        displacement.append(se2.compose(se2.inverse(poses[cut[:-1]]), poses[cut[1:]]))
+        cycle_cost.append(cum[local[1:]] - cum[local[:-1]])
+    if not displacement:
+        raise ValueError("the table holds no complete cycle of the estimated phase")
+    return MeasuredCycles(np.concatenate(displacement), np.concatenate(cycle_cost), direction)
+
+
+# ----------------------------------------------------------------------------------------- optimizer
+STEP_RULES = ("paper", "trust")
+
+
+def _as_table(table: Any) -> Any:
+    from gaitlab.table import TrajectoryTable, validate
+
+    if isinstance(table, TrajectoryTable):
+        return table
+    if hasattr(table, "columns"):
+        return validate(table, table.attrs.get("gaitlab") if hasattr(table, "attrs") else None)
+    raise ValueError(f"table must be a TrajectoryTable or a pandas DataFrame; got {type(table).__name__}")
+
+
+def _floats(v: Any) -> Any:
+    return None if v is None else float(v)
+
+
+class GaitOptimizer:
+    """Ask/tell gradient ascent on gait efficiency with a local model per trial (sec. 7).
+
+    ``ask()`` returns the gait to command (a ``gaitlab.gaits.Gait``); ``tell(table)`` fits a LocalModel on
+    the trial, aligns the model's phase with the commanded gait's, computes the efficiency gradient and the
+    step, and returns a report (predicted and measured efficiency, step size, Z, gradient norm).
+
+    Step rules:
+    - ``"paper"`` (sec. 7.2): along the gradient to Z(alpha) = ``threshold`` (eq. 22) within ``tolerance``.
+    - ``"trust"``: the Mahalanobis-preconditioned gradient (steepest ascent in the metric of eq. 22), a line
+      search on the model's predicted efficiency inside Z <= radius, and a radius that grows when the next
+      trial's measured efficiency confirms the predicted gain and shrinks when it does not; a step that
+      measurably lowered the efficiency is taken back (the next gait restarts from the better one).
+    """
+
+    def __init__(
+        self,
+        parameterization: Any,
+        p0: ArrayLike,
+        step: str = "paper",
+        cost: Any = "measured",
+        direction: str = "x",
+        threshold: float = 9.5,
+        tolerance: float = 0.05,
+        samples: int = DEFAULT_SAMPLES,
+        radius_bounds: tuple[float, float] = (1.0, 200.0),
+        model_options: dict | None = None,
+    ):
+        if step not in STEP_RULES:
+            raise ValueError(f"step must be one of {STEP_RULES}; got {step!r}")
+        _direction_index(direction)
+        p0 = np.array(p0, dtype=float)
+        if p0.shape != (parameterization.n_params,):
+            raise ValueError(f"p0 must have shape ({parameterization.n_params},); got {p0.shape}")
+        if not threshold > 0 or not 0 < tolerance < 1:
+            raise ValueError(f"threshold must be > 0 and tolerance in (0, 1); got {threshold}, {tolerance}")
+        self.parameterization = parameterization
+        self.params = p0
+        self.step = step
+        self.cost = cost
+        self.direction = direction
+        self.threshold = float(threshold)
+        self.tolerance = float(tolerance)
+        self.samples = int(samples)
+        self.radius_bounds = (float(radius_bounds[0]), float(radius_bounds[1]))
+        self.model_options = dict(model_options or {})
+        self.radius = float(threshold)
+        self.iteration = 0
+        self.history: list[dict] = []
+        self.anchor: dict | None = None  # the last accepted trial: params, measured efficiency, its step
+
+    # ------------------------------------------------------------------ ask / tell
+    def ask(self) -> Any:
+        """The gait to command next (phase 0 of the gait is the gait's own phase origin)."""
+        from gaitlab.gaits import Gait
+
+        return Gait(self.parameterization, self.params.copy())
+
+    def fit_model(self, table: Any) -> Any:
+        from gaitlab.model import LocalModel
+
+        return LocalModel(cost=self.cost, **self.model_options).fit(table)
+
+    def tell(self, table: Any) -> dict:
+        """Fit the trial of the gait from ``ask()``, step, and report."""
+        table = _as_table(table)
+        par, p = self.parameterization, self.params
+        model = self.fit_model(table)
+        offset = align_phase(model, par, p)
+        evaluation = efficiency_and_gradient(model, par, p, self.direction, self.samples, offset)
+        measured = measured_cycles(table, model.phase_, self.direction, model.cost_)
+        predicted = self.history[-1]["predicted_next"] if self.history else None
+        report = {
+            "iteration": self.iteration,
+            "params": p.tolist(),
+            "phase_offset": offset,
+            "model_efficiency": evaluation.efficiency,
+            "predicted_efficiency": predicted,
+            "measured_efficiency": measured.efficiency,
+            "measured_se": measured.standard_error,
+            "gradient_norm": float(np.linalg.norm(evaluation.gradient)),
+            "field_norm": float(np.sqrt(np.mean(np.sum(evaluation.field**2, -1)) * TWO_PI)),
+        }
+        if self.step == "paper":
+            p_next, alpha, z = paper_step(
+                par, p, evaluation.gradient, model.covariance, self.threshold, self.tolerance, self.samples, offset
+            )
+            report["radius"] = self.threshold
+        else:
+            p_next, alpha, z = self._trust_step(model, offset, evaluation, measured, report)
+        report["step"] = float(np.linalg.norm(p_next - p))
+        report["alpha"] = float(alpha)
+        report["Z"] = float(z)
+        report["predicted_next"] = float(efficiency(model, par, p_next, self.direction, self.samples, offset))
+        self.history.append(report)
+        self.params = np.asarray(p_next, dtype=float)
+        self.iteration += 1
+        return dict(report)
+
+    def _trust_step(self, model: Any, offset: float, evaluation: GaitEvaluation, measured: MeasuredCycles,
+                    report: dict) -> tuple[NDArray, float, float]:
+        """Preconditioned line search inside Z <= radius, with the radius adapted to the last prediction."""
+        par, p = self.parameterization, self.params
+        lo, hi = self.radius_bounds
+        anchor = self.anchor
+        verdict = "first"
+        if anchor is not None:
+            gain = measured.efficiency - anchor["measured"]
+            promised = anchor["predicted_next"] - anchor["model_efficiency"]
+            noise = 2.0 * np.hypot(measured.standard_error, anchor["measured_se"])
+            if gain < -noise:
+                verdict = "worse"
+            elif gain >= 0.5 * promised - noise and anchor["Z"] >= 0.8 * self.radius:
+                verdict = "confirmed"
+            elif gain < 0.25 * promised:
+                verdict = "short"
+            else:
+                verdict = "partial"
+        if verdict == "worse":
+            # take the step back: restart from the anchor's gait with half its step along its direction
+            self.radius = max(lo, self.radius / 4.0)
+            report["trust"] = verdict
+            report["radius"] = self.radius
+            direction = np.asarray(anchor["direction"])
+            phi = np.linspace(0.0, TWO_PI, self.samples, endpoint=False)
+            c_inv = np.asarray(anchor["c_inv"])
+            p_anchor = np.asarray(anchor["params"])
+            alpha, z = _step_to_threshold(
+                lambda a: float(_mahalanobis(par, p_anchor, p_anchor + a * direction, c_inv, phi)),
+                self.radius, self.tolerance,
+            )
+            promised = anchor["predicted_next"] - anchor["model_efficiency"]
+            anchor["predicted_next"] = anchor["model_efficiency"] + promised * alpha / anchor["alpha"]
+            anchor["alpha"], anchor["Z"] = alpha, z
+            return p_anchor + alpha * direction, alpha, z
+        if verdict == "confirmed":
+            self.radius = min(hi, 2.0 * self.radius)
+        elif verdict == "short":
+            self.radius = max(lo, self.radius / 2.0)
+        report["trust"] = verdict
+        report["radius"] = self.radius
+
+        phi = np.linspace(0.0, TWO_PI, self.samples, endpoint=False)
+        c_inv = _covariance_inverse(model.covariance, phi, offset)
+        direction = preconditioned_direction(par, p, evaluation.gradient, model.covariance, self.samples, offset)
+        alpha_max, _ = _step_to_threshold(
+            lambda a: float(_mahalanobis(par, p, p + a * direction, c_inv, phi)), self.radius, self.tolerance
+        )
+        alphas = alpha_max * np.linspace(0.125, 1.0, 8)
+        candidates = p + alphas[:, None] * direction
+        predicted = efficiency(model, par, candidates, self.direction, self.samples, offset)
+        best = int(np.argmax(predicted))
+        alpha = float(alphas[best])
+        z = float(_mahalanobis(par, p, candidates[best], c_inv, phi))
+        self.anchor = {
+            "params": p.tolist(),
+            "direction": direction.tolist(),
+            "c_inv": c_inv.tolist(),
+            "measured": measured.efficiency,
+            "measured_se": measured.standard_error,
+            "model_efficiency": evaluation.efficiency,
+            "predicted_next": float(predicted[best]),
+            "alpha": alpha,
+            "Z": z,
+        }
+        return candidates[best], alpha, z
+
+    # ------------------------------------------------------------------ state
+    _SETTINGS = ("step", "direction", "threshold", "tolerance", "samples", "radius_bounds", "model_options")
+
+    def to_json(self) -> str:
+        """The whole state as JSON (floats round-trip exactly, so a resumed run continues identically)."""
+        import json
+
+        if not isinstance(self.cost, str):
+            raise ValueError("only a cost given by its spec string (e.g. 'measured', 'swimmer') can be saved")
+        state = {
+            "version": 1,
+            "parameterization": self.parameterization.to_dict(),
+            "params": self.params.tolist(),
+            "cost": self.cost,
+            "settings": {k: getattr(self, k) for k in self._SETTINGS},
+            "radius": self.radius,
+            "iteration": self.iteration,
+            "history": self.history,
+            "anchor": self.anchor,
+        }
+        return json.dumps(state)
+
+    @classmethod
+    def from_json(cls, text: str) -> "GaitOptimizer":
+        import json
+
+        from gaitlab.gaits import parameterization_from_dict
+
+        try:
+            state = json.loads(text)
+        except json.JSONDecodeError as exc:
+            raise ValueError(f"optimizer state is not valid JSON: {exc}") from exc
+        missing = {"version", "parameterization", "params", "cost", "settings", "radius", "iteration",
+                   "history", "anchor"} - set(state)
+        if missing:
+            raise ValueError(f"optimizer state lacks {sorted(missing)}")
+        settings = dict(state["settings"])
+        settings["radius_bounds"] = tuple(settings["radius_bounds"])
+        opt = cls(parameterization_from_dict(state["parameterization"]), state["params"], cost=state["cost"], **settings)
+        opt.radius = float(state["radius"])
+        opt.iteration = int(state["iteration"])
+        opt.history = list(state["history"])
+        opt.anchor = state["anchor"]
+        return opt
+
+    def save(self, path: Any) -> None:
+        """Write the state JSON atomically (temporary file, fsync, rename)."""
+        from gaitlab.io import atomic_write_text
+
+        atomic_write_text(path, self.to_json())
+
+    @classmethod
+    def load(cls, path: Any) -> "GaitOptimizer":
+        from pathlib import Path
+
+        return cls.from_json(Path(path).read_text())
+
+
+# ------------------------------------------------------------------------------ simulated optimization
+_OPTIMA: dict = {}
+
+
+def cached_true_optimum(links: int, start: str, direction: str = "x", samples: int = DEFAULT_SAMPLES) -> tuple[NDArray, float]:
+    """true_optimum for a link count and start spec, computed once per process."""
+    from gaitlab.gaits import parse_gait_spec
+    from gaitlab.swimmer import Swimmer
+
+    key = (links, start, direction, samples)
+    if key not in _OPTIMA:
+        parameterization, p0 = parse_gait_spec(start, links - 1)
+        _OPTIMA[key] = true_optimum(Swimmer(links), parameterization, p0, direction, samples)
+    params, value = _OPTIMA[key]
+    return params.copy(), value
+
+
+def trial_seed(seed: int, iteration: int) -> int:
+    """Independent, reproducible simulator seed of trial ``iteration`` of a run seeded ``seed``."""
+    return int(np.random.SeedSequence([int(seed), int(iteration)]).generate_state(1)[0])
+
+
+def run_simulated_optimization(
+    links: int,
+    start: str,
+    iterations: int = 30,
+    cycles: int = 30,
+    seed: int = 0,
+    noise_scale: float = 1.0,
+    step: str = "trust",
+    progress: Callable[[dict], None] | None = None,
+    state_path: Any = None,
+    cost: str = "measured",
+    optimum: bool = True,
+    samples: int = DEFAULT_SAMPLES,
+    **settings: Any,
+) -> dict:
+    """Optimize a gait of a ``links``-link swimmer in the simulator loop (sec. 8); returns the result JSON
+    ``{"parameterization", "history": [{"iteration", "params", "true_efficiency", "measured_efficiency",
+    "predicted_efficiency", "cot", "step", "Z", ...}], "final": {"params", "true_efficiency", "cot"},
+    "optimum": {"params", "efficiency", "cot"}}``. ``true_efficiency`` is ``Swimmer.evaluate_cycle`` of
+    the commanded gait without noise. With ``state_path`` the optimizer state is saved after every trial
+    and a run finds and resumes it (same seeds, so it ends where an uninterrupted run ends).
+    ``progress(entry)`` is called after every trial.
+    """
+    from pathlib import Path
+
+    from gaitlab.gaits import parse_gait_spec
+    from gaitlab.simulate import simulate
+    from gaitlab.swimmer import Swimmer
+
+    swimmer = Swimmer(links)
+    parameterization, p0 = parse_gait_spec(start, links - 1)
+    if state_path is not None and Path(state_path).is_file():
+        opt = GaitOptimizer.load(state_path)
+        if opt.parameterization.to_dict() != parameterization.to_dict():
+            raise ValueError(f"state file {state_path} holds a different parameterization")
+    else:
+        opt = GaitOptimizer(parameterization, p0, step=step, cost=cost, samples=samples, **settings)
+    phi = cycle_phases(samples)
+
+    def truth(p: NDArray) -> tuple[float, float, list]:
+        ev = swimmer.evaluate_cycle(parameterization.shapes(p, phi), opt.direction)
+        return float(ev.efficiency), float(ev.cost), np.asarray(ev.displacement).tolist()
+
+    for i in range(opt.iteration, iterations):
+        gait = opt.ask()
+        frame = simulate(swimmer, gait, cycles, seed=trial_seed(seed, i), noise_scale=noise_scale)
+        report = opt.tell(frame)
+        gamma, s, disp = truth(np.asarray(report["params"]))
+        report.update(true_efficiency=gamma, cost=s, displacement=disp, cot=1.0 / gamma if gamma else float("inf"))
+        opt.history[-1].update(true_efficiency=gamma, cost=s, displacement=disp, cot=report["cot"])
+        if state_path is not None:
+            opt.save(state_path)
+        if progress is not None:
+            progress(dict(report))
+    gamma, s, _ = truth(opt.params)
+    result = {
+        "parameterization": parameterization.to_dict(),
+        "settings": {"links": links, "start": start, "iterations": iterations, "cycles": cycles, "seed": seed,
+                     "noise_scale": noise_scale, "step": opt.step, "cost": opt.cost, "samples": samples},
+        "history": [_public_entry(h) for h in opt.history[:iterations]],
+        "final": {"params": opt.params.tolist(), "true_efficiency": gamma, "cot": 1.0 / gamma if gamma else float("inf")},
+        "optimum": None,
+    }
+    if optimum:
+        params, value = cached_true_optimum(links, start, opt.direction, samples)
+        result["optimum"] = {"params": params.tolist(), "efficiency": value, "cot": 1.0 / value}
+    return result
+
+
+def _public_entry(h: dict) -> dict:
+    return {k: v for k, v in h.items() if k != "c_inv"}
