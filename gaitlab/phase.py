@@ -200,7 +200,7 @@ class PhaseDiagnostics(NamedTuple):
     phase: np.ndarray  # unwrapped phase (n,)
     rate: np.ndarray  # locally smoothed d phase/dt (n,), rad per time unit (per sample without times)
     amplitude: np.ndarray  # combined phasor amplitude rho / its training median (n,)
-    reversal: np.ndarray  # bool (n,): phase running backwards
+    reversal: np.ndarray  # bool (n,): rotation in channel space (or the phase) running backwards
     pause: np.ndarray  # bool (n,): amplitude below pause_threshold (the oscillation stalls)
 
 
@@ -217,6 +217,7 @@ class Phaser:
 
     Learned: `n_channels_`, `mean_`, `scale_`, `channel_corrections_`, `channel_offsets_`, `weights_`
     (complex principal-component weights), `correction_`, `offset_`, `period_` (samples per cycle),
+    `rotation_weights_` / `rotation_r2_` (linear map channels -> e^{i phase} used to flag reversals),
     `quality_` (dict), `warnings_` (list of str).
     """
 
@@ -362,14 +363,30 @@ class Phaser:
         final = [self.correction_.apply(psi) for psi in psis]
         at = np.concatenate([self._at(ph, c) for ph, c in zip(final, crossings) if len(c)])
         self.offset_ = float(np.angle(np.mean(np.exp(1j * at))))
+        final = [ph - self.offset_ for ph in final]
         self._amplitude_median = float(np.median(np.abs(np.concatenate(combined))))
-        self._quality([ph - self.offset_ for ph in final], [np.abs(u) for u in combined], ts, times is None and not hasattr(trials, "data"))
+        # linear map z -> e^{i phi}: its angle turns backwards when the rotation in channel space reverses,
+        # which per-channel Hilbert protophases (positive frequencies only) cannot show
+        zs = np.concatenate([p[2] for p in proto])
+        target = np.exp(1j * np.concatenate(final))
+        self.rotation_weights_ = np.linalg.lstsq(zs.astype(complex), target, rcond=None)[0]
+        self.rotation_r2_ = float(1.0 - np.mean(np.abs(target - zs @ self.rotation_weights_) ** 2))
+        reversals = [self._reversal(ph, z, t) for ph, (_, _, z), t in zip(final, proto, ts)]
+        self._quality(final, [np.abs(u) for u in combined], reversals, ts, times is None and not hasattr(trials, "data"))
         return self
 
-    def _transform_one(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        theta, rho, _ = self._protophases(x)
+    def _reversal(self, phase: np.ndarray, z: np.ndarray, t: np.ndarray) -> np.ndarray:
+        """Per-sample reversal flag: the channel-space rotation angle (if the linear map explains the phase,
+        R^2 > 0.5; never for one channel) or else the phase itself runs backwards over ~1/8 cycle."""
+        if self.rotation_r2_ > 0.5:
+            return self._local_rate(np.unwrap(np.angle(z @ self.rotation_weights_)), t) < 0
+        return self._local_rate(phase, t) < 0
+
+    def _transform_one(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(phase, combined amplitude, z-scored centred channels) of one trial."""
+        theta, rho, z = self._protophases(x)
         u = self._combine(self._channel_phases(theta), rho)
-        return self.correction_.apply(np.unwrap(np.angle(u))) - self.offset_, np.abs(u)
+        return self.correction_.apply(np.unwrap(np.angle(u))) - self.offset_, np.abs(u), z
 
     def _check(self) -> None:
         if not hasattr(self, "correction_"):
@@ -381,7 +398,7 @@ class Phaser:
         arrays, ts, rows = self._split(X, times)
         xs, _ = self._prepare(arrays, ts, fitting=False)
         if rows is None:
-            return self._transform_one(xs[0])[0] if len(xs) == 1 else np.concatenate([self._transform_one(x)[0] for x in xs])
+            return np.concatenate([self._transform_one(x)[0] for x in xs])
         out = np.empty(sum(len(r) for r in rows))
         for x, r in zip(xs, rows):
             out[r] = self._transform_one(x)[0]
@@ -408,13 +425,13 @@ class Phaser:
         xs, ts = self._prepare(arrays, ts, fitting=False)
         parts = []
         for x, t in zip(xs, ts):
-            phase, rho = self._transform_one(x)
-            parts.append((phase, self._local_rate(phase, t), rho / self._amplitude_median))
+            phase, rho, z = self._transform_one(x)
+            parts.append((phase, self._local_rate(phase, t), rho / self._amplitude_median, self._reversal(phase, z, t)))
         order = np.argsort(np.concatenate(rows)) if rows is not None else slice(None)
-        phase, rate, amp = (np.concatenate([p[i] for p in parts])[order] for i in range(3))
-        return PhaseDiagnostics(phase, rate, amp, rate < 0, amp < self.pause_threshold)
+        phase, rate, amp, rev = (np.concatenate([p[i] for p in parts])[order] for i in range(4))
+        return PhaseDiagnostics(phase, rate, amp, rev, amp < self.pause_threshold)
 
-    def _quality(self, phases, amplitudes, ts, per_sample: bool) -> None:
+    def _quality(self, phases, amplitudes, reversals, ts, per_sample: bool) -> None:
         cycles = [float((ph[-1] - ph[0]) / TWO_PI) for ph in phases]
         rates = np.concatenate([self._local_rate(ph, t) for ph, t in zip(phases, ts)])
         amp = np.concatenate(amplitudes) / self._amplitude_median
@@ -424,10 +441,11 @@ class Phaser:
             "mean_phase_rate": mean_rate,
             "phase_rate_units": "rad/sample" if per_sample else "rad/s",
             "phase_rate_cv": float(np.std(rates) / abs(mean_rate)) if mean_rate != 0 else float("inf"),
-            "reversal_fraction": float(np.mean(rates < 0)),
+            "reversal_fraction": float(np.mean(np.concatenate(reversals))),
             "pause_fraction": float(np.mean(amp < self.pause_threshold)),
             "correction_orders": [c.order for c in self.channel_corrections_] + [self.correction_.order],
             "channel_weights": np.abs(self.weights_).tolist(),
+            "rotation_r2": self.rotation_r2_,
         }
         msgs = []
         short = [k for k, c in enumerate(cycles) if c < self.min_cycles]
