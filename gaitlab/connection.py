@@ -1,0 +1,347 @@
+"""Per-phase regression of the connection and its shape derivative (paper sec. 5.2, eq. 10-13).
+
+At M evenly spaced phases phi_m the samples whose (wrapped) phase lies within half a window of phi_m are
+regressed on the re-centred Taylor expansion of eq. 12,
+
+    xi^k ~ C^k + B^k_j delta^j + A^k_i delta_dot^i + dA^k_ij delta_dot^i delta^j,
+
+with delta = r - theta_m and delta_dot = r_dot - theta_dot_m (theta_dot_m = theta'(phi_m) * phase rate).
+Neighbourhoods are chosen by phase window, not by ||r - theta_m|| < delta_max: a phase window guarantees
+every bin the same share of the data, and because delta contains the along-cycle offset
+theta'(phi_m)(phi_n - phi_m), the regression is local-linear in phase as well as in the off-cycle offset.
+All bins are solved in one batched ridge solve (column-standardized normal equations, intercept not
+penalized); the ridge strength is chosen by held-out error over contiguous blocks of data. The per-bin
+estimates are smoothed across phase with a Fourier series whose order is chosen by generalized
+cross-validation (footnote 3: coefficients at any phase).
+
+The engine (`fit_binned_regression`) is shared with the metric regression (gaitlab.metric).
+"""
+
+from __future__ import annotations
+
+from collections import namedtuple
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+TWO_PI = 2.0 * np.pi
+MIN_BINS = 8                   # fewest phase bins (and windows no wider than 2 pi / MIN_BINS)
+MAX_BINS = 48
+MIN_CYCLES = 3.0
+N_FOLDS = 3
+RIDGE_GRID = (0.0, 1e-5, 3e-5, 1e-4, 3e-4, 1e-3, 3e-3, 1e-2, 3e-2, 1e-1, 3e-1)  # per-sample, standardized
+
+ConnectionCoefficients = namedtuple("ConnectionCoefficients", "C B A dA")
+
+
+def count_cycles(phase: np.ndarray) -> float:
+    """Cycles covered by a phase record: forward phase increments summed, jumps (trial starts, wraps) skipped."""
+    steps = np.angle(np.exp(1j * np.diff(np.asarray(phase, dtype=float))))
+    return float(steps[steps > 0].sum() / TWO_PI)
+
+
+def fourier_basis(phi: np.ndarray, order: int) -> np.ndarray:
+    """[1, cos phi, sin phi, ..., cos K phi, sin K phi] along a new last axis."""
+    phi = np.asarray(phi, dtype=float)[..., None]
+    k = np.arange(1, order + 1)
+    out = np.empty(phi.shape[:-1] + (2 * order + 1,))
+    out[..., 0] = 1.0
+    out[..., 1::2] = np.cos(k * phi)
+    out[..., 2::2] = np.sin(k * phi)
+    return out
+
+
+@dataclass(frozen=True)
+class BinnedFit:
+    """Result of `fit_binned_regression` (per-bin estimates, their Fourier smoothing and diagnostics)."""
+
+    phase_bins: np.ndarray        # (M,) bin centres
+    window: float
+    bin_coefficients: np.ndarray  # (M, p, q)
+    bin_std_errors: np.ndarray    # (M, p, q)
+    fourier: np.ndarray           # (2K+1, p, q)
+    smoothing_order: int
+    ridge: float
+    cv_scores: dict               # ridge -> normalized held-out SSE
+    conditioning: np.ndarray      # (M,) condition number of the column-standardized design
+    residuals: np.ndarray         # (M, q) in-bin residual RMS
+    samples_per_bin: np.ndarray   # (M,)
+    n_cycles: float
+
+    def at(self, phi: np.ndarray) -> np.ndarray:
+        """Fourier-interpolated coefficients at phi: (..., p, q)."""
+        return np.einsum("...b,bpq->...pq", fourier_basis(phi, self.smoothing_order), self.fourier)
+
+
+def check_samples(name: str, x: np.ndarray, n: int, cols: int | None = None) -> np.ndarray:
+    """x as a float (n, cols) matrix of finite values, else ValueError naming `name` and the bad rows."""
+    x = np.asarray(x, dtype=float)
+    if x.ndim != 2 or (cols is not None and x.shape[1] != cols):
+        raise ValueError(f"{name}: expected shape (n, {cols if cols is not None else 'd'}), got {x.shape}")
+    if x.shape[0] != n:
+        raise ValueError(f"{name}: {x.shape[0]} rows, but phase has {n}")
+    bad = ~np.isfinite(x).reshape(n, -1).all(axis=1)
+    if bad.any():
+        rows = np.flatnonzero(bad)
+        raise ValueError(f"{name}: {rows.size} non-finite rows (first rows {rows[:5].tolist()})")
+    return x
+
+
+def _filter(eig: np.ndarray, lam: float) -> np.ndarray:
+    """Ridge filter 1/(eig + lam), zero on directions numerically absent from the data."""
+    tot = eig + lam
+    keep = tot > 1e-10 * eig[..., -1:]
+    return np.where(keep, 1.0 / np.where(keep, tot, 1.0), 0.0)
+
+
+def ridge_path(G: np.ndarray, b: np.ndarray, n: np.ndarray, scale: np.ndarray, lams) -> tuple:
+    """Ridge solutions from normal equations G (..., p, p), b (..., p, q) over n samples whose first column
+    is the intercept (unpenalized, handled by centring); the other columns are divided by `scale` (..., p)
+    and penalized by lam per sample. One eigendecomposition serves every lam.
+    Returns theta (L, ..., p, q), the eigenvalues (..., p-1) and eigenvectors of the centred, standardized
+    per-sample Gram matrix."""
+    nn = np.maximum(n, 1.0)[..., None]
+    mean = G[..., 0, 1:] / nn
+    ybar = b[..., 0, :] / nn
+    s = scale[..., 1:]
+    Gc = (G[..., 1:, 1:] / nn[..., None] - mean[..., :, None] * mean[..., None, :]) / (s[..., :, None] * s[..., None, :])
+    bc = (b[..., 1:, :] / nn[..., None] - mean[..., :, None] * ybar[..., None, :]) / s[..., :, None]
+    eig, V = np.linalg.eigh(Gc)
+    eig = np.maximum(eig, 0.0)
+    proj = np.swapaxes(V, -1, -2) @ bc
+    out = []
+    for lam in lams:
+        slope = (V @ (proj * _filter(eig, lam)[..., None])) / s[..., :, None]
+        intercept = ybar - np.einsum("...j,...jq->...q", mean, slope)
+        out.append(np.concatenate([intercept[..., None, :], slope], axis=-2))
+    return np.stack(out), eig, V
+
+
+def fit_binned_regression(
+    phase: np.ndarray,
+    targets: np.ndarray,
+    features: Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray],
+    n_unknowns: int,
+    *,
+    phase_bins: int | None,
+    window: float | None,
+    smoothing_order: int | None,
+    ridge: float | None,
+    groups: np.ndarray | None,
+    target_per_unknown: float,
+    min_per_unknown: float,
+    label: str,
+) -> BinnedFit:
+    """Batched per-phase-bin ridge regression of targets (n, q) on features(centres, bin_index, sample_index).
+
+    `features(centres, m_idx, n_idx)` returns the design rows (pairs, p) of the (bin, sample) pairs, given
+    the M bin-centre phases.
+    Raises ValueError when some bin has fewer than `min_per_unknown * p` samples (with the number of
+    cycles that would suffice at this sampling rate)."""
+    phase = np.asarray(phase, dtype=float)
+    n, p = phase.shape[0], n_unknowns
+    q = targets.shape[1]
+    cycles = count_cycles(phase)
+    per_cycle = n / max(cycles, 1e-12)
+    need_n = MIN_BINS * min_per_unknown * p
+    need_cycles = int(np.ceil(max(need_n / per_cycle, MIN_CYCLES))) if per_cycle > 0 else None
+    if cycles < MIN_CYCLES or n < need_n:
+        raise ValueError(
+            f"{label}: {n} samples over {cycles:.1f} cycles cannot identify {p} unknowns per phase bin "
+            f"(each of {MIN_BINS} bins needs >= {min_per_unknown:g} x {p} samples); "
+            f"need at least {need_cycles} cycles at {per_cycle:.0f} samples per cycle")
+
+    M = int(phase_bins) if phase_bins is not None else int(np.clip(n // (target_per_unknown * p), MIN_BINS, MAX_BINS))
+    if M < 3:
+        raise ValueError(f"{label}: phase_bins must be >= 3, got {phase_bins}")
+    h = TWO_PI / M
+    if window is None:
+        w = float(np.clip(TWO_PI * target_per_unknown * p / n, h, TWO_PI / MIN_BINS))
+        w = max(w, h)
+    else:
+        w = float(window)
+        if not 0.0 < w <= TWO_PI:
+            raise ValueError(f"{label}: window must be in (0, 2 pi], got {window}")
+
+    # (sample, bin) pairs: bin centres within w/2 of the sample's wrapped phase.
+    psi = np.mod(phase, TWO_PI)
+    first = np.ceil((psi - w / 2) / h)
+    cand = first[:, None] + np.arange(int(np.floor(w / h)) + 2)
+    ok = cand * h - psi[:, None] <= w / 2 + 1e-12
+    if w >= TWO_PI:
+        ok &= cand - first[:, None] < M
+    n_idx, j = np.nonzero(ok)
+    m_idx = np.mod(cand[n_idx, j], M).astype(int)
+    counts = np.bincount(m_idx, minlength=M)
+    if counts.min() < min_per_unknown * p:
+        m = int(np.argmin(counts))
+        raise ValueError(
+            f"{label}: phase bin {m} (phase {m * h - w / 2:.2f}..{m * h + w / 2:.2f} rad) has {counts[m]} samples, "
+            f"needs >= {min_per_unknown:g} x {p}; record more cycles (about {need_cycles}) or set a wider window")
+
+    # Folds: the given groups, else contiguous blocks of samples (neighbouring cycles are correlated).
+    if groups is not None:
+        g = np.unique(np.asarray(groups), return_inverse=True)[1].ravel()
+        F = int(min(N_FOLDS, g.max() + 1))
+        fold = g % F
+    else:
+        F = N_FOLDS
+        fold = (np.arange(n) * F) // n
+    X = features(np.arange(M) * h, m_idx, n_idx)
+    Y = targets[n_idx]
+    key = m_idx * F + fold[n_idx]
+    order = np.argsort(key, kind="stable")
+    key = key[order]
+    kc = np.bincount(key, minlength=M * F)
+    pos = np.arange(key.size) - np.concatenate(([0], np.cumsum(kc)[:-1]))[key]
+    Xp = np.zeros((M * F, max(int(kc.max()), 1), p))
+    Yp = np.zeros((M * F, Xp.shape[1], q))
+    Xp[key, pos] = X[order]
+    Yp[key, pos] = Y[order]
+    Xt = Xp.transpose(0, 2, 1)
+    G = (Xt @ Xp).reshape(M, F, p, p)
+    b = (Xt @ Yp).reshape(M, F, p, q)
+    yy = (Yp ** 2).sum(axis=1).reshape(M, F, q)
+    nf = kc.reshape(M, F).astype(float)
+
+    # Column standardization per bin (centred std of the whole bin); the intercept is not penalized.
+    Gt, bt, nt = G.sum(1), b.sum(1), nf.sum(1)
+    mean = Gt[:, 0, :] / nt[:, None]
+    scale = np.sqrt(np.maximum(np.einsum("mii->mi", Gt) / nt[:, None] - mean ** 2, 0.0))
+    scale[scale <= 1e-12 * max(scale.max(), 1e-300)] = 1.0
+    scale[:, 0] = 1.0
+    var_q = np.maximum(yy.sum((0, 1)) / nt.sum() - (bt[:, 0].sum(0) / nt.sum()) ** 2, 1e-300)
+
+    cv_scores: dict = {}
+    if ridge is None:
+        theta = ridge_path(Gt[:, None] - G, bt[:, None] - b, nt[:, None] - nf, scale[:, None], RIDGE_GRID)[0]
+        sse = (yy - 2 * np.einsum("lmfpq,mfpq->lmfq", theta, b)
+               + np.einsum("lmfpq,mfpr,lmfrq->lmfq", theta, G, theta, optimize=True))
+        scores = (sse.sum((1, 2)) / var_q).sum(-1)
+        cv_scores = dict(zip(RIDGE_GRID, scores.tolist()))
+        lam_best = RIDGE_GRID[int(np.argmin(scores))]
+    else:
+        if ridge < 0:
+            raise ValueError(f"{label}: ridge must be >= 0, got {ridge}")
+        lam_best = float(ridge)
+
+    theta, eig, V = ridge_path(Gt, bt, nt, scale, (lam_best,))
+    beta = theta[0]
+    sse = yy.sum(1) - 2 * np.einsum("mpq,mpq->mq", beta, bt) + np.einsum("mpq,mpr,mrq->mq", beta, Gt, beta, optimize=True)
+    sigma2 = np.maximum(sse, 0.0) / np.maximum(nt[:, None] - p, 1.0)
+    filt = _filter(eig, lam_best)
+    var_s = np.einsum("mjk,mk->mj", V ** 2, eig * filt ** 2) / nt[:, None]
+    se = np.sqrt(np.concatenate([1.0 / nt[:, None], var_s / scale[:, 1:] ** 2], axis=1)[:, :, None] * sigma2[:, None, :])
+    conditioning = np.sqrt(eig[:, -1] / np.maximum(eig[:, 0], 1e-300))
+
+    # Fourier smoothing across phase; order by GCV on standard-error-normalized estimates.
+    centres = np.arange(M) * h
+    Yb = beta.reshape(M, p * q)
+    wts = 1.0 / np.maximum(np.mean(se.reshape(M, p * q) ** 2, axis=0), 1e-300)
+    k_max = (M - 2) // 2  # keep 2K+1 < M so the GCV denominator stays positive
+    if smoothing_order is not None:
+        if not 0 <= smoothing_order <= k_max:
+            raise ValueError(f"{label}: smoothing_order must be in 0..{k_max} for {M} phase bins, got {smoothing_order}")
+        K = int(smoothing_order)
+    else:
+        gcv = []
+        for k in range(k_max + 1):
+            basis = fourier_basis(centres, k)
+            res = Yb - basis @ np.linalg.lstsq(basis, Yb, rcond=None)[0]
+            gcv.append(float((res ** 2 * wts).sum() / (M * (1 - (2 * k + 1) / M) ** 2)))
+        K = int(np.argmin(gcv))
+    basis = fourier_basis(centres, K)
+    fourier = np.linalg.lstsq(basis, Yb, rcond=None)[0].reshape(2 * K + 1, p, q)
+    return BinnedFit(
+        phase_bins=centres, window=w, bin_coefficients=beta, bin_std_errors=se, fourier=fourier,
+        smoothing_order=K, ridge=lam_best, cv_scores=cv_scores, conditioning=conditioning,
+        residuals=np.sqrt(np.maximum(sse, 0.0) / nt[:, None]), samples_per_bin=counts, n_cycles=cycles)
+
+
+def connection_features(delta: np.ndarray, delta_dot: np.ndarray) -> np.ndarray:
+    """Design rows of eq. 13: [1, delta, delta_dot, delta_dot (x) delta] (..., 1 + 2d + d^2);
+    the outer product is flattened as index i*d + j for delta_dot_i delta_j."""
+    outer = (delta_dot[..., :, None] * delta[..., None, :]).reshape(delta.shape[:-1] + (-1,))
+    ones = np.ones(delta.shape[:-1] + (1,))
+    return np.concatenate([ones, delta, delta_dot, outer], axis=-1)
+
+
+class ConnectionRegression:
+    """Data-driven first-order model of the connection along a gait cycle (eq. 12-13).
+
+    Settings: `phase_bins` M (default: as many as give ~5 samples per unknown, 8..48), `window` phase
+    width of each bin's neighbourhood in rad (default max(2 pi/M, width holding ~5 samples per unknown)),
+    `smoothing_order` Fourier order across phase (default GCV), `ridge` (default chosen from held-out
+    blocks; 0 = least squares).
+    """
+
+    TARGET_PER_UNKNOWN = 5.0
+    MIN_PER_UNKNOWN = 3.0
+
+    def __init__(self, phase_bins: int | None = None, window: float | None = None,
+                 smoothing_order: int | None = None, ridge: float | None = None) -> None:
+        self.phase_bins = phase_bins
+        self.window = window
+        self.smoothing_order = smoothing_order
+        self.ridge = ridge
+
+    def fit(self, phase: np.ndarray, r: np.ndarray, r_dot: np.ndarray, xi: np.ndarray, cycle,
+            groups: np.ndarray | None = None) -> "ConnectionRegression":
+        """Fit eq. 12 per phase bin. phase (n,) (wrapped or unwrapped), r, r_dot (n, d), xi (n, 3) body
+        velocity; cycle has shape(phi), derivative(phi), phase_rate_. groups (n,) optional held-out blocks."""
+        phase = check_samples("phase", np.reshape(phase, (-1, 1)), np.size(phase))[:, 0]
+        n = phase.size
+        r = check_samples("r", r, n)
+        d = r.shape[1]
+        r_dot = check_samples("r_dot", r_dot, n, d)
+        xi = check_samples("xi", xi, n, 3)
+        rate = float(cycle.phase_rate_)
+
+        def features(centres, m_idx, n_idx):
+            theta, theta_dot = cycle.shape(centres), cycle.derivative(centres) * rate
+            return connection_features(r[n_idx] - theta[m_idx], r_dot[n_idx] - theta_dot[m_idx])
+
+        fit = fit_binned_regression(
+            phase, xi, features, 1 + 2 * d + d * d, phase_bins=self.phase_bins, window=self.window,
+            smoothing_order=self.smoothing_order, ridge=self.ridge, groups=groups,
+            target_per_unknown=self.TARGET_PER_UNKNOWN, min_per_unknown=self.MIN_PER_UNKNOWN,
+            label=f"ConnectionRegression (d={d})")
+        self.fit_ = fit
+        self.cycle_ = cycle
+        self.phase_rate_ = rate
+        self.dim_ = d
+        self.phase_bins_ = fit.phase_bins
+        self.window_ = fit.window
+        self.smoothing_order_ = fit.smoothing_order
+        self.ridge_ = fit.ridge
+        self.conditioning_ = fit.conditioning
+        self.residuals_ = fit.residuals
+        self.samples_per_bin_ = fit.samples_per_bin
+        self.n_cycles_ = fit.n_cycles
+        return self
+
+    def _unpack(self, beta: np.ndarray) -> ConnectionCoefficients:
+        d = self.dim_
+        bt = np.swapaxes(beta, -1, -2)  # (..., 3, p)
+        return ConnectionCoefficients(
+            C=bt[..., 0], B=bt[..., 1:1 + d], A=bt[..., 1 + d:1 + 2 * d],
+            dA=bt[..., 1 + 2 * d:].reshape(bt.shape[:-1] + (d, d)))
+
+    def coefficients(self, phi: np.ndarray) -> ConnectionCoefficients:
+        """C (...,3), B (...,3,d), A (...,3,d), dA (...,3,d,d) (dA[k,i,j] = dA^k_i/dr_j) at phase phi."""
+        return self._unpack(self.fit_.at(phi))
+
+    def bin_coefficients(self) -> ConnectionCoefficients:
+        """The unsmoothed per-bin estimates at `phase_bins_`."""
+        return self._unpack(self.fit_.bin_coefficients)
+
+    def predict(self, phase: np.ndarray, r: np.ndarray, r_dot: np.ndarray) -> np.ndarray:
+        """Body velocity (..., 3) from eq. 12 expanded at each sample's own phase (footnote 3)."""
+        phase = np.asarray(phase, dtype=float)
+        r, r_dot = np.asarray(r, dtype=float), np.asarray(r_dot, dtype=float)
+        if r.shape[-1] != self.dim_ or r_dot.shape != r.shape or r.shape[:-1] != phase.shape:
+            raise ValueError(f"predict: need phase (...,), r and r_dot (..., {self.dim_}); got "
+                             f"{phase.shape}, {r.shape}, {r_dot.shape}")
+        x = connection_features(r - self.cycle_.shape(phase), r_dot - self.cycle_.derivative(phase) * self.phase_rate_)
+        return np.einsum("...p,...pq->...q", x, self.fit_.at(phase))

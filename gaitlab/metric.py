@@ -1,0 +1,311 @@
+"""Cost metric along a gait: per-phase regression of power (eq. 14, App. A eq. 23-25) and hypothesized costs.
+
+Power P = r_dot^T M(r) r_dot is expanded about the cycle point theta_m with r_dot = theta_dot_m + delta_dot
+(eq. 23) and regressed per phase bin on (eq. 24)
+
+    [1, dd, dd (x^) dd, delta, delta (x) dd, delta (x) (dd (x^) dd)],    dd = delta_dot,
+
+where (x^) keeps the upper-triangular products i <= j; the unknowns (eq. 25) number
+1 + d + d(d+1)/2 + d + d^2 + d * d(d+1)/2 (405 for d = 8; the paper's count uses binom(d, 2)). M is read from
+the third block and dM from the sixth; the other blocks (M theta_dot theta_dot, ...) stay free, as in
+eq. 24. The regression shares the binned ridge engine of gaitlab.connection; with ~d^3/2 unknowns the
+ridge strength chosen from held-out blocks matters.
+
+Cost hypotheses are objects with `metric(r, phi) -> (..., d, d)`, `metric_derivative(r, phi) ->
+(..., d, d, d)` (dM[..., i, j, k] = dM_ij / dr_k) and `to_dict()`.
+"""
+
+from __future__ import annotations
+
+import json
+import warnings
+from collections import namedtuple
+from pathlib import Path
+
+import numpy as np
+
+from gaitlab.connection import check_samples, fit_binned_regression
+
+MetricCoefficients = namedtuple("MetricCoefficients", "M dM")
+
+
+def _upper(d: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Upper-triangular index pairs (i <= j) and the multiplicity of M_ij in r^T M r (1 on, 2 off diagonal)."""
+    i, j = np.triu_indices(d)
+    return i, j, np.where(i == j, 1.0, 2.0)
+
+
+def metric_features(delta: np.ndarray, delta_dot: np.ndarray) -> np.ndarray:
+    """Design rows of eq. 24 (..., p); delta (x) y is flattened with delta's index outermost."""
+    d = delta.shape[-1]
+    i, j, _ = _upper(d)
+    lead = delta.shape[:-1]
+    quad = delta_dot[..., i] * delta_dot[..., j]
+    return np.concatenate([
+        np.ones(lead + (1,)), delta_dot, quad, delta,
+        (delta[..., :, None] * delta_dot[..., None, :]).reshape(lead + (-1,)),
+        (delta[..., :, None] * quad[..., None, :]).reshape(lead + (-1,)),
+    ], axis=-1)
+
+
+def metric_unknowns(d: int) -> int:
+    """Number of unknowns per phase bin in eq. 24-25."""
+    t = d * (d + 1) // 2
+    return 1 + d + t + d + d * d + d * t
+
+
+def _check_spd(M: np.ndarray, name: str) -> None:
+    if not np.allclose(M, np.swapaxes(M, -1, -2), rtol=1e-8, atol=1e-10):
+        raise ValueError(f"{name}: metric matrix is not symmetric")
+    if np.linalg.eigvalsh(M).min() <= 0:
+        raise ValueError(f"{name}: metric matrix is not positive definite (min eigenvalue "
+                         f"{np.linalg.eigvalsh(M).min():.3g})")
+
+
+class MetricRegression:
+    """Data-driven metric M(phi) and dM(phi) along the fitted cycle from a power column (eq. 14, 23-25).
+
+    Settings as ConnectionRegression; the defaults aim at ~3 samples per unknown and refuse below 1.5.
+    """
+
+    TARGET_PER_UNKNOWN = 3.0
+    MIN_PER_UNKNOWN = 1.5
+
+    def __init__(self, phase_bins: int | None = None, window: float | None = None,
+                 smoothing_order: int | None = None, ridge: float | None = None) -> None:
+        self.phase_bins = phase_bins
+        self.window = window
+        self.smoothing_order = smoothing_order
+        self.ridge = ridge
+
+    def fit(self, phase: np.ndarray, r: np.ndarray, r_dot: np.ndarray, power: np.ndarray, cycle,
+            groups: np.ndarray | None = None) -> "MetricRegression":
+        """Fit eq. 24 per phase bin; power (n,) is the instantaneous cost rate P = s_dot^2."""
+        phase = check_samples("phase", np.reshape(phase, (-1, 1)), np.size(phase))[:, 0]
+        n = phase.size
+        r = check_samples("r", r, n)
+        d = r.shape[1]
+        r_dot = check_samples("r_dot", r_dot, n, d)
+        power = check_samples("power", np.reshape(power, (-1, 1)), n)
+        if (power < 0).any():
+            raise ValueError(f"power: {(power < 0).sum()} negative values (power is r_dot^T M r_dot >= 0)")
+        rate = float(cycle.phase_rate_)
+
+        def features(centres, m_idx, n_idx):
+            theta, theta_dot = cycle.shape(centres), cycle.derivative(centres) * rate
+            return metric_features(r[n_idx] - theta[m_idx], r_dot[n_idx] - theta_dot[m_idx])
+
+        fit = fit_binned_regression(
+            phase, power, features, metric_unknowns(d), phase_bins=self.phase_bins, window=self.window,
+            smoothing_order=self.smoothing_order, ridge=self.ridge, groups=groups,
+            target_per_unknown=self.TARGET_PER_UNKNOWN, min_per_unknown=self.MIN_PER_UNKNOWN,
+            label=f"MetricRegression (d={d})")
+        self.fit_ = fit
+        self.cycle_ = cycle
+        self.phase_rate_ = rate
+        self.dim_ = d
+        self.phase_bins_ = fit.phase_bins
+        self.window_ = fit.window
+        self.smoothing_order_ = fit.smoothing_order
+        self.ridge_ = fit.ridge
+        self.conditioning_ = fit.conditioning
+        self.residuals_ = fit.residuals[:, 0]
+        self.samples_per_bin_ = fit.samples_per_bin
+        grid = np.linspace(0.0, 2 * np.pi, 64, endpoint=False)
+        self.min_eigenvalue_ = float(np.linalg.eigvalsh(self.coefficients(grid).M).min())
+        if self.min_eigenvalue_ <= 0:
+            warnings.warn(f"MetricRegression: fitted M(phi) is not positive definite along the cycle "
+                          f"(min eigenvalue {self.min_eigenvalue_:.3g}); costs off the cycle may be unreliable",
+                          stacklevel=2)
+        return self
+
+    def coefficients(self, phi: np.ndarray) -> MetricCoefficients:
+        """M (..., d, d) symmetric and dM (..., d, d, d) with dM[..., i, j, k] = dM_ij/dr_k, at phase phi."""
+        d = self.dim_
+        i, j, mult = _upper(d)
+        t = i.size
+        c = self.fit_.at(phi)[..., 0]
+        lead = c.shape[:-1]
+        m_up = c[..., 1 + d:1 + d + t] / mult
+        dm_up = c[..., 1 + 2 * d + t + d * d:].reshape(lead + (d, t)) / mult
+        M = np.zeros(lead + (d, d))
+        M[..., i, j] = m_up
+        M[..., j, i] = m_up
+        dM = np.zeros(lead + (d, d, d))
+        dM[..., i, j, :] = np.moveaxis(dm_up, -2, -1)
+        dM[..., j, i, :] = np.moveaxis(dm_up, -2, -1)
+        return MetricCoefficients(M=M, dM=dM)
+
+    def metric_at(self, r: np.ndarray, phi: np.ndarray) -> np.ndarray:
+        """Linearized metric M(phi) + dM(phi) (r - theta(phi)) (eq. 14), (..., d, d)."""
+        co = self.coefficients(phi)
+        return co.M + np.einsum("...ijk,...k->...ij", co.dM, np.asarray(r, float) - self.cycle_.shape(phi))
+
+    def predict(self, phase: np.ndarray, r: np.ndarray, r_dot: np.ndarray) -> np.ndarray:
+        """Power (...,) from eq. 24 expanded at each sample's own phase."""
+        phase = np.asarray(phase, dtype=float)
+        r, r_dot = np.asarray(r, dtype=float), np.asarray(r_dot, dtype=float)
+        if r.shape[-1] != self.dim_ or r_dot.shape != r.shape or r.shape[:-1] != phase.shape:
+            raise ValueError(f"predict: need phase (...,), r and r_dot (..., {self.dim_}); got "
+                             f"{phase.shape}, {r.shape}, {r_dot.shape}")
+        x = metric_features(r - self.cycle_.shape(phase), r_dot - self.cycle_.derivative(phase) * self.phase_rate_)
+        return np.einsum("...p,...p->...", x, self.fit_.at(phase)[..., 0])
+
+
+class CostModel:
+    """A cost hypothesis: metric(r, phi) (..., d, d) and metric_derivative(r, phi) (..., d, d, d)."""
+
+    dim: int
+
+    def metric(self, r: np.ndarray, phi: np.ndarray | None = None) -> np.ndarray:
+        raise NotImplementedError
+
+    def metric_derivative(self, r: np.ndarray, phi: np.ndarray | None = None) -> np.ndarray:
+        r = np.asarray(r, dtype=float)
+        return np.zeros(r.shape[:-1] + (self.dim,) * 3)
+
+    def to_dict(self) -> dict:
+        raise NotImplementedError
+
+
+class MatrixCost(CostModel):
+    """Constant SPD metric M (the cost is a weighted joint-space path length)."""
+
+    def __init__(self, M: np.ndarray) -> None:
+        M = np.asarray(M, dtype=float)
+        if M.ndim != 2 or M.shape[0] != M.shape[1] or M.shape[0] < 1:
+            raise ValueError(f"MatrixCost: expected a square (d, d) matrix, got shape {M.shape}")
+        if not np.isfinite(M).all():
+            raise ValueError("MatrixCost: matrix has non-finite entries")
+        _check_spd(M, "MatrixCost")
+        self.M = M
+        self.dim = M.shape[0]
+
+    def metric(self, r, phi=None):
+        r = np.asarray(r, dtype=float)
+        return np.broadcast_to(self.M, r.shape[:-1] + self.M.shape).copy()
+
+    def to_dict(self) -> dict:
+        return {"kind": "matrix", "dim": self.dim, "matrix": self.M.tolist()}
+
+
+class IdentityCost(MatrixCost):
+    """Joint-space path length (identity metric)."""
+
+    def __init__(self, dim: int) -> None:
+        if int(dim) < 1:
+            raise ValueError(f"IdentityCost: dim must be >= 1, got {dim}")
+        super().__init__(np.eye(int(dim)))
+
+    def to_dict(self) -> dict:
+        return {"kind": "identity", "dim": self.dim}
+
+
+class DiagonalCost(MatrixCost):
+    """Diagonal metric diag(weights), weights > 0."""
+
+    def __init__(self, weights) -> None:
+        w = np.asarray(weights, dtype=float).ravel()
+        if w.size < 1 or not np.isfinite(w).all() or (w <= 0).any():
+            raise ValueError(f"DiagonalCost: weights must be finite and > 0, got {w.tolist()}")
+        super().__init__(np.diag(w))
+
+    def to_dict(self) -> dict:
+        return {"kind": "diagonal", "dim": self.dim, "weights": np.diag(self.M).tolist()}
+
+
+class SwimmerCost(CostModel):
+    """The N-link viscous swimmer's power metric (gaitlab.swimmer) at the given shapes."""
+
+    def __init__(self, links: int, drag_ratio: float = 2.0) -> None:
+        from gaitlab.swimmer import Swimmer
+
+        self.swimmer = Swimmer(int(links), drag_ratio=float(drag_ratio))
+        self.links = int(links)
+        self.drag_ratio = float(drag_ratio)
+        self.dim = self.swimmer.dim
+
+    def metric(self, r, phi=None):
+        return self.swimmer.metric(r)
+
+    def metric_derivative(self, r, phi=None):
+        return self.swimmer.metric_derivative(r)
+
+    def to_dict(self) -> dict:
+        return {"kind": "swimmer", "dim": self.dim, "links": self.links, "drag_ratio": self.drag_ratio}
+
+
+class MeasuredCost(CostModel):
+    """The metric fitted from a power column: M(phi) + dM(phi) (r - theta(phi)) (eq. 14)."""
+
+    def __init__(self, regression: MetricRegression) -> None:
+        if not hasattr(regression, "fit_"):
+            raise ValueError("MeasuredCost: the MetricRegression is not fitted")
+        self.regression = regression
+        self.dim = regression.dim_
+
+    def metric(self, r, phi=None):
+        if phi is None:
+            raise ValueError("MeasuredCost.metric needs the phase phi of each shape")
+        return self.regression.metric_at(r, phi)
+
+    def metric_derivative(self, r, phi=None):
+        if phi is None:
+            raise ValueError("MeasuredCost.metric_derivative needs the phase phi of each shape")
+        dM = self.regression.coefficients(phi).dM
+        r = np.asarray(r, dtype=float)
+        return np.broadcast_to(dM, r.shape[:-1] + dM.shape[-3:]).copy()
+
+    def to_dict(self) -> dict:
+        reg = self.regression
+        return {"kind": "measured", "dim": self.dim, "phase_bins": int(reg.phase_bins_.size),
+                "smoothing_order": int(reg.smoothing_order_), "ridge": float(reg.ridge_),
+                "min_eigenvalue": reg.min_eigenvalue_}
+
+
+COST_SPECS = '"identity", "diagonal:w1,...,wd", "matrix:file.json", "swimmer", "swimmer:RATIO", "measured"'
+
+
+def parse_cost(spec: str, dim: int, measured: MetricRegression | None = None) -> CostModel:
+    """Cost hypothesis from a spec string (see COST_SPECS) for a d = dim shape space.
+    "measured" needs the fitted MetricRegression of a table with a power column."""
+    if not isinstance(spec, str) or not spec.strip():
+        raise ValueError(f"cost: expected one of {COST_SPECS}, got {spec!r}")
+    kind, _, arg = spec.strip().partition(":")
+    kind = kind.lower()
+    if kind == "identity" and not arg:
+        return IdentityCost(dim)
+    if kind == "diagonal":
+        try:
+            weights = [float(w) for w in arg.split(",")]
+        except ValueError:
+            raise ValueError(f"cost {spec!r}: diagonal weights must be numbers, e.g. diagonal:1,2") from None
+        if len(weights) != dim:
+            raise ValueError(f"cost {spec!r}: {len(weights)} weights for a {dim}-dimensional shape space")
+        return DiagonalCost(weights)
+    if kind == "matrix":
+        path = Path(arg)
+        if not arg or not path.is_file():
+            raise ValueError(f"cost {spec!r}: matrix file {arg!r} not found")
+        try:
+            data = json.loads(path.read_text())
+        except json.JSONDecodeError as exc:
+            raise ValueError(f"cost {spec!r}: {path} is not JSON ({exc})") from None
+        matrix = np.asarray(data["matrix"] if isinstance(data, dict) and "matrix" in data else data, dtype=float)
+        if matrix.shape != (dim, dim):
+            raise ValueError(f"cost {spec!r}: matrix has shape {matrix.shape}, expected ({dim}, {dim})")
+        return MatrixCost(matrix)
+    if kind == "swimmer":
+        try:
+            ratio = float(arg) if arg else 2.0
+        except ValueError:
+            raise ValueError(f"cost {spec!r}: drag ratio must be a number, e.g. swimmer:2") from None
+        if not ratio > 0:
+            raise ValueError(f"cost {spec!r}: drag ratio must be > 0")
+        return SwimmerCost(dim + 1, drag_ratio=ratio)
+    if kind == "measured" and not arg:
+        if measured is None:
+            raise ValueError("cost 'measured' needs a power column in the table (or name a hypothesis: "
+                             f"{COST_SPECS})")
+        return MeasuredCost(measured)
+    raise ValueError(f"cost: unknown spec {spec!r}; expected one of {COST_SPECS}")

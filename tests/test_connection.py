@@ -1,0 +1,151 @@
+"""ConnectionRegression (eq. 12-13) against a known analytic connection A(r) = A0 + A1 r (+ A2 r r)."""
+
+import numpy as np
+import pytest
+
+from gaitlab.connection import ConnectionRegression, count_cycles, fourier_basis
+
+
+class EllipseCycle:
+    """theta_i(phi) = a_i cos(phi + c_i), phase rate 1 (a LimitCycle stand-in)."""
+
+    phase_rate_ = 1.0
+
+    def __init__(self, d):
+        self.amp = np.linspace(1.0, 0.6, d)
+        self.off = np.linspace(0.0, np.pi / 2, d)
+
+    def shape(self, phi):
+        return self.amp * np.cos(np.asarray(phi, float)[..., None] + self.off)
+
+    def derivative(self, phi):
+        return -self.amp * np.sin(np.asarray(phi, float)[..., None] + self.off)
+
+
+def synthetic(d, cycles, seed=0, noise=0.01, spread=0.1, quad=0.0, spc=200):
+    """Samples near the cycle (smooth random offsets with exact derivatives) and xi = A(r) r_dot + noise."""
+    rng = np.random.default_rng(seed)
+    cyc = EllipseCycle(d)
+    t = np.arange(cycles * spc) * 2 * np.pi / spc
+    J = 12
+    w = rng.uniform(0.15, 3.0, (d, J))
+    ph = rng.uniform(0, 2 * np.pi, (d, J))
+    s = spread / np.sqrt(J / 2) * rng.uniform(0.5, 1.5, (d, J))
+    arg = w * t[:, None, None] + ph
+    r = cyc.shape(t) + (s * np.sin(arg)).sum(-1)
+    r_dot = cyc.derivative(t) + (s * w * np.cos(arg)).sum(-1)
+    truth = np.random.default_rng(123)
+    A0, A1 = truth.normal(size=(3, d)), truth.normal(size=(3, d, d))
+    A2 = quad * truth.normal(size=(3, d, d, d))
+
+    def A(x):
+        return A0 + np.einsum("kij,...j->...ki", A1, x) + np.einsum("kijl,...j,...l->...ki", A2, x, x)
+
+    def dA(x):
+        return A1 + 2 * np.einsum("kijl,...l->...kij", A2, x)
+
+    xi = np.einsum("nki,ni->nk", A(r), r_dot) + noise * rng.normal(size=(t.size, 3))
+    return t, r, r_dot, xi, cyc, A, dA
+
+
+PHI = np.linspace(0, 2 * np.pi, 40, endpoint=False)
+
+
+def recovery_errors(d, cycles, seed=0):
+    t, r, r_dot, xi, cyc, A, dA = synthetic(d, cycles, seed=seed)
+    co = ConnectionRegression().fit(t, r, r_dot, xi, cyc).coefficients(PHI)
+    th, thd = cyc.shape(PHI), cyc.derivative(PHI)
+    return (np.abs(co.A - A(th)).max(), np.abs(co.dA - dA(th)).max(),
+            np.abs(co.C - np.einsum("pki,pi->pk", A(th), thd)).max(),
+            np.abs(co.B - np.einsum("pkij,pi->pkj", dA(th), thd)).max())
+
+
+def test_recovers_A_and_dA_with_error_shrinking_in_cycles():
+    few = np.array([recovery_errors(2, 8, seed) for seed in (0, 1)]).mean(0)
+    many = np.array([recovery_errors(2, 32, seed) for seed in (0, 1)]).mean(0)
+    eA, edA, eC, eB = many
+    assert eA < 0.01 and edA < 0.1           # |A1| ~ 1: a few percent
+    assert eC < 0.005 and eB < 0.05          # C = A(theta) theta_dot, B = dA(theta) theta_dot
+    assert many[0] < 0.7 * few[0] and many[1] < 0.7 * few[1]
+
+
+def test_recovers_d4_connection():
+    eA, edA, eC, _ = recovery_errors(4, 40)
+    assert eA < 0.03 and edA < 0.3 and eC < 0.01
+
+
+def test_predict_is_eq12_at_own_phase_and_matches_truth_on_new_data():
+    t, r, r_dot, xi, cyc, A, dA = synthetic(3, 30, quad=0.05)
+    model = ConnectionRegression().fit(t, r, r_dot, xi, cyc)
+    t2, r2, rd2, xi2, *_ = synthetic(3, 5, seed=7, quad=0.05)
+    phase = t2 + 0.3  # any phase labels: eq. 12 is expanded at the sample's own phase
+    co = model.coefficients(phase)
+    delta, delta_dot = r2 - cyc.shape(phase), rd2 - cyc.derivative(phase)
+    manual = (co.C + np.einsum("nkj,nj->nk", co.B, delta) + np.einsum("nki,ni->nk", co.A, delta_dot)
+              + np.einsum("nkij,ni,nj->nk", co.dA, delta_dot, delta))
+    np.testing.assert_allclose(model.predict(phase, r2, rd2), manual, rtol=1e-10, atol=1e-12)
+    truth = np.einsum("nki,ni->nk", A(r2), rd2)
+    pred = model.predict(t2, r2, rd2)
+    rms = np.sqrt(np.mean((pred - truth) ** 2, axis=0))
+    assert (rms < 0.05 * np.std(truth, axis=0)).all()
+
+
+def test_predict_broadcasts_over_leading_axes():
+    t, r, r_dot, xi, cyc, *_ = synthetic(2, 10)
+    model = ConnectionRegression().fit(t, r, r_dot, xi, cyc)
+    flat = model.predict(t[:400], r[:400], r_dot[:400])
+    batched = model.predict(t[:400].reshape(2, 200), r[:400].reshape(2, 200, 2), r_dot[:400].reshape(2, 200, 2))
+    np.testing.assert_allclose(batched.reshape(400, 3), flat)
+    assert model.coefficients(np.zeros((4, 5))).dA.shape == (4, 5, 3, 2, 2)
+
+
+def test_diagnostics_shapes_and_sizes():
+    t, r, r_dot, xi, cyc, *_ = synthetic(2, 12)
+    model = ConnectionRegression(phase_bins=16, smoothing_order=3).fit(t, r, r_dot, xi, cyc)
+    assert model.phase_bins_.shape == (16,) and model.smoothing_order_ == 3
+    assert model.conditioning_.shape == (16,) and (model.conditioning_ >= 1).all()
+    assert model.residuals_.shape == (16, 3)
+    assert 0.005 < model.residuals_.mean() < 0.02  # the xi noise is 0.01
+    assert model.samples_per_bin_.sum() == t.size  # default window = bin width: each sample in one bin
+    assert model.n_cycles_ == pytest.approx(12, abs=0.01)
+
+
+def test_refuses_too_few_cycles_with_count_needed():
+    t, r, r_dot, xi, cyc, *_ = synthetic(8, 5)
+    with pytest.raises(ValueError, match=r"d=8.*need at least \d+ cycles"):
+        ConnectionRegression().fit(t, r, r_dot, xi, cyc)
+
+
+def test_rejects_bad_inputs():
+    t, r, r_dot, xi, cyc, *_ = synthetic(2, 6)
+    bad = xi.copy()
+    bad[10, 1] = np.nan
+    with pytest.raises(ValueError, match=r"xi: 1 non-finite rows \(first rows \[10\]\)"):
+        ConnectionRegression().fit(t, r, r_dot, bad, cyc)
+    with pytest.raises(ValueError, match="r_dot"):
+        ConnectionRegression().fit(t, r, r_dot[:, :1], xi, cyc)
+    with pytest.raises(ValueError, match="xi"):
+        ConnectionRegression().fit(t, r, r_dot, xi[:-1], cyc)
+    with pytest.raises(ValueError, match="smoothing_order"):
+        ConnectionRegression(phase_bins=8, smoothing_order=9).fit(t, r, r_dot, xi, cyc)
+    with pytest.raises(ValueError, match="window"):
+        ConnectionRegression(window=7.0).fit(t, r, r_dot, xi, cyc)
+
+
+def test_ridge_choice_beats_least_squares_on_held_out_data_when_ill_posed():
+    t, r, r_dot, xi, cyc, A, _ = synthetic(4, 12, noise=0.2, spread=0.05)
+    t2, r2, rd2, *_ = synthetic(4, 6, seed=3, noise=0.0, spread=0.05)
+    truth = np.einsum("nki,ni->nk", A(r2), rd2)
+    cv = ConnectionRegression().fit(t, r, r_dot, xi, cyc)
+    ols = ConnectionRegression(ridge=0.0).fit(t, r, r_dot, xi, cyc)
+    assert cv.ridge_ > 0
+    err = [np.mean((m.predict(t2, r2, rd2) - truth) ** 2) for m in (cv, ols)]
+    assert err[0] < err[1]
+
+
+def test_count_cycles_and_fourier_basis():
+    phase = np.concatenate([np.linspace(0, 4 * np.pi, 400), np.linspace(0, 2 * np.pi, 200)])
+    assert count_cycles(phase) == pytest.approx(3.0, abs=1e-9)
+    assert count_cycles(np.mod(np.linspace(0, 10 * np.pi, 1000), 2 * np.pi)) == pytest.approx(5.0, abs=1e-9)
+    b = fourier_basis(np.array([0.0, np.pi / 2]), 2)
+    np.testing.assert_allclose(b, [[1, 1, 0, 1, 0], [1, 0, 1, -1, 0]], atol=1e-12)
