@@ -1,0 +1,76 @@
+"""Studies map over a real executor: local processes and a real dask.distributed cluster give identical runs."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from gaitlab.experiments import RunSpec, run_specs, study_specs, summarize
+
+SMALL = [
+    RunSpec("three-link", f"pair:0,1#{k}", 3, "pair:0,1", iterations=2, cycles=12, seed=k, step="paper") for k in range(3)
+]
+
+
+def test_paper_study_sizes():
+    assert len(study_specs("initial-gaits")) == 84  # 28 reciprocal starts x 3 runs (fig. 7)
+    assert len({s.start for s in study_specs("initial-gaits")}) == 28
+    noise = study_specs("noise")
+    assert len(noise) == 4 * 48 and {s.noise_scale for s in noise} == {0.5, 1.0, 1.5, 2.0}
+    assert all(s.iterations == 60 for s in noise)
+    assert len({s.seed for s in study_specs("initial-gaits")}) == 84
+    short = study_specs("noise", runs=8)
+    assert len(short) == 8 and {s.noise_scale for s in short} == {0.5, 1.0, 1.5, 2.0}
+    with pytest.raises(ValueError, match="unknown study"):
+        study_specs("fig-12")
+
+
+def test_dask_cluster_matches_local_executor(tmp_path):
+    distributed = pytest.importorskip("distributed")
+    local = run_specs(SMALL, tmp_path / "local", executor="local:2")
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
+        address = cluster.scheduler_address.removeprefix("tcp://")
+        remote = run_specs(SMALL, tmp_path / "dask", executor=f"dask://{address}")
+    assert [r["spec"] for r in local] == [r["spec"] for r in remote]
+    for a, b in zip(local, remote):
+        assert a["cost"] == b["cost"] and a["displacement"] == b["displacement"]
+        assert a["final_params"] == b["final_params"]
+    summary = summarize(local)
+    assert summary["gaitlab"]["runs"] == 3
+    assert len(summary["gaitlab"]["mean_cost"]) == 3  # two trials plus the final gait
+
+
+def test_killed_study_resumes_only_missing_runs(tmp_path):
+    out = tmp_path / "study"
+    cmd = [
+        sys.executable, "-m", "gaitlab.cli", "experiment", "three-link",
+        "--runs", "4", "--iterations", "2", "--executor", "local:1", "-o", str(out),
+    ]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    log = out / "runs.jsonl"
+    deadline = time.monotonic() + 300
+    while time.monotonic() < deadline and not (log.exists() and log.read_text().count("\n") >= 1):
+        time.sleep(0.2)
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    first = log.read_text().splitlines()
+    assert 1 <= len(first) < 4, "the study should have been killed midway"
+    with open(log, "a") as handle:  # a torn line, as a crash mid-write leaves it
+        handle.write('{"spec": {"study": "three-li')
+
+    subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, timeout=600)
+    lines = [line for line in log.read_text().splitlines() if line.startswith("{") and line.endswith("}")]
+    records = [json.loads(line) for line in lines]
+    ids = [r["spec"]["run_id"] for r in records]
+    assert sorted(ids) == sorted({s.run_id for s in study_specs("three-link", runs=4, iterations=2)})
+    assert len(ids) == len(set(ids)), "a finished run was run again"
+    assert lines[: len(first)] == first, "finished runs must be kept as they were"
+    results = json.loads((out / "results.json").read_text())
+    assert len(results["runs"]) == 4
