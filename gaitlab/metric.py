@@ -80,15 +80,14 @@ class MetricRegression:
 
     def fit(self, phase: np.ndarray, r: np.ndarray, r_dot: np.ndarray, power: np.ndarray, cycle,
             groups: np.ndarray | None = None) -> "MetricRegression":
-        """Fit eq. 24 per phase bin; power (n,) is the instantaneous cost rate P = s_dot^2."""
+        """Fit eq. 24 per phase bin; power (n,) is the instantaneous cost rate P = s_dot^2 (measured values
+        may dip below zero with sensor noise; they are regressed as they are)."""
         phase = check_samples("phase", np.reshape(phase, (-1, 1)), np.size(phase))[:, 0]
         n = phase.size
         r = check_samples("r", r, n)
         d = r.shape[1]
         r_dot = check_samples("r_dot", r_dot, n, d)
         power = check_samples("power", np.reshape(power, (-1, 1)), n)
-        if (power < 0).any():
-            raise ValueError(f"power: {(power < 0).sum()} negative values (power is r_dot^T M r_dot >= 0)")
         rate = float(cycle.phase_rate_)
 
         def features(centres, m_idx, n_idx):
