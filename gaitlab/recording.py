@@ -87,13 +87,23 @@ def _phase_indexes(steps: int = PHASE_STEPS) -> tuple[np.ndarray, list[rr.TimeCo
     return phis, [rr.TimeColumn("phase", sequence=np.round(np.degrees(phis)).astype(np.int64))]
 
 
+def _send(rec: rr.RecordingStream, entity: str, indexes: list[rr.TimeColumn], columns: Any) -> None:
+    """send_columns in strict mode: a malformed column raises instead of being dropped with a warning."""
+    rec.send_columns(entity, indexes=indexes, columns=columns, strict=True)
+
+
+def _static(rec: rr.RecordingStream, entity: str, archetype: Any) -> None:
+    """Log static data (visible on every timeline) in strict mode."""
+    rec.log(entity, archetype, static=True, strict=True)
+
+
 def _series(
     rec: rr.RecordingStream, entity: str, indexes: list[rr.TimeColumn], values: np.ndarray, names: Sequence[str]
 ) -> None:
     """Log an (n, m) array as m named scalar series on one entity."""
     values = np.asarray(values, dtype=float).reshape(len(values), -1)
-    rec.log(entity, rr.SeriesLines(names=list(names)), static=True)
-    rec.send_columns(entity, indexes=indexes, columns=rr.Scalars.columns(scalars=values))
+    _static(rec, entity, rr.SeriesLines(names=list(names)))
+    _send(rec, entity, indexes=indexes, columns=rr.Scalars.columns(scalars=values))
 
 
 def _hue_colors(phi: np.ndarray) -> np.ndarray:
@@ -215,17 +225,18 @@ def _log_table(R: _Recording, table: Any, phase: np.ndarray | None, swimmer: Any
         if poses is None:
             continue
         pose = poses[rows]
-        rec.log(f"world/{trial}/path", rr.LineStrips2D([pose[:, :2]], radii=rr.Radius.ui_points(1.0)), static=True)
-        rec.send_columns(f"world/{trial}/position", indexes=idx, columns=rr.Points2D.columns(positions=pose[:, :2]))
+        _static(rec, f"world/{trial}/path", rr.LineStrips2D([pose[:, :2]], radii=rr.Radius.ui_points(1.0)))
+        _send(rec, f"world/{trial}/position", indexes=idx, columns=rr.Points2D.columns(positions=pose[:, :2]))
         sub = rows[:: max(1, int(np.ceil(len(rows) / MAX_BODY_FRAMES)))]
         sub_idx = _time_indexes(times[sub], sub)
         if swimmer is not None:
             links = swimmer.chain_points(shapes[sub], poses[sub])
-            rec.send_columns(f"world/{trial}/body", indexes=sub_idx, columns=rr.LineStrips2D.columns(strips=links))
+            _send(rec, f"world/{trial}/body", indexes=sub_idx, columns=rr.LineStrips2D.columns(strips=links))
         else:
             length = 0.05 * _extent(pose[:, :2])
             heading = length * np.stack([np.cos(poses[sub, 2]), np.sin(poses[sub, 2])], axis=-1)
-            rec.send_columns(
+            _send(
+                rec,
                 f"world/{trial}/heading",
                 indexes=sub_idx,
                 columns=rr.Arrows2D.columns(origins=poses[sub, :2], vectors=heading),
@@ -242,55 +253,73 @@ def record_table(
     path: str | os.PathLike[str] | None = None,
     phase: Any = None,
     swimmer: Any = None,
+    cycle: Any = None,
 ) -> bytes | None:
     """Record a trajectory table: shape channels over time, body path and links in the plane.
 
     ``phase`` (one value per row, e.g. ``Phaser.transform`` or ``LocalModel.phase_``) adds the phase
     over time; ``swimmer`` (a ``Swimmer`` with ``dim`` equal to the table's; default: the simulator's
     swimmer named in the table's metadata) draws its links at each sample from ``chain_points(r, pose)``
-    (at most ``MAX_BODY_FRAMES`` per trial); without one, heading arrows are drawn. Returns the .rrd
-    bytes when ``path`` is None, else writes ``path`` atomically and returns None.
+    (at most ``MAX_BODY_FRAMES`` per trial); without one, heading arrows are drawn. ``cycle`` (a fitted
+    ``LimitCycle``, with ``phase``) adds the data folded onto the cycle in the plane of the first two
+    principal components of the shapes, with the noise covariance as ellipses. Returns the .rrd bytes
+    when ``path`` is None, else writes ``path`` atomically and returns None.
     """
     n = len(table.data)
     phase = None if phase is None else _check_rows("phase", phase, n)
+    if cycle is not None and phase is None:
+        raise ValueError("cycle needs phase: pass the phase of every row to fold the data onto the cycle")
     R = _Recording("gaitlab table")
     _log_table(R, table, phase, _table_swimmer(table, swimmer))
+    if cycle is not None:
+        _log_fold(R, table, phase, cycle, _Plane(table.shapes()))
     return R.finish(path)
 
 
 # --------------------------------------------------------------------------------------- the model
 
 
-def _log_cycle(R: _Recording, model: Any, table: Any, plane: _Plane) -> np.ndarray:
-    """Data folded by phase onto the limit cycle, noise ellipses (eq. 22's C(phi)) and the connection
-    (eq. 12) along the cycle in the principal-component plane; returns the cycle's projected points."""
+def _log_fold(R: _Recording, table: Any, phase: np.ndarray, cycle: Any, plane: _Plane) -> np.ndarray:
+    """The data folded by phase onto the limit cycle in the principal-component plane (points coloured
+    by phase), the cycle theta(phi) as a strip, one-standard-deviation ellipses of the noise covariance
+    C(phi) (the validity region of eq. 22) and the cycle point on the ``phase`` timeline; returns the
+    cycle's projected points (PHASE_STEPS, 2)."""
     rec = R.rec
-    cycle = model.cycle_
     phis, pidx = _phase_indexes()
-    theta = np.asarray(cycle.shape(phis), dtype=float)
-    cyc = plane.points(theta)
-    size = _extent(cyc)
-    rec.log("cycle/limit_cycle", rr.LineStrips2D([np.vstack([cyc, cyc[:1]])], colors=[[20, 20, 20]]), static=True)
-
-    phase = np.asarray(model.phase_, dtype=float)
+    cyc = plane.points(np.asarray(cycle.shape(phis), dtype=float).reshape(PHASE_STEPS, -1))
+    _static(rec, "cycle/limit_cycle", rr.LineStrips2D([np.vstack([cyc, cyc[:1]])], colors=[[20, 20, 20]]))
     shapes = table.shapes()
     keep = np.arange(len(shapes))[:: max(1, int(np.ceil(len(shapes) / MAX_FOLDED_POINTS)))]
-    rec.log(
+    _static(
+        rec,
         "cycle/data",
         rr.Points2D(plane.points(shapes[keep]), colors=_hue_colors(phase[keep]), radii=rr.Radius.ui_points(1.5)),
-        static=True,
     )
-
     at = np.linspace(0, PHASE_STEPS, ELLIPSES, endpoint=False).astype(int)
-    cov = np.asarray(model.covariance(phis[at]), dtype=float)
+    cov = np.asarray(cycle.covariance(phis[at]), dtype=float).reshape(ELLIPSES, table.dim, table.dim)
     rings = _ellipses(cyc[at], plane.covariances(cov))
-    rec.log("cycle/noise_1sd", rr.LineStrips2D(rings, colors=_hue_colors(phis[at])), static=True)
+    _static(rec, "cycle/noise_1sd", rr.LineStrips2D(rings, colors=_hue_colors(phis[at])))
+    _send(
+        rec,
+        "cycle/current",
+        indexes=pidx,
+        columns=rr.Points2D.columns(positions=cyc, radii=np.full(PHASE_STEPS, 0.01 * _extent(cyc))),
+    )
+    R.view("cycle", rrb.Spatial2DView(origin="/cycle", name="cycle (PC1, PC2)"))
+    return cyc
 
+
+def _log_connection(R: _Recording, model: Any, plane: _Plane, cyc: np.ndarray) -> None:
+    """The fitted connection along the cycle (eq. 12-13) on the ``phase`` timeline: A, dA/dr and C as
+    series, and A's three rows as arrows (projected on the PC plane) at the current cycle point."""
+    rec = R.rec
+    phis, pidx = _phase_indexes()
     coef = model.coefficients(phis)
     A, dA, C = np.asarray(coef.A), np.asarray(coef.dA), np.asarray(coef.C)
-    rec.send_columns("cycle/current", indexes=pidx, columns=rr.Points2D.columns(positions=cyc, radii=[0.01 * size]))
+    size = _extent(cyc)
     arrows = np.stack([_scale_to(plane.vectors(A[:, k]), 0.2 * size) for k in range(3)], axis=1)  # (K, 3, 2)
-    rec.send_columns(
+    _send(
+        rec,
         "cycle/connection_rows",
         indexes=pidx,
         columns=rr.Arrows2D.columns(
@@ -311,13 +340,11 @@ def _log_cycle(R: _Recording, model: Any, table: Any, plane: _Plane) -> np.ndarr
             [f"dA_{comp}[{i},{j}]" for i in range(d) for j in range(d)],
         )
     _series(rec, "connection/C", pidx, C, [f"C_{comp}" for comp in _COMPONENTS])
-    R.view("cycle", rrb.Spatial2DView(origin="/cycle", name="cycle (PC1, PC2)"))
     for comp in _COMPONENTS:
         R.view("connection", rrb.TimeSeriesView(origin=f"/connection/A/{comp}", name=f"A, {comp} row"))
     for comp in _COMPONENTS:
         R.view("connection", rrb.TimeSeriesView(origin=f"/connection/dA/{comp}", name=f"dA/dr, {comp} row"))
     R.view("cycle", rrb.TimeSeriesView(origin="/connection/C", name="C = A(theta) theta_dot"))
-    return cyc
 
 
 def _log_velocities(R: _Recording, model: Any, table: Any, swimmer: Any) -> None:
@@ -349,7 +376,8 @@ def _model_recording(name: str, model: Any, table: Any, swimmer: Any) -> tuple[_
     R = _Recording(name)
     _log_table(R, table, phase, swimmer)
     plane = _Plane(table.shapes())
-    cyc = _log_cycle(R, model, table, plane)
+    cyc = _log_fold(R, table, phase, model.cycle_, plane)
+    _log_connection(R, model, plane, cyc)
     _log_velocities(R, model, table, swimmer)
     return R, plane, cyc
 
@@ -456,18 +484,21 @@ def record_optimization(
     R = _Recording("gaitlab optimization")
     R.timeline = "iteration"
     rec = R.rec
-    rec.log(
-        "gait/start", rr.LineStrips2D([plane.points(gaits[0])], colors=[[150, 150, 150]]), static=True
+    _static(
+        rec,
+        "gait/start", rr.LineStrips2D([plane.points(gaits[0])], colors=[[150, 150, 150]])
     )
     if optimum.get("params") is not None:
         best = plane.points(commanded.shapes(optimum["params"]))
-        rec.log("gait/optimum", rr.LineStrips2D([best], colors=[[240, 170, 0]]), static=True)
-    rec.send_columns(
+        _static(rec, "gait/optimum", rr.LineStrips2D([best], colors=[[240, 170, 0]]))
+    _send(
+        rec,
         "gait/commanded",
         indexes=idx,
         columns=rr.LineStrips2D.columns(strips=plane.points(gaits), colors=np.tile([[30, 90, 200]], (n, 1))),
     )
-    rec.send_columns(
+    _send(
+        rec,
         "gait/proposed_next",
         indexes=idx,
         columns=rr.LineStrips2D.columns(

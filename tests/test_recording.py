@@ -154,11 +154,58 @@ def test_shape_only_table(tmp_path: Path) -> None:
     verify(target)
 
 
+def _polygon_area(points: np.ndarray) -> float:
+    x, y = points[:, 0], points[:, 1]
+    return 0.5 * abs(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1)))
+
+
+def test_fold_onto_cycle_in_pc_plane(tmp_path: Path, sim_table) -> None:
+    from gaitlab.cycle import LimitCycle
+
+    phase = sim_table.true_phase()
+    cycle = LimitCycle(order=3).fit(phase, sim_table.shapes(), sim_table.shape_velocities(), 1.0)
+    target = tmp_path / "fold.rrd"
+    recording.record_table(sim_table, target, phase=phase, cycle=cycle)
+    got = read_back(target)
+    for entity in ("/cycle/limit_cycle", "/cycle/data", "/cycle/noise_1sd"):
+        assert got[entity]["static"] == 1 and got[entity]["rows"] == 0, entity
+    current = got["/cycle/current"]
+    assert current["rows"] == recording.PHASE_STEPS and current["timelines"] == {"phase"}
+    assert current["columns"]["phase"] == list(range(360))  # integer degrees
+    # d = 2: the PC plane is a rotation (or reflection) of shape space, so lengths and areas are kept
+    reader = RrdReader(target)
+    static = {c.entity_path: c.to_record_batch() for c in reader.store().stream() if c.is_static}
+    strip = np.array(static["/cycle/limit_cycle"].column("LineStrips2D:strips").to_pylist()[0][0])
+    phis = 2 * np.pi * np.arange(recording.PHASE_STEPS) / recording.PHASE_STEPS
+    theta = cycle.shape(phis)
+    assert strip.shape == (recording.PHASE_STEPS + 1, 2) and np.allclose(strip[0], strip[-1])
+    steps = np.linalg.norm(np.diff(np.vstack([theta, theta[:1]]), axis=0), axis=1)
+    np.testing.assert_allclose(np.linalg.norm(np.diff(strip, axis=0), axis=1), steps, rtol=1e-4, atol=1e-7)
+    points = static["/cycle/data"].column("Points2D:positions").to_pylist()[0]
+    assert len(points) == sim_table.n_rows
+    rings = [np.array(s) for s in static["/cycle/noise_1sd"].column("LineStrips2D:strips").to_pylist()[0]]
+    assert len(rings) == recording.ELLIPSES
+    at = phis[np.linspace(0, recording.PHASE_STEPS, recording.ELLIPSES, endpoint=False).astype(int)]
+    cov = cycle.covariance(at)
+    m = len(rings[0]) - 1  # closed polygon with m distinct vertices inscribed in the ellipse
+    inscribed = m / (2 * np.pi) * np.sin(2 * np.pi / m)
+    areas = np.array([_polygon_area(ring[:-1]) for ring in rings])
+    np.testing.assert_allclose(areas, np.pi * np.sqrt(np.linalg.det(cov)) * inscribed, rtol=1e-4)
+    # each ellipse is centred on the cycle point of its phase
+    centres = np.array([ring[:-1].mean(axis=0) for ring in rings])
+    at_idx = np.linspace(0, recording.PHASE_STEPS, recording.ELLIPSES, endpoint=False).astype(int)
+    np.testing.assert_allclose(centres, strip[at_idx], atol=1e-5)
+    assert "/cycle" in blueprint_origins(target)
+    verify(target)
+
+
 def test_table_bad_input(sim_table) -> None:
     with pytest.raises(ValueError, match="phase"):
         recording.record_table(sim_table, phase=np.zeros(3))
     with pytest.raises(ValueError, match="shape dimension"):
         recording.record_table(sim_table, swimmer=Swimmer(5))
+    with pytest.raises(ValueError, match="cycle needs phase"):
+        recording.record_table(sim_table, cycle=object())
 
 
 # ---------------------------------------------------------------------------------- optimization

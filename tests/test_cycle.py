@@ -1,0 +1,158 @@
+"""LimitCycle against synthetic cycles with known Fourier coefficients and known noise."""
+
+import warnings
+
+import numpy as np
+import pytest
+
+from gaitlab.cycle import LimitCycle, cycle_groups, fourier_derivative_design, fourier_design
+
+ORDER = 3
+# a known order-3 cycle in d = 2 (rows: constant, cos1, sin1, cos2, sin2, cos3, sin3)
+COEF = np.array([[0.2, -0.1], [1.0, 0.1], [0.0, 0.8], [0.3, -0.2], [-0.2, 0.25], [0.15, 0.0], [0.0, -0.12]])
+
+
+def samples(seed: int, cycles: int = 40, spc: int = 100, sigma_r: float = 0.1, sigma_v: float = 0.1):
+    """Phase along `cycles` cycles (unwrapped, slightly jittered), noisy r and noisy dr/dt at phase rate 2."""
+    rng = np.random.default_rng(seed)
+    n = cycles * spc
+    phase = np.sort(np.linspace(0, 2 * np.pi * cycles, n, endpoint=False) + rng.uniform(0, 2 * np.pi / spc, n))
+    rate = 2.0
+    r = fourier_design(phase, ORDER) @ COEF + sigma_r * rng.standard_normal((n, 2))
+    r_dot = rate * (fourier_derivative_design(phase, ORDER) @ COEF) + sigma_v * rng.standard_normal((n, 2))
+    return phase, r, r_dot, rate
+
+
+GRID = np.linspace(0, 2 * np.pi, 400, endpoint=False)
+TRUE = fourier_design(GRID, ORDER) @ COEF
+
+
+def test_recovers_known_cycle_within_noise_prediction():
+    phase, r, r_dot, rate = samples(0)
+    cycle = LimitCycle().fit(phase, r, r_dot, rate)
+    n, p = len(phase), 2 * ORDER + 1
+    # theta0 alone has mean-square error about sigma_r^2 p / n per dimension; the combination is no worse
+    bound = 3 * 0.1 * np.sqrt(p / n)
+    assert np.sqrt(np.mean((cycle.shape(GRID) - TRUE) ** 2)) < bound
+    assert cycle.coefficients_.shape == (2 * cycle.order_ + 1, 2)
+    assert cycle.phase_rate_ == pytest.approx(2.0)
+    assert cycle.residual_std_ == pytest.approx([0.1, 0.1], rel=0.1)
+    assert cycle.rate_residual_std_ == pytest.approx([0.05, 0.05], rel=0.15)  # sigma_v / rate
+
+
+def test_derivative_is_the_analytic_derivative():
+    phase, r, r_dot, rate = samples(1)
+    cycle = LimitCycle(order=5).fit(phase, r, r_dot, rate)
+    h = 1e-5
+    fd = (cycle.shape(GRID + h) - cycle.shape(GRID - h)) / (2 * h)
+    assert np.allclose(cycle.derivative(GRID), fd, atol=1e-7)
+    true_derivative = fourier_derivative_design(GRID, ORDER) @ COEF
+    assert np.sqrt(np.mean((cycle.derivative(GRID) - true_derivative) ** 2)) < 0.02
+    assert cycle.shape(np.zeros((4, 3))).shape == (4, 3, 2)
+
+
+def test_matched_filter_beats_theta0_on_held_out_cycles():
+    """Noisy shapes, accurate velocities: the integral of omega carries most of the information."""
+    phase, r, r_dot, rate = samples(2, cycles=20, sigma_r=0.3, sigma_v=0.03)
+    cycle = LimitCycle(order=ORDER).fit(phase, r, r_dot, rate)
+    theta0 = lambda phi: fourier_design(phi, ORDER) @ cycle.theta0_coefficients_  # noqa: E731
+    hphase, hr, _, _ = samples(3, cycles=200, sigma_r=0.3, sigma_v=0.03)
+    mse_combined = np.mean((hr - cycle.shape(hphase)) ** 2)
+    mse_theta0 = np.mean((hr - theta0(hphase)) ** 2)
+    assert mse_combined < mse_theta0
+    # the constant term comes from theta0 in both; every harmonic must improve a lot
+    err_combined = np.sum((cycle.coefficients_[1:] - COEF[1:]) ** 2)
+    err_theta0 = np.sum((cycle.theta0_coefficients_[1:] - COEF[1:]) ** 2)
+    assert err_combined < 0.1 * err_theta0
+
+
+@pytest.mark.parametrize("seed", [4, 5])
+def test_order_selection_finds_known_order(seed):
+    phase, r, r_dot, rate = samples(seed, sigma_r=0.05, sigma_v=0.05)
+    cycle = LimitCycle().fit(phase, r, r_dot, rate)
+    assert cycle.order_ in (3, 4)
+    assert np.argmin(cycle.cv_errors_[1:]) + 1 >= 3  # orders 1, 2 miss real harmonics
+
+
+def test_wrapped_and_unwrapped_phase_agree():
+    phase, r, r_dot, rate = samples(6)
+    a = LimitCycle(order=4).fit(phase, r, r_dot, rate)
+    b = LimitCycle(order=4).fit(np.mod(phase, 2 * np.pi), r, r_dot, np.full(len(phase), rate))
+    assert np.allclose(a.coefficients_, b.coefficients_)
+    assert cycle_groups(np.mod(phase, 2 * np.pi)).max() == cycle_groups(phase).max() == 39
+
+
+def test_offset_is_r_minus_theta():
+    phase, r, r_dot, rate = samples(7)
+    cycle = LimitCycle(order=3).fit(phase, r, r_dot, rate)
+    assert np.allclose(cycle.offset(phase, r), r - cycle.shape(phase))
+    with pytest.raises(ValueError, match="shape"):
+        cycle.offset(phase, r[:, :1])
+
+
+def test_covariance_recovers_known_per_phase_covariance():
+    rng = np.random.default_rng(8)
+    n = 40_000
+    phase = np.sort(rng.uniform(0, 2 * np.pi * 50, n))
+
+    def chol(phi):
+        L = np.zeros(np.shape(phi) + (2, 2))
+        L[..., 0, 0] = 0.10 + 0.05 * np.cos(phi)
+        L[..., 1, 0] = 0.03 * np.sin(phi)
+        L[..., 1, 1] = 0.08 - 0.02 * np.sin(2 * phi)
+        return L
+
+    delta = np.einsum("nij,nj->ni", chol(phase), rng.standard_normal((n, 2)))
+    r = fourier_design(phase, ORDER) @ COEF + delta
+    r_dot = fourier_derivative_design(phase, ORDER) @ COEF
+    cycle = LimitCycle(order=ORDER).fit(phase, r, r_dot, 1.0)
+    C = cycle.covariance(GRID)
+    L = chol(GRID)
+    truth = L @ np.swapaxes(L, -1, -2)
+    rel = np.linalg.norm(C - truth, axis=(1, 2)) / np.linalg.norm(truth, axis=(1, 2))
+    assert rel.max() < 0.15
+    assert np.allclose(C, np.swapaxes(C, -1, -2))
+    assert np.linalg.eigvalsh(C).min() > 0
+
+
+def test_bad_input_raises():
+    phase, r, r_dot, rate = samples(9, cycles=5)
+    with pytest.raises(ValueError, match="r_dot"):
+        LimitCycle(order=2).fit(phase, r, r_dot[:-1], rate)
+    with pytest.raises(ValueError, match="phase_rate"):
+        LimitCycle(order=2).fit(phase, r, r_dot, -1.0)
+    bad = r.copy()
+    bad[3] = np.nan
+    with pytest.raises(ValueError, match="rows 3..3"):
+        LimitCycle(order=2).fit(phase, bad, r_dot, rate)
+    with pytest.raises(ValueError, match="not fitted"):
+        LimitCycle().shape(GRID)
+
+
+# ------------------------------------------------------------------------- on the simulator
+def test_limit_cycle_on_simulator_matches_reference_gait():
+    simulate = pytest.importorskip("gaitlab.simulate").simulate
+    from gaitlab import gaits
+    from gaitlab.phase import Phaser
+    from gaitlab.swimmer import Swimmer
+    from gaitlab.table import validate
+
+    gait = gaits.Gait(*gaits.circle(1.0, gaits.Fourier(2, 3)))
+    frame = simulate(Swimmer(3), gait, 30, seed=21)
+    table = validate(frame)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        phaser = Phaser().fit(table)
+    phase = phaser.transform(table)
+    cycle = LimitCycle().fit(phase, table.shapes(), table.shape_velocities(), phaser.quality_["mean_phase_rate"])
+    shift = np.angle(np.mean(np.exp(1j * (phase - frame["phase"].to_numpy()))))  # estimated = true + shift
+    fitted = cycle.shape(GRID + shift)
+    noise_std = 0.025 / np.sqrt(2 * 0.05)  # stationary std of delta per joint (eq. 18)
+    rms = np.sqrt(np.mean((fitted - gait.shape(GRID)) ** 2))
+    assert rms < noise_std
+    assert cycle.order_ >= 1
+    assert np.all(cycle.residual_std_ < 1.5 * noise_std)
+    # C(phi) holds the off-cycle noise; the component of delta along the cycle is absorbed by the phase
+    # estimate, so the trace lies between about half and all of the stationary 2 sigma^2
+    trace = np.median(np.trace(cycle.covariance(GRID), axis1=1, axis2=2))
+    assert 0.3 * 2 * noise_std**2 < trace < 1.2 * 2 * noise_std**2
