@@ -103,15 +103,16 @@ def inspect_table(path: str) -> dict[str, Any]:
 
 
 def _gait(spec: Any, dim: int):
+    """A Gait from a spec string or a {parameterization, params} object (never a server-side file path)."""
     from gaitlab.gaits import Gait, parse_gait_spec
 
-    if isinstance(spec, str):
-        if not GAIT_SPEC.match(spec):
-            raise ValueError(f"gait spec {spec!r}: expected pair:I,J, circle:A or serpenoid:A,WAVES "
-                             "(or an object with parameterization and params)")
-        parameterization, params = parse_gait_spec(spec, dim)
-        return Gait(parameterization, params)
-    gait = Gait.from_dict(spec)
+    if isinstance(spec, str) and not GAIT_SPEC.match(spec):
+        raise ValueError(f"gait spec {spec!r}: expected pair:I,J, circle:A or serpenoid:A,WAVES "
+                         "(or an object with parameterization and params)")
+    try:
+        gait = Gait(*parse_gait_spec(spec, dim)) if isinstance(spec, str) else Gait.from_dict(spec)
+    except ValueError as exc:
+        raise ValueError(f"gait {spec if isinstance(spec, str) else 'object'!r}: {exc}") from None
     if gait.dim != dim:
         raise ValueError(f"gait has dim {gait.dim}, the swimmer's shape space has dim {dim}")
     return gait

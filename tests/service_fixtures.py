@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import atexit
 import io
 import os
 import signal
@@ -101,10 +102,16 @@ def simulated_frame(links: int = 3, cycles: int = 12, seed: int = 1, gait: str =
                     samples_per_cycle=samples_per_cycle)
 
 
-@pytest.fixture(scope="module")
+LIMITS = {"GAITLAB_MAX_UPLOAD_BYTES": str(4 * 2**20), "GAITLAB_MAX_ROWS": "200000", "GAITLAB_MAX_COLUMNS": "64"}
+_shared: dict[str, Server] = {}
+
+
+@pytest.fixture
 def keyed_server(tmp_path_factory):
-    """One server for a test module, two tenants (KEY_A, KEY_B)."""
-    root = tmp_path_factory.mktemp("svc")
-    server = Server(root / "data", env={"GAITLAB_API_KEYS": f"{KEY_A},{KEY_B}"}).start()
-    yield server
-    server.stop()
+    """One server shared by all service test modules: tenants KEY_A and KEY_B, small limits (LIMITS)."""
+    if "server" not in _shared:
+        root = tmp_path_factory.mktemp("svc-shared")
+        _shared["server"] = Server(root / "data", env={"GAITLAB_API_KEYS": f"{KEY_A},{KEY_B}", **LIMITS},
+                                   workers=2).start()
+        atexit.register(_shared["server"].stop)
+    return _shared["server"]
