@@ -131,29 +131,32 @@ class Swimmer:
         return np.concatenate([p, beta[:, None]], axis=-1), dp, dbeta
 
     # ------------------------------------------------------------------ physics
+    @staticmethod
+    def _rotation_drag(mask: NDArray, ww: float) -> NDArray:
+        """Shape-independent part of Q from the links' rotational drag: ww^2 sum_i h_i h_i^T."""
+        h = np.concatenate([np.zeros((mask.shape[0], 2)), np.ones((mask.shape[0], 1)), mask], axis=1)
+        return ww**2 * h.T @ h
+
     def _connection_metric_block(self, r: NDArray) -> tuple[NDArray, NDArray]:
         """A (n, 3, d) in the swimmer's frame and M (n, d, d) for r of shape (n, d)."""
         d, L = self.dim, self.total_length / self.links
         geo = self._chain(r)
         e, centres, joints, mask = geo["e"], geo["centres"], geo["joints"], geo["mask"]
         n, N = r.shape[0], self.links
-        # Rows of J_i (link i's body velocity (u, v, w) as a linear map of q = (xi_tail, r_dot)), using
-        # d centre_i / d r_j = mask_ij perp(centre_i - joint_j), e.perp(x) = cross(x, e), n.perp(x) = e.x
+        # Link i's body velocity (u, v, w) is J_i q, q = (xi_tail, r_dot). With the centre velocity
+        # v_x, v_y + w perp(c_i) + sum_j mask_ij perp(c_i - joint_j) r_dot_j, its u and v components are
+        # P.(...) with P = (e_y, -e_x) for u and (e_x, e_y) for v, since e.perp(x) = x.(e_y, -e_x) and
+        # n.perp(x) = e.x. The w row is (0, 0, 1, mask_i) for every shape: its part of Q is constant.
+        wu, wv, ww = np.sqrt([L, self.drag_ratio * L, self.drag_ratio * L**3 / 12.0])  # c_t = 1
         ex, ey = e[..., 0], e[..., 1]
-        rel = centres[:, :, None, :] - joints[:, None, :, :]  # (n, N, d, 2)
-        c_t, c_n = 1.0, self.drag_ratio
-        wu, wv, ww = np.sqrt([c_t * L, c_n * L, c_n * L**3 / 12.0])
-        J = np.zeros((n, N, 3, 3 + d), dtype=r.dtype)
-        J[:, :, 0, 0], J[:, :, 0, 1] = wu * ex, wu * ey
-        J[:, :, 0, 2] = wu * (centres[..., 0] * ey - centres[..., 1] * ex)
-        J[:, :, 0, 3:] = wu * mask * (rel[..., 0] * ey[..., None] - rel[..., 1] * ex[..., None])
-        J[:, :, 1, 0], J[:, :, 1, 1] = -wv * ey, wv * ex
-        J[:, :, 1, 2] = wv * (centres[..., 0] * ex + centres[..., 1] * ey)
-        J[:, :, 1, 3:] = wv * mask * (rel[..., 0] * ex[..., None] + rel[..., 1] * ey[..., None])
-        J[:, :, 2, 2] = ww
-        J[:, :, 2, 3:] = ww * mask
-        J = J.reshape(n, 3 * N, 3 + d)
-        Q = np.ascontiguousarray(np.swapaxes(J, -1, -2)) @ J  # (n, 3+d, 3+d); no conjugation (complex step)
+        P = np.concatenate([wu * np.stack([ey, -ex], -1), wv * e], axis=1)  # (n, 2N, 2)
+        Pc = np.einsum("nka,nka->nk", P, np.concatenate([centres, centres], axis=1))
+        J = np.empty((n, 2 * N, 3 + d), dtype=r.dtype)
+        J[:, :N, 0], J[:, :N, 1] = wu * ex, wu * ey
+        J[:, N:, 0], J[:, N:, 1] = -wv * ey, wv * ex
+        J[:, :, 2] = Pc
+        J[:, :, 3:] = np.concatenate([mask, mask]) * (Pc[..., None] - P @ np.swapaxes(joints, 1, 2))
+        Q = np.swapaxes(J, -1, -2) @ J + self._rotation_drag(mask, ww)  # no conjugation (complex step)
         A_tail = -np.linalg.solve(Q[:, :3, :3], Q[:, :3, 3:])
         M = Q[:, 3:, 3:] + np.swapaxes(Q[:, :3, 3:], -1, -2) @ A_tail
         M = 0.5 * (M + np.swapaxes(M, -1, -2))
