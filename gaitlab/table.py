@@ -185,22 +185,29 @@ def _local_polynomial_derivative(t: NDArray, y: NDArray, window: int, polyorder:
     t_win = sliding_window_view(t, window)  # (n - window + 1, window), a view
     y_win = sliding_window_view(flat, window, axis=0)  # (n - window + 1, c, window), a view
     powers = np.arange(polyorder + 1)
+    hankel = powers[:, None] + powers[None, :]
     e1 = np.zeros(polyorder + 1)
     e1[1] = 1.0
+    bandwidth = (half + 1) / half  # centred regular window: weights tricube(k / (half + 1)), all > 0
     out = np.empty_like(flat)
     for lo in range(0, n, _CHUNK):  # blocks of samples, bounding memory; vectorized within a block
-        i = np.arange(lo, min(lo + _CHUNK, n))
+        hi = min(lo + _CHUNK, n)
+        i = np.arange(lo, hi)
         start = np.clip(i - half, 0, n - window)
-        tau = t_win[start] - t[i, None]  # (m, window)
-        scale = np.abs(tau).max(axis=1)  # > 0: t strictly increasing
+        tau = t_win[start] - t[i, None]  # (m, window), increasing along the window
+        scale = np.maximum(-tau[:, 0], tau[:, -1])  # max |tau| > 0 (t strictly increasing)
         u = tau / scale[:, None]
-        bandwidth = (half + 1) / half  # centred regular window: weights tricube(k / (half + 1)), all > 0
-        w = (1.0 - (np.abs(u) / bandwidth) ** 3) ** 3
-        vander = u[..., None] ** powers  # (m, window, p + 1)
-        gram = np.einsum("mw,mwk,mwl->mkl", w, vander, vander)
+        a = np.abs(u) / bandwidth
+        a = 1.0 - a * a * a
+        wu = np.empty((2 * polyorder + 1,) + u.shape)  # wu[k] = w u^k, tricube weights w
+        wu[0] = a * a * a
+        for k in range(1, 2 * polyorder + 1):  # loop over polynomial degree, not samples
+            np.multiply(wu[k - 1], u, out=wu[k])
+        moments = wu.sum(axis=2).T  # sum_w w u^k, (m, 2p + 1)
+        gram = moments[:, hankel]  # normal equations V^T W V, (m, p + 1, p + 1)
         z = np.linalg.solve(gram, np.broadcast_to(e1, (i.size, polyorder + 1))[..., None])[..., 0]
-        h = w * np.einsum("mwk,mk->mw", vander, z) / scale[:, None]  # slope weights per neighbour
-        out[i] = np.einsum("mw,mcw->mc", h, y_win[start])
+        h = np.einsum("kmw,mk->mw", wu[: polyorder + 1], z) / scale[:, None]  # slope weights
+        out[lo:hi] = (y_win[start] @ h[..., None])[..., 0]
     return out.reshape(y.shape)
 
 
@@ -274,7 +281,7 @@ class TrajectoryTable:
         return [int(v) for v in np.unique(self.data["trial"].to_numpy())]
 
     # --- trials ------------------------------------------------------------------------------------------
-    def _trial_rows(self) -> list[NDArray[np.intp]]:
+    def _trial_rows(self) -> list[slice | NDArray[np.intp]]:
         """Row positions of each trial (in trial_ids order, rows in table order)."""
         if "rows" not in self._cache:
             self._cache["rows"] = _group_rows(self.data)
@@ -313,12 +320,14 @@ class TrajectoryTable:
 
     # --- velocities --------------------------------------------------------------------------------------
     def shape_velocities(self) -> NDArray[np.float64]:
-        """dr/dt, (n, d): the rdot columns, else estimated per trial (`estimate_derivative`)."""
+        """dr/dt, (n, d): the rdot columns, else estimated per trial (`estimate_derivative`). Cached and
+        read-only (copy before modifying in place)."""
         if "rdot" not in self._cache:
             if self.has_shape_velocities:
                 rdot = self.data[[f"rdot{j}" for j in range(self.dim)]].to_numpy(dtype=np.float64)
             else:
                 rdot = self._per_trial(self.shapes())
+            rdot.flags.writeable = False  # cached: shared by every caller
             self._cache["rdot"] = rdot
         return self._cache["rdot"]
 
@@ -327,7 +336,7 @@ class TrajectoryTable:
 
         Per trial: theta is unwrapped, x, y and unwrapped theta are differentiated (`estimate_derivative`),
         and xi = (R(-theta) (x_dot, y_dot), theta_dot) = Ad_{(0, 0, theta)^-1} (x_dot, y_dot, theta_dot)
-        (through `gaitlab.se2`). Raises ValueError on a shape-only table.
+        (through `gaitlab.se2`). Cached and read-only. Raises ValueError on a shape-only table.
         """
         if "xi" not in self._cache:
             if self.has_body_velocities:
@@ -347,6 +356,7 @@ class TrajectoryTable:
                 rotation = np.zeros_like(poses)
                 rotation[:, 2] = theta
                 xi = np.einsum("nij,nj->ni", se2.adjoint(se2.inverse(rotation)), rates)
+            xi.flags.writeable = False  # cached: shared by every caller
             self._cache["xi"] = xi
         return self._cache["xi"]
 
@@ -371,13 +381,17 @@ def _has_values(data: pd.DataFrame, columns) -> bool:
     return bool(data[columns[0]].notna().any())  # validation makes each column all-finite or all-NaN
 
 
-def _group_rows(data: pd.DataFrame) -> list[NDArray[np.intp]]:
+def _group_rows(data: pd.DataFrame) -> list[slice | NDArray[np.intp]]:
+    """Rows of each trial: a slice when the trial's rows are contiguous (no copies when indexing)."""
     if "trial" not in data.columns:
-        return [np.arange(len(data))]
+        return [slice(0, len(data))]
     codes, _ = pd.factorize(data["trial"], sort=True)
     order = np.argsort(codes, kind="stable")
     bounds = np.flatnonzero(np.diff(codes[order])) + 1
-    return np.split(order, bounds)
+    return [
+        slice(int(rows[0]), int(rows[-1]) + 1) if rows[-1] - rows[0] + 1 == rows.size else rows
+        for rows in np.split(order, bounds)
+    ]
 
 
 # ----------------------------------------------------------------------------------------------------------

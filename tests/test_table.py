@@ -373,6 +373,9 @@ def test_trials_are_never_differentiated_across():
     c, s = np.cos(w * t + jump), np.sin(w * t + jump)
     expected = np.column_stack([0.3 * c, -0.3 * s, np.full_like(t, w)])
     assert np.allclose(table.body_velocities(), expected, atol=1e-3)
+    assert table.body_velocities() is table.body_velocities()  # cached, so read-only
+    with pytest.raises(ValueError, match="read-only"):
+        table.shape_velocities()[0, 0] = 1.0
     # interleaved rows of two trials are grouped by trial, not by position
     shuffled = df.iloc[np.r_[0:60, n:n + 60, 60:n, n + 60:2 * n]].reset_index(drop=True)
     rdot = validate(shuffled).shape_velocities()[:, 0]
