@@ -1,11 +1,15 @@
-"""PNG plots (optional extra ``plots``: matplotlib, imported lazily, Agg backend, no pyplot state).
+"""PNG plots (the optional extra ``plots``). This module imports matplotlib (Agg canvas, no pyplot
+state); nothing else in gaitlab imports this module, so importing it is how a caller learns whether
+matplotlib is installed (ImportError otherwise).
 
-- ``plot_optimization``: cost against net displacement of every trial of an optimization run, where a
+- ``optimization_plot``: cost against net displacement of every trial of an optimization run, where a
   cost of transport is a slope (the paper's fig. 7), with the true-model optimum marked;
-- ``plot_accuracy``: held-out RMS error of the x body velocity against noise for the data-driven,
+- ``study_plot``: the same axes for a study of many runs: per group the mean over runs at every
+  iteration with one-standard-deviation ellipses (figs. 7 and 9);
+- ``accuracy_plot``: held-out RMS error of the x body velocity against noise for the data-driven,
   analytic and template models (figs. 4c and 5), from the accuracy experiment's results.json;
-- ``plot_phase_portrait``: a table's shapes in the plane of their first two principal components
-  coloured by phase, and each shape channel against its velocity.
+- ``phase_portrait``: a table's shapes in the plane of their first two principal components coloured
+  by phase, and each shape channel against its velocity.
 
 Each writes a PNG atomically (temp file + rename) and returns None.
 """
@@ -18,6 +22,8 @@ from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
 
 from gaitlab.io import atomic_write_bytes
 
@@ -28,24 +34,19 @@ _MODEL_STYLE = {
 }
 
 
-def _figure(width: float, height: float) -> Any:
-    try:
-        from matplotlib.backends.backend_agg import FigureCanvasAgg
-        from matplotlib.figure import Figure
-    except ImportError as exc:  # pragma: no cover - depends on the environment
-        raise ImportError("plots need matplotlib: pip install 'gaitlab[plots]'") from exc
+def _figure(width: float, height: float) -> Figure:
     fig = Figure(figsize=(width, height), dpi=100, layout="constrained")
     FigureCanvasAgg(fig)
     return fig
 
 
-def _save(fig: Any, path: str | os.PathLike[str]) -> None:
+def _save(fig: Figure, path: str | os.PathLike[str]) -> None:
     buffer = io.BytesIO()
     fig.savefig(buffer, format="png")
     atomic_write_bytes(path, buffer.getvalue())
 
 
-def plot_optimization(
+def optimization_plot(
     result: Mapping[str, Any], path: str | os.PathLike[str], swimmer: Any = None, direction: str = "x"
 ) -> None:
     """Cost (horizontal) against net displacement in ``direction`` (vertical) of each trial's commanded
@@ -108,7 +109,56 @@ def plot_optimization(
     _save(fig, path)
 
 
-def plot_accuracy(results: Mapping[str, Any], path: str | os.PathLike[str]) -> None:
+def _ellipse_rings(centres: np.ndarray, covariances: np.ndarray, points: int = 60) -> np.ndarray:
+    """One-standard-deviation ellipses (k, points, 2) of 2x2 covariances (k, 2, 2) around centres (k, 2)."""
+    w, u = np.linalg.eigh(covariances)
+    a = np.linspace(0.0, 2 * np.pi, points)
+    circle = np.stack([np.cos(a), np.sin(a)], axis=-1)
+    return centres[:, None, :] + np.einsum("kij,kj,pj->kpi", u, np.sqrt(np.clip(w, 0.0, None)), circle)
+
+
+def study_plot(results: Mapping[str, Any], path: str | os.PathLike[str]) -> None:
+    """Cost against net displacement for a study of optimization runs (``run_study``'s results.json), as
+    in figs. 7 and 9: per group the mean over runs at every iteration (line, first iteration hollow) with
+    one-standard-deviation ellipses of the runs about it, the final mean COT of each group as a line
+    through the origin, and the true-model optimum's COT (``optimum_efficiency``) dotted."""
+    summary = results.get("summary") if isinstance(results, Mapping) else None
+    if not summary:
+        raise ValueError("results must have a non-empty 'summary' (a study's results.json)")
+    fig = _figure(7.5, 5.5)
+    ax = fig.add_subplot()
+    colours = [f"C{i % 10}" for i in range(len(summary))]
+    top = 0.0
+    for colour, (group, s) in zip(colours, summary.items()):
+        try:
+            cost = np.asarray(s["mean_cost"], dtype=float)
+            disp = np.asarray(s["mean_displacement"], dtype=float)
+            cov = np.asarray(s["covariance"], dtype=float).reshape(len(cost), 2, 2)
+        except (KeyError, ValueError) as exc:
+            raise ValueError(f"results['summary']['{group}'] needs mean_cost, mean_displacement, covariance") from exc
+        for ring in _ellipse_rings(np.stack([cost, disp], axis=-1), cov):
+            ax.plot(ring[:, 0], ring[:, 1], color=colour, lw=0.5, alpha=0.35)
+        ax.plot(cost, disp, "-o", ms=3, color=colour, label=f"{group} ({s.get('runs', '?')} runs)")
+        ax.plot(cost[:1], disp[:1], "o", ms=7, mfc="white", color=colour)
+        top = max(top, float(np.nanmax(cost)))
+        if cost[-1] > 0 and disp[-1] != 0:
+            slope = disp[-1] / cost[-1]
+            ax.plot([0, 1.1 * top], [0, 1.1 * top * slope], "--", color=colour, lw=0.8,
+                    label=f"{group} final: COT = {1 / slope:.3g}")
+    optimum = results.get("optimum_efficiency")
+    if optimum:
+        ax.plot([0, 1.1 * top], [0, 1.1 * top * float(optimum)], ":", color="k", lw=1.2,
+                label=f"true-model optimum: COT = {1 / float(optimum):.3g}")
+    ax.set_xlim(0, 1.1 * top if top > 0 else 1.0)
+    ax.axhline(0, color="0.8", lw=0.6, zorder=0)
+    ax.set_xlabel("cost s per cycle")
+    ax.set_ylabel("net displacement per cycle (body lengths)")
+    ax.set_title(f"study {results.get('study', '')}: mean over runs per iteration (COT is a slope)")
+    ax.legend(loc="best", fontsize=7)
+    _save(fig, path)
+
+
+def accuracy_plot(results: Mapping[str, Any], path: str | os.PathLike[str]) -> None:
     """Held-out RMS error of the x body velocity against noise, one panel per swimmer (figs. 4c, 5).
 
     ``results`` is the accuracy experiment's results.json:
@@ -141,7 +191,7 @@ def plot_accuracy(results: Mapping[str, Any], path: str | os.PathLike[str]) -> N
     _save(fig, path)
 
 
-def plot_phase_portrait(
+def phase_portrait(
     table: Any, path: str | os.PathLike[str], phase: Any = None, channels: int = 4
 ) -> None:
     """Left: shapes in the plane of their first two principal components, coloured by phase (``phase``,

@@ -542,3 +542,85 @@ def record_optimization(
             _series(rec, entity, idx, values, names)
             R.view("progress", rrb.TimeSeriesView(origin=f"/{entity}", name=names[0] if len(names) == 1 else entity))
     return R.finish(path)
+
+
+# ------------------------------------------------------------------------------------------ studies
+
+
+def _entity_name(text: str) -> str:
+    """A string usable as one entity-path part."""
+    return "".join(ch if ch.isalnum() or ch in "-_." else "_" for ch in str(text)) or "_"
+
+
+def record_study(results: Mapping[str, Any], path: str | os.PathLike[str] | None = None) -> bytes | None:
+    """Record an experiment's results.json.
+
+    An optimization study (``run_study``: ``{"runs": [{"spec", "cost", "displacement", "efficiency",
+    "measured_efficiency", ...}], "summary": {group: {...}}}``) becomes, on the ``iteration`` timeline,
+    each run's true efficiency, cost and displacement per group, and each group's mean efficiency and mean
+    COT. The accuracy experiment (``{"links": {"3": {"noise", "rms": {model: [...]}}}}``) becomes the RMS
+    error of each model on a ``noise_level`` timeline (index into the noise list; the levels are named in
+    the series). Returns the .rrd bytes when ``path`` is None.
+    """
+    if not isinstance(results, Mapping):
+        raise ValueError("results must be a mapping (an experiment's results.json)")
+    if "links" in results:
+        return _record_accuracy(results, path)
+    runs = results.get("runs")
+    if not runs:
+        raise ValueError("results has neither 'runs' (an optimization study) nor 'links' (the accuracy experiment)")
+    R = _Recording(f"gaitlab study {results.get('study', '')}".strip())
+    R.timeline = "iteration"
+    rec = R.rec
+    groups: dict[str, list[Mapping[str, Any]]] = {}
+    for run in runs:
+        spec = run.get("spec", {})
+        group = f"noise {spec['noise_scale']:g}" if spec.get("study") == "noise" else spec.get("method", "runs")
+        groups.setdefault(group, []).append(run)
+    summaries = results.get("summary") or {}
+    for group, members in groups.items():
+        part = _entity_name(group)
+        for i, run in enumerate(members):
+            name = _entity_name(run.get("spec", {}).get("run_id", i))
+            for key in ("efficiency", "cost", "displacement"):
+                values = np.asarray(run.get(key, []), dtype=float)
+                if values.size:
+                    idx = [rr.TimeColumn("iteration", sequence=np.arange(len(values)))]
+                    _series(rec, f"study/{key}/{part}/{name}", idx, values, [name])
+        summary = summaries.get(group)
+        if summary:
+            mean = np.asarray(summary["mean_efficiency"], dtype=float)
+            idx = [rr.TimeColumn("iteration", sequence=np.arange(len(mean)))]
+            _series(rec, f"study/mean_efficiency/{part}", idx, mean, [f"{group} mean"])
+            _series(rec, f"study/mean_cot/{part}", idx, np.asarray(summary["mean_cot"], dtype=float), [group])
+    for key, title in (
+        ("efficiency", "true efficiency per run"),
+        ("mean_efficiency", "mean efficiency per group"),
+        ("mean_cot", "mean COT per group"),
+        ("cost", "cost per run"),
+        ("displacement", "displacement per run"),
+    ):
+        R.view("study", rrb.TimeSeriesView(origin=f"/study/{key}", name=title))
+    return R.finish(path)
+
+
+def _record_accuracy(results: Mapping[str, Any], path: str | os.PathLike[str] | None) -> bytes | None:
+    R = _Recording("gaitlab accuracy experiment")
+    R.timeline = "noise_level"
+    for links, entry in sorted(results["links"].items(), key=lambda kv: int(kv[0])):
+        noise = np.asarray(entry.get("noise", []), dtype=float)
+        rms = entry.get("rms") or {}
+        if noise.size == 0 or not rms:
+            raise ValueError(f"results['links']['{links}'] needs 'noise' and 'rms'")
+        models = list(rms)
+        values = np.stack([np.asarray(rms[m], dtype=float) for m in models], axis=-1)
+        if values.shape[0] != noise.size:
+            raise ValueError(f"results['links']['{links}']['rms'] lists do not match the {noise.size} noise levels")
+        idx = [rr.TimeColumn("noise_level", sequence=np.arange(noise.size))]
+        _series(R.rec, f"accuracy/{_entity_name(links)}_links", idx, values, models)
+        levels = ", ".join(f"{i}: {v:g}" for i, v in enumerate(noise))
+        _static(R.rec, f"notes/{_entity_name(links)}_links", rr.TextDocument(f"noise levels (x eta) by index: {levels}"))
+        title = f"{links} links: held-out RMS error of x body velocity"
+        R.view("accuracy", rrb.TimeSeriesView(origin=f"/accuracy/{_entity_name(links)}_links", name=title))
+    R.view("accuracy", rrb.TextDocumentView(origin="/notes", name="noise levels"))
+    return R.finish(path)

@@ -43,7 +43,7 @@ def _result(trials: int = 6) -> dict:
 
 def test_optimization_plot(tmp_path: Path) -> None:
     target = tmp_path / "opt.png"
-    plots.plot_optimization(_result(), target, swimmer=Swimmer(3))
+    plots.optimization_plot(_result(), target, swimmer=Swimmer(3))
     rgb = _check_png(target, 700, 500)
     orange = (np.abs(rgb[..., 0] - 1.0) < 0.1) & (np.abs(rgb[..., 1] - 0.5) < 0.1) & (rgb[..., 2] < 0.2)
     assert orange.sum() > 20  # the true-model optimum's star is drawn
@@ -51,30 +51,48 @@ def test_optimization_plot(tmp_path: Path) -> None:
 
 def test_optimization_plot_needs_costs_or_swimmer(tmp_path: Path) -> None:
     with pytest.raises(ValueError, match="swimmer"):
-        plots.plot_optimization(_result(), tmp_path / "x.png")
+        plots.optimization_plot(_result(), tmp_path / "x.png")
     with pytest.raises(ValueError, match="direction"):
-        plots.plot_optimization(_result(), tmp_path / "x.png", swimmer=Swimmer(3), direction="z")
+        plots.optimization_plot(_result(), tmp_path / "x.png", swimmer=Swimmer(3), direction="z")
     assert not any(tmp_path.iterdir())
+
+
+def test_study_plot(tmp_path: Path) -> None:
+    k = 8
+    cost = 1.0 + 0.1 * np.arange(k)
+    group = {
+        "runs": 3,
+        "mean_cost": cost.tolist(),
+        "mean_displacement": (0.02 * np.arange(k)).tolist(),
+        "covariance": np.tile(np.diag([1e-3, 1e-5]), (k, 1, 1)).tolist(),
+    }
+    target = tmp_path / "study.png"
+    plots.study_plot({"study": "noise", "summary": {"noise 1": group, "noise 2": group}, "optimum_efficiency": 0.05}, target)
+    _check_png(target, 750, 550)
+    with pytest.raises(ValueError, match="summary"):
+        plots.study_plot({"runs": []}, tmp_path / "bad.png")
+    with pytest.raises(ValueError, match="mean_cost"):
+        plots.study_plot({"summary": {"g": {"runs": 1}}}, tmp_path / "bad.png")
 
 
 def test_accuracy_plot(tmp_path: Path) -> None:
     noise = [0.5, 1, 2, 4]
     entry = {"noise": noise, "rms": {"data_driven": [1, 2, 3, 4], "analytic": [1, 3, 5, 9], "template": [9, 9, 9, 9]}}
     target = tmp_path / "accuracy.png"
-    plots.plot_accuracy({"links": {"3": entry, "9": entry}}, target)
+    plots.accuracy_plot({"links": {"3": entry, "9": entry}}, target)
     _check_png(target, 900, 400)
     bad = {"links": {"3": {"noise": noise, "rms": {"data_driven": [1, 2]}}}}
     with pytest.raises(ValueError, match="data_driven"):
-        plots.plot_accuracy(bad, tmp_path / "bad.png")
+        plots.accuracy_plot(bad, tmp_path / "bad.png")
     with pytest.raises(ValueError, match="links"):
-        plots.plot_accuracy({}, tmp_path / "bad.png")
+        plots.accuracy_plot({}, tmp_path / "bad.png")
 
 
 def test_phase_portrait(tmp_path: Path) -> None:
     param, p = gaits.parse_gait_spec("circle:1.0", 2)
     table = from_frame(simulate(Swimmer(3), gaits.Gait(param, p), cycles=3, seed=2, samples_per_cycle=60))
     target = tmp_path / "portrait.png"
-    plots.plot_phase_portrait(table, target, phase=table.true_phase())
+    plots.phase_portrait(table, target, phase=table.true_phase())
     _check_png(target, 1100, 480)
     with pytest.raises(ValueError, match="phase"):
-        plots.plot_phase_portrait(table, tmp_path / "bad.png", phase=np.zeros(5))
+        plots.phase_portrait(table, tmp_path / "bad.png", phase=np.zeros(5))

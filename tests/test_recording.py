@@ -298,3 +298,43 @@ def test_optimization_bad_input() -> None:
         recording.record_optimization(bad)
     with pytest.raises(ValueError, match="shape dimension"):
         recording.record_optimization(result, swimmer=Swimmer(4))
+
+
+# ------------------------------------------------------------------------------------------ studies
+
+
+def test_study_runs_and_group_means(tmp_path: Path) -> None:
+    iterations = 6
+    runs = [
+        {
+            "spec": {"study": "noise", "run_id": f"run{i}", "noise_scale": scale, "method": "gaitlab"},
+            "cost": (1.0 + np.arange(iterations)).tolist(),
+            "displacement": (0.1 * i * np.arange(iterations)).tolist(),
+            "efficiency": (0.1 * i * np.arange(iterations) / (1.0 + np.arange(iterations))).tolist(),
+        }
+        for i, scale in enumerate([0.5, 0.5, 2.0])
+    ]
+    summary = {g: {"mean_efficiency": [0.0] * iterations, "mean_cot": [1.0] * iterations} for g in ("noise 0.5", "noise 2")}
+    target = tmp_path / "study.rrd"
+    recording.record_study({"study": "noise", "runs": runs, "summary": summary}, target)
+    got = read_back(target)
+    for i, group in enumerate(["noise_0.5", "noise_0.5", "noise_2"]):
+        entity = f"/study/efficiency/{group}/run{i}"
+        assert got[entity]["rows"] == iterations and got[entity]["timelines"] == {"iteration"}
+        np.testing.assert_allclose(np.array(got[entity]["columns"]["Scalars:scalars"])[:, 0], runs[i]["efficiency"])
+    assert got["/study/mean_cot/noise_2"]["rows"] == iterations
+    verify(target)
+
+
+def test_accuracy_study(tmp_path: Path) -> None:
+    results = {"links": {"3": {"noise": [0.5, 1, 2], "rms": {"data_driven": [1, 2, 3], "template": [4, 5, 6]}}}}
+    target = tmp_path / "accuracy.rrd"
+    recording.record_study(results, target)
+    got = read_back(target)
+    series = got["/accuracy/3_links"]
+    assert series["rows"] == 3 and series["timelines"] == {"noise_level"}
+    np.testing.assert_allclose(series["columns"]["Scalars:scalars"], [[1, 4], [2, 5], [3, 6]])
+    with pytest.raises(ValueError, match="noise levels"):
+        recording.record_study({"links": {"3": {"noise": [1, 2], "rms": {"template": [1, 2, 3]}}}})
+    with pytest.raises(ValueError, match="neither"):
+        recording.record_study({"study": "x"})
