@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import io
+import json
 import pickle
 import struct
 from pathlib import Path
@@ -389,6 +390,7 @@ def test_describe():
     t = np.concatenate([np.arange(50) * 0.02, _jittered(30) + 10])
     df = pd.DataFrame({"t": t, "r0": np.sin(t), "trial": [0] * 50 + [1] * 30})
     s = describe(validate(df))
+    assert json.loads(json.dumps(s)) == s  # JSON-able for the CLI and the service
     assert s["rows"] == 80 and s["trials"] == 2 and s["dim"] == 1 and not s["has_pose"]
     assert s["duration"] == pytest.approx(49 * 0.02 + np.ptp(df.t[50:]))
     assert s["regular_sampling"] is False
