@@ -79,7 +79,7 @@ def main(write: bool = False) -> str:
         "",
         f"Machine: {platform.machine()}, 2 cores shared, Python {platform.python_version()}; "
         f"{datetime.date.today().isoformat()}. `python -m benchmarks.bench_swimmer`. "
-        "9-link swimmer, frame com, shapes uniform in [-1.5, 1.5]^8; derivatives by complex step.",
+        "9-link swimmer, frame com, shapes uniform in [-1.5, 1.5]^8; derivatives analytic (forward mode).",
         "",
         f"Speed (median of {REPEATS}; load average while measuring: {os.getloadavg()[0]:.1f}):",
         "",

@@ -11,8 +11,9 @@ Computation (vectorized over leading axes of r): link poses are built in the fra
 link's body velocity is a linear map J_i of q = (xi_tail, r_dot); the drag forms give
 Q = sum_i J_i^T D_i J_i; force balance Q_gg xi + Q_gr r_dot = 0 gives A_tail = -Q_gg^-1 Q_gr and the
 Schur complement M = Q_rr - Q_rg Q_gg^-1 Q_gr. A is then moved to the requested body frame with the
-frame's pose h(r) relative to link 0: A = Ad_{h^-1} A_tail + h^-1 dh/dr. Every step is complex-analytic,
-so the shape derivatives of A and M are taken by complex-step differentiation (exact to rounding).
+frame's pose h(r) relative to link 0: A = Ad_{h^-1} A_tail + h^-1 dh/dr. The shape derivatives dA, dM
+are propagated analytically (forward mode) through the same steps. Every step is complex-analytic, so
+complex-step differentiation of `connection` / `metric` also works (the tests use it as a check).
 """
 
 from __future__ import annotations
@@ -29,8 +30,12 @@ __all__ = ["Swimmer", "CycleEvaluation", "FRAMES"]
 
 FRAMES = ("com", "middle", "tail", "head")
 _BLOCK = 1024  # shapes per block (bounds the memory of the per-link Jacobians)
-_STEP = 1e-20  # complex-step size
 _DIRECTIONS = {"x": 0, "y": 1, "theta": 2}
+
+
+def _perp(x: NDArray) -> NDArray:
+    """Rotate the trailing 2-vectors by +90 degrees: (x, y) -> (-y, x)."""
+    return np.stack([-x[..., 1], x[..., 0]], axis=-1)
 
 
 @dataclass(frozen=True)
@@ -113,8 +118,8 @@ class Swimmer:
         return {"phi": phi, "e": e, "centres": centres, "joints": joints, "mask": mask}
 
     def _frame(self, geo: dict[str, NDArray]) -> tuple[NDArray, NDArray, NDArray]:
-        """Pose h (n, 3) of the body frame relative to link 0, and its derivatives dp/dr (n, 2, d),
-        dbeta/dr (d,)."""
+        """Pose h (n, 3) of the body frame relative to link 0, its derivatives dp/dr (n, 2, d) and
+        dbeta/dr (d,), and the frame's weights w over the links."""
         phi, centres, joints, mask = geo["phi"], geo["centres"], geo["joints"], geo["mask"]
         # the frame's weights over links: p = sum_i w_i centre_i, beta = sum_i w_i phi_i
         if self.frame == "com":
@@ -128,7 +133,7 @@ class Swimmer:
         dbeta = weights.sum(axis=0)
         dp = np.einsum("ij,nia->naj", weights, centres) - dbeta[None, None, :] * np.swapaxes(joints, 1, 2)
         dp = np.stack([-dp[:, 1], dp[:, 0]], axis=1)
-        return np.concatenate([p, beta[:, None]], axis=-1), dp, dbeta
+        return np.concatenate([p, beta[:, None]], axis=-1), dp, dbeta, w
 
     # ------------------------------------------------------------------ physics
     @staticmethod
@@ -137,8 +142,9 @@ class Swimmer:
         h = np.concatenate([np.zeros((mask.shape[0], 2)), np.ones((mask.shape[0], 1)), mask], axis=1)
         return ww**2 * h.T @ h
 
-    def _connection_metric_block(self, r: NDArray) -> tuple[NDArray, NDArray]:
-        """A (n, 3, d) in the swimmer's frame and M (n, d, d) for r of shape (n, d)."""
+    def _block(self, r: NDArray, derivatives: bool) -> tuple[NDArray, ...]:
+        """A (n, 3, d) in the swimmer's frame and M (n, d, d) for r of shape (n, d); with derivatives
+        also dA (n, d_k, 3, d) and dM (n, d_k, d, d), the derivatives along each shape direction k."""
         d, L = self.dim, self.total_length / self.links
         geo = self._chain(r)
         e, centres, joints, mask = geo["e"], geo["centres"], geo["joints"], geo["mask"]
@@ -148,36 +154,79 @@ class Swimmer:
         # P.(...) with P = (e_y, -e_x) for u and (e_x, e_y) for v, since e.perp(x) = x.(e_y, -e_x) and
         # n.perp(x) = e.x. The w row is (0, 0, 1, mask_i) for every shape: its part of Q is constant.
         wu, wv, ww = np.sqrt([L, self.drag_ratio * L, self.drag_ratio * L**3 / 12.0])  # c_t = 1
-        ex, ey = e[..., 0], e[..., 1]
-        P = np.concatenate([wu * np.stack([ey, -ex], -1), wv * e], axis=1)  # (n, 2N, 2)
+        P = np.concatenate([-wu * _perp(e), wv * e], axis=1)  # (n, 2N, 2): rows u then v
+        mask2 = np.concatenate([mask, mask])  # (2N, d)
         Pc = np.einsum("nka,nka->nk", P, np.concatenate([centres, centres], axis=1))
         J = np.empty((n, 2 * N, 3 + d), dtype=r.dtype)
-        J[:, :N, 0], J[:, :N, 1] = wu * ex, wu * ey
-        J[:, N:, 0], J[:, N:, 1] = -wv * ey, wv * ex
+        J[:, :, :2] = _perp(P)
         J[:, :, 2] = Pc
-        J[:, :, 3:] = np.concatenate([mask, mask]) * (Pc[..., None] - P @ np.swapaxes(joints, 1, 2))
-        Q = np.swapaxes(J, -1, -2) @ J + self._rotation_drag(mask, ww)  # no conjugation (complex step)
+        J[:, :, 3:] = mask2 * (Pc[..., None] - P @ np.swapaxes(joints, 1, 2))
+        Q = np.swapaxes(J, -1, -2) @ J + self._rotation_drag(mask, ww)  # no conjugation: complex-safe
         A_tail = -np.linalg.solve(Q[:, :3, :3], Q[:, :3, 3:])
         M = Q[:, 3:, 3:] + np.swapaxes(Q[:, :3, 3:], -1, -2) @ A_tail
         M = 0.5 * (M + np.swapaxes(M, -1, -2))
-        if self.frame == "tail":
-            return A_tail, M
-        h, dp, dbeta = self._frame(geo)
-        Ad = se2.adjoint(se2.inverse(h))
+        h, dp, dbeta, w = self._frame(geo)
         c, s = np.cos(h[:, 2]), np.sin(h[:, 2])
-        Rinv = np.stack([np.stack([c, s], -1), np.stack([-s, c], -1)], -2)  # R(-beta)
-        frame_rate = np.concatenate([Rinv @ dp, np.broadcast_to(dbeta, (n, 1, d))], axis=1)
-        return Ad @ A_tail + frame_rate, M
+        Rinv = np.stack([np.stack([c, s], -1), np.stack([-s, c], -1)], -2)[:, None]  # R(-beta)
+        # A = Ad_{h^-1} A_tail + h^-1 dh/dr: translation rows R(-beta) U, theta row A_tail_theta + dbeta
+        U = A_tail[:, :2] + _perp(h[:, :2])[:, :, None] * A_tail[:, 2:] + dp  # (n, 2, d)
+        A = np.concatenate([(Rinv[:, 0] @ U), A_tail[:, 2:] + dbeta], axis=1)
+        if not derivatives:
+            return A, M
+        # Forward mode along each shape direction k (axis 1). Rotating joint k turns every link beyond it:
+        # d e_i = m_ik perp(e_i), d c_i = m_ik perp(c_i - q_k), d q_j = m_jk perp(q_j - q_k), hence
+        # dP = m perp(P), d(perp P) = -m P, d(P.c) = -m P.perp(q_k), and the joint columns change by
+        # m_ij (m_ik - m_jk) P.perp(q_j - q_k).
+        mk = mask2.T[None, :, :]  # (1, k, 2N)
+        S = P @ np.swapaxes(_perp(joints), 1, 2)  # (n, 2N, d): S[row, j] = P.perp(q_j)
+        dJ = np.empty((n, d, 2 * N, 3 + d), dtype=r.dtype)
+        dJ[..., :2] = -mk[..., None] * P[:, None]
+        dJ[..., 2] = -mk * np.swapaxes(S, 1, 2)
+        factor = mask2[None, :, :] * (mask2.T[:, :, None] - mask[:d].T[:, None, :])  # (k, 2N, j)
+        dJ[..., 3:] = factor * (S[:, None, :, :] - np.swapaxes(S, 1, 2)[..., None])
+        T = np.concatenate([A_tail, np.broadcast_to(np.eye(d, dtype=r.dtype), (n, d, d))], axis=1)
+        V = (J @ T)[:, None]  # (n, 1, 2N, d): link velocities per unit r_dot
+        W = dJ @ T[:, None]  # (n, k, 2N, d)
+        # dM = T^T dQ T (the Schur complement is stationary in A), dA_tail = -Q_gg^-1 dQ_g: T
+        VtW = np.swapaxes(V, -1, -2) @ W
+        dM = VtW + np.swapaxes(VtW, -1, -2)
+        dQgT = np.swapaxes(dJ[..., :3], -1, -2) @ V + np.swapaxes(J[:, None, :, :3], -1, -2) @ W
+        dA_tail = -np.linalg.solve(Q[:, None, :3, :3], dQgT)  # (n, k, 3, d)
+        # second derivatives of the frame position:
+        # d(dp_j)/dr_k = -sum_i w_i m_ij [m_ik (c_i - q_k) - m_jk (q_j - q_k)], stored as (n, k, a, j)
+        wmm = w[:, None, None] * mask[:, :, None] * mask[:, None, :]  # (i, j, k)
+        q_jk = np.swapaxes(joints, 1, 2)[:, None, :, :] - joints[:, :, :, None]  # q_j - q_k: (n, k, a, j)
+        ddp = (
+            np.einsum("nka,jk->nkaj", joints, wmm.sum(axis=0))
+            + (mask[:d] * dbeta[:, None]).T[None, :, None, :] * q_jk
+            - np.einsum("ijk,nia->nkaj", wmm, centres)
+        )
+        dU = (
+            dA_tail[:, :, :2]
+            + _perp(np.swapaxes(dp, 1, 2))[..., None] * A_tail[:, None, 2:]
+            + _perp(h[:, :2])[:, None, :, None] * dA_tail[:, :, 2:]
+            + ddp
+        )
+        perpU = np.stack([-U[:, 1], U[:, 0]], axis=1)  # perp of each column of U: (n, 2, d)
+        dA = np.concatenate([Rinv @ (dU - dbeta[None, :, None, None] * perpU[:, None]), dA_tail[:, :, 2:]], axis=2)
+        return A, M, dA, dM
 
-    def _blockwise(self, r: NDArray) -> tuple[NDArray, NDArray]:
+    def _blockwise(self, r: NDArray, derivatives: bool = False) -> tuple[NDArray, ...]:
+        """Apply _block to blocks of the flattened shapes; outputs keep r's leading axes. Derivatives
+        come out as dA[..., a, i, j] = d A^a_i / d r_j and dM[..., i, j, k] = d M_ij / d r_k."""
         lead, d = r.shape[:-1], self.dim
         flat = r.reshape(-1, d)
-        A = np.empty((flat.shape[0], 3, d), dtype=r.dtype)
-        M = np.empty((flat.shape[0], d, d), dtype=r.dtype)
-        for start in range(0, flat.shape[0], _BLOCK):
+        n = flat.shape[0]
+        shapes = [(3, d), (d, d)] + ([(d, 3, d), (d, d, d)] if derivatives else [])
+        out = [np.empty((n,) + s, dtype=r.dtype) for s in shapes]
+        for start in range(0, n, _BLOCK):
             block = slice(start, start + _BLOCK)
-            A[block], M[block] = self._connection_metric_block(flat[block])
-        return A.reshape(lead + (3, d)), M.reshape(lead + (d, d))
+            for target, value in zip(out, self._block(flat[block], derivatives)):
+                target[block] = value
+        out = [o.reshape(lead + o.shape[1:]) for o in out]
+        if derivatives:
+            out[2:] = [np.moveaxis(o, -3, -1) for o in out[2:]]
+        return tuple(out)
 
     def connection_and_metric(self, r: ArrayLike) -> tuple[NDArray, NDArray]:
         """(A (..., 3, d), M (..., d, d)) in one pass."""
@@ -191,25 +240,18 @@ class Swimmer:
         """Power metric M(r) (..., d, d), symmetric positive definite: P = r_dot^T M r_dot (eq. 2)."""
         return self.connection_and_metric(r)[1]
 
-    def _complex_step(self, r: ArrayLike) -> tuple[NDArray, NDArray]:
-        """Derivatives of A and M along each shape direction: (..., d_j, 3, d) and (..., d_j, d, d)."""
-        r = self._shapes(r)
-        if np.iscomplexobj(r):
-            raise ValueError("shape derivatives need real r")
-        d = self.dim
-        perturbed = r[..., None, :] + 1j * _STEP * np.eye(d)
-        A, M = self._blockwise(perturbed)
-        return A.imag / _STEP, M.imag / _STEP
+    def derivatives(self, r: ArrayLike) -> tuple[NDArray, NDArray, NDArray, NDArray]:
+        """(A, M, dA, dM) in one pass: dA (..., 3, d, d) and dM (..., d, d, d) as in
+        connection_derivative and metric_derivative (analytic forward mode)."""
+        return self._blockwise(self._shapes(r), derivatives=True)
 
     def connection_derivative(self, r: ArrayLike) -> NDArray:
-        """dA[..., k, i, j] = d A^k_i / d r_j, shape (..., 3, d, d) (complex-step, exact to rounding)."""
-        dA = self._complex_step(r)[0]  # (..., j, k, i)
-        return np.moveaxis(dA, -3, -1)
+        """dA[..., a, i, j] = d A^a_i / d r_j, shape (..., 3, d, d) (analytic)."""
+        return self.derivatives(r)[2]
 
     def metric_derivative(self, r: ArrayLike) -> NDArray:
-        """dM[..., i, j, k] = d M_ij / d r_k, shape (..., d, d, d) (complex-step, exact to rounding)."""
-        dM = self._complex_step(r)[1]  # (..., k, i, j)
-        return np.moveaxis(dM, -3, -1)
+        """dM[..., i, j, k] = d M_ij / d r_k, shape (..., d, d, d) (analytic), symmetric in i, j."""
+        return self.derivatives(r)[3]
 
     # ------------------------------------------------------------------ gaits
     def evaluate_cycle(self, shapes: ArrayLike, direction: str = "x") -> CycleEvaluation:

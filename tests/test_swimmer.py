@@ -142,7 +142,7 @@ def central_difference(fn, r, h=1e-6):
     return np.stack(cols, axis=-1)
 
 
-@pytest.mark.parametrize("links,frame", [(3, "middle"), (6, "com"), (9, "com")])
+@pytest.mark.parametrize("links,frame", [(3, "middle"), (4, "tail"), (5, "head"), (6, "com"), (9, "com")])
 def test_connection_derivative_matches_finite_differences(links, frame):
     sw = Swimmer(links, frame=frame)
     r = RNG.uniform(-1, 1, (4, sw.dim))
@@ -159,6 +159,21 @@ def test_metric_derivative_matches_finite_differences(links):
     assert dM.shape == (4, sw.dim, sw.dim, sw.dim)
     np.testing.assert_allclose(dM, central_difference(sw.metric, r), atol=1e-9)
     np.testing.assert_allclose(dM, np.swapaxes(dM, -2, -3), atol=1e-15)
+
+
+@pytest.mark.parametrize("links,frame", [(2, "head"), (5, "middle"), (8, "com"), (9, "tail")])
+def test_derivatives_match_complex_step(links, frame):
+    """connection / metric are complex-analytic, so complex steps give derivatives exact to rounding."""
+    sw = Swimmer(links, total_length=1.3, drag_ratio=2.7, frame=frame)
+    r = RNG.uniform(-2, 2, (3, sw.dim))
+    A, M, dA, dM = sw.derivatives(r)
+    h = 1e-20
+    steps = r[:, None, :] + 1j * h * np.eye(sw.dim)  # (3, k, d)
+    np.testing.assert_allclose(dA, np.moveaxis(sw.connection(steps).imag / h, 1, -1), atol=1e-13)
+    np.testing.assert_allclose(dM, np.moveaxis(sw.metric(steps).imag / h, 1, -1), atol=1e-13)
+    np.testing.assert_allclose(A, sw.connection(r), atol=1e-15)
+    np.testing.assert_allclose(M, sw.metric(r), atol=1e-15)
+    np.testing.assert_allclose(sw.connection_derivative(r[0]), dA[0], atol=1e-15)
 
 
 # ---------------------------------------------------------------- cycles
