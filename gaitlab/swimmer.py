@@ -19,7 +19,7 @@ complex-step differentiation of `connection` / `metric` also works (the tests us
 from __future__ import annotations
 
 from dataclasses import dataclass
-from numbers import Integral
+from numbers import Integral, Real
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -67,10 +67,9 @@ class Swimmer:
     def __init__(self, links: int, total_length: float = 1.0, drag_ratio: float = 2.0, frame: str = "com"):
         if isinstance(links, bool) or not isinstance(links, Integral) or links < 2:
             raise ValueError(f"links must be an integer >= 2; got {links!r}")
-        if not np.isfinite(total_length) or total_length <= 0:
-            raise ValueError(f"total_length must be a positive finite number; got {total_length!r}")
-        if not np.isfinite(drag_ratio) or drag_ratio <= 0:
-            raise ValueError(f"drag_ratio must be a positive finite number; got {drag_ratio!r}")
+        for name, value in (("total_length", total_length), ("drag_ratio", drag_ratio)):
+            if isinstance(value, bool) or not isinstance(value, Real) or not np.isfinite(value) or value <= 0:
+                raise ValueError(f"{name} must be a positive finite number; got {value!r}")
         if frame not in FRAMES:
             raise ValueError(f"frame must be one of {FRAMES}; got {frame!r}")
         if frame == "middle" and links % 2 == 0:

@@ -286,6 +286,7 @@ def test_link_poses_in_middle_frame():
         {"links": 3, "total_length": 0.0},
         {"links": 3, "total_length": np.nan},
         {"links": 3, "drag_ratio": -1.0},
+        {"links": 3, "drag_ratio": "2"},
         {"links": 3, "frame": "centre"},
         {"links": 4, "frame": "middle"},
     ],
