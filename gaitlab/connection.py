@@ -30,7 +30,8 @@ MIN_BINS = 8                   # fewest phase bins (and windows no wider than 2 
 MAX_BINS = 48
 MIN_CYCLES = 3.0
 N_FOLDS = 3
-RIDGE_GRID = (0.0, 1e-5, 3e-5, 1e-4, 3e-4, 1e-3, 3e-3, 1e-2, 3e-2, 1e-1, 3e-1)  # per-sample, standardized
+RIDGE_GRID = (1e-1, 1e-2, 1e-3, 1e-4, 1e-5, 1e-6, 0.0)  # per sample, on standardized columns
+RIDGE_FLOOR = 1e-12  # keeps "ridge=0" (least squares) solvable
 
 ConnectionCoefficients = namedtuple("ConnectionCoefficients", "C B A dA")
 
@@ -88,34 +89,12 @@ def check_samples(name: str, x: np.ndarray, n: int, cols: int | None = None) -> 
     return x
 
 
-def _filter(eig: np.ndarray, lam: float) -> np.ndarray:
-    """Ridge filter 1/(eig + lam), zero on directions numerically absent from the data."""
-    tot = eig + lam
-    keep = tot > 1e-10 * eig[..., -1:]
-    return np.where(keep, 1.0 / np.where(keep, tot, 1.0), 0.0)
-
-
-def ridge_path(G: np.ndarray, b: np.ndarray, n: np.ndarray, scale: np.ndarray, lams) -> tuple:
-    """Ridge solutions from normal equations G (..., p, p), b (..., p, q) over n samples whose first column
-    is the intercept (unpenalized, handled by centring); the other columns are divided by `scale` (..., p)
-    and penalized by lam per sample. One eigendecomposition serves every lam.
-    Returns theta (L, ..., p, q), the eigenvalues (..., p-1) and eigenvectors of the centred, standardized
-    per-sample Gram matrix."""
-    nn = np.maximum(n, 1.0)[..., None]
-    mean = G[..., 0, 1:] / nn
-    ybar = b[..., 0, :] / nn
-    s = scale[..., 1:]
-    Gc = (G[..., 1:, 1:] / nn[..., None] - mean[..., :, None] * mean[..., None, :]) / (s[..., :, None] * s[..., None, :])
-    bc = (b[..., 1:, :] / nn[..., None] - mean[..., :, None] * ybar[..., None, :]) / s[..., :, None]
-    eig, V = np.linalg.eigh(Gc)
-    eig = np.maximum(eig, 0.0)
-    proj = np.swapaxes(V, -1, -2) @ bc
-    out = []
-    for lam in lams:
-        slope = (V @ (proj * _filter(eig, lam)[..., None])) / s[..., :, None]
-        intercept = ybar - np.einsum("...j,...jq->...q", mean, slope)
-        out.append(np.concatenate([intercept[..., None, :], slope], axis=-2))
-    return np.stack(out), eig, V
+def _penalized(Gs: np.ndarray, n: np.ndarray, lam: float) -> np.ndarray:
+    """Standardized normal matrix Gs plus lam n on the diagonal of every column but the intercept (0)."""
+    out = Gs.copy()
+    k = np.arange(1, Gs.shape[-1])
+    out[..., k, k] += max(lam, RIDGE_FLOOR) * n[..., None]
+    return out
 
 
 def fit_binned_regression(
@@ -213,27 +192,33 @@ def fit_binned_regression(
     scale[:, 0] = 1.0
     var_q = np.maximum(yy.sum((0, 1)) / nt.sum() - (bt[:, 0].sum(0) / nt.sum()) ** 2, 1e-300)
 
+    outer = scale[:, :, None] * scale[:, None, :]
+    Gs, bs, Gts, bts = G / outer[:, None], b / scale[:, None, :, None], Gt / outer, bt / scale[:, :, None]
     cv_scores: dict = {}
     if ridge is None:
-        theta = ridge_path(Gt[:, None] - G, bt[:, None] - b, nt[:, None] - nf, scale[:, None], RIDGE_GRID)[0]
-        sse = (yy - 2 * np.einsum("lmfpq,mfpq->lmfq", theta, b)
-               + np.einsum("lmfpq,mfpr,lmfrq->lmfq", theta, G, theta, optimize=True))
-        scores = (sse.sum((1, 2)) / var_q).sum(-1)
-        cv_scores = dict(zip(RIDGE_GRID, scores.tolist()))
-        lam_best = RIDGE_GRID[int(np.argmin(scores))]
+        Gtr, btr, ntr = Gts[:, None] - Gs, bts[:, None] - bs, nt[:, None] - nf
+        for lam in RIDGE_GRID:  # strongest first; stop once the held-out error rises (unimodal in lam)
+            theta = np.linalg.solve(_penalized(Gtr, ntr, lam), btr)
+            sse = (yy - 2 * np.einsum("mfpq,mfpq->mfq", theta, bs)
+                   + np.einsum("mfpq,mfpr,mfrq->mfq", theta, Gs, theta, optimize=True))
+            cv_scores[lam] = float((sse.sum((0, 1)) / var_q).sum())
+            if cv_scores[lam] > min(cv_scores.values()):
+                break
+        lam_best = min(cv_scores, key=cv_scores.get)
     else:
         if ridge < 0:
             raise ValueError(f"{label}: ridge must be >= 0, got {ridge}")
         lam_best = float(ridge)
 
-    theta, eig, V = ridge_path(Gt, bt, nt, scale, (lam_best,))
-    beta = theta[0]
-    sse = yy.sum(1) - 2 * np.einsum("mpq,mpq->mq", beta, bt) + np.einsum("mpq,mpr,mrq->mq", beta, Gt, beta, optimize=True)
+    inv = np.linalg.inv(_penalized(Gts, nt, lam_best))
+    beta_s = inv @ bts
+    sse = yy.sum(1) - 2 * np.einsum("mpq,mpq->mq", beta_s, bts) + np.einsum("mpq,mpr,mrq->mq", beta_s, Gts, beta_s, optimize=True)
     sigma2 = np.maximum(sse, 0.0) / np.maximum(nt[:, None] - p, 1.0)
-    filt = _filter(eig, lam_best)
-    var_s = np.einsum("mjk,mk->mj", V ** 2, eig * filt ** 2) / nt[:, None]
-    se = np.sqrt(np.concatenate([1.0 / nt[:, None], var_s / scale[:, 1:] ** 2], axis=1)[:, :, None] * sigma2[:, None, :])
-    conditioning = np.sqrt(eig[:, -1] / np.maximum(eig[:, 0], 1e-300))
+    se = np.sqrt(np.einsum("mii->mi", inv)[:, :, None] * sigma2[:, None, :]) / scale[:, :, None]
+    beta = beta_s / scale[:, :, None]
+    ms = mean[:, 1:] / scale[:, 1:]
+    eig = np.linalg.eigvalsh(Gts[:, 1:, 1:] / nt[:, None, None] - ms[:, :, None] * ms[:, None, :])
+    conditioning = np.sqrt(np.abs(eig[:, -1]) / np.maximum(eig[:, 0], 1e-300))
 
     # Fourier smoothing across phase; order by GCV on standard-error-normalized estimates.
     centres = np.arange(M) * h
