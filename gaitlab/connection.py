@@ -65,6 +65,8 @@ class BinnedFit:
     smoothing_order: int
     ridge: float
     cv_scores: dict               # ridge -> normalized held-out SSE
+    heldout_r2: np.ndarray        # (q,) R^2 of each bin's regression on the blocks left out of its fit
+    heldout_r2_mean: np.ndarray   # (q,) the same for the per-bin mean alone (the data's template, eq. 17)
     conditioning: np.ndarray      # (M,) condition number of the column-standardized design
     residuals: np.ndarray         # (M, q) in-bin residual RMS
     samples_per_bin: np.ndarray   # (M,)
@@ -190,25 +192,35 @@ def fit_binned_regression(
     scale = np.sqrt(np.maximum(np.einsum("mii->mi", Gt) / nt[:, None] - mean ** 2, 0.0))
     scale[scale <= 1e-12 * max(scale.max(), 1e-300)] = 1.0
     scale[:, 0] = 1.0
-    var_q = np.maximum(yy.sum((0, 1)) / nt.sum() - (bt[:, 0].sum(0) / nt.sum()) ** 2, 1e-300)
+    sst = np.maximum(yy.sum((0, 1)) - bt[:, 0].sum(0) ** 2 / nt.sum(), 1e-300)  # (q,) about the mean
 
     outer = scale[:, :, None] * scale[:, None, :]
     Gs, bs, Gts, bts = G / outer[:, None], b / scale[:, None, :, None], Gt / outer, bt / scale[:, :, None]
-    cv_scores: dict = {}
+    Gtr, btr, ntr = Gts[:, None] - Gs, bts[:, None] - bs, nt[:, None] - nf
+
+    def heldout_sse(lam: float) -> np.ndarray:
+        """(q,) squared error on each left-out block of the bins fitted on the other blocks."""
+        theta = np.linalg.solve(_penalized(Gtr, ntr, lam), btr)
+        sse = (yy - 2 * np.einsum("mfpq,mfpq->mfq", theta, bs)
+               + np.einsum("mfpq,mfpr,mfrq->mfq", theta, Gs, theta, optimize=True))
+        return sse.sum((0, 1))
+
+    sse_by_lam: dict = {}
     if ridge is None:
-        Gtr, btr, ntr = Gts[:, None] - Gs, bts[:, None] - bs, nt[:, None] - nf
         for lam in RIDGE_GRID:  # strongest first; stop once the held-out error rises (unimodal in lam)
-            theta = np.linalg.solve(_penalized(Gtr, ntr, lam), btr)
-            sse = (yy - 2 * np.einsum("mfpq,mfpq->mfq", theta, bs)
-                   + np.einsum("mfpq,mfpr,mfrq->mfq", theta, Gs, theta, optimize=True))
-            cv_scores[lam] = float((sse.sum((0, 1)) / var_q).sum())
-            if cv_scores[lam] > min(cv_scores.values()):
+            sse_by_lam[lam] = heldout_sse(lam)
+            scores = {k: float((v / sst).sum()) for k, v in sse_by_lam.items()}
+            if scores[lam] > min(scores.values()):
                 break
-        lam_best = min(cv_scores, key=cv_scores.get)
+        lam_best = min(scores, key=scores.get)
     else:
         if ridge < 0:
             raise ValueError(f"{label}: ridge must be >= 0, got {ridge}")
         lam_best = float(ridge)
+        sse_by_lam[lam_best] = heldout_sse(lam_best)
+        scores = {}
+    mean_tr = btr[:, :, 0] / np.maximum(ntr, 1.0)[..., None]
+    sse_mean = (yy - 2 * mean_tr * bs[:, :, 0] + nf[..., None] * mean_tr ** 2).sum((0, 1))
 
     inv = np.linalg.inv(_penalized(Gts, nt, lam_best))
     beta_s = inv @ bts
@@ -240,7 +252,8 @@ def fit_binned_regression(
     fourier = np.linalg.lstsq(basis, Yb, rcond=None)[0].reshape(2 * K + 1, p, q)
     return BinnedFit(
         phase_bins=centres, window=w, bin_coefficients=beta, bin_std_errors=se, fourier=fourier,
-        smoothing_order=K, ridge=lam_best, cv_scores=cv_scores, conditioning=conditioning,
+        smoothing_order=K, ridge=lam_best, cv_scores=scores, heldout_r2=1 - sse_by_lam[lam_best] / sst,
+        heldout_r2_mean=1 - sse_mean / sst, conditioning=conditioning,
         residuals=np.sqrt(np.maximum(sse, 0.0) / nt[:, None]), samples_per_bin=counts, n_cycles=cycles)
 
 

@@ -1,0 +1,312 @@
+"""LocalModel: phase, limit cycle, connection and cost metric of a recording (paper sec. 4-5), the
+section 6.1 reference predictions, and the model-accuracy experiment (sec. 6.3, figs. 4-5).
+
+The model lives in the *estimated* phase: the Phaser's phase zero is its Poincare section, which has an
+arbitrary offset from a commanded gait's phase (gaitlab.optimize.align_phase finds it).
+"""
+
+from __future__ import annotations
+
+import copy
+from collections import namedtuple
+from typing import Any, Sequence
+
+import numpy as np
+
+from gaitlab import se2
+from gaitlab.connection import ConnectionRegression
+from gaitlab.cycle import LimitCycle
+from gaitlab.metric import CostModel, MeasuredCost, MetricRegression, parse_cost
+from gaitlab.phase import Phaser
+from gaitlab.table import TrajectoryTable, estimate_derivative
+
+TWO_PI = 2.0 * np.pi
+DIRECTIONS = {"x": 0, "y": 1, "theta": 2}
+COMPONENTS = ("x", "y", "theta")
+CONDITIONING_WARNING = 1e3
+
+ModelEvaluation = namedtuple("ModelEvaluation", "displacement cost efficiency")
+
+
+def _tables(table: Any) -> list[TrajectoryTable]:
+    tables = list(table) if isinstance(table, (list, tuple)) else [table]
+    if not tables or not all(isinstance(t, TrajectoryTable) for t in tables):
+        raise ValueError("LocalModel.fit: expected a TrajectoryTable or a non-empty list of them")
+    dims = sorted({t.dim for t in tables})
+    if len(dims) > 1:
+        raise ValueError(f"LocalModel.fit: tables have different shape dimensions {dims}")
+    for k, t in enumerate(tables):
+        if not (t.has_pose or t.has_body_velocities):
+            raise ValueError(
+                f"LocalModel.fit: table {k} has no pose (x, y, theta) and no xi_x, xi_y, xi_theta columns: a "
+                "shape-only recording supports phase and cycle analysis, but the connection (eq. 12) needs body "
+                "velocities")
+    return tables
+
+
+def _trial_labels(table: TrajectoryTable) -> np.ndarray:
+    return table.data["trial"].to_numpy() if "trial" in table.data.columns else np.zeros(table.n_rows, int)
+
+
+def _phase_rate(table: TrajectoryTable, phase: np.ndarray) -> np.ndarray:
+    """d phase / dt per trial (never differentiated across trials)."""
+    t, labels, rate = table.times(), _trial_labels(table), np.empty_like(phase)
+    for k in np.unique(labels):
+        rows = np.flatnonzero(labels == k)
+        rate[rows] = estimate_derivative(t[rows], phase[rows])
+    return rate
+
+
+def _r2(pred: np.ndarray, truth: np.ndarray) -> dict:
+    r2 = 1.0 - np.sum((pred - truth) ** 2, axis=0) / np.sum((truth - truth.mean(0)) ** 2, axis=0)
+    return dict(zip(COMPONENTS, np.atleast_1d(r2).tolist()))
+
+
+def spectral_derivative(shapes: np.ndarray) -> np.ndarray:
+    """d/dphi of shapes (..., K, d) sampled at phi_k = 2 pi k / K (exact for trigonometric polynomials)."""
+    K = shapes.shape[-2]
+    k = np.fft.rfftfreq(K, 1.0 / K)
+    if K % 2 == 0:
+        k[-1] = 0.0
+    return np.fft.irfft(np.fft.rfft(shapes, axis=-2) * (1j * k)[:, None], n=K, axis=-2)
+
+
+class LocalModel:
+    """Data-driven local model of a gait (sec. 4-5): Phaser phase, LimitCycle theta(phi), the connection
+    regression (eq. 12-13) and a cost metric (eq. 14 from a power column, or a named hypothesis).
+
+    Settings: `cost` ("measured" or a `parse_cost` spec or a CostModel); unfitted `phaser`, `cycle`,
+    `connection`, `metric` estimators to use instead of the defaults (copied, not modified).
+    Learned: `phaser_`, `phase_` (per row, tables concatenated), `cycle_`, `connection_`, `metric_` (or None),
+    `cost_`, `phase_rate_`, `dim_`, `quality_`.
+    """
+
+    def __init__(self, cost: str | CostModel = "measured", phaser: Phaser | None = None,
+                 cycle: LimitCycle | None = None, connection: ConnectionRegression | None = None,
+                 metric: MetricRegression | None = None) -> None:
+        self.cost = cost
+        self.phaser = phaser
+        self.cycle = cycle
+        self.connection = connection
+        self.metric = metric
+
+    def fit(self, table: TrajectoryTable | Sequence[TrajectoryTable]) -> "LocalModel":
+        """Phase (Phaser on the shapes), cycle, connection and metric from one or more tables."""
+        tables = _tables(table)
+        d = tables[0].dim
+        measured = isinstance(self.cost, str) and self.cost.strip().lower() == "measured"
+        if measured and not all(t.has_power for t in tables):
+            raise ValueError("LocalModel.fit: cost 'measured' needs a power column in every table; name a cost "
+                             "hypothesis instead (identity, diagonal:..., matrix:..., swimmer)")
+        if not measured:
+            cost = self.cost if not isinstance(self.cost, str) else parse_cost(self.cost, d)
+            if not (hasattr(cost, "metric") and hasattr(cost, "metric_derivative")) or getattr(cost, "dim", d) != d:
+                raise ValueError(f"LocalModel: cost must be a spec string or a CostModel of dimension {d}")
+
+        self.phaser_ = copy.deepcopy(self.phaser) if self.phaser is not None else Phaser()
+        trials = [tr for t in tables for tr in t.trials()]
+        self.phaser_.fit([tr.shapes() for tr in trials], [tr.times() for tr in trials])
+        phases = [self.phaser_.transform(t) for t in tables]
+        phase = np.concatenate(phases)
+        rate = np.concatenate([_phase_rate(t, ph) for t, ph in zip(tables, phases)])
+        r = np.concatenate([t.shapes() for t in tables])
+        r_dot = np.concatenate([t.shape_velocities() for t in tables])
+        xi = np.concatenate([t.body_velocities() for t in tables])
+
+        self.cycle_ = copy.deepcopy(self.cycle) if self.cycle is not None else LimitCycle()
+        self.cycle_.fit(phase, r, r_dot, rate)
+        self.connection_ = copy.deepcopy(self.connection) if self.connection is not None else ConnectionRegression()
+        self.connection_.fit(phase, r, r_dot, xi, self.cycle_)
+        self.metric_ = None
+        if measured:
+            power = np.concatenate([t.power() for t in tables])
+            self.metric_ = copy.deepcopy(self.metric) if self.metric is not None else MetricRegression()
+            self.metric_.fit(phase, r, r_dot, power, self.cycle_)
+            self.cost_ = MeasuredCost(self.metric_)
+        else:
+            self.cost_ = cost
+        self.phase_ = phase
+        self.phase_rate_ = float(self.cycle_.phase_rate_)
+        self.dim_ = d
+        self.quality_ = self._quality(phase, r, r_dot, xi, power if measured else None)
+        return self
+
+    def _quality(self, phase, r, r_dot, xi, power) -> dict:
+        con = self.connection_
+        pred, _ = self.predict(phase, r, r_dot)
+        warnings = list(getattr(self.phaser_, "warnings_", []))
+        bad = np.flatnonzero(con.conditioning_ > CONDITIONING_WARNING)
+        if bad.size:
+            warnings.append(
+                f"connection: {bad.size} of {con.conditioning_.size} phase bins are poorly conditioned (condition "
+                f"number up to {con.conditioning_.max():.3g} > {CONDITIONING_WARNING:g}, near phases "
+                f"{np.round(con.phase_bins_[bad[:5]], 2).tolist()}): the noise does not excite every shape "
+                "direction there and dA is unreliable; record more cycles")
+        q = {
+            "cycles": con.n_cycles_,
+            "cycle_order": int(self.cycle_.order_),
+            "connection": {
+                "phase_bins": int(con.phase_bins_.size), "window": con.window_,
+                "smoothing_order": int(con.smoothing_order_), "ridge": con.ridge_,
+                "samples_per_bin_min": int(con.samples_per_bin_.min()),
+                "max_conditioning": float(con.conditioning_.max()),
+                "residual_rms": dict(zip(COMPONENTS, np.sqrt(np.mean(con.residuals_ ** 2, axis=0)).tolist())),
+            },
+            "r2_insample": {"data_driven": _r2(pred, xi), "template": _r2(con.coefficients(phase).C, xi)},
+            "r2_heldout": {"data_driven": dict(zip(COMPONENTS, con.fit_.heldout_r2.tolist())),
+                           "template": dict(zip(COMPONENTS, con.fit_.heldout_r2_mean.tolist()))},
+            "heldout_scheme": "3 contiguous blocks of samples; each phase bin refitted without the block",
+            "metric_r2_insample": None, "metric_r2_heldout": None, "metric": None,
+            "cost": self.cost_.to_dict(),
+            "warnings": warnings,
+        }
+        if self.metric_ is not None:
+            met = self.metric_
+            p_pred = met.predict(phase, r, r_dot)
+            q["metric_r2_insample"] = float(1 - np.sum((p_pred - power) ** 2) / np.sum((power - power.mean()) ** 2))
+            q["metric_r2_heldout"] = float(met.fit_.heldout_r2[0])
+            q["metric"] = {"phase_bins": int(met.phase_bins_.size), "window": met.window_,
+                           "smoothing_order": int(met.smoothing_order_), "ridge": met.ridge_,
+                           "min_eigenvalue": met.min_eigenvalue_,
+                           "max_conditioning": float(met.conditioning_.max())}
+            if met.min_eigenvalue_ <= 0:
+                warnings.append(f"metric: fitted M(phi) is not positive definite along the cycle (min eigenvalue "
+                                f"{met.min_eigenvalue_:.3g}); costs of gaits far from the cycle are unreliable")
+        return q
+
+    # ---------------------------------------------------------------------------------- predictions
+    def _check(self) -> None:
+        if not hasattr(self, "connection_"):
+            raise ValueError("LocalModel is not fitted; call fit(table) first")
+
+    def predict(self, phase: np.ndarray, r: np.ndarray, r_dot: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Body velocity (..., 3) from eq. 12 and power (...,): eq. 24 for a measured metric, else
+        r_dot^T M(r, phi) r_dot of the cost hypothesis."""
+        self._check()
+        xi = self.connection_.predict(phase, r, r_dot)
+        if self.metric_ is not None:
+            return xi, self.metric_.predict(phase, r, r_dot)
+        r_dot = np.asarray(r_dot, dtype=float)
+        M = self.cost_.metric(np.asarray(r, dtype=float), np.asarray(phase, dtype=float))
+        return xi, np.einsum("...i,...ij,...j->...", r_dot, M, r_dot)
+
+    def coefficients(self, phi: np.ndarray):
+        """Connection coefficients C, B, A, dA at phase phi (C, B per second at the data's pace)."""
+        self._check()
+        return self.connection_.coefficients(phi)
+
+    def covariance(self, phi: np.ndarray) -> np.ndarray:
+        """Noise covariance C(phi) (..., d, d) of the off-cycle offset (validity region, eq. 22)."""
+        self._check()
+        return self.cycle_.covariance(phi)
+
+    def body_velocity_per_phase(self, shapes: np.ndarray, shape_derivatives: np.ndarray,
+                                phi: np.ndarray) -> np.ndarray:
+        """xi dt/dphi (..., K, 3) of a candidate gait r(phi) (..., K, d) with dr/dphi, paced at the fitted
+        phase rate: eq. 12 with r_dot = dr/dphi * rate, divided by the rate."""
+        self._check()
+        shapes = np.asarray(shapes, dtype=float)
+        phi = np.broadcast_to(np.asarray(phi, dtype=float), shapes.shape[:-1])
+        w = self.phase_rate_
+        return self.connection_.predict(phi, shapes, np.asarray(shape_derivatives, dtype=float) * w) / w
+
+    def evaluate(self, shapes: np.ndarray, direction: str = "x") -> ModelEvaluation:
+        """Net displacement (..., 3) (SE(2) product of the model's body motion along the cycle), cost
+        (...,) = integral of sqrt(r'^T M r') dphi, and efficiency in `direction`, for shapes (..., K, d)
+        sampled at model phases phi_k = 2 pi k / K."""
+        self._check()
+        if direction not in DIRECTIONS:
+            raise ValueError(f"direction must be one of {list(DIRECTIONS)}, got {direction!r}")
+        shapes = np.asarray(shapes, dtype=float)
+        if shapes.ndim < 2 or shapes.shape[-1] != self.dim_ or shapes.shape[-2] < 4:
+            raise ValueError(f"shapes must have shape (..., K >= 4, {self.dim_}), got {shapes.shape}")
+        K = shapes.shape[-2]
+        phi = np.broadcast_to(TWO_PI * np.arange(K) / K, shapes.shape[:-1])
+        deriv = spectral_derivative(shapes)
+        g = se2.path_product(self.body_velocity_per_phase(shapes, deriv, phi) * (TWO_PI / K))
+        M = self.cost_.metric(shapes, phi)
+        cost = np.sqrt(np.maximum(np.einsum("...i,...ij,...j->...", deriv, M, deriv), 0.0)).sum(-1) * (TWO_PI / K)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            efficiency = g[..., DIRECTIONS[direction]] / cost
+        return ModelEvaluation(displacement=g, cost=cost, efficiency=efficiency)
+
+
+def section61_predictions(model: LocalModel, table: TrajectoryTable, swimmer: Any) -> dict:
+    """The four body-velocity predictions of sec. 6.1 on the rows of `table` (e.g. a held-out trial), at the
+    model's estimated phase: ground truth A(r) r_dot (eq. 15), data-driven (eq. 12), analytic Taylor
+    expansion of the swimmer's connection at the phase-matched cycle point (eq. 16), template (eq. 17)."""
+    model._check()
+    phase = model.phaser_.transform(table)
+    r, r_dot = table.shapes(), table.shape_velocities()
+    theta = model.cycle_.shape(phase)
+    theta_dot = model.cycle_.derivative(phase) * model.phase_rate_
+    A, dA = swimmer.connection(theta), swimmer.connection_derivative(theta)
+    return {
+        "phase": phase,
+        "ground_truth": np.einsum("nki,ni->nk", swimmer.connection(r), r_dot),
+        "data_driven": model.connection_.predict(phase, r, r_dot),
+        "analytic": np.einsum("nki,ni->nk", A, r_dot) + np.einsum("nkij,nj,ni->nk", dA, r - theta, r_dot),
+        "template": np.einsum("nki,ni->nk", A, theta_dot),
+    }
+
+
+MAX_DISPLACEMENT_3LINK = (2.01796, 1.35339, 0.01311, 0.26382, -0.03146, -0.00363)  # a1, b1, a3, b3, a5, b5
+
+
+def accuracy_gait(links: int):
+    """The sec. 6.3 reference gait: the 3-link sysplotter max-displacement gait (time reversed, rotated by
+    45 degrees: r = Rot [a1 cos + a3 cos 3 + a5 cos 5, -(b1 sin + b3 sin 3 + b5 sin 5)]), else serpenoid:0.6,1."""
+    from gaitlab.gaits import Fourier, Gait, serpenoid
+
+    if links == 3:
+        a1, b1, a3, b3, a5, b5 = MAX_DISPLACEMENT_3LINK
+        s = np.sqrt(0.5)
+        p = np.zeros((2, 11))  # per joint: a0, a1..a5 (cos), b1..b5 (sin)
+        for n, a, b in ((1, a1, b1), (3, a3, b3), (5, a5, b5)):
+            p[:, n] = s * a
+            p[0, 5 + n], p[1, 5 + n] = s * b, -s * b
+        return Gait(Fourier(2, 5), p.ravel())
+    return Gait(*serpenoid(links - 1, 0.6, 1.0))
+
+
+def accuracy_experiment(links: Sequence[int] = (3, 9), noise_levels: Sequence[float] = (0.5, 1.0, 2.0, 4.0),
+                        trials: int = 5, cycles: int = 30, seed: int = 0, samples_per_cycle: int = 200) -> dict:
+    """Model accuracy against noise (sec. 6.3, fig. 5): per link count and noise multiplier of eta, `trials`
+    independent runs; each fits a LocalModel on one simulated trial and measures the RMS error of the x body
+    velocity against the ground truth (eq. 15) on a second, held-out trial, for the data-driven (eq. 12),
+    analytic (eq. 16) and template (eq. 17) predictions. Returns {"links": {"3": {"noise": [...], "rms":
+    {"data_driven": [...], "analytic": [...], "template": [...]}, "rms_std": {...}, "failures": [...]}}, ...}."""
+    from gaitlab.simulate import simulate
+    from gaitlab.swimmer import Swimmer
+    from gaitlab.table import validate
+
+    kinds = ("data_driven", "analytic", "template")
+    out: dict = {"links": {}, "settings": {"trials": int(trials), "cycles": int(cycles), "seed": int(seed),
+                                           "samples_per_cycle": int(samples_per_cycle), "component": "x",
+                                           "truth": "eq. 15 on a held-out trial"}}
+    for n_links in links:
+        swimmer, gait = Swimmer(int(n_links)), accuracy_gait(int(n_links))
+        res = {"noise": [float(v) for v in noise_levels], "rms": {k: [] for k in kinds},
+               "rms_std": {k: [] for k in kinds}, "failures": []}
+        for i_noise, noise in enumerate(noise_levels):
+            errors, failures = [], []
+            for trial in range(int(trials)):
+                run_seed = int(np.random.SeedSequence([int(seed), int(n_links), i_noise, trial]).generate_state(1)[0])
+                df = simulate(swimmer, gait, cycles, seed=run_seed, noise_scale=float(noise), trials=2,
+                              samples_per_cycle=samples_per_cycle)
+                train, test = validate(df, df.attrs.get("gaitlab")).trials()
+                try:
+                    model = LocalModel(cost="swimmer").fit(train)
+                except ValueError as exc:
+                    failures.append(str(exc))
+                    continue
+                pred = section61_predictions(model, test, swimmer)
+                truth = pred["ground_truth"][:, 0]
+                errors.append([np.sqrt(np.mean((pred[k][:, 0] - truth) ** 2)) for k in kinds])
+            errors = np.array(errors).reshape(-1, len(kinds))
+            for j, k in enumerate(kinds):
+                res["rms"][k].append(float(errors[:, j].mean()) if errors.size else float("nan"))
+                res["rms_std"][k].append(float(errors[:, j].std()) if errors.size else float("nan"))
+            res["failures"].append(failures)
+        out["links"][str(n_links)] = res
+    return out
