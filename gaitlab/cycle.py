@@ -65,6 +65,12 @@ def _fold_labels(groups: np.ndarray, n_folds: int) -> np.ndarray:
     return (inverse * n_folds) // n_groups
 
 
+def _solve_spd(G: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """Batched solve of Gram systems G x = B with a relative ridge of 1e-10 (rank-deficient high orders)."""
+    ridge = 1e-10 * np.trace(G, axis1=-2, axis2=-1)[..., None, None] / G.shape[-1]
+    return np.linalg.solve(G + ridge * np.eye(G.shape[-1]), B)
+
+
 def _fold_grams(X: np.ndarray, Y: np.ndarray, folds: np.ndarray, n_folds: int, weights: np.ndarray | None):
     """Per-fold X^T W X (F,p,p), X^T W Y (F,p,m), sum W Y^2 (F,m), sum W (F,)."""
     w = np.ones(len(X)) if weights is None else weights
@@ -75,11 +81,12 @@ def _fold_grams(X: np.ndarray, Y: np.ndarray, folds: np.ndarray, n_folds: int, w
     W = np.zeros(n_folds)
     for f in range(n_folds):  # loop over folds only; each fold product is vectorized over samples
         sel = folds == f
-        Xw = X[sel] * w[sel, None]
-        G[f] = Xw.T @ X[sel]
-        B[f] = Xw.T @ Y[sel]
-        YY[f] = w[sel] @ (Y[sel] ** 2)
-        W[f] = w[sel].sum()
+        Xf, Yf, wf = X[sel], Y[sel], w[sel]
+        Xw = Xf * wf[:, None]
+        G[f] = Xw.T @ Xf
+        B[f] = Xw.T @ Yf
+        YY[f] = wf @ (Yf**2)
+        W[f] = wf.sum()
     return G, B, YY, W
 
 
@@ -115,11 +122,9 @@ def select_order(
     errors = np.full((max_order + 1, n_folds), np.nan)
     for k in range(min_order, max_order + 1):
         p = 2 * k + 1
-        for f in range(n_folds):
-            Gtr = (Gt - G[f])[:p, :p]
-            beta = np.linalg.lstsq(Gtr, (Bt - B[f])[:p], rcond=None)[0]
-            sse = YY[f] - 2 * np.einsum("pm,pm->m", beta, B[f, :p]) + np.einsum("pm,pq,qm->m", beta, G[f, :p, :p], beta)
-            errors[k, f] = np.sum(sse / scale) / W[f]
+        beta = _solve_spd((Gt - G)[:, :p, :p], (Bt - B)[:, :p])  # all folds at once: (F, p, m)
+        sse = YY - 2 * np.einsum("fpm,fpm->fm", beta, B[:, :p]) + np.einsum("fpm,fpq,fqm->fm", beta, G[:, :p, :p], beta)
+        errors[k] = np.sum(sse / scale, axis=1) / W
     return _smallest_adequate(errors), errors.mean(axis=1)
 
 

@@ -51,7 +51,8 @@ __all__ = [
 
 _GRID = 512  # grid on which dt/dtheta = 1/f(theta) is sampled for its Fourier coefficients
 _MAX_CORRECTION_HARMONICS = 64
-_CV_SAMPLES = 200_000  # order selection uses at most this many (strided) samples
+_TABLE = 8192  # grid on which a correction is tabulated for evaluation
+_CV_SAMPLES = 50_000  # order selection uses at most this many (strided) samples
 
 
 # ---------------------------------------------------------------------------------------------- helpers
@@ -153,20 +154,25 @@ def kralemann_phase(X: npt.ArrayLike, order: int = 10) -> np.ndarray:
 
 # ---------------------------------------------------------------------------------- Fourier correction
 class _Correction(NamedTuple):
-    """phi = theta + sum_n 2 Re(c_n / (i n) (e^{i n theta} - 1)), c_n Fourier coefficients of dt/dtheta."""
+    """phi = theta + sum_n 2 Re(c_n / (i n) (e^{i n theta} - 1)), c_n Fourier coefficients of dt/dtheta.
+
+    The periodic part is tabulated once on a fine grid and interpolated (cost independent of the number of
+    harmonics; interpolation error < 1e-6 rad for any correction below)."""
 
     harmonics: np.ndarray  # c_1..c_K (complex)
     order: int  # order of the fitted rate series f(theta)
     floored: bool  # f(theta) had to be floored (rate near zero or negative somewhere)
 
+    def periodic(self, theta: np.ndarray) -> np.ndarray:
+        n = np.arange(1, len(self.harmonics) + 1)
+        terms = (self.harmonics / (1j * n)) * (np.exp(1j * np.multiply.outer(theta, n)) - 1.0)
+        return 2.0 * terms.real.sum(axis=-1)
+
     def apply(self, theta: np.ndarray) -> np.ndarray:
-        e = np.exp(1j * theta)
-        power = e.copy()
-        acc = np.zeros(theta.shape, dtype=complex)
-        for n, c in enumerate(self.harmonics, start=1):  # loop over harmonics, vectorized over samples
-            acc += (c / (1j * n)) * (power - 1.0)
-            power *= e
-        return theta + 2.0 * acc.real
+        if len(self.harmonics) == 0:
+            return theta.copy()
+        grid = np.linspace(0.0, TWO_PI, _TABLE + 1)
+        return theta + np.interp(np.mod(theta, TWO_PI), grid, self.periodic(grid))
 
 
 def _fit_correction(thetas: list[np.ndarray], times: list[np.ndarray], order: int | None, max_order: int) -> _Correction:
@@ -314,7 +320,10 @@ class Phaser:
         return np.stack([c.apply(theta[:, j]) for j, c in enumerate(self.channel_corrections_)], axis=1) - self.channel_offsets_
 
     def _combine(self, phi: np.ndarray, rho: np.ndarray) -> np.ndarray:
-        return (rho * np.exp(1j * phi)) @ self.weights_
+        """sum_c w_c rho_c e^{i phi_c} (real arithmetic: faster than a complex exponential)."""
+        re, im = rho * np.cos(phi), rho * np.sin(phi)
+        wr, wi = self.weights_.real, self.weights_.imag
+        return (re @ wr - im @ wi) + 1j * (re @ wi + im @ wr)
 
     def fit(self, trials: Any, times: list[npt.ArrayLike] | None = None) -> "Phaser":
         """Learn z-score, corrections, section offsets and channel weights from trials (list of (n_k, c)
@@ -351,9 +360,10 @@ class Phaser:
         self.channel_offsets_ = np.angle(np.mean(np.exp(1j * at), axis=0))
         phis = [ph - self.channel_offsets_ for ph in phis]
         # 5. leading complex principal component of the phasors
-        Zc = np.concatenate([p[1] * np.exp(1j * ph) for p, ph in zip(proto, phis)])
-        _, vecs = np.linalg.eigh(Zc.conj().T @ Zc)
-        v = vecs[:, -1]
+        re = np.concatenate([p[1] * np.cos(ph) for p, ph in zip(proto, phis)])
+        im = np.concatenate([p[1] * np.sin(ph) for p, ph in zip(proto, phis)])
+        gram = re.T @ re + im.T @ im + 1j * (re.T @ im - im.T @ re)  # Z^H Z, Z = re + i im
+        v = np.linalg.eigh(gram)[1][:, -1]
         self.weights_ = v * np.exp(-1j * np.angle(v.sum()))
         combined = [self._combine(ph, p[1]) for ph, p in zip(phis, proto)]
         psis = [np.unwrap(np.angle(u)) for u in combined]
@@ -368,9 +378,12 @@ class Phaser:
         # linear map z -> e^{i phi}: its angle turns backwards when the rotation in channel space reverses,
         # which per-channel Hilbert protophases (positive frequencies only) cannot show
         zs = np.concatenate([p[2] for p in proto])
-        target = np.exp(1j * np.concatenate(final))
-        self.rotation_weights_ = np.linalg.lstsq(zs.astype(complex), target, rcond=None)[0]
-        self.rotation_r2_ = float(1.0 - np.mean(np.abs(target - zs @ self.rotation_weights_) ** 2))
+        angle = np.concatenate(final)
+        target = np.column_stack([np.cos(angle), np.sin(angle)])
+        ridge = 1e-9 * len(zs) * np.eye(zs.shape[1])  # z-scored channels: guards exactly collinear ones
+        m = scipy.linalg.solve(zs.T @ zs + ridge, zs.T @ target, assume_a="pos")
+        self.rotation_weights_ = m[:, 0] + 1j * m[:, 1]
+        self.rotation_r2_ = float(1.0 - np.sum((target - zs @ m) ** 2) / len(zs))
         reversals = [self._reversal(ph, z, t) for ph, (_, _, z), t in zip(final, proto, ts)]
         self._quality(final, [np.abs(u) for u in combined], reversals, ts, times is None and not hasattr(trials, "data"))
         return self
@@ -379,7 +392,8 @@ class Phaser:
         """Per-sample reversal flag: the channel-space rotation angle (if the linear map explains the phase,
         R^2 > 0.5; never for one channel) or else the phase itself runs backwards over ~1/8 cycle."""
         if self.rotation_r2_ > 0.5:
-            return self._local_rate(np.unwrap(np.angle(z @ self.rotation_weights_)), t) < 0
+            m = self.rotation_weights_
+            return self._local_rate(np.unwrap(np.arctan2(z @ m.imag, z @ m.real)), t) < 0
         return self._local_rate(phase, t) < 0
 
     def _transform_one(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

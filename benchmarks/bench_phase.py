@@ -1,0 +1,134 @@
+"""Phase estimation on the simulator: accuracy of Phaser, plain Hilbert and Kralemann against the true phase,
+and Phaser speed (targets: error < 0.1 rad at default noise; 30 cycles x 200 samples x 8 channels < 0.2 s;
+10^6 samples < 10 s).
+
+Run: ``python -m benchmarks.bench_phase``; prints markdown tables. With ``--write`` it replaces the
+``## Phase`` section of benchmarks/RESULTS.md.
+"""
+
+from __future__ import annotations
+
+import datetime
+import platform
+import re
+import sys
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+from gaitlab.gaits import Fourier, Gait, circle, serpenoid
+from gaitlab.phase import Phaser, circular_rms_error, hilbert_phase, kralemann_phase
+from gaitlab.simulate import simulate
+from gaitlab.swimmer import Swimmer
+
+RESULTS = Path(__file__).with_name("RESULTS.md")
+SEEDS = 5
+REPEATS = 7
+CYCLES = 30
+
+
+def _harmonic_gait() -> Gait:
+    """A 3-link gait with 2nd and 3rd harmonics (Hilbert protophase advances non-uniformly)."""
+    param = Fourier(2, 3)
+    blocks = np.zeros((2, 7))  # per joint: constant, cos 1..3, sin 1..3
+    blocks[0, [1, 2, 6]] = [1.0, 0.5, 0.25]
+    blocks[1, [4, 5]] = [1.0, -0.4]
+    return Gait(param, blocks.ravel())
+
+
+def _cases() -> list[tuple[str, Swimmer, Gait]]:
+    return [
+        ("3-link circle A=1", Swimmer(3), Gait(*circle(1.0))),
+        ("3-link harmonic-rich", Swimmer(3), _harmonic_gait()),
+        ("9-link serpenoid A=1 waves=-1", Swimmer(9), Gait(*serpenoid(8, 1.0, -1.0))),
+    ]
+
+
+def _accuracy_rows() -> list[str]:
+    rows = []
+    for name, swimmer, gait in _cases():
+        cols = [f"r{i}" for i in range(swimmer.dim)]
+        for noise in (0.5, 1.0, 2.0):
+            errs = {"phaser": [], "hilbert": [], "kralemann": []}
+            for seed in range(SEEDS):
+                train = simulate(swimmer, gait, CYCLES, seed=seed, noise_scale=noise)
+                test = simulate(swimmer, gait, CYCLES, seed=1000 + seed, noise_scale=noise)
+                X, true = test[cols].to_numpy(), test["phase"].to_numpy()
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore")
+                    phaser = Phaser().fit([train[cols].to_numpy()])
+                errs["phaser"].append(circular_rms_error(phaser.transform(X), true))
+                errs["hilbert"].append(circular_rms_error(hilbert_phase(X), true))
+                errs["kralemann"].append(circular_rms_error(kralemann_phase(X), true))
+            med = {k: float(np.median(v)) for k, v in errs.items()}
+            wins = sum(p < min(h, k) for p, h, k in zip(errs["phaser"], errs["hilbert"], errs["kralemann"]))
+            rows.append(
+                f"| {name} | {noise:g} | {med['phaser']:.4f} | {med['hilbert']:.4f} | {med['kralemann']:.4f} "
+                f"| {wins}/{SEEDS} |"
+            )
+    return rows
+
+
+def _time(fn, repeats: int) -> float:
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - start)
+    return float(np.median(times))
+
+
+def _speed_rows() -> list[str]:
+    swimmer, gait = Swimmer(9), Gait(*serpenoid(8, 1.0, -1.0))
+    cols = [f"r{i}" for i in range(8)]
+    small = simulate(swimmer, gait, CYCLES, seed=0)[cols].to_numpy()
+    big = simulate(swimmer, gait, 5000, seed=1)[cols].to_numpy()[:1_000_000]
+
+    def run(X):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            Phaser().fit([X]).transform(X)
+
+    return [
+        f"| fit + transform, {len(small)} samples x 8 channels (30 cycles) | {_time(lambda: run(small), REPEATS):.3f} s | < 0.2 s |",
+        f"| fit + transform, {len(big)} samples x 8 channels (5000 cycles) | {_time(lambda: run(big), 3):.2f} s | < 10 s |",
+    ]
+
+
+def main(write: bool = False) -> str:
+    lines = [
+        "## Phase",
+        "",
+        f"Machine: {platform.machine()}, 2 cores shared, Python {platform.python_version()}; "
+        f"{datetime.date.today().isoformat()}. `python -m benchmarks.bench_phase`.",
+        "",
+        f"Circular RMS error (rad, one constant offset removed) against the simulator's true `phase`, median over "
+        f"{SEEDS} seeds; {CYCLES} cycles x 200 samples; Phaser fitted on one simulated trial and applied to another "
+        "(held out); the baselines need no training and run on the held-out trial. Noise = multiple of "
+        "eta = 0.025 (alpha = 0.05). Last column: seeds where Phaser beat both baselines.",
+        "",
+        "| swimmer, gait | noise x eta | Phaser | Hilbert (1st PC) | Kralemann (1st PC) | Phaser best |",
+        "|---|---|---|---|---|---|",
+        *_accuracy_rows(),
+        "",
+        f"Speed (9-link serpenoid, default noise; median of {REPEATS} runs, 3 for 10^6 samples):",
+        "",
+        "| run | time | target |",
+        "|---|---|---|",
+        *_speed_rows(),
+        "",
+    ]
+    section = "\n".join(lines)
+    print(section)
+    if write:
+        text = RESULTS.read_text() if RESULTS.exists() else "# Benchmark results\n\n"
+        pattern = re.compile(r"^## Phase\n.*?(?=^## |\Z)", re.S | re.M)
+        text = pattern.sub(lambda _: section + "\n", text) if pattern.search(text) else text.rstrip() + "\n\n" + section + "\n"
+        RESULTS.write_text(text)
+    return section
+
+
+if __name__ == "__main__":
+    main(write="--write" in sys.argv)
