@@ -1,0 +1,127 @@
+"""LocalModel on the simulator: held-out accuracy against the swimmer's known connection (sec. 6.1), the
+measured metric against the recorded power, evaluate against the swimmer's own cycle evaluation."""
+
+import numpy as np
+import pytest
+
+from gaitlab.model import LocalModel, accuracy_experiment, accuracy_gait, section61_predictions, spectral_derivative
+from gaitlab.simulate import simulate
+from gaitlab.swimmer import Swimmer
+from gaitlab.table import validate
+
+THREE = Swimmer(3)
+
+
+@pytest.fixture(scope="module")
+def trials():
+    df = simulate(THREE, accuracy_gait(3), 30, seed=11, trials=2)
+    return validate(df, df.attrs["gaitlab"]).trials()
+
+
+@pytest.fixture(scope="module")
+def model(trials):
+    return LocalModel().fit(trials[0])
+
+
+def _r2(pred, truth):
+    return 1 - np.sum((pred - truth) ** 2, axis=0) / np.sum((truth - truth.mean(0)) ** 2, axis=0)
+
+
+def test_heldout_trial_data_driven_beats_template(model, trials):
+    pred = section61_predictions(model, trials[1], THREE)
+    err = {k: np.sqrt(np.mean((pred[k] - pred["ground_truth"]) ** 2, axis=0)) for k in ("data_driven", "template")}
+    assert err["data_driven"][0] <= 0.5 * err["template"][0]
+    assert (err["data_driven"] <= 0.5 * err["template"]).all()
+    measured = trials[1].body_velocities()
+    assert (_r2(pred["data_driven"], measured) > _r2(pred["template"], measured)).all()
+    q = model.quality_
+    for comp in ("x", "y", "theta"):
+        assert q["r2_heldout"]["data_driven"][comp] > q["r2_heldout"]["template"][comp]
+        assert q["r2_insample"]["data_driven"][comp] > q["r2_insample"]["template"][comp]
+    assert q["metric_r2_heldout"] > 0.99 and q["cost"]["kind"] == "measured"
+
+
+def test_metric_predicts_cycle_cost_on_heldout_cycles(model, trials):
+    test = trials[1]
+    phase = model.phaser_.transform(test)
+    _, power = model.predict(phase, test.shapes(), test.shape_velocities())
+    dt = np.diff(test.times())
+    cut = np.flatnonzero(np.diff(np.floor(phase / (2 * np.pi))) > 0) + 1
+
+    def cycle_costs(p):
+        s = np.sqrt(np.clip(p, 0, None))
+        cum = np.concatenate([[0.0], np.cumsum(0.5 * (s[1:] + s[:-1]) * dt)])
+        return np.diff(cum[cut])
+
+    measured, predicted = cycle_costs(test.power()), cycle_costs(power)
+    assert measured.size >= 25
+    assert np.max(np.abs(predicted / measured - 1)) < 0.02
+
+
+def test_evaluate_on_the_fitted_cycle_matches_the_swimmer(model):
+    K = 256
+    shapes = model.cycle_.shape(2 * np.pi * np.arange(K) / K)
+    ev = model.evaluate(shapes)
+    truth = THREE.evaluate_cycle(np.concatenate([shapes, shapes[:1]]))
+    np.testing.assert_allclose(ev.displacement, truth.displacement, atol=0.05 * np.abs(truth.displacement[0]))
+    assert ev.cost == pytest.approx(truth.cost, rel=0.02)
+    assert ev.efficiency == pytest.approx(ev.displacement[0] / ev.cost)
+    batch = model.evaluate(np.stack([shapes, 0.9 * shapes]))
+    np.testing.assert_allclose(batch.displacement[0], ev.displacement, rtol=1e-12)
+    smaller = THREE.evaluate_cycle(np.concatenate([0.9 * shapes, 0.9 * shapes[:1]]))
+    assert batch.cost[1] == pytest.approx(smaller.cost, rel=0.03)
+    with pytest.raises(ValueError, match="direction"):
+        model.evaluate(shapes, direction="z")
+
+
+def test_body_velocity_per_phase_on_the_cycle_is_C_over_rate(model):
+    phi = np.linspace(0, 2 * np.pi, 50, endpoint=False)
+    per_phase = model.body_velocity_per_phase(model.cycle_.shape(phi), model.cycle_.derivative(phi), phi)
+    np.testing.assert_allclose(per_phase, model.coefficients(phi).C / model.phase_rate_, rtol=1e-10, atol=1e-14)
+
+
+def test_spectral_derivative_is_exact_for_trig_polynomials():
+    phi = 2 * np.pi * np.arange(64) / 64
+    shapes = np.stack([np.sin(3 * phi), np.cos(phi) + 0.5 * np.sin(5 * phi)], axis=-1)
+    expected = np.stack([3 * np.cos(3 * phi), -np.sin(phi) + 2.5 * np.cos(5 * phi)], axis=-1)
+    np.testing.assert_allclose(spectral_derivative(shapes), expected, atol=1e-10)
+
+
+def test_hypothesis_costs_tables_without_power_and_pose(trials):
+    data = trials[0].data.drop(columns=["power"])
+    no_power = validate(data, trials[0].metadata)
+    with pytest.raises(ValueError, match="needs a power column"):
+        LocalModel().fit(no_power)
+    model = LocalModel(cost="identity").fit(no_power)
+    r_dot = no_power.shape_velocities()[:10]
+    _, power = model.predict(model.phase_[:10], no_power.shapes()[:10], r_dot)
+    np.testing.assert_allclose(power, np.sum(r_dot ** 2, axis=1))
+    assert model.metric_ is None and model.quality_["metric_r2_heldout"] is None
+    shape_only = validate(data.drop(columns=["x", "y", "theta", "xi_x", "xi_y", "xi_theta"]), trials[0].metadata)
+    with pytest.raises(ValueError, match="no pose"):
+        LocalModel(cost="identity").fit(shape_only)
+    with pytest.raises(ValueError, match="not fitted"):
+        LocalModel().predict(np.zeros(1), np.zeros((1, 2)), np.zeros((1, 2)))
+
+
+def test_fits_a_list_of_tables(trials):
+    model = LocalModel(cost="swimmer").fit(list(trials))
+    assert model.phase_.shape == (trials[0].n_rows + trials[1].n_rows,)
+    assert model.quality_["cycles"] == pytest.approx(60, abs=2)
+    assert model.covariance(np.zeros(3)).shape == (3, 2, 2)
+
+
+def test_refuses_too_few_cycles_for_nine_links():
+    df = simulate(Swimmer(9), accuracy_gait(9), 6, seed=2)
+    with pytest.raises(ValueError, match=r"d=8.*need at least \d+ cycles"):
+        LocalModel(cost="swimmer").fit(validate(df, df.attrs["gaitlab"]))
+
+
+def test_accuracy_experiment_structure_and_ordering():
+    res = accuracy_experiment(links=[3], noise_levels=[1.0], trials=1, cycles=15, seed=4)
+    entry = res["links"]["3"]
+    assert entry["noise"] == [1.0]
+    rms = entry["rms"]
+    assert set(rms) == {"data_driven", "analytic", "template"}
+    assert rms["data_driven"][0] < 0.5 * rms["template"][0]
+    assert rms["analytic"][0] < 0.5 * rms["template"][0]
