@@ -348,19 +348,31 @@ def _log_connection(R: _Recording, model: Any, plane: _Plane, cyc: np.ndarray) -
 
 
 def _log_velocities(R: _Recording, model: Any, table: Any, swimmer: Any) -> None:
-    """Measured, data-driven (eq. 12), template (eq. 17) and, with a swimmer, ground-truth (eq. 15)
-    body velocities over time, one plot per component."""
+    """Body velocities over time, one plot per component: measured (from the poses), data-driven
+    (eq. 12) and template (eq. 17); with a swimmer also ground truth (eq. 15) and the analytic Taylor
+    model (eq. 16), as in ``model.section61_predictions``. Without a swimmer the template uses the
+    fitted connection: C(phi) = A(theta) theta_dot."""
     rec = R.rec
     phase = np.asarray(model.phase_, dtype=float)
-    r, rdot = table.shapes(), table.shape_velocities()
-    columns = {"data-driven (eq. 12)": np.asarray(model.predict(phase, r, rdot)[0], dtype=float)}
-    columns["template (eq. 17)"] = np.asarray(model.coefficients(np.mod(phase, _TWO_PI)).C, dtype=float)
     if swimmer is not None:
-        columns["ground truth (eq. 15)"] = np.einsum("nkd,nd->nk", swimmer.connection(r), rdot)
-    if table.has_pose:
-        columns = {"measured": np.asarray(table.body_velocities(), dtype=float), **columns}
+        from gaitlab.model import section61_predictions
+
+        pred = section61_predictions(model, table, swimmer)
+        columns = {
+            "ground truth (eq. 15)": pred["ground_truth"],
+            "data-driven (eq. 12)": pred["data_driven"],
+            "analytic (eq. 16)": pred["analytic"],
+            "template (eq. 17)": pred["template"],
+        }
+    else:
+        columns = {
+            "data-driven (eq. 12)": model.predict(phase, table.shapes(), table.shape_velocities())[0],
+            "template (eq. 17)": model.coefficients(np.mod(phase, _TWO_PI)).C,
+        }
+    if table.has_pose or table.has_body_velocities:
+        columns = {"measured": table.body_velocities(), **columns}
     names = list(columns)
-    stacked = np.stack([columns[name] for name in names], axis=-1)  # (n, 3, m)
+    stacked = np.stack([np.asarray(columns[name], dtype=float) for name in names], axis=-1)  # (n, 3, m)
     times = table.times()
     for trial, rows in _trial_rows(table):
         idx = _time_indexes(times[rows], rows)

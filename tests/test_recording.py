@@ -6,6 +6,7 @@ from __future__ import annotations
 import shutil
 import subprocess
 import sys
+import warnings
 from collections import defaultdict
 from pathlib import Path
 
@@ -338,3 +339,71 @@ def test_accuracy_study(tmp_path: Path) -> None:
         recording.record_study({"links": {"3": {"noise": [1, 2], "rms": {"template": [1, 2, 3]}}}})
     with pytest.raises(ValueError, match="neither"):
         recording.record_study({"study": "x"})
+
+
+# ------------------------------------------------------------------------------------------- models
+
+
+@pytest.fixture(scope="module")
+def fitted(swimmer3: Swimmer):
+    from gaitlab.model import LocalModel
+
+    param, p = gaits.parse_gait_spec("circle:1.0", 2)
+    table = from_frame(simulate(swimmer3, gaits.Gait(param, p), cycles=20, seed=5, samples_per_cycle=100))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # fit-quality warnings are not what these tests check
+        model = LocalModel().fit(table)
+    return model, table
+
+
+def test_model_connection_along_the_cycle(tmp_path: Path, fitted, swimmer3: Swimmer) -> None:
+    model, table = fitted
+    target = tmp_path / "model.rrd"
+    recording.record_model(model, table, target, swimmer=swimmer3)
+    got = read_back(target)
+    steps, d = recording.PHASE_STEPS, table.dim
+    phis = 2 * np.pi * np.arange(steps) / steps
+    for comp, k in (("x", 0), ("y", 1), ("theta", 2)):
+        a = got[f"/connection/A/{comp}"]
+        assert a["rows"] == steps and a["timelines"] == {"phase"}
+        assert a["columns"]["phase"] == list(range(steps))
+        A = np.array(a["columns"]["Scalars:scalars"])
+        assert A.shape == (steps, d)
+        # phase index k is phi = k degrees: the fitted A follows the swimmer's true A(theta(phi)) there
+        truth = swimmer3.connection(model.cycle_.shape(phis))[:, k]
+        assert np.sqrt(np.mean((A - truth) ** 2)) < 0.2 * np.sqrt(np.mean(truth**2)) + 1e-3
+        dA = np.array(got[f"/connection/dA/{comp}"]["columns"]["Scalars:scalars"])
+        assert dA.shape == (steps, d * d)
+    assert np.array(got["/connection/C"]["columns"]["Scalars:scalars"]).shape == (steps, 3)
+    arrows = got["/cycle/connection_rows"]
+    assert arrows["rows"] == steps and all(len(o) == 3 for o in arrows["columns"]["Arrows2D:origins"])
+    current = np.array([p[0] for p in got["/cycle/current"]["columns"]["Points2D:positions"]])
+    np.testing.assert_allclose(np.array([o[0] for o in arrows["columns"]["Arrows2D:origins"]]), current)
+    # body velocities: measured, ground truth (eq. 15) and the three models, one row per sample
+    n = table.n_rows
+    vel = got["/velocity/x/trial_0"]
+    assert vel["rows"] == n and vel["timelines"] == {"time", "sample"}
+    values = np.array(vel["columns"]["Scalars:scalars"])
+    assert values.shape == (n, 5)
+    np.testing.assert_allclose(values[:, 0], table.body_velocities()[:, 0])
+    ground_truth = np.einsum("nki,ni->nk", swimmer3.connection(table.shapes()), table.shape_velocities())
+    np.testing.assert_allclose(values[:, 1], ground_truth[:, 0], rtol=1e-9, atol=1e-12)
+    # the data-driven model tracks the ground truth better than the template (paper sec. 6)
+    err = lambda j: np.sqrt(np.mean((values[:, j] - ground_truth[:, 0]) ** 2))  # noqa: E731
+    assert err(2) < err(4)
+    assert {"/cycle", "/connection/A/x", "/velocity/x", "/world"} <= blueprint_origins(target)
+    verify(target)
+
+
+def test_model_without_swimmer_bytes(tmp_path: Path, fitted) -> None:
+    model, table = fitted
+    bare = from_frame(table.data, metadata={"source": "recording"})
+    target = tmp_path / "bare.rrd"
+    target.write_bytes(recording.record_model(model, bare))
+    got = read_back(target)
+    values = np.array(got["/velocity/y/trial_0"]["columns"]["Scalars:scalars"])
+    assert values.shape == (table.n_rows, 3)  # measured, data-driven, template
+    np.testing.assert_allclose(values[:, 2], model.coefficients(np.mod(model.phase_, 2 * np.pi)).C[:, 1])
+    assert not any(e.endswith("/body") for e in got)
+    with pytest.raises(ValueError, match="phase_"):
+        recording.record_model(model, from_frame(table.data.iloc[:50]))
