@@ -135,8 +135,9 @@ class _Plane:
     def __init__(self, shapes: np.ndarray) -> None:
         shapes = np.asarray(shapes, dtype=float)
         self.mean = shapes.mean(axis=0)
-        _, _, vt = np.linalg.svd(shapes - self.mean, full_matrices=False)
-        basis = vt[:2].T
+        centred = shapes - self.mean
+        _, vectors = np.linalg.eigh(centred.T @ centred)  # ascending eigenvalues: PCs are the last columns
+        basis = vectors[:, ::-1][:, :2]
         if basis.shape[1] < 2:
             basis = np.hstack([basis, np.zeros((basis.shape[0], 2 - basis.shape[1]))])
         self.basis = basis  # (d, 2)
