@@ -410,6 +410,85 @@ def record_model(
     return R.finish(path)
 
 
+# ------------------------------------------------------------------------------------------- scores
+
+GRADIENT_ARROWS = 48
+"""Arrows of the efficiency-gradient field drawn along the cycle."""
+
+
+def _log_gradient(
+    R: _Recording, model: Any, plane: _Plane, cyc: np.ndarray, direction: str, next_shapes: np.ndarray | None
+) -> None:
+    """The efficiency gradient of the fitted model as a shape-space field G(phi) along the cycle
+    (``optimize.shape_field_gradient``: d gamma = integral of G . delta_r dphi), drawn as arrows in the PC
+    plane and logged as series on the ``phase`` timeline, and the proposed next gait beside the cycle."""
+    from gaitlab.optimize import shape_field_gradient
+
+    rec = R.rec
+    phis, pidx = _phase_indexes()
+    theta = np.asarray(model.cycle_.shape(phis), dtype=float)
+    gamma, field = shape_field_gradient(model, np.vstack([theta, theta[:1]]), direction)
+    at = np.linspace(0, PHASE_STEPS, GRADIENT_ARROWS, endpoint=False).astype(int)
+    vectors = _scale_to(plane.vectors(field[at]), 0.15 * _extent(cyc))
+    _static(rec, "cycle/gradient", rr.Arrows2D(origins=cyc[at], vectors=vectors, colors=[[200, 40, 160]]))
+    d = field.shape[-1]
+    _series(rec, "gradient/field", pidx, field, [f"G[{i}]" for i in range(d)])
+    if next_shapes is not None:
+        strip = plane.points(np.vstack([next_shapes, next_shapes[:1]]))
+        _static(rec, "cycle/next_gait", rr.LineStrips2D([strip], colors=[[220, 50, 50]], labels=["proposed next gait"]))
+    R.view("gradient", rrb.Spatial2DView(origin="/cycle", name=f"gradient of efficiency ({direction}) along the cycle"))
+    R.view("gradient", rrb.TimeSeriesView(origin="/gradient", name=f"gradient field G(phi), model efficiency {gamma:.4g}"))
+
+
+def _score_text(score: Mapping[str, Any]) -> str:
+    """The score's headline figures as markdown."""
+    lines = ["# Gait score", ""]
+    for key in ("cost", "direction", "efficiency", "efficiency_ci", "gradient_norm", "p_value", "verdict", "step",
+                "Z", "next_efficiency"):
+        if key in score:
+            value = score[key]
+            text = f"{value:.4g}" if isinstance(value, float) else str(value)
+            lines.append(f"- **{key}**: {text}")
+    return "\n".join(lines)
+
+
+def record_score(
+    score: Mapping[str, Any],
+    table: Any,
+    path: str | os.PathLike[str] | None = None,
+    model: Any = None,
+    swimmer: Any = None,
+    next_shapes: Any = None,
+) -> bytes | None:
+    """Record a gait score (``optimize.score_gait``'s result) with its table: everything of
+    ``record_model``, plus the efficiency gradient as a shape-space field along the fitted cycle, the
+    proposed next gait beside the current one and the score's figures (efficiency and its interval,
+    verdict, step) as a text panel.
+
+    ``model`` is the fitted ``LocalModel`` (fitted here with ``score["cost"]`` when not given).
+    ``next_shapes`` (K, d), the next gait sampled at model phases 2 pi k / K, defaults to
+    ``score["next_shapes"]`` when present. Returns the .rrd bytes when ``path`` is None.
+    """
+    if not isinstance(score, Mapping):
+        raise ValueError("score must be the mapping returned by score_gait")
+    direction = str(score.get("direction", "x"))
+    if model is None:
+        from gaitlab.model import LocalModel
+
+        model = LocalModel(cost=score.get("cost", "measured")).fit(table)
+    if next_shapes is None and score.get("next_shapes") is not None:
+        next_shapes = score["next_shapes"]
+    if next_shapes is not None:
+        next_shapes = np.asarray(next_shapes, dtype=float)
+        if next_shapes.ndim != 2 or next_shapes.shape[1] != table.dim:
+            raise ValueError(f"next_shapes must have shape (K, {table.dim}), got {next_shapes.shape}")
+    R, plane, cyc = _model_recording("gaitlab score", model, table, swimmer)
+    _log_gradient(R, model, plane, cyc, direction, next_shapes)
+    _static(R.rec, "score", rr.TextDocument(_score_text(score), media_type=rr.MediaType.MARKDOWN))
+    R.view("gradient", rrb.TextDocumentView(origin="/score", name="score"))
+    return R.finish(path)
+
+
 # -------------------------------------------------------------------------------- optimization runs
 
 _GAIT_SAMPLES = 120

@@ -407,3 +407,50 @@ def test_model_without_swimmer_bytes(tmp_path: Path, fitted) -> None:
     assert not any(e.endswith("/body") for e in got)
     with pytest.raises(ValueError, match="phase_"):
         recording.record_model(model, from_frame(table.data.iloc[:50]))
+
+
+# ------------------------------------------------------------------------------------------- scores
+
+
+def test_score_gradient_field_and_next_gait(tmp_path: Path, fitted, swimmer3: Swimmer) -> None:
+    from gaitlab.optimize import shape_field_gradient
+
+    model, table = fitted
+    phis = 2 * np.pi * np.arange(recording.PHASE_STEPS) / recording.PHASE_STEPS
+    theta = model.cycle_.shape(phis)
+    next_shapes = 1.1 * theta
+    score = {"cost": "measured", "direction": "x", "efficiency": 0.1, "verdict": "not a stationary point"}
+    target = tmp_path / "score.rrd"
+    recording.record_score(score, table, target, model=model, swimmer=swimmer3, next_shapes=next_shapes)
+    got = read_back(target)
+    field = got["/gradient/field"]
+    assert field["rows"] == recording.PHASE_STEPS and field["timelines"] == {"phase"}
+    G = np.array(field["columns"]["Scalars:scalars"])
+    # the model's gradient field points where the swimmer's true one does (paper sec. 7)
+    _, truth = shape_field_gradient(swimmer3, np.vstack([theta, theta[:1]]), "x")
+    cosine = np.sum(G * truth) / (np.linalg.norm(G) * np.linalg.norm(truth))
+    assert cosine > 0.9
+    reader = RrdReader(target)
+    static = {c.entity_path: c.to_record_batch() for c in reader.store().stream() if c.is_static}
+    origins = static["/cycle/gradient"].column("Arrows2D:origins").to_pylist()[0]
+    assert len(origins) == recording.GRADIENT_ARROWS
+    strip = np.array(static["/cycle/limit_cycle"].column("LineStrips2D:strips").to_pylist()[0][0])
+    at = np.linspace(0, recording.PHASE_STEPS, recording.GRADIENT_ARROWS, endpoint=False).astype(int)
+    np.testing.assert_allclose(np.array(origins), strip[at], atol=1e-5)
+    proposed = np.array(static["/cycle/next_gait"].column("LineStrips2D:strips").to_pylist()[0][0])
+    assert proposed.shape == (recording.PHASE_STEPS + 1, 2)
+    # d = 2: the next gait (theta scaled by 1.1 about the origin) keeps its perimeter ratio in the PC plane
+    perimeter = lambda s: np.linalg.norm(np.diff(s, axis=0), axis=1).sum()  # noqa: E731
+    assert perimeter(proposed) == pytest.approx(1.1 * perimeter(strip), rel=1e-4)
+    text = static["/score"].column("TextDocument:text").to_pylist()[0][0]
+    assert "not a stationary point" in text
+    assert "/connection/A/x" in got and "/velocity/x/trial_0" in got  # everything of record_model
+    verify(target)
+
+
+def test_score_fits_its_own_model(fitted) -> None:
+    _, table = fitted
+    data = recording.record_score({"cost": "swimmer", "direction": "x"}, table)
+    assert isinstance(data, bytes) and len(data) > 0
+    with pytest.raises(ValueError, match="next_shapes"):
+        recording.record_score({"cost": "swimmer"}, table, model=fitted[0], next_shapes=np.zeros((10, 5)))
