@@ -21,6 +21,7 @@ import numpy.typing as npt
 import scipy.linalg
 
 TWO_PI = 2.0 * np.pi
+_CV_SAMPLES = 60_000  # LimitCycle order selection uses at most about this many (strided) samples
 
 __all__ = ["LimitCycle", "fourier_design", "fourier_derivative_design", "cycle_groups", "select_order"]
 
@@ -129,22 +130,23 @@ def select_order(
 
 
 def _integral_coefficients(omega: np.ndarray) -> np.ndarray:
-    """Coefficients of the antiderivative of a Fourier series (constant term dropped -> 0):
+    """Coefficients (..., p, m) of the antiderivative of a Fourier series (constant term dropped -> 0):
     a cos n phi + b sin n phi integrates to (-b/n) cos n phi + (a/n) sin n phi."""
-    order = (omega.shape[0] - 1) // 2
+    order = (omega.shape[-2] - 1) // 2
     n = np.arange(1, order + 1)[:, None]
     out = np.zeros_like(omega)
-    out[1::2] = -omega[2::2] / n
-    out[2::2] = omega[1::2] / n
+    out[..., 1::2, :] = -omega[..., 2::2, :] / n
+    out[..., 2::2, :] = omega[..., 1::2, :] / n
     return out
 
 
 def _integral_variances(var_omega: np.ndarray) -> np.ndarray:
-    order = (var_omega.shape[0] - 1) // 2
+    """Variances of `_integral_coefficients` (the constant, which it does not estimate, gets inf)."""
+    order = (var_omega.shape[-2] - 1) // 2
     n2 = (np.arange(1, order + 1) ** 2)[:, None]
     out = np.full_like(var_omega, np.inf)
-    out[1::2] = var_omega[2::2] / n2
-    out[2::2] = var_omega[1::2] / n2
+    out[..., 1::2, :] = var_omega[..., 2::2, :] / n2
+    out[..., 2::2, :] = var_omega[..., 1::2, :] / n2
     return out
 
 
@@ -194,7 +196,7 @@ class LimitCycle:
     def __init__(
         self,
         order: int | None = None,
-        max_order: int = 20,
+        max_order: int = 30,
         covariance_bins: int | None = None,
         covariance_order: int | None = None,
     ) -> None:
@@ -233,7 +235,8 @@ class LimitCycle:
             if n_cycles < 2:
                 raise ValueError("order selection needs at least 2 cycles of phase; pass order= explicitly")
             max_order = int(min(self.max_order, max((n // 8 - 1) // 2, 1)))
-            self.order_, self.cv_errors_ = self._select(phase, r, r_dot / rate[:, None], groups, max_order)
+            s = slice(None, None, max(1, n // _CV_SAMPLES))  # order selection on a strided subsample
+            self.order_, self.cv_errors_ = self._select(phase[s], r[s], (r_dot / rate[:, None])[s], groups[s], max_order)
         else:
             if int(self.order) < 1:
                 raise ValueError(f"order must be >= 1, got {self.order}")
@@ -292,22 +295,22 @@ class LimitCycle:
         scale_y = np.maximum(y.var(axis=0), 1e-300)
         Gt, Brt, Byt, RRt, YYt = G.sum(0), Br.sum(0), By.sum(0), RR.sum(0), YY.sum(0)
         errors = np.full((max_order + 1, n_folds), np.nan)
-        for k in range(1, max_order + 1):
+        ntr = (counts.sum() - counts)[:, None]
+        for k in range(1, max_order + 1):  # each order: all folds at once
             p = 2 * k + 1
-            for f in range(n_folds):
-                Gtr = (Gt - G[f])[:p, :p]
-                gi = np.linalg.pinv(Gtr)
-                ntr = counts.sum() - counts[f]
-                t0 = gi @ (Brt - Br[f])[:p]
-                om = gi @ (Byt - By[f])[:p]
-                s0 = (RRt - RR[f] - np.einsum("pm,pm->m", t0, (Brt - Br[f])[:p])) / max(ntr - p, 1)
-                sw = (YYt - YY[f] - np.einsum("pm,pm->m", om, (Byt - By[f])[:p])) / max(ntr - p, 1)
-                var0 = np.diag(gi)[:, None] * s0
-                varw = np.diag(gi)[:, None] * sw
-                theta, _ = self._combine(t0, om, var0, varw)
-                sse_r = RR[f] - 2 * np.einsum("pm,pm->m", theta, Br[f, :p]) + np.einsum("pm,pq,qm->m", theta, G[f, :p, :p], theta)
-                sse_y = YY[f] - 2 * np.einsum("pm,pm->m", theta, BD[f, :p]) + np.einsum("pm,pq,qm->m", theta, GD[f, :p, :p], theta)
-                errors[k, f] = (np.sum(sse_r / scale_r) + np.sum(sse_y / scale_y)) / (counts[f] * 2 * d)
+            Gtr = (Gt - G)[:, :p, :p]
+            ridge = 1e-10 * np.trace(Gtr, axis1=1, axis2=2)[:, None, None] / p
+            gi = np.linalg.inv(Gtr + ridge * np.eye(p))
+            b0, bw = (Brt - Br)[:, :p], (Byt - By)[:, :p]
+            t0 = gi @ b0
+            om = gi @ bw
+            s0 = (RRt - RR - np.einsum("fpm,fpm->fm", t0, b0)) / np.maximum(ntr - p, 1)
+            sw = (YYt - YY - np.einsum("fpm,fpm->fm", om, bw)) / np.maximum(ntr - p, 1)
+            diag = np.diagonal(gi, axis1=1, axis2=2)[:, :, None]
+            theta, _ = self._combine(t0, om, diag * s0[:, None, :], diag * sw[:, None, :])
+            sse_r = RR - 2 * np.einsum("fpm,fpm->fm", theta, Br[:, :p]) + np.einsum("fpm,fpq,fqm->fm", theta, G[:, :p, :p], theta)
+            sse_y = YY - 2 * np.einsum("fpm,fpm->fm", theta, BD[:, :p]) + np.einsum("fpm,fpq,fqm->fm", theta, GD[:, :p, :p], theta)
+            errors[k] = (np.sum(sse_r / scale_r, axis=1) + np.sum(sse_y / scale_y, axis=1)) / (counts * 2 * d)
         return _smallest_adequate(errors), errors.mean(axis=1)
 
     def _fit_covariance(self, phi: np.ndarray, delta: np.ndarray) -> None:
