@@ -18,7 +18,7 @@ from gaitlab.connection import ConnectionRegression
 from gaitlab.cycle import LimitCycle
 from gaitlab.metric import CostModel, MeasuredCost, MetricRegression, parse_cost
 from gaitlab.phase import Phaser
-from gaitlab.table import TrajectoryTable, estimate_derivative
+from gaitlab.table import TrajectoryTable
 
 TWO_PI = 2.0 * np.pi
 DIRECTIONS = {"x": 0, "y": 1, "theta": 2}
@@ -49,11 +49,13 @@ def _trial_labels(table: TrajectoryTable) -> np.ndarray:
 
 
 def _phase_rate(table: TrajectoryTable, phase: np.ndarray) -> np.ndarray:
-    """d phase / dt per trial (never differentiated across trials)."""
+    """Mean d phase / dt of each trial, per row. The instantaneous rate carries the phase noise (and can turn
+    negative at high noise), so the cycle's d theta / d phi uses the trial's mean pace (sec. 4: phase
+    advances uniformly on average)."""
     t, labels, rate = table.times(), _trial_labels(table), np.empty_like(phase)
     for k in np.unique(labels):
         rows = np.flatnonzero(labels == k)
-        rate[rows] = estimate_derivative(t[rows], phase[rows])
+        rate[rows] = (phase[rows[-1]] - phase[rows[0]]) / (t[rows[-1]] - t[rows[0]])
     return rate
 
 
