@@ -96,3 +96,16 @@ def test_phase_portrait(tmp_path: Path) -> None:
     _check_png(target, 1100, 480)
     with pytest.raises(ValueError, match="phase"):
         plots.phase_portrait(table, tmp_path / "bad.png", phase=np.zeros(5))
+
+
+def test_optimization_plot_of_a_real_run(tmp_path: Path) -> None:
+    import warnings
+
+    from gaitlab.optimize import run_simulated_optimization
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        result = run_simulated_optimization(3, "pair:0,1", iterations=3, cycles=10, seed=0, optimum=False)
+    target = tmp_path / "run.png"
+    plots.optimization_plot(result, target)  # cost and displacement come from the history
+    _check_png(target, 700, 500)

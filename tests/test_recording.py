@@ -454,3 +454,21 @@ def test_score_fits_its_own_model(fitted) -> None:
     assert isinstance(data, bytes) and len(data) > 0
     with pytest.raises(ValueError, match="next_shapes"):
         recording.record_score({"cost": "swimmer"}, table, model=fitted[0], next_shapes=np.zeros((10, 5)))
+
+
+def test_real_optimization_run(tmp_path: Path) -> None:
+    from gaitlab.optimize import run_simulated_optimization
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        result = run_simulated_optimization(3, "pair:0,1", iterations=3, cycles=10, seed=0, optimum=False)
+    target = tmp_path / "run.rrd"
+    recording.record_optimization(result, target)
+    got = read_back(target)
+    for entity in ("/gait/commanded", "/efficiency", "/cot", "/displacement", "/cost", "/step", "/Z"):
+        assert got[entity]["rows"] == 3 and got[entity]["columns"]["iteration"] == [0, 1, 2], entity
+    np.testing.assert_allclose(
+        np.array(got["/displacement"]["columns"]["Scalars:scalars"]), [h["displacement"] for h in result["history"]]
+    )
+    assert "/gait/optimum" not in got
+    verify(target)
