@@ -32,7 +32,7 @@ Store = Annotated[Storage, Depends(get_storage)]
 Runner = Annotated[JobRunner, Depends(get_runner)]
 Config = Annotated[Settings, Depends(get_settings)]
 Limit = Annotated[int | None, Query(ge=1, le=1000, description="page size")]
-Cursor = Annotated[int, Query(ge=0, description="opaque cursor from the previous page's 'next'")]
+Cursor = Annotated[int, Query(ge=0, le=2**62, description="opaque cursor from the previous page's 'next'")]
 
 _WAIT = re.compile(r"(?:^|[,;\s])wait\s*=\s*(\d+(?:\.\d+)?)", re.IGNORECASE)
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 import asyncio
 import logging
 import multiprocessing
+import signal
 from concurrent.futures import Executor, ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from typing import Any, Callable
@@ -30,7 +31,17 @@ def make_executor(settings: Settings) -> tuple[Executor, Any]:
         return client.get_executor(pure=False), client
     context = multiprocessing.get_context("forkserver")
     context.set_forkserver_preload(["service.tasks", *tasks.LIBRARY_MODULES])
-    return ProcessPoolExecutor(max_workers=settings.workers, mp_context=context), None
+    return ProcessPoolExecutor(max_workers=settings.workers, mp_context=context, initializer=_die_with_parent), None
+
+
+def _die_with_parent() -> None:
+    """Linux: a worker gets SIGKILL when its parent (the forkserver, which ends with the server) dies."""
+    try:
+        import ctypes
+
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
 
 
 class JobRunner:
@@ -72,6 +83,10 @@ class JobRunner:
         for slot in [*self._slots, self._warm]:
             slot.cancel()
         await asyncio.gather(*self._slots, return_exceptions=True)
+        if isinstance(self.executor, ProcessPoolExecutor):
+            # Running jobs stay 'running' in SQLite and run again at the next start: do not wait for them.
+            for process in list((self.executor._processes or {}).values()):
+                process.terminate()
         if self.executor is not None:
             self.executor.shutdown(wait=False, cancel_futures=True)
         if self._client is not None:

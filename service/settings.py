@@ -28,7 +28,7 @@ class Settings(BaseSettings):
     max_columns: int = Field(default=512, gt=0, description="most columns a table may declare")
     max_uncompressed_bytes: int = Field(default=2 * 2**30, gt=0, description="largest declared decoded size")
     max_json_bytes: int = Field(default=2**20, gt=0, description="largest JSON request body")
-    max_simulated_samples: int = Field(default=2_000_000, gt=0, description="cycles x trials x samples cap")
+    max_simulated_samples: int = Field(default=600_000, gt=0, description="cycles x trials x samples cap")
 
     request_timeout_s: float = Field(default=120.0, gt=0, description="wall time for one request")
     job_timeout_s: float = Field(default=1800.0, gt=0, description="wall time for one job")

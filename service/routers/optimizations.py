@@ -104,8 +104,11 @@ async def post_trial(session_id: str, request: Request, tenant: Tenant, storage:
         raise Problem(409, "a simulated run takes no trials")
     iteration = len(session["history"])
     dataset = await store_upload(request, tenant, f"{session_id} trial {iteration}", storage, runner, settings)
-    told = _unwrap(await runner.call(tasks.optimizer_tell, session["state"],
-                                     str(storage.dataset_path(dataset["id"])), samples))
+    outcome = await runner.call(tasks.optimizer_tell, session["state"], str(storage.dataset_path(dataset["id"])),
+                                samples)
+    if "error" in outcome:  # the trial stays stored as a dataset; the session does not move
+        raise Problem(**{**_problem_args(outcome["error"]), "dataset_id": dataset["id"]})
+    told = outcome["result"]
     entry = {"iteration": iteration, "dataset_id": dataset["id"], **told["report"]}
     if not storage.update_session(session_id, session["version"], told["state"], entry):
         raise Problem(409, "another trial was reported to this session meanwhile; GET next and retry",

@@ -1,0 +1,185 @@
+"""Service benchmarks over HTTP against a real uvicorn server on loopback.
+
+1. Load: C concurrent clients, each uploading a 30-cycle 9-link recording and analysing it (measured cost,
+   waiting for the result) R times: errors, p50/p95 latency of the upload + analysis round trip.
+2. A 10^6-row table upload: wall time and peak memory of the server process tree.
+
+Run: ``python -m benchmarks.bench_service [--write]`` (``--write`` updates ``## Service`` in RESULTS.md).
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import platform
+import statistics
+import sys
+import tempfile
+import threading
+import time
+from datetime import date
+from pathlib import Path
+
+import httpx
+import numpy as np
+import pandas as pd
+import psutil
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from tests.service_fixtures import KEY_A, PARQUET, Server, parquet_bytes, simulated_frame  # noqa: E402
+
+RESULTS = Path(__file__).with_name("RESULTS.md")
+
+
+class PeakMemory:
+    """Peak summed RSS of a process and its children, sampled every 20 ms."""
+
+    def __init__(self, pid: int) -> None:
+        self.root = psutil.Process(pid)
+        self.peak = 0
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._sample, daemon=True)
+
+    def rss(self) -> int:
+        total = 0
+        for proc in [self.root, *self.root.children(recursive=True)]:
+            try:
+                total += proc.memory_info().rss
+            except psutil.Error:
+                pass
+        return total
+
+    def _sample(self) -> None:
+        while not self._stop.is_set():
+            self.peak = max(self.peak, self.rss())
+            time.sleep(0.02)
+
+    def __enter__(self) -> "PeakMemory":
+        self.peak = self.rss()
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self._stop.set()
+        self._thread.join()
+
+
+def percentile(values: list[float], q: float) -> float:
+    return float(np.percentile(np.asarray(values), q))
+
+
+async def load(server: Server, body: bytes, clients: int, rounds: int) -> dict:
+    latencies: list[float] = []
+    errors: list[str] = []
+    headers = {"Authorization": f"Bearer {KEY_A}"}
+
+    async def client() -> None:
+        async with httpx.AsyncClient(base_url=server.url, headers=headers, timeout=300) as c:
+            for _ in range(rounds):
+                start = time.perf_counter()
+                up = await c.post("/v1/datasets", content=body, headers=PARQUET)
+                if up.status_code != 201:
+                    errors.append(f"upload {up.status_code}: {up.text[:200]}")
+                    continue
+                an = await c.post("/v1/analyses", json={"dataset_id": up.json()["id"], "cost": "measured"},
+                                  headers={"Prefer": "wait=240"})
+                if an.status_code != 200 or an.json()["status"] != "done":
+                    errors.append(f"analysis {an.status_code}: {an.text[:300]}")
+                    continue
+                latencies.append(time.perf_counter() - start)
+
+    start = time.perf_counter()
+    await asyncio.gather(*(client() for _ in range(clients)))
+    wall = time.perf_counter() - start
+    return {"clients": clients, "requests": 2 * clients * rounds, "errors": errors, "wall": wall,
+            "p50": percentile(latencies, 50) if latencies else float("nan"),
+            "p95": percentile(latencies, 95) if latencies else float("nan")}
+
+
+def big_table(rows: int) -> pd.DataFrame:
+    """A valid 10^6-row shape + pose table (a synthetic 2-joint oscillation; the upload is what is timed)."""
+    t = np.arange(rows) * 0.01
+    return pd.DataFrame({"t": t, "r0": np.sin(t), "r1": np.cos(t), "x": 0.01 * t, "y": np.zeros(rows),
+                         "theta": 0.1 * np.sin(t)})
+
+
+def upload_big(server: Server, rows: int, repeats: int) -> dict:
+    body = parquet_bytes(big_table(rows))
+    times, peaks = [], []
+    with httpx.Client(base_url=server.url, headers={"Authorization": f"Bearer {KEY_A}"}, timeout=300) as c:
+        for _ in range(repeats):
+            with PeakMemory(server.proc.pid) as mem:
+                base = mem.peak
+                start = time.perf_counter()
+                r = c.post("/v1/datasets", content=body, headers=PARQUET)
+                times.append(time.perf_counter() - start)
+            assert r.status_code == 201, r.text
+            peaks.append((mem.peak, mem.peak - base))
+    return {"rows": rows, "bytes": len(body), "median": statistics.median(times), "max": max(times),
+            "peak_rss": max(p for p, _ in peaks), "peak_growth": max(g for _, g in peaks)}
+
+
+def write_section(text: str) -> None:
+    current = RESULTS.read_text() if RESULTS.exists() else "# Benchmark results\n"
+    head, marker, rest = current.partition("\n## Service\n")
+    if marker:
+        nxt = rest.find("\n## ")
+        rest = rest[nxt + 1:] if nxt >= 0 else ""
+        current = head.rstrip("\n") + "\n\n" + text + ("\n" + rest if rest else "")
+    else:
+        current = current.rstrip("\n") + "\n\n" + text
+    RESULTS.write_text(current if current.endswith("\n") else current + "\n")
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--write", action="store_true", help="update ## Service in benchmarks/RESULTS.md")
+    parser.add_argument("--rounds", type=int, default=2, help="upload+analysis rounds per load client")
+    parser.add_argument("--workers", type=int, default=2)
+    args = parser.parse_args(argv)
+    body = parquet_bytes(simulated_frame(links=9, cycles=30, seed=2, samples_per_cycle=200))
+    with tempfile.TemporaryDirectory() as tmp:
+        server = Server(Path(tmp) / "data", env={"GAITLAB_API_KEYS": KEY_A}, workers=args.workers).start()
+        try:
+            runs = []
+            for clients in (1, 8, 32):
+                with PeakMemory(server.proc.pid) as mem:
+                    result = asyncio.run(load(server, body, clients, args.rounds))
+                runs.append({**result, "peak_rss": mem.peak})
+            big = upload_big(server, 1_000_000, 3)
+        finally:
+            server.stop()
+    mib = 2**20
+    lines = [
+        "## Service",
+        "",
+        f"Machine: {platform.machine()}, {psutil.cpu_count()} cores shared, Python {platform.python_version()}; "
+        f"{date.today()}. `python -m benchmarks.bench_service --write`. Real uvicorn server on loopback, "
+        f"{args.workers} job worker processes, SQLite + files in a temp dir.",
+        "",
+        f"Upload + analysis round trip (POST /v1/datasets with a 30-cycle 9-link simulated recording, "
+        f"{len(body) / mib:.1f} MiB; POST /v1/analyses measured cost with `Prefer: wait`), "
+        f"{args.rounds} rounds per client:",
+        "",
+        "| clients | HTTP requests | errors | wall | p50 | p95 | peak RSS (server + workers) |",
+        "|---|---|---|---|---|---|---|",
+        *(f"| {r['clients']} | {r['requests']} | {len(r['errors'])} | {r['wall']:.1f} s | {r['p50']:.2f} s "
+          f"| {r['p95']:.2f} s | {r['peak_rss'] / mib:.0f} MiB |" for r in runs),
+        "",
+        f"Upload of a {big['rows']:,}-row table ({big['bytes'] / mib:.1f} MiB Parquet, streamed to disk, footer "
+        f"check, validation in a worker): median {big['median']:.2f} s, max {big['max']:.2f} s over 3; peak RSS "
+        f"of server + workers {big['peak_rss'] / mib:.0f} MiB, growth during the upload "
+        f"{big['peak_growth'] / mib:.0f} MiB.",
+        "",
+    ]
+    for r in runs:
+        for e in r["errors"][:3]:
+            lines.append(f"- error ({r['clients']} clients): {e}")
+    text = "\n".join(lines)
+    print(text)
+    if args.write:
+        write_section(text)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,57 @@
+"""Optimization sessions over HTTP: a client runs the simulator as its 'robot' and posts each trial."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from tests.service_fixtures import PARQUET, keyed_server, parquet_bytes  # noqa: F401
+
+
+def test_ask_tell_session_raises_the_true_efficiency(keyed_server):
+    from gaitlab.gaits import Gait
+    from gaitlab.simulate import simulate
+    from gaitlab.swimmer import Swimmer
+
+    swimmer = Swimmer(3)
+    phi = np.linspace(0, 2 * np.pi, 401)
+    with keyed_server.client() as c:
+        r = c.post("/v1/optimizations", json={"links": 3, "start": "pair:0,1", "step": "trust"})
+        assert r.status_code == 201, r.text
+        session = r.json()
+        assert session["mode"] == "ask_tell" and session["status"] == "open"
+        sid = session["id"]
+        command = c.get(f"/v1/optimizations/{sid}/next", params={"samples": 64}).json()
+        true = []
+        for k in range(4):
+            gait = Gait.from_dict({"parameterization": command["parameterization"], "params": command["params"]})
+            assert np.allclose(command["shapes"], gait.shape(np.asarray(command["phase"])))  # the sampled cycle
+            true.append(swimmer.evaluate_cycle(gait.shape(phi)).efficiency)
+            frame = simulate(swimmer, gait, cycles=15, seed=40 + k)
+            told = c.post(f"/v1/optimizations/{sid}/trials", content=parquet_bytes(frame), headers=PARQUET,
+                          params={"samples": 64})
+            assert told.status_code == 200, told.text
+            body = told.json()
+            assert body["iteration"] == k and np.isfinite(body["report"]["measured_efficiency"])
+            assert c.get(f"/v1/datasets/{body['dataset_id']}").status_code == 200  # the trial is kept
+            command = body["next"]
+        history = c.get(f"/v1/optimizations/{sid}").json()["history"]
+        assert [h["iteration"] for h in history] == [0, 1, 2, 3]
+        final = Gait.from_dict({"parameterization": command["parameterization"], "params": command["params"]})
+        true.append(swimmer.evaluate_cycle(final.shape(phi)).efficiency)
+        # noise-free truth of the commanded gaits: up from the (zero-efficiency) reciprocal start, still rising
+        assert true[-1] > true[0] + 0.02 and true[-1] > true[1], true
+
+
+def test_session_bad_input(keyed_server):
+    with keyed_server.client() as c:
+        for body, word in (({"links": 3, "start": "pair:0,5"}, "pair:0,5"),
+                           ({"links": 3, "start": "bogus"}, "bogus"),
+                           ({"links": 3, "step": "sideways"}, "step"),
+                           ({"links": 3, "simulate": True, "start": {"parameterization": {}, "params": []}}, "spec")):
+            r = c.post("/v1/optimizations", json=body)
+            assert r.status_code == 422 and word in r.json()["detail"], r.text
+        sid = c.post("/v1/optimizations", json={"links": 3, "start": "pair:0,1"}).json()["id"]
+        r = c.post(f"/v1/optimizations/{sid}/trials", content=b"nope", headers=PARQUET)
+        assert r.status_code == 422 and r.headers["content-type"].startswith("application/problem+json")
+        assert c.get(f"/v1/optimizations/{sid}").json()["iterations"] == 0
+        assert c.get("/v1/optimizations/op_0000000000000000/next").status_code == 404
