@@ -7,7 +7,10 @@ its bytes (for HTTP) when ``path`` is None.
 
 Timelines: ``time`` (seconds, the table's own clock, per trial), ``sample`` (row index in the table),
 ``phase`` (integer degrees 0..359 along the fitted cycle), ``iteration`` (one step per optimization trial).
-Shape-space pictures use the plane of the first two principal components of the recorded shapes.
+Shape-space pictures use the plane of the first two principal components of the recorded shapes (2D
+views; the signs of principal components are arbitrary, so nothing is lost to rerun's y-down 2D axes).
+The body in the world plane is drawn at z = 0 in a 3D view looking down with y up, so paths and turns
+are not mirrored.
 """
 
 from __future__ import annotations
@@ -67,8 +70,8 @@ class _Recording:
 
 def _arrange(name: str, views: list[Any]) -> Any:
     """Lay out a tab: spatial views on the left, time series stacked on the right."""
-    spatial = [v for v in views if isinstance(v, rrb.Spatial2DView)]
-    series = [v for v in views if not isinstance(v, rrb.Spatial2DView)]
+    spatial = [v for v in views if isinstance(v, (rrb.Spatial2DView, rrb.Spatial3DView))]
+    series = [v for v in views if not isinstance(v, (rrb.Spatial2DView, rrb.Spatial3DView))]
     if spatial and series:
         left = spatial[0] if len(spatial) == 1 else rrb.Vertical(*spatial)
         return rrb.Horizontal(left, rrb.Vertical(*series), name=name)
@@ -226,13 +229,14 @@ def _log_table(R: _Recording, table: Any, phase: np.ndarray | None, swimmer: Any
         if poses is None:
             continue
         pose = poses[rows]
-        _static(rec, f"world/{trial}/path", rr.LineStrips2D([pose[:, :2]], radii=rr.Radius.ui_points(1.0)))
-        _send(rec, f"world/{trial}/position", indexes=idx, columns=rr.Points2D.columns(positions=pose[:, :2]))
+        xyz = _on_ground(pose[:, :2])
+        _static(rec, f"world/{trial}/path", rr.LineStrips3D([xyz], radii=rr.Radius.ui_points(1.0)))
+        _send(rec, f"world/{trial}/position", indexes=idx, columns=rr.Points3D.columns(positions=xyz))
         sub = rows[:: max(1, int(np.ceil(len(rows) / MAX_BODY_FRAMES)))]
         sub_idx = _time_indexes(times[sub], sub)
         if swimmer is not None:
-            links = swimmer.chain_points(shapes[sub], poses[sub])
-            _send(rec, f"world/{trial}/body", indexes=sub_idx, columns=rr.LineStrips2D.columns(strips=links))
+            links = _on_ground(swimmer.chain_points(shapes[sub], poses[sub]))
+            _send(rec, f"world/{trial}/body", indexes=sub_idx, columns=rr.LineStrips3D.columns(strips=links))
         else:
             length = 0.05 * _extent(pose[:, :2])
             heading = length * np.stack([np.cos(poses[sub, 2]), np.sin(poses[sub, 2])], axis=-1)
@@ -240,13 +244,36 @@ def _log_table(R: _Recording, table: Any, phase: np.ndarray | None, swimmer: Any
                 rec,
                 f"world/{trial}/heading",
                 indexes=sub_idx,
-                columns=rr.Arrows2D.columns(origins=poses[sub, :2], vectors=heading),
+                columns=rr.Arrows3D.columns(origins=_on_ground(poses[sub, :2]), vectors=_on_ground(heading)),
             )
     R.view("data", rrb.TimeSeriesView(origin="/shape", name="shape"))
     if phase is not None:
         R.view("data", rrb.TimeSeriesView(origin="/phase", name="phase"))
     if poses is not None:
-        R.view("data", rrb.Spatial2DView(origin="/world", name="body in the plane"))
+        _static(rec, "world", rr.ViewCoordinates.RIGHT_HAND_Z_UP)
+        R.view("data", _plane_view("/world", poses[:, :2], "body in the plane (x right, y up)"))
+
+
+def _on_ground(xy: np.ndarray) -> np.ndarray:
+    """(..., 2) plane points as (..., 3) points at z = 0."""
+    return np.concatenate([xy, np.zeros(xy.shape[:-1] + (1,))], axis=-1)
+
+
+def _plane_view(origin: str, xy: np.ndarray, name: str) -> rrb.Spatial3DView:
+    """A 3D view looking straight down on the z = 0 plane with y up (rerun's 2D views draw y downwards,
+    which would mirror the body's path and turn left turns into right turns)."""
+    lo, hi = xy.min(axis=0), xy.max(axis=0)
+    centre = 0.5 * (lo + hi)
+    height = 1.5 * max(float(np.max(hi - lo)), 1.0)
+    return rrb.Spatial3DView(
+        origin=origin,
+        name=name,
+        eye_controls=rrb.EyeControls3D(
+            position=[float(centre[0]), float(centre[1]), height],
+            look_target=[float(centre[0]), float(centre[1]), 0.0],
+            eye_up=[0.0, 1.0, 0.0],
+        ),
+    )
 
 
 def record_table(

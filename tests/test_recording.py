@@ -119,11 +119,14 @@ def test_table_entities_timelines_and_values(tmp_path: Path, sim_table, swimmer3
         stride = int(np.ceil(len(rows) / 40))
         assert body["rows"] == len(rows[::stride]) <= 40
         np.testing.assert_array_equal(body["columns"]["sample"], rows[::stride])
-        chains = np.array([strips[0] for strips in body["columns"]["LineStrips2D:strips"]])  # (m, links+1, 2)
-        assert chains.shape[1:] == (swimmer3.links + 1, 2)
+        chains = np.array([strips[0] for strips in body["columns"]["LineStrips3D:strips"]])  # (m, links+1, 3)
+        assert chains.shape[1:] == (swimmer3.links + 1, 3) and np.all(chains[..., 2] == 0)
+        chains = chains[..., :2]
         links = np.linalg.norm(np.diff(chains, axis=1), axis=-1)
         np.testing.assert_allclose(links, swimmer3.total_length / swimmer3.links, rtol=1e-5)
         np.testing.assert_allclose(chains, swimmer3.chain_points(r[rows[::stride]], poses[rows[::stride]]), atol=1e-5)
+        position = np.array([p[0] for p in got[f"/world/trial_{k}/position"]["columns"]["Points3D:positions"]])
+        np.testing.assert_allclose(position, np.column_stack([poses[rows, :2], np.zeros(len(rows))]), atol=1e-5)
         path = got[f"/world/trial_{k}/path"]
         assert path["static"] == 1 and path["rows"] == 0
     assert {"/shape", "/phase", "/world"} <= blueprint_origins(target)
@@ -139,7 +142,7 @@ def test_table_swimmer_from_metadata_else_headings(tmp_path: Path, sim_table) ->
     got = read_back(plain)
     assert not any(entity.endswith("/body") for entity in got)
     heading = got["/world/trial_0/heading"]
-    vectors = np.array([v[0] for v in heading["columns"]["Arrows2D:vectors"]])
+    vectors = np.array([v[0] for v in heading["columns"]["Arrows3D:vectors"]])
     theta = bare.poses()[heading["columns"]["sample"], 2]
     np.testing.assert_allclose(np.arctan2(vectors[:, 1], vectors[:, 0]), np.angle(np.exp(1j * theta)), atol=1e-5)
 
