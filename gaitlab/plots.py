@@ -50,19 +50,21 @@ def optimization_plot(
     result: Mapping[str, Any], path: str | os.PathLike[str], swimmer: Any = None, direction: str = "x"
 ) -> None:
     """Cost (horizontal) against net displacement in ``direction`` (vertical) of each trial's commanded
-    gait, coloured by iteration; lines through the origin mark the start's, the final and the optimum's
+    gait, coloured by iteration; lines through the origin mark the last trial's and the optimum's
     cost of transport (COT = cost / displacement, a line of slope 1/COT); the true-model optimum is a star.
 
     Per-trial cost and displacement are taken from the history (``cost``, ``displacement``) or, failing
-    that, from ``swimmer.evaluate_cycle`` of the commanded gaits (required then).
+    that, from ``swimmer.evaluate_cycle`` of the commanded gaits (the swimmer given, or the simulated run's,
+    ``result["settings"]["links"]``; required then). The optimum is evaluated with that swimmer too.
     """
-    from gaitlab.recording import commanded_gaits
+    from gaitlab.recording import commanded_gaits, result_swimmer
 
     k = {"x": 0, "y": 1, "theta": 2}.get(direction)
     if k is None:
         raise ValueError(f"direction must be x, y or theta, got {direction!r}")
     gaits = commanded_gaits(result)
     history = result["history"]
+    swimmer = result_swimmer(result, swimmer)
     cost = np.array([h["cost"] for h in history], dtype=float) if all("cost" in h for h in history) else None
     disp = (
         np.array([h["displacement"] for h in history], dtype=float)
@@ -81,7 +83,7 @@ def optimization_plot(
     ax.plot(cost, forward, color="0.6", lw=0.8, zorder=1)
     points = ax.scatter(cost, forward, c=gaits.iteration, cmap="viridis", s=28, zorder=2)
     fig.colorbar(points, ax=ax, label="iteration")
-    slopes = {"final": forward[-1] / cost[-1] if cost[-1] > 0 else np.nan}
+    slopes = {"last trial": forward[-1] / cost[-1] if cost[-1] > 0 else np.nan}
     optimum = result.get("optimum") or {}
     star = None
     if optimum.get("params") is not None and swimmer is not None:

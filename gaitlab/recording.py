@@ -556,6 +556,19 @@ class CommandedGaits:
         return self.shapes(self.params)
 
 
+def result_swimmer(result: Mapping[str, Any], swimmer: Any = None) -> Any:
+    """The given swimmer, else the simulator's swimmer of a simulated run (``result["settings"]["links"]``),
+    else None."""
+    if swimmer is not None:
+        return swimmer
+    links = (result.get("settings") or {}).get("links")
+    if links is None:
+        return None
+    from gaitlab.swimmer import Swimmer
+
+    return Swimmer(int(links))
+
+
 def commanded_gaits(result: Mapping[str, Any], samples: int = _GAIT_SAMPLES) -> CommandedGaits:
     """Validate an optimization result's history and rebuild its gaits (ValueError naming what is wrong)."""
     from gaitlab.gaits import parameterization_from_dict
@@ -589,10 +602,11 @@ def record_optimization(
 
     Displacement and cost come from the history entries when they hold ``displacement`` / ``cost``;
     otherwise from ``swimmer.evaluate_cycle`` of the commanded gaits (the noiseless truth) when a swimmer
-    is given. Returns the .rrd bytes when ``path`` is None.
+    is given or named by ``result["settings"]["links"]``. Returns the .rrd bytes when ``path`` is None.
     """
     commanded = commanded_gaits(result)
     history = result["history"]
+    swimmer = result_swimmer(result, swimmer)
     _check_swimmer(swimmer, commanded.parameterization.dim)
     optimum = result.get("optimum") or {}
     gaits = commanded.closed  # (I, K+1, d)
