@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from tests.service_fixtures import PARQUET, keyed_server, parquet_bytes  # noqa: F401
 
@@ -55,3 +56,19 @@ def test_session_bad_input(keyed_server):
         assert r.status_code == 422 and r.headers["content-type"].startswith("application/problem+json")
         assert c.get(f"/v1/optimizations/{sid}").json()["iterations"] == 0
         assert c.get("/v1/optimizations/op_0000000000000000/next").status_code == 404
+
+
+@pytest.mark.slow
+def test_simulated_run_as_a_job(keyed_server):
+    with keyed_server.client() as c:
+        r = c.post("/v1/optimizations", json={"links": 3, "start": "pair:0,1", "simulate": True, "iterations": 2,
+                                              "cycles": 12, "seed": 3})
+        assert r.status_code == 202, r.text
+        location = r.headers["location"]
+        run = c.get(location, headers={"Prefer": "wait=60"}).json()
+        assert run["status"] == "done", run
+        history = run["history"]
+        assert [h["iteration"] for h in history] == [0, 1]
+        assert run["result"]["optimum"]["efficiency"] >= max(h["true_efficiency"] for h in history)
+        assert c.get(run["links"]["recording"]).content[:4] == b"RRF2"
+        assert c.get(f"{location}/next").status_code == 409

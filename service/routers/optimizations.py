@@ -7,7 +7,7 @@ from typing import Annotated, Any
 from fastapi import APIRouter, Query, Request, Response
 
 from .. import tasks
-from ..deps import Config, Cursor, Limit, Runner, Store, Tenant, page
+from ..deps import Config, Cursor, Limit, Runner, Store, Tenant, page, prefer_wait
 from ..problems import Problem, not_found
 from ..schemas import OptimizationRequest
 from .datasets import PARQUET_BODY, PROBLEMS, _problem_args, store_upload
@@ -78,9 +78,16 @@ async def list_optimizations(request: Request, tenant: Tenant, storage: Store, s
     return page([_resource(s, storage.get_job(s["job_id"]) if s["job_id"] else None) for s in items], nxt, request)
 
 
-@router.get("/{session_id}", summary="The session: configuration, status and history", responses=PROBLEMS)
-async def get_optimization(session_id: str, tenant: Tenant, storage: Store) -> dict[str, Any]:
-    return _resource(*_session(storage, tenant, session_id))
+@router.get("/{session_id}", summary="The session: configuration, status and history ('Prefer: wait=N' waits "
+            "for a simulated run)", responses=PROBLEMS)
+async def get_optimization(session_id: str, request: Request, tenant: Tenant, storage: Store, runner: Runner,
+                           settings: Config) -> dict[str, Any]:
+    session, job = _session(storage, tenant, session_id)
+    wait = prefer_wait(request, settings)
+    if job is not None and wait > 0 and job["status"] in ("queued", "running"):
+        await runner.wait(job["id"], wait)
+        session, job = _session(storage, tenant, session_id)
+    return _resource(session, job)
 
 
 @router.get("/{session_id}/next", summary="The gait to command next: parameters and one sampled cycle",
