@@ -164,7 +164,8 @@ def accuracy_plot(results: Mapping[str, Any], path: str | os.PathLike[str]) -> N
     """Held-out RMS error of the x body velocity against noise, one panel per swimmer (figs. 4c, 5).
 
     ``results`` is the accuracy experiment's results.json:
-    ``{"links": {"3": {"noise": [...], "rms": {"data_driven": [...], "analytic": [...], "template": [...]}}}}``.
+    ``{"links": {"3": {"noise": [...], "rms": {"data_driven": [...], "analytic": [...], "template": [...]}}}}``;
+    an ``rms_std`` mapping of the same shape (spread over trials) is drawn as error bars.
     """
     links = results.get("links") if isinstance(results, Mapping) else None
     if not links:
@@ -183,7 +184,12 @@ def accuracy_plot(results: Mapping[str, Any], path: str | os.PathLike[str]) -> N
                     f"results['links']['{name}']['rms']['{model}'] has {values.size} values for {noise.size} noise levels"
                 )
             label, color, marker = _MODEL_STYLE.get(model, (model, None, "x"))
-            ax.plot(noise, values, marker=marker, color=color, label=label)
+            spread = (entry.get("rms_std") or {}).get(model)
+            if spread is not None and np.shape(spread) == noise.shape:
+                ax.errorbar(noise, values, yerr=np.asarray(spread, dtype=float), marker=marker, color=color,
+                            label=label, capsize=3)
+            else:
+                ax.plot(noise, values, marker=marker, color=color, label=label)
         ax.set_yscale("log")
         ax.set_xlabel("noise (multiples of eta)")
         ax.set_ylabel("held-out RMS error of x body velocity")

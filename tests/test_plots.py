@@ -79,7 +79,8 @@ def test_accuracy_plot(tmp_path: Path) -> None:
     noise = [0.5, 1, 2, 4]
     entry = {"noise": noise, "rms": {"data_driven": [1, 2, 3, 4], "analytic": [1, 3, 5, 9], "template": [9, 9, 9, 9]}}
     target = tmp_path / "accuracy.png"
-    plots.accuracy_plot({"links": {"3": entry, "9": entry}}, target)
+    with_spread = {**entry, "rms_std": {"data_driven": [0.1, 0.2, 0.3, 0.4]}}
+    plots.accuracy_plot({"links": {"3": entry, "9": with_spread}}, target)
     _check_png(target, 900, 400)
     bad = {"links": {"3": {"noise": noise, "rms": {"data_driven": [1, 2]}}}}
     with pytest.raises(ValueError, match="data_driven"):
