@@ -113,6 +113,13 @@ def main(write: bool = False) -> str:
         "|---|---|---|---|---|---|",
         *_accuracy_rows(),
         "",
+        "The per-sample error is set mostly by the off-cycle shape noise delta (stationary std "
+        "eta/sqrt(2 alpha) = 0.079 rad per joint at default noise) relative to the cycle's size and speed, "
+        "which no instantaneous estimator removes; it grows about linearly with eta. Phaser's gain over the "
+        "baselines comes from using every channel (circle, serpenoid) and, for the harmonic-rich gait, from "
+        "the per-channel corrections (the plain Hilbert angle of one projection turns non-uniformly). "
+        "Kralemann uses a fixed order 10.",
+        "",
         f"Speed (9-link serpenoid, default noise; median of {REPEATS} runs, 3 for 10^6 samples):",
         "",
         "| run | time | target |",

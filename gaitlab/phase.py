@@ -156,8 +156,8 @@ def kralemann_phase(X: npt.ArrayLike, order: int = 10) -> np.ndarray:
 class _Correction(NamedTuple):
     """phi = theta + sum_n 2 Re(c_n / (i n) (e^{i n theta} - 1)), c_n Fourier coefficients of dt/dtheta.
 
-    The periodic part is tabulated once on a fine grid and interpolated (cost independent of the number of
-    harmonics; interpolation error < 1e-6 rad for any correction below)."""
+    For evaluation the periodic part is tabulated on 8192 points per cycle and interpolated linearly (cost
+    independent of the number of harmonics; error below 1e-7 max|d^2 phi/d theta^2| rad)."""
 
     harmonics: np.ndarray  # c_1..c_K (complex)
     order: int  # order of the fitted rate series f(theta)
