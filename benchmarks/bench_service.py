@@ -119,6 +119,34 @@ def upload_big(server: Server, rows: int, repeats: int) -> dict:
             "peak_rss": max(p for p, _ in peaks), "peak_growth": max(g for _, g in peaks)}
 
 
+def schemathesis(examples: int) -> dict:
+    """Fuzz every operation from /openapi.json (schemathesis, if installed) and count server errors."""
+    import re
+    import subprocess
+
+    exe = Path(sys.executable).with_name("schemathesis")
+    if not exe.is_file():
+        return {"ran": False}
+    with tempfile.TemporaryDirectory() as tmp:
+        env = {"GAITLAB_API_KEYS": KEY_A, "GAITLAB_MAX_SIMULATED_SAMPLES": "20000"}
+        server = Server(Path(tmp) / "data", env=env, workers=2).start()
+        try:
+            start = time.perf_counter()
+            run = subprocess.run([str(exe), "run", server.url + "/openapi.json", "--checks", "not_a_server_error",
+                                  "--max-examples", str(examples), "--request-timeout", "60", "--no-color",
+                                  "--header", f"Authorization: Bearer {KEY_A}"],
+                                 capture_output=True, text=True, timeout=1800)
+            wall = time.perf_counter() - start
+        finally:
+            server.stop()
+    out = run.stdout + run.stderr
+    cases = re.search(r"(\d+) generated", out)
+    errors = re.search(r"Server error: (\d+)", out)
+    return {"ran": True, "examples": examples, "cases": int(cases.group(1)) if cases else None,
+            "server_errors": int(errors.group(1)) if errors else 0, "exit": run.returncode, "wall": wall,
+            "tail": out.strip().splitlines()[-12:]}
+
+
 def write_section(text: str) -> None:
     current = RESULTS.read_text() if RESULTS.exists() else "# Benchmark results\n"
     head, marker, rest = current.partition("\n## Service\n")
@@ -136,6 +164,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--write", action="store_true", help="update ## Service in benchmarks/RESULTS.md")
     parser.add_argument("--rounds", type=int, default=2, help="upload+analysis rounds per load client")
     parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--schemathesis-examples", type=int, default=10, help="0 skips the fuzzing run")
     args = parser.parse_args(argv)
     body = parquet_bytes(simulated_frame(links=9, cycles=30, seed=2, samples_per_cycle=200))
     with tempfile.TemporaryDirectory() as tmp:
@@ -149,6 +178,7 @@ def main(argv: list[str] | None = None) -> None:
             big = upload_big(server, 1_000_000, 3)
         finally:
             server.stop()
+    fuzz = schemathesis(args.schemathesis_examples) if args.schemathesis_examples else {"ran": False}
     mib = 2**20
     lines = [
         "## Service",
@@ -172,6 +202,10 @@ def main(argv: list[str] | None = None) -> None:
         f"{big['peak_growth'] / mib:.0f} MiB.",
         "",
     ]
+    if fuzz["ran"]:
+        lines += [f"schemathesis (`--checks not_a_server_error --max-examples {fuzz['examples']}`, every operation "
+                  f"of /openapi.json with a valid key): {fuzz['cases']} generated cases, {fuzz['server_errors']} "
+                  f"server errors (5xx), {fuzz['wall']:.0f} s.", ""]
     for r in runs:
         for e in r["errors"][:3]:
             lines.append(f"- error ({r['clients']} clients): {e}")

@@ -87,8 +87,9 @@ class JobRunner:
             # Running jobs stay 'running' in SQLite and run again at the next start: do not wait for them.
             for process in list((self.executor._processes or {}).values()):
                 process.terminate()
-        if self.executor is not None:
             self.executor.shutdown(wait=False, cancel_futures=True)
+        elif self.executor is not None:  # a Dask ClientExecutor
+            self.executor.shutdown(wait=False)
         if self._client is not None:
             self._client.close()
 

@@ -7,7 +7,7 @@ import ipaddress
 import json
 from typing import Any, Awaitable, Callable
 
-from .problems import PROBLEM_JSON
+from .problems import PROBLEM_JSON, Problem
 
 Scope = dict[str, Any]
 Message = dict[str, Any]
@@ -69,8 +69,6 @@ class Guard:
             if limit is not None and message["type"] == "http.request":
                 seen += len(message.get("body", b""))
                 if seen > limit:
-                    from .problems import Problem
-
                     raise Problem(413, f"request body exceeds the limit of {limit} bytes")
             return message
 

@@ -231,11 +231,6 @@ class Storage:
                              (state, json.dumps(history), version + 1, time.time(), session_id))
             return True
 
-    def seq_of(self, table: str, ident: str) -> int:
-        assert table in ("datasets", "jobs", "sessions")
-        rows = self._run(f"SELECT seq FROM {table} WHERE id = ?", (ident,))
-        return rows[0]["seq"] if rows else 0
-
 
 def _fsync_dir(directory: Path) -> None:
     fd = os.open(directory, os.O_RDONLY)

@@ -162,7 +162,10 @@ def _analysis(root: Path, job_id: str, params: dict[str, Any]) -> dict[str, Any]
     from gaitlab import optimize, recording
     from gaitlab.table import read_table
 
-    table = read_table(root / "datasets" / f"{params['dataset_id']}.parquet")
+    path = root / "datasets" / f"{params['dataset_id']}.parquet"
+    if not path.is_file():
+        raise ValueError(f"dataset {params['dataset_id']} was deleted before the analysis ran")
+    table = read_table(path)
     result = optimize.score_gait(table, cost=params["cost"], direction=params["direction"],
                                  **params.get("options", {}))
     _write_recording(root, job_id, lambda path: recording.record_score(result, table, path=path))
