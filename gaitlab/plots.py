@@ -181,7 +181,8 @@ def accuracy_plot(results: Mapping[str, Any], path: str | os.PathLike[str]) -> N
             values = np.asarray(values, dtype=float)
             if values.shape != noise.shape:
                 raise ValueError(
-                    f"results['links']['{name}']['rms']['{model}'] has {values.size} values for {noise.size} noise levels"
+                    f"results['links']['{name}']['rms']['{model}'] has {values.size} values "
+                    f"for {noise.size} noise levels"
                 )
             label, color, marker = _MODEL_STYLE.get(model, (model, None, "x"))
             spread = (entry.get("rms_std") or {}).get(model)

@@ -443,28 +443,59 @@ GRADIENT_ARROWS = 48
 """Arrows of the efficiency-gradient field drawn along the cycle."""
 
 
-def _log_gradient(
-    R: _Recording, model: Any, plane: _Plane, cyc: np.ndarray, direction: str, next_shapes: np.ndarray | None
-) -> None:
-    """The efficiency gradient of the fitted model as a shape-space field G(phi) along the cycle
-    (``optimize.shape_field_gradient``: d gamma = integral of G . delta_r dphi), drawn as arrows in the PC
-    plane and logged as series on the ``phase`` timeline, and the proposed next gait beside the cycle."""
-    from gaitlab.optimize import shape_field_gradient
+def _log_gradient(R: _Recording, score: Mapping[str, Any], plane: _Plane, size: float) -> None:
+    """The score's efficiency gradient as a shape-space field G(phi) along the scored cycle (d gamma =
+    integral of G . delta_r dphi), as arrows in the PC plane and as series on the ``phase`` timeline, and
+    the proposed next gait (``next_params``) beside the cycle."""
+    from gaitlab.gaits import parameterization_from_dict
 
     rec = R.rec
+    param = parameterization_from_dict(score["parameterization"])
+    phi = np.asarray(score["phi"], dtype=float)
+    field = np.asarray(score["field"], dtype=float)
+    if phi.ndim != 1 or field.shape != (len(phi), param.dim):
+        raise ValueError(
+            f"score field must have shape (len(phi), {param.dim}), got {field.shape} for {phi.shape} phases"
+        )
+    current = param.shapes(np.asarray(score["params"], dtype=float), phi)
+    at = np.unique(np.linspace(0, len(phi), GRADIENT_ARROWS, endpoint=False).astype(int))
+    vectors = _scale_to(plane.vectors(field[at]), 0.15 * size)
+    arrows = rr.Arrows2D(origins=plane.points(current[at]), vectors=vectors, colors=[[200, 40, 160]])
+    _static(rec, "cycle/gradient", arrows)
     phis, pidx = _phase_indexes()
-    theta = np.asarray(model.cycle_.shape(phis), dtype=float)
-    gamma, field = shape_field_gradient(model, np.vstack([theta, theta[:1]]), direction)
-    at = np.linspace(0, PHASE_STEPS, GRADIENT_ARROWS, endpoint=False).astype(int)
-    vectors = _scale_to(plane.vectors(field[at]), 0.15 * _extent(cyc))
-    _static(rec, "cycle/gradient", rr.Arrows2D(origins=cyc[at], vectors=vectors, colors=[[200, 40, 160]]))
-    d = field.shape[-1]
-    _series(rec, "gradient/field", pidx, field, [f"G[{i}]" for i in range(d)])
-    if next_shapes is not None:
-        strip = plane.points(np.vstack([next_shapes, next_shapes[:1]]))
+    order = np.argsort(np.mod(phi, _TWO_PI))
+    resampled = np.stack(
+        [np.interp(phis, np.mod(phi, _TWO_PI)[order], field[order, i], period=_TWO_PI) for i in range(param.dim)],
+        axis=-1,
+    )
+    _series(rec, "gradient/field", pidx, resampled, [f"G[{i}]" for i in range(param.dim)])
+    if score.get("next_params") is not None:
+        proposed = param.shapes(np.asarray(score["next_params"], dtype=float), phis)
+        strip = plane.points(np.vstack([proposed, proposed[:1]]))
         _static(rec, "cycle/next_gait", rr.LineStrips2D([strip], colors=[[220, 50, 50]], labels=["proposed next gait"]))
+    direction = score.get("direction", "x")
     R.view("gradient", rrb.Spatial2DView(origin="/cycle", name=f"gradient of efficiency ({direction}) along the cycle"))
-    R.view("gradient", rrb.TimeSeriesView(origin="/gradient", name=f"gradient field G(phi), model efficiency {gamma:.4g}"))
+    R.view("gradient", rrb.TimeSeriesView(origin="/gradient", name="gradient field G(phi)"))
+
+
+def _cost_hypothesis(cost: Any, dim: int) -> Any:
+    """A LocalModel cost from a score's ``cost`` entry (a spec string or a CostModel's ``to_dict``)."""
+    if not isinstance(cost, Mapping):
+        return "measured" if cost is None else cost
+    from gaitlab import metric
+
+    kind = cost.get("kind")
+    if kind == "measured":
+        return "measured"
+    if kind == "identity":
+        return metric.IdentityCost(dim)
+    if kind == "diagonal":
+        return metric.DiagonalCost(cost["weights"])
+    if kind == "matrix":
+        return metric.MatrixCost(np.asarray(cost["matrix"], dtype=float))
+    if kind == "swimmer":
+        return metric.SwimmerCost(int(cost["links"]), float(cost.get("drag_ratio", 2.0)))
+    raise ValueError(f"score cost {cost!r} is not a known cost hypothesis")
 
 
 def _score_text(score: Mapping[str, Any]) -> str:
@@ -485,32 +516,26 @@ def record_score(
     path: str | os.PathLike[str] | None = None,
     model: Any = None,
     swimmer: Any = None,
-    next_shapes: Any = None,
 ) -> bytes | None:
-    """Record a gait score (``optimize.score_gait``'s result) with its table: everything of
-    ``record_model``, plus the efficiency gradient as a shape-space field along the fitted cycle, the
-    proposed next gait beside the current one and the score's figures (efficiency and its interval,
-    verdict, step) as a text panel.
+    """Record a gait score (``score.score_gait``'s result) with its table: everything of ``record_model``,
+    plus the efficiency gradient as a shape-space field along the scored cycle (``field`` at ``phi``), the
+    proposed next gait (``next_params`` of the score's ``parameterization``) beside the current one and the
+    score's figures (efficiency and its interval, verdict, step) as a text panel.
 
-    ``model`` is the fitted ``LocalModel`` (fitted here with ``score["cost"]`` when not given).
-    ``next_shapes`` (K, d), the next gait sampled at model phases 2 pi k / K, defaults to
-    ``score["next_shapes"]`` when present. Returns the .rrd bytes when ``path`` is None.
+    ``model`` is the LocalModel the score was computed with; when None it is refitted on ``table`` with
+    the score's cost (deterministic, so the same model). Returns the .rrd bytes when ``path`` is None.
     """
     if not isinstance(score, Mapping):
         raise ValueError("score must be the mapping returned by score_gait")
-    direction = str(score.get("direction", "x"))
+    missing = [k for k in ("parameterization", "params", "phi", "field") if k not in score]
+    if missing:
+        raise ValueError(f"score lacks {missing} (expected score_gait's result)")
     if model is None:
         from gaitlab.model import LocalModel
 
-        model = LocalModel(cost=score.get("cost", "measured")).fit(table)
-    if next_shapes is None and score.get("next_shapes") is not None:
-        next_shapes = score["next_shapes"]
-    if next_shapes is not None:
-        next_shapes = np.asarray(next_shapes, dtype=float)
-        if next_shapes.ndim != 2 or next_shapes.shape[1] != table.dim:
-            raise ValueError(f"next_shapes must have shape (K, {table.dim}), got {next_shapes.shape}")
+        model = LocalModel(cost=_cost_hypothesis(score.get("cost"), table.dim)).fit(table)
     R, plane, cyc = _model_recording("gaitlab score", model, table, swimmer)
-    _log_gradient(R, model, plane, cyc, direction, next_shapes)
+    _log_gradient(R, score, plane, _extent(cyc))
     _static(R.rec, "score", rr.TextDocument(_score_text(score), media_type=rr.MediaType.MARKDOWN))
     R.view("gradient", rrb.TextDocumentView(origin="/score", name="score"))
     return R.finish(path)
@@ -752,7 +777,8 @@ def _record_accuracy(results: Mapping[str, Any], path: str | os.PathLike[str] | 
         idx = [rr.TimeColumn("noise_level", sequence=np.arange(noise.size))]
         _series(R.rec, f"accuracy/{_entity_name(links)}_links", idx, values, models)
         levels = ", ".join(f"{i}: {v:g}" for i, v in enumerate(noise))
-        _static(R.rec, f"notes/{_entity_name(links)}_links", rr.TextDocument(f"noise levels (x eta) by index: {levels}"))
+        note = rr.TextDocument(f"noise levels (x eta) by index: {levels}")
+        _static(R.rec, f"notes/{_entity_name(links)}_links", note)
         title = f"{links} links: held-out RMS error of x body velocity"
         R.view("accuracy", rrb.TimeSeriesView(origin=f"/accuracy/{_entity_name(links)}_links", name=title))
     R.view("accuracy", rrb.TextDocumentView(origin="/notes", name="noise levels"))

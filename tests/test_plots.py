@@ -67,7 +67,8 @@ def test_study_plot(tmp_path: Path) -> None:
         "covariance": np.tile(np.diag([1e-3, 1e-5]), (k, 1, 1)).tolist(),
     }
     target = tmp_path / "study.png"
-    plots.study_plot({"study": "noise", "summary": {"noise 1": group, "noise 2": group}, "optimum_efficiency": 0.05}, target)
+    study = {"study": "noise", "summary": {"noise 1": group, "noise 2": group}, "optimum_efficiency": 0.05}
+    plots.study_plot(study, target)
     _check_png(target, 750, 550)
     with pytest.raises(ValueError, match="summary"):
         plots.study_plot({"runs": []}, tmp_path / "bad.png")

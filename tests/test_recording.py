@@ -29,7 +29,9 @@ def _rerun_cli() -> str | None:
 def read_back(path: Path) -> dict[str, dict]:
     """Per entity: temporal row count, timelines, static row count and temporal columns (as Python lists,
     sorted by the first timeline)."""
-    out: dict[str, dict] = defaultdict(lambda: {"rows": 0, "static": 0, "timelines": set(), "columns": defaultdict(list)})
+    out: dict[str, dict] = defaultdict(
+        lambda: {"rows": 0, "static": 0, "timelines": set(), "columns": defaultdict(list)}
+    )
     reader = RrdReader(path)
     assert len(reader.recordings()) == 1
     for chunk in reader.store().stream():
@@ -249,7 +251,10 @@ def test_optimization_one_row_per_trial(tmp_path: Path) -> None:
     assert sorted(p.name for p in tmp_path.iterdir()) == ["opt.rrd"]  # no temp file left behind
     got = read_back(target)
     n = len(result["history"])
-    for entity in ("/gait/commanded", "/gait/proposed_next", "/efficiency", "/cot", "/displacement", "/cost", "/step", "/Z"):
+    per_trial = (
+        "/gait/commanded", "/gait/proposed_next", "/efficiency", "/cot", "/displacement", "/cost", "/step", "/Z"
+    )
+    for entity in per_trial:
         assert got[entity]["rows"] == n, entity
         assert got[entity]["timelines"] == {"iteration"}, entity
         assert got[entity]["columns"]["iteration"] == list(range(n))
@@ -318,7 +323,9 @@ def test_study_runs_and_group_means(tmp_path: Path) -> None:
         }
         for i, scale in enumerate([0.5, 0.5, 2.0])
     ]
-    summary = {g: {"mean_efficiency": [0.0] * iterations, "mean_cot": [1.0] * iterations} for g in ("noise 0.5", "noise 2")}
+    summary = {
+        g: {"mean_efficiency": [0.0] * iterations, "mean_cot": [1.0] * iterations} for g in ("noise 0.5", "noise 2")
+    }
     target = tmp_path / "study.rrd"
     recording.record_study({"study": "noise", "runs": runs, "summary": summary}, target)
     got = read_back(target)
@@ -415,48 +422,61 @@ def test_model_without_swimmer_bytes(tmp_path: Path, fitted) -> None:
 # ------------------------------------------------------------------------------------------- scores
 
 
-def test_score_gradient_field_and_next_gait(tmp_path: Path, fitted, swimmer3: Swimmer) -> None:
+@pytest.fixture(scope="module")
+def scored(fitted):
+    from gaitlab.optimize import score_gait
+
+    model, table = fitted
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return score_gait(table, model=model, bootstrap=10, seed=0)
+
+
+def test_score_gradient_field_and_next_gait(tmp_path: Path, fitted, scored, swimmer3: Swimmer) -> None:
     from gaitlab.optimize import shape_field_gradient
 
     model, table = fitted
-    phis = 2 * np.pi * np.arange(recording.PHASE_STEPS) / recording.PHASE_STEPS
-    theta = model.cycle_.shape(phis)
-    next_shapes = 1.1 * theta
-    score = {"cost": "measured", "direction": "x", "efficiency": 0.1, "verdict": "not a stationary point"}
     target = tmp_path / "score.rrd"
-    recording.record_score(score, table, target, model=model, swimmer=swimmer3, next_shapes=next_shapes)
+    recording.record_score(scored, table, target, model=model, swimmer=swimmer3)
     got = read_back(target)
     field = got["/gradient/field"]
     assert field["rows"] == recording.PHASE_STEPS and field["timelines"] == {"phase"}
     G = np.array(field["columns"]["Scalars:scalars"])
-    # the model's gradient field points where the swimmer's true one does (paper sec. 7)
+    # the score's field, resampled to whole degrees, points where the swimmer's true gradient does
+    phis = 2 * np.pi * np.arange(recording.PHASE_STEPS) / recording.PHASE_STEPS
+    theta = model.cycle_.shape(phis)
     _, truth = shape_field_gradient(swimmer3, np.vstack([theta, theta[:1]]), "x")
     cosine = np.sum(G * truth) / (np.linalg.norm(G) * np.linalg.norm(truth))
     assert cosine > 0.9
     reader = RrdReader(target)
     static = {c.entity_path: c.to_record_batch() for c in reader.store().stream() if c.is_static}
-    origins = static["/cycle/gradient"].column("Arrows2D:origins").to_pylist()[0]
+    origins = np.array(static["/cycle/gradient"].column("Arrows2D:origins").to_pylist()[0])
     assert len(origins) == recording.GRADIENT_ARROWS
+    # arrows sit on the fitted cycle: each origin is within a hair of the limit-cycle strip
     strip = np.array(static["/cycle/limit_cycle"].column("LineStrips2D:strips").to_pylist()[0][0])
-    at = np.linspace(0, recording.PHASE_STEPS, recording.GRADIENT_ARROWS, endpoint=False).astype(int)
-    np.testing.assert_allclose(np.array(origins), strip[at], atol=1e-5)
+    gap = np.min(np.linalg.norm(origins[:, None] - strip[None], axis=-1), axis=1)
+    assert gap.max() < 0.02 * np.linalg.norm(strip.max(0) - strip.min(0))
+    # d = 2: the PC plane is an isometry, so the proposed gait keeps its perimeter
+    param = gaits.parameterization_from_dict(scored["parameterization"])
+    proposed_shapes = param.shapes(np.array(scored["next_params"]), phis)
     proposed = np.array(static["/cycle/next_gait"].column("LineStrips2D:strips").to_pylist()[0][0])
-    assert proposed.shape == (recording.PHASE_STEPS + 1, 2)
-    # d = 2: the next gait (theta scaled by 1.1 about the origin) keeps its perimeter ratio in the PC plane
     perimeter = lambda s: np.linalg.norm(np.diff(s, axis=0), axis=1).sum()  # noqa: E731
-    assert perimeter(proposed) == pytest.approx(1.1 * perimeter(strip), rel=1e-4)
+    assert perimeter(proposed) == pytest.approx(perimeter(np.vstack([proposed_shapes, proposed_shapes[:1]])), rel=1e-4)
     text = static["/score"].column("TextDocument:text").to_pylist()[0][0]
-    assert "not a stationary point" in text
+    assert scored["verdict"] in text
     assert "/connection/A/x" in got and "/velocity/x/trial_0" in got  # everything of record_model
     verify(target)
 
 
-def test_score_fits_its_own_model(fitted) -> None:
-    _, table = fitted
-    data = recording.record_score({"cost": "swimmer", "direction": "x"}, table)
-    assert isinstance(data, bytes) and len(data) > 0
-    with pytest.raises(ValueError, match="next_shapes"):
-        recording.record_score({"cost": "swimmer"}, table, model=fitted[0], next_shapes=np.zeros((10, 5)))
+def test_score_refits_its_model(tmp_path: Path, fitted, scored) -> None:
+    model, table = fitted
+    target = tmp_path / "refit.rrd"
+    target.write_bytes(recording.record_score(scored, table))  # the score's cost dict -> the same model
+    A = np.array(read_back(target)["/connection/A/x"]["columns"]["Scalars:scalars"])
+    phis = 2 * np.pi * np.arange(recording.PHASE_STEPS) / recording.PHASE_STEPS
+    np.testing.assert_allclose(A, model.coefficients(phis).A[:, 0], rtol=1e-6, atol=1e-9)
+    with pytest.raises(ValueError, match="field"):
+        recording.record_score({k: v for k, v in scored.items() if k != "field"}, table, model=model)
 
 
 def test_real_optimization_run(tmp_path: Path) -> None:
