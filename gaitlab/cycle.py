@@ -22,6 +22,7 @@ import scipy.linalg
 
 TWO_PI = 2.0 * np.pi
 _CV_SAMPLES = 60_000  # LimitCycle order selection uses at most about this many (strided) samples
+_MIN_RATE_FRACTION = 0.1  # samples with phase_rate below this fraction of its median are left out of omega
 
 __all__ = ["LimitCycle", "fourier_design", "fourier_derivative_design", "cycle_groups", "select_order"]
 
@@ -66,10 +67,20 @@ def _fold_labels(groups: np.ndarray, n_folds: int) -> np.ndarray:
     return (inverse * n_folds) // n_groups
 
 
+def _ridge(G: np.ndarray) -> np.ndarray:
+    """G plus a relative ridge of 1e-10 (rank-deficient Gram matrices of high orders / few samples)."""
+    p = G.shape[-1]
+    return G + 1e-10 * np.trace(G, axis1=-2, axis2=-1)[..., None, None] / p * np.eye(p)
+
+
 def _solve_spd(G: np.ndarray, B: np.ndarray) -> np.ndarray:
-    """Batched solve of Gram systems G x = B with a relative ridge of 1e-10 (rank-deficient high orders)."""
-    ridge = 1e-10 * np.trace(G, axis1=-2, axis2=-1)[..., None, None] / G.shape[-1]
-    return np.linalg.solve(G + ridge * np.eye(G.shape[-1]), B)
+    """Batched solve of Gram systems G x = B (ridged)."""
+    return np.linalg.solve(_ridge(G), B)
+
+
+def _inv_ridge(G: np.ndarray) -> np.ndarray:
+    """Batched inverse of ridged Gram matrices."""
+    return np.linalg.inv(_ridge(G))
 
 
 def _fold_grams(X: np.ndarray, Y: np.ndarray, folds: np.ndarray, n_folds: int, weights: np.ndarray | None):
@@ -171,9 +182,11 @@ def _as_phase_rate(phase_rate: npt.ArrayLike, n: int) -> np.ndarray:
         rate = np.full(n, float(rate))
     if rate.shape != (n,):
         raise ValueError(f"phase_rate must be a scalar or shape ({n},), got shape {rate.shape}")
-    if not np.all(np.isfinite(rate)) or np.any(rate <= 0):
-        bad = np.flatnonzero(~np.isfinite(rate) | (rate <= 0))
-        raise ValueError(f"phase_rate must be finite and positive; rows {bad[0]}..{bad[-1]} are not")
+    bad = np.flatnonzero(~np.isfinite(rate))
+    if len(bad):
+        raise ValueError(f"phase_rate must be finite; rows {bad[0]}..{bad[-1]} are not")
+    if not np.median(rate) > 0:
+        raise ValueError(f"phase_rate must be positive on the whole (median {np.median(rate):.3g})")
     return rate
 
 
@@ -190,7 +203,8 @@ class LimitCycle:
     Learned: `order_`, `coefficients_` (2K+1, d) combined, `theta0_coefficients_`, `omega_coefficients_`,
     `coefficient_variances_` (theta0 and integral-of-omega variances), `phase_rate_` (mean dphi/dt),
     `residual_std_` (d,) of r - theta(phi), `rate_residual_std_` (d,) of dr/dphi - theta'(phi),
-    `cv_errors_`, `covariance_bins_`, `covariance_coefficients_`.
+    `cv_errors_`, `covariance_bins_`, `covariance_coefficients_`, `rate_excluded_fraction_` (samples left
+    out of the omega fit because their phase rate is below 10 % of its median: reversals, pauses).
     """
 
     def __init__(
@@ -229,6 +243,9 @@ class LimitCycle:
                 rows = np.flatnonzero(bad)
                 raise ValueError(f"{name} has non-finite values in rows {rows[0]}..{rows[-1]}")
         rate = _as_phase_rate(phase_rate, n)
+        # omega needs dr/dphi = r_dot / phase_rate: leave out reversals and pauses (rate < 10 % of typical)
+        use = rate > _MIN_RATE_FRACTION * np.median(rate)
+        y = np.where(use[:, None], r_dot / np.where(use, rate, 1.0)[:, None], 0.0)
         groups = cycle_groups(phase)
         n_cycles = int(groups.max()) + 1
         if self.order is None:
@@ -236,21 +253,24 @@ class LimitCycle:
                 raise ValueError("order selection needs at least 2 cycles of phase; pass order= explicitly")
             max_order = int(min(self.max_order, max((n // 8 - 1) // 2, 1)))
             s = slice(None, None, max(1, n // _CV_SAMPLES))  # order selection on a strided subsample
-            self.order_, self.cv_errors_ = self._select(phase[s], r[s], (r_dot / rate[:, None])[s], groups[s], max_order)
+            self.order_, self.cv_errors_ = self._select(phase[s], r[s], y[s], use[s], groups[s], max_order)
         else:
             if int(self.order) < 1:
                 raise ValueError(f"order must be >= 1, got {self.order}")
             self.order_, self.cv_errors_ = int(self.order), None
         if n < 2 * (2 * self.order_ + 1):
             raise ValueError(f"{n} samples are too few for Fourier order {self.order_} (need >= {2 * (2 * self.order_ + 1)})")
+        if use.sum() < 2 * (2 * self.order_ + 1):
+            raise ValueError(f"only {int(use.sum())} samples have a usable phase_rate (> 10 % of its median)")
         phi = np.mod(phase, TWO_PI)
-        y = r_dot / rate[:, None]
         X = fourier_design(phi, self.order_)
         gram_inv = np.linalg.pinv(X.T @ X)
         theta0 = gram_inv @ (X.T @ r)
-        omega = gram_inv @ (X.T @ y)
         var0 = _cluster_variance(X, r - X @ theta0, groups, gram_inv)
-        var_w = _cluster_variance(X, y - X @ omega, groups, gram_inv)
+        Xu = X[use]
+        gram_inv_u = np.linalg.pinv(Xu.T @ Xu)
+        omega = gram_inv_u @ (Xu.T @ y[use])
+        var_w = _cluster_variance(Xu, y[use] - Xu @ omega, groups[use], gram_inv_u)
         self.theta0_coefficients_ = theta0
         self.omega_coefficients_ = omega
         self.coefficients_, var_int = self._combine(theta0, omega, var0, var_w)
@@ -258,7 +278,8 @@ class LimitCycle:
         self.phase_rate_ = float(np.mean(rate))
         self.dim_ = r.shape[1]
         self.residual_std_ = np.std(r - X @ self.coefficients_, axis=0)
-        self.rate_residual_std_ = np.std(y - fourier_derivative_design(phi, self.order_) @ self.coefficients_, axis=0)
+        self.rate_residual_std_ = np.std(y[use] - fourier_derivative_design(phi[use], self.order_) @ self.coefficients_, axis=0)
+        self.rate_excluded_fraction_ = float(1.0 - use.mean())
         self._fit_covariance(phi, r - X @ self.coefficients_)
         return self
 
@@ -271,46 +292,39 @@ class LimitCycle:
         w1 = np.where(np.isfinite(var_int), 1.0 / np.maximum(var_int, 1e-300), 0.0)
         return (w0 * theta0 + w1 * integral) / (w0 + w1), var_int
 
-    def _select(self, phase, r, y, groups, max_order):
+    def _select(self, phase, r, y, use, groups, max_order):
         """Order by cross-validation over blocks of cycles of the matched-filter estimate, scored on held-out
-        r and dr/dphi, each normalized by its variance (i.i.d. variances inside the CV for speed)."""
+        r and dr/dphi (samples `use` only), each normalized by its variance (i.i.d. variances inside the CV)."""
         phi = np.mod(phase, TWO_PI)
         folds = _fold_labels(groups, 5)
         n_folds = int(folds.max()) + 1
         X = fourier_design(phi, max_order)
         D = fourier_derivative_design(phi, max_order)
         d = r.shape[1]
-        G, Br, RR, _ = _fold_grams(X, r, folds, n_folds, None)
-        _, By, YY, _ = _fold_grams(X, y, folds, n_folds, None)
-        # held-out dr/dphi error needs D^T D and D^T y per fold
-        GD = np.zeros((n_folds,) + G.shape[1:])
-        BD = np.zeros_like(Br)
-        counts = np.zeros(n_folds)
-        for f in range(n_folds):
-            sel = folds == f
-            GD[f] = D[sel].T @ D[sel]
-            BD[f] = D[sel].T @ y[sel]
-            counts[f] = sel.sum()
+        w = use.astype(float)
+        G, Br, RR, counts = _fold_grams(X, r, folds, n_folds, None)
+        Gw, By, YY, counts_y = _fold_grams(X, y, folds, n_folds, w)
+        GD, BD, _, _ = _fold_grams(D, y, folds, n_folds, w)  # held-out dr/dphi error: D^T D, D^T y
         scale_r = np.maximum(r.var(axis=0), 1e-300)
-        scale_y = np.maximum(y.var(axis=0), 1e-300)
-        Gt, Brt, Byt, RRt, YYt = G.sum(0), Br.sum(0), By.sum(0), RR.sum(0), YY.sum(0)
+        scale_y = np.maximum(y[use].var(axis=0), 1e-300)
+        Gt, Gwt, Brt, Byt, RRt, YYt = G.sum(0), Gw.sum(0), Br.sum(0), By.sum(0), RR.sum(0), YY.sum(0)
         errors = np.full((max_order + 1, n_folds), np.nan)
         ntr = (counts.sum() - counts)[:, None]
+        ntr_y = (counts_y.sum() - counts_y)[:, None]
         for k in range(1, max_order + 1):  # each order: all folds at once
             p = 2 * k + 1
-            Gtr = (Gt - G)[:, :p, :p]
-            ridge = 1e-10 * np.trace(Gtr, axis1=1, axis2=2)[:, None, None] / p
-            gi = np.linalg.inv(Gtr + ridge * np.eye(p))
+            gi, giw = _inv_ridge((Gt - G)[:, :p, :p]), _inv_ridge((Gwt - Gw)[:, :p, :p])
             b0, bw = (Brt - Br)[:, :p], (Byt - By)[:, :p]
             t0 = gi @ b0
-            om = gi @ bw
+            om = giw @ bw
             s0 = (RRt - RR - np.einsum("fpm,fpm->fm", t0, b0)) / np.maximum(ntr - p, 1)
-            sw = (YYt - YY - np.einsum("fpm,fpm->fm", om, bw)) / np.maximum(ntr - p, 1)
-            diag = np.diagonal(gi, axis1=1, axis2=2)[:, :, None]
-            theta, _ = self._combine(t0, om, diag * s0[:, None, :], diag * sw[:, None, :])
+            sw = (YYt - YY - np.einsum("fpm,fpm->fm", om, bw)) / np.maximum(ntr_y - p, 1)
+            var0 = np.diagonal(gi, axis1=1, axis2=2)[:, :, None] * s0[:, None, :]
+            varw = np.diagonal(giw, axis1=1, axis2=2)[:, :, None] * sw[:, None, :]
+            theta, _ = self._combine(t0, om, var0, varw)
             sse_r = RR - 2 * np.einsum("fpm,fpm->fm", theta, Br[:, :p]) + np.einsum("fpm,fpq,fqm->fm", theta, G[:, :p, :p], theta)
             sse_y = YY - 2 * np.einsum("fpm,fpm->fm", theta, BD[:, :p]) + np.einsum("fpm,fpq,fqm->fm", theta, GD[:, :p, :p], theta)
-            errors[k] = (np.sum(sse_r / scale_r, axis=1) + np.sum(sse_y / scale_y, axis=1)) / (counts * 2 * d)
+            errors[k] = (np.sum(sse_r / scale_r, axis=1) / counts + np.sum(sse_y / scale_y, axis=1) / np.maximum(counts_y, 1)) / (2 * d)
         return _smallest_adequate(errors), errors.mean(axis=1)
 
     def _fit_covariance(self, phi: np.ndarray, delta: np.ndarray) -> None:

@@ -82,6 +82,20 @@ def test_wrapped_and_unwrapped_phase_agree():
     assert cycle_groups(np.mod(phase, 2 * np.pi)).max() == cycle_groups(phase).max() == 39
 
 
+def test_reversals_and_pauses_are_left_out_of_omega():
+    """Samples whose phase rate is near zero or negative carry no dr/dphi information; they must not spoil it."""
+    phase, r, r_dot, _ = samples(10, sigma_r=0.05, sigma_v=0.05)
+    rate = np.full(len(phase), 2.0)
+    rate[::10] = -0.5  # 10 % of samples: a reversal (r_dot below is still the forward one: garbage there)
+    rate[5::10] = 1e-4  # 10 %: a pause
+    cycle = LimitCycle(order=ORDER).fit(phase, r, r_dot, rate)
+    assert cycle.rate_excluded_fraction_ == pytest.approx(0.2)
+    true_derivative = fourier_derivative_design(GRID, ORDER) @ COEF
+    assert np.sqrt(np.mean((cycle.derivative(GRID) - true_derivative) ** 2)) < 0.01
+    with pytest.raises(ValueError, match="median"):
+        LimitCycle(order=ORDER).fit(phase, r, r_dot, -rate)
+
+
 def test_offset_is_r_minus_theta():
     phase, r, r_dot, rate = samples(7)
     cycle = LimitCycle(order=3).fit(phase, r, r_dot, rate)
