@@ -27,10 +27,10 @@ import numpy as np
 
 TWO_PI = 2.0 * np.pi
 MIN_BINS = 8                   # fewest phase bins (and windows no wider than 2 pi / MIN_BINS)
-MAX_BINS = 48
-MIN_CYCLES = 3.0
+MAX_BINS = 96                   # narrower windows cut the window-width bias of dA (see benchmarks)
 N_FOLDS = 3
-RIDGE_GRID = (1e-1, 1e-2, 1e-3, 1e-4, 1e-5, 1e-6, 0.0)  # per sample, on standardized columns
+RIDGE_GRID = (0.0, 1e-6, 1e-5, 1e-4, 1e-3, 1e-2, 1e-1)  # per sample, on standardized columns
+RIDGE_START = 4  # the held-out search starts at 1e-3
 RIDGE_FLOOR = 1e-12  # keeps "ridge=0" (least squares) solvable
 
 ConnectionCoefficients = namedtuple("ConnectionCoefficients", "C B A dA")
@@ -112,26 +112,28 @@ def fit_binned_regression(
     groups: np.ndarray | None,
     target_per_unknown: float,
     min_per_unknown: float,
+    min_cycles: float,
     label: str,
 ) -> BinnedFit:
     """Batched per-phase-bin ridge regression of targets (n, q) on features(centres, bin_index, sample_index).
 
     `features(centres, m_idx, n_idx)` returns the design rows (pairs, p) of the (bin, sample) pairs, given
     the M bin-centre phases.
-    Raises ValueError when some bin has fewer than `min_per_unknown * p` samples (with the number of
-    cycles that would suffice at this sampling rate)."""
+    Raises ValueError with the number of cycles needed when the record has fewer than `min_cycles` cycles
+    (each cycle gives every bin one visit, and successive visits are what vary the off-cycle offset) or
+    some bin has fewer than `min_per_unknown * p` samples."""
     phase = np.asarray(phase, dtype=float)
     n, p = phase.shape[0], n_unknowns
     q = targets.shape[1]
     cycles = count_cycles(phase)
     per_cycle = n / max(cycles, 1e-12)
     need_n = MIN_BINS * min_per_unknown * p
-    need_cycles = int(np.ceil(max(need_n / per_cycle, MIN_CYCLES))) if per_cycle > 0 else None
-    if cycles < MIN_CYCLES or n < need_n:
+    need_cycles = int(np.ceil(max(need_n / per_cycle, min_cycles))) if per_cycle > 0 else None
+    if cycles < min_cycles or n < need_n:
         raise ValueError(
             f"{label}: {n} samples over {cycles:.1f} cycles cannot identify {p} unknowns per phase bin "
-            f"(each of {MIN_BINS} bins needs >= {min_per_unknown:g} x {p} samples); "
-            f"need at least {need_cycles} cycles at {per_cycle:.0f} samples per cycle")
+            f"(at least {min_cycles:g} cycles, and each of {MIN_BINS} bins needs >= {min_per_unknown:g} x {p} "
+            f"samples); need at least {need_cycles} cycles at {per_cycle:.0f} samples per cycle")
 
     M = int(phase_bins) if phase_bins is not None else int(np.clip(n // (target_per_unknown * p), MIN_BINS, MAX_BINS))
     if M < 3:
@@ -198,21 +200,37 @@ def fit_binned_regression(
     Gs, bs, Gts, bts = G / outer[:, None], b / scale[:, None, :, None], Gt / outer, bt / scale[:, :, None]
     Gtr, btr, ntr = Gts[:, None] - Gs, bts[:, None] - bs, nt[:, None] - nf
 
+    diag = np.arange(1, p)
+
     def heldout_sse(lam: float) -> np.ndarray:
         """(q,) squared error on each left-out block of the bins fitted on the other blocks."""
-        theta = np.linalg.solve(_penalized(Gtr, ntr, lam), btr)
+        shift = max(lam, RIDGE_FLOOR) * ntr[..., None]
+        Gtr[..., diag, diag] += shift  # penalize in place (no copy of the M x F normal matrices)
+        try:
+            theta = np.linalg.solve(Gtr, btr)
+        finally:
+            Gtr[..., diag, diag] -= shift
         sse = (yy - 2 * np.einsum("mfpq,mfpq->mfq", theta, bs)
                + np.einsum("mfpq,mfpr,mfrq->mfq", theta, Gs, theta, optimize=True))
         return sse.sum((0, 1))
 
     sse_by_lam: dict = {}
     if ridge is None:
-        for lam in RIDGE_GRID:  # strongest first; stop once the held-out error rises (unimodal in lam)
-            sse_by_lam[lam] = heldout_sse(lam)
-            scores = {k: float((v / sst).sum()) for k, v in sse_by_lam.items()}
-            if scores[lam] > min(scores.values()):
-                break
-        lam_best = min(scores, key=scores.get)
+        # Walk the grid from its middle in the improving direction until the error rises (unimodal in lam).
+        scores = {}
+
+        def score(i: int) -> float:
+            lam = RIDGE_GRID[i]
+            if lam not in scores:
+                sse_by_lam[lam] = heldout_sse(lam)
+                scores[lam] = float((sse_by_lam[lam] / sst).sum())
+            return scores[lam]
+
+        i = RIDGE_START
+        step = 1 if score(i + 1) < score(i) else -1
+        while 0 <= i + step < len(RIDGE_GRID) and score(i + step) < score(i):
+            i += step
+        lam_best = RIDGE_GRID[i]
     else:
         if ridge < 0:
             raise ValueError(f"{label}: ridge must be >= 0, got {ridge}")
@@ -257,6 +275,12 @@ def fit_binned_regression(
         residuals=np.sqrt(np.maximum(sse, 0.0) / nt[:, None]), samples_per_bin=counts, n_cycles=cycles)
 
 
+def min_cycles(d: int) -> float:
+    """Fewest cycles accepted for a d-dimensional shape space: d + 2 (at least 3). Measured (benchmarks):
+    the relative dA error at default noise is ~0.5 at d + 2 cycles and halves by ~2.5 d cycles."""
+    return float(max(3, d + 2))
+
+
 def connection_features(delta: np.ndarray, delta_dot: np.ndarray) -> np.ndarray:
     """Design rows of eq. 13: [1, delta, delta_dot, delta_dot (x) delta] (..., 1 + 2d + d^2);
     the outer product is flattened as index i*d + j for delta_dot_i delta_j."""
@@ -268,7 +292,7 @@ def connection_features(delta: np.ndarray, delta_dot: np.ndarray) -> np.ndarray:
 class ConnectionRegression:
     """Data-driven first-order model of the connection along a gait cycle (eq. 12-13).
 
-    Settings: `phase_bins` M (default: as many as give ~5 samples per unknown, 8..48), `window` phase
+    Settings: `phase_bins` M (default: as many as give ~5 samples per unknown, 8..96), `window` phase
     width of each bin's neighbourhood in rad (default max(2 pi/M, width holding ~5 samples per unknown)),
     `smoothing_order` Fourier order across phase (default GCV), `ridge` (default chosen from held-out
     blocks; 0 = least squares).
@@ -304,7 +328,7 @@ class ConnectionRegression:
             phase, xi, features, 1 + 2 * d + d * d, phase_bins=self.phase_bins, window=self.window,
             smoothing_order=self.smoothing_order, ridge=self.ridge, groups=groups,
             target_per_unknown=self.TARGET_PER_UNKNOWN, min_per_unknown=self.MIN_PER_UNKNOWN,
-            label=f"ConnectionRegression (d={d})")
+            min_cycles=min_cycles(d), label=f"ConnectionRegression (d={d})")
         self.fit_ = fit
         self.cycle_ = cycle
         self.phase_rate_ = rate

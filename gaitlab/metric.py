@@ -19,12 +19,13 @@ from __future__ import annotations
 
 import json
 import warnings
+from abc import ABC, abstractmethod
 from collections import namedtuple
 from pathlib import Path
 
 import numpy as np
 
-from gaitlab.connection import check_samples, fit_binned_regression
+from gaitlab.connection import check_samples, fit_binned_regression, min_cycles
 
 MetricCoefficients = namedtuple("MetricCoefficients", "M dM")
 
@@ -98,7 +99,7 @@ class MetricRegression:
             phase, power, features, metric_unknowns(d), phase_bins=self.phase_bins, window=self.window,
             smoothing_order=self.smoothing_order, ridge=self.ridge, groups=groups,
             target_per_unknown=self.TARGET_PER_UNKNOWN, min_per_unknown=self.MIN_PER_UNKNOWN,
-            label=f"MetricRegression (d={d})")
+            min_cycles=min_cycles(d), label=f"MetricRegression (d={d})")
         self.fit_ = fit
         self.cycle_ = cycle
         self.phase_rate_ = rate
@@ -151,20 +152,24 @@ class MetricRegression:
         return np.einsum("...p,...p->...", x, self.fit_.at(phase)[..., 0])
 
 
-class CostModel:
-    """A cost hypothesis: metric(r, phi) (..., d, d) and metric_derivative(r, phi) (..., d, d, d)."""
+class CostModel(ABC):
+    """A cost hypothesis: metric(r, phi) (..., d, d) and metric_derivative(r, phi) (..., d, d, d); the
+    default derivative is zero (a metric constant in shape)."""
 
     dim: int
 
+    @abstractmethod
     def metric(self, r: np.ndarray, phi: np.ndarray | None = None) -> np.ndarray:
-        raise NotImplementedError
+        """M at shapes r (..., d) and phases phi (...,)."""
 
     def metric_derivative(self, r: np.ndarray, phi: np.ndarray | None = None) -> np.ndarray:
+        """dM[..., i, j, k] = dM_ij / dr_k."""
         r = np.asarray(r, dtype=float)
         return np.zeros(r.shape[:-1] + (self.dim,) * 3)
 
+    @abstractmethod
     def to_dict(self) -> dict:
-        raise NotImplementedError
+        """JSON-able description."""
 
 
 class MatrixCost(CostModel):

@@ -116,6 +116,14 @@ def test_refuses_too_few_cycles_with_count_needed():
         ConnectionRegression().fit(t, r, r_dot, xi, cyc)
 
 
+def test_refuses_few_cycles_even_when_densely_sampled():
+    t, r, r_dot, xi, cyc, *_ = synthetic(4, 4, spc=2000)  # 8000 samples, but every bin visited only 4 times
+    with pytest.raises(ValueError, match=r"at least 6 cycles.*need at least 6 cycles"):
+        ConnectionRegression().fit(t, r, r_dot, xi, cyc)
+    t, r, r_dot, xi, cyc, *_ = synthetic(4, 7, spc=100)
+    assert ConnectionRegression().fit(t, r, r_dot, xi, cyc).n_cycles_ == pytest.approx(7, abs=0.02)
+
+
 def test_rejects_bad_inputs():
     t, r, r_dot, xi, cyc, *_ = synthetic(2, 6)
     bad = xi.copy()
