@@ -33,7 +33,7 @@ import json
 import os
 import re
 from dataclasses import dataclass, field
-from typing import IO, Any, Mapping
+from typing import IO, Any, Mapping, Sequence
 
 import numpy as np
 import pandas as pd
@@ -296,6 +296,21 @@ class TrajectoryTable:
             TrajectoryTable._trusted(self.data.iloc[rows].reset_index(drop=True), dict(self.metadata))
             for rows in groups
         ]
+
+    def select_shapes(self, channels: Sequence[int]) -> TrajectoryTable:
+        """The table with only the shape channels ``channels`` (0-based, in that order), renumbered r0.. (their
+        rdot columns too); the other channels are dropped, every non-shape column is kept."""
+        d = self.dim
+        chosen = [int(c) for c in channels]
+        if not chosen or len(set(chosen)) != len(chosen) or any(not 0 <= c < d for c in chosen):
+            raise ValueError(f"shape channels must be distinct indices in 0..{d - 1}, got {list(channels)}")
+        shape_like = {f"r{j}" for j in range(d)} | {f"rdot{j}" for j in range(d)}
+        kept = [c for c in self.data.columns if c not in shape_like]
+        renamed = {f"r{c}": f"r{k}" for k, c in enumerate(chosen)}
+        if self.has_shape_velocities:
+            renamed |= {f"rdot{c}": f"rdot{k}" for k, c in enumerate(chosen)}
+        data = self.data[kept + list(renamed)].rename(columns=renamed)
+        return TrajectoryTable._trusted(data, dict(self.metadata))
 
     # --- columns as arrays -------------------------------------------------------------------------------
     def times(self) -> NDArray[np.float64]:

@@ -1,0 +1,454 @@
+"""The ``gaitlab`` command: simulate, evaluate, fit, score, optimize, experiment, serve, demo.
+
+Every sub-command prints a short human summary, or JSON with ``--json``. Bad input exits with status 2 and
+one line on standard error that names what is wrong; no traceback for user errors.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Any, Callable, Sequence
+
+import numpy as np
+
+EXAMPLES = {
+    "simulate": "gaitlab simulate --links 3 --gait circle:1 --cycles 30 --seed 1 -o swim.parquet",
+    "evaluate": "gaitlab evaluate --links 9 --gait serpenoid:0.6,1 --json",
+    "fit": "gaitlab fit datasets/celegans_N2_brown2013_eigenworms.parquet",
+    "score": "gaitlab score swim.parquet --cost measured --json",
+    "optimize": "gaitlab optimize --links 9 --start pair:1,6 --iterations 30 --cycles 30 --seed 0 --json run.json",
+    "experiment": "gaitlab experiment accuracy --links 3 9 --noise 0.5 1 2 4 --trials 20 -o out/accuracy",
+    "serve": "GAITLAB_API_KEYS=secret gaitlab serve --host 0.0.0.0 --port 8000 --data-dir /data",
+    "demo": "gaitlab demo --out out/demo",
+}
+
+
+class UserError(Exception):
+    """A problem with what the user asked for; reported in one line with exit status 2."""
+
+
+def _emit(payload: dict[str, Any], as_json: bool, human: Callable[[dict[str, Any]], str]) -> None:
+    if as_json:
+        print(json.dumps(payload, indent=2, default=_json_default))
+    else:
+        print(human(payload))
+
+
+def _json_default(value: Any) -> Any:
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, (np.floating, np.integer, np.bool_)):
+        return value.item()
+    if isinstance(value, Path):
+        return str(value)
+    raise TypeError(f"not JSON serializable: {type(value).__name__}")
+
+
+def _progress(total: int, description: str):
+    """A tqdm bar on a terminal, nothing otherwise."""
+    from tqdm import tqdm
+
+    return tqdm(total=total, desc=description, disable=not sys.stderr.isatty(), leave=False)
+
+
+def _write_json(path: str | Path, payload: dict[str, Any]) -> None:
+    from gaitlab.io import atomic_write_text
+
+    atomic_write_text(Path(path), json.dumps(payload, indent=2, default=_json_default))
+
+
+# ---------------------------------------------------------------------------------------------- simulate
+def _cmd_simulate(args: argparse.Namespace) -> int:
+    from gaitlab.gaits import parse_gait_spec, Gait
+    from gaitlab.simulate import simulate
+    from gaitlab.swimmer import Swimmer
+    from gaitlab.table import describe, from_frame, write_table
+
+    swimmer = Swimmer(args.links, drag_ratio=args.drag_ratio, frame=args.frame)
+    parameterization, params = parse_gait_spec(args.gait, swimmer.dim)
+    frame = simulate(
+        swimmer,
+        Gait(parameterization, params),
+        cycles=args.cycles,
+        seed=args.seed,
+        noise_scale=args.noise_scale,
+        samples_per_cycle=args.samples_per_cycle,
+        trials=args.trials,
+    )
+    table = from_frame(frame)
+    write_table(table, args.output)
+    summary = {"output": str(args.output), **describe(table)}
+    _emit(summary, args.json, lambda s: "\n".join(f"{k:>14}: {v}" for k, v in s.items()))
+    return 0
+
+
+# ---------------------------------------------------------------------------------------------- evaluate
+def _cmd_evaluate(args: argparse.Namespace) -> int:
+    from gaitlab.gaits import parse_gait_spec
+
+    from gaitlab.swimmer import Swimmer
+
+    swimmer = Swimmer(args.links, drag_ratio=args.drag_ratio, frame=args.frame)
+    parameterization, params = parse_gait_spec(args.gait, swimmer.dim)
+    phi = np.linspace(0.0, 2.0 * np.pi, args.samples + 1)
+    result = swimmer.evaluate_cycle(parameterization.shapes(np.asarray(params), phi))
+    displacement = np.asarray(result.displacement)
+    efficiency = float(result.efficiency)
+    payload = {
+        "links": args.links,
+        "gait": args.gait,
+        "displacement": {"x": displacement[0], "y": displacement[1], "theta": displacement[2]},
+        "cost": float(result.cost),
+        "efficiency": efficiency,
+        "cot": _cost_of_transport(displacement[0], float(result.cost)),
+    }
+
+    def human(p: dict[str, Any]) -> str:
+        d = p["displacement"]
+        cot = "inf (no net forward motion)" if p["cot"] is None else f"{p['cot']:.4g}"
+        return (
+            f"displacement per cycle: x={d['x']:.6g} y={d['y']:.6g} theta={d['theta']:.6g} (body lengths, rad)\n"
+            f"cost per cycle:         {p['cost']:.6g}\n"
+            f"efficiency:             {p['efficiency']:.6g} body lengths per unit cost\n"
+            f"cost of transport:      {cot}"
+        )
+
+    _emit(payload, args.json, human)
+    return 0
+
+
+def _cost_of_transport(displacement: float, cost: float) -> float | None:
+    """COT = cost / displacement; None where the gait makes no net progress (reciprocal gaits)."""
+    if abs(displacement) <= 1e-12 * max(cost, 1.0):
+        return None
+    return cost / displacement
+
+
+# ---------------------------------------------------------------------------------------------- fit
+def _cmd_fit(args: argparse.Namespace) -> int:
+    from gaitlab.analysis import fit_summary
+    from gaitlab.table import read_table
+
+    table = read_table(args.table)
+    summary = fit_summary(table, cost=args.cost, record=args.record, channels=args.channels)
+
+    def human(s: dict[str, Any]) -> str:
+        phase = s["phase"]
+        lines = [
+            f"table:            {args.table} ({s['table']['rows']} rows, {s['table']['trials']} trial(s), d={s['table']['dim']})",
+            f"cycles:           {phase['cycles']:.1f}  (per trial: {', '.join(f'{c:.1f}' for c in phase['cycles_per_trial'])})",
+            f"period:           {phase['period']:.4g} s",
+            f"phase-rate CV:    {phase['rate_cv']:.3f}",
+            f"reversals/pauses: {phase['reversal_fraction']:.1%} / {phase['pause_fraction']:.1%} of samples",
+            f"cycle order:      {s['cycle']['order']}   residual RMS: {s['cycle']['residual_rms']:.4g}",
+        ]
+        lines += [f"warning:          {w}" for w in s["warnings"]]
+        model = s.get("model")
+        if model is None:
+            lines.append(f"connection:       not fitted: {s['model_skipped']}")
+        else:
+            lines.append("held-out R^2      data-driven   template")
+            for comp in ("x", "y", "theta"):
+                lines.append(
+                    f"  xi_{comp:<6}        {model['r2_heldout']['data_driven'][comp]:>8.3f}   "
+                    f"{model['r2_heldout']['template'][comp]:>8.3f}"
+                )
+            if model.get("metric_r2_heldout") is not None:
+                lines.append(f"metric R^2 (held-out): {model['metric_r2_heldout']:.3f}")
+        if args.record:
+            lines.append(f"recording:        {args.record}")
+        return "\n".join(lines)
+
+    _emit(summary, args.json, human)
+    return 0
+
+
+# ---------------------------------------------------------------------------------------------- score
+def _cmd_score(args: argparse.Namespace) -> int:
+    from gaitlab.optimize import score_gait
+    from gaitlab.table import read_table
+
+    table = read_table(args.table)
+    report = score_gait(
+        table,
+        cost=args.cost,
+        direction=args.direction,
+        bootstrap=args.bootstrap,
+        seed=args.seed,
+        record=args.record,
+    )
+
+    def human(r: dict[str, Any]) -> str:
+        lo, hi = r["efficiency_ci"]
+        return "\n".join(
+            [
+                f"efficiency ({args.direction}): {r['efficiency']:.4g}  95% CI [{lo:.4g}, {hi:.4g}]  under cost {args.cost}",
+                f"gradient norm:      {r['gradient_norm']:.4g}  (bootstrap p = {r['p_value']:.3g})",
+                f"verdict:            {r['verdict']}",
+                f"step to next gait:  {r['step']:.4g}  (Z = {r['Z']:.3g})",
+                f"predicted next efficiency: {r['next_efficiency']:.4g}",
+            ]
+        )
+
+    _emit(report, args.json, human)
+    return 0
+
+
+# ---------------------------------------------------------------------------------------------- optimize
+def _cmd_optimize(args: argparse.Namespace) -> int:
+    from gaitlab.optimize import run_simulated_optimization
+
+    bar = _progress(args.iterations, "trials")
+    started = time.perf_counter()
+
+    def on_trial(entry: dict[str, Any]) -> None:
+        bar.update(1)
+        if not args.quiet:
+            cot = entry["cot"]
+            print(
+                f"trial {entry['iteration']:>3}  COT {cot:>9.3f}  true efficiency {entry['true_efficiency']:.4f}"
+                f"  measured {entry['measured_efficiency']:.4f}  step {entry['step']:.3g}  Z {entry['Z']:.3g}",
+                file=sys.stderr if args.json == "-" else sys.stdout,
+            )
+
+    result = run_simulated_optimization(
+        links=args.links,
+        start=args.start,
+        iterations=args.iterations,
+        cycles=args.cycles,
+        seed=args.seed,
+        noise_scale=args.noise_scale,
+        step=args.step,
+        progress=on_trial,
+        state_path=args.state,
+    )
+    bar.close()
+    result["wall_seconds"] = time.perf_counter() - started
+    if args.json and args.json != "-":
+        _write_json(args.json, result)
+    elif args.json == "-":
+        print(json.dumps(result, indent=2, default=_json_default))
+    if args.record:
+        from gaitlab.recording import record_optimization
+
+        record_optimization(result, args.record)
+    if args.json != "-":
+        final, optimum = result["final"], result["optimum"]
+        print(
+            f"final COT {final['cot']:.3f} (true efficiency {final['true_efficiency']:.4f}); "
+            f"true-model optimum COT {1.0 / optimum['efficiency']:.3f} (efficiency {optimum['efficiency']:.4f}); "
+            f"{final['true_efficiency'] / optimum['efficiency']:.0%} of the ceiling in {result['wall_seconds']:.1f} s"
+        )
+    return 0
+
+
+# ---------------------------------------------------------------------------------------------- experiment
+def _cmd_experiment(args: argparse.Namespace) -> int:
+    out = Path(args.output)
+    out.mkdir(parents=True, exist_ok=True)
+    if args.name == "accuracy":
+        from gaitlab.model import accuracy_experiment
+
+        results = accuracy_experiment(
+            links=args.links, noise_levels=args.noise, trials=args.trials, cycles=args.cycles, seed=args.seed
+        )
+        _write_json(out / "results.json", results)
+        _try_plot("accuracy_plot", results, out / "accuracy.png")
+    else:
+        from gaitlab.experiments import run_study
+
+        results = run_study(
+            args.name, out, runs=args.runs, executor=args.executor, iterations=args.iterations, seed=args.seed
+        )
+        _try_plot("study_plot", results, out / f"{args.name}.png")
+    if args.record:
+        from gaitlab.recording import record_study
+
+        record_study(results, args.record)
+    print(f"wrote {out / 'results.json'}")
+    return 0
+
+
+def _try_plot(name: str, results: dict[str, Any], path: Path) -> None:
+    """Plots need the optional matplotlib extra; without it the JSON is still written."""
+    try:
+        from gaitlab import plots
+    except ImportError:
+        print("matplotlib not installed: no plot written (pip install 'gaitlab[plots]')", file=sys.stderr)
+        return
+    getattr(plots, name)(results, path)
+
+
+# ---------------------------------------------------------------------------------------------- serve
+def _cmd_serve(args: argparse.Namespace) -> int:
+    try:
+        from service.server import run
+    except ImportError as exc:  # the service extra is optional
+        raise UserError(f"the service needs the 'service' extra: pip install 'gaitlab[service]' ({exc})") from exc
+    run(host=args.host, port=args.port, data_dir=args.data_dir, workers=args.workers)
+    return 0
+
+
+# ---------------------------------------------------------------------------------------------- demo
+def _cmd_demo(args: argparse.Namespace) -> int:
+    """The main job: a 9-link optimization from a reciprocal start, with the true-model ceiling."""
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    print(
+        f"gaitlab demo: optimizing a {args.links}-link viscous swimmer from the reciprocal start {args.start}\n"
+        f"({args.iterations} trials x {args.cycles} noisy cycles; 264 gait parameters for 9 links)"
+    )
+    ns = argparse.Namespace(
+        links=args.links,
+        start=args.start,
+        iterations=args.iterations,
+        cycles=args.cycles,
+        seed=args.seed,
+        noise_scale=1.0,
+        step=args.step,
+        json=str(out / "optimization.json"),
+        record=str(out / "optimization.rrd"),
+        state=None,
+        quiet=False,
+    )
+    status = _cmd_optimize(ns)
+    print(f"result: {out / 'optimization.json'}\nrecording: {out / 'optimization.rrd'} (open with: rerun {out / 'optimization.rrd'})")
+    return status
+
+
+# ---------------------------------------------------------------------------------------------- parser
+def _channel_list(text: str) -> list[int]:
+    try:
+        return [int(v) for v in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated channel numbers such as 0,1; got {text!r}") from None
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="gaitlab",
+        description="Data-driven geometric gait analysis: phase, limit cycle, local connection and metric, "
+        "efficiency gradients and gait optimization (Bittner, Hatton & Revzen 2018).",
+        epilog="examples:\n  " + "\n  ".join(EXAMPLES.values()),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    def command(name: str, help_text: str, handler: Callable[[argparse.Namespace], int]) -> argparse.ArgumentParser:
+        p = sub.add_parser(
+            name,
+            help=help_text,
+            description=help_text,
+            epilog=f"example:\n  {EXAMPLES[name]}",
+            formatter_class=argparse.RawDescriptionHelpFormatter,
+        )
+        p.set_defaults(handler=handler)
+        return p
+
+    def swimmer_options(p: argparse.ArgumentParser) -> None:
+        p.add_argument("--links", type=int, default=3, help="number of links N (shape dimension N-1); default 3")
+        p.add_argument("--drag-ratio", type=float, default=2.0, help="lateral/longitudinal drag ratio; default 2")
+        p.add_argument("--frame", default="com", choices=["com", "middle", "tail", "head"], help="body frame")
+
+    gait_help = "gait: pair:I,J | circle:A | serpenoid:A,WAVES | a gait JSON file"
+
+    p = command("simulate", "simulate the noisy swimmer (eq. 18) and write a trajectory table", _cmd_simulate)
+    swimmer_options(p)
+    p.add_argument("--gait", required=True, help=gait_help)
+    p.add_argument("--cycles", type=int, default=30)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--noise-scale", type=float, default=1.0, help="multiplier of eta = 0.025")
+    p.add_argument("--samples-per-cycle", type=int, default=200)
+    p.add_argument("--trials", type=int, default=1)
+    p.add_argument("-o", "--output", required=True, help="output Parquet file")
+    p.add_argument("--json", action="store_true", help="print the summary as JSON")
+
+    p = command("evaluate", "noise-free displacement, cost, efficiency and COT of a gait", _cmd_evaluate)
+    swimmer_options(p)
+    p.add_argument("--gait", required=True, help=gait_help)
+    p.add_argument("--samples", type=int, default=1000, help="samples along the cycle")
+    p.add_argument("--json", action="store_true")
+
+    p = command("fit", "phase, limit cycle and (with pose) the local model of a recording", _cmd_fit)
+    p.add_argument("table", help="trajectory table (Parquet)")
+    p.add_argument("--cost", default="measured", help="cost for the metric: measured | identity | swimmer[:RATIO] | ...")
+    p.add_argument(
+        "--channels", type=_channel_list, help="analyse only these shape channels, e.g. 0,1 (0-based; default all)"
+    )
+    p.add_argument("--record", help="write a Rerun recording (.rrd)")
+    p.add_argument("--json", action="store_true")
+
+    p = command("score", "efficiency of a recorded gait, its gradient and an optimality verdict", _cmd_score)
+    p.add_argument("table", help="trajectory table (Parquet) with pose")
+    p.add_argument(
+        "--cost", default="measured", help="measured | identity | diagonal:w1,...,wd | matrix:FILE.json | swimmer[:RATIO]"
+    )
+    p.add_argument("--direction", default="x", choices=["x", "y", "theta"])
+    p.add_argument("--bootstrap", type=int, default=200, help="bootstrap resamples over cycles")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--record", help="write a Rerun recording (.rrd)")
+    p.add_argument("--json", action="store_true")
+
+    def optimize_options(p: argparse.ArgumentParser) -> None:
+        p.add_argument("--links", type=int, default=9)
+        p.add_argument("--start", default="pair:1,6", help="start gait: " + gait_help)
+        p.add_argument("--iterations", type=int, default=30, help="trials")
+        p.add_argument("--cycles", type=int, default=30, help="cycles per trial")
+        p.add_argument("--seed", type=int, default=0)
+        p.add_argument("--step", default="trust", help="step rule: paper | trust")
+
+    p = command("optimize", "optimize a gait with the simulator in the loop", _cmd_optimize)
+    optimize_options(p)
+    p.add_argument("--noise-scale", type=float, default=1.0)
+    p.add_argument("--json", help="write the result JSON to this file ('-' for standard output)")
+    p.add_argument("--record", help="write a Rerun recording (.rrd)")
+    p.add_argument("--state", help="save optimizer state here after each trial and resume from it")
+    p.add_argument("--quiet", action="store_true", help="no per-trial table")
+
+    p = command("experiment", "the paper's experiments as ensembles of independent runs", _cmd_experiment)
+    p.add_argument("name", choices=["accuracy", "three-link", "initial-gaits", "noise", "baselines"])
+    p.add_argument("--links", type=int, nargs="+", default=[3, 9], help="accuracy: link counts")
+    p.add_argument("--noise", type=float, nargs="+", default=[0.5, 1.0, 2.0, 4.0], help="accuracy: noise multipliers")
+    p.add_argument("--trials", type=int, default=20, help="accuracy: trials per noise level")
+    p.add_argument("--cycles", type=int, default=30, help="accuracy: cycles per trial")
+    p.add_argument("--runs", type=int, default=None, help="studies: number of runs (default: the paper's)")
+    p.add_argument("--iterations", type=int, default=None, help="studies: trials per run (default: the paper's)")
+    p.add_argument("--executor", default="local", help="local[:N] | dask://HOST:PORT")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--record", help="write a Rerun recording (.rrd)")
+    p.add_argument("-o", "--output", required=True, help="output directory")
+
+    p = command("serve", "run the REST service", _cmd_serve)
+    p.add_argument("--host", default="127.0.0.1")
+    p.add_argument("--port", type=int, default=8000)
+    p.add_argument("--data-dir", default=None, help="data directory (default $GAITLAB_DATA_DIR or ./gaitlab-data)")
+    p.add_argument("--workers", type=int, default=None, help="analysis worker processes")
+
+    p = command("demo", "the main job: a 9-link optimization from a reciprocal start", _cmd_demo)
+    optimize_options(p)
+    p.add_argument("--out", default="out/demo", help="output directory")
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return args.handler(args)
+    except (UserError, ValueError, FileNotFoundError, IsADirectoryError, PermissionError) as exc:
+        print(f"gaitlab {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except BrokenPipeError:  # output piped into head and the like
+        sys.stderr.close()
+        return 0
+    except KeyboardInterrupt:
+        print(f"gaitlab {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
