@@ -1,0 +1,93 @@
+"""The `gaitlab` command as a user runs it: real processes, exit codes, JSON output, no tracebacks."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from gaitlab.swimmer import Swimmer
+from gaitlab.table import read_table
+
+WORM = Path(__file__).resolve().parents[1] / "datasets" / "celegans_N2_brown2013_eigenworms.parquet"
+
+
+def gaitlab(*args: str, timeout: float = 300) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "gaitlab.cli", *args], capture_output=True, text=True, timeout=timeout
+    )
+
+
+def test_evaluate_json_is_the_swimmer_cycle():
+    out = gaitlab("evaluate", "--links", "3", "--gait", "circle:1", "--json")
+    assert out.returncode == 0, out.stderr
+    payload = json.loads(out.stdout)
+    phi = np.linspace(0.0, 2.0 * np.pi, 4001)
+    truth = Swimmer(3).evaluate_cycle(np.stack([np.cos(phi), np.sin(phi)], axis=-1))
+    assert payload["displacement"]["x"] == pytest.approx(float(truth.displacement[0]), rel=1e-4)
+    assert payload["cost"] == pytest.approx(float(truth.cost), rel=1e-4)
+    assert payload["cot"] == pytest.approx(payload["cost"] / payload["displacement"]["x"])
+
+
+def test_reciprocal_gait_has_no_cost_of_transport():
+    out = gaitlab("evaluate", "--links", "9", "--gait", "pair:1,6", "--json")
+    assert out.returncode == 0, out.stderr
+    payload = json.loads(out.stdout)
+    assert abs(payload["displacement"]["x"]) < 1e-12 and payload["cot"] is None
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["evaluate", "--links", "3", "--gait", "spiral:2"], "unknown gait spec"),
+        (["evaluate", "--links", "1", "--gait", "circle:1"], "links"),
+        (["evaluate", "--links", "3", "--gait", "pair:0,5"], "out of range"),
+        (["fit", "no-such-file.parquet"], "no-such-file.parquet"),
+        (["simulate", "--links", "3", "--gait", "circle:1", "--cycles", "0", "-o", "x.parquet"], "cycles"),
+    ],
+)
+def test_bad_input_exits_2_with_one_clear_line(args, message, tmp_path):
+    out = subprocess.run(
+        [sys.executable, "-m", "gaitlab.cli", *args], capture_output=True, text=True, cwd=tmp_path, timeout=120
+    )
+    assert out.returncode == 2
+    assert "Traceback" not in out.stderr
+    lines = out.stderr.strip().splitlines()
+    assert len(lines) == 1 and message in lines[0]
+
+
+def test_not_parquet_is_a_clear_error(tmp_path):
+    bogus = tmp_path / "notes.parquet"
+    bogus.write_text("t,r0\n0,1\n")
+    out = gaitlab("fit", str(bogus))
+    assert out.returncode == 2 and "Parquet" in out.stderr and "Traceback" not in out.stderr
+
+
+def test_simulate_then_fit(tmp_path):
+    table = tmp_path / "swim.parquet"
+    out = gaitlab("simulate", "--links", "3", "--gait", "circle:1", "--cycles", "20", "--seed", "4", "-o", str(table), "--json")
+    assert out.returncode == 0, out.stderr
+    assert json.loads(out.stdout)["rows"] == 20 * 200 + 1
+    read = read_table(table)
+    assert read.has_pose and read.has_power and read.metadata["seed"] == 4
+    fit = gaitlab("fit", str(table), "--json")
+    assert fit.returncode == 0, fit.stderr
+    summary = json.loads(fit.stdout)
+    assert summary["phase"]["cycles"] == pytest.approx(20, abs=1.5)
+    assert summary["phase"]["period"] == pytest.approx(2 * np.pi, rel=0.1)
+    r2 = summary["model"]["r2_heldout"]
+    assert r2["data_driven"]["x"] > r2["template"]["x"]
+
+
+def test_worm_walkthrough_flags_reversals():
+    out = gaitlab("fit", str(WORM), "--channels", "0,1", "--json")
+    assert out.returncode == 0, out.stderr
+    summary = json.loads(out.stdout)
+    assert summary["model"] is None and "no pose columns" in summary["model_skipped"]
+    assert 2.0 < summary["phase"]["period"] < 6.0  # crawling N2 undulates at a few seconds per cycle
+    assert summary["phase"]["reversal_fraction"] > 0.01
+    assert any("reversals" in w for w in summary["warnings"])
