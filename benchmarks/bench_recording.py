@@ -25,6 +25,7 @@ from gaitlab import recording
 from gaitlab.gaits import Gait, parse_gait_spec
 from gaitlab.io import atomic_write_text
 from gaitlab.model import LocalModel
+from gaitlab.optimize import score_gait
 from gaitlab.simulate import simulate
 from gaitlab.swimmer import Swimmer
 from gaitlab.table import from_frame
@@ -64,6 +65,7 @@ def main(write: bool = False) -> str:
     start = time.perf_counter()
     model = LocalModel().fit(table)
     fit_seconds = time.perf_counter() - start
+    score = score_gait(table, model=model, bootstrap=10, seed=0)
     result = _optimization_result()
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
@@ -73,6 +75,8 @@ def main(write: bool = False) -> str:
              lambda p: recording.record_model(model, table, p, swimmer=swimmer), "< 2 s, < 20 MB"),
             ("record_table: the same table with phase and limit cycle",
              lambda p: recording.record_table(table, p, phase=model.phase_, swimmer=swimmer, cycle=model.cycle_), ""),
+            ("record_score: record_model plus the gradient field, next gait and verdict (score_gait, 10 bootstraps)",
+             lambda p: recording.record_score(score, table, p, model=model, swimmer=swimmer), ""),
             ("record_optimization: 30 trials, 264 parameters, with swimmer truth",
              lambda p: recording.record_optimization(result, p, swimmer=swimmer), ""),
         ]
@@ -86,7 +90,8 @@ def main(write: bool = False) -> str:
         f"Machine: {platform.machine()}, 2 cores shared, Python {platform.python_version()}, rerun-sdk "
         f"{recording.rr.__version__}; {datetime.date.today().isoformat()}; load average {load:.1f}. "
         "`python -m benchmarks.bench_recording`. Simulated serpenoid:0.6,1 gait, seed 0, 6001 samples; "
-        f"LocalModel fitted once outside the timing ({fit_seconds:.2f} s).",
+        f"LocalModel fitted once outside the timing ({fit_seconds:.2f} s). record_model's time is mostly the "
+        "sec. 6.1 predictions (the swimmer's A and dA at every sample), not rerun.",
         "",
         f"Median of {REPEATS} (each builds a fresh recording stream and writes the .rrd atomically):",
         "",
