@@ -155,10 +155,10 @@ class _Plane:
         return np.einsum("ia,...ij,jb->...ab", self.basis, cov, self.basis)
 
 
-def _ellipses(centers: np.ndarray, cov2: np.ndarray, scale: float = 1.0) -> np.ndarray:
-    """Closed ellipses (m, P, 2) of ``scale`` standard deviations for 2x2 covariances (m, 2, 2)."""
+def _ellipses(centers: np.ndarray, cov2: np.ndarray) -> np.ndarray:
+    """Closed one-standard-deviation ellipses (m, P, 2) of 2x2 covariances (m, 2, 2) about centers (m, 2)."""
     w, u = np.linalg.eigh(cov2)
-    radii = np.sqrt(np.clip(w, 0.0, None)) * scale
+    radii = np.sqrt(np.clip(w, 0.0, None))
     a = np.linspace(0.0, _TWO_PI, _ELLIPSE_POINTS)
     circle = np.stack([np.cos(a), np.sin(a)], axis=-1)  # (P, 2)
     return centers[:, None, :] + np.einsum("mij,mj,pj->mpi", u, radii, circle)
