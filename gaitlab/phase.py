@@ -6,7 +6,8 @@ phase of synchronized oscillators", as summarized in DESIGN.md pipeline step 2:
 1. z-score every channel (training mean and standard deviation); remove each trial's own mean;
 2. protophase per channel: angle of the analytic signal (Hilbert transform), unwrapped;
 3. per channel, a Fourier-series correction that makes phase advance uniformly: fit the protophase rate
-   d theta/dt as a Fourier series f(theta) (order by cross-validation over cycles, or `order`), invert to
+   d theta/dt as a Fourier series f(theta) (least squares weighted by the squared analytic-signal amplitude;
+   order by cross-validation over cycles, or `order`), invert to
    dt/dtheta = 1/f, normalize its mean to 1 and integrate term by term:
    phi = theta + sum_{n != 0} c_n / (i n) e^{i n theta}, with c_n the Fourier coefficients of dt/dtheta;
 4. align the channels at a Poincare section: the upward zero crossings of the low-passed section channel
@@ -175,16 +176,23 @@ class _Correction(NamedTuple):
         return theta + np.interp(np.mod(theta, TWO_PI), grid, self.periodic(grid))
 
 
-def _fit_correction(thetas: list[np.ndarray], times: list[np.ndarray], order: int | None, max_order: int) -> _Correction:
-    """Fit d theta/dt ~ f(theta mod 2 pi) (Fourier series), invert to dt/dtheta and take its coefficients."""
+def _fit_correction(
+    thetas: list[np.ndarray], times: list[np.ndarray], amplitudes: list[np.ndarray], order: int | None, max_order: int
+) -> _Correction:
+    """Fit d theta/dt ~ f(theta mod 2 pi) (Fourier series, least squares weighted by the squared amplitude
+    rho^2: a protophase is unreliable where its analytic signal is small), invert to dt/dtheta and take its
+    Fourier coefficients."""
     theta = np.concatenate(thetas)
     rate = np.concatenate([np.gradient(th, t) for th, t in zip(thetas, times)])
     groups = np.concatenate([cycle_groups(th) + 1_000_000 * k for k, th in enumerate(thetas)])
     phi = np.mod(theta, TWO_PI)
+    w = np.concatenate(amplitudes) ** 2
+    w = w / w.mean()
     if order is None:
         stride = max(1, len(theta) // _CV_SAMPLES)
-        order, _ = select_order(phi[::stride], rate[::stride], groups[::stride], max_order, min_order=0)
-    beta = scipy.linalg.lstsq(fourier_design(phi, order), rate)[0]
+        order, _ = select_order(phi[::stride], rate[::stride], groups[::stride], max_order, min_order=0, weights=w[::stride])
+    sw = np.sqrt(w)
+    beta = scipy.linalg.lstsq(fourier_design(phi, order) * sw[:, None], rate * sw)[0]
     grid = np.arange(_GRID) * TWO_PI / _GRID
     f = fourier_design(grid, order) @ beta
     mean_rate = beta[0]
@@ -345,7 +353,8 @@ class Phaser:
         thetas = [p[0] for p in proto]
         # 3. per-channel corrections
         self.channel_corrections_ = [
-            _fit_correction([th[:, j] for th in thetas], ts, self.order, self.max_order) for j in range(self.n_channels_)
+            _fit_correction([th[:, j] for th in thetas], ts, [p[1][:, j] for p in proto], self.order, self.max_order)
+            for j in range(self.n_channels_)
         ]
         self.channel_offsets_ = np.zeros(self.n_channels_)
         phis = [self._channel_phases(th) for th in thetas]
@@ -368,7 +377,7 @@ class Phaser:
         combined = [self._combine(ph, p[1]) for ph, p in zip(phis, proto)]
         psis = [np.unwrap(np.angle(u)) for u in combined]
         # 6. final correction, phase zero at the section
-        self.correction_ = _fit_correction(psis, ts, self.order, self.max_order)
+        self.correction_ = _fit_correction(psis, ts, [np.abs(u) for u in combined], self.order, self.max_order)
         self.offset_ = 0.0
         final = [self.correction_.apply(psi) for psi in psis]
         at = np.concatenate([self._at(ph, c) for ph, c in zip(final, crossings) if len(c)])
@@ -389,12 +398,13 @@ class Phaser:
         return self
 
     def _reversal(self, phase: np.ndarray, z: np.ndarray, t: np.ndarray) -> np.ndarray:
-        """Per-sample reversal flag: the channel-space rotation angle (if the linear map explains the phase,
-        R^2 > 0.5; never for one channel) or else the phase itself runs backwards over ~1/8 cycle."""
+        """Per-sample reversal flag: over a quarter cycle centred on the sample, the channel-space rotation
+        angle (if the linear map explains the phase, R^2 > 0.5; never for one channel), or else the phase
+        itself, goes backwards.  (The quarter-cycle span keeps non-convex cycles from looking reversed.)"""
         if self.rotation_r2_ > 0.5:
             m = self.rotation_weights_
-            return self._local_rate(np.unwrap(np.arctan2(z @ m.imag, z @ m.real)), t) < 0
-        return self._local_rate(phase, t) < 0
+            return self._local_rate(np.unwrap(np.arctan2(z @ m.imag, z @ m.real)), t, 1 / 8) < 0
+        return self._local_rate(phase, t, 1 / 8) < 0
 
     def _transform_one(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(phase, combined amplitude, z-scored centred channels) of one trial."""
@@ -423,10 +433,10 @@ class Phaser:
         return self.fit(trials, times).transform(trials, times)
 
     # ---------------------------------------------------------------- quality
-    def _local_rate(self, phase: np.ndarray, t: np.ndarray) -> np.ndarray:
-        """d phase/dt by a centred difference over about 1/16 cycle (edges one-sided)."""
+    def _local_rate(self, phase: np.ndarray, t: np.ndarray, span: float = 1 / 16) -> np.ndarray:
+        """d phase/dt by a centred difference over +-`span` cycles (edges one-sided)."""
         n = len(phase)
-        w = max(1, int(round(self.period_ / 16)))
+        w = max(1, int(round(self.period_ * span)))
         hi = np.minimum(np.arange(n) + w, n - 1)
         lo = np.maximum(np.arange(n) - w, 0)
         return (phase[hi] - phase[lo]) / (t[hi] - t[lo])

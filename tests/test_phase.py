@@ -110,18 +110,27 @@ def test_warns_on_noise():
 def test_diagnose_flags_reversal_and_pause():
     n = 30 * SPC
     step = np.full(n, DT)
-    step[1500:1550] = -DT  # half a cycle backwards
+    step[1500:1600] = -DT  # one cycle backwards
     psi = np.cumsum(step)
     amp = np.ones(n)
     amp[2200:2300] = 0.02  # a pause
     train = np.column_stack([np.cos(np.arange(n) * DT), np.sin(np.arange(n) * DT)])
     diag = quiet_fit([train]).diagnose(np.column_stack([amp * np.cos(psi), amp * np.sin(psi)]))
-    assert diag.reversal[1510:1540].mean() > 0.9
+    assert diag.reversal[1515:1585].mean() > 0.9
     assert diag.reversal[:1450].mean() < 0.02 and diag.reversal[1650:2150].mean() < 0.02
     assert diag.pause[2210:2290].mean() > 0.9
     assert diag.pause[:2150].mean() < 0.05
     with pytest.warns(UserWarning, match="reversals"):
         Phaser().fit([np.column_stack([amp * np.cos(psi), amp * np.sin(psi)])])
+
+
+def test_non_convex_cycle_is_not_a_reversal():
+    """A harmonic-rich cycle whose channel-space angle wobbles backwards within the cycle is still forward."""
+    psi = true_phase(9, sigma=0.02)
+    X = np.column_stack([np.cos(psi) + 0.5 * np.cos(2 * psi) + 0.25 * np.sin(3 * psi), np.sin(psi) - 0.4 * np.sin(2 * psi)])
+    phaser = quiet_fit([X])  # no reversal (or other) warning
+    assert phaser.quality_["reversal_fraction"] < 0.01
+    assert circular_rms_error(phaser.transform(X), psi) < 0.1
 
 
 def test_bad_input_raises():
