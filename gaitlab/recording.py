@@ -46,6 +46,11 @@ class _Recording:
 
     def __init__(self, name: str) -> None:
         self.rec = rr.RecordingStream(APPLICATION_ID, recording_id=uuid.uuid4())
+        if not self.rec.is_enabled():
+            raise RuntimeError(
+                "rerun logging is disabled in this environment (RERUN=off?), so no recording can be written; "
+                "unset RERUN to write one"
+            )
         self._stream = self.rec.binary_stream()
         self.rec.send_recording_name(name)
         self.tabs: dict[str, list[Any]] = {}

@@ -298,6 +298,13 @@ def test_optimization_bytes_match_file(tmp_path: Path) -> None:
     verify(target)
 
 
+def test_disabled_rerun_is_an_error_not_an_empty_file(tmp_path: Path, monkeypatch) -> None:
+    monkeypatch.setenv("RERUN", "off")
+    with pytest.raises(RuntimeError, match="RERUN"):
+        recording.record_optimization(_result(), tmp_path / "off.rrd")
+    assert not any(tmp_path.iterdir())
+
+
 def test_optimization_bad_input() -> None:
     result = _result()
     with pytest.raises(ValueError, match="history"):
