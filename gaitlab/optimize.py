@@ -91,12 +91,13 @@ class ModelField:
     With delta = r_mid - theta(phi_m) and e = dr - theta'(phi_m) dphi (the offset of the shape increment
     from the cycle's), xi_k = (C + B delta) dphi / omega + A e + dA[delta, e]: the regression's body
     velocity paced at the fitted phase rate omega, times the segment's duration dphi / omega. The cost
-    metric is the model's cost hypothesis M(r, phi_m).
+    metric is the model's cost hypothesis, linearized about the cycle (see ``metric``).
     """
 
     def __init__(self, model: Any, offset: float = 0.0):
         self.model = model
         self.offset = float(offset)
+        self._cost_cache: dict = {}
         self.dim = int(np.asarray(model.cycle_.shape(np.zeros(1))).shape[-1])
 
     def steps(self, r_mid: NDArray, dr: NDArray, phi_mid: NDArray, dphi: NDArray, derivatives: bool = True):
@@ -121,10 +122,22 @@ class ModelField:
         return xi, dxi_dr, dxi_ddr
 
     def metric(self, r_mid: NDArray, phi_mid: NDArray, derivatives: bool = True):
-        phi_m = phi_mid + self.offset
-        cost = self.model.cost_
-        M = np.asarray(cost.metric(r_mid, phi_m), dtype=float)
-        return M, (np.asarray(cost.metric_derivative(r_mid, phi_m), dtype=float) if derivatives else None)
+        """The cost hypothesis linearized about the fitted cycle like the connection (eq. 10, 14):
+        M(r) = M(theta) + dM(theta) (r - theta), with M and dM at theta(phi_m) computed once per phase grid
+        (exact for a measured metric, which is this linearization; cheap for a hypothesis like the swimmer's)."""
+        key = phi_mid.tobytes()
+        if key not in self._cost_cache:
+            phi_m = phi_mid + self.offset
+            theta = np.asarray(self.model.cycle_.shape(phi_m), dtype=float)
+            cost = self.model.cost_
+            self._cost_cache[key] = (
+                theta,
+                np.asarray(cost.metric(theta, phi_m), dtype=float),
+                np.asarray(cost.metric_derivative(theta, phi_m), dtype=float),
+            )
+        theta, M0, dM0 = self._cost_cache[key]
+        M = M0 + np.einsum("...ijk,...k->...ij", dM0, r_mid - theta)
+        return M, (np.broadcast_to(dM0, M.shape + (M.shape[-1],)) if derivatives else None)
 
 
 def _field(model_or_swimmer: Any, phase_offset: float | None, parameterization: Any, p: NDArray) -> Any:
@@ -493,6 +506,35 @@ def measured_cycles(table: Any, phase: ArrayLike, direction: str = "x", cost: An
 STEP_RULES = ("paper", "trust")
 
 
+def _channel_phaser_class() -> type:
+    from gaitlab.phase import Phaser
+    from gaitlab.table import TrajectoryTable
+
+    class ChannelPhaser(Phaser):
+        """A Phaser trained and evaluated on a subset ``channels`` of the shape channels."""
+
+        def __init__(self, channels: list[int], **settings: Any):
+            super().__init__(**settings)
+            self.channels = list(channels)
+
+        def fit(self, trials: Any, times: Any = None) -> "ChannelPhaser":
+            if isinstance(trials, TrajectoryTable):
+                return super().fit(trials.select_shapes(self.channels), times)
+            return super().fit([np.asarray(x)[:, self.channels] for x in trials], times)
+
+        def transform(self, X: Any, times: Any = None) -> NDArray:
+            if isinstance(X, TrajectoryTable):
+                return super().transform(X.select_shapes(self.channels), times)
+            return super().transform(np.asarray(X)[:, self.channels], times)
+
+    return ChannelPhaser
+
+
+def ChannelPhaser(channels: list[int], **settings: Any) -> Any:
+    """A gaitlab.phase.Phaser restricted to the shape channels ``channels``."""
+    return _channel_phaser_class()(channels, **settings)
+
+
 def _as_table(table: Any) -> Any:
     from gaitlab.table import TrajectoryTable, validate
 
@@ -534,6 +576,9 @@ class GaitOptimizer:
         samples: int = DEFAULT_SAMPLES,
         radius_bounds: tuple[float, float] = (1.0, 200.0),
         model_options: dict | None = None,
+        line_search_points: int = 8,
+        inner_iterations: int = 0,
+        channel_fraction: float = 0.25,
     ):
         if step not in STEP_RULES:
             raise ValueError(f"step must be one of {STEP_RULES}; got {step!r}")
@@ -553,10 +598,12 @@ class GaitOptimizer:
         self.samples = int(samples)
         self.radius_bounds = (float(radius_bounds[0]), float(radius_bounds[1]))
         self.model_options = dict(model_options or {})
+        self.line_search_points = int(line_search_points)
+        self.inner_iterations = int(inner_iterations)
+        self.channel_fraction = float(channel_fraction)
         self.radius = float(threshold)
         self.iteration = 0
         self.history: list[dict] = []
-        self.anchor: dict | None = None  # the last accepted trial: params, measured efficiency, its step
 
     # ------------------------------------------------------------------ ask / tell
     def ask(self) -> Any:
@@ -565,10 +612,24 @@ class GaitOptimizer:
 
         return Gait(self.parameterization, self.params.copy())
 
+    def driven_channels(self) -> list[int]:
+        """Joints the commanded gait moves: standard deviation over phase >= ``channel_fraction`` of the
+        largest joint's."""
+        phi = np.linspace(0.0, TWO_PI, 128, endpoint=False)
+        spread = self.parameterization.shapes(self.params, phi).std(axis=0)
+        return np.flatnonzero(spread >= self.channel_fraction * spread.max()).tolist()
+
     def fit_model(self, table: Any) -> Any:
+        """LocalModel of one trial. Its phase is estimated from the joints the commanded gait drives only:
+        at a reciprocal start of a 9-link swimmer six of eight joints carry nothing but noise, which the
+        Phaser's channel combination does not reject (circular phase error 1.8 rad on pair:1,6)."""
         from gaitlab.model import LocalModel
 
-        return LocalModel(cost=self.cost, **self.model_options).fit(table)
+        options = dict(self.model_options)
+        channels = self.driven_channels()
+        if len(channels) < self.parameterization.dim and "phaser" not in options:
+            options["phaser"] = ChannelPhaser(channels)
+        return LocalModel(cost=self.cost, **options).fit(table)
 
     def tell(self, table: Any) -> dict:
         """Fit the trial of the gait from ``ask()``, step, and report."""
@@ -608,74 +669,96 @@ class GaitOptimizer:
 
     def _trust_step(self, model: Any, offset: float, evaluation: GaitEvaluation, measured: MeasuredCycles,
                     report: dict) -> tuple[NDArray, float, float]:
-        """Preconditioned line search inside Z <= radius, with the radius adapted to the last prediction."""
+        """Line search on the model's prediction inside Z <= radius along the gradient and the
+        Mahalanobis-preconditioned gradient; the radius follows how well the last step's predicted gain
+        showed up in this trial's measured efficiency."""
         par, p = self.parameterization, self.params
         lo, hi = self.radius_bounds
-        anchor = self.anchor
         verdict = "first"
-        if anchor is not None:
-            gain = measured.efficiency - anchor["measured"]
-            promised = anchor["predicted_next"] - anchor["model_efficiency"]
-            noise = 2.0 * np.hypot(measured.standard_error, anchor["measured_se"])
-            if gain < -noise:
-                verdict = "worse"
-            elif gain >= 0.5 * promised - noise and anchor["Z"] >= 0.8 * self.radius:
-                verdict = "confirmed"
-            elif gain < 0.25 * promised:
-                verdict = "short"
+        last = self.history[-1] if self.history else None
+        if last is not None and last.get("predicted_next") is not None:
+            gain = measured.efficiency - last["measured_efficiency"]
+            promised = last["predicted_next"] - last["model_efficiency"]
+            noise = 2.0 * np.hypot(measured.standard_error, last["measured_se"])
+            used = last["Z"] >= 0.25 * last["radius"]
+            if gain >= 0.5 * promised - noise and used:
+                verdict, self.radius = "confirmed", min(hi, 2.0 * self.radius)
+            elif gain < 0.25 * promised - noise:
+                verdict, self.radius = "short", max(lo, 0.5 * self.radius)
             else:
-                verdict = "partial"
-        if verdict == "worse":
-            # take the step back: restart from the anchor's gait with half its step along its direction
-            self.radius = max(lo, self.radius / 4.0)
-            report["trust"] = verdict
-            report["radius"] = self.radius
-            direction = np.asarray(anchor["direction"])
-            phi = np.linspace(0.0, TWO_PI, self.samples, endpoint=False)
-            c_inv = np.asarray(anchor["c_inv"])
-            p_anchor = np.asarray(anchor["params"])
-            alpha, z = _step_to_threshold(
-                lambda a: float(_mahalanobis(par, p_anchor, p_anchor + a * direction, c_inv, phi)),
-                self.radius, self.tolerance,
-            )
-            promised = anchor["predicted_next"] - anchor["model_efficiency"]
-            anchor["predicted_next"] = anchor["model_efficiency"] + promised * alpha / anchor["alpha"]
-            anchor["alpha"], anchor["Z"] = alpha, z
-            return p_anchor + alpha * direction, alpha, z
-        if verdict == "confirmed":
-            self.radius = min(hi, 2.0 * self.radius)
-        elif verdict == "short":
-            self.radius = max(lo, self.radius / 2.0)
+                verdict = "kept"
         report["trust"] = verdict
         report["radius"] = self.radius
 
         phi = np.linspace(0.0, TWO_PI, self.samples, endpoint=False)
         c_inv = _covariance_inverse(model.covariance, phi, offset)
-        direction = preconditioned_direction(par, p, evaluation.gradient, model.covariance, self.samples, offset)
-        alpha_max, _ = _step_to_threshold(
-            lambda a: float(_mahalanobis(par, p, p + a * direction, c_inv, phi)), self.radius, self.tolerance
-        )
-        alphas = alpha_max * np.linspace(0.125, 1.0, 8)
-        candidates = p + alphas[:, None] * direction
+        directions = [
+            evaluation.gradient,
+            preconditioned_direction(par, p, evaluation.gradient, model.covariance, self.samples, offset),
+        ]
+        fractions = 2.0 ** -np.arange(self.line_search_points)[::-1]
+        candidates = [p[None, :]]
+        for d in directions:
+            alpha_max, _ = _step_to_threshold(
+                lambda a: float(_mahalanobis(par, p, p + a * d, c_inv, phi)), self.radius, self.tolerance
+            )
+            candidates.append(p + (alpha_max * fractions)[:, None] * d)
+        candidates = np.concatenate(candidates)
         predicted = efficiency(model, par, candidates, self.direction, self.samples, offset)
         best = int(np.argmax(predicted))
-        alpha = float(alphas[best])
-        z = float(_mahalanobis(par, p, candidates[best], c_inv, phi))
-        self.anchor = {
-            "params": p.tolist(),
-            "direction": direction.tolist(),
-            "c_inv": c_inv.tolist(),
-            "measured": measured.efficiency,
-            "measured_se": measured.standard_error,
-            "model_efficiency": evaluation.efficiency,
-            "predicted_next": float(predicted[best]),
-            "alpha": alpha,
-            "Z": z,
-        }
-        return candidates[best], alpha, z
+        labels = ["none"] + ["gradient"] * fractions.size + ["preconditioned"] * fractions.size
+        p_next, label = candidates[best], labels[best]
+        if self.inner_iterations > 0:
+            field = ModelField(model, offset)
+            ascent = trust_region_ascent(field, par, p, c_inv, phi, self.radius, p_next, self.direction,
+                                         self.samples, self.inner_iterations)
+            if float(efficiency(model, par, ascent, self.direction, self.samples, offset)) > predicted[best]:
+                p_next, label = ascent, "ascent"
+        report["direction"] = label
+        z = float(_mahalanobis(par, p, p_next, c_inv, phi))
+        alpha = float(np.linalg.norm(p_next - p) / np.linalg.norm(evaluation.gradient))
+        return p_next, alpha, z
+
+
+def trust_region_ascent(
+    field: Any, parameterization: Any, p0: NDArray, c_inv: NDArray, phi_z: NDArray, radius: float,
+    start: NDArray, direction: str = "x", samples: int = DEFAULT_SAMPLES, maxiter: int = 20,
+) -> NDArray:
+    """Maximize a field's efficiency over p inside Z(p0, p) <= radius (eq. 22): L-BFGS-B on the exact
+    gradient with a quadratic penalty on Z beyond the radius, then pulled back onto the boundary along
+    the segment from p0 if it still lies outside."""
+    phi = cycle_phases(samples)
+    base = parameterization.shapes(p0, phi_z)
+    jac_cache: dict = {}
+    scale = max(abs(float(_cycle_efficiency(field, parameterization.shapes(start, phi), phi, direction)[0])), 1e-3)
+
+    def z_and_grad(p: NDArray) -> tuple[float, NDArray]:
+        diff = parameterization.shapes(p, phi_z) - base
+        w = np.einsum("kij,kj->ki", c_inv, diff)
+        jac = parameterization.jacobian(p, phi_z)
+        return float(np.sum(diff * w) / phi_z.size), 2.0 * np.einsum("kdn,kd->n", jac, w) / phi_z.size
+
+    def objective(p: NDArray) -> tuple[float, NDArray]:
+        shapes = parameterization.shapes(p, phi)
+        try:
+            gamma, _, _, grad = _cycle_gradient(field, shapes, phi, direction)
+        except ValueError:
+            return 1e3, np.zeros_like(p)
+        g = np.einsum("kd,kdn->n", grad, parameterization.jacobian(p, phi))
+        z, dz = z_and_grad(p)
+        excess = max(0.0, z / radius - 1.0)
+        return -gamma / scale + 1e3 * excess**2, -g / scale + 2e3 * excess * dz / radius
+
+    res = sp_optimize.minimize(objective, start, jac=True, method="L-BFGS-B", options={"maxiter": maxiter})
+    p = res.x
+    if z_and_grad(p)[0] > radius:
+        t, _ = _step_to_threshold(lambda a: z_and_grad(p0 + a * (p - p0))[0], radius, 0.01)
+        p = p0 + min(t, 1.0) * (p - p0)
+    return p
 
     # ------------------------------------------------------------------ state
-    _SETTINGS = ("step", "direction", "threshold", "tolerance", "samples", "radius_bounds", "model_options")
+    _SETTINGS = ("step", "direction", "threshold", "tolerance", "samples", "radius_bounds", "model_options",
+                 "line_search_points", "inner_iterations", "channel_fraction")
 
     def to_json(self) -> str:
         """The whole state as JSON (floats round-trip exactly, so a resumed run continues identically)."""
@@ -692,7 +775,6 @@ class GaitOptimizer:
             "radius": self.radius,
             "iteration": self.iteration,
             "history": self.history,
-            "anchor": self.anchor,
         }
         return json.dumps(state)
 
@@ -707,7 +789,7 @@ class GaitOptimizer:
         except json.JSONDecodeError as exc:
             raise ValueError(f"optimizer state is not valid JSON: {exc}") from exc
         missing = {"version", "parameterization", "params", "cost", "settings", "radius", "iteration",
-                   "history", "anchor"} - set(state)
+                   "history"} - set(state)
         if missing:
             raise ValueError(f"optimizer state lacks {sorted(missing)}")
         settings = dict(state["settings"])
@@ -716,7 +798,6 @@ class GaitOptimizer:
         opt.radius = float(state["radius"])
         opt.iteration = int(state["iteration"])
         opt.history = list(state["history"])
-        opt.anchor = state["anchor"]
         return opt
 
     def save(self, path: Any) -> None:
@@ -802,7 +883,7 @@ def run_simulated_optimization(
         frame = simulate(swimmer, gait, cycles, seed=trial_seed(seed, i), noise_scale=noise_scale)
         report = opt.tell(frame)
         gamma, s, disp = truth(np.asarray(report["params"]))
-        report.update(true_efficiency=gamma, cost=s, displacement=disp, cot=1.0 / gamma if gamma else float("inf"))
+        report.update(true_efficiency=gamma, cost=s, displacement=disp, cot=cost_of_transport(gamma))
         opt.history[-1].update(true_efficiency=gamma, cost=s, displacement=disp, cot=report["cot"])
         if state_path is not None:
             opt.save(state_path)
@@ -814,14 +895,22 @@ def run_simulated_optimization(
         "settings": {"links": links, "start": start, "iterations": iterations, "cycles": cycles, "seed": seed,
                      "noise_scale": noise_scale, "step": opt.step, "cost": opt.cost, "samples": samples},
         "history": [_public_entry(h) for h in opt.history[:iterations]],
-        "final": {"params": opt.params.tolist(), "true_efficiency": gamma, "cot": 1.0 / gamma if gamma else float("inf")},
+        "final": {"params": opt.params.tolist(), "true_efficiency": gamma, "cot": cost_of_transport(gamma)},
         "optimum": None,
     }
     if optimum:
         params, value = cached_true_optimum(links, start, opt.direction, samples)
-        result["optimum"] = {"params": params.tolist(), "efficiency": value, "cot": 1.0 / value}
+        result["optimum"] = {"params": params.tolist(), "efficiency": value, "cot": cost_of_transport(value)}
     return result
+
+
+def cost_of_transport(gamma: float) -> float:
+    """COT = 1 / gamma; infinite for a gait that does not move forward (gamma <= 1e-12)."""
+    return 1.0 / gamma if gamma > 1e-12 else float("inf")
 
 
 def _public_entry(h: dict) -> dict:
     return {k: v for k, v in h.items() if k != "c_inv"}
+
+
+from gaitlab.score import score_gait  # noqa: E402  (re-exported: the CLI and service call optimize.score_gait)
