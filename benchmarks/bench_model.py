@@ -7,6 +7,7 @@ Run: .venv/bin/python -m benchmarks.bench_model [--quick]
 from __future__ import annotations
 
 import argparse
+import os
 import platform
 import time
 
@@ -70,7 +71,11 @@ def bench_recovery(seeds: int) -> str:
     lines = ["| links (d) | cycles | rel. error A | rel. error dA |", "|---|---|---|---|"]
     for links, cycles_list in grid.items():
         for cycles in cycles_list:
-            errs = np.array([_recovery(links, cycles, seed) for seed in range(seeds)])
+            try:
+                errs = np.array([_recovery(links, cycles, seed) for seed in range(seeds)])
+            except ValueError as exc:
+                lines.append(f"| {links} ({links - 1}) | {cycles} | refused: {exc} | |")
+                continue
             lines.append(f"| {links} ({links - 1}) | {cycles} | {errs[:, 0].mean():.3f} | {errs[:, 1].mean():.3f} |")
     return "\n".join(lines)
 
@@ -113,14 +118,16 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true", help="fewer repeats and seeds")
     quick = ap.parse_args().quick
-    print(f"machine: {platform.machine()}, python {platform.python_version()}, "
-          f"{time.strftime('%Y-%m-%d', time.gmtime())}\n")
-    print("### Fit time\n\n" + bench_fit_time(3 if quick else 7) + "\n")
+    print(f"machine: {platform.machine()}, {os.cpu_count()} cores, OPENBLAS_NUM_THREADS="
+          f"{os.environ.get('OPENBLAS_NUM_THREADS', 'unset')}, python {platform.python_version()}, "
+          f"{time.strftime('%Y-%m-%d', time.gmtime())}\n", flush=True)
+    print("### Fit time\n\n" + bench_fit_time(3 if quick else 7) + "\n", flush=True)
     print("### Recovery of A and dA along the cycle (default noise, mean over seeds)\n\n"
-          + bench_recovery(1 if quick else 3) + "\n")
-    print("### Ridge chosen from held-out blocks vs least squares (9 links)\n\n" + bench_ridge(1 if quick else 3) + "\n")
+          + bench_recovery(1 if quick else 3) + "\n", flush=True)
+    print("### Ridge chosen from held-out blocks vs least squares (9 links)\n\n" + bench_ridge(1 if quick else 3)
+          + "\n", flush=True)
     print("### Accuracy experiment: held-out RMS error of x body velocity vs eq. 15\n\n"
-          + bench_accuracy(2 if quick else 5) + "\n")
+          + bench_accuracy(2 if quick else 5) + "\n", flush=True)
 
 
 if __name__ == "__main__":

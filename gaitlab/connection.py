@@ -129,9 +129,9 @@ def fit_binned_regression(
     per_cycle = n / max(cycles, 1e-12)
     need_n = MIN_BINS * min_per_unknown * p
     need_cycles = int(np.ceil(max(need_n / per_cycle, min_cycles))) if per_cycle > 0 else None
-    if cycles < min_cycles or n < need_n:
+    if round(cycles, 1) < min_cycles or n < need_n:  # rounding: an estimated phase may span 3.97 of 4 cycles
         raise ValueError(
-            f"{label}: {n} samples over {cycles:.1f} cycles cannot identify {p} unknowns per phase bin "
+            f"{label}: {n} samples over {cycles:.2f} cycles cannot identify {p} unknowns per phase bin "
             f"(at least {min_cycles:g} cycles, and each of {MIN_BINS} bins needs >= {min_per_unknown:g} x {p} "
             f"samples); need at least {need_cycles} cycles at {per_cycle:.0f} samples per cycle")
 
@@ -140,8 +140,7 @@ def fit_binned_regression(
         raise ValueError(f"{label}: phase_bins must be >= 3, got {phase_bins}")
     h = TWO_PI / M
     if window is None:
-        w = float(np.clip(TWO_PI * target_per_unknown * p / n, h, TWO_PI / MIN_BINS))
-        w = max(w, h)
+        w = max(h, min(TWO_PI * target_per_unknown * p / n, TWO_PI / MIN_BINS))
     else:
         w = float(window)
         if not 0.0 < w <= TWO_PI:
