@@ -274,6 +274,20 @@ def fit_binned_regression(
         residuals=np.sqrt(np.maximum(sse, 0.0) / nt[:, None]), samples_per_bin=counts, n_cycles=cycles)
 
 
+def prediction_inputs(phase, r, r_dot, d: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """phase broadcast to r's leading axes, r and r_dot (..., d) as floats; ValueError naming the shapes."""
+    phase = np.asarray(phase, dtype=float)
+    r, r_dot = np.asarray(r, dtype=float), np.asarray(r_dot, dtype=float)
+    try:
+        ok = r.shape[-1] == d and r_dot.shape == r.shape and np.broadcast_shapes(phase.shape, r.shape[:-1]) == r.shape[:-1]
+    except (ValueError, IndexError):
+        ok = False
+    if not ok:
+        raise ValueError(f"predict: need r and r_dot (..., {d}) and phase broadcastable to r's leading axes; "
+                         f"got r {r.shape}, r_dot {r_dot.shape}, phase {phase.shape}")
+    return np.broadcast_to(phase, r.shape[:-1]), r, r_dot
+
+
 def min_cycles(d: int) -> float:
     """Fewest cycles accepted for a d-dimensional shape space: d + 2 (at least 3). Measured (benchmarks):
     the relative dA error at default noise is ~0.5 at d + 2 cycles and halves by ~2.5 d cycles."""
@@ -359,10 +373,6 @@ class ConnectionRegression:
 
     def predict(self, phase: np.ndarray, r: np.ndarray, r_dot: np.ndarray) -> np.ndarray:
         """Body velocity (..., 3) from eq. 12 expanded at each sample's own phase (footnote 3)."""
-        phase = np.asarray(phase, dtype=float)
-        r, r_dot = np.asarray(r, dtype=float), np.asarray(r_dot, dtype=float)
-        if r.shape[-1] != self.dim_ or r_dot.shape != r.shape or r.shape[:-1] != phase.shape:
-            raise ValueError(f"predict: need phase (...,), r and r_dot (..., {self.dim_}); got "
-                             f"{phase.shape}, {r.shape}, {r_dot.shape}")
+        phase, r, r_dot = prediction_inputs(phase, r, r_dot, self.dim_)
         x = connection_features(r - self.cycle_.shape(phase), r_dot - self.cycle_.derivative(phase) * self.phase_rate_)
         return np.einsum("...p,...pq->...q", x, self.fit_.at(phase))

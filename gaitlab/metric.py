@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from gaitlab.connection import check_samples, fit_binned_regression, min_cycles
+from gaitlab.connection import check_samples, fit_binned_regression, min_cycles, prediction_inputs
 
 MetricCoefficients = namedtuple("MetricCoefficients", "M dM")
 
@@ -143,11 +143,7 @@ class MetricRegression:
 
     def predict(self, phase: np.ndarray, r: np.ndarray, r_dot: np.ndarray) -> np.ndarray:
         """Power (...,) from eq. 24 expanded at each sample's own phase."""
-        phase = np.asarray(phase, dtype=float)
-        r, r_dot = np.asarray(r, dtype=float), np.asarray(r_dot, dtype=float)
-        if r.shape[-1] != self.dim_ or r_dot.shape != r.shape or r.shape[:-1] != phase.shape:
-            raise ValueError(f"predict: need phase (...,), r and r_dot (..., {self.dim_}); got "
-                             f"{phase.shape}, {r.shape}, {r_dot.shape}")
+        phase, r, r_dot = prediction_inputs(phase, r, r_dot, self.dim_)
         x = metric_features(r - self.cycle_.shape(phase), r_dot - self.cycle_.derivative(phase) * self.phase_rate_)
         return np.einsum("...p,...p->...", x, self.fit_.at(phase)[..., 0])
 

@@ -207,8 +207,6 @@ class LocalModel:
         """xi dt/dphi (..., K, 3) of a candidate gait r(phi) (..., K, d) with dr/dphi, paced at the fitted
         phase rate: eq. 12 with r_dot = dr/dphi * rate, divided by the rate."""
         self._check()
-        shapes = np.asarray(shapes, dtype=float)
-        phi = np.broadcast_to(np.asarray(phi, dtype=float), shapes.shape[:-1])
         w = self.phase_rate_
         return self.connection_.predict(phi, shapes, np.asarray(shape_derivatives, dtype=float) * w) / w
 

@@ -97,6 +97,10 @@ def test_predict_broadcasts_over_leading_axes():
     batched = model.predict(t[:400].reshape(2, 200), r[:400].reshape(2, 200, 2), r_dot[:400].reshape(2, 200, 2))
     np.testing.assert_allclose(batched.reshape(400, 3), flat)
     assert model.coefficients(np.zeros((4, 5))).dA.shape == (4, 5, 3, 2, 2)
+    shared = model.predict(t[:200], r[:400].reshape(2, 200, 2), r_dot[:400].reshape(2, 200, 2))  # phase (200,)
+    np.testing.assert_allclose(shared[0], flat[:200])
+    with pytest.raises(ValueError, match=r"phase broadcastable.*phase \(7,\)"):
+        model.predict(t[:7], r[:400].reshape(2, 200, 2), r_dot[:400].reshape(2, 200, 2))
 
 
 def test_diagnostics_shapes_and_sizes():
