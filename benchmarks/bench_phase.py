@@ -9,6 +9,7 @@ Run: ``python -m benchmarks.bench_phase``; prints markdown tables. With ``--writ
 from __future__ import annotations
 
 import datetime
+import os
 import platform
 import re
 import sys
@@ -71,13 +72,15 @@ def _accuracy_rows() -> list[str]:
     return rows
 
 
-def _time(fn, repeats: int) -> float:
-    times = []
+def _time(fn, repeats: int) -> str:
+    """Median wall-clock and median process CPU time (the machine is shared: CPU time is less load-dependent)."""
+    wall, cpu = [], []
     for _ in range(repeats):
-        start = time.perf_counter()
+        start, start_cpu = time.perf_counter(), time.process_time()
         fn()
-        times.append(time.perf_counter() - start)
-    return float(np.median(times))
+        wall.append(time.perf_counter() - start)
+        cpu.append(time.process_time() - start_cpu)
+    return f"{np.median(wall):.3f} s | {np.median(cpu):.3f} s"
 
 
 def _speed_rows() -> list[str]:
@@ -92,8 +95,8 @@ def _speed_rows() -> list[str]:
             Phaser().fit([X]).transform(X)
 
     return [
-        f"| fit + transform, {len(small)} samples x 8 channels (30 cycles) | {_time(lambda: run(small), REPEATS):.3f} s | < 0.2 s |",
-        f"| fit + transform, {len(big)} samples x 8 channels (5000 cycles) | {_time(lambda: run(big), 3):.2f} s | < 10 s |",
+        f"| fit + transform, {len(small)} samples x 8 channels (30 cycles) | {_time(lambda: run(small), REPEATS)} | < 0.2 s |",
+        f"| fit + transform, {len(big)} samples x 8 channels (5000 cycles) | {_time(lambda: run(big), 3)} | < 10 s |",
     ]
 
 
@@ -120,10 +123,11 @@ def main(write: bool = False) -> str:
         "the per-channel corrections (the plain Hilbert angle of one projection turns non-uniformly). "
         "Kralemann uses a fixed order 10.",
         "",
-        f"Speed (9-link serpenoid, default noise; median of {REPEATS} runs, 3 for 10^6 samples):",
+        f"Speed (9-link serpenoid, default noise; median of {REPEATS} runs, 3 for 10^6 samples; load average "
+        f"{os.getloadavg()[0]:.1f} on 2 cores at the start, so wall times are inflated by other jobs):",
         "",
-        "| run | time | target |",
-        "|---|---|---|",
+        "| run | wall | CPU (process) | target |",
+        "|---|---|---|---|",
         *_speed_rows(),
         "",
     ]

@@ -61,6 +61,17 @@ def _wrap(angle: np.ndarray) -> np.ndarray:
     return np.angle(np.exp(1j * angle))
 
 
+def _unwrap(angle: np.ndarray) -> np.ndarray:
+    """np.unwrap along axis 0 (steps taken modulo 2 pi into [-pi, pi)), with fewer temporaries."""
+    step = np.diff(angle, axis=0)
+    step -= TWO_PI * np.round(step / TWO_PI)
+    out = np.empty_like(angle)
+    out[0] = angle[0]
+    np.cumsum(step, axis=0, out=out[1:])
+    out[1:] += angle[0]
+    return out
+
+
 def circular_rms_error(estimated: npt.ArrayLike, true: npt.ArrayLike) -> float:
     """RMS of the wrapped difference estimated - true after removing its circular-mean offset (radians)."""
     estimated = np.asarray(estimated, dtype=float)
@@ -73,7 +84,9 @@ def circular_rms_error(estimated: npt.ArrayLike, true: npt.ArrayLike) -> float:
 
 
 def _dominant_period(Z: np.ndarray) -> float | None:
-    """Period (samples) of the largest peak of the summed power spectrum; None below two cycles."""
+    """Period (samples) of the largest peak of the summed power spectrum of (at most the first 2^16 samples
+    of) Z; None below two cycles.  Only used to choose the padding."""
+    Z = Z[: 1 << 16]
     n = len(Z)
     power = np.sum(np.abs(scipy.fft.rfft(Z - Z.mean(axis=0), axis=0)) ** 2, axis=1)
     power[0] = 0.0
@@ -140,7 +153,7 @@ def _first_pc(Z: np.ndarray) -> np.ndarray:
 
 def hilbert_phase(X: npt.ArrayLike) -> np.ndarray:
     """Plain estimator: unwrapped angle of the analytic signal of the first principal component of X."""
-    return np.unwrap(np.angle(analytic_signal(_first_pc(X))))
+    return _unwrap(np.angle(analytic_signal(_first_pc(X))))
 
 
 def kralemann_phase(X: npt.ArrayLike, order: int = 10) -> np.ndarray:
@@ -306,7 +319,7 @@ class Phaser:
         z = (x - self.mean_) / self.scale_
         z = z - z.mean(axis=0)
         a = analytic_signal(z)
-        return np.unwrap(np.angle(a), axis=0), np.abs(a), z
+        return _unwrap(np.angle(a)), np.abs(a), z
 
     def _section_crossings(self, z: np.ndarray, period: float) -> np.ndarray:
         """Fractional sample positions of upward zero crossings of the low-passed section channel."""
@@ -375,7 +388,7 @@ class Phaser:
         v = np.linalg.eigh(gram)[1][:, -1]
         self.weights_ = v * np.exp(-1j * np.angle(v.sum()))
         combined = [self._combine(ph, p[1]) for ph, p in zip(phis, proto)]
-        psis = [np.unwrap(np.angle(u)) for u in combined]
+        psis = [_unwrap(np.angle(u)) for u in combined]
         # 6. final correction, phase zero at the section
         self.correction_ = _fit_correction(psis, ts, [np.abs(u) for u in combined], self.order, self.max_order)
         self.offset_ = 0.0
@@ -403,14 +416,14 @@ class Phaser:
         itself, goes backwards.  (The quarter-cycle span keeps non-convex cycles from looking reversed.)"""
         if self.rotation_r2_ > 0.5:
             m = self.rotation_weights_
-            return self._local_rate(np.unwrap(np.arctan2(z @ m.imag, z @ m.real)), t, 1 / 8) < 0
+            return self._local_rate(_unwrap(np.arctan2(z @ m.imag, z @ m.real)), t, 1 / 8) < 0
         return self._local_rate(phase, t, 1 / 8) < 0
 
     def _transform_one(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(phase, combined amplitude, z-scored centred channels) of one trial."""
         theta, rho, z = self._protophases(x)
         u = self._combine(self._channel_phases(theta), rho)
-        return self.correction_.apply(np.unwrap(np.angle(u))) - self.offset_, np.abs(u), z
+        return self.correction_.apply(_unwrap(np.angle(u))) - self.offset_, np.abs(u), z
 
     def _check(self) -> None:
         if not hasattr(self, "correction_"):
