@@ -159,7 +159,7 @@ def simulated():
 
     gait = gaits.Gait(*gaits.circle(1.0, gaits.Fourier(2, 3)))
     swimmer = Swimmer(3)
-    return gait, simulate(swimmer, gait, 30, seed=11), simulate(swimmer, gait, 30, seed=12)
+    return gait, simulate(swimmer, gait, 15, seed=11, trials=2), simulate(swimmer, gait, 30, seed=12)
 
 
 def test_phaser_on_simulator_within_0p1_rad(simulated):
@@ -167,6 +167,11 @@ def test_phaser_on_simulator_within_0p1_rad(simulated):
 
     _, train, test = simulated
     phaser = quiet_fit(validate(train))  # a TrajectoryTable: its shape columns are the channels
+    assert len(phaser.quality_["cycles_per_trial"]) == 2
+    in_sample = phaser.transform(validate(train))  # per trial, in row order
+    for k in (0, 1):
+        rows = train["trial"].to_numpy() == k
+        assert circular_rms_error(in_sample[rows], train["phase"].to_numpy()[rows]) < 0.1
     est = phaser.transform(validate(test))
     err = circular_rms_error(est, test["phase"].to_numpy())
     assert err < 0.1
