@@ -264,6 +264,8 @@ def _cmd_experiment(args: argparse.Namespace) -> int:
         results = run_study(
             args.name, out, runs=args.runs, executor=args.executor, iterations=args.iterations, seed=args.seed
         )
+        for run_id, error in results["failed"].items():
+            print(f"run {run_id} failed: {error}", file=sys.stderr)
         _try_plot("study_plot", results, out / f"{args.name}.png")
     if args.record:
         from gaitlab.recording import record_study

@@ -97,11 +97,23 @@ def _spread(specs: list[RunSpec], runs: int) -> list[RunSpec]:
 
 
 def execute_run(spec: RunSpec) -> dict[str, Any]:
-    """Run one optimization (or a baseline) and return its per-iteration record."""
+    """Run one optimization (or a baseline) and return its per-iteration record.
+
+    A run the library refuses (a ValueError, e.g. a trial whose data cannot identify the model) is recorded
+    with its ``error`` instead of stopping the study; it is not run again on resume.
+    """
+    try:
+        result = _optimize(spec)
+    except ValueError as exc:
+        return {"spec": asdict(spec), "error": str(exc)}
+    return {"spec": asdict(spec), **_iteration_table(spec.links, result)}
+
+
+def _optimize(spec: RunSpec) -> dict[str, Any]:
     if spec.method == "gaitlab":
         from gaitlab.optimize import run_simulated_optimization
 
-        result = run_simulated_optimization(
+        return run_simulated_optimization(
             links=spec.links,
             start=spec.start,
             iterations=spec.iterations,
@@ -109,12 +121,11 @@ def execute_run(spec: RunSpec) -> dict[str, Any]:
             seed=spec.seed,
             noise_scale=spec.noise_scale,
             step=spec.step,
+            optimum=False,  # the ceiling depends only on (links, start): computed once per study
         )
-    else:
-        from gaitlab.baselines import run_baseline
+    from gaitlab.baselines import run_baseline
 
-        result = run_baseline(spec.method, spec.links, spec.start, spec.iterations, spec.cycles, spec.seed, spec.noise_scale)
-    return {"spec": asdict(spec), **_iteration_table(spec.links, result)}
+    return run_baseline(spec.method, spec.links, spec.start, spec.iterations, spec.cycles, spec.seed, spec.noise_scale)
 
 
 def _iteration_table(links: int, result: dict[str, Any]) -> dict[str, Any]:
@@ -136,7 +147,6 @@ def _iteration_table(links: int, result: dict[str, Any]) -> dict[str, Any]:
         "efficiency": (displacement / cost).tolist(),
         "measured_efficiency": [entry.get("measured_efficiency") for entry in result["history"]],
         "final_params": list(result["final"]["params"]),
-        "optimum_efficiency": result.get("optimum", {}).get("efficiency"),
     }
 
 
@@ -202,25 +212,29 @@ def _key(spec: RunSpec) -> str:
 
 
 def _finished_runs(log: Path) -> dict[str, dict[str, Any]]:
-    """Runs recorded in the log; a torn last line (crash mid-write) is ignored and run again."""
+    """Runs recorded in the log. A torn last line (a crash mid-write) is cut off, so appends stay whole."""
     finished: dict[str, dict[str, Any]] = {}
     if not log.exists():
         return finished
-    with open(log, encoding="utf-8") as handle:
-        for line in handle:
-            try:
-                record = json.loads(line)
-            except json.JSONDecodeError:
-                continue
-            finished[_key(RunSpec(**record["spec"]))] = record
+    text = log.read_bytes()
+    whole = text[: text.rfind(b"\n") + 1]
+    if len(whole) < len(text):
+        with open(log, "r+b") as handle:
+            handle.truncate(len(whole))
+    for line in whole.decode("utf-8").splitlines():
+        record = json.loads(line)
+        finished[_key(RunSpec(**record["spec"]))] = record
     return finished
 
 
 def summarize(runs: list[dict[str, Any]]) -> dict[str, Any]:
-    """Per group (start or noise level) and iteration: mean and covariance of (cost, displacement), mean COT."""
+    """Per group (method or noise level) and iteration, over the runs that finished: mean and covariance of
+    (cost, displacement), mean efficiency and COT."""
     groups: dict[str, list[dict[str, Any]]] = {}
     for run in runs:
         spec = run["spec"]
+        if "error" in run:
+            continue
         group = f"noise {spec['noise_scale']:g}" if spec["study"] == "noise" else spec["method"]
         groups.setdefault(group, []).append(run)
     summary = {}
@@ -245,6 +259,29 @@ def summarize(runs: list[dict[str, Any]]) -> dict[str, Any]:
     return summary
 
 
+def _ceiling(links: int, start: str) -> dict[str, Any]:
+    from gaitlab.optimize import cached_true_optimum
+
+    params, efficiency = cached_true_optimum(links, start)
+    return {"links": links, "start": start, "efficiency": efficiency, "cot": 1.0 / efficiency, "params": params.tolist()}
+
+
+def true_optima(specs: list[RunSpec], out_dir: str | os.PathLike[str], executor: str = "local") -> dict[str, Any]:
+    """The true-model optimum (the ceiling) of every (links, start) of a study, keyed "links/start".
+
+    Computed once per study over the executor and kept in ``out_dir/optima.json`` for resumed studies.
+    """
+    path = Path(out_dir) / "optima.json"
+    optima = json.loads(path.read_text()) if path.exists() else {}
+    missing = sorted({(s.links, s.start) for s in specs} - {(o["links"], o["start"]) for o in optima.values()})
+    if missing:
+        with make_executor(executor) as pool:
+            for optimum in pool.map(_ceiling, *zip(*missing)):
+                optima[f"{optimum['links']}/{optimum['start']}"] = optimum
+        atomic_write_text(path, json.dumps(optima))
+    return optima
+
+
 def run_study(
     name: str,
     out_dir: str | os.PathLike[str],
@@ -264,7 +301,13 @@ def run_study(
             bar.refresh()
 
         records = run_specs(specs, out_dir, executor=executor, progress=progress)
-    optimum = next((r["optimum_efficiency"] for r in records if r.get("optimum_efficiency")), None)
-    results = {"study": name, "executor": executor, "runs": records, "summary": summarize(records), "optimum_efficiency": optimum}
+    results = {
+        "study": name,
+        "executor": executor,
+        "runs": records,
+        "summary": summarize(records),
+        "failed": {r["spec"]["run_id"]: r["error"] for r in records if "error" in r},
+        "optima": true_optima(specs, out_dir, executor),
+    }
     atomic_write_text(Path(out_dir) / "results.json", json.dumps(results))
     return results
