@@ -479,6 +479,7 @@ class Phaser:
             "phase_rate_units": "rad/sample" if per_sample else "rad/s",
             "phase_rate_cv": float(np.std(rates) / abs(mean_rate)) if mean_rate != 0 else float("inf"),
             "reversal_fraction": float(np.mean(np.concatenate(reversals))),
+            "negative_rate_fraction": float(np.mean(rates < 0)),
             "pause_fraction": float(np.mean(amp < self.pause_threshold)),
             "correction_orders": [c.order for c in self.channel_corrections_] + [self.correction_.order],
             "channel_weights": np.abs(self.weights_).tolist(),
