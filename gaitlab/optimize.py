@@ -20,6 +20,7 @@ from typing import Any, Callable
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+from scipy import linalg as scipy_linalg
 from scipy import optimize as sp_optimize
 
 from gaitlab import se2
@@ -98,15 +99,20 @@ class ModelField:
         self.model = model
         self.offset = float(offset)
         self._cost_cache: dict = {}
+        self._coef_cache: dict = {}
         self.dim = int(np.asarray(model.cycle_.shape(np.zeros(1))).shape[-1])
 
     def steps(self, r_mid: NDArray, dr: NDArray, phi_mid: NDArray, dphi: NDArray, derivatives: bool = True):
-        phi_m = phi_mid + self.offset
-        coef = self.model.coefficients(phi_m)
-        C, B, A, dA = (np.asarray(c, dtype=float) for c in (coef.C, coef.B, coef.A, coef.dA))
+        key = phi_mid.tobytes()
+        if key not in self._coef_cache:
+            phi_m = phi_mid + self.offset
+            coef = self.model.coefficients(phi_m)
+            self._coef_cache[key] = tuple(np.asarray(c, dtype=float) for c in (coef.C, coef.B, coef.A, coef.dA)) + (
+                np.asarray(self.model.cycle_.shape(phi_m), dtype=float),
+                np.asarray(self.model.cycle_.derivative(phi_m), dtype=float),
+            )
+        C, B, A, dA, theta, dtheta = self._coef_cache[key]
         omega = float(self.model.phase_rate_)
-        theta = np.asarray(self.model.cycle_.shape(phi_m), dtype=float)
-        dtheta = np.asarray(self.model.cycle_.derivative(phi_m), dtype=float)
         delta = r_mid - theta
         e = dr - dtheta * dphi[:, None]
         tau = (dphi / omega)[:, None]
@@ -430,9 +436,8 @@ def preconditioned_direction(
     jac = parameterization.jacobian(p0, phi)  # (K, d, n)
     white = np.einsum("kji,kjn->kin", chol, jac).reshape(-1, jac.shape[-1])
     G = white.T @ white / phi.size
-    vals, vecs = np.linalg.eigh(G)
-    keep = vals > 1e-10 * vals.max()
-    return vecs[:, keep] @ ((vecs[:, keep].T @ np.asarray(gradient, float)) / vals[keep])
+    ridge = 1e-9 * np.trace(G) / G.shape[0] + 1e-300  # directions the gait does not depend on get no step
+    return scipy_linalg.cho_solve(scipy_linalg.cho_factor(G + ridge * np.eye(G.shape[0])), np.asarray(gradient, float))
 
 
 # --------------------------------------------------------------------------- measured efficiency (data)
@@ -577,8 +582,9 @@ class GaitOptimizer:
         radius_bounds: tuple[float, float] = (1.0, 200.0),
         model_options: dict | None = None,
         line_search_points: int = 8,
-        inner_iterations: int = 0,
+        inner_iterations: int = 20,
         channel_fraction: float = 0.25,
+        preconditioned: bool = False,
     ):
         if step not in STEP_RULES:
             raise ValueError(f"step must be one of {STEP_RULES}; got {step!r}")
@@ -601,6 +607,7 @@ class GaitOptimizer:
         self.line_search_points = int(line_search_points)
         self.inner_iterations = int(inner_iterations)
         self.channel_fraction = float(channel_fraction)
+        self.preconditioned = bool(preconditioned)
         self.radius = float(threshold)
         self.iteration = 0
         self.history: list[dict] = []
@@ -692,10 +699,10 @@ class GaitOptimizer:
 
         phi = np.linspace(0.0, TWO_PI, self.samples, endpoint=False)
         c_inv = _covariance_inverse(model.covariance, phi, offset)
-        directions = [
-            evaluation.gradient,
-            preconditioned_direction(par, p, evaluation.gradient, model.covariance, self.samples, offset),
-        ]
+        directions = [evaluation.gradient]
+        if self.preconditioned:
+            directions.append(
+                preconditioned_direction(par, p, evaluation.gradient, model.covariance, self.samples, offset))
         fractions = 2.0 ** -np.arange(self.line_search_points)[::-1]
         candidates = [p[None, :]]
         for d in directions:
@@ -706,7 +713,7 @@ class GaitOptimizer:
         candidates = np.concatenate(candidates)
         predicted = efficiency(model, par, candidates, self.direction, self.samples, offset)
         best = int(np.argmax(predicted))
-        labels = ["none"] + ["gradient"] * fractions.size + ["preconditioned"] * fractions.size
+        labels = ["none"] + [name for name in ("gradient", "preconditioned")[: len(directions)] for _ in fractions]
         p_next, label = candidates[best], labels[best]
         if self.inner_iterations > 0:
             field = ModelField(model, offset)
@@ -720,45 +727,9 @@ class GaitOptimizer:
         return p_next, alpha, z
 
 
-def trust_region_ascent(
-    field: Any, parameterization: Any, p0: NDArray, c_inv: NDArray, phi_z: NDArray, radius: float,
-    start: NDArray, direction: str = "x", samples: int = DEFAULT_SAMPLES, maxiter: int = 20,
-) -> NDArray:
-    """Maximize a field's efficiency over p inside Z(p0, p) <= radius (eq. 22): L-BFGS-B on the exact
-    gradient with a quadratic penalty on Z beyond the radius, then pulled back onto the boundary along
-    the segment from p0 if it still lies outside."""
-    phi = cycle_phases(samples)
-    base = parameterization.shapes(p0, phi_z)
-    jac_cache: dict = {}
-    scale = max(abs(float(_cycle_efficiency(field, parameterization.shapes(start, phi), phi, direction)[0])), 1e-3)
-
-    def z_and_grad(p: NDArray) -> tuple[float, NDArray]:
-        diff = parameterization.shapes(p, phi_z) - base
-        w = np.einsum("kij,kj->ki", c_inv, diff)
-        jac = parameterization.jacobian(p, phi_z)
-        return float(np.sum(diff * w) / phi_z.size), 2.0 * np.einsum("kdn,kd->n", jac, w) / phi_z.size
-
-    def objective(p: NDArray) -> tuple[float, NDArray]:
-        shapes = parameterization.shapes(p, phi)
-        try:
-            gamma, _, _, grad = _cycle_gradient(field, shapes, phi, direction)
-        except ValueError:
-            return 1e3, np.zeros_like(p)
-        g = np.einsum("kd,kdn->n", grad, parameterization.jacobian(p, phi))
-        z, dz = z_and_grad(p)
-        excess = max(0.0, z / radius - 1.0)
-        return -gamma / scale + 1e3 * excess**2, -g / scale + 2e3 * excess * dz / radius
-
-    res = sp_optimize.minimize(objective, start, jac=True, method="L-BFGS-B", options={"maxiter": maxiter})
-    p = res.x
-    if z_and_grad(p)[0] > radius:
-        t, _ = _step_to_threshold(lambda a: z_and_grad(p0 + a * (p - p0))[0], radius, 0.01)
-        p = p0 + min(t, 1.0) * (p - p0)
-    return p
-
     # ------------------------------------------------------------------ state
     _SETTINGS = ("step", "direction", "threshold", "tolerance", "samples", "radius_bounds", "model_options",
-                 "line_search_points", "inner_iterations", "channel_fraction")
+                 "line_search_points", "inner_iterations", "channel_fraction", "preconditioned")
 
     def to_json(self) -> str:
         """The whole state as JSON (floats round-trip exactly, so a resumed run continues identically)."""
@@ -811,6 +782,48 @@ def trust_region_ascent(
         from pathlib import Path
 
         return cls.from_json(Path(path).read_text())
+
+
+def trust_region_ascent(
+    field: Any, parameterization: Any, p0: NDArray, c_inv: NDArray, phi_z: NDArray, radius: float,
+    start: NDArray, direction: str = "x", samples: int = DEFAULT_SAMPLES, maxiter: int = 20,
+) -> NDArray:
+    """Maximize a field's efficiency over p inside Z(p0, p) <= radius (eq. 22): L-BFGS-B on the exact
+    gradient with a quadratic penalty on Z beyond the radius, then pulled back onto the boundary along
+    the segment from p0 if it still lies outside."""
+    phi = cycle_phases(samples)
+    if phi_z.size != samples or not np.allclose(phi_z, phi[:-1]):
+        raise ValueError("trust_region_ascent: c_inv must be given at the efficiency's phases 2 pi k / samples")
+    base = parameterization.shapes(p0, phi_z)
+    scale = max(abs(float(_cycle_efficiency(field, parameterization.shapes(start, phi), phi, direction)[0])), 1e-3)
+
+    def z_and_grad(shapes: NDArray, jac: NDArray) -> tuple[float, NDArray]:
+        diff = shapes[:-1] - base
+        w = np.einsum("kij,kj->ki", c_inv, diff)
+        return float(np.sum(diff * w) / phi_z.size), 2.0 * np.einsum("kdn,kd->n", jac[:-1], w) / phi_z.size
+
+    def z_only(p: NDArray) -> float:
+        diff = parameterization.shapes(p, phi_z) - base
+        return float(np.einsum("ki,kij,kj->", diff, c_inv, diff) / phi_z.size)
+
+    def objective(p: NDArray) -> tuple[float, NDArray]:
+        shapes = parameterization.shapes(p, phi)
+        jac = parameterization.jacobian(p, phi)
+        try:
+            gamma, _, _, grad = _cycle_gradient(field, shapes, phi, direction)
+        except ValueError:
+            return 1e3, np.zeros_like(p)
+        g = np.einsum("kd,kdn->n", grad, jac)
+        z, dz = z_and_grad(shapes, jac)
+        excess = max(0.0, z / radius - 1.0)
+        return -gamma / scale + 1e3 * excess**2, -g / scale + 2e3 * excess * dz / radius
+
+    res = sp_optimize.minimize(objective, start, jac=True, method="L-BFGS-B", options={"maxiter": maxiter})
+    p = res.x
+    if z_only(p) > radius:
+        t, _ = _step_to_threshold(lambda a: z_only(p0 + a * (p - p0)), radius, 0.01)
+        p = p0 + min(t, 1.0) * (p - p0)
+    return p
 
 
 # ------------------------------------------------------------------------------ simulated optimization

@@ -131,3 +131,111 @@ def test_preconditioned_direction_is_steepest_in_the_mahalanobis_metric():
     others = [gain_at_unit_z(rng.standard_normal(par.n_params)) for _ in range(200)]
     assert best > max(others)
     assert best >= gain_at_unit_z(grad)
+
+
+# ------------------------------------------------------------------ with fitted local models
+@pytest.fixture(scope="module")
+def ellipse_trial():
+    """A 3-link ellipse gait (both joints moving, phase offset 1 rad), 30 cycles at 0.3 x the paper's noise."""
+    from gaitlab.model import LocalModel
+    from gaitlab.simulate import simulate
+    from gaitlab.table import from_frame
+
+    swimmer = Swimmer(3)
+    par = gaits.EllipseBumps(2, 30)
+    p = np.zeros(par.n_params)
+    p[[1, 34]] = 0.8
+    p[2] = 1.0
+    table = from_frame(simulate(swimmer, gaits.Gait(par, p), 30, seed=3, noise_scale=0.3))
+    return swimmer, par, p, table, LocalModel(cost="swimmer").fit(table)
+
+
+def test_model_gradient_matches_model_finite_differences(ellipse_trial):
+    _, par, p, _, model = ellipse_trial
+    offset = opt.align_phase(model, par, p)
+    ev = opt.efficiency_and_gradient(model, par, p, phase_offset=offset)
+    h = 1e-6
+    for i in (0, 1, 2, 5, 36, 40):
+        e = np.zeros_like(p)
+        e[i] = h
+        up, dn = opt.efficiency(model, par, np.stack([p + e, p - e]), phase_offset=offset)
+        assert ev.gradient[i] == pytest.approx((up - dn) / (2 * h), rel=1e-5, abs=1e-9)
+
+
+def test_model_gradient_agrees_with_true_gradient_at_low_noise(ellipse_trial):
+    swimmer, par, p, _, model = ellipse_trial
+    ev = opt.efficiency_and_gradient(model, par, p)
+    truth = opt.efficiency_and_gradient(swimmer, par, p)
+    cosine = ev.gradient @ truth.gradient / np.linalg.norm(ev.gradient) / np.linalg.norm(truth.gradient)
+    assert cosine > 0.95
+    assert ev.efficiency == pytest.approx(truth.efficiency, rel=0.02)
+
+
+def test_align_phase_recovers_a_shift_of_the_commanded_gait(ellipse_trial):
+    _, par, p, _, model = ellipse_trial
+    base = opt.align_phase(model, par, p)
+    shifted = p.copy()
+    shifted[[2, 35]] += 0.7  # r(phi) -> r(phi + 0.7) (no bumps)
+    assert np.angle(np.exp(1j * (opt.align_phase(model, par, shifted) - (base + 0.7)))) == pytest.approx(0, abs=0.01)
+
+
+def test_measured_cycles_match_the_noise_free_efficiency_at_low_noise(ellipse_trial):
+    swimmer, par, p, table, model = ellipse_trial
+    measured = opt.measured_cycles(table, model.phase_)
+    truth = opt.efficiency(swimmer, par, p)
+    assert measured.cost.size >= 28
+    assert measured.efficiency == pytest.approx(float(truth), rel=0.02)
+    assert 0 < measured.standard_error < 0.01 * abs(measured.efficiency)
+
+
+def test_optimizer_state_round_trips_and_resumes(tmp_path):
+    par, p0 = gaits.parse_gait_spec("pair:0,1", 2)
+    state = tmp_path / "state.json"
+    kw = dict(links=3, start="pair:0,1", iterations=4, cycles=10, seed=5, noise_scale=1.0, step="trust",
+              cost="swimmer", optimum=False)
+    whole = opt.run_simulated_optimization(**kw)
+
+    class Kill(Exception):
+        pass
+
+    def die(entry):
+        if entry["iteration"] == 1:
+            raise Kill
+
+    with pytest.raises(Kill):
+        opt.run_simulated_optimization(**kw, state_path=state, progress=die)
+    saved = opt.GaitOptimizer.load(state)
+    assert saved.iteration == 2 and len(saved.history) == 2
+    assert opt.GaitOptimizer.from_json(saved.to_json()).to_json() == saved.to_json()
+    resumed = opt.run_simulated_optimization(**kw, state_path=state)
+    assert resumed["final"] == whole["final"]
+    assert [h["params"] for h in resumed["history"]] == [h["params"] for h in whole["history"]]
+    assert [h["true_efficiency"] for h in resumed["history"]] == [h["true_efficiency"] for h in whole["history"]]
+
+
+def test_three_link_optimization_reaches_the_ceiling(three):
+    result = opt.run_simulated_optimization(3, "pair:0,1", iterations=8, cycles=30, seed=0, cost="swimmer",
+                                            step="trust")
+    history = result["history"]
+    assert len(history) == 8 and set(history[0]) >= {"iteration", "params", "true_efficiency",
+                                                      "measured_efficiency", "predicted_efficiency", "cot",
+                                                      "step", "Z"}
+    par, _ = gaits.parse_gait_spec("pair:0,1", 2)
+    # true_efficiency is the noise-free evaluation of the commanded gait
+    p5 = np.array(history[5]["params"])
+    assert history[5]["true_efficiency"] == pytest.approx(float(three.evaluate_cycle(
+        par.shapes(p5, opt.cycle_phases(opt.DEFAULT_SAMPLES))).efficiency))
+    assert result["final"]["true_efficiency"] >= 0.9 * result["optimum"]["efficiency"]
+    assert result["optimum"]["efficiency"] > 0.1
+
+
+def test_bad_arguments_raise_value_errors():
+    par, p0 = gaits.parse_gait_spec("pair:0,1", 2)
+    with pytest.raises(ValueError, match="step"):
+        opt.GaitOptimizer(par, p0, step="newton")
+    with pytest.raises(ValueError, match="p0"):
+        opt.GaitOptimizer(par, p0[:-1])
+    with pytest.raises(ValueError, match="direction"):
+        opt.efficiency_and_gradient(Swimmer(3), par, p0 + 0.1, direction="z")
+    with pytest.raises(ValueError, match="state"):
+        opt.GaitOptimizer.from_json("{}")
