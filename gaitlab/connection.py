@@ -9,10 +9,14 @@ with delta = r - theta_m and delta_dot = r_dot - theta_dot_m (theta_dot_m = thet
 Neighbourhoods are chosen by phase window, not by ||r - theta_m|| < delta_max: a phase window guarantees
 every bin the same share of the data, and because delta contains the along-cycle offset
 theta'(phi_m)(phi_n - phi_m), the regression is local-linear in phase as well as in the off-cycle offset.
+The price is a window-width bias in dA along the cycle tangent (delta and delta_dot are collinear along
+phase, so the along-phase curvature of C leaks into that component): the default takes as many bins
+(8..96, each window one bin wide) as leave ~5 samples per unknown (benchmarks/RESULTS.md, ## Model).
 All bins are solved in one batched ridge solve (column-standardized normal equations, intercept not
-penalized); the ridge strength is chosen by held-out error over contiguous blocks of data. The per-bin
-estimates are smoothed across phase with a Fourier series whose order is chosen by generalized
-cross-validation (footnote 3: coefficients at any phase).
+penalized); the ridge strength is chosen by the error on 3 contiguous held-out blocks of data, walking a
+log grid from 1e-3 in the improving direction. The per-bin estimates are smoothed across phase with a
+Fourier series whose order is chosen by generalized cross-validation (footnote 3: coefficients at any
+phase).
 
 The engine (`fit_binned_regression`) is shared with the metric regression (gaitlab.metric).
 """
@@ -290,7 +294,7 @@ def prediction_inputs(phase, r, r_dot, d: int) -> tuple[np.ndarray, np.ndarray, 
 
 def min_cycles(d: int) -> float:
     """Fewest cycles accepted for a d-dimensional shape space: d + 2 (at least 3). Measured (benchmarks):
-    the relative dA error at default noise is ~0.5 at d + 2 cycles and halves by ~2.5 d cycles."""
+    the relative dA error at default noise is ~0.5 at d + 2 cycles and halves by 8 (d = 2) or 20 (d = 8)."""
     return float(max(3, d + 2))
 
 

@@ -112,6 +112,9 @@ def test_diagnostics_shapes_and_sizes():
     assert 0.005 < model.residuals_.mean() < 0.02  # the xi noise is 0.01
     assert model.samples_per_bin_.sum() == t.size  # default window = bin width: each sample in one bin
     assert model.n_cycles_ == pytest.approx(12, abs=0.01)
+    raw, smooth = model.bin_coefficients(), model.coefficients(model.phase_bins_)
+    assert raw.dA.shape == (16, 3, 2, 2)
+    assert np.abs(raw.C - smooth.C).max() < 0.1 * np.abs(smooth.C).max()  # Fourier smoothing of the bins
 
 
 def test_refuses_too_few_cycles_with_count_needed():
