@@ -94,9 +94,16 @@ def _speed_rows() -> list[str]:
             warnings.simplefilter("ignore")
             Phaser().fit([X]).transform(X)
 
+    def run_once(X):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            Phaser().fit_transform([X])
+
     return [
         f"| fit + transform, {len(small)} samples x 8 channels (30 cycles) | {_time(lambda: run(small), REPEATS)} | < 0.2 s |",
+        f"| fit_transform, {len(small)} samples x 8 channels | {_time(lambda: run_once(small), REPEATS)} | < 0.2 s |",
         f"| fit + transform, {len(big)} samples x 8 channels (5000 cycles) | {_time(lambda: run(big), 3)} | < 10 s |",
+        f"| fit_transform, {len(big)} samples x 8 channels | {_time(lambda: run_once(big), 3)} | < 10 s |",
     ]
 
 

@@ -349,7 +349,23 @@ class Phaser:
     def fit(self, trials: Any, times: list[npt.ArrayLike] | None = None) -> "Phaser":
         """Learn z-score, corrections, section offsets and channel weights from trials (list of (n_k, c)
         arrays, one array, or a TrajectoryTable using its shape columns per trial); `times` optional."""
-        arrays, ts, _ = self._split(trials, times)
+        self._fit(trials, times)
+        return self
+
+    def fit_transform(self, trials: Any, times: list[npt.ArrayLike] | None = None) -> np.ndarray:
+        """fit(trials) and the phase of every training sample (trials concatenated, or per table row); the
+        same as fit(trials).transform(trials) without computing the analytic signals twice."""
+        phases, rows = self._fit(trials, times)
+        if rows is None:
+            return np.concatenate(phases)
+        out = np.empty(sum(len(r) for r in rows))
+        for ph, r in zip(phases, rows):
+            out[r] = ph
+        return out
+
+    def _fit(self, trials: Any, times: list[npt.ArrayLike] | None) -> tuple[list[np.ndarray], list[np.ndarray] | None]:
+        """The whole fit (steps 1-6 of the module docstring); returns the training phases per trial and rows."""
+        arrays, ts, rows = self._split(trials, times)
         xs, ts = self._prepare(arrays, ts, fitting=True)
         allx = np.concatenate(xs)
         self.n_channels_ = allx.shape[1]
@@ -408,7 +424,7 @@ class Phaser:
         self.rotation_r2_ = float(1.0 - np.sum((target - zs @ m) ** 2) / len(zs))
         reversals = [self._reversal(ph, z, t) for ph, (_, _, z), t in zip(final, proto, ts)]
         self._quality(final, [np.abs(u) for u in combined], reversals, ts, times is None and not hasattr(trials, "data"))
-        return self
+        return final, rows
 
     def _reversal(self, phase: np.ndarray, z: np.ndarray, t: np.ndarray) -> np.ndarray:
         """Per-sample reversal flag: over a quarter cycle centred on the sample, the channel-space rotation
@@ -441,9 +457,6 @@ class Phaser:
             out[r] = self._transform_one(x)[0]
         return out
 
-    def fit_transform(self, trials: Any, times: list[npt.ArrayLike] | None = None) -> np.ndarray:
-        """fit(trials) then the phase of every sample (trials concatenated, or table rows)."""
-        return self.fit(trials, times).transform(trials, times)
 
     # ---------------------------------------------------------------- quality
     def _local_rate(self, phase: np.ndarray, t: np.ndarray, span: float = 1 / 16) -> np.ndarray:

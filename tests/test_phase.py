@@ -75,6 +75,7 @@ def test_output_is_unwrapped_and_trials_are_concatenated():
     trials = [nonlinear_observation(true_phase(s, cycles=12)) for s in (3, 4)]
     phaser = quiet_fit(trials)
     out = phaser.fit_transform(trials)
+    assert np.allclose(out, phaser.transform(trials))
     assert out.shape == (sum(len(x) for x in trials),)
     first = out[: len(trials[0])]
     assert np.ptp(first) > 2 * np.pi * 10  # unwrapped across ~12 cycles
@@ -169,6 +170,7 @@ def test_phaser_on_simulator_within_0p1_rad(simulated):
     phaser = quiet_fit(validate(train))  # a TrajectoryTable: its shape columns are the channels
     assert len(phaser.quality_["cycles_per_trial"]) == 2
     in_sample = phaser.transform(validate(train))  # per trial, in row order
+    assert np.allclose(Phaser().fit_transform(validate(train)), in_sample)
     for k in (0, 1):
         rows = train["trial"].to_numpy() == k
         assert circular_rms_error(in_sample[rows], train["phase"].to_numpy()[rows]) < 0.1
