@@ -38,14 +38,19 @@ class MatrixCostSpec(Strict):
     matrix: list[list[float]] = Field(description="symmetric positive definite d x d metric")
 
 
+class AnalysisOptions(Strict):
+    """Options passed to the library's scorer (only these: a client never names server files)."""
+
+    bootstrap: int | None = Field(None, ge=10, le=5000, description="bootstrap resamples over cycles")
+    seed: int | None = Field(None, ge=0, le=2**32 - 1, description="bootstrap seed")
+
+
 class AnalysisRequest(Strict):
     dataset_id: str = Field(max_length=64)
     cost: str | MatrixCostSpec = Field("measured", description="measured | identity | diagonal:w1,..,wd | "
                                                              "swimmer[:RATIO] | {kind: matrix, matrix: [[..]]}")
     direction: Direction = "x"
-    parameterization: ParameterizationSpec | None = Field(None, description="gait parameters to differentiate "
-                                                                            "against (default: Fourier of the observed cycle)")
-    options: dict[str, Any] = Field(default_factory=dict, description="further options of the library's scorer")
+    options: AnalysisOptions = Field(default_factory=lambda: AnalysisOptions())
 
 
 class OptimizationRequest(Strict):

@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 
 LIBRARY_MODULES = ("gaitlab.table", "gaitlab.gaits", "gaitlab.swimmer", "gaitlab.simulate", "gaitlab.model",
-                   "gaitlab.optimize", "gaitlab.recording")
+                   "gaitlab.optimize", "gaitlab.score", "gaitlab.recording")
 GAIT_SPEC = re.compile(r"^(pair|circle|serpenoid):[-+0-9.,eE ]+$")
 
 
@@ -158,18 +158,42 @@ def _write_recording(root: Path, job_id: str, build) -> str | None:
     return target.name
 
 
+def _cost(spec: Any):
+    """A cost the library accepts: the spec string itself, or a MatrixCost for {"kind": "matrix", ...}."""
+    if isinstance(spec, dict):
+        from gaitlab.metric import MatrixCost
+
+        return MatrixCost(np.asarray(spec["matrix"], dtype=float))
+    return spec
+
+
 def _analysis(root: Path, job_id: str, params: dict[str, Any]) -> dict[str, Any]:
-    from gaitlab import optimize, recording
+    """gaitlab.score.score_gait on the dataset (with its recording), plus the fitted model's own diagnostics."""
+    import warnings
+
+    from gaitlab.model import LocalModel
+    from gaitlab.score import score_gait
     from gaitlab.table import read_table
 
     path = root / "datasets" / f"{params['dataset_id']}.parquet"
     if not path.is_file():
         raise ValueError(f"dataset {params['dataset_id']} was deleted before the analysis ran")
     table = read_table(path)
-    result = optimize.score_gait(table, cost=params["cost"], direction=params["direction"],
-                                 **params.get("options", {}))
-    _write_recording(root, job_id, lambda path: recording.record_score(result, table, path=path))
-    return result
+    cost = _cost(params["cost"])
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # the same messages are in the quality dicts returned below
+        model = LocalModel(cost=cost).fit(table)
+        report: dict[str, Any] = {}
+
+        def build(out: str) -> None:
+            report.update(score_gait(table, cost=cost, direction=params["direction"], model=model, record=out,
+                                     **params.get("options", {})))
+        _write_recording(root, job_id, build)
+    phi = np.asarray(report["phi"])
+    return {**report,
+            "phase": {"phase_rate": model.phase_rate_, **model.phaser_.quality_},
+            "cycle": {"order": int(model.cycle_.order_), "phi": phi, "shape": model.cycle_.shape(phi)},
+            "model_fit": model.quality_}
 
 
 def _optimization_run(root: Path, job_id: str, params: dict[str, Any]) -> dict[str, Any]:

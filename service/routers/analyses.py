@@ -56,8 +56,7 @@ def check_cost(cost: str | MatrixCostSpec, dataset: dict[str, Any]) -> str | dic
 def resource(job: dict[str, Any]) -> dict[str, Any]:
     params = job["params"]
     out = {"id": job["id"], "status": job["status"], "dataset_id": params["dataset_id"], "cost": params["cost"],
-           "direction": params["direction"], "parameterization": params.get("parameterization"),
-           "options": params.get("options", {}), "created": job["created"], "started": job["started"],
+           "direction": params["direction"], "options": params.get("options", {}), "created": job["created"], "started": job["started"],
            "finished": job["finished"], "attempts": job["attempts"], "notes": job["notes"],
            "links": {"self": f"/v1/analyses/{job['id']}"}}
     if job["status"] == "done":
@@ -80,12 +79,8 @@ async def create_analysis(body: AnalysisRequest, request: Request, response: Res
                            "fit needs the body's motion; phase and cycle analysis alone do not need it",
                       title="Shape-only table", columns=["x", "y", "theta"])
     cost = check_cost(body.cost, dataset)
-    if body.parameterization is not None and body.parameterization.dim != dataset["dim"]:
-        raise Problem(422, f"parameterization dim {body.parameterization.dim} differs from the dataset's "
-                           f"shape dimension {dataset['dim']}")
     params = {"dataset_id": body.dataset_id, "cost": cost, "direction": body.direction,
-              "parameterization": body.parameterization.model_dump() if body.parameterization else None,
-              "options": body.options}
+              "options": body.options.model_dump(exclude_none=True)}
     job_id = storage.add_job(tenant, "analysis", params, "an")
     runner.submit(job_id)
     location = f"/v1/analyses/{job_id}"
