@@ -24,6 +24,7 @@ TWO_PI = 2.0 * np.pi
 DIRECTIONS = {"x": 0, "y": 1, "theta": 2}
 COMPONENTS = ("x", "y", "theta")
 CONDITIONING_WARNING = 1e3
+SNR_WARNING = 3.0
 
 ModelEvaluation = namedtuple("ModelEvaluation", "displacement cost efficiency")
 
@@ -170,7 +171,14 @@ class LocalModel:
             q["metric"] = {"phase_bins": int(met.phase_bins_.size), "window": met.window_,
                            "smoothing_order": int(met.smoothing_order_), "ridge": met.ridge_,
                            "min_eigenvalue": met.min_eigenvalue_,
-                           "max_conditioning": float(met.conditioning_.max())}
+                           "max_conditioning": float(met.conditioning_.max()),
+                           "signal_to_noise": met.signal_to_noise_}
+            if met.signal_to_noise_["dM"] < SNR_WARNING:
+                warnings.append(
+                    f"metric: dM is poorly identified by the power data (estimate / standard error "
+                    f"{met.signal_to_noise_['dM']:.2g} < {SNR_WARNING:g}); M along the cycle is better determined "
+                    f"(signal/noise {met.signal_to_noise_['M']:.2g}), but shape gradients of the measured cost "
+                    "are unreliable: record more cycles or name a cost hypothesis")
             if met.min_eigenvalue_ <= 0:
                 warnings.append(f"metric: fitted M(phi) is not positive definite along the cycle (min eigenvalue "
                                 f"{met.min_eigenvalue_:.3g}); costs of gaits far from the cycle are unreliable")

@@ -41,6 +41,7 @@ def test_recovers_quadratic_plus_linear_metric(d):
     np.testing.assert_allclose(reg.predict(t2, r2, rd2), P2, rtol=1e-5, atol=1e-6)
     np.testing.assert_allclose(reg.metric_at(r2[:50], t2[:50]), Mf(r2[:50]), atol=1e-4)
     assert reg.min_eigenvalue_ > 0
+    assert reg.signal_to_noise_["M"] > 1e3 and reg.signal_to_noise_["dM"] > 1e3  # exact data
 
 
 def test_noisy_power_recovery_and_held_out_cost():
@@ -49,6 +50,7 @@ def test_noisy_power_recovery_and_held_out_cost():
     co = reg.coefficients(PHI)
     M_true = Mf(cyc.shape(PHI))
     assert np.abs(co.M - M_true).max() < 0.05 * np.abs(M_true).max()
+    assert reg.signal_to_noise_["M"] > reg.signal_to_noise_["dM"]  # dM is the weakly excited block
     t2, r2, rd2, P2, *_ = power_data(2, 5, seed=4)
     dt = t2[1] - t2[0]
     cost_pred = np.sqrt(np.clip(reg.predict(t2, r2, rd2), 0, None)).sum() * dt

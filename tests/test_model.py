@@ -58,6 +58,14 @@ def test_metric_predicts_cycle_cost_on_heldout_cycles(model, trials):
     assert np.max(np.abs(predicted / measured - 1)) < 0.02
 
 
+def test_measured_metric_along_the_cycle_matches_the_swimmer(model):
+    phi = np.linspace(0, 2 * np.pi, 64, endpoint=False)
+    M_true = THREE.metric(model.cycle_.shape(phi))
+    M = model.metric_.coefficients(phi).M
+    assert np.linalg.norm(M - M_true) < 0.03 * np.linalg.norm(M_true)
+    assert model.quality_["metric"]["signal_to_noise"]["M"] > 10
+
+
 def test_evaluate_on_the_fitted_cycle_matches_the_swimmer(model):
     K = 256
     shapes = model.cycle_.shape(2 * np.pi * np.arange(K) / K)
