@@ -102,6 +102,25 @@ def bench_ridge(seeds: int) -> str:
     return "\n".join(lines)
 
 
+def bench_metric() -> str:
+    """Measured metric (eq. 24) against the swimmer's M, dM at the fitted cycle, 30 cycles, one seed."""
+    lines = ["| links | rel. error M | rel. error dM | cycle cost from M / true | S/N M | S/N dM | held-out R^2 power |",
+             "|---|---|---|---|---|---|---|"]
+    for links in (3, 9):
+        (table,) = _trials(links, 30, seed=2)
+        model = LocalModel().fit(table)
+        sw = Swimmer(links)
+        theta, tangent = model.cycle_.shape(PHI), model.cycle_.derivative(PHI)
+        co = model.metric_.coefficients(PHI)
+        M, dM = sw.metric(theta), sw.metric_derivative(theta)
+        cost = [np.sqrt(np.clip(np.einsum("pi,pij,pj->p", tangent, m, tangent), 0, None)).sum() for m in (co.M, M)]
+        snr = model.metric_.signal_to_noise_
+        lines.append(f"| {links} | {np.linalg.norm(co.M - M) / np.linalg.norm(M):.3f} | "
+                     f"{np.linalg.norm(co.dM - dM) / np.linalg.norm(dM):.3f} | {cost[0] / cost[1]:.4f} | "
+                     f"{snr['M']:.1f} | {snr['dM']:.1f} | {model.quality_['metric_r2_heldout']:.4f} |")
+    return "\n".join(lines)
+
+
 def bench_accuracy(trials: int) -> str:
     res = accuracy_experiment(links=(3, 9), noise_levels=(0.5, 1.0, 2.0, 4.0), trials=trials, cycles=30, seed=0)
     lines = ["| links | noise x eta | data-driven | analytic | template | data-driven / template | failed runs |",
@@ -126,6 +145,7 @@ def main() -> None:
           + bench_recovery(1 if quick else 3) + "\n", flush=True)
     print("### Ridge chosen from held-out blocks vs least squares (9 links)\n\n" + bench_ridge(1 if quick else 3)
           + "\n", flush=True)
+    print("### Measured metric against the swimmer's (30 cycles)\n\n" + bench_metric() + "\n", flush=True)
     print("### Accuracy experiment: held-out RMS error of x body velocity vs eq. 15\n\n"
           + bench_accuracy(2 if quick else 5) + "\n", flush=True)
 
