@@ -24,6 +24,8 @@ from scipy import linalg as scipy_linalg
 from scipy import optimize as sp_optimize
 
 from gaitlab import se2
+from gaitlab.phase import Phaser
+from gaitlab.table import TrajectoryTable, validate
 
 TWO_PI = 2.0 * np.pi
 DIRECTIONS = {"x": 0, "y": 1, "theta": 2}
@@ -457,11 +459,14 @@ class MeasuredCycles:
 
     @property
     def standard_error(self) -> float:
-        """Delta-method standard error of the ratio of sums over independent cycles."""
+        """Delta-method standard error of the ratio of sums from batch means over blocks of
+        ceil(n^(1/3)) consecutive cycles (the shape noise is correlated from one cycle to the next)."""
         d = self.displacement[:, DIRECTIONS[self.direction]]
         resid = d - self.efficiency * self.cost
-        n = d.size
-        return float(np.sqrt(np.sum(resid**2) * n / max(n - 1, 1)) / self.cost.sum())
+        block = max(1, int(np.ceil(d.size ** (1.0 / 3.0))))
+        sums = np.add.reduceat(resid, np.arange(0, d.size, block))
+        m = sums.size
+        return float(np.sqrt(np.sum(sums**2) * m / max(m - 1, 1)) / self.cost.sum())
 
     def resample(self, index: NDArray) -> float:
         """Efficiency of the cycles ``index`` (..., n) (bootstrap replicates)."""
@@ -511,47 +516,30 @@ def measured_cycles(table: Any, phase: ArrayLike, direction: str = "x", cost: An
 STEP_RULES = ("paper", "trust")
 
 
-def _channel_phaser_class() -> type:
-    from gaitlab.phase import Phaser
-    from gaitlab.table import TrajectoryTable
+class ChannelPhaser(Phaser):
+    """A gaitlab.phase.Phaser trained and evaluated on a subset ``channels`` of the shape channels."""
 
-    class ChannelPhaser(Phaser):
-        """A Phaser trained and evaluated on a subset ``channels`` of the shape channels."""
+    def __init__(self, channels: list[int], **settings: Any):
+        super().__init__(**settings)
+        self.channels = list(channels)
 
-        def __init__(self, channels: list[int], **settings: Any):
-            super().__init__(**settings)
-            self.channels = list(channels)
+    def fit(self, trials: Any, times: Any = None) -> "ChannelPhaser":
+        if isinstance(trials, TrajectoryTable):
+            return super().fit(trials.select_shapes(self.channels), times)
+        return super().fit([np.asarray(x)[:, self.channels] for x in trials], times)
 
-        def fit(self, trials: Any, times: Any = None) -> "ChannelPhaser":
-            if isinstance(trials, TrajectoryTable):
-                return super().fit(trials.select_shapes(self.channels), times)
-            return super().fit([np.asarray(x)[:, self.channels] for x in trials], times)
-
-        def transform(self, X: Any, times: Any = None) -> NDArray:
-            if isinstance(X, TrajectoryTable):
-                return super().transform(X.select_shapes(self.channels), times)
-            return super().transform(np.asarray(X)[:, self.channels], times)
-
-    return ChannelPhaser
-
-
-def ChannelPhaser(channels: list[int], **settings: Any) -> Any:
-    """A gaitlab.phase.Phaser restricted to the shape channels ``channels``."""
-    return _channel_phaser_class()(channels, **settings)
+    def transform(self, X: Any, times: Any = None) -> NDArray:
+        if isinstance(X, TrajectoryTable):
+            return super().transform(X.select_shapes(self.channels), times)
+        return super().transform(np.asarray(X)[:, self.channels], times)
 
 
 def _as_table(table: Any) -> Any:
-    from gaitlab.table import TrajectoryTable, validate
-
     if isinstance(table, TrajectoryTable):
         return table
     if hasattr(table, "columns"):
         return validate(table, table.attrs.get("gaitlab") if hasattr(table, "attrs") else None)
     raise ValueError(f"table must be a TrajectoryTable or a pandas DataFrame; got {type(table).__name__}")
-
-
-def _floats(v: Any) -> Any:
-    return None if v is None else float(v)
 
 
 class GaitOptimizer:
@@ -687,11 +675,13 @@ class GaitOptimizer:
             gain = measured.efficiency - last["measured_efficiency"]
             promised = last["predicted_next"] - last["model_efficiency"]
             noise = 2.0 * np.hypot(measured.standard_error, last["measured_se"])
-            used = last["Z"] >= 0.25 * last["radius"]
-            if gain >= 0.5 * promised - noise and used:
-                verdict, self.radius = "confirmed", min(hi, 2.0 * self.radius)
+            used = last["Z"] >= 0.5 * last["radius"]
+            if gain < -noise:
+                verdict, self.radius = "worse", max(lo, 0.25 * self.radius)
             elif gain < 0.25 * promised - noise:
                 verdict, self.radius = "short", max(lo, 0.5 * self.radius)
+            elif gain >= 0.75 * promised - noise and used:
+                verdict, self.radius = "confirmed", min(hi, 2.0 * self.radius)
             else:
                 verdict = "kept"
         report["trust"] = verdict
@@ -858,7 +848,7 @@ def run_simulated_optimization(
     step: str = "trust",
     progress: Callable[[dict], None] | None = None,
     state_path: Any = None,
-    cost: str = "measured",
+    cost: str = "swimmer",
     optimum: bool = True,
     samples: int = DEFAULT_SAMPLES,
     **settings: Any,
@@ -867,7 +857,10 @@ def run_simulated_optimization(
     ``{"parameterization", "history": [{"iteration", "params", "true_efficiency", "measured_efficiency",
     "predicted_efficiency", "cot", "step", "Z", ...}], "final": {"params", "true_efficiency", "cot"},
     "optimum": {"params", "efficiency", "cot"}}``. ``true_efficiency`` is ``Swimmer.evaluate_cycle`` of
-    the commanded gait without noise. With ``state_path`` the optimizer state is saved after every trial
+    the commanded gait without noise. ``cost`` is the optimizer's cost hypothesis: by default the swimmer's
+    viscous power (the simulator's true cost, a named hypothesis); "measured" fits the metric from the
+    power column instead (slower, and at 9 links its gradient is far noisier). ``final`` is the gait the
+    optimizer proposes after the last trial. With ``state_path`` the optimizer state is saved after every trial
     and a run finds and resumes it (same seeds, so it ends where an uninterrupted run ends).
     ``progress(entry)`` is called after every trial.
     """
@@ -907,7 +900,7 @@ def run_simulated_optimization(
         "parameterization": parameterization.to_dict(),
         "settings": {"links": links, "start": start, "iterations": iterations, "cycles": cycles, "seed": seed,
                      "noise_scale": noise_scale, "step": opt.step, "cost": opt.cost, "samples": samples},
-        "history": [_public_entry(h) for h in opt.history[:iterations]],
+        "history": [dict(h) for h in opt.history[:iterations]],
         "final": {"params": opt.params.tolist(), "true_efficiency": gamma, "cot": cost_of_transport(gamma)},
         "optimum": None,
     }
@@ -921,9 +914,6 @@ def cost_of_transport(gamma: float) -> float:
     """COT = 1 / gamma; infinite for a gait that does not move forward (gamma <= 1e-12)."""
     return 1.0 / gamma if gamma > 1e-12 else float("inf")
 
-
-def _public_entry(h: dict) -> dict:
-    return {k: v for k, v in h.items() if k != "c_inv"}
 
 
 from gaitlab.score import score_gait  # noqa: E402  (re-exported: the CLI and service call optimize.score_gait)
