@@ -4,6 +4,7 @@ measured metric against the recorded power, evaluate against the swimmer's own c
 import numpy as np
 import pytest
 
+from gaitlab.metric import DiagonalCost, IdentityCost
 from gaitlab.model import LocalModel, accuracy_experiment, accuracy_gait, section61_predictions, spectral_derivative
 from gaitlab.simulate import simulate
 from gaitlab.swimmer import Swimmer
@@ -105,6 +106,11 @@ def test_hypothesis_costs_tables_without_power_and_pose(trials):
     _, power = model.predict(model.phase_[:10], no_power.shapes()[:10], r_dot)
     np.testing.assert_allclose(power, np.sum(r_dot ** 2, axis=1))
     assert model.metric_ is None and model.quality_["metric_r2_heldout"] is None
+    weighted = LocalModel(cost=DiagonalCost([1.0, 4.0])).fit(no_power)
+    _, power = weighted.predict(weighted.phase_[:10], no_power.shapes()[:10], r_dot)
+    np.testing.assert_allclose(power, r_dot[:, 0] ** 2 + 4 * r_dot[:, 1] ** 2)
+    with pytest.raises(ValueError, match="dimension 2"):
+        LocalModel(cost=IdentityCost(3)).fit(no_power)
     shape_only = validate(data.drop(columns=["x", "y", "theta", "xi_x", "xi_y", "xi_theta"]), trials[0].metadata)
     with pytest.raises(ValueError, match="no pose"):
         LocalModel(cost="identity").fit(shape_only)
