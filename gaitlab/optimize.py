@@ -15,6 +15,7 @@ one vectorized evaluation.
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 from typing import Any, Callable
 
@@ -573,6 +574,7 @@ class GaitOptimizer:
         inner_iterations: int = 20,
         channel_fraction: float = 0.25,
         preconditioned: bool = False,
+        fallback_bins: int = 16,
     ):
         if step not in STEP_RULES:
             raise ValueError(f"step must be one of {STEP_RULES}; got {step!r}")
@@ -596,6 +598,7 @@ class GaitOptimizer:
         self.inner_iterations = int(inner_iterations)
         self.channel_fraction = float(channel_fraction)
         self.preconditioned = bool(preconditioned)
+        self.fallback_bins = int(fallback_bins)
         self.radius = float(threshold)
         self.iteration = 0
         self.history: list[dict] = []
@@ -620,11 +623,25 @@ class GaitOptimizer:
         Phaser's channel combination does not reject (circular phase error 1.8 rad on pair:1,6)."""
         from gaitlab.model import LocalModel
 
+        from gaitlab.connection import ConnectionRegression
+        from gaitlab.metric import MetricRegression
+
         options = dict(self.model_options)
         channels = self.driven_channels()
         if len(channels) < self.parameterization.dim and "phaser" not in options:
             options["phaser"] = ChannelPhaser(channels)
-        return LocalModel(cost=self.cost, **options).fit(table)
+        try:
+            return LocalModel(cost=self.cost, **options).fit(table)
+        except ValueError as exc:
+            if "phase bin" not in str(exc) or "connection" in options:
+                raise
+            # a phase bin too sparse for the default (narrow) windows: refit once with wide bins
+            wide = {"connection": ConnectionRegression(phase_bins=self.fallback_bins)}
+            if self.cost == "measured" and "metric" not in options:
+                wide["metric"] = MetricRegression(phase_bins=self.fallback_bins)
+            warnings.warn(f"LocalModel fit failed ({exc}); refitted with {self.fallback_bins} phase bins",
+                          stacklevel=2)
+            return LocalModel(cost=self.cost, **options, **wide).fit(table)
 
     def tell(self, table: Any) -> dict:
         """Fit the trial of the gait from ``ask()``, step, and report."""
@@ -719,7 +736,8 @@ class GaitOptimizer:
 
     # ------------------------------------------------------------------ state
     _SETTINGS = ("step", "direction", "threshold", "tolerance", "samples", "radius_bounds", "model_options",
-                 "line_search_points", "inner_iterations", "channel_fraction", "preconditioned")
+                 "line_search_points", "inner_iterations", "channel_fraction", "preconditioned",
+                 "fallback_bins")
 
     def to_json(self) -> str:
         """The whole state as JSON (floats round-trip exactly, so a resumed run continues identically)."""

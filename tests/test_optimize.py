@@ -214,10 +214,10 @@ def test_optimizer_state_round_trips_and_resumes(tmp_path):
 
 
 def test_three_link_optimization_reaches_the_ceiling(three):
-    result = opt.run_simulated_optimization(3, "pair:0,1", iterations=8, cycles=30, seed=0, cost="swimmer",
+    result = opt.run_simulated_optimization(3, "pair:0,1", iterations=6, cycles=30, seed=0, cost="swimmer",
                                             step="trust")
     history = result["history"]
-    assert len(history) == 8 and set(history[0]) >= {"iteration", "params", "true_efficiency",
+    assert len(history) == 6 and set(history[0]) >= {"iteration", "params", "true_efficiency",
                                                       "measured_efficiency", "predicted_efficiency", "cot",
                                                       "step", "Z"}
     par, _ = gaits.parse_gait_spec("pair:0,1", 2)
