@@ -12,6 +12,7 @@ from collections import namedtuple
 from typing import Any, Sequence
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from gaitlab import se2
 from gaitlab.connection import ConnectionRegression
@@ -94,7 +95,15 @@ class LocalModel:
         self.metric = metric
 
     def fit(self, table: TrajectoryTable | Sequence[TrajectoryTable]) -> "LocalModel":
-        """Phase (Phaser on the shapes), cycle, connection and metric from one or more tables."""
+        """Phase (Phaser on the shapes), cycle, connection and metric from one or more tables.
+
+        BLAS runs single-threaded here: the regressions are thousands of small batched solves, which a
+        multi-threaded OpenBLAS makes about ten times slower (measured: 9 links, 30 cycles, 2 cores).
+        """
+        with threadpool_limits(limits=1, user_api="blas"):
+            return self._fit(table)
+
+    def _fit(self, table: TrajectoryTable | Sequence[TrajectoryTable]) -> "LocalModel":
         tables = _tables(table)
         d = tables[0].dim
         measured = isinstance(self.cost, str) and self.cost.strip().lower() == "measured"
