@@ -10,6 +10,7 @@ import argparse
 import json
 import sys
 import time
+import warnings
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
@@ -53,6 +54,16 @@ def _progress(total: int, description: str):
     from tqdm import tqdm
 
     return tqdm(total=total, desc=description, disable=not sys.stderr.isatty(), leave=False)
+
+
+def _summarize_warnings(caught: list[warnings.WarningMessage]) -> None:
+    """One line per kind of model-fit warning (the first message of each) instead of one per trial."""
+    kinds: dict[str, list[str]] = {}
+    for w in caught:
+        kinds.setdefault(str(w.message).split(":")[0], []).append(str(w.message))
+    for messages in kinds.values():
+        more = f" (and {len(messages) - 1} similar)" if len(messages) > 1 else ""
+        print(f"warning: {messages[0]}{more}", file=sys.stderr)
 
 
 def _write_json(path: str | Path, payload: dict[str, Any]) -> None:
@@ -215,18 +226,21 @@ def _cmd_optimize(args: argparse.Namespace) -> int:
                 file=sys.stderr if args.json == "-" else sys.stdout,
             )
 
-    result = run_simulated_optimization(
-        links=args.links,
-        start=args.start,
-        iterations=args.iterations,
-        cycles=args.cycles,
-        seed=args.seed,
-        noise_scale=args.noise_scale,
-        step=args.step,
-        progress=on_trial,
-        state_path=args.state,
-    )
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        result = run_simulated_optimization(
+            links=args.links,
+            start=args.start,
+            iterations=args.iterations,
+            cycles=args.cycles,
+            seed=args.seed,
+            noise_scale=args.noise_scale,
+            step=args.step,
+            progress=on_trial,
+            state_path=args.state,
+        )
     bar.close()
+    _summarize_warnings(caught)
     result["wall_seconds"] = time.perf_counter() - started
     if args.json and args.json != "-":
         _write_json(args.json, result)
