@@ -552,10 +552,16 @@ class GaitOptimizer:
 
     Step rules:
     - ``"paper"`` (sec. 7.2): along the gradient to Z(alpha) = ``threshold`` (eq. 22) within ``tolerance``.
-    - ``"trust"``: the Mahalanobis-preconditioned gradient (steepest ascent in the metric of eq. 22), a line
-      search on the model's predicted efficiency inside Z <= radius, and a radius that grows when the next
-      trial's measured efficiency confirms the predicted gain and shrinks when it does not; a step that
-      measurably lowered the efficiency is taken back (the next gait restarts from the better one).
+    - ``"trust"``: a trust region in the metric of eq. 22. Candidates p + alpha grad with Z up to the radius
+      (``line_search_points`` halvings, optionally also along the Mahalanobis-preconditioned gradient) are
+      ranked by the model's predicted efficiency, then the best is refined by ``inner_iterations`` of
+      L-BFGS-B on the model's exact gradient inside Z <= radius. The radius starts at ``threshold`` and
+      follows the next trial's measured efficiency: x 1/4 when it fell (beyond twice its standard error),
+      x 1/2 when it gained less than a quarter of the predicted gain, x 2 when it gained at least three
+      quarters and the step used at least half the radius (bounds ``radius_bounds``).
+
+    ``cost`` is the LocalModel's cost ("measured" or a hypothesis spec); ``model_options`` go to LocalModel.
+    The model's phase is estimated on the joints the commanded gait drives (``channel_fraction``).
     """
 
     def __init__(
@@ -621,10 +627,9 @@ class GaitOptimizer:
         """LocalModel of one trial. Its phase is estimated from the joints the commanded gait drives only:
         at a reciprocal start of a 9-link swimmer six of eight joints carry nothing but noise, which the
         Phaser's channel combination does not reject (circular phase error 1.8 rad on pair:1,6)."""
-        from gaitlab.model import LocalModel
-
         from gaitlab.connection import ConnectionRegression
         from gaitlab.metric import MetricRegression
+        from gaitlab.model import LocalModel
 
         options = dict(self.model_options)
         channels = self.driven_channels()
