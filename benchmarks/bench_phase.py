@@ -11,11 +11,9 @@ from __future__ import annotations
 import datetime
 import os
 import platform
-import re
 import sys
 import time
 import warnings
-from pathlib import Path
 
 import numpy as np
 
@@ -24,7 +22,8 @@ from gaitlab.phase import Phaser, circular_rms_error, hilbert_phase, kralemann_p
 from gaitlab.simulate import simulate
 from gaitlab.swimmer import Swimmer
 
-RESULTS = Path(__file__).with_name("RESULTS.md")
+from benchmarks.results import write_section
+
 SEEDS = 5
 REPEATS = 7
 CYCLES = 30
@@ -141,10 +140,7 @@ def main(write: bool = False) -> str:
     section = "\n".join(lines)
     print(section)
     if write:
-        text = RESULTS.read_text() if RESULTS.exists() else "# Benchmark results\n\n"
-        pattern = re.compile(r"^## Phase\n.*?(?=^## |\Z)", re.S | re.M)
-        text = pattern.sub(lambda _: section + "\n", text) if pattern.search(text) else text.rstrip() + "\n\n" + section + "\n"
-        RESULTS.write_text(text)
+        write_section("Phase", section)
     return section
 
 

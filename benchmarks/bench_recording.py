@@ -12,7 +12,6 @@ from __future__ import annotations
 import datetime
 import os
 import platform
-import re
 import sys
 import tempfile
 import time
@@ -23,14 +22,14 @@ import numpy as np
 
 from gaitlab import recording
 from gaitlab.gaits import Gait, parse_gait_spec
-from gaitlab.io import atomic_write_text
 from gaitlab.model import LocalModel
 from gaitlab.optimize import score_gait
 from gaitlab.simulate import simulate
 from gaitlab.swimmer import Swimmer
 from gaitlab.table import from_frame
 
-RESULTS = Path(__file__).with_name("RESULTS.md")
+from benchmarks.results import write_section
+
 REPEATS = 5
 
 
@@ -103,13 +102,7 @@ def main(write: bool = False) -> str:
     section = "\n".join(lines)
     print(section)
     if write:
-        text = RESULTS.read_text() if RESULTS.exists() else "# Benchmark results\n\n"
-        pattern = re.compile(r"^## Recording\n.*?(?=^## |\Z)", re.S | re.M)
-        if pattern.search(text):
-            text = pattern.sub(lambda _: section + "\n", text)
-        else:
-            text = text.rstrip() + "\n\n" + section + "\n"
-        atomic_write_text(RESULTS, text)
+        write_section("Recording", section)
     return section
 
 

@@ -8,10 +8,8 @@ from __future__ import annotations
 
 import datetime
 import platform
-import re
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 
@@ -20,7 +18,8 @@ from gaitlab.gaits import Gait, serpenoid
 from gaitlab.simulate import simulate
 from gaitlab.swimmer import Swimmer
 
-RESULTS = Path(__file__).with_name("RESULTS.md")
+from benchmarks.results import write_section
+
 REPEATS = 5
 
 
@@ -102,10 +101,7 @@ def main(write: bool = False) -> str:
     section = "\n".join(lines)
     print(section)
     if write:
-        text = RESULTS.read_text() if RESULTS.exists() else "# Benchmark results\n\n"
-        pattern = re.compile(r"^## Simulator\n.*?(?=^## |\Z)", re.S | re.M)
-        text = pattern.sub(lambda _: section + "\n", text) if pattern.search(text) else text.rstrip() + "\n\n" + section + "\n"
-        RESULTS.write_text(text)
+        write_section("Simulator", section)
     return section
 
 

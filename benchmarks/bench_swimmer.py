@@ -6,16 +6,15 @@ from __future__ import annotations
 import datetime
 import os
 import platform
-import re
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 
 from gaitlab.swimmer import Swimmer
 
-RESULTS = Path(__file__).with_name("RESULTS.md")
+from benchmarks.results import write_section
+
 REPEATS = 5
 
 
@@ -98,10 +97,7 @@ def main(write: bool = False) -> str:
     section = "\n".join(lines)
     print(section)
     if write:
-        text = RESULTS.read_text() if RESULTS.exists() else "# Benchmark results\n\n"
-        pattern = re.compile(r"^## Swimmer\n.*?(?=^## |\Z)", re.S | re.M)
-        text = pattern.sub(lambda _: section + "\n", text) if pattern.search(text) else text.rstrip() + "\n\n" + section + "\n"
-        RESULTS.write_text(text)
+        write_section("Swimmer", section)
     return section
 
 

@@ -14,7 +14,6 @@ import datetime
 import json
 import os
 import platform
-import re
 import resource
 import statistics
 import subprocess
@@ -28,7 +27,8 @@ import pandas as pd
 
 from gaitlab.table import describe, inspect_parquet, read_table, write_table
 
-RESULTS = Path(__file__).with_name("RESULTS.md")
+from benchmarks.results import write_section
+
 ROWS = 1_000_000
 DIM = 8
 REPEATS = 3
@@ -120,13 +120,7 @@ def main(write: bool = False) -> str:
     section = "\n".join(lines)
     print(section)
     if write:
-        text = RESULTS.read_text() if RESULTS.exists() else "# Benchmark results\n\n"
-        pattern = re.compile(r"^## Table\n.*?(?=^## |\Z)", re.S | re.M)
-        if pattern.search(text):
-            text = pattern.sub(lambda _: section + "\n\n", text).rstrip() + "\n"
-        else:
-            text = text.rstrip() + "\n\n" + section + "\n"
-        RESULTS.write_text(text)
+        write_section("Table", section)
     return section
 
 

@@ -57,7 +57,7 @@ def _progress(total: int, description: str):
 
 
 def _summarize_warnings(caught: list[warnings.WarningMessage]) -> None:
-    """One line per kind of model-fit warning (the first message of each) instead of one per trial."""
+    """One line per kind of library warning (the first message of each), not one per refit or trial."""
     kinds: dict[str, list[str]] = {}
     for w in caught:
         kinds.setdefault(str(w.message).split(":")[0], []).append(str(w.message))
@@ -226,21 +226,18 @@ def _cmd_optimize(args: argparse.Namespace) -> int:
                 file=sys.stderr if args.json == "-" else sys.stdout,
             )
 
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        result = run_simulated_optimization(
-            links=args.links,
-            start=args.start,
-            iterations=args.iterations,
-            cycles=args.cycles,
-            seed=args.seed,
-            noise_scale=args.noise_scale,
-            step=args.step,
-            progress=on_trial,
-            state_path=args.state,
-        )
+    result = run_simulated_optimization(
+        links=args.links,
+        start=args.start,
+        iterations=args.iterations,
+        cycles=args.cycles,
+        seed=args.seed,
+        noise_scale=args.noise_scale,
+        step=args.step,
+        progress=on_trial,
+        state_path=args.state,
+    )
     bar.close()
-    _summarize_warnings(caught)
     result["wall_seconds"] = time.perf_counter() - started
     if args.json and args.json != "-":
         _write_json(args.json, result)
@@ -454,7 +451,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
-        return args.handler(args)
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            try:
+                return args.handler(args)
+            finally:
+                _summarize_warnings(caught)
     except (UserError, ValueError, FileNotFoundError, IsADirectoryError, PermissionError) as exc:
         print(f"gaitlab {args.command}: error: {exc}", file=sys.stderr)
         return 2
