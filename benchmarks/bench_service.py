@@ -68,7 +68,7 @@ def percentile(values: list[float], q: float) -> float:
     return float(np.percentile(np.asarray(values), q))
 
 
-async def load(server: Server, body: bytes, clients: int, rounds: int) -> dict:
+async def load(server: Server, body: bytes, clients: int, rounds: int, options: dict) -> dict:
     latencies: list[float] = []
     errors: list[str] = []
     headers = {"Authorization": f"Bearer {KEY_A}"}
@@ -81,7 +81,8 @@ async def load(server: Server, body: bytes, clients: int, rounds: int) -> dict:
                 if up.status_code != 201:
                     errors.append(f"upload {up.status_code}: {up.text[:200]}")
                     continue
-                an = await c.post("/v1/analyses", json={"dataset_id": up.json()["id"], "cost": "measured"},
+                an = await c.post("/v1/analyses", json={"dataset_id": up.json()["id"], "cost": "measured",
+                                                          "options": options},
                                   headers={"Prefer": "wait=240"})
                 if an.status_code != 200 or an.json()["status"] != "done":
                     errors.append(f"analysis {an.status_code}: {an.text[:300]}")
@@ -162,19 +163,29 @@ def write_section(text: str) -> None:
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--write", action="store_true", help="update ## Service in benchmarks/RESULTS.md")
-    parser.add_argument("--rounds", type=int, default=2, help="upload+analysis rounds per load client")
+    parser.add_argument("--rounds", type=int, default=1, help="upload+analysis rounds per load client")
+    parser.add_argument("--links", type=int, default=3, help="swimmer links of the load recording")
+    parser.add_argument("--cycles", type=int, default=20, help="cycles of the load recording")
+    parser.add_argument("--refits", type=int, default=10, help="score_gait refits per analysis")
+    parser.add_argument("--clients", default="1,8,32", help="comma-separated client counts")
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--schemathesis-examples", type=int, default=10, help="0 skips the fuzzing run")
     args = parser.parse_args(argv)
-    body = parquet_bytes(simulated_frame(links=9, cycles=30, seed=2, samples_per_cycle=200))
+    options = {"refits": args.refits, "bootstrap": 100}
+    scenarios = [(args.links, args.cycles, int(n)) for n in args.clients.split(",")] + [(9, 30, 1)]
+    bodies = {(links, cycles): parquet_bytes(simulated_frame(links=links, cycles=cycles, seed=2,
+                                                             gait="serpenoid:1,-0.5", samples_per_cycle=200))
+              for links, cycles, _ in scenarios}
     with tempfile.TemporaryDirectory() as tmp:
         server = Server(Path(tmp) / "data", env={"GAITLAB_API_KEYS": KEY_A}, workers=args.workers).start()
         try:
             runs = []
-            for clients in (1, 8, 32):
+            for links, cycles, clients in scenarios:
+                body = bodies[(links, cycles)]
                 with PeakMemory(server.proc.pid) as mem:
-                    result = asyncio.run(load(server, body, clients, args.rounds))
-                runs.append({**result, "peak_rss": mem.peak})
+                    result = asyncio.run(load(server, body, clients, args.rounds, options))
+                runs.append({**result, "peak_rss": mem.peak, "recording": f"{links} links, {cycles} cycles "
+                             f"({len(body) / 2**20:.2f} MiB)"})
             big = upload_big(server, 1_000_000, 3)
         finally:
             server.stop()
@@ -187,14 +198,15 @@ def main(argv: list[str] | None = None) -> None:
         f"{date.today()}. `python -m benchmarks.bench_service --write`. Real uvicorn server on loopback, "
         f"{args.workers} job worker processes, SQLite + files in a temp dir.",
         "",
-        f"Upload + analysis round trip (POST /v1/datasets with a 30-cycle 9-link simulated recording, "
-        f"{len(body) / mib:.1f} MiB; POST /v1/analyses measured cost with `Prefer: wait`), "
-        f"{args.rounds} rounds per client:",
+        f"Upload + analysis round trip (POST /v1/datasets with a simulated recording at 200 samples per cycle; "
+        f"POST /v1/analyses, measured cost, options {options}, with `Prefer: wait`), {args.rounds} round(s) per "
+        "client, all clients at once. Peak RSS sums the server, forkserver and worker processes (shared library "
+        "pages are counted once per process):",
         "",
-        "| clients | HTTP requests | errors | wall | p50 | p95 | peak RSS (server + workers) |",
-        "|---|---|---|---|---|---|---|",
-        *(f"| {r['clients']} | {r['requests']} | {len(r['errors'])} | {r['wall']:.1f} s | {r['p50']:.2f} s "
-          f"| {r['p95']:.2f} s | {r['peak_rss'] / mib:.0f} MiB |" for r in runs),
+        "| recording | clients | HTTP requests | errors | wall | p50 | p95 | peak RSS |",
+        "|---|---|---|---|---|---|---|---|",
+        *(f"| {r['recording']} | {r['clients']} | {r['requests']} | {len(r['errors'])} | {r['wall']:.1f} s "
+          f"| {r['p50']:.2f} s | {r['p95']:.2f} s | {r['peak_rss'] / mib:.0f} MiB |" for r in runs),
         "",
         f"Upload of a {big['rows']:,}-row table ({big['bytes'] / mib:.1f} MiB Parquet, streamed to disk, footer "
         f"check, validation in a worker): median {big['median']:.2f} s, max {big['max']:.2f} s over 3; peak RSS "

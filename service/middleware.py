@@ -7,7 +7,7 @@ import ipaddress
 import json
 from typing import Any, Awaitable, Callable
 
-from .problems import PROBLEM_JSON, Problem
+from .problems import PROBLEM_JSON, Problem, problem_type
 
 Scope = dict[str, Any]
 Message = dict[str, Any]
@@ -26,7 +26,7 @@ def is_loopback(host: str | None) -> bool:
 
 
 async def _answer(send, status: int, title: str, detail: str, path: str) -> None:
-    body = json.dumps({"type": "about:blank", "title": title, "status": status, "detail": detail,
+    body = json.dumps({"type": problem_type(title, status), "title": title, "status": status, "detail": detail,
                        "instance": path}).encode()
     await send({"type": "http.response.start", "status": status,
                 "headers": [(b"content-type", PROBLEM_JSON.encode()), (b"content-length", str(len(body)).encode()),

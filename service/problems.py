@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+import re
 from http import HTTPStatus
 from typing import Any
 
@@ -15,6 +16,13 @@ PROBLEM_JSON = "application/problem+json"
 log = logging.getLogger("gaitlab.service")
 
 
+def problem_type(title: str, status: int) -> str:
+    """``about:blank`` when the title is the status phrase (RFC 9457 sec. 4.2.1), else a ``tag:`` URI naming it."""
+    if title == HTTPStatus(status).phrase:
+        return "about:blank"
+    return "tag:gaitlab,2026:problem:" + re.sub(r"[^a-z0-9]+", "-", title.lower()).strip("-")
+
+
 class Problem(Exception):
     """An error answered as ``application/problem+json``; ``extensions`` become extra members."""
 
@@ -24,7 +32,7 @@ class Problem(Exception):
         self.status = status
         self.title = title or HTTPStatus(status).phrase
         self.detail = detail
-        self.type = type_
+        self.type = problem_type(self.title, status) if type_ == "about:blank" else type_
         self.headers = headers or {}
         self.extensions = extensions
 

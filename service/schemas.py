@@ -43,6 +43,8 @@ class AnalysisOptions(Strict):
 
     bootstrap: int | None = Field(None, ge=10, le=5000, description="bootstrap resamples over cycles")
     seed: int | None = Field(None, ge=0, le=2**32 - 1, description="bootstrap seed")
+    refits: int | None = Field(None, ge=10, le=1000, description="model refits for the gradient's significance "
+                                                                "(the dominant cost of an analysis)")
 
 
 class AnalysisRequest(Strict):

@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 
 LIBRARY_MODULES = ("gaitlab.table", "gaitlab.gaits", "gaitlab.swimmer", "gaitlab.simulate", "gaitlab.model",
-                   "gaitlab.optimize", "gaitlab.score", "gaitlab.recording")
+                   "gaitlab.optimize", "gaitlab.recording")
 GAIT_SPEC = re.compile(r"^(pair|circle|serpenoid):[-+0-9.,eE ]+$")
 
 
@@ -168,11 +168,11 @@ def _cost(spec: Any):
 
 
 def _analysis(root: Path, job_id: str, params: dict[str, Any]) -> dict[str, Any]:
-    """gaitlab.score.score_gait on the dataset (with its recording), plus the fitted model's own diagnostics."""
+    """gaitlab.optimize.score_gait on the dataset (with its recording), plus the fitted model's own diagnostics."""
     import warnings
 
     from gaitlab.model import LocalModel
-    from gaitlab.score import score_gait
+    from gaitlab.optimize import score_gait
     from gaitlab.table import read_table
 
     path = root / "datasets" / f"{params['dataset_id']}.parquet"

@@ -25,6 +25,7 @@ def assert_problem(response, status: int, *words: str) -> dict:
     assert response.headers["content-type"].startswith(PROBLEM)
     body = response.json()
     assert body["status"] == status and body["title"] and body["detail"]
+    assert body["type"] == "about:blank" or body["type"].startswith("tag:gaitlab,2026:problem:")
     for word in words:
         assert word in body["detail"] or word in body.get("columns", []), (word, body)
     return body
