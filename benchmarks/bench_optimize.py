@@ -117,8 +117,8 @@ def runs(quick: bool) -> list[str]:
 def scoring(quick: bool) -> list[str]:
     sw = Swimmer(3)
     cpar, cp = gaits.circle(0.8)
-    long = from_frame(simulate(sw, gaits.Gait(cpar, cp), 600, seed=99))
-    truth = opt.measured_cycles(long, long.true_phase()).efficiency
+    longs = [from_frame(simulate(sw, gaits.Gait(cpar, cp), 600, seed=s)) for s in (99, 100, 101, 102)]
+    truth = float(np.mean([opt.measured_cycles(t, t.true_phase()).efficiency for t in longs]))
     n = 10 if quick else 40
     covered, times = 0, []
     for seed in range(n):
@@ -134,7 +134,7 @@ def scoring(quick: bool) -> list[str]:
     at_circle = [score_gait(from_frame(simulate(sw, gaits.Gait(cpar, cp), 30, seed=s)), "swimmer", seed=s)
                  for s in range(m)]
     return ["| score (3 links, 30 cycles, 200 bootstrap, 40 refits) | result |", "|---|---|",
-            f"| 95 % efficiency interval covers the long-run efficiency (600 cycles) | {covered}/{n} seeds |",
+            f"| 95 % efficiency interval covers the long-run efficiency (4 x 600 cycles) | {covered}/{n} seeds |",
             f"| verdict 'consistent with optimal' on the true-model optimum | {sum(r['stationary'] for r in at_opt)}/{m} |",
             f"| verdict 'not optimal' on a circle (A = 0.8) | {sum(not r['stationary'] for r in at_circle)}/{m} |",
             f"| median p-value: optimum / circle | {median(r['p_value'] for r in at_opt):.2f} / "

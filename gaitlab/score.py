@@ -18,6 +18,7 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy import stats
 
 from gaitlab import optimize as opt
 
@@ -187,7 +188,7 @@ def score_gait(
     Efficiency: ``efficiency`` is the recording's own, total net displacement along ``direction`` over total
     cost of its whole cycles (cost from the power column, else from the hypothesis applied to the shape
     velocities), with a moving-block bootstrap percentile interval ``efficiency_ci`` over cycles
-    (``bootstrap`` replicates). ``model_efficiency`` is the local model's efficiency of the fitted cycle
+    (``bootstrap`` replicates), widened by t_{m-1} / z for the m blocks it rests on. ``model_efficiency`` is the local model's efficiency of the fitted cycle
     (noise-free cycle, eq. 9) with ``model_efficiency_ci`` from ``refits`` refitted replicates; without
     poses the model's values are the efficiency.
 
@@ -228,9 +229,14 @@ def score_gait(
     if table.has_pose:
         measured = opt.measured_cycles(table, model.phase_, direction, model.cost_)
     if measured is not None and measured.cost.size >= 2:
-        block = block_length(measured.cost.size)
-        effs = measured.resample(block_indices(rng, measured.cost.size, block, bootstrap))
-        eff, eff_ci = measured.efficiency, np.quantile(effs, [tail, 1.0 - tail])
+        n = measured.cost.size
+        block = block_length(n)
+        effs = measured.resample(block_indices(rng, n, block, bootstrap))
+        eff = measured.efficiency
+        # the block bootstrap's spread rests on ceil(n / block) blocks: widen the percentile interval about
+        # the estimate by the Student-t over normal quantile ratio for that many blocks
+        widen = stats.t.ppf(1.0 - tail, max(-(-n // block) - 1, 1)) / stats.norm.ppf(1.0 - tail)
+        eff_ci = eff + widen * (np.quantile(effs, [tail, 1.0 - tail]) - eff)
         source = "recording"
     else:
         eff, eff_ci, source = evaluation.efficiency, model_ci, "model"
