@@ -195,13 +195,13 @@ def main(argv: list[str] | None = None) -> None:
         "## Service",
         "",
         f"Machine: {platform.machine()}, {psutil.cpu_count()} cores shared, Python {platform.python_version()}; "
-        f"{date.today()}. `python -m benchmarks.bench_service --write`. Real uvicorn server on loopback, "
+        f"{date.today()}. `python -m benchmarks.bench_service {' '.join(sys.argv[1:] if argv is None else argv)}`. Real uvicorn server on loopback, "
         f"{args.workers} job worker processes, SQLite + files in a temp dir.",
         "",
         f"Upload + analysis round trip (POST /v1/datasets with a simulated recording at 200 samples per cycle; "
         f"POST /v1/analyses, measured cost, options {options}, with `Prefer: wait`), {args.rounds} round(s) per "
         "client, all clients at once. Peak RSS sums the server, forkserver and worker processes (shared library "
-        "pages are counted once per process):",
+        "pages are counted in every process, so it overstates the memory in use):",
         "",
         "| recording | clients | HTTP requests | errors | wall | p50 | p95 | peak RSS |",
         "|---|---|---|---|---|---|---|---|",

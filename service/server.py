@@ -28,7 +28,12 @@ def run(host: str = "127.0.0.1", port: int = 8000, data_dir: str | os.PathLike[s
     overrides = {k: v for k, v in (("data_dir", Path(data_dir) if data_dir else None), ("workers", workers))
                  if v is not None}
     settings = Settings(**overrides)
-    if auth.load_keys(settings).open and not is_loopback(host):
+    try:
+        keys = auth.load_keys(settings)
+    except (ValueError, OSError) as exc:
+        log.error("cannot load API keys: %s", exc)
+        raise SystemExit(2) from None
+    if keys.open and not is_loopback(host):
         log.error("refusing to bind %s: no API keys configured (GAITLAB_API_KEYS or GAITLAB_API_KEYS_FILE); "
                   "an open server binds only to loopback", host)
         raise SystemExit(2)
