@@ -60,7 +60,10 @@ class OptimizationRequest(Strict):
     start: GaitSpec = Field("pair:0,1", description="initial gait: pair:I,J | circle:A | serpenoid:A,WAVES | "
                                                     "{parameterization, params}")
     parameterization: ParameterizationSpec | None = None
-    step: str = Field("paper", max_length=40)
+    step: str = Field("trust", max_length=40, description="step rule of gaitlab.optimize.GaitOptimizer")
+    cost: str = Field("measured", max_length=200, description="cost hypothesis: measured | identity | "
+                                                              "diagonal:w1,..,wd | swimmer[:RATIO]")
+    direction: Direction = "x"
     simulate: bool = Field(False, description="run the whole loop on the built-in simulator as a job")
     iterations: int = Field(10, ge=1, le=500, description="simulate: trials to run")
     cycles: int = Field(30, ge=1, le=1000, description="simulate: cycles per trial")

@@ -201,7 +201,7 @@ def _optimization_run(root: Path, job_id: str, params: dict[str, Any]) -> dict[s
 
     result = optimize.run_simulated_optimization(
         links=params["links"], start=params["start"], iterations=params["iterations"], cycles=params["cycles"],
-        seed=params["seed"], noise_scale=params["noise_scale"], step=params["step"])
+        seed=params["seed"], noise_scale=params["noise_scale"], step=params["step"], cost=params["cost"])
     _write_recording(root, job_id, lambda path: recording.record_optimization(result, path=path))
     return result
 
@@ -218,7 +218,8 @@ def optimizer_new(config: dict[str, Any]) -> dict[str, Any]:
                             if config.get("parameterization") else gait.parameterization)
         if parameterization.to_dict() != gait.parameterization.to_dict():
             raise ValueError("the start gait's parameterization differs from the session's parameterization")
-        optimizer = GaitOptimizer(parameterization, np.asarray(gait.params), step=config["step"])
+        optimizer = GaitOptimizer(parameterization, np.asarray(gait.params), step=config["step"], cost=config["cost"],
+                                  direction=config["direction"])
         return {"state": optimizer.to_json(), "parameterization": parameterization.to_dict()}
     return _guard(work)
 

@@ -48,6 +48,7 @@ def test_session_bad_input(keyed_server):
         for body, word in (({"links": 3, "start": "pair:0,5"}, "pair:0,5"),
                            ({"links": 3, "start": "bogus"}, "bogus"),
                            ({"links": 3, "step": "sideways"}, "step"),
+                           ({"links": 3, "cost": "matrix:/etc/passwd"}, "matrix"),
                            ({"links": 3, "simulate": True, "start": {"parameterization": {}, "params": []}}, "spec")):
             r = c.post("/v1/optimizations", json=body)
             assert r.status_code == 422 and word in r.json()["detail"], r.text

@@ -12,6 +12,7 @@ from ..problems import Problem, not_found
 from ..schemas import OptimizationRequest
 from .datasets import PARQUET_BODY, PROBLEMS, _problem_args, store_upload
 
+STRING_COSTS = ("measured", "identity", "diagonal", "swimmer")  # never a server-side file ("matrix:PATH")
 router = APIRouter(prefix="/optimizations", tags=["optimizations"])
 Samples = Annotated[int, Query(ge=8, le=10_000, description="phases at which to sample the commanded cycle")]
 
@@ -54,11 +55,16 @@ def _unwrap(outcome: dict[str, Any]) -> Any:
 async def create_optimization(body: OptimizationRequest, response: Response, tenant: Tenant, storage: Store,
                               runner: Runner) -> dict[str, Any]:
     config = body.model_dump()
+    kind = body.cost.partition(":")[0]
+    if kind not in STRING_COSTS:
+        raise Problem(422, f"unknown cost kind {kind!r} for an optimization: use one of {', '.join(STRING_COSTS)}",
+                      title="Unknown cost kind")
     if body.simulate:
-        if not isinstance(body.start, str) or body.parameterization is not None:
+        if not isinstance(body.start, str) or body.parameterization is not None or body.direction != "x":
             raise Problem(422, "a simulated run starts from a gait spec string (pair:I,J, circle:A or "
-                               "serpenoid:A,WAVES) with the default parameterization")
-        params = {k: config[k] for k in ("links", "start", "iterations", "cycles", "seed", "noise_scale", "step")}
+                               "serpenoid:A,WAVES) with the default parameterization, direction x")
+        params = {k: config[k] for k in ("links", "start", "iterations", "cycles", "seed", "noise_scale", "step",
+                                         "cost")}
         job_id = storage.add_job(tenant, "optimization", params, "oj")
         session_id = storage.add_session(tenant, config, None, job_id=job_id)
         runner.submit(job_id)
