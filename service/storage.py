@@ -75,8 +75,9 @@ class Storage:
     def dataset_path(self, dataset_id: str) -> Path:
         return self.root / "datasets" / f"{dataset_id}.parquet"
 
-    def recording_path(self, job_id: str) -> Path:
-        return self.root / "recordings" / f"{job_id}.rrd"
+    def recording_path(self, owner_id: str) -> Path:
+        """The .rrd of a job or a dataset."""
+        return self.root / "recordings" / f"{owner_id}.rrd"
 
     def temp_path(self, suffix: str) -> Path:
         return self.root / "tmp" / f"{secrets.token_hex(12)}{suffix}"
@@ -92,9 +93,9 @@ class Storage:
             if item.name.startswith(".") or item.stem not in known:
                 item.unlink(missing_ok=True)
                 removed["orphan"] += 1
-        jobs = {r["id"] for r in self._run("SELECT id FROM jobs")}
+        owners = known | {r["id"] for r in self._run("SELECT id FROM jobs")}
         for item in (self.root / "recordings").iterdir():
-            if item.name.startswith(".") or item.stem not in jobs:
+            if item.name.startswith(".") or item.stem not in owners:
                 item.unlink(missing_ok=True)
                 removed["orphan"] += 1
         return removed
@@ -142,6 +143,7 @@ class Storage:
         if not self._change("DELETE FROM datasets WHERE id = ? AND tenant = ?", (dataset_id, tenant)):
             return False
         self.dataset_path(dataset_id).unlink(missing_ok=True)
+        self.recording_path(dataset_id).unlink(missing_ok=True)
         return True
 
     # -- jobs ------------------------------------------------------------------------------------------

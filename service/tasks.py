@@ -158,6 +158,18 @@ def _write_recording(root: Path, job_id: str, build) -> str | None:
     return target.name
 
 
+def record_dataset(data_dir: str, dataset_id: str) -> dict[str, Any]:
+    """gaitlab.recording.record_table of a stored dataset, written once to recordings/<dataset id>.rrd."""
+    def work() -> str:
+        from gaitlab.recording import record_table
+        from gaitlab.table import read_table
+
+        root = Path(data_dir)
+        table = read_table(root / "datasets" / f"{dataset_id}.parquet")
+        return _write_recording(root, dataset_id, lambda path: record_table(table, path=path))
+    return _guard(work)
+
+
 def _cost(spec: Any):
     """A cost the library accepts: the spec string itself, or a MatrixCost for {"kind": "matrix", ...}."""
     if isinstance(spec, dict):

@@ -46,6 +46,9 @@ def test_upload_summary_and_byte_identical_read_back(keyed_server, frame):
         assert ds["sha256"] == hashlib.sha256(body).hexdigest()
         back = c.get(f"/v1/datasets/{ds['id']}/table")
         assert back.status_code == 200 and back.content == body
+        rrd = c.get(f"/v1/datasets/{ds['id']}/recording")
+        assert rrd.status_code == 200 and rrd.content[:4] == b"RRF2"
+        assert c.get(f"/v1/datasets/{ds['id']}/recording").content == rrd.content  # made once, then served
         assert c.get(f"/v1/datasets/{ds['id']}").json() == ds
 
 
@@ -63,6 +66,7 @@ def test_listing_pages_and_delete(keyed_server, frame):
         assert c.delete(f"/v1/datasets/{ids[0]}").status_code == 204
         assert_problem(c.get(f"/v1/datasets/{ids[0]}"), 404, ids[0])
         assert_problem(c.get(f"/v1/datasets/{ids[0]}/table"), 404)
+        assert_problem(c.get(f"/v1/datasets/{ids[0]}/recording"), 404)
         assert_problem(c.delete(f"/v1/datasets/{ids[0]}"), 404)
 
 

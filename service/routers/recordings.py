@@ -1,13 +1,14 @@
-"""Recordings: the .rrd files (Rerun) written by finished analyses and simulated optimization runs."""
+"""Recordings: the .rrd files (Rerun) of datasets, finished analyses and simulated optimization runs."""
 
 from __future__ import annotations
 
 from fastapi import APIRouter
 from fastapi.responses import FileResponse
 
-from ..deps import Store, Tenant
+from .. import tasks
+from ..deps import Runner, Store, Tenant
 from ..problems import Problem, not_found
-from .datasets import PROBLEMS
+from .datasets import PROBLEMS, _problem_args
 
 router = APIRouter(tags=["recordings"])
 RRD = {200: {"content": {"application/octet-stream": {}}, "description": "an .rrd for the Rerun viewer"},
@@ -37,3 +38,16 @@ async def optimization_recording(session_id: str, tenant: Tenant, storage: Store
     session = storage.get_session(tenant, session_id)
     job = storage.get_job(session["job_id"]) if session and session["job_id"] else None
     return _file(storage, job, "optimization", session_id)
+
+
+@router.get("/datasets/{dataset_id}/recording", summary="A dataset as an .rrd (made on first request)",
+            response_class=FileResponse, responses=RRD)
+async def dataset_recording(dataset_id: str, tenant: Tenant, storage: Store, runner: Runner) -> FileResponse:
+    if storage.get_dataset(tenant, dataset_id) is None:
+        raise not_found("dataset", dataset_id)
+    path = storage.recording_path(dataset_id)
+    if not path.is_file():
+        outcome = await runner.call(tasks.record_dataset, str(storage.root), dataset_id)
+        if "error" in outcome:
+            raise Problem(**_problem_args(outcome["error"]))
+    return FileResponse(path, media_type="application/octet-stream", filename=f"{dataset_id}.rrd")
