@@ -162,5 +162,7 @@ class JobRunner:
         except Exception as exc:
             log.exception("job %s failed in the executor", job_id)
             outcome = {"error": {"status": 500, "title": "Job failed", "detail": f"{type(exc).__name__}: {exc}"}}
+        if "trace" in (outcome.get("error") or {}):
+            log.error("job %s: %s\n%s", job_id, outcome["error"]["detail"], outcome["error"]["trace"])
         self.storage.finish_job(job_id, outcome.get("result"), outcome.get("error"))
         log.info("job %s %s", job_id, "failed" if outcome.get("error") else "done")

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import logging
 from typing import Annotated, Any
 
 from fastapi import APIRouter, Query, Request, Response
@@ -15,6 +16,7 @@ from ..storage import Storage
 from ..uploads import check_content_type, check_footer, receive_body
 
 router = APIRouter(prefix="/datasets", tags=["datasets"])
+log = logging.getLogger("gaitlab.service")
 
 PROBLEMS = {code: {"description": text, "content": {PROBLEM_JSON: {}}} for code, text in
             ((401, "missing or unknown API key"), (404, "unknown dataset"), (413, "body or table too large"),
@@ -41,6 +43,9 @@ async def store_upload(request: Request, tenant: str, name: str, storage: Storag
 
 
 def _problem_args(error: dict[str, Any]) -> dict[str, Any]:
+    """Problem arguments from a worker's error dict (an internal error's traceback goes to the log only)."""
+    if "trace" in error:
+        log.error("worker error: %s\n%s", error["detail"], error["trace"])
     extras = {k: v for k, v in error.items() if k not in ("status", "title", "detail", "trace")}
     return {"status": int(error["status"]), "detail": error["detail"], "title": error.get("title"), **extras}
 
