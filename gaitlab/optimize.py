@@ -150,7 +150,10 @@ class ModelField:
 
 
 def _field(model_or_swimmer: Any, phase_offset: float | None, parameterization: Any, p: NDArray) -> Any:
-    """A motion field for a Swimmer (true model) or a fitted LocalModel (phase aligned to the gait)."""
+    """A motion field for a Swimmer (true model) or a fitted LocalModel (phase aligned to the gait); a
+    SwimmerField / ModelField is used as it is (its caches are kept)."""
+    if isinstance(model_or_swimmer, (SwimmerField, ModelField)):
+        return model_or_swimmer
     if hasattr(model_or_swimmer, "connection_derivative") and hasattr(model_or_swimmer, "evaluate_cycle"):
         return SwimmerField(model_or_swimmer)
     if hasattr(model_or_swimmer, "coefficients") and hasattr(model_or_swimmer, "cycle_"):
@@ -654,7 +657,8 @@ class GaitOptimizer:
         par, p = self.parameterization, self.params
         model = self.fit_model(table)
         offset = align_phase(model, par, p)
-        evaluation = efficiency_and_gradient(model, par, p, self.direction, self.samples, offset)
+        field = ModelField(model, offset)
+        evaluation = efficiency_and_gradient(field, par, p, self.direction, self.samples)
         measured = measured_cycles(table, model.phase_, self.direction, model.cost_)
         predicted = self.history[-1]["predicted_next"] if self.history else None
         report = {
@@ -674,17 +678,17 @@ class GaitOptimizer:
             )
             report["radius"] = self.threshold
         else:
-            p_next, alpha, z = self._trust_step(model, offset, evaluation, measured, report)
+            p_next, alpha, z = self._trust_step(model, field, evaluation, measured, report)
         report["step"] = float(np.linalg.norm(p_next - p))
         report["alpha"] = float(alpha)
         report["Z"] = float(z)
-        report["predicted_next"] = float(efficiency(model, par, p_next, self.direction, self.samples, offset))
+        report["predicted_next"] = float(efficiency(field, par, p_next, self.direction, self.samples))
         self.history.append(report)
         self.params = np.asarray(p_next, dtype=float)
         self.iteration += 1
         return dict(report)
 
-    def _trust_step(self, model: Any, offset: float, evaluation: GaitEvaluation, measured: MeasuredCycles,
+    def _trust_step(self, model: Any, field: "ModelField", evaluation: GaitEvaluation, measured: MeasuredCycles,
                     report: dict) -> tuple[NDArray, float, float]:
         """Line search on the model's prediction inside Z <= radius along the gradient and the
         Mahalanobis-preconditioned gradient; the radius follows how well the last step's predicted gain
@@ -710,6 +714,7 @@ class GaitOptimizer:
         report["radius"] = self.radius
 
         phi = np.linspace(0.0, TWO_PI, self.samples, endpoint=False)
+        offset = field.offset
         c_inv = _covariance_inverse(model.covariance, phi, offset)
         directions = [evaluation.gradient]
         if self.preconditioned:
@@ -723,15 +728,14 @@ class GaitOptimizer:
             )
             candidates.append(p + (alpha_max * fractions)[:, None] * d)
         candidates = np.concatenate(candidates)
-        predicted = efficiency(model, par, candidates, self.direction, self.samples, offset)
+        predicted = efficiency(field, par, candidates, self.direction, self.samples)
         best = int(np.argmax(predicted))
         labels = ["none"] + [name for name in ("gradient", "preconditioned")[: len(directions)] for _ in fractions]
         p_next, label = candidates[best], labels[best]
         if self.inner_iterations > 0:
-            field = ModelField(model, offset)
             ascent = trust_region_ascent(field, par, p, c_inv, phi, self.radius, p_next, self.direction,
                                          self.samples, self.inner_iterations)
-            if float(efficiency(model, par, ascent, self.direction, self.samples, offset)) > predicted[best]:
+            if float(efficiency(field, par, ascent, self.direction, self.samples)) > predicted[best]:
                 p_next, label = ascent, "ascent"
         report["direction"] = label
         z = float(_mahalanobis(par, p, p_next, c_inv, phi))
