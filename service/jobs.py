@@ -10,7 +10,9 @@ from __future__ import annotations
 import asyncio
 import logging
 import multiprocessing
-import signal
+import os
+import threading
+import time
 from concurrent.futures import Executor, ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from typing import Any, Callable
@@ -29,19 +31,20 @@ def make_executor(settings: Settings) -> tuple[Executor, Any]:
 
         client = Client(settings.dask_scheduler, timeout="10s")
         return client.get_executor(pure=False), client
-    context = multiprocessing.get_context("forkserver")
-    context.set_forkserver_preload(["service.tasks", *tasks.LIBRARY_MODULES])
-    return ProcessPoolExecutor(max_workers=settings.workers, mp_context=context, initializer=_die_with_parent), None
+    context = multiprocessing.get_context("spawn")  # workers are the server's own children (see _die_with_parent)
+    return ProcessPoolExecutor(max_workers=settings.workers, mp_context=context, initializer=_die_with_parent,
+                               initargs=(os.getpid(),)), None
 
 
-def _die_with_parent() -> None:
-    """Linux: a worker gets SIGKILL when its parent (the forkserver, which ends with the server) dies."""
-    try:
-        import ctypes
+def _die_with_parent(parent: int) -> None:
+    """Worker initializer: exit as soon as the server process is gone (e.g. after kill -9), so no orphan
+    keeps running a job that the restarted server runs again."""
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(0.5)
+        os._exit(1)
 
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
-    except (OSError, AttributeError):
-        pass
+    threading.Thread(target=watch, name="die-with-parent", daemon=True).start()
 
 
 class JobRunner:

@@ -63,8 +63,11 @@ class Server:
 
     def kill(self) -> None:
         """SIGKILL the server and its worker processes at once (a crash, not a shutdown)."""
-        if self.proc is not None and self.proc.poll() is None:
-            os.killpg(self.proc.pid, signal.SIGKILL)
+        if self.proc is not None:
+            try:
+                os.killpg(self.proc.pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
             self.proc.wait(10)
 
     def stop(self) -> None:

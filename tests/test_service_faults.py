@@ -3,10 +3,13 @@
 from __future__ import annotations
 
 import asyncio
+import os
+import signal
 import threading
 import time
 
 import httpx
+import psutil
 import pytest
 
 from service.jobs import JobRunner
@@ -57,7 +60,13 @@ def test_kill_during_upload_and_during_analysis(crashy):
     _wait_for(lambda: any(p.stat().st_size > 0 for p in tmp.iterdir()))  # half a table on disk
     with crashy.client() as c:
         _wait_for(lambda: c.get(f"/v1/analyses/{queued}").json()["status"] == "running")
-    crashy.kill()
+    workers = psutil.Process(crashy.proc.pid).children(recursive=True)
+    assert workers
+    os.kill(crashy.proc.pid, signal.SIGKILL)  # the server process only: its workers must not outlive it
+    crashy.proc.wait(10)
+    gone, alive = psutil.wait_procs(workers, timeout=10)
+    assert not alive, [p.cmdline() for p in alive]
+    crashy.kill()  # nothing left in the process group
     assert any(tmp.iterdir())
 
     crashy.start()
