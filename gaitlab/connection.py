@@ -306,13 +306,14 @@ def connection_features(delta: np.ndarray, delta_dot: np.ndarray) -> np.ndarray:
     return np.concatenate([ones, delta, delta_dot, outer], axis=-1)
 
 
-class ConnectionRegression:
-    """Data-driven first-order model of the connection along a gait cycle (eq. 12-13).
+class PhaseBinnedRegression:
+    """Shared settings and fit of the per-phase regressions (connection, eq. 12-13; metric, eq. 24).
 
-    Settings: `phase_bins` M (default: as many as give ~5 samples per unknown, 8..96), `window` phase
-    width of each bin's neighbourhood in rad (default max(2 pi/M, width holding ~5 samples per unknown)),
-    `smoothing_order` Fourier order across phase (default GCV), `ridge` (default chosen from held-out
-    blocks; 0 = least squares).
+    Subclasses give the design rows `features(delta, delta_dot) -> (..., p)` and `unknowns(d) -> p`.
+    Settings: `phase_bins` M (default: as many as give ~TARGET_PER_UNKNOWN samples per unknown, 8..96),
+    `window` phase width of each bin's neighbourhood in rad (default max(2 pi/M, width holding
+    ~TARGET_PER_UNKNOWN samples per unknown)), `smoothing_order` Fourier order across phase (default GCV),
+    `ridge` (default chosen from held-out blocks; 0 = least squares).
     """
 
     TARGET_PER_UNKNOWN = 5.0
@@ -325,27 +326,27 @@ class ConnectionRegression:
         self.smoothing_order = smoothing_order
         self.ridge = ridge
 
-    def fit(self, phase: np.ndarray, r: np.ndarray, r_dot: np.ndarray, xi: np.ndarray, cycle,
-            groups: np.ndarray | None = None) -> "ConnectionRegression":
-        """Fit eq. 12 per phase bin. phase (n,) (wrapped or unwrapped), r, r_dot (n, d), xi (n, 3) body
-        velocity; cycle has shape(phi), derivative(phi), phase_rate_. groups (n,) optional held-out blocks."""
+    def _fit_bins(self, phase, r, r_dot, y: np.ndarray, name: str, columns: int, cycle, groups) -> BinnedFit:
+        """Check the samples, regress the response y (n, columns), called ``name`` in errors, per phase bin
+        on the re-centred design; set the learned state."""
         phase = check_samples("phase", np.reshape(phase, (-1, 1)), np.size(phase))[:, 0]
         n = phase.size
         r = check_samples("r", r, n)
         d = r.shape[1]
         r_dot = check_samples("r_dot", r_dot, n, d)
-        xi = check_samples("xi", xi, n, 3)
+        y = np.asarray(y, dtype=float)
+        y = check_samples(name, y[:, None] if y.ndim == 1 else y, n, columns)
         rate = float(cycle.phase_rate_)
 
-        def features(centres, m_idx, n_idx):
+        def design(centres, m_idx, n_idx):
             theta, theta_dot = cycle.shape(centres), cycle.derivative(centres) * rate
-            return connection_features(r[n_idx] - theta[m_idx], r_dot[n_idx] - theta_dot[m_idx])
+            return self.features(r[n_idx] - theta[m_idx], r_dot[n_idx] - theta_dot[m_idx])
 
         fit = fit_binned_regression(
-            phase, xi, features, 1 + 2 * d + d * d, phase_bins=self.phase_bins, window=self.window,
+            phase, y, design, self.unknowns(d), phase_bins=self.phase_bins, window=self.window,
             smoothing_order=self.smoothing_order, ridge=self.ridge, groups=groups,
             target_per_unknown=self.TARGET_PER_UNKNOWN, min_per_unknown=self.MIN_PER_UNKNOWN,
-            min_cycles=min_cycles(d), label=f"ConnectionRegression (d={d})")
+            min_cycles=min_cycles(d), label=f"{type(self).__name__} (d={d})")
         self.fit_ = fit
         self.cycle_ = cycle
         self.phase_rate_ = rate
@@ -355,9 +356,32 @@ class ConnectionRegression:
         self.smoothing_order_ = fit.smoothing_order
         self.ridge_ = fit.ridge
         self.conditioning_ = fit.conditioning
-        self.residuals_ = fit.residuals
         self.samples_per_bin_ = fit.samples_per_bin
         self.n_cycles_ = fit.n_cycles
+        return fit
+
+    def _design_at(self, phase: np.ndarray, r: np.ndarray, r_dot: np.ndarray) -> np.ndarray:
+        """Design rows of each sample expanded at its own phase (footnote 3)."""
+        cycle = self.cycle_
+        return self.features(r - cycle.shape(phase), r_dot - cycle.derivative(phase) * self.phase_rate_)
+
+
+class ConnectionRegression(PhaseBinnedRegression):
+    """Data-driven first-order model of the connection along a gait cycle (eq. 12-13); settings as
+    PhaseBinnedRegression, with ~5 samples per unknown by default (refused below 3).
+    Learned: `coefficients(phi)`, `conditioning_` and `residuals_` (n_bins, 3) per bin, `fit_` (BinnedFit)."""
+
+    features = staticmethod(connection_features)
+
+    @staticmethod
+    def unknowns(d: int) -> int:
+        return 1 + 2 * d + d * d
+
+    def fit(self, phase: np.ndarray, r: np.ndarray, r_dot: np.ndarray, xi: np.ndarray, cycle,
+            groups: np.ndarray | None = None) -> "ConnectionRegression":
+        """Fit eq. 12 per phase bin. phase (n,) (wrapped or unwrapped), r, r_dot (n, d), xi (n, 3) body
+        velocity; cycle has shape(phi), derivative(phi), phase_rate_. groups (n,) optional held-out blocks."""
+        self.residuals_ = self._fit_bins(phase, r, r_dot, xi, "xi", 3, cycle, groups).residuals
         return self
 
     def _unpack(self, beta: np.ndarray) -> ConnectionCoefficients:
@@ -378,5 +402,4 @@ class ConnectionRegression:
     def predict(self, phase: np.ndarray, r: np.ndarray, r_dot: np.ndarray) -> np.ndarray:
         """Body velocity (..., 3) from eq. 12 expanded at each sample's own phase (footnote 3)."""
         phase, r, r_dot = prediction_inputs(phase, r, r_dot, self.dim_)
-        x = connection_features(r - self.cycle_.shape(phase), r_dot - self.cycle_.derivative(phase) * self.phase_rate_)
-        return np.einsum("...p,...pq->...q", x, self.fit_.at(phase))
+        return np.einsum("...p,...pq->...q", self._design_at(phase, r, r_dot), self.fit_.at(phase))

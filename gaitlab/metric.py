@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from gaitlab.connection import check_samples, fit_binned_regression, min_cycles, prediction_inputs
+from gaitlab.connection import PhaseBinnedRegression, prediction_inputs
 
 MetricCoefficients = namedtuple("MetricCoefficients", "M dM")
 
@@ -63,7 +63,7 @@ def _check_spd(M: np.ndarray, name: str) -> None:
                          f"{np.linalg.eigvalsh(M).min():.3g})")
 
 
-class MetricRegression:
+class MetricRegression(PhaseBinnedRegression):
     """Data-driven metric M(phi) and dM(phi) along the fitted cycle from a power column (eq. 14, 23-25).
 
     Settings as ConnectionRegression; the defaults aim at ~3 samples per unknown and refuse below 1.5.
@@ -72,45 +72,16 @@ class MetricRegression:
     TARGET_PER_UNKNOWN = 3.0
     MIN_PER_UNKNOWN = 1.5
 
-    def __init__(self, phase_bins: int | None = None, window: float | None = None,
-                 smoothing_order: int | None = None, ridge: float | None = None) -> None:
-        self.phase_bins = phase_bins
-        self.window = window
-        self.smoothing_order = smoothing_order
-        self.ridge = ridge
+    features = staticmethod(metric_features)
+    unknowns = staticmethod(metric_unknowns)
 
     def fit(self, phase: np.ndarray, r: np.ndarray, r_dot: np.ndarray, power: np.ndarray, cycle,
             groups: np.ndarray | None = None) -> "MetricRegression":
         """Fit eq. 24 per phase bin; power (n,) is the instantaneous cost rate P = s_dot^2 (measured values
         may dip below zero with sensor noise; they are regressed as they are)."""
-        phase = check_samples("phase", np.reshape(phase, (-1, 1)), np.size(phase))[:, 0]
-        n = phase.size
-        r = check_samples("r", r, n)
-        d = r.shape[1]
-        r_dot = check_samples("r_dot", r_dot, n, d)
-        power = check_samples("power", np.reshape(power, (-1, 1)), n)
-        rate = float(cycle.phase_rate_)
-
-        def features(centres, m_idx, n_idx):
-            theta, theta_dot = cycle.shape(centres), cycle.derivative(centres) * rate
-            return metric_features(r[n_idx] - theta[m_idx], r_dot[n_idx] - theta_dot[m_idx])
-
-        fit = fit_binned_regression(
-            phase, power, features, metric_unknowns(d), phase_bins=self.phase_bins, window=self.window,
-            smoothing_order=self.smoothing_order, ridge=self.ridge, groups=groups,
-            target_per_unknown=self.TARGET_PER_UNKNOWN, min_per_unknown=self.MIN_PER_UNKNOWN,
-            min_cycles=min_cycles(d), label=f"MetricRegression (d={d})")
-        self.fit_ = fit
-        self.cycle_ = cycle
-        self.phase_rate_ = rate
-        self.dim_ = d
-        self.phase_bins_ = fit.phase_bins
-        self.window_ = fit.window
-        self.smoothing_order_ = fit.smoothing_order
-        self.ridge_ = fit.ridge
-        self.conditioning_ = fit.conditioning
+        fit = self._fit_bins(phase, r, r_dot, power, "power", 1, cycle, groups)
         self.residuals_ = fit.residuals[:, 0]
-        self.samples_per_bin_ = fit.samples_per_bin
+        d = self.dim_
         t = d * (d + 1) // 2
         blocks = {"M": slice(1 + d, 1 + d + t), "dM": slice(1 + 2 * d + t + d * d, None)}
         est, se = fit.bin_coefficients[..., 0], fit.bin_std_errors[..., 0]
@@ -150,8 +121,7 @@ class MetricRegression:
     def predict(self, phase: np.ndarray, r: np.ndarray, r_dot: np.ndarray) -> np.ndarray:
         """Power (...,) from eq. 24 expanded at each sample's own phase."""
         phase, r, r_dot = prediction_inputs(phase, r, r_dot, self.dim_)
-        x = metric_features(r - self.cycle_.shape(phase), r_dot - self.cycle_.derivative(phase) * self.phase_rate_)
-        return np.einsum("...p,...p->...", x, self.fit_.at(phase)[..., 0])
+        return np.einsum("...p,...p->...", self._design_at(phase, r, r_dot), self.fit_.at(phase)[..., 0])
 
 
 class CostModel(ABC):
