@@ -44,7 +44,7 @@ def gradients() -> list[str]:
         sw = Swimmer(links)
         par, p0 = gaits.parse_gait_spec(spec, links - 1)
         p = p0 + 0.1 * rng.standard_normal(p0.shape)
-        t, ev = _timed(lambda: opt.efficiency_and_gradient(sw, par, p))
+        t, ev = _timed(lambda sw=sw, par=par, p=p: opt.efficiency_and_gradient(sw, par, p))
         idx = rng.choice(par.n_params, 10, replace=False)
         phi = opt.cycle_phases(opt.DEFAULT_SAMPLES)
         errs = []
@@ -65,9 +65,9 @@ def gradients() -> list[str]:
         else:
             par, p = gaits.serpenoid(8, 0.6, 1.0)
         table = from_frame(simulate(sw, gaits.Gait(par, p), 30, seed=1, noise_scale=noise))
-        t_fit, model = _timed(lambda: LocalModel(cost="swimmer").fit(table), 1)
+        t_fit, model = _timed(lambda table=table: LocalModel(cost="swimmer").fit(table), 1)
         offset = opt.align_phase(model, par, p)
-        t, ev = _timed(lambda: opt.efficiency_and_gradient(model, par, p, phase_offset=offset))
+        t, ev = _timed(lambda m=model, par=par, p=p, o=offset: opt.efficiency_and_gradient(m, par, p, phase_offset=o))
         truth = opt.efficiency_and_gradient(sw, par, p)
         cos_field = float(np.sum(ev.field * truth.field) / np.linalg.norm(ev.field) / np.linalg.norm(truth.field))
         rows.append(f"| local model, {links} links, noise x{noise} (fit {t_fit:.2f} s) | {par.n_params} | "
@@ -126,7 +126,7 @@ def scoring(quick: bool) -> list[str]:
         r = score_gait(from_frame(simulate(sw, gaits.Gait(cpar, cp), 30, seed=seed)), "swimmer", seed=seed)
         times.append(time.perf_counter() - t)
         covered += r["efficiency_ci"][0] <= truth <= r["efficiency_ci"][1]
-    par, p0 = gaits.parse_gait_spec("pair:0,1", 2)
+    par, _ = gaits.parse_gait_spec("pair:0,1", 2)
     p_opt, _ = opt.cached_true_optimum(3, "pair:0,1")
     m = 4 if quick else 10
     at_opt = [score_gait(from_frame(simulate(sw, gaits.Gait(par, p_opt), 30, seed=s)), "swimmer", seed=s)

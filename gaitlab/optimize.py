@@ -16,12 +16,12 @@ one vectorized evaluation.
 from __future__ import annotations
 
 import warnings
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy import linalg as scipy_linalg
 from scipy import optimize as sp_optimize
 
 from gaitlab import se2
@@ -428,24 +428,6 @@ def paper_step(
     return p0 + alpha * gradient, alpha, z
 
 
-def preconditioned_direction(
-    parameterization: Any, p0: ArrayLike, gradient: ArrayLike, covariance: Any,
-    samples: int = DEFAULT_SAMPLES, phase_offset: float = 0.0,
-) -> NDArray:
-    """Steepest-ascent direction of gamma in the Mahalanobis metric of eq. 22: G^+ grad with
-    G = (1/K) sum_k J_k^T C_k^-1 J_k (Z(p0 + dp) ~ dp^T G dp). It moves the gait most where the trial's
-    noise explored most, which is where the local model has data."""
-    p0 = np.asarray(p0, dtype=float)
-    phi = np.linspace(0.0, TWO_PI, samples, endpoint=False)
-    c_inv = _covariance_inverse(covariance, phi, phase_offset)
-    chol = np.linalg.cholesky(c_inv)  # C^-1 = L L^T
-    jac = parameterization.jacobian(p0, phi)  # (K, d, n)
-    white = np.einsum("kji,kjn->kin", chol, jac).reshape(-1, jac.shape[-1])
-    G = white.T @ white / phi.size
-    ridge = 1e-9 * np.trace(G) / G.shape[0] + 1e-300  # directions the gait does not depend on get no step
-    return scipy_linalg.cho_solve(scipy_linalg.cho_factor(G + ridge * np.eye(G.shape[0])), np.asarray(gradient, float))
-
-
 # --------------------------------------------------------------------------- measured efficiency (data)
 @dataclass(frozen=True)
 class MeasuredCycles:
@@ -527,7 +509,7 @@ class ChannelPhaser(Phaser):
         super().__init__(**settings)
         self.channels = list(channels)
 
-    def fit(self, trials: Any, times: Any = None) -> "ChannelPhaser":
+    def fit(self, trials: Any, times: Any = None) -> ChannelPhaser:
         if isinstance(trials, TrajectoryTable):
             return super().fit(trials.select_shapes(self.channels), times)
         return super().fit([np.asarray(x)[:, self.channels] for x in trials], times)
@@ -556,8 +538,7 @@ class GaitOptimizer:
     Step rules:
     - ``"paper"`` (sec. 7.2): along the gradient to Z(alpha) = ``threshold`` (eq. 22) within ``tolerance``.
     - ``"trust"``: a trust region in the metric of eq. 22. Candidates p + alpha grad with Z up to the radius
-      (``line_search_points`` halvings, optionally also along the Mahalanobis-preconditioned gradient) are
-      ranked by the model's predicted efficiency, then the best is refined by ``inner_iterations`` of
+      (``line_search_points`` halvings) are ranked by the model's predicted efficiency, then the best is refined by ``inner_iterations`` of
       L-BFGS-B on the model's exact gradient inside Z <= radius. The radius starts at ``threshold`` and
       follows the next trial's measured efficiency: x 1/4 when it fell (beyond twice its standard error),
       x 1/2 when it gained less than a quarter of the predicted gain, x 2 when it gained at least three
@@ -582,7 +563,6 @@ class GaitOptimizer:
         line_search_points: int = 8,
         inner_iterations: int = 20,
         channel_fraction: float = 0.25,
-        preconditioned: bool = False,
         fallback_bins: int = 16,
     ):
         if step not in STEP_RULES:
@@ -606,7 +586,6 @@ class GaitOptimizer:
         self.line_search_points = int(line_search_points)
         self.inner_iterations = int(inner_iterations)
         self.channel_fraction = float(channel_fraction)
-        self.preconditioned = bool(preconditioned)
         self.fallback_bins = int(fallback_bins)
         self.radius = float(threshold)
         self.iteration = 0
@@ -688,10 +667,10 @@ class GaitOptimizer:
         self.iteration += 1
         return dict(report)
 
-    def _trust_step(self, model: Any, field: "ModelField", evaluation: GaitEvaluation, measured: MeasuredCycles,
+    def _trust_step(self, model: Any, field: ModelField, evaluation: GaitEvaluation, measured: MeasuredCycles,
                     report: dict) -> tuple[NDArray, float, float]:
-        """Line search on the model's prediction inside Z <= radius along the gradient and the
-        Mahalanobis-preconditioned gradient; the radius follows how well the last step's predicted gain
+        """Line search on the model's prediction inside Z <= radius along the gradient, refined by L-BFGS-B
+        ascent on the model inside the region; the radius follows how well the last step's predicted gain
         showed up in this trial's measured efficiency."""
         par, p = self.parameterization, self.params
         lo, hi = self.radius_bounds
@@ -716,22 +695,15 @@ class GaitOptimizer:
         phi = np.linspace(0.0, TWO_PI, self.samples, endpoint=False)
         offset = field.offset
         c_inv = _covariance_inverse(model.covariance, phi, offset)
-        directions = [evaluation.gradient]
-        if self.preconditioned:
-            directions.append(
-                preconditioned_direction(par, p, evaluation.gradient, model.covariance, self.samples, offset))
+        d = evaluation.gradient
+        alpha_max, _ = _step_to_threshold(
+            lambda a: float(_mahalanobis(par, p, p + a * d, c_inv, phi)), self.radius, self.tolerance
+        )
         fractions = 2.0 ** -np.arange(self.line_search_points)[::-1]
-        candidates = [p[None, :]]
-        for d in directions:
-            alpha_max, _ = _step_to_threshold(
-                lambda a: float(_mahalanobis(par, p, p + a * d, c_inv, phi)), self.radius, self.tolerance
-            )
-            candidates.append(p + (alpha_max * fractions)[:, None] * d)
-        candidates = np.concatenate(candidates)
+        candidates = np.concatenate([p[None, :], p + (alpha_max * fractions)[:, None] * d])
         predicted = efficiency(field, par, candidates, self.direction, self.samples)
         best = int(np.argmax(predicted))
-        labels = ["none"] + [name for name in ("gradient", "preconditioned")[: len(directions)] for _ in fractions]
-        p_next, label = candidates[best], labels[best]
+        p_next, label = candidates[best], ("none" if best == 0 else "gradient")
         if self.inner_iterations > 0:
             ascent = trust_region_ascent(field, par, p, c_inv, phi, self.radius, p_next, self.direction,
                                          self.samples, self.inner_iterations)
@@ -745,8 +717,7 @@ class GaitOptimizer:
 
     # ------------------------------------------------------------------ state
     _SETTINGS = ("step", "direction", "threshold", "tolerance", "samples", "radius_bounds", "model_options",
-                 "line_search_points", "inner_iterations", "channel_fraction", "preconditioned",
-                 "fallback_bins")
+                 "line_search_points", "inner_iterations", "channel_fraction", "fallback_bins")
 
     def to_json(self) -> str:
         """The whole state as JSON (floats round-trip exactly, so a resumed run continues identically)."""
@@ -767,7 +738,7 @@ class GaitOptimizer:
         return json.dumps(state)
 
     @classmethod
-    def from_json(cls, text: str) -> "GaitOptimizer":
+    def from_json(cls, text: str) -> GaitOptimizer:
         import json
 
         from gaitlab.gaits import parameterization_from_dict
@@ -795,7 +766,7 @@ class GaitOptimizer:
         atomic_write_text(path, self.to_json())
 
     @classmethod
-    def load(cls, path: Any) -> "GaitOptimizer":
+    def load(cls, path: Any) -> GaitOptimizer:
         from pathlib import Path
 
         return cls.from_json(Path(path).read_text())
@@ -943,4 +914,5 @@ def cost_of_transport(gamma: float) -> float:
 
 
 
-from gaitlab.score import score_gait  # noqa: E402  (re-exported: the CLI and service call optimize.score_gait)
+# re-exported: the CLI and the service call optimize.score_gait
+from gaitlab.score import score_gait  # noqa: F401

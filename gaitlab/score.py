@@ -137,7 +137,7 @@ def block_indices(rng: np.random.Generator, n: int, block: int, size: Any = None
     return (starts[..., :, None] + np.arange(block)).reshape(lead + (count * block,))[..., :n]
 
 
-def cycle_correlation(boot: "_Bootstrap", cycle: Any) -> tuple[float, float]:
+def cycle_correlation(boot: _Bootstrap, cycle: Any) -> tuple[float, float]:
     """Lag-one correlation rho of the per-cycle mean offsets from the fitted cycle (consecutive cycles of a
     trial) and the variance inflation (1 + rho) / (1 - rho) / f_block of an AR(1) series' mean that a
     moving-block bootstrap of block b (which keeps f_block = 1 + 2 sum_{k<b} (1 - k/b) rho^k) misses."""

@@ -75,7 +75,7 @@ def test_shape_field_gradient_matches_perturbation(three):
     par, p0 = gaits.circle(0.8)
     phi = opt.cycle_phases(128)
     shapes = par.shapes(p0, phi)
-    gamma, field = opt.shape_field_gradient(three, shapes)
+    _, field = opt.shape_field_gradient(three, shapes)
     # perturb with a smooth bump in shape space; first-order change = integral G . dr dphi
     bump = 1e-5 * np.stack([np.cos(2 * phi), np.sin(3 * phi)], -1)
     up = three.evaluate_cycle(shapes + bump).efficiency
@@ -111,26 +111,6 @@ def test_mahalanobis_distance_closed_form_and_paper_step():
     assert abs(z / 9.5 - 1) <= 0.05
     assert float(opt.mahalanobis_distance(par, p0, p_alpha, cov)) == pytest.approx(z)
     np.testing.assert_allclose(p_alpha, p0 + alpha * grad)
-
-
-def test_preconditioned_direction_is_steepest_in_the_mahalanobis_metric():
-    par = gaits.Fourier(2, 2)
-    p0 = np.zeros(par.n_params)
-    phi = np.linspace(0, 2 * np.pi, 256, endpoint=False)
-    scale = 0.01 * (1.5 + np.cos(phi))
-    cov = np.einsum("k,ij->kij", scale, np.diag([1.0, 4.0]))
-    rng = np.random.default_rng(6)
-    grad = rng.standard_normal(par.n_params)
-    d = opt.preconditioned_direction(par, p0, grad, cov)
-
-    def gain_at_unit_z(v):
-        z = float(opt.mahalanobis_distance(par, p0, p0 + v, cov))
-        return grad @ v / np.sqrt(z)
-
-    best = gain_at_unit_z(d)
-    others = [gain_at_unit_z(rng.standard_normal(par.n_params)) for _ in range(200)]
-    assert best > max(others)
-    assert best >= gain_at_unit_z(grad)
 
 
 # ------------------------------------------------------------------ with fitted local models
@@ -189,10 +169,9 @@ def test_measured_cycles_match_the_noise_free_efficiency_at_low_noise(ellipse_tr
 
 
 def test_optimizer_state_round_trips_and_resumes(tmp_path):
-    par, p0 = gaits.parse_gait_spec("pair:0,1", 2)
     state = tmp_path / "state.json"
-    kw = dict(links=3, start="pair:0,1", iterations=4, cycles=10, seed=5, noise_scale=1.0, step="trust",
-              cost="swimmer", optimum=False)
+    kw = {"links": 3, "start": "pair:0,1", "iterations": 4, "cycles": 10, "seed": 5, "noise_scale": 1.0,
+          "step": "trust", "cost": "swimmer", "optimum": False}
     whole = opt.run_simulated_optimization(**kw)
 
     class Kill(Exception):

@@ -52,7 +52,7 @@ def test_block_indices_are_runs_of_consecutive_cycles():
 
 
 def test_verdicts_optimum_versus_circle(swimmer, optimum):
-    par, p, gamma = optimum
+    par, p, _ = optimum
     stationary = [score_gait(_trial(swimmer, par, p, seed), "swimmer", refits=20, bootstrap=100, seed=seed)
                   for seed in range(3)]
     assert sum(r["stationary"] for r in stationary) >= 2
