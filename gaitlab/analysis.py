@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 
 from gaitlab.cycle import LimitCycle
-from gaitlab.model import LocalModel
+from gaitlab.model import LocalModel, trial_phase_rate
 from gaitlab.phase import Phaser
 from gaitlab.table import TrajectoryTable, describe
 
@@ -101,7 +101,7 @@ def _fit(table: TrajectoryTable, cost: str, summary: dict[str, Any]):
         model = None
         phaser = Phaser().fit(table)
         phase = phaser.transform(table)
-        rate = _trial_phase_rate(table, phase)
+        rate = trial_phase_rate(table, phase)
         cycle = LimitCycle().fit(phase, table.shapes(), table.shape_velocities(), rate)
         warnings += list(phaser.warnings_)
         summary["model_skipped"] = (
@@ -110,14 +110,3 @@ def _fit(table: TrajectoryTable, cost: str, summary: dict[str, Any]):
         )
     return model, phaser, cycle, phase, warnings
 
-
-def _trial_phase_rate(table: TrajectoryTable, phase: np.ndarray) -> np.ndarray:
-    """Each trial's mean phase rate (rad/s) for every row: a robust rate for the cycle's omega fit."""
-    rate = np.empty(table.n_rows)
-    start = 0
-    for trial in table.trials():
-        stop = start + trial.n_rows
-        t = trial.times()
-        rate[start:stop] = (phase[stop - 1] - phase[start]) / (t[-1] - t[0])
-        start = stop
-    return rate

@@ -46,15 +46,11 @@ def _tables(table: Any) -> list[TrajectoryTable]:
     return tables
 
 
-def _trial_labels(table: TrajectoryTable) -> np.ndarray:
-    return table.data["trial"].to_numpy() if "trial" in table.data.columns else np.zeros(table.n_rows, int)
-
-
-def _phase_rate(table: TrajectoryTable, phase: np.ndarray) -> np.ndarray:
+def trial_phase_rate(table: TrajectoryTable, phase: np.ndarray) -> np.ndarray:
     """Mean d phase / dt of each trial, per row. The instantaneous rate carries the phase noise (and can turn
     negative at high noise), so the cycle's d theta / d phi uses the trial's mean pace (sec. 4: phase
     advances uniformly on average)."""
-    t, labels, rate = table.times(), _trial_labels(table), np.empty_like(phase)
+    t, labels, rate = table.times(), table.trial_labels(), np.empty_like(phase)
     for k in np.unique(labels):
         rows = np.flatnonzero(labels == k)
         rate[rows] = (phase[rows[-1]] - phase[rows[0]]) / (t[rows[-1]] - t[rows[0]])
@@ -120,7 +116,7 @@ class LocalModel:
         self.phaser_.fit([tr.shapes() for tr in trials], [tr.times() for tr in trials])
         phases = [self.phaser_.transform(t) for t in tables]
         phase = np.concatenate(phases)
-        rate = np.concatenate([_phase_rate(t, ph) for t, ph in zip(tables, phases)])
+        rate = np.concatenate([trial_phase_rate(t, ph) for t, ph in zip(tables, phases)])
         r = np.concatenate([t.shapes() for t in tables])
         r_dot = np.concatenate([t.shape_velocities() for t in tables])
         xi = np.concatenate([t.body_velocities() for t in tables])

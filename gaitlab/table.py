@@ -281,6 +281,12 @@ class TrajectoryTable:
         return [int(v) for v in np.unique(self.data["trial"].to_numpy())]
 
     # --- trials ------------------------------------------------------------------------------------------
+    def trial_labels(self) -> NDArray[np.int64]:
+        """The trial id of every row (zeros without a trial column)."""
+        if "trial" not in self.data.columns:
+            return np.zeros(self.n_rows, dtype=np.int64)
+        return self.data["trial"].to_numpy(dtype=np.int64)
+
     def _trial_rows(self) -> list[slice | NDArray[np.intp]]:
         """Row positions of each trial (in trial_ids order, rows in table order)."""
         if "rows" not in self._cache:
