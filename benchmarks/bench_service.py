@@ -200,7 +200,7 @@ def main(argv: list[str] | None = None) -> None:
         "",
         f"Upload + analysis round trip (POST /v1/datasets with a simulated recording at 200 samples per cycle; "
         f"POST /v1/analyses, measured cost, options {options}, with `Prefer: wait`), {args.rounds} round(s) per "
-        "client, all clients at once. Peak RSS sums the server, forkserver and worker processes (shared library "
+        "client, all clients at once. Peak RSS sums the server and its child processes (shared library "
         "pages are counted in every process, so it overstates the memory in use):",
         "",
         "| recording | clients | HTTP requests | errors | wall | p50 | p95 | peak RSS |",
