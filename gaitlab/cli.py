@@ -23,7 +23,7 @@ EXAMPLES = {
     "score": "gaitlab score swim.parquet --cost measured --json",
     "optimize": "gaitlab optimize --links 9 --start pair:1,6 --iterations 30 --cycles 30 --seed 0 --json run.json",
     "experiment": "gaitlab experiment accuracy --links 3 9 --noise 0.5 1 2 4 --trials 20 -o out/accuracy",
-    "serve": "GAITLAB_API_KEYS=secret gaitlab serve --host 0.0.0.0 --port 8000 --data-dir /data",
+    "serve": "GAITLAB_API_KEYS=\"$(openssl rand -hex 24)\" gaitlab serve --host 0.0.0.0 --port 8000 --data-dir /data",
     "demo": "gaitlab demo --out out/demo",
 }
 

@@ -249,8 +249,10 @@ class LimitCycle:
         groups = cycle_groups(phase)
         n_cycles = int(groups.max()) + 1
         if self.order is None:
-            if n_cycles < 2:
-                raise ValueError("order selection needs at least 2 cycles of phase; pass order= explicitly")
+            if n_cycles < 4:  # cross-validation leaves whole cycles out: 3 full cycles and the partial ends
+                raise ValueError(
+                    f"the data span {np.ptp(phase) / TWO_PI:.1f} cycles of phase; choosing the cycle's Fourier "
+                    "order needs at least 3 (record more cycles, or pass order= explicitly)")
             max_order = int(min(self.max_order, max((n // 8 - 1) // 2, 1)))
             s = slice(None, None, max(1, n // _CV_SAMPLES))  # order selection on a strided subsample
             self.order_, self.cv_errors_ = self._select(phase[s], r[s], y[s], use[s], groups[s], max_order)

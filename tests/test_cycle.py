@@ -170,3 +170,11 @@ def test_limit_cycle_on_simulator_matches_reference_gait():
     # estimate, so the trace lies between about half and all of the stationary 2 sigma^2
     trace = np.median(np.trace(cycle.covariance(GRID), axis1=1, axis2=2))
     assert 0.3 * 2 * noise_std**2 < trace < 1.2 * 2 * noise_std**2
+
+
+def test_too_few_cycles_for_order_selection_is_a_clear_error():
+    phi = np.linspace(0.0, 2.5 * 2 * np.pi, 400)
+    r = np.stack([np.cos(phi), np.sin(phi)], axis=-1)
+    with pytest.raises(ValueError, match="2.5 cycles of phase.*at least 3"):
+        LimitCycle().fit(phi, r, np.stack([-np.sin(phi), np.cos(phi)], axis=-1), 1.0)
+    assert LimitCycle(order=1).fit(phi, r, np.stack([-np.sin(phi), np.cos(phi)], axis=-1), 1.0).order_ == 1
