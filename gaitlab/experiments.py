@@ -11,7 +11,9 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import platform
 import sys
+import time
 from concurrent.futures import Executor, ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -23,7 +25,7 @@ from gaitlab.io import atomic_write_text
 
 #: Trials per run and cycles per trial used by the paper (sec. 8).
 PAPER_CYCLES = 30
-STUDIES = ("three-link", "initial-gaits", "noise", "baselines")
+STUDIES = ("three-link", "initial-gaits", "noise", "baselines", "baselines-three-link")
 
 
 @dataclass(frozen=True)
@@ -49,7 +51,8 @@ def study_specs(name: str, runs: int | None = None, iterations: int | None = Non
     - ``initial-gaits`` (fig. 7): 9 links, the 28 reciprocal two-joint starts x 3 runs, 30 trials x 30 cycles.
     - ``noise`` (fig. 9): start ``pair:1,6``, noise x 0.5, 1, 1.5, 2, 48 runs each, 60 trials.
     - ``baselines``: 9 links from ``pair:1,6``, gaitlab against CMA-ES and SPSA (on the same 264-parameter
-      gait space and on a first-order Fourier one), 4 seeds each, 30 trials x 30 cycles.
+      gait space and on a first-order Fourier one), 4 seeds each, 30 trials x 30 cycles;
+      ``baselines-three-link`` the same at 3 links from ``pair:0,1``.
     """
     if name == "three-link":
         starts = ["pair:0,1", "circle:0.5", "circle:1"]
@@ -71,11 +74,12 @@ def study_specs(name: str, runs: int | None = None, iterations: int | None = Non
             for scale in (0.5, 1.0, 1.5, 2.0)
             for rep in range(48)
         ]
-    elif name == "baselines":
+    elif name in ("baselines", "baselines-three-link"):
         from gaitlab.baselines import METHODS
 
+        links, start = (9, "pair:1,6") if name == "baselines" else (3, "pair:0,1")
         specs = [
-            RunSpec(name, f"{method}#{rep}", 9, "pair:1,6", iterations or 30, PAPER_CYCLES, seed + rep, method=method)
+            RunSpec(name, f"{method}#{rep}", links, start, iterations or 30, PAPER_CYCLES, seed + rep, method=method)
             for method in ("gaitlab", *METHODS)
             for rep in range(4)
         ]
@@ -102,14 +106,27 @@ def execute_run(spec: RunSpec) -> dict[str, Any]:
     A run the library refuses (a ValueError, e.g. a trial whose data cannot identify the model) is recorded
     with its ``error`` instead of stopping the study; it is not run again on resume.
     """
+    stamps: list[float] = []
+    started = time.perf_counter()
     try:
-        result = _optimize(spec)
+        result = _optimize(spec, lambda *_: stamps.append(time.perf_counter()))
     except ValueError as exc:
-        return {"spec": asdict(spec), "error": str(exc)}
-    return {"spec": asdict(spec), **_iteration_table(spec.links, result)}
+        return {"spec": asdict(spec), "error": str(exc), "wall_seconds": time.perf_counter() - started}
+    wall = time.perf_counter() - started
+    trial_seconds = np.diff([started, *stamps]).tolist()
+    return {
+        "spec": asdict(spec),
+        **_iteration_table(spec.links, result),
+        "settings": result.get("settings"),
+        "wall_seconds": wall,
+        "trial_seconds": trial_seconds,
+        "host": platform.node(),
+        "pid": os.getpid(),
+    }
 
 
-def _optimize(spec: RunSpec) -> dict[str, Any]:
+def _optimize(spec: RunSpec, on_trial: Callable[..., None]) -> dict[str, Any]:
+    """Run the spec; ``on_trial`` is called after every trial (for the per-trial wall time)."""
     if spec.method == "gaitlab":
         from gaitlab.optimize import run_simulated_optimization
 
@@ -121,11 +138,14 @@ def _optimize(spec: RunSpec) -> dict[str, Any]:
             seed=spec.seed,
             noise_scale=spec.noise_scale,
             step=spec.step,
+            progress=on_trial,
             optimum=False,  # the ceiling depends only on (links, start): computed once per study
         )
     from gaitlab.baselines import run_baseline
 
-    return run_baseline(spec.method, spec.links, spec.start, spec.iterations, spec.cycles, spec.seed, spec.noise_scale)
+    return run_baseline(
+        spec.method, spec.links, spec.start, spec.iterations, spec.cycles, spec.seed, spec.noise_scale, on_trial=on_trial
+    )
 
 
 def _iteration_table(links: int, result: dict[str, Any]) -> dict[str, Any]:

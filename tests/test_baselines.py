@@ -39,3 +39,34 @@ def test_baseline_result_layout_and_budget():
     assert [h["iteration"] for h in result["history"]] == list(range(5))
     with pytest.raises(ValueError, match="unknown baseline"):
         run_baseline("random-search", 3, "pair:0,1", 5, 8, 1)
+
+
+def test_recommendations_move_only_after_whole_generations_and_pairs():
+    calls = []
+
+    def counted(p):
+        calls.append(np.asarray(p).copy())
+        return concave(p)
+
+    recommended = cma_es(counted, np.zeros(4), budget=30, seed=0)
+    assert len(calls) == 30  # population 6 x 5 generations: the whole budget is measured
+    for generation in range(5):  # within a generation the mean (the recommendation) stays put
+        block = recommended[6 * generation : 6 * generation + 5]
+        assert all(np.array_equal(block[0], r) for r in block)
+    assert not np.array_equal(recommended[4], recommended[5])
+    calls.clear()
+    recommended = spsa(counted, np.zeros(4), budget=7, seed=0)
+    assert len(calls) == 6 and len(recommended) == 7
+    assert np.array_equal(recommended[0], np.zeros(4))  # after the first trial of a pair nothing has moved
+
+
+def test_run_baseline_history_starts_at_the_start_gait_and_counts_trials():
+    stamps = []
+    result = run_baseline("cma", 3, "pair:0,1", iterations=8, cycles=6, seed=2, on_trial=lambda: stamps.append(1),
+                          sigma0=0.05)
+    _, p0 = parse_gait_spec("pair:0,1", 2)
+    assert np.allclose(result["history"][0]["params"], p0)  # entry k: recommended after k trials
+    assert len(result["history"]) == 8 and result["trials"] == len(stamps) == 8
+    assert result["settings"] == {"method": "cma", "sigma0": 0.05}
+    with pytest.raises(ValueError, match="no setting"):
+        run_baseline("spsa", 3, "pair:0,1", 4, 6, 0, sigma0=0.1)

@@ -74,3 +74,15 @@ def test_killed_study_resumes_only_missing_runs(tmp_path):
     assert lines[: len(first)] == first, "finished runs must be kept as they were"
     results = json.loads((out / "results.json").read_text())
     assert len(results["runs"]) == 4
+
+
+def test_run_records_wall_time_per_trial_and_settings():
+    from gaitlab.experiments import execute_run
+
+    spec = RunSpec("baselines-three-link", "spsa#0", 3, "pair:0,1", iterations=4, cycles=6, seed=0, method="spsa")
+    record = execute_run(spec)
+    assert len(record["trial_seconds"]) == 4 and all(t > 0 for t in record["trial_seconds"])
+    assert record["wall_seconds"] >= sum(record["trial_seconds"]) * 0.99
+    assert record["settings"]["method"] == "spsa" and len(record["efficiency"]) == 5  # start + after each trial
+    three = study_specs("baselines-three-link")
+    assert {s.links for s in three} == {3} and {s.method for s in three} >= {"gaitlab", "cma", "spsa-fourier"}

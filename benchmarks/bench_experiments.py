@@ -1,0 +1,311 @@
+"""Benchmark of gaitlab.experiments and gaitlab.baselines: the baselines' gain sweep, the wall time of one small
+study on local processes and on a 2-worker dask.distributed LocalCluster, and the tables of the paper's studies
+(baselines, fig. 7, fig. 9) from study directories written by ``gaitlab experiment``.
+
+    python -m benchmarks.bench_experiments tune                    # baselines' gains (seeds 100, 101)
+    python -m benchmarks.bench_experiments walltime                # local:2 vs dask://, same small study
+    python -m benchmarks.bench_experiments report --studies DIR    # tables from DIR/{baselines,fig7,fig9,...}
+    python -m benchmarks.bench_experiments --write ...             # also replace RESULTS.md ## Experiments
+
+The long studies themselves run through the CLI (resumable), e.g.
+``gaitlab experiment initial-gaits --executor local:2 -o DIR/fig7``; ``report`` reads their ``runs.jsonl``,
+so a study still running (or stopped) is tabulated over the runs it has finished.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import itertools
+import json
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from gaitlab import experiments
+from gaitlab.baselines import DEFAULTS, METHODS, run_baseline
+
+HERE = Path(__file__).parent
+STATE = HERE / "experiments_state.json"  # the measured parts the RESULTS section is assembled from
+
+#: The baselines' gain grid; every point is run at 9 links from pair:1,6, 30 trials x 30 cycles, on seeds that
+#: the studies do not use. The studies' defaults (baselines.DEFAULTS) are the best mean final efficiency here.
+GRID = {
+    "cma": [{"sigma0": s} for s in (0.05, 0.2, 0.5, 1.0)],
+    "cma-fourier": [{"sigma0": s} for s in (0.05, 0.2, 0.5, 1.0)],
+    "spsa": [{"a": a, "c": c} for a, c in itertools.product((0.5, 5.0, 50.0), (0.05, 0.2))],
+    "spsa-fourier": [{"a": a, "c": c} for a, c in itertools.product((0.5, 5.0, 50.0), (0.05, 0.2))],
+}
+TUNE_SEEDS = (100, 101)
+
+
+def _machine() -> str:
+    return f"{platform.node()}, {os.cpu_count()} cores, Python {platform.python_version()}"
+
+
+def _tune_one(args: tuple[str, dict[str, float], int]) -> tuple[str, dict[str, float], int, float]:
+    method, gains, seed = args
+    result = run_baseline(method, 9, "pair:1,6", 30, experiments.PAPER_CYCLES, seed, **gains)
+    table = experiments._iteration_table(9, result)
+    return method, gains, seed, float(table["efficiency"][-1])
+
+
+def tune(executor: str = "local:1") -> dict[str, Any]:
+    """Mean final true efficiency of every grid point over TUNE_SEEDS; the best per method."""
+    jobs = [(m, g, s) for m in METHODS for g in GRID[m] for s in TUNE_SEEDS]
+    started = time.perf_counter()
+    with experiments.make_executor(executor) as pool:
+        out = list(pool.map(_tune_one, jobs))
+    scores: dict[tuple[str, str], list[float]] = {}
+    for method, gains, _, value in out:
+        scores.setdefault((method, json.dumps(gains, sort_keys=True)), []).append(value)
+    rows = [{"method": m, "gains": json.loads(g), "efficiency": float(np.mean(v))} for (m, g), v in scores.items()]
+    best = {m: max((r for r in rows if r["method"] == m), key=lambda r: r["efficiency"])["gains"] for m in METHODS}
+    return {"rows": rows, "best": best, "seconds": time.perf_counter() - started, "seeds": list(TUNE_SEEDS)}
+
+
+def tune_table(tuned: dict[str, Any]) -> str:
+    lines = [
+        "| method | gains | mean final true efficiency (seeds " + ", ".join(map(str, tuned["seeds"])) + ") | chosen |",
+        "|---|---|---|---|",
+    ]
+    for row in tuned["rows"]:
+        gains = ", ".join(f"{k} = {v:g}" for k, v in row["gains"].items())
+        chosen = "yes" if row["gains"] == DEFAULTS[row["method"]] else ""
+        lines.append(f"| {row['method']} | {gains} | {row['efficiency']:.4f} | {chosen} |")
+    return "\n".join(lines)
+
+
+# ---------------------------------------------------------------------------------------------- wall time
+WALL_STUDY = "three-link"
+WALL_RUNS, WALL_ITERATIONS = 6, 10
+
+
+def walltime() -> dict[str, Any]:
+    """The same small study (3 links, 6 runs x 10 trials x 30 cycles) on local:2 and on a 2-worker dask
+    LocalCluster started here (its start-up is timed apart), into fresh directories."""
+    import tempfile
+
+    from distributed import LocalCluster
+
+    specs = experiments.study_specs(WALL_STUDY, runs=WALL_RUNS, iterations=WALL_ITERATIONS)
+    timings: dict[str, Any] = {"runs": len(specs), "iterations": WALL_ITERATIONS, "links": specs[0].links}
+    with tempfile.TemporaryDirectory() as tmp:
+        t = time.perf_counter()
+        local = experiments.run_specs(specs, Path(tmp) / "local", executor="local:2")
+        timings["local:2"] = time.perf_counter() - t
+        t = time.perf_counter()
+        with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
+            timings["dask_startup"] = time.perf_counter() - t
+            address = cluster.scheduler_address.removeprefix("tcp://")
+            t = time.perf_counter()
+            remote = experiments.run_specs(specs, Path(tmp) / "dask", executor=f"dask://{address}")
+            timings["dask"] = time.perf_counter() - t
+        t = time.perf_counter()
+        experiments.run_specs(specs[:1], Path(tmp) / "serial", executor="local:1")
+        timings["one_run_serial"] = time.perf_counter() - t
+    timings["identical"] = all(
+        a["cost"] == b["cost"] and a["final_params"] == b["final_params"] for a, b in zip(local, remote)
+    )
+    timings["run_seconds_local"] = [r["wall_seconds"] for r in local]
+    timings["run_seconds_dask"] = [r["wall_seconds"] for r in remote]
+    return timings
+
+
+def walltime_table(w: dict[str, Any]) -> str:
+    return "\n".join([
+        f"Study: `{WALL_STUDY}`, {w['links']} links, {w['runs']} runs x {w['iterations']} trials x 30 cycles, "
+        "2 workers each (results identical: " + ("yes" if w["identical"] else "**no**") + ").",
+        "",
+        "| executor | study wall time | sum of per-run wall times | runs / minute |",
+        "|---|---|---|---|",
+        f"| `local:2` (process pool) | {w['local:2']:.1f} s | {sum(w['run_seconds_local']):.1f} s | "
+        f"{60 * w['runs'] / w['local:2']:.1f} |",
+        f"| `dask://` 2-worker LocalCluster (+{w['dask_startup']:.1f} s cluster start-up) | {w['dask']:.1f} s | "
+        f"{sum(w['run_seconds_dask']):.1f} s | {60 * w['runs'] / w['dask']:.1f} |",
+        f"| one run alone (`local:1`) | {w['one_run_serial']:.1f} s | | |",
+    ])
+
+
+# ---------------------------------------------------------------------------------------------- study tables
+def _load(directory: Path) -> tuple[list[dict[str, Any]], dict[str, Any]]:
+    log = directory / "runs.jsonl"
+    runs = [json.loads(line) for line in log.read_text().splitlines() if line.endswith("}")] if log.exists() else []
+    optima_path = directory / "optima.json"
+    optima = json.loads(optima_path.read_text()) if optima_path.exists() else {}
+    return runs, optima
+
+
+def _optimum(optima: dict[str, Any], spec: dict[str, Any]) -> float:
+    key = f"{spec['links']}/{spec['start']}"
+    if key not in optima:
+        optima[key] = experiments._ceiling(spec["links"], spec["start"])
+    return float(optima[key]["efficiency"])
+
+
+def _ms(values: np.ndarray, digits: int = 3) -> str:
+    values = np.asarray(values, dtype=float)
+    if values.size == 1:
+        return f"{values[0]:.{digits}f}"
+    return f"{values.mean():.{digits}f} +- {values.std(ddof=1):.{digits}f}"
+
+
+def baselines_table(directory: Path) -> tuple[str, dict[str, Any]]:
+    runs, optima = _load(directory)
+    runs = [r for r in runs if "error" not in r]
+    if not runs:
+        return f"(no finished runs in {directory})", {}
+    gamma_star = _optimum(optima, runs[0]["spec"])
+    methods = [m for m in ("gaitlab", *METHODS) if any(r["spec"]["method"] == m for r in runs)]
+    checkpoints = [5, 10, 20, 30]
+    eff = {m: np.array([r["efficiency"] for r in runs if r["spec"]["method"] == m]) for m in methods}
+    ours_final = eff["gaitlab"][:, -1].mean() if "gaitlab" in eff else float("nan")
+    lines = [
+        f"{runs[0]['spec']['links']} links from `{runs[0]['spec']['start']}`, true-model optimum efficiency "
+        f"{gamma_star:.4f} (COT {1 / gamma_star:.2f}). Efficiency is the noise-free efficiency of the gait each "
+        "method recommends after n trials (mean +- sd over seeds).",
+        "",
+        "| method | runs | " + " | ".join(f"after {n} trials" for n in checkpoints)
+        + " | final / optimum | ours / theirs (final) | trials to 90 % of optimum | s per trial |",
+        "|---|---|" + "---|" * len(checkpoints) + "---|---|---|---|",
+    ]
+    stats: dict[str, Any] = {"optimum": gamma_star}
+    for m in methods:
+        e = eff[m]
+        reached = [int(np.argmax(row >= 0.9 * gamma_star)) if (row >= 0.9 * gamma_star).any() else None for row in e]
+        hit = [k for k in reached if k is not None]
+        to90 = f"{np.mean(hit):.1f} ({len(hit)}/{len(reached)} runs)" if hit else f"never in 30 (0/{len(reached)})"
+        per_trial = np.mean([np.mean(r["trial_seconds"]) for r in runs if r["spec"]["method"] == m and r.get("trial_seconds")])
+        ratio = "" if m == "gaitlab" else f"{ours_final / e[:, -1].mean():.1f}x"
+        cols = [_ms(e[:, min(n, e.shape[1] - 1)], 4) for n in checkpoints]
+        lines.append(
+            f"| {m} | {len(e)} | " + " | ".join(cols)
+            + f" | {e[:, -1].mean() / gamma_star:.2f} | {ratio} | {to90} | {per_trial:.2f} |"
+        )
+        stats[m] = {"final": float(e[:, -1].mean()), "to90": reached}
+    return "\n".join(lines), stats
+
+
+def fig7_table(directory: Path) -> tuple[str, dict[str, Any]]:
+    runs, optima = _load(directory)
+    failed = [r for r in runs if "error" in r]
+    runs = [r for r in runs if "error" not in r]
+    if not runs:
+        return f"(no finished runs in {directory})", {}
+    eff = np.array([r["efficiency"] for r in runs])
+    cost = np.array([r["cost"] for r in runs])
+    disp = np.array([r["displacement"] for r in runs])
+    star = np.array([_optimum(optima, r["spec"]) for r in runs])
+    final_cot = 1 / eff[:, -1]
+    starts = sorted({r["spec"]["start"] for r in runs})
+    ratio = final_cot * star  # COT / optimum COT
+    lines = [
+        f"{len(runs)} of 84 runs finished ({len(starts)} of the 28 starts" + (f", {len(failed)} failed" if failed else "")
+        + "); 9 links, 30 trials x 30 cycles, step rule `trust`. COT of a run = 1 / its noise-free efficiency; "
+        "\"optimum\" is the true-model optimum from that run's start (optima.json).",
+        "",
+        "| quantity | ours | paper (fig. 7) |",
+        "|---|---|---|",
+        f"| COT after 1 trial (mean over runs of COT) | {np.mean(1 / np.clip(eff[:, 1], 1e-12, None)):.1f}"
+        f" (COT of the mean gait point {cost[:, 1].mean() / disp[:, 1].mean():.1f}) | 36.9 |",
+        f"| COT after 10 trials | {_ms(1 / eff[:, 10], 2)} | |",
+        f"| COT after 20 trials | {_ms(1 / eff[:, 20], 2)} | |",
+        f"| final COT (after 30 trials) | {_ms(final_cot, 2)} | 7.0 +- 0.7 |",
+        f"| final COT, worst run | {final_cot.max():.2f} | |",
+        f"| true-model optimum COT over the starts | {np.min(1 / star):.2f} .. {np.max(1 / star):.2f} | |",
+        f"| final COT / optimum COT | {_ms(ratio, 3)} (max {ratio.max():.3f}) | |",
+        f"| runs within 20 % of their optimum | {int((ratio <= 1.2).sum())} / {len(runs)} | |",
+        f"| final cost, displacement (means) | {cost[:, -1].mean():.3f}, {disp[:, -1].mean():.4f} | |",
+        f"| wall time per run (mean, 2 workers busy) | {np.mean([r['wall_seconds'] for r in runs]):.0f} s | |",
+    ]
+    return "\n".join(lines), {"runs": len(runs), "final_cot": float(final_cot.mean()), "ratio": float(ratio.mean())}
+
+
+def fig9_table(directory: Path) -> tuple[str, dict[str, Any]]:
+    runs, optima = _load(directory)
+    failed = [r for r in runs if "error" in r]
+    runs = [r for r in runs if "error" not in r]
+    if not runs:
+        return f"(no finished runs in {directory})", {}
+    star = _optimum(optima, runs[0]["spec"])
+    levels = sorted({r["spec"]["noise_scale"] for r in runs})
+    lines = [
+        f"Reduced ensemble: {len(runs)} runs" + (f" ({len(failed)} failed)" if failed else "")
+        + " instead of the paper's 4 x 48; 9 links from `pair:1,6`, 60 trials x 30 cycles. True-model optimum "
+        f"from this start: COT {1 / star:.2f}. Paper: final COT 7.3 +- 0.4 over all levels, mean 6.9 (low noise) "
+        "to 7.7 (high noise), higher noise moving to larger, costlier gaits.",
+        "",
+        "| noise x | runs | final COT | COT / optimum | final cost | final displacement | COT after 30 trials |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    stats: dict[str, Any] = {}
+    for level in levels:
+        members = [r for r in runs if r["spec"]["noise_scale"] == level]
+        eff = np.array([r["efficiency"] for r in members])
+        cost = np.array([r["cost"][-1] for r in members])
+        disp = np.array([r["displacement"][-1] for r in members])
+        cot = 1 / eff[:, -1]
+        lines.append(
+            f"| {level:g} | {len(members)} | {_ms(cot, 2)} | {_ms(cot * star, 3)} | {_ms(cost, 3)} | "
+            f"{_ms(disp, 4)} | {_ms(1 / eff[:, min(30, eff.shape[1] - 1)], 2)} |"
+        )
+        stats[str(level)] = {"cot": float(cot.mean()), "cost": float(cost.mean()), "displacement": float(disp.mean())}
+    all_cot = np.concatenate([1 / np.array([r["efficiency"][-1] for r in runs])])
+    lines += ["", f"All levels: final COT {_ms(all_cot, 2)} (paper 7.3 +- 0.4)."]
+    return "\n".join(lines), stats
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("parts", nargs="*", choices=["tune", "walltime", "report"], default=[])
+    parser.add_argument("--studies", type=Path, help="directory holding baselines/, baselines3/, fig7/, fig9/")
+    parser.add_argument("--executor", default="local:1", help="executor of the gain sweep")
+    parser.add_argument("--write", action="store_true", help="replace RESULTS.md ## Experiments")
+    args = parser.parse_args(argv)
+    state = json.loads(STATE.read_text()) if STATE.exists() else {}
+    if "tune" in args.parts:
+        state["tune"] = tune(args.executor)
+        print(tune_table(state["tune"]))
+        print("best:", state["tune"]["best"])
+    if "walltime" in args.parts:
+        state["walltime"] = walltime()
+        print(walltime_table(state["walltime"]))
+    if "report" in args.parts:
+        if args.studies is None:
+            parser.error("report needs --studies DIR")
+        tables = {}
+        for name, fn in (("baselines", baselines_table), ("baselines3", baselines_table), ("fig7", fig7_table),
+                         ("fig9", fig9_table)):
+            if (args.studies / name).exists():
+                tables[name] = fn(args.studies / name)[0]
+                print(f"== {name}\n{tables[name]}\n")
+        state["tables"] = tables
+        state["date"] = datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
+        state["machine"] = _machine()
+    STATE.write_text(json.dumps(state, indent=1))
+    if args.write:
+        from benchmarks.results import write_section
+
+        write_section("Experiments", (HERE / "experiments_section.md").read_text().format(**_fill(state)))
+    return 0
+
+
+def _fill(state: dict[str, Any]) -> dict[str, str]:
+    tables = state.get("tables", {})
+    missing = "(not measured)"
+    return {
+        "date": state.get("date", missing),
+        "machine": state.get("machine", _machine()),
+        "tune": tune_table(state["tune"]) if "tune" in state else missing,
+        "walltime": walltime_table(state["walltime"]) if "walltime" in state else missing,
+        **{name: tables.get(name, missing) for name in ("baselines", "baselines3", "fig7", "fig9")},
+    }
+
+
+if __name__ == "__main__":
+    sys.exit(main())
