@@ -23,7 +23,7 @@ import numpy as np
 from gaitlab import recording
 from gaitlab.gaits import Gait, parse_gait_spec
 from gaitlab.model import LocalModel
-from gaitlab.optimize import score_gait
+from gaitlab.score import score_gait
 from gaitlab.simulate import simulate
 from gaitlab.swimmer import Swimmer
 from gaitlab.table import from_frame

@@ -180,7 +180,7 @@ def _cmd_fit(args: argparse.Namespace) -> int:
 
 # ---------------------------------------------------------------------------------------------- score
 def _cmd_score(args: argparse.Namespace) -> int:
-    from gaitlab.optimize import score_gait
+    from gaitlab.score import score_gait
     from gaitlab.table import read_table
 
     table = read_table(args.table)
@@ -234,6 +234,7 @@ def _cmd_optimize(args: argparse.Namespace) -> int:
         seed=args.seed,
         noise_scale=args.noise_scale,
         step=args.step,
+        cost=args.cost,
         progress=on_trial,
         state_path=args.state,
     )
@@ -313,7 +314,8 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)
     print(
         f"gaitlab demo: optimizing a {args.links}-link viscous swimmer from the reciprocal start {args.start}\n"
-        f"({args.iterations} trials x {args.cycles} noisy cycles; 264 gait parameters for 9 links)"
+        f"({args.iterations} trials x {args.cycles} noisy cycles; 264 gait parameters for 9 links);\n"
+        f"connection fitted from each trial's data, cost hypothesis: {args.cost}"
     )
     ns = argparse.Namespace(
         links=args.links,
@@ -323,6 +325,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
         seed=args.seed,
         noise_scale=1.0,
         step=args.step,
+        cost=args.cost,
         json=str(out / "optimization.json"),
         record=str(out / "optimization.rrd"),
         state=None,
@@ -412,7 +415,13 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--iterations", type=int, default=30, help="trials")
         p.add_argument("--cycles", type=int, default=30, help="cycles per trial")
         p.add_argument("--seed", type=int, default=0)
-        p.add_argument("--step", default="trust", help="step rule: paper | trust")
+        p.add_argument("--step", default="trust", help="step rule: paper | trust (default)")
+        p.add_argument(
+            "--cost",
+            default="swimmer",
+            help="cost to optimize: swimmer[:RATIO] (the viscous power hypothesis, default), measured (the metric "
+            "fitted from each trial's power column), identity, diagonal:w1,...,wd",
+        )
 
     p = command("optimize", "optimize a gait with the simulator in the loop", _cmd_optimize)
     optimize_options(p)

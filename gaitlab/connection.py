@@ -32,6 +32,7 @@ import numpy as np
 TWO_PI = 2.0 * np.pi
 MIN_BINS = 8                   # fewest phase bins (and windows no wider than 2 pi / MIN_BINS)
 MAX_BINS = 96                   # narrower windows cut the window-width bias of dA (see benchmarks)
+MAX_DEFAULT_WINDOW = np.pi / 2  # widest phase window chosen automatically for a sparse bin
 N_FOLDS = 3
 RIDGE_GRID = (0.0, 1e-6, 1e-5, 1e-4, 1e-3, 1e-2, 1e-1)  # per sample, on standardized columns
 RIDGE_START = 4  # the held-out search starts at 1e-3
@@ -150,16 +151,25 @@ def fit_binned_regression(
         if not 0.0 < w <= TWO_PI:
             raise ValueError(f"{label}: window must be in (0, 2 pi], got {window}")
 
-    # (sample, bin) pairs: bin centres within w/2 of the sample's wrapped phase.
     psi = np.mod(phase, TWO_PI)
-    first = np.ceil((psi - w / 2) / h)
-    cand = first[:, None] + np.arange(int(np.floor(w / h)) + 2)
-    ok = cand * h - psi[:, None] <= w / 2 + 1e-12
-    if w >= TWO_PI:
-        ok &= cand - first[:, None] < M
-    n_idx, j = np.nonzero(ok)
-    m_idx = np.mod(cand[n_idx, j], M).astype(int)
-    counts = np.bincount(m_idx, minlength=M)
+
+    def pairs(w: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(sample, bin) pairs: bin centres within w/2 of the sample's wrapped phase; samples per bin."""
+        first = np.ceil((psi - w / 2) / h)
+        cand = first[:, None] + np.arange(int(np.floor(w / h)) + 2)
+        ok = cand * h - psi[:, None] <= w / 2 + 1e-12
+        if w >= TWO_PI:
+            ok &= cand - first[:, None] < M
+        n_idx, j = np.nonzero(ok)
+        m_idx = np.mod(cand[n_idx, j], M).astype(int)
+        return n_idx, m_idx, np.bincount(m_idx, minlength=M)
+
+    n_idx, m_idx, counts = pairs(w)
+    # A default window widens where the estimated phase runs fast (few samples per bin there), up to
+    # MAX_DEFAULT_WINDOW; a window the caller set is kept as given.
+    while window is None and counts.min() < min_per_unknown * p and w < MAX_DEFAULT_WINDOW:
+        w = min(MAX_DEFAULT_WINDOW, 1.25 * w * min_per_unknown * p / max(counts.min(), 1))
+        n_idx, m_idx, counts = pairs(w)
     if counts.min() < min_per_unknown * p:
         m = int(np.argmin(counts))
         raise ValueError(

@@ -15,7 +15,6 @@ one vectorized evaluation.
 
 from __future__ import annotations
 
-import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -563,7 +562,6 @@ class GaitOptimizer:
         line_search_points: int = 8,
         inner_iterations: int = 20,
         channel_fraction: float = 0.25,
-        fallback_bins: int = 16,
     ):
         if step not in STEP_RULES:
             raise ValueError(f"step must be one of {STEP_RULES}; got {step!r}")
@@ -586,7 +584,6 @@ class GaitOptimizer:
         self.line_search_points = int(line_search_points)
         self.inner_iterations = int(inner_iterations)
         self.channel_fraction = float(channel_fraction)
-        self.fallback_bins = int(fallback_bins)
         self.radius = float(threshold)
         self.iteration = 0
         self.history: list[dict] = []
@@ -609,26 +606,13 @@ class GaitOptimizer:
         """LocalModel of one trial. Its phase is estimated from the joints the commanded gait drives only:
         at a reciprocal start of a 9-link swimmer six of eight joints carry nothing but noise, which the
         Phaser's channel combination does not reject (circular phase error 1.8 rad on pair:1,6)."""
-        from gaitlab.connection import ConnectionRegression
-        from gaitlab.metric import MetricRegression
         from gaitlab.model import LocalModel
 
         options = dict(self.model_options)
         channels = self.driven_channels()
         if len(channels) < self.parameterization.dim and "phaser" not in options:
             options["phaser"] = ChannelPhaser(channels)
-        try:
-            return LocalModel(cost=self.cost, **options).fit(table)
-        except ValueError as exc:
-            if "phase bin" not in str(exc) or "connection" in options:
-                raise
-            # a phase bin too sparse for the default (narrow) windows: refit once with wide bins
-            wide = {"connection": ConnectionRegression(phase_bins=self.fallback_bins)}
-            if self.cost == "measured" and "metric" not in options:
-                wide["metric"] = MetricRegression(phase_bins=self.fallback_bins)
-            warnings.warn(f"LocalModel fit failed ({exc}); refitted with {self.fallback_bins} phase bins",
-                          stacklevel=2)
-            return LocalModel(cost=self.cost, **options, **wide).fit(table)
+        return LocalModel(cost=self.cost, **options).fit(table)
 
     def tell(self, table: Any) -> dict:
         """Fit the trial of the gait from ``ask()``, step, and report."""
@@ -714,10 +698,9 @@ class GaitOptimizer:
         alpha = float(np.linalg.norm(p_next - p) / np.linalg.norm(evaluation.gradient))
         return p_next, alpha, z
 
-
     # ------------------------------------------------------------------ state
     _SETTINGS = ("step", "direction", "threshold", "tolerance", "samples", "radius_bounds", "model_options",
-                 "line_search_points", "inner_iterations", "channel_fraction", "fallback_bins")
+                 "line_search_points", "inner_iterations", "channel_fraction")
 
     def to_json(self) -> str:
         """The whole state as JSON (floats round-trip exactly, so a resumed run continues identically)."""
@@ -911,8 +894,3 @@ def run_simulated_optimization(
 def cost_of_transport(gamma: float) -> float:
     """COT = 1 / gamma; infinite for a gait that does not move forward (gamma <= 1e-12)."""
     return 1.0 / gamma if gamma > 1e-12 else float("inf")
-
-
-
-# re-exported: the CLI and the service call optimize.score_gait
-from gaitlab.score import score_gait  # noqa: F401

@@ -180,11 +180,11 @@ def _cost(spec: Any):
 
 
 def _analysis(root: Path, job_id: str, params: dict[str, Any]) -> dict[str, Any]:
-    """gaitlab.optimize.score_gait on the dataset (with its recording), plus the fitted model's own diagnostics."""
+    """gaitlab.score.score_gait on the dataset (with its recording), plus the fitted model's own diagnostics."""
     import warnings
 
     from gaitlab.model import LocalModel
-    from gaitlab.optimize import score_gait
+    from gaitlab.score import score_gait
     from gaitlab.table import read_table
 
     path = root / "datasets" / f"{params['dataset_id']}.parquet"

@@ -164,3 +164,19 @@ def test_count_cycles_and_fourier_basis():
     assert count_cycles(np.mod(np.linspace(0, 10 * np.pi, 1000), 2 * np.pi)) == pytest.approx(5.0, abs=1e-9)
     b = fourier_basis(np.array([0.0, np.pi / 2]), 2)
     np.testing.assert_allclose(b, [[1, 1, 0, 1, 0], [1, 0, 1, -1, 0]], atol=1e-12)
+
+
+def test_default_window_widens_where_the_phase_runs_fast():
+    t, r, r_dot, xi, cyc, A, dA = synthetic(2, 12, seed=3)
+    wrapped = np.mod(t, 2 * np.pi)
+    fast = (wrapped > 1.0) & (wrapped < 2.0)
+    keep = ~fast | (np.arange(t.size) % 4 == 0)  # a quarter of the samples where the phase runs 4x faster
+    t, r, r_dot, xi = t[keep], r[keep], r_dot[keep], xi[keep]
+    narrow = 2 * np.pi * ConnectionRegression.TARGET_PER_UNKNOWN * 9 / t.size
+    with pytest.raises(ValueError, match="phase bin"):
+        ConnectionRegression(window=narrow).fit(t, r, r_dot, xi, cyc)
+    reg = ConnectionRegression().fit(t, r, r_dot, xi, cyc)
+    assert reg.window_ > narrow
+    assert reg.samples_per_bin_.min() >= ConnectionRegression.MIN_PER_UNKNOWN * 9
+    phi = np.linspace(1.0, 2.0, 5)
+    assert np.abs(reg.coefficients(phi).A - A(cyc.shape(phi))).max() < 0.05

@@ -431,7 +431,7 @@ def test_model_without_swimmer_bytes(tmp_path: Path, fitted) -> None:
 
 @pytest.fixture(scope="module")
 def scored(fitted):
-    from gaitlab.optimize import score_gait
+    from gaitlab.score import score_gait
 
     model, table = fitted
     with warnings.catch_warnings():
