@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from tests.service_fixtures import PARQUET, keyed_server, parquet_bytes, simulated_frame  # noqa: F401
+from tests.service_fixtures import PARQUET, parquet_bytes, simulated_frame
 
 WAIT = {"Prefer": "wait=60"}
 

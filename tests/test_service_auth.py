@@ -12,8 +12,7 @@ import pytest
 from service.app import create_app
 from service.auth import hash_key, load_keys
 from service.settings import Settings
-from tests.service_fixtures import (  # noqa: F401
-    KEY_A, KEY_B, PARQUET, ROOT, keyed_server, parquet_bytes, simulated_frame)
+from tests.service_fixtures import KEY_A, KEY_B, PARQUET, ROOT, parquet_bytes, simulated_frame
 
 
 @pytest.fixture(scope="module")

@@ -10,7 +10,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
-from tests.service_fixtures import KEY_A, PARQUET, keyed_server, parquet_bytes, simulated_frame  # noqa: F401
+from tests.service_fixtures import PARQUET, parquet_bytes, simulated_frame
 
 PROBLEM = "application/problem+json"
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from tests.service_fixtures import PARQUET, keyed_server, parquet_bytes  # noqa: F401
+from tests.service_fixtures import PARQUET, parquet_bytes
 
 
 def test_ask_tell_session_raises_the_true_efficiency(keyed_server):
