@@ -478,7 +478,7 @@ def measured_cycles(table: Any, phase: ArrayLike, direction: str = "x", cost: An
     else:
         raise ValueError("the table has no power column and no cost model was given")
     rate = np.sqrt(np.maximum(power, 0.0))
-    trial = table.data["trial"].to_numpy() if "trial" in table.data.columns else np.zeros(table.n_rows, int)
+    trial = table.trial_labels()
     displacement, cycle_cost = [], []
     for tid in np.unique(trial):
         rows = np.flatnonzero(trial == tid)

@@ -21,6 +21,7 @@ from numpy.typing import NDArray
 from scipy import stats
 
 from gaitlab import optimize as opt
+from gaitlab.model import LocalModel, trial_phase_rate
 
 TWO_PI = 2.0 * np.pi
 
@@ -55,21 +56,10 @@ def cycle_fourier_params(cycle: Any) -> tuple[Any, NDArray]:
 
 def _cycle_labels(table: Any, phase: NDArray) -> NDArray:
     """One integer label per row: (trial, whole cycles of estimated phase)."""
-    trial = table.data["trial"].to_numpy() if "trial" in table.data.columns else np.zeros(table.n_rows, int)
+    trial = table.trial_labels()
     count = np.floor(phase / TWO_PI).astype(np.int64)
     count -= count.min()
     return trial.astype(np.int64) * (count.max() + 1) + count
-
-
-def _phase_rate(table: Any, phase: NDArray) -> NDArray:
-    from gaitlab.table import estimate_derivative
-
-    trial = table.data["trial"].to_numpy() if "trial" in table.data.columns else np.zeros(table.n_rows, int)
-    t, rate = table.times(), np.empty_like(phase)
-    for k in np.unique(trial):
-        rows = np.flatnonzero(trial == k)
-        rate[rows] = estimate_derivative(t[rows], phase[rows])
-    return rate
 
 
 class _Bootstrap:
@@ -85,12 +75,12 @@ class _Bootstrap:
         self.r, self.r_dot = table.shapes(), table.shape_velocities()
         self.xi = table.body_velocities()
         self.power = table.power() if model.metric_ is not None else None
-        self.rate = np.clip(_phase_rate(table, self.phase), 1e-3 * model.phase_rate_, None)
+        self.rate = trial_phase_rate(table, self.phase)  # the pace LocalModel fits its cycle with
         labels = _cycle_labels(table, self.phase)
         order = np.argsort(labels, kind="stable")
         uniq, starts = np.unique(labels[order], return_index=True)
         self.rows = np.split(order, starts[1:])
-        trial = table.data["trial"].to_numpy() if "trial" in table.data.columns else np.zeros(table.n_rows, int)
+        trial = table.trial_labels()
         self.trial_of_cycle = np.array([trial[rows[0]] for rows in self.rows])
         self.n_cycles = uniq.size
         self.block = block_length(self.n_cycles)
@@ -199,8 +189,6 @@ def score_gait(
     model's prediction). ``model`` is an already fitted LocalModel of ``table`` (skips the fit). With
     ``record`` a path, a Rerun recording of the score is written there.
     """
-    from gaitlab.model import LocalModel
-
     table = opt._as_table(table)
     for name, value in (("bootstrap", bootstrap), ("refits", refits)):
         if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 10:
