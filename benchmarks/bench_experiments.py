@@ -35,11 +35,15 @@ STATE = HERE / "experiments_state.json"  # the measured parts the RESULTS sectio
 
 #: The baselines' gain grid; every point is run at 9 links from pair:1,6, 30 trials x 30 cycles, on seeds that
 #: the studies do not use. The studies' defaults (baselines.DEFAULTS) are the best mean final efficiency here.
+#: (A first pass over sigma0 0.05..1 and a x c = 0.5..50 x 0.05..0.2 put the best of cma and of both SPSAs on
+#: the grid's edge, so it was extended there: sigma0 0.02; c 0.5 with a 5 and 20.)
 GRID = {
-    "cma": [{"sigma0": s} for s in (0.05, 0.2, 0.5, 1.0)],
+    "cma": [{"sigma0": s} for s in (0.02, 0.05, 0.2, 0.5, 1.0)],
     "cma-fourier": [{"sigma0": s} for s in (0.05, 0.2, 0.5, 1.0)],
-    "spsa": [{"a": a, "c": c} for a, c in itertools.product((0.5, 5.0, 50.0), (0.05, 0.2))],
-    "spsa-fourier": [{"a": a, "c": c} for a, c in itertools.product((0.5, 5.0, 50.0), (0.05, 0.2))],
+    "spsa": [{"a": a, "c": c} for a, c in itertools.product((0.5, 5.0, 50.0), (0.05, 0.2))]
+    + [{"a": a, "c": 0.5} for a in (5.0, 20.0)],
+    "spsa-fourier": [{"a": a, "c": c} for a, c in itertools.product((0.5, 5.0, 50.0), (0.05, 0.2))]
+    + [{"a": a, "c": 0.5} for a in (5.0, 20.0)],
 }
 TUNE_SEEDS = (100, 101)
 
@@ -55,18 +59,24 @@ def _tune_one(args: tuple[str, dict[str, float], int]) -> tuple[str, dict[str, f
     return method, gains, seed, float(table["efficiency"][-1])
 
 
-def tune(executor: str = "local:1") -> dict[str, Any]:
-    """Mean final true efficiency of every grid point over TUNE_SEEDS; the best per method."""
-    jobs = [(m, g, s) for m in METHODS for g in GRID[m] for s in TUNE_SEEDS]
+def tune(executor: str = "local:1", previous: dict[str, Any] | None = None) -> dict[str, Any]:
+    """Mean final true efficiency of every grid point over TUNE_SEEDS; the best per method. Grid points
+    already measured in ``previous`` (an earlier tune()) are kept, not run again."""
+    rows = [r for r in (previous or {}).get("rows", []) if r["gains"] in GRID[r["method"]]]
+    known = {(r["method"], json.dumps(r["gains"], sort_keys=True)) for r in rows}
+    jobs = [(m, g, s) for m in METHODS for g in GRID[m] for s in TUNE_SEEDS
+            if (m, json.dumps(g, sort_keys=True)) not in known]
     started = time.perf_counter()
     with experiments.make_executor(executor) as pool:
         out = list(pool.map(_tune_one, jobs))
     scores: dict[tuple[str, str], list[float]] = {}
     for method, gains, _, value in out:
         scores.setdefault((method, json.dumps(gains, sort_keys=True)), []).append(value)
-    rows = [{"method": m, "gains": json.loads(g), "efficiency": float(np.mean(v))} for (m, g), v in scores.items()]
+    rows += [{"method": m, "gains": json.loads(g), "efficiency": float(np.mean(v))} for (m, g), v in scores.items()]
+    rows.sort(key=lambda r: (METHODS.index(r["method"]), sorted(r["gains"].items())))
     best = {m: max((r for r in rows if r["method"] == m), key=lambda r: r["efficiency"])["gains"] for m in METHODS}
-    return {"rows": rows, "best": best, "seconds": time.perf_counter() - started, "seeds": list(TUNE_SEEDS)}
+    seconds = time.perf_counter() - started + (previous or {}).get("seconds", 0.0)
+    return {"rows": rows, "best": best, "seconds": seconds, "seeds": list(TUNE_SEEDS)}
 
 
 def tune_table(tuned: dict[str, Any]) -> str:
@@ -269,7 +279,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     state = json.loads(STATE.read_text()) if STATE.exists() else {}
     if "tune" in args.parts:
-        state["tune"] = tune(args.executor)
+        state["tune"] = tune(args.executor, state.get("tune"))
         print(tune_table(state["tune"]))
         print("best:", state["tune"]["best"])
     if "walltime" in args.parts:

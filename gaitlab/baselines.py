@@ -20,12 +20,15 @@ from gaitlab.table import from_frame
 
 METHODS = ("cma", "spsa", "cma-fourier", "spsa-fourier")
 
-#: Gains of each baseline used by the studies (see benchmarks/bench_experiments.py for how they were chosen).
+#: Gains of each baseline used by the studies: the best mean final true efficiency of a grid
+#: (benchmarks/bench_experiments.py GRID) at 9 links from pair:1,6, 30 trials x 30 cycles, on seeds 100 and 101
+#: that no study uses. Tuned for the 9-link problem; the 3-link study uses them unchanged. (The functions'
+#: own defaults are generic gains for an objective of order one, as in the tests.)
 DEFAULTS: dict[str, dict[str, float]] = {
-    "cma": {"sigma0": 0.2},
+    "cma": {"sigma0": 0.05},
     "cma-fourier": {"sigma0": 0.2},
-    "spsa": {"a": 0.5, "c": 0.1},
-    "spsa-fourier": {"a": 0.5, "c": 0.1},
+    "spsa": {"a": 5.0, "c": 0.2},
+    "spsa-fourier": {"a": 5.0, "c": 0.2},
 }
 
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from gaitlab.baselines import TrialEvaluator, cma_es, run_baseline, spsa
+from gaitlab.baselines import DEFAULTS, TrialEvaluator, cma_es, run_baseline, spsa
 from gaitlab.gaits import parse_gait_spec
 from gaitlab.swimmer import Swimmer
 
@@ -37,6 +37,7 @@ def test_baseline_result_layout_and_budget():
     result = run_baseline("spsa-fourier", 3, "pair:0,1", iterations=5, cycles=8, seed=1)
     assert result["parameterization"]["kind"] == "fourier"
     assert [h["iteration"] for h in result["history"]] == list(range(5))
+    assert result["settings"] == {"method": "spsa-fourier", **DEFAULTS["spsa-fourier"]}  # the studies' gains
     with pytest.raises(ValueError, match="unknown baseline"):
         run_baseline("random-search", 3, "pair:0,1", 5, 8, 1)
 
