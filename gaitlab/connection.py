@@ -28,6 +28,7 @@ from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
+from threadpoolctl import ThreadpoolController
 
 TWO_PI = 2.0 * np.pi
 MIN_BINS = 8                   # fewest phase bins (and windows no wider than 2 pi / MIN_BINS)
@@ -104,6 +105,12 @@ def _penalized(Gs: np.ndarray, n: np.ndarray, lam: float) -> np.ndarray:
     return out
 
 
+# The binned fit is thousands of small batched solves, which a multi-threaded OpenBLAS makes about ten times
+# slower (measured on 2 cores, d = 8): it runs with single-threaded BLAS, whoever calls it.
+_BLAS = ThreadpoolController()
+
+
+@_BLAS.wrap(limits=1, user_api="blas")
 def fit_binned_regression(
     phase: np.ndarray,
     targets: np.ndarray,

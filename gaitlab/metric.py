@@ -90,10 +90,13 @@ class MetricRegression(PhaseBinnedRegression):
             for k, b in blocks.items()}
         grid = np.linspace(0.0, 2 * np.pi, 64, endpoint=False)
         self.min_eigenvalue_ = float(np.linalg.eigvalsh(self.coefficients(grid).M).min())
+        self.warnings_ = []
         if self.min_eigenvalue_ <= 0:
-            warnings.warn(f"MetricRegression: fitted M(phi) is not positive definite along the cycle "
-                          f"(min eigenvalue {self.min_eigenvalue_:.3g}); costs off the cycle may be unreliable",
-                          stacklevel=2)
+            self.warnings_.append(
+                f"MetricRegression: fitted M(phi) is not positive definite along the cycle (min eigenvalue "
+                f"{self.min_eigenvalue_:.3g}); costs of gaits far from the cycle are unreliable")
+        for message in self.warnings_:
+            warnings.warn(message, stacklevel=2)
         return self
 
     def coefficients(self, phi: np.ndarray) -> MetricCoefficients:

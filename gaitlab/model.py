@@ -93,8 +93,8 @@ class LocalModel:
     def fit(self, table: TrajectoryTable | Sequence[TrajectoryTable]) -> "LocalModel":
         """Phase (Phaser on the shapes), cycle, connection and metric from one or more tables.
 
-        BLAS runs single-threaded here: the regressions are thousands of small batched solves, which a
-        multi-threaded OpenBLAS makes about ten times slower (measured: 9 links, 30 cycles, 2 cores).
+        BLAS runs single-threaded here, as in the regressions (gaitlab.connection): the cycle's and the
+        regressions' many small solves are about ten times slower on a multi-threaded OpenBLAS.
         """
         with threadpool_limits(limits=1, user_api="blas"):
             return self._fit(table)
@@ -184,9 +184,7 @@ class LocalModel:
                     f"{met.signal_to_noise_['dM']:.2g} < {SNR_WARNING:g}); M along the cycle is better determined "
                     f"(signal/noise {met.signal_to_noise_['M']:.2g}), but shape gradients of the measured cost "
                     "are unreliable: record more cycles or name a cost hypothesis")
-            if met.min_eigenvalue_ <= 0:
-                warnings.append(f"metric: fitted M(phi) is not positive definite along the cycle (min eigenvalue "
-                                f"{met.min_eigenvalue_:.3g}); costs of gaits far from the cycle are unreliable")
+            warnings += met.warnings_
         return q
 
     # ---------------------------------------------------------------------------------- predictions
