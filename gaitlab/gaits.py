@@ -252,11 +252,14 @@ class Gait:
 
     @classmethod
     def load(cls, path: str | os.PathLike[str]) -> "Gait":
-        """Read a gait JSON file written by :meth:`save` (ValueError if malformed)."""
+        """Read a gait JSON file written by :meth:`save`, or the final gait of an optimization result
+        (``gaitlab optimize --json``: its "parameterization" and "final"."params"); ValueError if malformed."""
         try:
             d = json.loads(Path(path).read_text())
         except json.JSONDecodeError as exc:
             raise ValueError(f"gait file {path} is not valid JSON: {exc}") from exc
+        if isinstance(d, dict) and isinstance(d.get("final"), dict) and "params" in d["final"]:
+            d = {"parameterization": d.get("parameterization"), "params": d["final"]["params"]}
         return cls.from_dict(d)
 
 

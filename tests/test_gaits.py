@@ -240,3 +240,14 @@ def test_bad_arguments():
         reciprocal_pair(3, 0, 1, parameterization=EllipseBumps(2))
     with pytest.raises(ValueError):
         serpenoid(2, 1.0, 1.0, parameterization=Fourier(2, 0))
+
+
+def test_an_optimization_result_is_a_gait_file(tmp_path):
+    parameterization, params = parse_gait_spec("pair:0,1", 2)
+    final = params + 0.1
+    result = {"parameterization": parameterization.to_dict(), "history": [], "final": {"params": final.tolist()}}
+    path = tmp_path / "run.json"
+    path.write_text(json.dumps(result))
+    loaded, p = parse_gait_spec(str(path), 2)
+    assert loaded.to_dict() == parameterization.to_dict()
+    np.testing.assert_array_equal(p, final)
