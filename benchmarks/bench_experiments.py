@@ -171,17 +171,19 @@ def baselines_table(directory: Path) -> tuple[str, dict[str, Any]]:
     if not runs:
         return f"(no finished runs in {directory})", {}
     gamma_star = _optimum(optima, runs[0]["spec"])
-    methods = [m for m in ("gaitlab", *METHODS) if any(r["spec"]["method"] == m for r in runs)]
+    label = {id(r): experiments.RunSpec(**r["spec"]).label for r in runs}
+    order = ("gaitlab", "gaitlab (measured cost)", *METHODS)
+    methods = [m for m in order if any(label[id(r)] == m for r in runs)]
     checkpoints = [5, 10, 20, 30]
-    eff = {m: np.array([r["efficiency"] for r in runs if r["spec"]["method"] == m]) for m in methods}
-    ours_final = eff["gaitlab"][:, -1].mean() if "gaitlab" in eff else float("nan")
+    eff = {m: np.array([r["efficiency"] for r in runs if label[id(r)] == m]) for m in methods}
+    ours = {n: eff["gaitlab"][:, n].mean() if "gaitlab" in eff else float("nan") for n in (10, 30)}
     lines = [
         f"{runs[0]['spec']['links']} links from `{runs[0]['spec']['start']}`, true-model optimum efficiency "
         f"{gamma_star:.4f} (COT {1 / gamma_star:.2f}). Efficiency is the noise-free efficiency of the gait each "
         "method recommends after n trials (mean +- sd over seeds).",
         "",
         "| method | runs | " + " | ".join(f"after {n} trials" for n in checkpoints)
-        + " | final / optimum | ours / theirs (final) | trials to 90 % of optimum | s per trial |",
+        + " | final / optimum | ours / theirs after 10 / 30 trials | trials to 90 % of optimum | s per trial |",
         "|---|---|" + "---|" * len(checkpoints) + "---|---|---|---|",
     ]
     stats: dict[str, Any] = {"optimum": gamma_star}
@@ -190,8 +192,8 @@ def baselines_table(directory: Path) -> tuple[str, dict[str, Any]]:
         reached = [int(np.argmax(row >= 0.9 * gamma_star)) if (row >= 0.9 * gamma_star).any() else None for row in e]
         hit = [k for k in reached if k is not None]
         to90 = f"{np.mean(hit):.1f} ({len(hit)}/{len(reached)} runs)" if hit else f"never in 30 (0/{len(reached)})"
-        per_trial = np.mean([np.mean(r["trial_seconds"]) for r in runs if r["spec"]["method"] == m and r.get("trial_seconds")])
-        ratio = "" if m == "gaitlab" else f"{ours_final / e[:, -1].mean():.1f}x"
+        per_trial = np.mean([np.mean(r["trial_seconds"]) for r in runs if label[id(r)] == m and r.get("trial_seconds")])
+        ratio = "" if m == "gaitlab" else f"{ours[10] / e[:, 10].mean():.1f}x / {ours[30] / e[:, 30].mean():.1f}x"
         cols = [_ms(e[:, min(n, e.shape[1] - 1)], 4) for n in checkpoints]
         lines.append(
             f"| {m} | {len(e)} | " + " | ".join(cols)

@@ -42,6 +42,12 @@ class RunSpec:
     noise_scale: float = 1.0
     step: str = "trust"
     method: str = "gaitlab"
+    cost: str = "swimmer"  # gaitlab's cost hypothesis: the swimmer's viscous power, or "measured" (power column)
+
+    @property
+    def label(self) -> str:
+        """The group a run is summarized in: its method, marked when gaitlab fits the cost from the data."""
+        return self.method if self.cost == "swimmer" else f"{self.method} (measured cost)"
 
 
 def study_specs(name: str, runs: int | None = None, iterations: int | None = None, seed: int = 0) -> list[RunSpec]:
@@ -51,7 +57,8 @@ def study_specs(name: str, runs: int | None = None, iterations: int | None = Non
     - ``initial-gaits`` (fig. 7): 9 links, the 28 reciprocal two-joint starts x 3 runs, 30 trials x 30 cycles.
     - ``noise`` (fig. 9): start ``pair:1,6``, noise x 0.5, 1, 1.5, 2, 48 runs each, 60 trials.
     - ``baselines``: 9 links from ``pair:1,6``, gaitlab against CMA-ES and SPSA (on the same 264-parameter
-      gait space and on a first-order Fourier one), 4 seeds each, 30 trials x 30 cycles;
+      gait space and on a first-order Fourier one), 4 seeds each, 30 trials x 30 cycles; gaitlab also with
+      ``cost="measured"`` (the metric fitted from the power column, no known cost model, as the baselines);
       ``baselines-three-link`` the same at 3 links from ``pair:0,1``.
     """
     if name == "three-link":
@@ -81,6 +88,10 @@ def study_specs(name: str, runs: int | None = None, iterations: int | None = Non
         specs = [
             RunSpec(name, f"{method}#{rep}", links, start, iterations or 30, PAPER_CYCLES, seed + rep, method=method)
             for method in ("gaitlab", *METHODS)
+            for rep in range(4)
+        ] + [  # gaitlab without the known cost model: it fits the metric from the measured power, as the baselines
+            RunSpec(name, f"gaitlab-measured#{rep}", links, start, iterations or 30, PAPER_CYCLES, seed + rep,
+                    cost="measured")
             for rep in range(4)
         ]
     else:
@@ -138,6 +149,7 @@ def _optimize(spec: RunSpec, on_trial: Callable[..., None]) -> dict[str, Any]:
             seed=spec.seed,
             noise_scale=spec.noise_scale,
             step=spec.step,
+            cost=spec.cost,
             progress=on_trial,
             optimum=False,  # the ceiling depends only on (links, start): computed once per study
         )
@@ -255,7 +267,7 @@ def summarize(runs: list[dict[str, Any]]) -> dict[str, Any]:
         spec = run["spec"]
         if "error" in run:
             continue
-        group = f"noise {spec['noise_scale']:g}" if spec["study"] == "noise" else spec["method"]
+        group = f"noise {spec['noise_scale']:g}" if spec["study"] == "noise" else RunSpec(**spec).label
         groups.setdefault(group, []).append(run)
     summary = {}
     for group, members in groups.items():

@@ -85,3 +85,14 @@ def test_run_records_wall_time_per_trial_and_settings():
     assert record["settings"]["method"] == "spsa" and len(record["efficiency"]) == 5  # start + after each trial
     three = study_specs("baselines-three-link")
     assert {s.links for s in three} == {3} and {s.method for s in three} >= {"gaitlab", "cma", "spsa-fourier"}
+
+
+def test_runs_logged_before_a_spec_field_existed_still_count_as_finished(tmp_path):
+    from dataclasses import asdict
+
+    specs = study_specs("baselines-three-link", iterations=2)
+    assert sum(s.cost == "measured" for s in specs) == 4 and len({s.run_id for s in specs}) == len(specs)
+    assert {s.label for s in specs if s.method == "gaitlab"} == {"gaitlab", "gaitlab (measured cost)"}
+    old = {k: v for k, v in asdict(specs[0]).items() if k != "cost"}  # a record from before the cost field
+    (tmp_path / "runs.jsonl").write_text(json.dumps({"spec": old, "error": "x"}) + "\n")
+    assert run_specs(specs[:1], tmp_path, executor="local:1") == [{"spec": old, "error": "x"}]  # not run again
