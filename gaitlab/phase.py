@@ -11,9 +11,11 @@ phase of synchronized oscillators", as summarized in DESIGN.md pipeline step 2:
    dt/dtheta = 1/f, normalize its mean to 1 and integrate term by term:
    phi = theta + sum_{n != 0} c_n / (i n) e^{i n theta}, with c_n the Fourier coefficients of dt/dtheta;
 4. align the channels at a Poincare section: the upward zero crossings of the low-passed section channel
-   (default channel 0); each channel's phase is shifted to have circular mean 0 there;
+   (default: the first channel that oscillates at the gait's rhythm, see 5); each channel's phase is
+   shifted to have circular mean 0 there;
 5. combine the channels by the leading (complex) principal component of their phasors rho_c e^{i phi_c};
-   its angle is a combined protophase;
+   its angle is a combined protophase. Channels whose protophase does not advance at the rhythm (half to
+   twice the cycles of the largest-variance channel: noise-only or harmonic channels) get no weight;
 6. apply one more Fourier correction (step 3) to it and shift it to be zero at the section.
 The result is unwrapped phase; the learned z-score, corrections, offsets and weights apply to any new trial.
 
@@ -54,6 +56,7 @@ _GRID = 512  # grid on which dt/dtheta = 1/f(theta) is sampled for its Fourier c
 _MAX_CORRECTION_HARMONICS = 64
 _TABLE = 8192  # grid on which a correction is tabulated for evaluation
 _CV_SAMPLES = 50_000  # order selection uses at most this many (strided) samples
+RHYTHM_RATIO = 2.0  # a channel whose protophase makes 1/2..2 x the main channel's cycles oscillates with it
 
 
 # ---------------------------------------------------------------------------------------------- helpers
@@ -369,10 +372,8 @@ class Phaser:
         xs, ts = self._prepare(arrays, ts, fitting=True)
         allx = np.concatenate(xs)
         self.n_channels_ = allx.shape[1]
-        section = 0 if self.section is None else int(self.section)
-        if not 0 <= section < self.n_channels_:
+        if self.section is not None and not 0 <= int(self.section) < self.n_channels_:
             raise ValueError(f"section must be a channel index in 0..{self.n_channels_ - 1}, got {self.section}")
-        self._section = section
         self.mean_ = allx.mean(axis=0)
         self.scale_ = allx.std(axis=0)
         flat = np.flatnonzero(~(self.scale_ > 0))
@@ -380,6 +381,10 @@ class Phaser:
             raise ValueError(f"channel(s) {flat.tolist()} are constant; drop them before phase estimation")
         proto = [self._protophases(x) for x in xs]
         thetas = [p[0] for p in proto]
+        self.rhythmic_ = self._rhythmic_channels(thetas)
+        section = int(np.flatnonzero(self.rhythmic_)[0]) if self.section is None else int(self.section)
+        self.rhythmic_[section] = True
+        self._section = section
         # 3. per-channel corrections
         self.channel_corrections_ = [
             _fit_correction([th[:, j] for th in thetas], ts, [p[1][:, j] for p in proto], self.order, self.max_order)
@@ -401,7 +406,9 @@ class Phaser:
         re = np.concatenate([p[1] * np.cos(ph) for p, ph in zip(proto, phis)])
         im = np.concatenate([p[1] * np.sin(ph) for p, ph in zip(proto, phis)])
         gram = re.T @ re + im.T @ im + 1j * (re.T @ im - im.T @ re)  # Z^H Z, Z = re + i im
-        v = np.linalg.eigh(gram)[1][:, -1]
+        keep = np.flatnonzero(self.rhythmic_)
+        v = np.zeros(self.n_channels_, dtype=complex)  # channels off the rhythm get no weight
+        v[keep] = np.linalg.eigh(gram[np.ix_(keep, keep)])[1][:, -1]
         self.weights_ = v * np.exp(-1j * np.angle(v.sum()))
         combined = [self._combine(ph, p[1]) for ph, p in zip(phis, proto)]
         psis = [_unwrap(np.angle(u)) for u in combined]
@@ -425,6 +432,17 @@ class Phaser:
         reversals = [self._reversal(ph, z, t) for ph, (_, _, z), t in zip(final, proto, ts)]
         self._quality(final, [np.abs(u) for u in combined], reversals, ts, times is None and not hasattr(trials, "data"))
         return final, rows
+
+    def _rhythmic_channels(self, thetas: list[np.ndarray]) -> np.ndarray:
+        """Channels whose protophase advances at the gait's rhythm: within a factor RHYTHM_RATIO of the cycles
+        made by the channel of largest variance. A channel carrying only noise (a joint held still) or a
+        harmonic drifts at another rate; left in the principal component it can outweigh the oscillating
+        channels (a 9-link reciprocal start: 6 of 8 joints, phase error 1.7 rad)."""
+        cycles = sum((th[-1] - th[0]) for th in thetas) / TWO_PI
+        reference = cycles[int(np.argmax(self.scale_))]
+        ratio = cycles / reference if reference > 0 else np.ones_like(cycles)
+        self.channel_cycles_ = cycles
+        return (ratio >= 1.0 / RHYTHM_RATIO) & (ratio <= RHYTHM_RATIO)
 
     def _reversal(self, phase: np.ndarray, z: np.ndarray, t: np.ndarray) -> np.ndarray:
         """Per-sample reversal flag: over a quarter cycle centred on the sample, the channel-space rotation
@@ -499,6 +517,12 @@ class Phaser:
             "rotation_r2": self.rotation_r2_,
         }
         msgs = []
+        off = np.flatnonzero(~self.rhythmic_)
+        if off.size:
+            msgs.append(
+                f"channel(s) {off.tolist()} do not oscillate at the gait's rhythm (their protophases make "
+                f"{np.round(self.channel_cycles_[off], 1).tolist()} cycles against "
+                f"{self.channel_cycles_[int(np.argmax(self.scale_))]:.1f}) and are left out of the phase")
         short = [k for k, c in enumerate(cycles) if c < self.min_cycles]
         if short:
             msgs.append(

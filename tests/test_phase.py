@@ -180,3 +180,19 @@ def test_phaser_on_simulator_within_0p1_rad(simulated):
     assert err < circular_rms_error(hilbert_phase(test[["r0", "r1"]].to_numpy()), test["phase"].to_numpy())
     assert phaser.quality_["phase_rate_units"] == "rad/s"
     assert phaser.quality_["mean_phase_rate"] == pytest.approx(1.0, rel=0.03)
+
+
+def test_channels_off_the_rhythm_get_no_weight():
+    """Two oscillating channels beside four slowly drifting, smaller noise channels (joints held still): the
+    largest channel sets the rhythm."""
+    psi = true_phase(5)
+    rng = np.random.default_rng(5)
+    drift = np.cumsum(rng.normal(size=(psi.size, 4)), axis=0) * 0.01  # random walks: no rhythm
+    X = np.column_stack([drift[:, :2], np.cos(psi), np.sin(psi) + 0.1 * np.cos(2 * psi), drift[:, 2:]])
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        ph = Phaser().fit([X])
+    assert ph.rhythmic_.tolist() == [False, False, True, True, False, False]
+    assert np.all(np.abs(ph.weights_[[0, 1, 4, 5]]) == 0)
+    assert any("do not oscillate at the gait's rhythm" in str(w.message) for w in caught)
+    assert circular_rms_error(ph.transform(X), psi) < 0.1
