@@ -216,13 +216,14 @@ def run_specs(
 ) -> list[dict[str, Any]]:
     """Map ``specs`` over the executor, appending each finished run to ``out_dir/runs.jsonl``.
 
-    Runs already in ``runs.jsonl`` (same spec) are not run again. Returns all runs in ``specs`` order.
+    Runs already in ``runs.jsonl`` (same spec) are not run again; the others are submitted round-robin over
+    the study's groups (:func:`_interleaved`). Returns all runs in ``specs`` order.
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     log = out / "runs.jsonl"
     done = _finished_runs(log)
-    todo = [spec for spec in specs if _key(spec) not in done]
+    todo = _interleaved([spec for spec in specs if _key(spec) not in done])
     if progress:
         progress(len(specs) - len(todo), len(specs))
     if todo:
@@ -237,6 +238,16 @@ def run_specs(
                 if progress:
                     progress(finished, len(specs))
     return [done[_key(spec)] for spec in specs]
+
+
+def _interleaved(specs: list[RunSpec]) -> list[RunSpec]:
+    """Round-robin over the study's groups (start, noise level, method), so a study stopped early has runs
+    from every group instead of only the first ones."""
+    groups: dict[tuple[Any, ...], list[RunSpec]] = {}
+    for spec in specs:
+        groups.setdefault((spec.start, spec.noise_scale, spec.label), []).append(spec)
+    queues = list(groups.values())
+    return [queue[k] for k in range(max(map(len, queues), default=0)) for queue in queues if k < len(queue)]
 
 
 def _key(spec: RunSpec) -> str:

@@ -96,3 +96,12 @@ def test_runs_logged_before_a_spec_field_existed_still_count_as_finished(tmp_pat
     old = {k: v for k, v in asdict(specs[0]).items() if k != "cost"}  # a record from before the cost field
     (tmp_path / "runs.jsonl").write_text(json.dumps({"spec": old, "error": "x"}) + "\n")
     assert run_specs(specs[:1], tmp_path, executor="local:1") == [{"spec": old, "error": "x"}]  # not run again
+
+
+def test_runs_are_submitted_round_robin_over_groups():
+    from gaitlab.experiments import _interleaved
+
+    order = _interleaved(study_specs("noise", runs=32))
+    assert sorted(order, key=str) == sorted(study_specs("noise", runs=32), key=str)
+    assert [s.noise_scale for s in order[:8]] == [0.5, 1.0, 1.5, 2.0] * 2  # stopped early: every level has runs
+    assert len({s.start for s in _interleaved(study_specs("initial-gaits"))[:28]}) == 28
