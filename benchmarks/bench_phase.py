@@ -17,7 +17,7 @@ import warnings
 
 import numpy as np
 
-from gaitlab.gaits import Fourier, Gait, circle, serpenoid
+from gaitlab.gaits import Fourier, Gait, circle, reciprocal_pair, serpenoid
 from gaitlab.phase import Phaser, circular_rms_error, hilbert_phase, kralemann_phase
 from gaitlab.simulate import simulate
 from gaitlab.swimmer import Swimmer
@@ -43,6 +43,7 @@ def _cases() -> list[tuple[str, Swimmer, Gait]]:
         ("3-link circle A=1", Swimmer(3), Gait(*circle(1.0))),
         ("3-link harmonic-rich", Swimmer(3), _harmonic_gait()),
         ("9-link serpenoid A=1 waves=-1", Swimmer(9), Gait(*serpenoid(8, 1.0, -1.0))),
+        ("9-link pair:1,6 (6 joints noise only)", Swimmer(9), Gait(*reciprocal_pair(8, 1, 6))),
     ]
 
 
