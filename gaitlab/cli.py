@@ -248,6 +248,8 @@ def _cmd_optimize(args: argparse.Namespace) -> int:
         from gaitlab.recording import record_optimization
 
         record_optimization(result, args.record)
+    if args.plot:
+        _try_plot("optimization_plot", result, Path(args.plot))
     if args.json != "-":
         final, optimum = result["final"], result["optimum"]
         print(
@@ -328,11 +330,15 @@ def _cmd_demo(args: argparse.Namespace) -> int:
         cost=args.cost,
         json=str(out / "optimization.json"),
         record=str(out / "optimization.rrd"),
+        plot=str(out / "optimization.png"),
         state=None,
         quiet=False,
     )
     status = _cmd_optimize(ns)
-    print(f"result: {out / 'optimization.json'}\nrecording: {out / 'optimization.rrd'} (open with: rerun {out / 'optimization.rrd'})")
+    print(
+        f"result: {out / 'optimization.json'}\nplot: {out / 'optimization.png'}\n"
+        f"recording: {out / 'optimization.rrd'} (open with: rerun {out / 'optimization.rrd'})"
+    )
     return status
 
 
@@ -428,6 +434,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--noise-scale", type=float, default=1.0)
     p.add_argument("--json", help="write the result JSON to this file ('-' for standard output)")
     p.add_argument("--record", help="write a Rerun recording (.rrd)")
+    p.add_argument("--plot", help="write the cost-against-displacement plot (PNG; needs matplotlib)")
     p.add_argument("--state", help="save optimizer state here after each trial and resume from it")
     p.add_argument("--quiet", action="store_true", help="no per-trial table")
 
