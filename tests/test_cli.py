@@ -91,3 +91,24 @@ def test_worm_walkthrough_flags_reversals():
     assert 2.0 < summary["phase"]["period"] < 6.0  # crawling N2 undulates at a few seconds per cycle
     assert summary["phase"]["reversal_fraction"] > 0.01
     assert any("reversals" in w for w in summary["warnings"])
+
+
+def test_optimize_writes_the_result_json_plot_and_recording(tmp_path):
+    out = gaitlab(
+        "optimize", "--links", "3", "--start", "pair:0,1", "--iterations", "2", "--cycles", "12", "--seed", "2",
+        "--json", str(tmp_path / "run.json"), "--plot", str(tmp_path / "run.png"), "--record", str(tmp_path / "run.rrd"),
+    )
+    assert out.returncode == 0, out.stderr
+    result = json.loads((tmp_path / "run.json").read_text())
+    assert set(result) >= {"parameterization", "history", "final", "optimum"}
+    keys = {"iteration", "params", "true_efficiency", "measured_efficiency", "predicted_efficiency", "cot", "step", "Z"}
+    assert [h["iteration"] for h in result["history"]] == [0, 1] and keys <= set(result["history"][0])
+    phi = np.linspace(0.0, 2.0 * np.pi, 2001)
+    from gaitlab.gaits import parameterization_from_dict
+
+    shapes = parameterization_from_dict(result["parameterization"]).shapes(np.array(result["final"]["params"]), phi)
+    truth = Swimmer(3).evaluate_cycle(shapes)
+    assert result["final"]["true_efficiency"] == pytest.approx(float(truth.efficiency), rel=1e-3)
+    assert (tmp_path / "run.png").stat().st_size > 10_000 and (tmp_path / "run.rrd").stat().st_size > 1_000
+    again = gaitlab("evaluate", "--links", "3", "--gait", str(tmp_path / "run.json"), "--json")
+    assert json.loads(again.stdout)["efficiency"] == pytest.approx(result["final"]["true_efficiency"], rel=1e-3)
