@@ -16,6 +16,8 @@ import time
 from pathlib import Path
 from typing import Any, Iterable
 
+from gaitlab.io import fsync_directory
+
 SCHEMA = """
 CREATE TABLE IF NOT EXISTS tenants (digest TEXT PRIMARY KEY, tenant TEXT NOT NULL, first_seen REAL NOT NULL);
 CREATE TABLE IF NOT EXISTS datasets (
@@ -116,7 +118,7 @@ class Storage:
         with open(temp_file, "rb") as handle:
             os.fsync(handle.fileno())
         os.replace(temp_file, target)
-        _fsync_dir(target.parent)
+        fsync_directory(target.parent)
         size = target.stat().st_size
         self._change("INSERT INTO datasets (id, tenant, name, created, size, sha256, summary) "
                      "VALUES (?, ?, ?, ?, ?, ?, ?)",
@@ -233,10 +235,3 @@ class Storage:
                              (state, json.dumps(history), version + 1, time.time(), session_id))
             return True
 
-
-def _fsync_dir(directory: Path) -> None:
-    fd = os.open(directory, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)

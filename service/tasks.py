@@ -148,13 +148,10 @@ def run_job(kind: str, data_dir: str, job_id: str, params: dict[str, Any]) -> di
 
 
 def _write_recording(root: Path, job_id: str, build) -> str | None:
-    """Write a recording via ``build(path)`` to a temp path, fsync, rename into recordings/."""
+    """Write recordings/<job_id>.rrd via ``build(path)`` (gaitlab.recording writes atomically: temp file,
+    fsync, rename)."""
     target = root / "recordings" / f"{job_id}.rrd"
-    tmp = root / "tmp" / f"{job_id}.{os.getpid()}.rrd"
-    build(str(tmp))
-    with open(tmp, "rb") as handle:
-        os.fsync(handle.fileno())
-    os.replace(tmp, target)
+    build(str(target))
     return target.name
 
 
