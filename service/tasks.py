@@ -167,6 +167,21 @@ def record_dataset(data_dir: str, dataset_id: str) -> dict[str, Any]:
     return _guard(work)
 
 
+def record_session(data_dir: str, session_id: str, state: str) -> dict[str, Any]:
+    """gaitlab.recording.record_optimization of an ask/tell session's trials so far, written to
+    recordings/<session id>.rrd (rewritten on every request: the session grows)."""
+    def work() -> str:
+        from gaitlab.optimize import GaitOptimizer
+        from gaitlab.recording import record_optimization
+
+        optimizer = GaitOptimizer.from_json(state)
+        result = {"parameterization": optimizer.parameterization.to_dict(),
+                  "history": [{k: v for k, v in h.items() if k != "c_inv"} for h in optimizer.history],
+                  "final": {"params": optimizer.params.tolist()}}
+        return _write_recording(Path(data_dir), session_id, lambda path: record_optimization(result, path=path))
+    return _guard(work)
+
+
 def _cost(spec: Any):
     """A cost the library accepts: the spec string itself, or a MatrixCost for {"kind": "matrix", ...}."""
     if isinstance(spec, dict):

@@ -8,7 +8,17 @@ import pytest
 from tests.service_fixtures import PARQUET, parquet_bytes
 
 
-def test_ask_tell_session_raises_the_true_efficiency(keyed_server):
+def iteration_rows(rrd: bytes, tmp_path) -> int:
+    """Rows of the commanded-gait entity on the iteration timeline, read back with rerun's own reader."""
+    from rerun.chunk import RrdReader
+
+    path = tmp_path / "session.rrd"
+    path.write_bytes(rrd)
+    chunks = RrdReader(path).store().stream()
+    return sum(c.num_rows for c in chunks if c.entity_path == "/gait/commanded" and "iteration" in c.timeline_names)
+
+
+def test_ask_tell_session_raises_the_true_efficiency(keyed_server, tmp_path):
     from gaitlab.gaits import Gait
     from gaitlab.simulate import simulate
     from gaitlab.swimmer import Swimmer
@@ -37,6 +47,9 @@ def test_ask_tell_session_raises_the_true_efficiency(keyed_server):
             command = body["next"]
         history = c.get(f"/v1/optimizations/{sid}").json()["history"]
         assert [h["iteration"] for h in history] == [0, 1, 2, 3]
+        rrd = c.get(f"/v1/optimizations/{sid}/recording")
+        assert rrd.status_code == 200, rrd.text
+        assert iteration_rows(rrd.content, tmp_path) == 4  # one row per trial on the iteration timeline
         final = Gait.from_dict({"parameterization": command["parameterization"], "params": command["params"]})
         true.append(swimmer.evaluate_cycle(final.shape(phi)).efficiency)
         # noise-free truth of the commanded gaits: up from the (zero-efficiency) reciprocal start, still rising
@@ -53,6 +66,7 @@ def test_session_bad_input(keyed_server):
             r = c.post("/v1/optimizations", json=body)
             assert r.status_code == 422 and word in r.json()["detail"], r.text
         sid = c.post("/v1/optimizations", json={"links": 3, "start": "pair:0,1"}).json()["id"]
+        assert c.get(f"/v1/optimizations/{sid}/recording").status_code == 409  # no trials yet
         r = c.post(f"/v1/optimizations/{sid}/trials", content=b"nope", headers=PARQUET)
         assert r.status_code == 422 and r.headers["content-type"].startswith("application/problem+json")
         assert c.get(f"/v1/optimizations/{sid}").json()["iterations"] == 0

@@ -32,12 +32,22 @@ async def analysis_recording(analysis_id: str, tenant: Tenant, storage: Store) -
     return _file(storage, storage.get_job(analysis_id, tenant, "analysis"), "analysis", analysis_id)
 
 
-@router.get("/optimizations/{session_id}/recording", summary="A simulated optimization run as an .rrd",
+@router.get("/optimizations/{session_id}/recording",
+            summary="An optimization as an .rrd: a simulated run once done, an ask/tell session's trials so far",
             response_class=FileResponse, responses=RRD)
-async def optimization_recording(session_id: str, tenant: Tenant, storage: Store) -> FileResponse:
+async def optimization_recording(session_id: str, tenant: Tenant, storage: Store, runner: Runner) -> FileResponse:
     session = storage.get_session(tenant, session_id)
-    job = storage.get_job(session["job_id"]) if session and session["job_id"] else None
-    return _file(storage, job, "optimization", session_id)
+    if session is None:
+        raise not_found("optimization", session_id)
+    if session["job_id"]:
+        return _file(storage, storage.get_job(session["job_id"]), "optimization", session_id)
+    if not session["history"]:
+        raise Problem(409, f"optimization {session_id} has no trials yet; post one to .../trials first")
+    outcome = await runner.call(tasks.record_session, str(storage.root), session_id, session["state"])
+    if "error" in outcome:
+        raise Problem(**_problem_args(outcome["error"]))
+    return FileResponse(storage.recording_path(session_id), media_type="application/octet-stream",
+                        filename=f"{session_id}.rrd")
 
 
 @router.get("/datasets/{dataset_id}/recording", summary="A dataset as an .rrd (made on first request)",
