@@ -96,49 +96,58 @@ WALL_STUDY = "three-link"
 WALL_RUNS, WALL_ITERATIONS = 6, 10
 
 
-def walltime() -> dict[str, Any]:
+def walltime(repeats: int = 3) -> dict[str, Any]:
     """The same small study (3 links, 6 runs x 10 trials x 30 cycles) on local:2 and on a 2-worker dask
-    LocalCluster started here (its start-up is timed apart), into fresh directories."""
+    LocalCluster started here (its start-up is timed apart), alternately ``repeats`` times into fresh
+    directories (the machine is shared: the spread across repeats is the noise)."""
     import tempfile
 
     from distributed import LocalCluster
 
     specs = experiments.study_specs(WALL_STUDY, runs=WALL_RUNS, iterations=WALL_ITERATIONS)
-    timings: dict[str, Any] = {"runs": len(specs), "iterations": WALL_ITERATIONS, "links": specs[0].links}
+    timings: dict[str, Any] = {"runs": len(specs), "iterations": WALL_ITERATIONS, "links": specs[0].links,
+                               "local:2": [], "dask": [], "run_seconds_local": [], "run_seconds_dask": []}
+    identical = True
     with tempfile.TemporaryDirectory() as tmp:
-        t = time.perf_counter()
-        local = experiments.run_specs(specs, Path(tmp) / "local", executor="local:2")
-        timings["local:2"] = time.perf_counter() - t
         t = time.perf_counter()
         with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
             timings["dask_startup"] = time.perf_counter() - t
             address = cluster.scheduler_address.removeprefix("tcp://")
-            t = time.perf_counter()
-            remote = experiments.run_specs(specs, Path(tmp) / "dask", executor=f"dask://{address}")
-            timings["dask"] = time.perf_counter() - t
+            for rep in range(repeats):
+                t = time.perf_counter()
+                local = experiments.run_specs(specs, Path(tmp) / f"local{rep}", executor="local:2")
+                timings["local:2"].append(time.perf_counter() - t)
+                t = time.perf_counter()
+                remote = experiments.run_specs(specs, Path(tmp) / f"dask{rep}", executor=f"dask://{address}")
+                timings["dask"].append(time.perf_counter() - t)
+                timings["run_seconds_local"].append(sum(r["wall_seconds"] for r in local))
+                timings["run_seconds_dask"].append(sum(r["wall_seconds"] for r in remote))
+                identical &= all(
+                    a["cost"] == b["cost"] and a["final_params"] == b["final_params"] for a, b in zip(local, remote)
+                )
         t = time.perf_counter()
         experiments.run_specs(specs[:1], Path(tmp) / "serial", executor="local:1")
         timings["one_run_serial"] = time.perf_counter() - t
-    timings["identical"] = all(
-        a["cost"] == b["cost"] and a["final_params"] == b["final_params"] for a, b in zip(local, remote)
-    )
-    timings["run_seconds_local"] = [r["wall_seconds"] for r in local]
-    timings["run_seconds_dask"] = [r["wall_seconds"] for r in remote]
+    timings["identical"] = identical
     return timings
 
 
 def walltime_table(w: dict[str, Any]) -> str:
+    def cell(values: list[float]) -> str:
+        return f"{min(values):.1f} s (all: {', '.join(f'{v:.1f}' for v in values)})"
+
     return "\n".join([
         f"Study: `{WALL_STUDY}`, {w['links']} links, {w['runs']} runs x {w['iterations']} trials x 30 cycles, "
-        "2 workers each (results identical: " + ("yes" if w["identical"] else "**no**") + ").",
+        f"2 workers each, {len(w['dask'])} alternating repeats (results identical across executors: "
+        + ("yes" if w["identical"] else "**no**") + ").",
         "",
-        "| executor | study wall time | sum of per-run wall times | runs / minute |",
+        "| executor | study wall time (best, all repeats) | sum of per-run wall times (best) | runs / minute (best) |",
         "|---|---|---|---|",
-        f"| `local:2` (process pool) | {w['local:2']:.1f} s | {sum(w['run_seconds_local']):.1f} s | "
-        f"{60 * w['runs'] / w['local:2']:.1f} |",
-        f"| `dask://` 2-worker LocalCluster (+{w['dask_startup']:.1f} s cluster start-up) | {w['dask']:.1f} s | "
-        f"{sum(w['run_seconds_dask']):.1f} s | {60 * w['runs'] / w['dask']:.1f} |",
-        f"| one run alone (`local:1`) | {w['one_run_serial']:.1f} s | | |",
+        f"| `local:2` (process pool, started per study) | {cell(w['local:2'])} | {min(w['run_seconds_local']):.1f} s | "
+        f"{60 * w['runs'] / min(w['local:2']):.1f} |",
+        f"| `dask://` 2-worker LocalCluster (started once, {w['dask_startup']:.1f} s) | {cell(w['dask'])} | "
+        f"{min(w['run_seconds_dask']):.1f} s | {60 * w['runs'] / min(w['dask']):.1f} |",
+        f"| one run alone (`local:1`, incl. pool start) | {w['one_run_serial']:.1f} s | | |",
     ])
 
 

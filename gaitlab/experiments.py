@@ -194,7 +194,7 @@ def make_executor(spec: str = "local") -> Iterator[Executor]:
                 raise ValueError(f"executor {spec!r}: expected local:N with a whole number N") from None
             if workers < 1:
                 raise ValueError("executor local:N needs N >= 1")
-        with ProcessPoolExecutor(max_workers=workers) as pool:
+        with ProcessPoolExecutor(max_workers=workers, initializer=_single_threaded_worker) as pool:
             yield pool
     elif spec.startswith("dask://"):
         try:
@@ -206,6 +206,18 @@ def make_executor(spec: str = "local") -> Iterator[Executor]:
             yield client.get_executor()
     else:
         raise ValueError(f"unknown executor {spec!r}; use local, local:N or dask://HOST:PORT")
+
+
+_WORKER_LIMITS: list[Any] = []
+
+
+def _single_threaded_worker() -> None:
+    """One BLAS / OpenMP thread per worker process, as dask's nanny sets for its workers: N workers with
+    multi-threaded BLAS each oversubscribe N cores (measured: 6 three-link runs took 30 s of run time on
+    local:2 against 24 s on a 2-worker dask cluster before this)."""
+    from threadpoolctl import threadpool_limits
+
+    _WORKER_LIMITS.append(threadpool_limits(limits=1))  # kept referenced: the limit lasts the worker's life
 
 
 def run_specs(
