@@ -105,3 +105,16 @@ def test_runs_are_submitted_round_robin_over_groups():
     assert sorted(order, key=str) == sorted(study_specs("noise", runs=32), key=str)
     assert [s.noise_scale for s in order[:8]] == [0.5, 1.0, 1.5, 2.0] * 2  # stopped early: every level has runs
     assert len({s.start for s in _interleaved(study_specs("initial-gaits"))[:28]}) == 28
+
+
+def _blas_threads() -> int:
+    from threadpoolctl import threadpool_info
+
+    return max((info["num_threads"] for info in threadpool_info()), default=1)
+
+
+def test_local_workers_run_single_threaded_blas():
+    from gaitlab.experiments import make_executor
+
+    with make_executor("local:1") as pool:
+        assert pool.submit(_blas_threads).result() == 1
