@@ -276,8 +276,17 @@ def fig9_table(directory: Path) -> tuple[str, dict[str, Any]]:
             f"{_ms(disp, 4)} | {_ms(1 / eff[:, min(30, eff.shape[1] - 1)], 2)} |"
         )
         stats[str(level)] = {"cot": float(cot.mean()), "cost": float(cost.mean()), "displacement": float(disp.mean())}
-    all_cot = np.concatenate([1 / np.array([r["efficiency"][-1] for r in runs])])
+    all_cot = 1 / np.array([r["efficiency"][-1] for r in runs])
     lines += ["", f"All levels: final COT {_ms(all_cot, 2)} (paper 7.3 +- 0.4)."]
+    if len(levels) > 1 and len(runs) > 3:
+        noise = np.array([r["spec"]["noise_scale"] for r in runs])
+        trends = []
+        for name, values in (("cost", [r["cost"][-1] for r in runs]), ("displacement", [r["displacement"][-1] for r in runs]),
+                             ("COT", all_cot)):
+            (slope, _), cov = np.polyfit(noise, np.asarray(values, dtype=float), 1, cov="unscaled" if len(runs) < 5 else True)
+            trends.append(f"{name} {slope:+.4f} +- {np.sqrt(cov[0, 0]):.4f}")
+        lines.append("Linear trend of the final gait per unit of noise multiplier (least squares over runs, +- SE): "
+                     + "; ".join(trends) + ".")
     return "\n".join(lines), stats
 
 

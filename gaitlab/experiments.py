@@ -217,7 +217,9 @@ def _single_threaded_worker() -> None:
     local:2 against 24 s on a 2-worker dask cluster before this)."""
     from threadpoolctl import threadpool_limits
 
-    _WORKER_LIMITS.append(threadpool_limits(limits=1))  # kept referenced: the limit lasts the worker's life
+    for name in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ[name] = "1"  # for BLAS libraries the worker loads later (scipy's own OpenBLAS)
+    _WORKER_LIMITS.append(threadpool_limits(limits=1))  # those already loaded; kept for the worker's life
 
 
 def run_specs(

@@ -108,6 +108,7 @@ def test_runs_are_submitted_round_robin_over_groups():
 
 
 def _blas_threads() -> int:
+    import scipy.linalg  # noqa: F401  (loads scipy's own OpenBLAS after the worker started)
     from threadpoolctl import threadpool_info
 
     return max((info["num_threads"] for info in threadpool_info()), default=1)
