@@ -16,6 +16,8 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
+from gaitlab.experiments import STUDIES
+
 EXAMPLES = {
     "simulate": "gaitlab simulate --links 3 --gait circle:1 --cycles 30 --seed 1 -o swim.parquet",
     "evaluate": "gaitlab evaluate --links 9 --gait serpenoid:0.6,1 --json",
@@ -439,7 +441,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true", help="no per-trial table")
 
     p = command("experiment", "the paper's experiments as ensembles of independent runs", _cmd_experiment)
-    p.add_argument("name", choices=["accuracy", "three-link", "initial-gaits", "noise", "baselines"])
+    p.add_argument("name", choices=["accuracy", *STUDIES])
     p.add_argument("--links", type=int, nargs="+", default=[3, 9], help="accuracy: link counts")
     p.add_argument("--noise", type=float, nargs="+", default=[0.5, 1.0, 2.0, 4.0], help="accuracy: noise multipliers")
     p.add_argument("--trials", type=int, default=20, help="accuracy: trials per noise level")
