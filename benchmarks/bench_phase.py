@@ -22,7 +22,7 @@ from gaitlab.phase import Phaser, circular_rms_error, hilbert_phase, kralemann_p
 from gaitlab.simulate import simulate
 from gaitlab.swimmer import Swimmer
 
-from benchmarks.results import write_section
+from benchmarks.results import publish
 
 SEEDS = 5
 REPEATS = 7
@@ -138,11 +138,7 @@ def main(write: bool = False) -> str:
         *_speed_rows(),
         "",
     ]
-    section = "\n".join(lines)
-    print(section)
-    if write:
-        write_section("Phase", section)
-    return section
+    return publish("Phase", lines, write)
 
 
 if __name__ == "__main__":

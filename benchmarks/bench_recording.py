@@ -28,7 +28,7 @@ from gaitlab.simulate import simulate
 from gaitlab.swimmer import Swimmer
 from gaitlab.table import from_frame
 
-from benchmarks.results import write_section
+from benchmarks.results import publish
 
 REPEATS = 5
 
@@ -99,11 +99,7 @@ def main(write: bool = False) -> str:
         *rows,
         "",
     ]
-    section = "\n".join(lines)
-    print(section)
-    if write:
-        write_section("Recording", section)
-    return section
+    return publish("Recording", lines, write)
 
 
 if __name__ == "__main__":

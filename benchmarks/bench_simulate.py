@@ -18,7 +18,7 @@ from gaitlab.gaits import Gait, serpenoid
 from gaitlab.simulate import simulate
 from gaitlab.swimmer import Swimmer
 
-from benchmarks.results import write_section
+from benchmarks.results import publish
 
 REPEATS = 5
 
@@ -98,11 +98,7 @@ def main(write: bool = False) -> str:
         *_noise_rows(swimmer, gait),
         "",
     ]
-    section = "\n".join(lines)
-    print(section)
-    if write:
-        write_section("Simulator", section)
-    return section
+    return publish("Simulator", lines, write)
 
 
 if __name__ == "__main__":

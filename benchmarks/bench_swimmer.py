@@ -13,7 +13,7 @@ import numpy as np
 
 from gaitlab.swimmer import Swimmer
 
-from benchmarks.results import write_section
+from benchmarks.results import publish
 
 REPEATS = 5
 
@@ -94,11 +94,7 @@ def main(write: bool = False) -> str:
         *_convergence_rows(),
         "",
     ]
-    section = "\n".join(lines)
-    print(section)
-    if write:
-        write_section("Swimmer", section)
-    return section
+    return publish("Swimmer", lines, write)
 
 
 if __name__ == "__main__":

@@ -27,7 +27,7 @@ import pandas as pd
 
 from gaitlab.table import describe, inspect_parquet, read_table, write_table
 
-from benchmarks.results import write_section
+from benchmarks.results import publish
 
 ROWS = 1_000_000
 DIM = 8
@@ -117,11 +117,7 @@ def main(write: bool = False) -> str:
         "|---|---|---|---|---|---|---|",
         *rows,
     ]
-    section = "\n".join(lines)
-    print(section)
-    if write:
-        write_section("Table", section)
-    return section
+    return publish("Table", lines, write)
 
 
 if __name__ == "__main__":

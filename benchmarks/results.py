@@ -18,3 +18,12 @@ def write_section(heading: str, section: str, path: Path = RESULTS) -> None:
     body = section.strip() + "\n\n"
     text = pattern.sub(lambda _: body, text) if pattern.search(text) else text.rstrip() + "\n\n" + body
     atomic_write_text(path, text.rstrip() + "\n")
+
+
+def publish(heading: str, lines: list[str], write: bool) -> str:
+    """Print a benchmark's section (``lines`` joined) and, with ``write``, put it in RESULTS.md."""
+    section = "\n".join(lines)
+    print(section)
+    if write:
+        write_section(heading, section)
+    return section
