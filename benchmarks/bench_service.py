@@ -26,9 +26,9 @@ import pandas as pd
 import psutil
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from benchmarks.results import publish  # noqa: E402
 from tests.service_fixtures import KEY_A, PARQUET, Server, parquet_bytes, simulated_frame  # noqa: E402
 
-RESULTS = Path(__file__).with_name("RESULTS.md")
 
 
 class PeakMemory:
@@ -148,16 +148,16 @@ def schemathesis(examples: int) -> dict:
             "tail": out.strip().splitlines()[-12:]}
 
 
-def write_section(text: str) -> None:
-    current = RESULTS.read_text() if RESULTS.exists() else "# Benchmark results\n"
-    head, marker, rest = current.partition("\n## Service\n")
-    if marker:
-        nxt = rest.find("\n## ")
-        rest = rest[nxt + 1:] if nxt >= 0 else ""
-        current = head.rstrip("\n") + "\n\n" + text + ("\n" + rest if rest else "")
-    else:
-        current = current.rstrip("\n") + "\n\n" + text
-    RESULTS.write_text(current if current.endswith("\n") else current + "\n")
+def _nine_link_verdict(runs: list[dict]) -> str:
+    """The 9-link latency target against what was measured (one client is the best case for 8)."""
+    nine = [r for r in runs if r["recording"].startswith("9 links")]
+    if not nine:
+        return "not measured in this run."
+    best = min(r["p95"] for r in nine)
+    if best >= 2.0:
+        return (f"not met; one such upload + analysis alone takes {best:.1f} s p95 (score_gait's bootstrap refits "
+                "of the measured metric), and 8 at once queue on the job workers.")
+    return f"p95 {best:.2f} s with {nine[0]['clients']} client(s)."
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -221,10 +221,10 @@ def main(argv: list[str] | None = None) -> None:
     for r in runs:
         for e in r["errors"][:3]:
             lines.append(f"- error ({r['clients']} clients): {e}")
-    text = "\n".join(lines)
-    print(text)
-    if args.write:
-        write_section(text)
+    lines += ["Targets (issue 6): 10^6-row upload under 3 s: " + ("met" if big["median"] < 3 else "not met")
+              + f" ({big['median']:.2f} s median). Upload + analysis of a 30-cycle 9-link recording under 2 s p95 "
+              "with 8 clients: " + _nine_link_verdict(runs), ""]
+    publish("Service", lines, args.write)
 
 
 if __name__ == "__main__":
