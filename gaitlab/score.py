@@ -276,5 +276,5 @@ def score_gait(
     if record is not None:
         from gaitlab.recording import record_score
 
-        record_score(report, table, path=record)
+        record_score(report, table, path=record, model=model)
     return report
