@@ -66,14 +66,14 @@ class BinnedFit:
     phase_bins: np.ndarray        # (M,) bin centres
     window: float
     bin_coefficients: np.ndarray  # (M, p, q)
-    bin_std_errors: np.ndarray    # (M, p, q)
+    bin_std_errors: np.ndarray | None  # (M, p, q); None, like the other diagnostics, for a coefficients-only fit
     fourier: np.ndarray           # (2K+1, p, q)
     smoothing_order: int
     ridge: float
     cv_scores: dict               # ridge -> normalized held-out SSE
-    heldout_r2: np.ndarray        # (q,) R^2 of each bin's regression on the blocks left out of its fit
-    heldout_r2_mean: np.ndarray   # (q,) the same for the per-bin mean alone (the data's template, eq. 17)
-    conditioning: np.ndarray      # (M,) condition number of the column-standardized design
+    heldout_r2: np.ndarray | None       # (q,) R^2 of each bin's regression on the blocks left out of its fit
+    heldout_r2_mean: np.ndarray | None  # (q,) the same for the per-bin mean alone (the data's template, eq. 17)
+    conditioning: np.ndarray | None     # (M,) condition number of the column-standardized design
     residuals: np.ndarray         # (M, q) in-bin residual RMS
     samples_per_bin: np.ndarray   # (M,)
     n_cycles: float
@@ -126,6 +126,7 @@ def fit_binned_regression(
     min_per_unknown: float,
     min_cycles: float,
     label: str,
+    diagnostics: bool = True,
 ) -> BinnedFit:
     """Batched per-phase-bin ridge regression of targets (n, q) on features(centres, bin_index, sample_index).
 
@@ -133,7 +134,11 @@ def fit_binned_regression(
     the M bin-centre phases.
     Raises ValueError with the number of cycles needed when the record has fewer than `min_cycles` cycles
     (each cycle gives every bin one visit, and successive visits are what vary the off-cycle offset) or
-    some bin has fewer than `min_per_unknown * p` samples."""
+    some bin has fewer than `min_per_unknown * p` samples.
+    With ``diagnostics=False`` (a refit with the ridge and smoothing order of an earlier fit, as a bootstrap
+    makes) only the coefficients are computed: no held-out blocks, standard errors or conditioning."""
+    if not diagnostics and (ridge is None or smoothing_order is None):
+        raise ValueError(f"{label}: a fit without diagnostics needs ridge and smoothing_order (an earlier fit's)")
     phase = np.asarray(phase, dtype=float)
     n, p = phase.shape[0], n_unknowns
     q = targets.shape[1]
@@ -184,7 +189,9 @@ def fit_binned_regression(
             f"needs >= {min_per_unknown:g} x {p}; record more cycles (about {need_cycles}) or set a wider window")
 
     # Folds: the given groups, else contiguous blocks of samples (neighbouring cycles are correlated).
-    if groups is not None:
+    if not diagnostics:
+        F, fold = 1, np.zeros(n, dtype=int)
+    elif groups is not None:
         g = np.unique(np.asarray(groups), return_inverse=True)[1].ravel()
         F = int(min(N_FOLDS, g.max() + 1))
         fold = g % F
@@ -217,8 +224,10 @@ def fit_binned_regression(
     sst = np.maximum(yy.sum((0, 1)) - bt[:, 0].sum(0) ** 2 / nt.sum(), 1e-300)  # (q,) about the mean
 
     outer = scale[:, :, None] * scale[:, None, :]
-    Gs, bs, Gts, bts = G / outer[:, None], b / scale[:, None, :, None], Gt / outer, bt / scale[:, :, None]
-    Gtr, btr, ntr = Gts[:, None] - Gs, bts[:, None] - bs, nt[:, None] - nf
+    Gts, bts = Gt / outer, bt / scale[:, :, None]
+    if diagnostics:  # each fold's normal equations, and those of the other folds
+        Gs, bs = G / outer[:, None], b / scale[:, None, :, None]
+        Gtr, btr, ntr = Gts[:, None] - Gs, bts[:, None] - bs, nt[:, None] - nf
 
     diag = np.arange(1, p)
 
@@ -255,31 +264,38 @@ def fit_binned_regression(
         if ridge < 0:
             raise ValueError(f"{label}: ridge must be >= 0, got {ridge}")
         lam_best = float(ridge)
-        sse_by_lam[lam_best] = heldout_sse(lam_best)
         scores = {}
-    mean_tr = btr[:, :, 0] / np.maximum(ntr, 1.0)[..., None]
-    sse_mean = (yy - 2 * mean_tr * bs[:, :, 0] + nf[..., None] * mean_tr ** 2).sum((0, 1))
+        if diagnostics:
+            sse_by_lam[lam_best] = heldout_sse(lam_best)
 
-    inv = np.linalg.inv(_penalized(Gts, nt, lam_best))
-    beta_s = inv @ bts
+    if diagnostics:
+        inv = np.linalg.inv(_penalized(Gts, nt, lam_best))
+        beta_s = inv @ bts
+    else:
+        beta_s = np.linalg.solve(_penalized(Gts, nt, lam_best), bts)
     sse = yy.sum(1) - 2 * np.einsum("mpq,mpq->mq", beta_s, bts) + np.einsum("mpq,mpr,mrq->mq", beta_s, Gts, beta_s, optimize=True)
-    sigma2 = np.maximum(sse, 0.0) / np.maximum(nt[:, None] - p, 1.0)
-    se = np.sqrt(np.einsum("mii->mi", inv)[:, :, None] * sigma2[:, None, :]) / scale[:, :, None]
     beta = beta_s / scale[:, :, None]
-    ms = mean[:, 1:] / scale[:, 1:]
-    eig = np.linalg.eigvalsh(Gts[:, 1:, 1:] / nt[:, None, None] - ms[:, :, None] * ms[:, None, :])
-    conditioning = np.sqrt(np.abs(eig[:, -1]) / np.maximum(eig[:, 0], 1e-300))
+    se = heldout_r2 = heldout_r2_mean = conditioning = None
+    if diagnostics:
+        sigma2 = np.maximum(sse, 0.0) / np.maximum(nt[:, None] - p, 1.0)
+        se = np.sqrt(np.einsum("mii->mi", inv)[:, :, None] * sigma2[:, None, :]) / scale[:, :, None]
+        mean_tr = btr[:, :, 0] / np.maximum(ntr, 1.0)[..., None]
+        sse_mean = (yy - 2 * mean_tr * bs[:, :, 0] + nf[..., None] * mean_tr ** 2).sum((0, 1))
+        heldout_r2, heldout_r2_mean = 1 - sse_by_lam[lam_best] / sst, 1 - sse_mean / sst
+        ms = mean[:, 1:] / scale[:, 1:]
+        eig = np.linalg.eigvalsh(Gts[:, 1:, 1:] / nt[:, None, None] - ms[:, :, None] * ms[:, None, :])
+        conditioning = np.sqrt(np.abs(eig[:, -1]) / np.maximum(eig[:, 0], 1e-300))
 
     # Fourier smoothing across phase; order by GCV on standard-error-normalized estimates.
     centres = np.arange(M) * h
     Yb = beta.reshape(M, p * q)
-    wts = 1.0 / np.maximum(np.mean(se.reshape(M, p * q) ** 2, axis=0), 1e-300)
     k_max = (M - 2) // 2  # keep 2K+1 < M so the GCV denominator stays positive
     if smoothing_order is not None:
         if not 0 <= smoothing_order <= k_max:
             raise ValueError(f"{label}: smoothing_order must be in 0..{k_max} for {M} phase bins, got {smoothing_order}")
         K = int(smoothing_order)
     else:
+        wts = 1.0 / np.maximum(np.mean(se.reshape(M, p * q) ** 2, axis=0), 1e-300)
         gcv = []
         for k in range(k_max + 1):
             basis = fourier_basis(centres, k)
@@ -290,8 +306,8 @@ def fit_binned_regression(
     fourier = np.linalg.lstsq(basis, Yb, rcond=None)[0].reshape(2 * K + 1, p, q)
     return BinnedFit(
         phase_bins=centres, window=w, bin_coefficients=beta, bin_std_errors=se, fourier=fourier,
-        smoothing_order=K, ridge=lam_best, cv_scores=scores, heldout_r2=1 - sse_by_lam[lam_best] / sst,
-        heldout_r2_mean=1 - sse_mean / sst, conditioning=conditioning,
+        smoothing_order=K, ridge=lam_best, cv_scores=scores, heldout_r2=heldout_r2,
+        heldout_r2_mean=heldout_r2_mean, conditioning=conditioning,
         residuals=np.sqrt(np.maximum(sse, 0.0) / nt[:, None]), samples_per_bin=counts, n_cycles=cycles)
 
 
@@ -330,18 +346,21 @@ class PhaseBinnedRegression:
     Settings: `phase_bins` M (default: as many as give ~TARGET_PER_UNKNOWN samples per unknown, 8..96),
     `window` phase width of each bin's neighbourhood in rad (default max(2 pi/M, width holding
     ~TARGET_PER_UNKNOWN samples per unknown)), `smoothing_order` Fourier order across phase (default GCV),
-    `ridge` (default chosen from held-out blocks; 0 = least squares).
+    `ridge` (default chosen from held-out blocks; 0 = least squares), `diagnostics` (default True: held-out
+    R^2, standard errors and conditioning; False, for resampling refits with an earlier fit's ridge and
+    smoothing order: coefficients only, about four times faster).
     """
 
     TARGET_PER_UNKNOWN = 5.0
     MIN_PER_UNKNOWN = 3.0
 
     def __init__(self, phase_bins: int | None = None, window: float | None = None,
-                 smoothing_order: int | None = None, ridge: float | None = None) -> None:
+                 smoothing_order: int | None = None, ridge: float | None = None, diagnostics: bool = True) -> None:
         self.phase_bins = phase_bins
         self.window = window
         self.smoothing_order = smoothing_order
         self.ridge = ridge
+        self.diagnostics = diagnostics
 
     def _fit_bins(self, phase, r, r_dot, y: np.ndarray, name: str, columns: int, cycle, groups) -> BinnedFit:
         """Check the samples, regress the response y (n, columns), called ``name`` in errors, per phase bin
@@ -363,7 +382,7 @@ class PhaseBinnedRegression:
             phase, y, design, self.unknowns(d), phase_bins=self.phase_bins, window=self.window,
             smoothing_order=self.smoothing_order, ridge=self.ridge, groups=groups,
             target_per_unknown=self.TARGET_PER_UNKNOWN, min_per_unknown=self.MIN_PER_UNKNOWN,
-            min_cycles=min_cycles(d), label=f"{type(self).__name__} (d={d})")
+            min_cycles=min_cycles(d), label=f"{type(self).__name__} (d={d})", diagnostics=self.diagnostics)
         self.fit_ = fit
         self.cycle_ = cycle
         self.phase_rate_ = rate

@@ -84,10 +84,12 @@ class MetricRegression(PhaseBinnedRegression):
         d = self.dim_
         t = d * (d + 1) // 2
         blocks = {"M": slice(1 + d, 1 + d + t), "dM": slice(1 + 2 * d + t + d * d, None)}
-        est, se = fit.bin_coefficients[..., 0], fit.bin_std_errors[..., 0]
-        self.signal_to_noise_ = {  # median over bins of |block estimate| / |its standard error|
-            k: float(np.median(np.linalg.norm(est[:, b], axis=1) / np.linalg.norm(se[:, b], axis=1)))
-            for k, b in blocks.items()}
+        self.signal_to_noise_ = None
+        if fit.bin_std_errors is not None:  # median over bins of |block estimate| / |its standard error|
+            est, se = fit.bin_coefficients[..., 0], fit.bin_std_errors[..., 0]
+            self.signal_to_noise_ = {
+                k: float(np.median(np.linalg.norm(est[:, b], axis=1) / np.linalg.norm(se[:, b], axis=1)))
+                for k, b in blocks.items()}
         grid = np.linspace(0.0, 2 * np.pi, 64, endpoint=False)
         self.min_eigenvalue_ = float(np.linalg.eigvalsh(self.coefficients(grid).M).min())
         self.warnings_ = []

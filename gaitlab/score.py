@@ -88,12 +88,12 @@ class _Bootstrap:
         self._cycle = lambda: LimitCycle(order=int(model.cycle_.order_))
         self._connection = lambda: ConnectionRegression(
             phase_bins=int(con.phase_bins_.size), window=con.window_, smoothing_order=int(con.smoothing_order_),
-            ridge=con.ridge_)
+            ridge=con.ridge_, diagnostics=False)
         if model.metric_ is not None:
             met = model.metric_
             self._metric = lambda cyc, rows, groups: MeasuredCost(MetricRegression(
                 phase_bins=int(met.phase_bins_.size), window=met.window_, smoothing_order=int(met.smoothing_order_),
-                ridge=met.ridge_).fit(self.phase[rows], self.r[rows], self.r_dot[rows], self.power[rows], cyc,
+                ridge=met.ridge_, diagnostics=False).fit(self.phase[rows], self.r[rows], self.r_dot[rows], self.power[rows], cyc,
                                       groups=groups))
         else:
             self._metric = lambda cyc, rows, groups: model.cost_

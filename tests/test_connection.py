@@ -180,3 +180,18 @@ def test_default_window_widens_where_the_phase_runs_fast():
     assert reg.samples_per_bin_.min() >= ConnectionRegression.MIN_PER_UNKNOWN * 9
     phi = np.linspace(1.0, 2.0, 5)
     assert np.abs(reg.coefficients(phi).A - A(cyc.shape(phi))).max() < 0.05
+
+
+def test_refit_without_diagnostics_solves_the_same_normal_equations():
+    """A coefficients-only refit (the bootstrap's) with a fit's own settings gives that fit's coefficients."""
+    t, r, r_dot, xi, cyc, *_ = synthetic(3, 16, seed=4)
+    full = ConnectionRegression().fit(t, r, r_dot, xi, cyc)
+    lean = ConnectionRegression(phase_bins=full.phase_bins_.size, window=full.window_,
+                                smoothing_order=full.smoothing_order_, ridge=full.ridge_,
+                                diagnostics=False).fit(t, r, r_dot, xi, cyc)
+    a, b = full.coefficients(PHI), lean.coefficients(PHI)
+    for name in ("C", "B", "A", "dA"):
+        np.testing.assert_allclose(getattr(b, name), getattr(a, name), rtol=1e-8, atol=1e-10 * np.abs(getattr(a, name)).max())
+    assert lean.conditioning_ is None and lean.fit_.heldout_r2 is None and lean.fit_.bin_std_errors is None
+    with pytest.raises(ValueError, match="ridge and smoothing_order"):
+        ConnectionRegression(diagnostics=False).fit(t, r, r_dot, xi, cyc)
