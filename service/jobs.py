@@ -22,6 +22,7 @@ from .settings import Settings
 from .storage import Storage
 
 log = logging.getLogger("gaitlab.service")
+TIMEOUT_GRACE_S = 30.0  # past a job's limit, how long the server waits for its worker to report the timeout
 
 
 def make_executor(settings: Settings) -> tuple[Executor, Any]:
@@ -152,13 +153,14 @@ class JobRunner:
         if job is None or job["status"] != "queued":
             return
         self.storage.mark_running(job_id)
-        try:
+        limit = self.settings.job_timeout_s
+        try:  # the worker stops the job at the limit (tasks.time_limit); this deadline is the backstop
             outcome = await asyncio.wait_for(
-                self.call(tasks.run_job, job["kind"], str(self.storage.root), job_id, job["params"]),
-                self.settings.job_timeout_s)
+                self.call(tasks.run_job, job["kind"], str(self.storage.root), job_id, job["params"], limit),
+                limit + TIMEOUT_GRACE_S)
         except TimeoutError:
             outcome = {"error": {"status": 504, "title": "Job timed out",
-                                 "detail": f"no result within {self.settings.job_timeout_s} s"}}
+                                 "detail": f"no result within {limit:g} s (the worker did not stop it)"}}
         except BrokenProcessPool:
             outcome = {"error": {"status": 500, "title": "Worker died",
                                  "detail": "the worker process running this job died (out of memory?)"}}

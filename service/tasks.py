@@ -7,11 +7,15 @@ the library (``ValueError``, including ``gaitlab.table.TableError``) come back a
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
 import re
+import signal
+import threading
 import traceback
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -137,14 +141,45 @@ def simulate_table(params: dict[str, Any], out_path: str) -> dict[str, Any]:
 
 
 # -- jobs ------------------------------------------------------------------------------------------------
-def run_job(kind: str, data_dir: str, job_id: str, params: dict[str, Any]) -> dict[str, Any]:
-    """Entry point of a persisted job (re-runnable: outputs are keyed by job id and written atomically)."""
+class JobTimeout(BaseException):
+    """Raised in a worker when its job's wall time is up (a BaseException: no ``except Exception`` in the
+    library may swallow it)."""
+
+
+@contextlib.contextmanager
+def time_limit(seconds: float | None) -> Iterator[None]:
+    """Raise JobTimeout after ``seconds`` of wall time, by SIGALRM in a process pool worker's main thread,
+    so the worker stops and takes the next job. Elsewhere (a Dask worker's thread, a platform without
+    setitimer) it does nothing, and the server's own deadline marks the job failed."""
+    if not seconds or not hasattr(signal, "setitimer") or threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def expire(signum: int, frame: Any) -> None:
+        raise JobTimeout(f"no result within {seconds:g} s")
+
+    previous = signal.signal(signal.SIGALRM, expire)
+    signal.setitimer(signal.ITIMER_REAL, seconds)
+    try:
+        yield
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0)
+        signal.signal(signal.SIGALRM, previous)
+
+
+def run_job(kind: str, data_dir: str, job_id: str, params: dict[str, Any],
+            timeout_s: float | None = None) -> dict[str, Any]:
+    """Entry point of a persisted job (re-runnable: outputs are keyed by job id and written atomically),
+    stopped after ``timeout_s`` seconds (see time_limit)."""
     root = Path(data_dir)
-    if kind == "analysis":
-        return _guard(_analysis, root, job_id, params)
-    if kind == "optimization":
-        return _guard(_optimization_run, root, job_id, params)
-    return {"error": {"status": 500, "title": "Unknown job kind", "detail": kind}}
+    work = {"analysis": _analysis, "optimization": _optimization_run}.get(kind)
+    if work is None:
+        return {"error": {"status": 500, "title": "Unknown job kind", "detail": kind}}
+    try:
+        with time_limit(timeout_s):
+            return _guard(work, root, job_id, params)
+    except JobTimeout as exc:
+        return {"error": {"status": 504, "title": "Job timed out", "detail": str(exc)}}
 
 
 def _write_recording(root: Path, job_id: str, build) -> str | None:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import os
+import time
 
 from service import tasks
 from service.jobs import JobRunner
@@ -35,3 +36,39 @@ def test_jobs_run_on_a_dask_scheduler(tmp_path):
         storage.close()
     assert pid != os.getpid()  # ran in the Dask worker process
     assert job["status"] == "failed" and job["error"]["status"] == 422 and "deleted" in job["error"]["detail"]
+
+
+def test_a_timed_out_job_stops_and_frees_its_worker(tmp_path):
+    """With one worker and a 1 s job limit, a long simulated optimization fails with 504 and the same worker
+    process then runs the next job at once (it does not run on in the background)."""
+    settings = Settings(data_dir=tmp_path, workers=1, job_timeout_s=1.0)
+    storage = Storage(tmp_path)
+
+    async def use():
+        runner = JobRunner(storage, settings)
+        await runner.start()
+        try:
+            before = await runner.call(tasks.warm)
+            long = storage.add_job("t", "optimization", {"links": 9, "start": "pair:1,6", "iterations": 200,
+                                                          "cycles": 30, "seed": 0, "noise_scale": 1.0,
+                                                          "step": "trust", "cost": "swimmer"}, "op")
+            short = storage.add_job("t", "analysis", {"dataset_id": "ds_gone", "cost": "identity",
+                                                      "direction": "x"}, "an")
+            start = time.monotonic()
+            runner.submit(long)
+            runner.submit(short)
+            await runner.wait(long, 60)
+            await runner.wait(short, 60)
+            elapsed = time.monotonic() - start
+            after = await runner.call(tasks.warm)
+            return before, after, elapsed, storage.get_job(long), storage.get_job(short)
+        finally:
+            await runner.stop()
+
+    before, after, elapsed, long, short = asyncio.run(use())
+    storage.close()
+    assert long["status"] == "failed" and long["error"]["status"] == 504 and "1 s" in long["error"]["detail"]
+    assert short["status"] == "failed" and short["error"]["status"] == 422  # it ran: the dataset is gone
+    assert elapsed < 10  # 200 nine-link trials take minutes: the worker stopped the first job at its limit
+    assert after == before  # the same worker process, not a replacement
+    assert not list((tmp_path / "recordings").glob("*"))  # nothing half-written
