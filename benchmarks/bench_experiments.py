@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 
 from gaitlab import experiments
-from gaitlab.baselines import DEFAULTS, METHODS, run_baseline
+from gaitlab.baselines import DEFAULTS, METHODS, run_baseline, search_space
 
 HERE = Path(__file__).parent
 STATE = HERE / "experiments_state.json"  # the measured parts the RESULTS section is assembled from
@@ -174,6 +174,16 @@ def _ms(values: np.ndarray, digits: int = 3) -> str:
     return f"{values.mean():.{digits}f} +- {values.std(ddof=1):.{digits}f}"
 
 
+def fourier_ceiling(links: int, start: str) -> float:
+    """The true-model optimum within the Fourier baselines' own search space, from the same start
+    (optimize.true_optimum in that parameterization): what the space allows, apart from the search."""
+    from gaitlab.optimize import true_optimum
+    from gaitlab.swimmer import Swimmer
+
+    parameterization, p0 = search_space("cma-fourier", links - 1, start)
+    return true_optimum(Swimmer(links), parameterization, p0)[1]
+
+
 def baselines_table(directory: Path) -> tuple[str, dict[str, Any]]:
     runs, optima = _load(directory)
     runs = [r for r in runs if "error" not in r]
@@ -209,6 +219,14 @@ def baselines_table(directory: Path) -> tuple[str, dict[str, Any]]:
             + f" | {e[:, -1].mean() / gamma_star:.2f} | {ratio} | {to90} | {per_trial:.2f} |"
         )
         stats[m] = {"final": float(e[:, -1].mean()), "to90": reached}
+    if any(m.endswith("-fourier") for m in methods):
+        spec = runs[0]["spec"]
+        ceiling = fourier_ceiling(spec["links"], spec["start"])
+        lines += ["", f"The first-order Fourier space's own true-model optimum from `{spec['start']}`: efficiency "
+                      f"{ceiling:.4f} ({ceiling / gamma_star:.3f} of the optimum above); the Fourier baselines end at "
+                      + " and ".join(f"{eff[m][:, -1].mean() / ceiling:.2f} ({m})" for m in methods if m.endswith("-fourier"))
+                      + " of it."]
+        stats["fourier_ceiling"] = ceiling
     return "\n".join(lines), stats
 
 

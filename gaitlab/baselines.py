@@ -32,7 +32,7 @@ DEFAULTS: dict[str, dict[str, float]] = {
 }
 
 
-def _parameterization(method: str, dim: int, start: str) -> tuple[Any, NDArray]:
+def search_space(method: str, dim: int, start: str) -> tuple[Any, NDArray]:
     """The start gait in the method's parameterization: the optimizer's own, or a first-order Fourier one."""
     parameterization, p0 = parse_gait_spec(start, dim)
     if not method.endswith("-fourier"):
@@ -136,7 +136,7 @@ def run_baseline(
     SPSA: ``a``, ``c``); the defaults are :data:`DEFAULTS`."""
     if method not in METHODS:
         raise ValueError(f"unknown baseline {method!r}; choose one of {', '.join(METHODS)}")
-    parameterization, p0 = _parameterization(method, links - 1, start)
+    parameterization, p0 = search_space(method, links - 1, start)
     evaluate = TrialEvaluator(links, parameterization, cycles, seed, noise_scale, on_trial)
     search: Callable[..., list[NDArray]] = cma_es if method.startswith("cma") else spsa
     gains = {**DEFAULTS[method], **settings}
