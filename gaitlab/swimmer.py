@@ -30,6 +30,8 @@ __all__ = ["Swimmer", "CycleEvaluation", "FRAMES"]
 
 FRAMES = ("com", "middle", "tail", "head")
 _BLOCK = 1024  # shapes per block (bounds the memory of the per-link Jacobians)
+_BLOCK_DERIVATIVES = 128  # with derivatives the per-shape tensors are d times larger: smaller blocks stay in cache
+# (measured, 6000 nine-link shapes: 0.17 s at 128, 0.25 s at 1024)
 _DIRECTIONS = {"x": 0, "y": 1, "theta": 2}
 
 
@@ -218,8 +220,9 @@ class Swimmer:
         n = flat.shape[0]
         shapes = [(3, d), (d, d)] + ([(d, 3, d), (d, d, d)] if derivatives else [])
         out = [np.empty((n,) + s, dtype=r.dtype) for s in shapes]
-        for start in range(0, n, _BLOCK):
-            block = slice(start, start + _BLOCK)
+        size = _BLOCK_DERIVATIVES if derivatives else _BLOCK
+        for start in range(0, n, size):
+            block = slice(start, start + size)
             for target, value in zip(out, self._block(flat[block], derivatives)):
                 target[block] = value
         out = [o.reshape(lead + o.shape[1:]) for o in out]
