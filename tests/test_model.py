@@ -5,7 +5,8 @@ import numpy as np
 import pytest
 
 from gaitlab.metric import DiagonalCost, IdentityCost
-from gaitlab.model import LocalModel, accuracy_experiment, accuracy_gait, section61_predictions, spectral_derivative
+from gaitlab.model import (LocalModel, accuracy_experiment, accuracy_gait, connection_along_cycle, section61_predictions,
+                           spectral_derivative)
 from gaitlab.simulate import simulate
 from gaitlab.swimmer import Swimmer
 from gaitlab.table import validate
@@ -139,3 +140,20 @@ def test_accuracy_experiment_structure_and_ordering():
     assert set(rms) == {"data_driven", "analytic", "template"}
     assert rms["data_driven"][0] < 0.5 * rms["template"][0]
     assert rms["analytic"][0] < 0.5 * rms["template"][0]
+
+
+def test_connection_along_cycle_matches_direct_evaluation_and_converges(model):
+    """The spline of A, dA over cycle phase equals the swimmer's own values at the cycle points: exact at its
+    nodes, and its error falls by about 2^4 per doubling of the grid (a cubic spline of a smooth function)."""
+    phase = np.random.default_rng(3).uniform(0, 4 * np.pi, 500)
+    theta = model.cycle_.shape(phase)
+    A0, dA0 = THREE.connection(theta), THREE.connection_derivative(theta)
+    errors = []
+    for grid in (32, 64, 128):
+        A, dA = connection_along_cycle(THREE, model.cycle_, phase, grid=grid)
+        errors.append(max(np.abs(A - A0).max() / np.abs(A0).max(), np.abs(dA - dA0).max() / np.abs(dA0).max()))
+    assert errors[-1] < 1e-5
+    assert 8 < errors[0] / errors[1] < 32 and 8 < errors[1] / errors[2] < 32
+    nodes = np.linspace(0, 2 * np.pi, 64, endpoint=False)
+    A, dA = connection_along_cycle(THREE, model.cycle_, nodes, grid=64)
+    np.testing.assert_allclose(dA, THREE.connection_derivative(model.cycle_.shape(nodes)), rtol=0, atol=1e-12)
