@@ -274,8 +274,8 @@ def fig9_table(directory: Path) -> tuple[str, dict[str, Any]]:
     star = _optimum(optima, runs[0]["spec"])
     levels = sorted({r["spec"]["noise_scale"] for r in runs})
     lines = [
-        f"Reduced ensemble: {len(runs)} runs" + (f" ({len(failed)} failed)" if failed else "")
-        + " instead of the paper's 4 x 48; 9 links from `pair:1,6`, 60 trials x 30 cycles. True-model optimum "
+        f"{len(runs)} of the paper's 4 x 48 runs" + (f" ({len(failed)} failed)" if failed else "")
+        + "; 9 links from `pair:1,6`, 60 trials x 30 cycles. True-model optimum "
         f"from this start: COT {1 / star:.2f}. Paper: final COT 7.3 +- 0.4 over all levels, mean 6.9 (low noise) "
         "to 7.7 (high noise), higher noise moving to larger, costlier gaits.",
         "",

@@ -1,7 +1,9 @@
 """Service benchmarks over HTTP against a real uvicorn server on loopback.
 
-1. Load: C concurrent clients, each uploading a 30-cycle 9-link recording and analysing it (measured cost,
-   waiting for the result) R times: errors, p50/p95 latency of the upload + analysis round trip.
+1. Load: C concurrent clients, each uploading a simulated recording and analysing it (under the measured
+   cost or a cost hypothesis, waiting for the result) R times: errors, p50/p95 latency of the upload +
+   analysis round trip, and the job workers' CPU time per round trip (C / workers times it bounds the p95
+   from below once the clients outnumber the workers).
 2. A 10^6-row table upload: wall time and peak memory of the server process tree.
 
 Run: ``python -m benchmarks.bench_service [--write]`` (``--write`` updates ``## Service`` in RESULTS.md).
@@ -64,11 +66,23 @@ class PeakMemory:
         self._thread.join()
 
 
+def tree_cpu_seconds(pid: int) -> float:
+    """User + system CPU time of a process's children (the job workers), in seconds."""
+    total = 0.0
+    for proc in psutil.Process(pid).children(recursive=True):
+        try:
+            times = proc.cpu_times()
+            total += times.user + times.system
+        except psutil.Error:
+            pass
+    return total
+
+
 def percentile(values: list[float], q: float) -> float:
     return float(np.percentile(np.asarray(values), q))
 
 
-async def load(server: Server, body: bytes, clients: int, rounds: int, options: dict) -> dict:
+async def load(server: Server, body: bytes, clients: int, rounds: int, options: dict, cost: str) -> dict:
     latencies: list[float] = []
     errors: list[str] = []
     headers = {"Authorization": f"Bearer {KEY_A}"}
@@ -81,18 +95,19 @@ async def load(server: Server, body: bytes, clients: int, rounds: int, options: 
                 if up.status_code != 201:
                     errors.append(f"upload {up.status_code}: {up.text[:200]}")
                     continue
-                an = await c.post("/v1/analyses", json={"dataset_id": up.json()["id"], "cost": "measured",
-                                                          "options": options},
+                an = await c.post("/v1/analyses", json={"dataset_id": up.json()["id"], "cost": cost, "options": options},
                                   headers={"Prefer": "wait=240"})
                 if an.status_code != 200 or an.json()["status"] != "done":
                     errors.append(f"analysis {an.status_code}: {an.text[:300]}")
                     continue
                 latencies.append(time.perf_counter() - start)
 
-    start = time.perf_counter()
+    start, cpu = time.perf_counter(), tree_cpu_seconds(server.proc.pid)
     await asyncio.gather(*(client() for _ in range(clients)))
     wall = time.perf_counter() - start
-    return {"clients": clients, "requests": 2 * clients * rounds, "errors": errors, "wall": wall,
+    cpu = (tree_cpu_seconds(server.proc.pid) - cpu) / max(len(latencies), 1)
+    return {"clients": clients, "cost": cost, "requests": 2 * clients * rounds, "errors": errors, "wall": wall,
+            "cpu_per_analysis": cpu,
             "p50": percentile(latencies, 50) if latencies else float("nan"),
             "p95": percentile(latencies, 95) if latencies else float("nan")}
 
@@ -148,16 +163,18 @@ def schemathesis(examples: int) -> dict:
             "tail": out.strip().splitlines()[-12:]}
 
 
-def _nine_link_verdict(runs: list[dict]) -> str:
-    """The 9-link latency target against what was measured (one client is the best case for 8)."""
-    nine = [r for r in runs if r["recording"].startswith("9 links")]
+def _nine_link_verdict(runs: list[dict], workers: int) -> str:
+    """The 9-link latency target (p95 < 2 s with 8 clients) against what was measured, per cost."""
+    nine = [r for r in runs if r["recording"].startswith("9 links") and r["clients"] == 8]
     if not nine:
         return "not measured in this run."
-    best = min(r["p95"] for r in nine)
-    if best >= 2.0:
-        return (f"not met; one such upload + analysis alone takes {best:.1f} s p95 (score_gait's bootstrap refits "
-                "of the measured metric), and 8 at once queue on the job workers.")
-    return f"p95 {best:.2f} s with {nine[0]['clients']} client(s)."
+    parts = []
+    for r in nine:
+        bound = r["clients"] / workers * r["cpu_per_analysis"]
+        parts.append(f"{r['cost']} cost: p95 {r['p95']:.2f} s, " + ("met" if r["p95"] < 2.0 else "not met")
+                     + f" ({r['cpu_per_analysis']:.2f} s of worker CPU per round trip, so 8 clients on {workers} "
+                     f"workers wait at least {bound:.1f} s)")
+    return "; ".join(parts) + "."
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -167,23 +184,27 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--links", type=int, default=3, help="swimmer links of the load recording")
     parser.add_argument("--cycles", type=int, default=20, help="cycles of the load recording")
     parser.add_argument("--refits", type=int, default=10, help="score_gait refits per analysis")
-    parser.add_argument("--clients", default="1,8,32", help="comma-separated client counts")
+    parser.add_argument("--clients", default="1,8,32", help="comma-separated client counts (the small recording)")
+    parser.add_argument("--nine-link-clients", default="1,8", help="client counts of the 30-cycle 9-link recording")
+    parser.add_argument("--nine-link-costs", default="measured,swimmer", help="costs analysed on the 9-link recording")
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--schemathesis-examples", type=int, default=10, help="0 skips the fuzzing run")
     args = parser.parse_args(argv)
     options = {"refits": args.refits, "bootstrap": 100}
-    scenarios = [(args.links, args.cycles, int(n)) for n in args.clients.split(",")] + [(9, 30, 1)]
+    scenarios = ([(args.links, args.cycles, int(n), "measured") for n in args.clients.split(",")]
+                 + [(9, 30, int(n), cost) for cost in args.nine_link_costs.split(",")
+                    for n in args.nine_link_clients.split(",")])
     bodies = {(links, cycles): parquet_bytes(simulated_frame(links=links, cycles=cycles, seed=2,
                                                              gait="serpenoid:1,-0.5", samples_per_cycle=200))
-              for links, cycles, _ in scenarios}
+              for links, cycles, _, _ in scenarios}
     with tempfile.TemporaryDirectory() as tmp:
         server = Server(Path(tmp) / "data", env={"GAITLAB_API_KEYS": KEY_A}, workers=args.workers).start()
         try:
             runs = []
-            for links, cycles, clients in scenarios:
+            for links, cycles, clients, cost in scenarios:
                 body = bodies[(links, cycles)]
                 with PeakMemory(server.proc.pid) as mem:
-                    result = asyncio.run(load(server, body, clients, args.rounds, options))
+                    result = asyncio.run(load(server, body, clients, args.rounds, options, cost))
                 runs.append({**result, "peak_rss": mem.peak, "recording": f"{links} links, {cycles} cycles "
                              f"({len(body) / 2**20:.2f} MiB)"})
             big = upload_big(server, 1_000_000, 3)
@@ -199,14 +220,18 @@ def main(argv: list[str] | None = None) -> None:
         f"{args.workers} job worker processes, SQLite + files in a temp dir.",
         "",
         f"Upload + analysis round trip (POST /v1/datasets with a simulated recording at 200 samples per cycle; "
-        f"POST /v1/analyses, measured cost, options {options}, with `Prefer: wait`), {args.rounds} round(s) per "
-        "client, all clients at once. Peak RSS sums the server and its child processes (shared library "
-        "pages are counted in every process, so it overstates the memory in use):",
+        f"POST /v1/analyses under the cost named, options {options}, with `Prefer: wait`), {args.rounds} round(s) "
+        "per client, all clients at once. \"measured\" fits the metric from the power column (405 unknowns per "
+        "phase bin at 9 links, refitted in every bootstrap replicate); \"swimmer\" is a cost hypothesis (the "
+        "swimmer's viscous power metric), which needs no metric regression. Worker CPU is the job worker "
+        "processes' CPU time over the scenario divided by its round trips. Peak RSS sums the server and its "
+        "child processes (shared library pages are counted in every process, so it overstates the memory in use):",
         "",
-        "| recording | clients | HTTP requests | errors | wall | p50 | p95 | peak RSS |",
-        "|---|---|---|---|---|---|---|---|",
-        *(f"| {r['recording']} | {r['clients']} | {r['requests']} | {len(r['errors'])} | {r['wall']:.1f} s "
-          f"| {r['p50']:.2f} s | {r['p95']:.2f} s | {r['peak_rss'] / mib:.0f} MiB |" for r in runs),
+        "| recording | cost | clients | HTTP requests | errors | wall | p50 | p95 | worker CPU per round trip | peak RSS |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+        *(f"| {r['recording']} | {r['cost']} | {r['clients']} | {r['requests']} | {len(r['errors'])} | {r['wall']:.1f} s "
+          f"| {r['p50']:.2f} s | {r['p95']:.2f} s | {r['cpu_per_analysis']:.2f} s | {r['peak_rss'] / mib:.0f} MiB |"
+          for r in runs),
         "",
         f"Upload of a {big['rows']:,}-row table ({big['bytes'] / mib:.1f} MiB Parquet, streamed to disk, footer "
         f"check, validation in a worker): median {big['median']:.2f} s, max {big['max']:.2f} s over 3; peak RSS "
@@ -223,7 +248,7 @@ def main(argv: list[str] | None = None) -> None:
             lines.append(f"- error ({r['clients']} clients): {e}")
     lines += ["Targets (issue 6): 10^6-row upload under 3 s: " + ("met" if big["median"] < 3 else "not met")
               + f" ({big['median']:.2f} s median). Upload + analysis of a 30-cycle 9-link recording under 2 s p95 "
-              "with 8 clients: " + _nine_link_verdict(runs), ""]
+              "with 8 clients: " + _nine_link_verdict(runs, args.workers), ""]
     publish("Service", lines, args.write)
 
 
