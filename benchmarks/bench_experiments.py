@@ -4,7 +4,7 @@ study on local processes and on a 2-worker dask.distributed LocalCluster, and th
 
     python -m benchmarks.bench_experiments tune                    # baselines' gains (seeds 100, 101)
     python -m benchmarks.bench_experiments walltime                # local:2 vs dask://, same small study
-    python -m benchmarks.bench_experiments report --studies DIR    # tables from DIR/{baselines,fig7,fig9,...}
+    python -m benchmarks.bench_experiments report --studies DIR    # tables from DIR/{baselines,three-link,fig7,fig9,...}
     python -m benchmarks.bench_experiments --write ...             # also replace RESULTS.md ## Experiments
 
 The long studies themselves run through the CLI (resumable), e.g.
@@ -230,6 +230,41 @@ def baselines_table(directory: Path) -> tuple[str, dict[str, Any]]:
     return "\n".join(lines), stats
 
 
+def three_link_table(directory: Path) -> tuple[str, dict[str, Any]]:
+    """Per start of the ``three-link`` study: efficiency reached against trials, as a share of the best
+    true-model optimum over the starts (a start's own local search can end on a poorer optimum, shown
+    beside it), and the trials each run needs to reach 90 % of the best."""
+    runs, optima = _load(directory)
+    runs = [r for r in runs if "error" not in r]
+    if not runs:
+        return f"(no finished runs in {directory})", {}
+    starts = sorted({r["spec"]["start"] for r in runs})
+    local = {start: _optimum(optima, next(r["spec"] for r in runs if r["spec"]["start"] == start)) for start in starts}
+    best = max(local.values())
+    checkpoints = [1, 5, 10, 30]
+    lines = [
+        f"{len(runs)} runs; 3 links (EllipseBumps, 66 parameters), 30 trials x 30 cycles, step rule `trust`. "
+        f"Efficiency of the commanded gait as a share of the best true-model optimum over the starts "
+        f"(efficiency {best:.4f}, COT {1 / best:.2f}), mean +- sd over runs; \"local optimum\" is the COT where "
+        "the true-model search from that start ends.",
+        "",
+        "| start | runs | local optimum COT | " + " | ".join(f"after {n} trial{'s' * (n > 1)}" for n in checkpoints)
+        + " | final COT | trials to 90 % of the best |",
+        "|---|---|---|" + "---|" * len(checkpoints) + "---|---|",
+    ]
+    stats: dict[str, Any] = {"best": best}
+    for start in starts:
+        members = [r for r in runs if r["spec"]["start"] == start]
+        share = np.array([r["efficiency"] for r in members]) / best
+        reached = [int(np.argmax(row >= 0.9)) for row in share if (row >= 0.9).any()]
+        to90 = f"{np.mean(reached):.1f} ({len(reached)}/{len(share)} runs)" if reached else f"never (0/{len(share)})"
+        lines.append(f"| `{start}` | {len(members)} | {1 / local[start]:.2f} | "
+                     + " | ".join(_ms(share[:, min(n, share.shape[1] - 1)], 3) for n in checkpoints)
+                     + f" | {_ms(1 / (share[:, -1] * best), 2)} | {to90} |")
+        stats[start] = {"final_share": float(share[:, -1].mean()), "to90": reached}
+    return "\n".join(lines), stats
+
+
 def fig7_table(directory: Path) -> tuple[str, dict[str, Any]]:
     runs, optima = _load(directory)
     failed = [r for r in runs if "error" in r]
@@ -311,7 +346,8 @@ def fig9_table(directory: Path) -> tuple[str, dict[str, Any]]:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("parts", nargs="*", choices=["tune", "walltime", "report"], default=[])
-    parser.add_argument("--studies", type=Path, help="directory holding baselines/, baselines3/, fig7/, fig9/")
+    parser.add_argument("--studies", type=Path,
+                        help="directory holding baselines/, baselines3/, three-link/, fig7/, fig9/")
     parser.add_argument("--executor", default="local:1", help="executor of the gain sweep")
     parser.add_argument("--write", action="store_true", help="replace RESULTS.md ## Experiments")
     args = parser.parse_args(argv)
@@ -327,8 +363,8 @@ def main(argv: list[str] | None = None) -> int:
         if args.studies is None:
             parser.error("report needs --studies DIR")
         tables = {}
-        for name, fn in (("baselines", baselines_table), ("baselines3", baselines_table), ("fig7", fig7_table),
-                         ("fig9", fig9_table)):
+        for name, fn in (("baselines", baselines_table), ("baselines3", baselines_table),
+                         ("three-link", three_link_table), ("fig7", fig7_table), ("fig9", fig9_table)):
             if (args.studies / name).exists():
                 tables[name] = fn(args.studies / name)[0]
                 print(f"== {name}\n{tables[name]}\n")
@@ -351,7 +387,8 @@ def _fill(state: dict[str, Any]) -> dict[str, str]:
         "machine": state.get("machine", _machine()),
         "tune": tune_table(state["tune"]) if "tune" in state else missing,
         "walltime": walltime_table(state["walltime"]) if "walltime" in state else missing,
-        **{name: tables.get(name, missing) for name in ("baselines", "baselines3", "fig7", "fig9")},
+        **{name.replace("-", "_"): tables.get(name, missing)
+           for name in ("baselines", "baselines3", "three-link", "fig7", "fig9")},
     }
 
 

@@ -285,14 +285,19 @@ def _finished_runs(log: Path) -> dict[str, dict[str, Any]]:
 
 
 def summarize(runs: list[dict[str, Any]]) -> dict[str, Any]:
-    """Per group (method or noise level) and iteration, over the runs that finished: mean and covariance of
-    (cost, displacement), mean efficiency and COT."""
+    """Per group (noise level for ``noise``, start for ``three-link``, else method) and iteration, over the
+    runs that finished: mean and covariance of (cost, displacement), mean efficiency and COT."""
     groups: dict[str, list[dict[str, Any]]] = {}
     for run in runs:
         spec = run["spec"]
         if "error" in run:
             continue
-        group = f"noise {spec['noise_scale']:g}" if spec["study"] == "noise" else RunSpec(**spec).label
+        if spec["study"] == "noise":
+            group = f"noise {spec['noise_scale']:g}"
+        elif spec["study"] == "three-link":
+            group = f"start {spec['start']}"
+        else:
+            group = RunSpec(**spec).label
         groups.setdefault(group, []).append(run)
     summary = {}
     for group, members in groups.items():

@@ -123,7 +123,8 @@ def study_plot(results: Mapping[str, Any], path: str | os.PathLike[str]) -> None
     """Cost against net displacement for a study of optimization runs (``run_study``'s results.json), as
     in figs. 7 and 9: per group the mean over runs at every iteration (line, first iteration hollow) with
     one-standard-deviation ellipses of the runs about it, the final mean COT of each group as a line
-    through the origin, and the true-model optimum's COT (``optima``; averaged over starts) dotted."""
+    through the origin, and the true-model optimum's COT (``optima``; the best over starts, since the local
+    search from some starts ends on a poorer optimum) dotted."""
     summary = results.get("summary") if isinstance(results, Mapping) else None
     if not summary:
         raise ValueError("results must have a non-empty 'summary' (a study's results.json)")
@@ -149,8 +150,8 @@ def study_plot(results: Mapping[str, Any], path: str | os.PathLike[str]) -> None
                     label=f"{group} final: COT = {1 / slope:.3g}")
     optima = [float(o["efficiency"]) for o in (results.get("optima") or {}).values()]
     if optima:
-        optimum = float(np.mean(optima))
-        where = "" if len(optima) == 1 else f", mean over {len(optima)} starts"
+        optimum = max(optima)
+        where = "" if len(optima) == 1 else f", best over {len(optima)} starts"
         ax.plot([0, 1.1 * top], [0, 1.1 * top * optimum], ":", color="k", lw=1.2,
                 label=f"true-model optimum{where}: COT = {1 / optimum:.3g}")
     ax.set_xlim(0, 1.1 * top if top > 0 else 1.0)

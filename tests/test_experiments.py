@@ -42,8 +42,9 @@ def test_dask_cluster_matches_local_executor(tmp_path):
         assert a["cost"] == b["cost"] and a["displacement"] == b["displacement"]
         assert a["final_params"] == b["final_params"]
     summary = summarize(local)
-    assert summary["gaitlab"]["runs"] == 3
-    assert len(summary["gaitlab"]["mean_cost"]) == 3  # two trials plus the final gait
+    assert list(summary) == ["start pair:0,1"]  # three-link runs are grouped by start
+    assert summary["start pair:0,1"]["runs"] == 3
+    assert len(summary["start pair:0,1"]["mean_cost"]) == 3  # two trials plus the final gait
 
 
 def test_killed_study_resumes_only_missing_runs(tmp_path):
