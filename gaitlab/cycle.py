@@ -345,12 +345,10 @@ class LimitCycle:
                 f"phase bin {int(np.argmin(counts))} of {bins} holds {counts.min()} samples; "
                 f"need >= {d + 1} for a {d}x{d} covariance (fewer covariance_bins or more data)"
             )
-        sums = np.zeros((bins, d))
-        np.add.at(sums, label, delta)
-        means = sums / counts[:, None]
+        members = (label == np.arange(bins)[:, None]).astype(float)  # (bins, n): per-bin sums as one product
+        means = members @ delta / counts[:, None]
         centred = delta - means[label]
-        outer = np.zeros((bins, d, d))
-        np.add.at(outer, label, centred[:, :, None] * centred[:, None, :])
+        outer = (members @ (centred[:, :, None] * centred[:, None, :]).reshape(n, d * d)).reshape(bins, d, d)
         cov = outer / (counts - 1)[:, None, None]
         floor = 1e-9 * max(float(np.mean(np.trace(cov, axis1=1, axis2=2))) / d, 1e-300)
         chol = np.linalg.cholesky(cov + floor * np.eye(d))
