@@ -4,7 +4,8 @@
 phase of synchronized oscillators", as summarized in DESIGN.md pipeline step 2:
 
 1. z-score every channel (training mean and standard deviation); remove each trial's own mean;
-2. protophase per channel: angle of the analytic signal (Hilbert transform), unwrapped;
+2. protophase per channel: angle of the analytic signal (Hilbert transform; uneven sample times are
+   resampled onto an even grid for it), unwrapped;
 3. per channel, a Fourier-series correction that makes phase advance uniformly: fit the protophase rate
    d theta/dt as a Fourier series f(theta) (least squares weighted by the squared analytic-signal amplitude;
    order by cross-validation over cycles, or `order`), invert to
@@ -42,6 +43,7 @@ import scipy.linalg
 import scipy.signal
 
 from gaitlab.cycle import TWO_PI, cycle_groups, fourier_design, select_order
+from gaitlab.table import is_regular
 
 __all__ = [
     "Phaser",
@@ -57,6 +59,7 @@ _MAX_CORRECTION_HARMONICS = 64
 _TABLE = 8192  # grid on which a correction is tabulated for evaluation
 _CV_SAMPLES = 50_000  # order selection uses at most this many (strided) samples
 RHYTHM_RATIO = 2.0  # a channel whose protophase makes 1/2..2 x the main channel's cycles oscillates with it
+MAX_GRID_FACTOR = 4  # the even grid of an unevenly sampled record has at most this many points per sample
 
 
 # ---------------------------------------------------------------------------------------------- helpers
@@ -117,12 +120,19 @@ def _local_period(Z: np.ndarray, period: float, at_end: bool) -> int:
     return int(lags[np.argmin(mismatch)])
 
 
-def analytic_signal(Z: npt.ArrayLike) -> np.ndarray:
+def analytic_signal(Z: npt.ArrayLike, times: npt.ArrayLike | None = None) -> np.ndarray:
     """Analytic signal (n, c) of each column of Z (n, c) via scipy.signal.hilbert, with periodic padding
-    (whole local periods at each end; mirror padding for records under ~1.5 periods) against edge effects."""
+    (whole local periods at each end; mirror padding for records under ~1.5 periods) against edge effects.
+
+    The Hilbert transform assumes even sampling: with ``times`` that are uneven (dropped frames, jitter),
+    Z is interpolated linearly onto an even grid at the median step (at most MAX_GRID_FACTOR x n points),
+    transformed there, and the analytic signal interpolated back to ``times``."""
     Z = np.asarray(Z, dtype=float)
     squeeze = Z.ndim == 1
     Z = Z[:, None] if squeeze else Z
+    if times is not None and not is_regular(times):
+        out = _analytic_signal_uneven(Z, np.asarray(times, dtype=float))
+        return out[:, 0] if squeeze else out
     n = len(Z)
     period = _dominant_period(Z) if n >= 8 else None
     pad = int(round(2 * period)) if period is not None else n // 2
@@ -139,6 +149,17 @@ def analytic_signal(Z: npt.ArrayLike) -> np.ndarray:
         index = base[np.arange(-front, n + back) % len(base)]
     out = scipy.signal.hilbert(Z[index], axis=0)[front : front + n]
     return out[:, 0] if squeeze else out
+
+
+def _analytic_signal_uneven(Z: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """analytic_signal of samples Z (n, c) at uneven times t, through an even grid (see analytic_signal)."""
+    n, span = len(t), t[-1] - t[0]
+    step = max(float(np.median(np.diff(t))), span / (MAX_GRID_FACTOR * n))
+    grid = t[0] + step * np.arange(int(np.floor(span / step)) + 1)
+    even = np.column_stack([np.interp(grid, t, z) for z in Z.T])
+    a = analytic_signal(even)
+    return np.column_stack([np.interp(t, grid, a[:, j].real) + 1j * np.interp(t, grid, a[:, j].imag)
+                            for j in range(a.shape[1])])
 
 
 def _first_pc(Z: np.ndarray) -> np.ndarray:
@@ -317,11 +338,12 @@ class Phaser:
         return out_x, out_t
 
     # ---------------------------------------------------------------- the algorithm
-    def _protophases(self, x: np.ndarray):
-        """Per-channel unwrapped protophase theta (n, c), amplitude rho (n, c), z-scored centred channels."""
+    def _protophases(self, x: np.ndarray, t: np.ndarray):
+        """Per-channel unwrapped protophase theta (n, c), amplitude rho (n, c), z-scored centred channels,
+        of a trial sampled at times t."""
         z = (x - self.mean_) / self.scale_
         z = z - z.mean(axis=0)
-        a = analytic_signal(z)
+        a = analytic_signal(z, t)
         return _unwrap(np.angle(a)), np.abs(a), z
 
     def _section_crossings(self, z: np.ndarray, period: float) -> np.ndarray:
@@ -379,7 +401,7 @@ class Phaser:
         flat = np.flatnonzero(~(self.scale_ > 0))
         if len(flat):
             raise ValueError(f"channel(s) {flat.tolist()} are constant; drop them before phase estimation")
-        proto = [self._protophases(x) for x in xs]
+        proto = [self._protophases(x, t) for x, t in zip(xs, ts)]
         thetas = [p[0] for p in proto]
         self.rhythmic_ = self._rhythmic_channels(thetas)
         section = int(np.flatnonzero(self.rhythmic_)[0]) if self.section is None else int(self.section)
@@ -453,9 +475,9 @@ class Phaser:
             return self._local_rate(_unwrap(np.arctan2(z @ m.imag, z @ m.real)), t, 1 / 8) < 0
         return self._local_rate(phase, t, 1 / 8) < 0
 
-    def _transform_one(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(phase, combined amplitude, z-scored centred channels) of one trial."""
-        theta, rho, z = self._protophases(x)
+    def _transform_one(self, x: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(phase, combined amplitude, z-scored centred channels) of one trial sampled at times t."""
+        theta, rho, z = self._protophases(x, t)
         u = self._combine(self._channel_phases(theta), rho)
         return self.correction_.apply(_unwrap(np.angle(u))) - self.offset_, np.abs(u), z
 
@@ -467,12 +489,12 @@ class Phaser:
         """Unwrapped phase (n,) of one trial (n, c), or of every row of a TrajectoryTable (per trial)."""
         self._check()
         arrays, ts, rows = self._split(X, times)
-        xs, _ = self._prepare(arrays, ts, fitting=False)
+        xs, ts = self._prepare(arrays, ts, fitting=False)
         if rows is None:
-            return np.concatenate([self._transform_one(x)[0] for x in xs])
+            return np.concatenate([self._transform_one(x, t)[0] for x, t in zip(xs, ts)])
         out = np.empty(sum(len(r) for r in rows))
-        for x, r in zip(xs, rows):
-            out[r] = self._transform_one(x)[0]
+        for x, t, r in zip(xs, ts, rows):
+            out[r] = self._transform_one(x, t)[0]
         return out
 
 
@@ -493,7 +515,7 @@ class Phaser:
         xs, ts = self._prepare(arrays, ts, fitting=False)
         parts = []
         for x, t in zip(xs, ts):
-            phase, rho, z = self._transform_one(x)
+            phase, rho, z = self._transform_one(x, t)
             parts.append((phase, self._local_rate(phase, t), rho / self._amplitude_median, self._reversal(phase, z, t)))
         order = np.argsort(np.concatenate(rows)) if rows is not None else slice(None)
         phase, rate, amp, rev = (np.concatenate([p[i] for p in parts])[order] for i in range(4))

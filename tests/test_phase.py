@@ -47,6 +47,30 @@ def test_analytic_signal_has_no_edge_artifact():
     assert np.max(np.abs(np.abs(a) - 1)) < 0.03
 
 
+def test_analytic_signal_at_uneven_times():
+    """Jittered sample times (steps 0.1..1.9 x the mean): with the times the angle follows the cosine's own
+    phase, as on even sampling; without them the Hilbert transform sees a distorted signal."""
+    rng = np.random.default_rng(5)
+    t = np.cumsum(DT * (1 + 0.9 * rng.uniform(-1, 1, 3000)))
+    a, blind = analytic_signal(np.cos(t), t), analytic_signal(np.cos(t))
+    inner = slice(200, -200)  # away from the ends
+    error, blind_error = (np.sqrt(np.mean(np.angle(s * np.exp(-1j * t))[inner] ** 2)) for s in (a, blind))
+    assert error < 0.01 and blind_error > 5 * error
+
+
+def test_phaser_on_uneven_sampling_matches_even_sampling():
+    """The nonlinear oscillator observed at jittered times: the phase error stays at the even-sampling level."""
+    rng = np.random.default_rng(6)
+    n = 30 * SPC
+    even = np.arange(n) * DT
+    jittered = np.cumsum(DT * (1 + 0.9 * rng.uniform(-1, 1, n)))
+    errors = []
+    for t in (even, jittered):
+        X = nonlinear_observation(t) + 0.02 * rng.standard_normal((n, 3))
+        errors.append(circular_rms_error(Phaser().fit_transform([X], [t]), t))
+    assert errors[1] < 0.05 and errors[1] < 1.5 * errors[0]
+
+
 def test_phaser_beats_hilbert_on_held_out_nonlinear_oscillator():
     phaser = quiet_fit([nonlinear_observation(true_phase(0))])
     psi = true_phase(1)
