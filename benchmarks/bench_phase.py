@@ -72,6 +72,29 @@ def _accuracy_rows() -> list[str]:
     return rows
 
 
+def _uneven_rows() -> list[str]:
+    """Dropped frames: a random share of the held-out trial's samples removed, Phaser given the remaining
+    sample times against the same fit treating the samples as evenly spaced (the Hilbert step's assumption)."""
+    swimmer, gait = Swimmer(9), Gait(*serpenoid(8, 1.0, -1.0))
+    cols = [f"r{i}" for i in range(swimmer.dim)]
+    rows = []
+    for dropped in (0.0, 0.2, 0.5):
+        errs: dict[str, list[float]] = {"times": [], "blind": []}
+        for seed in range(SEEDS):
+            train = simulate(swimmer, gait, CYCLES, seed=seed)
+            test = simulate(swimmer, gait, CYCLES, seed=1000 + seed)
+            keep = np.sort(np.random.default_rng(seed).permutation(len(test))[: int(round((1 - dropped) * len(test)))])
+            X, t, true = test[cols].to_numpy()[keep], test["t"].to_numpy()[keep], test["phase"].to_numpy()[keep]
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                phaser = Phaser().fit([train[cols].to_numpy()], [train["t"].to_numpy()])
+                errs["times"].append(circular_rms_error(phaser.transform(X, t), true))
+                errs["blind"].append(circular_rms_error(phaser.transform(X), true))
+        med = {k: float(np.median(v)) for k, v in errs.items()}
+        rows.append(f"| {dropped:.0%} | {med['times']:.4f} | {med['blind']:.4f} |")
+    return rows
+
+
 def _time(fn, repeats: int) -> str:
     """Median wall-clock and median process CPU time (the machine is shared: CPU time is less load-dependent)."""
     wall, cpu = [], []
@@ -128,7 +151,18 @@ def main(write: bool = False) -> str:
         "which no instantaneous estimator removes; it grows about linearly with eta. Phaser's gain over the "
         "baselines comes from using every channel (circle, serpenoid) and, for the harmonic-rich gait, from "
         "the per-channel corrections (the plain Hilbert angle of one projection turns non-uniformly). "
-        "Kralemann uses a fixed order 10.",
+        "Kralemann uses a fixed order 10. The pair:1,6 rows are the optimizer's 9-link reciprocal start, where 6 "
+        "of 8 joints carry only noise: Phaser gives channels off the gait's rhythm no weight (before it did, "
+        "its error there was 1.68 rad, like the baselines', whose first principal component is mostly noise).",
+        "",
+        f"Uneven sampling (9-link serpenoid A=1 waves=-1, default noise, median over {SEEDS} seeds): a random "
+        "share of the held-out trial's 6001 samples dropped (lost frames); Phaser, fitted on a complete trial, "
+        "given the remaining samples' times (the Hilbert step then works on an even grid) or not (samples "
+        "taken as evenly spaced):",
+        "",
+        "| samples dropped | Phaser with times | Phaser, samples taken as even |",
+        "|---|---|---|",
+        *_uneven_rows(),
         "",
         f"Speed (9-link serpenoid, default noise; median of {REPEATS} runs, 3 for 10^6 samples; load average "
         f"{os.getloadavg()[0]:.1f} on 2 cores at the start, so wall times are inflated by other jobs):",
