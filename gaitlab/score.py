@@ -38,9 +38,6 @@ class _Refit:
     def coefficients(self, phi: NDArray) -> Any:
         return self.connection_.coefficients(phi)
 
-    def covariance(self, phi: NDArray) -> NDArray:
-        return self.cycle_.covariance(phi)
-
 
 def cycle_fourier_params(cycle: Any) -> tuple[Any, NDArray]:
     """The fitted cycle as (Fourier(dim, order), params): LimitCycle's columns (1, cos n, sin n ...) per
