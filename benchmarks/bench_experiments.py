@@ -174,6 +174,15 @@ def _ms(values: np.ndarray, digits: int = 3) -> str:
     return f"{values.mean():.{digits}f} +- {values.std(ddof=1):.{digits}f}"
 
 
+def trials_to(share: np.ndarray, level: float = 0.9) -> tuple[str, list[int | None]]:
+    """Per run (rows of efficiency as a share of an optimum, entry k after k trials) the first k reaching
+    ``level``, None if never; and a cell "mean (runs that reached it / runs)"."""
+    reached = [int(np.argmax(row >= level)) if (row >= level).any() else None for row in share]
+    hit = [k for k in reached if k is not None]
+    cell = f"{np.mean(hit):.1f} ({len(hit)}/{len(reached)} runs)" if hit else f"never in {share.shape[1] - 1} (0/{len(reached)})"
+    return cell, reached
+
+
 def fourier_ceiling(links: int, start: str) -> float:
     """The true-model optimum within the Fourier baselines' own search space, from the same start
     (optimize.true_optimum in that parameterization): what the space allows, apart from the search."""
@@ -208,9 +217,7 @@ def baselines_table(directory: Path) -> tuple[str, dict[str, Any]]:
     stats: dict[str, Any] = {"optimum": gamma_star}
     for m in methods:
         e = eff[m]
-        reached = [int(np.argmax(row >= 0.9 * gamma_star)) if (row >= 0.9 * gamma_star).any() else None for row in e]
-        hit = [k for k in reached if k is not None]
-        to90 = f"{np.mean(hit):.1f} ({len(hit)}/{len(reached)} runs)" if hit else f"never in 30 (0/{len(reached)})"
+        to90, reached = trials_to(e / gamma_star)
         per_trial = np.mean([np.mean(r["trial_seconds"]) for r in runs if label[id(r)] == m and r.get("trial_seconds")])
         ratio = "" if m == "gaitlab" else f"{ours[10] / e[:, 10].mean():.1f}x / {ours[30] / e[:, 30].mean():.1f}x"
         cols = [_ms(e[:, min(n, e.shape[1] - 1)], 4) for n in checkpoints]
@@ -256,8 +263,7 @@ def three_link_table(directory: Path) -> tuple[str, dict[str, Any]]:
     for start in starts:
         members = [r for r in runs if r["spec"]["start"] == start]
         share = np.array([r["efficiency"] for r in members]) / best
-        reached = [int(np.argmax(row >= 0.9)) for row in share if (row >= 0.9).any()]
-        to90 = f"{np.mean(reached):.1f} ({len(reached)}/{len(share)} runs)" if reached else f"never (0/{len(share)})"
+        to90, reached = trials_to(share)
         lines.append(f"| `{start}` | {len(members)} | {1 / local[start]:.2f} | "
                      + " | ".join(_ms(share[:, min(n, share.shape[1] - 1)], 3) for n in checkpoints)
                      + f" | {_ms(1 / (share[:, -1] * best), 2)} | {to90} |")
