@@ -22,6 +22,7 @@ from typing import Any, Callable, Iterator
 import numpy as np
 
 from gaitlab.io import atomic_write_text
+from gaitlab.workers import single_threaded_worker
 
 #: Trials per run and cycles per trial used by the paper (sec. 8).
 PAPER_CYCLES = 30
@@ -194,7 +195,7 @@ def make_executor(spec: str = "local") -> Iterator[Executor]:
                 raise ValueError(f"executor {spec!r}: expected local:N with a whole number N") from None
             if workers < 1:
                 raise ValueError("executor local:N needs N >= 1")
-        with ProcessPoolExecutor(max_workers=workers, initializer=_single_threaded_worker) as pool:
+        with ProcessPoolExecutor(max_workers=workers, initializer=single_threaded_worker) as pool:
             yield pool
     elif spec.startswith("dask://"):
         try:
@@ -206,20 +207,6 @@ def make_executor(spec: str = "local") -> Iterator[Executor]:
             yield client.get_executor()
     else:
         raise ValueError(f"unknown executor {spec!r}; use local, local:N or dask://HOST:PORT")
-
-
-_WORKER_LIMITS: list[Any] = []
-
-
-def _single_threaded_worker() -> None:
-    """One BLAS / OpenMP thread per worker process, as dask's nanny sets for its workers: N workers with
-    multi-threaded BLAS each oversubscribe N cores (measured: 6 three-link runs took 30 s of run time on
-    local:2 against 24 s on a 2-worker dask cluster before this)."""
-    from threadpoolctl import threadpool_limits
-
-    for name in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
-        os.environ[name] = "1"  # for BLAS libraries the worker loads later (scipy's own OpenBLAS)
-    _WORKER_LIMITS.append(threadpool_limits(limits=1))  # those already loaded; kept for the worker's life
 
 
 def run_specs(

@@ -32,14 +32,19 @@ def make_executor(settings: Settings) -> tuple[Executor, Any]:
 
         client = Client(settings.dask_scheduler, timeout="10s")
         return client.get_executor(pure=False), client
-    context = multiprocessing.get_context("spawn")  # workers are the server's own children (see _die_with_parent)
-    return ProcessPoolExecutor(max_workers=settings.workers, mp_context=context, initializer=_die_with_parent,
+    context = multiprocessing.get_context("spawn")  # workers are the server's own children (see _init_worker)
+    return ProcessPoolExecutor(max_workers=settings.workers, mp_context=context, initializer=_init_worker,
                                initargs=(os.getpid(),)), None
 
 
-def _die_with_parent(parent: int) -> None:
-    """Worker initializer: exit as soon as the server process is gone (e.g. after kill -9), so no orphan
-    keeps running a job that the restarted server runs again."""
+def _init_worker(parent: int) -> None:
+    """Worker initializer: one BLAS thread per worker (the workers share the machine's cores), and exit as
+    soon as the server process is gone (e.g. after kill -9), so no orphan keeps running a job that the
+    restarted server runs again."""
+    from gaitlab.workers import single_threaded_worker
+
+    single_threaded_worker()
+
     def watch() -> None:
         while os.getppid() == parent:
             time.sleep(0.5)

@@ -72,3 +72,28 @@ def test_a_timed_out_job_stops_and_frees_its_worker(tmp_path):
     assert elapsed < 10  # 200 nine-link trials take minutes: the worker stopped the first job at its limit
     assert after == before  # the same worker process, not a replacement
     assert not list((tmp_path / "recordings").glob("*"))  # nothing half-written
+
+
+def _blas_threads() -> int:
+    import scipy.linalg  # noqa: F401  (scipy's own OpenBLAS, loaded after the worker started)
+    from threadpoolctl import threadpool_info
+
+    return max((info["num_threads"] for info in threadpool_info()), default=1)
+
+
+def test_process_pool_workers_run_single_threaded_blas(tmp_path):
+    """The job workers share the machine's cores: each runs one BLAS thread (oversubscribed OpenBLAS threads
+    spin and multiply the CPU time of every analysis under load)."""
+    settings = Settings(data_dir=tmp_path, workers=1)
+    storage = Storage(tmp_path)
+
+    async def use():
+        runner = JobRunner(storage, settings)
+        await runner.start()
+        try:
+            return await runner.call(_blas_threads)
+        finally:
+            await runner.stop()
+
+    assert asyncio.run(use()) == 1
+    storage.close()
