@@ -144,6 +144,10 @@ class CostModel(ABC):
         r = np.asarray(r, dtype=float)
         return np.zeros(r.shape[:-1] + (self.dim,) * 3)
 
+    def metric_and_derivative(self, r: np.ndarray, phi: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """(metric, metric_derivative) at the same shapes; a model that computes both in one pass overrides it."""
+        return self.metric(r, phi), self.metric_derivative(r, phi)
+
     @abstractmethod
     def to_dict(self) -> dict:
         """JSON-able description."""
@@ -211,6 +215,10 @@ class SwimmerCost(CostModel):
 
     def metric_derivative(self, r, phi=None):
         return self.swimmer.metric_derivative(r)
+
+    def metric_and_derivative(self, r, phi=None):
+        _, M, _, dM = self.swimmer.derivatives(r)  # one forward-mode pass gives both
+        return M, dM
 
     def to_dict(self) -> dict:
         return {"kind": "swimmer", "dim": self.dim, "links": self.links, "drag_ratio": self.drag_ratio}

@@ -137,12 +137,8 @@ class ModelField:
         if key not in self._cost_cache:
             phi_m = phi_mid + self.offset
             theta = np.asarray(self.model.cycle_.shape(phi_m), dtype=float)
-            cost = self.model.cost_
-            self._cost_cache[key] = (
-                theta,
-                np.asarray(cost.metric(theta, phi_m), dtype=float),
-                np.asarray(cost.metric_derivative(theta, phi_m), dtype=float),
-            )
+            M0, dM0 = self.model.cost_.metric_and_derivative(theta, phi_m)
+            self._cost_cache[key] = (theta, np.asarray(M0, dtype=float), np.asarray(dM0, dtype=float))
         theta, M0, dM0 = self._cost_cache[key]
         M = M0 + np.einsum("...ijk,...k->...ij", dM0, r_mid - theta)
         return M, (np.broadcast_to(dM0, M.shape + (M.shape[-1],)) if derivatives else None)

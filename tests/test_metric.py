@@ -101,6 +101,11 @@ def test_hypothesis_costs_and_spd_checks():
     h = 1e-6
     fd = (sw.metric(shapes + h * np.eye(3)[1]) - sw.metric(shapes - h * np.eye(3)[1])) / (2 * h)
     np.testing.assert_allclose(sw.metric_derivative(shapes)[..., 1], fd, atol=1e-6)
+    both = sw.metric_and_derivative(shapes)  # the one-pass form agrees with the two calls
+    np.testing.assert_allclose(both[0], M, rtol=0, atol=1e-14)
+    np.testing.assert_allclose(both[1], sw.metric_derivative(shapes), rtol=0, atol=1e-14)
+    diagonal = DiagonalCost([1.0, 2.0, 3.0])
+    assert [a.shape for a in diagonal.metric_and_derivative(shapes)] == [(5, 3, 3), (5, 3, 3, 3)]
     assert sw.to_dict() == {"kind": "swimmer", "dim": 3, "links": 4, "drag_ratio": 3.0}
 
 
