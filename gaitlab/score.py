@@ -88,12 +88,12 @@ class _Bootstrap:
             ridge=con.ridge_, diagnostics=False)
         if model.metric_ is not None:
             met = model.metric_
-            self._metric = lambda cyc, rows, groups: MeasuredCost(MetricRegression(
+            self._metric = lambda cyc, rows: MeasuredCost(MetricRegression(
                 phase_bins=int(met.phase_bins_.size), window=met.window_, smoothing_order=int(met.smoothing_order_),
-                ridge=met.ridge_, diagnostics=False).fit(self.phase[rows], self.r[rows], self.r_dot[rows], self.power[rows], cyc,
-                                      groups=groups))
+                ridge=met.ridge_, diagnostics=False).fit(self.phase[rows], self.r[rows], self.r_dot[rows],
+                                                         self.power[rows], cyc))
         else:
-            self._metric = lambda cyc, rows, groups: model.cost_
+            self._metric = lambda cyc, rows: model.cost_
 
     def blocks(self, rng: np.random.Generator) -> NDArray:
         """Cycle indices of a moving-block bootstrap replicate (blocks of ``block`` consecutive cycles, so
@@ -103,11 +103,10 @@ class _Bootstrap:
     def replicate(self, rng: np.random.Generator) -> _Refit:
         pick = self.blocks(rng)
         rows = np.concatenate([self.rows[i] for i in pick])
-        groups = np.repeat(np.arange(pick.size) // self.block, [self.rows[i].size for i in pick])
         ph = self.phase[rows]
         cyc = self._cycle().fit(ph, self.r[rows], self.r_dot[rows], self.rate[rows])
-        con = self._connection().fit(ph, self.r[rows], self.r_dot[rows], self.xi[rows], cyc, groups=groups)
-        return _Refit(cyc, con, self._metric(cyc, rows, groups), float(cyc.phase_rate_))
+        con = self._connection().fit(ph, self.r[rows], self.r_dot[rows], self.xi[rows], cyc)  # coefficients only
+        return _Refit(cyc, con, self._metric(cyc, rows), float(cyc.phase_rate_))
 
 
 def block_length(n_cycles: int) -> int:
