@@ -1,4 +1,4 @@
-"""Benchmark of gaitlab.experiments and gaitlab.baselines: the baselines' gain sweep, the wall time of one small
+"""Benchmark of gaitlab.studies.experiments and gaitlab.studies.baselines: the baselines' gain sweep, the wall time of one small
 study on local processes and on a 2-worker dask.distributed LocalCluster, and the tables of the paper's studies
 (baselines, fig. 7, fig. 9) from study directories written by ``gaitlab experiment``.
 
@@ -27,8 +27,8 @@ from typing import Any
 
 import numpy as np
 
-from gaitlab import experiments
-from gaitlab.baselines import DEFAULTS, METHODS, run_baseline, search_space
+from gaitlab.studies import experiments
+from gaitlab.studies.baselines import DEFAULTS, METHODS, run_baseline, search_space
 
 HERE = Path(__file__).parent
 STATE = HERE / "experiments_state.json"  # the measured parts the RESULTS section is assembled from
@@ -186,7 +186,7 @@ def trials_to(share: np.ndarray, level: float = 0.9) -> tuple[str, list[int | No
 def fourier_ceiling(links: int, start: str) -> float:
     """The true-model optimum within the Fourier baselines' own search space, from the same start
     (optimize.true_optimum in that parameterization): what the space allows, apart from the search."""
-    from gaitlab.optimize import true_optimum
+    from gaitlab.efficiency import true_optimum
     from gaitlab.swimmer import Swimmer
 
     parameterization, p0 = search_space("cma-fourier", links - 1, start)

@@ -1,4 +1,4 @@
-"""Benchmark of gaitlab.optimize and gaitlab.score: exact gradients (speed, agreement with finite
+"""Benchmark of gaitlab.efficiency, gaitlab.optimize, gaitlab.studies.simulated and gaitlab.score: exact gradients (speed, agreement with finite
 differences and with the true model), the cost of one optimizer iteration, full simulated optimizations
 (paper rule against the trust-region rule, 3 and 9 links, 30 trials x 30 cycles) and the score's interval
 coverage and verdict rates. Prints markdown tables; `python -m benchmarks.bench_optimize [--quick]`.
@@ -15,10 +15,14 @@ from statistics import median
 import numpy as np
 
 from gaitlab import gaits
-from gaitlab import optimize as opt
+from gaitlab.constants import NOISE_FREE_SAMPLES
+from gaitlab import efficiency as opt
 from gaitlab.model import LocalModel
+from gaitlab.optimize import GaitOptimizer
 from gaitlab.score import score_gait
 from gaitlab.simulate import simulate
+from gaitlab.steps import PaperStep, TrustRegionStep
+from gaitlab.studies.simulated import cached_true_optimum, run_simulated_optimization
 from gaitlab.swimmer import Swimmer
 from gaitlab.table import from_frame
 
@@ -46,7 +50,7 @@ def gradients() -> list[str]:
         p = p0 + 0.1 * rng.standard_normal(p0.shape)
         t, ev = _timed(lambda sw=sw, par=par, p=p: opt.efficiency_and_gradient(sw, par, p))
         idx = rng.choice(par.n_params, 10, replace=False)
-        phi = opt.cycle_phases(opt.DEFAULT_SAMPLES)
+        phi = opt.cycle_phases(NOISE_FREE_SAMPLES)
         errs = []
         for i in idx:
             e = np.zeros_like(p)
@@ -78,7 +82,7 @@ def gradients() -> list[str]:
 def iteration_time() -> list[str]:
     sw = Swimmer(9)
     par, p0 = gaits.parse_gait_spec("pair:1,6", 8)
-    o = opt.GaitOptimizer(par, p0, step="trust", cost="swimmer")
+    o = GaitOptimizer(par, p0, step="trust", cost="swimmer")
     fits, tells = [], []
     for i in range(4):
         table = from_frame(simulate(sw, o.ask(), 30, seed=i))
@@ -97,15 +101,15 @@ def iteration_time() -> list[str]:
 def runs(quick: bool) -> list[str]:
     rows = ["| links | start | rule | seed | trial 1 COT | final true eff. | final COT | ceiling eff. | final / ceiling | wall |",
             "|---|---|---|---|---|---|---|---|---|---|"]
-    plans = [(3, "pair:0,1", "paper", {}), (3, "pair:0,1", "trust-line", {"inner_iterations": 0}),
-             (3, "pair:0,1", "trust", {}), (9, "pair:1,6", "paper", {}), (9, "pair:1,6", "trust", {})]
+    plans = [(3, "pair:0,1", "paper", PaperStep()), (3, "pair:0,1", "trust-line", TrustRegionStep(inner_iterations=0)),
+             (3, "pair:0,1", "trust", TrustRegionStep()), (9, "pair:1,6", "paper", PaperStep()),
+             (9, "pair:1,6", "trust", TrustRegionStep())]
     seeds = (0,) if quick else (0, 1)
     iterations = 10 if quick else 30
-    for links, start, rule, extra in plans:
+    for links, start, rule, step in plans:
         for seed in seeds if links == 3 else seeds[:1]:
             t = time.perf_counter()
-            res = opt.run_simulated_optimization(links, start, iterations, 30, seed, step=rule.split("-")[0],
-                                                 cost="swimmer", **extra)
+            res = run_simulated_optimization(links, start, iterations, 30, seed, step=step, cost="swimmer")
             wall = time.perf_counter() - t
             ceiling = res["optimum"]["efficiency"]
             final = res["final"]["true_efficiency"]
@@ -127,7 +131,7 @@ def scoring(quick: bool) -> list[str]:
         times.append(time.perf_counter() - t)
         covered += r["efficiency_ci"][0] <= truth <= r["efficiency_ci"][1]
     par, _ = gaits.parse_gait_spec("pair:0,1", 2)
-    p_opt, _ = opt.cached_true_optimum(3, "pair:0,1")
+    p_opt, _ = cached_true_optimum(3, "pair:0,1")
     m = 4 if quick else 10
     at_opt = [score_gait(from_frame(simulate(sw, gaits.Gait(par, p_opt), 30, seed=s)), "swimmer", seed=s)
               for s in range(m)]

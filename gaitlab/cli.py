@@ -16,7 +16,8 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
-from gaitlab.experiments import STUDIES
+from gaitlab.constants import NOISE_FREE_SAMPLES, TWO_PI, cost_of_transport
+from gaitlab.studies.experiments import STUDIES
 
 EXAMPLES = {
     "simulate": "gaitlab simulate --links 3 --gait circle:1 --cycles 30 --seed 1 -o swim.parquet",
@@ -107,7 +108,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
 
     swimmer = Swimmer(args.links, drag_ratio=args.drag_ratio, frame=args.frame)
     parameterization, params = parse_gait_spec(args.gait, swimmer.dim)
-    phi = np.linspace(0.0, 2.0 * np.pi, args.samples + 1)
+    phi = np.linspace(0.0, TWO_PI, args.samples + 1)
     result = swimmer.evaluate_cycle(parameterization.shapes(np.asarray(params), phi))
     displacement = np.asarray(result.displacement)
     efficiency = float(result.efficiency)
@@ -117,7 +118,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
         "displacement": {"x": displacement[0], "y": displacement[1], "theta": displacement[2]},
         "cost": float(result.cost),
         "efficiency": efficiency,
-        "cot": _cost_of_transport(displacement[0], float(result.cost)),
+        "cot": _json_cost_of_transport(efficiency),
     }
 
     def human(p: dict[str, Any]) -> str:
@@ -134,11 +135,10 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
-def _cost_of_transport(displacement: float, cost: float) -> float | None:
-    """COT = cost / displacement; None where the gait makes no net progress (reciprocal gaits)."""
-    if abs(displacement) <= 1e-12 * max(cost, 1.0):
-        return None
-    return cost / displacement
+def _json_cost_of_transport(gamma: float) -> float | None:
+    """gaitlab.constants.cost_of_transport as JSON: None (null) where the gait makes no net progress."""
+    cot = cost_of_transport(gamma)
+    return cot if np.isfinite(cot) else None
 
 
 # ---------------------------------------------------------------------------------------------- fit
@@ -213,7 +213,7 @@ def _cmd_score(args: argparse.Namespace) -> int:
 
 # ---------------------------------------------------------------------------------------------- optimize
 def _cmd_optimize(args: argparse.Namespace) -> int:
-    from gaitlab.optimize import run_simulated_optimization
+    from gaitlab.studies.simulated import run_simulated_optimization
 
     bar = _progress(args.iterations, "trials")
     started = time.perf_counter()
@@ -256,7 +256,7 @@ def _cmd_optimize(args: argparse.Namespace) -> int:
         final, optimum = result["final"], result["optimum"]
         print(
             f"final COT {final['cot']:.3f} (true efficiency {final['true_efficiency']:.4f}); "
-            f"true-model optimum COT {1.0 / optimum['efficiency']:.3f} (efficiency {optimum['efficiency']:.4f}); "
+            f"true-model optimum COT {optimum['cot']:.3f} (efficiency {optimum['efficiency']:.4f}); "
             f"{final['true_efficiency'] / optimum['efficiency']:.0%} of the ceiling in {result['wall_seconds']:.1f} s"
         )
     return 0
@@ -267,7 +267,7 @@ def _cmd_experiment(args: argparse.Namespace) -> int:
     out = Path(args.output)
     out.mkdir(parents=True, exist_ok=True)
     if args.name == "accuracy":
-        from gaitlab.model import accuracy_experiment
+        from gaitlab.studies.accuracy import accuracy_experiment
 
         results = accuracy_experiment(
             links=args.links, noise_levels=args.noise, trials=args.trials, cycles=args.cycles, seed=args.seed
@@ -275,7 +275,7 @@ def _cmd_experiment(args: argparse.Namespace) -> int:
         _write_json(out / "results.json", results)
         _try_plot("accuracy_plot", results, out / "accuracy.png")
     else:
-        from gaitlab.experiments import run_study
+        from gaitlab.studies.experiments import run_study
 
         results = run_study(
             args.name, out, runs=args.runs, executor=args.executor, iterations=args.iterations, seed=args.seed
@@ -394,7 +394,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = command("evaluate", "noise-free displacement, cost, efficiency and COT of a gait", _cmd_evaluate)
     swimmer_options(p)
     p.add_argument("--gait", required=True, help=gait_help)
-    p.add_argument("--samples", type=int, default=1000, help="samples along the cycle")
+    p.add_argument("--samples", type=int, default=NOISE_FREE_SAMPLES, help="segments of the sampled cycle")
     p.add_argument("--json", action="store_true")
 
     p = command("fit", "phase, limit cycle and (with pose) the local model of a recording", _cmd_fit)

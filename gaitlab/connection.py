@@ -30,7 +30,9 @@ from typing import Callable
 import numpy as np
 from threadpoolctl import ThreadpoolController
 
-TWO_PI = 2.0 * np.pi
+from gaitlab.constants import TWO_PI
+from gaitlab.fourier import fourier_design
+
 MIN_BINS = 8                   # fewest phase bins (and windows no wider than 2 pi / MIN_BINS)
 MAX_BINS = 96                   # narrower windows cut the window-width bias of dA (see benchmarks)
 MAX_DEFAULT_WINDOW = np.pi / 2  # widest phase window chosen automatically for a sparse bin
@@ -46,17 +48,6 @@ def count_cycles(phase: np.ndarray) -> float:
     """Cycles covered by a phase record: forward phase increments summed, jumps (trial starts, wraps) skipped."""
     steps = np.angle(np.exp(1j * np.diff(np.asarray(phase, dtype=float))))
     return float(steps[steps > 0].sum() / TWO_PI)
-
-
-def fourier_basis(phi: np.ndarray, order: int) -> np.ndarray:
-    """[1, cos phi, sin phi, ..., cos K phi, sin K phi] along a new last axis."""
-    phi = np.asarray(phi, dtype=float)[..., None]
-    k = np.arange(1, order + 1)
-    out = np.empty(phi.shape[:-1] + (2 * order + 1,))
-    out[..., 0] = 1.0
-    out[..., 1::2] = np.cos(k * phi)
-    out[..., 2::2] = np.sin(k * phi)
-    return out
 
 
 @dataclass(frozen=True)
@@ -80,7 +71,7 @@ class BinnedFit:
 
     def at(self, phi: np.ndarray) -> np.ndarray:
         """Fourier-interpolated coefficients at phi: (..., p, q)."""
-        return np.einsum("...b,bpq->...pq", fourier_basis(phi, self.smoothing_order), self.fourier)
+        return np.einsum("...b,bpq->...pq", fourier_design(phi, self.smoothing_order), self.fourier)
 
 
 def check_samples(name: str, x: np.ndarray, n: int, cols: int | None = None) -> np.ndarray:
@@ -298,11 +289,11 @@ def fit_binned_regression(
         wts = 1.0 / np.maximum(np.mean(se.reshape(M, p * q) ** 2, axis=0), 1e-300)
         gcv = []
         for k in range(k_max + 1):
-            basis = fourier_basis(centres, k)
+            basis = fourier_design(centres, k)
             res = Yb - basis @ np.linalg.lstsq(basis, Yb, rcond=None)[0]
             gcv.append(float((res ** 2 * wts).sum() / (M * (1 - (2 * k + 1) / M) ** 2)))
         K = int(np.argmin(gcv))
-    basis = fourier_basis(centres, K)
+    basis = fourier_design(centres, K)
     fourier = np.linalg.lstsq(basis, Yb, rcond=None)[0].reshape(2 * K + 1, p, q)
     return BinnedFit(
         phase_bins=centres, window=w, bin_coefficients=beta, bin_std_errors=se, fourier=fourier,

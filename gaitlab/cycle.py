@@ -8,10 +8,8 @@ cross-validation over whole cycles.  The per-phase covariance C(phi) of the offs
 (used by the step-size rule, eq. 22) is estimated in phase bins and Fourier-smoothed through its Cholesky
 factor, so it stays symmetric positive definite.
 
-Fourier coefficient layout used throughout: column 0 is the constant, columns 2n-1 and 2n the cosine and
-sine of harmonic n, i.e. theta(phi) = c_0 + sum_n (c_{2n-1} cos n phi + c_{2n} sin n phi).
-
-The helpers `fourier_design`, `cycle_groups` and `select_order` are shared with gaitlab.phase.
+Fourier coefficients are in gaitlab.fourier's column order: theta(phi) = c_0 + sum_n (c_{2n-1} cos n phi +
+c_{2n} sin n phi).
 """
 
 from __future__ import annotations
@@ -20,124 +18,13 @@ import numpy as np
 import numpy.typing as npt
 import scipy.linalg
 
-TWO_PI = 2.0 * np.pi
+from gaitlab.constants import TWO_PI
+from gaitlab.fourier import (fold_grams, fold_labels, fourier_derivative_design, fourier_design, inv_ridged,
+                             smallest_adequate)
+from gaitlab.phase import cycle_groups
+
 _CV_SAMPLES = 60_000  # LimitCycle order selection uses at most about this many (strided) samples
 _MIN_RATE_FRACTION = 0.1  # samples with phase_rate below this fraction of its median are left out of omega
-
-__all__ = ["LimitCycle", "fourier_design", "fourier_derivative_design", "cycle_groups", "select_order"]
-
-
-def fourier_design(phi: npt.ArrayLike, order: int) -> np.ndarray:
-    """Fourier design matrix (..., 2*order+1): [1, cos phi, sin phi, ..., cos K phi, sin K phi]."""
-    phi = np.asarray(phi, dtype=float)
-    n = np.arange(1, order + 1)
-    angles = phi[..., None] * n
-    out = np.empty(phi.shape + (2 * order + 1,))
-    out[..., 0] = 1.0
-    out[..., 1::2] = np.cos(angles)
-    out[..., 2::2] = np.sin(angles)
-    return out
-
-
-def fourier_derivative_design(phi: npt.ArrayLike, order: int) -> np.ndarray:
-    """d/dphi of `fourier_design`: [0, -sin phi, cos phi, ..., -K sin K phi, K cos K phi]."""
-    phi = np.asarray(phi, dtype=float)
-    n = np.arange(1, order + 1)
-    angles = phi[..., None] * n
-    out = np.empty(phi.shape + (2 * order + 1,))
-    out[..., 0] = 0.0
-    out[..., 1::2] = -n * np.sin(angles)
-    out[..., 2::2] = n * np.cos(angles)
-    return out
-
-
-def cycle_groups(phase: npt.ArrayLike) -> np.ndarray:
-    """Integer cycle label per sample: a new cycle starts where floor(phase / 2 pi) changes or the phase
-    jumps by more than pi (a wrap of wrapped phase, or the start of another trial)."""
-    phase = np.asarray(phase, dtype=float)
-    turn = np.floor(phase / TWO_PI)
-    new = (np.diff(turn) != 0) | (np.abs(np.diff(phase)) > np.pi)
-    return np.concatenate([[0], np.cumsum(new)])
-
-
-def _fold_labels(groups: np.ndarray, n_folds: int) -> np.ndarray:
-    """Contiguous blocks of whole cycles as folds (limits leakage from slowly correlated noise)."""
-    _, inverse = np.unique(groups, return_inverse=True)
-    n_groups = inverse.max() + 1
-    return (inverse * n_folds) // n_groups
-
-
-def _ridge(G: np.ndarray) -> np.ndarray:
-    """G plus a relative ridge of 1e-10 (rank-deficient Gram matrices of high orders / few samples)."""
-    p = G.shape[-1]
-    return G + 1e-10 * np.trace(G, axis1=-2, axis2=-1)[..., None, None] / p * np.eye(p)
-
-
-def _solve_spd(G: np.ndarray, B: np.ndarray) -> np.ndarray:
-    """Batched solve of Gram systems G x = B (ridged)."""
-    return np.linalg.solve(_ridge(G), B)
-
-
-def _inv_ridge(G: np.ndarray) -> np.ndarray:
-    """Batched inverse of ridged Gram matrices."""
-    return np.linalg.inv(_ridge(G))
-
-
-def _fold_grams(X: np.ndarray, Y: np.ndarray, folds: np.ndarray, n_folds: int, weights: np.ndarray | None):
-    """Per-fold X^T W X (F,p,p), X^T W Y (F,p,m), sum W Y^2 (F,m), sum W (F,)."""
-    w = np.ones(len(X)) if weights is None else weights
-    p, m = X.shape[1], Y.shape[1]
-    G = np.zeros((n_folds, p, p))
-    B = np.zeros((n_folds, p, m))
-    YY = np.zeros((n_folds, m))
-    W = np.zeros(n_folds)
-    for f in range(n_folds):  # loop over folds only; each fold product is vectorized over samples
-        sel = folds == f
-        Xf, Yf, wf = X[sel], Y[sel], w[sel]
-        Xw = Xf * wf[:, None]
-        G[f] = Xw.T @ Xf
-        B[f] = Xw.T @ Yf
-        YY[f] = wf @ (Yf**2)
-        W[f] = wf.sum()
-    return G, B, YY, W
-
-
-def _smallest_adequate(fold_errors: np.ndarray) -> int:
-    """One-standard-error rule: the smallest order whose mean held-out error is within one standard error
-    (over folds) of the best order's."""
-    mean = fold_errors.mean(axis=1)
-    best = int(np.nanargmin(mean))
-    n_folds = fold_errors.shape[1]
-    se = fold_errors[best].std(ddof=1) / np.sqrt(n_folds) if n_folds > 1 else 0.0
-    return int(np.flatnonzero(mean <= mean[best] + se)[0])
-
-
-def select_order(
-    phi: np.ndarray,
-    Y: np.ndarray,
-    groups: np.ndarray,
-    max_order: int,
-    n_folds: int = 5,
-    weights: np.ndarray | None = None,
-    min_order: int = 0,
-) -> tuple[int, np.ndarray]:
-    """Fourier order in [min_order, max_order] for Y ~ series(phi) by cross-validation, folds being contiguous
-    blocks of whole cycles (`groups`), with the one-standard-error rule.  Returns (order, mean cv error per
-    order, NaN below min_order)."""
-    Y = Y.reshape(len(Y), -1)
-    folds = _fold_labels(groups, n_folds)
-    n_folds = int(folds.max()) + 1
-    X = fourier_design(phi, max_order)
-    G, B, YY, W = _fold_grams(X, Y, folds, n_folds, weights)
-    scale = np.maximum(Y.var(axis=0), 1e-300)
-    Gt, Bt = G.sum(0), B.sum(0)
-    errors = np.full((max_order + 1, n_folds), np.nan)
-    for k in range(min_order, max_order + 1):
-        p = 2 * k + 1
-        beta = _solve_spd((Gt - G)[:, :p, :p], (Bt - B)[:, :p])  # all folds at once: (F, p, m)
-        sse = YY - 2 * np.einsum("fpm,fpm->fm", beta, B[:, :p]) + np.einsum("fpm,fpq,fqm->fm", beta, G[:, :p, :p], beta)
-        errors[k] = np.sum(sse / scale, axis=1) / W
-    return _smallest_adequate(errors), errors.mean(axis=1)
 
 
 def _integral_coefficients(omega: np.ndarray) -> np.ndarray:
@@ -298,15 +185,15 @@ class LimitCycle:
         """Order by cross-validation over blocks of cycles of the matched-filter estimate, scored on held-out
         r and dr/dphi (samples `use` only), each normalized by its variance (i.i.d. variances inside the CV)."""
         phi = np.mod(phase, TWO_PI)
-        folds = _fold_labels(groups, 5)
+        folds = fold_labels(groups, 5)
         n_folds = int(folds.max()) + 1
         X = fourier_design(phi, max_order)
         D = fourier_derivative_design(phi, max_order)
         d = r.shape[1]
         w = use.astype(float)
-        G, Br, RR, counts = _fold_grams(X, r, folds, n_folds, None)
-        Gw, By, YY, counts_y = _fold_grams(X, y, folds, n_folds, w)
-        GD, BD, _, _ = _fold_grams(D, y, folds, n_folds, w)  # held-out dr/dphi error: D^T D, D^T y
+        G, Br, RR, counts = fold_grams(X, r, folds, n_folds, None)
+        Gw, By, YY, counts_y = fold_grams(X, y, folds, n_folds, w)
+        GD, BD, _, _ = fold_grams(D, y, folds, n_folds, w)  # held-out dr/dphi error: D^T D, D^T y
         scale_r = np.maximum(r.var(axis=0), 1e-300)
         scale_y = np.maximum(y[use].var(axis=0), 1e-300)
         Gt, Gwt, Brt, Byt, RRt, YYt = G.sum(0), Gw.sum(0), Br.sum(0), By.sum(0), RR.sum(0), YY.sum(0)
@@ -315,7 +202,7 @@ class LimitCycle:
         ntr_y = (counts_y.sum() - counts_y)[:, None]
         for k in range(1, max_order + 1):  # each order: all folds at once
             p = 2 * k + 1
-            gi, giw = _inv_ridge((Gt - G)[:, :p, :p]), _inv_ridge((Gwt - Gw)[:, :p, :p])
+            gi, giw = inv_ridged((Gt - G)[:, :p, :p]), inv_ridged((Gwt - Gw)[:, :p, :p])
             b0, bw = (Brt - Br)[:, :p], (Byt - By)[:, :p]
             t0 = gi @ b0
             om = giw @ bw
@@ -327,7 +214,7 @@ class LimitCycle:
             sse_r = RR - 2 * np.einsum("fpm,fpm->fm", theta, Br[:, :p]) + np.einsum("fpm,fpq,fqm->fm", theta, G[:, :p, :p], theta)
             sse_y = YY - 2 * np.einsum("fpm,fpm->fm", theta, BD[:, :p]) + np.einsum("fpm,fpq,fqm->fm", theta, GD[:, :p, :p], theta)
             errors[k] = (np.sum(sse_r / scale_r, axis=1) / counts + np.sum(sse_y / scale_y, axis=1) / np.maximum(counts_y, 1)) / (2 * d)
-        return _smallest_adequate(errors), errors.mean(axis=1)
+        return smallest_adequate(errors), errors.mean(axis=1)
 
     def _fit_covariance(self, phi: np.ndarray, delta: np.ndarray) -> None:
         """Per-bin covariance of delta about the bin mean, Cholesky factor smoothed by a Fourier series."""

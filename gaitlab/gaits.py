@@ -15,9 +15,9 @@ from typing import Any, Union
 
 import numpy as np
 
+from gaitlab.constants import TWO_PI
+from gaitlab.fourier import fourier_derivative_design, fourier_design
 from gaitlab.io import atomic_write_text
-
-TWO_PI = 2.0 * np.pi
 
 
 def _phases(phi: Any) -> np.ndarray:
@@ -123,8 +123,10 @@ class EllipseBumps:
 class Fourier:
     """Fourier series per joint: ``r_i = a_i0 + sum_{n=1}^{order} a_in cos(n phi) + b_in sin(n phi)``.
 
-    Parameter layout (joint-major): ``p.reshape(..., dim, 1 + 2 order)``; row ``i`` is
-    ``(a_i0, a_i1, ..., a_i,order, b_i1, ..., b_i,order)``. ``n_params = dim * (1 + 2 order)``.
+    Parameter layout (joint-major, each row in gaitlab.fourier's column order): ``p.reshape(..., dim, 1 + 2
+    order)``; row ``i`` is ``(a_i0, a_i1, b_i1, ..., a_i,order, b_i,order)``. ``n_params = dim * (1 + 2 order)``.
+    A fitted cycle's coefficients (2 order + 1, dim) are the parameters ``coefficients.T.ravel()``
+    (``cycle_parameterization``).
     """
 
     dim: int
@@ -145,18 +147,13 @@ class Fourier:
         return p.reshape(p.shape[:-1] + (self.dim, 1 + 2 * self.order))
 
     def basis(self, phi: Any) -> np.ndarray:
-        """``[1, cos(n phi).., sin(n phi)..]``, shape ``(len(phi), 1 + 2 order)``."""
-        phi = _phases(phi)
-        n = np.arange(1, self.order + 1)
-        return np.concatenate([np.ones((len(phi), 1)), np.cos(np.outer(phi, n)), np.sin(np.outer(phi, n))], axis=1)
+        """``gaitlab.fourier.fourier_design``: ``[1, cos phi, sin phi, ..., cos(order phi), sin(order phi)]``,
+        shape ``(len(phi), 1 + 2 order)``."""
+        return fourier_design(_phases(phi), self.order)
 
     def basis_derivative(self, phi: Any) -> np.ndarray:
         """``d/dphi`` of :meth:`basis`."""
-        phi = _phases(phi)
-        n = np.arange(1, self.order + 1)
-        return np.concatenate(
-            [np.zeros((len(phi), 1)), -n * np.sin(np.outer(phi, n)), n * np.cos(np.outer(phi, n))], axis=1
-        )
+        return fourier_derivative_design(_phases(phi), self.order)
 
     def shapes(self, p: Any, phi: Any) -> np.ndarray:
         return np.einsum("...ik,nk->...ni", self._blocks(p), self.basis(phi))
@@ -180,6 +177,15 @@ class Fourier:
     @classmethod
     def from_dict(cls, d: dict) -> "Fourier":
         return parameterization_from_dict(d)
+
+
+def cycle_parameterization(coefficients: Any) -> tuple[Fourier, np.ndarray]:
+    """A fitted cycle's Fourier coefficients (2K+1, dim) (e.g. ``LimitCycle.coefficients_``) as the gait
+    (Fourier(dim, K), params) that traces it: the same columns, joint-major."""
+    coef = np.asarray(coefficients, dtype=float)
+    if coef.ndim != 2 or coef.shape[0] % 2 != 1:
+        raise ValueError(f"coefficients must have shape (2K+1, dim); got {coef.shape}")
+    return Fourier(coef.shape[1], (coef.shape[0] - 1) // 2), coef.T.ravel()
 
 
 Parameterization = Union[EllipseBumps, Fourier]
@@ -276,7 +282,7 @@ def _sinusoid_params(
             raise ValueError("a Fourier parameterization needs order >= 1 for a sinusoidal gait")
         blocks = np.zeros((parameterization.dim, 1 + 2 * parameterization.order))
         blocks[:, 1] = amplitudes * np.sin(offsets)  # cos(phi) coefficient
-        blocks[:, 1 + parameterization.order] = amplitudes * np.cos(offsets)  # sin(phi) coefficient
+        blocks[:, 2] = amplitudes * np.cos(offsets)  # sin(phi) coefficient
     return blocks.ravel()
 
 

@@ -1,8 +1,8 @@
-"""LocalModel: phase, limit cycle, connection and cost metric of a recording (paper sec. 4-5), the
-section 6.1 reference predictions, and the model-accuracy experiment (sec. 6.3, figs. 4-5).
+"""LocalModel: phase, limit cycle, connection and cost metric of a recording (paper sec. 4-5), and the
+section 6.1 reference predictions (the model-accuracy experiment of sec. 6.3 is gaitlab.studies.accuracy).
 
 The model lives in the *estimated* phase: the Phaser's phase zero is its Poincare section, which has an
-arbitrary offset from a commanded gait's phase (gaitlab.optimize.align_phase finds it).
+arbitrary offset from a commanded gait's phase (gaitlab.efficiency.align_phase finds it).
 """
 
 from __future__ import annotations
@@ -16,13 +16,12 @@ from threadpoolctl import threadpool_limits
 
 from gaitlab import se2
 from gaitlab.connection import ConnectionRegression
+from gaitlab.constants import DIRECTIONS, TWO_PI
 from gaitlab.cycle import LimitCycle
 from gaitlab.metric import CostModel, MeasuredCost, MetricRegression, parse_cost
 from gaitlab.phase import Phaser
 from gaitlab.table import TrajectoryTable
 
-TWO_PI = 2.0 * np.pi
-DIRECTIONS = {"x": 0, "y": 1, "theta": 2}
 COMPONENTS = ("x", "y", "theta")
 CONDITIONING_WARNING = 1e3
 SNR_WARNING = 3.0
@@ -275,65 +274,3 @@ def section61_predictions(model: LocalModel, table: TrajectoryTable, swimmer: An
         "analytic": np.einsum("nki,ni->nk", A, r_dot) + np.einsum("nkij,nj,ni->nk", dA, r - theta, r_dot),
         "template": np.einsum("nki,ni->nk", A, theta_dot),
     }
-
-
-MAX_DISPLACEMENT_3LINK = (2.01796, 1.35339, 0.01311, 0.26382, -0.03146, -0.00363)  # a1, b1, a3, b3, a5, b5
-
-
-def accuracy_gait(links: int):
-    """The sec. 6.3 reference gait: the 3-link sysplotter max-displacement gait (time reversed, rotated by
-    45 degrees: r = Rot [a1 cos + a3 cos 3 + a5 cos 5, -(b1 sin + b3 sin 3 + b5 sin 5)]), else serpenoid:0.6,1."""
-    from gaitlab.gaits import Fourier, Gait, serpenoid
-
-    if links == 3:
-        a1, b1, a3, b3, a5, b5 = MAX_DISPLACEMENT_3LINK
-        s = np.sqrt(0.5)
-        p = np.zeros((2, 11))  # per joint: a0, a1..a5 (cos), b1..b5 (sin)
-        for n, a, b in ((1, a1, b1), (3, a3, b3), (5, a5, b5)):
-            p[:, n] = s * a
-            p[0, 5 + n], p[1, 5 + n] = s * b, -s * b
-        return Gait(Fourier(2, 5), p.ravel())
-    return Gait(*serpenoid(links - 1, 0.6, 1.0))
-
-
-def accuracy_experiment(links: Sequence[int] = (3, 9), noise_levels: Sequence[float] = (0.5, 1.0, 2.0, 4.0),
-                        trials: int = 5, cycles: int = 30, seed: int = 0, samples_per_cycle: int = 200) -> dict:
-    """Model accuracy against noise (sec. 6.3, fig. 5): per link count and noise multiplier of eta, `trials`
-    independent runs; each fits a LocalModel on one simulated trial and measures the RMS error of the x body
-    velocity against the ground truth (eq. 15) on a second, held-out trial, for the data-driven (eq. 12),
-    analytic (eq. 16) and template (eq. 17) predictions. Returns {"links": {"3": {"noise": [...], "rms":
-    {"data_driven": [...], "analytic": [...], "template": [...]}, "rms_std": {...}, "failures": [...]}}, ...}."""
-    from gaitlab.simulate import simulate
-    from gaitlab.swimmer import Swimmer
-    from gaitlab.table import validate
-
-    kinds = ("data_driven", "analytic", "template")
-    out: dict = {"links": {}, "settings": {"trials": int(trials), "cycles": int(cycles), "seed": int(seed),
-                                           "samples_per_cycle": int(samples_per_cycle), "component": "x",
-                                           "truth": "eq. 15 on a held-out trial"}}
-    for n_links in links:
-        swimmer, gait = Swimmer(int(n_links)), accuracy_gait(int(n_links))
-        res = {"noise": [float(v) for v in noise_levels], "rms": {k: [] for k in kinds},
-               "rms_std": {k: [] for k in kinds}, "failures": []}
-        for i_noise, noise in enumerate(noise_levels):
-            errors, failures = [], []
-            for trial in range(int(trials)):
-                run_seed = int(np.random.SeedSequence([int(seed), int(n_links), i_noise, trial]).generate_state(1)[0])
-                df = simulate(swimmer, gait, cycles, seed=run_seed, noise_scale=float(noise), trials=2,
-                              samples_per_cycle=samples_per_cycle)
-                train, test = validate(df, df.attrs.get("gaitlab")).trials()
-                try:
-                    model = LocalModel(cost="swimmer").fit(train)
-                except ValueError as exc:
-                    failures.append(str(exc))
-                    continue
-                pred = section61_predictions(model, test, swimmer)
-                truth = pred["ground_truth"][:, 0]
-                errors.append([np.sqrt(np.mean((pred[k][:, 0] - truth) ** 2)) for k in kinds])
-            errors = np.array(errors).reshape(-1, len(kinds))
-            for j, k in enumerate(kinds):
-                res["rms"][k].append(float(errors[:, j].mean()) if errors.size else float("nan"))
-                res["rms_std"][k].append(float(errors[:, j].std()) if errors.size else float("nan"))
-            res["failures"].append(failures)
-        out["links"][str(n_links)] = res
-    return out

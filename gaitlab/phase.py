@@ -42,7 +42,8 @@ import scipy.fft
 import scipy.linalg
 import scipy.signal
 
-from gaitlab.cycle import TWO_PI, cycle_groups, fourier_design, select_order
+from gaitlab.constants import TWO_PI
+from gaitlab.fourier import fourier_design, select_order
 from gaitlab.table import is_regular
 
 __all__ = [
@@ -52,6 +53,8 @@ __all__ = [
     "hilbert_phase",
     "kralemann_phase",
     "circular_rms_error",
+    "cycle_groups",
+    "cycle_starts",
 ]
 
 _GRID = 512  # grid on which dt/dtheta = 1/f(theta) is sampled for its Fourier coefficients
@@ -60,6 +63,23 @@ _TABLE = 8192  # grid on which a correction is tabulated for evaluation
 _CV_SAMPLES = 50_000  # order selection uses at most this many (strided) samples
 RHYTHM_RATIO = 2.0  # a channel whose protophase makes 1/2..2 x the main channel's cycles oscillates with it
 MAX_GRID_FACTOR = 4  # the even grid of an unevenly sampled record has at most this many points per sample
+
+
+# ----------------------------------------------------------------------------- cutting phase into cycles
+def cycle_starts(phase: npt.ArrayLike) -> np.ndarray:
+    """Indices of the samples at which an unwrapped phase record enters a new whole cycle: where
+    floor(phase / 2 pi) increases (the first sample past each crossing of a multiple of 2 pi)."""
+    count = np.floor(np.asarray(phase, dtype=float) / TWO_PI)
+    return np.flatnonzero(np.diff(count) > 0) + 1
+
+
+def cycle_groups(phase: npt.ArrayLike) -> np.ndarray:
+    """Integer cycle label per sample: a new cycle starts where floor(phase / 2 pi) changes or the phase
+    jumps by more than pi (a wrap of wrapped phase, or the start of another trial)."""
+    phase = np.asarray(phase, dtype=float)
+    turn = np.floor(phase / TWO_PI)
+    new = (np.diff(turn) != 0) | (np.abs(np.diff(phase)) > np.pi)
+    return np.concatenate([[0], np.cumsum(new)])
 
 
 # ---------------------------------------------------------------------------------------------- helpers

@@ -25,6 +25,7 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
+from gaitlab.constants import DIRECTIONS
 from gaitlab.io import atomic_write_bytes
 
 _MODEL_STYLE = {
@@ -59,7 +60,7 @@ def optimization_plot(
     """
     from gaitlab.recording import commanded_gaits, result_swimmer
 
-    k = {"x": 0, "y": 1, "theta": 2}.get(direction)
+    k = DIRECTIONS.get(direction)
     if k is None:
         raise ValueError(f"direction must be x, y or theta, got {direction!r}")
     gaits = commanded_gaits(result)

@@ -25,6 +25,7 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
+from gaitlab.constants import TWO_PI as _TWO_PI
 from gaitlab.io import atomic_write_bytes
 
 APPLICATION_ID = "gaitlab"
@@ -38,7 +39,6 @@ ELLIPSES = 24
 """Noise-covariance ellipses drawn along the cycle."""
 _ELLIPSE_POINTS = 48
 _COMPONENTS = ("x", "y", "theta")
-_TWO_PI = 2.0 * np.pi
 
 
 class _Recording:

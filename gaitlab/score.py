@@ -3,7 +3,7 @@ observed cycle a stationary point of efficiency, and if not, which change improv
 
 The recording is fitted once with a LocalModel. The observed cycle theta(phi) is written exactly in a
 Fourier parameterization of its own order (its coefficients are the parameters), in the model's phase.
-Efficiency and its gradient (eq. 9) come from gaitlab.optimize on the local model. Sampling noise is
+Efficiency and its gradient (eq. 9) come from gaitlab.efficiency on the local model. Sampling noise is
 measured by a bootstrap over whole cycles: each replicate resamples the cycles with replacement and refits
 the cycle, the connection (and a measured metric) with the original fit's settings (phase bins, window,
 smoothing order, ridge), keeping the estimated phase. The replicates give the efficiency's percentile
@@ -20,10 +20,12 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy import stats
 
-from gaitlab import optimize as opt
+from gaitlab import efficiency as opt
+from gaitlab.constants import NOISE_FREE_SAMPLES, STEP_THRESHOLD, STEP_TOLERANCE, TWO_PI
+from gaitlab.gaits import cycle_parameterization
 from gaitlab.model import LocalModel, trial_phase_rate
-
-TWO_PI = 2.0 * np.pi
+from gaitlab.optimize import _as_table
+from gaitlab.steps import paper_step
 
 
 @dataclass(frozen=True)
@@ -37,18 +39,6 @@ class _Refit:
 
     def coefficients(self, phi: NDArray) -> Any:
         return self.connection_.coefficients(phi)
-
-
-def cycle_fourier_params(cycle: Any) -> tuple[Any, NDArray]:
-    """The fitted cycle as (Fourier(dim, order), params): LimitCycle's columns (1, cos n, sin n ...) per
-    joint mapped to gaits.Fourier's joint-major (a0, a1..aK, b1..bK) layout."""
-    from gaitlab.gaits import Fourier
-
-    coef = np.asarray(cycle.coefficients_, dtype=float)  # (2K+1, d)
-    order = (coef.shape[0] - 1) // 2
-    par = Fourier(coef.shape[1], order)
-    blocks = np.concatenate([coef[:1], coef[1::2], coef[2::2]], axis=0).T  # (d, 1 + 2K)
-    return par, blocks.ravel()
 
 
 def _cycle_labels(table: Any, phase: NDArray) -> NDArray:
@@ -164,8 +154,8 @@ def score_gait(
     record: Any = None,
     refits: int = 40,
     level: float = 0.95,
-    threshold: float = 9.5,
-    samples: int = opt.DEFAULT_SAMPLES,
+    threshold: float = STEP_THRESHOLD,
+    samples: int = NOISE_FREE_SAMPLES,
     model: Any = None,
 ) -> dict:
     """Score a recorded gait under a cost hypothesis (spec string or CostModel; "measured" fits the metric
@@ -185,14 +175,14 @@ def score_gait(
     model's prediction). ``model`` is an already fitted LocalModel of ``table`` (skips the fit). With
     ``record`` a path, a Rerun recording of the score is written there.
     """
-    table = opt._as_table(table)
+    table = _as_table(table)
     for name, value in (("bootstrap", bootstrap), ("refits", refits)):
         if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 10:
             raise ValueError(f"{name} must be an integer >= 10; got {value!r}")
     if not 0.5 < level < 1:
         raise ValueError(f"level must be in (0.5, 1); got {level!r}")
     model = LocalModel(cost=cost).fit(table) if model is None else model
-    par, p = cycle_fourier_params(model.cycle_)
+    par, p = cycle_parameterization(model.cycle_.coefficients_)
     evaluation = opt.efficiency_and_gradient(model, par, p, direction, samples, phase_offset=0.0)
     rng = np.random.default_rng(seed)
     tail = 0.5 * (1.0 - level)
@@ -201,7 +191,7 @@ def score_gait(
     model_effs, grads = np.empty(refits), np.empty((refits, par.n_params))
     for b in range(refits):
         refit = boot.replicate(rng)
-        p_b = cycle_fourier_params(refit.cycle_)[1]
+        p_b = cycle_parameterization(refit.cycle_.coefficients_)[1]
         ev_b = opt.efficiency_and_gradient(refit, par, p_b, direction, samples, phase_offset=0.0)
         model_effs[b], grads[b] = ev_b.efficiency, ev_b.gradient
     model_ci = np.quantile(model_effs, [tail, 1.0 - tail])
@@ -225,7 +215,7 @@ def score_gait(
     else:
         eff, eff_ci, source = evaluation.efficiency, model_ci, "model"
 
-    p_next, alpha, z = opt.paper_step(par, p, evaluation.gradient, model.covariance, threshold, 0.05, samples)
+    p_next, alpha, z = paper_step(par, p, evaluation.gradient, model.covariance, threshold, STEP_TOLERANCE, samples)
     next_eff = float(opt.efficiency(model, par, p_next, direction, samples, phase_offset=0.0))
     verdict = (
         f"consistent with optimal: the efficiency gradient is not distinguishable from sampling noise "

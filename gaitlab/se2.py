@@ -20,6 +20,8 @@ __all__ = [
     "compose",
     "inverse",
     "adjoint",
+    "ad",
+    "right_jacobian",
     "body_velocity",
     "path_product",
     "cumulative_product",
@@ -99,6 +101,29 @@ def adjoint(g: ArrayLike) -> NDArray:
     zero, one = np.zeros_like(c), np.ones_like(c)
     rows = [np.stack([c, -s, y], -1), np.stack([s, c, -x], -1), np.stack([zero, zero, one], -1)]
     return np.stack(rows, axis=-2)
+
+
+def ad(xi: ArrayLike) -> NDArray:
+    """ad_xi (..., 3, 3) with [xi, eta] = ad_xi eta, se(2) in (x, y, theta) coordinates."""
+    xi = np.asarray(xi)
+    vx, vy, w = xi[..., 0], xi[..., 1], xi[..., 2]
+    z = np.zeros_like(w)
+    return np.stack([np.stack([z, -w, vy], -1), np.stack([w, z, -vx], -1), np.stack([z, z, z], -1)], axis=-2)
+
+
+def right_jacobian(xi: ArrayLike, terms: int = 16) -> NDArray:
+    """Right Jacobian of the SE(2) exponential, exp(xi + eta) = exp(xi) exp(J_r(xi) eta) + O(|eta|^2).
+
+    ``J_r = sum_n (-ad_xi)^n / (n + 1)!`` summed by Horner's rule; exact to rounding for |xi| < 1 (the
+    per-segment motions of a sampled cycle are far smaller).
+    """
+    xi = np.asarray(xi, dtype=float)
+    minus_ad = -ad(xi)
+    eye = np.broadcast_to(np.eye(3), minus_ad.shape)
+    out = np.array(eye)
+    for n in range(terms, 0, -1):
+        out = eye + minus_ad @ out / (n + 1)
+    return out
 
 
 def body_velocity(poses: ArrayLike, t: ArrayLike) -> NDArray:

@@ -33,8 +33,8 @@ import pandas as pd
 from scipy.signal import lfilter
 
 from gaitlab import se2
+from gaitlab.constants import TWO_PI
 
-TWO_PI = 2.0 * np.pi
 
 
 def _integer(name: str, value: Any, minimum: int) -> int:

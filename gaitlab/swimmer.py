@@ -25,6 +25,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from gaitlab import se2
+from gaitlab.constants import DIRECTIONS as _DIRECTIONS
 
 __all__ = ["Swimmer", "CycleEvaluation", "FRAMES"]
 
@@ -32,7 +33,6 @@ FRAMES = ("com", "middle", "tail", "head")
 _BLOCK = 1024  # shapes per block (bounds the memory of the per-link Jacobians)
 _BLOCK_DERIVATIVES = 128  # with derivatives the per-shape tensors are d times larger: smaller blocks stay in cache
 # (measured, 6000 nine-link shapes: 0.17 s at 128, 0.25 s at 1024)
-_DIRECTIONS = {"x": 0, "y": 1, "theta": 2}
 
 
 def _perp(x: NDArray) -> NDArray:

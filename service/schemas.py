@@ -60,7 +60,7 @@ class OptimizationRequest(Strict):
     start: GaitSpec = Field("pair:0,1", description="initial gait: pair:I,J | circle:A | serpenoid:A,WAVES | "
                                                     "{parameterization, params}")
     parameterization: ParameterizationSpec | None = None
-    step: str = Field("trust", max_length=40, description="step rule of gaitlab.optimize.GaitOptimizer")
+    step: str = Field("trust", max_length=40, description="step rule of gaitlab.steps (shorthand)")
     cost: str = Field("measured", max_length=200, description="cost hypothesis: measured | identity | "
                                                               "diagonal:w1,..,wd | swimmer[:RATIO]")
     direction: Direction = "x"

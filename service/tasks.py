@@ -22,7 +22,8 @@ from typing import Any
 import numpy as np
 
 LIBRARY_MODULES = ("gaitlab.table", "gaitlab.gaits", "gaitlab.swimmer", "gaitlab.simulate", "gaitlab.model",
-                   "gaitlab.optimize", "gaitlab.recording")
+                   "gaitlab.efficiency", "gaitlab.steps", "gaitlab.optimize", "gaitlab.studies.simulated",
+                   "gaitlab.recording")
 GAIT_SPEC = re.compile(r"^(pair|circle|serpenoid):[-+0-9.,eE ]+$")
 
 
@@ -256,9 +257,10 @@ def _analysis(root: Path, job_id: str, params: dict[str, Any]) -> dict[str, Any]
 
 
 def _optimization_run(root: Path, job_id: str, params: dict[str, Any]) -> dict[str, Any]:
-    from gaitlab import optimize, recording
+    from gaitlab import recording
+    from gaitlab.studies.simulated import run_simulated_optimization
 
-    result = optimize.run_simulated_optimization(
+    result = run_simulated_optimization(
         links=params["links"], start=params["start"], iterations=params["iterations"], cycles=params["cycles"],
         seed=params["seed"], noise_scale=params["noise_scale"], step=params["step"], cost=params["cost"])
     _write_recording(root, job_id, lambda path: recording.record_optimization(result, path=path))

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from gaitlab.connection import ConnectionRegression, count_cycles, fourier_basis
+from gaitlab.connection import ConnectionRegression, count_cycles
 
 
 class EllipseCycle:
@@ -158,12 +158,10 @@ def test_ridge_choice_beats_least_squares_on_held_out_data_when_ill_posed():
     assert err[0] < err[1]
 
 
-def test_count_cycles_and_fourier_basis():
+def test_count_cycles():
     phase = np.concatenate([np.linspace(0, 4 * np.pi, 400), np.linspace(0, 2 * np.pi, 200)])
     assert count_cycles(phase) == pytest.approx(3.0, abs=1e-9)
     assert count_cycles(np.mod(np.linspace(0, 10 * np.pi, 1000), 2 * np.pi)) == pytest.approx(5.0, abs=1e-9)
-    b = fourier_basis(np.array([0.0, np.pi / 2]), 2)
-    np.testing.assert_allclose(b, [[1, 1, 0, 1, 0], [1, 0, 1, -1, 0]], atol=1e-12)
 
 
 def test_default_window_widens_where_the_phase_runs_fast():

@@ -5,7 +5,9 @@ import warnings
 import numpy as np
 import pytest
 
-from gaitlab.cycle import LimitCycle, cycle_groups, fourier_derivative_design, fourier_design
+from gaitlab.cycle import LimitCycle
+from gaitlab.fourier import fourier_derivative_design, fourier_design
+from gaitlab.phase import cycle_groups
 
 ORDER = 3
 # a known order-3 cycle in d = 2 (rows: constant, cos1, sin1, cos2, sin2, cos3, sin3)

@@ -71,7 +71,7 @@ def test_fourier_matches_series_by_hand():
     r = param.shapes(p, PHI)
     for i in range(2):
         expected = blocks[i, 0] + sum(
-            blocks[i, n] * np.cos(n * PHI) + blocks[i, 3 + n] * np.sin(n * PHI) for n in range(1, 4)
+            blocks[i, 2 * n - 1] * np.cos(n * PHI) + blocks[i, 2 * n] * np.sin(n * PHI) for n in range(1, 4)
         )
         np.testing.assert_allclose(r[:, i], expected, atol=1e-12)
 

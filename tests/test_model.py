@@ -5,9 +5,10 @@ import numpy as np
 import pytest
 
 from gaitlab.metric import DiagonalCost, IdentityCost
-from gaitlab.model import (LocalModel, accuracy_experiment, accuracy_gait, connection_along_cycle, section61_predictions,
+from gaitlab.model import (LocalModel, connection_along_cycle, section61_predictions,
                            spectral_derivative)
 from gaitlab.simulate import simulate
+from gaitlab.studies.accuracy import accuracy_gait
 from gaitlab.swimmer import Swimmer
 from gaitlab.table import validate
 
@@ -130,16 +131,6 @@ def test_refuses_too_few_cycles_for_nine_links():
     df = simulate(Swimmer(9), accuracy_gait(9), 6, seed=2)
     with pytest.raises(ValueError, match=r"d=8.*need at least \d+ cycles"):
         LocalModel(cost="swimmer").fit(validate(df, df.attrs["gaitlab"]))
-
-
-def test_accuracy_experiment_structure_and_ordering():
-    res = accuracy_experiment(links=[3], noise_levels=[1.0], trials=1, cycles=15, seed=4)
-    entry = res["links"]["3"]
-    assert entry["noise"] == [1.0]
-    rms = entry["rms"]
-    assert set(rms) == {"data_driven", "analytic", "template"}
-    assert rms["data_driven"][0] < 0.5 * rms["template"][0]
-    assert rms["analytic"][0] < 0.5 * rms["template"][0]
 
 
 def test_connection_along_cycle_matches_direct_evaluation_and_converges(model):

@@ -103,7 +103,7 @@ def test_phase_portrait(tmp_path: Path) -> None:
 def test_optimization_plot_of_a_real_run(tmp_path: Path) -> None:
     import warnings
 
-    from gaitlab.optimize import run_simulated_optimization
+    from gaitlab.studies.simulated import run_simulated_optimization
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")

@@ -440,7 +440,7 @@ def scored(fitted):
 
 
 def test_score_gradient_field_and_next_gait(tmp_path: Path, fitted, scored, swimmer3: Swimmer) -> None:
-    from gaitlab.optimize import shape_field_gradient
+    from gaitlab.efficiency import shape_field_gradient
 
     model, table = fitted
     target = tmp_path / "score.rrd"
@@ -487,7 +487,7 @@ def test_score_refits_its_model(tmp_path: Path, fitted, scored) -> None:
 
 
 def test_real_optimization_run(tmp_path: Path) -> None:
-    from gaitlab.optimize import run_simulated_optimization
+    from gaitlab.studies.simulated import run_simulated_optimization
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")

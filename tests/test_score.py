@@ -7,9 +7,10 @@ import numpy as np
 import pytest
 
 from gaitlab import gaits
-from gaitlab import optimize as opt
+from gaitlab import efficiency as opt
 from gaitlab.model import LocalModel
-from gaitlab.score import block_indices, cycle_fourier_params, score_gait
+from gaitlab.gaits import cycle_parameterization
+from gaitlab.score import block_indices, score_gait
 from gaitlab.simulate import simulate
 from gaitlab.swimmer import Swimmer
 from gaitlab.table import from_frame
@@ -35,7 +36,7 @@ def test_cycle_fourier_params_reproduce_the_fitted_cycle(swimmer):
     par, p = gaits.circle(0.9)
     table = _trial(swimmer, par, p, seed=1, cycles=12)
     model = LocalModel(cost="swimmer").fit(table)
-    fpar, fp = cycle_fourier_params(model.cycle_)
+    fpar, fp = cycle_parameterization(model.cycle_.coefficients_)
     phi = np.linspace(0, 2 * np.pi, 50)
     np.testing.assert_allclose(fpar.shapes(fp, phi), model.cycle_.shape(phi), atol=1e-12)
 

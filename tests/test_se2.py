@@ -154,3 +154,17 @@ def test_complex_step_through_exp():
 def test_bad_input_raises(call):
     with pytest.raises(ValueError):
         call()
+
+
+def test_right_jacobian_matches_finite_differences():
+    rng = np.random.default_rng(1)
+    for scale in (1e-3, 0.3, 0.9):
+        xi = scale * rng.standard_normal(3)
+        J = se2.right_jacobian(xi)
+        h = 1e-6
+        for j in range(3):
+            e = np.zeros(3)
+            e[j] = h
+            # exp(xi)^-1 exp(xi + e) = exp(J e) to first order; log of it / h is column j of J
+            col = se2.log(se2.compose(se2.inverse(se2.exp(xi)), se2.exp(xi + e))) / h
+            np.testing.assert_allclose(col, J[:, j], atol=1e-6)

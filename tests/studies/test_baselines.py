@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from gaitlab.baselines import DEFAULTS, TrialEvaluator, cma_es, run_baseline, spsa
+from gaitlab.studies.baselines import DEFAULTS, TrialEvaluator, cma_es, run_baseline, spsa
 from gaitlab.gaits import parse_gait_spec
 from gaitlab.swimmer import Swimmer
 

@@ -13,9 +13,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from gaitlab.gaits import Fourier, Gait, parse_gait_spec, reciprocal_pair
-from gaitlab.optimize import measured_cycles, trial_seed
+from gaitlab.efficiency import measured_cycles
 from gaitlab.simulate import simulate
 from gaitlab.swimmer import Swimmer
+from gaitlab.studies.simulated import trial_seed
 from gaitlab.table import from_frame
 
 METHODS = ("cma", "spsa", "cma-fourier", "spsa-fourier")

@@ -11,7 +11,7 @@ import time
 
 import pytest
 
-from gaitlab.experiments import RunSpec, run_specs, study_specs, summarize
+from gaitlab.studies.experiments import RunSpec, run_specs, study_specs, summarize
 
 SMALL = [
     RunSpec("three-link", f"pair:0,1#{k}", 3, "pair:0,1", iterations=2, cycles=12, seed=k, step="paper") for k in range(3)
@@ -77,7 +77,7 @@ def test_killed_study_resumes_only_missing_runs(tmp_path):
 
 
 def test_run_records_wall_time_per_trial_and_settings():
-    from gaitlab.experiments import execute_run
+    from gaitlab.studies.experiments import execute_run
 
     spec = RunSpec("baselines-three-link", "spsa#0", 3, "pair:0,1", iterations=4, cycles=6, seed=0, method="spsa")
     record = execute_run(spec)
@@ -100,7 +100,7 @@ def test_runs_logged_before_a_spec_field_existed_still_count_as_finished(tmp_pat
 
 
 def test_runs_are_submitted_round_robin_over_groups():
-    from gaitlab.experiments import _interleaved
+    from gaitlab.studies.experiments import _interleaved
 
     order = _interleaved(study_specs("noise", runs=32))
     assert sorted(order, key=str) == sorted(study_specs("noise", runs=32), key=str)
@@ -116,7 +116,7 @@ def _blas_threads() -> int:
 
 
 def test_local_workers_run_single_threaded_blas():
-    from gaitlab.experiments import make_executor
+    from gaitlab.studies.experiments import make_executor
 
     with make_executor("local:1") as pool:
         assert pool.submit(_blas_threads).result() == 1

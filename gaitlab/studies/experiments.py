@@ -21,6 +21,8 @@ from typing import Any, Callable, Iterator
 
 import numpy as np
 
+from gaitlab.constants import NOISE_FREE_SAMPLES, cost_of_transport
+from gaitlab.efficiency import cycle_phases
 from gaitlab.io import atomic_write_text
 from gaitlab.workers import single_threaded_worker
 
@@ -83,7 +85,7 @@ def study_specs(name: str, runs: int | None = None, iterations: int | None = Non
             for rep in range(48)
         ]
     elif name in ("baselines", "baselines-three-link"):
-        from gaitlab.baselines import METHODS
+        from gaitlab.studies.baselines import METHODS
 
         links, start = (9, "pair:1,6") if name == "baselines" else (3, "pair:0,1")
         specs = [
@@ -140,7 +142,7 @@ def execute_run(spec: RunSpec) -> dict[str, Any]:
 def _optimize(spec: RunSpec, on_trial: Callable[..., None]) -> dict[str, Any]:
     """Run the spec; ``on_trial`` is called after every trial (for the per-trial wall time)."""
     if spec.method == "gaitlab":
-        from gaitlab.optimize import run_simulated_optimization
+        from gaitlab.studies.simulated import run_simulated_optimization
 
         return run_simulated_optimization(
             links=spec.links,
@@ -154,7 +156,7 @@ def _optimize(spec: RunSpec, on_trial: Callable[..., None]) -> dict[str, Any]:
             progress=on_trial,
             optimum=False,  # the ceiling depends only on (links, start): computed once per study
         )
-    from gaitlab.baselines import run_baseline
+    from gaitlab.studies.baselines import run_baseline
 
     return run_baseline(
         spec.method, spec.links, spec.start, spec.iterations, spec.cycles, spec.seed, spec.noise_scale, on_trial=on_trial
@@ -169,7 +171,7 @@ def _iteration_table(links: int, result: dict[str, Any]) -> dict[str, Any]:
     swimmer = Swimmer(links)
     parameterization = parameterization_from_dict(result["parameterization"])
     params = np.array([entry["params"] for entry in result["history"]] + [result["final"]["params"]])
-    phi = np.linspace(0.0, 2.0 * np.pi, 401)
+    phi = cycle_phases(NOISE_FREE_SAMPLES)
     evaluation = swimmer.evaluate_cycle(parameterization.shapes(params, phi))
     displacement = np.asarray(evaluation.displacement)[:, 0]
     cost = np.asarray(evaluation.cost)
@@ -309,10 +311,10 @@ def summarize(runs: list[dict[str, Any]]) -> dict[str, Any]:
 
 
 def _ceiling(links: int, start: str) -> dict[str, Any]:
-    from gaitlab.optimize import cached_true_optimum
+    from gaitlab.studies.simulated import cached_true_optimum
 
     params, efficiency = cached_true_optimum(links, start)
-    return {"links": links, "start": start, "efficiency": efficiency, "cot": 1.0 / efficiency, "params": params.tolist()}
+    return {"links": links, "start": start, "efficiency": efficiency, "cot": cost_of_transport(efficiency), "params": params.tolist()}
 
 
 def true_optima(specs: list[RunSpec], out_dir: str | os.PathLike[str], executor: str = "local") -> dict[str, Any]:

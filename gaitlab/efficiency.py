@@ -1,0 +1,379 @@
+"""Efficiency of a gait and its exact gradient for any parameterization (paper sec. 3.1, eq. 9), under the
+true swimmer or a fitted local model, and the efficiency measured from a recording's whole cycles.
+
+One discretization serves the true swimmer and the fitted local model, the same as
+``Swimmer.evaluate_cycle``: the cycle is sampled at ``phi_k = 2 pi k / K`` (k = 0..K, closed), segment k
+uses the midpoint shape ``(r_k + r_{k+1}) / 2`` and the increment ``dr_k = r_{k+1} - r_k``; its body motion
+``xi_k`` is exponentiated and the segments are multiplied in SE(2) (``g_net = exp(xi_0) ... exp(xi_{K-1})``,
+eq. 5); the cost is ``s = sum_k sqrt(dr_k^T M dr_k)`` (eq. 2). The gradient of ``gamma = g_net[e] / s``
+(eq. 9) is exact for this discretization: the derivative of each exponential is its right Jacobian, carried
+to the end of the cycle by the adjoint of the remaining product, and the cost's goes through ``M`` and
+``dM``. It is formed first with respect to every sampled shape (the parameterization-free gradient, a
+shape-space field over phase) and then contracted with the parameterization's Jacobian: all parameters in
+one vectorized evaluation.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy import optimize as sp_optimize
+
+from gaitlab import se2
+from gaitlab.constants import DIRECTIONS, NOISE_FREE_SAMPLES, TWO_PI, direction_index
+from gaitlab.phase import cycle_starts
+
+
+def _direction_row(g_net: NDArray, direction: str) -> NDArray:
+    """Row w with d g_net[e] = w . eta for g_net exp(eta) (first order)."""
+    c, s = np.cos(g_net[2]), np.sin(g_net[2])
+    return {"x": np.array([c, -s, 0.0]), "y": np.array([s, c, 0.0]), "theta": np.array([0.0, 0.0, 1.0])}[direction]
+
+
+# ------------------------------------------------------------------------------------- motion fields
+class SwimmerField:
+    """Per-segment body motion and metric of the true swimmer: xi_k = A(r_mid) dr_k (eq. 1)."""
+
+    def __init__(self, swimmer: Any):
+        self.swimmer = swimmer
+        self.dim = int(swimmer.dim)
+
+    def steps(self, r_mid: NDArray, dr: NDArray, phi_mid: NDArray, dphi: NDArray, derivatives: bool = True):
+        A = self.swimmer.connection(r_mid)
+        xi = np.einsum("...ai,...i->...a", A, dr)
+        if not derivatives:
+            return xi, None, None
+        dA = self.swimmer.connection_derivative(r_mid)  # [..., a, i, j] = d A^a_i / d r_j
+        return xi, np.einsum("...aij,...i->...aj", dA, dr), A
+
+    def metric(self, r_mid: NDArray, phi_mid: NDArray, derivatives: bool = True):
+        M = self.swimmer.metric(r_mid)
+        return M, (self.swimmer.metric_derivative(r_mid) if derivatives else None)
+
+
+class ModelField:
+    """Per-segment body motion of the fitted local model (eq. 12) at model phase ``phi + offset``.
+
+    With delta = r_mid - theta(phi_m) and e = dr - theta'(phi_m) dphi (the offset of the shape increment
+    from the cycle's), xi_k = (C + B delta) dphi / omega + A e + dA[delta, e]: the regression's body
+    velocity paced at the fitted phase rate omega, times the segment's duration dphi / omega. The cost
+    metric is the model's cost hypothesis, linearized about the cycle (see ``metric``).
+    """
+
+    def __init__(self, model: Any, offset: float = 0.0):
+        self.model = model
+        self.offset = float(offset)
+        self._cost_cache: dict = {}
+        self._coef_cache: dict = {}
+        self.dim = int(np.asarray(model.cycle_.shape(np.zeros(1))).shape[-1])
+
+    def steps(self, r_mid: NDArray, dr: NDArray, phi_mid: NDArray, dphi: NDArray, derivatives: bool = True):
+        key = phi_mid.tobytes()
+        if key not in self._coef_cache:
+            phi_m = phi_mid + self.offset
+            coef = self.model.coefficients(phi_m)
+            self._coef_cache[key] = tuple(np.asarray(c, dtype=float) for c in (coef.C, coef.B, coef.A, coef.dA)) + (
+                np.asarray(self.model.cycle_.shape(phi_m), dtype=float),
+                np.asarray(self.model.cycle_.derivative(phi_m), dtype=float),
+            )
+        C, B, A, dA, theta, dtheta = self._coef_cache[key]
+        omega = float(self.model.phase_rate_)
+        delta = r_mid - theta
+        e = dr - dtheta * dphi[:, None]
+        tau = (dphi / omega)[:, None]
+        xi = (
+            (C + np.einsum("...aj,...j->...a", B, delta)) * tau
+            + np.einsum("...ai,...i->...a", A, e)
+            + np.einsum("...aij,...j,...i->...a", dA, delta, e)
+        )
+        if not derivatives:
+            return xi, None, None
+        dxi_dr = B * tau[..., None] + np.einsum("...aij,...i->...aj", dA, e)
+        dxi_ddr = A + np.einsum("...aij,...j->...ai", dA, delta)
+        return xi, dxi_dr, dxi_ddr
+
+    def metric(self, r_mid: NDArray, phi_mid: NDArray, derivatives: bool = True):
+        """The cost hypothesis linearized about the fitted cycle like the connection (eq. 10, 14):
+        M(r) = M(theta) + dM(theta) (r - theta), with M and dM at theta(phi_m) computed once per phase grid
+        (exact for a measured metric, which is this linearization; cheap for a hypothesis like the swimmer's)."""
+        key = phi_mid.tobytes()
+        if key not in self._cost_cache:
+            phi_m = phi_mid + self.offset
+            theta = np.asarray(self.model.cycle_.shape(phi_m), dtype=float)
+            M0, dM0 = self.model.cost_.metric_and_derivative(theta, phi_m)
+            self._cost_cache[key] = (theta, np.asarray(M0, dtype=float), np.asarray(dM0, dtype=float))
+        theta, M0, dM0 = self._cost_cache[key]
+        M = M0 + np.einsum("...ijk,...k->...ij", dM0, r_mid - theta)
+        return M, (np.broadcast_to(dM0, M.shape + (M.shape[-1],)) if derivatives else None)
+
+
+def _field(model_or_swimmer: Any, phase_offset: float | None, parameterization: Any, p: NDArray) -> Any:
+    """A motion field for a Swimmer (true model) or a fitted LocalModel (phase aligned to the gait); a
+    SwimmerField / ModelField is used as it is (its caches are kept)."""
+    if isinstance(model_or_swimmer, (SwimmerField, ModelField)):
+        return model_or_swimmer
+    if hasattr(model_or_swimmer, "connection_derivative") and hasattr(model_or_swimmer, "evaluate_cycle"):
+        return SwimmerField(model_or_swimmer)
+    if hasattr(model_or_swimmer, "coefficients") and hasattr(model_or_swimmer, "cycle_"):
+        if phase_offset is None:
+            phase_offset = align_phase(model_or_swimmer, parameterization, p)
+        return ModelField(model_or_swimmer, phase_offset)
+    raise ValueError(
+        f"model_or_swimmer must be a Swimmer or a fitted LocalModel; got {type(model_or_swimmer).__name__}"
+    )
+
+
+def cycle_phases(samples: int) -> NDArray:
+    """The closed sampling phi_k = 2 pi k / K, k = 0..K."""
+    if isinstance(samples, bool) or not isinstance(samples, (int, np.integer)) or samples < 8:
+        raise ValueError(f"samples must be an integer >= 8; got {samples!r}")
+    return np.linspace(0.0, TWO_PI, int(samples) + 1)
+
+
+def _segments(shapes: NDArray, phi: NDArray) -> tuple[NDArray, NDArray, NDArray, NDArray]:
+    r_mid = 0.5 * (shapes[..., 1:, :] + shapes[..., :-1, :])
+    return r_mid, np.diff(shapes, axis=-2), 0.5 * (phi[1:] + phi[:-1]), np.diff(phi)
+
+
+def cycle_efficiency(field: Any, shapes: NDArray, phi: NDArray, direction: str) -> tuple[NDArray, NDArray, NDArray]:
+    """(efficiency (...), g_net (..., 3), cost (...)) of closed cycles shapes (..., K+1, d); no gradient."""
+    index = direction_index(direction)
+    r_mid, dr, phi_mid, dphi = _segments(shapes, phi)
+    xi = field.steps(r_mid, dr, phi_mid, dphi, derivatives=False)[0]
+    g_net = se2.path_product(xi)
+    M = field.metric(r_mid, phi_mid, derivatives=False)[0]
+    cost = np.sqrt(np.maximum(np.einsum("...ki,...kij,...kj->...k", dr, M, dr), 0.0)).sum(-1)
+    efficiency = np.divide(g_net[..., index], cost, out=np.zeros_like(cost), where=cost > 0)
+    return efficiency, g_net, cost
+
+
+def cycle_gradient(field: Any, shapes: NDArray, phi: NDArray, direction: str):
+    """Efficiency of one closed cycle (K+1, d) and its exact gradient with respect to every sample.
+
+    g_net = P_{k-1} exp(xi_k) S_k with S_k the product after k, so perturbing xi_k by eta moves g_net to
+    g_net exp(Ad_{S_k^-1} J_r(xi_k) eta) (S_k^-1 = g_net^-1 P_k). Eq. 9 combines the displacement's and the
+    cost's derivatives.
+    """
+    index = direction_index(direction)
+    r_mid, dr, phi_mid, dphi = _segments(shapes, phi)
+    xi, dxi_dr, dxi_ddr = field.steps(r_mid, dr, phi_mid, dphi, derivatives=True)
+    partial = se2.cumulative_product(xi)
+    g_net = partial[-1]
+    carry = se2.adjoint(se2.compose(se2.inverse(g_net), partial)) @ se2.right_jacobian(xi)  # (K, 3, 3)
+    dg_dxi = _direction_row(g_net, direction) @ carry  # (K, 3)
+    dg_drmid = np.einsum("ka,kaj->kj", dg_dxi, dxi_dr)
+    dg_ddr = np.einsum("ka,kaj->kj", dg_dxi, dxi_ddr)
+
+    M, dM = field.metric(r_mid, phi_mid, derivatives=True)
+    Mdr = np.einsum("kij,kj->ki", M, dr)
+    seg = np.sqrt(np.maximum(np.einsum("ki,ki->k", dr, Mdr), 0.0))
+    inv = np.divide(1.0, seg, out=np.zeros_like(seg), where=seg > 0)
+    cost = seg.sum()
+    if cost <= 0:
+        raise ValueError("the gait does not move (zero cost): efficiency and its gradient are undefined")
+    ds_ddr = Mdr * inv[:, None]
+    ds_drmid = 0.5 * np.einsum("ki,kijl,kj->kl", dr, dM, dr) * inv[:, None]
+
+    forward = g_net[index]
+    gamma = forward / cost
+    dgam_drmid = dg_drmid / cost - gamma / cost * ds_drmid
+    dgam_ddr = dg_ddr / cost - gamma / cost * ds_ddr
+    grad = np.zeros_like(shapes)
+    grad[:-1] += 0.5 * dgam_drmid - dgam_ddr
+    grad[1:] += 0.5 * dgam_drmid + dgam_ddr
+    return gamma, g_net, cost, grad
+
+
+@dataclass(frozen=True)
+class GaitEvaluation:
+    """Efficiency of a gait and its exact gradient (eq. 9).
+
+    ``gradient`` is d gamma / d p (n_params,); ``field`` is the parameterization-free gradient, a
+    shape-space field G(phi_k) (K, d) at ``phi`` (K,) with d gamma = integral G . delta_r dphi to first
+    order (phases of the commanded gait).
+    """
+
+    efficiency: float
+    displacement: NDArray
+    cost: float
+    gradient: NDArray
+    field: NDArray
+    phi: NDArray
+    phase_offset: float
+
+
+def efficiency_and_gradient(
+    model_or_swimmer: Any,
+    parameterization: Any,
+    p: ArrayLike,
+    direction: str = "x",
+    samples: int = NOISE_FREE_SAMPLES,
+    phase_offset: float | None = None,
+) -> GaitEvaluation:
+    """Efficiency gamma(p) under a Swimmer (true model) or a fitted LocalModel and its exact gradient.
+
+    For a model the gait's phase is matched to the model's phase (``align_phase``) unless
+    ``phase_offset`` (model phase minus gait phase) is given.
+    """
+    p = np.asarray(p, dtype=float)
+    if p.shape != (parameterization.n_params,):
+        raise ValueError(f"p must have shape ({parameterization.n_params},); got {p.shape}")
+    field = _field(model_or_swimmer, phase_offset, parameterization, p)
+    phi = cycle_phases(samples)
+    shapes = parameterization.shapes(p, phi)
+    gamma, g_net, cost, grad = cycle_gradient(field, shapes, phi, direction)
+    jac = parameterization.jacobian(p, phi)  # (K+1, d, n)
+    gradient = np.einsum("kd,kdn->n", grad, jac)
+    dphi = TWO_PI / samples
+    fieldv = np.concatenate([grad[:1] + grad[-1:], grad[1:-1]]) / dphi
+    offset = getattr(field, "offset", 0.0)
+    return GaitEvaluation(float(gamma), g_net, float(cost), gradient, fieldv, phi[:-1], float(offset))
+
+
+def efficiency(
+    model_or_swimmer: Any,
+    parameterization: Any,
+    p: ArrayLike,
+    direction: str = "x",
+    samples: int = NOISE_FREE_SAMPLES,
+    phase_offset: float | None = None,
+) -> NDArray:
+    """Efficiency of gaits p (..., n_params) in one batched evaluation (no gradient)."""
+    p = np.asarray(p, dtype=float)
+    field = _field(model_or_swimmer, phase_offset, parameterization, p.reshape(-1, p.shape[-1])[0])
+    phi = cycle_phases(samples)
+    return cycle_efficiency(field, parameterization.shapes(p, phi), phi, direction)[0]
+
+
+def shape_field_gradient(
+    model_or_swimmer: Any, shapes: ArrayLike, direction: str = "x", phase_offset: float = 0.0
+) -> tuple[float, NDArray]:
+    """Efficiency of a sampled closed cycle (K+1, d) at phi_k = 2 pi k / K and its field gradient (K, d)."""
+    shapes = np.asarray(shapes, dtype=float)
+    if shapes.ndim != 2 or shapes.shape[0] < 9:
+        raise ValueError(f"shapes must have shape (K+1, d) with K >= 8; got {shapes.shape}")
+    field = _field(model_or_swimmer, phase_offset, None, None)
+    phi = cycle_phases(shapes.shape[0] - 1)
+    gamma, _, _, grad = cycle_gradient(field, shapes, phi, direction)
+    return float(gamma), np.concatenate([grad[:1] + grad[-1:], grad[1:-1]]) / (phi[1] - phi[0])
+
+
+# --------------------------------------------------------------------------------------- phase alignment
+def align_phase(model: Any, parameterization: Any, p: ArrayLike, samples: int = 512) -> float:
+    """Offset (model phase minus gait phase) that best matches the fitted cycle theta(phi + offset) to the
+    commanded gait r_p(phi): circular cross-correlation on a grid, refined by a bounded scalar search."""
+    phi = np.linspace(0.0, TWO_PI, samples, endpoint=False)
+    target = np.asarray(parameterization.shapes(np.asarray(p, dtype=float), phi))
+    cyc = np.asarray(model.cycle_.shape(phi), dtype=float)
+    a = target - target.mean(0)
+    b = cyc - cyc.mean(0)
+    corr = np.fft.ifft(np.conj(np.fft.fft(a, axis=0)) * np.fft.fft(b, axis=0), axis=0).real.sum(-1)
+    step = TWO_PI / samples
+    shift = int(np.argmax(corr)) * step  # b(phi + shift) ~ a(phi)
+
+    def mismatch(offset: float) -> float:
+        return float(np.sum((np.asarray(model.cycle_.shape(phi + offset)) - target) ** 2))
+
+    res = sp_optimize.minimize_scalar(mismatch, bounds=(shift - step, shift + step), method="bounded",
+                                      options={"xatol": 1e-6})
+    return float(np.mod(res.x + np.pi, TWO_PI) - np.pi)
+
+
+# ------------------------------------------------------------------------------------- true-model optimum
+def true_optimum(
+    swimmer: Any,
+    parameterization: Any,
+    p0: ArrayLike,
+    direction: str = "x",
+    samples: int = NOISE_FREE_SAMPLES,
+    maxiter: int = 500,
+) -> tuple[NDArray, float]:
+    """The ceiling: maximize gamma(p) under the swimmer's true connection and metric (L-BFGS-B with the
+    exact gradient) from p0. Returns (params, efficiency)."""
+    p0 = np.asarray(p0, dtype=float)
+    field = SwimmerField(swimmer)
+    phi = cycle_phases(samples)
+
+    def objective(p: NDArray) -> tuple[float, NDArray]:
+        shapes = parameterization.shapes(p, phi)
+        try:
+            gamma, _, _, grad = cycle_gradient(field, shapes, phi, direction)
+        except ValueError:
+            return 0.0, np.zeros_like(p)
+        return -gamma, -np.einsum("kd,kdn->n", grad, parameterization.jacobian(p, phi))
+
+    res = sp_optimize.minimize(objective, p0, jac=True, method="L-BFGS-B", options={"maxiter": maxiter, "ftol": 1e-13, "gtol": 1e-9})
+    return res.x, float(-res.fun)
+
+
+
+# --------------------------------------------------------------------------- measured efficiency (data)
+@dataclass(frozen=True)
+class MeasuredCycles:
+    """Per-cycle net displacement (n, 3) (body frame at each cycle's start) and cost (n,) from a table's
+    poses and power, cycles cut where the estimated phase crosses multiples of 2 pi."""
+
+    displacement: NDArray
+    cost: NDArray
+    direction: str
+
+    @property
+    def efficiency(self) -> float:
+        """Ratio of sums: total displacement along the direction over total cost."""
+        return float(self.displacement[:, DIRECTIONS[self.direction]].sum() / self.cost.sum())
+
+    @property
+    def standard_error(self) -> float:
+        """Delta-method standard error of the ratio of sums from batch means over blocks of
+        ceil(n^(1/3)) consecutive cycles (the shape noise is correlated from one cycle to the next)."""
+        d = self.displacement[:, DIRECTIONS[self.direction]]
+        resid = d - self.efficiency * self.cost
+        block = max(1, int(np.ceil(d.size ** (1.0 / 3.0))))
+        sums = np.add.reduceat(resid, np.arange(0, d.size, block))
+        m = sums.size
+        return float(np.sqrt(np.sum(sums**2) * m / max(m - 1, 1)) / self.cost.sum())
+
+    def resample(self, index: NDArray) -> float:
+        """Efficiency of the cycles ``index`` (..., n) (bootstrap replicates)."""
+        d = self.displacement[:, DIRECTIONS[self.direction]]
+        return d[index].sum(-1) / self.cost[index].sum(-1)
+
+
+def measured_cycles(table: Any, phase: ArrayLike, direction: str = "x", cost: Any = None) -> MeasuredCycles:
+    """Cut a table into whole cycles by its (unwrapped, per-sample) estimated phase and measure each cycle:
+    g_start^-1 g_end from the poses and integral sqrt(P) dt (trapezoid) from the power column, or from
+    ``cost.metric(r, phase)`` applied to the shape velocities when the table has no power."""
+    direction_index(direction)
+    phase = np.asarray(phase, dtype=float)
+    if phase.shape != (table.n_rows,):
+        raise ValueError(f"phase must have one value per row ({table.n_rows}); got shape {phase.shape}")
+    if not table.has_pose:
+        raise ValueError("the table has no pose columns (x, y, theta): displacement cannot be measured")
+    poses, t = table.poses(), table.times()
+    if table.has_power:
+        power = table.power()
+    elif cost is not None:
+        rdot = table.shape_velocities()
+        power = np.einsum("ni,nij,nj->n", rdot, np.asarray(cost.metric(table.shapes(), phase)), rdot)
+    else:
+        raise ValueError("the table has no power column and no cost model was given")
+    rate = np.sqrt(np.maximum(power, 0.0))
+    trial = table.trial_labels()
+    displacement, cycle_cost = [], []
+    for tid in np.unique(trial):
+        rows = np.flatnonzero(trial == tid)
+        cut = rows[cycle_starts(phase[rows])]
+        if cut.size < 2:
+            continue
+        tt, ss = t[rows], rate[rows]
+        cum = np.zeros(rows.size)
+        cum[1:] = np.cumsum(0.5 * (ss[1:] + ss[:-1]) * np.diff(tt))
+        local = cut - rows[0]
+        displacement.append(se2.compose(se2.inverse(poses[cut[:-1]]), poses[cut[1:]]))
+        cycle_cost.append(cum[local[1:]] - cum[local[:-1]])
+    if not displacement:
+        raise ValueError("the table holds no complete cycle of the estimated phase")
+    return MeasuredCycles(np.concatenate(displacement), np.concatenate(cycle_cost), direction)

@@ -1,0 +1,117 @@
+"""The Fourier basis used throughout gaitlab, and Fourier-order selection by cross-validation over cycles.
+
+Column order (one for every series in the package: the limit cycle, the phase corrections, the connection's
+and the metric's smoothing across phase, and the ``gaits.Fourier`` parameterization): column 0 is the
+constant, columns 2n-1 and 2n the cosine and sine of harmonic n,
+
+    f(phi) = c_0 + sum_{n=1}^{K} (c_{2n-1} cos n phi + c_{2n} sin n phi),   2K + 1 columns.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import numpy.typing as npt
+
+
+def fourier_design(phi: npt.ArrayLike, order: int) -> np.ndarray:
+    """Fourier design matrix (..., 2*order+1): [1, cos phi, sin phi, ..., cos K phi, sin K phi]."""
+    phi = np.asarray(phi, dtype=float)
+    n = np.arange(1, order + 1)
+    angles = phi[..., None] * n
+    out = np.empty(phi.shape + (2 * order + 1,))
+    out[..., 0] = 1.0
+    out[..., 1::2] = np.cos(angles)
+    out[..., 2::2] = np.sin(angles)
+    return out
+
+
+def fourier_derivative_design(phi: npt.ArrayLike, order: int) -> np.ndarray:
+    """d/dphi of `fourier_design`: [0, -sin phi, cos phi, ..., -K sin K phi, K cos K phi]."""
+    phi = np.asarray(phi, dtype=float)
+    n = np.arange(1, order + 1)
+    angles = phi[..., None] * n
+    out = np.empty(phi.shape + (2 * order + 1,))
+    out[..., 0] = 0.0
+    out[..., 1::2] = -n * np.sin(angles)
+    out[..., 2::2] = n * np.cos(angles)
+    return out
+
+
+def fold_labels(groups: np.ndarray, n_folds: int) -> np.ndarray:
+    """Contiguous blocks of whole cycles as folds (limits leakage from slowly correlated noise)."""
+    _, inverse = np.unique(groups, return_inverse=True)
+    n_groups = inverse.max() + 1
+    return (inverse * n_folds) // n_groups
+
+
+def ridged(G: np.ndarray) -> np.ndarray:
+    """G plus a relative ridge of 1e-10 (rank-deficient Gram matrices of high orders / few samples)."""
+    p = G.shape[-1]
+    return G + 1e-10 * np.trace(G, axis1=-2, axis2=-1)[..., None, None] / p * np.eye(p)
+
+
+def solve_ridged(G: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """Batched solve of Gram systems G x = B (ridged)."""
+    return np.linalg.solve(ridged(G), B)
+
+
+def inv_ridged(G: np.ndarray) -> np.ndarray:
+    """Batched inverse of ridged Gram matrices."""
+    return np.linalg.inv(ridged(G))
+
+
+def fold_grams(X: np.ndarray, Y: np.ndarray, folds: np.ndarray, n_folds: int, weights: np.ndarray | None):
+    """Per-fold X^T W X (F,p,p), X^T W Y (F,p,m), sum W Y^2 (F,m), sum W (F,)."""
+    w = np.ones(len(X)) if weights is None else weights
+    p, m = X.shape[1], Y.shape[1]
+    G = np.zeros((n_folds, p, p))
+    B = np.zeros((n_folds, p, m))
+    YY = np.zeros((n_folds, m))
+    W = np.zeros(n_folds)
+    for f in range(n_folds):  # loop over folds only; each fold product is vectorized over samples
+        sel = folds == f
+        Xf, Yf, wf = X[sel], Y[sel], w[sel]
+        Xw = Xf * wf[:, None]
+        G[f] = Xw.T @ Xf
+        B[f] = Xw.T @ Yf
+        YY[f] = wf @ (Yf**2)
+        W[f] = wf.sum()
+    return G, B, YY, W
+
+
+def smallest_adequate(fold_errors: np.ndarray) -> int:
+    """One-standard-error rule: the smallest order whose mean held-out error is within one standard error
+    (over folds) of the best order's."""
+    mean = fold_errors.mean(axis=1)
+    best = int(np.nanargmin(mean))
+    n_folds = fold_errors.shape[1]
+    se = fold_errors[best].std(ddof=1) / np.sqrt(n_folds) if n_folds > 1 else 0.0
+    return int(np.flatnonzero(mean <= mean[best] + se)[0])
+
+
+def select_order(
+    phi: np.ndarray,
+    Y: np.ndarray,
+    groups: np.ndarray,
+    max_order: int,
+    n_folds: int = 5,
+    weights: np.ndarray | None = None,
+    min_order: int = 0,
+) -> tuple[int, np.ndarray]:
+    """Fourier order in [min_order, max_order] for Y ~ series(phi) by cross-validation, folds being contiguous
+    blocks of whole cycles (`groups`), with the one-standard-error rule.  Returns (order, mean cv error per
+    order, NaN below min_order)."""
+    Y = Y.reshape(len(Y), -1)
+    folds = fold_labels(groups, n_folds)
+    n_folds = int(folds.max()) + 1
+    X = fourier_design(phi, max_order)
+    G, B, YY, W = fold_grams(X, Y, folds, n_folds, weights)
+    scale = np.maximum(Y.var(axis=0), 1e-300)
+    Gt, Bt = G.sum(0), B.sum(0)
+    errors = np.full((max_order + 1, n_folds), np.nan)
+    for k in range(min_order, max_order + 1):
+        p = 2 * k + 1
+        beta = solve_ridged((Gt - G)[:, :p, :p], (Bt - B)[:, :p])  # all folds at once: (F, p, m)
+        sse = YY - 2 * np.einsum("fpm,fpm->fm", beta, B[:, :p]) + np.einsum("fpm,fpq,fqm->fm", beta, G[:, :p, :p], beta)
+        errors[k] = np.sum(sse / scale, axis=1) / W
+    return smallest_adequate(errors), errors.mean(axis=1)

@@ -1,0 +1,102 @@
+"""The simulated optimization study (paper sec. 8): the ask/tell optimizer driven by the simulator of
+eq. 18, scored against the swimmer's noise-free efficiency and its true-model optimum (the ceiling)."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from gaitlab.constants import NOISE_FREE_SAMPLES, cost_of_transport
+from gaitlab.efficiency import cycle_phases, true_optimum
+from gaitlab.gaits import parse_gait_spec
+from gaitlab.optimize import GaitOptimizer
+from gaitlab.simulate import simulate
+from gaitlab.steps import StepRule
+from gaitlab.swimmer import Swimmer
+
+_OPTIMA: dict = {}
+
+
+def cached_true_optimum(links: int, start: str, direction: str = "x", samples: int = NOISE_FREE_SAMPLES) -> tuple[NDArray, float]:
+    """true_optimum for a link count and start spec, computed once per process."""
+    key = (links, start, direction, samples)
+    if key not in _OPTIMA:
+        parameterization, p0 = parse_gait_spec(start, links - 1)
+        _OPTIMA[key] = true_optimum(Swimmer(links), parameterization, p0, direction, samples)
+    params, value = _OPTIMA[key]
+    return params.copy(), value
+
+
+def trial_seed(seed: int, iteration: int) -> int:
+    """Independent, reproducible simulator seed of trial ``iteration`` of a run seeded ``seed``."""
+    return int(np.random.SeedSequence([int(seed), int(iteration)]).generate_state(1)[0])
+
+
+def run_simulated_optimization(
+    links: int,
+    start: str,
+    iterations: int = 30,
+    cycles: int = 30,
+    seed: int = 0,
+    noise_scale: float = 1.0,
+    step: str | StepRule = "trust",
+    progress: Callable[[dict], None] | None = None,
+    state_path: Any = None,
+    cost: str = "swimmer",
+    optimum: bool = True,
+    samples: int = NOISE_FREE_SAMPLES,
+    **settings: Any,
+) -> dict:
+    """Optimize a gait of a ``links``-link swimmer in the simulator loop (sec. 8); returns the result JSON
+    ``{"parameterization", "history": [{"iteration", "params", "true_efficiency", "measured_efficiency",
+    "predicted_efficiency", "cot", "step", "Z", ...}], "final": {"params", "true_efficiency", "cot"},
+    "optimum": {"params", "efficiency", "cot"}}``. ``true_efficiency`` is ``Swimmer.evaluate_cycle`` of
+    the commanded gait without noise. ``cost`` is the optimizer's cost hypothesis: by default the swimmer's
+    viscous power (the simulator's true cost, a named hypothesis); "measured" fits the metric from the
+    power column instead (slower, and at 9 links its gradient is far noisier). ``final`` is the gait the
+    optimizer proposes after the last trial. With ``state_path`` the optimizer state is saved after every trial
+    and a run finds and resumes it (same seeds, so it ends where an uninterrupted run ends).
+    ``progress(entry)`` is called after every trial.
+    """
+    swimmer = Swimmer(links)
+    parameterization, p0 = parse_gait_spec(start, links - 1)
+    if state_path is not None and Path(state_path).is_file():
+        opt = GaitOptimizer.load(state_path)
+        if opt.parameterization.to_dict() != parameterization.to_dict():
+            raise ValueError(f"state file {state_path} holds a different parameterization")
+    else:
+        opt = GaitOptimizer(parameterization, p0, step=step, cost=cost, samples=samples, **settings)
+    phi = cycle_phases(samples)
+
+    def truth(p: NDArray) -> tuple[float, float, list]:
+        ev = swimmer.evaluate_cycle(parameterization.shapes(p, phi), opt.direction)
+        return float(ev.efficiency), float(ev.cost), np.asarray(ev.displacement).tolist()
+
+    for i in range(opt.iteration, iterations):
+        gait = opt.ask()
+        frame = simulate(swimmer, gait, cycles, seed=trial_seed(seed, i), noise_scale=noise_scale)
+        report = opt.tell(frame)
+        gamma, s, disp = truth(np.asarray(report["params"]))
+        report.update(true_efficiency=gamma, cost=s, displacement=disp, cot=cost_of_transport(gamma))
+        opt.history[-1].update(true_efficiency=gamma, cost=s, displacement=disp, cot=report["cot"])
+        if state_path is not None:
+            opt.save(state_path)
+        if progress is not None:
+            progress(dict(report))
+    gamma, s, _ = truth(opt.params)
+    result = {
+        "parameterization": parameterization.to_dict(),
+        "settings": {"links": links, "start": start, "iterations": iterations, "cycles": cycles, "seed": seed,
+                     "noise_scale": noise_scale, "step": opt.step.name, "cost": opt.cost, "samples": samples},
+        "history": [dict(h) for h in opt.history[:iterations]],
+        "final": {"params": opt.params.tolist(), "true_efficiency": gamma, "cot": cost_of_transport(gamma)},
+        "optimum": None,
+    }
+    if optimum:
+        params, value = cached_true_optimum(links, start, opt.direction, samples)
+        result["optimum"] = {"params": params.tolist(), "efficiency": value, "cot": cost_of_transport(value)}
+    return result

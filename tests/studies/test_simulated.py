@@ -1,0 +1,58 @@
+"""Tests of gaitlab.studies.simulated: the simulated optimization loop, resumable from its state file."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from gaitlab import gaits
+from gaitlab.constants import NOISE_FREE_SAMPLES
+from gaitlab.efficiency import cycle_phases
+from gaitlab.optimize import GaitOptimizer
+from gaitlab.studies.simulated import run_simulated_optimization
+from gaitlab.swimmer import Swimmer
+
+
+@pytest.fixture(scope="module")
+def three():
+    return Swimmer(3)
+
+
+def test_optimizer_state_round_trips_and_resumes(tmp_path):
+    state = tmp_path / "state.json"
+    kw = {"links": 3, "start": "pair:0,1", "iterations": 4, "cycles": 10, "seed": 5, "noise_scale": 1.0,
+          "step": "trust", "cost": "swimmer", "optimum": False}
+    whole = run_simulated_optimization(**kw)
+
+    class Kill(Exception):
+        pass
+
+    def die(entry):
+        if entry["iteration"] == 1:
+            raise Kill
+
+    with pytest.raises(Kill):
+        run_simulated_optimization(**kw, state_path=state, progress=die)
+    saved = GaitOptimizer.load(state)
+    assert saved.iteration == 2 and len(saved.history) == 2
+    assert GaitOptimizer.from_json(saved.to_json()).to_json() == saved.to_json()
+    resumed = run_simulated_optimization(**kw, state_path=state)
+    assert resumed["final"] == whole["final"]
+    assert [h["params"] for h in resumed["history"]] == [h["params"] for h in whole["history"]]
+    assert [h["true_efficiency"] for h in resumed["history"]] == [h["true_efficiency"] for h in whole["history"]]
+
+
+def test_three_link_optimization_reaches_the_ceiling(three):
+    result = run_simulated_optimization(3, "pair:0,1", iterations=6, cycles=30, seed=0, cost="swimmer",
+                                            step="trust")
+    history = result["history"]
+    assert len(history) == 6 and set(history[0]) >= {"iteration", "params", "true_efficiency",
+                                                      "measured_efficiency", "predicted_efficiency", "cot",
+                                                      "step", "Z"}
+    par, _ = gaits.parse_gait_spec("pair:0,1", 2)
+    # true_efficiency is the noise-free evaluation of the commanded gait
+    p5 = np.array(history[5]["params"])
+    assert history[5]["true_efficiency"] == pytest.approx(float(three.evaluate_cycle(
+        par.shapes(p5, cycle_phases(NOISE_FREE_SAMPLES))).efficiency))
+    assert result["final"]["true_efficiency"] >= 0.9 * result["optimum"]["efficiency"]
+    assert result["optimum"]["efficiency"] > 0.1

@@ -1,0 +1,138 @@
+"""Tests of gaitlab.efficiency: exact gradients against finite differences, the true-model optimum,
+phase alignment and measured cycles."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from gaitlab import efficiency as eff
+from gaitlab import gaits
+from gaitlab.constants import NOISE_FREE_SAMPLES
+from gaitlab.swimmer import Swimmer
+
+
+@pytest.fixture(scope="module")
+def three():
+    return Swimmer(3)
+
+
+def _fd_efficiency(swimmer, par, p, idx, h=1e-6, direction="x", samples=NOISE_FREE_SAMPLES):
+    phi = eff.cycle_phases(samples)
+    out = []
+    for i in idx:
+        e = np.zeros_like(p)
+        e[i] = h
+        up = swimmer.evaluate_cycle(par.shapes(p + e, phi), direction).efficiency
+        dn = swimmer.evaluate_cycle(par.shapes(p - e, phi), direction).efficiency
+        out.append((up - dn) / (2 * h))
+    return np.array(out)
+
+
+@pytest.mark.parametrize("direction", ["x", "y", "theta"])
+def test_gradient_matches_finite_differences_three_links(three, direction):
+    par, p0 = gaits.parse_gait_spec("pair:0,1", 2)
+    rng = np.random.default_rng(2)
+    p = p0 + 0.2 * rng.standard_normal(p0.shape)
+    ev = eff.efficiency_and_gradient(three, par, p, direction=direction)
+    ref = three.evaluate_cycle(par.shapes(p, eff.cycle_phases(NOISE_FREE_SAMPLES)), direction)
+    assert ev.efficiency == pytest.approx(float(ref.efficiency), rel=1e-12)
+    assert ev.cost == pytest.approx(float(ref.cost), rel=1e-12)
+    idx = np.arange(par.n_params)
+    fd = _fd_efficiency(three, par, p, idx, direction=direction)
+    np.testing.assert_allclose(ev.gradient, fd, rtol=1e-5, atol=1e-8 * np.abs(fd).max())
+
+
+def test_gradient_matches_finite_differences_nine_links_and_field():
+    swimmer = Swimmer(9)
+    par, p0 = gaits.parse_gait_spec("pair:1,6", 8)
+    rng = np.random.default_rng(3)
+    p = p0 + 0.1 * rng.standard_normal(p0.shape)
+    ev = eff.efficiency_and_gradient(swimmer, par, p)
+    assert ev.gradient.shape == (264,)
+    idx = rng.choice(par.n_params, 12, replace=False)
+    np.testing.assert_allclose(ev.gradient[idx], _fd_efficiency(swimmer, par, p, idx), rtol=1e-5, atol=1e-9)
+    # the field over phase is the parameterization-free gradient: d gamma/dp = integral G . dr/dp dphi
+    jac = par.jacobian(p, ev.phi)
+    np.testing.assert_allclose(np.einsum("kd,kdn->n", ev.field, jac) * (2 * np.pi / ev.phi.size), ev.gradient,
+                               rtol=1e-9, atol=1e-12)
+
+
+def test_shape_field_gradient_matches_perturbation(three):
+    par, p0 = gaits.circle(0.8)
+    phi = eff.cycle_phases(128)
+    shapes = par.shapes(p0, phi)
+    _, field = eff.shape_field_gradient(three, shapes)
+    # perturb with a smooth bump in shape space; first-order change = integral G . dr dphi
+    bump = 1e-5 * np.stack([np.cos(2 * phi), np.sin(3 * phi)], -1)
+    up = three.evaluate_cycle(shapes + bump).efficiency
+    dn = three.evaluate_cycle(shapes - bump).efficiency
+    predicted = np.sum(field * bump[:-1]) * (phi[1] - phi[0])
+    assert (up - dn) / 2 == pytest.approx(predicted, rel=1e-5)
+
+
+def test_true_optimum_is_stationary_and_better(three):
+    par, p0 = gaits.parse_gait_spec("pair:0,1", 2)
+    p_opt, gamma = eff.true_optimum(three, par, p0, samples=96)
+    ev = eff.efficiency_and_gradient(three, par, p_opt, samples=96)
+    assert gamma == pytest.approx(ev.efficiency)
+    assert gamma > 0.1  # the 3-link optimum with this parameterization (COT about 9)
+    ev0 = eff.efficiency_and_gradient(three, par, p0 + 0.01, samples=96)
+    assert np.linalg.norm(ev.gradient) < 1e-3 * np.linalg.norm(ev0.gradient)
+    rng = np.random.default_rng(4)
+    others = eff.efficiency(three, par, p_opt + 0.02 * rng.standard_normal((20, par.n_params)), samples=96)
+    assert np.all(others < gamma)
+
+
+@pytest.fixture(scope="module")
+def ellipse_trial():
+    """A 3-link ellipse gait (both joints moving, phase offset 1 rad), 30 cycles at 0.3 x the paper's noise."""
+    from gaitlab.model import LocalModel
+    from gaitlab.simulate import simulate
+    from gaitlab.table import from_frame
+
+    swimmer = Swimmer(3)
+    par = gaits.EllipseBumps(2, 30)
+    p = np.zeros(par.n_params)
+    p[[1, 34]] = 0.8
+    p[2] = 1.0
+    table = from_frame(simulate(swimmer, gaits.Gait(par, p), 30, seed=3, noise_scale=0.3))
+    return swimmer, par, p, table, LocalModel(cost="swimmer").fit(table)
+
+
+def test_model_gradient_matches_model_finite_differences(ellipse_trial):
+    _, par, p, _, model = ellipse_trial
+    offset = eff.align_phase(model, par, p)
+    ev = eff.efficiency_and_gradient(model, par, p, phase_offset=offset)
+    h = 1e-6
+    for i in (0, 1, 2, 5, 36, 40):
+        e = np.zeros_like(p)
+        e[i] = h
+        up, dn = eff.efficiency(model, par, np.stack([p + e, p - e]), phase_offset=offset)
+        assert ev.gradient[i] == pytest.approx((up - dn) / (2 * h), rel=1e-5, abs=1e-9)
+
+
+def test_model_gradient_agrees_with_true_gradient_at_low_noise(ellipse_trial):
+    swimmer, par, p, _, model = ellipse_trial
+    ev = eff.efficiency_and_gradient(model, par, p)
+    truth = eff.efficiency_and_gradient(swimmer, par, p)
+    cosine = ev.gradient @ truth.gradient / np.linalg.norm(ev.gradient) / np.linalg.norm(truth.gradient)
+    assert cosine > 0.95
+    assert ev.efficiency == pytest.approx(truth.efficiency, rel=0.02)
+
+
+def test_align_phase_recovers_a_shift_of_the_commanded_gait(ellipse_trial):
+    _, par, p, _, model = ellipse_trial
+    base = eff.align_phase(model, par, p)
+    shifted = p.copy()
+    shifted[[2, 35]] += 0.7  # r(phi) -> r(phi + 0.7) (no bumps)
+    assert np.angle(np.exp(1j * (eff.align_phase(model, par, shifted) - (base + 0.7)))) == pytest.approx(0, abs=0.01)
+
+
+def test_measured_cycles_match_the_noise_free_efficiency_at_low_noise(ellipse_trial):
+    swimmer, par, p, table, model = ellipse_trial
+    measured = eff.measured_cycles(table, model.phase_)
+    truth = eff.efficiency(swimmer, par, p)
+    assert measured.cost.size >= 28
+    assert measured.efficiency == pytest.approx(float(truth), rel=0.02)
+    assert 0 < measured.standard_error < 0.01 * abs(measured.efficiency)
