@@ -78,7 +78,7 @@ def fit_summary(
         if model is not None:
             record_model(model, table, record)
         else:
-            record_table(table, record, phase=phase, cycle=cycle)
+            record_table(table, record, phase=phase, cycle=cycle, phaser=phaser)
     return summary
 
 

@@ -305,7 +305,8 @@ class TrajectoryTable:
 
     def select_shapes(self, channels: Sequence[int]) -> TrajectoryTable:
         """The table with only the shape channels ``channels`` (0-based, in that order), renumbered r0.. (their
-        rdot columns too); the other channels are dropped, every non-shape column is kept."""
+        rdot columns too); the other channels are dropped, every non-shape column is kept. The metadata's
+        ``shape_channels`` lists the original index of each kept channel (so names in the metadata still apply)."""
         d = self.dim
         chosen = [int(c) for c in channels]
         if not chosen or len(set(chosen)) != len(chosen) or any(not 0 <= c < d for c in chosen):
@@ -316,7 +317,9 @@ class TrajectoryTable:
         if self.has_shape_velocities:
             renamed |= {f"rdot{c}": f"rdot{k}" for k, c in enumerate(chosen)}
         data = self.data[kept + list(renamed)].rename(columns=renamed)
-        return TrajectoryTable._trusted(data, dict(self.metadata))
+        before = self.metadata.get("shape_channels")
+        original = [int(before[c]) for c in chosen] if before is not None and len(before) == d else chosen
+        return TrajectoryTable._trusted(data, {**self.metadata, "shape_channels": original})
 
     # --- columns as arrays -------------------------------------------------------------------------------
     def times(self) -> NDArray[np.float64]:
