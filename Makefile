@@ -3,7 +3,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test bench install clean
+.PHONY: demo test bench install clean screenshots
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -23,6 +23,11 @@ test: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/python -m benchmarks.run
+
+# docs/images/: each recording's first-open view in the native Rerun viewer (needs Xvfb + a Vulkan driver, e.g.
+# Debian xvfb mesa-vulkan-drivers, when there is no display; CPU heavy, a few minutes; CI does not run it)
+screenshots: $(STAMP)
+	$(BIN)/python tools/screenshots.py docs/images
 
 clean:
 	rm -rf $(VENV) build *.egg-info

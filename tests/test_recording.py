@@ -6,6 +6,7 @@ from __future__ import annotations
 import shutil
 import subprocess
 import sys
+import uuid
 import warnings
 from collections import defaultdict
 from pathlib import Path
@@ -252,7 +253,8 @@ def test_optimization_one_row_per_trial(tmp_path: Path) -> None:
     got = read_back(target)
     n = len(result["history"])
     per_trial = (
-        "/gait/commanded", "/gait/proposed_next", "/efficiency", "/cot", "/displacement", "/cost", "/step", "/Z"
+        "/gait/commanded", "/gait/proposed_next", "/efficiency", "/cot", "/displacement/translation",
+        "/displacement/rotation", "/cost", "/step", "/Z",
     )
     for entity in per_trial:
         assert got[entity]["rows"] == n, entity
@@ -270,7 +272,10 @@ def test_optimization_one_row_per_trial(tmp_path: Path) -> None:
     K = recording._EVALUATION_SAMPLES
     same = swimmer.evaluate_cycle(param.shapes(P, 2 * np.pi * np.arange(K + 1) / K))
     fine = swimmer.evaluate_cycle(param.shapes(P, np.linspace(0, 2 * np.pi, 4 * K + 1)))
-    disp = np.array(got["/displacement"]["columns"]["Scalars:scalars"], dtype=float)
+    disp = np.column_stack([  # x, y (body lengths) and theta (rad) on separate axes
+        np.array(got["/displacement/translation"]["columns"]["Scalars:scalars"], dtype=float),
+        np.array(got["/displacement/rotation"]["columns"]["Scalars:scalars"], dtype=float),
+    ])
     cost = np.array(got["/cost"]["columns"]["Scalars:scalars"], dtype=float)[:, 0]
     np.testing.assert_allclose(disp, same.displacement, rtol=1e-9, atol=1e-12)
     np.testing.assert_allclose(cost, same.cost, rtol=1e-9)
@@ -293,7 +298,7 @@ def test_optimization_bytes_match_file(tmp_path: Path) -> None:
     target.write_bytes(data)
     got = read_back(target)
     assert got["/gait/commanded"]["rows"] == 3
-    assert "/displacement" not in got  # no swimmer and no displacement in the history: nothing invented
+    assert not any(e.startswith("/displacement") for e in got)  # no swimmer, no displacement: nothing invented
     assert blueprint_count(target) == 1
     verify(target)
 
@@ -457,7 +462,7 @@ def test_score_gradient_field_and_next_gait(tmp_path: Path, fitted, scored, swim
     assert cosine > 0.9
     reader = RrdReader(target)
     static = {c.entity_path: c.to_record_batch() for c in reader.store().stream() if c.is_static}
-    origins = np.array(static["/cycle/gradient"].column("Arrows2D:origins").to_pylist()[0])
+    origins = np.array(static["/gradient_view/gradient"].column("Arrows2D:origins").to_pylist()[0])
     assert len(origins) == recording.GRADIENT_ARROWS
     # arrows sit on the fitted cycle: each origin is within a hair of the limit-cycle strip
     strip = np.array(static["/cycle/limit_cycle"].column("LineStrips2D:strips").to_pylist()[0][0])
@@ -466,7 +471,7 @@ def test_score_gradient_field_and_next_gait(tmp_path: Path, fitted, scored, swim
     # d = 2: the PC plane is an isometry, so the proposed gait keeps its perimeter
     param = gaits.parameterization_from_dict(scored["parameterization"])
     proposed_shapes = param.shapes(np.array(scored["next_params"]), phis)
-    proposed = np.array(static["/cycle/next_gait"].column("LineStrips2D:strips").to_pylist()[0][0])
+    proposed = np.array(static["/gradient_view/next_gait"].column("LineStrips2D:strips").to_pylist()[0][0])
     perimeter = lambda s: np.linalg.norm(np.diff(s, axis=0), axis=1).sum()  # noqa: E731
     assert perimeter(proposed) == pytest.approx(perimeter(np.vstack([proposed_shapes, proposed_shapes[:1]])), rel=1e-4)
     text = static["/score"].column("TextDocument:text").to_pylist()[0][0]
@@ -495,10 +500,210 @@ def test_real_optimization_run(tmp_path: Path) -> None:
     target = tmp_path / "run.rrd"
     recording.record_optimization(result, target)
     got = read_back(target)
-    for entity in ("/gait/commanded", "/efficiency", "/cot", "/displacement", "/cost", "/step", "/Z"):
+    for entity in ("/gait/commanded", "/efficiency", "/cot", "/displacement/translation", "/cost", "/step", "/Z"):
         assert got[entity]["rows"] == 3 and got[entity]["columns"]["iteration"] == [0, 1, 2], entity
-    np.testing.assert_allclose(
-        np.array(got["/displacement"]["columns"]["Scalars:scalars"]), [h["displacement"] for h in result["history"]]
-    )
+    displacement = np.array([h["displacement"] for h in result["history"]])
+    np.testing.assert_allclose(np.array(got["/displacement/translation"]["columns"]["Scalars:scalars"]), displacement[:, :2])
+    np.testing.assert_allclose(np.array(got["/displacement/rotation"]["columns"]["Scalars:scalars"])[:, 0], displacement[:, 2])
     assert "/gait/optimum" not in got
     verify(target)
+
+
+# ------------------------------------------------------------------------------- reading on first open
+
+
+def read_blueprint(path: Path) -> dict[str, dict]:
+    """The file's blueprint as {entity path: {component: first value}} (one row each)."""
+    reader = RrdReader(path)
+    (store,) = reader.blueprints()
+    out: dict[str, dict] = defaultdict(dict)
+    for chunk in reader.store(store=store).stream():
+        row = chunk.to_record_batch().to_pylist()[-1]
+        for key, value in row.items():
+            if ":" in key and not key.startswith("rerun.controls"):
+                out[chunk.entity_path][key] = value[0] if isinstance(value, list) and len(value) == 1 else value
+    return dict(out)
+
+
+def layout(path: Path) -> dict:
+    """Tabs (name -> [(view class, origin, name)]), the active tab's name, the time panel and side panels."""
+    bp = read_blueprint(path)
+    root = f"/container/{uuid.UUID(bytes=bytes(bp['/viewport']['ViewportBlueprint:root_container']))}"
+
+    def norm(p: str) -> str:
+        return p if p.startswith("/") else f"/{p}"
+
+    def views_under(p: str) -> list[tuple[str, str, str]]:
+        entry = bp[norm(p)]
+        if "ViewBlueprint:class_identifier" in entry:
+            return [(entry["ViewBlueprint:class_identifier"], entry["ViewBlueprint:space_origin"],
+                     entry.get("ViewBlueprint:display_name", ""))]
+        contents = entry.get("ContainerBlueprint:contents") or []
+        contents = [contents] if isinstance(contents, str) else contents
+        return [v for c in contents for v in views_under(c)]
+
+    tabs_entry = bp[root]
+    assert tabs_entry["ContainerBlueprint:container_kind"] == 1  # Tabs
+    contents = tabs_entry["ContainerBlueprint:contents"]
+    contents = [contents] if isinstance(contents, str) else contents
+    names = [bp[norm(c)].get("ContainerBlueprint:display_name") for c in contents]
+    active = names[[norm(c) for c in contents].index(norm(tabs_entry["ContainerBlueprint:active_tab"]))]
+    time_axes = {p.split("/")[2]: e["TimeAxis:view_range"] for p, e in bp.items() if p.endswith("/TimeAxis")}
+    series_views = [p.split("/")[2] for p, e in bp.items()
+                    if e.get("ViewBlueprint:class_identifier") == "TimeSeries"]
+    return {
+        "tabs": {n: views_under(c) for n, c in zip(names, contents)},
+        "active": active,
+        "timeline": bp["/time_panel"]["TimePanelBlueprint:timeline"],
+        "speed": bp["/time_panel"]["TimePanelBlueprint:playback_speed"],
+        "collapsed": {p for p in ("/blueprint_panel", "/selection_panel") if bp[p]["PanelBlueprint:state"] == 2},
+        "whole_time_axis": all(time_axes.get(v) == {"start": None, "end": None} for v in series_views),
+    }
+
+
+def assert_no_empty_view(path: Path, timeline: str, tab_views: list[tuple[str, str, str]]) -> None:
+    """Every view has data under its origin on ``timeline`` (or static data)."""
+    got = read_back(path)
+    for kind, origin, name in tab_views:
+        under = [v for e, v in got.items() if e == origin or e.startswith(origin.rstrip("/") + "/")]
+        shown = [v for v in under if v["static"] and kind != "TimeSeries" or timeline in v["timelines"]]
+        assert shown, f"view {name!r} ({origin}) is empty on the {timeline} timeline"
+
+
+def test_blueprints_open_on_the_answer(tmp_path: Path, sim_table, fitted, scored, swimmer3: Swimmer) -> None:
+    from gaitlab.cycle import LimitCycle
+
+    model, table = fitted
+    phase = sim_table.true_phase()
+    cycle = LimitCycle(order=3).fit(phase, sim_table.shapes(), sim_table.shape_velocities(), 1.0)
+    cases = {
+        "table": (lambda p: recording.record_table(sim_table, p), "data", "time", {"/world", "/shape"}),
+        "fold": (lambda p: recording.record_table(sim_table, p, phase=phase, cycle=cycle), "cycle", "time",
+                 {"/cycle", "/shape", "/phase"}),
+        "model": (lambda p: recording.record_model(model, table, p, swimmer=swimmer3), "cycle", "time",
+                  {"/cycle", "/connection/C", "/phase"}),
+        "score": (lambda p: recording.record_score(scored, table, p, model=model, swimmer=swimmer3), "score", "time",
+                  {"/score", "/gradient_view", "/gradient"}),
+        "optimization": (lambda p: recording.record_optimization(_result(), p, swimmer=swimmer3), "optimization",
+                         "iteration", {"/gait", "/efficiency", "/cot"}),
+    }
+    for label, (write, active, timeline, origins) in cases.items():
+        target = tmp_path / f"{label}.rrd"
+        write(target)
+        got = layout(target)
+        assert got["active"] == active, label
+        assert got["timeline"] == timeline and got["speed"] == 0.0, label  # opens still, on its own timeline
+        assert got["collapsed"] == {"/blueprint_panel", "/selection_panel"}, label
+        assert got["whole_time_axis"], label
+        opening = got["tabs"][active]
+        assert {origin for _, origin, _ in opening} == origins, label
+        for views in got["tabs"].values():  # every panel of every tab shows something on the opening timeline
+            assert_no_empty_view(target, timeline, views)
+        assert all(name for views in got["tabs"].values() for _, _, name in views), label
+    # the score's gradient has a view of its own: neither data points nor A arrows in it
+    score_entities = read_back(tmp_path / "score.rrd")
+    assert {e for e in score_entities if e.startswith("/gradient_view/")} >= {
+        "/gradient_view/scored_cycle", "/gradient_view/gradient", "/gradient_view/next_gait"}
+    assert not any(e.startswith("/gradient_view/") and ("data" in e or "connection" in e) for e in score_entities)
+
+
+def test_phase_quantities_also_on_time(tmp_path: Path, fitted, swimmer3: Swimmer) -> None:
+    model, table = fitted
+    target = tmp_path / "model.rrd"
+    recording.record_model(model, table, target, swimmer=swimmer3)
+    got = read_back(target)
+    on_time = got["/connection/A/x/trial_0"]
+    assert on_time["timelines"] == {"time", "sample"}
+    rows = np.array(on_time["columns"]["sample"])
+    values = np.array(on_time["columns"]["Scalars:scalars"])
+    # each sample carries A at its own phase, rounded to the whole degree of the phase timeline
+    degrees = np.round(np.degrees(np.mod(model.phase_[rows], 2 * np.pi))) % 360
+    expected = model.coefficients(np.radians(degrees)).A[:, 0]
+    np.testing.assert_allclose(values, expected, rtol=1e-6, atol=1e-9)
+    assert on_time["rows"] == len(rows) <= recording.MAX_PHASED_ROWS
+
+
+def test_score_text_for_a_person() -> None:
+    score = {
+        "verdict": "not optimal: the gradient is significant", "verdict_kind": "not_optimal",
+        "direction": "x", "cost": {"kind": "swimmer", "dim": 2, "links": 3, "drag_ratio": 2.0},
+        "efficiency": 0.0123456789, "efficiency_ci": [0.0101010101, 0.0145454545], "efficiency_source": "recording",
+        "level": 0.95, "headroom": 0.00212345, "headroom_ci": [0.001, 0.0031], "gradient_norm": 1.23456,
+        "p_value": 0.001, "Z": 9.4321, "threshold": 9.5, "step": 0.123456, "next_params": [0.0],
+        "next_efficiency": 0.0145678, "warnings": ["phase runs backwards in 3.6% of samples (reversals)"],
+    }
+    text = recording.score_text(score)
+    assert "0.0123 (95 % interval 0.0101 to 0.0145)" in text  # 3 significant digits, interval named
+    assert "0.0123456789" not in text and "{" not in text  # no raw floats, no raw dicts
+    assert "3-link viscous swimmer" in text and "Headroom" in text and "0.00212" in text
+    assert "Not optimal" in text and "Next gait to try" in text and "0.0146" in text
+    assert "noise standard deviations" in text  # Z explained
+    assert "- phase runs backwards in 3.6% of samples (reversals)" in text
+    # no proposal (the next gait would not gain): said so, not left out silently
+    assert "none proposed" in recording.score_text({**score, "next_params": None})
+    assert recording.cost_in_words({"kind": "measured"}).startswith("the metric fitted from the recording's power")
+
+
+def test_robust_arrow_scale() -> None:
+    rng = np.random.default_rng(0)
+    field = rng.standard_normal((48, 2))
+    field[0] *= 1e4  # one outlier (as the gradient at phi = 0)
+    scaled = recording.robust_scale(field, 1.0)
+    lengths = np.linalg.norm(scaled, axis=1)
+    assert np.quantile(lengths[1:], 0.5) > 0.3  # the others are not shrunk to dots by the outlier
+    assert lengths.max() == pytest.approx(2.0)  # the outlier is clipped to twice the drawn length
+    np.testing.assert_allclose(np.quantile(np.linalg.norm(field, axis=1), 0.9) * lengths[1] / np.linalg.norm(field[1]),
+                               1.0, rtol=1e-9)  # the 90th percentile of the lengths is drawn at length 1
+    cos = np.sum(scaled * field, axis=1) / (lengths * np.linalg.norm(field, axis=1))
+    np.testing.assert_allclose(cos, 1.0)  # directions kept
+    assert np.all(recording.robust_scale(np.zeros((3, 2)), 1.0) == 0)
+
+
+def test_worm_channels_and_phase_flags(tmp_path: Path) -> None:
+    from gaitlab.phase import Phaser
+
+    worm = read_table(REPO / "datasets" / "celegans_N2_brown2013_eigenworms.parquet")
+    assert recording.channel_names(worm)[:2] == ["a1 (eigenworm amplitude)", "a2 (eigenworm amplitude)"]
+    picked = worm.select_shapes([2, 3])
+    assert recording.channel_names(picked) == ["a3 (eigenworm amplitude)", "a4 (eigenworm amplitude)"]
+    assert recording.channel_names(picked.select_shapes([1])) == ["a4 (eigenworm amplitude)"]
+    bare = from_frame(worm.data.iloc[:2000], metadata={"source": "recording"})
+    assert recording.channel_names(bare)[0] == "r0 (shape units)"
+
+    table = worm.select_shapes([0, 1])
+    table = from_frame(table.data.iloc[:6000], metadata=dict(table.metadata))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        phaser = Phaser().fit(table)
+    phase = phaser.transform(table)
+    target = tmp_path / "worm.rrd"
+    recording.record_table(table, target, phase=phase, phaser=phaser)
+    got = read_back(target)
+    flags = phaser.diagnose(table)
+    for kind, mask in (("reversal", flags.reversal), ("pause", flags.pause)):
+        entity = got.get(f"/phase/{kind}/trial_0")
+        assert mask.any() and entity is not None, kind
+        np.testing.assert_array_equal(entity["columns"]["sample"], np.flatnonzero(mask))
+    reader = RrdReader(target)
+    names = [c.to_record_batch().column("SeriesLines:names").to_pylist()[0]
+             for c in reader.store().stream() if c.entity_path == "/shape/trial_0" and c.is_static]
+    assert names == [["a1 (eigenworm amplitude)", "a2 (eigenworm amplitude)"]]
+
+
+def test_infinite_cot_is_noted_not_dropped(tmp_path: Path) -> None:
+    result = _result(trials=4)
+    result["history"][0]["cot"] = float("inf")
+    target = tmp_path / "cot.rrd"
+    recording.record_optimization(result, target)
+    got = read_back(target)
+    cot = np.array(got["/cot"]["columns"]["Scalars:scalars"])[:, 0]
+    assert got["/cot"]["rows"] == 4 and np.isnan(cot[0]) and np.all(np.isfinite(cot[1:]))
+    reader = RrdReader(target)
+    (note,) = [c.to_record_batch().column("TextDocument:text").to_pylist()[0][0]
+               for c in reader.store().stream() if c.entity_path == "/notes"]
+    assert "infinite at trial(s) 0" in note
+    names = [n for views in layout(target)["tabs"].values() for _, _, n in views]
+    assert any("∞ at trial 0" in n for n in names)
+    # each gait curve is labelled (the legend of a 2D view)
+    labels = {e for e in got if e.endswith("_label")}
+    assert labels == {"/gait/start_label", "/gait/optimum_label", "/gait/commanded_label", "/gait/proposed_next_label"}
