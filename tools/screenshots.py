@@ -137,7 +137,7 @@ def recordings(directory: Path) -> list[tuple[str, Path, list[str]]]:
     from gaitlab.analysis import fit_summary
     from gaitlab.gaits import Gait, parse_gait_spec
     from gaitlab.model import LocalModel
-    from gaitlab.optimize import run_simulated_optimization
+    from gaitlab.studies.simulated import run_simulated_optimization
     from gaitlab.recording import record_model, record_optimization, record_score, record_table
     from gaitlab.score import score_gait
     from gaitlab.simulate import simulate
