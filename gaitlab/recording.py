@@ -129,17 +129,62 @@ _WHOLE_RANGE = rrb.TimeRange(start=rrb.TimeRangeBoundary.infinite(), end=rrb.Tim
 
 
 def _plot(
-    origin: str, name: str, legend: bool = True, contents: Any = "$origin/**", corner: Any = rrb.Corner2D.RightTop
+    origin: str,
+    name: str,
+    legend: bool = True,
+    contents: Any = "$origin/**",
+    corner: Any = rrb.Corner2D.RightTop,
+    window: float | None = None,
 ) -> rrb.TimeSeriesView:
-    """A time-series view showing its whole timeline (no window around the cursor), legend in a corner."""
+    """A time-series view showing its whole timeline, legend in a corner; with ``window`` (seconds) the time
+    axis shows that much from just before the cursor instead (the data stays queried whole, so zooming out
+    shows all of it)."""
+    view_range = _WHOLE_RANGE
+    if window is not None:
+        view_range = rrb.TimeRange(
+            start=rrb.TimeRangeBoundary.cursor_relative(seconds=-0.05 * window),
+            end=rrb.TimeRangeBoundary.cursor_relative(seconds=0.95 * window),
+        )
     return rrb.TimeSeriesView(
         origin=origin,
         contents=contents,
         name=name,
-        axis_x=rrb.TimeAxis(view_range=_WHOLE_RANGE),
+        axis_x=rrb.TimeAxis(view_range=view_range),
         time_ranges=[rrb.VisibleTimeRange(t, range=_WHOLE_RANGE) for t in ("time", "phase", "iteration")],
         plot_legend=rrb.PlotLegend(corner=corner, visible=legend),
     )
+
+
+WINDOW_CYCLES = 5
+"""Per-sample series (shapes, body velocities) of recordings longer than twice this many cycles show a window
+of this many cycles from the cursor on ``time``, named in the view's title; everything else shows the whole
+recording."""
+
+
+def _window(table: Any, phase: np.ndarray | None) -> tuple[float | None, str]:
+    """(window in seconds, title suffix) for per-sample series: WINDOW_CYCLES periods when the recording is
+    longer than 2 WINDOW_CYCLES periods, else (None, whole). The period comes from the phase when given, else
+    from the dominant frequency of the first principal component of the shapes."""
+    t = table.times()
+    duration = float(t.max() - t.min()) if len(t) > 1 else 0.0
+    period = None
+    if phase is not None and len(phase) > 1:
+        turns = 0.0
+        for _, rows in _trial_rows(table):
+            turns += abs(float(phase[rows[-1]] - phase[rows[0]])) / _TWO_PI
+        span = sum(float(t[rows[-1]] - t[rows[0]]) for _, rows in _trial_rows(table))
+        period = span / turns if turns > 1 else None
+    elif len(t) > 16:
+        shapes = table.shapes()
+        pc = _Plane(shapes).points(shapes)[:, 0]
+        spectrum = np.abs(np.fft.rfft(pc - pc.mean()))
+        spectrum[0] = 0.0
+        k = int(np.argmax(spectrum))
+        dt = float(np.median(np.diff(t)))
+        period = len(pc) * dt / k if k > 0 and dt > 0 else None
+    if period is None or not np.isfinite(period) or duration <= 2 * WINDOW_CYCLES * period:
+        return None, "whole recording"
+    return WINDOW_CYCLES * period, f"{WINDOW_CYCLES} cycles from the cursor (of {duration:.0f} s; zoom out for all)"
 
 
 # ---------------------------------------------------------------------------------------- the stream
@@ -514,10 +559,12 @@ def _log_table(
     if poses is not None:
         _static(rec, "world", rr.ViewCoordinates.RIGHT_HAND_Z_UP)
     length_unit = "body lengths" if (table.metadata or {}).get("source") == "simulator" else "table units"
+    window, shown = _window(table, phase)
     phase_title = "phase φ (rad) vs time (s)" + (", reversals and pauses marked below 0" if flags is not None else "")
 
     def views() -> list[Any]:
-        made: list[Any] = [_plot("/shape", f"shape channels ({unit}) vs time (s) · time timeline")]
+        made: list[Any] = [_plot("/shape", f"shape channels ({unit}) vs time (s), {shown} · time timeline",
+                                 window=window)]
         if phase is not None:
             made.append(_plot("/phase", phase_title + " · time timeline"))
         if poses is not None:
@@ -687,21 +734,18 @@ def _log_connection(R: _Recording, model: Any, plane: _Plane, cyc: np.ndarray, u
             [_channel_style(i, 1.0) for i in range(d) for _ in range(d)],
         )
     _phased_series(R, "connection/C", C, [f"C_{comp}" for comp in _COMPONENTS], [_style(c) for c in _COMPONENTS])
-    timeline_note = "vs phase (deg) on phase, vs time at each sample's phase on time"
     a_views = [
-        _plot(f"/connection/A/{comp}", f"A {comp} row ({per[comp]} per {unit}), one line per joint · {timeline_note}",
-              legend=d <= 10)
+        _plot(f"/connection/A/{comp}", f"A_{comp} ({per[comp]} per {unit}) per joint · phase, or time", legend=d <= 10)
         for comp in _COMPONENTS
     ]
     da_views = [
-        _plot(f"/connection/dA/{comp}", f"dA/dr {comp} row ({per[comp]} per {unit}²), {d * d} lines coloured by joint i",
-              legend=False)
+        _plot(f"/connection/dA/{comp}", f"dA_{comp}/dr ({per[comp]} per {unit}²), {d * d} lines by joint", legend=False)
         for comp in _COMPONENTS
     ]
     R.tab("connection", rrb.Grid(*a_views, *da_views, grid_columns=3, name="connection"))
     return _plot(
         "/connection/C",
-        f"C(φ) = A θ̇: template body velocity (x, y body lengths/s; θ rad/s) · {timeline_note}",
+        "C(φ), template body velocity (x, y: body lengths/s; θ: rad/s) · phase; on time at each sample's phase",
     )
 
 
@@ -738,10 +782,12 @@ def _log_velocities(R: _Recording, model: Any, table: Any, swimmer: Any) -> None
         for k, comp in enumerate(_COMPONENTS):
             _series(rec, f"velocity/{comp}/{trial}", idx, stacked[rows, k], names, styles)
     unit = {"x": "body lengths/s", "y": "body lengths/s", "theta": "rad/s"}
+    window, shown = _window(table, phase)
     R.tab(
         "body velocity",
         rrb.Vertical(
-            *(_plot(f"/velocity/{comp}", f"body velocity ξ_{comp} ({unit[comp]}) vs time (s) · time timeline")
+            *(_plot(f"/velocity/{comp}", f"body velocity ξ_{comp} ({unit[comp]}) vs time (s), {shown} · time",
+                    window=window)
               for comp in _COMPONENTS),
             name="body velocity",
         ),

@@ -549,15 +549,18 @@ def layout(path: Path) -> dict:
     names = [bp[norm(c)].get("ContainerBlueprint:display_name") for c in contents]
     active = names[[norm(c) for c in contents].index(norm(tabs_entry["ContainerBlueprint:active_tab"]))]
     time_axes = {p.split("/")[2]: e["TimeAxis:view_range"] for p, e in bp.items() if p.endswith("/TimeAxis")}
-    series_views = [p.split("/")[2] for p, e in bp.items()
-                    if e.get("ViewBlueprint:class_identifier") == "TimeSeries"]
+    series_views = {p.split("/")[2]: e.get("ViewBlueprint:display_name", "") for p, e in bp.items()
+                    if e.get("ViewBlueprint:class_identifier") == "TimeSeries"}
     return {
         "tabs": {n: views_under(c) for n, c in zip(names, contents)},
         "active": active,
         "timeline": bp["/time_panel"]["TimePanelBlueprint:timeline"],
         "speed": bp["/time_panel"]["TimePanelBlueprint:playback_speed"],
         "collapsed": {p for p in ("/blueprint_panel", "/selection_panel") if bp[p]["PanelBlueprint:state"] == 2},
-        "whole_time_axis": all(time_axes.get(v) == {"start": None, "end": None} for v in series_views),
+        # the whole recording on the time axis, or a window the view's title states
+        "whole_time_axis": all(time_axes.get(v) == {"start": None, "end": None} or "cycles from the cursor" in name
+                               for v, name in series_views.items()),
+        "windowed": sorted(name for v, name in series_views.items() if time_axes.get(v) != {"start": None, "end": None}),
     }
 
 
@@ -595,6 +598,9 @@ def test_blueprints_open_on_the_answer(tmp_path: Path, sim_table, fitted, scored
         assert got["timeline"] == timeline and got["speed"] == 0.0, label  # opens still, on its own timeline
         assert got["collapsed"] == {"/blueprint_panel", "/selection_panel"}, label
         assert got["whole_time_axis"], label
+        # only per-sample series of long recordings (20 cycles here) are windowed, to WINDOW_CYCLES cycles
+        assert all(n.startswith(("shape channels", "body velocity")) for n in got["windowed"]), label
+        assert bool(got["windowed"]) == (label in ("model", "score")), label
         opening = got["tabs"][active]
         assert {origin for _, origin, _ in opening} == origins, label
         for views in got["tabs"].values():  # every panel of every tab shows something on the opening timeline
@@ -707,3 +713,18 @@ def test_infinite_cot_is_noted_not_dropped(tmp_path: Path) -> None:
     # each gait curve is labelled (the legend of a 2D view)
     labels = {e for e in got if e.endswith("_label")}
     assert labels == {"/gait/start_label", "/gait/optimum_label", "/gait/commanded_label", "/gait/proposed_next_label"}
+
+
+def test_long_series_show_a_stated_window_of_cycles(tmp_path: Path, fitted) -> None:
+    _, table = fitted  # 20 cycles of the simulator at 1 rad/s: period 2 pi s
+    expected = recording.WINDOW_CYCLES * 2 * np.pi
+    for phase in (None, table.true_phase()):  # from the shapes' spectrum, or from the phase
+        window, title = recording._window(table, phase)
+        assert window == pytest.approx(expected, rel=0.01)
+        assert f"{recording.WINDOW_CYCLES} cycles from the cursor" in title
+    target = tmp_path / "long.rrd"
+    recording.record_table(table, target)
+    (axis,) = [e["TimeAxis:view_range"] for p, e in read_blueprint(target).items() if p.endswith("/TimeAxis")]
+    assert (axis["end"] - axis["start"]) / 1e9 == pytest.approx(expected, rel=0.01)
+    short = from_frame(table.data.iloc[:600])  # 6 cycles: shown whole
+    assert recording._window(short, None) == (None, "whole recording")

@@ -14,6 +14,7 @@ one recording at a time, about a minute each.
 from __future__ import annotations
 
 import argparse
+import io
 import os
 import shutil
 import socket
@@ -60,6 +61,14 @@ def _display() -> Iterator[dict[str, str]]:
     finally:
         server.terminate()
         server.wait(10)
+
+
+def _write_small_png(png: bytes, target: Path) -> None:
+    """The screenshot as a 256-colour PNG (Pillow, which matplotlib brings; about a third of the size)."""
+    from PIL import Image
+
+    with Image.open(io.BytesIO(png)) as image:
+        image.convert("RGB").quantize(colors=256, method=Image.Quantize.FASTOCTREE).save(target, optimize=True)
 
 
 def _tabs(viewer: rr.Viewer) -> tuple[Any, str, list[str], list[str]]:
@@ -110,7 +119,7 @@ def shoot(rrd: Path, out: Path, name: str, next_tabs: list[str], env: dict[str, 
         def save(label: str) -> None:
             time.sleep(1.5)
             target = out / f"{name}_{label}.png"
-            target.write_bytes(viewer.take_screenshot(max_size=MAX_SIZE))
+            _write_small_png(viewer.take_screenshot(max_size=MAX_SIZE), target)
             written.append(target)
             print(f"{target.relative_to(REPO) if target.is_relative_to(REPO) else target}", flush=True)
 
@@ -154,7 +163,7 @@ def recordings(directory: Path) -> list[tuple[str, Path, list[str]]]:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # fit-quality warnings are shown inside the recordings
         worm = read_table(REPO / "datasets" / "celegans_N2_brown2013_eigenworms.parquet")
-        make("worm_fit", ["data"], lambda p: fit_summary(worm, record=str(p), channels=[0, 1]))
+        make("worm_fit", [], lambda p: fit_summary(worm, record=str(p), channels=[0, 1]))
         swimmer = Swimmer(9)
         table = from_frame(simulate(swimmer, Gait(*parse_gait_spec("serpenoid:0.6,1", 8)), 30, seed=0))
         model = LocalModel().fit(table)
