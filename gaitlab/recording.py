@@ -447,6 +447,11 @@ def _label(rec: rr.RecordingStream, entity: str, at: np.ndarray, text: str, styl
     )
 
 
+def _styled(archetype: Any, style: Style, **fields: Any) -> Any:
+    """Static colour and radius (line width or point size) of an entity logged with ``send_columns``."""
+    return archetype.from_fields(colors=[style.color], radii=rr.Radius.ui_points(style.width), **fields)
+
+
 def _rightmost(points: np.ndarray) -> np.ndarray:
     return points[int(np.argmax(points[:, 0]))]
 
@@ -504,7 +509,9 @@ def _log_table(
     poses = table.poses() if table.has_pose else None
     names = channel_names(table)
     phase_styles = [Style(CHANNEL_COLORS[0], 1.0), _style("reversal"), _style("pause")]
-    phase_names = ["phase φ (rad, wrapped to 0..2π)", "reversal (phase runs backwards)", "pause (amplitude < threshold)"]
+    phase_names = [
+        "phase φ (rad, wrapped to 0..2π)", "reversal (phase runs backwards)", "pause (amplitude < threshold)"
+    ]
     for trial, rows in _trial_rows(table):
         idx = _time_indexes(times[rows], rows)
         _series(rec, f"shape/{trial}", idx, shapes[rows], names)
@@ -529,7 +536,8 @@ def _log_table(
         pose = poses[rows]
         xyz = _on_ground(pose[:, :2])
         path = _style("path")
-        _static(rec, f"world/{trial}/path", rr.LineStrips3D([xyz], radii=rr.Radius.ui_points(path.width), colors=[path.color]))
+        _static(rec, f"world/{trial}/path", rr.LineStrips3D([xyz], radii=rr.Radius.ui_points(path.width),
+                                                            colors=[path.color]))
         sample = _style("sample")
         _send(
             rec,
@@ -537,14 +545,14 @@ def _log_table(
             indexes=idx,
             columns=rr.Points3D.columns(positions=xyz),
         )
-        _static(rec, f"world/{trial}/position", rr.Points3D.from_fields(colors=[sample.color], radii=rr.Radius.ui_points(sample.width)))
+        _static(rec, f"world/{trial}/position", _styled(rr.Points3D, sample))
         sub = rows[:: max(1, int(np.ceil(len(rows) / MAX_BODY_FRAMES)))]
         sub_idx = _time_indexes(times[sub], sub)
         body = _style("body")
         if swimmer is not None:
             links = _on_ground(swimmer.chain_points(shapes[sub], poses[sub]))
             _send(rec, f"world/{trial}/body", indexes=sub_idx, columns=rr.LineStrips3D.columns(strips=links))
-            _static(rec, f"world/{trial}/body", rr.LineStrips3D.from_fields(colors=[body.color], radii=rr.Radius.ui_points(body.width)))
+            _static(rec, f"world/{trial}/body", _styled(rr.LineStrips3D, body))
         else:
             length = 0.05 * _extent(pose[:, :2])
             heading = length * np.stack([np.cos(poses[sub, 2]), np.sin(poses[sub, 2])], axis=-1)
@@ -560,7 +568,10 @@ def _log_table(
         _static(rec, "world", rr.ViewCoordinates.RIGHT_HAND_Z_UP)
     length_unit = "body lengths" if (table.metadata or {}).get("source") == "simulator" else "table units"
     window, shown = _window(table, phase)
-    phase_title = "phase φ (rad) vs time (s)" + (", reversals and pauses marked below 0" if flags is not None else "")
+    phase_title = "phase φ (rad) vs time (s)"
+    if flags is not None:
+        counts = int(np.sum(flags.reversal)), int(np.sum(flags.pause))
+        phase_title += f", {counts[0]} reversal and {counts[1]} pause samples marked below 0"
 
     def views() -> list[Any]:
         made: list[Any] = [_plot("/shape", f"shape channels ({unit}) vs time (s), {shown} · time timeline",
@@ -568,7 +579,8 @@ def _log_table(
         if phase is not None:
             made.append(_plot("/phase", phase_title + " · time timeline"))
         if poses is not None:
-            made.insert(0, _plane_view("/world", poses[:, :2], f"body in the world plane (x right, y up; {length_unit})"))
+            title = f"body in the world plane (x right, y up; {length_unit})"
+            made.insert(0, _plane_view("/world", poses[:, :2], title))
         return made
 
     return views
@@ -675,13 +687,15 @@ def _log_fold(
     _static(
         rec,
         "cycle/data",
-        rr.Points2D(points, colors=_hue_colors(phase[keep], alpha), radii=rr.Radius.ui_points(data.width), draw_order=10.0),
+        rr.Points2D(points, colors=_hue_colors(phase[keep], alpha), radii=rr.Radius.ui_points(data.width),
+                    draw_order=10.0),
     )
     at = np.linspace(0, PHASE_STEPS, ELLIPSES, endpoint=False).astype(int)
     cov = np.asarray(cycle.covariance(phis[at]), dtype=float).reshape(ELLIPSES, table.dim, table.dim)
     rings = _ellipses(cyc[at], plane.covariances(cov))
     ring = _style("noise ellipse")
-    _static(rec, "cycle/noise_1sd", rr.LineStrips2D(rings, colors=[ring.color], radii=rr.Radius.ui_points(ring.width), draw_order=20.0))
+    _static(rec, "cycle/noise_1sd", rr.LineStrips2D(rings, colors=[ring.color], radii=rr.Radius.ui_points(ring.width),
+                                                    draw_order=20.0))
     marker = _style("sample")
     _send(
         rec,
@@ -689,13 +703,15 @@ def _log_fold(
         indexes=_phase_indexes()[1],
         columns=rr.Points2D.columns(positions=cyc),
     )
-    _static(rec, "cycle/current", rr.Points2D.from_fields(colors=[marker.color], radii=rr.Radius.ui_points(marker.width), draw_order=50.0))
+    _static(rec, "cycle/current", _styled(rr.Points2D, marker, draw_order=50.0))
     for trial, t, rows, _ in R.sampled:
-        _send(rec, f"cycle/sample/{trial}", _time_indexes(t, rows), rr.Points2D.columns(positions=plane.points(shapes[rows])))
-        _static(rec, f"cycle/sample/{trial}", rr.Points2D.from_fields(colors=[marker.color], radii=rr.Radius.ui_points(marker.width), draw_order=50.0))
+        positions = rr.Points2D.columns(positions=plane.points(shapes[rows]))
+        _send(rec, f"cycle/sample/{trial}", _time_indexes(t, rows), positions)
+        _static(rec, f"cycle/sample/{trial}", _styled(rr.Points2D, marker, draw_order=50.0))
     view = rrb.Spatial2DView(
         origin="/cycle",
-        name=f"fitted cycle (yellow) on the data coloured by phase; rings: noise 1 s.d. (PC1, PC2; {_shape_unit(table)})",
+        name="fitted cycle (yellow) on the data coloured by phase; rings: noise 1 s.d. "
+        f"(PC1, PC2; {_shape_unit(table)})",
         visual_bounds=_bounds(cyc, rings, robust=points),
     )
     return view, cyc
@@ -739,7 +755,8 @@ def _log_connection(R: _Recording, model: Any, plane: _Plane, cyc: np.ndarray, u
         for comp in _COMPONENTS
     ]
     da_views = [
-        _plot(f"/connection/dA/{comp}", f"dA_{comp}/dr ({per[comp]} per {unit}²), {d * d} lines by joint", legend=False)
+        _plot(f"/connection/dA/{comp}", f"dA_{comp}/dr ({per[comp]} per {unit}²), {d * d} lines by joint",
+              legend=False)
         for comp in _COMPONENTS
     ]
     R.tab("connection", rrb.Grid(*a_views, *da_views, grid_columns=3, name="connection"))
@@ -859,8 +876,7 @@ def _log_gradient(
     style = _style("gradient")
     cycle_style = _style("limit cycle")
     closed = np.vstack([current, current[:1]])
-    _static(rec, "gradient_view/scored_cycle", rr.LineStrips2D([closed], colors=[cycle_style.color],
-                                                                radii=rr.Radius.ui_points(cycle_style.width), draw_order=30.0))
+    _static(rec, "gradient_view/scored_cycle", _styled(rr.LineStrips2D, cycle_style, strips=[closed], draw_order=30.0))
     _static(
         rec,
         "gradient_view/gradient",
@@ -882,7 +898,8 @@ def _log_gradient(
         nxt = _style("next gait")
         _static(rec, "gradient_view/next_gait", rr.LineStrips2D([strip], colors=[nxt.color],
                                                                 radii=rr.Radius.ui_points(nxt.width), draw_order=32.0))
-        _label(rec, "gradient_view/next_gait_label", strip[int(np.argmin(strip[:, 0]))], "proposed next gait (eq. 22 step)", nxt)
+        leftmost = strip[int(np.argmin(strip[:, 0]))]
+        _label(rec, "gradient_view/next_gait_label", leftmost, "proposed next gait (eq. 22 step)", nxt)
         shown.append(strip)
     direction = score.get("direction", "x")
     series = _plot(
@@ -975,7 +992,8 @@ def score_text(score: Mapping[str, Any]) -> str:
     if "verdict" in score:
         lines += [f"**{score['verdict']}**", ""]
     cost = f"cost: {cost_in_words(score.get('cost', 'measured'))}"
-    lines.append(f"*Efficiency = net displacement along {direction} per unit cost (body lengths per unit cost); {cost}.*")
+    lines.append(f"*Efficiency = net displacement along {direction} per unit cost (body lengths per unit cost); "
+                 f"{cost}.*")
     lines.append("")
     if "efficiency" in score:
         source = {"recording": "from the recording's own cycles", "model": "from the local model"}.get(
@@ -1226,10 +1244,10 @@ def record_optimization(
     cot = _floats(history, "cot")
     if cot is not None:
         infinite = [int(i) for i, c in zip(commanded.iteration, cot) if np.isinf(c)]
-        title = "cost of transport COT = cost per body length vs trial"
+        title = "COT = cost per body length vs trial"
         if infinite:
             shown_at = ", ".join(str(i) for i in infinite)
-            title += f" (∞ at trial {shown_at}: no net displacement, not drawn)"
+            title += f" (∞ at trial {shown_at}, not drawn: see notes)"
             notes.append(f"COT is infinite at trial(s) {shown_at}: the gait made no net displacement along the "
                          "direction (efficiency 0), so those points are not drawn on the COT axis.")
         _series(rec, "cot", idx, np.where(np.isfinite(cot), cot, np.nan), ["COT"], [_style("COT")])
@@ -1239,12 +1257,14 @@ def record_optimization(
         displacement = displacement.reshape(n, 3)
         _series(rec, "displacement/translation", idx, displacement[:, :2], ["x", "y"], [_style("x"), _style("y")])
         _series(rec, "displacement/rotation", idx, displacement[:, 2], ["theta"], [_style("theta")])
-        progress.append(_plot("/displacement/translation", "net displacement per cycle x, y (body lengths) · iteration"))
+        progress.append(_plot("/displacement/translation",
+                              "net displacement per cycle x, y (body lengths) · iteration"))
         progress.append(_plot("/displacement/rotation", "net rotation per cycle θ (rad) · iteration"))
     for entity, values, name, title in (
         ("cost", cost, "cost", "cost per cycle ∫√P dt (cost units) · iteration"),
         ("step", _floats(history, "step"), "step size", "step size (norm of the parameter change) · iteration"),
-        ("Z", _floats(history, "Z"), "Z (eq. 22)", "Z (eq. 22): noise standard deviations between the gait and the next · iteration"),
+        ("Z", _floats(history, "Z"), "Z (eq. 22)",
+         "Z (eq. 22): noise standard deviations between the gait and the next · iteration"),
     ):
         if values is not None:
             _series(rec, entity, idx, values, [name], [_style(name)])
@@ -1252,7 +1272,8 @@ def record_optimization(
     if notes:
         _static(rec, "notes", rr.TextDocument("\n\n".join(notes), media_type=rr.MediaType.MARKDOWN))
         views.append(rrb.TextDocumentView(origin="/notes", name="notes"))
-    right = rrb.Vertical(*views, row_shares=[3 if isinstance(v, rrb.TimeSeriesView) else 1 for v in views]) if views else None
+    shares = [3 if isinstance(v, rrb.TimeSeriesView) else 1 for v in views]
+    right = rrb.Vertical(*views, row_shares=shares) if views else None
     R.tab("optimization", rrb.Horizontal(gait_view, right, name="optimization") if right else
           rrb.Vertical(gait_view, name="optimization"))
     if progress:
@@ -1328,7 +1349,9 @@ def record_study(results: Mapping[str, Any], path: str | os.PathLike[str] | None
     return R.finish(path)
 
 
-_MODEL_STYLES = {"data_driven": "data-driven (eq. 12)", "analytic": "analytic (eq. 16)", "template": "template (eq. 17)"}
+_MODEL_STYLES = {
+    "data_driven": "data-driven (eq. 12)", "analytic": "analytic (eq. 16)", "template": "template (eq. 17)"
+}
 
 
 def _record_accuracy(results: Mapping[str, Any], path: str | os.PathLike[str] | None) -> bytes | None:
@@ -1346,7 +1369,8 @@ def _record_accuracy(results: Mapping[str, Any], path: str | os.PathLike[str] | 
         if values.shape[0] != noise.size:
             raise ValueError(f"results['links']['{links}']['rms'] lists do not match the {noise.size} noise levels")
         idx = [rr.TimeColumn("noise_level", sequence=np.arange(noise.size))]
-        styles = [_style(_MODEL_STYLES[m]) if m in _MODEL_STYLES else _channel_style(j, 2.0) for j, m in enumerate(models)]
+        styles = [_style(_MODEL_STYLES[m]) if m in _MODEL_STYLES else _channel_style(j, 2.0)
+                  for j, m in enumerate(models)]
         _series(R.rec, f"accuracy/{_entity_name(links)}_links", idx, values, models, styles)
         levels = ", ".join(f"{i}: {v:g}" for i, v in enumerate(noise))
         notes.append(f"{links} links: noise levels (x eta) by index: {levels}")

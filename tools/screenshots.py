@@ -90,7 +90,7 @@ def _tabs(viewer: rr.Viewer) -> tuple[Any, str, list[str], list[str]]:
 
 def shoot(rrd: Path, out: Path, name: str, next_tabs: list[str], env: dict[str, str]) -> list[Path]:
     """Open ``rrd`` in a fresh viewer (fresh HOME: no remembered layout), save ``NAME_open.png`` as opened
-    and ``NAME_TAB.png`` for each of ``next_tabs``."""
+    and ``NAME_TAB.png`` for each of ``next_tabs`` (``TAB@TIMELINE``: on that timeline, cursor at its start)."""
     port = _free_port()
     home = Path(tempfile.mkdtemp(prefix="gaitlab-shot-"))
     binary = Path(rerun_cli.__file__).parent / "rerun"
@@ -124,13 +124,23 @@ def shoot(rrd: Path, out: Path, name: str, next_tabs: list[str], env: dict[str, 
             print(f"{target.relative_to(REPO) if target.is_relative_to(REPO) else target}", flush=True)
 
         save("open")
+        opening = viewer.get_state().recordings[0].current_timeline
         info, root, tabs, names = _tabs(viewer)
-        for tab in next_tabs:
+        for spec in next_tabs:
+            tab, _, timeline = spec.partition("@")
             if tab not in names:
                 raise RuntimeError(f"{rrd.name} has no tab {tab!r} (tabs: {names})")
             viewer.set_blueprint({root: {"ContainerBlueprint": {"active_tab": tabs[names.index(tab)]}}},
                                  store_id=info.store_id, mode="partial")
-            save(tab.replace(" ", "_"))
+            if timeline:  # plots keep the previous timeline's y range for a few frames: move the cursor twice
+                viewer.set_time(timeline, sequence=0, play_state="paused")
+                time.sleep(3)
+                viewer.set_time(timeline, sequence=1, play_state="paused")
+                time.sleep(3)
+            elif viewer.get_state().recordings[0].current_timeline != opening:
+                viewer.set_time(opening)
+                time.sleep(3)
+            save(tab.replace(" ", "_") + (f"_on_{timeline}" if timeline else ""))
     finally:
         viewer_proc.terminate()
         try:
@@ -167,7 +177,7 @@ def recordings(directory: Path) -> list[tuple[str, Path, list[str]]]:
         swimmer = Swimmer(9)
         table = from_frame(simulate(swimmer, Gait(*parse_gait_spec("serpenoid:0.6,1", 8)), 30, seed=0))
         model = LocalModel().fit(table)
-        make("nine_link_fit", ["connection", "body velocity"], lambda p: record_model(model, table, p))
+        make("nine_link_fit", ["connection@phase", "body velocity"], lambda p: record_model(model, table, p))
         score = score_gait(table, cost="measured", bootstrap=50, refits=20, seed=0, model=model)
         make("nine_link_score", ["cycle"], lambda p: record_score(score, table, p, model=model))
         result = run_simulated_optimization(3, "pair:0,1", iterations=10, cycles=10, seed=0)
