@@ -1320,7 +1320,7 @@ def record_study(results: Mapping[str, Any], path: str | os.PathLike[str] | None
     for g, (group, members) in enumerate(groups.items()):
         part = _entity_name(group)
         color = CHANNEL_COLORS[g % len(CHANNEL_COLORS)]
-        thin, wide = Style((*color[:3], 110), 0.75), Style(color, 2.5)
+        thin, wide = Style((*color[:3], 150), 1.0), Style(color, 2.5)
         for i, run in enumerate(members):
             name = _entity_name(run.get("spec", {}).get("run_id", i))
             for key in ("efficiency", "cost", "displacement"):
