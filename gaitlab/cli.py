@@ -1,7 +1,8 @@
 """The ``gaitlab`` command: simulate, evaluate, fit, score, optimize, experiment, serve, demo.
 
-Every sub-command prints a short human summary, or JSON with ``--json``. Bad input exits with status 2 and
-one line on standard error that names what is wrong; no traceback for user errors.
+Every sub-command prints a short human summary, or JSON with ``--json``. Bad input (gaitlab.errors.InputError,
+or a file that cannot be opened) exits with status 2 and one line on standard error that names what is wrong;
+anything else is a bug and ends with its traceback.
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ from typing import Any, Callable, Sequence
 import numpy as np
 
 from gaitlab.constants import NOISE_FREE_SAMPLES, TWO_PI, cost_of_transport
+from gaitlab.errors import InputError
 from gaitlab.studies.experiments import STUDIES
 
 EXAMPLES = {
@@ -29,10 +31,6 @@ EXAMPLES = {
     "serve": "GAITLAB_API_KEYS=\"$(openssl rand -hex 24)\" gaitlab serve --host 0.0.0.0 --port 8000 --data-dir /data",
     "demo": "gaitlab demo --out out/demo",
 }
-
-
-class UserError(Exception):
-    """A problem with what the user asked for; reported in one line with exit status 2."""
 
 
 def _emit(payload: dict[str, Any], as_json: bool, human: Callable[[dict[str, Any]], str]) -> None:
@@ -306,7 +304,7 @@ def _cmd_serve(args: argparse.Namespace) -> int:
     try:
         from service.server import run
     except ImportError as exc:  # the service extra is optional
-        raise UserError(f"the service needs the 'service' extra: pip install 'gaitlab[service]' ({exc})") from exc
+        raise InputError(f"the service needs the 'service' extra: pip install 'gaitlab[service]' ({exc})") from exc
     run(host=args.host, port=args.port, data_dir=args.data_dir, workers=args.workers)
     return 0
 
@@ -475,7 +473,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 return args.handler(args)
             finally:
                 _summarize_warnings(caught)
-    except (UserError, ValueError, FileNotFoundError, IsADirectoryError, PermissionError) as exc:
+    except (InputError, FileNotFoundError, IsADirectoryError, PermissionError) as exc:
         print(f"gaitlab {args.command}: error: {exc}", file=sys.stderr)
         return 2
     except BrokenPipeError:  # output piped into head and the like

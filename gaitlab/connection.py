@@ -31,6 +31,7 @@ import numpy as np
 from threadpoolctl import ThreadpoolController
 
 from gaitlab.constants import TWO_PI
+from gaitlab.errors import InputError
 from gaitlab.fourier import fourier_design
 
 MIN_BINS = 8                   # fewest phase bins (and windows no wider than 2 pi / MIN_BINS)
@@ -78,13 +79,13 @@ def check_samples(name: str, x: np.ndarray, n: int, cols: int | None = None) -> 
     """x as a float (n, cols) matrix of finite values, else ValueError naming `name` and the bad rows."""
     x = np.asarray(x, dtype=float)
     if x.ndim != 2 or (cols is not None and x.shape[1] != cols):
-        raise ValueError(f"{name}: expected shape (n, {cols if cols is not None else 'd'}), got {x.shape}")
+        raise InputError(f"{name}: expected shape (n, {cols if cols is not None else 'd'}), got {x.shape}")
     if x.shape[0] != n:
-        raise ValueError(f"{name}: {x.shape[0]} rows, but phase has {n}")
+        raise InputError(f"{name}: {x.shape[0]} rows, but phase has {n}")
     bad = ~np.isfinite(x).reshape(n, -1).all(axis=1)
     if bad.any():
         rows = np.flatnonzero(bad)
-        raise ValueError(f"{name}: {rows.size} non-finite rows (first rows {rows[:5].tolist()})")
+        raise InputError(f"{name}: {rows.size} non-finite rows (first rows {rows[:5].tolist()})")
     return x
 
 
@@ -129,7 +130,7 @@ def fit_binned_regression(
     With ``diagnostics=False`` (a refit with the ridge and smoothing order of an earlier fit, as a bootstrap
     makes) only the coefficients are computed: no held-out blocks, standard errors or conditioning."""
     if not diagnostics and (ridge is None or smoothing_order is None):
-        raise ValueError(f"{label}: a fit without diagnostics needs ridge and smoothing_order (an earlier fit's)")
+        raise InputError(f"{label}: a fit without diagnostics needs ridge and smoothing_order (an earlier fit's)")
     phase = np.asarray(phase, dtype=float)
     n, p = phase.shape[0], n_unknowns
     q = targets.shape[1]
@@ -138,21 +139,21 @@ def fit_binned_regression(
     need_n = MIN_BINS * min_per_unknown * p
     need_cycles = int(np.ceil(max(need_n / per_cycle, min_cycles))) if per_cycle > 0 else None
     if round(cycles, 1) < min_cycles or n < need_n:  # rounding: an estimated phase may span 3.97 of 4 cycles
-        raise ValueError(
+        raise InputError(
             f"{label}: {n} samples over {cycles:.2f} cycles cannot identify {p} unknowns per phase bin "
             f"(at least {min_cycles:g} cycles, and each of {MIN_BINS} bins needs >= {min_per_unknown:g} x {p} "
             f"samples); need at least {need_cycles} cycles at {per_cycle:.0f} samples per cycle")
 
     M = int(phase_bins) if phase_bins is not None else int(np.clip(n // (target_per_unknown * p), MIN_BINS, MAX_BINS))
     if M < 3:
-        raise ValueError(f"{label}: phase_bins must be >= 3, got {phase_bins}")
+        raise InputError(f"{label}: phase_bins must be >= 3, got {phase_bins}")
     h = TWO_PI / M
     if window is None:
         w = max(h, min(TWO_PI * target_per_unknown * p / n, TWO_PI / MIN_BINS))
     else:
         w = float(window)
         if not 0.0 < w <= TWO_PI:
-            raise ValueError(f"{label}: window must be in (0, 2 pi], got {window}")
+            raise InputError(f"{label}: window must be in (0, 2 pi], got {window}")
 
     psi = np.mod(phase, TWO_PI)
 
@@ -175,7 +176,7 @@ def fit_binned_regression(
         n_idx, m_idx, counts = pairs(w)
     if counts.min() < min_per_unknown * p:
         m = int(np.argmin(counts))
-        raise ValueError(
+        raise InputError(
             f"{label}: phase bin {m} (phase {m * h - w / 2:.2f}..{m * h + w / 2:.2f} rad) has {counts[m]} samples, "
             f"needs >= {min_per_unknown:g} x {p}; record more cycles (about {need_cycles}) or set a wider window")
 
@@ -253,7 +254,7 @@ def fit_binned_regression(
         lam_best = RIDGE_GRID[i]
     else:
         if ridge < 0:
-            raise ValueError(f"{label}: ridge must be >= 0, got {ridge}")
+            raise InputError(f"{label}: ridge must be >= 0, got {ridge}")
         lam_best = float(ridge)
         scores = {}
         if diagnostics:
@@ -283,7 +284,7 @@ def fit_binned_regression(
     k_max = (M - 2) // 2  # keep 2K+1 < M so the GCV denominator stays positive
     if smoothing_order is not None:
         if not 0 <= smoothing_order <= k_max:
-            raise ValueError(f"{label}: smoothing_order must be in 0..{k_max} for {M} phase bins, got {smoothing_order}")
+            raise InputError(f"{label}: smoothing_order must be in 0..{k_max} for {M} phase bins, got {smoothing_order}")
         K = int(smoothing_order)
     else:
         wts = 1.0 / np.maximum(np.mean(se.reshape(M, p * q) ** 2, axis=0), 1e-300)
@@ -311,7 +312,7 @@ def prediction_inputs(phase, r, r_dot, d: int) -> tuple[np.ndarray, np.ndarray, 
     except (ValueError, IndexError):
         ok = False
     if not ok:
-        raise ValueError(f"predict: need r and r_dot (..., {d}) and phase broadcastable to r's leading axes; "
+        raise InputError(f"predict: need r and r_dot (..., {d}) and phase broadcastable to r's leading axes; "
                          f"got r {r.shape}, r_dot {r_dot.shape}, phase {phase.shape}")
     return np.broadcast_to(phase, r.shape[:-1]), r, r_dot
 

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from gaitlab.errors import InputError
+
 #: One cycle of phase, in radians.
 TWO_PI = 2.0 * np.pi
 
@@ -22,7 +24,7 @@ STEP_TOLERANCE = 0.05
 def direction_index(direction: str) -> int:
     """Index of a direction name ("x", "y" or "theta") in a displacement (ValueError otherwise)."""
     if direction not in DIRECTIONS:
-        raise ValueError(f"direction must be one of {tuple(DIRECTIONS)}; got {direction!r}")
+        raise InputError(f"direction must be one of {tuple(DIRECTIONS)}; got {direction!r}")
     return DIRECTIONS[direction]
 
 

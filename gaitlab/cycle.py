@@ -19,6 +19,7 @@ import numpy.typing as npt
 import scipy.linalg
 
 from gaitlab.constants import TWO_PI
+from gaitlab.errors import InputError
 from gaitlab.fourier import (fold_grams, fold_labels, fourier_derivative_design, fourier_design, inv_ridged,
                              smallest_adequate)
 from gaitlab.phase import cycle_groups
@@ -68,12 +69,12 @@ def _as_phase_rate(phase_rate: npt.ArrayLike, n: int) -> np.ndarray:
     if rate.ndim == 0:
         rate = np.full(n, float(rate))
     if rate.shape != (n,):
-        raise ValueError(f"phase_rate must be a scalar or shape ({n},), got shape {rate.shape}")
+        raise InputError(f"phase_rate must be a scalar or shape ({n},), got shape {rate.shape}")
     bad = np.flatnonzero(~np.isfinite(rate))
     if len(bad):
-        raise ValueError(f"phase_rate must be finite; rows {bad[0]}..{bad[-1]} are not")
+        raise InputError(f"phase_rate must be finite; rows {bad[0]}..{bad[-1]} are not")
     if not np.median(rate) > 0:
-        raise ValueError(f"phase_rate must be positive on the whole (median {np.median(rate):.3g})")
+        raise InputError(f"phase_rate must be positive on the whole (median {np.median(rate):.3g})")
     return rate
 
 
@@ -111,7 +112,7 @@ class LimitCycle:
         """Fit theta(phi) (sec. 4): phase (n,) wrapped or unwrapped, r and r_dot (n, d), phase_rate dphi/dt."""
         phase = np.asarray(phase, dtype=float)
         if phase.ndim != 1:
-            raise ValueError(f"phase must be 1-D (n,), got shape {phase.shape}")
+            raise InputError(f"phase must be 1-D (n,), got shape {phase.shape}")
         n = len(phase)
         r = np.asarray(r, dtype=float)
         r_dot = np.asarray(r_dot, dtype=float)
@@ -121,14 +122,14 @@ class LimitCycle:
             r_dot = r_dot[:, None]
         for name, arr in (("r", r), ("r_dot", r_dot)):
             if arr.shape[0] != n or arr.ndim != 2:
-                raise ValueError(f"{name} must have shape ({n}, d) to match phase, got {arr.shape}")
+                raise InputError(f"{name} must have shape ({n}, d) to match phase, got {arr.shape}")
         if r.shape != r_dot.shape:
-            raise ValueError(f"r {r.shape} and r_dot {r_dot.shape} must have the same shape")
+            raise InputError(f"r {r.shape} and r_dot {r_dot.shape} must have the same shape")
         for name, arr in (("phase", phase), ("r", r), ("r_dot", r_dot)):
             bad = ~np.isfinite(arr.reshape(n, -1)).all(axis=1)
             if bad.any():
                 rows = np.flatnonzero(bad)
-                raise ValueError(f"{name} has non-finite values in rows {rows[0]}..{rows[-1]}")
+                raise InputError(f"{name} has non-finite values in rows {rows[0]}..{rows[-1]}")
         rate = _as_phase_rate(phase_rate, n)
         # omega needs dr/dphi = r_dot / phase_rate: leave out reversals and pauses (rate < 10 % of typical)
         use = rate > _MIN_RATE_FRACTION * np.median(rate)
@@ -137,7 +138,7 @@ class LimitCycle:
         n_cycles = int(groups.max()) + 1
         if self.order is None:
             if n_cycles < 4:  # cross-validation leaves whole cycles out: 3 full cycles and the partial ends
-                raise ValueError(
+                raise InputError(
                     f"the data span {np.ptp(phase) / TWO_PI:.1f} cycles of phase; choosing the cycle's Fourier "
                     "order needs at least 3 (record more cycles, or pass order= explicitly)")
             max_order = int(min(self.max_order, max((n // 8 - 1) // 2, 1)))
@@ -145,12 +146,12 @@ class LimitCycle:
             self.order_, self.cv_errors_ = self._select(phase[s], r[s], y[s], use[s], groups[s], max_order)
         else:
             if int(self.order) < 1:
-                raise ValueError(f"order must be >= 1, got {self.order}")
+                raise InputError(f"order must be >= 1, got {self.order}")
             self.order_, self.cv_errors_ = int(self.order), None
         if n < 2 * (2 * self.order_ + 1):
-            raise ValueError(f"{n} samples are too few for Fourier order {self.order_} (need >= {2 * (2 * self.order_ + 1)})")
+            raise InputError(f"{n} samples are too few for Fourier order {self.order_} (need >= {2 * (2 * self.order_ + 1)})")
         if use.sum() < 2 * (2 * self.order_ + 1):
-            raise ValueError(f"only {int(use.sum())} samples have a usable phase_rate (> 10 % of its median)")
+            raise InputError(f"only {int(use.sum())} samples have a usable phase_rate (> 10 % of its median)")
         phi = np.mod(phase, TWO_PI)
         X = fourier_design(phi, self.order_)
         gram_inv = np.linalg.pinv(X.T @ X)
@@ -224,11 +225,11 @@ class LimitCycle:
             bins = int(np.clip(n // (10 * (d + 1) ** 2), 8, 32))
         bins = int(bins)
         if bins < 3:
-            raise ValueError(f"covariance_bins must be >= 3, got {bins}")
+            raise InputError(f"covariance_bins must be >= 3, got {bins}")
         label = np.minimum((phi / TWO_PI * bins).astype(int), bins - 1)
         counts = np.bincount(label, minlength=bins)
         if counts.min() < d + 1:
-            raise ValueError(
+            raise InputError(
                 f"phase bin {int(np.argmin(counts))} of {bins} holds {counts.min()} samples; "
                 f"need >= {d + 1} for a {d}x{d} covariance (fewer covariance_bins or more data)"
             )
@@ -254,7 +255,7 @@ class LimitCycle:
     # ------------------------------------------------------------------ evaluation
     def _check(self) -> None:
         if not hasattr(self, "coefficients_"):
-            raise ValueError("LimitCycle is not fitted; call fit(phase, r, r_dot, phase_rate) first")
+            raise InputError("LimitCycle is not fitted; call fit(phase, r, r_dot, phase_rate) first")
 
     def shape(self, phi: npt.ArrayLike) -> np.ndarray:
         """theta(phi) -> (..., d)."""
@@ -271,7 +272,7 @@ class LimitCycle:
         r = np.asarray(r, dtype=float)
         theta = self.shape(phase)
         if r.shape != theta.shape:
-            raise ValueError(f"r must have shape {theta.shape} to match phase, got {r.shape}")
+            raise InputError(f"r must have shape {theta.shape} to match phase, got {r.shape}")
         return r - theta
 
     def covariance(self, phi: npt.ArrayLike) -> np.ndarray:

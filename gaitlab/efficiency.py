@@ -24,6 +24,7 @@ from scipy import optimize as sp_optimize
 
 from gaitlab import se2
 from gaitlab.constants import DIRECTIONS, NOISE_FREE_SAMPLES, TWO_PI, direction_index
+from gaitlab.errors import InputError, NoMotionError
 from gaitlab.phase import cycle_starts
 
 
@@ -121,7 +122,7 @@ def _field(model_or_swimmer: Any, phase_offset: float | None, parameterization: 
         if phase_offset is None:
             phase_offset = align_phase(model_or_swimmer, parameterization, p)
         return ModelField(model_or_swimmer, phase_offset)
-    raise ValueError(
+    raise InputError(
         f"model_or_swimmer must be a Swimmer or a fitted LocalModel; got {type(model_or_swimmer).__name__}"
     )
 
@@ -129,7 +130,7 @@ def _field(model_or_swimmer: Any, phase_offset: float | None, parameterization: 
 def cycle_phases(samples: int) -> NDArray:
     """The closed sampling phi_k = 2 pi k / K, k = 0..K."""
     if isinstance(samples, bool) or not isinstance(samples, (int, np.integer)) or samples < 8:
-        raise ValueError(f"samples must be an integer >= 8; got {samples!r}")
+        raise InputError(f"samples must be an integer >= 8; got {samples!r}")
     return np.linspace(0.0, TWO_PI, int(samples) + 1)
 
 
@@ -173,7 +174,7 @@ def cycle_gradient(field: Any, shapes: NDArray, phi: NDArray, direction: str):
     inv = np.divide(1.0, seg, out=np.zeros_like(seg), where=seg > 0)
     cost = seg.sum()
     if cost <= 0:
-        raise ValueError("the gait does not move (zero cost): efficiency and its gradient are undefined")
+        raise NoMotionError("the gait does not move (zero cost): efficiency and its gradient are undefined")
     ds_ddr = Mdr * inv[:, None]
     ds_drmid = 0.5 * np.einsum("ki,kijl,kj->kl", dr, dM, dr) * inv[:, None]
 
@@ -220,7 +221,7 @@ def efficiency_and_gradient(
     """
     p = np.asarray(p, dtype=float)
     if p.shape != (parameterization.n_params,):
-        raise ValueError(f"p must have shape ({parameterization.n_params},); got {p.shape}")
+        raise InputError(f"p must have shape ({parameterization.n_params},); got {p.shape}")
     field = _field(model_or_swimmer, phase_offset, parameterization, p)
     phi = cycle_phases(samples)
     shapes = parameterization.shapes(p, phi)
@@ -254,7 +255,7 @@ def shape_field_gradient(
     """Efficiency of a sampled closed cycle (K+1, d) at phi_k = 2 pi k / K and its field gradient (K, d)."""
     shapes = np.asarray(shapes, dtype=float)
     if shapes.ndim != 2 or shapes.shape[0] < 9:
-        raise ValueError(f"shapes must have shape (K+1, d) with K >= 8; got {shapes.shape}")
+        raise InputError(f"shapes must have shape (K+1, d) with K >= 8; got {shapes.shape}")
     field = _field(model_or_swimmer, phase_offset, None, None)
     phi = cycle_phases(shapes.shape[0] - 1)
     gamma, _, _, grad = cycle_gradient(field, shapes, phi, direction)
@@ -301,7 +302,7 @@ def true_optimum(
         shapes = parameterization.shapes(p, phi)
         try:
             gamma, _, _, grad = cycle_gradient(field, shapes, phi, direction)
-        except ValueError:
+        except NoMotionError:
             return 0.0, np.zeros_like(p)
         return -gamma, -np.einsum("kd,kdn->n", grad, parameterization.jacobian(p, phi))
 
@@ -349,9 +350,9 @@ def measured_cycles(table: Any, phase: ArrayLike, direction: str = "x", cost: An
     direction_index(direction)
     phase = np.asarray(phase, dtype=float)
     if phase.shape != (table.n_rows,):
-        raise ValueError(f"phase must have one value per row ({table.n_rows}); got shape {phase.shape}")
+        raise InputError(f"phase must have one value per row ({table.n_rows}); got shape {phase.shape}")
     if not table.has_pose:
-        raise ValueError("the table has no pose columns (x, y, theta): displacement cannot be measured")
+        raise InputError("the table has no pose columns (x, y, theta): displacement cannot be measured")
     poses, t = table.poses(), table.times()
     if table.has_power:
         power = table.power()
@@ -359,7 +360,7 @@ def measured_cycles(table: Any, phase: ArrayLike, direction: str = "x", cost: An
         rdot = table.shape_velocities()
         power = np.einsum("ni,nij,nj->n", rdot, np.asarray(cost.metric(table.shapes(), phase)), rdot)
     else:
-        raise ValueError("the table has no power column and no cost model was given")
+        raise InputError("the table has no power column and no cost model was given")
     rate = np.sqrt(np.maximum(power, 0.0))
     trial = table.trial_labels()
     displacement, cycle_cost = [], []
@@ -375,5 +376,5 @@ def measured_cycles(table: Any, phase: ArrayLike, direction: str = "x", cost: An
         displacement.append(se2.compose(se2.inverse(poses[cut[:-1]]), poses[cut[1:]]))
         cycle_cost.append(cum[local[1:]] - cum[local[:-1]])
     if not displacement:
-        raise ValueError("the table holds no complete cycle of the estimated phase")
+        raise InputError("the table holds no complete cycle of the estimated phase")
     return MeasuredCycles(np.concatenate(displacement), np.concatenate(cycle_cost), direction)

@@ -16,6 +16,7 @@ from typing import Any, Union
 import numpy as np
 
 from gaitlab.constants import TWO_PI
+from gaitlab.errors import InputError
 from gaitlab.fourier import fourier_derivative_design, fourier_design
 from gaitlab.io import atomic_write_text
 
@@ -24,13 +25,13 @@ def _phases(phi: Any) -> np.ndarray:
     """Phases as a float 1-D array (ValueError otherwise)."""
     phi = np.asarray(phi, dtype=float)
     if phi.ndim != 1:
-        raise ValueError(f"phi must be a 1-D array of phases, got shape {phi.shape}")
+        raise InputError(f"phi must be a 1-D array of phases, got shape {phi.shape}")
     return phi
 
 
 def _check_int(name: str, value: Any, minimum: int) -> int:
     if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
-        raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
+        raise InputError(f"{name} must be an integer >= {minimum}, got {value!r}")
     return int(value)
 
 
@@ -64,7 +65,7 @@ class EllipseBumps:
     def _split(self, p: Any) -> tuple[np.ndarray, ...]:
         p = np.asarray(p, dtype=float)
         if p.ndim < 1 or p.shape[-1] != self.n_params:
-            raise ValueError(f"params must have last axis {self.n_params}, got shape {p.shape}")
+            raise InputError(f"params must have last axis {self.n_params}, got shape {p.shape}")
         blocks = p.reshape(p.shape[:-1] + (self.dim, 3 + self.order))
         return blocks[..., 0], blocks[..., 1], blocks[..., 2], blocks[..., 3:]
 
@@ -143,7 +144,7 @@ class Fourier:
     def _blocks(self, p: Any) -> np.ndarray:
         p = np.asarray(p, dtype=float)
         if p.ndim < 1 or p.shape[-1] != self.n_params:
-            raise ValueError(f"params must have last axis {self.n_params}, got shape {p.shape}")
+            raise InputError(f"params must have last axis {self.n_params}, got shape {p.shape}")
         return p.reshape(p.shape[:-1] + (self.dim, 1 + 2 * self.order))
 
     def basis(self, phi: Any) -> np.ndarray:
@@ -184,7 +185,7 @@ def cycle_parameterization(coefficients: Any) -> tuple[Fourier, np.ndarray]:
     (Fourier(dim, K), params) that traces it: the same columns, joint-major."""
     coef = np.asarray(coefficients, dtype=float)
     if coef.ndim != 2 or coef.shape[0] % 2 != 1:
-        raise ValueError(f"coefficients must have shape (2K+1, dim); got {coef.shape}")
+        raise InputError(f"coefficients must have shape (2K+1, dim); got {coef.shape}")
     return Fourier(coef.shape[1], (coef.shape[0] - 1) // 2), coef.T.ravel()
 
 
@@ -195,13 +196,13 @@ _KINDS = {"ellipse_bumps": EllipseBumps, "fourier": Fourier}
 def parameterization_from_dict(d: Any) -> Parameterization:
     """Inverse of ``to_dict``: ``{"kind": "ellipse_bumps"|"fourier", "dim": int, "order": int}``."""
     if not isinstance(d, dict):
-        raise ValueError(f"parameterization must be a dict, got {type(d).__name__}")
+        raise InputError(f"parameterization must be a dict, got {type(d).__name__}")
     kind = d.get("kind")
     if kind not in _KINDS:
-        raise ValueError(f"parameterization kind must be one of {sorted(_KINDS)}, got {kind!r}")
+        raise InputError(f"parameterization kind must be one of {sorted(_KINDS)}, got {kind!r}")
     extra = set(d) - {"kind", "dim", "order"}
     if extra or "dim" not in d or "order" not in d:
-        raise ValueError(f"parameterization needs exactly keys kind, dim, order; got {sorted(d)}")
+        raise InputError(f"parameterization needs exactly keys kind, dim, order; got {sorted(d)}")
     return _KINDS[kind](dim=d["dim"], order=d["order"])
 
 
@@ -214,12 +215,12 @@ class Gait:
 
     def __post_init__(self) -> None:
         if not isinstance(self.parameterization, (EllipseBumps, Fourier)):
-            raise ValueError(f"parameterization must be EllipseBumps or Fourier, got {self.parameterization!r}")
+            raise InputError(f"parameterization must be EllipseBumps or Fourier, got {self.parameterization!r}")
         params = np.array(self.params, dtype=float)
         if params.shape != (self.parameterization.n_params,):
-            raise ValueError(f"params must have shape ({self.parameterization.n_params},), got {params.shape}")
+            raise InputError(f"params must have shape ({self.parameterization.n_params},), got {params.shape}")
         if not np.all(np.isfinite(params)):
-            raise ValueError("params must be finite")
+            raise InputError("params must be finite")
         params.flags.writeable = False
         object.__setattr__(self, "params", params)
 
@@ -243,13 +244,13 @@ class Gait:
     @classmethod
     def from_dict(cls, d: Any) -> "Gait":
         if not isinstance(d, dict) or set(d) != {"parameterization", "params"}:
-            raise ValueError('gait must be a dict with exactly keys "parameterization" and "params"')
+            raise InputError('gait must be a dict with exactly keys "parameterization" and "params"')
         params = d["params"]
         numeric_array = isinstance(params, np.ndarray) and params.dtype.kind in "iuf"
         if not numeric_array and not (
             isinstance(params, list) and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in params)
         ):
-            raise ValueError("gait params must be a list of numbers")
+            raise InputError("gait params must be a list of numbers")
         return cls(parameterization_from_dict(d["parameterization"]), np.asarray(params, dtype=float))
 
     def save(self, path: str | os.PathLike[str]) -> None:
@@ -263,7 +264,7 @@ class Gait:
         try:
             d = json.loads(Path(path).read_text())
         except json.JSONDecodeError as exc:
-            raise ValueError(f"gait file {path} is not valid JSON: {exc}") from exc
+            raise InputError(f"gait file {path} is not valid JSON: {exc}") from exc
         if isinstance(d, dict) and isinstance(d.get("final"), dict) and "params" in d["final"]:
             d = {"parameterization": d.get("parameterization"), "params": d["final"]["params"]}
         return cls.from_dict(d)
@@ -279,7 +280,7 @@ def _sinusoid_params(
         blocks[:, 2] = offsets
     else:
         if parameterization.order < 1:
-            raise ValueError("a Fourier parameterization needs order >= 1 for a sinusoidal gait")
+            raise InputError("a Fourier parameterization needs order >= 1 for a sinusoidal gait")
         blocks = np.zeros((parameterization.dim, 1 + 2 * parameterization.order))
         blocks[:, 1] = amplitudes * np.sin(offsets)  # cos(phi) coefficient
         blocks[:, 2] = amplitudes * np.cos(offsets)  # sin(phi) coefficient
@@ -291,7 +292,7 @@ def _resolve(dim: int, parameterization: Parameterization | None) -> Parameteriz
     if parameterization is None:
         return EllipseBumps(dim, 30)
     if parameterization.dim != dim:
-        raise ValueError(f"parameterization has dim {parameterization.dim}, expected {dim}")
+        raise InputError(f"parameterization has dim {parameterization.dim}, expected {dim}")
     return parameterization
 
 
@@ -302,9 +303,9 @@ def reciprocal_pair(
     param = _resolve(dim, parameterization)
     for name, joint in (("i", i), ("j", j)):
         if isinstance(joint, bool) or not isinstance(joint, (int, np.integer)) or not 0 <= joint < dim:
-            raise ValueError(f"joint {name}={joint!r} out of range 0..{dim - 1}")
+            raise InputError(f"joint {name}={joint!r} out of range 0..{dim - 1}")
     if i == j:
-        raise ValueError(f"reciprocal_pair needs two different joints, got i = j = {i}")
+        raise InputError(f"reciprocal_pair needs two different joints, got i = j = {i}")
     amplitudes = np.zeros(dim)
     amplitudes[[i, j]] = amplitude
     return param, _sinusoid_params(param, amplitudes, np.zeros(dim))
@@ -334,13 +335,13 @@ def serpenoid(
 def _numbers(spec: str, body: str, count: int) -> list[float]:
     parts = body.split(",")
     if len(parts) != count:
-        raise ValueError(f"gait spec {spec!r}: expected {count} comma-separated numbers")
+        raise InputError(f"gait spec {spec!r}: expected {count} comma-separated numbers")
     try:
         values = [float(v) for v in parts]
     except ValueError as exc:
-        raise ValueError(f"gait spec {spec!r}: {exc}") from exc
+        raise InputError(f"gait spec {spec!r}: {exc}") from exc
     if not all(np.isfinite(values)):
-        raise ValueError(f"gait spec {spec!r}: numbers must be finite")
+        raise InputError(f"gait spec {spec!r}: numbers must be finite")
     return values
 
 
@@ -351,11 +352,11 @@ def parse_gait_spec(spec: str, dim: int) -> tuple[Parameterization, np.ndarray]:
     if sep and kind == "pair":
         parts = body.split(",")
         if len(parts) != 2 or not all(p.strip().lstrip("-").isdigit() for p in parts):
-            raise ValueError(f"gait spec {spec!r}: expected pair:I,J with integer joints")
+            raise InputError(f"gait spec {spec!r}: expected pair:I,J with integer joints")
         return reciprocal_pair(dim, int(parts[0]), int(parts[1]))
     if sep and kind == "circle":
         if dim != 2:
-            raise ValueError(f"gait spec {spec!r}: circle needs a 2-joint shape space, got dim {dim}")
+            raise InputError(f"gait spec {spec!r}: circle needs a 2-joint shape space, got dim {dim}")
         (amplitude,) = _numbers(spec, body, 1)
         return circle(amplitude)
     if sep and kind == "serpenoid":
@@ -363,10 +364,10 @@ def parse_gait_spec(spec: str, dim: int) -> tuple[Parameterization, np.ndarray]:
         return serpenoid(dim, amplitude, waves)
     path = Path(spec)
     if not path.is_file():
-        raise ValueError(
+        raise InputError(
             f"unknown gait spec {spec!r}: expected pair:I,J, circle:A, serpenoid:A,WAVES or a gait JSON file"
         )
     gait = Gait.load(path)
     if gait.dim != dim:
-        raise ValueError(f"gait file {spec} has dim {gait.dim}, expected {dim}")
+        raise InputError(f"gait file {spec} has dim {gait.dim}, expected {dim}")
     return gait.parameterization, np.array(gait.params)

@@ -26,6 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from gaitlab.connection import PhaseBinnedRegression, prediction_inputs
+from gaitlab.errors import InputError
 
 MetricCoefficients = namedtuple("MetricCoefficients", "M dM")
 
@@ -57,9 +58,9 @@ def metric_unknowns(d: int) -> int:
 
 def _check_spd(M: np.ndarray, name: str) -> None:
     if not np.allclose(M, np.swapaxes(M, -1, -2), rtol=1e-8, atol=1e-10):
-        raise ValueError(f"{name}: metric matrix is not symmetric")
+        raise InputError(f"{name}: metric matrix is not symmetric")
     if np.linalg.eigvalsh(M).min() <= 0:
-        raise ValueError(f"{name}: metric matrix is not positive definite (min eigenvalue "
+        raise InputError(f"{name}: metric matrix is not positive definite (min eigenvalue "
                          f"{np.linalg.eigvalsh(M).min():.3g})")
 
 
@@ -159,9 +160,9 @@ class MatrixCost(CostModel):
     def __init__(self, M: np.ndarray) -> None:
         M = np.asarray(M, dtype=float)
         if M.ndim != 2 or M.shape[0] != M.shape[1] or M.shape[0] < 1:
-            raise ValueError(f"MatrixCost: expected a square (d, d) matrix, got shape {M.shape}")
+            raise InputError(f"MatrixCost: expected a square (d, d) matrix, got shape {M.shape}")
         if not np.isfinite(M).all():
-            raise ValueError("MatrixCost: matrix has non-finite entries")
+            raise InputError("MatrixCost: matrix has non-finite entries")
         _check_spd(M, "MatrixCost")
         self.M = M
         self.dim = M.shape[0]
@@ -179,7 +180,7 @@ class IdentityCost(MatrixCost):
 
     def __init__(self, dim: int) -> None:
         if int(dim) < 1:
-            raise ValueError(f"IdentityCost: dim must be >= 1, got {dim}")
+            raise InputError(f"IdentityCost: dim must be >= 1, got {dim}")
         super().__init__(np.eye(int(dim)))
 
     def to_dict(self) -> dict:
@@ -192,7 +193,7 @@ class DiagonalCost(MatrixCost):
     def __init__(self, weights) -> None:
         w = np.asarray(weights, dtype=float).ravel()
         if w.size < 1 or not np.isfinite(w).all() or (w <= 0).any():
-            raise ValueError(f"DiagonalCost: weights must be finite and > 0, got {w.tolist()}")
+            raise InputError(f"DiagonalCost: weights must be finite and > 0, got {w.tolist()}")
         super().__init__(np.diag(w))
 
     def to_dict(self) -> dict:
@@ -229,18 +230,18 @@ class MeasuredCost(CostModel):
 
     def __init__(self, regression: MetricRegression) -> None:
         if not hasattr(regression, "fit_"):
-            raise ValueError("MeasuredCost: the MetricRegression is not fitted")
+            raise InputError("MeasuredCost: the MetricRegression is not fitted")
         self.regression = regression
         self.dim = regression.dim_
 
     def metric(self, r, phi=None):
         if phi is None:
-            raise ValueError("MeasuredCost.metric needs the phase phi of each shape")
+            raise InputError("MeasuredCost.metric needs the phase phi of each shape")
         return self.regression.metric_at(r, phi)
 
     def metric_derivative(self, r, phi=None):
         if phi is None:
-            raise ValueError("MeasuredCost.metric_derivative needs the phase phi of each shape")
+            raise InputError("MeasuredCost.metric_derivative needs the phase phi of each shape")
         dM = self.regression.coefficients(phi).dM
         r = np.asarray(r, dtype=float)
         return np.broadcast_to(dM, r.shape[:-1] + dM.shape[-3:]).copy()
@@ -259,7 +260,7 @@ def parse_cost(spec: str, dim: int, measured: MetricRegression | None = None) ->
     """Cost hypothesis from a spec string (see COST_SPECS) for a d = dim shape space.
     "measured" needs the fitted MetricRegression of a table with a power column."""
     if not isinstance(spec, str) or not spec.strip():
-        raise ValueError(f"cost: expected one of {COST_SPECS}, got {spec!r}")
+        raise InputError(f"cost: expected one of {COST_SPECS}, got {spec!r}")
     kind, _, arg = spec.strip().partition(":")
     kind = kind.lower()
     if kind == "identity" and not arg:
@@ -268,33 +269,33 @@ def parse_cost(spec: str, dim: int, measured: MetricRegression | None = None) ->
         try:
             weights = [float(w) for w in arg.split(",")]
         except ValueError:
-            raise ValueError(f"cost {spec!r}: diagonal weights must be numbers, e.g. diagonal:1,2") from None
+            raise InputError(f"cost {spec!r}: diagonal weights must be numbers, e.g. diagonal:1,2") from None
         if len(weights) != dim:
-            raise ValueError(f"cost {spec!r}: {len(weights)} weights for a {dim}-dimensional shape space")
+            raise InputError(f"cost {spec!r}: {len(weights)} weights for a {dim}-dimensional shape space")
         return DiagonalCost(weights)
     if kind == "matrix":
         path = Path(arg)
         if not arg or not path.is_file():
-            raise ValueError(f"cost {spec!r}: matrix file {arg!r} not found")
+            raise InputError(f"cost {spec!r}: matrix file {arg!r} not found")
         try:
             data = json.loads(path.read_text())
         except json.JSONDecodeError as exc:
-            raise ValueError(f"cost {spec!r}: {path} is not JSON ({exc})") from None
+            raise InputError(f"cost {spec!r}: {path} is not JSON ({exc})") from None
         matrix = np.asarray(data["matrix"] if isinstance(data, dict) and "matrix" in data else data, dtype=float)
         if matrix.shape != (dim, dim):
-            raise ValueError(f"cost {spec!r}: matrix has shape {matrix.shape}, expected ({dim}, {dim})")
+            raise InputError(f"cost {spec!r}: matrix has shape {matrix.shape}, expected ({dim}, {dim})")
         return MatrixCost(matrix)
     if kind == "swimmer":
         try:
             ratio = float(arg) if arg else 2.0
         except ValueError:
-            raise ValueError(f"cost {spec!r}: drag ratio must be a number, e.g. swimmer:2") from None
+            raise InputError(f"cost {spec!r}: drag ratio must be a number, e.g. swimmer:2") from None
         if not ratio > 0:
-            raise ValueError(f"cost {spec!r}: drag ratio must be > 0")
+            raise InputError(f"cost {spec!r}: drag ratio must be > 0")
         return SwimmerCost(dim + 1, drag_ratio=ratio)
     if kind == "measured" and not arg:
         if measured is None:
-            raise ValueError("cost 'measured' needs a power column in the table (or name a hypothesis: "
+            raise InputError("cost 'measured' needs a power column in the table (or name a hypothesis: "
                              f"{COST_SPECS})")
         return MeasuredCost(measured)
-    raise ValueError(f"cost: unknown spec {spec!r}; expected one of {COST_SPECS}")
+    raise InputError(f"cost: unknown spec {spec!r}; expected one of {COST_SPECS}")

@@ -18,6 +18,7 @@ from gaitlab import se2
 from gaitlab.connection import ConnectionRegression
 from gaitlab.constants import DIRECTIONS, TWO_PI
 from gaitlab.cycle import LimitCycle
+from gaitlab.errors import InputError
 from gaitlab.metric import CostModel, MeasuredCost, MetricRegression, parse_cost
 from gaitlab.phase import Phaser
 from gaitlab.table import TrajectoryTable
@@ -33,13 +34,13 @@ ModelEvaluation = namedtuple("ModelEvaluation", "displacement cost efficiency")
 def _tables(table: Any) -> list[TrajectoryTable]:
     tables = list(table) if isinstance(table, (list, tuple)) else [table]
     if not tables or not all(isinstance(t, TrajectoryTable) for t in tables):
-        raise ValueError("LocalModel.fit: expected a TrajectoryTable or a non-empty list of them")
+        raise InputError("LocalModel.fit: expected a TrajectoryTable or a non-empty list of them")
     dims = sorted({t.dim for t in tables})
     if len(dims) > 1:
-        raise ValueError(f"LocalModel.fit: tables have different shape dimensions {dims}")
+        raise InputError(f"LocalModel.fit: tables have different shape dimensions {dims}")
     for k, t in enumerate(tables):
         if not (t.has_pose or t.has_body_velocities):
-            raise ValueError(
+            raise InputError(
                 f"LocalModel.fit: table {k} has no pose (x, y, theta) and no xi_x, xi_y, xi_theta columns: a "
                 "shape-only recording supports phase and cycle analysis, but the connection (eq. 12) needs body "
                 "velocities")
@@ -104,12 +105,12 @@ class LocalModel:
         d = tables[0].dim
         measured = isinstance(self.cost, str) and self.cost.strip().lower() == "measured"
         if measured and not all(t.has_power for t in tables):
-            raise ValueError("LocalModel.fit: cost 'measured' needs a power column in every table; name a cost "
+            raise InputError("LocalModel.fit: cost 'measured' needs a power column in every table; name a cost "
                              "hypothesis instead (identity, diagonal:..., matrix:..., swimmer)")
         if not measured:
             cost = self.cost if not isinstance(self.cost, str) else parse_cost(self.cost, d)
             if not (hasattr(cost, "metric") and hasattr(cost, "metric_derivative")) or getattr(cost, "dim", d) != d:
-                raise ValueError(f"LocalModel: cost must be a spec string or a CostModel of dimension {d}")
+                raise InputError(f"LocalModel: cost must be a spec string or a CostModel of dimension {d}")
 
         self.phaser_ = copy.deepcopy(self.phaser) if self.phaser is not None else Phaser()
         trials = [tr for t in tables for tr in t.trials()]
@@ -190,7 +191,7 @@ class LocalModel:
     # ---------------------------------------------------------------------------------- predictions
     def _check(self) -> None:
         if not hasattr(self, "connection_"):
-            raise ValueError("LocalModel is not fitted; call fit(table) first")
+            raise InputError("LocalModel is not fitted; call fit(table) first")
 
     def predict(self, phase: np.ndarray, r: np.ndarray, r_dot: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Body velocity (..., 3) from eq. 12 and power (...,): eq. 24 for a measured metric, else
@@ -227,10 +228,10 @@ class LocalModel:
         sampled at model phases phi_k = 2 pi k / K."""
         self._check()
         if direction not in DIRECTIONS:
-            raise ValueError(f"direction must be one of {list(DIRECTIONS)}, got {direction!r}")
+            raise InputError(f"direction must be one of {list(DIRECTIONS)}, got {direction!r}")
         shapes = np.asarray(shapes, dtype=float)
         if shapes.ndim < 2 or shapes.shape[-1] != self.dim_ or shapes.shape[-2] < 4:
-            raise ValueError(f"shapes must have shape (..., K >= 4, {self.dim_}), got {shapes.shape}")
+            raise InputError(f"shapes must have shape (..., K >= 4, {self.dim_}), got {shapes.shape}")
         K = shapes.shape[-2]
         phi = np.broadcast_to(TWO_PI * np.arange(K) / K, shapes.shape[:-1])
         deriv = spectral_derivative(shapes)

@@ -10,6 +10,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from gaitlab.constants import NOISE_FREE_SAMPLES, TWO_PI, direction_index
 from gaitlab.efficiency import ModelField, align_phase, efficiency, efficiency_and_gradient, measured_cycles
+from gaitlab.errors import InputError
 from gaitlab.phase import Phaser
 from gaitlab.steps import StepContext, StepRule, step_rule
 from gaitlab.table import TrajectoryTable, validate
@@ -38,7 +39,7 @@ def _as_table(table: Any) -> Any:
         return table
     if hasattr(table, "columns"):
         return validate(table, table.attrs.get("gaitlab") if hasattr(table, "attrs") else None)
-    raise ValueError(f"table must be a TrajectoryTable or a pandas DataFrame; got {type(table).__name__}")
+    raise InputError(f"table must be a TrajectoryTable or a pandas DataFrame; got {type(table).__name__}")
 
 
 class GaitOptimizer:
@@ -71,7 +72,7 @@ class GaitOptimizer:
         direction_index(direction)
         p0 = np.array(p0, dtype=float)
         if p0.shape != (parameterization.n_params,):
-            raise ValueError(f"p0 must have shape ({parameterization.n_params},); got {p0.shape}")
+            raise InputError(f"p0 must have shape ({parameterization.n_params},); got {p0.shape}")
         self.parameterization = parameterization
         self.params = p0
         self.step = rule
@@ -155,7 +156,7 @@ class GaitOptimizer:
         import json
 
         if not isinstance(self.cost, str):
-            raise ValueError("only a cost given by its spec string (e.g. 'measured', 'swimmer') can be saved")
+            raise InputError("only a cost given by its spec string (e.g. 'measured', 'swimmer') can be saved")
         state = {
             "version": 2,
             "parameterization": self.parameterization.to_dict(),
@@ -177,11 +178,11 @@ class GaitOptimizer:
         try:
             state = json.loads(text)
         except json.JSONDecodeError as exc:
-            raise ValueError(f"optimizer state is not valid JSON: {exc}") from exc
+            raise InputError(f"optimizer state is not valid JSON: {exc}") from exc
         missing = {"version", "parameterization", "params", "cost", "settings", "radius", "iteration",
                    "history"} - set(state)
         if missing:
-            raise ValueError(f"optimizer state lacks {sorted(missing)}")
+            raise InputError(f"optimizer state lacks {sorted(missing)}")
         settings = dict(state["settings"])
         if state["version"] == 1:  # flat settings of both rules: keep the named rule's
             name = settings.pop("step")

@@ -43,6 +43,7 @@ import scipy.linalg
 import scipy.signal
 
 from gaitlab.constants import TWO_PI
+from gaitlab.errors import InputError
 from gaitlab.fourier import fourier_design, select_order
 from gaitlab.table import is_regular
 
@@ -103,7 +104,7 @@ def circular_rms_error(estimated: npt.ArrayLike, true: npt.ArrayLike) -> float:
     estimated = np.asarray(estimated, dtype=float)
     true = np.asarray(true, dtype=float)
     if estimated.shape != true.shape:
-        raise ValueError(f"estimated {estimated.shape} and true {true.shape} phases must have the same shape")
+        raise InputError(f"estimated {estimated.shape} and true {true.shape} phases must have the same shape")
     diff = estimated - true
     offset = np.angle(np.mean(np.exp(1j * diff)))
     return float(np.sqrt(np.mean(_wrap(diff - offset) ** 2)))
@@ -188,7 +189,7 @@ def _first_pc(Z: np.ndarray) -> np.ndarray:
     Z = Z[:, None] if Z.ndim == 1 else Z
     std = Z.std(axis=0)
     if np.any(std == 0) or not np.all(np.isfinite(Z)):
-        raise ValueError("every channel must be finite and non-constant")
+        raise InputError("every channel must be finite and non-constant")
     Z = (Z - Z.mean(axis=0)) / std
     _, _, vt = np.linalg.svd(Z, full_matrices=False)
     v = vt[0] * np.sign(vt[0][np.argmax(np.abs(vt[0]))])
@@ -327,34 +328,34 @@ class Phaser:
         if times is None:
             times = [None] * len(arrays)
         if len(times) != len(arrays):
-            raise ValueError(f"times has {len(times)} entries for {len(arrays)} trials")
+            raise InputError(f"times has {len(times)} entries for {len(arrays)} trials")
         return arrays, list(times), None
 
     def _prepare(self, arrays: list[np.ndarray], times: list[np.ndarray | None], fitting: bool):
         if not arrays:
-            raise ValueError("no trials given")
+            raise InputError("no trials given")
         out_x, out_t = [], []
         for k, (x, t) in enumerate(zip(arrays, times)):
             x = x[:, None] if x.ndim == 1 else x
             if x.ndim != 2:
-                raise ValueError(f"trial {k} must be a (n, channels) array, got shape {x.shape}")
+                raise InputError(f"trial {k} must be a (n, channels) array, got shape {x.shape}")
             if len(x) < 16:
-                raise ValueError(f"trial {k} has {len(x)} samples; at least 16 are needed")
+                raise InputError(f"trial {k} has {len(x)} samples; at least 16 are needed")
             if not fitting and x.shape[1] != self.n_channels_:
-                raise ValueError(f"trial {k} has {x.shape[1]} channels; the Phaser was fitted on {self.n_channels_}")
+                raise InputError(f"trial {k} has {x.shape[1]} channels; the Phaser was fitted on {self.n_channels_}")
             bad = ~np.isfinite(x).all(axis=1)
             if bad.any():
                 rows = np.flatnonzero(bad)
-                raise ValueError(f"trial {k} has non-finite values in rows {rows[0]}..{rows[-1]}")
+                raise InputError(f"trial {k} has non-finite values in rows {rows[0]}..{rows[-1]}")
             if t is None:
                 t = np.arange(len(x), dtype=float)
             t = np.asarray(t, dtype=float)
             if t.shape != (len(x),) or np.any(np.diff(t) <= 0):
-                raise ValueError(f"times of trial {k} must be strictly increasing with one entry per sample")
+                raise InputError(f"times of trial {k} must be strictly increasing with one entry per sample")
             out_x.append(x)
             out_t.append(t)
         if len({x.shape[1] for x in out_x}) != 1:
-            raise ValueError("all trials must have the same number of channels")
+            raise InputError("all trials must have the same number of channels")
         return out_x, out_t
 
     # ---------------------------------------------------------------- the algorithm
@@ -415,12 +416,12 @@ class Phaser:
         allx = np.concatenate(xs)
         self.n_channels_ = allx.shape[1]
         if self.section is not None and not 0 <= int(self.section) < self.n_channels_:
-            raise ValueError(f"section must be a channel index in 0..{self.n_channels_ - 1}, got {self.section}")
+            raise InputError(f"section must be a channel index in 0..{self.n_channels_ - 1}, got {self.section}")
         self.mean_ = allx.mean(axis=0)
         self.scale_ = allx.std(axis=0)
         flat = np.flatnonzero(~(self.scale_ > 0))
         if len(flat):
-            raise ValueError(f"channel(s) {flat.tolist()} are constant; drop them before phase estimation")
+            raise InputError(f"channel(s) {flat.tolist()} are constant; drop them before phase estimation")
         proto = [self._protophases(x, t) for x, t in zip(xs, ts)]
         thetas = [p[0] for p in proto]
         self.rhythmic_ = self._rhythmic_channels(thetas)
@@ -440,7 +441,7 @@ class Phaser:
         crossings = [self._section_crossings(p[2], self.period_) for p in proto]
         at = [self._at(ph, c) for ph, c in zip(phis, crossings) if len(c)]
         if not at:
-            raise ValueError(f"section channel {section} never crosses zero upward; the data are not rhythmic")
+            raise InputError(f"section channel {section} never crosses zero upward; the data are not rhythmic")
         at = np.concatenate(at)
         self.channel_offsets_ = np.angle(np.mean(np.exp(1j * at), axis=0))
         phis = [ph - self.channel_offsets_ for ph in phis]
@@ -503,7 +504,7 @@ class Phaser:
 
     def _check(self) -> None:
         if not hasattr(self, "correction_"):
-            raise ValueError("Phaser is not fitted; call fit(trials) first")
+            raise InputError("Phaser is not fitted; call fit(trials) first")
 
     def transform(self, X: Any, times: npt.ArrayLike | None = None) -> np.ndarray:
         """Unwrapped phase (n,) of one trial (n, c), or of every row of a TrajectoryTable (per trial)."""

@@ -26,6 +26,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from gaitlab.constants import DIRECTIONS
+from gaitlab.errors import InputError
 from gaitlab.io import atomic_write_bytes
 
 _MODEL_STYLE = {
@@ -62,7 +63,7 @@ def optimization_plot(
 
     k = DIRECTIONS.get(direction)
     if k is None:
-        raise ValueError(f"direction must be x, y or theta, got {direction!r}")
+        raise InputError(f"direction must be x, y or theta, got {direction!r}")
     gaits = commanded_gaits(result)
     history = result["history"]
     swimmer = result_swimmer(result, swimmer)
@@ -74,7 +75,7 @@ def optimization_plot(
     )
     if cost is None or disp is None:
         if swimmer is None:
-            raise ValueError("history has no cost/displacement per trial: pass the swimmer to evaluate the gaits")
+            raise InputError("history has no cost/displacement per trial: pass the swimmer to evaluate the gaits")
         truth = swimmer.evaluate_cycle(gaits.closed)
         cost, disp = np.asarray(truth.cost), np.asarray(truth.displacement)
     forward = disp[:, k] if disp.ndim == 2 else disp
@@ -128,7 +129,7 @@ def study_plot(results: Mapping[str, Any], path: str | os.PathLike[str]) -> None
     search from some starts ends on a poorer optimum) dotted."""
     summary = results.get("summary") if isinstance(results, Mapping) else None
     if not summary:
-        raise ValueError("results must have a non-empty 'summary' (a study's results.json)")
+        raise InputError("results must have a non-empty 'summary' (a study's results.json)")
     fig = _figure(7.5, 5.5)
     ax = fig.add_subplot()
     colours = [f"C{i % 10}" for i in range(len(summary))]
@@ -139,7 +140,7 @@ def study_plot(results: Mapping[str, Any], path: str | os.PathLike[str]) -> None
             disp = np.asarray(s["mean_displacement"], dtype=float)
             cov = np.asarray(s["covariance"], dtype=float).reshape(len(cost), 2, 2)
         except (KeyError, ValueError) as exc:
-            raise ValueError(f"results['summary']['{group}'] needs mean_cost, mean_displacement, covariance") from exc
+            raise InputError(f"results['summary']['{group}'] needs mean_cost, mean_displacement, covariance") from exc
         for ring in _ellipse_rings(np.stack([cost, disp], axis=-1), cov):
             ax.plot(ring[:, 0], ring[:, 1], color=colour, lw=0.5, alpha=0.35)
         ax.plot(cost, disp, "-o", ms=3, color=colour, label=f"{group} ({s.get('runs', '?')} runs)")
@@ -173,18 +174,18 @@ def accuracy_plot(results: Mapping[str, Any], path: str | os.PathLike[str]) -> N
     """
     links = results.get("links") if isinstance(results, Mapping) else None
     if not links:
-        raise ValueError("results must have a non-empty 'links' mapping")
+        raise InputError("results must have a non-empty 'links' mapping")
     fig = _figure(4.5 * len(links), 4.0)
     axes = fig.subplots(1, len(links), squeeze=False)[0]
     for ax, (name, entry) in zip(axes, sorted(links.items(), key=lambda kv: int(kv[0]))):
         noise = np.asarray(entry.get("noise", []), dtype=float)
         rms = entry.get("rms") or {}
         if noise.size == 0 or not rms:
-            raise ValueError(f"results['links']['{name}'] needs 'noise' and 'rms'")
+            raise InputError(f"results['links']['{name}'] needs 'noise' and 'rms'")
         for model, values in rms.items():
             values = np.asarray(values, dtype=float)
             if values.shape != noise.shape:
-                raise ValueError(
+                raise InputError(
                     f"results['links']['{name}']['rms']['{model}'] has {values.size} values "
                     f"for {noise.size} noise levels"
                 )
@@ -215,7 +216,7 @@ def phase_portrait(
     if phase is not None:
         phase = np.asarray(phase, dtype=float)
         if phase.shape != (n,):
-            raise ValueError(f"phase must have one value per table row ({n}), got shape {phase.shape}")
+            raise InputError(f"phase must have one value per table row ({n}), got shape {phase.shape}")
     centred = shapes - shapes.mean(axis=0)
     _, _, vt = np.linalg.svd(centred, full_matrices=False)
     pcs = centred @ vt[:2].T

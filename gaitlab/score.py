@@ -22,6 +22,7 @@ from scipy import stats
 
 from gaitlab import efficiency as opt
 from gaitlab.constants import NOISE_FREE_SAMPLES, STEP_THRESHOLD, STEP_TOLERANCE, TWO_PI
+from gaitlab.errors import InputError
 from gaitlab.gaits import cycle_parameterization
 from gaitlab.model import LocalModel, trial_phase_rate
 from gaitlab.optimize import _as_table
@@ -178,9 +179,9 @@ def score_gait(
     table = _as_table(table)
     for name, value in (("bootstrap", bootstrap), ("refits", refits)):
         if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 10:
-            raise ValueError(f"{name} must be an integer >= 10; got {value!r}")
+            raise InputError(f"{name} must be an integer >= 10; got {value!r}")
     if not 0.5 < level < 1:
-        raise ValueError(f"level must be in (0.5, 1); got {level!r}")
+        raise InputError(f"level must be in (0.5, 1); got {level!r}")
     model = LocalModel(cost=cost).fit(table) if model is None else model
     par, p = cycle_parameterization(model.cycle_.coefficients_)
     evaluation = opt.efficiency_and_gradient(model, par, p, direction, samples, phase_offset=0.0)

@@ -14,6 +14,8 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from gaitlab.errors import InputError
+
 __all__ = [
     "exp",
     "log",
@@ -35,9 +37,9 @@ def _as_triples(a: ArrayLike, name: str) -> NDArray:
     if not (np.issubdtype(arr.dtype, np.floating) or np.issubdtype(arr.dtype, np.complexfloating)):
         arr = arr.astype(float)
     if arr.ndim < 1 or arr.shape[-1] != 3:
-        raise ValueError(f"{name} must have a trailing axis of length 3 (x, y, theta); got shape {arr.shape}")
+        raise InputError(f"{name} must have a trailing axis of length 3 (x, y, theta); got shape {arr.shape}")
     if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name} contains NaN or infinite values")
+        raise InputError(f"{name} contains NaN or infinite values")
     return arr
 
 
@@ -137,17 +139,17 @@ def body_velocity(poses: ArrayLike, t: ArrayLike) -> NDArray:
     poses = _as_triples(poses, "poses")
     t = np.asarray(t, dtype=float)
     if poses.ndim < 2:
-        raise ValueError(f"poses must have shape (n, ..., 3) with n samples; got shape {poses.shape}")
+        raise InputError(f"poses must have shape (n, ..., 3) with n samples; got shape {poses.shape}")
     n = poses.shape[0]
     if t.shape != (n,):
-        raise ValueError(f"t must have shape ({n},) to match poses; got shape {t.shape}")
+        raise InputError(f"t must have shape ({n},) to match poses; got shape {t.shape}")
     if n < 2:
-        raise ValueError("body_velocity needs at least 2 samples")
+        raise InputError("body_velocity needs at least 2 samples")
     if not np.all(np.isfinite(t)):
-        raise ValueError("t contains NaN or infinite values")
+        raise InputError("t contains NaN or infinite values")
     if np.any(np.diff(t) <= 0):
         bad = int(np.flatnonzero(np.diff(t) <= 0)[0])
-        raise ValueError(f"t must be strictly increasing; rows {bad}..{bad + 1} are not")
+        raise InputError(f"t must be strictly increasing; rows {bad}..{bad + 1} are not")
     theta = np.unwrap(poses[..., 2], axis=0)
     edge = 2 if n >= 3 else 1
     dx, dy, dth = (np.gradient(q, t, axis=0, edge_order=edge) for q in (poses[..., 0], poses[..., 1], theta))
@@ -170,7 +172,7 @@ def _exp_translations(xi_dt: NDArray) -> tuple[NDArray, NDArray, NDArray]:
 def _check_path(xi_dt: ArrayLike) -> NDArray:
     xi_dt = _as_triples(xi_dt, "xi_dt")
     if xi_dt.ndim < 2 or xi_dt.shape[-2] < 1:
-        raise ValueError(f"xi_dt must have shape (..., K, 3) with K >= 1; got shape {xi_dt.shape}")
+        raise InputError(f"xi_dt must have shape (..., K, 3) with K >= 1; got shape {xi_dt.shape}")
     return xi_dt
 
 

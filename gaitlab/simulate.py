@@ -34,20 +34,21 @@ from scipy.signal import lfilter
 
 from gaitlab import se2
 from gaitlab.constants import TWO_PI
+from gaitlab.errors import InputError
 
 
 
 def _integer(name: str, value: Any, minimum: int) -> int:
     if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < minimum:
-        raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
+        raise InputError(f"{name} must be an integer >= {minimum}, got {value!r}")
     return int(value)
 
 
 def _real(name: str, value: Any, *, positive: bool) -> float:
     if isinstance(value, bool) or not isinstance(value, numbers.Real) or not np.isfinite(value):
-        raise ValueError(f"{name} must be a finite number, got {value!r}")
+        raise InputError(f"{name} must be a finite number, got {value!r}")
     if value < 0 or (positive and value == 0):
-        raise ValueError(f"{name} must be {'> 0' if positive else '>= 0'}, got {value!r}")
+        raise InputError(f"{name} must be {'> 0' if positive else '>= 0'}, got {value!r}")
     return float(value)
 
 
@@ -94,20 +95,20 @@ def simulate(
     trials = _integer("trials", trials, 1)
     substeps = _integer("substeps", substeps, 2)
     if substeps % 2:
-        raise ValueError(f"substeps must be even (rows sit at window centres), got {substeps}")
+        raise InputError(f"substeps must be even (rows sit at window centres), got {substeps}")
     noise_scale = _real("noise_scale", noise_scale, positive=False)
     alpha = _real("alpha", alpha, positive=True)
     eta = _real("eta", eta, positive=False)
     phase_rate = _real("phase_rate", phase_rate, positive=True)
     for attr in ("dim", "connection", "metric"):
         if not hasattr(swimmer, attr):
-            raise ValueError(f"swimmer must provide {attr!r}, got {type(swimmer).__name__}")
+            raise InputError(f"swimmer must provide {attr!r}, got {type(swimmer).__name__}")
     if not callable(getattr(gait, "shape", None)):
-        raise ValueError(f"gait must provide shape(phi), got {type(gait).__name__}")
+        raise InputError(f"gait must provide shape(phi), got {type(gait).__name__}")
     dim = int(swimmer.dim)
     gait_dim = np.shape(gait.shape(np.zeros(1)))
     if gait_dim != (1, dim):
-        raise ValueError(f"gait.shape gives shape {gait_dim} for one phase; the swimmer's dimension needs (1, {dim})")
+        raise InputError(f"gait.shape gives shape {gait_dim} for one phase; the swimmer's dimension needs (1, {dim})")
 
     n = cycles * samples_per_cycle + 1
     h = TWO_PI / (phase_rate * samples_per_cycle)

@@ -17,14 +17,15 @@ from numpy.typing import ArrayLike, NDArray
 from scipy import optimize as sp_optimize
 
 from gaitlab.constants import NOISE_FREE_SAMPLES, STEP_THRESHOLD, STEP_TOLERANCE, TWO_PI
-from gaitlab.efficiency import (GaitEvaluation, MeasuredCycles, cycle_efficiency, cycle_gradient,
-                                cycle_phases, efficiency)
+from gaitlab.efficiency import (GaitEvaluation, MeasuredCycles, cycle_efficiency, cycle_gradient, cycle_phases,
+                                efficiency)
+from gaitlab.errors import InputError, NoMotionError
 
 
 def _covariance_inverse(covariance: Any, phi: NDArray, offset: float = 0.0) -> NDArray:
     C = np.asarray(covariance(phi + offset) if callable(covariance) else covariance, dtype=float)
     if C.ndim != 3 or C.shape[0] != phi.size or C.shape[1] != C.shape[2]:
-        raise ValueError(f"covariance must give (K, d, d) = ({phi.size}, d, d) matrices; got shape {C.shape}")
+        raise InputError(f"covariance must give (K, d, d) = ({phi.size}, d, d) matrices; got shape {C.shape}")
     return np.linalg.inv(C)
 
 
@@ -57,7 +58,7 @@ def _step_to_threshold(
     """Bisection for alpha with |Z(alpha) / threshold - 1| <= tolerance (Z presumed increasing, sec. 7.2)."""
     z1 = z_of(1.0)
     if not np.isfinite(z1) or z1 <= 0:
-        raise ValueError("the step direction does not change the gait (Z = 0): no step size can be chosen")
+        raise InputError("the step direction does not change the gait (Z = 0): no step size can be chosen")
     hi = float(np.sqrt(threshold / z1))  # exact when the gait is linear in the parameters
     z_hi = z_of(hi)
     lo = 0.0
@@ -110,7 +111,7 @@ def trust_region_ascent(
     the segment from p0 if it still lies outside."""
     phi = cycle_phases(samples)
     if phi_z.size != samples or not np.allclose(phi_z, phi[:-1]):
-        raise ValueError("trust_region_ascent: c_inv must be given at the efficiency's phases 2 pi k / samples")
+        raise InputError("trust_region_ascent: c_inv must be given at the efficiency's phases 2 pi k / samples")
     base = parameterization.shapes(p0, phi_z)
     scale = max(abs(float(cycle_efficiency(field, parameterization.shapes(start, phi), phi, direction)[0])), 1e-3)
 
@@ -128,7 +129,7 @@ def trust_region_ascent(
         jac = parameterization.jacobian(p, phi)
         try:
             gamma, _, _, grad = cycle_gradient(field, shapes, phi, direction)
-        except ValueError:
+        except NoMotionError:
             return 1e3, np.zeros_like(p)
         g = np.einsum("kd,kdn->n", grad, jac)
         z, dz = z_and_grad(shapes, jac)
@@ -190,7 +191,7 @@ class StepRule(Protocol):
 
 def _check_threshold(threshold: float, tolerance: float) -> None:
     if not threshold > 0 or not 0 < tolerance < 1:
-        raise ValueError(f"threshold must be > 0 and tolerance in (0, 1); got {threshold}, {tolerance}")
+        raise InputError(f"threshold must be > 0 and tolerance in (0, 1); got {threshold}, {tolerance}")
 
 
 @dataclass(frozen=True)
@@ -291,19 +292,19 @@ def step_rule(rule: str | dict | StepRule) -> StepRule:
     default settings, or a rule's ``to_dict()``."""
     if isinstance(rule, str):
         if rule not in STEP_RULES:
-            raise ValueError(f"step must be one of {tuple(STEP_RULES)}; got {rule!r}")
+            raise InputError(f"step must be one of {tuple(STEP_RULES)}; got {rule!r}")
         return STEP_RULES[rule]()
     if isinstance(rule, dict):
         settings = dict(rule)
         name = settings.pop("rule", None)
         if name not in STEP_RULES:
-            raise ValueError(f"step rule must be one of {tuple(STEP_RULES)}; got {name!r}")
+            raise InputError(f"step rule must be one of {tuple(STEP_RULES)}; got {name!r}")
         if "radius_bounds" in settings:
             settings["radius_bounds"] = tuple(settings["radius_bounds"])
         try:
             return STEP_RULES[name](**settings)
         except TypeError as exc:
-            raise ValueError(f"step rule {name!r}: {exc}") from exc
+            raise InputError(f"step rule {name!r}: {exc}") from exc
     if isinstance(rule, StepRule):
         return rule
-    raise ValueError(f"step must be 'paper', 'trust' or a step rule; got {type(rule).__name__}")
+    raise InputError(f"step must be 'paper', 'trust' or a step rule; got {type(rule).__name__}")

@@ -26,6 +26,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from gaitlab import se2
 from gaitlab.constants import DIRECTIONS as _DIRECTIONS
+from gaitlab.errors import InputError
 
 __all__ = ["Swimmer", "CycleEvaluation", "FRAMES"]
 
@@ -68,14 +69,14 @@ class Swimmer:
 
     def __init__(self, links: int, total_length: float = 1.0, drag_ratio: float = 2.0, frame: str = "com"):
         if isinstance(links, bool) or not isinstance(links, Integral) or links < 2:
-            raise ValueError(f"links must be an integer >= 2; got {links!r}")
+            raise InputError(f"links must be an integer >= 2; got {links!r}")
         for name, value in (("total_length", total_length), ("drag_ratio", drag_ratio)):
             if isinstance(value, bool) or not isinstance(value, Real) or not np.isfinite(value) or value <= 0:
-                raise ValueError(f"{name} must be a positive finite number; got {value!r}")
+                raise InputError(f"{name} must be a positive finite number; got {value!r}")
         if frame not in FRAMES:
-            raise ValueError(f"frame must be one of {FRAMES}; got {frame!r}")
+            raise InputError(f"frame must be one of {FRAMES}; got {frame!r}")
         if frame == "middle" and links % 2 == 0:
-            raise ValueError(f"frame 'middle' needs an odd number of links; got links={links}")
+            raise InputError(f"frame 'middle' needs an odd number of links; got links={links}")
         self.links = int(links)
         self.total_length = float(total_length)
         self.drag_ratio = float(drag_ratio)
@@ -98,11 +99,11 @@ class Swimmer:
         if not np.iscomplexobj(arr):
             arr = arr.astype(float)
         if arr.ndim < 1 or arr.shape[-1] != self.dim:
-            raise ValueError(
+            raise InputError(
                 f"{name} must have a trailing axis of length d = {self.dim} (links - 1); got shape {arr.shape}"
             )
         if not np.all(np.isfinite(arr)):
-            raise ValueError(f"{name} contains NaN or infinite values")
+            raise InputError(f"{name} contains NaN or infinite values")
         return arr
 
     # ------------------------------------------------------------------ geometry
@@ -265,14 +266,14 @@ class Swimmer:
         g_net[direction] / s (sec. 3.1); 0 where the cost is 0 (no motion).
         """
         if direction not in _DIRECTIONS:
-            raise ValueError(f"direction must be one of {tuple(_DIRECTIONS)}; got {direction!r}")
+            raise InputError(f"direction must be one of {tuple(_DIRECTIONS)}; got {direction!r}")
         shapes = self._shapes(shapes, "shapes")
         if shapes.ndim < 2 or shapes.shape[-2] < 2:
-            raise ValueError(f"shapes must have shape (..., K+1, d) with K >= 1; got shape {shapes.shape}")
+            raise InputError(f"shapes must have shape (..., K+1, d) with K >= 1; got shape {shapes.shape}")
         gap = np.max(np.abs(shapes[..., -1, :] - shapes[..., 0, :]), initial=0.0)
         scale = max(1.0, float(np.max(np.abs(shapes), initial=0.0)))
         if gap > 1e-8 * scale:
-            raise ValueError(f"shapes must be a closed cycle (first sample == last); largest gap is {gap:.3g}")
+            raise InputError(f"shapes must be a closed cycle (first sample == last); largest gap is {gap:.3g}")
         mid = 0.5 * (shapes[..., 1:, :] + shapes[..., :-1, :])
         dr = np.diff(shapes, axis=-2)
         A, M = self._blockwise(mid)
@@ -302,7 +303,7 @@ class Swimmer:
         pose = np.zeros(3) if pose is None else pose
         pose = np.asarray(pose, dtype=float)
         if pose.ndim < 1 or pose.shape[-1] != 3 or not np.all(np.isfinite(pose)):
-            raise ValueError(f"pose must be finite with a trailing axis of length 3; got shape {pose.shape}")
+            raise InputError(f"pose must be finite with a trailing axis of length 3; got shape {pose.shape}")
         lead = r.shape[:-1]
         geo = self._chain(r.reshape(-1, self.dim))
         L = self.total_length / self.links

@@ -44,6 +44,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.signal import savgol_filter
 
 from gaitlab import se2
+from gaitlab.errors import InputError
 from gaitlab.io import atomic_write
 
 __all__ = [
@@ -82,7 +83,7 @@ _RDOT_RE = re.compile(r"^rdot(0|[1-9][0-9]*)$")
 _CHUNK = 1 << 15  # samples per block in the irregular-sampling derivative
 
 
-class TableError(ValueError):
+class TableError(InputError):
     """A table failed validation or could not be read.
 
     ``problems`` is a list of ``{"column": str | None, "rows": [first, last] | None, "message": str}``;
@@ -154,24 +155,24 @@ def estimate_derivative(
     t = np.asarray(t, dtype=np.float64)
     y = np.asarray(values, dtype=np.float64)
     if t.ndim != 1:
-        raise ValueError(f"t must be 1-D; got shape {t.shape}")
+        raise InputError(f"t must be 1-D; got shape {t.shape}")
     if y.ndim not in (1, 2) or y.shape[0] != t.shape[0]:
-        raise ValueError(f"values must have shape ({t.shape[0]},) or ({t.shape[0]}, c); got shape {y.shape}")
+        raise InputError(f"values must have shape ({t.shape[0]},) or ({t.shape[0]}, c); got shape {y.shape}")
     polyorder = int(polyorder)
     window = default_window(polyorder) if window is None else int(window)
     n = t.shape[0]
     if polyorder < 1:
-        raise ValueError(f"polyorder must be >= 1 to estimate a derivative; got {polyorder}")
+        raise InputError(f"polyorder must be >= 1 to estimate a derivative; got {polyorder}")
     if window % 2 == 0 or window <= polyorder:
-        raise ValueError(f"window must be odd and greater than polyorder={polyorder}; got {window}")
+        raise InputError(f"window must be odd and greater than polyorder={polyorder}; got {window}")
     if n < window:
-        raise ValueError(f"need at least window={window} samples to estimate a derivative; got {n}")
+        raise InputError(f"need at least window={window} samples to estimate a derivative; got {n}")
     if not np.all(np.isfinite(t)) or not np.all(np.isfinite(y)):
-        raise ValueError("t and values must be finite to estimate a derivative")
+        raise InputError("t and values must be finite to estimate a derivative")
     dt = np.diff(t)
     if np.any(dt <= 0):
         first = int(np.flatnonzero(dt <= 0)[0])
-        raise ValueError(f"t must be strictly increasing; rows {first}-{first + 1} are not")
+        raise InputError(f"t must be strictly increasing; rows {first}-{first + 1} are not")
     if is_regular(t):
         return savgol_filter(y, window, polyorder, deriv=1, delta=float(np.mean(dt)), axis=0, mode="interp")
     return _local_polynomial_derivative(t, y, window, polyorder)
@@ -310,7 +311,7 @@ class TrajectoryTable:
         d = self.dim
         chosen = [int(c) for c in channels]
         if not chosen or len(set(chosen)) != len(chosen) or any(not 0 <= c < d for c in chosen):
-            raise ValueError(f"shape channels must be distinct indices in 0..{d - 1}, got {list(channels)}")
+            raise InputError(f"shape channels must be distinct indices in 0..{d - 1}, got {list(channels)}")
         shape_like = {f"r{j}" for j in range(d)} | {f"rdot{j}" for j in range(d)}
         kept = [c for c in self.data.columns if c not in shape_like]
         renamed = {f"r{c}": f"r{k}" for k, c in enumerate(chosen)}
@@ -366,7 +367,7 @@ class TrajectoryTable:
             if self.has_body_velocities:
                 xi = self.data[list(BODY_VELOCITY_COLUMNS)].to_numpy(dtype=np.float64)
             elif not self.has_pose:
-                raise ValueError(
+                raise InputError(
                     "the table has no pose columns (x, y, theta) with data (absent or all NaN: a shape-only "
                     "recording) and no xi_x, xi_y, xi_theta columns, so body velocities cannot be estimated "
                     "and a connection cannot be fitted; phase and cycle analysis still work on the shapes"
@@ -717,7 +718,7 @@ def write_table(table_or_frame: TrajectoryTable | pd.DataFrame, path: str | os.P
     try:
         meta_json = json.dumps(meta, default=_json_default)
     except (TypeError, ValueError) as exc:
-        raise ValueError(f"table metadata cannot be written as JSON: {exc}") from exc
+        raise InputError(f"table metadata cannot be written as JSON: {exc}") from exc
     arrow = pa.Table.from_pandas(table.data, preserve_index=False)
     arrow = arrow.replace_schema_metadata({**(arrow.schema.metadata or {}), METADATA_KEY.encode(): meta_json.encode()})
     with atomic_write(path, "wb") as handle:

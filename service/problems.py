@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import logging
 import re
+import uuid
 from http import HTTPStatus
 from typing import Any
 
@@ -84,6 +85,7 @@ def install_handlers(app: FastAPI) -> None:
 
     @app.exception_handler(Exception)
     async def _unexpected(request: Request, exc: Exception) -> JSONResponse:
-        log.exception("unhandled error on %s %s", request.method, request.url.path)
-        return problem_response(Problem(500, f"internal error ({type(exc).__name__}); see the server log"),
-                                request.url.path)
+        error_id = uuid.uuid4().hex
+        log.exception("unhandled error %s on %s %s", error_id, request.method, request.url.path)
+        return problem_response(Problem(500, f"internal error ({type(exc).__name__}); see the server log, error id "
+                                             f"{error_id}", error_id=error_id), request.url.path)

@@ -1,8 +1,8 @@
 """Work that runs in the executor's worker processes: each function takes and returns plain JSON-able data.
 
 The service holds no science: every number here comes from a gaitlab library call. Input errors raised by
-the library (``ValueError``, including ``gaitlab.table.TableError``) come back as problem dicts with status
-422; anything else as status 500 with the exception type, so the server can answer or record it.
+the library (``gaitlab.errors.InputError``, including ``gaitlab.table.TableError``) come back as problem dicts
+with status 422; anything else as status 500 with the exception type, so the server can answer or record it.
 """
 
 from __future__ import annotations
@@ -20,6 +20,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from gaitlab.errors import InputError
 
 LIBRARY_MODULES = ("gaitlab.table", "gaitlab.gaits", "gaitlab.swimmer", "gaitlab.simulate", "gaitlab.model",
                    "gaitlab.efficiency", "gaitlab.steps", "gaitlab.optimize", "gaitlab.studies.simulated",
@@ -70,7 +72,7 @@ def internal_error(exc: BaseException) -> dict[str, Any]:
 def _guard(fn, *args: Any) -> dict[str, Any]:
     try:
         return {"result": _safe(fn(*args))}
-    except ValueError as exc:
+    except InputError as exc:
         return {"error": input_error(exc, "Invalid input")}
     except Exception as exc:
         return {"error": internal_error(exc)}
@@ -96,11 +98,11 @@ def summarize(table) -> dict[str, Any]:
 
 def inspect_table(path: str) -> dict[str, Any]:
     """Validate a stored Parquet file with gaitlab.table and summarize it."""
-    from gaitlab.table import read_table
+    from gaitlab.table import TableError, read_table
 
     try:
         table = read_table(path)
-    except ValueError as exc:
+    except TableError as exc:
         return {"error": input_error(exc, "Invalid trajectory table")}
     except Exception as exc:  # pyarrow errors on damaged pages
         return {"error": {"status": 422, "title": "Unreadable Parquet file", "detail": f"{type(exc).__name__}: {exc}"}}
@@ -112,14 +114,14 @@ def _gait(spec: Any, dim: int):
     from gaitlab.gaits import Gait, parse_gait_spec
 
     if isinstance(spec, str) and not GAIT_SPEC.match(spec):
-        raise ValueError(f"gait spec {spec!r}: expected pair:I,J, circle:A or serpenoid:A,WAVES "
+        raise InputError(f"gait spec {spec!r}: expected pair:I,J, circle:A or serpenoid:A,WAVES "
                          "(or an object with parameterization and params)")
     try:
         gait = Gait(*parse_gait_spec(spec, dim)) if isinstance(spec, str) else Gait.from_dict(spec)
-    except ValueError as exc:
-        raise ValueError(f"gait {spec if isinstance(spec, str) else 'object'!r}: {exc}") from None
+    except InputError as exc:
+        raise InputError(f"gait {spec if isinstance(spec, str) else 'object'!r}: {exc}") from None
     if gait.dim != dim:
-        raise ValueError(f"gait has dim {gait.dim}, the swimmer's shape space has dim {dim}")
+        raise InputError(f"gait has dim {gait.dim}, the swimmer's shape space has dim {dim}")
     return gait
 
 
@@ -237,7 +239,7 @@ def _analysis(root: Path, job_id: str, params: dict[str, Any]) -> dict[str, Any]
 
     path = root / "datasets" / f"{params['dataset_id']}.parquet"
     if not path.is_file():
-        raise ValueError(f"dataset {params['dataset_id']} was deleted before the analysis ran")
+        raise InputError(f"dataset {params['dataset_id']} was deleted before the analysis ran")
     table = read_table(path)
     cost = _cost(params["cost"])
     with warnings.catch_warnings():
@@ -278,7 +280,7 @@ def optimizer_new(config: dict[str, Any]) -> dict[str, Any]:
         parameterization = (parameterization_from_dict(config["parameterization"])
                             if config.get("parameterization") else gait.parameterization)
         if parameterization.to_dict() != gait.parameterization.to_dict():
-            raise ValueError("the start gait's parameterization differs from the session's parameterization")
+            raise InputError("the start gait's parameterization differs from the session's parameterization")
         optimizer = GaitOptimizer(parameterization, np.asarray(gait.params), step=config["step"], cost=config["cost"],
                                   direction=config["direction"])
         return {"state": optimizer.to_json(), "parameterization": parameterization.to_dict()}

@@ -7,6 +7,7 @@ from typing import Sequence
 
 import numpy as np
 
+from gaitlab.errors import InputError
 from gaitlab.gaits import Fourier, Gait, serpenoid
 from gaitlab.model import LocalModel, section61_predictions
 from gaitlab.simulate import simulate
@@ -54,7 +55,7 @@ def accuracy_experiment(links: Sequence[int] = (3, 9), noise_levels: Sequence[fl
                 train, test = validate(df, df.attrs.get("gaitlab")).trials()
                 try:
                     model = LocalModel(cost="swimmer").fit(train)
-                except ValueError as exc:
+                except InputError as exc:
                     failures.append(str(exc))
                     continue
                 pred = section61_predictions(model, test, swimmer)

@@ -12,8 +12,9 @@ from typing import Any, Callable
 import numpy as np
 from numpy.typing import NDArray
 
-from gaitlab.gaits import Fourier, Gait, parse_gait_spec, reciprocal_pair
 from gaitlab.efficiency import measured_cycles
+from gaitlab.errors import InputError
+from gaitlab.gaits import Fourier, Gait, parse_gait_spec, reciprocal_pair
 from gaitlab.simulate import simulate
 from gaitlab.swimmer import Swimmer
 from gaitlab.studies.simulated import trial_seed
@@ -39,7 +40,7 @@ def search_space(method: str, dim: int, start: str) -> tuple[Any, NDArray]:
     if not method.endswith("-fourier"):
         return parameterization, p0
     if not start.startswith("pair:"):
-        raise ValueError(f"the Fourier baselines start from a pair:I,J gait, got {start!r}")
+        raise InputError(f"the Fourier baselines start from a pair:I,J gait, got {start!r}")
     i, j = (int(v) for v in start.split(":", 1)[1].split(","))
     return reciprocal_pair(dim, i, j, parameterization=Fourier(dim, 1))
 
@@ -136,14 +137,14 @@ def run_baseline(
     called after every simulated trial. ``settings`` override the method's gains (CMA-ES: ``sigma0``;
     SPSA: ``a``, ``c``); the defaults are :data:`DEFAULTS`."""
     if method not in METHODS:
-        raise ValueError(f"unknown baseline {method!r}; choose one of {', '.join(METHODS)}")
+        raise InputError(f"unknown baseline {method!r}; choose one of {', '.join(METHODS)}")
     parameterization, p0 = search_space(method, links - 1, start)
     evaluate = TrialEvaluator(links, parameterization, cycles, seed, noise_scale, on_trial)
     search: Callable[..., list[NDArray]] = cma_es if method.startswith("cma") else spsa
     gains = {**DEFAULTS[method], **settings}
     unknown = set(gains) - set(DEFAULTS[method])
     if unknown:
-        raise ValueError(f"baseline {method!r} has no setting {', '.join(sorted(unknown))}")
+        raise InputError(f"baseline {method!r} has no setting {', '.join(sorted(unknown))}")
     recommended = search(evaluate, p0, iterations, seed, **gains)
     # aligned with the gaitlab optimizer's history: entry k is the gait recommended after k trials (entry 0 is
     # the start), "final" the one after the last trial

@@ -23,6 +23,7 @@ import numpy as np
 
 from gaitlab.constants import NOISE_FREE_SAMPLES, cost_of_transport
 from gaitlab.efficiency import cycle_phases
+from gaitlab.errors import InputError
 from gaitlab.io import atomic_write_text
 from gaitlab.workers import single_threaded_worker
 
@@ -98,10 +99,10 @@ def study_specs(name: str, runs: int | None = None, iterations: int | None = Non
             for rep in range(4)
         ]
     else:
-        raise ValueError(f"unknown study {name!r}; choose one of {', '.join(STUDIES)}")
+        raise InputError(f"unknown study {name!r}; choose one of {', '.join(STUDIES)}")
     if runs is not None:
         if runs < 1:
-            raise ValueError("runs must be at least 1")
+            raise InputError("runs must be at least 1")
         specs = _spread(specs, runs)
     return specs
 
@@ -117,14 +118,15 @@ def _spread(specs: list[RunSpec], runs: int) -> list[RunSpec]:
 def execute_run(spec: RunSpec) -> dict[str, Any]:
     """Run one optimization (or a baseline) and return its per-iteration record.
 
-    A run the library refuses (a ValueError, e.g. a trial whose data cannot identify the model) is recorded
-    with its ``error`` instead of stopping the study; it is not run again on resume.
+    A run the library refuses (an InputError, e.g. a trial whose data cannot identify the model) is recorded
+    with its ``error`` instead of stopping the study; it is not run again on resume. Any other exception is a
+    bug and stops the study.
     """
     stamps: list[float] = []
     started = time.perf_counter()
     try:
         result = _optimize(spec, lambda *_: stamps.append(time.perf_counter()))
-    except ValueError as exc:
+    except InputError as exc:
         return {"spec": asdict(spec), "error": str(exc), "wall_seconds": time.perf_counter() - started}
     wall = time.perf_counter() - started
     trial_seconds = np.diff([started, *stamps]).tolist()
@@ -194,21 +196,21 @@ def make_executor(spec: str = "local") -> Iterator[Executor]:
             try:
                 workers = int(spec.split(":", 1)[1])
             except ValueError:
-                raise ValueError(f"executor {spec!r}: expected local:N with a whole number N") from None
+                raise InputError(f"executor {spec!r}: expected local:N with a whole number N") from None
             if workers < 1:
-                raise ValueError("executor local:N needs N >= 1")
+                raise InputError("executor local:N needs N >= 1")
         with ProcessPoolExecutor(max_workers=workers, initializer=single_threaded_worker) as pool:
             yield pool
     elif spec.startswith("dask://"):
         try:
             from distributed import Client
         except ImportError as exc:
-            raise ValueError("a dask:// executor needs the 'distributed' extra: pip install 'gaitlab[distributed]'") from exc
+            raise InputError("a dask:// executor needs the 'distributed' extra: pip install 'gaitlab[distributed]'") from exc
         address = "tcp://" + spec[len("dask://") :]
         with Client(address, timeout="10s") as client:
             yield client.get_executor()
     else:
-        raise ValueError(f"unknown executor {spec!r}; use local, local:N or dask://HOST:PORT")
+        raise InputError(f"unknown executor {spec!r}; use local, local:N or dask://HOST:PORT")
 
 
 def run_specs(

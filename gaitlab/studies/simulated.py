@@ -12,6 +12,7 @@ from numpy.typing import NDArray
 
 from gaitlab.constants import NOISE_FREE_SAMPLES, cost_of_transport
 from gaitlab.efficiency import cycle_phases, true_optimum
+from gaitlab.errors import InputError
 from gaitlab.gaits import parse_gait_spec
 from gaitlab.optimize import GaitOptimizer
 from gaitlab.simulate import simulate
@@ -67,7 +68,7 @@ def run_simulated_optimization(
     if state_path is not None and Path(state_path).is_file():
         opt = GaitOptimizer.load(state_path)
         if opt.parameterization.to_dict() != parameterization.to_dict():
-            raise ValueError(f"state file {state_path} holds a different parameterization")
+            raise InputError(f"state file {state_path} holds a different parameterization")
     else:
         opt = GaitOptimizer(parameterization, p0, step=step, cost=cost, samples=samples, **settings)
     phi = cycle_phases(samples)
