@@ -18,6 +18,7 @@ from typing import Any, Callable, Sequence
 import numpy as np
 
 from gaitlab.constants import NOISE_FREE_SAMPLES, TWO_PI, cost_of_transport
+from gaitlab.defaults import DEFAULTS
 from gaitlab.errors import InputError
 from gaitlab.studies.experiments import STUDIES
 
@@ -421,10 +422,10 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--iterations", type=int, default=30, help="trials")
         p.add_argument("--cycles", type=int, default=30, help="cycles per trial")
         p.add_argument("--seed", type=int, default=0)
-        p.add_argument("--step", default="trust", help="step rule: paper | trust (default)")
+        p.add_argument("--step", default=DEFAULTS.step, help=f"step rule: paper | trust (default {DEFAULTS.step})")
         p.add_argument(
             "--cost",
-            default="swimmer",
+            default=DEFAULTS.simulated_cost,
             help="cost to optimize: swimmer[:RATIO] (the viscous power hypothesis, default), measured (the metric "
             "fitted from each trial's power column), identity, diagonal:w1,...,wd",
         )

@@ -8,7 +8,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from gaitlab.constants import NOISE_FREE_SAMPLES, TWO_PI, direction_index
+from gaitlab.constants import TWO_PI, direction_index
+from gaitlab.defaults import DEFAULTS
 from gaitlab.efficiency import ModelField, align_phase, efficiency, efficiency_and_gradient, measured_cycles
 from gaitlab.errors import InputError
 from gaitlab.phase import Phaser
@@ -54,6 +55,7 @@ class GaitOptimizer:
     trial to trial in ``radius``.
 
     ``cost`` is the LocalModel's cost ("measured" or a hypothesis spec); ``model_options`` go to LocalModel.
+    Defaults: gaitlab.defaults.DEFAULTS (trust region, measured cost).
     The model's phase is estimated on the joints the commanded gait drives (``channel_fraction``).
     """
 
@@ -61,12 +63,12 @@ class GaitOptimizer:
         self,
         parameterization: Any,
         p0: ArrayLike,
-        step: str | StepRule = "paper",
-        cost: Any = "measured",
-        direction: str = "x",
-        samples: int = NOISE_FREE_SAMPLES,
+        step: str | StepRule = DEFAULTS.step,
+        cost: Any = DEFAULTS.cost,
+        direction: str = DEFAULTS.direction,
+        samples: int = DEFAULTS.samples,
         model_options: dict | None = None,
-        channel_fraction: float = 0.25,
+        channel_fraction: float = DEFAULTS.channel_fraction,
     ):
         rule = step_rule(step)
         direction_index(direction)

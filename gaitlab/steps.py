@@ -17,6 +17,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy import optimize as sp_optimize
 
 from gaitlab.constants import NOISE_FREE_SAMPLES, STEP_THRESHOLD, STEP_TOLERANCE, TWO_PI
+from gaitlab.defaults import DEFAULTS
 from gaitlab.efficiency import (GaitEvaluation, MeasuredCycles, cycle_efficiency, cycle_gradient, cycle_phases,
                                 efficiency)
 from gaitlab.errors import InputError, NoMotionError
@@ -200,8 +201,8 @@ class PaperStep:
     relative ``tolerance``."""
 
     name: ClassVar[str] = "paper"
-    threshold: float = STEP_THRESHOLD
-    tolerance: float = STEP_TOLERANCE
+    threshold: float = DEFAULTS.threshold
+    tolerance: float = DEFAULTS.tolerance
 
     def __post_init__(self) -> None:
         _check_threshold(self.threshold, self.tolerance)
@@ -226,11 +227,11 @@ class TrustRegionStep:
     least three quarters and the step used at least half the radius (within ``radius_bounds``)."""
 
     name: ClassVar[str] = "trust"
-    threshold: float = STEP_THRESHOLD
-    tolerance: float = STEP_TOLERANCE
-    radius_bounds: tuple[float, float] = (1.0, 200.0)
-    line_search_points: int = 8
-    inner_iterations: int = 20
+    threshold: float = DEFAULTS.threshold
+    tolerance: float = DEFAULTS.tolerance
+    radius_bounds: tuple[float, float] = DEFAULTS.radius_bounds
+    line_search_points: int = DEFAULTS.line_search_points
+    inner_iterations: int = DEFAULTS.inner_iterations
 
     def __post_init__(self) -> None:
         _check_threshold(self.threshold, self.tolerance)

@@ -6,6 +6,8 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from gaitlab.defaults import DEFAULTS
+
 GaitSpec = str | dict[str, Any]
 Direction = Literal["x", "y", "theta"]
 
@@ -60,9 +62,10 @@ class OptimizationRequest(Strict):
     start: GaitSpec = Field("pair:0,1", description="initial gait: pair:I,J | circle:A | serpenoid:A,WAVES | "
                                                     "{parameterization, params}")
     parameterization: ParameterizationSpec | None = None
-    step: str = Field("trust", max_length=40, description="step rule of gaitlab.steps (shorthand)")
-    cost: str = Field("measured", max_length=200, description="cost hypothesis: measured | identity | "
-                                                              "diagonal:w1,..,wd | swimmer[:RATIO]")
+    step: str = Field(DEFAULTS.step, max_length=40, description="step rule of gaitlab.steps: paper | trust")
+    cost: str | None = Field(None, max_length=200, description="cost hypothesis: measured | identity | "
+                             "diagonal:w1,..,wd | swimmer[:RATIO]; default (gaitlab.defaults) "
+                             f"{DEFAULTS.cost!r} for an ask/tell session, {DEFAULTS.simulated_cost!r} with simulate")
     direction: Direction = "x"
     simulate: bool = Field(False, description="run the whole loop on the built-in simulator as a job")
     iterations: int = Field(10, ge=1, le=500, description="simulate: trials to run")

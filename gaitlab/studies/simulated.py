@@ -11,6 +11,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from gaitlab.constants import NOISE_FREE_SAMPLES, cost_of_transport
+from gaitlab.defaults import DEFAULTS
 from gaitlab.efficiency import cycle_phases, true_optimum
 from gaitlab.errors import InputError
 from gaitlab.gaits import parse_gait_spec
@@ -44,12 +45,12 @@ def run_simulated_optimization(
     cycles: int = 30,
     seed: int = 0,
     noise_scale: float = 1.0,
-    step: str | StepRule = "trust",
+    step: str | StepRule = DEFAULTS.step,
     progress: Callable[[dict], None] | None = None,
     state_path: Any = None,
-    cost: str = "swimmer",
+    cost: str = DEFAULTS.simulated_cost,
     optimum: bool = True,
-    samples: int = NOISE_FREE_SAMPLES,
+    samples: int = DEFAULTS.samples,
     **settings: Any,
 ) -> dict:
     """Optimize a gait of a ``links``-link swimmer in the simulator loop (sec. 8); returns the result JSON

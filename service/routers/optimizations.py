@@ -6,6 +6,8 @@ from typing import Annotated, Any
 
 from fastapi import APIRouter, Query, Request, Response
 
+from gaitlab.defaults import DEFAULTS
+
 from .. import tasks
 from ..deps import Config, Cursor, Limit, Runner, Store, Tenant, page, prefer_wait
 from ..problems import Problem, not_found
@@ -55,7 +57,9 @@ def _unwrap(outcome: dict[str, Any]) -> Any:
 async def create_optimization(body: OptimizationRequest, response: Response, tenant: Tenant, storage: Store,
                               runner: Runner) -> dict[str, Any]:
     config = body.model_dump()
-    kind = body.cost.partition(":")[0]
+    if config["cost"] is None:
+        config["cost"] = DEFAULTS.simulated_cost if body.simulate else DEFAULTS.cost
+    kind = config["cost"].partition(":")[0]
     if kind not in STRING_COSTS:
         raise Problem(422, f"unknown cost kind {kind!r} for an optimization: use one of {', '.join(STRING_COSTS)}",
                       title="Unknown cost kind")

@@ -1,0 +1,37 @@
+"""The optimizer's defaults, read by the Python API (GaitOptimizer, run_simulated_optimization, the step
+rules), the ``gaitlab`` command and the REST service, so the three agree.
+
+- Step rule: the trust region (``TrustRegionStep``): in the benchmarks it reaches the ceiling that the paper's
+  fixed-Z rule overshoots and oscillates around (benchmarks/RESULTS.md, ## Optimize).
+- Cost: an optimizer fed recorded trials (``GaitOptimizer``, a REST ask/tell session) fits the metric from
+  each trial's power column ("measured"): a recording's own cost, no hypothesis assumed. A recording without
+  power must name a hypothesis. The simulator loop (``run_simulated_optimization``, ``gaitlab optimize``, a
+  REST session with ``simulate: true``) optimizes the swimmer's viscous power ("swimmer"): the simulator's
+  true cost, named as a hypothesis (cheaper, and at 9 links far less noisy than refitting it every trial).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from gaitlab.constants import NOISE_FREE_SAMPLES, STEP_THRESHOLD, STEP_TOLERANCE
+
+
+@dataclass(frozen=True)
+class OptimizerDefaults:
+    """Default settings of the gait optimizer (see the module docstring for the choices)."""
+
+    step: str = "trust"
+    cost: str = "measured"
+    simulated_cost: str = "swimmer"
+    direction: str = "x"
+    samples: int = NOISE_FREE_SAMPLES
+    threshold: float = STEP_THRESHOLD
+    tolerance: float = STEP_TOLERANCE
+    radius_bounds: tuple[float, float] = (1.0, 200.0)
+    line_search_points: int = 8
+    inner_iterations: int = 20
+    channel_fraction: float = 0.25
+
+
+DEFAULTS = OptimizerDefaults()

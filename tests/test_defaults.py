@@ -1,0 +1,30 @@
+"""The one defaults object is what the Python API, the CLI and the REST request schema use."""
+
+import inspect
+
+from gaitlab import gaits
+from gaitlab.cli import build_parser
+from gaitlab.defaults import DEFAULTS
+from gaitlab.optimize import GaitOptimizer
+from gaitlab.steps import TrustRegionStep
+from gaitlab.studies.simulated import run_simulated_optimization
+
+
+def test_python_api_cli_and_service_share_the_defaults():
+    par, p0 = gaits.parse_gait_spec("pair:0,1", 2)
+    optimizer = GaitOptimizer(par, p0)
+    assert optimizer.step == TrustRegionStep() and optimizer.step.name == DEFAULTS.step
+    assert optimizer.cost == DEFAULTS.cost and optimizer.samples == DEFAULTS.samples
+    assert optimizer.radius == DEFAULTS.threshold
+    assert TrustRegionStep().radius_bounds == DEFAULTS.radius_bounds
+    simulated = inspect.signature(run_simulated_optimization).parameters
+    assert simulated["step"].default == DEFAULTS.step and simulated["cost"].default == DEFAULTS.simulated_cost
+    args = build_parser().parse_args(["optimize"])
+    assert (args.step, args.cost) == (DEFAULTS.step, DEFAULTS.simulated_cost)
+
+
+def test_service_request_schema_reads_the_defaults():
+    from service.schemas import OptimizationRequest
+
+    request = OptimizationRequest()
+    assert request.step == DEFAULTS.step and request.cost is None  # resolved per mode by the router
