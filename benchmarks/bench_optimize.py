@@ -109,7 +109,7 @@ def runs(quick: bool) -> list[str]:
     for links, start, rule, step in plans:
         for seed in seeds if links == 3 else seeds[:1]:
             t = time.perf_counter()
-            res = run_simulated_optimization(links, start, iterations, 30, seed, step=step, cost="swimmer")
+            res = run_simulated_optimization(links, start, iterations, 30, seed, step=step, cost="swimmer").to_dict()
             wall = time.perf_counter() - t
             ceiling = res["optimum"]["efficiency"]
             final = res["final"]["true_efficiency"]

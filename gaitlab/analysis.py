@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import os
 import warnings as python_warnings
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -49,15 +50,32 @@ def _cost_for(table: TrajectoryTable, cost: str) -> tuple[str, str | None]:
     return cost, None
 
 
+@dataclass(frozen=True)
+class FitSummary:
+    """Result of ``fit_summary``: the table's ``describe``, the phase and cycle summaries, the local model's
+    figures (None without pose), why it was not fitted (None with pose), and the fit's warnings."""
+
+    table: dict[str, Any]
+    phase: dict[str, Any]
+    cycle: dict[str, Any]
+    model: dict[str, Any] | None
+    model_skipped: str | None
+    warnings: list[str]
+
+    def to_dict(self) -> dict[str, Any]:
+        """The summary JSON (what ``gaitlab fit --json`` prints)."""
+        return {"table": self.table, "model": self.model, "model_skipped": self.model_skipped, "phase": self.phase,
+                "cycle": self.cycle, "warnings": self.warnings}
+
+
 def fit_summary(
     table: TrajectoryTable,
     cost: str = "measured",
     record: str | os.PathLike[str] | None = None,
     channels: list[int] | None = None,
-) -> dict[str, Any]:
+) -> FitSummary:
     """Fit phase, cycle and (with pose) the local model of ``table``; summarize, and optionally record.
 
-    Returns ``{"table", "phase", "cycle", "model" (or None), "model_skipped" (why, or None), "warnings"}``;
     ``model`` holds the held-out R^2 of the data-driven and template body velocities (eq. 12, 17), the
     metric's held-out R^2 with a power column, and the regression's conditioning. ``channels`` restricts the
     analysis to those shape channels (e.g. the first two eigenworms, the worm's undulation oscillator).
@@ -69,9 +87,6 @@ def fit_summary(
         python_warnings.simplefilter("always")
         model, phaser, cycle, phase, warnings = _fit(table, cost, summary)
     warnings += [str(w.message) for w in caught]
-    summary["phase"] = _phase_summary(phaser)
-    summary["cycle"] = _cycle_summary(cycle)
-    summary["warnings"] = list(dict.fromkeys(warnings))
     if record is not None:
         from gaitlab.recording import record_model, record_table
 
@@ -79,7 +94,9 @@ def fit_summary(
             record_model(model, table, record)
         else:
             record_table(table, record, phase=phase, cycle=cycle, phaser=phaser)
-    return summary
+    return FitSummary(table=summary["table"], phase=_phase_summary(phaser), cycle=_cycle_summary(cycle),
+                      model=summary["model"], model_skipped=summary["model_skipped"],
+                      warnings=list(dict.fromkeys(warnings)))
 
 
 def _fit(table: TrajectoryTable, cost: str, summary: dict[str, Any]):

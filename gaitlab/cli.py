@@ -146,7 +146,7 @@ def _cmd_fit(args: argparse.Namespace) -> int:
     from gaitlab.table import read_table
 
     table = read_table(args.table)
-    summary = fit_summary(table, cost=args.cost, record=args.record, channels=args.channels)
+    summary = fit_summary(table, cost=args.cost, record=args.record, channels=args.channels).to_dict()
 
     def human(s: dict[str, Any]) -> str:
         phase = s["phase"]
@@ -238,7 +238,7 @@ def _cmd_optimize(args: argparse.Namespace) -> int:
         cost=args.cost,
         progress=on_trial,
         state_path=args.state,
-    )
+    ).to_dict()
     bar.close()
     result["wall_seconds"] = time.perf_counter() - started
     if args.json and args.json != "-":

@@ -16,7 +16,6 @@ one vectorized evaluation.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -24,8 +23,10 @@ from scipy import optimize as sp_optimize
 
 from gaitlab import se2
 from gaitlab.constants import DIRECTIONS, NOISE_FREE_SAMPLES, TWO_PI, direction_index
+from gaitlab.contracts import CostMetric, FittedLocalModel, MotionField, Parameterization, TrueModel
 from gaitlab.errors import InputError, NoMotionError
 from gaitlab.phase import cycle_starts
+from gaitlab.table import TrajectoryTable
 
 
 def _direction_row(g_net: NDArray, direction: str) -> NDArray:
@@ -36,9 +37,11 @@ def _direction_row(g_net: NDArray, direction: str) -> NDArray:
 
 # ------------------------------------------------------------------------------------- motion fields
 class SwimmerField:
-    """Per-segment body motion and metric of the true swimmer: xi_k = A(r_mid) dr_k (eq. 1)."""
+    """Per-segment body motion and metric of the true swimmer (a TrueModel): xi_k = A(r_mid) dr_k (eq. 1)."""
 
-    def __init__(self, swimmer: Any):
+    offset = 0.0  # a true model's phase is the gait's
+
+    def __init__(self, swimmer: TrueModel):
         self.swimmer = swimmer
         self.dim = int(swimmer.dim)
 
@@ -64,7 +67,7 @@ class ModelField:
     metric is the model's cost hypothesis, linearized about the cycle (see ``metric``).
     """
 
-    def __init__(self, model: Any, offset: float = 0.0):
+    def __init__(self, model: FittedLocalModel, offset: float = 0.0):
         self.model = model
         self.offset = float(offset)
         self._cost_cache: dict = {}
@@ -111,19 +114,25 @@ class ModelField:
         return M, (np.broadcast_to(dM0, M.shape + (M.shape[-1],)) if derivatives else None)
 
 
-def _field(model_or_swimmer: Any, phase_offset: float | None, parameterization: Any, p: NDArray) -> Any:
-    """A motion field for a Swimmer (true model) or a fitted LocalModel (phase aligned to the gait); a
-    SwimmerField / ModelField is used as it is (its caches are kept)."""
-    if isinstance(model_or_swimmer, (SwimmerField, ModelField)):
+Model = TrueModel | FittedLocalModel | MotionField  # what the efficiency is evaluated under
+
+
+def _field(model_or_swimmer: Model, phase_offset: float | None, parameterization: Parameterization | None,
+           p: NDArray | None) -> MotionField:
+    """A motion field for a true model (a Swimmer) or a fitted local model (phase aligned to the gait unless
+    ``phase_offset`` is given); a MotionField (SwimmerField, ModelField) is used as it is (its caches kept)."""
+    if isinstance(model_or_swimmer, MotionField):
         return model_or_swimmer
-    if hasattr(model_or_swimmer, "connection_derivative") and hasattr(model_or_swimmer, "evaluate_cycle"):
+    if isinstance(model_or_swimmer, TrueModel):
         return SwimmerField(model_or_swimmer)
-    if hasattr(model_or_swimmer, "coefficients") and hasattr(model_or_swimmer, "cycle_"):
+    if isinstance(model_or_swimmer, FittedLocalModel):
         if phase_offset is None:
+            if parameterization is None or p is None:
+                raise InputError("a fitted model's phase offset needs the gait (parameterization and p) or phase_offset")
             phase_offset = align_phase(model_or_swimmer, parameterization, p)
         return ModelField(model_or_swimmer, phase_offset)
     raise InputError(
-        f"model_or_swimmer must be a Swimmer or a fitted LocalModel; got {type(model_or_swimmer).__name__}"
+        f"model_or_swimmer must be a Swimmer, a fitted LocalModel or a motion field; got {type(model_or_swimmer).__name__}"
     )
 
 
@@ -139,7 +148,7 @@ def _segments(shapes: NDArray, phi: NDArray) -> tuple[NDArray, NDArray, NDArray,
     return r_mid, np.diff(shapes, axis=-2), 0.5 * (phi[1:] + phi[:-1]), np.diff(phi)
 
 
-def cycle_efficiency(field: Any, shapes: NDArray, phi: NDArray, direction: str) -> tuple[NDArray, NDArray, NDArray]:
+def cycle_efficiency(field: MotionField, shapes: NDArray, phi: NDArray, direction: str) -> tuple[NDArray, NDArray, NDArray]:
     """(efficiency (...), g_net (..., 3), cost (...)) of closed cycles shapes (..., K+1, d); no gradient."""
     index = direction_index(direction)
     r_mid, dr, phi_mid, dphi = _segments(shapes, phi)
@@ -151,7 +160,8 @@ def cycle_efficiency(field: Any, shapes: NDArray, phi: NDArray, direction: str) 
     return efficiency, g_net, cost
 
 
-def cycle_gradient(field: Any, shapes: NDArray, phi: NDArray, direction: str):
+def cycle_gradient(field: MotionField, shapes: NDArray, phi: NDArray,
+                   direction: str) -> tuple[float, NDArray, float, NDArray]:
     """Efficiency of one closed cycle (K+1, d) and its exact gradient with respect to every sample.
 
     g_net = P_{k-1} exp(xi_k) S_k with S_k the product after k, so perturbing xi_k by eta moves g_net to
@@ -207,8 +217,8 @@ class GaitEvaluation:
 
 
 def efficiency_and_gradient(
-    model_or_swimmer: Any,
-    parameterization: Any,
+    model_or_swimmer: Model,
+    parameterization: Parameterization,
     p: ArrayLike,
     direction: str = "x",
     samples: int = NOISE_FREE_SAMPLES,
@@ -230,13 +240,12 @@ def efficiency_and_gradient(
     gradient = np.einsum("kd,kdn->n", grad, jac)
     dphi = TWO_PI / samples
     fieldv = np.concatenate([grad[:1] + grad[-1:], grad[1:-1]]) / dphi
-    offset = getattr(field, "offset", 0.0)
-    return GaitEvaluation(float(gamma), g_net, float(cost), gradient, fieldv, phi[:-1], float(offset))
+    return GaitEvaluation(float(gamma), g_net, float(cost), gradient, fieldv, phi[:-1], float(field.offset))
 
 
 def efficiency(
-    model_or_swimmer: Any,
-    parameterization: Any,
+    model_or_swimmer: Model,
+    parameterization: Parameterization,
     p: ArrayLike,
     direction: str = "x",
     samples: int = NOISE_FREE_SAMPLES,
@@ -250,7 +259,7 @@ def efficiency(
 
 
 def shape_field_gradient(
-    model_or_swimmer: Any, shapes: ArrayLike, direction: str = "x", phase_offset: float = 0.0
+    model_or_swimmer: Model, shapes: ArrayLike, direction: str = "x", phase_offset: float = 0.0
 ) -> tuple[float, NDArray]:
     """Efficiency of a sampled closed cycle (K+1, d) at phi_k = 2 pi k / K and its field gradient (K, d)."""
     shapes = np.asarray(shapes, dtype=float)
@@ -263,7 +272,7 @@ def shape_field_gradient(
 
 
 # --------------------------------------------------------------------------------------- phase alignment
-def align_phase(model: Any, parameterization: Any, p: ArrayLike, samples: int = 512) -> float:
+def align_phase(model: FittedLocalModel, parameterization: Parameterization, p: ArrayLike, samples: int = 512) -> float:
     """Offset (model phase minus gait phase) that best matches the fitted cycle theta(phi + offset) to the
     commanded gait r_p(phi): circular cross-correlation on a grid, refined by a bounded scalar search."""
     phi = np.linspace(0.0, TWO_PI, samples, endpoint=False)
@@ -285,8 +294,8 @@ def align_phase(model: Any, parameterization: Any, p: ArrayLike, samples: int = 
 
 # ------------------------------------------------------------------------------------- true-model optimum
 def true_optimum(
-    swimmer: Any,
-    parameterization: Any,
+    swimmer: TrueModel,
+    parameterization: Parameterization,
     p0: ArrayLike,
     direction: str = "x",
     samples: int = NOISE_FREE_SAMPLES,
@@ -343,7 +352,8 @@ class MeasuredCycles:
         return d[index].sum(-1) / self.cost[index].sum(-1)
 
 
-def measured_cycles(table: Any, phase: ArrayLike, direction: str = "x", cost: Any = None) -> MeasuredCycles:
+def measured_cycles(table: TrajectoryTable, phase: ArrayLike, direction: str = "x",
+                    cost: CostMetric | None = None) -> MeasuredCycles:
     """Cut a table into whole cycles by its (unwrapped, per-sample) estimated phase and measure each cycle:
     g_start^-1 g_end from the poses and integral sqrt(P) dt (trapezoid) from the power column, or from
     ``cost.metric(r, phase)`` applied to the shape velocities when the table has no power."""

@@ -3,15 +3,19 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass, fields
 from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from gaitlab.constants import TWO_PI, direction_index
+from gaitlab.contracts import Parameterization
 from gaitlab.defaults import DEFAULTS
 from gaitlab.efficiency import ModelField, align_phase, efficiency, efficiency_and_gradient, measured_cycles
 from gaitlab.errors import InputError
+from gaitlab.gaits import Gait
+from gaitlab.model import LocalModel
 from gaitlab.phase import Phaser
 from gaitlab.steps import StepContext, StepRule, step_rule
 from gaitlab.table import TrajectoryTable, validate
@@ -35,12 +39,46 @@ class ChannelPhaser(Phaser):
         return super().transform(np.asarray(X)[:, self.channels], times)
 
 
-def _as_table(table: Any) -> Any:
+def _as_table(table: Any) -> TrajectoryTable:
     if isinstance(table, TrajectoryTable):
         return table
     if hasattr(table, "columns"):
         return validate(table, table.attrs.get("gaitlab") if hasattr(table, "attrs") else None)
     raise InputError(f"table must be a TrajectoryTable or a pandas DataFrame; got {type(table).__name__}")
+
+
+@dataclass(frozen=True)
+class TrialReport:
+    """What ``GaitOptimizer.tell`` learned from one trial: the gait ``params`` it was commanded with, the
+    model's phase offset, the model's efficiency at it and the one it had predicted (None at the first trial),
+    the measured efficiency and its standard error, the gradient's norm (and its shape-space field's), the
+    step rule's own entries ``rule`` ("radius"; the trust rule adds "trust", its verdict, and "direction"),
+    and the step: its length, alpha, Z (eq. 22) and the model's prediction for the next gait."""
+
+    iteration: int
+    params: list[float]
+    phase_offset: float
+    model_efficiency: float
+    predicted_efficiency: float | None
+    measured_efficiency: float
+    measured_se: float
+    gradient_norm: float
+    field_norm: float
+    rule: dict
+    step: float
+    alpha: float
+    Z: float
+    predicted_next: float
+
+    def to_dict(self) -> dict:
+        """The report as one flat JSON object (the rule's entries after ``field_norm``), as saved in history."""
+        out: dict[str, Any] = {}
+        for f in fields(self):
+            if f.name == "rule":
+                out.update(self.rule)
+            else:
+                out[f.name] = getattr(self, f.name)
+        return out
 
 
 class GaitOptimizer:
@@ -61,7 +99,7 @@ class GaitOptimizer:
 
     def __init__(
         self,
-        parameterization: Any,
+        parameterization: Parameterization,
         p0: ArrayLike,
         step: str | StepRule = DEFAULTS.step,
         cost: Any = DEFAULTS.cost,
@@ -88,10 +126,8 @@ class GaitOptimizer:
         self.history: list[dict] = []
 
     # ------------------------------------------------------------------ ask / tell
-    def ask(self) -> Any:
+    def ask(self) -> Gait:
         """The gait to command next (phase 0 of the gait is the gait's own phase origin)."""
-        from gaitlab.gaits import Gait
-
         return Gait(self.parameterization, self.params.copy())
 
     def driven_channels(self) -> list[int]:
@@ -101,20 +137,18 @@ class GaitOptimizer:
         spread = self.parameterization.shapes(self.params, phi).std(axis=0)
         return np.flatnonzero(spread >= self.channel_fraction * spread.max()).tolist()
 
-    def fit_model(self, table: Any) -> Any:
+    def fit_model(self, table: TrajectoryTable) -> LocalModel:
         """LocalModel of one trial. Its phase is estimated from the joints the commanded gait drives only:
         at a reciprocal start of a 9-link swimmer six of eight joints carry nothing but noise, which the
         Phaser's channel combination does not reject (circular phase error 1.8 rad on pair:1,6)."""
-        from gaitlab.model import LocalModel
-
         options = dict(self.model_options)
         channels = self.driven_channels()
         if len(channels) < self.parameterization.dim and "phaser" not in options:
             options["phaser"] = ChannelPhaser(channels)
         return LocalModel(cost=self.cost, **options).fit(table)
 
-    def tell(self, table: Any) -> dict:
-        """Fit the trial of the gait from ``ask()``, step, and report."""
+    def tell(self, table: Any) -> TrialReport:
+        """Fit the trial of the gait from ``ask()``, step, and report (its ``to_dict()`` joins ``history``)."""
         table = _as_table(table)
         par, p = self.parameterization, self.params
         model = self.fit_model(table)
@@ -122,32 +156,30 @@ class GaitOptimizer:
         field = ModelField(model, offset)
         evaluation = efficiency_and_gradient(field, par, p, self.direction, self.samples)
         measured = measured_cycles(table, model.phase_, self.direction, model.cost_)
-        predicted = self.history[-1]["predicted_next"] if self.history else None
-        report = {
-            "iteration": self.iteration,
-            "params": p.tolist(),
-            "phase_offset": offset,
-            "model_efficiency": evaluation.efficiency,
-            "predicted_efficiency": predicted,
-            "measured_efficiency": measured.efficiency,
-            "measured_se": measured.standard_error,
-            "gradient_norm": float(np.linalg.norm(evaluation.gradient)),
-            "field_norm": float(np.sqrt(np.mean(np.sum(evaluation.field**2, -1)) * TWO_PI)),
-        }
         last = self.history[-1] if self.history else None
         proposal = self.step.propose(StepContext(par, p, field, model.covariance, evaluation, measured, self.direction,
-                                              self.samples, last, self.radius))
-        report.update(proposal.report)
-        p_next, alpha, z = proposal.params, proposal.alpha, proposal.z
+                                                 self.samples, last, self.radius))
+        report = TrialReport(
+            iteration=self.iteration,
+            params=p.tolist(),
+            phase_offset=offset,
+            model_efficiency=evaluation.efficiency,
+            predicted_efficiency=None if last is None else last["predicted_next"],
+            measured_efficiency=measured.efficiency,
+            measured_se=measured.standard_error,
+            gradient_norm=float(np.linalg.norm(evaluation.gradient)),
+            field_norm=float(np.sqrt(np.mean(np.sum(evaluation.field**2, -1)) * TWO_PI)),
+            rule=dict(proposal.report),
+            step=float(np.linalg.norm(proposal.params - p)),
+            alpha=float(proposal.alpha),
+            Z=float(proposal.z),
+            predicted_next=float(efficiency(field, par, proposal.params, self.direction, self.samples)),
+        )
         self.radius = float(proposal.radius)
-        report["step"] = float(np.linalg.norm(p_next - p))
-        report["alpha"] = float(alpha)
-        report["Z"] = float(z)
-        report["predicted_next"] = float(efficiency(field, par, p_next, self.direction, self.samples))
-        self.history.append(report)
-        self.params = np.asarray(p_next, dtype=float)
+        self.history.append(report.to_dict())
+        self.params = np.asarray(proposal.params, dtype=float)
         self.iteration += 1
-        return dict(report)
+        return report
 
     # ------------------------------------------------------------------ state
     _SETTINGS = ("direction", "samples", "model_options", "channel_fraction")

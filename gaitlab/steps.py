@@ -10,20 +10,25 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
-from typing import Any, ClassVar, Protocol, runtime_checkable
+from typing import ClassVar, Protocol, Union, runtime_checkable
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy import optimize as sp_optimize
 
 from gaitlab.constants import NOISE_FREE_SAMPLES, STEP_THRESHOLD, STEP_TOLERANCE, TWO_PI
+from gaitlab.contracts import MotionField, Parameterization
 from gaitlab.defaults import DEFAULTS
 from gaitlab.efficiency import (GaitEvaluation, MeasuredCycles, cycle_efficiency, cycle_gradient, cycle_phases,
                                 efficiency)
 from gaitlab.errors import InputError, NoMotionError
 
 
-def _covariance_inverse(covariance: Any, phi: NDArray, offset: float = 0.0) -> NDArray:
+#: C(phi) of eq. 22: a callable phi (K,) -> (K, d, d) in model phase, or the matrices (K, d, d) themselves.
+Covariance = Union[Callable[[NDArray], NDArray], ArrayLike]
+
+
+def _covariance_inverse(covariance: Covariance, phi: NDArray, offset: float = 0.0) -> NDArray:
     C = np.asarray(covariance(phi + offset) if callable(covariance) else covariance, dtype=float)
     if C.ndim != 3 or C.shape[0] != phi.size or C.shape[1] != C.shape[2]:
         raise InputError(f"covariance must give (K, d, d) = ({phi.size}, d, d) matrices; got shape {C.shape}")
@@ -31,10 +36,10 @@ def _covariance_inverse(covariance: Any, phi: NDArray, offset: float = 0.0) -> N
 
 
 def mahalanobis_distance(
-    parameterization: Any,
+    parameterization: Parameterization,
     p0: ArrayLike,
     p: ArrayLike,
-    covariance: Any,
+    covariance: Covariance,
     samples: int = NOISE_FREE_SAMPLES,
     phase_offset: float = 0.0,
 ) -> NDArray:
@@ -48,7 +53,7 @@ def mahalanobis_distance(
     return _mahalanobis(parameterization, np.asarray(p0, float), np.asarray(p, float), _covariance_inverse(covariance, phi, phase_offset), phi)
 
 
-def _mahalanobis(parameterization: Any, p0: NDArray, p: NDArray, c_inv: NDArray, phi: NDArray) -> NDArray:
+def _mahalanobis(parameterization: Parameterization, p0: NDArray, p: NDArray, c_inv: NDArray, phi: NDArray) -> NDArray:
     diff = parameterization.shapes(p, phi) - parameterization.shapes(p0, phi)
     return np.einsum("...ki,kij,...kj->...", diff, c_inv, diff) / phi.size
 
@@ -81,10 +86,10 @@ def _step_to_threshold(
 
 
 def paper_step(
-    parameterization: Any,
+    parameterization: Parameterization,
     p0: ArrayLike,
     gradient: ArrayLike,
-    covariance: Any,
+    covariance: Covariance,
     threshold: float = STEP_THRESHOLD,
     tolerance: float = STEP_TOLERANCE,
     samples: int = NOISE_FREE_SAMPLES,
@@ -104,7 +109,7 @@ def paper_step(
 
 
 def trust_region_ascent(
-    field: Any, parameterization: Any, p0: NDArray, c_inv: NDArray, phi_z: NDArray, radius: float,
+    field: MotionField, parameterization: Parameterization, p0: NDArray, c_inv: NDArray, phi_z: NDArray, radius: float,
     start: NDArray, direction: str = "x", samples: int = NOISE_FREE_SAMPLES, maxiter: int = 20,
 ) -> NDArray:
     """Maximize a field's efficiency over p inside Z(p0, p) <= radius (eq. 22): L-BFGS-B on the exact
@@ -153,9 +158,9 @@ class StepContext:
     (callable of model phase), the model's ``evaluation`` at ``params``, the trial's ``measured`` cycles, the
     previous trial's report ``last`` (None at the first) and the current trust ``radius``."""
 
-    parameterization: Any
+    parameterization: Parameterization
     params: NDArray
-    field: Any
+    field: MotionField
     covariance: Callable[[NDArray], NDArray]
     evaluation: GaitEvaluation
     measured: MeasuredCycles
@@ -237,15 +242,17 @@ class TrustRegionStep:
         _check_threshold(self.threshold, self.tolerance)
         object.__setattr__(self, "radius_bounds", (float(self.radius_bounds[0]), float(self.radius_bounds[1])))
 
-    def update_radius(self, radius: float, last: dict | None, measured: MeasuredCycles) -> tuple[str, float]:
-        """(verdict, radius) for this trial from how the last step's predicted gain showed up in this trial's
-        measured efficiency: "first", "worse", "short", "confirmed" or "kept"."""
+    def update_radius(self, radius: float, last: dict | None, measured: float, measured_se: float) -> tuple[str, float]:
+        """(verdict, radius) for this trial from how the last step's promised gain (``last``: the previous
+        report's predicted_next - model_efficiency) showed up in this trial's ``measured`` efficiency against
+        the last's, within twice the two measurements' combined standard error: "first" (no last step),
+        "worse" (x 1/4), "short" (x 1/2), "confirmed" (x 2, if the step used half the radius) or "kept"."""
         lo, hi = self.radius_bounds
         if last is None or last.get("predicted_next") is None:
             return "first", radius
-        gain = measured.efficiency - last["measured_efficiency"]
+        gain = measured - last["measured_efficiency"]
         promised = last["predicted_next"] - last["model_efficiency"]
-        noise = 2.0 * np.hypot(measured.standard_error, last["measured_se"])
+        noise = 2.0 * np.hypot(measured_se, last["measured_se"])
         used = last["Z"] >= 0.5 * last["radius"]
         if gain < -noise:
             return "worse", max(lo, 0.25 * radius)
@@ -260,7 +267,8 @@ class TrustRegionStep:
         ascent on the model inside the region."""
         par, p, fld = context.parameterization, context.params, context.field
         direction, samples = context.direction, context.samples
-        verdict, radius = self.update_radius(context.radius, context.last, context.measured)
+        verdict, radius = self.update_radius(context.radius, context.last, context.measured.efficiency,
+                                             context.measured.standard_error)
         phi = np.linspace(0.0, TWO_PI, samples, endpoint=False)
         c_inv = _covariance_inverse(context.covariance, phi, fld.offset)
         d = context.evaluation.gradient

@@ -264,7 +264,7 @@ def _optimization_run(root: Path, job_id: str, params: dict[str, Any]) -> dict[s
 
     result = run_simulated_optimization(
         links=params["links"], start=params["start"], iterations=params["iterations"], cycles=params["cycles"],
-        seed=params["seed"], noise_scale=params["noise_scale"], step=params["step"], cost=params["cost"])
+        seed=params["seed"], noise_scale=params["noise_scale"], step=params["step"], cost=params["cost"]).to_dict()
     _write_recording(root, job_id, lambda path: recording.record_optimization(result, path=path))
     return result
 
@@ -308,6 +308,6 @@ def optimizer_tell(state: str, table_path: str, samples: int) -> dict[str, Any]:
         from gaitlab.table import read_table
 
         optimizer = GaitOptimizer.from_json(state)
-        report = optimizer.tell(read_table(table_path))
+        report = optimizer.tell(read_table(table_path)).to_dict()
         return {"state": optimizer.to_json(), "report": report, "next": _command(optimizer, samples)}
     return _guard(work)

@@ -107,7 +107,7 @@ def test_optimization_plot_of_a_real_run(tmp_path: Path) -> None:
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        result = run_simulated_optimization(3, "pair:0,1", iterations=3, cycles=10, seed=0, optimum=False)
+        result = run_simulated_optimization(3, "pair:0,1", iterations=3, cycles=10, seed=0, optimum=False).to_dict()
     target = tmp_path / "run.png"
     plots.optimization_plot(result, target)  # cost and displacement come from the history
     _check_png(target, 700, 500)

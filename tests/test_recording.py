@@ -496,7 +496,7 @@ def test_real_optimization_run(tmp_path: Path) -> None:
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        result = run_simulated_optimization(3, "pair:0,1", iterations=3, cycles=10, seed=0, optimum=False)
+        result = run_simulated_optimization(3, "pair:0,1", iterations=3, cycles=10, seed=0, optimum=False).to_dict()
     target = tmp_path / "run.rrd"
     recording.record_optimization(result, target)
     got = read_back(target)

@@ -157,7 +157,7 @@ def _optimize(spec: RunSpec, on_trial: Callable[..., None]) -> dict[str, Any]:
             cost=spec.cost,
             progress=on_trial,
             optimum=False,  # the ceiling depends only on (links, start): computed once per study
-        )
+        ).to_dict()
     from gaitlab.studies.baselines import run_baseline
 
     return run_baseline(

@@ -4,6 +4,7 @@ eq. 18, scored against the swimmer's noise-free efficiency and its true-model op
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -38,6 +39,25 @@ def trial_seed(seed: int, iteration: int) -> int:
     return int(np.random.SeedSequence([int(seed), int(iteration)]).generate_state(1)[0])
 
 
+@dataclass(frozen=True)
+class SimulatedOptimization:
+    """Result of ``run_simulated_optimization``: the gait family (``parameterization.to_dict()``), the run's
+    ``settings``, one ``history`` entry per trial (the optimizer's report plus the commanded gait's noise-free
+    ``true_efficiency``, ``cost``, ``displacement`` and ``cot``), the ``final`` proposed gait and the true-model
+    ``optimum`` (None when not asked for)."""
+
+    parameterization: dict
+    settings: dict
+    history: list[dict]
+    final: dict
+    optimum: dict | None
+
+    def to_dict(self) -> dict:
+        """The result JSON (the keys the CLI writes and the service returns)."""
+        return {"parameterization": self.parameterization, "settings": self.settings,
+                "history": [dict(h) for h in self.history], "final": self.final, "optimum": self.optimum}
+
+
 def run_simulated_optimization(
     links: int,
     start: str,
@@ -52,11 +72,11 @@ def run_simulated_optimization(
     optimum: bool = True,
     samples: int = DEFAULTS.samples,
     **settings: Any,
-) -> dict:
-    """Optimize a gait of a ``links``-link swimmer in the simulator loop (sec. 8); returns the result JSON
-    ``{"parameterization", "history": [{"iteration", "params", "true_efficiency", "measured_efficiency",
-    "predicted_efficiency", "cot", "step", "Z", ...}], "final": {"params", "true_efficiency", "cot"},
-    "optimum": {"params", "efficiency", "cot"}}``. ``true_efficiency`` is ``Swimmer.evaluate_cycle`` of
+) -> SimulatedOptimization:
+    """Optimize a gait of a ``links``-link swimmer in the simulator loop (sec. 8); ``to_dict()`` of the result
+    is its JSON ``{"parameterization", "settings", "history": [{"iteration", "params", "true_efficiency",
+    "measured_efficiency", "predicted_efficiency", "cot", "step", "Z", ...}], "final": {"params",
+    "true_efficiency", "cot"}, "optimum": {"params", "efficiency", "cot"} or null}``. ``true_efficiency`` is ``Swimmer.evaluate_cycle`` of
     the commanded gait without noise. ``cost`` is the optimizer's cost hypothesis: by default the swimmer's
     viscous power (the simulator's true cost, a named hypothesis); "measured" fits the metric from the
     power column instead (slower, and at 9 links its gradient is far noisier). ``final`` is the gait the
@@ -81,7 +101,7 @@ def run_simulated_optimization(
     for i in range(opt.iteration, iterations):
         gait = opt.ask()
         frame = simulate(swimmer, gait, cycles, seed=trial_seed(seed, i), noise_scale=noise_scale)
-        report = opt.tell(frame)
+        report = opt.tell(frame).to_dict()
         gamma, s, disp = truth(np.asarray(report["params"]))
         report.update(true_efficiency=gamma, cost=s, displacement=disp, cot=cost_of_transport(gamma))
         opt.history[-1].update(true_efficiency=gamma, cost=s, displacement=disp, cot=report["cot"])
@@ -90,15 +110,15 @@ def run_simulated_optimization(
         if progress is not None:
             progress(dict(report))
     gamma, s, _ = truth(opt.params)
-    result = {
-        "parameterization": parameterization.to_dict(),
-        "settings": {"links": links, "start": start, "iterations": iterations, "cycles": cycles, "seed": seed,
-                     "noise_scale": noise_scale, "step": opt.step.name, "cost": opt.cost, "samples": samples},
-        "history": [dict(h) for h in opt.history[:iterations]],
-        "final": {"params": opt.params.tolist(), "true_efficiency": gamma, "cot": cost_of_transport(gamma)},
-        "optimum": None,
-    }
+    ceiling = None
     if optimum:
         params, value = cached_true_optimum(links, start, opt.direction, samples)
-        result["optimum"] = {"params": params.tolist(), "efficiency": value, "cot": cost_of_transport(value)}
-    return result
+        ceiling = {"params": params.tolist(), "efficiency": value, "cot": cost_of_transport(value)}
+    return SimulatedOptimization(
+        parameterization=parameterization.to_dict(),
+        settings={"links": links, "start": start, "iterations": iterations, "cycles": cycles, "seed": seed,
+                  "noise_scale": noise_scale, "step": opt.step.name, "cost": opt.cost, "samples": samples},
+        history=[dict(h) for h in opt.history[:iterations]],
+        final={"params": opt.params.tolist(), "true_efficiency": gamma, "cot": cost_of_transport(gamma)},
+        optimum=ceiling,
+    )

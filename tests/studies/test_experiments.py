@@ -120,3 +120,25 @@ def test_local_workers_run_single_threaded_blas():
 
     with make_executor("local:1") as pool:
         assert pool.submit(_blas_threads).result() == 1
+
+
+def test_a_refused_run_is_recorded_and_a_bug_stops_the_study(monkeypatch):
+    import numpy as np
+
+    from gaitlab.errors import InputError
+    from gaitlab.studies import experiments
+
+    spec = RunSpec("three-link", "pair:0,1#0", 3, "pair:0,1", iterations=1, cycles=6, seed=0)
+
+    def refuse(spec, on_trial):
+        raise InputError("the trial holds no complete cycle")
+
+    monkeypatch.setattr(experiments, "_optimize", refuse)
+    assert experiments.execute_run(spec)["error"] == "the trial holds no complete cycle"
+
+    def bug(spec, on_trial):
+        raise np.linalg.LinAlgError("Singular matrix")  # a ValueError, but not bad input
+
+    monkeypatch.setattr(experiments, "_optimize", bug)
+    with pytest.raises(np.linalg.LinAlgError):
+        experiments.execute_run(spec)

@@ -37,14 +37,14 @@ def test_optimizer_state_round_trips_and_resumes(tmp_path):
     assert saved.iteration == 2 and len(saved.history) == 2
     assert GaitOptimizer.from_json(saved.to_json()).to_json() == saved.to_json()
     resumed = run_simulated_optimization(**kw, state_path=state)
-    assert resumed["final"] == whole["final"]
-    assert [h["params"] for h in resumed["history"]] == [h["params"] for h in whole["history"]]
-    assert [h["true_efficiency"] for h in resumed["history"]] == [h["true_efficiency"] for h in whole["history"]]
+    assert resumed.final == whole.final
+    assert [h["params"] for h in resumed.history] == [h["params"] for h in whole.history]
+    assert [h["true_efficiency"] for h in resumed.history] == [h["true_efficiency"] for h in whole.history]
 
 
 def test_three_link_optimization_reaches_the_ceiling(three):
     result = run_simulated_optimization(3, "pair:0,1", iterations=6, cycles=30, seed=0, cost="swimmer",
-                                            step="trust")
+                                        step="trust").to_dict()
     history = result["history"]
     assert len(history) == 6 and set(history[0]) >= {"iteration", "params", "true_efficiency",
                                                       "measured_efficiency", "predicted_efficiency", "cot",

@@ -1,0 +1,100 @@
+"""Written contracts of the pipeline's interchangeable parts (``typing.Protocol``; docs/ARCHITECTURE.md).
+
+Each names what the code that consumes a part reads, and nothing else, so a stand-in (a bootstrap refit, a
+user's own parameterization or robot model) that provides it works wherever the original does. The protocols
+are runtime-checkable: ``isinstance`` tells the parts apart (it checks that the members exist, not their
+signatures). Step rules have theirs next to the rules (gaitlab.steps.StepRule); cost hypotheses share a base
+class (gaitlab.metric.CostModel).
+"""
+
+from __future__ import annotations
+
+from typing import Protocol, runtime_checkable
+
+from numpy.typing import ArrayLike, NDArray
+
+
+@runtime_checkable
+class Parameterization(Protocol):
+    """A gait family: parameters p (..., n_params) and phases phi (K,) -> shapes (..., K, dim) (gaitlab.gaits).
+
+    ``velocities`` is d r / d phi and ``jacobian`` d r / d p (..., K, dim, n_params); ``to_dict`` describes
+    the family (``{"kind", "dim", "order"}``) so a gait can be saved and resumed.
+    """
+
+    dim: int
+
+    @property
+    def n_params(self) -> int: ...
+
+    def shapes(self, p: ArrayLike, phi: ArrayLike) -> NDArray: ...
+
+    def velocities(self, p: ArrayLike, phi: ArrayLike) -> NDArray: ...
+
+    def jacobian(self, p: ArrayLike, phi: ArrayLike) -> NDArray: ...
+
+    def to_dict(self) -> dict: ...
+
+
+@runtime_checkable
+class TrueModel(Protocol):
+    """A known model of the body (gaitlab.swimmer.Swimmer): local connection A(r) (..., 3, d) and metric M(r)
+    (..., d, d) at shapes r (..., d), with their shape derivatives (last axis: d / d r_j)."""
+
+    dim: int
+
+    def connection(self, r: ArrayLike) -> NDArray: ...
+
+    def connection_derivative(self, r: ArrayLike) -> NDArray: ...
+
+    def metric(self, r: ArrayLike) -> NDArray: ...
+
+    def metric_derivative(self, r: ArrayLike) -> NDArray: ...
+
+
+@runtime_checkable
+class FittedCycle(Protocol):
+    """A fitted limit cycle theta(phi) (gaitlab.cycle.LimitCycle after fit): shapes and d theta / d phi."""
+
+    def shape(self, phi: ArrayLike) -> NDArray: ...
+
+    def derivative(self, phi: ArrayLike) -> NDArray: ...
+
+
+@runtime_checkable
+class CostMetric(Protocol):
+    """A cost hypothesis' metric M(r, phi) (..., d, d) and, in one pass, its shape derivative
+    (gaitlab.metric.CostModel)."""
+
+    def metric(self, r: ArrayLike, phi: ArrayLike | None = None) -> NDArray: ...
+
+    def metric_and_derivative(self, r: ArrayLike, phi: ArrayLike | None = None) -> tuple[NDArray, NDArray]: ...
+
+
+@runtime_checkable
+class FittedLocalModel(Protocol):
+    """What the efficiency reads of a fitted local model (gaitlab.model.LocalModel after fit, or a bootstrap
+    refit of it): the cycle, the cost, the mean phase rate and the connection's Taylor coefficients
+    ``coefficients(phi)`` -> (C, B, A, dA) at model phases (eq. 12)."""
+
+    cycle_: FittedCycle
+    cost_: CostMetric
+    phase_rate_: float
+
+    def coefficients(self, phi: ArrayLike): ...
+
+
+@runtime_checkable
+class MotionField(Protocol):
+    """Per-segment body motion and cost metric along a sampled cycle (gaitlab.efficiency.SwimmerField,
+    ModelField). ``steps`` gives xi_k (K, 3) and, with ``derivatives``, d xi / d r_mid (K, 3, d) and
+    d xi / d dr (K, 3, d); ``metric`` gives M (K, d, d) and dM (K, d, d, d). ``offset`` is the model phase
+    minus the gait phase (0 for a true model)."""
+
+    dim: int
+    offset: float
+
+    def steps(self, r_mid: NDArray, dr: NDArray, phi_mid: NDArray, dphi: NDArray,
+              derivatives: bool = True) -> tuple[NDArray, NDArray | None, NDArray | None]: ...
+
+    def metric(self, r_mid: NDArray, phi_mid: NDArray, derivatives: bool = True) -> tuple[NDArray, NDArray | None]: ...
