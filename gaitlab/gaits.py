@@ -10,12 +10,14 @@ from __future__ import annotations
 import json
 import os
 from dataclasses import dataclass, field
+from collections.abc import Mapping
 from pathlib import Path
-from typing import Any, Union
+from typing import Any
 
 import numpy as np
 
 from gaitlab.constants import TWO_PI
+from gaitlab.contracts import Parameterization
 from gaitlab.errors import InputError
 from gaitlab.fourier import fourier_derivative_design, fourier_design
 from gaitlab.io import atomic_write_text
@@ -189,7 +191,6 @@ def cycle_parameterization(coefficients: Any) -> tuple[Fourier, np.ndarray]:
     return Fourier(coef.shape[1], (coef.shape[0] - 1) // 2), coef.T.ravel()
 
 
-Parameterization = Union[EllipseBumps, Fourier]
 _KINDS = {"ellipse_bumps": EllipseBumps, "fourier": Fourier}
 
 
@@ -214,8 +215,9 @@ class Gait:
     params: np.ndarray = field(repr=False)
 
     def __post_init__(self) -> None:
-        if not isinstance(self.parameterization, (EllipseBumps, Fourier)):
-            raise InputError(f"parameterization must be EllipseBumps or Fourier, got {self.parameterization!r}")
+        if not isinstance(self.parameterization, Parameterization):
+            raise InputError(f"parameterization must be a gaitlab.contracts.Parameterization (e.g. EllipseBumps or "
+                             f"Fourier), got {self.parameterization!r}")
         params = np.array(self.params, dtype=float)
         if params.shape != (self.parameterization.n_params,):
             raise InputError(f"params must have shape ({self.parameterization.n_params},), got {params.shape}")
@@ -278,12 +280,14 @@ def _sinusoid_params(
         blocks = np.zeros((parameterization.dim, 3 + parameterization.order))
         blocks[:, 1] = amplitudes
         blocks[:, 2] = offsets
-    else:
+    elif isinstance(parameterization, Fourier):
         if parameterization.order < 1:
             raise InputError("a Fourier parameterization needs order >= 1 for a sinusoidal gait")
         blocks = np.zeros((parameterization.dim, 1 + 2 * parameterization.order))
         blocks[:, 1] = amplitudes * np.sin(offsets)  # cos(phi) coefficient
         blocks[:, 2] = amplitudes * np.cos(offsets)  # sin(phi) coefficient
+    else:
+        raise InputError(f"sinusoidal gaits are defined for EllipseBumps and Fourier, not {parameterization!r}")
     return blocks.ravel()
 
 
@@ -371,3 +375,25 @@ def parse_gait_spec(spec: str, dim: int) -> tuple[Parameterization, np.ndarray]:
     if gait.dim != dim:
         raise InputError(f"gait file {spec} has dim {gait.dim}, expected {dim}")
     return gait.parameterization, np.array(gait.params)
+
+
+def parse_gait(spec: str | Mapping, dim: int, *, files: bool = True) -> Gait:
+    """The one reader of gait inputs: a spec string (``parse_gait_spec``) or a ``Gait.to_dict()`` mapping
+    ``{"parameterization", "params"}``, for a ``dim``-joint shape space. ``files=False`` refuses a file path
+    (a server never reads a file named by a request). Raises InputError with ``field="gait"``."""
+    try:
+        if isinstance(spec, str):
+            if not files and spec.partition(":")[0] not in ("pair", "circle", "serpenoid"):
+                raise InputError(f"gait spec {spec!r}: expected pair:I,J, circle:A or serpenoid:A,WAVES (or an "
+                                 "object with parameterization and params)")
+            gait = Gait(*parse_gait_spec(spec, dim))
+        elif isinstance(spec, Mapping):
+            gait = Gait.from_dict(dict(spec))
+        else:
+            raise InputError(f"gait must be a spec string or a {{parameterization, params}} object; got "
+                             f"{type(spec).__name__}")
+        if gait.dim != dim:
+            raise InputError(f"gait has dim {gait.dim}, the shape space has dim {dim}")
+    except InputError as exc:
+        raise InputError(str(exc), field="gait") from None
+    return gait

@@ -21,6 +21,7 @@ import json
 import warnings
 from abc import ABC, abstractmethod
 from collections import namedtuple
+from collections.abc import Mapping
 from pathlib import Path
 
 import numpy as np
@@ -256,9 +257,66 @@ class MeasuredCost(CostModel):
 COST_SPECS = '"identity", "diagonal:w1,...,wd", "matrix:file.json", "swimmer", "swimmer:RATIO", "measured"'
 
 
-def parse_cost(spec: str, dim: int, measured: MetricRegression | None = None) -> CostModel:
-    """Cost hypothesis from a spec string (see COST_SPECS) for a d = dim shape space.
-    "measured" needs the fitted MetricRegression of a table with a power column."""
+def parse_cost(spec: str | Mapping, dim: int, measured: MetricRegression | None = None, *,
+               files: bool = True) -> CostModel:
+    """The one reader of cost specs: a spec string (see COST_SPECS) or a mapping (a CostModel's ``to_dict()``,
+    e.g. ``{"kind": "matrix", "matrix": [[...]]}``) for a d = dim shape space. "measured" needs the fitted
+    MetricRegression of a table with a power column; ``files=False`` refuses "matrix:FILE" (a server never
+    reads a file named by a request). Raises InputError with ``field="cost"``."""
+    try:
+        return _parse_cost(spec, int(dim), measured, files)
+    except InputError as exc:
+        raise InputError(str(exc), field="cost") from None
+
+
+def check_cost(spec: str | Mapping, dim: int, has_power: bool, *, files: bool = True) -> None:
+    """Validate a cost spec for a table with ``dim`` shape columns before any fit (InputError, field "cost"):
+    "measured" needs a power column; every other spec is parsed (and the hypothesis built) by parse_cost."""
+    if _kind(spec) == "measured":
+        if not has_power:
+            raise InputError("cost 'measured' fits the metric from the power column, and the table has none; "
+                             f"name a hypothesis ({COST_SPECS})", field="cost")
+        if isinstance(spec, str) and spec.strip().partition(":")[2]:
+            raise InputError("cost 'measured' takes no argument", field="cost")
+        return
+    parse_cost(spec, dim, files=files)
+
+
+def _kind(spec: object) -> str | None:
+    if isinstance(spec, str):
+        return spec.strip().partition(":")[0].lower()
+    return spec.get("kind") if isinstance(spec, Mapping) else None
+
+
+def _cost_from_mapping(spec: Mapping, dim: int, measured: MetricRegression | None) -> CostModel:
+    kind = spec.get("kind")
+    try:
+        if kind == "identity":
+            cost: CostModel = IdentityCost(spec.get("dim", dim))
+        elif kind == "diagonal":
+            cost = DiagonalCost(spec["weights"])
+        elif kind == "matrix":
+            cost = MatrixCost(np.asarray(spec["matrix"], dtype=float))
+        elif kind == "swimmer":
+            cost = SwimmerCost(int(spec.get("links", dim + 1)), float(spec.get("drag_ratio", 2.0)))
+        elif kind == "measured":
+            return _parse_cost("measured", dim, measured, False)
+        else:
+            raise InputError(f"cost: unknown kind {kind!r}; expected identity, diagonal, matrix, swimmer or measured")
+    except KeyError as exc:
+        raise InputError(f"cost {dict(spec)!r}: kind {kind!r} needs {exc}") from None
+    except (TypeError, ValueError) as exc:
+        if isinstance(exc, InputError):
+            raise
+        raise InputError(f"cost {dict(spec)!r}: {exc}") from None
+    if cost.dim != dim:
+        raise InputError(f"cost {kind!r} has dimension {cost.dim}; the shape space has {dim}")
+    return cost
+
+
+def _parse_cost(spec: str | Mapping, dim: int, measured: MetricRegression | None, files: bool) -> CostModel:
+    if isinstance(spec, Mapping):
+        return _cost_from_mapping(spec, dim, measured)
     if not isinstance(spec, str) or not spec.strip():
         raise InputError(f"cost: expected one of {COST_SPECS}, got {spec!r}")
     kind, _, arg = spec.strip().partition(":")
@@ -274,6 +332,9 @@ def parse_cost(spec: str, dim: int, measured: MetricRegression | None = None) ->
             raise InputError(f"cost {spec!r}: {len(weights)} weights for a {dim}-dimensional shape space")
         return DiagonalCost(weights)
     if kind == "matrix":
+        if not files:
+            raise InputError(f"cost {spec!r}: a matrix is given inline ({{\"kind\": \"matrix\", \"matrix\": [[...]]}}) here, "
+                             "not as a file")
         path = Path(arg)
         if not arg or not path.is_file():
             raise InputError(f"cost {spec!r}: matrix file {arg!r} not found")

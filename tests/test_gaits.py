@@ -251,3 +251,19 @@ def test_an_optimization_result_is_a_gait_file(tmp_path):
     loaded, p = parse_gait_spec(str(path), 2)
     assert loaded.to_dict() == parameterization.to_dict()
     np.testing.assert_array_equal(p, final)
+
+
+def test_parse_gait_reads_specs_and_objects_and_names_the_field(tmp_path):
+    from gaitlab.errors import InputError
+    from gaitlab.gaits import parse_gait
+
+    gait = parse_gait("serpenoid:0.6,1", 8)
+    assert parse_gait(gait.to_dict(), 8).to_dict() == gait.to_dict()
+    path = tmp_path / "g.json"
+    gait.save(path)
+    assert parse_gait(str(path), 8).to_dict() == gait.to_dict()
+    for spec, kwargs, message in ((str(path), {"files": False}, "expected pair"), ("pair:0,9", {}, "out of range"),
+                                  (gait.to_dict(), {"dim": 2}, "dim 8"), (3, {}, "spec string")):
+        with pytest.raises(InputError, match=message) as info:
+            parse_gait(spec, kwargs.pop("dim", 8), **kwargs)
+        assert info.value.field == "gait"

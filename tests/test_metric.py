@@ -134,3 +134,27 @@ def test_parse_cost(tmp_path):
     (tmp_path / "bad.json").write_text("{not json")
     with pytest.raises(ValueError, match="not JSON"):
         parse_cost(f"matrix:{tmp_path / 'bad.json'}", 2)
+
+
+def test_parse_cost_reads_its_own_to_dict_and_names_the_field():
+    from gaitlab.errors import InputError
+    from gaitlab.metric import check_cost
+
+    r = np.array([[0.3, -0.2], [0.0, 0.5]])
+    for cost in (IdentityCost(2), DiagonalCost([1.0, 3.0]), MatrixCost(np.array([[2.0, 0.5], [0.5, 1.0]])),
+                 SwimmerCost(3, drag_ratio=4.0)):
+        again = parse_cost(cost.to_dict(), 2)
+        assert type(again) is type(cost)
+        np.testing.assert_allclose(again.metric(r), cost.metric(r))
+    with pytest.raises(InputError, match="dimension 3") as info:
+        parse_cost({"kind": "identity", "dim": 3}, 2)
+    assert info.value.field == "cost"
+    with pytest.raises(InputError, match="inline"):
+        parse_cost("matrix:/etc/passwd", 2, files=False)
+    with pytest.raises(InputError, match="not symmetric"):
+        parse_cost({"kind": "matrix", "matrix": [[1.0, 0.5], [0.0, 1.0]]}, 2)
+    check_cost("measured", 2, has_power=True)
+    check_cost("diagonal:1,2", 2, has_power=False)
+    for spec, message in (("measured", "power column"), ("measured:x", "no argument"), ("diagonal:1", "1 weights")):
+        with pytest.raises(InputError, match=message):
+            check_cost(spec, 2, has_power=spec != "measured")
