@@ -9,7 +9,7 @@ class (gaitlab.metric.CostModel).
 
 from __future__ import annotations
 
-from typing import Protocol, runtime_checkable
+from typing import Any, Protocol, runtime_checkable
 
 from numpy.typing import ArrayLike, NDArray
 
@@ -22,7 +22,8 @@ class Parameterization(Protocol):
     the family (``{"kind", "dim", "order"}``) so a gait can be saved and resumed.
     """
 
-    dim: int
+    @property
+    def dim(self) -> int: ...
 
     @property
     def n_params(self) -> int: ...
@@ -41,15 +42,16 @@ class TrueModel(Protocol):
     """A known model of the body (gaitlab.swimmer.Swimmer): local connection A(r) (..., 3, d) and metric M(r)
     (..., d, d) at shapes r (..., d), with their shape derivatives (last axis: d / d r_j)."""
 
-    dim: int
+    @property
+    def dim(self) -> int: ...
 
-    def connection(self, r: ArrayLike) -> NDArray: ...
+    def connection(self, r: NDArray) -> NDArray: ...
 
-    def connection_derivative(self, r: ArrayLike) -> NDArray: ...
+    def connection_derivative(self, r: NDArray) -> NDArray: ...
 
-    def metric(self, r: ArrayLike) -> NDArray: ...
+    def metric(self, r: NDArray) -> NDArray: ...
 
-    def metric_derivative(self, r: ArrayLike) -> NDArray: ...
+    def metric_derivative(self, r: NDArray) -> NDArray: ...
 
 
 @runtime_checkable
@@ -66,9 +68,9 @@ class CostMetric(Protocol):
     """A cost hypothesis' metric M(r, phi) (..., d, d) and, in one pass, its shape derivative
     (gaitlab.metric.CostModel)."""
 
-    def metric(self, r: ArrayLike, phi: ArrayLike | None = None) -> NDArray: ...
+    def metric(self, r: NDArray, phi: NDArray | None = None) -> NDArray: ...
 
-    def metric_and_derivative(self, r: ArrayLike, phi: ArrayLike | None = None) -> tuple[NDArray, NDArray]: ...
+    def metric_and_derivative(self, r: NDArray, phi: NDArray | None = None) -> tuple[NDArray, NDArray]: ...
 
 
 @runtime_checkable
@@ -77,11 +79,16 @@ class FittedLocalModel(Protocol):
     refit of it): the cycle, the cost, the mean phase rate and the connection's Taylor coefficients
     ``coefficients(phi)`` -> (C, B, A, dA) at model phases (eq. 12)."""
 
-    cycle_: FittedCycle
-    cost_: CostMetric
-    phase_rate_: float
+    @property
+    def cycle_(self) -> FittedCycle: ...
 
-    def coefficients(self, phi: ArrayLike): ...
+    @property
+    def cost_(self) -> CostMetric: ...
+
+    @property
+    def phase_rate_(self) -> float: ...
+
+    def coefficients(self, phi: NDArray) -> Any: ...
 
 
 @runtime_checkable
@@ -91,8 +98,11 @@ class MotionField(Protocol):
     d xi / d dr (K, 3, d); ``metric`` gives M (K, d, d) and dM (K, d, d, d). ``offset`` is the model phase
     minus the gait phase (0 for a true model)."""
 
-    dim: int
-    offset: float
+    @property
+    def dim(self) -> int: ...
+
+    @property
+    def offset(self) -> float: ...
 
     def steps(self, r_mid: NDArray, dr: NDArray, phi_mid: NDArray, dphi: NDArray,
               derivatives: bool = True) -> tuple[NDArray, NDArray | None, NDArray | None]: ...

@@ -128,11 +128,12 @@ def _field(model_or_swimmer: Model, phase_offset: float | None, parameterization
     if isinstance(model_or_swimmer, FittedLocalModel):
         if phase_offset is None:
             if parameterization is None or p is None:
-                raise InputError("a fitted model's phase offset needs the gait (parameterization and p) or phase_offset")
+                raise InputError("a fitted model's phase offset needs the gait (parameterization, p) or phase_offset")
             phase_offset = align_phase(model_or_swimmer, parameterization, p)
         return ModelField(model_or_swimmer, phase_offset)
     raise InputError(
-        f"model_or_swimmer must be a Swimmer, a fitted LocalModel or a motion field; got {type(model_or_swimmer).__name__}"
+        "model_or_swimmer must be a Swimmer, a fitted LocalModel or a motion field; "
+        f"got {type(model_or_swimmer).__name__}"
     )
 
 
@@ -148,7 +149,8 @@ def _segments(shapes: NDArray, phi: NDArray) -> tuple[NDArray, NDArray, NDArray,
     return r_mid, np.diff(shapes, axis=-2), 0.5 * (phi[1:] + phi[:-1]), np.diff(phi)
 
 
-def cycle_efficiency(field: MotionField, shapes: NDArray, phi: NDArray, direction: str) -> tuple[NDArray, NDArray, NDArray]:
+def cycle_efficiency(field: MotionField, shapes: NDArray, phi: NDArray,
+                     direction: str) -> tuple[NDArray, NDArray, NDArray]:
     """(efficiency (...), g_net (..., 3), cost (...)) of closed cycles shapes (..., K+1, d); no gradient."""
     index = direction_index(direction)
     r_mid, dr, phi_mid, dphi = _segments(shapes, phi)
@@ -171,6 +173,7 @@ def cycle_gradient(field: MotionField, shapes: NDArray, phi: NDArray,
     index = direction_index(direction)
     r_mid, dr, phi_mid, dphi = _segments(shapes, phi)
     xi, dxi_dr, dxi_ddr = field.steps(r_mid, dr, phi_mid, dphi, derivatives=True)
+    assert dxi_dr is not None and dxi_ddr is not None  # derivatives=True gives them (MotionField)
     partial = se2.cumulative_product(xi)
     g_net = partial[-1]
     carry = se2.adjoint(se2.compose(se2.inverse(g_net), partial)) @ se2.right_jacobian(xi)  # (K, 3, 3)
@@ -179,6 +182,7 @@ def cycle_gradient(field: MotionField, shapes: NDArray, phi: NDArray,
     dg_ddr = np.einsum("ka,kaj->kj", dg_dxi, dxi_ddr)
 
     M, dM = field.metric(r_mid, phi_mid, derivatives=True)
+    assert dM is not None
     Mdr = np.einsum("kij,kj->ki", M, dr)
     seg = np.sqrt(np.maximum(np.einsum("ki,ki->k", dr, Mdr), 0.0))
     inv = np.divide(1.0, seg, out=np.zeros_like(seg), where=seg > 0)
@@ -315,7 +319,8 @@ def true_optimum(
             return 0.0, np.zeros_like(p)
         return -gamma, -np.einsum("kd,kdn->n", grad, parameterization.jacobian(p, phi))
 
-    res = sp_optimize.minimize(objective, p0, jac=True, method="L-BFGS-B", options={"maxiter": maxiter, "ftol": 1e-13, "gtol": 1e-9})
+    res = sp_optimize.minimize(objective, p0, jac=True, method="L-BFGS-B",
+                               options={"maxiter": maxiter, "ftol": 1e-13, "gtol": 1e-9})
     return res.x, float(-res.fun)
 
 

@@ -119,7 +119,10 @@ class EllipseBumps:
 
     @classmethod
     def from_dict(cls, d: dict) -> "EllipseBumps":
-        return parameterization_from_dict(d)
+        out = parameterization_from_dict(d)
+        if not isinstance(out, cls):
+            raise InputError(f"parameterization {d!r} is not a {cls.__name__}")
+        return out
 
 
 @dataclass(frozen=True)
@@ -179,7 +182,10 @@ class Fourier:
 
     @classmethod
     def from_dict(cls, d: dict) -> "Fourier":
-        return parameterization_from_dict(d)
+        out = parameterization_from_dict(d)
+        if not isinstance(out, cls):
+            raise InputError(f"parameterization {d!r} is not a {cls.__name__}")
+        return out
 
 
 def cycle_parameterization(coefficients: Any) -> tuple[Fourier, np.ndarray]:

@@ -30,8 +30,10 @@ class ChannelPhaser(Phaser):
 
     def fit(self, trials: Any, times: Any = None) -> ChannelPhaser:
         if isinstance(trials, TrajectoryTable):
-            return super().fit(trials.select_shapes(self.channels), times)
-        return super().fit([np.asarray(x)[:, self.channels] for x in trials], times)
+            super().fit(trials.select_shapes(self.channels), times)
+        else:
+            super().fit([np.asarray(x)[:, self.channels] for x in trials], times)
+        return self
 
     def transform(self, X: Any, times: Any = None) -> NDArray:
         if isinstance(X, TrajectoryTable):
@@ -223,7 +225,8 @@ class GaitOptimizer:
             rule = {k: settings.pop(k) for k in cls._RULE_SETTINGS if k in settings}
             keep = ("threshold", "tolerance") if name == "paper" else cls._RULE_SETTINGS
             settings["step"] = {"rule": name, **{k: v for k, v in rule.items() if k in keep}}
-        opt = cls(parameterization_from_dict(state["parameterization"]), state["params"], cost=state["cost"], **settings)
+        parameterization = parameterization_from_dict(state["parameterization"])
+        opt = cls(parameterization, state["params"], cost=state["cost"], **settings)
         opt.radius = float(state["radius"])
         opt.iteration = int(state["iteration"])
         opt.history = list(state["history"])

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
-from typing import ClassVar, Protocol, Union, runtime_checkable
+from typing import ClassVar, Protocol, runtime_checkable
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -19,13 +19,18 @@ from scipy import optimize as sp_optimize
 from gaitlab.constants import NOISE_FREE_SAMPLES, STEP_THRESHOLD, STEP_TOLERANCE, TWO_PI
 from gaitlab.contracts import MotionField, Parameterization
 from gaitlab.defaults import DEFAULTS
-from gaitlab.efficiency import (GaitEvaluation, MeasuredCycles, cycle_efficiency, cycle_gradient, cycle_phases,
-                                efficiency)
+from gaitlab.efficiency import (
+    GaitEvaluation,
+    MeasuredCycles,
+    cycle_efficiency,
+    cycle_gradient,
+    cycle_phases,
+    efficiency,
+)
 from gaitlab.errors import InputError, NoMotionError
 
-
 #: C(phi) of eq. 22: a callable phi (K,) -> (K, d, d) in model phase, or the matrices (K, d, d) themselves.
-Covariance = Union[Callable[[NDArray], NDArray], ArrayLike]
+Covariance = Callable[[NDArray], NDArray] | ArrayLike
 
 
 def _covariance_inverse(covariance: Covariance, phi: NDArray, offset: float = 0.0) -> NDArray:
@@ -50,7 +55,8 @@ def mahalanobis_distance(
     ``p`` may have leading batch axes; returns Z of shape ``p.shape[:-1]``.
     """
     phi = np.linspace(0.0, TWO_PI, samples, endpoint=False)
-    return _mahalanobis(parameterization, np.asarray(p0, float), np.asarray(p, float), _covariance_inverse(covariance, phi, phase_offset), phi)
+    c_inv = _covariance_inverse(covariance, phi, phase_offset)
+    return _mahalanobis(parameterization, np.asarray(p0, float), np.asarray(p, float), c_inv, phi)
 
 
 def _mahalanobis(parameterization: Parameterization, p0: NDArray, p: NDArray, c_inv: NDArray, phi: NDArray) -> NDArray:

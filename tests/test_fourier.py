@@ -19,7 +19,8 @@ def test_derivative_design_matches_central_differences():
 def test_select_order_finds_the_order_of_a_noisy_series():
     rng = np.random.default_rng(0)
     phase = np.linspace(0.0, 40 * 2 * np.pi, 8000, endpoint=False)
-    y = fourier_design(phase, 3) @ np.array([0.5, 1.0, -0.4, 0.0, 0.6, 0.3, -0.8]) + 0.1 * rng.standard_normal(phase.size)
+    coef = np.array([0.5, 1.0, -0.4, 0.0, 0.6, 0.3, -0.8])
+    y = fourier_design(phase, 3) @ coef + 0.1 * rng.standard_normal(phase.size)
     groups = np.floor(phase / (2 * np.pi)).astype(int)
     order, errors = select_order(np.mod(phase, 2 * np.pi), y[:, None], groups, max_order=8)
     assert order == 3 and errors.shape == (9,)

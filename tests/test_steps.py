@@ -5,8 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from gaitlab import gaits
-from gaitlab import steps
+from gaitlab import gaits, steps
 
 
 def test_mahalanobis_distance_closed_form_and_paper_step():

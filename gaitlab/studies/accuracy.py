@@ -3,7 +3,7 @@ against the simulator's ground truth at growing noise."""
 
 from __future__ import annotations
 
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -44,10 +44,12 @@ def accuracy_experiment(links: Sequence[int] = (3, 9), noise_levels: Sequence[fl
                                            "truth": "eq. 15 on a held-out trial"}}
     for n_links in links:
         swimmer, gait = Swimmer(int(n_links)), accuracy_gait(int(n_links))
-        res = {"noise": [float(v) for v in noise_levels], "rms": {k: [] for k in kinds},
-               "rms_std": {k: [] for k in kinds}, "failures": []}
+        rms: dict[str, list[float]] = {k: [] for k in kinds}
+        rms_std: dict[str, list[float]] = {k: [] for k in kinds}
+        all_failures: list[list[str]] = []
         for i_noise, noise in enumerate(noise_levels):
-            errors, failures = [], []
+            errors: list[list[float]] = []
+            failures: list[str] = []
             for trial in range(int(trials)):
                 run_seed = int(np.random.SeedSequence([int(seed), int(n_links), i_noise, trial]).generate_state(1)[0])
                 df = simulate(swimmer, gait, cycles, seed=run_seed, noise_scale=float(noise), trials=2,
@@ -61,10 +63,11 @@ def accuracy_experiment(links: Sequence[int] = (3, 9), noise_levels: Sequence[fl
                 pred = section61_predictions(model, test, swimmer)
                 truth = pred["ground_truth"][:, 0]
                 errors.append([np.sqrt(np.mean((pred[k][:, 0] - truth) ** 2)) for k in kinds])
-            errors = np.array(errors).reshape(-1, len(kinds))
+            table = np.array(errors).reshape(-1, len(kinds))
             for j, k in enumerate(kinds):
-                res["rms"][k].append(float(errors[:, j].mean()) if errors.size else float("nan"))
-                res["rms_std"][k].append(float(errors[:, j].std()) if errors.size else float("nan"))
-            res["failures"].append(failures)
-        out["links"][str(n_links)] = res
+                rms[k].append(float(table[:, j].mean()) if table.size else float("nan"))
+                rms_std[k].append(float(table[:, j].std()) if table.size else float("nan"))
+            all_failures.append(failures)
+        out["links"][str(n_links)] = {"noise": [float(v) for v in noise_levels], "rms": rms, "rms_std": rms_std,
+                                      "failures": all_failures}
     return out

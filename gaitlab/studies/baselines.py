@@ -7,7 +7,8 @@ candidate gait for the same number of cycles the gaitlab optimizer gets, so budg
 
 from __future__ import annotations
 
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -16,8 +17,8 @@ from gaitlab.efficiency import measured_cycles
 from gaitlab.errors import InputError
 from gaitlab.gaits import Fourier, Gait, parse_gait_spec, reciprocal_pair
 from gaitlab.simulate import simulate
-from gaitlab.swimmer import Swimmer
 from gaitlab.studies.simulated import trial_seed
+from gaitlab.swimmer import Swimmer
 from gaitlab.table import from_frame
 
 METHODS = ("cma", "spsa", "cma-fourier", "spsa-fourier")
@@ -67,7 +68,8 @@ class TrialEvaluator:
 
     def __call__(self, params: NDArray) -> float:
         gait = Gait(self.parameterization, np.asarray(params, dtype=float))
-        frame = simulate(self.swimmer, gait, self.cycles, seed=trial_seed(self.seed, self.trials), noise_scale=self.noise_scale)
+        seed = trial_seed(self.seed, self.trials)
+        frame = simulate(self.swimmer, gait, self.cycles, seed=seed, noise_scale=self.noise_scale)
         self.trials += 1
         table = from_frame(frame)
         efficiency = measured_cycles(table, table.times() * frame.attrs["gaitlab"]["phase_rate"]).efficiency
@@ -76,7 +78,8 @@ class TrialEvaluator:
         return efficiency
 
 
-def cma_es(evaluate: Callable[[NDArray], float], p0: NDArray, budget: int, seed: int, sigma0: float = 0.2) -> list[NDArray]:
+def cma_es(evaluate: Callable[[NDArray], float], p0: NDArray, budget: int, seed: int,
+           sigma0: float = 0.2) -> list[NDArray]:
     """CMA-ES maximizing measured efficiency; returns its recommendation (the distribution mean) after each
     trial. The population is small (4-8, chosen to use the whole budget: 30 trials -> 6 x 5 generations;
     the package's default for 264 parameters, 20, would allow only one and a half generations). Trials left

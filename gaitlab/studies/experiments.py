@@ -14,10 +14,11 @@ import os
 import platform
 import sys
 import time
+from collections.abc import Callable, Iterator
 from concurrent.futures import Executor, ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any, Callable, Iterator
+from typing import Any
 
 import numpy as np
 
@@ -75,7 +76,8 @@ def study_specs(name: str, runs: int | None = None, iterations: int | None = Non
     elif name == "initial-gaits":
         pairs = [(i, j) for i in range(8) for j in range(i + 1, 8)]
         specs = [
-            RunSpec(name, f"pair:{i},{j}#{rep}", 9, f"pair:{i},{j}", iterations or 30, PAPER_CYCLES, seed + 100 * k + rep)
+            RunSpec(name, f"pair:{i},{j}#{rep}", 9, f"pair:{i},{j}", iterations or 30, PAPER_CYCLES,
+                    seed + 100 * k + rep)
             for k, (i, j) in enumerate(pairs)
             for rep in range(3)
         ]
@@ -161,7 +163,8 @@ def _optimize(spec: RunSpec, on_trial: Callable[..., None]) -> dict[str, Any]:
     from gaitlab.studies.baselines import run_baseline
 
     return run_baseline(
-        spec.method, spec.links, spec.start, spec.iterations, spec.cycles, spec.seed, spec.noise_scale, on_trial=on_trial
+        spec.method, spec.links, spec.start, spec.iterations, spec.cycles, spec.seed, spec.noise_scale,
+        on_trial=on_trial,
     )
 
 
@@ -205,7 +208,8 @@ def make_executor(spec: str = "local") -> Iterator[Executor]:
         try:
             from distributed import Client
         except ImportError as exc:
-            raise InputError("a dask:// executor needs the 'distributed' extra: pip install 'gaitlab[distributed]'") from exc
+            raise InputError("a dask:// executor needs the 'distributed' extra: "
+                             "pip install 'gaitlab[distributed]'") from exc
         address = "tcp://" + spec[len("dask://") :]
         with Client(address, timeout="10s") as client:
             yield client.get_executor()
@@ -316,7 +320,8 @@ def _ceiling(links: int, start: str) -> dict[str, Any]:
     from gaitlab.studies.simulated import cached_true_optimum
 
     params, efficiency = cached_true_optimum(links, start)
-    return {"links": links, "start": start, "efficiency": efficiency, "cot": cost_of_transport(efficiency), "params": params.tolist()}
+    return {"links": links, "start": start, "efficiency": efficiency, "cot": cost_of_transport(efficiency),
+            "params": params.tolist()}
 
 
 def true_optima(specs: list[RunSpec], out_dir: str | os.PathLike[str], executor: str = "local") -> dict[str, Any]:
@@ -329,7 +334,7 @@ def true_optima(specs: list[RunSpec], out_dir: str | os.PathLike[str], executor:
     missing = sorted({(s.links, s.start) for s in specs} - {(o["links"], o["start"]) for o in optima.values()})
     if missing:
         with make_executor(executor) as pool:
-            for optimum in pool.map(_ceiling, *zip(*missing)):
+            for optimum in pool.map(_ceiling, *zip(*missing, strict=True)):
                 optima[f"{optimum['links']}/{optimum['start']}"] = optimum
         atomic_write_text(path, json.dumps(optima))
     return optima

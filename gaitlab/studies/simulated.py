@@ -24,7 +24,8 @@ from gaitlab.swimmer import Swimmer
 _OPTIMA: dict = {}
 
 
-def cached_true_optimum(links: int, start: str, direction: str = "x", samples: int = NOISE_FREE_SAMPLES) -> tuple[NDArray, float]:
+def cached_true_optimum(links: int, start: str, direction: str = "x",
+                        samples: int = NOISE_FREE_SAMPLES) -> tuple[NDArray, float]:
     """true_optimum for a link count and start spec, computed once per process."""
     key = (links, start, direction, samples)
     if key not in _OPTIMA:
@@ -76,11 +77,11 @@ def run_simulated_optimization(
     """Optimize a gait of a ``links``-link swimmer in the simulator loop (sec. 8); ``to_dict()`` of the result
     is its JSON ``{"parameterization", "settings", "history": [{"iteration", "params", "true_efficiency",
     "measured_efficiency", "predicted_efficiency", "cot", "step", "Z", ...}], "final": {"params",
-    "true_efficiency", "cot"}, "optimum": {"params", "efficiency", "cot"} or null}``. ``true_efficiency`` is ``Swimmer.evaluate_cycle`` of
-    the commanded gait without noise. ``cost`` is the optimizer's cost hypothesis: by default the swimmer's
-    viscous power (the simulator's true cost, a named hypothesis); "measured" fits the metric from the
-    power column instead (slower, and at 9 links its gradient is far noisier). ``final`` is the gait the
-    optimizer proposes after the last trial. With ``state_path`` the optimizer state is saved after every trial
+    "true_efficiency", "cot"}, "optimum": {"params", "efficiency", "cot"} or null}``. ``true_efficiency`` is
+    ``Swimmer.evaluate_cycle`` of the commanded gait without noise. ``cost`` is the optimizer's cost
+    hypothesis: by default the swimmer's viscous power (the simulator's true cost, a named hypothesis);
+    "measured" fits the metric from the power column instead (slower, and at 9 links its gradient is far
+    noisier). ``final`` is the gait the optimizer proposes after the last trial. With ``state_path`` the optimizer state is saved after every trial
     and a run finds and resumes it (same seeds, so it ends where an uninterrupted run ends).
     ``progress(entry)`` is called after every trial.
     """

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from gaitlab.studies.baselines import DEFAULTS, TrialEvaluator, cma_es, run_baseline, spsa
 from gaitlab.gaits import parse_gait_spec
+from gaitlab.studies.baselines import DEFAULTS, TrialEvaluator, cma_es, run_baseline, spsa
 from gaitlab.swimmer import Swimmer
 
 OPTIMUM = np.array([0.3, -0.2, 0.5, 0.1])

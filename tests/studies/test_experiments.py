@@ -14,7 +14,8 @@ import pytest
 from gaitlab.studies.experiments import RunSpec, run_specs, study_specs, summarize
 
 SMALL = [
-    RunSpec("three-link", f"pair:0,1#{k}", 3, "pair:0,1", iterations=2, cycles=12, seed=k, step="paper") for k in range(3)
+    RunSpec("three-link", f"pair:0,1#{k}", 3, "pair:0,1", iterations=2, cycles=12, seed=k, step="paper")
+    for k in range(3)
 ]
 
 
@@ -38,7 +39,7 @@ def test_dask_cluster_matches_local_executor(tmp_path):
         address = cluster.scheduler_address.removeprefix("tcp://")
         remote = run_specs(SMALL, tmp_path / "dask", executor=f"dask://{address}")
     assert [r["spec"] for r in local] == [r["spec"] for r in remote]
-    for a, b in zip(local, remote):
+    for a, b in zip(local, remote, strict=True):
         assert a["cost"] == b["cost"] and a["displacement"] == b["displacement"]
         assert a["final_params"] == b["final_params"]
     summary = summarize(local)
