@@ -1,7 +1,7 @@
 """Phase estimation for rhythmic multichannel recordings (paper sec. 4).
 
 `Phaser` is our own implementation of the Phaser algorithm of Revzen & Guckenheimer (2008), "Estimating the
-phase of synchronized oscillators", as summarized in DESIGN.md pipeline step 2:
+phase of synchronized oscillators", as follows (the phase layer of docs/ARCHITECTURE.md):
 
 1. z-score every channel (training mean and standard deviation); remove each trial's own mean;
 2. protophase per channel: angle of the analytic signal (Hilbert transform; uneven sample times are

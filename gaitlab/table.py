@@ -1,6 +1,6 @@
 """The trajectory table: schema, validation, Parquet I/O, trials and derivative estimation (paper sec. 4).
 
-A trajectory table has one row per sample (DESIGN.md, "The trajectory table"):
+A trajectory table has one row per sample (docs/ARCHITECTURE.md, "The trajectory table"):
 
 - ``t`` seconds, strictly increasing within a trial (sampling may be irregular);
 - shape ``r0 .. r{d-1}`` (d >= 1, contiguous from 0);

@@ -1,4 +1,4 @@
-"""N-link RFT swimmer against independent truth: the DESIGN.md sign check, force balance recomputed from
+"""N-link RFT swimmer against independent truth: the sign check of docs/ARCHITECTURE.md, force balance recomputed from
 explicitly moved links, power, symmetries, scalings, finite differences and convergence."""
 
 import numpy as np
