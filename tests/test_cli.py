@@ -93,6 +93,7 @@ def test_worm_walkthrough_flags_reversals():
     assert any("reversals" in w for w in summary["warnings"])
 
 
+@pytest.mark.slow
 def test_optimize_writes_the_result_json_plot_and_recording(tmp_path):
     out = gaitlab(
         "optimize", "--links", "3", "--start", "pair:0,1", "--iterations", "2", "--cycles", "12", "--seed", "2",

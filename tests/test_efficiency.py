@@ -71,6 +71,7 @@ def test_shape_field_gradient_matches_perturbation(three):
     assert (up - dn) / 2 == pytest.approx(predicted, rel=1e-5)
 
 
+@pytest.mark.slow
 def test_true_optimum_is_stationary_and_better(three):
     par, p0 = gaits.parse_gait_spec("pair:0,1", 2)
     p_opt, gamma = eff.true_optimum(three, par, p0, samples=96)

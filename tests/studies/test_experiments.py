@@ -32,6 +32,7 @@ def test_paper_study_sizes():
         study_specs("fig-12")
 
 
+@pytest.mark.slow
 def test_dask_cluster_matches_local_executor(tmp_path):
     distributed = pytest.importorskip("distributed")
     local = run_specs(SMALL, tmp_path / "local", executor="local:2")
@@ -48,6 +49,7 @@ def test_dask_cluster_matches_local_executor(tmp_path):
     assert len(summary["start pair:0,1"]["mean_cost"]) == 3  # two trials plus the final gait
 
 
+@pytest.mark.slow
 def test_killed_study_resumes_only_missing_runs(tmp_path):
     out = tmp_path / "study"
     cmd = [

@@ -18,6 +18,7 @@ def three():
     return Swimmer(3)
 
 
+@pytest.mark.slow
 def test_optimizer_state_round_trips_and_resumes(tmp_path):
     state = tmp_path / "state.json"
     kw = {"links": 3, "start": "pair:0,1", "iterations": 4, "cycles": 10, "seed": 5, "noise_scale": 1.0,
@@ -42,6 +43,7 @@ def test_optimizer_state_round_trips_and_resumes(tmp_path):
     assert [h["true_efficiency"] for h in resumed.history] == [h["true_efficiency"] for h in whole.history]
 
 
+@pytest.mark.slow
 def test_three_link_optimization_reaches_the_ceiling(three):
     result = run_simulated_optimization(3, "pair:0,1", iterations=6, cycles=30, seed=0, cost="swimmer",
                                         step="trust").to_dict()
