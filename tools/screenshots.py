@@ -180,7 +180,7 @@ def recordings(directory: Path) -> list[tuple[str, Path, list[str]]]:
         make("nine_link_fit", ["connection@phase", "body velocity"], lambda p: record_model(model, table, p))
         score = score_gait(table, cost="measured", bootstrap=50, refits=20, seed=0, model=model)
         make("nine_link_score", ["cycle"], lambda p: record_score(score, table, p, model=model))
-        result = run_simulated_optimization(3, "pair:0,1", iterations=10, cycles=10, seed=0)
+        result = run_simulated_optimization(3, "pair:0,1", iterations=10, cycles=10, seed=0).to_dict()
         make("three_link_optimization", ["progress"], lambda p: record_optimization(result, p))
         make("served_table", [], lambda p: record_table(table, p))
     return made
