@@ -1,34 +1,146 @@
 """Scoring a recorded gait under a hypothesized cost (paper sec. 1, 7; the biologist's question): is the
-observed cycle a stationary point of efficiency, and if not, which change improves it?
+observed cycle a near-optimal gait of efficiency under this cost, and if not, which change improves it?
 
 The recording is fitted once with a LocalModel. The observed cycle theta(phi) is written exactly in a
 Fourier parameterization of its own order (its coefficients are the parameters), in the model's phase.
-Efficiency and its gradient (eq. 9) come from gaitlab.efficiency on the local model. Sampling noise is
-measured by a bootstrap over whole cycles: each replicate resamples the cycles with replacement and refits
-the cycle, the connection (and a measured metric) with the original fit's settings (phase bins, window,
-smoothing order, ridge), keeping the estimated phase. The replicates give the efficiency's percentile
-interval and the gradient's sampling covariance; the gradient is significant when its Mahalanobis length
-under that covariance is large against the bootstrap's own (centred) lengths.
+Efficiency and its gradient (eq. 9) come from gaitlab.efficiency on the local model.
+
+The effect size is the *headroom*: the model's predicted relative efficiency gain of the best gait inside
+the neighbourhood where the model is trusted: a trust region Z <= radius of eq. 22, Z measured in the noise
+covariance C(phi) of the recording. The default radius is the shape dimension d, the mean Z of the recorded
+offsets themselves (delta ~ N(0, C) has E[delta^T C^-1 delta] = d): the region the data explore, where the
+first-order local model (eq. 12) has support. (The paper's step threshold 9.5 reaches about three noise
+widths out, where the model's missing second-order terms of A bias its curvature: at the 3-link optimum
+that alone gives 1-3 % of spurious headroom.) In coordinates x whitened by that metric (Z = |x|^2) the
+model's gain is expanded to second order, g . x + x^T H x / 2 (H by central differences of the exact
+gradient), and maximized over |x|^2 <= radius (the trust-region subproblem).
+
+Sampling noise comes from replicates over whole cycles (a moving-block bootstrap: ``_replicates``), each a
+refit of the cycle, connection and (measured) metric with the original fit's settings. A maximum over a
+neighbourhood is biased upward under noise (the noise alone raises it); the headroom is corrected by the
+replicates' own excess, h_c = h - (mean_b h_b - h), and its interval is h_c -+ z sd_b(h_b), cut at 0.
+Verdicts: "near-optimal" when the whole interval is below ``margin``, "not-optimal" when the whole interval
+is above it, else "inconclusive" with the reason. Error rates are measured in
+benchmarks/bench_score_calibration.py.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import Any
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, fields
+from typing import Any, Iterator, Sequence
 
 import numpy as np
 from numpy.typing import NDArray
 from scipy import stats
 
-from gaitlab import efficiency as opt
-from gaitlab.constants import NOISE_FREE_SAMPLES, STEP_THRESHOLD, STEP_TOLERANCE, TWO_PI
-from gaitlab.errors import InputError
+from gaitlab import efficiency as eff
+from gaitlab.constants import NOISE_FREE_SAMPLES, TWO_PI
 from gaitlab.gaits import cycle_parameterization
-from gaitlab.model import LocalModel, trial_phase_rate
+from gaitlab.model import COMPONENTS, LocalModel, trial_phase_rate
 from gaitlab.optimize import _as_table
-from gaitlab.steps import paper_step
+from gaitlab.steps import trust_region_ascent
+MARGIN = 0.02          # default relative efficiency gain that counts as worth changing the gait for
+MIN_CYCLES = 10        # fewer whole cycles than this: inconclusive (the bootstrap has too few blocks)
+COST_TOLERANCE = 0.10  # measured cost: the fitted metric's cost of the recorded cycles may differ this much
+HESSIAN_STEP = 1.0     # central-difference step of the headroom's Hessian, in whitened units (Z = 1)
+VERDICT_KINDS = ("near-optimal", "not-optimal", "inconclusive")
+NAMED_DIRECTIONS = ("amplitude", "wavenumber")
 
 
+# ------------------------------------------------------------------------------------------ the report
+@dataclass(frozen=True)
+class DirectionalScore:
+    """Gradient, headroom and verdict restricted to named directions of gait space (``names``): a gait
+    p + sum_i a_i v_i with ``vectors`` v_i (params of the report's parameterization per unit a_i)."""
+
+    names: list
+    vectors: list
+    represented: list           # share of each named tangent the cycle's parameterization represents
+    gradient: list              # d gamma / d a_i
+    headroom: float
+    headroom_raw: float
+    headroom_ci: list
+    verdict_kind: str
+    verdict_reason: str
+    verdict: str
+
+    def to_dict(self) -> dict:
+        return {f.name: getattr(self, f.name) for f in fields(self)}
+
+
+@dataclass(frozen=True)
+class ScoreReport(Mapping):
+    """The score of a recorded gait (``score_gait``). Read as a mapping (``report["verdict"]``) or as
+    ``to_dict()`` (JSON-ready: lists, floats, strings, None)."""
+
+    direction: str
+    cost: Any
+    cycles: int
+    block: int
+    level: float
+    bootstrap: int
+    refits: int
+    efficiency: float
+    efficiency_ci: list
+    efficiency_source: str
+    efficiency_measured_power: float | None
+    efficiency_measured_power_ci: list | None
+    model_efficiency: float
+    model_efficiency_ci: list
+    cost_check: dict | None
+    model_error: dict
+    parameterization: dict
+    params: list
+    gradient: list
+    gradient_norm: float
+    gradient_bootstrap_std: list
+    phi: list
+    field: list
+    cycle_correlation: float
+    variance_inflation: float
+    t2: float
+    p_value: float
+    stationary: bool
+    margin: float
+    headroom: float
+    headroom_raw: float
+    headroom_ci: list
+    verdict_kind: str
+    verdict_reason: str
+    verdict: str
+    step_proposed: bool
+    step: float
+    alpha: float
+    Z: float
+    threshold: float
+    next_params: list
+    next_efficiency: float
+    directions: DirectionalScore | None
+    warnings: list
+
+    def to_dict(self) -> dict:
+        out = {f.name: getattr(self, f.name) for f in fields(self)}
+        out["directions"] = None if self.directions is None else self.directions.to_dict()
+        return out
+
+    def __getitem__(self, key: str) -> Any:
+        if key not in self._keys():
+            raise KeyError(key)
+        return self.directions.to_dict() if key == "directions" and self.directions else getattr(self, key)
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._keys())
+
+    def __len__(self) -> int:
+        return len(self._keys())
+
+    @classmethod
+    def _keys(cls) -> tuple:
+        return tuple(f.name for f in fields(cls))
+
+
+# ----------------------------------------------------------------------------------- cycle and replicates
 @dataclass(frozen=True)
 class _Refit:
     """The parts of a LocalModel the efficiency evaluation reads, refitted on a bootstrap replicate."""
@@ -92,12 +204,24 @@ class _Bootstrap:
         return block_indices(rng, self.n_cycles, self.block)
 
     def replicate(self, rng: np.random.Generator) -> _Refit:
+        import warnings
+
         pick = self.blocks(rng)
         rows = np.concatenate([self.rows[i] for i in pick])
         ph = self.phase[rows]
-        cyc = self._cycle().fit(ph, self.r[rows], self.r_dot[rows], self.rate[rows])
-        con = self._connection().fit(ph, self.r[rows], self.r_dot[rows], self.xi[rows], cyc)  # coefficients only
-        return _Refit(cyc, con, self._metric(cyc, rows), float(cyc.phase_rate_))
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # a replicate's fit warnings repeat the original fit's
+            cyc = self._cycle().fit(ph, self.r[rows], self.r_dot[rows], self.rate[rows])
+            con = self._connection().fit(ph, self.r[rows], self.r_dot[rows], self.xi[rows], cyc)
+            cost = self._metric(cyc, rows)
+        return _Refit(cyc, con, cost, float(cyc.phase_rate_))
+
+
+def _replicates(boot: _Bootstrap, count: int, rng: np.random.Generator) -> Iterator[_Refit]:
+    """``count`` bootstrap replicates of the fitted model (the one place that makes them: refits today; the
+    regression engine's re-weighted normal equations when they land)."""
+    for _ in range(count):
+        yield boot.replicate(rng)
 
 
 def block_length(n_cycles: int) -> int:
@@ -133,7 +257,7 @@ def _significance(gradient: NDArray, replicates: NDArray, inflation: float = 1.0
                   shrink: float = 0.2) -> tuple[float, float]:
     """Bootstrap test of 'true gradient = 0': T^2 = g^T S^-1 g with S the replicates' covariance shrunk
     toward its diagonal and scaled by ``inflation``; p = share of centred replicate statistics
-    (g_b - g)^T S^-1 (g_b - g) (under the same scaling) >= T^2."""
+    (g_b - g)^T S^-1 (g_b - g) (under the same scaling) >= T^2, at the resolution 1 / (replicates + 1)."""
     centred = replicates - gradient
     S = centred.T @ centred / max(len(replicates) - 1, 1)
     S = (1.0 - shrink) * S + shrink * np.diag(np.diag(S))
@@ -146,6 +270,316 @@ def _significance(gradient: NDArray, replicates: NDArray, inflation: float = 1.0
     return t2, float((1 + np.sum(t2_b >= t2)) / (1 + len(t2_b)))
 
 
+# ------------------------------------------------------------------------------ the trusted neighbourhood
+class Subspace:
+    """A gait parameterization restricted to p = base + basis @ x (a Parameterization itself, n_params =
+    basis columns). ``c_inv`` (K, d, d) is the eq. 22 metric's C^-1 at phi_k = 2 pi k / K; with ``basis``
+    whitened by it, Z(x) = |x|^2."""
+
+    def __init__(self, parameterization: Any, base: NDArray, basis: NDArray, c_inv: NDArray):
+        self.parent = parameterization
+        self.base = np.asarray(base, dtype=float)
+        self.basis = np.asarray(basis, dtype=float)
+        self.c_inv = np.asarray(c_inv, dtype=float)
+        self.dim = parameterization.dim
+        self.n_params = self.basis.shape[1]
+
+    def params(self, x: Any) -> NDArray:
+        """Parent parameters of x (..., n_params)."""
+        return self.base + np.asarray(x, dtype=float) @ self.basis.T
+
+    def shapes(self, x: Any, phi: Any) -> NDArray:
+        return self.parent.shapes(self.params(x), phi)
+
+    def jacobian(self, x: Any, phi: Any) -> NDArray:
+        return self.parent.jacobian(self.params(x), phi) @ self.basis
+
+
+def _z_metric(parameterization: Any, p0: NDArray, covariance: Any, samples: int) -> tuple[NDArray, NDArray]:
+    """Q with Z(p0 + dp) = dp^T Q dp (eq. 22; exact for a parameterization linear in p, as Fourier is) and
+    C^-1 at phi_k = 2 pi k / samples."""
+    phi = np.linspace(0.0, TWO_PI, samples, endpoint=False)
+    c_inv = np.linalg.inv(np.asarray(covariance(phi), dtype=float))
+    J = parameterization.jacobian(p0, phi)  # (K, d, n)
+    return np.einsum("kin,kij,kjm->nm", J, c_inv, J) / samples, c_inv
+
+
+def trusted_subspace(parameterization: Any, p0: NDArray, covariance: Any, vectors: NDArray | None = None,
+                     samples: int = NOISE_FREE_SAMPLES) -> Subspace:
+    """The gait space about p0 (or its span of ``vectors`` (n, m)) in coordinates whitened by the eq. 22
+    metric of ``covariance`` (phi -> C(phi)), so the trusted neighbourhood Z <= threshold is the ball
+    |x|^2 <= threshold. Directions that do not change the shape are dropped."""
+    Q, c_inv = _z_metric(parameterization, p0, covariance, samples)
+    V = np.eye(p0.size) if vectors is None else np.asarray(vectors, dtype=float)
+    vals, vecs = np.linalg.eigh(V.T @ Q @ V)
+    keep = vals > 1e-10 * max(vals.max(), 1e-300)
+    return Subspace(parameterization, p0, V @ (vecs[:, keep] / np.sqrt(vals[keep])), c_inv)
+
+
+def trust_region_gain(g: NDArray, H: NDArray, radius: float) -> tuple[NDArray, NDArray]:
+    """max over |x|^2 <= radius of g . x + x^T H x / 2 (the trust-region subproblem), for g (..., k) and
+    symmetric H (..., k, k): (values (...), maximizers (..., k)). Interior when H < 0 and |H^-1 g|^2 <=
+    radius; else x = (mu I - H)^-1 g on the boundary, mu > max(0, max eig H) by bisection on
+    |x(mu)|^2 = radius."""
+    H = np.asarray(H, dtype=float)
+    lam, U = np.linalg.eigh(0.5 * (H + np.swapaxes(H, -1, -2)))
+    g = np.asarray(g, dtype=float)
+    lead = np.broadcast_shapes(g.shape[:-1], lam.shape[:-1])
+    lam, U = np.broadcast_to(lam, lead + lam.shape[-1:]), np.broadcast_to(U, lead + U.shape[-2:])
+    gu = np.einsum("...i,...ij->...j", np.broadcast_to(g, lead + g.shape[-1:]), U)
+    lo = np.maximum(lam.max(-1), 0.0)
+    size = lambda mu: np.sum((gu / np.maximum(mu[..., None] - lam, 1e-300)) ** 2, -1)  # noqa: E731
+    hi = lo + np.linalg.norm(gu, axis=-1) / np.sqrt(radius) + 1e-300
+    while np.any(big := size(hi) > radius):
+        hi = np.where(big, 2 * hi - lo, hi)
+    for _ in range(80):
+        mid = 0.5 * (lo + hi)
+        big = size(mid) > radius
+        lo, hi = np.where(big, mid, lo), np.where(big, hi, mid)
+    xu = gu / np.maximum(hi[..., None] - lam, 1e-300)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inner = -gu / lam
+    fits = (lam.max(-1) < 0) & (np.sum(inner**2, -1) <= radius)  # interior solution where it fits
+    xu = np.where(fits[..., None], inner, xu)
+    values = np.sum(gu * xu, -1) + 0.5 * np.sum(lam * xu**2, -1)
+    return np.maximum(values, 0.0), np.einsum("...j,...ij->...i", xu, U)
+
+
+def _hessian(field: Any, space: Subspace, direction: str, samples: int, step: float = HESSIAN_STEP) -> NDArray:
+    """d^2 gamma / dx^2 at x = 0 by central differences of the exact gradient (step in whitened units)."""
+    k = space.n_params
+    H = np.empty((k, k))
+    for i in range(k):
+        e = np.zeros(k)
+        e[i] = step
+        up = eff.efficiency_and_gradient(field, space, e, direction, samples).gradient
+        down = eff.efficiency_and_gradient(field, space, -e, direction, samples).gradient
+        H[:, i] = (up - down) / (2 * step)
+    return 0.5 * (H + H.T)
+
+
+def best_gait_in_region(field: Any, space: Subspace, radius: float, direction: str = "x",
+                        samples: int = NOISE_FREE_SAMPLES, start: NDArray | None = None,
+                        iterations: int = 20) -> tuple[NDArray, float, float]:
+    """The optimizer's trust-region rule inside |x|^2 <= radius: the current gait, a line search along
+    ``start`` (e.g. the quadratic model's maximizer) and along the gradient to the boundary, ranked by the
+    field's efficiency, then L-BFGS-B ascent on the exact gradient inside the region
+    (optimize.trust_region_ascent). Returns (x, efficiency there, efficiency at x = 0); never worse than
+    x = 0."""
+    k = space.n_params
+    g = eff.efficiency_and_gradient(field, space, np.zeros(k), direction, samples).gradient
+    rays = [g * np.sqrt(radius) / max(np.linalg.norm(g), 1e-300)]
+    if start is not None and np.linalg.norm(start) > 0:
+        rays.append(np.asarray(start, dtype=float))
+    fractions = 2.0 ** -np.arange(6)[::-1]
+    candidates = np.concatenate([np.zeros((1, k))] + [fractions[:, None] * ray for ray in rays])
+    values = eff.efficiency(field, space, candidates, direction, samples)
+    best = int(np.argmax(values))
+    x, value = candidates[best], float(values[best])
+    if iterations > 0:
+        phi = np.linspace(0.0, TWO_PI, samples, endpoint=False)
+        ascent = trust_region_ascent(field, space, np.zeros(k), space.c_inv, phi, radius, x, direction,
+                                         samples, iterations)
+        ascent_value = float(eff.efficiency(field, space, ascent, direction, samples))
+        if ascent_value > value:
+            x, value = ascent, ascent_value
+    return x, value, float(values[0])
+
+
+def headroom_of(model_or_swimmer: Any, space: Subspace, radius: float, direction: str = "x",
+                samples: int = NOISE_FREE_SAMPLES, iterations: int = 50) -> float:
+    """Best relative efficiency gain inside |x|^2 <= radius for a fitted model (phase offset 0) or the true
+    Swimmer: the same rule the score's headroom uses (the truth for the calibration study)."""
+    field = eff._field(model_or_swimmer, 0.0, space, np.zeros(space.n_params))
+    _, value, base = best_gait_in_region(field, space, radius, direction, samples, iterations=iterations)
+    return value / base - 1.0
+
+
+# ------------------------------------------------------------------------------------ named directions
+def direction_vectors(parameterization: Any, p0: NDArray, cycle: Any, directions: Sequence[Any],
+                      samples: int = NOISE_FREE_SAMPLES) -> tuple[list[str], NDArray, NDArray]:
+    """Named directions of gait space as parameter vectors (n, m) of ``parameterization`` at p0 (the
+    cycle's own parameters), by least squares of each shape-space tangent dr(phi) on the parameterization's
+    Jacobian; also the share of each tangent's mean square the parameterization represents.
+
+    A direction is "amplitude" (dr = theta(phi) - mean theta: the oscillation scaled about its mean, per
+    unit relative change; a serpenoid's d/d log A), "wavenumber" (dr_j = -(2 pi j / d) theta_j'(phi): joint
+    j's phase lag 2 pi w j / d grown per unit of w; a serpenoid's d/d waves exactly), a callable phi ->
+    dr (K, d), an array (K, d) of dr at phi_k = 2 pi k / K, or an array (n_params,) of parameters.
+    """
+    phi = np.linspace(0.0, TWO_PI, samples, endpoint=False)
+    J = parameterization.jacobian(p0, phi).reshape(samples * parameterization.dim, -1)
+    theta = np.asarray(cycle.shape(phi), dtype=float)
+    names, vectors, represented = [], [], []
+    for k, item in enumerate(directions):
+        if isinstance(item, str):
+            key = item.strip().lower().replace("_", "").replace("-", "")
+            if key == "amplitude":
+                tangent = theta - theta.mean(0)
+            elif key == "wavenumber":
+                d = theta.shape[1]
+                tangent = -(TWO_PI * np.arange(d) / d) * np.asarray(cycle.derivative(phi), dtype=float)
+            else:
+                raise ValueError(f"direction {item!r} is not a named direction; use one of {NAMED_DIRECTIONS}, "
+                                 "a callable phi -> dr (K, d) or an array")
+            name = key
+        elif callable(item):
+            tangent, name = np.asarray(item(phi), dtype=float), getattr(item, "__name__", f"direction {k}")
+        else:
+            arr, name = np.asarray(item, dtype=float), f"direction {k}"
+            if arr.shape == (parameterization.n_params,):
+                vectors.append(arr)
+                names.append(name)
+                represented.append(1.0)
+                continue
+            if arr.ndim != 2 or arr.shape[1] != parameterization.dim:
+                raise ValueError(f"direction {k}: an array must have shape ({parameterization.n_params},) "
+                                 f"(parameters) or (K, {parameterization.dim}) (shape change at phi_k = 2 pi k / K); "
+                                 f"got {arr.shape}")
+            grid = np.linspace(0.0, TWO_PI, arr.shape[0], endpoint=False)
+            tangent = np.stack([np.interp(phi, grid, arr[:, j], period=TWO_PI) for j in range(arr.shape[1])], -1)
+        if tangent.shape != (samples, parameterization.dim) or not np.all(np.isfinite(tangent)):
+            raise ValueError(f"direction {name!r} must give finite shape changes of shape "
+                             f"({samples}, {parameterization.dim}); got {tangent.shape}")
+        total = float(np.sum(tangent**2))
+        if total <= 0:
+            raise ValueError(f"direction {name!r} does not change the gait (zero tangent)")
+        v, *_ = np.linalg.lstsq(J, tangent.ravel(), rcond=None)
+        fitted = J @ v
+        names.append(name)
+        vectors.append(v)
+        represented.append(float(np.sum(fitted * tangent.ravel()) / total))
+    if not vectors:
+        raise ValueError("directions must name at least one direction")
+    return names, np.stack(vectors, axis=1), np.array(represented)
+
+
+# ------------------------------------------------------------------------------------------ efficiencies
+def _without_power(table: Any) -> Any:
+    """The table without its power column (to measure its cost under a named hypothesis)."""
+    from gaitlab.table import TrajectoryTable
+
+    return TrajectoryTable._trusted(table.data.drop(columns=["power"]), dict(table.metadata))
+
+
+def _recorded_efficiency(measured: Any, rng: np.random.Generator, bootstrap: int, tail: float) -> tuple[float, NDArray]:
+    """A recording's efficiency with its moving-block bootstrap percentile interval over cycles, widened
+    about the estimate by t_{m-1} / z for the m blocks it rests on."""
+    n = measured.cost.size
+    block = block_length(n)
+    effs = measured.resample(block_indices(rng, n, block, bootstrap))
+    value = measured.efficiency
+    widen = stats.t.ppf(1.0 - tail, max(-(-n // block) - 1, 1)) / stats.norm.ppf(1.0 - tail)
+    return value, value + widen * (np.quantile(effs, [tail, 1.0 - tail]) - value)
+
+
+def _cost_check(model: Any, table: Any, boot: _Bootstrap, rng: np.random.Generator, bootstrap: int,
+                tail: float) -> dict:
+    """Measured cost: the fitted metric's cost of the recorded cycles, sum sqrt(P_model) dt, against the
+    recorded sum sqrt(P) dt (whole cycles), with a block-bootstrap interval of their ratio. Consistent unless
+    the whole interval lies outside 1 -+ COST_TOLERANCE."""
+    t = table.times()
+    dt = np.gradient(t)
+    predicted = np.sqrt(np.maximum(model.metric_.predict(boot.phase, boot.r, boot.r_dot), 0.0)) * dt
+    recorded = np.sqrt(np.maximum(boot.power, 0.0)) * dt
+    per_pred = np.array([predicted[rows].sum() for rows in boot.rows])
+    per_rec = np.array([recorded[rows].sum() for rows in boot.rows])
+    ratio = float(per_pred.sum() / per_rec.sum())
+    idx = block_indices(rng, per_pred.size, boot.block, bootstrap)
+    ci = np.quantile(per_pred[idx].sum(-1) / per_rec[idx].sum(-1), [tail, 1.0 - tail])
+    consistent = not (ci[0] > 1 + COST_TOLERANCE or ci[1] < 1 - COST_TOLERANCE)
+    return {"predicted_over_recorded": ratio, "ci": [float(ci[0]), float(ci[1])], "tolerance": COST_TOLERANCE,
+            "consistent": bool(consistent)}
+
+
+def model_error(model: Any, table: Any) -> dict:
+    """The connection's error in physical units beside its R^2 (deliverable of issue 13): per body-velocity
+    component, RMS error held out (from the held-out R^2 and the component's spread) and in sample, per
+    cycle (velocity x the cycle's period 2 pi / omega): body lengths per cycle for x, y (the table's length
+    unit; the swimmer's body length is 1), rad per cycle for theta. A negative R^2 gets a plain note."""
+    con = model.connection_
+    xi = table.body_velocities()
+    period = TWO_PI / float(model.phase_rate_)
+    spread = xi.std(axis=0)
+    r2 = np.asarray(con.fit_.heldout_r2, dtype=float) if con.fit_.heldout_r2 is not None else np.full(3, np.nan)
+    insample = np.sqrt(np.mean(np.asarray(con.residuals_) ** 2, axis=0))
+    out: dict = {"period": period, "notes": []}
+    for k, name in enumerate(COMPONENTS):
+        unit = "rad per cycle" if name == "theta" else "body lengths per cycle"
+        heldout = float(np.sqrt(max(1.0 - r2[k], 0.0)) * spread[k] * period)
+        out[name] = {"r2_heldout": float(r2[k]), "rms_heldout": heldout,
+                     "rms_insample": float(insample[k] * period), "spread": float(spread[k] * period), "unit": unit}
+        if r2[k] < 0:
+            out["notes"].append(
+                f"{name}: R^2 = {r2[k]:.2g} is negative because the {name} body velocity barely varies (spread "
+                f"{spread[k] * period:.3g} {unit}); its RMS error {heldout:.3g} {unit} is the meaningful figure")
+    return out
+
+
+# ------------------------------------------------------------------------------------------ the verdict
+@dataclass(frozen=True)
+class _Headroom:
+    raw: float
+    value: float
+    ci: tuple[float, float]
+    x: NDArray            # the best gait's coordinates in the space
+    best_efficiency: float
+
+
+def _curvature(field: Any, space: Subspace, u: NDArray, step: float, direction: str, samples: int) -> float:
+    """Secant curvature of gamma along the unit vector u: (gamma(s u) - 2 gamma(0) + gamma(-s u)) / s^2."""
+    e = eff.efficiency(field, space, np.array([-step * u, 0 * u, step * u]), direction, samples)
+    return float((e[0] - 2 * e[1] + e[2]) / step**2)
+
+
+def _headroom(field: Any, space: Subspace, gamma: float, grads_x: NDArray, gammas: NDArray, refits: list,
+              radius: float, direction: str, samples: int, z: float, iterations: int) -> _Headroom:
+    """The headroom in ``space`` (module docstring): the model's best gain in |x|^2 <= radius (the
+    optimizer's rule), corrected by the replicates' excess of the quadratic model's maximum, and its
+    interval. ``grads_x`` (B, k), ``gammas`` (B,) are the replicates' gradients (whitened) and efficiencies;
+    each replicate's quadratic model is the original's Hessian with its own secant curvature along the
+    original maximizer (the direction that carries the headroom), so the curvature's noise is in the
+    interval too."""
+    g = eff.efficiency_and_gradient(field, space, np.zeros(space.n_params), direction, samples).gradient
+    H = _hessian(field, space, direction, samples)
+    q_hat, x_q = trust_region_gain(g, H, radius)
+    u = x_q / max(np.linalg.norm(x_q), 1e-300) if np.linalg.norm(x_q) > 0 else np.eye(space.n_params)[0]
+    step = 0.5 * np.sqrt(radius)
+    kappa = _curvature(field, space, u, step, direction, samples)
+    kappa_b = np.array([_curvature(eff.ModelField(r, 0.0), space, u, step, direction, samples) for r in refits])
+    H_b = H + (kappa_b - kappa)[:, None, None] * np.outer(u, u)
+    q_b, _ = trust_region_gain(grads_x, H_b, radius)
+    q_hat, q_b = float(q_hat) / gamma, q_b / gammas
+    x, best, base = best_gait_in_region(field, space, radius, direction, samples, start=x_q, iterations=iterations)
+    raw = max(best / base - 1.0, 0.0)
+    value = max(raw - (float(np.mean(q_b)) - q_hat), 0.0)
+    spread = z * float(np.std(q_b, ddof=1))
+    return _Headroom(raw, value, (max(value - spread, 0.0), value + spread), x, best)
+
+
+def _verdict(headroom: _Headroom, margin: float, blockers: list[str]) -> tuple[str, str]:
+    lo, hi = headroom.ci
+    if blockers:
+        return "inconclusive", "; ".join(blockers)
+    if hi < margin:
+        return "near-optimal", f"the whole headroom interval [{lo:.3g}, {hi:.3g}] is below the margin {margin:.3g}"
+    if lo > margin:
+        return "not-optimal", f"the whole headroom interval [{lo:.3g}, {hi:.3g}] is above the margin {margin:.3g}"
+    return "inconclusive", (f"interval too wide: the headroom interval [{lo:.3g}, {hi:.3g}] contains the margin "
+                            f"{margin:.3g}; record more cycles")
+
+
+def _words(kind: str, reason: str, headroom: _Headroom, what: str) -> str:
+    lo, hi = headroom.ci
+    figures = f"headroom {headroom.value:.2%} (95% interval {lo:.2%} to {hi:.2%})"
+    if kind == "near-optimal":
+        return (f"near-optimal{what}: no gait the model trusts is predicted to be more than the margin better; "
+                f"{figures}; {reason}")
+    if kind == "not-optimal":
+        return f"not optimal{what}: a gait the model trusts is predicted to be better; {figures}; {reason}"
+    return f"inconclusive{what}: {reason}; {figures}"
+
+
 def score_gait(
     table: Any,
     cost: Any = "measured",
@@ -153,113 +587,148 @@ def score_gait(
     bootstrap: int = 200,
     seed: int = 0,
     record: Any = None,
-    refits: int = 40,
+    refits: int = 100,
     level: float = 0.95,
-    threshold: float = STEP_THRESHOLD,
     samples: int = NOISE_FREE_SAMPLES,
     model: Any = None,
-) -> dict:
+    margin: float = MARGIN,
+    radius: float | None = None,
+    directions: Sequence[Any] | None = None,
+    ascent_iterations: int = 20,
+) -> ScoreReport:
     """Score a recorded gait under a cost hypothesis (spec string or CostModel; "measured" fits the metric
     from the power column).
 
     Efficiency: ``efficiency`` is the recording's own, total net displacement along ``direction`` over total
-    cost of its whole cycles (cost from the power column, else from the hypothesis applied to the shape
-    velocities), with a moving-block bootstrap percentile interval ``efficiency_ci`` over cycles
-    (``bootstrap`` replicates), widened by t_{m-1} / z for the m blocks it rests on. ``model_efficiency`` is the local model's efficiency of the fitted cycle
-    (noise-free cycle, eq. 9) with ``model_efficiency_ci`` from ``refits`` refitted replicates; without
-    poses the model's values are the efficiency.
+    cost of its whole cycles under the named cost (the hypothesis applied to the shape velocities; the power
+    column under "measured"), with a moving-block bootstrap interval ``efficiency_ci`` (``bootstrap``
+    replicates). With a power column ``efficiency_measured_power`` is the power-based one.
+    ``model_efficiency`` is the local model's efficiency of the fitted cycle (eq. 9) with
+    ``model_efficiency_ci`` from ``refits`` replicates. Under "measured", ``cost_check`` compares the fitted
+    metric's cost of the recorded cycles with the recorded cost. ``model_error``: the connection's RMS
+    errors in body lengths (rad) per cycle beside its R^2.
 
     Gradient: ``parameterization``/``params`` (Fourier of the observed cycle, model phase), ``gradient``,
-    ``gradient_norm``, ``field`` (the parameterization-free gradient (K, d) at ``phi``); ``t2``/``p_value``
-    its bootstrap significance against sampling noise (the refits); ``stationary`` and a plain ``verdict``;
-    the eq. 22 ``step`` (norm of the parameter change), ``Z``, ``next_params`` and ``next_efficiency`` (the
-    model's prediction). ``model`` is an already fitted LocalModel of ``table`` (skips the fit). With
-    ``record`` a path, a Rerun recording of the score is written there.
+    ``field`` (the parameterization-free gradient (K, d) at ``phi``); ``t2``/``p_value`` its bootstrap
+    significance, ``stationary`` = p >= 1 - level.
+
+    Verdict (module docstring): ``headroom`` (bias-corrected), ``headroom_raw`` (the model's best gain in
+    the trust region Z <= ``radius``, default the shape dimension; reported as ``threshold``), ``headroom_ci``, ``margin``, ``verdict_kind`` with
+    ``verdict_reason``, and ``verdict`` in words. Next gait: the optimizer's trust-region rule; proposed
+    (``step_proposed``) only when the headroom interval excludes 0, else ``next_params`` = ``params``.
+    ``directions`` (see ``direction_vectors``) adds the same analysis restricted to them (``directions``).
+    ``model`` is an already fitted LocalModel of ``table``. With ``record`` a path, a Rerun recording.
     """
     table = _as_table(table)
     for name, value in (("bootstrap", bootstrap), ("refits", refits)):
         if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 10:
-            raise InputError(f"{name} must be an integer >= 10; got {value!r}")
+            raise ValueError(f"{name} must be an integer >= 10; got {value!r}")
     if not 0.5 < level < 1:
-        raise InputError(f"level must be in (0.5, 1); got {level!r}")
+        raise ValueError(f"level must be in (0.5, 1); got {level!r}")
+    if not (isinstance(margin, (int, float)) and 0 < margin < 1):
+        raise ValueError(f"margin must be a relative gain in (0, 1); got {margin!r}")
+    if radius is not None and not (isinstance(radius, (int, float)) and radius > 0):
+        raise ValueError(f"radius must be a positive Z (eq. 22); got {radius!r}")
     model = LocalModel(cost=cost).fit(table) if model is None else model
+    region = float(table.dim if radius is None else radius)
     par, p = cycle_parameterization(model.cycle_.coefficients_)
-    evaluation = opt.efficiency_and_gradient(model, par, p, direction, samples, phase_offset=0.0)
+    field = eff.ModelField(model, 0.0)
+    evaluation = eff.efficiency_and_gradient(field, par, p, direction, samples)
     rng = np.random.default_rng(seed)
     tail = 0.5 * (1.0 - level)
+    z = float(stats.norm.ppf(1.0 - tail))
 
     boot = _Bootstrap(model, table)
     model_effs, grads = np.empty(refits), np.empty((refits, par.n_params))
-    for b in range(refits):
-        refit = boot.replicate(rng)
+    replicas = list(_replicates(boot, refits, rng))
+    for b, refit in enumerate(replicas):
         p_b = cycle_parameterization(refit.cycle_.coefficients_)[1]
-        ev_b = opt.efficiency_and_gradient(refit, par, p_b, direction, samples, phase_offset=0.0)
+        ev_b = eff.efficiency_and_gradient(eff.ModelField(refit, 0.0), par, p_b, direction, samples)
         model_effs[b], grads[b] = ev_b.efficiency, ev_b.gradient
     model_ci = np.quantile(model_effs, [tail, 1.0 - tail])
     rho, inflation = cycle_correlation(boot, model.cycle_)
     t2, p_value = _significance(evaluation.gradient, grads, inflation)
     stationary = p_value >= 1.0 - level
 
+    named = model.metric_ is None
+    eff_power = eff_power_ci = None
+    if table.has_pose and table.has_power:
+        measured_power = eff.measured_cycles(table, model.phase_, direction, model.cost_)
+        if measured_power.cost.size >= 2:
+            eff_power, eff_power_ci = _recorded_efficiency(measured_power, rng, bootstrap, tail)
     measured = None
     if table.has_pose:
-        measured = opt.measured_cycles(table, model.phase_, direction, model.cost_)
+        measured = eff.measured_cycles(_without_power(table) if named and table.has_power else table,
+                                       model.phase_, direction, model.cost_)
     if measured is not None and measured.cost.size >= 2:
-        n = measured.cost.size
-        block = block_length(n)
-        effs = measured.resample(block_indices(rng, n, block, bootstrap))
-        eff = measured.efficiency
-        # the block bootstrap's spread rests on ceil(n / block) blocks: widen the percentile interval about
-        # the estimate by the Student-t over normal quantile ratio for that many blocks
-        widen = stats.t.ppf(1.0 - tail, max(-(-n // block) - 1, 1)) / stats.norm.ppf(1.0 - tail)
-        eff_ci = eff + widen * (np.quantile(effs, [tail, 1.0 - tail]) - eff)
+        recorded, recorded_ci = _recorded_efficiency(measured, rng, bootstrap, tail)
         source = "recording"
     else:
-        eff, eff_ci, source = evaluation.efficiency, model_ci, "model"
+        recorded, recorded_ci, source = evaluation.efficiency, model_ci, "model"
+    cost_check = None if named else _cost_check(model, table, boot, rng, bootstrap, tail)
 
-    p_next, alpha, z = paper_step(par, p, evaluation.gradient, model.covariance, threshold, STEP_TOLERANCE, samples)
-    next_eff = float(opt.efficiency(model, par, p_next, direction, samples, phase_offset=0.0))
-    verdict = (
-        f"consistent with optimal: the efficiency gradient is not distinguishable from sampling noise "
-        f"(bootstrap p = {p_value:.2f}); the gait is consistent with a stationary point of efficiency under "
-        f"this cost" if stationary else
-        f"not optimal: the efficiency gradient is significant against sampling noise (bootstrap p = "
-        f"{p_value:.3f}); changing the gait along it is predicted to raise efficiency from "
-        f"{evaluation.efficiency:.4g} to {next_eff:.4g}"
+    blockers = []
+    if boot.n_cycles < MIN_CYCLES:
+        blockers.append(f"too few cycles: {boot.n_cycles} whole cycles < {MIN_CYCLES}")
+    if cost_check is not None and not cost_check["consistent"]:
+        lo_c, hi_c = cost_check["ci"]
+        blockers.append(
+            f"model not trustworthy: the fitted metric's cost of the recorded cycles is "
+            f"{cost_check['predicted_over_recorded']:.3g} x the recorded cost (interval {lo_c:.3g} to {hi_c:.3g}, "
+            f"tolerance {COST_TOLERANCE:.0%})")
+
+    def analyse(vectors: NDArray | None) -> tuple[Subspace, _Headroom, str, str]:
+        space = trusted_subspace(par, p, model.covariance, vectors, samples)
+        grads_x = grads @ space.basis
+        hr = _headroom(field, space, evaluation.efficiency, grads_x, model_effs, replicas, region, direction,
+                       samples, z, ascent_iterations)
+        kind, reason = _verdict(hr, margin, blockers)
+        return space, hr, kind, reason
+
+    space, hr, kind, reason = analyse(None)
+    proposed = hr.ci[0] > 0
+    p_next = space.params(hr.x) if proposed else p.copy()
+    next_eff = hr.best_efficiency if proposed else evaluation.efficiency
+    verdict = _words(kind, reason, hr, "")
+    if proposed:
+        verdict += (f"; the proposed change within the trusted region (Z = {float(hr.x @ hr.x):.3g} <= {region:g}) "
+                    f"is predicted to raise the model's efficiency from {evaluation.efficiency:.4g} to {next_eff:.4g}")
+    else:
+        verdict += "; no change is proposed: no gait in the trusted region is predicted to gain beyond the noise"
+
+    restricted = None
+    if directions is not None:
+        names, vectors, represented = direction_vectors(par, p, model.cycle_, list(directions), samples)
+        sub, hr_d, kind_d, reason_d = analyse(vectors)
+        restricted = DirectionalScore(
+            names=names, vectors=vectors.T.tolist(), represented=represented.tolist(),
+            gradient=(vectors.T @ evaluation.gradient).tolist(), headroom=hr_d.value, headroom_raw=hr_d.raw,
+            headroom_ci=list(hr_d.ci), verdict_kind=kind_d, verdict_reason=reason_d,
+            verdict=_words(kind_d, reason_d, hr_d, " along " + ", ".join(names)))
+
+    report = ScoreReport(
+        direction=direction,
+        cost=model.cost_.to_dict() if hasattr(model.cost_, "to_dict") else str(cost),
+        cycles=int(boot.n_cycles), block=int(boot.block), level=level, bootstrap=int(bootstrap), refits=int(refits),
+        efficiency=float(recorded), efficiency_ci=[float(recorded_ci[0]), float(recorded_ci[1])], efficiency_source=source,
+        efficiency_measured_power=None if eff_power is None else float(eff_power),
+        efficiency_measured_power_ci=None if eff_power_ci is None else [float(v) for v in eff_power_ci],
+        model_efficiency=evaluation.efficiency, model_efficiency_ci=[float(model_ci[0]), float(model_ci[1])],
+        cost_check=cost_check, model_error=model_error(model, table),
+        parameterization=par.to_dict(), params=p.tolist(), gradient=evaluation.gradient.tolist(),
+        gradient_norm=float(np.linalg.norm(evaluation.gradient)),
+        gradient_bootstrap_std=np.std(grads, axis=0, ddof=1).tolist(),
+        phi=evaluation.phi.tolist(), field=evaluation.field.tolist(),
+        cycle_correlation=rho, variance_inflation=inflation, t2=t2, p_value=p_value, stationary=bool(stationary),
+        margin=float(margin), headroom=hr.value, headroom_raw=hr.raw, headroom_ci=list(hr.ci),
+        verdict_kind=kind, verdict_reason=reason, verdict=verdict,
+        step_proposed=bool(proposed), step=float(np.linalg.norm(p_next - p)),
+        alpha=float(np.linalg.norm(p_next - p) / max(np.linalg.norm(evaluation.gradient), 1e-300)),
+        Z=float(hr.x @ hr.x) if proposed else 0.0, threshold=region,
+        next_params=p_next.tolist(), next_efficiency=float(next_eff),
+        directions=restricted,
+        warnings=list(getattr(model, "quality_", {}).get("warnings", [])),
     )
-    report = {
-        "direction": direction,
-        "cost": model.cost_.to_dict() if hasattr(model.cost_, "to_dict") else str(cost),
-        "cycles": int(boot.n_cycles),
-        "block": int(boot.block),
-        "efficiency": float(eff),
-        "efficiency_ci": [float(eff_ci[0]), float(eff_ci[1])],
-        "efficiency_source": source,
-        "level": level,
-        "bootstrap": int(bootstrap),
-        "refits": int(refits),
-        "model_efficiency": evaluation.efficiency,
-        "model_efficiency_ci": [float(model_ci[0]), float(model_ci[1])],
-        "parameterization": par.to_dict(),
-        "params": p.tolist(),
-        "gradient": evaluation.gradient.tolist(),
-        "gradient_norm": float(np.linalg.norm(evaluation.gradient)),
-        "gradient_bootstrap_std": np.std(grads, axis=0, ddof=1).tolist(),
-        "phi": evaluation.phi.tolist(),
-        "field": evaluation.field.tolist(),
-        "cycle_correlation": rho,
-        "variance_inflation": inflation,
-        "t2": t2,
-        "p_value": p_value,
-        "stationary": bool(stationary),
-        "verdict": verdict,
-        "step": float(np.linalg.norm(p_next - p)),
-        "alpha": float(alpha),
-        "Z": float(z),
-        "threshold": threshold,
-        "next_params": p_next.tolist(),
-        "next_efficiency": next_eff,
-        "warnings": list(getattr(model, "quality_", {}).get("warnings", [])),
-    }
     if record is not None:
         from gaitlab.recording import record_score
 

@@ -1,0 +1,154 @@
+"""Calibration of the score's verdicts (issue 13): at the true-model optimum and at the optimum scaled to half
+amplitude, per link count, cost and recording length, over seeds: the share of each verdict, the coverage
+of the true headroom by ``headroom_ci``, headroom against the true headroom (the true swimmer's best gain in
+the same trusted neighbourhood, by the same rule: ``gaitlab.score.headroom_of``), and the next gait's true
+change of efficiency.
+
+Each run is one line of JSON appended to ``--out`` (so a long study can be stopped and resumed, and cells
+added later); ``--write`` renders the ``## Score calibration`` section of RESULTS.md from everything in it.
+
+    python -m benchmarks.bench_score_calibration --links 3 --costs swimmer --cycles 30,120,480 --seeds 10
+    python -m benchmarks.bench_score_calibration --report-only --write
+"""
+
+from __future__ import annotations
+
+import argparse
+import inspect
+import json
+import platform
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+from benchmarks.results import publish
+from gaitlab import efficiency as eff
+from gaitlab import gaits
+from gaitlab.gaits import cycle_parameterization
+from gaitlab.model import LocalModel
+from gaitlab.score import headroom_of, score_gait, trusted_subspace
+from gaitlab.studies.simulated import cached_true_optimum
+from gaitlab.simulate import simulate
+from gaitlab.swimmer import Swimmer
+from gaitlab.table import from_frame
+
+HEADING = "Score calibration"
+STARTS = {3: "pair:0,1", 9: "pair:1,6"}
+GAITS = {"optimum": 1.0, "half amplitude": 0.5}
+DEFAULT_OUT = Path(__file__).with_name("score_calibration.jsonl")
+GOALS = ("false not-optimal at the optimum <= 10 % at every length; near-optimal at the optimum >= 80 % at "
+         "480 cycles; not-optimal at half amplitude >= 95 % at 30 cycles")
+
+
+def run_one(links: int, cost: str, gait: str, cycles: int, seed: int, noise: float, refits: int,
+            noise_keyword: str) -> dict:
+    """One simulated recording scored, with the truth beside it."""
+    swimmer = Swimmer(links)
+    par, _ = gaits.parse_gait_spec(STARTS[links], links - 1)
+    p_opt, _ = cached_true_optimum(links, STARTS[links])
+    extra = {noise_keyword: noise} if noise > 0 else {}
+    sim_seed = int(np.random.SeedSequence([links, int(GAITS[gait] * 100), cycles, seed]).generate_state(1)[0])
+    table = from_frame(simulate(swimmer, gaits.Gait(par, GAITS[gait] * p_opt), cycles, seed=sim_seed, **extra))
+    start = time.process_time()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        model = LocalModel(cost=cost).fit(table)
+        r = score_gait(table, cost, model=model, seed=seed, refits=refits, bootstrap=200)
+    cpu = time.process_time() - start
+    fpar, fp = cycle_parameterization(model.cycle_.coefficients_)
+    space = trusted_subspace(fpar, fp, model.covariance)
+    true_headroom = headroom_of(swimmer, space, r["threshold"])
+    before, after = eff.efficiency(swimmer, fpar, np.array([r["params"], r["next_params"]]))
+    lo, hi = r["headroom_ci"]
+    mlo, mhi = r["model_efficiency_ci"]
+    return {"links": links, "cost": cost, "gait": gait, "cycles": cycles, "seed": seed, "noise": noise,
+            "refits": refits, "verdict_kind": r["verdict_kind"], "headroom": r["headroom"],
+            "headroom_raw": r["headroom_raw"], "headroom_ci": [lo, hi], "true_headroom": true_headroom,
+            "covered": bool(lo <= true_headroom <= hi), "step_proposed": r["step_proposed"],
+            "next_true_change": float(after / before - 1.0), "p_value": r["p_value"],
+            "model_ci_covers_true": bool(mlo <= before <= mhi), "cpu": cpu}
+
+
+def cells(path: Path) -> dict:
+    rows = [json.loads(line) for line in path.read_text().splitlines() if line.strip()] if path.exists() else []
+    out: dict = {}
+    for row in rows:
+        out.setdefault((row["links"], row["cost"], row["noise"], row["gait"], row["cycles"]), []).append(row)
+    return out
+
+
+def render(path: Path, not_run: list[str]) -> list[str]:
+    groups = cells(path)
+    lines = [f"## {HEADING}", "",
+             f"`python -m benchmarks.bench_score_calibration` (runs in `{path.name}`), {platform.machine()}, "
+             f"python {platform.python_version()}, {time.strftime('%Y-%m-%d')}, on the shared 2-core machine. "
+             "Per cell: seeds; share of verdicts near-optimal / not-optimal / inconclusive; coverage of the true "
+             "headroom by `headroom_ci` (95 %); median headroom (bias-corrected) and median true headroom (the "
+             "true swimmer's best gain in the same neighbourhood, Z <= d); median and worst true change of "
+             "efficiency of the next gait (0 when none is proposed) and the share of runs that proposed one; "
+             "coverage of the fitted cycle's true efficiency by `model_efficiency_ci`; median CPU per score.",
+             f"Goals (issue 13): {GOALS}.", "",
+             "| links | cost | meas. noise | gait | cycles | seeds | near / not / inconcl. | headroom covered | "
+             "headroom (median) | true headroom (median) | next gait true change: median, worst (proposed) | "
+             "model eff. CI covers | CPU s |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for key in sorted(groups, key=lambda k: (k[0], k[1], k[2], list(GAITS).index(k[3]), k[4])):
+        rows = groups[key]
+        n = len(rows)
+        share = {k: sum(r["verdict_kind"] == k for r in rows) for k in ("near-optimal", "not-optimal", "inconclusive")}
+        change = np.array([r["next_true_change"] for r in rows])
+        lines.append(
+            f"| {key[0]} | {key[1]} | {key[2]:g} | {key[3]} | {key[4]} | {n} | "
+            f"{share['near-optimal']}/{share['not-optimal']}/{share['inconclusive']} | "
+            f"{sum(r['covered'] for r in rows)}/{n} | {np.median([r['headroom'] for r in rows]):.2%} | "
+            f"{np.median([r['true_headroom'] for r in rows]):.2%} | {np.median(change):+.2%}, {change.min():+.2%} "
+            f"({sum(r['step_proposed'] for r in rows)}/{n}) | {sum(r['model_ci_covers_true'] for r in rows)}/{n} | "
+            f"{np.median([r['cpu'] for r in rows]):.1f} |")
+    if not_run:
+        lines += ["", "Not run: " + "; ".join(not_run) + "."]
+    return lines
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--links", default="3", help="link counts, e.g. 3,9")
+    parser.add_argument("--costs", default="swimmer", help="swimmer,measured")
+    parser.add_argument("--cycles", default="30,120,480")
+    parser.add_argument("--seeds", type=int, default=10)
+    parser.add_argument("--noise", default="0", help="measurement noise levels (rad on the shapes), e.g. 0,0.03")
+    parser.add_argument("--noise-keyword", default="measurement_noise",
+                        help="simulate()'s keyword for measurement noise")
+    parser.add_argument("--refits", type=int, default=60)
+    parser.add_argument("--out", type=Path, default=DEFAULT_OUT)
+    parser.add_argument("--report-only", action="store_true")
+    parser.add_argument("--not-run", action="append", default=[], help="a cell not run, for the section")
+    parser.add_argument("--write", action="store_true", help="write the section to RESULTS.md")
+    args = parser.parse_args(argv)
+    not_run = list(args.not_run)
+    if not args.report_only:
+        done = {(r["links"], r["cost"], r["noise"], r["gait"], r["cycles"], r["seed"])
+                for rows in cells(args.out).values() for r in rows}
+        has_noise = args.noise_keyword in inspect.signature(simulate).parameters
+        for links in map(int, args.links.split(",")):
+            for cost in args.costs.split(","):
+                for noise in map(float, args.noise.split(",")):
+                    if noise > 0 and not has_noise:
+                        not_run.append(f"{links} links, {cost}, measurement noise {noise:g}: simulate() has no "
+                                       f"{args.noise_keyword!r} option on this branch")
+                        continue
+                    for cycles in map(int, args.cycles.split(",")):
+                        for gait in GAITS:
+                            for seed in range(args.seeds):
+                                if (links, cost, noise, gait, cycles, seed) in done:
+                                    continue
+                                row = run_one(links, cost, gait, cycles, seed, noise, args.refits, args.noise_keyword)
+                                with args.out.open("a") as fh:
+                                    fh.write(json.dumps(row) + "\n")
+                                print(json.dumps(row), flush=True)
+    publish(HEADING, render(args.out, not_run), args.write)
+
+
+if __name__ == "__main__":
+    main()
