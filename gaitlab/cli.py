@@ -180,6 +180,16 @@ def _cmd_fit(args: argparse.Namespace) -> int:
 
 
 # ---------------------------------------------------------------------------------------------- score
+def _direction_list(text: str) -> list[str]:
+    from gaitlab.score import NAMED_DIRECTIONS
+
+    names = [t.strip() for t in text.split(",") if t.strip()]
+    bad = [n for n in names if n.lower().replace("_", "").replace("-", "") not in NAMED_DIRECTIONS]
+    if not names or bad:
+        raise argparse.ArgumentTypeError(f"directions must be among {', '.join(NAMED_DIRECTIONS)}; got {text!r}")
+    return names
+
+
 def _cmd_score(args: argparse.Namespace) -> int:
     from gaitlab.score import score_gait
     from gaitlab.table import read_table
@@ -190,21 +200,40 @@ def _cmd_score(args: argparse.Namespace) -> int:
         cost=args.cost,
         direction=args.direction,
         bootstrap=args.bootstrap,
+        refits=args.refits,
         seed=args.seed,
         record=args.record,
-    )
+        margin=args.margin,
+        radius=args.radius,
+        directions=args.along,
+    ).to_dict()
 
     def human(r: dict[str, Any]) -> str:
         lo, hi = r["efficiency_ci"]
-        return "\n".join(
-            [
-                f"efficiency ({args.direction}): {r['efficiency']:.4g}  95% CI [{lo:.4g}, {hi:.4g}]  under cost {args.cost}",
-                f"gradient norm:      {r['gradient_norm']:.4g}  (bootstrap p = {r['p_value']:.3g})",
-                f"verdict:            {r['verdict']}",
-                f"step to next gait:  {r['step']:.4g}  (Z = {r['Z']:.3g})",
-                f"predicted next efficiency: {r['next_efficiency']:.4g}",
-            ]
-        )
+        hlo, hhi = r["headroom_ci"]
+        lines = [
+            f"efficiency ({args.direction}): {r['efficiency']:.4g}  95% CI [{lo:.4g}, {hi:.4g}]  under cost {args.cost}",
+        ]
+        if r["efficiency_measured_power"] is not None and args.cost != "measured":
+            plo, phi = r["efficiency_measured_power_ci"]
+            lines.append(f"efficiency from the power column: {r['efficiency_measured_power']:.4g}  "
+                         f"95% CI [{plo:.4g}, {phi:.4g}]")
+        lines += [
+            f"headroom:           {r['headroom']:.2%}  95% CI [{hlo:.2%}, {hhi:.2%}]  (margin {r['margin']:.2%})",
+            f"gradient norm:      {r['gradient_norm']:.4g}  (bootstrap p = {r['p_value']:.3g})",
+            f"verdict:            {r['verdict_kind']}: {r['verdict']}",
+        ]
+        if r["step_proposed"]:
+            lines.append(f"next gait:          step {r['step']:.4g} (Z = {r['Z']:.3g}), predicted efficiency "
+                         f"{r['next_efficiency']:.4g}")
+        else:
+            lines.append("next gait:          none proposed (no predicted gain beyond the noise)")
+        if r["directions"] is not None:
+            d = r["directions"]
+            lines.append(f"along {', '.join(d['names'])}: gradient {', '.join(f'{g:.3g}' for g in d['gradient'])}; "
+                         f"{d['verdict_kind']}: {d['verdict']}")
+        lines += [f"note: {n}" for n in r["model_error"]["notes"]]
+        return "\n".join(lines)
 
     _emit(report, args.json, human)
     return 0
@@ -412,6 +441,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--direction", default="x", choices=["x", "y", "theta"])
     p.add_argument("--bootstrap", type=int, default=200, help="bootstrap resamples over cycles")
+    p.add_argument("--refits", type=int, default=100, help="model replicates for the gradient and headroom")
+    p.add_argument("--margin", type=float, default=0.02,
+                   help="relative efficiency gain worth a change: near-optimal below it, not-optimal above")
+    p.add_argument("--radius", type=float, help="trusted neighbourhood Z <= RADIUS (eq. 22; default: shape dimension)")
+    p.add_argument("--along", type=_direction_list,
+                   help="also score along named directions only: amplitude, wavenumber (comma-separated)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--record", help="write a Rerun recording (.rrd)")
     p.add_argument("--json", action="store_true")

@@ -47,6 +47,8 @@ class AnalysisOptions(Strict):
     seed: int | None = Field(None, ge=0, le=2**32 - 1, description="bootstrap seed")
     refits: int | None = Field(None, ge=10, le=1000, description="model refits for the gradient's significance "
                                                                 "(the dominant cost of an analysis)")
+    margin: float | None = Field(None, gt=0, lt=1, description="relative efficiency gain worth a change: "
+                                                               "near-optimal below it, not-optimal above (0.02)")
 
 
 class AnalysisRequest(Strict):

@@ -249,7 +249,7 @@ def _analysis(root: Path, job_id: str, params: dict[str, Any]) -> dict[str, Any]
 
         def build(out: str) -> None:
             report.update(score_gait(table, cost=cost, direction=params["direction"], model=model, record=out,
-                                     **params.get("options", {})))
+                                     **params.get("options", {})).to_dict())
         _write_recording(root, job_id, build)
     phi = np.asarray(report["phi"])
     return {**report,

@@ -1,16 +1,24 @@
-"""Tests of gaitlab.score: the observed cycle's Fourier parameters, the block bootstrap, and the verdicts
-on simulated trials of the true-model optimum (stationary) and of a circle (not)."""
+"""Tests of gaitlab.score: the observed cycle's Fourier parameters, the block bootstrap, the trust-region
+subproblem against brute force, the whitened neighbourhood against eq. 22, named directions against the
+serpenoid family's own derivatives, and the verdicts on simulated trials where the truth is known (the
+true-model optimum, the optimum at half amplitude, the best serpenoid amplitude at a fixed wave number)."""
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
+from scipy import optimize as sp_optimize
 
+from gaitlab import efficiency as eff
 from gaitlab import gaits
-from gaitlab import efficiency as opt
-from gaitlab.model import LocalModel
 from gaitlab.gaits import cycle_parameterization
-from gaitlab.score import block_indices, score_gait
+from gaitlab.model import LocalModel
+from gaitlab.score import (VERDICT_KINDS, ScoreReport, block_indices, direction_vectors, headroom_of, score_gait,
+                           trust_region_gain, trusted_subspace)
+from gaitlab.steps import mahalanobis_distance
+from gaitlab.studies.simulated import cached_true_optimum
 from gaitlab.simulate import simulate
 from gaitlab.swimmer import Swimmer
 from gaitlab.table import from_frame
@@ -23,8 +31,8 @@ def swimmer():
 
 @pytest.fixture(scope="module")
 def optimum():
-    par, p0 = gaits.parse_gait_spec("pair:0,1", 2)
-    p, gamma = opt.true_optimum(Swimmer(3), par, p0, samples=128)
+    par, _ = gaits.parse_gait_spec("pair:0,1", 2)
+    p, gamma = cached_true_optimum(3, "pair:0,1")
     return par, p, gamma
 
 
@@ -32,7 +40,13 @@ def _trial(swimmer, par, p, seed, cycles=30):
     return from_frame(simulate(swimmer, gaits.Gait(par, p), cycles, seed=seed))
 
 
-def test_cycle_fourier_params_reproduce_the_fitted_cycle(swimmer):
+def _true_change(swimmer, r) -> float:
+    fpar = gaits.parameterization_from_dict(r["parameterization"])
+    before, after = eff.efficiency(swimmer, fpar, np.array([r["params"], r["next_params"]]))
+    return float(after / before - 1.0)
+
+
+def test_cycle_parameterization_reproduces_the_fitted_cycle(swimmer):
     par, p = gaits.circle(0.9)
     table = _trial(swimmer, par, p, seed=1, cycles=12)
     model = LocalModel(cost="swimmer").fit(table)
@@ -47,46 +61,210 @@ def test_block_indices_are_runs_of_consecutive_cycles():
     assert idx.shape == (500, 30) and idx.min() >= 0 and idx.max() <= 29
     runs = idx[:, :28].reshape(500, 7, 4)
     assert np.all(np.diff(runs, axis=-1) == 1)
-    # every cycle is drawn about equally often away from the ends
     counts = np.bincount(idx.ravel(), minlength=30)
     assert counts[5:25].min() > 0.8 * counts[5:25].mean()
 
 
-def test_verdicts_optimum_versus_circle(swimmer, optimum):
+def test_trust_region_gain_matches_brute_force_on_the_ball():
+    rng = np.random.default_rng(3)
+    radius = 2.0
+    # dense sample of the closed ball |x|^2 <= radius in 3 dimensions
+    u = rng.normal(size=(200000, 3))
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    pts = u * np.sqrt(radius) * rng.uniform(size=(200000, 1)) ** (1 / 3)
+    pts = np.concatenate([pts, u * np.sqrt(radius)])
+    for case in range(4):
+        g = rng.normal(size=3) * (0.05 if case == 0 else 1.0)
+        A = rng.normal(size=(3, 3))
+        H = -(A @ A.T) if case < 2 else A + A.T  # concave (interior when g is small) and indefinite
+        value, x = trust_region_gain(g, H, radius)
+        f = pts @ g + 0.5 * np.einsum("ni,ij,nj->n", pts, H, pts)
+        # the best sample refined by SLSQP on the ball: an independent maximum
+        res = sp_optimize.minimize(lambda y: -(g @ y + 0.5 * y @ H @ y), pts[np.argmax(f)], method="SLSQP",
+                                   constraints=[{"type": "ineq", "fun": lambda y: radius - y @ y}],
+                                   options={"ftol": 1e-14})
+        brute = max(f.max(), -res.fun)
+        assert x @ x <= radius * (1 + 1e-9)
+        assert value == pytest.approx(brute, rel=1e-6, abs=1e-10)
+        assert value == pytest.approx(g @ x + 0.5 * x @ H @ x, abs=1e-12)
+    # concave with a small gradient: the interior maximizer -H^-1 g
+    H = -np.diag([1.0, 2.0, 4.0])
+    g = np.array([0.1, -0.2, 0.3])
+    value, x = trust_region_gain(g, H, radius)
+    np.testing.assert_allclose(x, -np.linalg.solve(H, g), atol=1e-12)
+    # batched over gradients and Hessians gives the same as one at a time
+    G = rng.normal(size=(5, 3))
+    Hs = np.stack([-(np.eye(3) * (k + 1)) for k in range(5)])
+    batch, _ = trust_region_gain(G, Hs, radius)
+    np.testing.assert_allclose(batch, [trust_region_gain(G[k], Hs[k], radius)[0] for k in range(5)], rtol=1e-9)
+
+
+def test_whitened_neighbourhood_is_the_eq22_ball(swimmer, optimum):
     par, p, _ = optimum
-    stationary = [score_gait(_trial(swimmer, par, p, seed), "swimmer", refits=20, bootstrap=100, seed=seed)
-                  for seed in range(3)]
-    assert sum(r["stationary"] for r in stationary) >= 2
-    assert all("consistent with optimal" in r["verdict"] for r in stationary if r["stationary"])
-
-    cpar, cp = gaits.circle(0.6)
-    circles = [score_gait(_trial(swimmer, cpar, cp, seed), "swimmer", refits=20, bootstrap=100, seed=seed)
-               for seed in range(2)]
-    for r in circles:
-        assert not r["stationary"] and r["verdict"].startswith("not optimal") and r["p_value"] < 0.05
-        # the proposed change improves the true (noise-free) efficiency of the observed cycle
-        fpar = gaits.parameterization_from_dict(r["parameterization"])
-        before, after = opt.efficiency(swimmer, fpar, np.array([r["params"], r["next_params"]]))
-        assert after > before
-        truth = opt.efficiency_and_gradient(swimmer, fpar, np.array(r["params"]))
-        g = np.array(r["gradient"])
-        assert g @ truth.gradient / np.linalg.norm(g) / np.linalg.norm(truth.gradient) > 0.9
-        assert abs(r["Z"] / 9.5 - 1) <= 0.05
-    # the circle's gradient is far larger, relative to its noise, than the optimum's
-    assert min(r["t2"] for r in circles) > 10 * max(r["t2"] for r in stationary)
+    model = LocalModel(cost="swimmer").fit(_trial(swimmer, par, p, seed=2))
+    fpar, fp = cycle_parameterization(model.cycle_.coefficients_)
+    space = trusted_subspace(fpar, fp, model.covariance)
+    x = np.random.default_rng(0).normal(size=(6, space.n_params))
+    z = mahalanobis_distance(fpar, fp, space.params(x), model.covariance)
+    np.testing.assert_allclose(z, np.sum(x**2, axis=1), rtol=1e-9)
 
 
-def test_efficiency_interval_covers_the_long_run_efficiency(swimmer):
-    cpar, cp = gaits.circle(0.8)
-    long = _trial(swimmer, cpar, cp, seed=99, cycles=600)
-    truth = opt.measured_cycles(long, long.true_phase()).efficiency
-    covered = 0
-    for seed in range(10):
-        r = score_gait(_trial(swimmer, cpar, cp, seed, cycles=20), "swimmer", refits=10, bootstrap=200, seed=seed)
-        lo, hi = r["efficiency_ci"]
-        covered += lo <= truth <= hi
-        assert r["efficiency_source"] == "recording" and lo < r["efficiency"] < hi
-    assert covered >= 8  # nominal 95 %: P(covered <= 7) is about 1 %
+def test_named_directions_are_the_serpenoid_family_derivatives():
+    par = gaits.Fourier(4, 1)
+    amp, waves, eps = 0.7, 0.8, 1e-6
+    _, p = gaits.serpenoid(4, amp, waves, par)
+
+    class Cycle:  # the serpenoid itself as the fitted cycle
+        def shape(self, phi):
+            return par.shapes(p, phi)
+
+        def derivative(self, phi):
+            return par.velocities(p, phi)
+
+    names, V, represented = direction_vectors(par, p, Cycle(), ["amplitude", "wave_number"])
+    d_amp = (gaits.serpenoid(4, amp * (1 + eps), waves, par)[1] - p) / eps  # d p / d log A
+    d_wave = (gaits.serpenoid(4, amp, waves + eps, par)[1] - p) / eps
+    assert names == ["amplitude", "wavenumber"]
+    np.testing.assert_allclose(V[:, 0], d_amp, atol=1e-5)
+    np.testing.assert_allclose(V[:, 1], d_wave, atol=1e-5)
+    np.testing.assert_allclose(represented, 1.0, atol=1e-9)
+    with pytest.raises(ValueError, match="not a named direction"):
+        direction_vectors(par, p, Cycle(), ["speed"])
+    with pytest.raises(ValueError, match="shape"):
+        direction_vectors(par, p, Cycle(), [np.ones((10, 3))])
+
+
+def test_verdicts_at_the_optimum_and_at_half_amplitude(swimmer, optimum):
+    par, p, _ = optimum
+    for seed in range(3):
+        r = score_gait(_trial(swimmer, par, p, seed), "swimmer", refits=30, bootstrap=100, seed=seed)
+        assert r["verdict_kind"] in VERDICT_KINDS and r["verdict_kind"] != "not-optimal"
+        assert r["next_efficiency"] >= r["model_efficiency"]
+        assert _true_change(swimmer, r) >= -0.01  # the next gait loses at most 1 % at the optimum
+        if not r["step_proposed"]:
+            assert r["next_params"] == r["params"] and "no change is proposed" in r["verdict"]
+    for seed in range(2):
+        r = score_gait(_trial(swimmer, par, 0.5 * p, seed), "swimmer", refits=30, bootstrap=100, seed=seed)
+        assert r["verdict_kind"] == "not-optimal" and r["verdict"].startswith("not optimal")
+        assert r["headroom_ci"][0] > r["margin"] and r["step_proposed"]
+        assert r["next_efficiency"] > r["model_efficiency"]
+        # the proposed change improves the true (noise-free) efficiency, by about what the model predicts
+        gain = _true_change(swimmer, r)
+        assert gain > 0.1 and gain == pytest.approx(r["next_efficiency"] / r["model_efficiency"] - 1, rel=0.3)
+        assert r["p_value"] == pytest.approx(1 / 31)  # at the resolution of its 30 replicates
+
+
+def test_report_is_frozen_and_json_ready(swimmer, optimum):
+    par, p, _ = optimum
+    r = score_gait(_trial(swimmer, par, p, 0, cycles=20), "swimmer", refits=10, bootstrap=50, directions=["amplitude"])
+    assert isinstance(r, ScoreReport)
+    with pytest.raises(AttributeError):
+        r.verdict = "x"  # type: ignore[misc]
+    d = json.loads(json.dumps(r.to_dict()))
+    for key in ("stationary", "verdict", "p_value", "efficiency_ci", "gradient", "field", "phi", "next_params",
+                "verdict_kind", "verdict_reason", "headroom", "headroom_ci", "margin", "efficiency_measured_power",
+                "model_error", "cost_check", "directions"):
+        assert key in d and key in r
+    assert d["margin"] == 0.02 and d["directions"]["names"] == ["amplitude"]
+    assert dict(r) == r.to_dict()
+
+
+def test_headline_efficiency_is_under_the_named_cost(swimmer, optimum):
+    par, p, _ = optimum
+    table = _trial(swimmer, par, 0.5 * p, 4, cycles=20)
+    r = score_gait(table, "identity", refits=10, bootstrap=50)
+    model = LocalModel(cost="identity").fit(table)
+    # the identity cost of the recording by hand: integral |r_dot| dt per whole cycle of the model's phase
+    phase, t = model.phase_, table.times()
+    speed = np.linalg.norm(table.shape_velocities(), axis=1)
+    count = np.floor(phase / (2 * np.pi))
+    cuts = np.flatnonzero(np.diff(count) > 0) + 1
+    cum = np.concatenate([[0.0], np.cumsum(0.5 * (speed[1:] + speed[:-1]) * np.diff(t))])
+    poses = table.poses()
+    from gaitlab import se2
+
+    disp = se2.compose(se2.inverse(poses[cuts[:-1]]), poses[cuts[1:]])[:, 0].sum()
+    assert r["efficiency"] == pytest.approx(disp / (cum[cuts[-1]] - cum[cuts[0]]), rel=1e-9)
+    power = eff.measured_cycles(table, phase, "x").efficiency  # the power column's own efficiency
+    assert r["efficiency_measured_power"] == pytest.approx(power, rel=1e-9)
+    assert abs(r["efficiency"] / r["efficiency_measured_power"] - 1) > 0.1  # they differ: not relabelled
+    assert r["cost_check"] is None
+
+
+def test_measured_cost_far_from_the_recorded_cost_is_inconclusive(swimmer, optimum):
+    par, p, _ = optimum
+    table = _trial(swimmer, par, 0.5 * p, 5, cycles=30)
+    honest = score_gait(table, "measured", refits=10, bootstrap=50)
+    assert honest["cost_check"]["consistent"]
+    assert honest["cost_check"]["predicted_over_recorded"] == pytest.approx(1.0, abs=0.1)
+    # a metric fitted to 1/9 of the power predicts a third of the recorded cost
+    frame = table.data.copy()
+    frame["power"] = frame["power"] / 9.0
+    weak = LocalModel(cost="measured").fit(from_frame(frame, table.metadata))
+    r = score_gait(table, "measured", refits=10, bootstrap=50, model=weak)
+    assert r["cost_check"]["predicted_over_recorded"] == pytest.approx(1 / 3, rel=0.1)
+    assert not r["cost_check"]["consistent"]
+    assert r["verdict_kind"] == "inconclusive" and "model not trustworthy" in r["verdict_reason"]
+
+
+def test_model_error_in_physical_units(swimmer, optimum):
+    par, p, _ = optimum
+    table = _trial(swimmer, par, p, 6, cycles=30)
+    model = LocalModel(cost="swimmer").fit(table)
+    err = score_gait(table, "swimmer", refits=10, bootstrap=50, model=model)["model_error"]
+    # against the ground truth A(r) r_dot (eq. 15) on the recording, per cycle
+    truth = np.einsum("nki,ni->nk", swimmer.connection(table.shapes()), table.shape_velocities())
+    rms_truth = np.sqrt(np.mean((model.connection_.predict(model.phase_, table.shapes(),
+                                                           table.shape_velocities()) - truth) ** 2, axis=0))
+    for k, name in enumerate(("x", "y", "theta")):
+        assert err[name]["unit"] == ("rad per cycle" if name == "theta" else "body lengths per cycle")
+        # the regression's error to the data bounds its error to the truth (the data add the noise's part)
+        assert err[name]["rms_heldout"] >= 0.8 * rms_truth[k] * err["period"]
+        assert err[name]["rms_heldout"] < err[name]["spread"] * (1.2 if err[name]["r2_heldout"] < 0 else 1.0)
+    assert all("negative" in n for n in err["notes"])
+
+
+def test_along_the_serpenoid_amplitude_at_its_restricted_optimum():
+    """Serpenoid amplitude at a fixed wave number (3 links): the true best amplitude by scalar optimization of
+    the true model; scored along 'amplitude' there the verdict is not 'not-optimal'; at half that amplitude
+    it is, with a positive gradient along amplitude."""
+    swimmer = Swimmer(3)
+    par = gaits.Fourier(2, 1)
+    waves = -0.5  # joint 1 a quarter cycle behind joint 0
+
+    def true_eff(a):
+        return float(eff.efficiency(swimmer, par, gaits.serpenoid(2, a, waves, par)[1]))
+
+    best = sp_optimize.minimize_scalar(lambda a: -true_eff(a), bounds=(0.2, 3.0), method="bounded").x
+    assert true_eff(best) > true_eff(0.5 * best) and true_eff(best) > true_eff(min(1.5 * best, 3.0))
+    kinds, small = [], []
+    for seed in range(2):
+        table = _trial(swimmer, par, gaits.serpenoid(2, best, waves, par)[1], seed)
+        r = score_gait(table, "swimmer", refits=30, bootstrap=50, seed=seed, directions=["amplitude"])
+        kinds.append(r["directions"]["verdict_kind"])
+        table = _trial(swimmer, par, gaits.serpenoid(2, 0.5 * best, waves, par)[1], seed)
+        small.append(score_gait(table, "swimmer", refits=30, bootstrap=50, seed=seed, directions=["amplitude"]))
+    assert "not-optimal" not in kinds
+    for r in small:
+        assert r["directions"]["verdict_kind"] == "not-optimal" and r["directions"]["gradient"][0] > 0
+
+
+def test_cli_score_reports_the_verdict_and_margin(tmp_path, swimmer, optimum, capsys):
+    from gaitlab.cli import main
+    from gaitlab.table import write_table
+
+    par, p, _ = optimum
+    path = tmp_path / "t.parquet"
+    write_table(_trial(swimmer, par, 0.5 * p, 1, cycles=20), path)
+    assert main(["score", str(path), "--cost", "swimmer", "--margin", "0.05", "--refits", "10",
+                 "--along", "amplitude", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["margin"] == 0.05 and out["verdict_kind"] in VERDICT_KINDS and out["directions"]["names"] == ["amplitude"]
+    assert main(["score", str(path), "--cost", "swimmer", "--refits", "10"]) == 0
+    text = capsys.readouterr().out
+    assert "headroom:" in text and "verdict:" in text
+    with pytest.raises(SystemExit):
+        main(["score", str(path), "--along", "speed"])
 
 
 def test_score_rejects_bad_settings(swimmer):
@@ -96,3 +274,26 @@ def test_score_rejects_bad_settings(swimmer):
         score_gait(table, "swimmer", refits=3)
     with pytest.raises(ValueError, match="level"):
         score_gait(table, "swimmer", level=1.5)
+    with pytest.raises(ValueError, match="margin"):
+        score_gait(table, "swimmer", margin=0.0)
+    with pytest.raises(ValueError, match="radius"):
+        score_gait(table, "swimmer", radius=-1.0)
+
+
+@pytest.mark.slow
+def test_calibration_small(swimmer, optimum):
+    """A small version of benchmarks/bench_score_calibration.py (3 links, swimmer cost, 30 cycles): no false
+    'not-optimal' at the optimum in 5 seeds, 'not-optimal' at half amplitude in 5 of 5, the next gait at the
+    optimum loses at most 1 %, and the true headroom at half amplitude is within the headroom's reach."""
+    par, p, _ = optimum
+    for seed in range(5):
+        table = _trial(swimmer, par, p, 100 + seed)
+        r = score_gait(table, "swimmer", refits=40, seed=seed)
+        assert r["verdict_kind"] != "not-optimal" and _true_change(swimmer, r) >= -0.01
+        table = _trial(swimmer, par, 0.5 * p, 200 + seed)
+        model = LocalModel(cost="swimmer").fit(table)
+        r = score_gait(table, "swimmer", refits=40, seed=seed, model=model)
+        assert r["verdict_kind"] == "not-optimal"
+        fpar, fp = cycle_parameterization(model.cycle_.coefficients_)
+        truth = headroom_of(swimmer, trusted_subspace(fpar, fp, model.covariance), r["threshold"])
+        assert truth == pytest.approx(r["headroom"], rel=0.25)
