@@ -72,7 +72,8 @@ def run_one(links: int, cost: str, gait: str, cycles: int, seed: int, noise: flo
 
 
 def cells(path: Path) -> dict:
-    rows = [json.loads(line) for line in path.read_text().splitlines() if line.strip()] if path.exists() else []
+    paths = sorted(path.parent.glob(path.name)) if any(c in path.name for c in "*?[") else [path]
+    rows = [json.loads(line) for p in paths if p.exists() for line in p.read_text().splitlines() if line.strip()]
     out: dict = {}
     for row in rows:
         out.setdefault((row["links"], row["cost"], row["noise"], row["gait"], row["cycles"]), []).append(row)
@@ -117,11 +118,12 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--costs", default="swimmer", help="swimmer,measured")
     parser.add_argument("--cycles", default="30,120,480")
     parser.add_argument("--seeds", type=int, default=10)
+    parser.add_argument("--first-seed", type=int, default=0, help="seeds first-seed .. first-seed + seeds - 1")
     parser.add_argument("--noise", default="0", help="measurement noise levels (rad on the shapes), e.g. 0,0.03")
     parser.add_argument("--noise-keyword", default="measurement_noise",
                         help="simulate()'s keyword for measurement noise")
     parser.add_argument("--refits", type=int, default=60)
-    parser.add_argument("--out", type=Path, default=DEFAULT_OUT)
+    parser.add_argument("--out", type=Path, default=DEFAULT_OUT, help="JSON lines of runs (a glob for --report-only)")
     parser.add_argument("--report-only", action="store_true")
     parser.add_argument("--not-run", action="append", default=[], help="a cell not run, for the section")
     parser.add_argument("--write", action="store_true", help="write the section to RESULTS.md")
@@ -140,7 +142,7 @@ def main(argv: list[str] | None = None) -> None:
                         continue
                     for cycles in map(int, args.cycles.split(",")):
                         for gait in GAITS:
-                            for seed in range(args.seeds):
+                            for seed in range(args.first_seed, args.first_seed + args.seeds):
                                 if (links, cost, noise, gait, cycles, seed) in done:
                                     continue
                                 row = run_one(links, cost, gait, cycles, seed, noise, args.refits, args.noise_keyword)

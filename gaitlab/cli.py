@@ -441,7 +441,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--direction", default="x", choices=["x", "y", "theta"])
     p.add_argument("--bootstrap", type=int, default=200, help="bootstrap resamples over cycles")
-    p.add_argument("--refits", type=int, default=100, help="model replicates for the gradient and headroom")
+    p.add_argument("--refits", type=int, help="model replicates for the gradient and headroom (default 200 cheap "
+                                             "re-weighted replicates, or 40 refits)")
     p.add_argument("--margin", type=float, default=0.02,
                    help="relative efficiency gain worth a change: near-optimal below it, not-optimal above")
     p.add_argument("--radius", type=float, help="trusted neighbourhood Z <= RADIUS (eq. 22; default: shape dimension)")

@@ -15,10 +15,13 @@ that alone gives 1-3 % of spurious headroom.) In coordinates x whitened by that 
 model's gain is expanded to second order, g . x + x^T H x / 2 (H by central differences of the exact
 gradient), and maximized over |x|^2 <= radius (the trust-region subproblem).
 
-Sampling noise comes from replicates over whole cycles (a moving-block bootstrap: ``_replicates``), each a
-refit of the cycle, connection and (measured) metric with the original fit's settings. A maximum over a
-neighbourhood is biased upward under noise (the noise alone raises it); the headroom is corrected by the
-replicates' own excess, h_c = h - (mean_b h_b - h), and its interval is h_c -+ z sd_b(h_b), cut at 0.
+Sampling noise comes from replicates over whole cycles (a moving-block bootstrap: ``_replicates``): the
+model's own re-weighted replicates where it has them, else refits of the cycle, connection and (measured)
+metric with the original fit's settings. A maximum over a neighbourhood is biased upward under noise (the
+noise alone raises it). With h_b the quadratic model's maximum of replicate b (its gradient, and its
+curvature along the original maximizer) and h_q the original's, the headroom h (the model's best gain by
+the optimizer's rule) is corrected by the replicates' own excess, h_c = h - (mean_b h_b - h_q), and its
+interval is h_c -+ z sd_b(h_b), cut at 0. It covers sampling noise, not the model's own bias.
 Verdicts: "near-optimal" when the whole interval is below ``margin``, "not-optimal" when the whole interval
 is above it, else "inconclusive" with the reason. Error rates are measured in
 benchmarks/bench_score_calibration.py.
@@ -26,7 +29,7 @@ benchmarks/bench_score_calibration.py.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping
 from dataclasses import dataclass, fields
 from typing import Any, Iterator, Sequence
 
@@ -217,11 +220,21 @@ class _Bootstrap:
         return _Refit(cyc, con, cost, float(cyc.phase_rate_))
 
 
-def _replicates(boot: _Bootstrap, count: int, rng: np.random.Generator) -> Iterator[_Refit]:
-    """``count`` bootstrap replicates of the fitted model (the one place that makes them: refits today; the
-    regression engine's re-weighted normal equations when they land)."""
-    for _ in range(count):
-        yield boot.replicate(rng)
+def cheap_replicates(model: Any) -> bool:
+    """Whether the fitted model makes bootstrap replicates without refitting (LocalModel.replicates over
+    per-cycle sufficient statistics; /work/coord/replicates-api.md)."""
+    return hasattr(model, "replicates") and hasattr(model, "n_units_")
+
+
+def _replicates(model: Any, boot: _Bootstrap, count: int, rng: np.random.Generator) -> list:
+    """``count`` moving-block bootstrap replicates of the fitted model over whole cycles, the one place that
+    makes them: the model's own re-weighted replicates (the same gait's cycle, regressions re-weighted by
+    each cycle's bootstrap count) when it offers them, else refits of cycle, connection and metric."""
+    if cheap_replicates(model):
+        picks = block_indices(rng, int(model.n_units_), boot.block, count)
+        weights = np.stack([np.bincount(pick, minlength=int(model.n_units_)) for pick in picks]).astype(float)
+        return list(model.replicates(weights))
+    return [boot.replicate(rng) for _ in range(count)]
 
 
 def block_length(n_cycles: int) -> int:
@@ -378,8 +391,8 @@ def best_gait_in_region(field: Any, space: Subspace, radius: float, direction: s
     x, value = candidates[best], float(values[best])
     if iterations > 0:
         phi = np.linspace(0.0, TWO_PI, samples, endpoint=False)
-        ascent = trust_region_ascent(field, space, np.zeros(k), space.c_inv, phi, radius, x, direction,
-                                         samples, iterations)
+        ascent = trust_region_ascent(field, space, np.zeros(k), space.c_inv, phi, radius, x, direction, samples,
+                                     iterations)
         ascent_value = float(eff.efficiency(field, space, ascent, direction, samples))
         if ascent_value > value:
             x, value = ascent, ascent_value
@@ -587,7 +600,7 @@ def score_gait(
     bootstrap: int = 200,
     seed: int = 0,
     record: Any = None,
-    refits: int = 100,
+    refits: int | None = None,
     level: float = 0.95,
     samples: int = NOISE_FREE_SAMPLES,
     model: Any = None,
@@ -604,7 +617,8 @@ def score_gait(
     column under "measured"), with a moving-block bootstrap interval ``efficiency_ci`` (``bootstrap``
     replicates). With a power column ``efficiency_measured_power`` is the power-based one.
     ``model_efficiency`` is the local model's efficiency of the fitted cycle (eq. 9) with
-    ``model_efficiency_ci`` from ``refits`` replicates. Under "measured", ``cost_check`` compares the fitted
+    ``model_efficiency_ci`` from ``refits`` replicates (default 200 when the model makes cheap re-weighted
+    replicates, else 40 refits). Under "measured", ``cost_check`` compares the fitted
     metric's cost of the recorded cycles with the recorded cost. ``model_error``: the connection's RMS
     errors in body lengths (rad) per cycle beside its R^2.
 
@@ -620,7 +634,7 @@ def score_gait(
     ``model`` is an already fitted LocalModel of ``table``. With ``record`` a path, a Rerun recording.
     """
     table = _as_table(table)
-    for name, value in (("bootstrap", bootstrap), ("refits", refits)):
+    for name, value in (("bootstrap", bootstrap), ("refits", 10 if refits is None else refits)):
         if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 10:
             raise ValueError(f"{name} must be an integer >= 10; got {value!r}")
     if not 0.5 < level < 1:
@@ -630,6 +644,8 @@ def score_gait(
     if radius is not None and not (isinstance(radius, (int, float)) and radius > 0):
         raise ValueError(f"radius must be a positive Z (eq. 22); got {radius!r}")
     model = LocalModel(cost=cost).fit(table) if model is None else model
+    if refits is None:
+        refits = 200 if cheap_replicates(model) else 40
     region = float(table.dim if radius is None else radius)
     par, p = cycle_parameterization(model.cycle_.coefficients_)
     field = eff.ModelField(model, 0.0)
@@ -640,7 +656,7 @@ def score_gait(
 
     boot = _Bootstrap(model, table)
     model_effs, grads = np.empty(refits), np.empty((refits, par.n_params))
-    replicas = list(_replicates(boot, refits, rng))
+    replicas = _replicates(model, boot, refits, rng)
     for b, refit in enumerate(replicas):
         p_b = cycle_parameterization(refit.cycle_.coefficients_)[1]
         ev_b = eff.efficiency_and_gradient(eff.ModelField(refit, 0.0), par, p_b, direction, samples)
