@@ -221,7 +221,7 @@ def _cmd_score(args: argparse.Namespace) -> int:
         lines += [
             f"headroom:           {r['headroom']:.2%}  95% CI [{hlo:.2%}, {hhi:.2%}]  (margin {r['margin']:.2%})",
             f"gradient norm:      {r['gradient_norm']:.4g}  (bootstrap p = {r['p_value']:.3g})",
-            f"verdict:            {r['verdict_kind']}: {r['verdict']}",
+            f"verdict:            {r['verdict']}",
         ]
         if r["step_proposed"]:
             lines.append(f"next gait:          step {r['step']:.4g} (Z = {r['Z']:.3g}), predicted efficiency "
@@ -231,7 +231,7 @@ def _cmd_score(args: argparse.Namespace) -> int:
         if r["directions"] is not None:
             d = r["directions"]
             lines.append(f"along {', '.join(d['names'])}: gradient {', '.join(f'{g:.3g}' for g in d['gradient'])}; "
-                         f"{d['verdict_kind']}: {d['verdict']}")
+                         f"{d['verdict']}")
         lines += [f"note: {n}" for n in r["model_error"]["notes"]]
         return "\n".join(lines)
 

@@ -5,8 +5,8 @@ The recording is fitted once with a LocalModel. The observed cycle theta(phi) is
 Fourier parameterization of its own order (its coefficients are the parameters), in the model's phase.
 Efficiency and its gradient (eq. 9) come from gaitlab.efficiency on the local model.
 
-The effect size is the *headroom*: the model's predicted relative efficiency gain of the best gait inside
-the neighbourhood where the model is trusted: a trust region Z <= radius of eq. 22, Z measured in the noise
+The effect size is the *headroom*: the model's predicted relative efficiency gain (over |gamma|) of the
+best gait inside the neighbourhood where the model is trusted: a trust region Z <= radius of eq. 22, Z measured in the noise
 covariance C(phi) of the recording. The default radius is the shape dimension d, the mean Z of the recorded
 offsets themselves (delta ~ N(0, C) has E[delta^T C^-1 delta] = d): the region the data explore, where the
 first-order local model (eq. 12) has support. (The paper's step threshold 9.5 reaches about three noise
@@ -405,7 +405,7 @@ def headroom_of(model_or_swimmer: Any, space: Subspace, radius: float, direction
     Swimmer: the same rule the score's headroom uses (the truth for the calibration study)."""
     field = eff._field(model_or_swimmer, 0.0, space, np.zeros(space.n_params))
     _, value, base = best_gait_in_region(field, space, radius, direction, samples, iterations=iterations)
-    return value / base - 1.0
+    return (value - base) / abs(base)
 
 
 # ------------------------------------------------------------------------------------ named directions
@@ -562,9 +562,9 @@ def _headroom(field: Any, space: Subspace, gamma: float, grads_x: NDArray, gamma
     kappa_b = np.array([_curvature(eff.ModelField(r, 0.0), space, u, step, direction, samples) for r in refits])
     H_b = H + (kappa_b - kappa)[:, None, None] * np.outer(u, u)
     q_b, _ = trust_region_gain(grads_x, H_b, radius)
-    q_hat, q_b = float(q_hat) / gamma, q_b / gammas
+    q_hat, q_b = float(q_hat) / abs(gamma), q_b / np.abs(gammas)
     x, best, base = best_gait_in_region(field, space, radius, direction, samples, start=x_q, iterations=iterations)
-    raw = max(best / base - 1.0, 0.0)
+    raw = max((best - base) / abs(base), 0.0)
     value = max(raw - (float(np.mean(q_b)) - q_hat), 0.0)
     spread = z * float(np.std(q_b, ddof=1))
     return _Headroom(raw, value, (max(value - spread, 0.0), value + spread), x, best)
