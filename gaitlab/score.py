@@ -5,15 +5,15 @@ The recording is fitted once with a LocalModel. The observed cycle theta(phi) is
 Fourier parameterization of its own order (its coefficients are the parameters), in the model's phase.
 Efficiency and its gradient (eq. 9) come from gaitlab.efficiency on the local model.
 
-The effect size is the *headroom*: the model's predicted relative efficiency gain (over |gamma|) of the
-best gait inside the neighbourhood where the model is trusted: a trust region Z <= radius of eq. 22, Z measured in the noise
-covariance C(phi) of the recording. The default radius is the shape dimension d, the mean Z of the recorded
-offsets themselves (delta ~ N(0, C) has E[delta^T C^-1 delta] = d): the region the data explore, where the
-first-order local model (eq. 12) has support. (The paper's step threshold 9.5 reaches about three noise
-widths out, where the model's missing second-order terms of A bias its curvature: at the 3-link optimum
-that alone gives 1-3 % of spurious headroom.) In coordinates x whitened by that metric (Z = |x|^2) the
-model's gain is expanded to second order, g . x + x^T H x / 2 (H by central differences of the exact
-gradient), and maximized over |x|^2 <= radius (the trust-region subproblem).
+The effect size is the *headroom*: the model's predicted relative efficiency gain (over |gamma|) of the best
+gait inside the neighbourhood where the model is trusted: a trust region Z <= radius of eq. 22, Z measured
+in the noise covariance C(phi) of the recording. The default radius is the shape dimension d, the mean Z of
+the recorded offsets themselves (delta ~ N(0, C) has E[delta^T C^-1 delta] = d): the region the data
+explore, where the first-order local model (eq. 12) has support. (The paper's step threshold Z = 9.5 reaches
+beyond the data, where the model's missing second-order terms of A bias its curvature: at the 3-link optimum
+that alone gave 1-3 % of spurious headroom, 3 seeds of 30 cycles.) In coordinates x whitened by that metric (Z =
+|x|^2) the model's gain is expanded to second order, g . x + x^T H x / 2 (H by central differences of the
+exact gradient), and maximized over |x|^2 <= radius (the trust-region subproblem).
 
 Sampling noise comes from replicates over whole cycles (a moving-block bootstrap: ``_replicates``): the
 model's own re-weighted replicates where it has them, else refits of the cycle, connection and (measured)
@@ -627,7 +627,8 @@ def score_gait(
     significance, ``stationary`` = p >= 1 - level.
 
     Verdict (module docstring): ``headroom`` (bias-corrected), ``headroom_raw`` (the model's best gain in
-    the trust region Z <= ``radius``, default the shape dimension; reported as ``threshold``), ``headroom_ci``, ``margin``, ``verdict_kind`` with
+    the trust region Z <= ``radius``, default the shape dimension; reported as ``threshold``),
+    ``headroom_ci``, ``margin``, ``verdict_kind`` with
     ``verdict_reason``, and ``verdict`` in words. Next gait: the optimizer's trust-region rule; proposed
     (``step_proposed``) only when the headroom interval excludes 0, else ``next_params`` = ``params``.
     ``directions`` (see ``direction_vectors``) adds the same analysis restricted to them (``directions``).
@@ -726,7 +727,8 @@ def score_gait(
         direction=direction,
         cost=model.cost_.to_dict() if hasattr(model.cost_, "to_dict") else str(cost),
         cycles=int(boot.n_cycles), block=int(boot.block), level=level, bootstrap=int(bootstrap), refits=int(refits),
-        efficiency=float(recorded), efficiency_ci=[float(recorded_ci[0]), float(recorded_ci[1])], efficiency_source=source,
+        efficiency=float(recorded), efficiency_ci=[float(recorded_ci[0]), float(recorded_ci[1])],
+        efficiency_source=source,
         efficiency_measured_power=None if eff_power is None else float(eff_power),
         efficiency_measured_power_ci=None if eff_power_ci is None else [float(v) for v in eff_power_ci],
         model_efficiency=evaluation.efficiency, model_efficiency_ci=[float(model_ci[0]), float(model_ci[1])],
