@@ -123,6 +123,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--noise-keyword", default="measurement_noise",
                         help="simulate()'s keyword for measurement noise")
     parser.add_argument("--refits", type=int, default=60)
+    parser.add_argument("--gaits", default=",".join(GAITS), help="optimum,half amplitude")
     parser.add_argument("--out", type=Path, default=DEFAULT_OUT, help="JSON lines of runs (a glob for --report-only)")
     parser.add_argument("--report-only", action="store_true")
     parser.add_argument("--not-run", action="append", default=[], help="a cell not run, for the section")
@@ -141,7 +142,7 @@ def main(argv: list[str] | None = None) -> None:
                                        f"{args.noise_keyword!r} option on this branch")
                         continue
                     for cycles in map(int, args.cycles.split(",")):
-                        for gait in GAITS:
+                        for gait in args.gaits.split(","):
                             for seed in range(args.first_seed, args.first_seed + args.seeds):
                                 if (links, cost, noise, gait, cycles, seed) in done:
                                     continue

@@ -221,7 +221,8 @@ def test_model_error_in_physical_units(swimmer, optimum):
         # the regression's error to the data bounds its error to the truth (the data add the noise's part)
         assert err[name]["rms_heldout"] >= 0.8 * rms_truth[k] * err["period"]
         assert err[name]["rms_heldout"] < err[name]["spread"] * (1.2 if err[name]["r2_heldout"] < 0 else 1.0)
-    assert all("negative" in n for n in err["notes"])
+    negative = [name for name in ("x", "y", "theta") if err[name]["r2_heldout"] < 0]
+    assert len(err["notes"]) == len(negative) and all(n.startswith(name) for n, name in zip(err["notes"], negative))
 
 
 def test_along_the_serpenoid_amplitude_at_its_restricted_optimum():
