@@ -75,8 +75,12 @@ def cells(path: Path) -> dict:
     paths = sorted(path.parent.glob(path.name)) if any(c in path.name for c in "*?[") else [path]
     rows = [json.loads(line) for p in paths if p.exists() for line in p.read_text().splitlines() if line.strip()]
     out: dict = {}
-    for row in rows:
-        out.setdefault((row["links"], row["cost"], row["noise"], row["gait"], row["cycles"]), []).append(row)
+    seen = set()
+    for row in rows:  # one run per cell and seed (parallel runs of a study may overlap)
+        key = (row["links"], row["cost"], row["noise"], row["gait"], row["cycles"])
+        if key + (row["seed"],) not in seen:
+            seen.add(key + (row["seed"],))
+            out.setdefault(key, []).append(row)
     return out
 
 
