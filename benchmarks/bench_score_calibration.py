@@ -60,7 +60,7 @@ def run_one(links: int, cost: str, gait: str, cycles: int, seed: int, noise: flo
     fpar, fp = cycle_parameterization(model.cycle_.coefficients_)
     space = trusted_subspace(fpar, fp, model.covariance)
     true_headroom = headroom_of(swimmer, space, r["threshold"])
-    before, after = eff.efficiency(swimmer, fpar, np.array([r["params"], r["next_params"]]))
+    before, after = eff.efficiency(swimmer, fpar, np.array([r["params"], r["next_params"] or r["params"]]))
     lo, hi = r["headroom_ci"]
     mlo, mhi = r["model_efficiency_ci"]
     return {"links": links, "cost": cost, "gait": gait, "cycles": cycles, "seed": seed, "noise": noise,

@@ -117,7 +117,7 @@ class ScoreReport(Mapping):
     alpha: float
     Z: float
     threshold: float
-    next_params: list
+    next_params: list | None
     next_efficiency: float
     directions: DirectionalScore | None
     warnings: list
@@ -630,7 +630,8 @@ def score_gait(
     the trust region Z <= ``radius``, default the shape dimension; reported as ``threshold``),
     ``headroom_ci``, ``margin``, ``verdict_kind`` with
     ``verdict_reason``, and ``verdict`` in words. Next gait: the optimizer's trust-region rule; proposed
-    (``step_proposed``) only when the headroom interval excludes 0, else ``next_params`` = ``params``.
+    (``step_proposed``) only when the headroom interval excludes 0, else ``next_params`` is None and
+    ``next_efficiency`` the current model efficiency.
     ``directions`` (see ``direction_vectors``) adds the same analysis restricted to them (``directions``).
     ``model`` is an already fitted LocalModel of ``table``. With ``record`` a path, a Rerun recording.
     """
@@ -704,7 +705,7 @@ def score_gait(
 
     space, hr, kind, reason = analyse(None)
     proposed = hr.ci[0] > 0
-    p_next = space.params(hr.x) if proposed else p.copy()
+    p_next = space.params(hr.x) if proposed else p
     next_eff = hr.best_efficiency if proposed else evaluation.efficiency
     verdict = _words(kind, reason, hr, "")
     if proposed:
@@ -743,7 +744,7 @@ def score_gait(
         step_proposed=bool(proposed), step=float(np.linalg.norm(p_next - p)),
         alpha=float(np.linalg.norm(p_next - p) / max(np.linalg.norm(evaluation.gradient), 1e-300)),
         Z=float(hr.x @ hr.x) if proposed else 0.0, threshold=region,
-        next_params=p_next.tolist(), next_efficiency=float(next_eff),
+        next_params=p_next.tolist() if proposed else None, next_efficiency=float(next_eff),
         directions=restricted,
         warnings=list(getattr(model, "quality_", {}).get("warnings", [])),
     )

@@ -41,6 +41,8 @@ def _trial(swimmer, par, p, seed, cycles=30):
 
 
 def _true_change(swimmer, r) -> float:
+    if r["next_params"] is None:
+        return 0.0
     fpar = gaits.parameterization_from_dict(r["parameterization"])
     before, after = eff.efficiency(swimmer, fpar, np.array([r["params"], r["next_params"]]))
     return float(after / before - 1.0)
@@ -142,7 +144,8 @@ def test_verdicts_at_the_optimum_and_at_half_amplitude(swimmer, optimum):
         assert r["next_efficiency"] >= r["model_efficiency"]
         assert _true_change(swimmer, r) >= -0.01  # the next gait loses at most 1 % at the optimum
         if not r["step_proposed"]:
-            assert r["next_params"] == r["params"] and "no change is proposed" in r["verdict"]
+            assert r["next_params"] is None and r["next_efficiency"] == r["model_efficiency"]
+            assert "no change is proposed" in r["verdict"]
     for seed in range(2):
         r = score_gait(_trial(swimmer, par, 0.5 * p, seed), "swimmer", refits=30, bootstrap=100, seed=seed)
         assert r["verdict_kind"] == "not-optimal" and r["verdict"].startswith("not optimal")
