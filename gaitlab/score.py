@@ -39,6 +39,7 @@ from scipy import stats
 
 from gaitlab import efficiency as eff
 from gaitlab.constants import NOISE_FREE_SAMPLES, TWO_PI
+from gaitlab.errors import InputError
 from gaitlab.gaits import cycle_parameterization
 from gaitlab.model import COMPONENTS, LocalModel, trial_phase_rate
 from gaitlab.optimize import _as_table
@@ -433,7 +434,7 @@ def direction_vectors(parameterization: Any, p0: NDArray, cycle: Any, directions
                 d = theta.shape[1]
                 tangent = -(TWO_PI * np.arange(d) / d) * np.asarray(cycle.derivative(phi), dtype=float)
             else:
-                raise ValueError(f"direction {item!r} is not a named direction; use one of {NAMED_DIRECTIONS}, "
+                raise InputError(f"direction {item!r} is not a named direction; use one of {NAMED_DIRECTIONS}, "
                                  "a callable phi -> dr (K, d) or an array")
             name = key
         elif callable(item):
@@ -446,24 +447,24 @@ def direction_vectors(parameterization: Any, p0: NDArray, cycle: Any, directions
                 represented.append(1.0)
                 continue
             if arr.ndim != 2 or arr.shape[1] != parameterization.dim:
-                raise ValueError(f"direction {k}: an array must have shape ({parameterization.n_params},) "
+                raise InputError(f"direction {k}: an array must have shape ({parameterization.n_params},) "
                                  f"(parameters) or (K, {parameterization.dim}) (shape change at phi_k = 2 pi k / K); "
                                  f"got {arr.shape}")
             grid = np.linspace(0.0, TWO_PI, arr.shape[0], endpoint=False)
             tangent = np.stack([np.interp(phi, grid, arr[:, j], period=TWO_PI) for j in range(arr.shape[1])], -1)
         if tangent.shape != (samples, parameterization.dim) or not np.all(np.isfinite(tangent)):
-            raise ValueError(f"direction {name!r} must give finite shape changes of shape "
+            raise InputError(f"direction {name!r} must give finite shape changes of shape "
                              f"({samples}, {parameterization.dim}); got {tangent.shape}")
         total = float(np.sum(tangent**2))
         if total <= 0:
-            raise ValueError(f"direction {name!r} does not change the gait (zero tangent)")
+            raise InputError(f"direction {name!r} does not change the gait (zero tangent)")
         v, *_ = np.linalg.lstsq(J, tangent.ravel(), rcond=None)
         fitted = J @ v
         names.append(name)
         vectors.append(v)
         represented.append(float(np.sum(fitted * tangent.ravel()) / total))
     if not vectors:
-        raise ValueError("directions must name at least one direction")
+        raise InputError("directions must name at least one direction")
     return names, np.stack(vectors, axis=1), np.array(represented)
 
 
@@ -638,13 +639,13 @@ def score_gait(
     table = _as_table(table)
     for name, value in (("bootstrap", bootstrap), ("refits", 10 if refits is None else refits)):
         if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 10:
-            raise ValueError(f"{name} must be an integer >= 10; got {value!r}")
+            raise InputError(f"{name} must be an integer >= 10; got {value!r}")
     if not 0.5 < level < 1:
-        raise ValueError(f"level must be in (0.5, 1); got {level!r}")
+        raise InputError(f"level must be in (0.5, 1); got {level!r}")
     if not (isinstance(margin, (int, float)) and 0 < margin < 1):
-        raise ValueError(f"margin must be a relative gain in (0, 1); got {margin!r}")
+        raise InputError(f"margin must be a relative gain in (0, 1); got {margin!r}")
     if radius is not None and not (isinstance(radius, (int, float)) and radius > 0):
-        raise ValueError(f"radius must be a positive Z (eq. 22); got {radius!r}")
+        raise InputError(f"radius must be a positive Z (eq. 22); got {radius!r}")
     model = LocalModel(cost=cost).fit(table) if model is None else model
     if refits is None:
         refits = 200 if cheap_replicates(model) else 40
