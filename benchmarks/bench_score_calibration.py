@@ -84,7 +84,7 @@ def cells(path: Path) -> dict:
     return out
 
 
-def render(path: Path, not_run: list[str]) -> list[str]:
+def render(path: Path, not_run: list[str], notes: list[str] = ()) -> list[str]:
     groups = cells(path)
     lines = [f"## {HEADING}", "",
              f"`python -m benchmarks.bench_score_calibration` (runs in `{path.name}`), {platform.machine()}, "
@@ -95,7 +95,7 @@ def render(path: Path, not_run: list[str]) -> list[str]:
              "efficiency of the next gait (0 when none is proposed) and the share of runs that proposed one; "
              "coverage of the fitted cycle's true efficiency by `model_efficiency_ci`; median CPU per score.",
              f"Goals (issue 13): {GOALS}.", "",
-             "| links | cost | meas. noise | gait | cycles | seeds | near / not / inconcl. | headroom covered | "
+             "| links | cost | meas. noise | gait | cycles | seeds (replicates) | near / not / inconcl. | headroom covered | "
              "headroom (median) | true headroom (median) | next gait true change: median, worst (proposed) | "
              "model eff. CI covers | CPU s |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
@@ -105,7 +105,7 @@ def render(path: Path, not_run: list[str]) -> list[str]:
         share = {k: sum(r["verdict_kind"] == k for r in rows) for k in ("near-optimal", "not-optimal", "inconclusive")}
         change = np.array([r["next_true_change"] for r in rows])
         lines.append(
-            f"| {key[0]} | {key[1]} | {key[2]:g} | {key[3]} | {key[4]} | {n} | "
+            f"| {key[0]} | {key[1]} | {key[2]:g} | {key[3]} | {key[4]} | {n} ({rows[0]['refits']}) | "
             f"{share['near-optimal']}/{share['not-optimal']}/{share['inconclusive']} | "
             f"{sum(r['covered'] for r in rows)}/{n} | {np.median([r['headroom'] for r in rows]):.2%} | "
             f"{np.median([r['true_headroom'] for r in rows]):.2%} | {np.median(change):+.2%}, {change.min():+.2%} "
@@ -113,6 +113,8 @@ def render(path: Path, not_run: list[str]) -> list[str]:
             f"{np.median([r['cpu'] for r in rows]):.1f} |")
     if not_run:
         lines += ["", "Not run: " + "; ".join(not_run) + "."]
+    for note in notes:
+        lines += ["", note]
     return lines
 
 
@@ -131,6 +133,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--out", type=Path, default=DEFAULT_OUT, help="JSON lines of runs (a glob for --report-only)")
     parser.add_argument("--report-only", action="store_true")
     parser.add_argument("--not-run", action="append", default=[], help="a cell not run, for the section")
+    parser.add_argument("--note", action="append", default=[], help="a paragraph of findings for the section")
     parser.add_argument("--write", action="store_true", help="write the section to RESULTS.md")
     args = parser.parse_args(argv)
     not_run = list(args.not_run)
@@ -154,7 +157,7 @@ def main(argv: list[str] | None = None) -> None:
                                 with args.out.open("a") as fh:
                                     fh.write(json.dumps(row) + "\n")
                                 print(json.dumps(row), flush=True)
-    publish(HEADING, render(args.out, not_run), args.write)
+    publish(HEADING, render(args.out, not_run, args.note), args.write)
 
 
 if __name__ == "__main__":
