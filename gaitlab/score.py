@@ -546,7 +546,7 @@ def _curvature(field: Any, space: Subspace, u: NDArray, step: float, direction: 
     return float((e[0] - 2 * e[1] + e[2]) / step**2)
 
 
-def _headroom(field: Any, space: Subspace, gamma: float, grads_x: NDArray, gammas: NDArray, refits: list,
+def _headroom(field: Any, space: Subspace, gamma: float, grads_x: NDArray, gammas: NDArray, fields_b: list,
               radius: float, direction: str, samples: int, z: float, iterations: int) -> _Headroom:
     """The headroom in ``space`` (module docstring): the model's best gain in |x|^2 <= radius (the
     optimizer's rule), corrected by the replicates' excess of the quadratic model's maximum, and its
@@ -560,7 +560,7 @@ def _headroom(field: Any, space: Subspace, gamma: float, grads_x: NDArray, gamma
     u = x_q / max(np.linalg.norm(x_q), 1e-300) if np.linalg.norm(x_q) > 0 else np.eye(space.n_params)[0]
     step = 0.5 * np.sqrt(radius)
     kappa = _curvature(field, space, u, step, direction, samples)
-    kappa_b = np.array([_curvature(eff.ModelField(r, 0.0), space, u, step, direction, samples) for r in refits])
+    kappa_b = np.array([_curvature(f, space, u, step, direction, samples) for f in fields_b])
     H_b = H + (kappa_b - kappa)[:, None, None] * np.outer(u, u)
     q_b, _ = trust_region_gain(grads_x, H_b, radius)
     q_hat, q_b = float(q_hat) / abs(gamma), q_b / np.abs(gammas)
@@ -660,9 +660,10 @@ def score_gait(
     boot = _Bootstrap(model, table)
     model_effs, grads = np.empty(refits), np.empty((refits, par.n_params))
     replicas = _replicates(model, boot, refits, rng)
+    fields_b = [eff.ModelField(refit, 0.0) for refit in replicas]  # one per replicate: its caches are reused
     for b, refit in enumerate(replicas):
         p_b = cycle_parameterization(refit.cycle_.coefficients_)[1]
-        ev_b = eff.efficiency_and_gradient(eff.ModelField(refit, 0.0), par, p_b, direction, samples)
+        ev_b = eff.efficiency_and_gradient(fields_b[b], par, p_b, direction, samples)
         model_effs[b], grads[b] = ev_b.efficiency, ev_b.gradient
     model_ci = np.quantile(model_effs, [tail, 1.0 - tail])
     rho, inflation = cycle_correlation(boot, model.cycle_)
@@ -699,7 +700,7 @@ def score_gait(
     def analyse(vectors: NDArray | None) -> tuple[Subspace, _Headroom, str, str]:
         space = trusted_subspace(par, p, model.covariance, vectors, samples)
         grads_x = grads @ space.basis
-        hr = _headroom(field, space, evaluation.efficiency, grads_x, model_effs, replicas, region, direction,
+        hr = _headroom(field, space, evaluation.efficiency, grads_x, model_effs, fields_b, region, direction,
                        samples, z, ascent_iterations)
         kind, reason = _verdict(hr, margin, blockers)
         return space, hr, kind, reason
