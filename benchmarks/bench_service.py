@@ -5,8 +5,12 @@
    analysis round trip, and the job workers' CPU time per round trip (C / workers times it bounds the p95
    from below once the clients outnumber the workers).
 2. A 10^6-row table upload: wall time and peak memory of the server process tree.
+3. Worker memory over 100 analyses (each with its recording) on one job worker: resident memory after each,
+   the growth per analysis within one worker process's life, and across the recycling every
+   ``worker_max_tasks`` calls.
 
-Run: ``python -m benchmarks.bench_service [--write]`` (``--write`` updates ``## Service`` in RESULTS.md).
+Run: ``python -m benchmarks.bench_service [--write]`` (``--write`` updates ``## Service`` in RESULTS.md);
+``--part memory`` runs only part 3 and prints its paragraph.
 """
 
 from __future__ import annotations
@@ -135,6 +139,46 @@ def upload_big(server: Server, rows: int, repeats: int) -> dict:
             "peak_rss": max(p for p, _ in peaks), "peak_growth": max(g for _, g in peaks)}
 
 
+def worker_memory(analyses: int, max_tasks: int) -> dict:
+    """Resident memory of the one job worker after each of ``analyses`` sequential analyses of one recording."""
+    body = parquet_bytes(simulated_frame(links=3, cycles=20, seed=2, gait="serpenoid:1,-0.5", samples_per_cycle=200))
+    rss, pids = [], []
+    with tempfile.TemporaryDirectory() as tmp:
+        env = {"GAITLAB_API_KEYS": KEY_A, "GAITLAB_WORKER_MAX_TASKS": str(max_tasks)}
+        server = Server(Path(tmp) / "data", env=env, workers=1).start()
+        try:
+            with server.client(timeout=300) as c:
+                ds = c.post("/v1/datasets", content=body, headers=PARQUET).json()["id"]
+                for _ in range(analyses):
+                    r = c.post("/v1/analyses", json={"dataset_id": ds, "cost": "measured",
+                                                     "options": {"refits": 10, "bootstrap": 100}},
+                               headers={"Prefer": "wait=60"})
+                    assert r.status_code == 200 and r.json()["status"] == "done", r.text
+                    (worker,) = server.worker_processes("job")
+                    rss.append(worker.memory_info().rss)
+                    pids.append(worker.pid)
+        finally:
+            server.stop()
+    lives = [[r for r, q in zip(rss, pids, strict=True) if q == pid] for pid in dict.fromkeys(pids)]
+    slopes = [float(np.polyfit(np.arange(len(life)), life, 1)[0]) for life in lives if len(life) >= 10]
+    return {"analyses": analyses, "max_tasks": max_tasks, "processes": len(lives), "rss": rss,
+            "slope": statistics.median(slopes) if slopes else float("nan"),
+            "first10": float(np.median(rss[:10])), "last10": float(np.median(rss[-10:])), "max": max(rss)}
+
+
+def memory_lines(mem: dict) -> list[str]:
+    mib = 2**20
+    points = ", ".join(f"{k}: {mem['rss'][k - 1] / mib:.0f}" for k in (1, 10, 25, 49, 50, 75, 100)
+                       if k <= len(mem["rss"]))
+    return [f"Job worker memory over {mem['analyses']} sequential analyses of a 3-link 20-cycle recording (cost "
+            f"measured, refits 10, bootstrap 100, each writing its .rrd), one job worker recycled every "
+            f"{mem['max_tasks']} calls (`worker_max_tasks`, the warm-up counts as one): resident MiB after "
+            f"analysis {points}; median of the first 10 {mem['first10'] / mib:.0f} MiB, of the last 10 "
+            f"{mem['last10'] / mib:.0f} MiB, max {mem['max'] / mib:.0f} MiB over {mem['processes']} worker "
+            f"processes; growth within one process's life {mem['slope'] / mib:.2f} MiB per analysis (median of "
+            "the lives' linear fits), which recycling bounds.", ""]
+
+
 def schemathesis(examples: int) -> dict:
     """Fuzz every operation from /openapi.json (schemathesis, if installed) and count server errors."""
     import re
@@ -189,7 +233,13 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--nine-link-costs", default="measured,swimmer", help="costs analysed on the 9-link recording")
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--schemathesis-examples", type=int, default=10, help="0 skips the fuzzing run")
+    parser.add_argument("--part", choices=("all", "memory"), default="all")
+    parser.add_argument("--analyses", type=int, default=100, help="analyses of the worker-memory part")
+    parser.add_argument("--max-tasks", type=int, default=50, help="worker_max_tasks of the worker-memory part")
     args = parser.parse_args(argv)
+    if args.part == "memory":
+        print("\n".join(memory_lines(worker_memory(args.analyses, args.max_tasks))))
+        return
     options = {"refits": args.refits, "bootstrap": 100}
     scenarios = ([(args.links, args.cycles, int(n), "measured") for n in args.clients.split(",")]
                  + [(9, 30, int(n), cost) for cost in args.nine_link_costs.split(",")
@@ -211,6 +261,7 @@ def main(argv: list[str] | None = None) -> None:
         finally:
             server.stop()
     fuzz = schemathesis(args.schemathesis_examples) if args.schemathesis_examples else {"ran": False}
+    memory = worker_memory(args.analyses, args.max_tasks)
     mib = 2**20
     lines = [
         "## Service",
@@ -243,6 +294,7 @@ def main(argv: list[str] | None = None) -> None:
         lines += [f"schemathesis (`--checks not_a_server_error --max-examples {fuzz['examples']}`, every operation "
                   f"of /openapi.json with a valid key): {fuzz['cases']} generated cases, {fuzz['server_errors']} "
                   f"server errors (5xx), {fuzz['wall']:.0f} s.", ""]
+    lines += memory_lines(memory)
     for r in runs:
         for e in r["errors"][:3]:
             lines.append(f"- error ({r['clients']} clients): {e}")

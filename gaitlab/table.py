@@ -51,6 +51,8 @@ __all__ = [
     "MIN_SAMPLES",
     "METADATA_KEY",
     "TableError",
+    "TableTooLarge",
+    "MAX_METADATA_DEPTH",
     "TrajectoryTable",
     "ParquetSummary",
     "validate",
@@ -105,6 +107,19 @@ class TableError(InputError):
             parts.append(f"{where}: {p['message']}")
         head = "invalid trajectory table" if len(parts) == 1 else f"invalid trajectory table ({len(parts)} problems)"
         return head + ": " + "; ".join(parts)
+
+
+class TableTooLarge(TableError):
+    """A table that would decode to more than a caller's limit (refused before decoding).
+
+    ``limit_bytes`` is the limit and ``decoded_bytes`` what the footer (or the row groups read so far) declares.
+    """
+
+    def __init__(self, decoded_bytes: int, limit_bytes: int, when: str = "the Parquet footer declares") -> None:
+        super().__init__(f"{when} {decoded_bytes} bytes of decoded columns, over the limit of {limit_bytes} "
+                         "bytes (max_decoded_bytes)")
+        self.decoded_bytes = int(decoded_bytes)
+        self.limit_bytes = int(limit_bytes)
 
 
 def _problem(column: str | None, rows: tuple[int, int] | list[int] | None, message: str) -> dict[str, Any]:
@@ -436,7 +451,9 @@ def from_frame(frame: pd.DataFrame, metadata: Mapping | None = None) -> Trajecto
     return validate(frame, metadata)
 
 
-def _checked(frame: Any, metadata: Mapping | None) -> tuple[pd.DataFrame, dict]:
+def _checked(frame: Any, metadata: Mapping | None, copy: bool = True) -> tuple[pd.DataFrame, dict]:
+    """The checked frame and metadata; ``copy=False`` (a frame the caller owns, e.g. just decoded) keeps the
+    frame's arrays instead of copying them."""
     if not isinstance(frame, pd.DataFrame):
         raise TableError(f"expected a pandas DataFrame, got {type(frame).__name__}")
     if metadata is None:
@@ -549,27 +566,32 @@ def _checked(frame: Any, metadata: Mapping | None) -> tuple[pd.DataFrame, dict]:
         trial = np.zeros(n, dtype=np.int64)
 
     if trial is not None:
-        codes, uniques = pd.factorize(trial, sort=True)
-        order = np.argsort(codes, kind="stable")
-        sorted_codes = codes[order]
+        if "trial" in columns:
+            codes, uniques = pd.factorize(trial, sort=True)
+        else:  # one trial: nothing to factorize (the zeros above are never touched, so take no memory)
+            codes, uniques = np.zeros(n, dtype=np.int8), np.zeros(min(n, 1), dtype=np.int64)
+        grouped = n < 2 or bool((codes[1:] >= codes[:-1]).all())  # trials in order: no sorted copies needed
+        order = None if grouped else np.argsort(codes, kind="stable")
+        sorted_codes = codes if order is None else codes[order]
         starts = np.concatenate([[0], np.flatnonzero(np.diff(sorted_codes)) + 1]) if n else np.zeros(0, int)
         counts = np.diff(np.concatenate([starts, [n]])) if n else np.zeros(0, int)
         label_col = "trial" if "trial" in columns else "t"
         if n == 0:
             problems.append(_problem(None, None, f"the table has no rows; each trial needs >= {MIN_SAMPLES} samples"))
         for k in np.flatnonzero(counts < MIN_SAMPLES):
-            rows = order[starts[k]:starts[k] + counts[k]]
+            span = slice(starts[k], starts[k] + counts[k])
+            rows = np.arange(n)[span] if order is None else order[span]
             problems.append(_problem(
                 label_col, (rows.min(), rows.max()),
                 f"trial {int(uniques[k])} has {int(counts[k])} sample(s); at least {MIN_SAMPLES} are needed",
             ))
         if "t" in numeric and n > 1:
-            ts = numeric["t"][order]
+            ts = numeric["t"] if order is None else numeric["t"][order]
             finite = np.isfinite(ts)
             pairs_ok = finite[1:] & finite[:-1]  # non-finite t is reported above, not twice
             bad_pair = (np.diff(ts) <= 0) & (np.diff(sorted_codes) == 0) & pairs_ok
             if bad_pair.any():
-                bad_rows = order[1:][bad_pair]
+                bad_rows = np.flatnonzero(bad_pair) + 1 if order is None else order[1:][bad_pair]
                 bad_codes = sorted_codes[1:][bad_pair]
                 for k in np.unique(bad_codes):
                     rows = bad_rows[bad_codes == k]
@@ -582,7 +604,8 @@ def _checked(frame: Any, metadata: Mapping | None) -> tuple[pd.DataFrame, dict]:
     if problems:
         raise TableError(problems)
 
-    data = frame.reset_index(drop=True)
+    default_index = isinstance(frame.index, pd.RangeIndex) and frame.index.equals(pd.RangeIndex(len(frame)))
+    data = frame if not copy and default_index else frame.reset_index(drop=True)
     if "trial" in columns and data["trial"].dtype != np.int64:
         data = data.assign(trial=trial)
     data.attrs = {}
@@ -595,15 +618,29 @@ def _checked(frame: Any, metadata: Mapping | None) -> tuple[pd.DataFrame, dict]:
 # Parquet I/O
 
 
+MAX_METADATA_DEPTH = 32
+"""Deepest nesting of arrays and objects accepted in the "gaitlab" metadata JSON."""
+
+_DECODED_WIDTH = 8  # bytes per value of a decoded numeric column (the schema's columns are read as float64)
+_BATCH_ROWS = 1 << 16  # rows decoded at a time by read_table
+_NUMERIC_PHYSICAL = frozenset(("BOOLEAN", "INT32", "INT64", "INT96", "FLOAT", "DOUBLE"))
+
+
 @dataclass(frozen=True)
 class ParquetSummary:
-    """What a Parquet footer says, read without decoding any data."""
+    """What a Parquet footer says, read without decoding any data.
+
+    ``uncompressed_bytes`` is the footer's encoded (uncompressed page) size; ``decoded_bytes`` is what the
+    columns `read_table` decodes take in memory (rows x 8 bytes per schema column), which a dictionary- or
+    run-length-encoded file can make far larger than the file or its pages.
+    """
 
     rows: int
     columns: int
     row_groups: int
     uncompressed_bytes: int
     column_names: tuple[str, ...] = ()
+    decoded_bytes: int = 0
 
 
 Source = str | os.PathLike | IO[bytes]
@@ -647,13 +684,37 @@ def _open_parquet(source: Source) -> pq.ParquetFile:
         raise TableError(f"truncated or corrupt Parquet: {exc}") from exc
 
 
-def inspect_parquet(path_or_file: Source) -> ParquetSummary:
-    """Rows, columns, row groups and uncompressed data size from the footer only (no data decoded), so a
-    caller can enforce limits before reading (e.g. against decompression bombs)."""
-    md = _open_parquet(path_or_file).metadata
+def _schema_columns(names: Sequence[str]) -> list[str]:
+    """The columns `read_table` decodes (the others are skipped and named in a warning)."""
+    return [c for c in names if c in _FIXED_COLUMNS or _SHAPE_RE.match(c) or _RDOT_RE.match(c)]
+
+
+def _summary(pf: pq.ParquetFile) -> ParquetSummary:
+    md = pf.metadata
     uncompressed = sum(md.row_group(i).total_byte_size for i in range(md.num_row_groups))
-    names = tuple(md.schema.to_arrow_schema().names)
-    return ParquetSummary(int(md.num_rows), int(md.num_columns), int(md.num_row_groups), int(uncompressed), names)
+    names = tuple(pf.schema_arrow.names)
+    decoded = int(md.num_rows) * _DECODED_WIDTH * len(_schema_columns(names))
+    return ParquetSummary(int(md.num_rows), int(md.num_columns), int(md.num_row_groups), int(uncompressed), names,
+                          decoded)
+
+
+def inspect_parquet(path_or_file: Source) -> ParquetSummary:
+    """Rows, columns, row groups, encoded and decoded data size from the footer only (no data decoded), so a
+    caller can enforce limits before reading (e.g. against decompression bombs)."""
+    return _summary(_open_parquet(path_or_file))
+
+
+def _json_depth(value: Any) -> int:
+    """Nesting depth of a parsed JSON value (iterative: no recursion limit)."""
+    depth, stack = 0, [(value, 1)]
+    while stack:
+        item, level = stack.pop()
+        if isinstance(item, dict):
+            item = list(item.values())
+        if isinstance(item, list):
+            depth = max(depth, level)
+            stack.extend((child, level + 1) for child in item if isinstance(child, (dict, list)))
+    return depth
 
 
 def _metadata_from_schema(schema: pa.Schema) -> dict:
@@ -662,37 +723,95 @@ def _metadata_from_schema(schema: pa.Schema) -> dict:
         raw = kv.get(key.encode())
         if raw is None:
             continue
+        too_deep = TableError(f"Parquet metadata key {key!r} nests arrays or objects deeper than "
+                              f"{MAX_METADATA_DEPTH} levels")
         try:
             meta = json.loads(raw)
+        except RecursionError:
+            raise too_deep from None
         except (UnicodeDecodeError, json.JSONDecodeError) as exc:
             raise TableError(f"Parquet metadata key {key!r} is not valid JSON: {exc}") from exc
         if not isinstance(meta, dict):
             raise TableError(f"Parquet metadata key {key!r} must hold a JSON object, got {type(meta).__name__}")
+        if _json_depth(meta) > MAX_METADATA_DEPTH:
+            raise too_deep
         return meta
     return {}
 
 
-def read_table(path: Source) -> TrajectoryTable:
+def _non_numeric(pf: pq.ParquetFile, columns: Sequence[str]) -> list[dict[str, Any]]:
+    """Schema columns stored as bytes or strings (refused before decoding: their decoded size is unbounded)."""
+    physical = {pf.schema.column(i).name: pf.schema.column(i).physical_type for i in range(len(pf.schema))}
+    return [_problem(c, None, f"column is not numeric (Parquet type {physical[c]})")
+            for c in columns if physical.get(c, "DOUBLE") not in _NUMERIC_PHYSICAL]
+
+
+def _column_dtype(arrow_type: pa.DataType) -> np.dtype:
+    """The NumPy dtype pandas gives a column of ``arrow_type`` (validation then names a non-numeric one)."""
+    try:
+        return np.dtype(arrow_type.to_pandas_dtype())
+    except (NotImplementedError, TypeError):
+        return np.dtype(object)
+
+
+def _decode(pf: pq.ParquetFile, columns: list[str], rows: int, max_decoded_bytes: int | None) -> pd.DataFrame:
+    """Decode ``columns`` in batches of `_BATCH_ROWS` into preallocated arrays, so peak memory is the decoded
+    table plus one batch (a whole-file read holds Arrow's copy and pandas' at once), and stop as soon as the
+    rows read pass the footer's count or ``max_decoded_bytes``."""
+    schema = pf.schema_arrow
+    out = {c: np.empty(rows, dtype=_column_dtype(schema.field(c).type)) for c in columns}
+    limit = rows if max_decoded_bytes is None else min(rows, max_decoded_bytes // (_DECODED_WIDTH * len(columns)))
+    start = 0
+    try:
+        for batch in pf.iter_batches(batch_size=_BATCH_ROWS, columns=columns, use_threads=False):
+            n = batch.num_rows
+            if start + n > limit:
+                raise TableTooLarge((start + n) * _DECODED_WIDTH * len(columns),
+                                    max_decoded_bytes or rows * _DECODED_WIDTH * len(columns), "the row groups hold")
+            for c in columns:
+                values = batch.column(c)
+                if values.null_count and out[c].dtype.kind in "iub":  # nulls in an integer column: NaN
+                    out[c] = out[c].astype(np.float64)
+                if out[c].dtype.kind == "f" and values.type != pa.float64():
+                    values = values.cast(pa.float64())
+                out[c][start:start + n] = values.to_numpy(zero_copy_only=False)
+            start += n
+    except MemoryError:  # pyarrow's ArrowMemoryError is also an ArrowException: not a corrupt file
+        raise
+    except TableError:
+        raise
+    except (pa.ArrowException, OSError, ValueError) as exc:
+        raise TableError(f"truncated or corrupt Parquet: {exc}") from exc
+    if start != rows:
+        raise TableError(f"truncated or corrupt Parquet: the footer declares {rows} rows, the row groups hold {start}")
+    return pd.DataFrame(out, columns=columns, copy=False)
+
+
+def read_table(path: Source, max_decoded_bytes: int | None = None) -> TrajectoryTable:
     """Read and validate a trajectory table from Parquet.
 
-    Only schema columns are decoded (unknown columns are skipped and listed in metadata["warnings"]); the
-    Arrow buffers are released while converting (``self_destruct``), so peak memory stays near one copy.
-    Metadata comes from the key-value key "gaitlab" (JSON), else "gait_meta". Raises `TableError` for a
-    file that is not Parquet, is truncated or corrupt, or fails validation.
+    Only schema columns are decoded (unknown columns are skipped and listed in metadata["warnings"]), one row
+    group at a time into preallocated arrays (`_decode`), so peak memory stays near one copy. With
+    ``max_decoded_bytes``, a table whose footer declares more decoded bytes (see `ParquetSummary.decoded_bytes`)
+    is refused before any page is decoded, and so is one whose row groups turn out larger while reading
+    (`TableTooLarge`). Metadata comes from the key-value key "gaitlab" (JSON, at most
+    MAX_METADATA_DEPTH levels deep), else "gait_meta". Raises `TableError` for a file that is not Parquet, is
+    truncated or corrupt, or fails validation.
     """
     pf = _open_parquet(path)
+    summary = _summary(pf)
+    if max_decoded_bytes is not None and summary.decoded_bytes > max_decoded_bytes:
+        raise TableTooLarge(summary.decoded_bytes, max_decoded_bytes)
     schema = pf.schema_arrow
     meta = _metadata_from_schema(schema)
     names = list(schema.names)
-    wanted = [c for c in names if c in _FIXED_COLUMNS or _SHAPE_RE.match(c) or _RDOT_RE.match(c)]
+    wanted = _schema_columns(names)
     skipped = [c for c in names if c not in wanted]
-    try:
-        arrow = pf.read(columns=wanted, use_threads=True)
-    except (pa.ArrowException, OSError, ValueError) as exc:
-        raise TableError(f"truncated or corrupt Parquet: {exc}") from exc
-    frame = arrow.to_pandas(split_blocks=True, self_destruct=True)
-    del arrow
-    table = validate(frame, meta)
+    refused = _non_numeric(pf, wanted)
+    if refused:
+        raise TableError(refused)
+    frame = _decode(pf, wanted, summary.rows, max_decoded_bytes)
+    table = TrajectoryTable._trusted(*_checked(frame, meta, copy=False))
     if skipped:
         table.metadata.setdefault("warnings", []).append(f"columns not read (not in the schema): {', '.join(skipped)}")
     return table

@@ -31,7 +31,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
     @asynccontextmanager
     async def lifespan(app: FastAPI):
-        storage = Storage(settings.data_dir)
+        storage = Storage(settings.data_dir, min_free_bytes=settings.min_free_bytes)
         storage.register_tenants(keys.digests, auth.tenant_of)
         swept = storage.sweep()
         runner = JobRunner(storage, settings)

@@ -1,11 +1,11 @@
-"""Shared request dependencies and helpers for the routers."""
+"""Shared request dependencies for the routers."""
 
 from __future__ import annotations
 
 import re
 from typing import Annotated, Any
 
-from fastapi import Depends, Query, Request
+from fastapi import Depends, Request
 
 from .auth import require_tenant
 from .jobs import JobRunner
@@ -31,27 +31,20 @@ def get_settings(request: Request) -> Settings:
 Store = Annotated[Storage, Depends(get_storage)]
 Runner = Annotated[JobRunner, Depends(get_runner)]
 Config = Annotated[Settings, Depends(get_settings)]
-Limit = Annotated[int | None, Query(ge=1, le=1000, description="page size")]
-Cursor = Annotated[int, Query(ge=0, le=2**62, description="opaque cursor from the previous page's 'next'")]
 
 _WAIT = re.compile(r"(?:^|[,;\s])wait\s*=\s*(\d+(?:\.\d+)?)", re.IGNORECASE)
 
 
 def prefer_wait(request: Request, settings: Settings) -> float:
-    """Seconds asked for by ``Prefer: wait=N`` (RFC 7240), capped at ``max_wait_s``; 0 when absent."""
+    """Seconds asked for by ``Prefer: wait=N`` (RFC 7240), capped at ``max_wait_s`` and at 90 % of the request
+    time limit (a wait answers with the job's state, never with the request's 504); 0 when absent."""
     found = _WAIT.search(request.headers.get("prefer", ""))
-    return min(float(found.group(1)), settings.max_wait_s) if found else 0.0
-
-
-def page(items: list[dict[str, Any]], next_seq: int | None, request: Request) -> dict[str, Any]:
-    nxt = None
-    if next_seq is not None:
-        nxt = str(request.url.include_query_params(cursor=next_seq))
-    return {"items": items, "next": nxt, "cursor": next_seq}
+    cap = min(settings.max_wait_s, 0.9 * settings.request_timeout_s)
+    return min(float(found.group(1)), cap) if found else 0.0
 
 
 def job_problem(error: dict[str, Any], location: str) -> Problem:
     """The problem answer for a job that failed while the client waited (input errors keep their 4xx)."""
-    extras = {k: v for k, v in error.items() if k not in ("status", "title", "detail")}
+    extras = {k: v for k, v in error.items() if k not in ("status", "title", "detail", "trace")}
     return Problem(int(error.get("status", 500)), error.get("detail", "job failed"),
                    title=error.get("title"), headers={"Location": location}, **extras)

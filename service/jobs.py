@@ -1,7 +1,14 @@
-"""The job runner: CPU work in a process pool (or on a Dask cluster), never on the event loop.
+"""The job runner: CPU work in worker processes (or on a Dask cluster), never on the event loop.
 
-Jobs live in SQLite. A job is ``queued`` until a worker slot takes it, ``running`` while it is in the
-executor, then ``done`` or ``failed`` with a reason. At start, jobs a crash left ``queued`` run again and
+Two pools (service.pools): ``settings.workers`` job workers run analyses and simulated optimizations, and
+``settings.interactive_workers`` run the short calls of interactive requests (uploads, simulations, ask/tell,
+recordings), so those never wait behind an analysis.
+
+Jobs live in SQLite. A job is ``queued`` until a job worker takes it, ``running`` while it is there, then
+``done`` or ``failed`` with a reason. A job whose worker died (killed, out of memory) runs once more, then
+fails with the reason; the others are untouched (each worker is its own process pool). A job past its time
+limit is stopped in its worker (tasks.time_limit); if the worker does not stop it, the worker is killed. A
+failed or timed-out job's files are removed at once. At start, jobs a crash left ``queued`` run again and
 jobs left ``running`` run again until ``job_max_attempts`` starts were interrupted, then are marked failed.
 """
 
@@ -9,15 +16,11 @@ from __future__ import annotations
 
 import asyncio
 import logging
-import multiprocessing
-import os
-import threading
-import time
-from concurrent.futures import Executor, ProcessPoolExecutor
-from concurrent.futures.process import BrokenProcessPool
 from typing import Any, Callable
 
 from . import tasks
+from .pools import WorkerDied, WorkerOverMemory, WorkerPool
+from .problems import Problem, worker_died
 from .settings import Settings
 from .storage import Storage
 
@@ -25,87 +28,80 @@ log = logging.getLogger("gaitlab.service")
 TIMEOUT_GRACE_S = 30.0  # past a job's limit, how long the server waits for its worker to report the timeout
 
 
-def make_executor(settings: Settings) -> tuple[Executor, Any]:
-    """A process pool, or a Dask ``ClientExecutor`` when ``GAITLAB_DASK_SCHEDULER`` names a scheduler."""
-    if settings.dask_scheduler:
-        from distributed import Client
-
-        client = Client(settings.dask_scheduler, timeout="10s")
-        return client.get_executor(pure=False), client
-    context = multiprocessing.get_context("spawn")  # workers are the server's own children (see _init_worker)
-    return ProcessPoolExecutor(max_workers=settings.workers, mp_context=context, initializer=_init_worker,
-                               initargs=(os.getpid(),)), None
-
-
-def _init_worker(parent: int) -> None:
-    """Worker initializer: one BLAS thread per worker (the workers share the machine's cores), and exit as
-    soon as the server process is gone (e.g. after kill -9), so no orphan keeps running a job that the
-    restarted server runs again."""
-    from gaitlab.workers import single_threaded_worker
-
-    single_threaded_worker()
-
-    def watch() -> None:
-        while os.getppid() == parent:
-            time.sleep(0.5)
-        os._exit(1)
-
-    threading.Thread(target=watch, name="die-with-parent", daemon=True).start()
-
-
 class JobRunner:
-    """Dispatches persisted jobs to the executor with at most ``settings.workers`` running at once."""
+    """Dispatches persisted jobs to the job pool, at most one per job worker; runs interactive calls."""
 
     def __init__(self, storage: Storage, settings: Settings) -> None:
         self.storage = storage
         self.settings = settings
-        self.executor: Executor | None = None
+        self.jobs: WorkerPool | None = None
+        self.interactive: WorkerPool | None = None
         self._client: Any = None
         self._queue: asyncio.Queue[str] = asyncio.Queue()
         self._slots: list[asyncio.Task] = []
         self._events: dict[str, asyncio.Event] = {}
         self._warm: asyncio.Task | None = None
 
+    def _make_pools(self) -> None:
+        settings = self.settings
+        if settings.dask_scheduler:
+            from distributed import Client
+
+            self._client = Client(settings.dask_scheduler, timeout="10s")
+            executor = self._client.get_executor(pure=False)
+            self.jobs = WorkerPool.shared(executor, settings.workers, "job")
+            self.interactive = WorkerPool.shared(executor, settings.interactive_workers, "live")
+        else:
+            self.jobs = WorkerPool.local(settings, settings.workers, "job", tasks.warm)
+            self.interactive = WorkerPool.local(settings, settings.interactive_workers, "live", tasks.warm)
+
     async def start(self) -> dict[str, int]:
-        self.executor, self._client = make_executor(self.settings)
+        self._make_pools()
         recovered = {"requeued": 0, "failed": 0}
-        for job in self.storage.active_jobs():
+        for job in await asyncio.to_thread(self.storage.active_jobs):
             if job["status"] == "running":
                 if job["attempts"] >= self.settings.job_max_attempts:
-                    self.storage.finish_job(job["id"], None, {
+                    await asyncio.to_thread(self._fail, job["id"], {
                         "status": 500, "title": "Job interrupted",
                         "detail": f"the server stopped during each of {job['attempts']} attempts; not retried"})
                     recovered["failed"] += 1
                     continue
-                self.storage.requeue(job["id"], f"attempt {job['attempts']} interrupted by a server stop; re-run")
+                await asyncio.to_thread(self.storage.requeue, job["id"],
+                                        f"attempt {job['attempts']} interrupted by a server stop; re-run")
             recovered["requeued"] += 1
             self._queue.put_nowait(job["id"])
+        self.jobs.watch()
+        self.interactive.watch()
         self._warm = asyncio.create_task(self._warm_up())
         self._slots = [asyncio.create_task(self._slot()) for _ in range(self.settings.workers)]
         return recovered
 
     async def _warm_up(self) -> None:
         """Start every worker process and import the library there before answering ready."""
-        await asyncio.gather(*(self.call(tasks.warm) for _ in range(self.settings.workers)))
+        assert self.jobs is not None and self.interactive is not None
+        await asyncio.gather(*(self.jobs.run(tasks.warm) for _ in self.jobs.workers),
+                             *(self.interactive.run(tasks.warm) for _ in self.interactive.workers))
 
     async def stop(self) -> None:
-        for slot in [*self._slots, self._warm]:
-            slot.cancel()
-        await asyncio.gather(*self._slots, return_exceptions=True)
-        if isinstance(self.executor, ProcessPoolExecutor):
-            # Running jobs stay 'running' in SQLite and run again at the next start: do not wait for them.
-            for process in list((self.executor._processes or {}).values()):
-                process.terminate()
-            self.executor.shutdown(wait=False, cancel_futures=True)
-        elif self.executor is not None:  # a Dask ClientExecutor
-            self.executor.shutdown(wait=False)
+        """Stop at once: running jobs stay 'running' in SQLite and run again at the next start."""
+        for pool in (self.jobs, self.interactive):
+            if pool is not None:
+                pool.closing = True
+        for task in [*self._slots, self._warm]:
+            if task is not None:
+                task.cancel()
+        await asyncio.gather(*self._slots, *([self._warm] if self._warm else []), return_exceptions=True)
+        for pool in (self.jobs, self.interactive):
+            if pool is not None:
+                await asyncio.to_thread(pool.close)
         if self._client is not None:
             self._client.close()
 
     @property
     def ready(self) -> bool:
-        return (self.executor is not None and self._warm is not None and self._warm.done()
-                and not self._warm.exception() and all(not s.done() for s in self._slots))
+        return (self.jobs is not None and self._warm is not None and self._warm.done()
+                and not self._warm.cancelled() and not self._warm.exception()
+                and all(not s.done() for s in self._slots))
 
     def submit(self, job_id: str) -> None:
         """Queue a job already stored as ``queued``."""
@@ -114,7 +110,7 @@ class JobRunner:
     async def wait(self, job_id: str, timeout: float) -> None:
         """Return when the job ends or ``timeout`` passes."""
         event = self._events.setdefault(job_id, asyncio.Event())
-        job = self.storage.get_job(job_id)
+        job = await asyncio.to_thread(self.storage.get_job, job_id)
         if job is None or job["status"] not in ("queued", "running"):
             return
         try:
@@ -123,21 +119,16 @@ class JobRunner:
             pass
 
     async def call(self, fn: Callable[..., Any], *args: Any) -> Any:
-        """Run one function in the executor and await it (for short synchronous requests)."""
-        loop = asyncio.get_running_loop()
+        """Run one short function of an interactive request on the interactive pool and await it; a worker
+        that dies meanwhile is answered 503 + Retry-After (the pool has already replaced it)."""
+        assert self.interactive is not None
         try:
-            return await loop.run_in_executor(self.executor, fn, *args)
-        except BrokenProcessPool:
-            self._renew()
-            raise
-
-    def _renew(self) -> None:
-        log.error("a worker process died; starting a new pool")
-        if self._client is None:
-            old = self.executor
-            self.executor, _ = make_executor(self.settings)
-            if old is not None:
-                old.shutdown(wait=False, cancel_futures=True)
+            return await self.interactive.run(fn, *args)
+        except WorkerOverMemory as exc:
+            raise Problem(413, str(exc), title="Over the memory limit",
+                          limits={"memory_bytes": exc.limit_bytes}) from None
+        except WorkerDied:
+            raise worker_died() from None
 
     async def _slot(self) -> None:
         while True:
@@ -153,26 +144,45 @@ class JobRunner:
                 if event is not None:
                     event.set()
 
+    def _fail(self, job_id: str, error: dict[str, Any]) -> None:
+        self.storage.finish_job(job_id, None, error)
+        self.storage.remove_job_files(job_id)
+
     async def _run(self, job_id: str) -> None:
-        job = self.storage.get_job(job_id)
+        assert self.jobs is not None
+        job = await asyncio.to_thread(self.storage.get_job, job_id)
         if job is None or job["status"] != "queued":
             return
-        self.storage.mark_running(job_id)
+        attempt = job["attempts"] + 1
         limit = self.settings.job_timeout_s
+
+        async def started() -> None:  # 'running' once a worker has it
+            await asyncio.to_thread(self.storage.mark_running, job_id)
         try:  # the worker stops the job at the limit (tasks.time_limit); this deadline is the backstop
-            outcome = await asyncio.wait_for(
-                self.call(tasks.run_job, job["kind"], str(self.storage.root), job_id, job["params"], limit),
-                limit + TIMEOUT_GRACE_S)
-        except TimeoutError:
+            outcome = await self.jobs.run(tasks.run_job, job["kind"], str(self.storage.root), job_id,
+                                          job["params"], limit, timeout=limit + TIMEOUT_GRACE_S, started=started)
+        except TimeoutError:  # the pool killed the worker
             outcome = {"error": {"status": 504, "title": "Job timed out",
-                                 "detail": f"no result within {limit:g} s (the worker did not stop it)"}}
-        except BrokenProcessPool:
-            outcome = {"error": {"status": 500, "title": "Worker died",
-                                 "detail": "the worker process running this job died (out of memory?)"}}
+                                 "detail": f"no result within {limit:g} s; the worker was stopped"}}
+        except WorkerOverMemory as exc:  # not retried: it would need the same memory again
+            outcome = {"error": {"status": 413, "title": "Over the memory limit", "detail": str(exc),
+                                 "limits": {"memory_bytes": exc.limit_bytes}}}
+        except WorkerDied:
+            if attempt < self.settings.job_max_attempts:
+                await asyncio.to_thread(self.storage.requeue, job_id, f"attempt {attempt}: the worker process "
+                                        "died (killed or out of memory); re-run")
+                self._queue.put_nowait(job_id)
+                return
+            outcome = {"error": {"status": 500, "title": "Worker died", "detail": (
+                f"the worker process running this job died on each of {attempt} attempts (killed or crashed)")}}
         except Exception as exc:
             log.exception("job %s failed in the executor", job_id)
             outcome = {"error": {"status": 500, "title": "Job failed", "detail": f"{type(exc).__name__}: {exc}"}}
-        if "trace" in (outcome.get("error") or {}):
-            log.error("job %s: %s\n%s", job_id, outcome["error"]["detail"], outcome["error"]["trace"])
-        self.storage.finish_job(job_id, outcome.get("result"), outcome.get("error"))
-        log.info("job %s %s", job_id, "failed" if outcome.get("error") else "done")
+        error = outcome.get("error")
+        if error and "trace" in error:
+            log.error("job %s: %s\n%s", job_id, error["detail"], error.pop("trace"))
+        if error:
+            await asyncio.to_thread(self._fail, job_id, error)
+        else:
+            await asyncio.to_thread(self.storage.finish_job, job_id, outcome.get("result"), None)
+        log.info("job %s %s", job_id, f"failed ({error['status']} {error['title']})" if error else "done")

@@ -1,19 +1,25 @@
-"""ASGI middleware: request wall-time limit, JSON body size limit, and the open-server loopback guard."""
+"""ASGI middleware: request ids, the request wall-time limit, the JSON body size limit, the open-server
+loopback guard, and the one log line (with traceback) of an internal error."""
 
 from __future__ import annotations
 
 import asyncio
 import ipaddress
 import json
+import logging
+import re
+import secrets
 from typing import Any, Awaitable, Callable
 
-from .problems import PROBLEM_JSON, Problem, problem_type
+from .problems import PROBLEM_JSON, problem_type
 
 Scope = dict[str, Any]
 Message = dict[str, Any]
 ASGIApp = Callable[[Scope, Callable[[], Awaitable[Message]], Callable[[Message], Awaitable[None]]], Awaitable[None]]
 
 STREAMED_TYPES = ("application/vnd.apache.parquet", "application/octet-stream", "application/x-parquet")
+REQUEST_ID = re.compile(r"^[A-Za-z0-9._-]{1,64}$")
+log = logging.getLogger("gaitlab.service")
 
 
 def is_loopback(host: str | None) -> bool:
@@ -25,17 +31,41 @@ def is_loopback(host: str | None) -> bool:
         return False
 
 
-async def _answer(send, status: int, title: str, detail: str, path: str) -> None:
+async def _answer(send, status: int, title: str, detail: str, path: str, request_id: str = "",
+                  logged: bool = False, **extensions: Any) -> None:
+    if not logged:
+        log.log(logging.INFO if status < 500 else logging.WARNING, "request %s: %s -> %d %s: %s", request_id,
+                path, status, title, detail)
     body = json.dumps({"type": problem_type(title, status), "title": title, "status": status, "detail": detail,
-                       "instance": path}).encode()
+                       "instance": path, **({"request_id": request_id} if request_id else {}),
+                       **extensions}).encode()
     await send({"type": "http.response.start", "status": status,
                 "headers": [(b"content-type", PROBLEM_JSON.encode()), (b"content-length", str(len(body)).encode()),
-                            (b"connection", b"close")]})
+                            (b"connection", b"close"), (b"x-request-id", request_id.encode())]})
     await send({"type": "http.response.body", "body": body})
 
 
+async def _read_limited(receive, limit: int) -> tuple[list[Message], bool]:
+    """The request's body messages up to ``limit`` bytes; True when the body is longer."""
+    messages, seen = [], 0
+    while True:
+        message = await receive()
+        messages.append(message)
+        if message["type"] != "http.request":
+            return messages, False
+        seen += len(message.get("body", b""))
+        if seen > limit:
+            return messages, True
+        if not message.get("more_body", False):
+            return messages, False
+
+
 class Guard:
-    """Limits every HTTP request: wall time, JSON body bytes, and (open server) loopback-only peers."""
+    """Every HTTP request gets an id (``X-Request-ID``: the client's if well-formed, else a new one, in the
+    answer's header and in every problem body), a wall-time limit (504), a JSON body limit (413, also for a
+    chunked body with no length: it is read up to the limit before the app sees it), and, on an open server,
+    loopback-only peers (403). An exception no handler answered is logged here once, with its traceback and
+    the request id, and answered 500 problem+json."""
 
     def __init__(self, app: ASGIApp, timeout_s: float, max_json_bytes: int, loopback_only: bool) -> None:
         self.app = app
@@ -48,40 +78,52 @@ class Guard:
             await self.app(scope, receive, send)
             return
         path = scope.get("path", "")
+        headers = {k.decode("latin-1").lower(): v.decode("latin-1") for k, v in scope.get("headers", [])}
+        given = headers.get("x-request-id", "")
+        rid = given if REQUEST_ID.match(given) else secrets.token_hex(8)
+        scope.setdefault("state", {})["request_id"] = rid
         if self.loopback_only and not is_loopback((scope.get("client") or ("",))[0]):
             await _answer(send, 403, "Forbidden", "this server has no API keys configured and answers only "
-                                                   "loopback clients; set GAITLAB_API_KEYS", path)
+                                                   "loopback clients; set GAITLAB_API_KEYS", path, rid)
             return
-        headers = {k.decode().lower(): v.decode() for k, v in scope.get("headers", [])}
         ctype = headers.get("content-type", "").split(";")[0].strip().lower()
         limit = None if ctype in STREAMED_TYPES else self.max_json_bytes
         declared = headers.get("content-length", "")
         if limit is not None and declared.isdigit() and int(declared) > limit:
-            await _answer(send, 413, "Content Too Large",
-                          f"request body of {declared} bytes exceeds the limit of {limit} bytes", path)
+            await _answer(send, 413, "Content Too Large", f"request body of {declared} bytes exceeds the JSON "
+                          f"limit of {limit} bytes (max_json_bytes)", path, rid, limits={"json_bytes": limit})
             return
-        started = False
-        seen = 0
+        if limit is not None and not declared.isdigit() and scope.get("method") not in ("GET", "HEAD"):
+            buffered, over = await _read_limited(receive, limit)
+            if over:
+                await _answer(send, 413, "Content Too Large", f"request body exceeds the JSON limit of {limit} "
+                              "bytes (max_json_bytes)", path, rid, limits={"json_bytes": limit})
+                return
+            upstream = receive
 
-        async def counted_receive() -> Message:
-            nonlocal seen
-            message = await receive()
-            if limit is not None and message["type"] == "http.request":
-                seen += len(message.get("body", b""))
-                if seen > limit:
-                    raise Problem(413, f"request body exceeds the limit of {limit} bytes")
-            return message
+            async def replay() -> Message:
+                return buffered.pop(0) if buffered else await upstream()
+            receive = replay
+        started = False
 
         async def tracked_send(message: Message) -> None:
             nonlocal started
             if message["type"] == "http.response.start":
                 started = True
+                message = {**message, "headers": [*message.get("headers", []), (b"x-request-id", rid.encode())]}
             await send(message)
 
         try:
             async with asyncio.timeout(self.timeout_s):
-                await self.app(scope, counted_receive, tracked_send)
+                await self.app(scope, receive, tracked_send)
         except TimeoutError:
             if started:
                 raise
-            await _answer(send, 504, "Request timed out", f"no answer within {self.timeout_s} s", path)
+            await _answer(send, 504, "Request timed out", f"no answer within {self.timeout_s} s; its work was "
+                          "stopped", path, rid)
+        except Exception as exc:
+            log.error("request %s: %s %s -> 500: %s: %s", rid, scope.get("method"), path, type(exc).__name__, exc,
+                      exc_info=exc)
+            if not started:
+                await _answer(send, 500, "Internal Server Error", f"internal error ({type(exc).__name__}); "
+                              f"quote request id {rid} to the operator", path, rid, logged=True)

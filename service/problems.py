@@ -2,9 +2,10 @@
 
 from __future__ import annotations
 
+import errno
 import logging
 import re
-import uuid
+import sqlite3
 from http import HTTPStatus
 from typing import Any
 
@@ -47,14 +48,64 @@ class Problem(Exception):
         return out
 
 
+RESPONSES = {code: {"description": text, "content": {PROBLEM_JSON: {}}} for code, text in
+             ((401, "missing or unknown API key"), (404, "unknown resource"), (413, "body or table too large"),
+              (415, "not sent as Parquet"), (422, "invalid input, naming the field or column"),
+              (503, "a worker process died or is busy: retry after Retry-After seconds"),
+              (507, "the server's disk is full: nothing was stored"))}
+"""The problem+json answers every /v1 endpoint may give, for the OpenAPI description."""
+
+
+def is_disk_full(exc: BaseException) -> bool:
+    """An OSError for a full disk or quota, or SQLite's 'database or disk is full'."""
+    if isinstance(exc, OSError):
+        return exc.errno in (errno.ENOSPC, errno.EDQUOT)
+    if isinstance(exc, sqlite3.OperationalError):
+        return getattr(exc, "sqlite_errorcode", None) == sqlite3.SQLITE_FULL or "disk is full" in str(exc)
+    return False
+
+
+def disk_full() -> Problem:
+    return Problem(507, "the server's disk is full; nothing was stored: retry later", title="Insufficient Storage",
+                   headers={"Retry-After": "60"})
+
+
+def worker_died(detail: str = "the worker process serving this request died (killed or out of memory)") -> Problem:
+    return Problem(503, detail + "; a new one was started: retry", title="Worker died",
+                   headers={"Retry-After": "1"})
+
+
+def from_worker(error: dict[str, Any], **extensions: Any) -> Problem:
+    """The problem for a worker's error dict (see service.tasks); an internal error's traceback is logged once
+    here and never sent."""
+    if "trace" in error:
+        log.error("worker error: %s\n%s", error["detail"], error["trace"])
+    extras = {k: v for k, v in error.items() if k not in ("status", "title", "detail", "trace")}
+    headers = {"Retry-After": "60"} if int(error["status"]) == 507 else None
+    return Problem(int(error["status"]), error["detail"], title=error.get("title"), headers=headers,
+                   **{**extras, **extensions})
+
+
 def not_found(kind: str, ident: str) -> Problem:
     """The same answer for an id that does not exist and one that belongs to another tenant."""
     return Problem(404, f"no {kind} with id {ident!r}", title=f"Unknown {kind}")
 
 
-def problem_response(problem: Problem, instance: str | None = None) -> JSONResponse:
-    return JSONResponse(problem.body(instance), status_code=problem.status, headers=problem.headers,
-                        media_type=PROBLEM_JSON)
+def request_id(request: Request) -> str | None:
+    """The id the Guard middleware gave this request (echoed in X-Request-ID and in every problem)."""
+    return request.scope.get("state", {}).get("request_id")
+
+
+def problem_response(problem: Problem, request: Request) -> JSONResponse:
+    """The answer, logged as one line with the request id (4xx at INFO, 5xx at WARNING)."""
+    body = problem.body(request.url.path)
+    rid = request_id(request)
+    if rid:
+        body["request_id"] = rid
+    level = logging.INFO if problem.status < 500 or problem.status == 503 else logging.WARNING  # 503: transient
+    log.log(level, "request %s: %s %s -> %d %s: %s", rid,
+            request.method, request.url.path, problem.status, problem.title, problem.detail)
+    return JSONResponse(body, status_code=problem.status, headers=problem.headers, media_type=PROBLEM_JSON)
 
 
 def _location(loc: tuple | list) -> str:
@@ -62,30 +113,30 @@ def _location(loc: tuple | list) -> str:
 
 
 def install_handlers(app: FastAPI) -> None:
-    """Route every exception, including request validation and unknown routes, to problem+json."""
+    """Route problems, request validation, unknown routes and a full disk to problem+json (any other exception
+    is an internal error, answered and logged once by the Guard middleware)."""
 
     @app.exception_handler(Problem)
     async def _problem(request: Request, exc: Problem) -> JSONResponse:
-        return problem_response(exc, request.url.path)
+        return problem_response(exc, request)
 
     @app.exception_handler(RequestValidationError)
     async def _validation(request: Request, exc: RequestValidationError) -> JSONResponse:
         errors = [{"location": _location(e.get("loc", ())), "message": e.get("msg", ""), "type": e.get("type")}
                   for e in exc.errors()]
         detail = "; ".join(f"{e['location']}: {e['message']}" for e in errors) or "invalid request"
-        return problem_response(Problem(422, detail, title="Invalid request", errors=errors), request.url.path)
+        return problem_response(Problem(422, detail, title="Invalid request", errors=errors), request)
 
     @app.exception_handler(StarletteHTTPException)
     async def _http(request: Request, exc: StarletteHTTPException) -> JSONResponse:
         detail = exc.detail if isinstance(exc.detail, str) else str(exc.detail)
         if exc.status_code == 404 and detail == "Not Found":
             detail = f"no route {request.method} {request.url.path}"
-        return problem_response(Problem(exc.status_code, detail, headers=dict(exc.headers or {})),
-                                request.url.path)
+        return problem_response(Problem(exc.status_code, detail, headers=dict(exc.headers or {})), request)
 
-    @app.exception_handler(Exception)
-    async def _unexpected(request: Request, exc: Exception) -> JSONResponse:
-        error_id = uuid.uuid4().hex
-        log.exception("unhandled error %s on %s %s", error_id, request.method, request.url.path)
-        return problem_response(Problem(500, f"internal error ({type(exc).__name__}); see the server log, error id "
-                                             f"{error_id}", error_id=error_id), request.url.path)
+    @app.exception_handler(sqlite3.OperationalError)
+    @app.exception_handler(OSError)
+    async def _storage(request: Request, exc: Exception) -> JSONResponse:
+        if not is_disk_full(exc):
+            raise exc  # an internal error: the Guard middleware logs it once with its traceback
+        return problem_response(disk_full(), request)

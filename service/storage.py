@@ -1,11 +1,19 @@
 """Metadata and jobs in SQLite (WAL); tables and recordings as files under the data directory.
 
 Files are written to ``tmp/`` then fsynced and renamed into place; a dataset row is inserted only after its
-file is whole, so a crash never leaves a visible partial dataset (orphans are swept at start).
+file is whole (row last), and the file is removed again when the row cannot be written (a full disk), so a
+dataset is its file and its row or nothing. The sweep at start reconciles what a crash between the two left:
+files without a row and rows without a file are removed. Writes that would leave less than
+``min_free_bytes`` free on the data directory's disk are refused (`DiskFull`), so SQLite keeps room for
+its journal.
+
+Listings are keyset-paged on (created, id) within one tenant: a cursor names a position among the tenant's
+own items and reveals nothing about other tenants.
 """
 
 from __future__ import annotations
 
+import errno
 import json
 import os
 import secrets
@@ -23,32 +31,43 @@ CREATE TABLE IF NOT EXISTS tenants (digest TEXT PRIMARY KEY, tenant TEXT NOT NUL
 CREATE TABLE IF NOT EXISTS datasets (
     seq INTEGER PRIMARY KEY AUTOINCREMENT, id TEXT UNIQUE NOT NULL, tenant TEXT NOT NULL, name TEXT NOT NULL,
     created REAL NOT NULL, size INTEGER NOT NULL, sha256 TEXT NOT NULL, summary TEXT NOT NULL);
-CREATE INDEX IF NOT EXISTS datasets_tenant ON datasets (tenant, seq);
 CREATE TABLE IF NOT EXISTS jobs (
     seq INTEGER PRIMARY KEY AUTOINCREMENT, id TEXT UNIQUE NOT NULL, tenant TEXT NOT NULL, kind TEXT NOT NULL,
     status TEXT NOT NULL, params TEXT NOT NULL, result TEXT, error TEXT, attempts INTEGER NOT NULL DEFAULT 0,
     created REAL NOT NULL, started REAL, finished REAL, notes TEXT NOT NULL DEFAULT '[]');
 CREATE INDEX IF NOT EXISTS jobs_status ON jobs (status, seq);
-CREATE INDEX IF NOT EXISTS jobs_tenant ON jobs (tenant, kind, seq);
 CREATE TABLE IF NOT EXISTS sessions (
     seq INTEGER PRIMARY KEY AUTOINCREMENT, id TEXT UNIQUE NOT NULL, tenant TEXT NOT NULL, created REAL NOT NULL,
     updated REAL NOT NULL, version INTEGER NOT NULL, config TEXT NOT NULL, state TEXT, history TEXT NOT NULL,
     job_id TEXT);
-CREATE INDEX IF NOT EXISTS sessions_tenant ON sessions (tenant, seq);
+CREATE INDEX IF NOT EXISTS datasets_page ON datasets (tenant, created, id);
+CREATE INDEX IF NOT EXISTS jobs_page ON jobs (tenant, kind, created, id);
+CREATE INDEX IF NOT EXISTS sessions_page ON sessions (tenant, created, id);
 """
 
 ACTIVE = ("queued", "running")
+Position = tuple[float, str]  # (created, id) of the last item of a page
+Page = tuple[list[dict[str, Any]], Position | None]
 
 
 def new_id(prefix: str) -> str:
     return f"{prefix}_{secrets.token_hex(8)}"
 
 
+class DiskFull(OSError):
+    """A write refused because it would leave less than the reserved free space (errno ENOSPC)."""
+
+    def __init__(self, needed: int, free: int, reserve: int) -> None:
+        super().__init__(errno.ENOSPC, f"writing {needed} bytes would leave less than {reserve} bytes free "
+                                       f"({free} free)")
+
+
 class Storage:
     """Thread-safe access to ``<data_dir>/gaitlab.sqlite3`` and the file tree beside it."""
 
-    def __init__(self, data_dir: Path) -> None:
+    def __init__(self, data_dir: Path, min_free_bytes: int = 0) -> None:
         self.root = Path(data_dir).resolve()
+        self.min_free_bytes = int(min_free_bytes)
         for sub in ("datasets", "recordings", "tmp"):
             (self.root / sub).mkdir(parents=True, exist_ok=True)
         self.db_path = self.root / "gaitlab.sqlite3"
@@ -73,6 +92,29 @@ class Storage:
         with self._lock:
             return self._db.execute(sql, tuple(args)).rowcount
 
+    def _page(self, table: str, where: str, args: tuple[Any, ...], after: Position | None, limit: int,
+              ) -> tuple[list[sqlite3.Row], Position | None]:
+        """One page of ``table`` rows matching ``where`` in (created, id) order, after ``after``."""
+        sql, args = f"SELECT * FROM {table} WHERE {where}", tuple(args)
+        if after is not None:
+            sql += " AND (created > ? OR (created = ? AND id > ?))"
+            args += (after[0], after[0], after[1])
+        rows = self._run(sql + " ORDER BY created, id LIMIT ?", (*args, limit + 1))
+        more = len(rows) > limit
+        rows = rows[:limit]
+        return rows, ((rows[-1]["created"], rows[-1]["id"]) if more else None)
+
+    # -- space -----------------------------------------------------------------------------------------
+    def free_bytes(self) -> int:
+        stat = os.statvfs(self.root)
+        return stat.f_bavail * stat.f_frsize
+
+    def reserve(self, nbytes: int) -> None:
+        """Raise `DiskFull` unless ``nbytes`` more still leave ``min_free_bytes`` free."""
+        free = self.free_bytes()
+        if free - nbytes < self.min_free_bytes:
+            raise DiskFull(nbytes, free, self.min_free_bytes)
+
     # -- paths -----------------------------------------------------------------------------------------
     def dataset_path(self, dataset_id: str) -> Path:
         return self.root / "datasets" / f"{dataset_id}.parquet"
@@ -85,11 +127,16 @@ class Storage:
         return self.root / "tmp" / f"{secrets.token_hex(12)}{suffix}"
 
     def sweep(self) -> dict[str, int]:
-        """At start: drop half-written temporaries and files no row points to."""
+        """At start: drop half-written temporaries, files no row points to and dataset rows without a file."""
         removed = {"temporary": 0, "orphan": 0}
         for item in (self.root / "tmp").iterdir():
             shutil.rmtree(item) if item.is_dir() else item.unlink(missing_ok=True)
             removed["temporary"] += 1
+        removed["row without file"] = 0
+        for row in self._run("SELECT id FROM datasets"):
+            if not self.dataset_path(row["id"]).is_file():
+                self._change("DELETE FROM datasets WHERE id = ?", (row["id"],))
+                removed["row without file"] += 1
         known = {r["id"] for r in self._run("SELECT id FROM datasets")}
         for item in (self.root / "datasets").iterdir():
             if item.name.startswith(".") or item.stem not in known:
@@ -112,17 +159,22 @@ class Storage:
     # -- datasets --------------------------------------------------------------------------------------
     def add_dataset(self, tenant: str, temp_file: Path, name: str, sha256: str,
                     summary: dict[str, Any]) -> dict[str, Any]:
-        """Move a complete, validated temp file into place, then make it visible."""
+        """Move a complete, validated temp file into place, then make it visible (row last); when the row
+        cannot be written (a full disk) the file is removed again and the error raised."""
         dataset_id = new_id("ds")
         target = self.dataset_path(dataset_id)
         with open(temp_file, "rb") as handle:
             os.fsync(handle.fileno())
         os.replace(temp_file, target)
-        fsync_directory(target.parent)
-        size = target.stat().st_size
-        self._change("INSERT INTO datasets (id, tenant, name, created, size, sha256, summary) "
-                     "VALUES (?, ?, ?, ?, ?, ?, ?)",
-                     (dataset_id, tenant, name, time.time(), size, sha256, json.dumps(summary)))
+        try:
+            fsync_directory(target.parent)
+            size = target.stat().st_size
+            self._change("INSERT INTO datasets (id, tenant, name, created, size, sha256, summary) "
+                         "VALUES (?, ?, ?, ?, ?, ?, ?)",
+                         (dataset_id, tenant, name, time.time(), size, sha256, json.dumps(summary)))
+        except BaseException:
+            target.unlink(missing_ok=True)
+            raise
         return self.get_dataset(tenant, dataset_id)  # type: ignore[return-value]
 
     @staticmethod
@@ -134,14 +186,25 @@ class Storage:
         rows = self._run("SELECT * FROM datasets WHERE id = ? AND tenant = ?", (dataset_id, tenant))
         return self._dataset_row(rows[0]) if rows else None
 
-    def list_datasets(self, tenant: str, after: int, limit: int) -> tuple[list[dict[str, Any]], int | None]:
-        rows = self._run("SELECT * FROM datasets WHERE tenant = ? AND seq > ? ORDER BY seq LIMIT ?",
-                         (tenant, after, limit + 1))
-        more = len(rows) > limit
-        rows = rows[:limit]
-        return [self._dataset_row(r) for r in rows], (rows[-1]["seq"] if more else None)
+    def list_datasets(self, tenant: str, after: Position | None, limit: int) -> Page:
+        rows, nxt = self._page("datasets", "tenant = ?", (tenant,), after, limit)
+        return [self._dataset_row(r) for r in rows], nxt
+
+    def open_dataset_file(self, tenant: str, dataset_id: str) -> tuple[dict[str, Any], Any] | None:
+        """The dataset and its file opened for reading, or None. The file is opened before the row is read:
+        a delete racing this call either comes first (None) or leaves the open file whole to the reader."""
+        try:
+            handle = open(self.dataset_path(dataset_id), "rb")
+        except FileNotFoundError:
+            return None
+        dataset = self.get_dataset(tenant, dataset_id)
+        if dataset is None:
+            handle.close()
+            return None
+        return dataset, handle
 
     def delete_dataset(self, tenant: str, dataset_id: str) -> bool:
+        """Remove the row, then the files (a reader holding the file open still reads it whole)."""
         if not self._change("DELETE FROM datasets WHERE id = ? AND tenant = ?", (dataset_id, tenant)):
             return False
         self.dataset_path(dataset_id).unlink(missing_ok=True)
@@ -170,12 +233,13 @@ class Storage:
             return None
         return self._job_row(rows[0])
 
-    def list_jobs(self, tenant: str, kind: str, after: int, limit: int) -> tuple[list[dict[str, Any]], int | None]:
-        rows = self._run("SELECT * FROM jobs WHERE tenant = ? AND kind = ? AND seq > ? ORDER BY seq LIMIT ?",
-                         (tenant, kind, after, limit + 1))
-        more = len(rows) > limit
-        rows = rows[:limit]
-        return [self._job_row(r) for r in rows], (rows[-1]["seq"] if more else None)
+    def list_jobs(self, tenant: str, kind: str, after: Position | None, limit: int) -> Page:
+        rows, nxt = self._page("jobs", "tenant = ? AND kind = ?", (tenant, kind), after, limit)
+        return [self._job_row(r) for r in rows], nxt
+
+    def remove_job_files(self, job_id: str) -> None:
+        """Remove what a failed or stopped job may have left: its recording."""
+        self.recording_path(job_id).unlink(missing_ok=True)
 
     def active_jobs(self) -> list[dict[str, Any]]:
         return [self._job_row(r) for r in
@@ -217,12 +281,9 @@ class Storage:
         rows = self._run("SELECT * FROM sessions WHERE id = ? AND tenant = ?", (session_id, tenant))
         return self._session_row(rows[0]) if rows else None
 
-    def list_sessions(self, tenant: str, after: int, limit: int) -> tuple[list[dict[str, Any]], int | None]:
-        rows = self._run("SELECT * FROM sessions WHERE tenant = ? AND seq > ? ORDER BY seq LIMIT ?",
-                         (tenant, after, limit + 1))
-        more = len(rows) > limit
-        rows = rows[:limit]
-        return [self._session_row(r) for r in rows], (rows[-1]["seq"] if more else None)
+    def list_sessions(self, tenant: str, after: Position | None, limit: int) -> Page:
+        rows, nxt = self._page("sessions", "tenant = ?", (tenant,), after, limit)
+        return [self._session_row(r) for r in rows], nxt
 
     def update_session(self, session_id: str, version: int, state: str, entry: dict[str, Any]) -> bool:
         """Append one history entry and the new optimizer state if nobody else did first (optimistic lock)."""

@@ -2,16 +2,19 @@
 
 The service holds no science: every number here comes from a gaitlab library call. Input errors raised by
 the library (``gaitlab.errors.InputError``, including ``gaitlab.table.TableError``) come back as problem dicts
-with status 422; anything else as status 500 with the exception type, so the server can answer or record it.
+with status 422 (a degenerate table's linear-algebra failure with a plain reason), a table over the
+decoded-size limit or a call over the worker's memory cap as 413, a full disk as 507; anything else as status
+500 with the exception type and a traceback for the server log, so the server can answer or record it.
 """
 
 from __future__ import annotations
 
 import contextlib
+import errno
 import json
 import math
 import os
-import re
+import resource
 import signal
 import threading
 import traceback
@@ -26,7 +29,7 @@ from gaitlab.errors import InputError
 LIBRARY_MODULES = ("gaitlab.table", "gaitlab.gaits", "gaitlab.swimmer", "gaitlab.simulate", "gaitlab.model",
                    "gaitlab.efficiency", "gaitlab.steps", "gaitlab.optimize", "gaitlab.studies.simulated",
                    "gaitlab.recording")
-GAIT_SPEC = re.compile(r"^(pair|circle|serpenoid):[-+0-9.,eE ]+$")
+DEGENERATE = ("All-NaN slice encountered", "Singular matrix", "singular matrix", "not positive definite")
 
 
 def _default(value: Any) -> Any:
@@ -55,9 +58,15 @@ def _safe(value: Any) -> Any:
     return _clean(json.loads(json.dumps(value, default=_default)))
 
 
-def input_error(exc: BaseException, title: str) -> dict[str, Any]:
+def input_error(exc: BaseException, title: str, path: str | None = None) -> dict[str, Any]:
+    """A 422 problem dict for a library input error; ``path`` (a server file) is named "the table" in it."""
     problems = getattr(exc, "problems", None) or []
-    out = {"status": 422, "title": title, "detail": str(exc)}
+    detail = str(exc)
+    if path:
+        detail = detail.replace(path, "the table")
+        problems = [{**q, "message": str(q.get("message", "")).replace(path, "the table")} if isinstance(q, dict)
+                    else q for q in problems]
+    out = {"status": 422, "title": title, "detail": detail}
     if problems:
         out["problems"] = _safe(problems)
         out["columns"] = sorted({str(p.get("column")) for p in problems if isinstance(p, dict) and p.get("column")})
@@ -69,11 +78,42 @@ def internal_error(exc: BaseException) -> dict[str, Any]:
             "trace": traceback.format_exc(limit=4)}
 
 
+def degenerate(exc: BaseException) -> dict[str, Any]:
+    """A numerical failure on a table that validated: a plain reason, the library's words as ``cause``."""
+    return {"status": 422, "title": "Degenerate table",
+            "detail": "the table validated, but its motion is degenerate for this analysis: the fitted model is "
+                      "singular or undefined (e.g. joints that do not move, a cycle too small to resolve, or too "
+                      "few distinct shapes per phase)", "cause": f"{type(exc).__name__}: {exc}"}
+
+
 def _guard(fn, *args: Any) -> dict[str, Any]:
     try:
         return {"result": _safe(fn(*args))}
+    except MemoryError as exc:
+        cap = resource.getrlimit(resource.RLIMIT_AS)[0]
+        limit = f"{cap} bytes of address space" if cap != resource.RLIM_INFINITY else "all it could get"
+        return {"error": {"status": 413, "title": "Over the memory limit",
+                          "detail": f"the request needs more memory than a worker may use ({limit}, "
+                                    f"worker_address_space_bytes): {type(exc).__name__}",
+                          "limits": {"memory_bytes": cap}}}
+    except OSError as exc:
+        if exc.errno in (errno.ENOSPC, errno.EDQUOT):
+            return {"error": {"status": 507, "title": "Insufficient Storage",
+                              "detail": "the server's disk is full; nothing was stored: retry later"}}
+        return {"error": internal_error(exc)}
     except InputError as exc:
+        from gaitlab.table import TableTooLarge
+
+        if isinstance(exc, TableTooLarge):
+            return {"error": {"status": 413, "title": "Table too large", "detail": str(exc),
+                              "limits": {"decoded_bytes": exc.limit_bytes}}}
         return {"error": input_error(exc, "Invalid input")}
+    except ValueError as exc:  # numerics on a table that validated (LinAlgError is a ValueError)
+        from numpy.linalg import LinAlgError
+
+        if isinstance(exc, LinAlgError) or any(text in str(exc) for text in DEGENERATE):
+            return {"error": degenerate(exc)}
+        return {"error": internal_error(exc)}
     except Exception as exc:
         return {"error": internal_error(exc)}
 
@@ -96,33 +136,36 @@ def summarize(table) -> dict[str, Any]:
     return {**describe(table), "columns": [str(c) for c in table.data.columns], "metadata": _safe(meta)}
 
 
-def inspect_table(path: str) -> dict[str, Any]:
-    """Validate a stored Parquet file with gaitlab.table and summarize it."""
-    from gaitlab.table import TableError, read_table
+def inspect_table(path: str, max_decoded_bytes: int | None = None) -> dict[str, Any]:
+    """Validate a stored Parquet file with gaitlab.table (refused before decoding past ``max_decoded_bytes``)
+    and summarize it."""
+    from gaitlab.table import TableError, TableTooLarge, read_table
 
     try:
-        table = read_table(path)
+        table = read_table(path, max_decoded_bytes=max_decoded_bytes)
+    except TableTooLarge as exc:
+        return {"error": {"status": 413, "title": "Table too large", "detail": f"{exc}; nothing was stored",
+                          "limits": {"decoded_bytes": exc.limit_bytes}}}
     except TableError as exc:
-        return {"error": input_error(exc, "Invalid trajectory table")}
+        return {"error": input_error(exc, "Invalid trajectory table", path)}
+    except (MemoryError, OSError) as exc:
+        return _guard(_raise, exc)
     except Exception as exc:  # pyarrow errors on damaged pages
-        return {"error": {"status": 422, "title": "Unreadable Parquet file", "detail": f"{type(exc).__name__}: {exc}"}}
+        return {"error": {"status": 422, "title": "Unreadable Parquet file",
+                          "detail": f"{type(exc).__name__}: {exc}".replace(path, "the table")}}
     return {"result": summarize(table)}
 
 
-def _gait(spec: Any, dim: int):
-    """A Gait from a spec string or a {parameterization, params} object (never a server-side file path)."""
-    from gaitlab.gaits import Gait, parse_gait_spec
+def _raise(exc: BaseException) -> None:
+    raise exc
 
-    if isinstance(spec, str) and not GAIT_SPEC.match(spec):
-        raise InputError(f"gait spec {spec!r}: expected pair:I,J, circle:A or serpenoid:A,WAVES "
-                         "(or an object with parameterization and params)")
-    try:
-        gait = Gait(*parse_gait_spec(spec, dim)) if isinstance(spec, str) else Gait.from_dict(spec)
-    except InputError as exc:
-        raise InputError(f"gait {spec if isinstance(spec, str) else 'object'!r}: {exc}") from None
-    if gait.dim != dim:
-        raise InputError(f"gait has dim {gait.dim}, the swimmer's shape space has dim {dim}")
-    return gait
+
+def _gait(spec: Any, dim: int):
+    """A Gait from an inline spec string or a {parameterization, params} object, as checked at the door by
+    service.validation (never a server-side file path)."""
+    from gaitlab.gaits import parse_gait
+
+    return parse_gait(spec, dim, files=False)
 
 
 def simulate_table(params: dict[str, Any], out_path: str) -> dict[str, Any]:
@@ -200,7 +243,10 @@ def record_dataset(data_dir: str, dataset_id: str) -> dict[str, Any]:
         from gaitlab.table import read_table
 
         root = Path(data_dir)
-        table = read_table(root / "datasets" / f"{dataset_id}.parquet")
+        path = root / "datasets" / f"{dataset_id}.parquet"
+        if not path.is_file():
+            raise InputError(f"dataset {dataset_id} was deleted")
+        table = read_table(path)
         return _write_recording(root, dataset_id, lambda path: record_table(table, path=path))
     return _guard(work)
 
@@ -262,6 +308,10 @@ def _optimization_run(root: Path, job_id: str, params: dict[str, Any]) -> dict[s
     from gaitlab import recording
     from gaitlab.studies.simulated import run_simulated_optimization
 
+    from .validation import is_inline_gait
+
+    if not is_inline_gait(params["start"]):
+        raise InputError(f"start {params['start']!r}: expected pair:I,J, circle:A or serpenoid:A,WAVES")
     result = run_simulated_optimization(
         links=params["links"], start=params["start"], iterations=params["iterations"], cycles=params["cycles"],
         seed=params["seed"], noise_scale=params["noise_scale"], step=params["step"], cost=params["cost"]).to_dict()
@@ -270,23 +320,6 @@ def _optimization_run(root: Path, job_id: str, params: dict[str, Any]) -> dict[s
 
 
 # -- ask/tell sessions -----------------------------------------------------------------------------------
-def optimizer_new(config: dict[str, Any]) -> dict[str, Any]:
-    def work() -> dict[str, Any]:
-        from gaitlab.gaits import parameterization_from_dict
-        from gaitlab.optimize import GaitOptimizer
-
-        dim = config["links"] - 1
-        gait = _gait(config["start"], dim)
-        parameterization = (parameterization_from_dict(config["parameterization"])
-                            if config.get("parameterization") else gait.parameterization)
-        if parameterization.to_dict() != gait.parameterization.to_dict():
-            raise InputError("the start gait's parameterization differs from the session's parameterization")
-        optimizer = GaitOptimizer(parameterization, np.asarray(gait.params), step=config["step"], cost=config["cost"],
-                                  direction=config["direction"])
-        return {"state": optimizer.to_json(), "parameterization": parameterization.to_dict()}
-    return _guard(work)
-
-
 def _command(optimizer, samples: int) -> dict[str, Any]:
     """The gait ``ask()`` proposes: its parameters and one cycle sampled at ``samples`` phases."""
     gait = optimizer.ask()

@@ -31,13 +31,14 @@ def free_port() -> int:
 class Server:
     """Start, kill -9 (the whole process group) and restart ``python -m service.server``."""
 
-    def __init__(self, data_dir: Path, env: dict[str, str] | None = None, workers: int = 1) -> None:
+    def __init__(self, data_dir: Path, env: dict[str, str] | None = None, workers: int = 1,
+                 log_dir: Path | None = None) -> None:
         self.data_dir = data_dir
         self.env = {**os.environ, "PYTHONPATH": str(ROOT), **(env or {})}
         self.workers = workers
         self.port = free_port()
         self.proc: subprocess.Popen | None = None
-        self.log = data_dir.parent / f"server-{self.port}.log"
+        self.log = (log_dir or data_dir.parent) / f"server-{self.port}.log"
 
     @property
     def url(self) -> str:
@@ -83,9 +84,29 @@ class Server:
             except ProcessLookupError:
                 pass
 
+    def worker_processes(self, pool: str) -> list:
+        """The server's live worker processes of one pool ("job" or "live"), by their process names."""
+        import psutil
+
+        return [p for p in psutil.Process(self.proc.pid).children(recursive=True)
+                if p.is_running() and p.name().startswith(f"gaitlab-{pool}-")]
+
     def client(self, key: str | None = KEY_A, timeout: float = 60.0) -> httpx.Client:
         headers = {"Authorization": f"Bearer {key}"} if key else {}
         return httpx.Client(base_url=self.url, headers=headers, timeout=timeout)
+
+
+def reset_peak_rss(pid: int) -> None:
+    """Reset a process's peak resident set size (VmHWM) to its current one (Linux, /proc/PID/clear_refs)."""
+    Path(f"/proc/{pid}/clear_refs").write_text("5")
+
+
+def peak_rss(pid: int) -> int:
+    """A process's peak resident set size in bytes since start or the last reset_peak_rss."""
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("VmHWM:"):
+            return int(line.split()[1]) * 1024
+    raise RuntimeError("no VmHWM")
 
 
 def parquet_bytes(frame: pd.DataFrame, **kwargs) -> bytes:

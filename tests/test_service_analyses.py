@@ -72,8 +72,9 @@ def test_bad_analysis_requests(keyed_server, recording):
         assert not shape_only["has_pose"]
         post = lambda body: c.post("/v1/analyses", json=body, headers=WAIT)  # noqa: E731
         _problem(post({"dataset_id": "ds_0000000000000000"}), 404, "ds_0000000000000000")
-        assert "cost kind" in _problem(post({"dataset_id": ds["id"], "cost": "entropy"}), 422, "entropy")["title"]
-        _problem(post({"dataset_id": ds["id"], "cost": "diagonal:1"}), 422, "2 positive")
+        unknown = _problem(post({"dataset_id": ds["id"], "cost": "entropy"}), 422, "entropy", "cost kind")
+        assert [e["location"] for e in unknown["errors"]] == ["body.cost"]
+        _problem(post({"dataset_id": ds["id"], "cost": "diagonal:1"}), 422, "body.cost", "2-dimensional")
         _problem(post({"dataset_id": ds["id"], "cost": {"kind": "matrix", "matrix": [[1.0]]}}), 422, "2 x 2")
         _problem(post({"dataset_id": ds["id"], "direction": "z"}), 422, "direction")
         _problem(post({"dataset_id": no_power["id"], "cost": "measured"}), 422, "power")

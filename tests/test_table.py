@@ -291,6 +291,47 @@ def test_inspect_parquet_reads_only_the_footer(tmp_path):
         read_table(path)
 
 
+def test_decoded_size_limit_is_enforced_before_decoding(tmp_path):
+    """A constant, dictionary-encoded table is tiny on disk and large decoded: the footer's decoded size
+    (rows x 8 bytes per schema column) is refused before a page is read, and the rows are read whole below it
+    (several row groups, in batches, same values as a whole-file read)."""
+    import pyarrow as pa
+
+    rows = 300_000
+    path = tmp_path / "bomb.parquet"
+    data = frame(n=rows, d=2)
+    pq.write_table(pa.Table.from_pandas(data, preserve_index=False), path, row_group_size=70_000)
+    summary = inspect_parquet(path)
+    assert summary.decoded_bytes == rows * 8 * 6 and summary.row_groups == 5
+    with pytest.raises(tb.TableTooLarge, match="max_decoded_bytes") as refused:
+        read_table(path, max_decoded_bytes=summary.decoded_bytes - 1)
+    assert refused.value.limit_bytes == summary.decoded_bytes - 1
+    table = read_table(path, max_decoded_bytes=summary.decoded_bytes)
+    pd.testing.assert_frame_equal(table.data[list(data.columns)], data, check_dtype=True)
+
+
+@pytest.mark.parametrize("depth", [33, 900, 5000])
+def test_metadata_nested_too_deep_is_a_table_error(tmp_path, depth):
+    import pyarrow as pa
+
+    arrow = pa.Table.from_pandas(frame(), preserve_index=False)
+    raw = '{"a":' * depth + "1" + "}" * depth
+    path = tmp_path / "deep.parquet"
+    pq.write_table(arrow.replace_schema_metadata({b"gaitlab": raw.encode()}), path)
+    with pytest.raises(TableError, match="deeper than 32"):
+        read_table(path)
+    fine = '{"a":' * 31 + "1" + "}" * 31  # 31 objects inside the top-level one: 32 levels
+    pq.write_table(arrow.replace_schema_metadata({b"gaitlab": fine.encode()}), path)
+    assert read_table(path).metadata["a"]
+
+
+def test_text_schema_column_is_refused_before_decoding(tmp_path):
+    path = tmp_path / "text.parquet"
+    frame().assign(r0="abc").to_parquet(path, index=False)
+    with pytest.raises(TableError, match=r"column 'r0'.*not numeric \(Parquet type BYTE_ARRAY\)"):
+        read_table(path)
+
+
 # ---------------------------------------------------------------------------------------------- derivatives
 
 

@@ -5,16 +5,18 @@ from __future__ import annotations
 from typing import Annotated, Any
 
 from fastapi import APIRouter, Query, Request, Response
+from starlette.concurrency import run_in_threadpool
 
 from gaitlab.defaults import DEFAULTS
 
-from .. import tasks
-from ..deps import Config, Cursor, Limit, Runner, Store, Tenant, page, prefer_wait
-from ..problems import Problem, not_found
+from .. import tasks, validation
+from ..deps import Config, Runner, Store, Tenant, prefer_wait
+from ..paging import Cursor, Limit, page
+from ..problems import RESPONSES, Problem, from_worker, not_found
 from ..schemas import OptimizationRequest
-from .datasets import PARQUET_BODY, PROBLEMS, _problem_args, store_upload
+from ..storage import Storage
+from ..uploads import PARQUET_BODY, store_upload
 
-STRING_COSTS = ("measured", "identity", "diagonal", "swimmer")  # never a server-side file ("matrix:PATH")
 router = APIRouter(prefix="/optimizations", tags=["optimizations"])
 Samples = Annotated[int, Query(ge=8, le=10_000, description="phases at which to sample the commanded cycle")]
 
@@ -39,7 +41,7 @@ def _resource(session: dict[str, Any], job: dict[str, Any] | None) -> dict[str, 
     return out
 
 
-def _session(storage, tenant: str, session_id: str) -> tuple[dict[str, Any], dict[str, Any] | None]:
+def _session(storage: Storage, tenant: str, session_id: str) -> tuple[dict[str, Any], dict[str, Any] | None]:
     session = storage.get_session(tenant, session_id)
     if session is None:
         raise not_found("optimization", session_id)
@@ -48,63 +50,73 @@ def _session(storage, tenant: str, session_id: str) -> tuple[dict[str, Any], dic
 
 def _unwrap(outcome: dict[str, Any]) -> Any:
     if "error" in outcome:
-        raise Problem(**_problem_args(outcome["error"]))
+        raise from_worker(outcome["error"])
     return outcome["result"]
 
 
+def _open_session(storage: Storage, tenant: str, config: dict[str, Any]) -> str:
+    """An ask/tell session: the optimizer is built and checked here (cheap), its state stored."""
+    optimizer = validation.optimizer(config)
+    config = {**config, "parameterization": optimizer.parameterization.to_dict()}
+    return storage.add_session(tenant, config, optimizer.to_json())
+
+
+def _queue_run(storage: Storage, tenant: str, config: dict[str, Any]) -> tuple[str, str]:
+    """A simulated run: the same checks as a session, then the job and its session."""
+    validation.optimizer(config)
+    params = {k: config[k] for k in ("links", "start", "iterations", "cycles", "seed", "noise_scale", "step",
+                                     "cost")}
+    job_id = storage.add_job(tenant, "optimization", params, "oj")
+    return storage.add_session(tenant, config, None, job_id=job_id), job_id
+
+
 @router.post("", status_code=201, summary="Open an ask/tell session, or (simulate: true) run the loop as a job",
-             responses={202: {"description": "simulated run queued"}, **PROBLEMS})
+             responses={202: {"description": "simulated run queued"}, **RESPONSES})
 async def create_optimization(body: OptimizationRequest, response: Response, tenant: Tenant, storage: Store,
-                              runner: Runner) -> dict[str, Any]:
+                              runner: Runner, settings: Config) -> dict[str, Any]:
     config = body.model_dump()
     if config["cost"] is None:
         config["cost"] = DEFAULTS.simulated_cost if body.simulate else DEFAULTS.cost
-    kind = config["cost"].partition(":")[0]
-    if kind not in STRING_COSTS:
-        raise Problem(422, f"unknown cost kind {kind!r} for an optimization: use one of {', '.join(STRING_COSTS)}",
-                      title="Unknown cost kind")
     if body.simulate:
         if not isinstance(body.start, str) or body.parameterization is not None or body.direction != "x":
-            raise Problem(422, "a simulated run starts from a gait spec string (pair:I,J, circle:A or "
-                               "serpenoid:A,WAVES) with the default parameterization, direction x")
-        params = {k: config[k] for k in ("links", "start", "iterations", "cycles", "seed", "noise_scale", "step",
-                                         "cost")}
-        job_id = storage.add_job(tenant, "optimization", params, "oj")
-        session_id = storage.add_session(tenant, config, None, job_id=job_id)
+            raise validation.invalid("body.start", "a simulated run starts from a gait spec string (pair:I,J, "
+                                     "circle:A or serpenoid:A,WAVES) with the default parameterization, direction x")
+        validation.bounded("body.iterations x body.cycles", body.iterations * body.cycles,
+                           settings.max_optimization_cycles)
+        session_id, job_id = await run_in_threadpool(_queue_run, storage, tenant, config)
         runner.submit(job_id)
         response.status_code = 202
     else:
-        created = _unwrap(await runner.call(tasks.optimizer_new, config))
-        config["parameterization"] = created["parameterization"]
-        session_id = storage.add_session(tenant, config, created["state"])
+        session_id = await run_in_threadpool(_open_session, storage, tenant, config)
     response.headers["Location"] = f"/v1/optimizations/{session_id}"
-    return _resource(*_session(storage, tenant, session_id))
+    return _resource(*await run_in_threadpool(_session, storage, tenant, session_id))
 
 
-@router.get("", summary="List optimization sessions (paged)", responses=PROBLEMS)
-async def list_optimizations(request: Request, tenant: Tenant, storage: Store, settings: Config,
-                             limit: Limit = None, cursor: Cursor = 0) -> dict[str, Any]:
-    items, nxt = storage.list_sessions(tenant, cursor, limit or settings.page_size)
-    return page([_resource(s, storage.get_job(s["job_id"]) if s["job_id"] else None) for s in items], nxt, request)
+@router.get("", summary="List optimization sessions (paged)", responses=RESPONSES)
+def list_optimizations(request: Request, tenant: Tenant, storage: Store, settings: Config,
+                       limit: Limit = None, cursor: Cursor = None) -> dict[str, Any]:
+    return page(request, lambda after, n: storage.list_sessions(tenant, after, n), cursor,
+                limit or settings.page_size,
+                lambda s: _resource(s, storage.get_job(s["job_id"]) if s["job_id"] else None))
 
 
 @router.get("/{session_id}", summary="The session: configuration, status and history ('Prefer: wait=N' waits "
-            "for a simulated run)", responses=PROBLEMS)
+            "for a simulated run)", responses=RESPONSES)
 async def get_optimization(session_id: str, request: Request, tenant: Tenant, storage: Store, runner: Runner,
                            settings: Config) -> dict[str, Any]:
-    session, job = _session(storage, tenant, session_id)
+    session, job = await run_in_threadpool(_session, storage, tenant, session_id)
     wait = prefer_wait(request, settings)
     if job is not None and wait > 0 and job["status"] in ("queued", "running"):
         await runner.wait(job["id"], wait)
-        session, job = _session(storage, tenant, session_id)
+        session, job = await run_in_threadpool(_session, storage, tenant, session_id)
     return _resource(session, job)
 
 
 @router.get("/{session_id}/next", summary="The gait to command next: parameters and one sampled cycle",
-            responses=PROBLEMS)
+            responses=RESPONSES)
 async def next_gait(session_id: str, tenant: Tenant, storage: Store, runner: Runner,
                     samples: Samples = 100) -> dict[str, Any]:
-    session, job = _session(storage, tenant, session_id)
+    session, job = await run_in_threadpool(_session, storage, tenant, session_id)
     if job is not None:
         raise Problem(409, "a simulated run has no next gait to command; see its history")
     return {"iteration": len(session["history"]),
@@ -112,11 +124,11 @@ async def next_gait(session_id: str, tenant: Tenant, storage: Store, runner: Run
 
 
 @router.post("/{session_id}/trials", summary="Report an executed trial (Parquet): fit, gradient, step, next gait",
-             responses={409: {"description": "the session moved on meanwhile"}, **PROBLEMS},
+             responses={409: {"description": "the session moved on meanwhile"}, **RESPONSES},
              openapi_extra=PARQUET_BODY)
 async def post_trial(session_id: str, request: Request, tenant: Tenant, storage: Store, runner: Runner,
                      settings: Config, samples: Samples = 100) -> dict[str, Any]:
-    session, job = _session(storage, tenant, session_id)
+    session, job = await run_in_threadpool(_session, storage, tenant, session_id)
     if job is not None:
         raise Problem(409, "a simulated run takes no trials")
     iteration = len(session["history"])
@@ -124,10 +136,10 @@ async def post_trial(session_id: str, request: Request, tenant: Tenant, storage:
     outcome = await runner.call(tasks.optimizer_tell, session["state"], str(storage.dataset_path(dataset["id"])),
                                 samples)
     if "error" in outcome:  # the trial stays stored as a dataset; the session does not move
-        raise Problem(**{**_problem_args(outcome["error"]), "dataset_id": dataset["id"]})
+        raise from_worker(outcome["error"], dataset_id=dataset["id"])
     told = outcome["result"]
     entry = {"iteration": iteration, "dataset_id": dataset["id"], **told["report"]}
-    if not storage.update_session(session_id, session["version"], told["state"], entry):
+    if not await run_in_threadpool(storage.update_session, session_id, session["version"], told["state"], entry):
         raise Problem(409, "another trial was reported to this session meanwhile; GET next and retry",
                       dataset_id=dataset["id"])
     return {"iteration": iteration, "dataset_id": dataset["id"], "report": told["report"], "next": told["next"]}

@@ -5,32 +5,39 @@ from __future__ import annotations
 from typing import Any
 
 from fastapi import APIRouter, Response
+from starlette.concurrency import run_in_threadpool
 
-from .. import tasks
+from .. import tasks, validation
 from ..deps import Config, Runner, Store, Tenant
-from ..problems import Problem
+from ..problems import RESPONSES, from_worker
 from ..schemas import SimulationRequest
+from ..storage import Storage
 from ..uploads import file_sha256
-from .datasets import PROBLEMS, _problem_args
 
 router = APIRouter(prefix="/simulations", tags=["simulations"])
 
 
+def _store(storage: Storage, tenant: str, temp, name: str, summary: dict[str, Any]) -> dict[str, Any]:
+    return storage.add_dataset(tenant, temp, name, file_sha256(temp), summary)
+
+
 @router.post("", status_code=201, summary="Simulate a noisy swimmer trial set; returns the stored dataset",
-             responses=PROBLEMS)
+             responses=RESPONSES)
 async def create_simulation(body: SimulationRequest, response: Response, tenant: Tenant, storage: Store,
                             runner: Runner, settings: Config) -> dict[str, Any]:
     samples = body.cycles * body.trials * body.samples_per_cycle
-    if samples > settings.max_simulated_samples:
-        raise Problem(422, f"cycles x trials x samples_per_cycle = {samples} is over the limit of "
-                           f"{settings.max_simulated_samples}")
+    validation.bounded("body.cycles x body.trials x body.samples_per_cycle", samples,
+                       settings.max_simulated_samples)
+    validation.gait(body.gait, body.links - 1, "body.gait")
     params = body.model_dump(exclude={"name"})
     temp = storage.temp_path(".parquet")
     try:
+        await run_in_threadpool(storage.reserve, 0)
         outcome = await runner.call(tasks.simulate_table, params, str(temp))
         if "error" in outcome:
-            raise Problem(**_problem_args(outcome["error"]))
-        dataset = storage.add_dataset(tenant, temp, body.name, file_sha256(temp), {**outcome["result"], "simulation": params})
+            raise from_worker(outcome["error"])
+        dataset = await run_in_threadpool(_store, storage, tenant, temp, body.name,
+                                          {**outcome["result"], "simulation": params})
     finally:
         temp.unlink(missing_ok=True)
     response.headers["Location"] = f"/v1/datasets/{dataset['id']}"

@@ -1,0 +1,255 @@
+"""Worker processes: pools of one-process executors, so a worker's death touches only the call it was running.
+
+Each `Worker` is a ``ProcessPoolExecutor(max_workers=1)`` whose process is replaced after
+``settings.worker_max_tasks`` calls (memory stays flat), runs one BLAS thread, and exits when the server
+process is gone. One request cannot take the server's memory: the pool's watchdog stops a worker whose
+resident memory passes ``worker_memory_bytes`` (its call fails with `WorkerOverMemory`), and an address-space
+cap (``RLIMIT_AS``, ``worker_address_space_bytes``) makes a single huge allocation fail at once. The
+worker writes its pid into a shared slot at start, so the server can kill exactly that process (a call whose
+caller gave up, a job past its deadline, shutdown) without reading the executor's private state.
+
+A `WorkerPool` hands each call to a free worker. Worker processes are named `gaitlab-job-N` (jobs) and
+`gaitlab-live-N` (interactive requests) in `ps`. When the worker dies mid-call (killed, out of memory) the
+pool starts a new executor for that worker and raises `WorkerDied`; calls on the other workers go on.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import multiprocessing
+import os
+import resource
+import signal
+import threading
+import time
+from concurrent.futures import Executor, ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
+from typing import Any, Awaitable, Callable
+
+from .settings import Settings
+
+log = logging.getLogger("gaitlab.service")
+
+
+WATCH_INTERVAL_S = 0.2
+
+
+class WorkerDied(Exception):
+    """The worker process running a call died (killed, out of memory, crashed)."""
+
+
+class WorkerOverMemory(WorkerDied):
+    """The watchdog stopped the worker: its resident memory passed ``limit_bytes``."""
+
+    def __init__(self, limit_bytes: int) -> None:
+        super().__init__(f"the call needed more than {limit_bytes} bytes of memory (worker_memory_bytes); "
+                         "its worker was stopped")
+        self.limit_bytes = limit_bytes
+
+
+def resident_bytes(pid: int) -> int:
+    """Resident set size of a process (Linux /proc; 0 when unknown)."""
+    try:
+        with open(f"/proc/{pid}/statm") as handle:
+            return int(handle.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
+    except (OSError, ValueError, IndexError):
+        return 0
+
+
+def _init_worker(parent: int, pid_slot: Any, memory_bytes: int | None, title: str) -> None:
+    """Worker initializer: publish the pid, name the process (``ps`` shows e.g. ``gaitlab-job-0``), one BLAS
+    thread, the memory cap, and exit as soon as the server process is gone (e.g. after kill -9), so no orphan
+    keeps running a job that the restarted server runs again."""
+    from gaitlab.workers import single_threaded_worker
+
+    pid_slot.value = os.getpid()
+    try:
+        with open("/proc/self/comm", "w") as comm:
+            comm.write(title[:15])
+    except OSError:  # not Linux: the name is only for operators
+        pass
+    single_threaded_worker()
+    if memory_bytes:
+        resource.setrlimit(resource.RLIMIT_AS, (memory_bytes, memory_bytes))
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(0.5)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="die-with-parent", daemon=True).start()
+
+
+def _is_child(pid: int) -> bool:
+    """Whether ``pid`` is still a child of this process (so a recycled pid is never signalled)."""
+    try:
+        with open(f"/proc/{pid}/stat") as handle:
+            return int(handle.read().rsplit(")", 1)[1].split()[1]) == os.getpid()
+    except (OSError, ValueError, IndexError):
+        return False
+
+
+class Worker:
+    """One worker process behind its own single-process executor."""
+
+    def __init__(self, settings: Settings, name: str) -> None:
+        self.name = name
+        self._settings = settings
+        self._context = multiprocessing.get_context("spawn")
+        self._pid = self._context.RawValue("q", 0)
+        self.over_memory = False
+        self.executor = self._new_executor()
+
+    def _new_executor(self) -> ProcessPoolExecutor:
+        self._pid.value = 0
+        self.over_memory = False
+        return ProcessPoolExecutor(max_workers=1, mp_context=self._context, initializer=_init_worker,
+                                   initargs=(os.getpid(), self._pid, self._settings.worker_address_space_bytes,
+                                             f"gaitlab-{self.name}"),
+                                   max_tasks_per_child=self._settings.worker_max_tasks)
+
+    @property
+    def pid(self) -> int | None:
+        """The worker process's pid, once it has started."""
+        return self._pid.value or None
+
+    def kill(self) -> None:
+        """SIGKILL the worker process (the executor then reports the pool broken)."""
+        pid = self.pid
+        if pid and _is_child(pid):
+            try:
+                os.kill(pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+
+    def renew(self) -> None:
+        """Replace a broken executor by a new one (its process starts on the next call)."""
+        old, self.executor = self.executor, self._new_executor()
+        old.shutdown(wait=False, cancel_futures=True)
+
+    def close(self) -> None:
+        """Stop the process at once (a running call is abandoned) and release the executor's resources."""
+        self.kill()
+        self.executor.shutdown(wait=True, cancel_futures=True)
+
+
+class SharedExecutor:
+    """A stand-in `Worker` over an executor that schedules its own processes (a Dask ``ClientExecutor``):
+    nothing to kill or renew here, the cluster replaces its workers itself."""
+
+    def __init__(self, executor: Executor, name: str) -> None:
+        self.name = name
+        self.executor = executor
+        self.pid = None
+        self.over_memory = False
+
+    def kill(self) -> None:
+        pass
+
+    def renew(self) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
+
+
+class WorkerPool:
+    """Runs calls on ``size`` workers, at most one call per worker at a time."""
+
+    def __init__(self, workers: list[Worker] | list[SharedExecutor], warm: Callable[[], Any] | None = None,
+                 memory_bytes: int | None = None) -> None:
+        self.workers = list(workers)
+        self._warm = warm
+        self.memory_bytes = memory_bytes
+        self._watchdog: asyncio.Task | None = None
+        self.closing = False  # set before a shutdown: a worker lost then is not replaced
+        self._free: asyncio.Queue[Any] = asyncio.Queue()
+        for worker in self.workers:
+            self._free.put_nowait(worker)
+
+    @classmethod
+    def local(cls, settings: Settings, size: int, name: str, warm: Callable[[], Any] | None = None) -> WorkerPool:
+        """``warm`` runs first in every new worker process (e.g. imports), also in the one replacing a dead one."""
+        return cls([Worker(settings, f"{name}-{k}") for k in range(size)], warm, settings.worker_memory_bytes)
+
+    @classmethod
+    def shared(cls, executor: Executor, size: int, name: str) -> WorkerPool:
+        """``size`` slots on one executor that runs its own workers (a Dask ``ClientExecutor``)."""
+        return cls([SharedExecutor(executor, f"{name}-{k}") for k in range(size)])
+
+    def watch(self) -> None:
+        """Start the memory watchdog (in the running event loop)."""
+        if self.memory_bytes and self._watchdog is None:
+            self._watchdog = asyncio.create_task(self._watch(self.memory_bytes))
+
+    async def _watch(self, limit: int) -> None:
+        while True:
+            await asyncio.sleep(WATCH_INTERVAL_S)
+            for worker in self.workers:
+                if worker.pid and not worker.over_memory and resident_bytes(worker.pid) > limit:
+                    log.warning("worker %s (pid %s) passed %d bytes resident; stopping it", worker.name,
+                                worker.pid, limit)
+                    worker.over_memory = True
+                    worker.kill()
+
+    def _replace(self, worker: Worker | SharedExecutor) -> None:
+        """Give ``worker`` a new process and put it back in service once ``warm`` has run there (callers wait
+        for a free worker meanwhile, rather than on a cold one that their own time limit would kill again)."""
+        if self.closing:
+            return
+        worker.renew()
+        if self._warm is None:
+            self._free.put_nowait(worker)
+            return
+        warming = asyncio.wrap_future(worker.executor.submit(self._warm))
+
+        def back(done: asyncio.Future) -> None:
+            error = None if done.cancelled() else done.exception()
+            if isinstance(error, BrokenProcessPool):  # killed while starting: start another
+                self._replace(worker)
+                return
+            if error is not None:
+                log.warning("worker %s did not start: %s", worker.name, error)
+            self._free.put_nowait(worker)
+        warming.add_done_callback(back)
+
+    async def run(self, fn: Callable[..., Any], *args: Any, timeout: float | None = None,
+                  started: Callable[[], Awaitable[None]] | None = None) -> Any:
+        """Run ``fn(*args)`` on the next free worker (``started()`` is awaited once it has one). A worker that
+        dies raises `WorkerDied` (and is replaced); when the caller is cancelled or ``timeout`` passes, the
+        worker is killed at once (its work is abandoned, nothing of it runs on) and replaced, and the
+        cancellation or TimeoutError propagates."""
+        worker = await self._free.get()
+        healthy, future = True, None
+        try:
+            if started is not None:
+                await started()
+            try:
+                future = worker.executor.submit(fn, *args)
+                return await asyncio.wait_for(asyncio.wrap_future(future), timeout)
+            except BrokenProcessPool:
+                healthy = False
+                if worker.over_memory and self.memory_bytes:
+                    raise WorkerOverMemory(self.memory_bytes) from None
+                log.warning("worker %s (pid %s) died during %s; starting a new one", worker.name, worker.pid,
+                            getattr(fn, "__name__", fn))
+                raise WorkerDied(f"the worker process died during {getattr(fn, '__name__', 'a call')}") from None
+            except (asyncio.CancelledError, TimeoutError):
+                if future is not None and not future.done():
+                    worker.kill()
+                    healthy = False
+                raise
+        finally:
+            if healthy:
+                self._free.put_nowait(worker)
+            else:
+                self._replace(worker)
+
+    def close(self) -> None:
+        """Stop every worker process at once (a running call is abandoned)."""
+        self.closing = True
+        if self._watchdog is not None:
+            self._watchdog.cancel()
+        for worker in self.workers:
+            worker.close()
