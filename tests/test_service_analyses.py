@@ -75,7 +75,7 @@ def test_bad_analysis_requests(keyed_server, recording):
         unknown = _problem(post({"dataset_id": ds["id"], "cost": "entropy"}), 422, "entropy", "cost kind")
         assert [e["location"] for e in unknown["errors"]] == ["body.cost"]
         _problem(post({"dataset_id": ds["id"], "cost": "diagonal:1"}), 422, "body.cost", "2-dimensional")
-        _problem(post({"dataset_id": ds["id"], "cost": {"kind": "matrix", "matrix": [[1.0]]}}), 422, "2 x 2")
+        _problem(post({"dataset_id": ds["id"], "cost": {"kind": "matrix", "matrix": [[1.0]]}}), 422, "dimension 1")
         _problem(post({"dataset_id": ds["id"], "direction": "z"}), 422, "direction")
         _problem(post({"dataset_id": no_power["id"], "cost": "measured"}), 422, "power")
         body = _problem(post({"dataset_id": shape_only["id"], "cost": "identity"}), 422, "shape-only")
