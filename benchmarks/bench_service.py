@@ -36,7 +36,6 @@ from benchmarks.results import publish  # noqa: E402
 from tests.service_fixtures import KEY_A, PARQUET, Server, parquet_bytes, simulated_frame  # noqa: E402
 
 
-
 class PeakMemory:
     """Peak summed RSS of a process and its children, sampled every 20 ms."""
 
@@ -60,7 +59,7 @@ class PeakMemory:
             self.peak = max(self.peak, self.rss())
             time.sleep(0.02)
 
-    def __enter__(self) -> "PeakMemory":
+    def __enter__(self) -> PeakMemory:
         self.peak = self.rss()
         self._thread.start()
         return self

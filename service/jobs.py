@@ -16,7 +16,8 @@ from __future__ import annotations
 
 import asyncio
 import logging
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 from . import tasks
 from .pools import WorkerDied, WorkerOverMemory, WorkerPool

@@ -9,7 +9,8 @@ import json
 import logging
 import re
 import secrets
-from typing import Any, Awaitable, Callable
+from collections.abc import Awaitable, Callable
+from typing import Any
 
 from .problems import PROBLEM_JSON, problem_type
 

@@ -23,9 +23,10 @@ import resource
 import signal
 import threading
 import time
+from collections.abc import Awaitable, Callable
 from concurrent.futures import Executor, ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
-from typing import Any, Awaitable, Callable
+from typing import Any
 
 from .settings import Settings
 

@@ -21,8 +21,9 @@ import shutil
 import sqlite3
 import threading
 import time
+from collections.abc import Iterable
 from pathlib import Path
-from typing import Any, Iterable
+from typing import Any
 
 from gaitlab.io import fsync_directory
 

@@ -11,9 +11,10 @@ from pathlib import Path
 from typing import Any
 
 from fastapi import Request
-from gaitlab.table import inspect_parquet
 from starlette.concurrency import run_in_threadpool
 from starlette.requests import ClientDisconnect
+
+from gaitlab.table import inspect_parquet
 
 from . import tasks
 from .problems import Problem, from_worker

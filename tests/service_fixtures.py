@@ -44,7 +44,7 @@ class Server:
     def url(self) -> str:
         return f"http://127.0.0.1:{self.port}"
 
-    def start(self, timeout: float = 60.0) -> "Server":
+    def start(self, timeout: float = 60.0) -> Server:
         log = open(self.log, "ab")
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "service.server", "--host", "127.0.0.1", "--port", str(self.port),

@@ -18,8 +18,16 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
-from tests.service_fixtures import (KEY_A, KEY_B, PARQUET, Server, parquet_bytes, peak_rss, reset_peak_rss,
-                                    simulated_frame)
+from tests.service_fixtures import (
+    KEY_A,
+    KEY_B,
+    PARQUET,
+    Server,
+    parquet_bytes,
+    peak_rss,
+    reset_peak_rss,
+    simulated_frame,
+)
 
 PROBLEM = "application/problem+json"
 MiB = 2**20
