@@ -75,6 +75,17 @@ def _write_json(path: str | Path, payload: dict[str, Any]) -> None:
 
 
 # ---------------------------------------------------------------------------------------------- simulate
+def _three_floats(text: str) -> tuple[float, float, float]:
+    """argparse type of --pose-noise: 'X,Y,THETA'."""
+    try:
+        values = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        values = ()
+    if len(values) != 3:
+        raise argparse.ArgumentTypeError(f"expected three numbers X,Y,THETA (e.g. 0.003,0.003,0.03), got {text!r}")
+    return values
+
+
 def _cmd_simulate(args: argparse.Namespace) -> int:
     from gaitlab.gaits import parse_gait_spec, Gait
     from gaitlab.simulate import simulate
@@ -91,6 +102,8 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         noise_scale=args.noise_scale,
         samples_per_cycle=args.samples_per_cycle,
         trials=args.trials,
+        shape_noise=args.shape_noise,
+        pose_noise=args.pose_noise,
     )
     table = from_frame(frame)
     write_table(table, args.output)
@@ -416,6 +429,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--noise-scale", type=float, default=1.0, help="multiplier of eta = 0.025")
     p.add_argument("--samples-per-cycle", type=int, default=200)
     p.add_argument("--trials", type=int, default=1)
+    p.add_argument("--shape-noise", type=float, default=0.0, metavar="RAD",
+                   help="tracking noise (standard deviation) on the shape angles; velocities are then estimated")
+    p.add_argument("--pose-noise", type=_three_floats, default=(0.0, 0.0, 0.0), metavar="L,L,RAD",
+                   help="tracking noise on x, y (body lengths) and theta (rad)")
     p.add_argument("-o", "--output", required=True, help="output Parquet file")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
 

@@ -33,6 +33,7 @@ from threadpoolctl import ThreadpoolController
 from gaitlab.constants import TWO_PI
 from gaitlab.errors import InputError
 from gaitlab.fourier import fourier_design
+from gaitlab.phase import cycle_groups
 
 MIN_BINS = 8                   # fewest phase bins (and windows no wider than 2 pi / MIN_BINS)
 MAX_BINS = 96                   # narrower windows cut the window-width bias of dA (see benchmarks)
@@ -41,6 +42,9 @@ N_FOLDS = 3
 RIDGE_GRID = (0.0, 1e-6, 1e-5, 1e-4, 1e-3, 1e-2, 1e-1)  # per sample, on standardized columns
 RIDGE_START = 4  # the held-out search starts at 1e-3
 RIDGE_FLOOR = 1e-12  # keeps "ridge=0" (least squares) solvable
+EIV_BIN_FACTOR = 10.0  # a noise-corrected fit's bins hold this many times the samples (its small-sample bias)
+EIV_RIDGE = 1e-4  # ridge of a noise-corrected fit unless set (held-out error on noisy regressors favours attenuation)
+RADIAL_PRIOR = 1.0  # prior weight of the radial companions of B and A, in samples per unknown (see penalty)
 
 ConnectionCoefficients = namedtuple("ConnectionCoefficients", "C B A dA")
 
@@ -69,6 +73,7 @@ class BinnedFit:
     residuals: np.ndarray         # (M, q) in-bin residual RMS
     samples_per_bin: np.ndarray   # (M,)
     n_cycles: float
+    units: "UnitStatistics | None" = None  # per-unit sufficient statistics for cheap bootstrap replicates
 
     def at(self, phi: np.ndarray) -> np.ndarray:
         """Fourier-interpolated coefficients at phi: (..., p, q)."""
@@ -89,12 +94,37 @@ def check_samples(name: str, x: np.ndarray, n: int, cols: int | None = None) -> 
     return x
 
 
-def _penalized(Gs: np.ndarray, n: np.ndarray, lam: float) -> np.ndarray:
-    """Standardized normal matrix Gs plus lam n on the diagonal of every column but the intercept (0)."""
-    out = Gs.copy()
-    k = np.arange(1, Gs.shape[-1])
-    out[..., k, k] += max(lam, RIDGE_FLOOR) * n[..., None]
-    return out
+@dataclass(frozen=True)
+class Penalty:
+    """Ridge on the column-standardized normal equations: `per_sample[k] * n + absolute[k]` on the
+    diagonal of column k (the intercept, k = 0, is free). per_sample is the ridge (floored); absolute is
+    the radial companions' prior (see `penalty`)."""
+
+    per_sample: np.ndarray  # (p,)
+    absolute: np.ndarray    # (p,)
+
+    def diagonal(self, n: np.ndarray) -> np.ndarray:
+        """(..., p - 1) diagonal shift of columns 1..p-1 for bins holding n (...,) samples."""
+        return self.per_sample[1:] * np.asarray(n)[..., None] + self.absolute[1:]
+
+    def add_to(self, Gs: np.ndarray, n: np.ndarray) -> np.ndarray:
+        """Gs (..., p, p) plus the penalty (a copy)."""
+        out = Gs.copy()
+        k = np.arange(1, Gs.shape[-1])
+        out[..., k, k] += self.diagonal(n)
+        return out
+
+
+def penalty(lam: float, p: int, radial: int) -> Penalty:
+    """The ridge lam (floored) on every standardized column, plus a prior of RADIAL_PRIOR samples per
+    unknown pulling the radial companions of B and A (the last `radial` columns but the first, the
+    intercept's) toward zero. The prior's weight is fixed while the data grow, so its share, and the
+    noise-averaging bias it leaves in B and A, falls as 1 / n (consistent), while on a short recording it
+    keeps their variance (a factor (d + 2) / 2 and more, free) from swamping the gradient."""
+    absolute = np.zeros(p)
+    if radial > 1:  # the intercept's companion (first of them) is left free: C's bias is the efficiency's
+        absolute[p - radial + 1:] = RADIAL_PRIOR * p
+    return Penalty(per_sample=np.full(p, max(lam, RIDGE_FLOOR)), absolute=absolute)
 
 
 # The binned fit is thousands of small batched solves, which a multi-threaded OpenBLAS makes about ten times
@@ -119,6 +149,10 @@ def fit_binned_regression(
     min_cycles: float,
     label: str,
     diagnostics: bool = True,
+    radial: int = 0,
+    units: np.ndarray | None = None,
+    exact_replicates: bool = False,
+    correction: Callable[[np.ndarray], np.ndarray] | None = None,
 ) -> BinnedFit:
     """Batched per-phase-bin ridge regression of targets (n, q) on features(centres, bin_index, sample_index).
 
@@ -191,6 +225,9 @@ def fit_binned_regression(
         F = N_FOLDS
         fold = (np.arange(n) * F) // n
     X = features(np.arange(M) * h, m_idx, n_idx)
+    if correction is not None and ridge is None:
+        ridge = EIV_RIDGE
+    p = X.shape[1]  # the unknowns plus the prior-held radial companions (not counted in the data checks)
     Y = targets[n_idx]
     key = m_idx * F + fold[n_idx]
     order = np.argsort(key, kind="stable")
@@ -204,6 +241,8 @@ def fit_binned_regression(
     Xt = Xp.transpose(0, 2, 1)
     G = (Xt @ Xp).reshape(M, F, p, p)
     b = (Xt @ Yp).reshape(M, F, p, q)
+    # the system solved: the noise-corrected normal matrix under errors in variables, else G itself
+    GZ, bZ = (correction(G), b) if correction is not None else (G, b)
     yy = (Yp ** 2).sum(axis=1).reshape(M, F, q)
     nf = kc.reshape(M, F).astype(float)
 
@@ -217,15 +256,16 @@ def fit_binned_regression(
 
     outer = scale[:, :, None] * scale[:, None, :]
     Gts, bts = Gt / outer, bt / scale[:, :, None]
-    if diagnostics:  # each fold's normal equations, and those of the other folds
+    Ats, ats = GZ.sum(1) / outer, bZ.sum(1) / scale[:, :, None]  # the system solved (Z = X without instruments)
+    if diagnostics:  # each fold's normal equations, and the solved system of the other folds
         Gs, bs = G / outer[:, None], b / scale[:, None, :, None]
-        Gtr, btr, ntr = Gts[:, None] - Gs, bts[:, None] - bs, nt[:, None] - nf
+        Gtr, btr, ntr = Ats[:, None] - GZ / outer[:, None], ats[:, None] - bZ / scale[:, None, :, None], nt[:, None] - nf
 
     diag = np.arange(1, p)
 
     def heldout_sse(lam: float) -> np.ndarray:
         """(q,) squared error on each left-out block of the bins fitted on the other blocks."""
-        shift = max(lam, RIDGE_FLOOR) * ntr[..., None]
+        shift = penalty(lam, p, radial).diagonal(ntr)
         Gtr[..., diag, diag] += shift  # penalize in place (no copy of the M x F normal matrices)
         try:
             theta = np.linalg.solve(Gtr, btr)
@@ -260,18 +300,21 @@ def fit_binned_regression(
         if diagnostics:
             sse_by_lam[lam_best] = heldout_sse(lam_best)
 
+    pen = penalty(lam_best, p, radial)
+    H = pen.add_to(Ats, nt)
     if diagnostics:
-        inv = np.linalg.inv(_penalized(Gts, nt, lam_best))
-        beta_s = inv @ bts
+        inv = np.linalg.inv(H)
+        beta_s = inv @ ats
     else:
-        beta_s = np.linalg.solve(_penalized(Gts, nt, lam_best), bts)
+        beta_s = np.linalg.solve(H, ats)
     sse = yy.sum(1) - 2 * np.einsum("mpq,mpq->mq", beta_s, bts) + np.einsum("mpq,mpr,mrq->mq", beta_s, Gts, beta_s, optimize=True)
     beta = beta_s / scale[:, :, None]
     se = heldout_r2 = heldout_r2_mean = conditioning = None
     if diagnostics:
         sigma2 = np.maximum(sse, 0.0) / np.maximum(nt[:, None] - p, 1.0)
         se = np.sqrt(np.einsum("mii->mi", inv)[:, :, None] * sigma2[:, None, :]) / scale[:, :, None]
-        mean_tr = btr[:, :, 0] / np.maximum(ntr, 1.0)[..., None]
+        mean_tr = bs[:, :, 0].sum(1)[:, None] - bs[:, :, 0]
+        mean_tr = mean_tr / np.maximum(ntr, 1.0)[..., None]
         sse_mean = (yy - 2 * mean_tr * bs[:, :, 0] + nf[..., None] * mean_tr ** 2).sum((0, 1))
         heldout_r2, heldout_r2_mean = 1 - sse_by_lam[lam_best] / sst, 1 - sse_mean / sst
         ms = mean[:, 1:] / scale[:, 1:]
@@ -294,13 +337,109 @@ def fit_binned_regression(
             res = Yb - basis @ np.linalg.lstsq(basis, Yb, rcond=None)[0]
             gcv.append(float((res ** 2 * wts).sum() / (M * (1 - (2 * k + 1) / M) ** 2)))
         K = int(np.argmin(gcv))
-    basis = fourier_design(centres, K)
-    fourier = np.linalg.lstsq(basis, Yb, rcond=None)[0].reshape(2 * K + 1, p, q)
+    smoother = np.linalg.pinv(fourier_design(centres, K))  # (2K+1, M): bin estimates -> Fourier coefficients
+    fourier = (smoother @ Yb).reshape(2 * K + 1, p, q)
+    stats = None
+    if units is not None:
+        units = np.asarray(units)
+        if exact_replicates and correction is not None:
+            raise ValueError(f"{label}: exact replicates are for least-squares fits, not noise-corrected ones")
+        # a unit's share of the noise correction (G - G_hat) beta: its share of the bin's samples
+        corrected = np.einsum("mpr,mrq->mpq", (Gt - GZ.sum(1)), beta) / nt[:, None, None]
+        stats = _unit_statistics(units[n_idx], int(units.max()) + 1, m_idx, X, Y, beta, beta_s, scale, H, pen,
+                                 smoother, M, exact_replicates, corrected)
     return BinnedFit(
         phase_bins=centres, window=w, bin_coefficients=beta, bin_std_errors=se, fourier=fourier,
         smoothing_order=K, ridge=lam_best, cv_scores=scores, heldout_r2=heldout_r2,
         heldout_r2_mean=heldout_r2_mean, conditioning=conditioning,
-        residuals=np.sqrt(np.maximum(sse, 0.0) / nt[:, None]), samples_per_bin=counts, n_cycles=cycles)
+        residuals=np.sqrt(np.maximum(sse, 0.0) / nt[:, None]), samples_per_bin=counts, n_cycles=cycles,
+        units=stats)
+
+
+@dataclass(frozen=True)
+class UnitStatistics:
+    """Per resampling unit (a cycle) sufficient statistics of a binned fit, for bootstrap replicates that
+    re-weight units instead of refitting.
+
+    influence (U, 2K+1, p, q): the one-step change of the Fourier coefficients per unit weight,
+    H_m^-1 s_mu mapped through the bins' standardization and the Fourier smoother, where s_mu =
+    X_mu^T e_mu - ridge * n_mu * beta_m is the unit's share of bin m's penalized normal equations at the
+    fitted coefficients (sum_u w_u s_mu - prior = 0 is the reweighted fit's equation, so
+    beta(w) = beta + H^-1 sum_u (w_u - 1) s_mu + O(|w - 1|^2)).
+    With exact statistics also grams (M, U, p, p), moments (M, U, p, q), counts (M, U) of the raw design,
+    and the penalty, smoother and fitted coefficients to re-solve the reweighted equations exactly."""
+
+    n_units: int
+    fourier: np.ndarray            # (2K+1, p, q) the fit's own
+    influence: np.ndarray          # (U, 2K+1, p, q)
+    penalty: Penalty
+    smoother: np.ndarray           # (2K+1, M)
+    grams: np.ndarray | None = None    # (M, U, p, p)
+    moments: np.ndarray | None = None  # (M, U, p, q)
+    counts: np.ndarray | None = None   # (M, U)
+
+    def linear(self, weights: np.ndarray) -> np.ndarray:
+        """(B, 2K+1, p, q) one-step replicates for unit weights (B, U)."""
+        return self.fourier + np.einsum("bu,ukpq->bkpq", weights - 1.0, self.influence, optimize=True)
+
+    def exact(self, weights: np.ndarray) -> np.ndarray:
+        """(B, 2K+1, p, q) replicates re-solving each bin's reweighted normal equations (standardization
+        and ridge recomputed as a refit on data with unit u repeated w_u times would)."""
+        if self.grams is None:
+            raise ValueError("exact replicates need the per-unit Gram matrices: fit with exact_replicates=True")
+        out = np.empty((len(weights),) + self.fourier.shape)
+        M, _, p, q = self.moments.shape
+        for i, w in enumerate(weights):
+            G = np.einsum("u,mupr->mpr", w, self.grams)
+            b = np.einsum("u,mupq->mpq", w, self.moments)
+            n = self.counts @ w
+            if np.any(n <= 0):
+                raise ValueError("a replicate's weights leave a phase bin without samples")
+            mean = G[:, 0, :] / n[:, None]
+            scale = np.sqrt(np.maximum(np.einsum("mii->mi", G) / n[:, None] - mean ** 2, 0.0))
+            scale[scale <= 1e-12 * max(scale.max(), 1e-300)] = 1.0
+            scale[:, 0] = 1.0
+            Gs = G / (scale[:, :, None] * scale[:, None, :])
+            beta = np.linalg.solve(self.penalty.add_to(Gs, n), b / scale[:, :, None]) / scale[:, :, None]
+            out[i] = (self.smoother @ beta.reshape(M, p * q)).reshape(self.fourier.shape)
+        return out
+
+
+def _unit_statistics(unit: np.ndarray, U: int, m_idx: np.ndarray, X: np.ndarray, Y: np.ndarray, beta: np.ndarray,
+                     beta_s: np.ndarray, scale: np.ndarray, H: np.ndarray, pen: Penalty, smoother: np.ndarray,
+                     M: int, exact: bool, correction: np.ndarray) -> UnitStatistics:
+    """UnitStatistics of a fit from its (pair) design X, targets Y and pair units; one bin at a time (memory
+    stays at one bin's pairs x p x q). correction (M, p, q): per sample, the noise correction (G - G_hat) beta
+    of an errors-in-variables fit (zero for least squares), shared by the units by their sample counts."""
+    p, q = X.shape[1], Y.shape[1]
+    resid = Y - np.einsum("np,npq->nq", X, beta[m_idx], optimize=True)
+    ridge = pen.per_sample.copy()
+    ridge[0] = 0.0
+    influence = np.zeros((U, smoother.shape[0], p, q))
+    grams = np.zeros((M, U, p, p)) if exact else None
+    moments = np.zeros((M, U, p, q)) if exact else None
+    counts = np.zeros((M, U))
+    order = np.argsort(m_idx, kind="stable")
+    bounds = np.searchsorted(m_idx[order], np.arange(M + 1))
+    for m in range(M):
+        rows = order[bounds[m]:bounds[m + 1]]
+        onehot = np.zeros((U, rows.size))
+        onehot[unit[rows], np.arange(rows.size)] = 1.0
+        counts[m] = onehot.sum(1)
+        Xs = X[rows] / scale[m]
+        score = (onehot @ (Xs[:, :, None] * resid[rows][:, None, :]).reshape(rows.size, p * q)).reshape(U, p, q)
+        score += counts[m][:, None, None] * (correction[m] / scale[m][:, None])[None]
+        score -= (ridge[:, None] * beta_s[m])[None] * counts[m][:, None, None]
+        infl = np.linalg.solve(H[m], score.transpose(1, 0, 2).reshape(p, U * q)).reshape(p, U, q).transpose(1, 0, 2)
+        influence += smoother[:, m][None, :, None, None] * (infl / scale[m][None, :, None])[:, None]
+        if exact:
+            for u in np.flatnonzero(counts[m]):
+                xu = X[rows[unit[rows] == u]]
+                grams[m, u] = xu.T @ xu
+                moments[m, u] = xu.T @ Y[rows[unit[rows] == u]]
+    fourier = (smoother @ beta.reshape(M, p * q)).reshape(-1, p, q)
+    return UnitStatistics(n_units=U, fourier=fourier, influence=influence, penalty=pen, smoother=smoother,
+                          grams=grams, moments=moments, counts=counts if exact else None)
 
 
 def prediction_inputs(phase, r, r_dot, d: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -315,6 +454,42 @@ def prediction_inputs(phase, r, r_dot, d: int) -> tuple[np.ndarray, np.ndarray, 
         raise InputError(f"predict: need r and r_dot (..., {d}) and phase broadcastable to r's leading axes; "
                          f"got r {r.shape}, r_dot {r_dot.shape}, phase {phase.shape}")
     return np.broadcast_to(phase, r.shape[:-1]), r, r_dot
+
+
+def bin_precision(delta: np.ndarray, m_idx: np.ndarray, M: int) -> np.ndarray:
+    """(M, d, d) inverse second moment about the cycle point, E[delta delta^T]^-1, of each phase bin's
+    (sample, bin) pairs: the metric of the radial companions (floored at 1e-9 of its mean trace)."""
+    d = delta.shape[1]
+    counts = np.bincount(m_idx, minlength=M).astype(float)
+    outer = (delta[:, :, None] * delta[:, None, :]).reshape(-1, d * d)
+    S = np.stack([np.bincount(m_idx, outer[:, k], minlength=M) for k in range(d * d)], -1).reshape(M, d, d)
+    S /= np.maximum(counts, 1.0)[:, None, None]
+    S += 1e-9 * max(float(np.trace(S, axis1=1, axis2=2).mean()) / d, 1e-300) * np.eye(d)
+    return np.linalg.inv(S)
+
+
+def radial_precision(cycle, centres: np.ndarray, delta: np.ndarray, m_idx: np.ndarray) -> np.ndarray:
+    """(M, d, d) metric of the radial companions at the bin centres: the inverse of the cycle's off-cycle
+    covariance C(phi) where the cycle has one (LimitCycle; fixed by the cycle, so a refit on resampled cycles
+    has the same design), else `bin_precision` of the pairs."""
+    if callable(getattr(cycle, "covariance", None)):
+        return np.linalg.inv(cycle.covariance(centres))
+    return bin_precision(delta, m_idx, centres.size)
+
+
+def interpolate_bins(values: np.ndarray, phi: np.ndarray) -> np.ndarray:
+    """Periodic piecewise-linear interpolation in phase of per-bin values (M, ...) given at 2 pi m / M."""
+    M = values.shape[0]
+    x = np.mod(np.asarray(phi, dtype=float), TWO_PI) * (M / TWO_PI)
+    k = np.minimum(np.floor(x).astype(int), M - 1)
+    t = (x - k).reshape(k.shape + (1,) * (values.ndim - 1))
+    return (1.0 - t) * values[k] + t * values[(k + 1) % M]
+
+
+def cycle_units(phase: np.ndarray) -> np.ndarray:
+    """Resampling units 0..U-1, one per whole cycle: a new unit where floor(phase / 2 pi) changes or the
+    phase jumps by more than pi (gaitlab.phase.cycle_groups)."""
+    return cycle_groups(np.asarray(phase, dtype=float)).astype(np.int64)
 
 
 def min_cycles(d: int) -> float:
@@ -347,14 +522,17 @@ class PhaseBinnedRegression:
     MIN_PER_UNKNOWN = 3.0
 
     def __init__(self, phase_bins: int | None = None, window: float | None = None,
-                 smoothing_order: int | None = None, ridge: float | None = None, diagnostics: bool = True) -> None:
+                 smoothing_order: int | None = None, ridge: float | None = None, diagnostics: bool = True,
+                 exact_replicates: bool = False) -> None:
         self.phase_bins = phase_bins
         self.window = window
         self.smoothing_order = smoothing_order
         self.ridge = ridge
         self.diagnostics = diagnostics
+        self.exact_replicates = exact_replicates
 
-    def _fit_bins(self, phase, r, r_dot, y: np.ndarray, name: str, columns: int, cycle, groups) -> BinnedFit:
+    def _fit_bins(self, phase, r, r_dot, y: np.ndarray, name: str, columns: int, cycle, groups,
+                  units=None, noise=None) -> BinnedFit:
         """Check the samples, regress the response y (n, columns), called ``name`` in errors, per phase bin
         on the re-centred design; set the learned state."""
         phase = check_samples("phase", np.reshape(phase, (-1, 1)), np.size(phase))[:, 0]
@@ -365,17 +543,36 @@ class PhaseBinnedRegression:
         y = np.asarray(y, dtype=float)
         y = check_samples(name, y[:, None] if y.ndim == 1 else y, n, columns)
         rate = float(cycle.phase_rate_)
+        if units is None:
+            units = cycle_units(phase)
+        units = np.asarray(units)
+        if units.shape != (n,) or not np.issubdtype(units.dtype, np.integer) or units.min() < 0:
+            raise ValueError(f"units: expected ({n},) non-negative integer labels (one resampling unit, e.g. a "
+                             f"cycle, per sample), got {units.dtype} {units.shape}")
+
+        correction = None
+        if noise is not None:
+            correction = self.noise_correction(d, *(np.broadcast_to(np.asarray(v, float), (d,)) for v in noise))
+        self.radial_ = self.radial_columns(d) if noise is None else 0
+        precision = {}
 
         def design(centres, m_idx, n_idx):
-            theta, theta_dot = cycle.shape(centres), cycle.derivative(centres) * rate
-            return self.features(r[n_idx] - theta[m_idx], r_dot[n_idx] - theta_dot[m_idx])
+            theta, theta_dot = cycle.shape(centres)[m_idx], cycle.derivative(centres)[m_idx] * rate
+            delta = r[n_idx] - theta
+            precision["bins"] = radial_precision(cycle, centres, delta, m_idx) if self.radial_ else None
+            pm = None if precision["bins"] is None else precision["bins"][m_idx]
+            return self._augmented(delta, r_dot[n_idx] - theta_dot, pm)
 
         fit = fit_binned_regression(
-            phase, y, design, self.unknowns(d), phase_bins=self.phase_bins, window=self.window,
+            phase, y, design, self.unknowns(d) + min(self.radial_, 1), phase_bins=self.phase_bins,
+            window=self.window,
             smoothing_order=self.smoothing_order, ridge=self.ridge, groups=groups,
-            target_per_unknown=self.TARGET_PER_UNKNOWN, min_per_unknown=self.MIN_PER_UNKNOWN,
-            min_cycles=min_cycles(d), label=f"{type(self).__name__} (d={d})", diagnostics=self.diagnostics)
+            target_per_unknown=self.TARGET_PER_UNKNOWN * (EIV_BIN_FACTOR if noise is not None else 1.0),
+            min_per_unknown=self.MIN_PER_UNKNOWN,
+            min_cycles=min_cycles(d), label=f"{type(self).__name__} (d={d})", diagnostics=self.diagnostics,
+            radial=self.radial_, units=units, exact_replicates=self.exact_replicates, correction=correction)
         self.fit_ = fit
+        self.precision_ = precision["bins"]
         self.cycle_ = cycle
         self.phase_rate_ = rate
         self.dim_ = d
@@ -386,12 +583,63 @@ class PhaseBinnedRegression:
         self.conditioning_ = fit.conditioning
         self.samples_per_bin_ = fit.samples_per_bin
         self.n_cycles_ = fit.n_cycles
+        self.n_units_ = fit.units.n_units
         return fit
+
+    def bootstrap_coefficients(self, weights: np.ndarray, exact: bool = False) -> np.ndarray:
+        """Fourier coefficients (B, 2K+1, p, q) (layout of `fit_.fourier`) of B replicate fits that weight
+        resampling unit u (a cycle, see `fit`'s units) by weights[b, u] >= 0, without refitting: bins,
+        window, smoothing order, ridge and the cycle are the fit's. Default: one step of the reweighted
+        normal equations from the fit at its column scales (first order in w - 1 but for the weights' effect
+        on the standardization of the ridge and prior, within 15 % of the exact change in the tests; the
+        multiplier bootstrap of the per-bin regressions). exact=True re-solves them (fit with exact_replicates=True), equal to a
+        refit on the data with every unit repeated w_u times."""
+        w = np.asarray(weights, dtype=float)
+        if w.ndim != 2 or w.shape[1] != self.n_units_ or not np.isfinite(w).all() or (w < 0).any():
+            raise ValueError(f"weights: expected finite (B, {self.n_units_}) weights >= 0 (one per resampling "
+                             f"unit), got shape {w.shape}")
+        return self.fit_.units.exact(w) if exact else self.fit_.units.linear(w)
+
+    def replicates(self, weights: np.ndarray, exact: bool = False) -> list:
+        """B fitted copies of this regression whose coefficients are `bootstrap_coefficients(weights)`
+        (shallow copies: they share everything else with this fit)."""
+        import copy
+        from dataclasses import replace
+
+        out = []
+        for fourier in self.bootstrap_coefficients(weights, exact):
+            rep = copy.copy(self)
+            rep.fit_ = replace(self.fit_, fourier=fourier, units=None)
+            out.append(rep)
+        return out
 
     def _design_at(self, phase: np.ndarray, r: np.ndarray, r_dot: np.ndarray) -> np.ndarray:
         """Design rows of each sample expanded at its own phase (footnote 3)."""
         cycle = self.cycle_
-        return self.features(r - cycle.shape(phase), r_dot - cycle.derivative(phase) * self.phase_rate_)
+        precision = None if self.precision_ is None else interpolate_bins(self.precision_, phase)
+        return self._augmented(r - cycle.shape(phase), r_dot - cycle.derivative(phase) * self.phase_rate_,
+                               precision)
+
+    def _augmented(self, delta: np.ndarray, delta_dot: np.ndarray, precision: np.ndarray | None) -> np.ndarray:
+        """`features` plus the radial companions X_k q, q = delta^T S^-1 delta (S the bin's second moment of
+        delta, `bin_precision`), of the first `radial_columns` design columns (module docstring)."""
+        X = self.features(delta, delta_dot)
+        k = self.radial_
+        if not k:
+            return X
+        q = np.einsum("...i,...ij,...j->...", delta, precision, delta)
+        return np.concatenate([X, X[..., :k] * q[..., None]], axis=-1)
+
+    @staticmethod
+    def radial_columns(d: int) -> int:
+        """How many leading design columns get a radial companion (0: none; subclasses override)."""
+        return 0
+
+    @staticmethod
+    def noise_correction(d: int, var_delta: np.ndarray, var_delta_dot: np.ndarray):
+        """G -> G_hat, the normal matrix corrected for measurement noise (see ConnectionRegression); a
+        design without one raises."""
+        raise ValueError("this regression has no measurement-noise correction")
 
 
 class ConnectionRegression(PhaseBinnedRegression):
@@ -405,23 +653,76 @@ class ConnectionRegression(PhaseBinnedRegression):
     def unknowns(d: int) -> int:
         return 1 + 2 * d + d * d
 
+    @staticmethod
+    def radial_columns(d: int) -> int:
+        """C, B and A (the columns 1, delta, delta_dot) get radial companions: see the module docstring."""
+        return 1 + 2 * d
+
     def fit(self, phase: np.ndarray, r: np.ndarray, r_dot: np.ndarray, xi: np.ndarray, cycle,
-            groups: np.ndarray | None = None) -> "ConnectionRegression":
+            groups: np.ndarray | None = None, units: np.ndarray | None = None,
+            noise: tuple[np.ndarray, np.ndarray] | None = None) -> "ConnectionRegression":
         """Fit eq. 12 per phase bin. phase (n,) (wrapped or unwrapped), r, r_dot (n, d), xi (n, 3) body
-        velocity; cycle has shape(phi), derivative(phi), phase_rate_. groups (n,) optional held-out blocks."""
-        self.residuals_ = self._fit_bins(phase, r, r_dot, xi, "xi", 3, cycle, groups).residuals
+        velocity; cycle has shape(phi), derivative(phi), phase_rate_. groups (n,) optional held-out blocks;
+        units (n,) resampling units 0..U-1 of `bootstrap_coefficients` (default: cycles, `cycle_units`);
+        noise (var_r, var_r_dot) (d,) or scalars: variances of white measurement noise on r and on r_dot
+        (independent of each other at a sample, as a symmetric derivative filter makes them), for the
+        errors-in-variables fit (`noise_correction`; eq. 13's design without radial companions, ridge
+        EIV_RIDGE unless set)."""
+        self.residuals_ = self._fit_bins(phase, r, r_dot, xi, "xi", 3, cycle, groups, units, noise).residuals
         return self
+
+    @staticmethod
+    def noise_correction(d: int, var_delta: np.ndarray, var_delta_dot: np.ndarray):
+        """The adjusted-least-squares correction of eq. 13's normal matrix for white Gaussian measurement
+        noise u on the 2d regressors z = (delta, delta_dot), independent across coordinates (variances s_v).
+
+        Every column of eq. 13 is a product of distinct coordinates (1, z_v, z_v z_w), so an entry of the
+        observed X^T X is sum_n prod_{v in S_k & S_l} (z_v + u_v)^2 prod_{v in S_k ^ S_l} (z_v + u_v), whose
+        noise bias is removed by the Hermite identity E[(z + u)^2 - s] = z^2: G_hat_kl = sum over subsets T of
+        the shared coordinates of (-1)^|T| prod_T s_v G_raw[S_k - T, S_l - T], and every S_k - T is again a
+        column of eq. 13. X^T y needs no correction (the response's noise, from the pose, is independent).
+        Then E[G_hat] = E[X_true^T X_true] and G_hat b = X^T y is consistent: the measurement noise no longer
+        biases A, B and dA toward zero (the errors-in-variables attenuation). Returns G -> G_hat for raw
+        normal matrices (..., p, p) whose column 0 is the intercept (G[..., 0, 0] = n)."""
+        s = np.concatenate([np.asarray(var_delta, float), np.asarray(var_delta_dot, float)])  # z = (delta, delta_dot)
+        sets = [()] + [(j,) for j in range(d)] + [(d + i,) for i in range(d)] + \
+               [(j, d + i) for i in range(d) for j in range(d)]  # column 1 + 2d + i d + j: delta_dot_i delta_j
+        column = {frozenset(v): k for k, v in enumerate(sets)}
+        single = []
+        for v in range(2 * d):
+            rows = [k for k, S in enumerate(sets) if v in S]
+            src = [column[frozenset(sets[k]) - {v}] for k in rows]
+            single.append((s[v], np.array(rows), np.array(src)))
+        pairs = np.array([column[frozenset((j, d + i))] for i in range(d) for j in range(d)])
+        pair_var = np.array([s[d + i] * s[j] for i in range(d) for j in range(d)])
+
+        def correct(G: np.ndarray) -> np.ndarray:
+            out = G.copy()
+            for var, rows, src in single:
+                out[..., rows[:, None], rows[None, :]] -= var * G[..., src[:, None], src[None, :]]
+            out[..., pairs, pairs] += pair_var * G[..., 0, 0][..., None]
+            return out
+
+        return correct
 
     def _unpack(self, beta: np.ndarray) -> ConnectionCoefficients:
         d = self.dim_
         bt = np.swapaxes(beta, -1, -2)  # (..., 3, p)
         return ConnectionCoefficients(
             C=bt[..., 0], B=bt[..., 1:1 + d], A=bt[..., 1 + d:1 + 2 * d],
-            dA=bt[..., 1 + 2 * d:].reshape(bt.shape[:-1] + (d, d)))
+            dA=bt[..., 1 + 2 * d:1 + 2 * d + d * d].reshape(bt.shape[:-1] + (d, d)))
 
     def coefficients(self, phi: np.ndarray) -> ConnectionCoefficients:
         """C (...,3), B (...,3,d), A (...,3,d), dA (...,3,d,d) (dA[k,i,j] = dA^k_i/dr_j) at phase phi."""
         return self._unpack(self.fit_.at(phi))
+
+    def radial_coefficients(self, phi: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Coefficients (R_C (..., 3), R_B (..., 3, d), R_A (..., 3, d)) of the radial companions at phase
+        phi: `predict` adds q (R_C + R_B delta + R_A delta_dot), q = delta^T S(phi)^-1 delta (zero on the
+        cycle, where C, B, A, dA alone give the body velocity and its first derivatives)."""
+        d = self.dim_
+        bt = np.swapaxes(self.fit_.at(phi), -1, -2)[..., self.unknowns(d):]
+        return bt[..., 0], bt[..., 1:1 + d], bt[..., 1 + d:1 + 2 * d]
 
     def bin_coefficients(self) -> ConnectionCoefficients:
         """The unsmoothed per-bin estimates at `phase_bins_`."""

@@ -78,10 +78,12 @@ class MetricRegression(PhaseBinnedRegression):
     unknowns = staticmethod(metric_unknowns)
 
     def fit(self, phase: np.ndarray, r: np.ndarray, r_dot: np.ndarray, power: np.ndarray, cycle,
-            groups: np.ndarray | None = None) -> "MetricRegression":
+            groups: np.ndarray | None = None, units: np.ndarray | None = None) -> "MetricRegression":
         """Fit eq. 24 per phase bin; power (n,) is the instantaneous cost rate P = s_dot^2 (measured values
-        may dip below zero with sensor noise; they are regressed as they are)."""
-        fit = self._fit_bins(phase, r, r_dot, power, "power", 1, cycle, groups)
+        may dip below zero with sensor noise; they are regressed as they are). groups, units as in
+        ConnectionRegression.fit (no measurement-noise correction: eq. 24's squares of delta_dot need higher
+        Hermite terms, not implemented)."""
+        fit = self._fit_bins(phase, r, r_dot, power, "power", 1, cycle, groups, units)
         self.residuals_ = fit.residuals[:, 0]
         d = self.dim_
         t = d * (d + 1) // 2

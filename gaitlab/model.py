@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import copy
 from collections import namedtuple
+from dataclasses import dataclass
 from typing import Any, Sequence
 
 import numpy as np
@@ -77,19 +78,27 @@ class LocalModel:
     regression (eq. 12-13) and a cost metric (eq. 14 from a power column, or a named hypothesis).
 
     Settings: `cost` ("measured" or a `parse_cost` spec or a CostModel); unfitted `phaser`, `cycle`,
-    `connection`, `metric` estimators to use instead of the defaults (copied, not modified).
+    `connection`, `metric` estimators to use instead of the defaults (copied, not modified);
+    `shape_noise`: white measurement (tracking) noise on the recorded shapes, a standard deviation in rad
+    or "estimate" (`tracking_noise_variance`); the connection is then fitted with the errors-in-variables
+    correction (ConnectionRegression.noise_correction) for that noise on r and, through the table's
+    derivative filter (`derivative_noise_gain`), on r_dot (None: no correction; the metric is not corrected).
+    Learned with it: `shape_noise_` (d,) standard deviations used.
     Learned: `phaser_`, `phase_` (per row, tables concatenated), `cycle_`, `connection_`, `metric_` (or None),
-    `cost_`, `phase_rate_`, `dim_`, `quality_`.
+    `cost_`, `phase_rate_`, `dim_`, `quality_`, `cycle_units_` (per row: its whole cycle, numbered 0..U-1 by
+    (table, trial, floor(phase / 2 pi)) in sorted order) and `n_units_` U, the resampling units of
+    `replicates`.
     """
 
     def __init__(self, cost: str | CostModel = "measured", phaser: Phaser | None = None,
                  cycle: LimitCycle | None = None, connection: ConnectionRegression | None = None,
-                 metric: MetricRegression | None = None) -> None:
+                 metric: MetricRegression | None = None, shape_noise: float | str | None = None) -> None:
         self.cost = cost
         self.phaser = phaser
         self.cycle = cycle
         self.connection = connection
         self.metric = metric
+        self.shape_noise = shape_noise
 
     def fit(self, table: TrajectoryTable | Sequence[TrajectoryTable]) -> "LocalModel":
         """Phase (Phaser on the shapes), cycle, connection and metric from one or more tables.
@@ -116,6 +125,8 @@ class LocalModel:
         trials = [tr for t in tables for tr in t.trials()]
         self.phaser_.fit([tr.shapes() for tr in trials], [tr.times() for tr in trials])
         phases = [self.phaser_.transform(t) for t in tables]
+        if self.shape_noise is not None:
+            phases = [smoothed_phase(t, ph) for t, ph in zip(tables, phases)]
         phase = np.concatenate(phases)
         rate = np.concatenate([trial_phase_rate(t, ph) for t, ph in zip(tables, phases)])
         r = np.concatenate([t.shapes() for t in tables])
@@ -124,13 +135,27 @@ class LocalModel:
 
         self.cycle_ = copy.deepcopy(self.cycle) if self.cycle is not None else LimitCycle()
         self.cycle_.fit(phase, r, r_dot, rate)
+        self.cycle_units_ = cycle_units_of(tables, phases)
+        self.n_units_ = int(self.cycle_units_.max()) + 1
+        noise, self.shape_noise_ = None, None
+        if self.shape_noise is not None:
+            if isinstance(self.shape_noise, str):
+                if self.shape_noise != "estimate":
+                    raise ValueError(f"shape_noise: a standard deviation in rad or 'estimate', got {self.shape_noise!r}")
+                var = np.mean([tracking_noise_variance(t, ph, self.cycle_) for t, ph in zip(tables, phases)], axis=0)
+            elif not (np.isscalar(self.shape_noise) and float(self.shape_noise) >= 0):
+                raise ValueError(f"shape_noise: a standard deviation >= 0 in rad or 'estimate', got {self.shape_noise!r}")
+            else:
+                var = np.full(d, float(self.shape_noise) ** 2)
+            self.shape_noise_ = np.sqrt(var)
+            noise = (var, var * np.mean([derivative_noise_gain(t) for t in tables]))
         self.connection_ = copy.deepcopy(self.connection) if self.connection is not None else ConnectionRegression()
-        self.connection_.fit(phase, r, r_dot, xi, self.cycle_)
+        self.connection_.fit(phase, r, r_dot, xi, self.cycle_, units=self.cycle_units_, noise=noise)
         self.metric_ = None
         if measured:
             power = np.concatenate([t.power() for t in tables])
             self.metric_ = copy.deepcopy(self.metric) if self.metric is not None else MetricRegression()
-            self.metric_.fit(phase, r, r_dot, power, self.cycle_)
+            self.metric_.fit(phase, r, r_dot, power, self.cycle_, units=self.cycle_units_)
             self.cost_ = MeasuredCost(self.metric_)
         else:
             self.cost_ = cost
@@ -209,6 +234,22 @@ class LocalModel:
         self._check()
         return self.connection_.coefficients(phi)
 
+    def replicates(self, weights: np.ndarray, exact: bool = False) -> list["ReplicateModel"]:
+        """B bootstrap replicates of the fitted model, without refitting: resampling unit u (a whole cycle,
+        `cycle_units_`) weighted weights[b, u] >= 0 in replicate b ((B, n_units_), e.g. moving-block
+        bootstrap counts). The connection and a measured metric come from their regressions'
+        `bootstrap_coefficients` (per-cycle sufficient statistics: one step of the reweighted normal
+        equations, or with exact=True and regressions fitted with exact_replicates=True the exact re-solve);
+        the phase, the cycle, a cost hypothesis and every setting are the fitted model's, so the replicates
+        measure the sampling noise of the model of the same gait."""
+        self._check()
+        connections = self.connection_.replicates(weights, exact)
+        metrics = self.metric_.replicates(weights, exact) if self.metric_ is not None else [None] * len(connections)
+        return [ReplicateModel(cycle_=self.cycle_, connection_=con, metric_=met,
+                               cost_=MeasuredCost(met) if met is not None else self.cost_,
+                               phase_rate_=self.phase_rate_, dim_=self.dim_)
+                for con, met in zip(connections, metrics)]
+
     def covariance(self, phi: np.ndarray) -> np.ndarray:
         """Noise covariance C(phi) (..., d, d) of the off-cycle offset (validity region, eq. 22)."""
         self._check()
@@ -241,6 +282,86 @@ class LocalModel:
         with np.errstate(divide="ignore", invalid="ignore"):
             efficiency = g[..., DIRECTIONS[direction]] / cost
         return ModelEvaluation(displacement=g, cost=cost, efficiency=efficiency)
+
+
+@dataclass(frozen=True)
+class ReplicateModel:
+    """A bootstrap replicate of a LocalModel (`LocalModel.replicates`): what the efficiency and gradient
+    code reads (`coefficients`, `cycle_`, `cost_`, `phase_rate_`; `covariance` is the cycle's)."""
+
+    cycle_: Any
+    connection_: Any
+    metric_: Any
+    cost_: Any
+    phase_rate_: float
+    dim_: int
+
+    def coefficients(self, phi: np.ndarray):
+        return self.connection_.coefficients(phi)
+
+    def covariance(self, phi: np.ndarray) -> np.ndarray:
+        return self.cycle_.covariance(phi)
+
+
+def smoothed_phase(table: TrajectoryTable, phase: np.ndarray) -> np.ndarray:
+    """The estimated phase smoothed over about half a cycle (Savitzky-Golay, cubic, per trial).
+
+    Under tracking noise the Phaser's phase carries each sample's own shape noise (its Hilbert angle reads
+    the sample), so binning samples by it selects on their noise (the tangential part of the noise is
+    absorbed into the phase) and the regressors' noise is no longer what the correction assumes; a phase
+    smoothed over many samples depends on any one of them by O(1 / window) only."""
+    from scipy.signal import savgol_filter
+
+    out = np.array(phase, dtype=float)
+    labels = table.trial_labels()
+    for k in np.unique(labels):
+        rows = np.flatnonzero(labels == k)
+        per_cycle = rows.size * TWO_PI / max(out[rows[-1]] - out[rows[0]], 1e-12)
+        window = int(max(5, per_cycle // 2)) | 1
+        if rows.size > window:
+            out[rows] = savgol_filter(out[rows], window, 3)
+    return out
+
+
+def derivative_noise_gain(table: TrajectoryTable) -> float:
+    """Variance of the table's velocity estimate (`estimate_derivative`) per unit variance of white noise on
+    the positions: sum_k w_k^2 of its weights, from its response to a unit impulse at a trial's middle row."""
+    from gaitlab.table import estimate_derivative
+
+    rows = np.flatnonzero(table.trial_labels() == table.trial_labels()[0])
+    t = table.times()[rows]
+    impulse = np.zeros(t.size)
+    impulse[t.size // 2] = 1.0
+    return float(np.sum(estimate_derivative(t, impulse) ** 2))
+
+
+def tracking_noise_variance(table: TrajectoryTable, phase: np.ndarray, cycle: Any) -> np.ndarray:
+    """Per joint, the variance of white measurement noise on the shapes, from the high-frequency residual:
+    second differences e_{i+L} - 2 e_i + e_{i-L} of the off-cycle offsets e = r - theta(phase) have variance
+    6 s^2 + c L + k L^4 (white noise, the Brownian-like process noise of eq. 18, the residual smooth
+    motion); V_L for L = 1..4 fitted by least squares gives s^2 (floored at 0)."""
+    e = np.asarray(table.shapes(), float) - cycle.shape(np.asarray(phase, float))
+    labels = table.trial_labels()
+    lags = np.arange(1, 5)
+    V = np.zeros((lags.size, e.shape[1]))
+    for i, L in enumerate(lags):
+        parts = []
+        for k in np.unique(labels):
+            x = e[labels == k]
+            parts.append(x[2 * L:] - 2 * x[L:-L] + x[:-2 * L])
+        V[i] = np.mean(np.concatenate(parts) ** 2, axis=0)
+    design = np.column_stack([np.full(lags.size, 6.0), lags, lags ** 4.0])
+    return np.maximum(np.linalg.lstsq(design, V, rcond=None)[0][0], 0.0)
+
+
+def cycle_units_of(tables: Sequence[TrajectoryTable], phases: Sequence[np.ndarray]) -> np.ndarray:
+    """Per row of the concatenated tables, its whole cycle as a resampling unit: (table, trial,
+    floor(phase / 2 pi)) numbered 0..U-1 in sorted order (so consecutive units are consecutive cycles)."""
+    keys = []
+    for k, (t, ph) in enumerate(zip(tables, phases)):
+        count = np.floor(np.asarray(ph, dtype=float) / TWO_PI).astype(np.int64)
+        keys.append(np.column_stack([np.full(count.size, k), t.trial_labels().astype(np.int64), count]))
+    return np.unique(np.concatenate(keys), axis=0, return_inverse=True)[1].ravel().astype(np.int64)
 
 
 def connection_along_cycle(swimmer: Any, cycle: Any, phase: np.ndarray,

@@ -21,6 +21,12 @@ records averages over the window ``[t - h/2, t + h/2]`` centred on it:
 
 Initial state of every trial: pose 0 and true phase 0 at t = 0; delta drawn from its stationary law
 ``N(0, eta^2 / (2 alpha))`` per joint, so the noise is stationary from the first sample.
+
+Measurement (tracking) noise, distinct from the process noise of eq. 18 (``shape_noise``, ``pose_noise``,
+see `add_tracking_noise`): white Gaussian errors at the sampling rate on the recorded shapes and
+separately on x, y, theta, as a camera tracker makes them. The recorded velocities are then not known: the
+rdot and xi columns are dropped, so a TrajectoryTable estimates them from the noisy positions as it does
+for a real recording. Power is a separate sensor and stays the noise-free viscous power.
 """
 
 from __future__ import annotations
@@ -80,6 +86,8 @@ def simulate(
     eta: float = 0.025,
     phase_rate: float = 1.0,
     substeps: int = 2,
+    shape_noise: float = 0.0,
+    pose_noise: tuple[float, float, float] = (0.0, 0.0, 0.0),
 ) -> pd.DataFrame:
     """Simulate ``trials`` runs of ``cycles`` gait cycles of eq. 18 driving ``swimmer``; one row per sample.
 
@@ -88,6 +96,9 @@ def simulate(
     cycles compose) and its own child seed from ``numpy.random.SeedSequence(seed).spawn(trials)``.
     Columns: t, r0.., x, y, theta (unwrapped), power, phase (true, unwrapped), trial, rdot0.., xi_x, xi_y,
     xi_theta (window averages, see the module docstring). Metadata in ``df.attrs["gaitlab"]``.
+    ``shape_noise`` (rad) and ``pose_noise`` (x, y in body lengths, theta in rad) are the standard deviations
+    of the measurement noise (`add_tracking_noise`; default none), drawn from their own seed stream, so the
+    process noise and the true path are the same with or without them.
     """
     cycles = _integer("cycles", cycles, 1)
     seed = _integer("seed", seed, 0)
@@ -142,6 +153,7 @@ def simulate(
     columns.update({f"rdot{i}": rdot[..., i].ravel() for i in range(dim)})
     columns.update({name: xi[..., k].ravel() for k, name in enumerate(("xi_x", "xi_y", "xi_theta"))})
     frame = pd.DataFrame(columns)
+    frame = add_tracking_noise(frame, shape_noise, pose_noise, seed)
     frame.attrs["gaitlab"] = {
         "source": "simulator",
         "links": int(getattr(swimmer, "links", dim + 1)),
@@ -159,7 +171,10 @@ def simulate(
         "substeps": substeps,
         "cycles": cycles,
         "initial_state": "pose 0, phase 0 at t = 0; delta from its stationary law N(0, eta^2/(2 alpha))",
-        "velocities": "window averages over [t - h/2, t + h/2], h = sample interval",
+        "velocities": ("window averages over [t - h/2, t + h/2], h = sample interval" if "xi_x" in frame else
+                       "not recorded (measurement noise): estimated from the noisy positions by the table"),
+        "shape_noise": float(shape_noise),
+        "pose_noise": [float(v) for v in pose_noise],
         "units": {
             "t": "s",
             "r": "rad",
@@ -173,3 +188,22 @@ def simulate(
         },
     }
     return frame
+
+
+def add_tracking_noise(frame: pd.DataFrame, shape_noise: float, pose_noise: Any, seed: int) -> pd.DataFrame:
+    """The frame as a tracker records it: white N(0, shape_noise^2) on every shape column r0.., white
+    N(0, pose_noise[k]^2) on x, y, theta, one draw per row, from the seed stream SeedSequence([seed, 1]);
+    the velocity columns (rdot.., xi_..) are dropped (they are estimated from the noisy positions). With no
+    noise the frame is returned unchanged."""
+    shape_noise = _real("shape_noise", shape_noise, positive=False)
+    pose = np.asarray(pose_noise, dtype=float)
+    if pose.shape != (3,) or not np.isfinite(pose).all() or (pose < 0).any():
+        raise ValueError(f"pose_noise must be three finite standard deviations >= 0 (x, y, theta), got {pose_noise!r}")
+    if shape_noise == 0 and not pose.any():
+        return frame
+    rng = np.random.default_rng(np.random.SeedSequence([seed, 1]))
+    out = frame.drop(columns=[c for c in frame.columns if c.startswith(("rdot", "xi_"))])
+    shapes = [c for c in frame.columns if c.startswith("r") and c[1:].isdigit()]
+    out[shapes] = out[shapes].to_numpy() + shape_noise * rng.standard_normal((len(out), len(shapes)))
+    out[["x", "y", "theta"]] = out[["x", "y", "theta"]].to_numpy() + pose * rng.standard_normal((len(out), 3))
+    return out

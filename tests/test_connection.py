@@ -3,7 +3,8 @@
 import numpy as np
 import pytest
 
-from gaitlab.connection import ConnectionRegression, count_cycles
+from gaitlab.connection import (ConnectionRegression, connection_features, count_cycles, cycle_units,
+                                interpolate_bins)
 
 
 class EllipseCycle:
@@ -20,6 +21,11 @@ class EllipseCycle:
 
     def derivative(self, phi):
         return -self.amp * np.sin(np.asarray(phi, float)[..., None] + self.off)
+
+    def covariance(self, phi):
+        """Off-cycle covariance of `synthetic`'s offsets (isotropic, spread^2 / 2 per joint)."""
+        d = self.amp.size
+        return np.broadcast_to(0.005 * np.eye(d), np.shape(phi) + (d, d))
 
 
 def synthetic(d, cycles, seed=0, noise=0.01, spread=0.1, quad=0.0, spc=200):
@@ -81,8 +87,11 @@ def test_predict_is_eq12_at_own_phase_and_matches_truth_on_new_data():
     phase = t2 + 0.3  # any phase labels: eq. 12 is expanded at the sample's own phase
     co = model.coefficients(phase)
     delta, delta_dot = r2 - cyc.shape(phase), rd2 - cyc.derivative(phase)
+    rc, rb, ra = model.radial_coefficients(phase)
+    q = np.einsum("ni,nij,nj->n", delta, interpolate_bins(model.precision_, phase), delta)
     manual = (co.C + np.einsum("nkj,nj->nk", co.B, delta) + np.einsum("nki,ni->nk", co.A, delta_dot)
-              + np.einsum("nkij,ni,nj->nk", co.dA, delta_dot, delta))
+              + np.einsum("nkij,ni,nj->nk", co.dA, delta_dot, delta)
+              + q[:, None] * (rc + np.einsum("nkj,nj->nk", rb, delta) + np.einsum("nki,ni->nk", ra, delta_dot)))
     np.testing.assert_allclose(model.predict(phase, r2, rd2), manual, rtol=1e-10, atol=1e-12)
     truth = np.einsum("nki,ni->nk", A(r2), rd2)
     pred = model.predict(t2, r2, rd2)
@@ -193,3 +202,84 @@ def test_refit_without_diagnostics_solves_the_same_normal_equations():
     assert lean.conditioning_ is None and lean.fit_.heldout_r2 is None and lean.fit_.bin_std_errors is None
     with pytest.raises(ValueError, match="ridge and smoothing_order"):
         ConnectionRegression(diagnostics=False).fit(t, r, r_dot, xi, cyc)
+
+
+def _repeat_units(units, weights):
+    """Row indices of the data with unit u repeated weights[u] times (integer weights)."""
+    return np.concatenate([np.flatnonzero(units == u) for u in range(units.max() + 1) for _ in range(int(weights[u]))])
+
+
+def test_exact_replicates_equal_refits_on_repeated_cycles():
+    t, r, r_dot, xi, cyc, *_ = synthetic(2, 12, seed=3)
+    model = ConnectionRegression(exact_replicates=True).fit(t, r, r_dot, xi, cyc)
+    units = cycle_units(t)
+    weights = np.random.default_rng(0).integers(0, 3, (3, model.n_units_)).astype(float)
+    weights[:, 0] = 1.0  # every phase bin keeps samples
+    replicas = model.bootstrap_coefficients(weights, exact=True)
+    for w, rep in zip(weights, replicas):
+        rows = _repeat_units(units, w)
+        refit = ConnectionRegression(phase_bins=model.phase_bins_.size, window=model.window_,
+                                     smoothing_order=model.smoothing_order_, ridge=model.ridge_,
+                                     diagnostics=False).fit(t[rows], r[rows], r_dot[rows], xi[rows], cyc)
+        np.testing.assert_allclose(rep, refit.fit_.fourier, rtol=1e-8, atol=1e-8 * np.abs(rep).max())
+    assert np.abs(replicas[0] - model.fit_.fourier).max() > 1e-3 * np.abs(model.fit_.fourier).max()
+
+
+def test_one_step_replicates_follow_the_exact_reweighted_fit():
+    t, r, r_dot, xi, cyc, *_ = synthetic(2, 12, seed=4)
+    model = ConnectionRegression(exact_replicates=True).fit(t, r, r_dot, xi, cyc)
+    direction = np.random.default_rng(1).normal(size=(1, model.n_units_))
+    errors = []
+    for eps in (0.02, 0.01):
+        w = 1.0 + eps * direction
+        change = model.bootstrap_coefficients(w, exact=True) - model.fit_.fourier
+        errors.append(np.abs(model.bootstrap_coefficients(w) - model.fit_.fourier - change).max() / np.abs(change).max())
+    # one step of the reweighted equations at the fit's column scales: within 15 % of the exact change
+    # (the part it leaves out is the weights' effect on the standardization of the ridge and prior)
+    assert max(errors) < 0.15
+
+
+def test_replicates_are_fitted_copies_with_replicate_coefficients():
+    t, r, r_dot, xi, cyc, *_ = synthetic(2, 10, seed=5)
+    model = ConnectionRegression().fit(t, r, r_dot, xi, cyc)
+    weights = np.ones((2, model.n_units_))
+    weights[1, :3] = 0.0
+    reps = model.replicates(weights)
+    np.testing.assert_allclose(reps[0].coefficients(PHI).A, model.coefficients(PHI).A, atol=1e-12)
+    assert not np.allclose(reps[1].coefficients(PHI).A, model.coefficients(PHI).A)
+    with pytest.raises(ValueError, match="weights"):
+        model.bootstrap_coefficients(np.ones((2, model.n_units_ + 1)))
+    with pytest.raises(ValueError, match="exact_replicates"):
+        model.bootstrap_coefficients(weights, exact=True)
+
+
+def test_noise_correction_makes_the_normal_matrix_unbiased():
+    d, n = 2, 400_000
+    rng = np.random.default_rng(0)
+    z = 0.1 * rng.normal(size=(n, 2 * d)) + 0.05
+    var = np.array([0.03, 0.02, 0.05, 0.04]) ** 2
+    noisy = z + np.sqrt(var) * rng.normal(size=z.shape)
+    G = (lambda X: X.T @ X)(connection_features(z[:, :d], z[:, d:]))
+    Gn = (lambda X: X.T @ X)(connection_features(noisy[:, :d], noisy[:, d:]))
+    Gh = ConnectionRegression.noise_correction(d, var[:d], var[d:])(Gn)
+    scale = np.sqrt(np.outer(np.diag(G), np.diag(G)))
+    assert np.abs((Gn - G) / scale).max() > 0.05       # the attenuation the correction removes
+    assert np.abs((Gh - G) / scale).max() < 0.005      # sampling error only (n = 4e5)
+
+
+def test_errors_in_variables_fit_is_unbiased_under_known_regressor_noise():
+    """Linear regression with noisy regressors: least squares attenuates A; the corrected fit does not."""
+    ratios = {False: [], True: []}
+    for seed in range(4):
+        t, r, r_dot, xi, cyc, A, _ = synthetic(2, 40, seed=seed, spread=0.1)
+        rng = np.random.default_rng(100 + seed)
+        noise_r, noise_rd = 0.03, 0.1
+        r_obs = r + noise_r * rng.normal(size=r.shape)
+        rd_obs = r_dot + noise_rd * rng.normal(size=r.shape)
+        for corrected in (False, True):
+            model = ConnectionRegression(ridge=1e-6).fit(
+                t, r_obs, rd_obs, xi, cyc, noise=(noise_r ** 2, noise_rd ** 2) if corrected else None)
+            true_A = A(cyc.shape(PHI))
+            ratios[corrected].append(np.sum(model.coefficients(PHI).A * true_A) / np.sum(true_A ** 2))
+    assert np.mean(ratios[False]) < 0.97          # attenuated toward zero
+    assert abs(np.mean(ratios[True]) - 1.0) < 0.03    # small-sample bias of the corrected solve ~1 %

@@ -1,0 +1,177 @@
+"""Estimator consistency (issue 13): bias of the local model's efficiency and gradient at the true
+optimum as the recording grows, and under measurement (tracking) noise. Writes RESULTS.md
+``## Estimator consistency``.
+
+At the true-model optimum of ``pair:0,1`` (3 links) and ``pair:1,6`` (9 links) the true gradient is zero.
+Per seed the simulator records the optimal gait; a LocalModel (cost hypothesis ``swimmer``, the true cost)
+is fitted and gives (a) the gradient of the commanded gait's efficiency in its own parameters (phase
+aligned), whose mean over seeds divided by its standard error should not grow with the cycles, and its
+derivative along the gait's amplitude (scaling the oscillation about the mean shape), and (b) the model
+efficiency of the fitted cycle against the true efficiency of that same cycle (Swimmer).
+
+Run: .venv/bin/python -m benchmarks.bench_consistency [--quick] [--write]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import time
+import warnings
+
+import numpy as np
+
+from benchmarks.results import publish
+from gaitlab import optimize as opt
+from gaitlab.gaits import Gait, parse_gait_spec
+from gaitlab.model import LocalModel
+from gaitlab.score import cycle_fourier_params
+from gaitlab.simulate import simulate
+from gaitlab.swimmer import Swimmer
+from gaitlab.table import validate
+
+STARTS = {3: "pair:0,1", 9: "pair:1,6"}
+SAMPLES = 256
+
+
+def run(links: int, cycles: int, seed: int, model_options: dict | None = None, **sim) -> dict:
+    """One recording of the optimal gait: model gradient at it, amplitude derivative, efficiency error."""
+    start = STARTS[links]
+    popt, _ = opt.cached_true_optimum(links, start)
+    par0, _ = parse_gait_spec(start, links - 1)
+    swimmer = Swimmer(links)
+    frame = simulate(swimmer, Gait(par0, popt), cycles, seed=seed, **sim)
+    (table,) = validate(frame, frame.attrs["gaitlab"]).trials()
+    t0 = time.process_time()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        model = LocalModel(cost="swimmer", **(model_options or {})).fit(table)
+    cpu = time.process_time() - t0
+    offset = opt.align_phase(model, par0, popt)
+    ev = opt.efficiency_and_gradient(model, par0, popt, "x", SAMPLES, phase_offset=offset)
+    shapes = par0.shapes(popt, ev.phi)
+    amplitude = float(np.sum(ev.field * (shapes - shapes.mean(0))) * (2 * np.pi / SAMPLES))
+    par, p = cycle_fourier_params(model.cycle_)
+    model_eff = opt.efficiency_and_gradient(model, par, p, "x", SAMPLES, phase_offset=0.0).efficiency
+    true_eff = opt.efficiency(swimmer, par, p, "x", SAMPLES)
+    xi = table.body_velocities()
+    pred = model.predict(model.phase_, table.shapes(), table.shape_velocities())[0]
+    return {"gradient": ev.gradient, "amplitude": amplitude, "eff_error": (model_eff - true_eff) / true_eff,
+            "cpu": cpu, "ridge": model.connection_.ridge_, "bins": model.connection_.phase_bins_.size,
+            "order": model.connection_.smoothing_order_, "rms_xi": float(np.sqrt(np.mean((pred - xi) ** 2)))}
+
+
+NOISE = dict(samples_per_cycle=30, shape_noise=0.03, pose_noise=(0.003, 0.003, 0.03))
+
+
+def noise_run(cycles: int, seed: int, noisy: bool, model_options: dict) -> dict:
+    """3-link optimum at 30 samples per cycle, two trials: the model is fitted on trial 0 and predicts the
+    body velocity of trial 1 from its recorded (noisy or clean) shapes; the error is against trial 1's
+    noise-free body velocity (the same seed without tracking noise)."""
+    popt, _ = opt.cached_true_optimum(3, STARTS[3])
+    par0, _ = parse_gait_spec(STARTS[3], 2)
+    gait, swimmer = Gait(par0, popt), Swimmer(3)
+    sim = NOISE if noisy else {**NOISE, "shape_noise": 0.0, "pose_noise": (0.0, 0.0, 0.0)}
+    frame = simulate(swimmer, gait, cycles, seed=seed, trials=2, **sim)
+    clean = simulate(swimmer, gait, cycles, seed=seed, trials=2, samples_per_cycle=30)
+    train, test = validate(frame, frame.attrs["gaitlab"]).trials()
+    truth = validate(clean, clean.attrs["gaitlab"]).trials()[1].body_velocities()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        model = LocalModel(cost="swimmer", **model_options).fit(train)
+    offset = opt.align_phase(model, par0, popt)
+    ev = opt.efficiency_and_gradient(model, par0, popt, "x", SAMPLES, phase_offset=offset)
+    shapes = par0.shapes(popt, ev.phi)
+    amplitude = float(np.sum(ev.field * (shapes - shapes.mean(0))) * (2 * np.pi / SAMPLES))
+    pred = model.connection_.predict(model.phaser_.transform(test), test.shapes(), test.shape_velocities())
+    return {"gradient": ev.gradient, "amplitude": amplitude,
+            "heldout_rms": float(np.sqrt(np.mean((pred - truth) ** 2))),
+            "sigma": None if model.shape_noise_ is None else float(np.mean(model.shape_noise_))}
+
+
+def bench_noise(cycles_list: tuple, seeds: int) -> list[str]:
+    lines = ["| cycles | recording | fit | gradient mean/SE: rms over params | max | along amplitude | held-out "
+             "body-velocity RMS error | vs clean recording | shape noise used (rad) |", "|---|---|---|---|---|---|---|---|---|"]
+    for cycles in cycles_list:
+        base = None
+        for label, noisy, options in (("clean", False, {}), ("tracked", True, {}),
+                                      ("tracked", True, {"shape_noise": 0.03}),
+                                      ("tracked", True, {"shape_noise": "estimate"})):
+            rows = [noise_run(cycles, 2000 + s, noisy, options) for s in range(seeds)]
+            z = _z([r["gradient"] for r in rows])
+            err = float(np.mean([r["heldout_rms"] for r in rows]))
+            base = err if base is None else base
+            fit = "least squares" if not options else f"errors in variables, shape_noise={options['shape_noise']}"
+            sig = rows[0]["sigma"]
+            lines.append(f"| {cycles} | {label} | {fit} | {np.sqrt(np.mean(z ** 2)):.2f} | {np.abs(z).max():.1f} | "
+                         f"{_z([r['amplitude'] for r in rows]):+.2f} | {err:.4f} | {err / base:.2f} | "
+                         f"{'' if sig is None else f'{sig:.4f}'} |")
+            print(lines[-1], flush=True)
+    return lines
+
+
+def _z(values: np.ndarray) -> np.ndarray:
+    values = np.asarray(values, dtype=float)
+    return values.mean(0) / (values.std(0, ddof=1) / np.sqrt(len(values)))
+
+
+def summary(rows: list[dict]) -> dict:
+    g = np.array([r["gradient"] for r in rows])
+    z = _z(g)
+    eff = np.array([r["eff_error"] for r in rows])
+    return {"z_rms": float(np.sqrt(np.mean(z ** 2))), "z_max": float(np.abs(z).max()),
+            "z_amp": float(_z([r["amplitude"] for r in rows])),
+            "eff_bias": float(eff.mean()), "eff_se": float(eff.std(ddof=1) / np.sqrt(len(eff))),
+            "cpu": float(np.mean([r["cpu"] for r in rows])), "ridge": sorted({r["ridge"] for r in rows}),
+            "bins": rows[0]["bins"], "order": int(np.median([r["order"] for r in rows]))}
+
+
+def bench_lengths(grid: dict, seeds: dict) -> list[str]:
+    lines = ["| links | cycles | seeds | gradient mean/SE: rms over params | max | along amplitude | model eff. of fitted "
+             "cycle / true - 1 (mean +- SE) | bins, Fourier order, ridge | CPU s per fit |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    for links, lengths in grid.items():
+        for cycles in lengths:
+            rows = [run(links, cycles, 1000 + s) for s in range(seeds[links])]
+            s = summary(rows)
+            lines.append(f"| {links} | {cycles} | {len(rows)} | {s['z_rms']:.2f} | {s['z_max']:.1f} | "
+                         f"{s['z_amp']:+.2f} | {s['eff_bias']:+.5f} +- {s['eff_se']:.5f} | {s['bins']}, {s['order']}, "
+                         f"{'/'.join(f'{v:g}' for v in s['ridge'])} | {s['cpu']:.2f} |")
+            print(lines[-1], flush=True)
+    return lines
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--quick", action="store_true", help="fewer seeds and lengths")
+    ap.add_argument("--write", action="store_true", help="write the section to RESULTS.md")
+    ap.add_argument("--noise-only", action="store_true", help="only the measurement-noise table")
+    args = ap.parse_args()
+    grid = {3: (30, 120, 480), 9: (30, 120, 480)}
+    seeds = {3: 10, 9: 5}
+    if args.quick:
+        grid, seeds = {3: (30, 120), 9: (30,)}, {3: 4, 9: 3}
+    lines = ["## Estimator consistency", "",
+             f"machine: {platform.machine()}, {os.cpu_count()} cores, python {platform.python_version()}, "
+             f"{time.strftime('%Y-%m-%d', time.gmtime())}; `python -m benchmarks.bench_consistency`", "",
+             "At the true optimum (`cached_true_optimum`: `pair:0,1` at 3 links, `pair:1,6` at 9 links), default "
+             "process noise, 200 samples per cycle, cost hypothesis `swimmer`. Gradient: of the commanded (optimal) "
+             "gait in its own parameters under the fitted model, truth 0; 'mean/SE' is its mean over seeds over the "
+             "standard error of that mean, per parameter (rms and max over the parameters; pure noise gives rms "
+             "about 1.1-1.3 with these few seeds) and along the gait's amplitude. Efficiency: model efficiency of "
+             "the fitted cycle over the swimmer's efficiency of the same cycle.", ""]
+    if not args.noise_only:
+        lines += bench_lengths(grid, seeds)
+    lines += ["", "### Measurement (tracking) noise", "",
+              "3-link optimum at 30 samples per cycle; 'tracked' adds white noise of 0.03 rad on the shapes and "
+              "(0.003, 0.003, 0.03) on x, y, theta (`simulate(shape_noise=, pose_noise=)`), velocities then "
+              "estimated from the positions; 'clean' is the same simulation without it. Held-out error: the "
+              "model of trial 0 predicting trial 1's body velocity from its recorded shapes, against its "
+              "noise-free body velocity.", ""]
+    lines += bench_noise((120,) if args.quick else (120, 480), 4 if args.quick else 8)
+    publish("Estimator consistency", lines, args.write)
+
+
+if __name__ == "__main__":
+    main()
