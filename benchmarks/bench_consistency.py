@@ -23,11 +23,11 @@ import warnings
 import numpy as np
 
 from benchmarks.results import publish
-from gaitlab import optimize as opt
-from gaitlab.gaits import Gait, parse_gait_spec
+from gaitlab import efficiency as opt
+from gaitlab.gaits import Gait, cycle_parameterization, parse_gait_spec
 from gaitlab.model import LocalModel
-from gaitlab.score import cycle_fourier_params
 from gaitlab.simulate import simulate
+from gaitlab.studies.simulated import cached_true_optimum
 from gaitlab.swimmer import Swimmer
 from gaitlab.table import validate
 
@@ -38,7 +38,7 @@ SAMPLES = 256
 def run(links: int, cycles: int, seed: int, model_options: dict | None = None, **sim) -> dict:
     """One recording of the optimal gait: model gradient at it, amplitude derivative, efficiency error."""
     start = STARTS[links]
-    popt, _ = opt.cached_true_optimum(links, start)
+    popt, _ = cached_true_optimum(links, start)
     par0, _ = parse_gait_spec(start, links - 1)
     swimmer = Swimmer(links)
     frame = simulate(swimmer, Gait(par0, popt), cycles, seed=seed, **sim)
@@ -52,7 +52,7 @@ def run(links: int, cycles: int, seed: int, model_options: dict | None = None, *
     ev = opt.efficiency_and_gradient(model, par0, popt, "x", SAMPLES, phase_offset=offset)
     shapes = par0.shapes(popt, ev.phi)
     amplitude = float(np.sum(ev.field * (shapes - shapes.mean(0))) * (2 * np.pi / SAMPLES))
-    par, p = cycle_fourier_params(model.cycle_)
+    par, p = cycle_parameterization(model.cycle_.coefficients_)
     model_eff = opt.efficiency_and_gradient(model, par, p, "x", SAMPLES, phase_offset=0.0).efficiency
     true_eff = opt.efficiency(swimmer, par, p, "x", SAMPLES)
     xi = table.body_velocities()
@@ -69,7 +69,7 @@ def noise_run(cycles: int, seed: int, noisy: bool, model_options: dict) -> dict:
     """3-link optimum at 30 samples per cycle, two trials: the model is fitted on trial 0 and predicts the
     body velocity of trial 1 from its recorded (noisy or clean) shapes; the error is against trial 1's
     noise-free body velocity (the same seed without tracking noise)."""
-    popt, _ = opt.cached_true_optimum(3, STARTS[3])
+    popt, _ = cached_true_optimum(3, STARTS[3])
     par0, _ = parse_gait_spec(STARTS[3], 2)
     gait, swimmer = Gait(par0, popt), Swimmer(3)
     sim = NOISE if noisy else {**NOISE, "shape_noise": 0.0, "pose_noise": (0.0, 0.0, 0.0)}

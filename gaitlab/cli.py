@@ -76,13 +76,13 @@ def _write_json(path: str | Path, payload: dict[str, Any]) -> None:
 
 # ---------------------------------------------------------------------------------------------- simulate
 def _three_floats(text: str) -> tuple[float, float, float]:
-    """argparse type of --pose-noise: 'X,Y,THETA'."""
+    """--pose-noise 'X,Y,THETA' as three floats (ValueError naming the flag otherwise)."""
     try:
         values = tuple(float(v) for v in text.split(","))
     except ValueError:
         values = ()
     if len(values) != 3:
-        raise argparse.ArgumentTypeError(f"expected three numbers X,Y,THETA (e.g. 0.003,0.003,0.03), got {text!r}")
+        raise ValueError(f"--pose-noise: expected three numbers X,Y,THETA (e.g. 0.003,0.003,0.03), got {text!r}")
     return values
 
 
@@ -103,7 +103,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         samples_per_cycle=args.samples_per_cycle,
         trials=args.trials,
         shape_noise=args.shape_noise,
-        pose_noise=args.pose_noise,
+        pose_noise=_three_floats(args.pose_noise),
     )
     table = from_frame(frame)
     write_table(table, args.output)
@@ -431,7 +431,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--trials", type=int, default=1)
     p.add_argument("--shape-noise", type=float, default=0.0, metavar="RAD",
                    help="tracking noise (standard deviation) on the shape angles; velocities are then estimated")
-    p.add_argument("--pose-noise", type=_three_floats, default=(0.0, 0.0, 0.0), metavar="L,L,RAD",
+    p.add_argument("--pose-noise", default="0,0,0", metavar="L,L,RAD",
                    help="tracking noise on x, y (body lengths) and theta (rad)")
     p.add_argument("-o", "--output", required=True, help="output Parquet file")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")

@@ -48,6 +48,7 @@ def test_reciprocal_gait_has_no_cost_of_transport():
         (["evaluate", "--links", "3", "--gait", "pair:0,5"], "out of range"),
         (["fit", "no-such-file.parquet"], "no-such-file.parquet"),
         (["simulate", "--links", "3", "--gait", "circle:1", "--cycles", "0", "-o", "x.parquet"], "cycles"),
+        (["simulate", "--links", "3", "--gait", "circle:1", "--pose-noise", "0.1,0.1", "-o", "x.parquet"], "X,Y,THETA"),
     ],
 )
 def test_bad_input_exits_2_with_one_clear_line(args, message, tmp_path):
@@ -113,3 +114,13 @@ def test_optimize_writes_the_result_json_plot_and_recording(tmp_path):
     assert (tmp_path / "run.png").stat().st_size > 10_000 and (tmp_path / "run.rrd").stat().st_size > 1_000
     again = gaitlab("evaluate", "--links", "3", "--gait", str(tmp_path / "run.json"), "--json")
     assert json.loads(again.stdout)["efficiency"] == pytest.approx(result["final"]["true_efficiency"], rel=1e-3)
+
+
+def test_simulate_with_tracking_noise_records_it(tmp_path):
+    table = tmp_path / "tracked.parquet"
+    out = gaitlab("simulate", "--links", "3", "--gait", "circle:1", "--cycles", "12", "--samples-per-cycle", "30",
+                  "--shape-noise", "0.03", "--pose-noise", "0.003,0.003,0.03", "-o", str(table), "--json")
+    assert out.returncode == 0, out.stderr
+    read = read_table(table)
+    assert read.metadata["shape_noise"] == 0.03 and read.metadata["pose_noise"] == [0.003, 0.003, 0.03]
+    assert not read.has_shape_velocities and not read.has_body_velocities  # estimated from the noisy positions

@@ -148,3 +148,38 @@ def test_connection_along_cycle_matches_direct_evaluation_and_converges(model):
     nodes = np.linspace(0, 2 * np.pi, 64, endpoint=False)
     A, dA = connection_along_cycle(THREE, model.cycle_, nodes, grid=64)
     np.testing.assert_allclose(dA, THREE.connection_derivative(model.cycle_.shape(nodes)), rtol=0, atol=1e-12)
+
+
+def test_replicates_feed_the_efficiency_code_and_unit_weights_reproduce_the_fit(model, trials):
+    from gaitlab.efficiency import efficiency_and_gradient
+    from gaitlab.gaits import cycle_parameterization
+
+    par, p = cycle_parameterization(model.cycle_.coefficients_)
+    assert model.cycle_units_.shape == model.phase_.shape and model.n_units_ >= 30
+    weights = np.ones((3, model.n_units_))
+    weights[1] = np.random.default_rng(0).poisson(1.0, model.n_units_)
+    weights[2, : model.n_units_ // 2] = 2.0
+    weights[2, model.n_units_ // 2:] = 0.0
+    reps = model.replicates(weights)
+    base = efficiency_and_gradient(model, par, p, "x", 128, phase_offset=0.0)
+    evs = [efficiency_and_gradient(rep, par, p, "x", 128, phase_offset=0.0) for rep in reps]
+    assert evs[0].efficiency == pytest.approx(base.efficiency, rel=1e-12)  # unit weights: the fit itself
+    np.testing.assert_allclose(evs[0].gradient, base.gradient, rtol=1e-9, atol=1e-12)
+    for ev in evs[1:]:  # resampled cycles: a different model, the same gait
+        assert ev.efficiency != base.efficiency and abs(ev.efficiency / base.efficiency - 1) < 0.05
+    assert reps[1].metric_ is not None and reps[1].covariance(np.zeros(1)).shape == (1, 2, 2)
+
+
+def test_connection_converges_to_the_swimmers_along_the_cycle():
+    """Against the true connection: A along the fitted cycle, error shrinking as the recording grows."""
+    phi = np.linspace(0.0, 2 * np.pi, 64, endpoint=False)
+    errors = []
+    for cycles in (10, 60):
+        err = []
+        for seed in (1, 2):
+            df = simulate(THREE, accuracy_gait(3), cycles, seed=seed, samples_per_cycle=100)
+            m = LocalModel(cost="swimmer").fit(validate(df, df.attrs["gaitlab"]))
+            A = THREE.connection(m.cycle_.shape(phi))
+            err.append(np.linalg.norm(m.coefficients(phi).A - A) / np.linalg.norm(A))
+        errors.append(np.mean(err))
+    assert errors[1] < 0.02 and errors[1] < 0.6 * errors[0]

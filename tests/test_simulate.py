@@ -181,3 +181,27 @@ def test_theta_is_unwrapped_for_a_turning_gait():
     assert abs(turn) > 0.3
     np.testing.assert_allclose(theta[::spc], turn * np.arange(cycles + 1), atol=1e-9)
     assert abs(theta[-1]) > 2 * np.pi and np.abs(np.diff(theta)).max() < 0.2
+
+
+def test_tracking_noise_is_white_on_positions_and_drops_recorded_velocities():
+    swimmer, gait = Swimmer(3), Gait(*circle(1.0))
+    clean = simulate(swimmer, gait, 20, seed=5, samples_per_cycle=30)
+    noisy = simulate(swimmer, gait, 20, seed=5, samples_per_cycle=30, shape_noise=0.03, pose_noise=(0.003, 0.002, 0.02))
+    meta = noisy.attrs["gaitlab"]
+    assert meta["shape_noise"] == 0.03 and meta["pose_noise"] == [0.003, 0.002, 0.02]
+    assert not any(c.startswith(("rdot", "xi_")) for c in noisy.columns)  # a tracker records positions only
+    np.testing.assert_array_equal(noisy["power"], clean["power"])         # same process path, power sensor
+    errors = {c: (noisy[c] - clean[c]).to_numpy() for c in ("r0", "r1", "x", "y", "theta")}
+    n = len(noisy)
+    for c, sd in (("r0", 0.03), ("r1", 0.03), ("x", 0.003), ("y", 0.002), ("theta", 0.02)):
+        assert abs(errors[c].std() / sd - 1) < 4 / np.sqrt(2 * n)            # standard deviation as asked
+        assert abs(np.corrcoef(errors[c][1:], errors[c][:-1])[0, 1]) < 4 / np.sqrt(n)  # white
+    assert abs(np.corrcoef(errors["r0"], errors["r1"])[0, 1]) < 4 / np.sqrt(n)
+    assert "xi_x" in clean and clean.attrs["gaitlab"]["shape_noise"] == 0.0
+
+
+def test_tracking_noise_rejects_bad_levels():
+    with pytest.raises(ValueError, match="pose_noise"):
+        simulate(Swimmer(3), Gait(*circle(1.0)), 2, seed=0, pose_noise=(0.1, -1.0, 0.0))
+    with pytest.raises(ValueError, match="shape_noise"):
+        simulate(Swimmer(3), Gait(*circle(1.0)), 2, seed=0, shape_noise=float("nan"))
