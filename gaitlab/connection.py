@@ -347,7 +347,7 @@ def fit_binned_regression(
         # a unit's share of the noise correction (G - G_hat) beta: its share of the bin's samples
         corrected = np.einsum("mpr,mrq->mpq", (Gt - GZ.sum(1)), beta) / nt[:, None, None]
         stats = _unit_statistics(units[n_idx], int(units.max()) + 1, m_idx, X, Y, beta, beta_s, scale, H, pen,
-                                 smoother, M, exact_replicates, corrected)
+                                 smoother, M, exact_replicates, corrected, inv if diagnostics else None)
     return BinnedFit(
         phase_bins=centres, window=w, bin_coefficients=beta, bin_std_errors=se, fourier=fourier,
         smoothing_order=K, ridge=lam_best, cv_scores=scores, heldout_r2=heldout_r2,
@@ -407,7 +407,7 @@ class UnitStatistics:
 
 def _unit_statistics(unit: np.ndarray, U: int, m_idx: np.ndarray, X: np.ndarray, Y: np.ndarray, beta: np.ndarray,
                      beta_s: np.ndarray, scale: np.ndarray, H: np.ndarray, pen: Penalty, smoother: np.ndarray,
-                     M: int, exact: bool, correction: np.ndarray) -> UnitStatistics:
+                     M: int, exact: bool, correction: np.ndarray, H_inv: np.ndarray | None = None) -> UnitStatistics:
     """UnitStatistics of a fit from its (pair) design X, targets Y and pair units; one bin at a time (memory
     stays at one bin's pairs x p x q). correction (M, p, q): per sample, the noise correction (G - G_hat) beta
     of an errors-in-variables fit (zero for least squares), shared by the units by their sample counts."""
@@ -430,7 +430,8 @@ def _unit_statistics(unit: np.ndarray, U: int, m_idx: np.ndarray, X: np.ndarray,
         score = (onehot @ (Xs[:, :, None] * resid[rows][:, None, :]).reshape(rows.size, p * q)).reshape(U, p, q)
         score += counts[m][:, None, None] * (correction[m] / scale[m][:, None])[None]
         score -= (ridge[:, None] * beta_s[m])[None] * counts[m][:, None, None]
-        infl = np.linalg.solve(H[m], score.transpose(1, 0, 2).reshape(p, U * q)).reshape(p, U, q).transpose(1, 0, 2)
+        rhs = score.transpose(1, 0, 2).reshape(p, U * q)
+        infl = (H_inv[m] @ rhs if H_inv is not None else np.linalg.solve(H[m], rhs)).reshape(p, U, q).transpose(1, 0, 2)
         influence += smoother[:, m][None, :, None, None] * (infl / scale[m][None, :, None])[:, None]
         if exact:
             for u in np.flatnonzero(counts[m]):
@@ -466,15 +467,6 @@ def bin_precision(delta: np.ndarray, m_idx: np.ndarray, M: int) -> np.ndarray:
     S /= np.maximum(counts, 1.0)[:, None, None]
     S += 1e-9 * max(float(np.trace(S, axis1=1, axis2=2).mean()) / d, 1e-300) * np.eye(d)
     return np.linalg.inv(S)
-
-
-def radial_precision(cycle, centres: np.ndarray, delta: np.ndarray, m_idx: np.ndarray) -> np.ndarray:
-    """(M, d, d) metric of the radial companions at the bin centres: the inverse of the cycle's off-cycle
-    covariance C(phi) where the cycle has one (LimitCycle; fixed by the cycle, so a refit on resampled cycles
-    has the same design), else `bin_precision` of the pairs."""
-    if callable(getattr(cycle, "covariance", None)):
-        return np.linalg.inv(cycle.covariance(centres))
-    return bin_precision(delta, m_idx, centres.size)
 
 
 def interpolate_bins(values: np.ndarray, phi: np.ndarray) -> np.ndarray:
@@ -559,7 +551,7 @@ class PhaseBinnedRegression:
         def design(centres, m_idx, n_idx):
             theta, theta_dot = cycle.shape(centres)[m_idx], cycle.derivative(centres)[m_idx] * rate
             delta = r[n_idx] - theta
-            precision["bins"] = radial_precision(cycle, centres, delta, m_idx) if self.radial_ else None
+            precision["bins"] = bin_precision(delta, m_idx, centres.size) if self.radial_ else None
             pm = None if precision["bins"] is None else precision["bins"][m_idx]
             return self._augmented(delta, r_dot[n_idx] - theta_dot, pm)
 
@@ -593,7 +585,8 @@ class PhaseBinnedRegression:
         normal equations from the fit at its column scales (first order in w - 1 but for the weights' effect
         on the standardization of the ridge and prior, within 15 % of the exact change in the tests; the
         multiplier bootstrap of the per-bin regressions). exact=True re-solves them (fit with exact_replicates=True), equal to a
-        refit on the data with every unit repeated w_u times."""
+        refit on the data with every unit repeated w_u times (for the connection, a refit that keeps the
+        fit's radial metric S, `precision_`: a refit re-estimates it from the resampled cycles)."""
         w = np.asarray(weights, dtype=float)
         if w.ndim != 2 or w.shape[1] != self.n_units_ or not np.isfinite(w).all() or (w < 0).any():
             raise ValueError(f"weights: expected finite (B, {self.n_units_}) weights >= 0 (one per resampling "

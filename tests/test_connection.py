@@ -5,6 +5,7 @@ import pytest
 
 from gaitlab.connection import (ConnectionRegression, connection_features, count_cycles, cycle_units,
                                 interpolate_bins)
+from gaitlab.metric import MetricRegression
 
 
 class EllipseCycle:
@@ -21,11 +22,6 @@ class EllipseCycle:
 
     def derivative(self, phi):
         return -self.amp * np.sin(np.asarray(phi, float)[..., None] + self.off)
-
-    def covariance(self, phi):
-        """Off-cycle covariance of `synthetic`'s offsets (isotropic, spread^2 / 2 per joint)."""
-        d = self.amp.size
-        return np.broadcast_to(0.005 * np.eye(d), np.shape(phi) + (d, d))
 
 
 def synthetic(d, cycles, seed=0, noise=0.01, spread=0.1, quad=0.0, spc=200):
@@ -210,15 +206,18 @@ def _repeat_units(units, weights):
 
 
 def test_exact_replicates_equal_refits_on_repeated_cycles():
+    """MetricRegression (the same engine; its design, unlike the connection's radial metric, is fixed by
+    the cycle) with a synthetic response."""
     t, r, r_dot, xi, cyc, *_ = synthetic(2, 12, seed=3)
-    model = ConnectionRegression(exact_replicates=True).fit(t, r, r_dot, xi, cyc)
+    xi = xi[:, 0] ** 2
+    model = MetricRegression(exact_replicates=True).fit(t, r, r_dot, xi, cyc)
     units = cycle_units(t)
     weights = np.random.default_rng(0).integers(0, 3, (3, model.n_units_)).astype(float)
     weights[:, 0] = 1.0  # every phase bin keeps samples
     replicas = model.bootstrap_coefficients(weights, exact=True)
     for w, rep in zip(weights, replicas):
         rows = _repeat_units(units, w)
-        refit = ConnectionRegression(phase_bins=model.phase_bins_.size, window=model.window_,
+        refit = MetricRegression(phase_bins=model.phase_bins_.size, window=model.window_,
                                      smoothing_order=model.smoothing_order_, ridge=model.ridge_,
                                      diagnostics=False).fit(t[rows], r[rows], r_dot[rows], xi[rows], cyc)
         np.testing.assert_allclose(rep, refit.fit_.fourier, rtol=1e-8, atol=1e-8 * np.abs(rep).max())
