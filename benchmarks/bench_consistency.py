@@ -142,12 +142,50 @@ def bench_lengths(grid: dict, seeds: dict) -> list[str]:
     return lines
 
 
+def bench_replicates(repeats: int) -> list[str]:
+    """CPU of LocalModel.fit and of 200 replicate models (one-step), 9 links, 30 cycles, per cost."""
+    from gaitlab.studies.accuracy import accuracy_gait
+
+    frame = simulate(Swimmer(9), accuracy_gait(9), 30, seed=1)
+    (table,) = validate(frame, frame.attrs["gaitlab"]).trials()
+    lines = ["| cost | LocalModel.fit CPU s (median) | 200 replicates CPU s | 40 replicate efficiency + gradient "
+             "evaluations CPU s |", "|---|---|---|---|"]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        LocalModel(cost="swimmer").fit(table)  # warm-up
+        for cost in ("swimmer", "measured"):
+            fit, rep, ev = [], [], []
+            for _ in range(repeats):
+                t0 = time.process_time()
+                model = LocalModel(cost=cost).fit(table)
+                t1 = time.process_time()
+                reps = model.replicates(np.random.default_rng(0).poisson(1.0, (200, model.n_units_)).astype(float))
+                t2 = time.process_time()
+                par, p = cycle_parameterization(model.cycle_.coefficients_)
+                for r in reps[:40]:
+                    opt.efficiency_and_gradient(r, par, p, "x", SAMPLES, phase_offset=0.0)
+                t3 = time.process_time()
+                fit.append(t1 - t0), rep.append(t2 - t1), ev.append(t3 - t2)
+            lines.append(f"| {cost} | {np.median(fit):.3f} | {np.median(rep):.3f} | {np.median(ev):.3f} |")
+    return lines
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true", help="fewer seeds and lengths")
     ap.add_argument("--write", action="store_true", help="write the section to RESULTS.md")
     ap.add_argument("--noise-only", action="store_true", help="only the measurement-noise table")
+    ap.add_argument("--speed", action="store_true", help="only the replicate timing (## Local model replicates)")
     args = ap.parse_args()
+    if args.speed:
+        publish("Local model replicates", [
+            "## Local model replicates", "",
+            f"machine: {platform.machine()}, {os.cpu_count()} cores (shared), python {platform.python_version()}, "
+            f"{time.strftime('%Y-%m-%d', time.gmtime())}; `python -m benchmarks.bench_consistency --speed`", "",
+            "9 links, 30 cycles x 200 samples (sec. 6.3 serpenoid), process CPU time in one process (other jobs "
+            "were running on the machine). Replicates: `LocalModel.replicates` (per-cycle sufficient "
+            "statistics, one step of the reweighted normal equations; no refit).", ""] + bench_replicates(3), args.write)
+        return
     grid = {3: (30, 120, 480), 9: (30, 120, 480)}
     seeds = {3: 10, 9: 5}
     if args.quick:

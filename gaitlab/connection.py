@@ -18,6 +18,26 @@ log grid from 1e-3 in the improving direction. The per-bin estimates are smoothe
 Fourier series whose order is chosen by generalized cross-validation (footnote 3: coefficients at any
 phase).
 
+Radial companions (consistency). A Taylor model fitted to a noise cloud of covariance S about the cycle
+estimates noise-averaged coefficients: the omitted 1/2 d2A[delta, delta] terms put 1/2 d2A : S into C and A
+and the cubic ones into B (measured: model efficiency 0.6 % low at default noise, the bias growing as
+noise^2 and not with the data). The connection's design therefore also carries q X_k for the columns
+X_k = 1, delta, delta_dot, with q = delta^T S_m^-1 delta (S_m the bin's second moment of delta,
+`bin_precision`): for Gaussian offsets the least-squares projection of any even (odd) Taylor remainder on
+(X_k, q X_k) has no component left at delta = 0, so C, B and A are the values on the cycle to the next
+order. q vanishes on the cycle, so the efficiency code (C, B, A, dA) is unchanged; `predict` includes them.
+The companions of B and A cost variance (a factor about (d + 2) / 2): they carry a fixed prior of
+RADIAL_PRIOR samples per unknown toward zero (`penalty`), whose share, and the bias it leaves, falls as
+1 / n (consistent), while the intercept's companion is free.
+
+Replicates. Per resampling unit (a whole cycle) the fit keeps the unit's share of every bin's penalized
+normal equations (`UnitStatistics`), so `bootstrap_coefficients(weights)` re-weights cycles and re-solves
+without refitting (one step from the fit, or exactly with `exact_replicates=True`).
+
+Measurement noise. `fit(..., noise=(var_r, var_r_dot))` corrects eq. 13's normal matrix for white tracking
+noise on r and r_dot (adjusted least squares, `ConnectionRegression.noise_correction`), in bins holding
+EIV_BIN_FACTOR times the samples (the corrected solve's small-sample bias).
+
 The engine (`fit_binned_regression`) is shared with the metric regression (gaitlab.metric).
 """
 
@@ -162,7 +182,11 @@ def fit_binned_regression(
     (each cycle gives every bin one visit, and successive visits are what vary the off-cycle offset) or
     some bin has fewer than `min_per_unknown * p` samples.
     With ``diagnostics=False`` (a refit with the ridge and smoothing order of an earlier fit, as a bootstrap
-    makes) only the coefficients are computed: no held-out blocks, standard errors or conditioning."""
+    makes) only the coefficients are computed: no held-out blocks, standard errors or conditioning.
+    ``radial``: the last `radial` design columns are radial companions (`penalty`); ``units`` (n,) integer
+    resampling units: per-unit statistics for replicates (``exact_replicates``: also per-unit Gram
+    matrices); ``correction``: G -> G_hat applied to the raw normal matrices before solving (errors in
+    variables; the ridge is then EIV_RIDGE unless given, held-out errors are still on the noisy design)."""
     if not diagnostics and (ridge is None or smoothing_order is None):
         raise InputError(f"{label}: a fit without diagnostics needs ridge and smoothing_order (an earlier fit's)")
     phase = np.asarray(phase, dtype=float)
