@@ -83,6 +83,10 @@ class LocalModel:
     or "estimate" (`tracking_noise_variance`); the connection is then fitted with the errors-in-variables
     correction (ConnectionRegression.noise_correction) for that noise on r and, through the table's
     derivative filter (`derivative_noise_gain`), on r_dot (None: no correction; the metric is not corrected).
+    Experimental, off by default: exact on a linear regression with known noise (tests); on the 3-link
+    swimmer at 30 samples per cycle (RESULTS.md, ## Estimator consistency) it removes the gradient's bias at
+    480 cycles (amplitude z -13.5 -> +0.1) but is unstable at 120 (the derivative noise is as large as the
+    off-cycle velocity signal, and the wider bins it needs add window bias).
     Learned with it: `shape_noise_` (d,) standard deviations used.
     Learned: `phaser_`, `phase_` (per row, tables concatenated), `cycle_`, `connection_`, `metric_` (or None),
     `cost_`, `phase_rate_`, `dim_`, `quality_`, `cycle_units_` (per row: its whole cycle, numbered 0..U-1 by
