@@ -82,7 +82,7 @@ def _three_floats(text: str) -> tuple[float, float, float]:
     except ValueError:
         values = ()
     if len(values) != 3:
-        raise ValueError(f"--pose-noise: expected three numbers X,Y,THETA (e.g. 0.003,0.003,0.03), got {text!r}")
+        raise InputError(f"--pose-noise: expected three numbers X,Y,THETA (e.g. 0.003,0.003,0.03), got {text!r}")
     return values
 
 

@@ -367,7 +367,7 @@ def fit_binned_regression(
     if units is not None:
         units = np.asarray(units)
         if exact_replicates and correction is not None:
-            raise ValueError(f"{label}: exact replicates are for least-squares fits, not noise-corrected ones")
+            raise InputError(f"{label}: exact replicates are for least-squares fits, not noise-corrected ones")
         # a unit's share of the noise correction (G - G_hat) beta: its share of the bin's samples
         corrected = np.einsum("mpr,mrq->mpq", (Gt - GZ.sum(1)), beta) / nt[:, None, None]
         stats = _unit_statistics(units[n_idx], int(units.max()) + 1, m_idx, X, Y, beta, beta_s, scale, H, pen,
@@ -410,7 +410,7 @@ class UnitStatistics:
         """(B, 2K+1, p, q) replicates re-solving each bin's reweighted normal equations (standardization
         and ridge recomputed as a refit on data with unit u repeated w_u times would)."""
         if self.grams is None:
-            raise ValueError("exact replicates need the per-unit Gram matrices: fit with exact_replicates=True")
+            raise InputError("exact replicates need the per-unit Gram matrices: fit with exact_replicates=True")
         out = np.empty((len(weights),) + self.fourier.shape)
         M, _, p, q = self.moments.shape
         for i, w in enumerate(weights):
@@ -418,7 +418,7 @@ class UnitStatistics:
             b = np.einsum("u,mupq->mpq", w, self.moments)
             n = self.counts @ w
             if np.any(n <= 0):
-                raise ValueError("a replicate's weights leave a phase bin without samples")
+                raise InputError("a replicate's weights leave a phase bin without samples")
             mean = G[:, 0, :] / n[:, None]
             scale = np.sqrt(np.maximum(np.einsum("mii->mi", G) / n[:, None] - mean ** 2, 0.0))
             scale[scale <= 1e-12 * max(scale.max(), 1e-300)] = 1.0
@@ -563,7 +563,7 @@ class PhaseBinnedRegression:
             units = cycle_units(phase)
         units = np.asarray(units)
         if units.shape != (n,) or not np.issubdtype(units.dtype, np.integer) or units.min() < 0:
-            raise ValueError(f"units: expected ({n},) non-negative integer labels (one resampling unit, e.g. a "
+            raise InputError(f"units: expected ({n},) non-negative integer labels (one resampling unit, e.g. a "
                              f"cycle, per sample), got {units.dtype} {units.shape}")
 
         correction = None
@@ -613,7 +613,7 @@ class PhaseBinnedRegression:
         fit's radial metric S, `precision_`: a refit re-estimates it from the resampled cycles)."""
         w = np.asarray(weights, dtype=float)
         if w.ndim != 2 or w.shape[1] != self.n_units_ or not np.isfinite(w).all() or (w < 0).any():
-            raise ValueError(f"weights: expected finite (B, {self.n_units_}) weights >= 0 (one per resampling "
+            raise InputError(f"weights: expected finite (B, {self.n_units_}) weights >= 0 (one per resampling "
                              f"unit), got shape {w.shape}")
         return self.fit_.units.exact(w) if exact else self.fit_.units.linear(w)
 
@@ -656,7 +656,7 @@ class PhaseBinnedRegression:
     def noise_correction(d: int, var_delta: np.ndarray, var_delta_dot: np.ndarray):
         """G -> G_hat, the normal matrix corrected for measurement noise (see ConnectionRegression); a
         design without one raises."""
-        raise ValueError("this regression has no measurement-noise correction")
+        raise InputError("this regression has no measurement-noise correction")
 
 
 class ConnectionRegression(PhaseBinnedRegression):

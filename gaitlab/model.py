@@ -145,10 +145,10 @@ class LocalModel:
         if self.shape_noise is not None:
             if isinstance(self.shape_noise, str):
                 if self.shape_noise != "estimate":
-                    raise ValueError(f"shape_noise: a standard deviation in rad or 'estimate', got {self.shape_noise!r}")
+                    raise InputError(f"shape_noise: a standard deviation in rad or 'estimate', got {self.shape_noise!r}")
                 var = np.mean([tracking_noise_variance(t, ph, self.cycle_) for t, ph in zip(tables, phases)], axis=0)
             elif not (np.isscalar(self.shape_noise) and float(self.shape_noise) >= 0):
-                raise ValueError(f"shape_noise: a standard deviation >= 0 in rad or 'estimate', got {self.shape_noise!r}")
+                raise InputError(f"shape_noise: a standard deviation >= 0 in rad or 'estimate', got {self.shape_noise!r}")
             else:
                 var = np.full(d, float(self.shape_noise) ** 2)
             self.shape_noise_ = np.sqrt(var)

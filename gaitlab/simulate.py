@@ -198,7 +198,7 @@ def add_tracking_noise(frame: pd.DataFrame, shape_noise: float, pose_noise: Any,
     shape_noise = _real("shape_noise", shape_noise, positive=False)
     pose = np.asarray(pose_noise, dtype=float)
     if pose.shape != (3,) or not np.isfinite(pose).all() or (pose < 0).any():
-        raise ValueError(f"pose_noise must be three finite standard deviations >= 0 (x, y, theta), got {pose_noise!r}")
+        raise InputError(f"pose_noise must be three finite standard deviations >= 0 (x, y, theta), got {pose_noise!r}")
     if shape_noise == 0 and not pose.any():
         return frame
     rng = np.random.default_rng(np.random.SeedSequence([seed, 1]))
