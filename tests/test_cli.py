@@ -110,7 +110,8 @@ def test_optimize_writes_the_result_json_plot_and_recording(tmp_path):
 
     shapes = parameterization_from_dict(result["parameterization"]).shapes(np.array(result["final"]["params"]), phi)
     truth = Swimmer(3).evaluate_cycle(shapes)
-    assert result["final"]["true_efficiency"] == pytest.approx(float(truth.efficiency), rel=1e-3)
+    # 256 samples (the optimizer's) against 2001: a 30-bump gait's discretization differs by ~1e-3
+    assert result["final"]["true_efficiency"] == pytest.approx(float(truth.efficiency), rel=2e-3)
     assert (tmp_path / "run.png").stat().st_size > 10_000 and (tmp_path / "run.rrd").stat().st_size > 1_000
     again = gaitlab("evaluate", "--links", "3", "--gait", str(tmp_path / "run.json"), "--json")
     assert json.loads(again.stdout)["efficiency"] == pytest.approx(result["final"]["true_efficiency"], rel=1e-3)
