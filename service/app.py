@@ -8,7 +8,8 @@ from contextlib import asynccontextmanager
 from fastapi import FastAPI
 
 from . import auth
-from .jobs import JobRunner
+from .idempotency import Idempotency, IdempotencyStore
+from .jobs import TIMEOUT_GRACE_S, JobRunner
 from .middleware import Guard
 from .problems import install_handlers
 from .routers import analyses, datasets, health, optimizations, recordings, simulations
@@ -21,7 +22,9 @@ DESCRIPTION = """Data-driven geometric gait analysis over HTTP (Bittner, Hatton 
 
 Upload trajectory tables (Parquet), simulate the noisy N-link swimmer, analyse a recorded gait under a
 hypothesized cost, and drive an ask/tell gait optimization. Send `Authorization: Bearer <key>`; each key is
-a tenant and sees only its own resources. Errors are `application/problem+json` (RFC 9457)."""
+a tenant and sees only its own resources. Errors are `application/problem+json` (RFC 9457). A POST sent
+with an `Idempotency-Key` header runs once: a retry with the same key and body gets the stored response
+(`Idempotent-Replayed: true`), the same key with another body 422, while the first still runs 409."""
 
 
 def create_app(settings: Settings | None = None) -> FastAPI:
@@ -37,6 +40,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         runner = JobRunner(storage, settings)
         recovered = await runner.start()
         app.state.storage, app.state.runner = storage, runner
+        app.state.idempotency = IdempotencyStore(storage.db_path)
         log.info("data dir %s; swept %s; jobs %s; %s", storage.root, swept, recovered,
                  "open server (no API keys): loopback clients only" if keys.open else
                  f"{len(keys.digests)} API key(s)")
@@ -44,6 +48,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             yield
         finally:
             await runner.stop()
+            app.state.idempotency.close()
             storage.close()
 
     app = FastAPI(title="gaitlab", version="1", description=DESCRIPTION, lifespan=lifespan,
@@ -53,6 +58,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.include_router(health.router)
     for module in (datasets, simulations, analyses, optimizations, recordings):
         app.include_router(module.router, prefix="/v1")
+    app.add_middleware(Idempotency, stale_after_s=settings.request_timeout_s + TIMEOUT_GRACE_S)
     app.add_middleware(Guard, timeout_s=settings.request_timeout_s, max_json_bytes=settings.max_json_bytes,
                        loopback_only=keys.open)
     return app

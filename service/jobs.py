@@ -102,10 +102,23 @@ class JobRunner:
         if self._client is not None:
             self._client.close()
 
+    def waiting_for(self) -> list[str]:
+        """What the runner still needs before it can take a job; empty when it can. Workers still starting
+        and importing the library (the warm-up) do not hold it back: a job queued meanwhile starts as soon
+        as its worker has, as it would on a warm pool."""
+        waits = []
+        if self.executor is None:
+            waits.append("the job executor is not started")
+        if not self._slots or any(s.done() for s in self._slots):
+            waits.append("the job slots are not running")
+        if self._warm is not None and self._warm.done() and not self._warm.cancelled() and self._warm.exception():
+            waits.append(f"the job workers failed to start: {self._warm.exception()!r}")
+        return waits
+
     @property
-    def ready(self) -> bool:
-        return (self.executor is not None and self._warm is not None and self._warm.done()
-                and not self._warm.exception() and all(not s.done() for s in self._slots))
+    def warming(self) -> bool:
+        """True while the worker processes are still starting (see waiting_for)."""
+        return self._warm is not None and not self._warm.done()
 
     def submit(self, job_id: str) -> None:
         """Queue a job already stored as ``queued``."""

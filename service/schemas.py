@@ -2,9 +2,14 @@
 
 from __future__ import annotations
 
-from typing import Any, Literal
+import dataclasses
+import inspect
+from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from gaitlab.optimize import GaitOptimizer
+from gaitlab.steps import STEP_RULES, PaperStep, TrustRegionStep
+from gaitlab.studies.simulated import run_simulated_optimization
+from pydantic import BaseModel, ConfigDict, Discriminator, Field, Tag, field_validator
 
 from gaitlab.defaults import DEFAULTS
 
@@ -59,18 +64,95 @@ class AnalysisRequest(Strict):
     options: AnalysisOptions = Field(default_factory=lambda: AnalysisOptions())
 
 
+def _library_default(function: Any, name: str) -> Any:
+    """The library's own default for a setting (read from the signature or dataclass, so REST cannot drift)."""
+    if dataclasses.is_dataclass(function):
+        return {f.name: f.default for f in dataclasses.fields(function)}[name]
+    return inspect.signature(function).parameters[name].default
+
+
+_OPT, _RUN = GaitOptimizer, run_simulated_optimization
+THRESHOLD_DOC = "Z (eq. 22) of a step; the trust region's initial radius"
+TOLERANCE_DOC = "relative tolerance on Z = threshold"
+
+
+class PaperStepSpec(Strict):
+    """``gaitlab.steps.PaperStep`` (sec. 7.2): along the gradient to Z(alpha) = threshold (eq. 22)."""
+
+    rule: Literal["paper"]
+    threshold: float = Field(_library_default(PaperStep, "threshold"), gt=0, le=1e6, description=THRESHOLD_DOC)
+    tolerance: float = Field(_library_default(PaperStep, "tolerance"), gt=0, lt=1, description=TOLERANCE_DOC)
+
+
+class TrustStepSpec(Strict):
+    """``gaitlab.steps.TrustRegionStep``: a trust region in the metric of eq. 22, its radius following the
+    measured gain of each step."""
+
+    rule: Literal["trust"]
+    threshold: float = Field(_library_default(TrustRegionStep, "threshold"), gt=0, le=1e6,
+                             description=THRESHOLD_DOC)
+    tolerance: float = Field(_library_default(TrustRegionStep, "tolerance"), gt=0, lt=1, description=TOLERANCE_DOC)
+    radius_bounds: tuple[float, float] = Field(_library_default(TrustRegionStep, "radius_bounds"),
+                                               description="[smallest, largest] radius, in Z")
+    line_search_points: int = Field(_library_default(TrustRegionStep, "line_search_points"), ge=1, le=64,
+                                    description="candidate step lengths along the gradient (halvings of the radius)")
+    inner_iterations: int = Field(_library_default(TrustRegionStep, "inner_iterations"), ge=0, le=1000,
+                                  description="L-BFGS-B iterations refining the best candidate inside the region")
+
+    @field_validator("radius_bounds")
+    @classmethod
+    def _ordered_bounds(cls, bounds: tuple[float, float]) -> tuple[float, float]:
+        if not 0 < bounds[0] <= bounds[1] < float("inf"):
+            raise ValueError("need 0 < smallest <= largest radius, both finite")
+        return bounds
+
+
+def _step_kind(value: Any) -> str | None:
+    if isinstance(value, str):
+        return "shorthand"
+    rule = value.get("rule") if isinstance(value, dict) else getattr(value, "rule", None)
+    return rule if rule in STEP_RULES else None
+
+
+StepSpec = Annotated[Annotated[Literal[tuple(STEP_RULES)], Tag("shorthand")]  # type: ignore[valid-type]
+                     | Annotated[PaperStepSpec, Tag("paper")] | Annotated[TrustStepSpec, Tag("trust")],
+                     Discriminator(_step_kind, custom_error_type="step_rule",
+                                   custom_error_message="step must be 'paper', 'trust' or an object with rule "
+                                                        "'paper' or 'trust'")]
+
+
 class OptimizationRequest(Strict):
-    links: int = Field(3, ge=2, le=33)
+    """An optimization session. Every setting of ``gaitlab.optimize.GaitOptimizer`` and of its step rules
+    (``gaitlab.steps``) can be given, with the library's defaults, except ``model_options`` (estimator
+    objects, not JSON); ``simulate: true`` runs the whole loop on the built-in simulator as a job
+    (``gaitlab.studies.simulated.run_simulated_optimization``)."""
+
+    links: int = Field(3, ge=2, le=33, description="number of swimmer links (shape dimension links-1)")
     start: GaitSpec = Field("pair:0,1", description="initial gait: pair:I,J | circle:A | serpenoid:A,WAVES | "
                                                     "{parameterization, params}")
     parameterization: ParameterizationSpec | None = None
-    step: str = Field(DEFAULTS.step, max_length=40, description="step rule of gaitlab.steps: paper | trust")
-    cost: str | None = Field(None, max_length=200, description="cost hypothesis: measured | identity | "
-                             "diagonal:w1,..,wd | swimmer[:RATIO]; default (gaitlab.defaults) "
-                             f"{DEFAULTS.cost!r} for an ask/tell session, {DEFAULTS.simulated_cost!r} with simulate")
-    direction: Direction = "x"
+    step: StepSpec = Field(
+        _library_default(_OPT, "step"), description="step rule: paper (sec. 7.2) or trust, with its default "
+        "settings, or an object {rule, ...settings} (PaperStepSpec, TrustStepSpec)")
+    cost: str | None = Field(None, max_length=200, description="cost hypothesis: measured (the metric fitted from "
+                             "each trial's power column) | identity | diagonal:w1,..,wd | swimmer[:RATIO]; default "
+                             f"(gaitlab.defaults) {DEFAULTS.cost!r} for an ask/tell session, "
+                             f"{DEFAULTS.simulated_cost!r} with simulate")
+    direction: Direction = Field(_library_default(_OPT, "direction"), description="direction of motion optimized")
+    samples: int = Field(_library_default(_OPT, "samples"), ge=16, le=8192,
+                         description="phases at which the efficiency and its gradient are integrated")
+    channel_fraction: float = Field(_library_default(_OPT, "channel_fraction"), gt=0, le=1,
+                                    description="joints whose spread over phase is at least this fraction of "
+                                                "the largest joint's carry the phase estimate")
     simulate: bool = Field(False, description="run the whole loop on the built-in simulator as a job")
-    iterations: int = Field(10, ge=1, le=500, description="simulate: trials to run")
-    cycles: int = Field(30, ge=1, le=1000, description="simulate: cycles per trial")
-    noise_scale: float = Field(1.0, ge=0, le=100)
-    seed: int = Field(0, ge=0, le=2**63 - 1)
+    iterations: int = Field(_library_default(_RUN, "iterations"), ge=1, le=500, description="simulate: trials")
+    cycles: int = Field(_library_default(_RUN, "cycles"), ge=1, le=1000, description="simulate: cycles per trial")
+    noise_scale: float = Field(_library_default(_RUN, "noise_scale"), ge=0, le=100,
+                               description="simulate: multiplier of the simulator's noise")
+    seed: int = Field(_library_default(_RUN, "seed"), ge=0, le=2**63 - 1, description="simulate: random seed")
+
+    def optimizer_settings(self) -> dict[str, Any]:
+        """GaitOptimizer's keyword arguments besides parameterization, p0 and cost; the step as a rule dict
+        (``gaitlab.steps.step_rule`` reads it)."""
+        step = self.step if isinstance(self.step, str) else self.step.model_dump()
+        return {"step": step, **self.model_dump(include={"direction", "samples", "channel_fraction"})}

@@ -262,9 +262,10 @@ def _optimization_run(root: Path, job_id: str, params: dict[str, Any]) -> dict[s
     from gaitlab import recording
     from gaitlab.studies.simulated import run_simulated_optimization
 
+    settings = params.get("settings") or {"step": params["step"]}  # jobs queued before settings were accepted
     result = run_simulated_optimization(
         links=params["links"], start=params["start"], iterations=params["iterations"], cycles=params["cycles"],
-        seed=params["seed"], noise_scale=params["noise_scale"], step=params["step"], cost=params["cost"]).to_dict()
+        seed=params["seed"], noise_scale=params["noise_scale"], cost=params["cost"], **settings).to_dict()
     _write_recording(root, job_id, lambda path: recording.record_optimization(result, path=path))
     return result
 
@@ -281,8 +282,7 @@ def optimizer_new(config: dict[str, Any]) -> dict[str, Any]:
                             if config.get("parameterization") else gait.parameterization)
         if parameterization.to_dict() != gait.parameterization.to_dict():
             raise InputError("the start gait's parameterization differs from the session's parameterization")
-        optimizer = GaitOptimizer(parameterization, np.asarray(gait.params), step=config["step"], cost=config["cost"],
-                                  direction=config["direction"])
+        optimizer = GaitOptimizer(parameterization, np.asarray(gait.params), cost=config["cost"], **config["settings"])
         return {"state": optimizer.to_json(), "parameterization": parameterization.to_dict()}
     return _guard(work)
 

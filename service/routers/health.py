@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 from fastapi import APIRouter
 
 from ..deps import Runner, Store
@@ -15,13 +17,18 @@ async def healthz() -> dict[str, str]:
     return {"status": "ok"}
 
 
-@router.get("/readyz", summary="Storage and the job runner work",
-            responses={503: {"description": "not ready", "content": {"application/problem+json": {}}}})
-async def readyz(storage: Store, runner: Runner) -> dict[str, str]:
+@router.get("/readyz", summary="Ready as soon as a job can be queued and run: storage answers and the job runner "
+            "is up (its workers may still be starting: 'workers': 'starting')",
+            responses={503: {"description": "not ready: 'waiting_for' says for what",
+                             "content": {"application/problem+json": {}}}})
+async def readyz(storage: Store, runner: Runner) -> dict[str, Any]:
+    waiting_for = []
     try:
         storage.active_jobs()
     except Exception as exc:
-        raise Problem(503, f"storage unavailable: {exc}") from None
-    if not runner.ready:
-        raise Problem(503, "job runner not running")
-    return {"status": "ready"}
+        waiting_for.append(f"storage unavailable: {exc}")
+    waiting_for += runner.waiting_for()
+    if waiting_for:
+        raise Problem(503, "not ready: " + "; ".join(waiting_for), waiting_for=waiting_for,
+                      headers={"Retry-After": "1"})
+    return {"status": "ready", "workers": "starting" if runner.warming else "started"}

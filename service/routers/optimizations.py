@@ -67,14 +67,14 @@ async def create_optimization(body: OptimizationRequest, response: Response, ten
         if not isinstance(body.start, str) or body.parameterization is not None or body.direction != "x":
             raise Problem(422, "a simulated run starts from a gait spec string (pair:I,J, circle:A or "
                                "serpenoid:A,WAVES) with the default parameterization, direction x")
-        params = {k: config[k] for k in ("links", "start", "iterations", "cycles", "seed", "noise_scale", "step",
-                                         "cost")}
+        params = {**{k: config[k] for k in ("links", "start", "iterations", "cycles", "seed", "noise_scale", "cost")},
+                  "settings": body.optimizer_settings()}
         job_id = storage.add_job(tenant, "optimization", params, "oj")
         session_id = storage.add_session(tenant, config, None, job_id=job_id)
         runner.submit(job_id)
         response.status_code = 202
     else:
-        created = _unwrap(await runner.call(tasks.optimizer_new, config))
+        created = _unwrap(await runner.call(tasks.optimizer_new, {**config, "settings": body.optimizer_settings()}))
         config["parameterization"] = created["parameterization"]
         session_id = storage.add_session(tenant, config, created["state"])
     response.headers["Location"] = f"/v1/optimizations/{session_id}"

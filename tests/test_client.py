@@ -1,0 +1,221 @@
+"""gaitlab.client and Idempotency-Key against a real uvicorn server on loopback (tests/service_fixtures.py)."""
+
+from __future__ import annotations
+
+import inspect
+import socket
+import threading
+import time
+import uuid
+
+import numpy as np
+import pytest
+
+from gaitlab.client import Client, ServiceError
+from tests.service_fixtures import KEY_A, KEY_B, PARQUET, Server, parquet_bytes, simulated_frame
+
+
+def dataset_ids(http) -> list[str]:
+    ids, cursor = [], 0
+    while cursor is not None:
+        page = http.get("/v1/datasets", params={"limit": 1000, "cursor": cursor}).json()
+        ids += [d["id"] for d in page["items"]]
+        cursor = page["cursor"]
+    return ids
+
+
+def test_replayed_upload_is_stored_once(keyed_server):
+    body = parquet_bytes(simulated_frame(cycles=6))
+    key = {"Idempotency-Key": uuid.uuid4().hex, **PARQUET}
+    with keyed_server.client() as c, keyed_server.client(KEY_B) as other:
+        before = dataset_ids(c)
+        first = c.post("/v1/datasets", content=body, headers=key)
+        again = c.post("/v1/datasets", content=body, headers=key)
+        assert first.status_code == again.status_code == 201, again.text
+        assert again.json() == first.json() and again.headers["location"] == first.headers["location"]
+        assert again.headers["idempotent-replayed"] == "true" and "idempotent-replayed" not in first.headers
+        assert dataset_ids(c) == before + [first.json()["id"]]  # one dataset, not two
+        changed = c.post("/v1/datasets", content=body + b"x", headers=key)
+        assert changed.status_code == 422 and "Idempotency-Key" in changed.json()["detail"]
+        elsewhere = other.post("/v1/datasets", content=body, headers=key)  # keys are per tenant
+        assert elsewhere.status_code == 201 and elsewhere.json()["id"] != first.json()["id"]
+        assert "idempotent-replayed" not in elsewhere.headers
+        assert c.post("/v1/datasets", content=body, headers={**PARQUET, "Idempotency-Key": "k" * 300}).status_code == 400
+
+
+def test_replayed_trial_is_told_once(keyed_server):
+    from gaitlab.gaits import Gait
+    from gaitlab.simulate import simulate
+    from gaitlab.swimmer import Swimmer
+
+    with keyed_server.client() as c:
+        sid = c.post("/v1/optimizations", json={"links": 3, "start": "pair:0,1", "cost": "swimmer"}).json()["id"]
+        command = c.get(f"/v1/optimizations/{sid}/next").json()
+        gait = Gait.from_dict({"parameterization": command["parameterization"], "params": command["params"]})
+        trial = parquet_bytes(simulate(Swimmer(3), gait, cycles=10, seed=5))
+        key = {"Idempotency-Key": uuid.uuid4().hex, **PARQUET}
+        first = c.post(f"/v1/optimizations/{sid}/trials", content=trial, headers=key)
+        again = c.post(f"/v1/optimizations/{sid}/trials", content=trial, headers=key)
+        assert first.status_code == again.status_code == 200, again.text
+        assert again.json() == first.json() and first.json()["iteration"] == 0
+        assert c.get(f"/v1/optimizations/{sid}").json()["iterations"] == 1  # not told twice
+        # without the header the same trial is a new report (the session moved on by one)
+        assert c.post(f"/v1/optimizations/{sid}/trials", content=trial, headers=PARQUET).json()["iteration"] == 1
+
+
+def test_a_key_in_flight_answers_409_then_replays(keyed_server):
+    body = parquet_bytes(simulated_frame(cycles=6))
+    headers = {"Idempotency-Key": uuid.uuid4().hex, **PARQUET, "Content-Length": str(len(body))}
+
+    def slow_body():  # the first request is still arriving while the second comes in
+        for k in range(0, len(body), len(body) // 4):
+            time.sleep(0.4)
+            yield body[k:k + len(body) // 4]
+
+    answers = {}
+    with keyed_server.client() as c, keyed_server.client() as c2:
+        thread = threading.Thread(target=lambda: answers.update(
+            first=c.post("/v1/datasets", content=slow_body(), headers=headers)))
+        thread.start()
+        time.sleep(0.5)
+        busy = c2.post("/v1/datasets", content=body, headers=headers)
+        thread.join()
+        assert busy.status_code == 409 and busy.headers["retry-after"] == "1", busy.text
+        assert answers["first"].status_code == 201, answers["first"].text
+        replay = c2.post("/v1/datasets", content=body, headers=headers)
+        assert replay.json()["id"] == answers["first"].json()["id"]
+
+
+class LosingProxy:
+    """A TCP proxy on loopback that forwards requests to the server but, on its first ``lose`` connections,
+    drops the server's answer and closes: the client sees a dropped connection after the server did the work."""
+
+    def __init__(self, target_port: int, lose: int) -> None:
+        self.target_port, self.lose = target_port, lose
+        self.listener = socket.create_server(("127.0.0.1", 0))
+        self.port = self.listener.getsockname()[1]
+        self.connections = 0
+        threading.Thread(target=self._accept, daemon=True).start()
+
+    def _accept(self) -> None:
+        while True:
+            try:
+                client, _ = self.listener.accept()
+            except OSError:
+                return
+            self.connections += 1
+            upstream = socket.create_connection(("127.0.0.1", self.target_port))
+            lose = self.connections <= self.lose
+            threading.Thread(target=self._pump, args=(client, upstream, False), daemon=True).start()
+            threading.Thread(target=self._pump, args=(upstream, client, lose), daemon=True).start()
+
+    @staticmethod
+    def _pump(src: socket.socket, dst: socket.socket, lose: bool) -> None:
+        try:
+            while data := src.recv(65536):
+                if lose:  # the server answered: drop it and cut the client off
+                    break
+                dst.sendall(data)
+        except OSError:
+            pass
+        for s in (src, dst):
+            try:
+                s.shutdown(socket.SHUT_RDWR)
+            except OSError:
+                pass
+            s.close()
+
+    def close(self) -> None:
+        self.listener.close()
+
+
+def test_client_retry_after_a_lost_answer_creates_no_duplicate(keyed_server):
+    with keyed_server.client() as c:
+        before = dataset_ids(c)
+        proxy = LosingProxy(keyed_server.port, lose=2)
+        try:
+            with Client(f"http://127.0.0.1:{proxy.port}", key=KEY_A, backoff=0.1) as lab:
+                dataset = lab.upload(simulated_frame(cycles=6), name="lost answers")
+        finally:
+            proxy.close()
+        assert proxy.connections == 3  # two answers lost, the third attempt replayed
+        assert dataset_ids(c) == before + [dataset.id]
+        assert c.get(f"/v1/datasets/{dataset.id}").json()["name"] == "lost answers"
+
+
+def test_client_lab_path(keyed_server, tmp_path):
+    """upload (file, frame), simulate, analyze -> typed result, recording to a path, the robot loop."""
+    from rerun.chunk import RrdReader
+
+    from gaitlab.simulate import simulate
+    from gaitlab.swimmer import Swimmer
+
+    path = tmp_path / "swim.parquet"
+    path.write_bytes(parquet_bytes(simulated_frame(cycles=8)))
+    with Client(keyed_server.url, key=KEY_A) as lab:
+        from_file = lab.upload(path, name="file")
+        assert from_file.rows == 801 and from_file.has_pose and from_file.dim == 2
+        lab.table(from_file, tmp_path / "back.parquet")
+        assert (tmp_path / "back.parquet").read_bytes() == path.read_bytes()
+        simulated = lab.simulate(links=3, gait="serpenoid:1,1", cycles=12, seed=2)
+        analysis = lab.analyze(simulated, cost="swimmer", refits=10, bootstrap=20)
+        assert analysis.done and analysis.efficiency_ci[0] <= analysis.efficiency <= analysis.efficiency_ci[1]
+        assert analysis.gradient.shape == analysis.next_params.shape and isinstance(analysis.verdict, str)
+        rrd = lab.recording(analysis, tmp_path / "analysis.rrd")
+        assert any(c.num_rows for c in RrdReader(rrd).store().stream())
+        with pytest.raises(ServiceError) as bad:  # 'measured' needs a power column
+            lab.analyze(lab.upload(simulated_frame(cycles=6).drop(columns="power")), cost="measured")
+        assert bad.value.status == 422 and "power" in bad.value.detail
+
+        robot = Swimmer(3)
+        session = lab.optimization(links=3, start="pair:0,1", step="trust", cost="swimmer")
+        for k in range(2):
+            command = session.next()
+            assert np.allclose(command.shapes, command.gait().shape(command.phase))
+            told = session.tell(simulate(robot, command.gait(), cycles=10, seed=k))
+            assert told.iteration == k and np.isfinite(told.report["measured_efficiency"])
+        assert [h["iteration"] for h in session.history()] == [0, 1]
+        assert np.allclose(lab.session(session.id).next().params, told.next.params)
+
+
+def test_every_optimizer_setting_over_rest(keyed_server):
+    """Each GaitOptimizer setting is a documented request field with the library's default, validated, and
+    reaches the optimizer."""
+    from gaitlab.optimize import GaitOptimizer
+
+    signature = inspect.signature(GaitOptimizer).parameters
+    settings = [n for n in signature if n not in ("parameterization", "p0", "model_options")]
+    with keyed_server.client() as c:
+        schema = c.get("/openapi.json").json()["components"]["schemas"]["OptimizationRequest"]["properties"]
+        for name in settings:
+            default = signature[name].default
+            assert schema[name]["default"] == (list(default) if isinstance(default, tuple) else default), name
+            assert schema[name].get("description"), name
+        for field, value in (("threshold", -1), ("tolerance", 1.5), ("samples", 3), ("radius_bounds", [5, 1]),
+                             ("line_search_points", 0), ("channel_fraction", 0), ("step", "sideways")):
+            r = c.post("/v1/optimizations", json={"links": 3, field: value})
+            assert r.status_code == 422 and f"body.{field}" in r.json()["detail"], (field, r.text)
+        opened = c.post("/v1/optimizations", json={"links": 3, "cost": "swimmer", "step": "paper", "threshold": 4.0,
+                                                   "samples": 128})
+        assert opened.status_code == 201, opened.text
+        assert opened.json()["config"]["threshold"] == 4.0 and opened.json()["config"]["samples"] == 128
+    with Client(keyed_server.url, key=KEY_A) as lab:
+        from gaitlab.simulate import simulate
+        from gaitlab.swimmer import Swimmer
+
+        session = lab.session(opened.json()["id"])
+        told = session.tell(simulate(Swimmer(3), session.next().gait(), cycles=10, seed=1))
+        assert told.report["radius"] == 4.0  # the paper step's Z target is the threshold sent
+
+
+def test_ready_as_soon_as_a_job_can_be_taken(tmp_path):
+    server = Server(tmp_path / "data", env={"GAITLAB_API_KEYS": KEY_A}, workers=1)
+    try:
+        server.start()
+        ready = server.client().get("/readyz")
+        assert ready.status_code == 200 and ready.json()["workers"] in ("starting", "started")
+        with Client(server.url, key=KEY_A) as lab:  # a job queued at once runs
+            assert lab.simulate(links=3, cycles=4, seed=1).rows == 801
+        assert server.client().get("/readyz").json()["workers"] == "started"
+    finally:
+        server.stop()
