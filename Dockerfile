@@ -1,19 +1,27 @@
 # gaitlab REST service: docker build -t gaitlab . && docker run -p 8000:8000 -v gaitlab-data:/data \
-#   -e GAITLAB_API_KEYS=<a long random key> gaitlab
+#   -e GAITLAB_API_KEYS=<a long random key> gaitlab        (podman: podman build --format docker ...)
 FROM python:3.11-slim AS build
 WORKDIR /src
-COPY pyproject.toml README.md ./
+COPY pyproject.toml README.md constraints.txt ./
 COPY gaitlab ./gaitlab
 COPY service ./service
-# The service only writes .rrd files: the bundled Rerun viewer binary (rerun_cli, ~280 MB) is not needed.
-# DL3013: this installs the project itself; its dependencies carry their bounds in pyproject.toml.
+# Versions come from constraints.txt (`make lock` refreshes it), so a rebuild installs what was tested.
+# The service only writes .rrd files: the bundled Rerun viewer (rerun_cli, ~280 MB) and its console script
+# go, and so do the dependencies' own test suites and C headers, which nothing in the image uses.
+# DL3013: this installs the project itself; its dependencies are pinned by constraints.txt.
 # hadolint ignore=DL3013
-RUN pip install --no-cache-dir --prefix=/install ".[service]" \
-    && rm -rf /install/lib/python3.11/site-packages/rerun_cli
+RUN pip install --no-cache-dir --prefix=/install -c constraints.txt ".[service]" \
+    && site=/install/lib/python3.11/site-packages \
+    && rm -rf "$site/rerun_cli" /install/bin/rerun \
+    && find "$site" -type d -name tests -prune -exec rm -rf {} + \
+    && rm -rf "$site/pyarrow/include" "$site/pyarrow/src" "$site/numpy/_core/include"
 
 FROM python:3.11-slim
+# PYTHONSAFEPATH: `python -m service.server` does not put the working directory (the data volume) on
+# sys.path, so nothing written into /data is ever imported.
 ENV PYTHONDONTWRITEBYTECODE=1 \
     PYTHONUNBUFFERED=1 \
+    PYTHONSAFEPATH=1 \
     GAITLAB_DATA_DIR=/data
 COPY --from=build /install /usr/local
 RUN groupadd --system --gid 10001 gaitlab \

@@ -3,7 +3,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test test-fast lint bench install clean screenshots
+.PHONY: demo test test-fast lint bench install clean screenshots lock
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -36,6 +36,18 @@ bench: $(STAMP)
 # Debian xvfb mesa-vulkan-drivers, when there is no display; CPU heavy, a few minutes; CI does not run it)
 screenshots: $(STAMP)
 	$(BIN)/python tools/screenshots.py docs/images
+
+# constraints.txt: the exact versions the Docker image installs (pip install -c constraints.txt), from a fresh
+# venv of the service's dependencies; run it on Python 3.11 (the image's) and commit the result.
+LOCK_PYTHON ?= python3.11
+lock:
+	@tmp=$$(mktemp -d) && trap 'rm -rf "$$tmp"' EXIT \
+	&& $(LOCK_PYTHON) -m venv "$$tmp/venv" \
+	&& "$$tmp/venv/bin/python" -m pip install --quiet --no-cache-dir '.[service]' \
+	&& { echo "# pip freeze of a fresh venv with gaitlab[service] ($$("$$tmp/venv/bin/python" -V), $$(uname -m)), made by"; \
+	     echo "# 'make lock' on $$(date -u +%Y-%m-%d). The Dockerfile installs with pip install -c constraints.txt."; \
+	     "$$tmp/venv/bin/python" -m pip freeze --exclude gaitlab; } > constraints.txt.new \
+	&& mv constraints.txt.new constraints.txt && echo "constraints.txt: $$(grep -vc '^#' constraints.txt) packages"
 
 clean:
 	rm -rf $(VENV) build *.egg-info

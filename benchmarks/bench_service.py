@@ -5,8 +5,11 @@
    analysis round trip, and the job workers' CPU time per round trip (C / workers times it bounds the p95
    from below once the clients outnumber the workers).
 2. A 10^6-row table upload: wall time and peak memory of the server process tree.
+3. Start-up: from starting ``python -m service.server`` to ``/readyz`` 200, to the job workers started, and
+   to the first job (a small simulation sent the moment it is ready) done.
 
-Run: ``python -m benchmarks.bench_service [--write]`` (``--write`` updates ``## Service`` in RESULTS.md).
+Run: ``python -m benchmarks.bench_service [--write]`` (``--write`` updates ``## Service`` in RESULTS.md);
+``--startup-only`` measures 3 alone and with ``--write`` replaces only its paragraph of the section.
 """
 
 from __future__ import annotations
@@ -28,7 +31,7 @@ import pandas as pd
 import psutil
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from benchmarks.results import publish  # noqa: E402
+from benchmarks.results import publish, write_section  # noqa: E402
 from tests.service_fixtures import KEY_A, PARQUET, Server, parquet_bytes, simulated_frame  # noqa: E402
 
 
@@ -135,6 +138,56 @@ def upload_big(server: Server, rows: int, repeats: int) -> dict:
             "peak_rss": max(p for p, _ in peaks), "peak_growth": max(g for _, g in peaks)}
 
 
+def startup(repeats: int, workers: int) -> dict:
+    """Seconds from spawning the server to: /readyz 200, /readyz reporting its workers started, and the first
+    job (a 4-cycle simulation posted at ready) done; and the server process's own CPU seconds at ready."""
+    ready, warm, first_job, cpu = [], [], [], []
+    for _ in range(repeats):
+        with tempfile.TemporaryDirectory() as tmp:
+            server = Server(Path(tmp) / "data", env={"GAITLAB_API_KEYS": KEY_A}, workers=workers)
+            start = time.perf_counter()
+            server.start(poll_s=0.01)
+            ready.append(time.perf_counter() - start)
+            try:
+                times = psutil.Process(server.proc.pid).cpu_times()
+                cpu.append(times.user + times.system)
+                with server.client() as c:
+                    r = c.post("/v1/simulations", json={"links": 3, "cycles": 4, "seed": 1})
+                    assert r.status_code == 201, r.text
+                    first_job.append(time.perf_counter() - start)
+                    while c.get("/readyz").json()["workers"] != "started":
+                        time.sleep(0.01)
+                    warm.append(time.perf_counter() - start)
+            finally:
+                server.stop()
+    return {"repeats": repeats, "workers": workers, "ready": statistics.median(ready),
+            "warm": statistics.median(warm), "first_job": statistics.median(first_job),
+            "cpu": statistics.median(cpu)}
+
+
+def startup_line(s: dict) -> str:
+    return (f"Start-up to ready (`python -m service.server`, {s['workers']} job workers, median of {s['repeats']}): "
+            f"`/readyz` 200 after {s['ready']:.2f} s (the server process's CPU by then {s['cpu']:.2f} s: "
+            f"importing FastAPI, pandas, pyarrow and the schemas); a small simulation posted at that moment done "
+            f"after {s['first_job']:.2f} s; the workers all started (what readiness waited for before) after "
+            f"{s['warm']:.2f} s. {platform.machine()}, {psutil.cpu_count()} cores shared, {date.today()}.")
+
+
+def write_startup(line: str) -> None:
+    """Replace (or add before its closing targets line) the start-up paragraph of ``## Service``."""
+    from benchmarks.results import RESULTS
+
+    text = RESULTS.read_text()
+    head = text.index("## Service\n")
+    end = text.find("\n## ", head + 1)
+    end = len(text) if end < 0 else end + 1
+    section = text[head:end]
+    paragraphs = [p for p in section.rstrip("\n").split("\n\n") if not p.startswith("Start-up to ready")]
+    at = next((k for k, p in enumerate(paragraphs) if p.startswith("Targets")), len(paragraphs))
+    paragraphs.insert(at, line)
+    write_section("Service", "\n\n".join(paragraphs))
+
+
 def schemathesis(examples: int) -> dict:
     """Fuzz every operation from /openapi.json (schemathesis, if installed) and count server errors."""
     import re
@@ -189,7 +242,15 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--nine-link-costs", default="measured,swimmer", help="costs analysed on the 9-link recording")
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--schemathesis-examples", type=int, default=10, help="0 skips the fuzzing run")
+    parser.add_argument("--startup-repeats", type=int, default=5, help="server starts timed")
+    parser.add_argument("--startup-only", action="store_true", help="time the start-up alone")
     args = parser.parse_args(argv)
+    start_up = startup(args.startup_repeats, args.workers)
+    if args.startup_only:
+        print(startup_line(start_up))
+        if args.write:
+            write_startup(startup_line(start_up))
+        return
     options = {"refits": args.refits, "bootstrap": 100}
     scenarios = ([(args.links, args.cycles, int(n), "measured") for n in args.clients.split(",")]
                  + [(9, 30, int(n), cost) for cost in args.nine_link_costs.split(",")
@@ -246,6 +307,7 @@ def main(argv: list[str] | None = None) -> None:
     for r in runs:
         for e in r["errors"][:3]:
             lines.append(f"- error ({r['clients']} clients): {e}")
+    lines += [startup_line(start_up), ""]
     lines += ["Targets (issue 6): 10^6-row upload under 3 s: " + ("met" if big["median"] < 3 else "not met")
               + f" ({big['median']:.2f} s median). Upload + analysis of a 30-cycle 9-link recording under 2 s p95 "
               "with 8 clients: " + _nine_link_verdict(runs, args.workers), ""]

@@ -1,4 +1,4 @@
-"""The ``gaitlab`` command: simulate, evaluate, fit, score, optimize, experiment, serve, demo.
+"""The ``gaitlab`` command: simulate, evaluate, fit, score, optimize, experiment, serve, remote, demo.
 
 Every sub-command prints a short human summary, or JSON with ``--json``. Bad input (gaitlab.errors.InputError,
 or a file that cannot be opened) exits with status 2 and one line on standard error that names what is wrong;
@@ -31,6 +31,7 @@ EXAMPLES = {
     "experiment": "gaitlab experiment accuracy --links 3 9 --noise 0.5 1 2 4 --trials 20 -o out/accuracy",
     "serve": "GAITLAB_API_KEYS=\"$(openssl rand -hex 24)\" gaitlab serve --host 0.0.0.0 --port 8000 --data-dir /data",
     "demo": "gaitlab demo --out out/demo",
+    "remote": "GAITLAB_API_KEY=... gaitlab remote analyze \"$(gaitlab remote upload swim.parquet)\" --cost swimmer",
 }
 
 
@@ -339,6 +340,94 @@ def _cmd_serve(args: argparse.Namespace) -> int:
     return 0
 
 
+# ---------------------------------------------------------------------------------------------- remote
+def _cmd_remote(args: argparse.Namespace) -> int:
+    raise UserError("name an action: upload, analyze or optimize-step")
+
+
+def _remote_client(args: argparse.Namespace) -> Any:
+    from gaitlab.client import Client
+
+    return Client(args.url, key=args.key, timeout=args.timeout)
+
+
+def _remote_call(args: argparse.Namespace, call: Callable[[Any], int]) -> int:
+    """Run ``call(client)``; a service error or an unreachable server is one line and exit status 2."""
+    from gaitlab.client import ServiceError
+
+    with _remote_client(args) as client:
+        try:
+            return call(client)
+        except (ServiceError, TimeoutError) as exc:
+            raise UserError(str(exc)) from None
+
+
+def _cmd_remote_upload(args: argparse.Namespace) -> int:
+    """Prints the new dataset's id alone on standard output (for ``ID=$(gaitlab remote upload ...)``)."""
+    def call(client: Any) -> int:
+        dataset = client.upload(args.table, name=args.name or Path(args.table).stem)
+        if args.json:
+            _emit(dataset.summary, True, str)
+        else:
+            print(dataset.id)
+            print(f"{dataset.id}: {dataset.rows} rows, {dataset.trials} trial(s), shape dim {dataset.dim}, "
+                  f"pose {'yes' if dataset.has_pose else 'no'}, power {'yes' if dataset.has_power else 'no'}",
+                  file=sys.stderr)
+        return 0
+    return _remote_call(args, call)
+
+
+def _cmd_remote_analyze(args: argparse.Namespace) -> int:
+    def call(client: Any) -> int:
+        options = {k: v for k, v in (("bootstrap", args.bootstrap), ("refits", args.refits), ("seed", args.seed))
+                   if v is not None}
+        analysis = client.analyze(args.dataset, cost=args.cost, direction=args.direction, wait=args.wait, **options)
+        if args.record:
+            client.recording(analysis, args.record)
+        if args.json:
+            _emit({"id": analysis.id, "dataset_id": analysis.dataset_id, **(analysis.result or {})}, True, str)
+            return 0
+        low, high = analysis.efficiency_ci
+        print(f"{analysis.id} of {analysis.dataset_id}: efficiency {analysis.efficiency:.4g} "
+              f"(CI {low:.4g} .. {high:.4g})\nverdict: {analysis.verdict}")
+        if args.record:
+            print(f"recording: {args.record}")
+        return 0
+    return _remote_call(args, call)
+
+
+def _cmd_remote_optimize_step(args: argparse.Namespace) -> int:
+    """Opens a session (without --session) or reports a trial to one; prints the session id alone on
+    standard output and writes the next gait to --gait-out (the gait file ``gaitlab simulate --gait`` reads)."""
+    def call(client: Any) -> int:
+        if args.trial and not args.session:
+            raise UserError("a trial is reported to a session: give --session op_...")
+        if args.session:
+            session = client.session(args.session)
+        else:
+            settings = {k: v for k, v in (("step", args.step), ("cost", args.cost)) if v is not None}
+            session = client.optimization(links=args.links, start=args.start, **settings)
+        report = None
+        if args.trial:
+            told = session.tell(args.trial)
+            command, report = told.next, told.report
+        else:
+            command = session.next()
+        if args.gait_out:
+            _write_json(args.gait_out, command.to_gait_file())
+        if args.json:
+            _emit({"session": session.id, "iteration": command.iteration, "report": report,
+                   "next": command.to_gait_file()}, True, str)
+            return 0
+        print(session.id)
+        done = (f"trial {command.iteration - 1}: measured efficiency {report['measured_efficiency']:.4g}; "
+                if report else "")
+        print(f"{session.id}: {done}next gait is trial {command.iteration}"
+              + (f", written to {args.gait_out}" if args.gait_out else ""), file=sys.stderr)
+        return 0
+    return _remote_call(args, call)
+
+
 # ---------------------------------------------------------------------------------------------- demo
 def _cmd_demo(args: argparse.Namespace) -> int:
     """The main job: a 9-link optimization from a reciprocal start, with the true-model ceiling."""
@@ -493,6 +582,39 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--port", type=int, default=8000)
     p.add_argument("--data-dir", default=None, help="data directory (default $GAITLAB_DATA_DIR or ./gaitlab-data)")
     p.add_argument("--workers", type=int, default=None, help="analysis worker processes")
+
+    p = command("remote", "use a gaitlab service over HTTP (upload, analyze, optimize-step)", _cmd_remote)
+    p.add_argument("--url", default=None, help="service URL (default $GAITLAB_URL, else http://127.0.0.1:8000)")
+    p.add_argument("--key", default=None, help="API key (default $GAITLAB_API_KEY; an option shows in ps)")
+    p.add_argument("--timeout", type=float, default=60.0, help="seconds to wait for each read; default 60")
+    remote = p.add_subparsers(dest="remote_command", required=True, metavar="ACTION")
+    r = remote.add_parser("upload", help="upload a trajectory table; prints its dataset id")
+    r.set_defaults(handler=_cmd_remote_upload)
+    r.add_argument("table", help="trajectory table (Parquet)")
+    r.add_argument("--name", help="a label (default: the file name)")
+    r.add_argument("--json", action="store_true", help="print the dataset summary as JSON")
+    r = remote.add_parser("analyze", help="score an uploaded dataset's gait; waits for the result")
+    r.set_defaults(handler=_cmd_remote_analyze)
+    r.add_argument("dataset", help="dataset id (ds_...)")
+    r.add_argument("--cost", default="measured", help="measured | identity | diagonal:w1,...,wd | swimmer[:RATIO]")
+    r.add_argument("--direction", default="x", choices=["x", "y", "theta"])
+    r.add_argument("--bootstrap", type=int, help="bootstrap resamples over cycles (default: the server's)")
+    r.add_argument("--refits", type=int, help="model refits for the gradient's significance")
+    r.add_argument("--seed", type=int)
+    r.add_argument("--wait", type=float, default=600.0, help="seconds to wait for the result; default 600")
+    r.add_argument("--record", help="also download the analysis recording (.rrd) here")
+    r.add_argument("--json", action="store_true")
+    r = remote.add_parser("optimize-step", help="open an ask/tell session, or report a trial to one; writes "
+                          "the next gait")
+    r.set_defaults(handler=_cmd_remote_optimize_step)
+    r.add_argument("trial", nargs="?", help="the executed trial (Parquet) to report (with --session)")
+    r.add_argument("--session", help="the session id (op_...); without it a new session is opened")
+    r.add_argument("--links", type=int, default=3, help="new session: number of links")
+    r.add_argument("--start", default="pair:0,1", help="new session: start gait spec")
+    r.add_argument("--step", help="new session: step rule paper | trust (default: the library's)")
+    r.add_argument("--cost", help="new session: cost hypothesis (default: the library's)")
+    r.add_argument("--gait-out", help="write the next gait as a gait file (for gaitlab simulate --gait FILE)")
+    r.add_argument("--json", action="store_true")
 
     p = command("demo", "the main job: a 9-link optimization from a reciprocal start", _cmd_demo)
     optimize_options(p)

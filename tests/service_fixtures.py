@@ -43,7 +43,7 @@ class Server:
     def url(self) -> str:
         return f"http://127.0.0.1:{self.port}"
 
-    def start(self, timeout: float = 60.0) -> "Server":
+    def start(self, timeout: float = 60.0, poll_s: float = 0.1) -> "Server":
         log = open(self.log, "ab")
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "service.server", "--host", "127.0.0.1", "--port", str(self.port),
@@ -58,7 +58,7 @@ class Server:
                     return self
             except httpx.TransportError:
                 pass
-            time.sleep(0.1)
+            time.sleep(poll_s)
         raise RuntimeError(f"server did not become ready:\n{self.log.read_text()[-3000:]}")
 
     def kill(self) -> None:
