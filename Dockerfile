@@ -11,10 +11,10 @@ COPY service ./service
 # DL3013: this installs the project itself; its dependencies are pinned by constraints.txt.
 # hadolint ignore=DL3013
 RUN pip install --no-cache-dir --prefix=/install -c constraints.txt ".[service]" \
-    && site=/install/lib/python3.11/site-packages \
-    && rm -rf "$site/rerun_cli" /install/bin/rerun \
-    && find "$site" -type d -name tests -prune -exec rm -rf {} + \
-    && rm -rf "$site/pyarrow/include" "$site/pyarrow/src" "$site/numpy/_core/include"
+    && rm -rf /install/lib/python3.11/site-packages/rerun_cli /install/bin/rerun \
+    && find /install/lib/python3.11/site-packages -type d -name tests -prune -exec rm -rf {} + \
+    && rm -rf /install/lib/python3.11/site-packages/pyarrow/include /install/lib/python3.11/site-packages/pyarrow/src \
+              /install/lib/python3.11/site-packages/numpy/_core/include
 
 FROM python:3.11-slim
 # PYTHONSAFEPATH: `python -m service.server` does not put the working directory (the data volume) on

@@ -29,4 +29,22 @@ def test_dockerfile_promises():
     text = DOCKERFILE.read_text()
     assert "-slim" in text.split("\n", 3)[2]  # slim Python base
     assert "USER 10001" in text and 'VOLUME ["/data"]' in text and "HEALTHCHECK" in text
-    assert '".[service]"' in text and "rm -rf /install/lib/python3.11/site-packages/rerun_cli" in text
+    assert '-c constraints.txt ".[service]"' in text and "COPY pyproject.toml README.md constraints.txt" in text
+    assert "rm -rf /install/lib/python3.11/site-packages/rerun_cli /install/bin/rerun" in text  # no broken script
+    assert "PYTHONSAFEPATH=1" in text  # the data volume (the working directory) is never on sys.path
+
+
+def test_constraints_pin_every_service_dependency():
+    """constraints.txt (make lock) pins one version of each distribution the service installs."""
+    import re
+    from importlib.metadata import requires
+
+    pins = {}
+    for line in (ROOT / "constraints.txt").read_text().splitlines():
+        if line and not line.startswith("#"):
+            name, _, version = line.partition("==")
+            assert version and re.fullmatch(r"[0-9][0-9A-Za-z.+]*", version), line
+            pins[re.sub(r"[-_.]+", "-", name).lower()] = version
+    direct = {re.split(r"[ ;<>=!~\[]", r, maxsplit=1)[0].lower() for r in requires("gaitlab")
+              if "extra ==" not in r or 'extra == "service"' in r}
+    assert direct <= set(pins), direct - set(pins)
