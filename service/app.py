@@ -8,7 +8,7 @@ from contextlib import asynccontextmanager
 from fastapi import FastAPI
 
 from . import auth
-from .idempotency import Idempotency, IdempotencyStore
+from .idempotency import Idempotency, IdempotencyStore, document
 from .jobs import TIMEOUT_GRACE_S, JobRunner
 from .middleware import Guard
 from .problems import install_handlers
@@ -59,6 +59,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     for module in (datasets, simulations, analyses, optimizations, recordings):
         app.include_router(module.router, prefix="/v1")
     app.add_middleware(Idempotency, stale_after_s=settings.request_timeout_s + TIMEOUT_GRACE_S)
+    document(app)
     app.add_middleware(Guard, timeout_s=settings.request_timeout_s, max_json_bytes=settings.max_json_bytes,
                        loopback_only=keys.open)
     return app

@@ -195,3 +195,25 @@ class Idempotency:
         finally:
             if not finished:
                 store.release(tenant, key)
+
+
+def document(app: Any) -> None:
+    """List the ``Idempotency-Key`` header on every POST operation of the app's /openapi.json."""
+    parameter = {"name": "Idempotency-Key", "in": "header", "required": False,
+                 "schema": {"type": "string", "minLength": 1, "maxLength": MAX_KEY_LENGTH},
+                 "description": "a unique string per logical request (e.g. a UUID), kept over its retries: the "
+                                "request runs once per API key; a repeat gets the stored response "
+                                "(Idempotent-Replayed: true), a repeat with another body 422, a repeat while the "
+                                "first runs 409 with Retry-After"}
+    build = app.openapi
+
+    def openapi() -> dict[str, Any]:
+        if app.openapi_schema is None:
+            schema = build()
+            for operations in schema.get("paths", {}).values():
+                if "post" in operations:
+                    operations["post"].setdefault("parameters", []).append(parameter)
+            app.openapi_schema = schema
+        return app.openapi_schema
+
+    app.openapi = openapi

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import inspect
+import json
 import socket
 import threading
 import time
@@ -12,7 +13,7 @@ import numpy as np
 import pytest
 
 from gaitlab.client import Client, ServiceError
-from tests.service_fixtures import KEY_A, KEY_B, PARQUET, Server, parquet_bytes, simulated_frame
+from tests.service_fixtures import KEY_A, KEY_B, PARQUET, Server, free_port, parquet_bytes, simulated_frame
 
 
 def dataset_ids(http) -> list[str]:
@@ -88,10 +89,12 @@ def test_a_key_in_flight_answers_409_then_replays(keyed_server):
 
 class LosingProxy:
     """A TCP proxy on loopback that forwards requests to the server but, on its first ``lose`` connections,
-    drops the server's answer and closes: the client sees a dropped connection after the server did the work."""
+    drops the server's answer and closes: the client sees a dropped connection after the server did the work.
+    With ``busy`` it first answers that many connections itself with 503 and Retry-After (an overloaded
+    gateway) without forwarding."""
 
-    def __init__(self, target_port: int, lose: int) -> None:
-        self.target_port, self.lose = target_port, lose
+    def __init__(self, target_port: int, lose: int = 0, busy: int = 0) -> None:
+        self.target_port, self.lose, self.busy = target_port, lose, busy
         self.listener = socket.create_server(("127.0.0.1", 0))
         self.port = self.listener.getsockname()[1]
         self.connections = 0
@@ -104,6 +107,12 @@ class LosingProxy:
             except OSError:
                 return
             self.connections += 1
+            if self.connections <= self.busy:
+                client.recv(65536)
+                client.sendall(b"HTTP/1.1 503 Service Unavailable\r\nRetry-After: 0.2\r\nContent-Length: 0\r\n"
+                               b"Connection: close\r\n\r\n")
+                client.close()
+                continue
             upstream = socket.create_connection(("127.0.0.1", self.target_port))
             lose = self.connections <= self.lose
             threading.Thread(target=self._pump, args=(client, upstream, False), daemon=True).start()
@@ -219,3 +228,48 @@ def test_ready_as_soon_as_a_job_can_be_taken(tmp_path):
         assert server.client().get("/readyz").json()["workers"] == "started"
     finally:
         server.stop()
+
+
+def test_client_waits_out_503_and_gives_up_honestly(keyed_server):
+    proxy = LosingProxy(keyed_server.port, busy=2)
+    try:
+        with Client(f"http://127.0.0.1:{proxy.port}", key=KEY_A) as lab:
+            started = time.monotonic()
+            assert lab.simulate(links=3, cycles=4, seed=3).rows == 801
+            assert time.monotonic() - started >= 0.4  # Retry-After 0.2 s, twice
+        with Client(f"http://127.0.0.1:{proxy.port}", key=KEY_A, retries=1) as lab:
+            proxy.busy = proxy.connections + 5
+            with pytest.raises(ServiceError) as busy:
+                lab.simulate(links=3, cycles=4)
+            assert busy.value.status == 503 and proxy.connections == proxy.busy - 3  # 2 attempts, then it says so
+    finally:
+        proxy.close()
+    with Client(f"http://127.0.0.1:{free_port()}", key=KEY_A, retries=2, backoff=0.05) as lab:
+        with pytest.raises(ServiceError, match="Unreachable.*3 attempts"):
+            lab.dataset("ds_0000000000000000")
+
+
+def test_remote_command_line(keyed_server, tmp_path, capsys):
+    from gaitlab import cli
+
+    path = tmp_path / "swim.parquet"
+    path.write_bytes(parquet_bytes(simulated_frame(cycles=10)))
+    remote = ["remote", "--url", keyed_server.url, "--key", KEY_A]
+    assert cli.main([*remote, "upload", str(path)]) == 0
+    dataset_id = capsys.readouterr().out.strip()
+    assert dataset_id.startswith("ds_")
+    assert cli.main([*remote, "analyze", dataset_id, "--cost", "swimmer", "--refits", "10", "--bootstrap", "20",
+                     "--record", str(tmp_path / "a.rrd")]) == 0
+    assert "verdict:" in capsys.readouterr().out and (tmp_path / "a.rrd").stat().st_size > 0
+    assert cli.main([*remote, "optimize-step", "--links", "3", "--cost", "swimmer",
+                     "--gait-out", str(tmp_path / "next.json")]) == 0
+    session_id = capsys.readouterr().out.strip()
+    assert cli.main(["simulate", "--links", "3", "--gait", str(tmp_path / "next.json"), "--cycles", "10",
+                     "-o", str(tmp_path / "trial.parquet")]) == 0
+    capsys.readouterr()
+    assert cli.main([*remote, "optimize-step", "--session", session_id, str(tmp_path / "trial.parquet"),
+                     "--json"]) == 0
+    told = json.loads(capsys.readouterr().out)
+    assert told["iteration"] == 1 and np.isfinite(told["report"]["measured_efficiency"])
+    assert cli.main([*remote, "analyze", "ds_0000000000000000"]) == 2
+    assert "404" in capsys.readouterr().err
