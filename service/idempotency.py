@@ -10,7 +10,8 @@ while the body streams through). A later POST with the same tenant and key
 - while the first is still running gets 409 with ``Retry-After``.
 Responses that did not happen or whose outcome is unknown to the client are not kept, so the retry runs:
 5xx, 429, a request whose body was not read to its end, a dropped connection. A key left in flight by a
-server crash is taken over after ``stale_after_s``. Keys expire after ``retention_s``.
+server crash is free again at the next start (and any unfinished key after ``stale_after_s``). Keys and
+their responses are kept for ``RETENTION_S``.
 """
 
 from __future__ import annotations
@@ -60,6 +61,8 @@ class IdempotencyStore:
         self._db.execute("PRAGMA journal_mode=WAL")
         self._db.execute("PRAGMA synchronous=FULL")
         self._db.executescript(SCHEMA)
+        # opened at server start, when no request is in flight: a key a crash left unfinished is free again
+        self._db.execute("DELETE FROM idempotency WHERE status IS NULL")
 
     def claim(self, tenant: str, key: str, stale_after_s: float) -> Stored | None:
         """Take the key for a new request (None), or return the row that holds it. An unfinished row older

@@ -9,6 +9,7 @@ import threading
 import time
 import uuid
 
+import httpx
 import numpy as np
 import pytest
 
@@ -273,3 +274,37 @@ def test_remote_command_line(keyed_server, tmp_path, capsys):
     assert told["iteration"] == 1 and np.isfinite(told["report"]["measured_efficiency"])
     assert cli.main([*remote, "analyze", "ds_0000000000000000"]) == 2
     assert "404" in capsys.readouterr().err
+
+
+def test_keys_survive_a_restart_and_a_crash_frees_a_key_in_flight(tmp_path):
+    server = Server(tmp_path / "data", env={"GAITLAB_API_KEYS": KEY_A}, workers=1)
+    body = parquet_bytes(simulated_frame(cycles=6))
+    done_key = {"Idempotency-Key": "done-before-the-crash", **PARQUET}
+    cut_key = {"Idempotency-Key": "cut-by-the-crash", **PARQUET, "Content-Length": str(len(body))}
+
+    def half_body():
+        yield body[: len(body) // 2]
+        time.sleep(30)  # the server is killed meanwhile
+        yield body[len(body) // 2:]
+
+    try:
+        server.start()
+        with server.client() as c:
+            first = c.post("/v1/datasets", content=body, headers=done_key).json()
+        def send_half() -> None:
+            with pytest.raises(httpx.TransportError), server.client(timeout=40) as c:
+                c.post("/v1/datasets", content=half_body(), headers=cut_key)
+
+        cut = threading.Thread(target=send_half, daemon=True)
+        cut.start()
+        time.sleep(1.0)
+        server.kill()
+        server.start()
+        with server.client() as c:
+            replay = c.post("/v1/datasets", content=body, headers=done_key)
+            assert replay.headers["idempotent-replayed"] == "true" and replay.json() == first  # kept in SQLite
+            retried = c.post("/v1/datasets", content=body, headers=cut_key)
+            assert retried.status_code == 201 and "idempotent-replayed" not in retried.headers  # ran, no 409
+            assert sorted(dataset_ids(c)) == sorted([first["id"], retried.json()["id"]])
+    finally:
+        server.stop()
