@@ -358,9 +358,9 @@ class Client:
     # -- optimizations ---------------------------------------------------------------------------------
     def optimization(self, links: int = 3, start: str | dict[str, Any] = "pair:0,1", **settings: Any
                      ) -> "OptimizationSession":
-        """Open an ask/tell session; ``settings`` are GaitOptimizer's (step, cost, direction, threshold,
-        tolerance, samples, radius_bounds, line_search_points, inner_iterations, channel_fraction, ...;
-        see /openapi.json) and default to the library's."""
+        """Open an ask/tell session; ``settings`` are GaitOptimizer's (step: "paper", "trust" or a rule
+        dict such as ``{"rule": "trust", "threshold": 5.0}``; cost, direction, samples, channel_fraction; see
+        /openapi.json) and default to the library's."""
         body = self.request("POST", "/v1/optimizations", json={"links": links, "start": start, **settings}).json()
         return OptimizationSession(self, body["id"], body["config"])
 

@@ -189,30 +189,42 @@ def test_client_lab_path(keyed_server, tmp_path):
 
 
 def test_every_optimizer_setting_over_rest(keyed_server):
-    """Each GaitOptimizer setting is a documented request field with the library's default, validated, and
-    reaches the optimizer."""
+    """Each setting of GaitOptimizer and of its step rules is a documented request field with the library's
+    default, validated with the field named, and reaches the optimizer."""
+    import dataclasses
+
     from gaitlab.optimize import GaitOptimizer
+    from gaitlab.simulate import simulate
+    from gaitlab.steps import PaperStep, TrustRegionStep
+    from gaitlab.swimmer import Swimmer
+
+    def documented(properties: dict, name: str, default) -> None:
+        assert properties[name]["default"] == (list(default) if isinstance(default, tuple) else default), name
+        assert properties[name].get("description"), name
 
     signature = inspect.signature(GaitOptimizer).parameters
-    settings = [n for n in signature if n not in ("parameterization", "p0", "model_options")]
     with keyed_server.client() as c:
-        schema = c.get("/openapi.json").json()["components"]["schemas"]["OptimizationRequest"]["properties"]
-        for name in settings:
-            default = signature[name].default
-            assert schema[name]["default"] == (list(default) if isinstance(default, tuple) else default), name
-            assert schema[name].get("description"), name
-        for field, value in (("threshold", -1), ("tolerance", 1.5), ("samples", 3), ("radius_bounds", [5, 1]),
-                             ("line_search_points", 0), ("channel_fraction", 0), ("step", "sideways")):
-            r = c.post("/v1/optimizations", json={"links": 3, field: value})
-            assert r.status_code == 422 and f"body.{field}" in r.json()["detail"], (field, r.text)
-        opened = c.post("/v1/optimizations", json={"links": 3, "cost": "swimmer", "step": "paper", "threshold": 4.0,
-                                                   "samples": 128})
+        schemas = c.get("/openapi.json").json()["components"]["schemas"]
+        for name in set(signature) - {"parameterization", "p0", "model_options"}:
+            documented(schemas["OptimizationRequest"]["properties"], name, signature[name].default)
+        for rule, spec in ((PaperStep, "PaperStepSpec"), (TrustRegionStep, "TrustStepSpec")):
+            for f in dataclasses.fields(rule):
+                documented(schemas[spec]["properties"], f.name, f.default)
+        for body, where in (({"samples": 3}, "body.samples"), ({"channel_fraction": 0}, "body.channel_fraction"),
+                            ({"step": "sideways"}, "body.step"),
+                            ({"step": {"rule": "paper", "threshold": -1}}, "body.step.paper.threshold"),
+                            ({"step": {"rule": "paper", "tolerance": 1.5}}, "body.step.paper.tolerance"),
+                            ({"step": {"rule": "trust", "radius_bounds": [5, 1]}}, "body.step.trust.radius_bounds"),
+                            ({"step": {"rule": "trust", "line_search_points": 0}},
+                             "body.step.trust.line_search_points"),
+                            ({"step": {"rule": "sideways"}}, "body.step")):
+            r = c.post("/v1/optimizations", json={"links": 3, **body})
+            assert r.status_code == 422 and r.json()["detail"].startswith(where), (body, r.text)
+        opened = c.post("/v1/optimizations", json={"links": 3, "cost": "swimmer", "samples": 128,
+                                                   "step": {"rule": "paper", "threshold": 4.0}})
         assert opened.status_code == 201, opened.text
-        assert opened.json()["config"]["threshold"] == 4.0 and opened.json()["config"]["samples"] == 128
+        assert opened.json()["config"]["step"] == {"rule": "paper", "threshold": 4.0, "tolerance": 0.05}
     with Client(keyed_server.url, key=KEY_A) as lab:
-        from gaitlab.simulate import simulate
-        from gaitlab.swimmer import Swimmer
-
         session = lab.session(opened.json()["id"])
         told = session.tell(simulate(Swimmer(3), session.next().gait(), cycles=10, seed=1))
         assert told.report["radius"] == 4.0  # the paper step's Z target is the threshold sent
