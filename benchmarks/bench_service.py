@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import os
 import platform
 import statistics
 import sys
@@ -140,8 +141,9 @@ def upload_big(server: Server, rows: int, repeats: int) -> dict:
 
 def startup(repeats: int, workers: int) -> dict:
     """Seconds from spawning the server to: /readyz 200, /readyz reporting its workers started, and the first
-    job (a 4-cycle simulation posted at ready) done; and the server process's own CPU seconds at ready."""
-    ready, warm, first_job, cpu = [], [], [], []
+    job (a 4-cycle simulation posted at ready) done; the server process's own CPU seconds at ready, and each
+    job worker's CPU seconds to start, import the library and run that job."""
+    ready, warm, first_job, cpu, worker_cpu = [], [], [], [], []
     for _ in range(repeats):
         with tempfile.TemporaryDirectory() as tmp:
             server = Server(Path(tmp) / "data", env={"GAITLAB_API_KEYS": KEY_A}, workers=workers)
@@ -158,19 +160,22 @@ def startup(repeats: int, workers: int) -> dict:
                     while c.get("/readyz").json()["workers"] != "started":
                         time.sleep(0.01)
                     warm.append(time.perf_counter() - start)
+                worker_cpu.append(tree_cpu_seconds(server.proc.pid) / workers)
             finally:
                 server.stop()
     return {"repeats": repeats, "workers": workers, "ready": statistics.median(ready),
             "warm": statistics.median(warm), "first_job": statistics.median(first_job),
-            "cpu": statistics.median(cpu)}
+            "cpu": statistics.median(cpu), "worker_cpu": statistics.median(worker_cpu)}
 
 
 def startup_line(s: dict) -> str:
     return (f"Start-up to ready (`python -m service.server`, {s['workers']} job workers, median of {s['repeats']}): "
             f"`/readyz` 200 after {s['ready']:.2f} s (the server process's CPU by then {s['cpu']:.2f} s: "
             f"importing FastAPI, pandas, pyarrow and the schemas); a small simulation posted at that moment done "
-            f"after {s['first_job']:.2f} s; the workers all started (what readiness waited for before) after "
-            f"{s['warm']:.2f} s. {platform.machine()}, {psutil.cpu_count()} cores shared, {date.today()}.")
+            f"after {s['first_job']:.2f} s (each worker's CPU to start, import the library and run it: "
+            f"{s['worker_cpu']:.2f} s); the workers all started (what readiness waited for before) after "
+            f"{s['warm']:.2f} s. Wall times are of a shared machine (load {os.getloadavg()[0]:.0f} on "
+            f"{psutil.cpu_count()} cores here); the CPU times are what it costs. {platform.machine()}, {date.today()}.")
 
 
 def write_startup(line: str) -> None:
