@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import inspect
 import json
+import re
 import socket
 import threading
 import time
@@ -92,10 +93,10 @@ class LosingProxy:
     """A TCP proxy on loopback that forwards requests to the server but, on its first ``lose`` connections,
     drops the server's answer and closes: the client sees a dropped connection after the server did the work.
     With ``busy`` it first answers that many connections itself with 503 and Retry-After (an overloaded
-    gateway) without forwarding."""
+    gateway) without forwarding; ``silent`` takes requests and never answers."""
 
-    def __init__(self, target_port: int, lose: int = 0, busy: int = 0) -> None:
-        self.target_port, self.lose, self.busy = target_port, lose, busy
+    def __init__(self, target_port: int, lose: int = 0, busy: int = 0, silent: bool = False) -> None:
+        self.target_port, self.lose, self.busy, self.silent = target_port, lose, busy, silent
         self.listener = socket.create_server(("127.0.0.1", 0))
         self.port = self.listener.getsockname()[1]
         self.connections = 0
@@ -108,6 +109,8 @@ class LosingProxy:
             except OSError:
                 return
             self.connections += 1
+            if self.silent:  # takes the request and never answers
+                continue
             if self.connections <= self.busy:
                 client.recv(65536)
                 client.sendall(b"HTTP/1.1 503 Service Unavailable\r\nRetry-After: 0.2\r\nContent-Length: 0\r\n"
@@ -320,3 +323,23 @@ def test_keys_survive_a_restart_and_a_crash_frees_a_key_in_flight(tmp_path):
             assert sorted(dataset_ids(c)) == sorted([first["id"], retried.json()["id"]])
     finally:
         server.stop()
+
+
+def test_timeouts_are_honest(keyed_server):
+    """A server that never answers: TimeoutError after the read timeout, and the POST is not sent again. An
+    analysis still running after ``wait``: TimeoutError naming it, and Client.analysis picks it up."""
+    proxy = LosingProxy(keyed_server.port, silent=True)
+    try:
+        with Client(f"http://127.0.0.1:{proxy.port}", key=KEY_A, timeout=0.5) as lab:
+            started = time.monotonic()
+            with pytest.raises(TimeoutError, match="no answer within 0.5 s"):
+                lab.simulate(links=3, cycles=4)
+            assert time.monotonic() - started < 5 and proxy.connections == 1
+    finally:
+        proxy.close()
+    with Client(keyed_server.url, key=KEY_A) as lab:
+        nine = lab.upload(simulated_frame(links=9, cycles=30, samples_per_cycle=200))
+        with pytest.raises(TimeoutError, match=r"analysis (an_\w+) is still") as late:
+            lab.analyze(nine, cost="measured", wait=0.3)  # about 2 s of CPU (benchmarks/RESULTS.md, Service)
+        analysis_id = re.search(r"an_\w+", str(late.value)).group(0)
+        assert lab.analysis(analysis_id, wait=300).done
