@@ -48,7 +48,7 @@ class ServiceError(Exception):
         self.problem = problem or {}
 
     @classmethod
-    def from_response(cls, response: httpx.Response) -> "ServiceError":
+    def from_response(cls, response: httpx.Response) -> ServiceError:
         try:
             problem = response.json()
         except ValueError:
@@ -74,7 +74,7 @@ class Dataset:
     summary: dict[str, Any] = field(repr=False)
 
     @classmethod
-    def from_dict(cls, body: dict[str, Any]) -> "Dataset":
+    def from_dict(cls, body: dict[str, Any]) -> Dataset:
         return cls(body["id"], body.get("name", ""), int(body.get("rows", 0)), int(body.get("trials", 1)),
                    int(body.get("dim", 0)), bool(body.get("has_pose")), bool(body.get("has_power")), body)
 
@@ -102,7 +102,7 @@ class Analysis:
         return self.status == "done"
 
     @classmethod
-    def from_dict(cls, body: dict[str, Any]) -> "Analysis":
+    def from_dict(cls, body: dict[str, Any]) -> Analysis:
         result = body.get("result")
         if not result:
             return cls(body["id"], body["status"], body["dataset_id"], error=body.get("error"))
@@ -135,7 +135,7 @@ class Command:
         return {"parameterization": self.parameterization, "params": self.params.tolist()}
 
     @classmethod
-    def from_dict(cls, body: dict[str, Any], iteration: int) -> "Command":
+    def from_dict(cls, body: dict[str, Any], iteration: int) -> Command:
         return cls(iteration, body["parameterization"], np.asarray(body["params"], dtype=float),
                    np.asarray(body["phase"], dtype=float), np.asarray(body["shapes"], dtype=float))
 
@@ -214,7 +214,7 @@ class Client:
         self._http = httpx.Client(base_url=self.url, headers=headers, timeout=self._timeout(0.0),
                                   transport=transport)
 
-    def __enter__(self) -> "Client":
+    def __enter__(self) -> Client:
         return self
 
     def __exit__(self, *exc: Any) -> None:
@@ -340,7 +340,7 @@ class Client:
         return analysis
 
     # -- recordings ------------------------------------------------------------------------------------
-    def recording(self, resource: Analysis | Dataset | "OptimizationSession" | str,
+    def recording(self, resource: Analysis | Dataset | OptimizationSession | str,
                   path: str | os.PathLike[str]) -> Path:
         """Write the Rerun recording (.rrd) of an analysis (``an_...``), a dataset (``ds_...``) or an
         optimization (``op_...``) to ``path``."""
@@ -357,14 +357,14 @@ class Client:
 
     # -- optimizations ---------------------------------------------------------------------------------
     def optimization(self, links: int = 3, start: str | dict[str, Any] = "pair:0,1", **settings: Any
-                     ) -> "OptimizationSession":
+                     ) -> OptimizationSession:
         """Open an ask/tell session; ``settings`` are GaitOptimizer's (step: "paper", "trust" or a rule
         dict such as ``{"rule": "trust", "threshold": 5.0}``; cost, direction, samples, channel_fraction; see
         /openapi.json) and default to the library's."""
         body = self.request("POST", "/v1/optimizations", json={"links": links, "start": start, **settings}).json()
         return OptimizationSession(self, body["id"], body["config"])
 
-    def session(self, session_id: str) -> "OptimizationSession":
+    def session(self, session_id: str) -> OptimizationSession:
         """An existing session, e.g. to go on after a restart of the robot's controller."""
         body = self.request("GET", f"/v1/optimizations/{session_id}").json()
         return OptimizationSession(self, body["id"], body["config"])
