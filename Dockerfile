@@ -6,12 +6,13 @@ COPY pyproject.toml README.md constraints.txt ./
 COPY gaitlab ./gaitlab
 COPY service ./service
 # Versions come from constraints.txt (`make lock` refreshes it), so a rebuild installs what was tested.
-# The service only writes .rrd files: the bundled Rerun viewer (rerun_cli, ~280 MB) and its console script
-# go, and so do the dependencies' own test suites and C headers, which nothing in the image uses.
+# The service only writes .rrd files: the bundled Rerun viewer (rerun_cli, ~280 MB) and its `rerun` script go;
+# so do the `fastapi` and `httpx` scripts (they need extras not installed and only say so), and the
+# dependencies' own test suites and C headers (~100 MB), which nothing in the image uses.
 # DL3013: this installs the project itself; its dependencies are pinned by constraints.txt.
 # hadolint ignore=DL3013
 RUN pip install --no-cache-dir --prefix=/install -c constraints.txt ".[service]" \
-    && rm -rf /install/lib/python3.11/site-packages/rerun_cli /install/bin/rerun \
+    && rm -rf /install/lib/python3.11/site-packages/rerun_cli /install/bin/rerun /install/bin/fastapi /install/bin/httpx \
     && find /install/lib/python3.11/site-packages -type d -name tests -prune -exec rm -rf {} + \
     && rm -rf /install/lib/python3.11/site-packages/pyarrow/include /install/lib/python3.11/site-packages/pyarrow/src \
               /install/lib/python3.11/site-packages/numpy/_core/include

@@ -30,7 +30,10 @@ def test_dockerfile_promises():
     assert "-slim" in text.split("\n", 3)[2]  # slim Python base
     assert "USER 10001" in text and 'VOLUME ["/data"]' in text and "HEALTHCHECK" in text
     assert '-c constraints.txt ".[service]"' in text and "COPY pyproject.toml README.md constraints.txt" in text
-    assert "rm -rf /install/lib/python3.11/site-packages/rerun_cli /install/bin/rerun" in text  # no broken script
+    # no console script that cannot run: rerun without rerun_cli, fastapi without fastapi[standard], httpx
+    # without httpx[cli]
+    assert "rm -rf /install/lib/python3.11/site-packages/rerun_cli /install/bin/rerun /install/bin/fastapi " \
+           "/install/bin/httpx" in text
     assert "PYTHONSAFEPATH=1" in text  # the data volume (the working directory) is never on sys.path
 
 
