@@ -342,7 +342,7 @@ def _cmd_serve(args: argparse.Namespace) -> int:
 
 # ---------------------------------------------------------------------------------------------- remote
 def _cmd_remote(args: argparse.Namespace) -> int:
-    raise UserError("name an action: upload, analyze or optimize-step")
+    raise InputError("name an action: upload, analyze or optimize-step")
 
 
 def _remote_client(args: argparse.Namespace) -> Any:
@@ -359,7 +359,7 @@ def _remote_call(args: argparse.Namespace, call: Callable[[Any], int]) -> int:
         try:
             return call(client)
         except (ServiceError, TimeoutError) as exc:
-            raise UserError(str(exc)) from None
+            raise InputError(str(exc)) from None
 
 
 def _cmd_remote_upload(args: argparse.Namespace) -> int:
@@ -401,7 +401,7 @@ def _cmd_remote_optimize_step(args: argparse.Namespace) -> int:
     standard output and writes the next gait to --gait-out (the gait file ``gaitlab simulate --gait`` reads)."""
     def call(client: Any) -> int:
         if args.trial and not args.session:
-            raise UserError("a trial is reported to a session: give --session op_...")
+            raise InputError("a trial is reported to a session: give --session op_...")
         if args.session:
             session = client.session(args.session)
         else:

@@ -55,8 +55,12 @@ class ServiceError(Exception):
             problem = {}
         if not isinstance(problem, dict):
             problem = {}
-        return cls(response.status_code, problem.get("title", response.reason_phrase),
-                   problem.get("detail", response.text[:500]), problem)
+        return cls(
+            response.status_code,
+            problem.get("title", response.reason_phrase),
+            problem.get("detail", response.text[:500]),
+            problem,
+        )
 
 
 # ---------------------------------------------------------------------------------------------- results
@@ -75,8 +79,16 @@ class Dataset:
 
     @classmethod
     def from_dict(cls, body: dict[str, Any]) -> Dataset:
-        return cls(body["id"], body.get("name", ""), int(body.get("rows", 0)), int(body.get("trials", 1)),
-                   int(body.get("dim", 0)), bool(body.get("has_pose")), bool(body.get("has_power")), body)
+        return cls(
+            body["id"],
+            body.get("name", ""),
+            int(body.get("rows", 0)),
+            int(body.get("trials", 1)),
+            int(body.get("dim", 0)),
+            bool(body.get("has_pose")),
+            bool(body.get("has_power")),
+            body,
+        )
 
 
 @dataclass(frozen=True)
@@ -107,10 +119,20 @@ class Analysis:
         if not result:
             return cls(body["id"], body["status"], body["dataset_id"], error=body.get("error"))
         ci = result.get("efficiency_ci")
-        return cls(body["id"], body["status"], body["dataset_id"], result.get("efficiency"),
-                   tuple(ci) if ci else None, result.get("verdict"), result.get("stationary"),
-                   result.get("p_value"), _array(result.get("gradient")), _array(result.get("next_params")),
-                   result.get("parameterization"), result)
+        return cls(
+            body["id"],
+            body["status"],
+            body["dataset_id"],
+            result.get("efficiency"),
+            tuple(ci) if ci else None,
+            result.get("verdict"),
+            result.get("stationary"),
+            result.get("p_value"),
+            _array(result.get("gradient")),
+            _array(result.get("next_params")),
+            result.get("parameterization"),
+            result,
+        )
 
 
 @dataclass(frozen=True)
@@ -136,8 +158,13 @@ class Command:
 
     @classmethod
     def from_dict(cls, body: dict[str, Any], iteration: int) -> Command:
-        return cls(iteration, body["parameterization"], np.asarray(body["params"], dtype=float),
-                   np.asarray(body["phase"], dtype=float), np.asarray(body["shapes"], dtype=float))
+        return cls(
+            iteration,
+            body["parameterization"],
+            np.asarray(body["params"], dtype=float),
+            np.asarray(body["phase"], dtype=float),
+            np.asarray(body["shapes"], dtype=float),
+        )
 
 
 @dataclass(frozen=True)
@@ -177,6 +204,7 @@ class _Body:
             with open(self.path, "rb") as handle:
                 while chunk := handle.read(CHUNK_BYTES):
                     yield chunk
+
         return chunks()
 
 
@@ -203,16 +231,23 @@ class Client:
     """The service at ``url`` with API key ``key`` (defaults: $GAITLAB_URL, else http://127.0.0.1:8000, and
     $GAITLAB_API_KEY). See the module docstring for retries, idempotency and timeouts."""
 
-    def __init__(self, url: str | None = None, key: str | None = None, timeout: float = 60.0,
-                 connect_timeout: float = 5.0, retries: int = 6, backoff: float = 0.5,
-                 max_backoff: float = 10.0, transport: httpx.BaseTransport | None = None) -> None:
+    def __init__(
+        self,
+        url: str | None = None,
+        key: str | None = None,
+        timeout: float = 60.0,
+        connect_timeout: float = 5.0,
+        retries: int = 6,
+        backoff: float = 0.5,
+        max_backoff: float = 10.0,
+        transport: httpx.BaseTransport | None = None,
+    ) -> None:
         self.url = (url or os.environ.get("GAITLAB_URL") or "http://127.0.0.1:8000").rstrip("/")
         key = key if key is not None else os.environ.get("GAITLAB_API_KEY")
         self.timeout, self.connect_timeout = float(timeout), float(connect_timeout)
         self.retries, self.backoff, self.max_backoff = int(retries), float(backoff), float(max_backoff)
         headers = {"Authorization": f"Bearer {key}"} if key else {}
-        self._http = httpx.Client(base_url=self.url, headers=headers, timeout=self._timeout(0.0),
-                                  transport=transport)
+        self._http = httpx.Client(base_url=self.url, headers=headers, timeout=self._timeout(0.0), transport=transport)
 
     def __enter__(self) -> Client:
         return self
@@ -240,9 +275,18 @@ class Client:
                 pass
         return random.uniform(0.5, 1.0) * min(self.backoff * 2**attempt, self.max_backoff)
 
-    def request(self, method: str, path: str, *, json: Any = None, body: _Body | None = None,
-                params: dict[str, Any] | None = None, wait: float = 0.0, content_type: str | None = None,
-                stream_to: Path | None = None) -> httpx.Response:
+    def request(
+        self,
+        method: str,
+        path: str,
+        *,
+        json: Any = None,
+        body: _Body | None = None,
+        params: dict[str, Any] | None = None,
+        wait: float = 0.0,
+        content_type: str | None = None,
+        stream_to: Path | None = None,
+    ) -> httpx.Response:
         """One call with retries; error answers raise ServiceError. A POST gets one Idempotency-Key for all
         its attempts. ``wait`` asks the server to wait that long (Prefer: wait) and reads that much longer.
         ``stream_to`` writes a successful answer's body to that file."""
@@ -258,13 +302,20 @@ class Client:
         for attempt in range(self.retries + 1):
             response = None
             try:
-                request = self._http.build_request(method, path, json=json, params=params, headers=headers,
-                                                   content=body.content() if body is not None else None,
-                                                   timeout=self._timeout(wait))
+                request = self._http.build_request(
+                    method,
+                    path,
+                    json=json,
+                    params=params,
+                    headers=headers,
+                    content=body.content() if body is not None else None,
+                    timeout=self._timeout(wait),
+                )
                 response = self._http.send(request, stream=True)
                 try:
-                    if response.status_code in RETRIED_STATUS or (response.status_code == 409
-                                                                  and "retry-after" in response.headers):
+                    if response.status_code in RETRIED_STATUS or (
+                        response.status_code == 409 and "retry-after" in response.headers
+                    ):
                         response.read()
                         last_error = ServiceError.from_response(response)
                     elif response.is_success and stream_to is not None:
@@ -285,14 +336,19 @@ class Client:
                 time.sleep(self._pause(attempt, response))
         if isinstance(last_error, ServiceError):
             raise last_error
-        raise ServiceError(0, "Unreachable", f"{method} {self.url}{path}: {last_error!r} "
-                                             f"after {self.retries + 1} attempts") from last_error
+        raise ServiceError(
+            0, "Unreachable", f"{method} {self.url}{path}: {last_error!r} after {self.retries + 1} attempts"
+        ) from last_error
 
     # -- datasets --------------------------------------------------------------------------------------
     def upload(self, table: Any, name: str = "upload") -> Dataset:
         """Upload a table: a Parquet file path, Parquet bytes, a pandas DataFrame or a TrajectoryTable."""
-        return _with_parquet(table, lambda body: Dataset.from_dict(
-            self.request("POST", "/v1/datasets", params={"name": name}, body=body).json()))
+        return _with_parquet(
+            table,
+            lambda body: Dataset.from_dict(
+                self.request("POST", "/v1/datasets", params={"name": name}, body=body).json()
+            ),
+        )
 
     def dataset(self, dataset: Dataset | str) -> Dataset:
         return Dataset.from_dict(self.request("GET", f"/v1/datasets/{_id(dataset)}").json())
@@ -301,16 +357,28 @@ class Client:
         """Download a stored table (byte-identical to the upload) to ``path``."""
         return self._download(f"/v1/datasets/{_id(dataset)}/table", path)
 
-    def simulate(self, links: int = 3, gait: str | dict[str, Any] = "serpenoid:1,1", cycles: int = 30,
-                 seed: int = 0, **settings: Any) -> Dataset:
+    def simulate(
+        self,
+        links: int = 3,
+        gait: str | dict[str, Any] = "serpenoid:1,1",
+        cycles: int = 30,
+        seed: int = 0,
+        **settings: Any,
+    ) -> Dataset:
         """Simulate the noisy swimmer on the server (trials, samples_per_cycle, noise_scale, drag_ratio, name)
         and keep the table as a dataset."""
         body = {"links": links, "gait": gait, "cycles": cycles, "seed": seed, **settings}
         return Dataset.from_dict(self.request("POST", "/v1/simulations", json=body).json())
 
     # -- analyses --------------------------------------------------------------------------------------
-    def analyze(self, dataset: Dataset | str, cost: str | dict[str, Any] = "measured", direction: str = "x",
-                wait: float = 600.0, **options: Any) -> Analysis:
+    def analyze(
+        self,
+        dataset: Dataset | str,
+        cost: str | dict[str, Any] = "measured",
+        direction: str = "x",
+        wait: float = 600.0,
+        **options: Any,
+    ) -> Analysis:
         """Score a dataset's gait under ``cost`` (options: bootstrap, seed, refits). Waits up to ``wait``
         seconds for the result (0: return the queued analysis); a failed analysis raises ServiceError."""
         body = {"dataset_id": _id(dataset), "cost": cost, "direction": direction, "options": options}
@@ -329,19 +397,24 @@ class Client:
             if wait <= 0:
                 return analysis
             if left <= 0:
-                raise TimeoutError(f"analysis {analysis.id} is still {analysis.status} after {wait:g} s; "
-                                   f"Client.analysis({analysis.id!r}, wait=...) picks it up")
+                raise TimeoutError(
+                    f"analysis {analysis.id} is still {analysis.status} after {wait:g} s; "
+                    f"Client.analysis({analysis.id!r}, wait=...) picks it up"
+                )
             answer = self.request("GET", f"/v1/analyses/{analysis.id}", wait=min(left, MAX_SERVER_WAIT_S))
             analysis = Analysis.from_dict(answer.json())
         if analysis.status == "failed":
             error = analysis.error or {}
-            raise ServiceError(int(error.get("status", 500)), error.get("title", "Analysis failed"),
-                               f"analysis {analysis.id}: {error.get('detail', 'failed')}", error)
+            raise ServiceError(
+                int(error.get("status", 500)),
+                error.get("title", "Analysis failed"),
+                f"analysis {analysis.id}: {error.get('detail', 'failed')}",
+                error,
+            )
         return analysis
 
     # -- recordings ------------------------------------------------------------------------------------
-    def recording(self, resource: Analysis | Dataset | OptimizationSession | str,
-                  path: str | os.PathLike[str]) -> Path:
+    def recording(self, resource: Analysis | Dataset | OptimizationSession | str, path: str | os.PathLike[str]) -> Path:
         """Write the Rerun recording (.rrd) of an analysis (``an_...``), a dataset (``ds_...``) or an
         optimization (``op_...``) to ``path``."""
         ident = _id(resource)
@@ -356,8 +429,9 @@ class Client:
         return target
 
     # -- optimizations ---------------------------------------------------------------------------------
-    def optimization(self, links: int = 3, start: str | dict[str, Any] = "pair:0,1", **settings: Any
-                     ) -> OptimizationSession:
+    def optimization(
+        self, links: int = 3, start: str | dict[str, Any] = "pair:0,1", **settings: Any
+    ) -> OptimizationSession:
         """Open an ask/tell session; ``settings`` are GaitOptimizer's (step: "paper", "trust" or a rule
         dict such as ``{"rule": "trust", "threshold": 5.0}``; cost, direction, samples, channel_fraction; see
         /openapi.json) and default to the library's."""
@@ -401,11 +475,18 @@ class OptimizationSession:
     def tell(self, trial: Any, samples: int = 100) -> Trial:
         """Report the executed trial (a DataFrame, TrajectoryTable, or Parquet path or bytes): the service fits
         it, steps, and returns the report and the next command. A retry never reports a trial twice."""
+
         def send(body: _Body) -> Trial:
-            answer = self.client.request("POST", f"/v1/optimizations/{self.id}/trials", body=body,
-                                         params={"samples": samples}).json()
-            return Trial(answer["iteration"], answer["dataset_id"], answer["report"],
-                         Command.from_dict(answer["next"], answer["iteration"] + 1))
+            answer = self.client.request(
+                "POST", f"/v1/optimizations/{self.id}/trials", body=body, params={"samples": samples}
+            ).json()
+            return Trial(
+                answer["iteration"],
+                answer["dataset_id"],
+                answer["report"],
+                Command.from_dict(answer["next"], answer["iteration"] + 1),
+            )
+
         return _with_parquet(trial, send)
 
     def history(self) -> list[dict[str, Any]]:

@@ -70,23 +70,29 @@ class IdempotencyStore:
         now = time.time()
         with self._lock:
             self._db.execute("DELETE FROM idempotency WHERE created < ?", (now - RETENTION_S,))
-            inserted = self._db.execute("INSERT OR IGNORE INTO idempotency (tenant, key, created) VALUES (?, ?, ?)",
-                                        (tenant, key, now)).rowcount
+            inserted = self._db.execute(
+                "INSERT OR IGNORE INTO idempotency (tenant, key, created) VALUES (?, ?, ?)", (tenant, key, now)
+            ).rowcount
             if inserted:
                 return None
-            row = self._db.execute("SELECT created, fingerprint, status, headers, body FROM idempotency "
-                                   "WHERE tenant = ? AND key = ?", (tenant, key)).fetchone()
+            row = self._db.execute(
+                "SELECT created, fingerprint, status, headers, body FROM idempotency WHERE tenant = ? AND key = ?",
+                (tenant, key),
+            ).fetchone()
             if row[2] is None and row[0] < now - stale_after_s:
                 self._db.execute("UPDATE idempotency SET created = ? WHERE tenant = ? AND key = ?", (now, tenant, key))
                 return None
         return Stored(row[0], row[1], row[2], json.loads(row[3] or "[]"), row[4] or b"")
 
-    def complete(self, tenant: str, key: str, fingerprint: str, status: int, headers: list[list[str]],
-                 body: bytes) -> None:
+    def complete(
+        self, tenant: str, key: str, fingerprint: str, status: int, headers: list[list[str]], body: bytes
+    ) -> None:
         with self._lock:
-            self._db.execute("UPDATE idempotency SET fingerprint = ?, status = ?, headers = ?, body = ? "
-                             "WHERE tenant = ? AND key = ?", (fingerprint, status, json.dumps(headers), body,
-                                                              tenant, key))
+            self._db.execute(
+                "UPDATE idempotency SET fingerprint = ?, status = ?, headers = ?, body = ? "
+                "WHERE tenant = ? AND key = ?",
+                (fingerprint, status, json.dumps(headers), body, tenant, key),
+            )
 
     def release(self, tenant: str, key: str) -> None:
         """Forget an unfinished key, so a retry runs the request."""
@@ -126,8 +132,11 @@ class Idempotency:
             return
         path = scope.get("path", "")
         if not key or len(key) > MAX_KEY_LENGTH or not key.isprintable() or not key.isascii():
-            problem = Problem(400, f"header Idempotency-Key must be 1 to {MAX_KEY_LENGTH} printable ASCII "
-                                   "characters", title="Bad Idempotency-Key")
+            problem = Problem(
+                400,
+                f"header Idempotency-Key must be 1 to {MAX_KEY_LENGTH} printable ASCII characters",
+                title="Bad Idempotency-Key",
+            )
             await problem_response(problem, path)(scope, receive, send)
             return
         tenant = _tenant(scope, headers)
@@ -135,16 +144,24 @@ class Idempotency:
             await self.app(scope, receive, send)
             return
         digest = hashlib.sha256()
-        for part in (scope["method"], path, scope.get("query_string", b"").decode("latin-1"),
-                     headers.get("content-type", "")):
+        for part in (
+            scope["method"],
+            path,
+            scope.get("query_string", b"").decode("latin-1"),
+            headers.get("content-type", ""),
+        ):
             digest.update(part.encode("latin-1", "replace") + b"\0")
         store: IdempotencyStore = scope["app"].state.idempotency
         held = store.claim(tenant, key, self.stale_after_s)
         if held is None:
             await self._first(scope, receive, send, store, tenant, key, digest)
         elif held.status is None:
-            problem = Problem(409, "a request with this Idempotency-Key is still being processed; retry after it "
-                                   "finishes", title="Request in progress", headers={"Retry-After": "1"})
+            problem = Problem(
+                409,
+                "a request with this Idempotency-Key is still being processed; retry after it finishes",
+                title="Request in progress",
+                headers={"Retry-After": "1"},
+            )
             await problem_response(problem, path)(scope, receive, send)
         else:
             while True:  # the fingerprint needs the whole body; it is hashed, not kept
@@ -153,18 +170,31 @@ class Idempotency:
                 if message["type"] != "http.request" or not message.get("more_body", False):
                     break
             if digest.hexdigest() != held.fingerprint:
-                problem = Problem(422, "this Idempotency-Key was already used for a different request (method, "
-                                       "path, query or body); send a new key", title="Idempotency-Key reused")
+                problem = Problem(
+                    422,
+                    "this Idempotency-Key was already used for a different request (method, "
+                    "path, query or body); send a new key",
+                    title="Idempotency-Key reused",
+                )
                 await problem_response(problem, path)(scope, receive, send)
                 return
             out = [(k.encode("latin-1"), v.encode("latin-1")) for k, v in held.headers]
-            await send({"type": "http.response.start", "status": held.status,
-                        "headers": [*out, (b"content-length", str(len(held.body)).encode()),
-                                    (b"idempotent-replayed", b"true")]})
+            await send(
+                {
+                    "type": "http.response.start",
+                    "status": held.status,
+                    "headers": [
+                        *out,
+                        (b"content-length", str(len(held.body)).encode()),
+                        (b"idempotent-replayed", b"true"),
+                    ],
+                }
+            )
             await send({"type": "http.response.body", "body": held.body})
 
-    async def _first(self, scope: Scope, receive, send, store: IdempotencyStore, tenant: str, key: str,
-                     digest: Any) -> None:
+    async def _first(
+        self, scope: Scope, receive, send, store: IdempotencyStore, tenant: str, key: str, digest: Any
+    ) -> None:
         """Run the request, hashing the body as the app reads it and keeping the response it sends."""
         body_done = False
         status: int | None = None
@@ -183,8 +213,11 @@ class Idempotency:
             nonlocal status
             if message["type"] == "http.response.start":
                 status = message["status"]
-                kept.extend([k.decode("latin-1"), v.decode("latin-1")] for k, v in message.get("headers", [])
-                            if k.decode("latin-1").lower() in KEPT_HEADERS)
+                kept.extend(
+                    [k.decode("latin-1"), v.decode("latin-1")]
+                    for k, v in message.get("headers", [])
+                    if k.decode("latin-1").lower() in KEPT_HEADERS
+                )
             elif message["type"] == "http.response.body":
                 chunks.append(message.get("body", b""))
             await send(message)
@@ -202,12 +235,16 @@ class Idempotency:
 
 def document(app: Any) -> None:
     """List the ``Idempotency-Key`` header on every POST operation of the app's /openapi.json."""
-    parameter = {"name": "Idempotency-Key", "in": "header", "required": False,
-                 "schema": {"type": "string", "minLength": 1, "maxLength": MAX_KEY_LENGTH},
-                 "description": "a unique string per logical request (e.g. a UUID), kept over its retries: the "
-                                "request runs once per API key; a repeat gets the stored response "
-                                "(Idempotent-Replayed: true), a repeat with another body 422, a repeat while the "
-                                "first runs 409 with Retry-After"}
+    parameter = {
+        "name": "Idempotency-Key",
+        "in": "header",
+        "required": False,
+        "schema": {"type": "string", "minLength": 1, "maxLength": MAX_KEY_LENGTH},
+        "description": "a unique string per logical request (e.g. a UUID), kept over its retries: the "
+        "request runs once per API key; a repeat gets the stored response "
+        "(Idempotent-Replayed: true), a repeat with another body 422, a repeat while the "
+        "first runs 409 with Retry-After",
+    }
     build = app.openapi
 
     def openapi() -> dict[str, Any]:

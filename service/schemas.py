@@ -6,12 +6,12 @@ import dataclasses
 import inspect
 from typing import Annotated, Any, Literal
 
-from gaitlab.optimize import GaitOptimizer
-from gaitlab.steps import STEP_RULES, PaperStep, TrustRegionStep
-from gaitlab.studies.simulated import run_simulated_optimization
 from pydantic import BaseModel, ConfigDict, Discriminator, Field, Tag, field_validator
 
 from gaitlab.defaults import DEFAULTS
+from gaitlab.optimize import GaitOptimizer
+from gaitlab.steps import STEP_RULES, PaperStep, TrustRegionStep
+from gaitlab.studies.simulated import run_simulated_optimization
 
 GaitSpec = str | dict[str, Any]
 Direction = Literal["x", "y", "theta"]

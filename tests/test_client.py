@@ -43,7 +43,8 @@ def test_replayed_upload_is_stored_once(keyed_server):
         elsewhere = other.post("/v1/datasets", content=body, headers=key)  # keys are per tenant
         assert elsewhere.status_code == 201 and elsewhere.json()["id"] != first.json()["id"]
         assert "idempotent-replayed" not in elsewhere.headers
-        assert c.post("/v1/datasets", content=body, headers={**PARQUET, "Idempotency-Key": "k" * 300}).status_code == 400
+        too_long = {**PARQUET, "Idempotency-Key": "k" * 300}
+        assert c.post("/v1/datasets", content=body, headers=too_long).status_code == 400
 
 
 def test_replayed_trial_is_told_once(keyed_server):
@@ -73,12 +74,13 @@ def test_a_key_in_flight_answers_409_then_replays(keyed_server):
     def slow_body():  # the first request is still arriving while the second comes in
         for k in range(0, len(body), len(body) // 4):
             time.sleep(0.4)
-            yield body[k:k + len(body) // 4]
+            yield body[k : k + len(body) // 4]
 
     answers = {}
     with keyed_server.client() as c, keyed_server.client() as c2:
-        thread = threading.Thread(target=lambda: answers.update(
-            first=c.post("/v1/datasets", content=slow_body(), headers=headers)))
+        thread = threading.Thread(
+            target=lambda: answers.update(first=c.post("/v1/datasets", content=slow_body(), headers=headers))
+        )
         thread.start()
         time.sleep(0.5)
         busy = c2.post("/v1/datasets", content=body, headers=headers)
@@ -113,8 +115,10 @@ class LosingProxy:
                 continue
             if self.connections <= self.busy:
                 client.recv(65536)
-                client.sendall(b"HTTP/1.1 503 Service Unavailable\r\nRetry-After: 0.2\r\nContent-Length: 0\r\n"
-                               b"Connection: close\r\n\r\n")
+                client.sendall(
+                    b"HTTP/1.1 503 Service Unavailable\r\nRetry-After: 0.2\r\nContent-Length: 0\r\n"
+                    b"Connection: close\r\n\r\n"
+                )
                 client.close()
                 continue
             upstream = socket.create_connection(("127.0.0.1", self.target_port))
@@ -173,7 +177,9 @@ def test_client_lab_path(keyed_server, tmp_path):
         simulated = lab.simulate(links=3, gait="serpenoid:1,1", cycles=12, seed=2)
         analysis = lab.analyze(simulated, cost="swimmer", refits=10, bootstrap=20)
         assert analysis.done and analysis.efficiency_ci[0] <= analysis.efficiency <= analysis.efficiency_ci[1]
-        assert analysis.gradient.shape == analysis.next_params.shape and isinstance(analysis.verdict, str)
+        assert analysis.gradient.shape == (len(analysis.result["params"]),) and isinstance(analysis.verdict, str)
+        # a next gait exactly when the score proposes a step
+        assert (analysis.next_params is not None) == analysis.result["step_proposed"]
         rrd = lab.recording(analysis, tmp_path / "analysis.rrd")
         assert any(c.num_rows for c in RrdReader(rrd).store().stream())
         with pytest.raises(ServiceError) as bad:  # 'measured' needs a power column
@@ -196,6 +202,7 @@ def test_every_optimizer_setting_over_rest(keyed_server):
     default, validated with the field named, and reaches the optimizer."""
     import dataclasses
 
+    from gaitlab.defaults import DEFAULTS
     from gaitlab.optimize import GaitOptimizer
     from gaitlab.simulate import simulate
     from gaitlab.steps import PaperStep, TrustRegionStep
@@ -208,23 +215,30 @@ def test_every_optimizer_setting_over_rest(keyed_server):
     signature = inspect.signature(GaitOptimizer).parameters
     with keyed_server.client() as c:
         schemas = c.get("/openapi.json").json()["components"]["schemas"]
-        for name in set(signature) - {"parameterization", "p0", "model_options"}:
-            documented(schemas["OptimizationRequest"]["properties"], name, signature[name].default)
+        request = schemas["OptimizationRequest"]["properties"]
+        for name in set(signature) - {"parameterization", "p0", "model_options", "cost"}:
+            documented(request, name, signature[name].default)
+        # the cost's default depends on the mode (gaitlab.defaults): the ask/tell one is GaitOptimizer's
+        assert signature["cost"].default == DEFAULTS.cost and repr(DEFAULTS.cost) in request["cost"]["description"]
         for rule, spec in ((PaperStep, "PaperStepSpec"), (TrustRegionStep, "TrustStepSpec")):
             for f in dataclasses.fields(rule):
                 documented(schemas[spec]["properties"], f.name, f.default)
-        for body, where in (({"samples": 3}, "body.samples"), ({"channel_fraction": 0}, "body.channel_fraction"),
-                            ({"step": "sideways"}, "body.step"),
-                            ({"step": {"rule": "paper", "threshold": -1}}, "body.step.paper.threshold"),
-                            ({"step": {"rule": "paper", "tolerance": 1.5}}, "body.step.paper.tolerance"),
-                            ({"step": {"rule": "trust", "radius_bounds": [5, 1]}}, "body.step.trust.radius_bounds"),
-                            ({"step": {"rule": "trust", "line_search_points": 0}},
-                             "body.step.trust.line_search_points"),
-                            ({"step": {"rule": "sideways"}}, "body.step")):
+        for body, where in (
+            ({"samples": 3}, "body.samples"),
+            ({"channel_fraction": 0}, "body.channel_fraction"),
+            ({"step": "sideways"}, "body.step"),
+            ({"step": {"rule": "paper", "threshold": -1}}, "body.step.paper.threshold"),
+            ({"step": {"rule": "paper", "tolerance": 1.5}}, "body.step.paper.tolerance"),
+            ({"step": {"rule": "trust", "radius_bounds": [5, 1]}}, "body.step.trust.radius_bounds"),
+            ({"step": {"rule": "trust", "line_search_points": 0}}, "body.step.trust.line_search_points"),
+            ({"step": {"rule": "sideways"}}, "body.step"),
+        ):
             r = c.post("/v1/optimizations", json={"links": 3, **body})
             assert r.status_code == 422 and r.json()["detail"].startswith(where), (body, r.text)
-        opened = c.post("/v1/optimizations", json={"links": 3, "cost": "swimmer", "samples": 128,
-                                                   "step": {"rule": "paper", "threshold": 4.0}})
+        opened = c.post(
+            "/v1/optimizations",
+            json={"links": 3, "cost": "swimmer", "samples": 128, "step": {"rule": "paper", "threshold": 4.0}},
+        )
         assert opened.status_code == 201, opened.text
         assert opened.json()["config"]["step"] == {"rule": "paper", "threshold": 4.0, "tolerance": 0.05}
     with Client(keyed_server.url, key=KEY_A) as lab:
@@ -274,17 +288,50 @@ def test_remote_command_line(keyed_server, tmp_path, capsys):
     assert cli.main([*remote, "upload", str(path)]) == 0
     dataset_id = capsys.readouterr().out.strip()
     assert dataset_id.startswith("ds_")
-    assert cli.main([*remote, "analyze", dataset_id, "--cost", "swimmer", "--refits", "10", "--bootstrap", "20",
-                     "--record", str(tmp_path / "a.rrd")]) == 0
+    assert (
+        cli.main(
+            [
+                *remote,
+                "analyze",
+                dataset_id,
+                "--cost",
+                "swimmer",
+                "--refits",
+                "10",
+                "--bootstrap",
+                "20",
+                "--record",
+                str(tmp_path / "a.rrd"),
+            ]
+        )
+        == 0
+    )
     assert "verdict:" in capsys.readouterr().out and (tmp_path / "a.rrd").stat().st_size > 0
-    assert cli.main([*remote, "optimize-step", "--links", "3", "--cost", "swimmer",
-                     "--gait-out", str(tmp_path / "next.json")]) == 0
+    assert (
+        cli.main(
+            [*remote, "optimize-step", "--links", "3", "--cost", "swimmer", "--gait-out", str(tmp_path / "next.json")]
+        )
+        == 0
+    )
     session_id = capsys.readouterr().out.strip()
-    assert cli.main(["simulate", "--links", "3", "--gait", str(tmp_path / "next.json"), "--cycles", "10",
-                     "-o", str(tmp_path / "trial.parquet")]) == 0
+    assert (
+        cli.main(
+            [
+                "simulate",
+                "--links",
+                "3",
+                "--gait",
+                str(tmp_path / "next.json"),
+                "--cycles",
+                "10",
+                "-o",
+                str(tmp_path / "trial.parquet"),
+            ]
+        )
+        == 0
+    )
     capsys.readouterr()
-    assert cli.main([*remote, "optimize-step", "--session", session_id, str(tmp_path / "trial.parquet"),
-                     "--json"]) == 0
+    assert cli.main([*remote, "optimize-step", "--session", session_id, str(tmp_path / "trial.parquet"), "--json"]) == 0
     told = json.loads(capsys.readouterr().out)
     assert told["iteration"] == 1 and np.isfinite(told["report"]["measured_efficiency"])
     assert cli.main([*remote, "analyze", "ds_0000000000000000"]) == 2
@@ -300,12 +347,13 @@ def test_keys_survive_a_restart_and_a_crash_frees_a_key_in_flight(tmp_path):
     def half_body():
         yield body[: len(body) // 2]
         time.sleep(30)  # the server is killed meanwhile
-        yield body[len(body) // 2:]
+        yield body[len(body) // 2 :]
 
     try:
         server.start()
         with server.client() as c:
             first = c.post("/v1/datasets", content=body, headers=done_key).json()
+
         def send_half() -> None:
             with pytest.raises(httpx.TransportError), server.client(timeout=40) as c:
                 c.post("/v1/datasets", content=half_body(), headers=cut_key)

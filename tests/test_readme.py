@@ -21,8 +21,9 @@ import pytest
 from tests.service_fixtures import ROOT, Server, free_port
 
 README = ROOT / "README.md"
-BLOCK = re.compile(r"(?:<!-- readme-test: skip \((?P<skip>[^)]*)\) -->\n)?^```(?P<lang>\w+)\n(?P<code>.*?)^```",
-                   re.S | re.M)
+BLOCK = re.compile(
+    r"(?:<!-- readme-test: skip \((?P<skip>[^)]*)\) -->\n)?^```(?P<lang>\w+)\n(?P<code>.*?)^```", re.S | re.M
+)
 HEADING = re.compile(r"^(#{2,3}) (.+)$", re.M)
 KEY = "lab-key-0123456789abcdef"
 
@@ -51,12 +52,22 @@ def on_port(code: str, port: int) -> str:
 
 def run_script(script: str, cwd: Path, timeout: float) -> subprocess.CompletedProcess:
     """bash -e in its own process group (killed whole at the end: nothing the README starts outlives it)."""
-    env = {**os.environ, "PATH": f"{Path(sys.executable).parent}{os.pathsep}{os.environ['PATH']}",
-           "PYTHONPATH": str(ROOT)}
+    env = {
+        **os.environ,
+        "PATH": f"{Path(sys.executable).parent}{os.pathsep}{os.environ['PATH']}",
+        "PYTHONPATH": str(ROOT),
+    }
     for name in ("GAITLAB_URL", "GAITLAB_API_KEY", "GAITLAB_API_KEYS", "GAITLAB_DATA_DIR"):
         env.pop(name, None)
-    proc = subprocess.Popen(["bash", "-e", "-c", script], cwd=cwd, env=env, stdout=subprocess.PIPE,
-                            stderr=subprocess.STDOUT, text=True, start_new_session=True)
+    proc = subprocess.Popen(
+        ["bash", "-e", "-c", script],
+        cwd=cwd,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        start_new_session=True,
+    )
     try:
         out, _ = proc.communicate(timeout=timeout)
     finally:
@@ -86,8 +97,17 @@ def test_walkthrough_runs_as_written(tmp_path):
     steps = [on_port(b.code, port) for b in readme_blocks() if b.section == "Walkthrough"]
     done = run_script("\n".join(steps), tmp_path, timeout=1500)
     assert done.returncode == 0, done.stdout[-4000:]
-    for name in ("worm.rrd", "swim.parquet", "score.rrd", "run3.json", "run3.rrd", "run9.json", "analysis.rrd",
-                 "next.json", "trial.parquet"):
+    for name in (
+        "worm.rrd",
+        "swim.parquet",
+        "score.rrd",
+        "run3.json",
+        "run3.rrd",
+        "run9.json",
+        "analysis.rrd",
+        "next.json",
+        "trial.parquet",
+    ):
         assert (tmp_path / name).stat().st_size > 0, name
     assert '"id":"op_' in done.stdout and "verdict:" in done.stdout, done.stdout[-3000:]
     assert len(list((tmp_path / "gaitlab-data" / "datasets").glob("ds_*.parquet"))) == 2  # swim + the trial
