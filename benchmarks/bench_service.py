@@ -8,15 +8,19 @@
 3. Worker memory over 100 analyses (each with its recording) on one job worker: resident memory after each,
    the growth per analysis within one worker process's life, and across the recycling every
    ``worker_max_tasks`` calls.
+4. Start-up: from starting ``python -m service.server`` to ``/readyz`` 200, to the job workers started, and
+   to the first job (a small simulation sent the moment it is ready) done.
 
 Run: ``python -m benchmarks.bench_service [--write]`` (``--write`` updates ``## Service`` in RESULTS.md);
-``--part memory`` runs only part 3 and prints its paragraph.
+``--part memory`` runs only part 3 and prints its paragraph; ``--part startup`` measures 4 alone and with
+``--write`` replaces only its paragraph of the section.
 """
 
 from __future__ import annotations
 
 import argparse
 import asyncio
+import os
 import platform
 import statistics
 import sys
@@ -32,7 +36,7 @@ import pandas as pd
 import psutil
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from benchmarks.results import publish  # noqa: E402
+from benchmarks.results import publish, write_section  # noqa: E402
 from tests.service_fixtures import KEY_A, PARQUET, Server, parquet_bytes, simulated_frame  # noqa: E402
 
 
@@ -178,6 +182,60 @@ def memory_lines(mem: dict) -> list[str]:
             "the lives' linear fits), which recycling bounds.", ""]
 
 
+def startup(repeats: int, workers: int) -> dict:
+    """Seconds from spawning the server to: /readyz 200, /readyz reporting its workers started, and the first
+    job (a 4-cycle simulation posted at ready) done; the server process's own CPU seconds at ready, and each
+    job worker's CPU seconds to start, import the library and run that job."""
+    ready, warm, first_job, cpu, worker_cpu = [], [], [], [], []
+    for _ in range(repeats):
+        with tempfile.TemporaryDirectory() as tmp:
+            server = Server(Path(tmp) / "data", env={"GAITLAB_API_KEYS": KEY_A}, workers=workers)
+            start = time.perf_counter()
+            server.start(poll_s=0.01, warm=False)
+            ready.append(time.perf_counter() - start)
+            try:
+                times = psutil.Process(server.proc.pid).cpu_times()
+                cpu.append(times.user + times.system)
+                with server.client() as c:
+                    r = c.post("/v1/simulations", json={"links": 3, "cycles": 4, "seed": 1})
+                    assert r.status_code == 201, r.text
+                    first_job.append(time.perf_counter() - start)
+                    while c.get("/readyz").json()["workers"] != "started":
+                        time.sleep(0.01)
+                    warm.append(time.perf_counter() - start)
+                worker_cpu.append(tree_cpu_seconds(server.proc.pid) / workers)
+            finally:
+                server.stop()
+    return {"repeats": repeats, "workers": workers, "ready": statistics.median(ready),
+            "warm": statistics.median(warm), "first_job": statistics.median(first_job),
+            "cpu": statistics.median(cpu), "worker_cpu": statistics.median(worker_cpu)}
+
+
+def startup_line(s: dict) -> str:
+    return (f"Start-up to ready (`python -m service.server`, {s['workers']} job workers, median of {s['repeats']}): "
+            f"`/readyz` 200 after {s['ready']:.2f} s (the server process's CPU by then {s['cpu']:.2f} s: "
+            f"importing FastAPI, pandas, pyarrow and the schemas); a small simulation posted at that moment done "
+            f"after {s['first_job']:.2f} s (each worker's CPU to start, import the library and run it: "
+            f"{s['worker_cpu']:.2f} s); the workers all started (what readiness waited for before) after "
+            f"{s['warm']:.2f} s. Wall times are of a shared machine (load {os.getloadavg()[0]:.0f} on "
+            f"{psutil.cpu_count()} cores here); the CPU times are what it costs. {platform.machine()}, {date.today()}.")
+
+
+def write_startup(line: str) -> None:
+    """Replace (or add before its closing targets line) the start-up paragraph of ``## Service``."""
+    from benchmarks.results import RESULTS
+
+    text = RESULTS.read_text()
+    head = text.index("## Service\n")
+    end = text.find("\n## ", head + 1)
+    end = len(text) if end < 0 else end + 1
+    section = text[head:end]
+    paragraphs = [p for p in section.rstrip("\n").split("\n\n") if not p.startswith("Start-up to ready")]
+    at = next((k for k, p in enumerate(paragraphs) if p.startswith("Targets")), len(paragraphs))
+    paragraphs.insert(at, line)
+    write_section("Service", "\n\n".join(paragraphs))
+
+
 def schemathesis(examples: int) -> dict:
     """Fuzz every operation from /openapi.json (schemathesis, if installed) and count server errors."""
     import re
@@ -232,12 +290,19 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--nine-link-costs", default="measured,swimmer", help="costs analysed on the 9-link recording")
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--schemathesis-examples", type=int, default=10, help="0 skips the fuzzing run")
-    parser.add_argument("--part", choices=("all", "memory"), default="all")
+    parser.add_argument("--part", choices=("all", "memory", "startup"), default="all")
     parser.add_argument("--analyses", type=int, default=100, help="analyses of the worker-memory part")
     parser.add_argument("--max-tasks", type=int, default=50, help="worker_max_tasks of the worker-memory part")
+    parser.add_argument("--startup-repeats", type=int, default=5, help="server starts timed")
     args = parser.parse_args(argv)
     if args.part == "memory":
         print("\n".join(memory_lines(worker_memory(args.analyses, args.max_tasks))))
+        return
+    start_up = startup(args.startup_repeats, args.workers)
+    if args.part == "startup":
+        print(startup_line(start_up))
+        if args.write:
+            write_startup(startup_line(start_up))
         return
     options = {"refits": args.refits, "bootstrap": 100}
     scenarios = ([(args.links, args.cycles, int(n), "measured") for n in args.clients.split(",")]
@@ -297,6 +362,7 @@ def main(argv: list[str] | None = None) -> None:
     for r in runs:
         for e in r["errors"][:3]:
             lines.append(f"- error ({r['clients']} clients): {e}")
+    lines += [startup_line(start_up), ""]
     lines += ["Targets (issue 6): 10^6-row upload under 3 s: " + ("met" if big["median"] < 3 else "not met")
               + f" ({big['median']:.2f} s median). Upload + analysis of a 30-cycle 9-link recording under 2 s p95 "
               "with 8 clients: " + _nine_link_verdict(runs, args.workers), ""]

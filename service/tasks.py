@@ -312,9 +312,10 @@ def _optimization_run(root: Path, job_id: str, params: dict[str, Any]) -> dict[s
 
     if not is_inline_gait(params["start"]):
         raise InputError(f"start {params['start']!r}: expected pair:I,J, circle:A or serpenoid:A,WAVES")
+    settings = params.get("settings") or {"step": params["step"]}  # jobs queued before settings were accepted
     result = run_simulated_optimization(
         links=params["links"], start=params["start"], iterations=params["iterations"], cycles=params["cycles"],
-        seed=params["seed"], noise_scale=params["noise_scale"], step=params["step"], cost=params["cost"]).to_dict()
+        seed=params["seed"], noise_scale=params["noise_scale"], cost=params["cost"], **settings).to_dict()
     _write_recording(root, job_id, lambda path: recording.record_optimization(result, path=path))
     return result
 

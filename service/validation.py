@@ -88,7 +88,6 @@ def optimizer(config: dict[str, Any]):
             raise invalid("body.parameterization", "the start gait's parameterization differs from this one")
     cost(config["cost"], dim)
     try:
-        return GaitOptimizer(parameterization, np.asarray(start.params), step=config["step"], cost=config["cost"],
-                             direction=config["direction"])
+        return GaitOptimizer(parameterization, np.asarray(start.params), cost=config["cost"], **config["settings"])
     except ValueError as exc:
         raise invalid("body.step" if "step" in str(exc) else "body", str(exc)) from None

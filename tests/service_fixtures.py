@@ -44,7 +44,9 @@ class Server:
     def url(self) -> str:
         return f"http://127.0.0.1:{self.port}"
 
-    def start(self, timeout: float = 60.0) -> Server:
+    def start(self, timeout: float = 60.0, poll_s: float = 0.1, warm: bool = True) -> Server:
+        """Start the server and return once /readyz says ready (and, with ``warm``, its workers started, so
+        tests that look at worker processes find them)."""
         log = open(self.log, "ab")
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "service.server", "--host", "127.0.0.1", "--port", str(self.port),
@@ -55,11 +57,12 @@ class Server:
             if self.proc.poll() is not None:
                 raise RuntimeError(f"server exited with {self.proc.returncode}:\n{self.log.read_text()[-3000:]}")
             try:
-                if httpx.get(self.url + "/readyz", timeout=1).status_code == 200:
+                ready = httpx.get(self.url + "/readyz", timeout=1)
+                if ready.status_code == 200 and (not warm or ready.json().get("workers") == "started"):
                     return self
             except httpx.TransportError:
                 pass
-            time.sleep(0.1)
+            time.sleep(poll_s)
         raise RuntimeError(f"server did not become ready:\n{self.log.read_text()[-3000:]}")
 
     def kill(self) -> None:

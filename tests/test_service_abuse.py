@@ -92,12 +92,12 @@ def test_requests_that_cannot_succeed_are_refused_at_the_door_and_create_nothing
                 ({"cost": "swimmer:-1"}, "body.cost", "> 0"),
                 ({"cost": "swimmer:abc"}, "body.cost", "number"),
                 ({"cost": "matrix:/etc/passwd"}, "body.cost", "matrix"),
-                ({"simulate": True, "step": "bogus"}, "body.step", "bogus"),
+                ({"simulate": True, "step": "bogus"}, "body.step", "paper"),
                 ({"simulate": True, "start": "bogus"}, "body.start", "bogus"),
                 ({"simulate": True, "iterations": 500, "cycles": 1000}, "body.iterations x body.cycles", "limit"),
-                ({"step": "bogus"}, "body.step", "bogus")):
+                ({"step": "bogus"}, "body.step", "paper")):
             refused = problem(opt(**body), 422, field, word)
-            assert refused["errors"][0]["location"] == field
+            assert refused["errors"][0]["location"].startswith(field)
         # a path names no file: the same words whether it exists, is a valid gait file, or is missing
         answers: dict[str, set[str]] = {"run": set(), "session": set(), "simulation": set()}
         for path in ("/etc/passwd", "/proc/self/environ", str(gait_file), str(tmp_path / "missing.json")):

@@ -64,8 +64,8 @@ def _open_session(storage: Storage, tenant: str, config: dict[str, Any]) -> str:
 def _queue_run(storage: Storage, tenant: str, config: dict[str, Any]) -> tuple[str, str]:
     """A simulated run: the same checks as a session, then the job and its session."""
     validation.optimizer(config)
-    params = {k: config[k] for k in ("links", "start", "iterations", "cycles", "seed", "noise_scale", "step",
-                                     "cost")}
+    params = {k: config[k] for k in ("links", "start", "iterations", "cycles", "seed", "noise_scale", "cost",
+                                     "settings")}
     job_id = storage.add_job(tenant, "optimization", params, "oj")
     return storage.add_session(tenant, config, None, job_id=job_id), job_id
 
@@ -74,7 +74,7 @@ def _queue_run(storage: Storage, tenant: str, config: dict[str, Any]) -> tuple[s
              responses={202: {"description": "simulated run queued"}, **RESPONSES})
 async def create_optimization(body: OptimizationRequest, response: Response, tenant: Tenant, storage: Store,
                               runner: Runner, settings: Config) -> dict[str, Any]:
-    config = body.model_dump()
+    config = {**body.model_dump(), "settings": body.optimizer_settings()}
     if config["cost"] is None:
         config["cost"] = DEFAULTS.simulated_cost if body.simulate else DEFAULTS.cost
     if body.simulate:
