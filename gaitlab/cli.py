@@ -91,6 +91,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         noise_scale=args.noise_scale,
         samples_per_cycle=args.samples_per_cycle,
         trials=args.trials,
+        departures=_departures(args),
     )
     table = from_frame(frame)
     write_table(table, args.output)
@@ -99,16 +100,24 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _departures(args: argparse.Namespace) -> Any:
+    from gaitlab.bodies import Departures
+
+    return Departures(**{name: getattr(args, name) for name in Departures.__dataclass_fields__ if hasattr(args, name)})
+
+
 # ---------------------------------------------------------------------------------------------- evaluate
 def _cmd_evaluate(args: argparse.Namespace) -> int:
+    from gaitlab.bodies import Body
     from gaitlab.gaits import parse_gait_spec
-
     from gaitlab.swimmer import Swimmer
 
     swimmer = Swimmer(args.links, drag_ratio=args.drag_ratio, frame=args.frame)
+    departures = _departures(args)
+    body = swimmer if departures.body_is_ideal else Body(swimmer, departures, negative_work=args.negative_work)
     parameterization, params = parse_gait_spec(args.gait, swimmer.dim)
     phi = np.linspace(0.0, TWO_PI, args.samples + 1)
-    result = swimmer.evaluate_cycle(parameterization.shapes(np.asarray(params), phi))
+    result = body.evaluate_cycle(parameterization.shapes(np.asarray(params), phi))
     displacement = np.asarray(result.displacement)
     efficiency = float(result.efficiency)
     payload = {
@@ -119,6 +128,8 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
         "efficiency": efficiency,
         "cot": _json_cost_of_transport(efficiency),
     }
+    if body is not swimmer:
+        payload["body"] = body.to_dict()
 
     def human(p: dict[str, Any]) -> str:
         d = p["displacement"]
@@ -206,6 +217,7 @@ def _cmd_score(args: argparse.Namespace) -> int:
         margin=args.margin,
         radius=args.radius,
         directions=args.along,
+        negative_work=args.negative_work,
     ).to_dict()
 
     def human(r: dict[str, Any]) -> str:
@@ -267,6 +279,8 @@ def _cmd_optimize(args: argparse.Namespace) -> int:
         cost=args.cost,
         progress=on_trial,
         state_path=args.state,
+        departures=_departures(args),
+        negative_work=getattr(args, "negative_work", "none"),
     ).to_dict()
     bar.close()
     result["wall_seconds"] = time.perf_counter() - started
@@ -406,6 +420,19 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--drag-ratio", type=float, default=2.0, help="lateral/longitudinal drag ratio; default 2")
         p.add_argument("--frame", default="com", choices=["com", "middle", "tail", "head"], help="body frame")
 
+    def body_options(p: argparse.ArgumentParser) -> None:
+        p.add_argument("--drag-exponent", type=float, default=2.0,
+                       help="k in drag ~ |v|^(k-2) v, power ~ speed^k (2 = viscous, 3 = quadratic drag); default 2")
+        p.add_argument("--lag-cycles", type=float, default=0.0,
+                       help="body inertia: lag of the body velocity toward A(r) rdot, in cycles; default 0")
+        p.add_argument("--joint-stiffness", type=float, default=0.0,
+                       help="joint springs k_s: power includes the signed k_s r . rdot; default 0")
+
+    def negative_work_option(p: argparse.ArgumentParser) -> None:
+        p.add_argument("--negative-work", default="none",
+                       help="how negative power counts: none (costs nothing) | full (credited) | a recovered "
+                            "fraction in [0, 1]; default none")
+
     gait_help = "gait: pair:I,J | circle:A | serpenoid:A,WAVES | a gait JSON file"
 
     p = command("simulate", "simulate the noisy swimmer (eq. 18) and write a trajectory table", _cmd_simulate)
@@ -416,6 +443,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--noise-scale", type=float, default=1.0, help="multiplier of eta = 0.025")
     p.add_argument("--samples-per-cycle", type=int, default=200)
     p.add_argument("--trials", type=int, default=1)
+    body_options(p)
+    p.add_argument("--noise-correlation-cycles", type=float, default=0.0,
+                   help="exploration noise bandwidth: correlation time of delta's driving noise in cycles "
+                        "(0 = white, eq. 18); delta's stationary spread is kept")
     p.add_argument("-o", "--output", required=True, help="output Parquet file")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
 
@@ -423,6 +454,8 @@ def build_parser() -> argparse.ArgumentParser:
     swimmer_options(p)
     p.add_argument("--gait", required=True, help=gait_help)
     p.add_argument("--samples", type=int, default=NOISE_FREE_SAMPLES, help="segments of the sampled cycle")
+    body_options(p)
+    negative_work_option(p)
     p.add_argument("--json", action="store_true")
 
     p = command("fit", "phase, limit cycle and (with pose) the local model of a recording", _cmd_fit)
@@ -448,6 +481,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--radius", type=float, help="trusted neighbourhood Z <= RADIUS (eq. 22; default: shape dimension)")
     p.add_argument("--along", type=_direction_list,
                    help="also score along named directions only: amplitude, wavenumber (comma-separated)")
+    negative_work_option(p)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--record", help="write a Rerun recording (.rrd)")
     p.add_argument("--json", action="store_true")
@@ -474,6 +508,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--plot", help="write the cost-against-displacement plot (PNG; needs matplotlib)")
     p.add_argument("--state", help="save optimizer state here after each trial and resume from it")
     p.add_argument("--quiet", action="store_true", help="no per-trial table")
+    body_options(p)
+    p.add_argument("--noise-correlation-cycles", type=float, default=0.0,
+                   help="exploration noise bandwidth: correlation time of delta's driving noise in cycles")
+    negative_work_option(p)
 
     p = command("experiment", "the paper's experiments as ensembles of independent runs", _cmd_experiment)
     p.add_argument("name", choices=["accuracy", *STUDIES])

@@ -16,6 +16,7 @@ one vectorized evaluation.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -26,6 +27,7 @@ from gaitlab.constants import DIRECTIONS, NOISE_FREE_SAMPLES, TWO_PI, direction_
 from gaitlab.contracts import CostMetric, FittedLocalModel, MotionField, Parameterization, TrueModel
 from gaitlab.errors import InputError, NoMotionError
 from gaitlab.phase import cycle_starts
+from gaitlab.power import recovered_fraction
 from gaitlab.table import TrajectoryTable
 
 
@@ -114,15 +116,49 @@ class ModelField:
         return M, (np.broadcast_to(dM0, M.shape + (M.shape[-1],)) if derivatives else None)
 
 
+class BodyField:
+    """Per-segment motion and cost of a modified true body (gaitlab.bodies.Body): quasi-static steps
+    xi_qs(r_mid, dr), mixed along the cycle by the lag's periodic steady state (``mix``, a linear circulant
+    filter, and its adjoint ``mix_adjoint`` for the gradient), and in place of a metric the body's own
+    cost of the whole cycle (``cycle_cost``: gaitlab.power.cycle_cost of its recorded power)."""
+
+    offset = 0.0  # a true model: gait phase is model phase
+
+    def __init__(self, body: Any):
+        self.body = body
+        self.dim = int(body.dim)
+
+    def steps(self, r_mid: NDArray, dr: NDArray, phi_mid: NDArray, dphi: NDArray, derivatives: bool = True):
+        return self.body.cycle_steps(r_mid, dr, derivatives)
+
+    def mix(self, xi: NDArray) -> NDArray:
+        from gaitlab.bodies import lag_filter
+
+        return lag_filter(xi, self.body.departures.lag_cycles)
+
+    def mix_adjoint(self, weights: NDArray) -> NDArray:
+        from gaitlab.bodies import lag_filter_adjoint
+
+        return lag_filter_adjoint(weights, self.body.departures.lag_cycles)
+
+    def cycle_cost(self, r_mid: NDArray, dr: NDArray, phi_mid: NDArray, dphi: NDArray, derivatives: bool = True):
+        return self.body.cycle_cost(r_mid, dr, dphi, derivatives)
+
+
 Model = TrueModel | FittedLocalModel | MotionField  # what the efficiency is evaluated under
 
 
 def _field(model_or_swimmer: Model, phase_offset: float | None, parameterization: Parameterization | None,
            p: NDArray | None) -> MotionField:
-    """A motion field for a true model (a Swimmer) or a fitted local model (phase aligned to the gait unless
-    ``phase_offset`` is given); a MotionField (SwimmerField, ModelField) is used as it is (its caches kept)."""
-    if isinstance(model_or_swimmer, MotionField):
+    """A motion field for a true model (a Swimmer, or a modified body gaitlab.bodies.Body) or a fitted local
+    model (phase aligned to the gait unless ``phase_offset`` is given); a MotionField (SwimmerField,
+    ModelField, BodyField) is used as it is (its caches kept)."""
+    from gaitlab.bodies import Body
+
+    if isinstance(model_or_swimmer, (MotionField, BodyField)):
         return model_or_swimmer
+    if isinstance(model_or_swimmer, Body):
+        return BodyField(model_or_swimmer)
     if isinstance(model_or_swimmer, TrueModel):
         return SwimmerField(model_or_swimmer)
     if isinstance(model_or_swimmer, FittedLocalModel):
@@ -155,9 +191,12 @@ def cycle_efficiency(field: MotionField, shapes: NDArray, phi: NDArray,
     index = direction_index(direction)
     r_mid, dr, phi_mid, dphi = _segments(shapes, phi)
     xi = field.steps(r_mid, dr, phi_mid, dphi, derivatives=False)[0]
-    g_net = se2.path_product(xi)
-    M = field.metric(r_mid, phi_mid, derivatives=False)[0]
-    cost = np.sqrt(np.maximum(np.einsum("...ki,...kij,...kj->...k", dr, M, dr), 0.0)).sum(-1)
+    g_net = se2.path_product(field.mix(xi) if hasattr(field, "mix") else xi)
+    if hasattr(field, "cycle_cost"):
+        cost = field.cycle_cost(r_mid, dr, phi_mid, dphi, derivatives=False)[0]
+    else:
+        M = field.metric(r_mid, phi_mid, derivatives=False)[0]
+        cost = np.sqrt(np.maximum(np.einsum("...ki,...kij,...kj->...k", dr, M, dr), 0.0)).sum(-1)
     efficiency = np.divide(g_net[..., index], cost, out=np.zeros_like(cost), where=cost > 0)
     return efficiency, g_net, cost
 
@@ -174,23 +213,30 @@ def cycle_gradient(field: MotionField, shapes: NDArray, phi: NDArray,
     r_mid, dr, phi_mid, dphi = _segments(shapes, phi)
     xi, dxi_dr, dxi_ddr = field.steps(r_mid, dr, phi_mid, dphi, derivatives=True)
     assert dxi_dr is not None and dxi_ddr is not None  # derivatives=True gives them (MotionField)
-    partial = se2.cumulative_product(xi)
+    mixed = hasattr(field, "mix")  # a segment's motion depends on the others' (a lagging body)
+    moved = field.mix(xi) if mixed else xi
+    partial = se2.cumulative_product(moved)
     g_net = partial[-1]
-    carry = se2.adjoint(se2.compose(se2.inverse(g_net), partial)) @ se2.right_jacobian(xi)  # (K, 3, 3)
+    carry = se2.adjoint(se2.compose(se2.inverse(g_net), partial)) @ se2.right_jacobian(moved)  # (K, 3, 3)
     dg_dxi = _direction_row(g_net, direction) @ carry  # (K, 3)
+    if mixed:
+        dg_dxi = field.mix_adjoint(dg_dxi)
     dg_drmid = np.einsum("ka,kaj->kj", dg_dxi, dxi_dr)
     dg_ddr = np.einsum("ka,kaj->kj", dg_dxi, dxi_ddr)
 
-    M, dM = field.metric(r_mid, phi_mid, derivatives=True)
-    assert dM is not None
-    Mdr = np.einsum("kij,kj->ki", M, dr)
-    seg = np.sqrt(np.maximum(np.einsum("ki,ki->k", dr, Mdr), 0.0))
-    inv = np.divide(1.0, seg, out=np.zeros_like(seg), where=seg > 0)
-    cost = seg.sum()
+    if hasattr(field, "cycle_cost"):  # a body's own cost (non-quadratic or signed power)
+        cost, ds_drmid, ds_ddr = field.cycle_cost(r_mid, dr, phi_mid, dphi, derivatives=True)
+    else:
+        M, dM = field.metric(r_mid, phi_mid, derivatives=True)
+        assert dM is not None
+        Mdr = np.einsum("kij,kj->ki", M, dr)
+        seg = np.sqrt(np.maximum(np.einsum("ki,ki->k", dr, Mdr), 0.0))
+        inv = np.divide(1.0, seg, out=np.zeros_like(seg), where=seg > 0)
+        cost = seg.sum()
+        ds_ddr = Mdr * inv[:, None]
+        ds_drmid = 0.5 * np.einsum("ki,kijl,kj->kl", dr, dM, dr) * inv[:, None]
     if cost <= 0:
         raise NoMotionError("the gait does not move (zero cost): efficiency and its gradient are undefined")
-    ds_ddr = Mdr * inv[:, None]
-    ds_drmid = 0.5 * np.einsum("ki,kijl,kj->kl", dr, dM, dr) * inv[:, None]
 
     forward = g_net[index]
     gamma = forward / cost
@@ -306,9 +352,10 @@ def true_optimum(
     maxiter: int = 500,
 ) -> tuple[NDArray, float]:
     """The ceiling: maximize gamma(p) under the swimmer's true connection and metric (L-BFGS-B with the
-    exact gradient) from p0. Returns (params, efficiency)."""
+    exact gradient) from p0; ``swimmer`` may also be a modified body (gaitlab.bodies.Body), whose own
+    motion and cost are used. Returns (params, efficiency)."""
     p0 = np.asarray(p0, dtype=float)
-    field = SwimmerField(swimmer)
+    field = BodyField(swimmer) if hasattr(swimmer, "cycle_cost") else SwimmerField(swimmer)
     phi = cycle_phases(samples)
 
     def objective(p: NDArray) -> tuple[float, NDArray]:
@@ -358,10 +405,12 @@ class MeasuredCycles:
 
 
 def measured_cycles(table: TrajectoryTable, phase: ArrayLike, direction: str = "x",
-                    cost: CostMetric | None = None) -> MeasuredCycles:
+                    cost: CostMetric | None = None, negative_work: Any = "none") -> MeasuredCycles:
     """Cut a table into whole cycles by its (unwrapped, per-sample) estimated phase and measure each cycle:
-    g_start^-1 g_end from the poses and integral sqrt(P) dt (trapezoid) from the power column, or from
-    ``cost.metric(r, phase)`` applied to the shape velocities when the table has no power."""
+    g_start^-1 g_end from the poses and integral sqrt(P_draw) dt (trapezoid) from the power column, or from
+    ``cost.metric(r, phase)`` applied to the shape velocities when the table has no power. A signed power
+    counts by ``negative_work`` (gaitlab.power: per cycle, P_draw = max(P, 0) (1 - f E-/E+); default
+    "none", f = 0: negative power costs nothing)."""
     direction_index(direction)
     phase = np.asarray(phase, dtype=float)
     if phase.shape != (table.n_rows,):
@@ -376,7 +425,9 @@ def measured_cycles(table: TrajectoryTable, phase: ArrayLike, direction: str = "
         power = np.einsum("ni,nij,nj->n", rdot, np.asarray(cost.metric(table.shapes(), phase)), rdot)
     else:
         raise InputError("the table has no power column and no cost model was given")
-    rate = np.sqrt(np.maximum(power, 0.0))
+    recovered = recovered_fraction(negative_work)
+    positive, negative = np.maximum(power, 0.0), np.maximum(-power, 0.0)
+    series = np.stack([np.sqrt(positive), positive, negative], axis=-1)  # rate, E+ and E- integrands
     trial = table.trial_labels()
     displacement, cycle_cost = [], []
     for tid in np.unique(trial):
@@ -384,12 +435,14 @@ def measured_cycles(table: TrajectoryTable, phase: ArrayLike, direction: str = "
         cut = rows[cycle_starts(phase[rows])]
         if cut.size < 2:
             continue
-        tt, ss = t[rows], rate[rows]
-        cum = np.zeros(rows.size)
-        cum[1:] = np.cumsum(0.5 * (ss[1:] + ss[:-1]) * np.diff(tt))
+        tt, ss = t[rows], series[rows]
+        cum = np.zeros((rows.size, 3))
+        cum[1:] = np.cumsum(0.5 * (ss[1:] + ss[:-1]) * np.diff(tt)[:, None], axis=0)
         local = cut - rows[0]
         displacement.append(se2.compose(se2.inverse(poses[cut[:-1]]), poses[cut[1:]]))
-        cycle_cost.append(cum[local[1:]] - cum[local[:-1]])
+        rate, e_plus, e_minus = (cum[local[1:]] - cum[local[:-1]]).T
+        share = np.divide(e_minus, e_plus, out=np.zeros_like(e_plus), where=e_plus > 0)
+        cycle_cost.append(np.sqrt(np.maximum(1.0 - recovered * share, 0.0)) * rate)
     if not displacement:
         raise InputError("the table holds no complete cycle of the estimated phase")
     return MeasuredCycles(np.concatenate(displacement), np.concatenate(cycle_cost), direction)

@@ -21,6 +21,7 @@ from gaitlab.cycle import LimitCycle
 from gaitlab.errors import InputError
 from gaitlab.metric import CostModel, MeasuredCost, MetricRegression, parse_cost
 from gaitlab.phase import Phaser
+from gaitlab.power import describe_negative_work, drawn_power, recovered_fraction
 from gaitlab.table import TrajectoryTable
 
 COMPONENTS = ("x", "y", "theta")
@@ -77,15 +78,19 @@ class LocalModel:
     regression (eq. 12-13) and a cost metric (eq. 14 from a power column, or a named hypothesis).
 
     Settings: `cost` ("measured" or a `parse_cost` spec or a CostModel); unfitted `phaser`, `cycle`,
-    `connection`, `metric` estimators to use instead of the defaults (copied, not modified).
+    `connection`, `metric` estimators to use instead of the defaults (copied, not modified);
+    `negative_work`, how the measured cost counts negative power (gaitlab.power: "none" (default), "full"
+    or a recovered fraction): a measured metric is fitted to the drawn power P_draw of that rule (the
+    positive power, reduced evenly by the recovered share of the recording's negative work).
     Learned: `phaser_`, `phase_` (per row, tables concatenated), `cycle_`, `connection_`, `metric_` (or None),
     `cost_`, `phase_rate_`, `dim_`, `quality_`.
     """
 
     def __init__(self, cost: str | CostModel = "measured", phaser: Phaser | None = None,
                  cycle: LimitCycle | None = None, connection: ConnectionRegression | None = None,
-                 metric: MetricRegression | None = None) -> None:
+                 metric: MetricRegression | None = None, negative_work: Any = "none") -> None:
         self.cost = cost
+        self.negative_work = negative_work
         self.phaser = phaser
         self.cycle = cycle
         self.connection = connection
@@ -104,6 +109,7 @@ class LocalModel:
         tables = _tables(table)
         d = tables[0].dim
         measured = isinstance(self.cost, str) and self.cost.strip().lower() == "measured"
+        recovered_fraction(self.negative_work)
         if measured and not all(t.has_power for t in tables):
             raise InputError("LocalModel.fit: cost 'measured' needs a power column in every table; name a cost "
                              "hypothesis instead (identity, diagonal:..., matrix:..., swimmer)")
@@ -128,7 +134,7 @@ class LocalModel:
         self.connection_.fit(phase, r, r_dot, xi, self.cycle_)
         self.metric_ = None
         if measured:
-            power = np.concatenate([t.power() for t in tables])
+            power = np.concatenate([drawn_power(t.power(), self.negative_work, t.sample_durations()) for t in tables])
             self.metric_ = copy.deepcopy(self.metric) if self.metric is not None else MetricRegression()
             self.metric_.fit(phase, r, r_dot, power, self.cycle_)
             self.cost_ = MeasuredCost(self.metric_)
@@ -167,6 +173,7 @@ class LocalModel:
             "heldout_scheme": "3 contiguous blocks of samples; each phase bin refitted without the block",
             "metric_r2_insample": None, "metric_r2_heldout": None, "metric": None,
             "cost": self.cost_.to_dict(),
+            "negative_work": describe_negative_work(self.negative_work),
             "warnings": warnings,
         }
         if self.metric_ is not None:

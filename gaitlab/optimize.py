@@ -157,7 +157,7 @@ class GaitOptimizer:
         offset = align_phase(model, par, p)
         field = ModelField(model, offset)
         evaluation = efficiency_and_gradient(field, par, p, self.direction, self.samples)
-        measured = measured_cycles(table, model.phase_, self.direction, model.cost_)
+        measured = measured_cycles(table, model.phase_, self.direction, model.cost_, model.negative_work)
         last = self.history[-1] if self.history else None
         proposal = self.step.propose(StepContext(par, p, field, model.covariance, evaluation, measured, self.direction,
                                                  self.samples, last, self.radius))

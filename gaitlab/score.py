@@ -43,6 +43,7 @@ from gaitlab.errors import InputError
 from gaitlab.gaits import cycle_parameterization
 from gaitlab.model import COMPONENTS, LocalModel, trial_phase_rate
 from gaitlab.optimize import _as_table
+from gaitlab.power import drawn_power
 from gaitlab.steps import trust_region_ascent
 MARGIN = 0.02          # default relative efficiency gain that counts as worth changing the gait for
 MIN_CYCLES = 10        # fewer whole cycles than this: inconclusive (the bootstrap has too few blocks)
@@ -178,7 +179,8 @@ class _Bootstrap:
         self.phase = np.asarray(model.phase_, dtype=float)
         self.r, self.r_dot = table.shapes(), table.shape_velocities()
         self.xi = table.body_velocities()
-        self.power = table.power() if model.metric_ is not None else None
+        self.power = (drawn_power(table.power(), model.negative_work, table.sample_durations())
+                      if model.metric_ is not None else None)
         self.rate = trial_phase_rate(table, self.phase)  # the pace LocalModel fits its cycle with
         labels = _cycle_labels(table, self.phase)
         order = np.argsort(labels, kind="stable")
@@ -609,6 +611,7 @@ def score_gait(
     radius: float | None = None,
     directions: Sequence[Any] | None = None,
     ascent_iterations: int = 20,
+    negative_work: Any = "none",
 ) -> ScoreReport:
     """Score a recorded gait under a cost hypothesis (spec string or CostModel; "measured" fits the metric
     from the power column).
@@ -646,7 +649,7 @@ def score_gait(
         raise InputError(f"margin must be a relative gain in (0, 1); got {margin!r}")
     if radius is not None and not (isinstance(radius, (int, float)) and radius > 0):
         raise InputError(f"radius must be a positive Z (eq. 22); got {radius!r}")
-    model = LocalModel(cost=cost).fit(table) if model is None else model
+    model = LocalModel(cost=cost, negative_work=negative_work).fit(table) if model is None else model
     if refits is None:
         refits = 200 if cheap_replicates(model) else 40
     region = float(table.dim if radius is None else radius)
@@ -673,7 +676,7 @@ def score_gait(
     named = model.metric_ is None
     eff_power = eff_power_ci = None
     if table.has_pose and table.has_power:
-        measured_power = eff.measured_cycles(table, model.phase_, direction, model.cost_)
+        measured_power = eff.measured_cycles(table, model.phase_, direction, model.cost_, model.negative_work)
         if measured_power.cost.size >= 2:
             eff_power, eff_power_ci = _recorded_efficiency(measured_power, rng, bootstrap, tail)
     measured = None

@@ -21,6 +21,20 @@ records averages over the window ``[t - h/2, t + h/2]`` centred on it:
 
 Initial state of every trial: pose 0 and true phase 0 at t = 0; delta drawn from its stationary law
 ``N(0, eta^2 / (2 alpha))`` per joint, so the noise is stationary from the first sample.
+
+Departures from the ideal swimmer (``departures``, a gaitlab.bodies.Departures; default none, today's
+simulator exactly), recorded in the metadata:
+
+- the body (drag exponent, lag, joint spring; gaitlab.bodies): each step moves the body by the body's
+  quasi-static step ``xi_qs((r_j + r_{j+1}) / 2, r_{j+1} - r_j)`` passed through the lag's exact
+  recursion, started at the noise-free gait's periodic steady state at the trial's first phase; ``power``
+  is the body's recorded power at the row's ``r`` and ``rdot`` (signed with a joint spring);
+- the exploration noise's bandwidth, ``noise_correlation_cycles`` = tau_n (in cycles): delta is driven by
+  low-pass filtered noise, ``d delta = -alpha delta dt + eta' nu dt``, ``d nu = (dW - nu dt) / tau_n``
+  (nu tends to white noise as tau_n -> 0), with ``eta' = eta sqrt(1 + alpha tau_n)`` so the stationary
+  spread of delta stays ``eta^2 / (2 alpha)``; delta's spectrum is today's times ``1 / (1 + (w tau_n)^2)``.
+  The pair (delta, nu) is sampled exactly (matrix exponential and Van Loan's covariance); the phase noise
+  is unchanged.
 """
 
 from __future__ import annotations
@@ -30,9 +44,11 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
+from scipy.linalg import cholesky, expm, solve_continuous_lyapunov
 from scipy.signal import lfilter
 
 from gaitlab import se2
+from gaitlab.bodies import Body, Departures, lagged_steps
 from gaitlab.constants import TWO_PI
 from gaitlab.errors import InputError
 
@@ -68,6 +84,50 @@ def _noise_paths(
     return phi, delta
 
 
+def _colored_noise_paths(
+    rngs: list[np.random.Generator], steps: int, dim: int, dt: float, phase_rate: float, alpha: float, eta: float,
+    correlation_time: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """As _noise_paths with delta driven by low-pass filtered noise of correlation time ``correlation_time``
+    (module docstring): the linear SDE of (delta, nu) per joint sampled exactly on the grid."""
+    z_phi = np.stack([rng.standard_normal(steps) for rng in rngs])
+    z = np.stack([rng.standard_normal((steps + 1, dim, 2)) for rng in rngs])
+    phi = np.concatenate(
+        [np.zeros((len(rngs), 1)), np.cumsum(phase_rate * dt + eta * np.sqrt(dt) * z_phi, axis=1)], axis=1
+    )
+    beta = 1.0 / correlation_time
+    drift = np.array([[-alpha, np.sqrt(1.0 + alpha / beta)], [0.0, -beta]])  # unit eta; delta scaled below
+    diffusion = np.array([[0.0, 0.0], [0.0, beta**2]])
+    van_loan = expm(np.block([[-drift, diffusion], [np.zeros((2, 2)), drift.T]]) * dt)
+    transition = van_loan[2:, 2:].T
+    step_cov = transition @ van_loan[:2, 2:]
+    stationary = solve_continuous_lyapunov(drift, -diffusion)
+    draws = np.concatenate([
+        np.einsum("ab,tnjb->tnja", cholesky(stationary, lower=True), z[:, :1]),
+        np.einsum("ab,tnjb->tnja", cholesky(0.5 * (step_cov + step_cov.T), lower=True), z[:, 1:]),
+    ], axis=1)
+    nu = lfilter([1.0], [1.0, -transition[1, 1]], draws[..., 1], axis=1)
+    drive = draws[..., 0].copy()
+    drive[:, 1:] += transition[0, 1] * nu[:, :-1]
+    delta = lfilter([1.0], [1.0, -transition[0, 0]], drive, axis=1)
+    return phi, eta * delta
+
+
+def _body_steps(body: Body, gait: Any, r: np.ndarray, phi0: np.ndarray, step_cycles: float) -> np.ndarray:
+    """Body motion of every internal step (trials, steps, 3): the body's quasi-static steps through the lag,
+    started at the noise-free gait's periodic steady state at each trial's first phase ``phi0``."""
+    quasi_static = body.cycle_steps(0.5 * (r[:, 1:] + r[:, :-1]), np.diff(r, axis=1), derivatives=False)[0]
+    if body.departures.lag_cycles == 0.0:
+        return quasi_static
+    segments = int(round(1.0 / step_cycles))
+    grid = body.periodic_velocities(gait, segments)  # per unit phase at 2 pi k / segments
+    where = np.mod(phi0, TWO_PI) / TWO_PI * segments
+    low = np.floor(where).astype(int) % segments
+    frac = (where - np.floor(where))[:, None]
+    initial = ((1.0 - frac) * grid[low] + frac * grid[(low + 1) % segments]) * TWO_PI * step_cycles
+    return lagged_steps(quasi_static, body.departures.lag_cycles, step_cycles, initial)
+
+
 def simulate(
     swimmer: Any,
     gait: Any,
@@ -80,6 +140,7 @@ def simulate(
     eta: float = 0.025,
     phase_rate: float = 1.0,
     substeps: int = 2,
+    departures: Departures | None = None,
 ) -> pd.DataFrame:
     """Simulate ``trials`` runs of ``cycles`` gait cycles of eq. 18 driving ``swimmer``; one row per sample.
 
@@ -88,6 +149,8 @@ def simulate(
     cycles compose) and its own child seed from ``numpy.random.SeedSequence(seed).spawn(trials)``.
     Columns: t, r0.., x, y, theta (unwrapped), power, phase (true, unwrapped), trial, rdot0.., xi_x, xi_y,
     xi_theta (window averages, see the module docstring). Metadata in ``df.attrs["gaitlab"]``.
+    ``departures`` (gaitlab.bodies.Departures, default none) modifies the body and the noise's bandwidth;
+    a modified body needs a gaitlab.swimmer.Swimmer.
     """
     cycles = _integer("cycles", cycles, 1)
     seed = _integer("seed", seed, 0)
@@ -105,6 +168,12 @@ def simulate(
             raise InputError(f"swimmer must provide {attr!r}, got {type(swimmer).__name__}")
     if not callable(getattr(gait, "shape", None)):
         raise InputError(f"gait must provide shape(phi), got {type(gait).__name__}")
+    departures = Departures() if departures is None else departures
+    if not isinstance(departures, Departures):
+        raise InputError(f"departures must be a gaitlab.bodies.Departures; got {type(departures).__name__}")
+    if not departures.body_is_ideal and not callable(getattr(swimmer, "_chain", None)):
+        raise InputError(f"a modified body (drag exponent, lag, joint spring) needs a gaitlab.swimmer.Swimmer; "
+                         f"got {type(swimmer).__name__}")
     dim = int(swimmer.dim)
     gait_dim = np.shape(gait.shape(np.zeros(1)))
     if gait_dim != (1, dim):
@@ -116,12 +185,20 @@ def simulate(
     steps = n * m  # internal grid from t = -h/2 to t_end + h/2
     rngs = [np.random.default_rng(child) for child in np.random.SeedSequence(seed).spawn(trials)]
     noise = eta * noise_scale
-    phi, delta = _noise_paths(rngs, steps, dim, h / m, phase_rate, alpha, noise)
+    if departures.noise_correlation_cycles > 0:
+        correlation_time = departures.noise_correlation_cycles * TWO_PI / phase_rate
+        phi, delta = _colored_noise_paths(rngs, steps, dim, h / m, phase_rate, alpha, noise, correlation_time)
+    else:
+        phi, delta = _noise_paths(rngs, steps, dim, h / m, phase_rate, alpha, noise)
     phi -= phi[:, m // 2 : m // 2 + 1]  # true phase 0 at t = 0
     r = gait.shape(phi) + delta  # (trials, steps+1, d)
 
-    dr = np.diff(r, axis=1)
-    xi_steps = np.einsum("tjkd,tjd->tjk", swimmer.connection(0.5 * (r[:, 1:] + r[:, :-1])), dr)
+    body = None if departures.body_is_ideal else Body(swimmer, departures, phase_rate=phase_rate)
+    if body is None:
+        dr = np.diff(r, axis=1)
+        xi_steps = np.einsum("tjkd,tjd->tjk", swimmer.connection(0.5 * (r[:, 1:] + r[:, :-1])), dr)
+    else:
+        xi_steps = _body_steps(body, gait, r, phi[:, 0], 1.0 / (samples_per_cycle * m))
 
     rows = np.arange(n) * m + m // 2
     rows_r = r[:, rows]
@@ -131,7 +208,10 @@ def simulate(
         [np.zeros((trials, 1, 3)), se2.cumulative_product(xi_steps[:, m // 2 : m // 2 + (n - 1) * m])[:, m - 1 :: m]],
         axis=1,
     )
-    power = np.einsum("tni,tnij,tnj->tn", rdot, swimmer.metric(rows_r), rdot)
+    if body is None:
+        power = np.einsum("tni,tnij,tnj->tn", rdot, swimmer.metric(rows_r), rdot)
+    else:
+        power = body.power(rows_r, rdot)
 
     columns: dict[str, np.ndarray] = {"t": np.tile(np.arange(n) * h, trials)}
     columns.update({f"r{i}": rows_r[..., i].ravel() for i in range(dim)})
@@ -158,6 +238,7 @@ def simulate(
         "samples_per_cycle": samples_per_cycle,
         "substeps": substeps,
         "cycles": cycles,
+        "departures": departures.to_dict(),
         "initial_state": "pose 0, phase 0 at t = 0; delta from its stationary law N(0, eta^2/(2 alpha))",
         "velocities": "window averages over [t - h/2, t + h/2], h = sample interval",
         "units": {
@@ -172,4 +253,26 @@ def simulate(
             "power": "viscous power (drag coefficient per unit length 1, total length 1)",
         },
     }
+    if body is not None or departures.noise_correlation_cycles > 0:
+        frame.attrs["gaitlab"]["departures_description"] = describe_departures(departures)
     return frame
+
+
+def describe_departures(departures: Departures) -> dict[str, str]:
+    """What each active departure does, for the table metadata (module docstring, gaitlab.bodies)."""
+    out = {}
+    if departures.drag_exponent != 2.0:
+        out["drag_exponent"] = (f"drag per unit length -c |v|^(k-2) v per link-frame component, k = "
+                                f"{departures.drag_exponent:g}: power homogeneous of degree k in rdot, "
+                                f"rate-independent cost integral P^(1/k) dt")
+    if departures.lag_cycles > 0:
+        out["lag_cycles"] = (f"body velocity lags the quasi-static xi_qs(r, rdot) with time constant "
+                             f"{departures.lag_cycles:g} cycle (body frame, first order); power unchanged")
+    if departures.joint_stiffness > 0:
+        out["joint_stiffness"] = (f"joint springs k_s = {departures.joint_stiffness:g}: power includes "
+                                  f"k_s r . rdot (signed, zero over a closed cycle)")
+    if departures.noise_correlation_cycles > 0:
+        out["noise_correlation_cycles"] = (f"delta driven by low-pass noise of correlation time "
+                                           f"{departures.noise_correlation_cycles:g} cycle; eta rescaled to "
+                                           f"keep delta's stationary spread eta^2 / (2 alpha)")
+    return out

@@ -7,8 +7,9 @@ A trajectory table has one row per sample (docs/ARCHITECTURE.md, "The trajectory
 - optional pose ``x, y, theta`` (world pose of the body frame). A table without them, or with all three
   entirely NaN, is *shape-only*: phase and cycle analysis work on it, body velocities (and therefore the
   connection) cannot be had from it;
-- optional ``trial`` (integer; separate recordings, never differentiated across), ``power`` (cost rate,
-  >= 0), ``phase`` (a simulator's true phase, for validation only), velocities ``rdot0 .. rdot{d-1}`` and
+- optional ``trial`` (integer; separate recordings, never differentiated across), ``power`` (drive power;
+  signed: negative where the body returns energy, counted by the cost hypothesis' negative-work rule,
+  gaitlab.power), ``phase`` (a simulator's true phase, for validation only), velocities ``rdot0 .. rdot{d-1}`` and
   ``xi_x, xi_y, xi_theta`` (estimated per trial when absent).
 
 Decisions documented here:
@@ -343,6 +344,15 @@ class TrajectoryTable:
         """t, (n,)."""
         return self.data["t"].to_numpy(dtype=np.float64)
 
+    def sample_durations(self) -> NDArray[np.float64]:
+        """Trapezoid weights (n,) of each row within its trial: half the time to each neighbour, so
+        ``sum(w * y)`` is the trapezoid integral of y over each trial."""
+        t, w = self.times(), np.zeros(self.n_rows)
+        for rows in self._trial_rows():
+            gaps = np.diff(t[rows])
+            w[rows] = 0.5 * (np.concatenate([[0.0], gaps]) + np.concatenate([gaps, [0.0]]))
+        return w
+
     def shapes(self) -> NDArray[np.float64]:
         """Shapes r, (n, d)."""
         return self.data[self.shape_columns].to_numpy(dtype=np.float64)
@@ -546,12 +556,6 @@ def _checked(frame: Any, metadata: Mapping | None, copy: bool = True) -> tuple[p
                     f"{count} non-finite value(s) in {label} column; {label} columns must be finite in every "
                     f"row or entirely NaN (absent)",
                 ))
-
-    if "power" in numeric:
-        neg = numeric["power"] < 0
-        if neg.any():
-            first, last, count = _row_span(neg)
-            problems.append(_problem("power", (first, last), f"{count} negative value(s); power must be >= 0"))
 
     n = len(frame)
     trial = None

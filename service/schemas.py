@@ -22,6 +22,16 @@ class ParameterizationSpec(Strict):
     order: int = Field(ge=0, le=200)
 
 
+class SimulationDepartures(Strict):
+    """Departures from the ideal swimmer (gaitlab.bodies.Departures); defaults = the ideal swimmer."""
+
+    drag_exponent: float = Field(2.0, ge=2, le=4, description="k: drag ~ |v|^(k-2) v, power ~ speed^k")
+    lag_cycles: float = Field(0.0, ge=0, le=10, description="body velocity lag toward A(r) rdot, in cycles")
+    joint_stiffness: float = Field(0.0, ge=0, le=1000, description="joint springs: signed power k_s r . rdot")
+    noise_correlation_cycles: float = Field(0.0, ge=0, le=10, description="correlation time of the "
+                                                                          "exploration noise's drive, cycles")
+
+
 class SimulationRequest(Strict):
     links: int = Field(3, ge=2, le=33, description="number of swimmer links (shape dimension links-1)")
     gait: GaitSpec = Field("serpenoid:1,1", description="pair:I,J | circle:A | serpenoid:A,WAVES, or "
@@ -32,6 +42,7 @@ class SimulationRequest(Strict):
     noise_scale: float = Field(1.0, ge=0, le=100)
     drag_ratio: float = Field(2.0, gt=0, le=1000)
     seed: int = Field(0, ge=0, le=2**63 - 1)
+    departures: SimulationDepartures = Field(default_factory=lambda: SimulationDepartures())
     name: str = Field("simulation", max_length=200)
 
 

@@ -171,6 +171,7 @@ def _gait(spec: Any, dim: int):
 def simulate_table(params: dict[str, Any], out_path: str) -> dict[str, Any]:
     """Simulate the noisy swimmer (gaitlab.simulate) and write the validated table to ``out_path``."""
     def work() -> dict[str, Any]:
+        from gaitlab.bodies import Departures
         from gaitlab.simulate import simulate
         from gaitlab.swimmer import Swimmer
         from gaitlab.table import validate, write_table
@@ -179,7 +180,7 @@ def simulate_table(params: dict[str, Any], out_path: str) -> dict[str, Any]:
         gait = _gait(params["gait"], swimmer.dim)
         frame = simulate(swimmer, gait, cycles=params["cycles"], seed=params["seed"],
                          noise_scale=params["noise_scale"], samples_per_cycle=params["samples_per_cycle"],
-                         trials=params["trials"])
+                         trials=params["trials"], departures=Departures.from_dict(params.get("departures")))
         table = validate(frame, frame.attrs.get("gaitlab"))
         write_table(table, out_path)
         return summarize(table)

@@ -33,6 +33,33 @@ def test_evaluate_json_is_the_swimmer_cycle():
     assert payload["cot"] == pytest.approx(payload["cost"] / payload["displacement"]["x"])
 
 
+def test_evaluate_and_simulate_a_modified_body(tmp_path):
+    """The body flags reach gaitlab.bodies: evaluate gives the modified body's cycle, simulate records the
+    departures in the table's metadata and writes the spring's signed power."""
+    from gaitlab.bodies import Body, Departures
+    from gaitlab.table import read_table
+
+    out = gaitlab("evaluate", "--links", "3", "--gait", "circle:1", "--drag-exponent", "3", "--lag-cycles", "0.1",
+                  "--joint-stiffness", "0.2", "--negative-work", "full", "--samples", "400", "--json")
+    assert out.returncode == 0, out.stderr
+    payload = json.loads(out.stdout)
+    dep = Departures(drag_exponent=3.0, lag_cycles=0.1, joint_stiffness=0.2)
+    phi = np.linspace(0.0, 2.0 * np.pi, 401)
+    truth = Body(Swimmer(3), dep, negative_work="full").evaluate_cycle(np.stack([np.cos(phi), np.sin(phi)], axis=-1))
+    assert payload["displacement"]["x"] == pytest.approx(float(truth.displacement[0]), rel=1e-12)
+    assert payload["cost"] == pytest.approx(float(truth.cost), rel=1e-12)
+    assert payload["body"]["departures"] == dep.to_dict() and "all of the negative work" in payload["body"]["negative_work_rule"]
+    path = tmp_path / "spring.parquet"
+    out = gaitlab("simulate", "--links", "3", "--gait", "circle:1", "--cycles", "2", "--joint-stiffness", "0.5",
+                  "--noise-correlation-cycles", "0.05", "-o", str(path), "--json")
+    assert out.returncode == 0, out.stderr
+    table = read_table(path)
+    assert table.metadata["departures"] == Departures(joint_stiffness=0.5, noise_correlation_cycles=0.05).to_dict()
+    assert table.power().min() < 0
+    bad = gaitlab("evaluate", "--links", "3", "--gait", "circle:1", "--drag-exponent", "1")
+    assert bad.returncode == 2 and "drag_exponent" in bad.stderr
+
+
 def test_reciprocal_gait_has_no_cost_of_transport():
     out = gaitlab("evaluate", "--links", "9", "--gait", "pair:1,6", "--json")
     assert out.returncode == 0, out.stderr
@@ -113,3 +140,13 @@ def test_optimize_writes_the_result_json_plot_and_recording(tmp_path):
     assert (tmp_path / "run.png").stat().st_size > 10_000 and (tmp_path / "run.rrd").stat().st_size > 1_000
     again = gaitlab("evaluate", "--links", "3", "--gait", str(tmp_path / "run.json"), "--json")
     assert json.loads(again.stdout)["efficiency"] == pytest.approx(result["final"]["true_efficiency"], rel=1e-3)
+
+
+def test_optimize_on_a_modified_body(tmp_path):
+    """gaitlab optimize --drag-exponent: the run simulates and judges the modified body (settings record it)."""
+    out = gaitlab("optimize", "--links", "3", "--start", "pair:0,1", "--iterations", "1", "--cycles", "6",
+                  "--drag-exponent", "3", "--negative-work", "full", "--json", str(tmp_path / "run.json"), "--quiet")
+    assert out.returncode == 0, out.stderr
+    result = json.loads((tmp_path / "run.json").read_text())
+    assert result["settings"]["departures"]["drag_exponent"] == 3.0 and result["settings"]["negative_work"] == "full"
+    assert result["optimum"]["efficiency"] > result["final"]["true_efficiency"]

@@ -85,6 +85,29 @@ def test_simulation_through_the_api(keyed_server):
         assert_problem(c.post("/v1/simulations", json={"links": 1}), 422, "links")
 
 
+def test_simulation_departures_through_the_api(keyed_server):
+    """A modified body over HTTP: its settings reach the simulator (the table's metadata, the signed power
+    of a joint spring) and out-of-range values are a 422 naming the field."""
+    import json
+
+
+    departures = {"drag_exponent": 3.0, "lag_cycles": 0.1, "joint_stiffness": 0.2, "noise_correlation_cycles": 0.05}
+    with keyed_server.client() as c:
+        r = c.post("/v1/simulations", json={"links": 3, "gait": "circle:1", "cycles": 4, "samples_per_cycle": 50,
+                                            "seed": 2, "departures": departures})
+        assert r.status_code == 201, r.text
+        ds = r.json()
+        assert ds["simulation"]["departures"] == departures
+        raw = c.get(f"/v1/datasets/{ds['id']}/table").content
+        meta = json.loads(pq.read_schema(pa.BufferReader(raw)).metadata[b"gaitlab"])
+        assert meta["departures"] == departures
+        assert set(meta["departures_description"]) == set(departures)
+        power = pq.read_table(pa.BufferReader(raw)).column("power").to_numpy()
+        assert (power < 0).any()  # the spring returns energy on part of the cycle: accepted, not refused
+        assert_problem(c.post("/v1/simulations", json={"departures": {"drag_exponent": 1.5}}), 422, "drag_exponent")
+        assert_problem(c.post("/v1/simulations", json={"departures": {"mass": 1.0}}), 422, "mass")
+
+
 def _nan_frame(frame):
     bad = frame.copy()
     bad.loc[10:12, "r1"] = np.nan

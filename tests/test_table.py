@@ -151,11 +151,14 @@ def test_non_integer_trial():
     assert p["rows"] == [41, 45] and "integer" in p["message"]
 
 
-def test_negative_power():
+def test_signed_power_is_accepted_and_non_finite_refused():
     df = frame(power=True)
-    df.loc[[7, 20], "power"] = -0.5
+    df.loc[[7, 20], "power"] = -0.5  # a spring or regenerative drive returning energy
+    table = validate(df)
+    assert table.power()[7] == -0.5 and table.power()[20] == -0.5
+    df.loc[9, "power"] = np.inf
     p = only(problems_of(df), "power")
-    assert p["rows"] == [7, 20] and "negative" in p["message"]
+    assert p["rows"] == [9, 9] and "non-finite" in p["message"]
 
 
 def test_incomplete_velocity_columns():
@@ -174,7 +177,8 @@ def test_unknown_columns_kept_and_listed():
 def test_error_message_names_every_problem_and_pickles():
     df = frame(d=3).drop(columns="r1")
     df.loc[2, "t"] = np.nan
-    df["power"] = -1.0
+    df["power"] = 1.0
+    df.loc[5, "power"] = np.inf
     with pytest.raises(TableError) as info:
         validate(df)
     msg = str(info.value)
@@ -448,3 +452,13 @@ def test_real_worm_recording_is_shape_only():
     assert rdot.shape == (26996, 6) and np.all(np.isfinite(rdot))
     with pytest.raises(ValueError, match=r"no pose columns \(x, y, theta\).*connection cannot be fitted"):
         table.body_velocities()
+
+
+def test_sample_durations_are_trapezoid_weights_per_trial():
+    df = frame(trials=2, power=True)
+    table = validate(df)
+    w, t, p = table.sample_durations(), table.times(), table.power()
+    trial = table.trial_labels()
+    for tid in np.unique(trial):
+        rows = trial == tid
+        assert np.sum(w[rows] * p[rows]) == pytest.approx(np.trapezoid(p[rows], t[rows]), rel=1e-13)

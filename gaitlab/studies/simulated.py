@@ -11,6 +11,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from gaitlab.bodies import Body, Departures
 from gaitlab.constants import NOISE_FREE_SAMPLES, cost_of_transport
 from gaitlab.defaults import DEFAULTS
 from gaitlab.efficiency import cycle_phases, true_optimum
@@ -24,13 +25,22 @@ from gaitlab.swimmer import Swimmer
 _OPTIMA: dict = {}
 
 
-def cached_true_optimum(links: int, start: str, direction: str = "x",
-                        samples: int = NOISE_FREE_SAMPLES) -> tuple[NDArray, float]:
-    """true_optimum for a link count and start spec, computed once per process."""
-    key = (links, start, direction, samples)
+def cached_true_optimum(links: int, start: str, direction: str = "x", samples: int = NOISE_FREE_SAMPLES,
+                        departures: Departures | None = None, negative_work: Any = "none") -> tuple[NDArray, float]:
+    """true_optimum for a link count and start spec, computed once per process. With ``departures`` (a
+    modified body, gaitlab.bodies) it is the modified body's optimum under its own cost (``negative_work``
+    rule), the better of the searches from the ideal swimmer's optimum and from the start."""
+    departures = Departures() if departures is None else departures
+    key = (links, start, direction, samples, departures, str(negative_work) if not departures.body_is_ideal else None)
     if key not in _OPTIMA:
         parameterization, p0 = parse_gait_spec(start, links - 1)
-        _OPTIMA[key] = true_optimum(Swimmer(links), parameterization, p0, direction, samples)
+        if departures.body_is_ideal:
+            _OPTIMA[key] = true_optimum(Swimmer(links), parameterization, p0, direction, samples)
+        else:
+            ideal, _ = cached_true_optimum(links, start, direction, samples)
+            body = Body(Swimmer(links), departures, negative_work=negative_work)
+            found = [true_optimum(body, parameterization, p, direction, samples) for p in (ideal, p0)]
+            _OPTIMA[key] = max(found, key=lambda f: f[1])
     params, value = _OPTIMA[key]
     return params.copy(), value
 
@@ -72,6 +82,8 @@ def run_simulated_optimization(
     cost: str = DEFAULTS.simulated_cost,
     optimum: bool = True,
     samples: int = DEFAULTS.samples,
+    departures: Departures | None = None,
+    negative_work: Any = "none",
     **settings: Any,
 ) -> SimulatedOptimization:
     """Optimize a gait of a ``links``-link swimmer in the simulator loop (sec. 8); ``to_dict()`` of the result
@@ -83,25 +95,34 @@ def run_simulated_optimization(
     "measured" fits the metric from the power column instead (slower, and at 9 links its gradient is far
     noisier). ``final`` is the gait the optimizer proposes after the last trial. With ``state_path`` the optimizer state is saved after every trial
     and a run finds and resumes it (same seeds, so it ends where an uninterrupted run ends).
-    ``progress(entry)`` is called after every trial.
+    ``progress(entry)`` is called after every trial. ``departures`` (gaitlab.bodies.Departures) simulates a
+    modified body; its truth and optimum are then the modified body's, under its cost with the
+    ``negative_work`` rule.
     """
+    departures = Departures() if departures is None else departures
     swimmer = Swimmer(links)
+    body = swimmer if departures.body_is_ideal else Body(swimmer, departures, negative_work=negative_work)
     parameterization, p0 = parse_gait_spec(start, links - 1)
     if state_path is not None and Path(state_path).is_file():
         opt = GaitOptimizer.load(state_path)
         if opt.parameterization.to_dict() != parameterization.to_dict():
             raise InputError(f"state file {state_path} holds a different parameterization")
     else:
-        opt = GaitOptimizer(parameterization, p0, step=step, cost=cost, samples=samples, **settings)
+        options = dict(settings.pop("model_options", None) or {})
+        if negative_work != "none":  # the measured cost counts negative power as the truth does
+            options.setdefault("negative_work", negative_work)
+        opt = GaitOptimizer(parameterization, p0, step=step, cost=cost, samples=samples, model_options=options,
+                            **settings)
     phi = cycle_phases(samples)
 
     def truth(p: NDArray) -> tuple[float, float, list]:
-        ev = swimmer.evaluate_cycle(parameterization.shapes(p, phi), opt.direction)
+        ev = body.evaluate_cycle(parameterization.shapes(p, phi), opt.direction)
         return float(ev.efficiency), float(ev.cost), np.asarray(ev.displacement).tolist()
 
     for i in range(opt.iteration, iterations):
         gait = opt.ask()
-        frame = simulate(swimmer, gait, cycles, seed=trial_seed(seed, i), noise_scale=noise_scale)
+        frame = simulate(swimmer, gait, cycles, seed=trial_seed(seed, i), noise_scale=noise_scale,
+                         departures=departures)
         report = opt.tell(frame).to_dict()
         gamma, s, disp = truth(np.asarray(report["params"]))
         report.update(true_efficiency=gamma, cost=s, displacement=disp, cot=cost_of_transport(gamma))
@@ -113,12 +134,13 @@ def run_simulated_optimization(
     gamma, s, _ = truth(opt.params)
     ceiling = None
     if optimum:
-        params, value = cached_true_optimum(links, start, opt.direction, samples)
+        params, value = cached_true_optimum(links, start, opt.direction, samples, departures, negative_work)
         ceiling = {"params": params.tolist(), "efficiency": value, "cot": cost_of_transport(value)}
     return SimulatedOptimization(
         parameterization=parameterization.to_dict(),
         settings={"links": links, "start": start, "iterations": iterations, "cycles": cycles, "seed": seed,
-                  "noise_scale": noise_scale, "step": opt.step.name, "cost": opt.cost, "samples": samples},
+                  "noise_scale": noise_scale, "step": opt.step.name, "cost": opt.cost, "samples": samples,
+                  "departures": departures.to_dict(), "negative_work": negative_work},
         history=[dict(h) for h in opt.history[:iterations]],
         final={"params": opt.params.tolist(), "true_efficiency": gamma, "cot": cost_of_transport(gamma)},
         optimum=ceiling,

@@ -58,3 +58,22 @@ def test_three_link_optimization_reaches_the_ceiling(three):
         par.shapes(p5, cycle_phases(NOISE_FREE_SAMPLES))).efficiency))
     assert result["final"]["true_efficiency"] >= 0.9 * result["optimum"]["efficiency"]
     assert result["optimum"]["efficiency"] > 0.1
+
+
+def test_simulated_loop_on_a_modified_body_is_judged_by_that_body():
+    """With departures the loop simulates the modified body and its true efficiency is that body's own
+    noise-free efficiency of the commanded gait (not the ideal swimmer's); the settings record them."""
+    from gaitlab.bodies import Body, Departures
+
+    dep = Departures(drag_exponent=3.0, lag_cycles=0.1)
+    result = run_simulated_optimization(3, "pair:0,1", iterations=2, cycles=6, seed=1, cost="swimmer",
+                                        optimum=False, samples=64, departures=dep)
+    assert result["settings"]["departures"] == dep.to_dict()
+    par = gaits.parameterization_from_dict(result["parameterization"])
+    body, phi = Body(Swimmer(3), dep), cycle_phases(64)
+    for entry in result["history"]:
+        shapes = par.shapes(np.asarray(entry["params"]), phi)
+        truth = body.evaluate_cycle(shapes)
+        assert entry["true_efficiency"] == pytest.approx(float(truth.efficiency), rel=1e-12, abs=1e-15)
+        assert entry["cost"] == pytest.approx(float(truth.cost), rel=1e-12)
+        assert entry["cost"] != pytest.approx(float(Swimmer(3).evaluate_cycle(shapes).cost), rel=1e-2)
