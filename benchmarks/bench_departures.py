@@ -23,13 +23,12 @@ import time
 
 import numpy as np
 
+from benchmarks.results import publish
 from gaitlab.bodies import Body, Departures
+from gaitlab.efficiency import cycle_phases, efficiency
 from gaitlab.gaits import parse_gait_spec
 from gaitlab.studies.simulated import cached_true_optimum
-from gaitlab.efficiency import cycle_phases, efficiency
 from gaitlab.swimmer import Swimmer
-
-from benchmarks.results import publish
 
 STARTS = {3: "pair:0,1", 9: "pair:1,6"}
 SPRING = 0.05  # joint stiffness: about 15 % of the 3-link ideal optimum's power samples negative
@@ -65,24 +64,29 @@ def _rows(links: int) -> list[str]:
     phi = cycle_phases(256)[:-1]
     r_ideal = parameterization.shapes(p_ideal, phi)
     negative = Body(swimmer, Departures(joint_stiffness=SPRING))
-    rows = [f"| {links} | ideal swimmer (also: any exploration-noise bandwidth) | {g_ideal:.5f} | 1 | 0 | 1 | "
-            f"{cpu_ideal:.1f} |"]
-    for label, departures, rule in (BODIES if links < 9 else BODIES[:NINE_LINK_BODIES]):
+    rows = [
+        f"| {links} | ideal swimmer (also: any exploration-noise bandwidth) | {g_ideal:.5f} | 1 | 0 | 1 | "
+        f"{cpu_ideal:.1f} |"
+    ]
+    for label, departures, rule in BODIES if links < 9 else BODIES[:NINE_LINK_BODIES]:
         body = Body(swimmer, departures, negative_work=rule)
         t0 = time.process_time()
         p_body, g_body = cached_true_optimum(links, STARTS[links], departures=departures, negative_work=rule)
         cpu = time.process_time() - t0
         at_ideal = float(efficiency(body, parameterization, p_ideal))
         r_body = parameterization.shapes(p_body, phi)
-        rows.append(f"| {links} | {label} | {g_body:.5f} | {at_ideal / g_body:.3f} | "
-                    f"{_distance(r_ideal, r_body) / _rms(r_body):.2f} | {_rms(r_ideal) / _rms(r_body):.2f} | {cpu:.1f} |")
+        rows.append(
+            f"| {links} | {label} | {g_body:.5f} | {at_ideal / g_body:.3f} | "
+            f"{_distance(r_ideal, r_body) / _rms(r_body):.2f} | {_rms(r_ideal) / _rms(r_body):.2f} | {cpu:.1f} |"
+        )
         print(rows[-1], flush=True)
     if links == 3:
         r = parameterization.shapes(p_ideal, phi)
         v = parameterization.velocities(p_ideal, phi)
         share = float(np.mean(negative.power(r, v) < 0))
-        rows.append(f"| | (at the ideal 3-link optimum the springs make {share:.0%} of the power samples negative) "
-                    "| | | | | |")
+        rows.append(
+            f"| | (at the ideal 3-link optimum the springs make {share:.0%} of the power samples negative) | | | | | |"
+        )
     return rows
 
 
@@ -104,7 +108,8 @@ def _section(rows: list[str]) -> list[str]:
         "each departure of the simulator sets (gaitlab.bodies; issue 14): the modified body's true optimum "
         "(ellipse + bumps, 66 parameters at 3 links, 264 at 9; L-BFGS-B on the exact gradient from the ideal "
         f"optimum and from the start, {', '.join(f'{k} links {v}' for k, v in STARTS.items())}; the better "
-        "kept), its efficiency in the body's own cost (integral P_draw^(1/k) dt, gaitlab.power; not comparable across k), "
+        "kept), its efficiency in the body's own cost (integral P_draw^(1/k) dt, gaitlab.power; not "
+        "comparable across k), "
         "the ideal swimmer's optimum evaluated on the modified body as a fraction of that ceiling, the shape "
         "distance between the two optima (RMS over phase of the difference, minimized over the free phase "
         "origin and the mirror image, / RMS of the modified optimum) and "
@@ -118,7 +123,8 @@ def _section(rows: list[str]) -> list[str]:
         "ceiling is the ideal swimmer's. At 9 links only k = 3 is measured (each 264-parameter search of a "
         "drag-law body takes minutes of CPU). Reading the table: under power ~ speed^3 the ideal optimum is "
         "larger than the modified optimum (2.07x at 3 links, 1.53x at 9) and reaches 0.71-0.73 of its ceiling "
-        "(the issue measured 2.4x larger gaits from the quadratic-metric loop). A first-order lag has unit gain at zero frequency, so "
+        "(the issue measured 2.4x larger gaits from the quadratic-metric loop). A first-order lag has unit "
+        "gain at zero frequency, so "
         "it changes a cycle's net motion only through the Lie-bracket (second-order) terms: the ceiling and "
         "its gait barely move, and the lag's harm is to the data the connection is fitted from (issue 14, "
         "cause 2). With joint springs the optimum has nearly the same shape (distance 0.02-0.04) yet the "

@@ -68,8 +68,11 @@ class Departures:
         object.__setattr__(self, "drag_exponent", _real("drag_exponent", self.drag_exponent, 2.0, 4.0))
         object.__setattr__(self, "lag_cycles", _real("lag_cycles", self.lag_cycles, 0.0, 10.0))
         object.__setattr__(self, "joint_stiffness", _real("joint_stiffness", self.joint_stiffness, 0.0, 1e3))
-        object.__setattr__(self, "noise_correlation_cycles",
-                           _real("noise_correlation_cycles", self.noise_correlation_cycles, 0.0, 10.0))
+        object.__setattr__(
+            self,
+            "noise_correlation_cycles",
+            _real("noise_correlation_cycles", self.noise_correlation_cycles, 0.0, 10.0),
+        )
 
     @property
     def body_is_ideal(self) -> bool:
@@ -79,7 +82,7 @@ class Departures:
         return asdict(self)
 
     @classmethod
-    def from_dict(cls, d: Any) -> "Departures":
+    def from_dict(cls, d: Any) -> Departures:
         if d is None:
             return cls()
         if not isinstance(d, dict) or not set(d) <= set(cls.__dataclass_fields__):
@@ -144,8 +147,14 @@ class Body:
     ``nodes`` (Gauss-Legendre nodes per link for the lateral drag when k != 2).
     """
 
-    def __init__(self, swimmer: Any, departures: Departures | None = None, negative_work: Any = "none",
-                 phase_rate: float = 1.0, nodes: int = 8):
+    def __init__(
+        self,
+        swimmer: Any,
+        departures: Departures | None = None,
+        negative_work: Any = "none",
+        phase_rate: float = 1.0,
+        nodes: int = 8,
+    ):
         self.swimmer = swimmer
         self.departures = departures if departures is not None else Departures()
         if not isinstance(self.departures, Departures):
@@ -170,10 +179,16 @@ class Body:
         return self.departures.drag_exponent
 
     def to_dict(self) -> dict:
-        return {"links": self.swimmer.links, "drag_ratio": self.swimmer.drag_ratio, "frame": self.swimmer.frame,
-                "departures": self.departures.to_dict(), "negative_work": self.negative_work,
-                "negative_work_rule": describe_negative_work(self.negative_work), "phase_rate": self.phase_rate,
-                "nodes": self.nodes}
+        return {
+            "links": self.swimmer.links,
+            "drag_ratio": self.swimmer.drag_ratio,
+            "frame": self.swimmer.frame,
+            "departures": self.departures.to_dict(),
+            "negative_work": self.negative_work,
+            "negative_work_rule": describe_negative_work(self.negative_work),
+            "phase_rate": self.phase_rate,
+            "nodes": self.nodes,
+        }
 
     # -------------------------------------------------------------- drag law (nonlinear force balance)
     def _rows(self, r: NDArray) -> tuple[NDArray, NDArray, NDArray]:
@@ -270,8 +285,10 @@ class Body:
             else:
                 worst = float(np.max(-slope / np.maximum(phi, 1e-300)))
                 if worst > 1e-16:
-                    raise RuntimeError(f"drag-law force balance: Newton did not converge in {max_iter} iterations "
-                                       f"(largest relative Newton decrement {worst:.3g})")
+                    raise RuntimeError(
+                        f"drag-law force balance: Newton did not converge in {max_iter} iterations "
+                        f"(largest relative Newton decrement {worst:.3g})"
+                    )
         V = np.einsum("nra,na->nr", Kg, xi) + b
         return xi, V, K, wts, T
 
@@ -337,7 +354,7 @@ class Body:
         else:
             out = {}
             for start in range(0, r2.shape[0], 512):  # blocks bound the memory of the element rows
-                part = self._nonlinear(r2[start:start + 512], v2[start:start + 512], derivatives)
+                part = self._nonlinear(r2[start : start + 512], v2[start : start + 512], derivatives)
                 for key, value in part.items():
                     out.setdefault(key, []).append(value)
             out = {key: np.concatenate(value) if value else np.zeros((0,)) for key, value in out.items()}

@@ -44,7 +44,9 @@ def recovered_fraction(negative_work: Any) -> float:
         try:
             negative_work = float(key)
         except ValueError:
-            raise InputError(f"negative_work must be 'none', 'full' or a fraction in [0, 1]; got {negative_work!r}") from None
+            raise InputError(
+                f"negative_work must be 'none', 'full' or a fraction in [0, 1]; got {negative_work!r}"
+            ) from None
     if isinstance(negative_work, bool) or not isinstance(negative_work, numbers.Real) or not 0 <= negative_work <= 1:
         raise InputError(f"negative_work must be 'none', 'full' or a fraction in [0, 1]; got {negative_work!r}")
     return float(negative_work)
@@ -56,8 +58,10 @@ def describe_negative_work(negative_work: Any) -> str:
     if f == 0.0:
         return "negative power costs nothing and none of it is recovered: the cost integrates max(P, 0)"
     share = "all" if f == 1.0 else f"a fraction {f:g}"
-    return (f"{share} of the negative work is recovered, offsetting the positive work evenly over the cycle: "
-            f"P_draw = max(P, 0) (1 - {f:g} E-/E+)")
+    return (
+        f"{share} of the negative work is recovered, offsetting the positive work evenly over the cycle: "
+        f"P_draw = max(P, 0) (1 - {f:g} E-/E+)"
+    )
 
 
 def _parts(power: NDArray, dt: NDArray) -> tuple[NDArray, NDArray, NDArray]:
@@ -79,13 +83,19 @@ def drawn_power(power: ArrayLike, negative_work: Any = "none", dt: ArrayLike | N
 
 
 def _check_exponent(exponent: float) -> float:
-    if isinstance(exponent, bool) or not isinstance(exponent, numbers.Real) or not np.isfinite(exponent) or exponent <= 1:
+    if (
+        isinstance(exponent, bool)
+        or not isinstance(exponent, numbers.Real)
+        or not np.isfinite(exponent)
+        or exponent <= 1
+    ):
         raise InputError(f"power exponent must be a finite number > 1; got {exponent!r}")
     return float(exponent)
 
 
-def cycle_cost(power: ArrayLike, dt: ArrayLike, exponent: float = 2.0, negative_work: Any = "none",
-               derivative: bool = False) -> NDArray | tuple[NDArray, NDArray]:
+def cycle_cost(
+    power: ArrayLike, dt: ArrayLike, exponent: float = 2.0, negative_work: Any = "none", derivative: bool = False
+) -> NDArray | tuple[NDArray, NDArray]:
     """Cost of cycles sampled on the last axis, ``(1 - f E_-/E_+)^(1/k) sum P_+^(1/k) dt`` (module
     docstring); with ``derivative`` also d cost / d P per sample (0 where P = 0, where it is not
     differentiable)."""

@@ -6,8 +6,7 @@ efficiency, noise statistics over many seeds."""
 import numpy as np
 import pytest
 
-from gaitlab import efficiency
-from gaitlab import se2
+from gaitlab import efficiency, se2
 from gaitlab.bodies import Body, Departures, lag_filter, lag_filter_adjoint, lagged_steps
 from gaitlab.gaits import Fourier, Gait, circle, parse_gait_spec, serpenoid
 from gaitlab.power import cycle_cost, describe_negative_work, drawn_power
@@ -29,8 +28,12 @@ def test_departures_validation_and_round_trip():
     d = Departures(drag_exponent=3, lag_cycles=0.1, joint_stiffness=0.5, noise_correlation_cycles=0.02)
     assert Departures.from_dict(d.to_dict()) == d and Departures.from_dict(None) == Departures()
     assert Departures().body_is_ideal and not d.body_is_ideal
-    for bad, word in [({"drag_exponent": 1.5}, "drag_exponent"), ({"lag_cycles": -0.1}, "lag_cycles"),
-                      ({"joint_stiffness": np.nan}, "joint_stiffness"), ({"noise_correlation_cycles": True}, "noise")]:
+    for bad, word in [
+        ({"drag_exponent": 1.5}, "drag_exponent"),
+        ({"lag_cycles": -0.1}, "lag_cycles"),
+        ({"joint_stiffness": np.nan}, "joint_stiffness"),
+        ({"noise_correlation_cycles": True}, "noise"),
+    ]:
         with pytest.raises(ValueError, match=word):
             Departures(**bad)
     with pytest.raises(ValueError, match="keys among"):
@@ -47,8 +50,9 @@ def test_negative_work_rules():
     rate = np.sqrt(0.25) * 0.2 + 2.0 * 0.2
     assert cycle_cost(p, dt, 2, "none") == pytest.approx(rate, rel=1e-15)
     assert cycle_cost(p, dt, 2, "full") == pytest.approx(np.sqrt(1 - e_minus / e_plus) * rate, rel=1e-15)
-    assert cycle_cost(p, dt, 3, 0.25) == pytest.approx((1 - 0.25 * e_minus / e_plus) ** (1 / 3) *
-                                                       (0.25 ** (1 / 3) * 0.2 + 4 ** (1 / 3) * 0.2), rel=1e-15)
+    assert cycle_cost(p, dt, 3, 0.25) == pytest.approx(
+        (1 - 0.25 * e_minus / e_plus) ** (1 / 3) * (0.25 ** (1 / 3) * 0.2 + 4 ** (1 / 3) * 0.2), rel=1e-15
+    )
     assert np.allclose(drawn_power(p, "full", dt), np.maximum(p, 0) * (1 - e_minus / e_plus))
     assert np.array_equal(drawn_power(p, "none", dt), np.maximum(p, 0))
     spring_only = np.array([1.0, -1.0, 2.0, -2.0])  # no dissipation: full recovery costs nothing
@@ -113,11 +117,11 @@ def test_drag_law_balances_forces_independently():
         poses = sw.link_poses(r)
         rel_vel = (sw.link_poses(r + 1e-6 * v) - sw.link_poses(r - 1e-6 * v)) / 2e-6  # body frame
 
-        def net(xi):
+        def net(xi, poses=poses, rel_vel=rel_vel):
             force, torque = np.zeros(2), 0.0
-            for (cx, cy, a), (dcx, dcy, da) in zip(poses, rel_vel):
+            for (cx, cy, a), (dcx, dcy, da) in zip(poses, rel_vel, strict=True):
                 e, n = np.array([np.cos(a), np.sin(a)]), np.array([-np.sin(a), np.cos(a)])
-                for s, ws in zip(0.5 * L * x, 0.5 * L * w):
+                for s, ws in zip(0.5 * L * x, 0.5 * L * w, strict=True):
                     p = np.array([cx, cy]) + s * e
                     vel = xi[:2] + xi[2] * np.array([-p[1], p[0]]) + np.array([dcx, dcy]) + s * da * n
                     ut, un = vel @ e, vel @ n
@@ -135,8 +139,9 @@ def test_drag_law_balances_forces_independently():
 def test_drag_law_quadrature_converges():
     """The lateral drag's Gauss-Legendre rule converges as nodes are added (cycle efficiency at k = 3)."""
     shapes = closed(CIRCLE, 128)
-    eff = [float(Body(THREE, Departures(drag_exponent=3), nodes=n).evaluate_cycle(shapes).efficiency)
-           for n in (4, 8, 32)]
+    eff = [
+        float(Body(THREE, Departures(drag_exponent=3), nodes=n).evaluate_cycle(shapes).efficiency) for n in (4, 8, 32)
+    ]
     assert abs(eff[1] - eff[2]) < 1e-3 * abs(eff[2]) and abs(eff[1] - eff[2]) < abs(eff[0] - eff[2])
 
 
@@ -196,12 +201,16 @@ def test_spring_power_is_signed_and_zero_over_a_cycle():
     spring = body.power(r, v) - np.einsum("ni,nij,nj->n", v, THREE.metric(r), v)
     assert np.allclose(spring, ks * np.sum(r * v, -1), atol=1e-12)
     gait = Gait(*serpenoid(2, 1.0, 1.0))
-    df = simulate(THREE, gait, 3, seed=1, noise_scale=0.0, samples_per_cycle=400, departures=Departures(joint_stiffness=ks))
+    df = simulate(
+        THREE, gait, 3, seed=1, noise_scale=0.0, samples_per_cycle=400, departures=Departures(joint_stiffness=ks)
+    )
     t, power = df["t"].to_numpy(), df["power"].to_numpy()
     rr, rd = df[["r0", "r1"]].to_numpy(), df[["rdot0", "rdot1"]].to_numpy()
     dissipation = power - ks * np.sum(rr * rd, -1)
     cycle = slice(0, 401)
-    assert abs(np.trapezoid(power[cycle] - dissipation[cycle], t[cycle])) < 1e-5 * np.trapezoid(dissipation[cycle], t[cycle])
+    assert abs(np.trapezoid(power[cycle] - dissipation[cycle], t[cycle])) < 1e-5 * np.trapezoid(
+        dissipation[cycle], t[cycle]
+    )
     assert (power < 0).mean() > 0.05 and np.all(dissipation > 0)
     table = from_frame(df)  # signed power is accepted
     assert table.has_power and table.power().min() < 0
@@ -209,8 +218,10 @@ def test_spring_power_is_signed_and_zero_over_a_cycle():
 
 def test_spring_cost_follows_the_negative_work_rule():
     shapes = closed(Gait(*serpenoid(2, 1.0, 1.0)), 256)
-    costs = {rule: float(Body(THREE, Departures(joint_stiffness=0.3), negative_work=rule).evaluate_cycle(shapes).cost)
-             for rule in ("none", 0.5, "full")}
+    costs = {
+        rule: float(Body(THREE, Departures(joint_stiffness=0.3), negative_work=rule).evaluate_cycle(shapes).cost)
+        for rule in ("none", 0.5, "full")
+    }
     ideal = float(THREE.evaluate_cycle(shapes).cost)
     assert costs["none"] > costs[0.5] > costs["full"] > 0
     assert costs["none"] > ideal  # without recovery the spring's returned energy is lost
@@ -226,13 +237,16 @@ def test_spring_cost_follows_the_negative_work_rule():
 
 
 # ------------------------------------------------------------------------------------------ efficiency
-@pytest.mark.parametrize("dep,rule", [
-    (Departures(drag_exponent=3.0), "none"),
-    (Departures(lag_cycles=0.1), "none"),
-    (Departures(drag_exponent=2.5, lag_cycles=0.2), "none"),
-    (Departures(joint_stiffness=0.05), "none"),
-    (Departures(joint_stiffness=0.05), "full"),
-])
+@pytest.mark.parametrize(
+    "dep,rule",
+    [
+        (Departures(drag_exponent=3.0), "none"),
+        (Departures(lag_cycles=0.1), "none"),
+        (Departures(drag_exponent=2.5, lag_cycles=0.2), "none"),
+        (Departures(joint_stiffness=0.05), "none"),
+        (Departures(joint_stiffness=0.05), "full"),
+    ],
+)
 def test_body_efficiency_gradient_matches_finite_differences(dep, rule):
     par, p0 = parse_gait_spec("pair:0,1", 2)
     p = p0 + 0.05 * RNG.normal(size=p0.shape)
@@ -293,7 +307,14 @@ def test_low_pass_noise_keeps_the_spread_and_has_its_autocovariance():
     sigma2 = eta**2 / (2 * alpha)
     for lag in (0, 1, 2, 8):
         s = lag * h
-        truth = eta**2 * (alpha + beta) / beta * (beta / 2) * ((beta / alpha) * np.exp(-alpha * s) - np.exp(-beta * s)) / (beta**2 - alpha**2)
+        truth = (
+            eta**2
+            * (alpha + beta)
+            / beta
+            * (beta / 2)
+            * ((beta / alpha) * np.exp(-alpha * s) - np.exp(-beta * s))
+            / (beta**2 - alpha**2)
+        )
         est = np.mean(delta[:, 0] * delta[:, lag])
         n = delta[:, 0].size
         assert abs(est - truth) < 4 * sigma2 * np.sqrt(2 / n), (lag, est, truth)
