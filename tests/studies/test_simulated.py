@@ -67,7 +67,7 @@ def test_simulated_loop_on_a_modified_body_is_judged_by_that_body():
 
     dep = Departures(drag_exponent=3.0, lag_cycles=0.1)
     result = run_simulated_optimization(3, "pair:0,1", iterations=2, cycles=6, seed=1, cost="swimmer",
-                                        optimum=False, samples=64, departures=dep)
+                                        optimum=False, samples=64, departures=dep).to_dict()
     assert result["settings"]["departures"] == dep.to_dict()
     par = gaits.parameterization_from_dict(result["parameterization"])
     body, phi = Body(Swimmer(3), dep), cycle_phases(64)
