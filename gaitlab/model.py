@@ -22,6 +22,7 @@ from gaitlab.cycle import LimitCycle
 from gaitlab.errors import InputError
 from gaitlab.metric import CostModel, MeasuredCost, MetricRegression, parse_cost
 from gaitlab.phase import Phaser
+from gaitlab.power import describe_negative_work, drawn_power, recovered_fraction
 from gaitlab.table import TrajectoryTable
 
 COMPONENTS = ("x", "y", "theta")
@@ -88,6 +89,9 @@ class LocalModel:
     480 cycles (amplitude z -13.5 -> +0.1) but is unstable at 120 (the derivative noise is as large as the
     off-cycle velocity signal, and the wider bins it needs add window bias).
     Learned with it: `shape_noise_` (d,) standard deviations used.
+    `negative_work`, how the measured cost counts negative power (gaitlab.power: "none" (default), "full"
+    or a recovered fraction): a measured metric is fitted to the drawn power P_draw of that rule (the
+    positive power, reduced evenly by the recovered share of the recording's negative work).
     Learned: `phaser_`, `phase_` (per row, tables concatenated), `cycle_`, `connection_`, `metric_` (or None),
     `cost_`, `phase_rate_`, `dim_`, `quality_`, `cycle_units_` (per row: its whole cycle, numbered 0..U-1 by
     (table, trial, floor(phase / 2 pi)) in sorted order) and `n_units_` U, the resampling units of
@@ -96,8 +100,10 @@ class LocalModel:
 
     def __init__(self, cost: str | CostModel = "measured", phaser: Phaser | None = None,
                  cycle: LimitCycle | None = None, connection: ConnectionRegression | None = None,
-                 metric: MetricRegression | None = None, shape_noise: float | str | None = None) -> None:
+                 metric: MetricRegression | None = None, shape_noise: float | str | None = None,
+                 negative_work: Any = "none") -> None:
         self.cost = cost
+        self.negative_work = negative_work
         self.phaser = phaser
         self.cycle = cycle
         self.connection = connection
@@ -117,6 +123,7 @@ class LocalModel:
         tables = _tables(table)
         d = tables[0].dim
         measured = isinstance(self.cost, str) and self.cost.strip().lower() == "measured"
+        recovered_fraction(self.negative_work)
         if measured and not all(t.has_power for t in tables):
             raise InputError("LocalModel.fit: cost 'measured' needs a power column in every table; name a cost "
                              "hypothesis instead (identity, diagonal:..., matrix:..., swimmer)")
@@ -157,7 +164,7 @@ class LocalModel:
         self.connection_.fit(phase, r, r_dot, xi, self.cycle_, units=self.cycle_units_, noise=noise)
         self.metric_ = None
         if measured:
-            power = np.concatenate([t.power() for t in tables])
+            power = np.concatenate([drawn_power(t.power(), self.negative_work, t.sample_durations()) for t in tables])
             self.metric_ = copy.deepcopy(self.metric) if self.metric is not None else MetricRegression()
             self.metric_.fit(phase, r, r_dot, power, self.cycle_, units=self.cycle_units_)
             self.cost_ = MeasuredCost(self.metric_)
@@ -196,6 +203,7 @@ class LocalModel:
             "heldout_scheme": "3 contiguous blocks of samples; each phase bin refitted without the block",
             "metric_r2_insample": None, "metric_r2_heldout": None, "metric": None,
             "cost": self.cost_.to_dict(),
+            "negative_work": describe_negative_work(self.negative_work),
             "warnings": warnings,
         }
         if self.metric_ is not None:
