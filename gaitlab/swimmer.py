@@ -67,7 +67,7 @@ class Swimmer:
         "head"   - centre and orientation of link N-1.
     """
 
-    def __init__(self, links: int, total_length: float = 1.0, drag_ratio: float = 2.0, frame: str = "com"):
+    def __init__(self, links: int, total_length: float = 1.0, drag_ratio: float = 2.0, frame: str = "com") -> None:
         if isinstance(links, bool) or not isinstance(links, Integral) or links < 2:
             raise InputError(f"links must be an integer >= 2; got {links!r}")
         for name, value in (("total_length", total_length), ("drag_ratio", drag_ratio)):
@@ -77,10 +77,10 @@ class Swimmer:
             raise InputError(f"frame must be one of {FRAMES}; got {frame!r}")
         if frame == "middle" and links % 2 == 0:
             raise InputError(f"frame 'middle' needs an odd number of links; got links={links}")
-        self.links = int(links)
-        self.total_length = float(total_length)
-        self.drag_ratio = float(drag_ratio)
-        self.frame = frame
+        self.links: int = int(links)
+        self.total_length: float = float(total_length)
+        self.drag_ratio: float = float(drag_ratio)
+        self.frame: str = frame
 
     def __repr__(self) -> str:
         return (
@@ -119,7 +119,7 @@ class Swimmer:
         mask = np.tril(np.ones((n_links, self.dim)), -1)  # mask[i, j] = 1 if link i is beyond joint j
         return {"phi": phi, "e": e, "centres": centres, "joints": joints, "mask": mask}
 
-    def _frame(self, geo: dict[str, NDArray]) -> tuple[NDArray, NDArray, NDArray]:
+    def _frame(self, geo: dict[str, NDArray]) -> tuple[NDArray, NDArray, NDArray, NDArray]:
         """Pose h (n, 3) of the body frame relative to link 0, its derivatives dp/dr (n, 2, d) and
         dbeta/dr (d,), and the frame's weights w over the links."""
         phi, centres, joints, mask = geo["phi"], geo["centres"], geo["joints"], geo["mask"]
@@ -224,7 +224,7 @@ class Swimmer:
         size = _BLOCK_DERIVATIVES if derivatives else _BLOCK
         for start in range(0, n, size):
             block = slice(start, start + size)
-            for target, value in zip(out, self._block(flat[block], derivatives)):
+            for target, value in zip(out, self._block(flat[block], derivatives), strict=True):
                 target[block] = value
         out = [o.reshape(lead + o.shape[1:]) for o in out]
         if derivatives:
@@ -233,7 +233,8 @@ class Swimmer:
 
     def connection_and_metric(self, r: ArrayLike) -> tuple[NDArray, NDArray]:
         """(A (..., 3, d), M (..., d, d)) in one pass."""
-        return self._blockwise(self._shapes(r))
+        A, M = self._blockwise(self._shapes(r))
+        return A, M
 
     def connection(self, r: ArrayLike) -> NDArray:
         """Local connection A(r) (..., 3, d): body velocity xi = A r_dot, rows (x, y, theta) (eq. 1)."""
@@ -246,7 +247,8 @@ class Swimmer:
     def derivatives(self, r: ArrayLike) -> tuple[NDArray, NDArray, NDArray, NDArray]:
         """(A, M, dA, dM) in one pass: dA (..., 3, d, d) and dM (..., d, d, d) as in
         connection_derivative and metric_derivative (analytic forward mode)."""
-        return self._blockwise(self._shapes(r), derivatives=True)
+        A, M, dA, dM = self._blockwise(self._shapes(r), derivatives=True)
+        return A, M, dA, dM
 
     def connection_derivative(self, r: ArrayLike) -> NDArray:
         """dA[..., a, i, j] = d A^a_i / d r_j, shape (..., 3, d, d) (analytic)."""
