@@ -11,6 +11,8 @@ function also works on complex input (for complex-step differentiation by caller
 
 from __future__ import annotations
 
+from typing import Literal
+
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
@@ -151,7 +153,7 @@ def body_velocity(poses: ArrayLike, t: ArrayLike) -> NDArray:
         bad = int(np.flatnonzero(np.diff(t) <= 0)[0])
         raise InputError(f"t must be strictly increasing; rows {bad}..{bad + 1} are not")
     theta = np.unwrap(poses[..., 2], axis=0)
-    edge = 2 if n >= 3 else 1
+    edge: Literal[1, 2] = 2 if n >= 3 else 1
     dx, dy, dth = (np.gradient(q, t, axis=0, edge_order=edge) for q in (poses[..., 0], poses[..., 1], theta))
     c, s = np.cos(theta), np.sin(theta)
     u, v = _rotate(c, -s, dx, dy)

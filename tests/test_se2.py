@@ -54,7 +54,7 @@ def test_log_wraps_theta():
 
 def test_compose_inverse_identities():
     g1, g2, g3 = (np.concatenate([RNG.normal(size=(50, 2)), RNG.uniform(-3, 3, (50, 1))], -1) for _ in range(3))
-    for a, b in zip(g1[:5], g2[:5]):
+    for a, b in zip(g1[:5], g2[:5], strict=True):
         np.testing.assert_allclose(hom(se2.compose(a, b)), hom(a) @ hom(b), atol=1e-13)
     np.testing.assert_allclose(se2.compose(g1, se2.inverse(g1)), 0.0, atol=1e-13)
     np.testing.assert_allclose(se2.compose(se2.inverse(g1), g1), 0.0, atol=1e-13)
