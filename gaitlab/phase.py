@@ -183,9 +183,9 @@ def _analytic_signal_uneven(Z: np.ndarray, t: np.ndarray) -> np.ndarray:
                             for j in range(a.shape[1])])
 
 
-def _first_pc(Z: np.ndarray) -> np.ndarray:
-    """Scores on the first principal component of the z-scored columns of Z (sign: largest loading > 0)."""
-    Z = np.asarray(Z, dtype=float)
+def _first_pc(X: npt.ArrayLike) -> np.ndarray:
+    """Scores on the first principal component of the z-scored columns of X (sign: largest loading > 0)."""
+    Z = np.asarray(X, dtype=float)
     Z = Z[:, None] if Z.ndim == 1 else Z
     std = Z.std(axis=0)
     if np.any(std == 0) or not np.all(np.isfinite(Z)):
@@ -241,7 +241,7 @@ def _fit_correction(
     rho^2: a protophase is unreliable where its analytic signal is small), invert to dt/dtheta and take its
     Fourier coefficients."""
     theta = np.concatenate(thetas)
-    rate = np.concatenate([np.gradient(th, t) for th, t in zip(thetas, times)])
+    rate = np.concatenate([np.gradient(th, t) for th, t in zip(thetas, times, strict=True)])
     groups = np.concatenate([cycle_groups(th) + 1_000_000 * k for k, th in enumerate(thetas)])
     phi = np.mod(theta, TWO_PI)
     w = np.concatenate(amplitudes) ** 2
@@ -335,7 +335,7 @@ class Phaser:
         if not arrays:
             raise InputError("no trials given")
         out_x, out_t = [], []
-        for k, (x, t) in enumerate(zip(arrays, times)):
+        for k, (x, t) in enumerate(zip(arrays, times, strict=True)):
             x = x[:, None] if x.ndim == 1 else x
             if x.ndim != 2:
                 raise InputError(f"trial {k} must be a (n, channels) array, got shape {x.shape}")
@@ -392,7 +392,7 @@ class Phaser:
         wr, wi = self.weights_.real, self.weights_.imag
         return (re @ wr - im @ wi) + 1j * (re @ wi + im @ wr)
 
-    def fit(self, trials: Any, times: list[npt.ArrayLike] | None = None) -> "Phaser":
+    def fit(self, trials: Any, times: list[npt.ArrayLike] | None = None) -> Phaser:
         """Learn z-score, corrections, section offsets and channel weights from trials (list of (n_k, c)
         arrays, one array, or a TrajectoryTable using its shape columns per trial); `times` optional."""
         self._fit(trials, times)
@@ -405,7 +405,7 @@ class Phaser:
         if rows is None:
             return np.concatenate(phases)
         out = np.empty(sum(len(r) for r in rows))
-        for ph, r in zip(phases, rows):
+        for ph, r in zip(phases, rows, strict=True):
             out[r] = ph
         return out
 
@@ -422,7 +422,7 @@ class Phaser:
         flat = np.flatnonzero(~(self.scale_ > 0))
         if len(flat):
             raise InputError(f"channel(s) {flat.tolist()} are constant; drop them before phase estimation")
-        proto = [self._protophases(x, t) for x, t in zip(xs, ts)]
+        proto = [self._protophases(x, t) for x, t in zip(xs, ts, strict=True)]
         thetas = [p[0] for p in proto]
         self.rhythmic_ = self._rhythmic_channels(thetas)
         section = int(np.flatnonzero(self.rhythmic_)[0]) if self.section is None else int(self.section)
@@ -439,27 +439,27 @@ class Phaser:
         rate = np.mean([np.mean(np.diff(th[:, section])) for th in thetas])
         self.period_ = float(TWO_PI / rate) if rate > 0 else float(len(allx))
         crossings = [self._section_crossings(p[2], self.period_) for p in proto]
-        at = [self._at(ph, c) for ph, c in zip(phis, crossings) if len(c)]
-        if not at:
+        at_section = [self._at(ph, c) for ph, c in zip(phis, crossings, strict=True) if len(c)]
+        if not at_section:
             raise InputError(f"section channel {section} never crosses zero upward; the data are not rhythmic")
-        at = np.concatenate(at)
+        at = np.concatenate(at_section)
         self.channel_offsets_ = np.angle(np.mean(np.exp(1j * at), axis=0))
         phis = [ph - self.channel_offsets_ for ph in phis]
         # 5. leading complex principal component of the phasors
-        re = np.concatenate([p[1] * np.cos(ph) for p, ph in zip(proto, phis)])
-        im = np.concatenate([p[1] * np.sin(ph) for p, ph in zip(proto, phis)])
+        re = np.concatenate([p[1] * np.cos(ph) for p, ph in zip(proto, phis, strict=True)])
+        im = np.concatenate([p[1] * np.sin(ph) for p, ph in zip(proto, phis, strict=True)])
         gram = re.T @ re + im.T @ im + 1j * (re.T @ im - im.T @ re)  # Z^H Z, Z = re + i im
         keep = np.flatnonzero(self.rhythmic_)
         v = np.zeros(self.n_channels_, dtype=complex)  # channels off the rhythm get no weight
         v[keep] = np.linalg.eigh(gram[np.ix_(keep, keep)])[1][:, -1]
         self.weights_ = v * np.exp(-1j * np.angle(v.sum()))
-        combined = [self._combine(ph, p[1]) for ph, p in zip(phis, proto)]
+        combined = [self._combine(ph, p[1]) for ph, p in zip(phis, proto, strict=True)]
         psis = [_unwrap(np.angle(u)) for u in combined]
         # 6. final correction, phase zero at the section
         self.correction_ = _fit_correction(psis, ts, [np.abs(u) for u in combined], self.order, self.max_order)
         self.offset_ = 0.0
         final = [self.correction_.apply(psi) for psi in psis]
-        at = np.concatenate([self._at(ph, c) for ph, c in zip(final, crossings) if len(c)])
+        at = np.concatenate([self._at(ph, c) for ph, c in zip(final, crossings, strict=True) if len(c)])
         self.offset_ = float(np.angle(np.mean(np.exp(1j * at))))
         final = [ph - self.offset_ for ph in final]
         self._amplitude_median = float(np.median(np.abs(np.concatenate(combined))))
@@ -472,7 +472,7 @@ class Phaser:
         m = scipy.linalg.solve(zs.T @ zs + ridge, zs.T @ target, assume_a="pos")
         self.rotation_weights_ = m[:, 0] + 1j * m[:, 1]
         self.rotation_r2_ = float(1.0 - np.sum((target - zs @ m) ** 2) / len(zs))
-        reversals = [self._reversal(ph, z, t) for ph, (_, _, z), t in zip(final, proto, ts)]
+        reversals = [self._reversal(ph, z, t) for ph, (_, _, z), t in zip(final, proto, ts, strict=True)]
         self._quality(final, [np.abs(u) for u in combined], reversals, ts, times is None and not hasattr(trials, "data"))
         return final, rows
 
@@ -512,9 +512,9 @@ class Phaser:
         arrays, ts, rows = self._split(X, times)
         xs, ts = self._prepare(arrays, ts, fitting=False)
         if rows is None:
-            return np.concatenate([self._transform_one(x, t)[0] for x, t in zip(xs, ts)])
+            return np.concatenate([self._transform_one(x, t)[0] for x, t in zip(xs, ts, strict=True)])
         out = np.empty(sum(len(r) for r in rows))
-        for x, t, r in zip(xs, ts, rows):
+        for x, t, r in zip(xs, ts, rows, strict=True):
             out[r] = self._transform_one(x, t)[0]
         return out
 
@@ -535,7 +535,7 @@ class Phaser:
         arrays, ts, rows = self._split(X, times)
         xs, ts = self._prepare(arrays, ts, fitting=False)
         parts = []
-        for x, t in zip(xs, ts):
+        for x, t in zip(xs, ts, strict=True):
             phase, rho, z = self._transform_one(x, t)
             parts.append((phase, self._local_rate(phase, t), rho / self._amplitude_median, self._reversal(phase, z, t)))
         order = np.argsort(np.concatenate(rows)) if rows is not None else slice(None)
@@ -544,7 +544,7 @@ class Phaser:
 
     def _quality(self, phases, amplitudes, reversals, ts, per_sample: bool) -> None:
         cycles = [float((ph[-1] - ph[0]) / TWO_PI) for ph in phases]
-        rates = np.concatenate([self._local_rate(ph, t) for ph, t in zip(phases, ts)])
+        rates = np.concatenate([self._local_rate(ph, t) for ph, t in zip(phases, ts, strict=True)])
         amp = np.concatenate(amplitudes) / self._amplitude_median
         mean_rate = float(np.mean(rates))
         q = {
