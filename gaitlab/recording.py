@@ -195,12 +195,13 @@ class _Recording:
 
     def __init__(self, name: str) -> None:
         self.rec = rr.RecordingStream(APPLICATION_ID, recording_id=uuid.uuid4())
-        if not self.rec.is_enabled():
+        # rerun's module functions: its RecordingStream methods of the same names are untyped aliases of them
+        if not rr.is_enabled(recording=self.rec):
             raise RuntimeError(
                 "rerun logging is disabled in this environment (RERUN=off?), so no recording can be written; "
                 "unset RERUN to write one"
             )
-        self._stream = self.rec.binary_stream()
+        self._stream = rr.binary_stream(recording=self.rec)
         self.rec.send_recording_name(name)
         self.tabs: dict[str, Any] = {}
         self.timeline = "time"
@@ -721,7 +722,6 @@ def _log_connection(R: _Recording, model: Any, plane: _Plane, cyc: np.ndarray, u
     """The fitted connection along the cycle (eq. 12-13), on ``phase`` and at each sample's phase on
     ``time``: A, dA/dr and C as series, and A's three rows as arrows (projected on the PC plane, robustly
     scaled) at the current cycle point. Adds the connection tab; returns the view of C."""
-    rec = R.rec
     phis, _ = _phase_indexes()
     coef = model.coefficients(phis)
     A, dA, C = np.asarray(coef.A), np.asarray(coef.dA), np.asarray(coef.C)
@@ -1243,7 +1243,7 @@ def record_optimization(
     notes: list[str] = []
     cot = _floats(history, "cot")
     if cot is not None:
-        infinite = [int(i) for i, c in zip(commanded.iteration, cot) if np.isinf(c)]
+        infinite = [int(i) for i, c in zip(commanded.iteration, cot, strict=True) if np.isinf(c)]
         title = "COT = cost per body length vs trial"
         if infinite:
             shown_at = ", ".join(str(i) for i in infinite)

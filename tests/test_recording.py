@@ -18,8 +18,8 @@ from rerun.chunk import RrdReader
 
 from gaitlab import gaits, recording
 from gaitlab.simulate import simulate
-from gaitlab.table import from_frame, read_table
 from gaitlab.swimmer import Swimmer
+from gaitlab.table import from_frame, read_table
 
 
 def _rerun_cli() -> str | None:
@@ -552,7 +552,7 @@ def layout(path: Path) -> dict:
     series_views = {p.split("/")[2]: e.get("ViewBlueprint:display_name", "") for p, e in bp.items()
                     if e.get("ViewBlueprint:class_identifier") == "TimeSeries"}
     return {
-        "tabs": {n: views_under(c) for n, c in zip(names, contents)},
+        "tabs": {n: views_under(c) for n, c in zip(names, contents, strict=True)},
         "active": active,
         "timeline": bp["/time_panel"]["TimePanelBlueprint:timeline"],
         "speed": bp["/time_panel"]["TimePanelBlueprint:playback_speed"],
