@@ -15,12 +15,10 @@ from numpy.typing import ArrayLike, NDArray
 
 
 @runtime_checkable
-class Parameterization(Protocol):
-    """A gait family: parameters p (..., n_params) and phases phi (K,) -> shapes (..., K, dim) (gaitlab.gaits).
-
-    ``velocities`` is d r / d phi and ``jacobian`` d r / d p (..., K, dim, n_params); ``to_dict`` describes
-    the family (``{"kind", "dim", "order"}``) so a gait can be saved and resumed.
-    """
+class GaitFamily(Protocol):
+    """What an efficiency evaluation or ascent reads of a gait family: parameters p (..., n_params) and phases
+    phi (K,) -> shapes (..., K, dim), and their ``jacobian`` d r / d p (..., K, dim, n_params). A family
+    restricted to a subspace of another's parameters (gaitlab.score.Subspace) provides this much."""
 
     @property
     def dim(self) -> int: ...
@@ -30,9 +28,17 @@ class Parameterization(Protocol):
 
     def shapes(self, p: ArrayLike, phi: ArrayLike) -> NDArray: ...
 
-    def velocities(self, p: ArrayLike, phi: ArrayLike) -> NDArray: ...
-
     def jacobian(self, p: ArrayLike, phi: ArrayLike) -> NDArray: ...
+
+
+@runtime_checkable
+class Parameterization(GaitFamily, Protocol):
+    """A gait family (gaitlab.gaits) that can also be differentiated along the cycle and saved:
+    ``velocities`` is d r / d phi; ``to_dict`` describes the family (``{"kind", "dim", "order"}``) so a
+    gait can be saved and resumed.
+    """
+
+    def velocities(self, p: ArrayLike, phi: ArrayLike) -> NDArray: ...
 
     def to_dict(self) -> dict: ...
 

@@ -17,7 +17,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy import optimize as sp_optimize
 
 from gaitlab.constants import NOISE_FREE_SAMPLES, STEP_THRESHOLD, STEP_TOLERANCE, TWO_PI
-from gaitlab.contracts import MotionField, Parameterization
+from gaitlab.contracts import GaitFamily, MotionField, Parameterization
 from gaitlab.defaults import DEFAULTS
 from gaitlab.efficiency import (
     GaitEvaluation,
@@ -115,7 +115,7 @@ def paper_step(
 
 
 def trust_region_ascent(
-    field: MotionField, parameterization: Parameterization, p0: NDArray, c_inv: NDArray, phi_z: NDArray, radius: float,
+    field: MotionField, parameterization: GaitFamily, p0: NDArray, c_inv: NDArray, phi_z: NDArray, radius: float,
     start: NDArray, direction: str = "x", samples: int = NOISE_FREE_SAMPLES, maxiter: int = 20,
 ) -> NDArray:
     """Maximize a field's efficiency over p inside Z(p0, p) <= radius (eq. 22): L-BFGS-B on the exact

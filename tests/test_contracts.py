@@ -5,9 +5,10 @@ import numpy as np
 import pytest
 
 from gaitlab import gaits
-from gaitlab.contracts import FittedLocalModel, MotionField, Parameterization, TrueModel
+from gaitlab.contracts import FittedLocalModel, GaitFamily, MotionField, Parameterization, TrueModel
 from gaitlab.efficiency import ModelField, SwimmerField, efficiency_and_gradient
 from gaitlab.model import LocalModel
+from gaitlab.score import Subspace
 from gaitlab.simulate import simulate
 from gaitlab.swimmer import Swimmer
 from gaitlab.table import from_frame
@@ -41,6 +42,10 @@ def test_the_library_parts_satisfy_their_contracts():
     swimmer = Swimmer(3)
     assert isinstance(swimmer, TrueModel) and not isinstance(swimmer, FittedLocalModel)
     assert all(isinstance(p, Parameterization) for p in (gaits.EllipseBumps(2, 4), gaits.Fourier(2, 3), AxisEllipse()))
+    fourier = gaits.Fourier(2, 3)
+    n = fourier.n_params
+    sub = Subspace(fourier, np.zeros(n), np.eye(n)[:, :4], np.tile(np.eye(2), (8, 1, 1)))
+    assert isinstance(sub, GaitFamily) and not isinstance(sub, Parameterization)  # shapes only: not saved
     assert not isinstance(LocalModel(), FittedLocalModel)  # an unfitted model has no cycle_ yet
     table = from_frame(simulate(swimmer, gaits.Gait(*gaits.circle(0.8)), 12, seed=2, noise_scale=0.3))
     model = LocalModel(cost="swimmer").fit(table)
