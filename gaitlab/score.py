@@ -29,9 +29,9 @@ benchmarks/bench_score_calibration.py.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, fields
-from typing import Any, Iterator, Sequence
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -44,6 +44,7 @@ from gaitlab.gaits import cycle_parameterization
 from gaitlab.model import COMPONENTS, LocalModel, trial_phase_rate
 from gaitlab.optimize import _as_table
 from gaitlab.steps import trust_region_ascent
+
 MARGIN = 0.02          # default relative efficiency gain that counts as worth changing the gait for
 MIN_CYCLES = 10        # fewer whole cycles than this: inconclusive (the bootstrap has too few blocks)
 COST_TOLERANCE = 0.10  # measured cost: the fitted metric's cost of the recorded cycles may differ this much
@@ -178,7 +179,7 @@ class _Bootstrap:
         self.phase = np.asarray(model.phase_, dtype=float)
         self.r, self.r_dot = table.shapes(), table.shape_velocities()
         self.xi = table.body_velocities()
-        self.power = table.power() if model.metric_ is not None else None
+        self.power: NDArray | None = None  # the recorded power, kept when the metric is measured
         self.rate = trial_phase_rate(table, self.phase)  # the pace LocalModel fits its cycle with
         labels = _cycle_labels(table, self.phase)
         order = np.argsort(labels, kind="stable")
@@ -194,11 +195,12 @@ class _Bootstrap:
             phase_bins=int(con.phase_bins_.size), window=con.window_, smoothing_order=int(con.smoothing_order_),
             ridge=con.ridge_, diagnostics=False)
         if model.metric_ is not None:
-            met = model.metric_
+            met, power = model.metric_, table.power()
+            self.power = power
             self._metric = lambda cyc, rows: MeasuredCost(MetricRegression(
                 phase_bins=int(met.phase_bins_.size), window=met.window_, smoothing_order=int(met.smoothing_order_),
                 ridge=met.ridge_, diagnostics=False).fit(self.phase[rows], self.r[rows], self.r_dot[rows],
-                                                         self.power[rows], cyc))
+                                                         power[rows], cyc))
         else:
             self._metric = lambda cyc, rows: model.cost_
 
@@ -495,6 +497,7 @@ def _cost_check(model: Any, table: Any, boot: _Bootstrap, rng: np.random.Generat
     t = table.times()
     dt = np.gradient(t)
     predicted = np.sqrt(np.maximum(model.metric_.predict(boot.phase, boot.r, boot.r_dot), 0.0)) * dt
+    assert boot.power is not None, "the cost check is of a measured metric, whose replicates keep the power"
     recorded = np.sqrt(np.maximum(boot.power, 0.0)) * dt
     per_pred = np.array([predicted[rows].sum() for rows in boot.rows])
     per_rec = np.array([recorded[rows].sum() for rows in boot.rows])
@@ -556,14 +559,14 @@ def _headroom(field: Any, space: Subspace, gamma: float, grads_x: NDArray, gamma
     interval too."""
     g = eff.efficiency_and_gradient(field, space, np.zeros(space.n_params), direction, samples).gradient
     H = _hessian(field, space, direction, samples)
-    q_hat, x_q = trust_region_gain(g, H, radius)
+    q_model, x_q = trust_region_gain(g, H, radius)
     u = x_q / max(np.linalg.norm(x_q), 1e-300) if np.linalg.norm(x_q) > 0 else np.eye(space.n_params)[0]
     step = 0.5 * np.sqrt(radius)
     kappa = _curvature(field, space, u, step, direction, samples)
     kappa_b = np.array([_curvature(f, space, u, step, direction, samples) for f in fields_b])
     H_b = H + (kappa_b - kappa)[:, None, None] * np.outer(u, u)
     q_b, _ = trust_region_gain(grads_x, H_b, radius)
-    q_hat, q_b = float(q_hat) / abs(gamma), q_b / np.abs(gammas)
+    q_hat, q_b = float(q_model) / abs(gamma), q_b / np.abs(gammas)
     x, best, base = best_gait_in_region(field, space, radius, direction, samples, start=x_q, iterations=iterations)
     raw = max((best - base) / abs(base), 0.0)
     value = max(raw - (float(np.mean(q_b)) - q_hat), 0.0)
@@ -744,7 +747,7 @@ def score_gait(
         margin=float(margin), headroom=hr.value, headroom_raw=hr.raw, headroom_ci=list(hr.ci),
         verdict_kind=kind, verdict_reason=reason, verdict=verdict,
         step_proposed=bool(proposed), step=float(np.linalg.norm(p_next - p)),
-        alpha=float(np.linalg.norm(p_next - p) / max(np.linalg.norm(evaluation.gradient), 1e-300)),
+        alpha=float(np.linalg.norm(p_next - p) / max(float(np.linalg.norm(evaluation.gradient)), 1e-300)),
         Z=float(hr.x @ hr.x) if proposed else 0.0, threshold=region,
         next_params=p_next.tolist() if proposed else None, next_efficiency=float(next_eff),
         directions=restricted,

@@ -15,11 +15,19 @@ from gaitlab import efficiency as eff
 from gaitlab import gaits
 from gaitlab.gaits import cycle_parameterization
 from gaitlab.model import LocalModel
-from gaitlab.score import (VERDICT_KINDS, ScoreReport, block_indices, direction_vectors, headroom_of, score_gait,
-                           trust_region_gain, trusted_subspace)
+from gaitlab.score import (
+    VERDICT_KINDS,
+    ScoreReport,
+    block_indices,
+    direction_vectors,
+    headroom_of,
+    score_gait,
+    trust_region_gain,
+    trusted_subspace,
+)
+from gaitlab.simulate import simulate
 from gaitlab.steps import mahalanobis_distance
 from gaitlab.studies.simulated import cached_true_optimum
-from gaitlab.simulate import simulate
 from gaitlab.swimmer import Swimmer
 from gaitlab.table import from_frame
 
@@ -82,8 +90,8 @@ def test_trust_region_gain_matches_brute_force_on_the_ball():
         value, x = trust_region_gain(g, H, radius)
         f = pts @ g + 0.5 * np.einsum("ni,ij,nj->n", pts, H, pts)
         # the best sample refined by SLSQP on the ball: an independent maximum
-        res = sp_optimize.minimize(lambda y: -(g @ y + 0.5 * y @ H @ y), pts[np.argmax(f)], method="SLSQP",
-                                   constraints=[{"type": "ineq", "fun": lambda y: radius - y @ y}],
+        res = sp_optimize.minimize(lambda y, g, H: -(g @ y + 0.5 * y @ H @ y), pts[np.argmax(f)], args=(g, H),
+                                   method="SLSQP", constraints=[{"type": "ineq", "fun": lambda y: radius - y @ y}],
                                    options={"ftol": 1e-14})
         brute = max(f.max(), -res.fun)
         assert x @ x <= radius * (1 + 1e-9)
@@ -225,7 +233,7 @@ def test_model_error_in_physical_units(swimmer, optimum):
         assert err[name]["rms_heldout"] >= 0.8 * rms_truth[k] * err["period"]
         assert err[name]["rms_heldout"] < err[name]["spread"] * (1.2 if err[name]["r2_heldout"] < 0 else 1.0)
     negative = [name for name in ("x", "y", "theta") if err[name]["r2_heldout"] < 0]
-    assert len(err["notes"]) == len(negative) and all(n.startswith(name) for n, name in zip(err["notes"], negative))
+    assert len(err["notes"]) == len(negative) and all(n.startswith(name) for n, name in zip(err["notes"], negative, strict=True))
 
 
 def test_along_the_serpenoid_amplitude_at_its_restricted_optimum():
