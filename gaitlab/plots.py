@@ -100,7 +100,7 @@ def optimization_plot(
     elif optimum.get("efficiency") is not None:
         slopes["optimum"] = float(optimum["efficiency"])
     top = max(float(np.nanmax(cost)), star[0] if star else 0.0) * 1.05
-    for (name, slope), style in zip(slopes.items(), ("--", ":")):
+    for (name, slope), style in zip(slopes.items(), ("--", ":"), strict=False):  # one or two slopes
         if np.isfinite(slope) and slope != 0:
             ax.plot([0, top], [0, slope * top], style, color="k", lw=1,
                     label=f"{name}: COT = {1 / slope:.3g}")
@@ -134,7 +134,7 @@ def study_plot(results: Mapping[str, Any], path: str | os.PathLike[str]) -> None
     ax = fig.add_subplot()
     colours = [f"C{i % 10}" for i in range(len(summary))]
     top = 0.0
-    for colour, (group, s) in zip(colours, summary.items()):
+    for colour, (group, s) in zip(colours, summary.items(), strict=True):
         try:
             cost = np.asarray(s["mean_cost"], dtype=float)
             disp = np.asarray(s["mean_displacement"], dtype=float)
@@ -177,7 +177,7 @@ def accuracy_plot(results: Mapping[str, Any], path: str | os.PathLike[str]) -> N
         raise InputError("results must have a non-empty 'links' mapping")
     fig = _figure(4.5 * len(links), 4.0)
     axes = fig.subplots(1, len(links), squeeze=False)[0]
-    for ax, (name, entry) in zip(axes, sorted(links.items(), key=lambda kv: int(kv[0]))):
+    for ax, (name, entry) in zip(axes, sorted(links.items(), key=lambda kv: int(kv[0])), strict=True):
         noise = np.asarray(entry.get("noise", []), dtype=float)
         rms = entry.get("rms") or {}
         if noise.size == 0 or not rms:
