@@ -20,8 +20,14 @@ import scipy.linalg
 
 from gaitlab.constants import TWO_PI
 from gaitlab.errors import InputError
-from gaitlab.fourier import (fold_grams, fold_labels, fourier_derivative_design, fourier_design, inv_ridged,
-                             smallest_adequate)
+from gaitlab.fourier import (
+    fold_grams,
+    fold_labels,
+    fourier_derivative_design,
+    fourier_design,
+    inv_ridged,
+    smallest_adequate,
+)
 from gaitlab.phase import cycle_groups
 
 _CV_SAMPLES = 60_000  # LimitCycle order selection uses at most about this many (strided) samples
@@ -108,7 +114,7 @@ class LimitCycle:
         self.covariance_order = covariance_order
 
     # ------------------------------------------------------------------ fitting
-    def fit(self, phase: npt.ArrayLike, r: npt.ArrayLike, r_dot: npt.ArrayLike, phase_rate: npt.ArrayLike) -> "LimitCycle":
+    def fit(self, phase: npt.ArrayLike, r: npt.ArrayLike, r_dot: npt.ArrayLike, phase_rate: npt.ArrayLike) -> LimitCycle:
         """Fit theta(phi) (sec. 4): phase (n,) wrapped or unwrapped, r and r_dot (n, d), phase_rate dphi/dt."""
         phase = np.asarray(phase, dtype=float)
         if phase.ndim != 1:

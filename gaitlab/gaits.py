@@ -9,8 +9,8 @@ from __future__ import annotations
 
 import json
 import os
-from dataclasses import dataclass, field
 from collections.abc import Mapping
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -118,7 +118,7 @@ class EllipseBumps:
         return {"kind": "ellipse_bumps", "dim": self.dim, "order": self.order}
 
     @classmethod
-    def from_dict(cls, d: dict) -> "EllipseBumps":
+    def from_dict(cls, d: dict) -> EllipseBumps:
         out = parameterization_from_dict(d)
         if not isinstance(out, cls):
             raise InputError(f"parameterization {d!r} is not a {cls.__name__}")
@@ -181,7 +181,7 @@ class Fourier:
         return {"kind": "fourier", "dim": self.dim, "order": self.order}
 
     @classmethod
-    def from_dict(cls, d: dict) -> "Fourier":
+    def from_dict(cls, d: dict) -> Fourier:
         out = parameterization_from_dict(d)
         if not isinstance(out, cls):
             raise InputError(f"parameterization {d!r} is not a {cls.__name__}")
@@ -250,7 +250,7 @@ class Gait:
         return {"parameterization": self.parameterization.to_dict(), "params": self.params.tolist()}
 
     @classmethod
-    def from_dict(cls, d: Any) -> "Gait":
+    def from_dict(cls, d: Any) -> Gait:
         if not isinstance(d, dict) or set(d) != {"parameterization", "params"}:
             raise InputError('gait must be a dict with exactly keys "parameterization" and "params"')
         params = d["params"]
@@ -266,7 +266,7 @@ class Gait:
         atomic_write_text(path, json.dumps(self.to_dict()))
 
     @classmethod
-    def load(cls, path: str | os.PathLike[str]) -> "Gait":
+    def load(cls, path: str | os.PathLike[str]) -> Gait:
         """Read a gait JSON file written by :meth:`save`, or the final gait of an optimization result
         (``gaitlab optimize --json``: its "parameterization" and "final"."params"); ValueError if malformed."""
         try:
