@@ -123,7 +123,7 @@ def walltime(repeats: int = 3) -> dict[str, Any]:
                 timings["run_seconds_local"].append(sum(r["wall_seconds"] for r in local))
                 timings["run_seconds_dask"].append(sum(r["wall_seconds"] for r in remote))
                 identical &= all(
-                    a["cost"] == b["cost"] and a["final_params"] == b["final_params"] for a, b in zip(local, remote)
+                    a["cost"] == b["cost"] and a["final_params"] == b["final_params"] for a, b in zip(local, remote, strict=True)
                 )
         t = time.perf_counter()
         experiments.run_specs(specs[:1], Path(tmp) / "serial", executor="local:1")
@@ -375,7 +375,7 @@ def main(argv: list[str] | None = None) -> int:
                 tables[name] = fn(args.studies / name)[0]
                 print(f"== {name}\n{tables[name]}\n")
         state["tables"] = tables
-        state["date"] = datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
+        state["date"] = datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M UTC")
         state["machine"] = _machine()
     STATE.write_text(json.dumps(state, indent=1))
     if args.write:

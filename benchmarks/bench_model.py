@@ -15,8 +15,8 @@ import numpy as np
 
 from gaitlab.connection import ConnectionRegression
 from gaitlab.model import LocalModel, section61_predictions
-from gaitlab.studies.accuracy import accuracy_experiment, accuracy_gait
 from gaitlab.simulate import simulate
+from gaitlab.studies.accuracy import accuracy_experiment, accuracy_gait
 from gaitlab.swimmer import Swimmer
 from gaitlab.table import validate
 

@@ -14,9 +14,9 @@ from statistics import median
 
 import numpy as np
 
+from gaitlab import efficiency as opt
 from gaitlab import gaits
 from gaitlab.constants import NOISE_FREE_SAMPLES
-from gaitlab import efficiency as opt
 from gaitlab.model import LocalModel
 from gaitlab.optimize import GaitOptimizer
 from gaitlab.score import score_gait

@@ -17,12 +17,11 @@ import warnings
 
 import numpy as np
 
+from benchmarks.results import publish
 from gaitlab.gaits import Fourier, Gait, circle, reciprocal_pair, serpenoid
 from gaitlab.phase import Phaser, circular_rms_error, hilbert_phase, kralemann_phase
 from gaitlab.simulate import simulate
 from gaitlab.swimmer import Swimmer
-
-from benchmarks.results import publish
 
 SEEDS = 5
 REPEATS = 7
@@ -64,7 +63,7 @@ def _accuracy_rows() -> list[str]:
                 errs["hilbert"].append(circular_rms_error(hilbert_phase(X), true))
                 errs["kralemann"].append(circular_rms_error(kralemann_phase(X), true))
             med = {k: float(np.median(v)) for k, v in errs.items()}
-            wins = sum(p < min(h, k) for p, h, k in zip(errs["phaser"], errs["hilbert"], errs["kralemann"]))
+            wins = sum(p < min(h, k) for p, h, k in zip(errs["phaser"], errs["hilbert"], errs["kralemann"], strict=True))
             rows.append(
                 f"| {name} | {noise:g} | {med['phaser']:.4f} | {med['hilbert']:.4f} | {med['kralemann']:.4f} "
                 f"| {wins}/{SEEDS} |"

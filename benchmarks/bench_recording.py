@@ -15,11 +15,13 @@ import platform
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 
+from benchmarks.results import publish
 from gaitlab import recording
 from gaitlab.gaits import Gait, parse_gait_spec
 from gaitlab.model import LocalModel
@@ -27,8 +29,6 @@ from gaitlab.score import score_gait
 from gaitlab.simulate import simulate
 from gaitlab.swimmer import Swimmer
 from gaitlab.table import from_frame
-
-from benchmarks.results import publish
 
 REPEATS = 5
 

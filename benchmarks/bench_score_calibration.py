@@ -29,8 +29,8 @@ from gaitlab import gaits
 from gaitlab.gaits import cycle_parameterization
 from gaitlab.model import LocalModel
 from gaitlab.score import headroom_of, score_gait, trusted_subspace
-from gaitlab.studies.simulated import cached_true_optimum
 from gaitlab.simulate import simulate
+from gaitlab.studies.simulated import cached_true_optimum
 from gaitlab.swimmer import Swimmer
 from gaitlab.table import from_frame
 

@@ -13,12 +13,11 @@ import time
 
 import numpy as np
 
+from benchmarks.results import publish
 from gaitlab import se2
 from gaitlab.gaits import Gait, serpenoid
 from gaitlab.simulate import simulate
 from gaitlab.swimmer import Swimmer
-
-from benchmarks.results import publish
 
 REPEATS = 5
 

@@ -11,9 +11,8 @@ import time
 
 import numpy as np
 
-from gaitlab.swimmer import Swimmer
-
 from benchmarks.results import publish
+from gaitlab.swimmer import Swimmer
 
 REPEATS = 5
 

@@ -25,9 +25,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from gaitlab.table import describe, inspect_parquet, read_table, write_table
-
 from benchmarks.results import publish
+from gaitlab.table import describe, inspect_parquet, read_table, write_table
 
 ROWS = 1_000_000
 DIM = 8
@@ -71,7 +70,7 @@ def _run_case(path: str) -> dict:
         assert rdot.shape == (summary.rows, DIM)
         del table, rdot
         gc.collect()
-    totals = [a + b for a, b in zip(reads, derivs)]
+    totals = [a + b for a, b in zip(reads, derivs, strict=True)]
     return {
         "read": statistics.median(reads),
         "deriv": statistics.median(derivs),
