@@ -23,9 +23,10 @@ import sys
 import tempfile
 import time
 import warnings
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Any, Callable, Iterator
+from typing import Any
 
 import rerun as rr
 import rerun_cli
@@ -156,10 +157,10 @@ def recordings(directory: Path) -> list[tuple[str, Path, list[str]]]:
     from gaitlab.analysis import fit_summary
     from gaitlab.gaits import Gait, parse_gait_spec
     from gaitlab.model import LocalModel
-    from gaitlab.studies.simulated import run_simulated_optimization
     from gaitlab.recording import record_model, record_optimization, record_score, record_table
     from gaitlab.score import score_gait
     from gaitlab.simulate import simulate
+    from gaitlab.studies.simulated import run_simulated_optimization
     from gaitlab.swimmer import Swimmer
     from gaitlab.table import from_frame, read_table
 
