@@ -5,8 +5,17 @@ import json
 import numpy as np
 import pytest
 
-from gaitlab.metric import (DiagonalCost, IdentityCost, MatrixCost, MeasuredCost, MetricRegression, SwimmerCost,
-                            metric_features, metric_unknowns, parse_cost)
+from gaitlab.metric import (
+    DiagonalCost,
+    IdentityCost,
+    MatrixCost,
+    MeasuredCost,
+    MetricRegression,
+    SwimmerCost,
+    metric_features,
+    metric_unknowns,
+    parse_cost,
+)
 from tests.test_connection import synthetic
 
 PHI = np.linspace(0, 2 * np.pi, 40, endpoint=False)

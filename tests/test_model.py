@@ -5,8 +5,7 @@ import numpy as np
 import pytest
 
 from gaitlab.metric import DiagonalCost, IdentityCost
-from gaitlab.model import (LocalModel, connection_along_cycle, section61_predictions,
-                           spectral_derivative)
+from gaitlab.model import LocalModel, connection_along_cycle, section61_predictions, spectral_derivative
 from gaitlab.simulate import simulate
 from gaitlab.studies.accuracy import accuracy_gait
 from gaitlab.swimmer import Swimmer
