@@ -574,7 +574,8 @@ class Phaser:
             )
         if q["phase_rate_cv"] > 0.5 or mean_rate <= 0:
             msgs.append(
-                f"the signal is not rhythmic enough: phase-rate coefficient of variation {q['phase_rate_cv']:.2f} (> 0.5)"
+                "the signal is not rhythmic enough: phase-rate coefficient of variation "
+                f"{q['phase_rate_cv']:.2f} (> 0.5)"
             )
         if q["reversal_fraction"] > 0.01:
             msgs.append(f"phase runs backwards in {100 * q['reversal_fraction']:.1f}% of samples (reversals)")
