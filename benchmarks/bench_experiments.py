@@ -1,10 +1,10 @@
-"""Benchmark of gaitlab.studies.experiments and gaitlab.studies.baselines: the baselines' gain sweep, the wall time of one small
-study on local processes and on a 2-worker dask.distributed LocalCluster, and the tables of the paper's studies
-(baselines, fig. 7, fig. 9) from study directories written by ``gaitlab experiment``.
+"""Benchmark of gaitlab.studies.experiments and gaitlab.studies.baselines: the baselines' gain sweep, the wall
+time of one small study on local processes and on a 2-worker dask.distributed LocalCluster, and the tables of
+the paper's studies (baselines, fig. 7, fig. 9) from study directories written by ``gaitlab experiment``.
 
     python -m benchmarks.bench_experiments tune                    # baselines' gains (seeds 100, 101)
     python -m benchmarks.bench_experiments walltime                # local:2 vs dask://, same small study
-    python -m benchmarks.bench_experiments report --studies DIR    # tables from DIR/{baselines,three-link,fig7,fig9,...}
+    python -m benchmarks.bench_experiments report --studies DIR    # tables from DIR/{baselines,three-link,fig7,...}
     python -m benchmarks.bench_experiments --write ...             # also replace RESULTS.md ## Experiments
 
 The long studies themselves run through the CLI (resumable), e.g.
@@ -141,10 +141,11 @@ def walltime_table(w: dict[str, Any]) -> str:
         f"2 workers each, {len(w['dask'])} alternating repeats (results identical across executors: "
         + ("yes" if w["identical"] else "**no**") + ").",
         "",
-        "| executor | study wall time (best, all repeats) | sum of per-run wall times (best) | runs / minute (best) |",
+        "| executor | study wall time (best, all repeats) | sum of per-run wall times (best) "
+        "| runs / minute (best) |",
         "|---|---|---|---|",
-        f"| `local:2` (process pool, started per study) | {cell(w['local:2'])} | {min(w['run_seconds_local']):.1f} s | "
-        f"{60 * w['runs'] / min(w['local:2']):.1f} |",
+        f"| `local:2` (process pool, started per study) | {cell(w['local:2'])} "
+        f"| {min(w['run_seconds_local']):.1f} s | {60 * w['runs'] / min(w['local:2']):.1f} |",
         f"| `dask://` 2-worker LocalCluster (started once, {w['dask_startup']:.1f} s) | {cell(w['dask'])} | "
         f"{min(w['run_seconds_dask']):.1f} s | {60 * w['runs'] / min(w['dask']):.1f} |",
         f"| one run alone (`local:1`, incl. pool start) | {w['one_run_serial']:.1f} s | | |",

@@ -1,7 +1,8 @@
-"""Benchmark of gaitlab.efficiency, gaitlab.optimize, gaitlab.studies.simulated and gaitlab.score: exact gradients (speed, agreement with finite
-differences and with the true model), the cost of one optimizer iteration, full simulated optimizations
-(paper rule against the trust-region rule, 3 and 9 links, 30 trials x 30 cycles) and the score's interval
-coverage and verdict rates. Prints markdown tables; `python -m benchmarks.bench_optimize [--quick]`.
+"""Benchmark of gaitlab.efficiency, gaitlab.optimize, gaitlab.studies.simulated and gaitlab.score: exact
+gradients (speed, agreement with finite differences and with the true model), the cost of one optimizer
+iteration, full simulated optimizations (paper rule against the trust-region rule, 3 and 9 links, 30 trials
+x 30 cycles) and the score's interval coverage and verdict rates. Prints markdown tables;
+`python -m benchmarks.bench_optimize [--quick]`.
 """
 
 from __future__ import annotations
@@ -99,7 +100,8 @@ def iteration_time() -> list[str]:
 
 
 def runs(quick: bool) -> list[str]:
-    rows = ["| links | start | rule | seed | trial 1 COT | final true eff. | final COT | ceiling eff. | final / ceiling | wall |",
+    rows = ["| links | start | rule | seed | trial 1 COT | final true eff. | final COT | ceiling eff. | final / ceiling "
+            "| wall |",
             "|---|---|---|---|---|---|---|---|---|---|"]
     plans = [(3, "pair:0,1", "paper", PaperStep()), (3, "pair:0,1", "trust-line", TrustRegionStep(inner_iterations=0)),
              (3, "pair:0,1", "trust", TrustRegionStep()), (9, "pair:1,6", "paper", PaperStep()),

@@ -122,7 +122,8 @@ def _speed_rows() -> list[str]:
             Phaser().fit_transform([X])
 
     return [
-        f"| fit + transform, {len(small)} samples x 8 channels (30 cycles) | {_time(lambda: run(small), REPEATS)} | < 0.2 s |",
+        f"| fit + transform, {len(small)} samples x 8 channels (30 cycles) "
+        f"| {_time(lambda: run(small), REPEATS)} | < 0.2 s |",
         f"| fit_transform, {len(small)} samples x 8 channels | {_time(lambda: run_once(small), REPEATS)} | < 0.2 s |",
         f"| fit + transform, {len(big)} samples x 8 channels (5000 cycles) | {_time(lambda: run(big), 3)} | < 10 s |",
         f"| fit_transform, {len(big)} samples x 8 channels | {_time(lambda: run_once(big), 3)} | < 10 s |",

@@ -95,7 +95,8 @@ def render(path: Path, not_run: list[str], notes: list[str] = ()) -> list[str]:
              "efficiency of the next gait (0 when none is proposed) and the share of runs that proposed one; "
              "coverage of the fitted cycle's true efficiency by `model_efficiency_ci`; median CPU per score.",
              f"Goals (issue 13): {GOALS}.", "",
-             "| links | cost | meas. noise | gait | cycles | seeds (replicates) | near / not / inconcl. | headroom covered | "
+             "| links | cost | meas. noise | gait | cycles | seeds (replicates) | near / not / inconcl. "
+             "| headroom covered | "
              "headroom (median) | true headroom (median) | next gait true change: median, worst (proposed) | "
              "model eff. CI covers | CPU s |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]

@@ -266,7 +266,8 @@ def main(argv: list[str] | None = None) -> None:
         "## Service",
         "",
         f"Machine: {platform.machine()}, {psutil.cpu_count()} cores shared, Python {platform.python_version()}; "
-        f"{date.today()}. `python -m benchmarks.bench_service {' '.join(sys.argv[1:] if argv is None else argv)}`. Real uvicorn server on loopback, "
+        f"{date.today()}. `python -m benchmarks.bench_service {' '.join(sys.argv[1:] if argv is None else argv)}`. "
+        "Real uvicorn server on loopback, "
         f"{args.workers} job worker processes, SQLite + files in a temp dir.",
         "",
         f"Upload + analysis round trip (POST /v1/datasets with a simulated recording at 200 samples per cycle; "
@@ -277,10 +278,12 @@ def main(argv: list[str] | None = None) -> None:
         "processes' CPU time over the scenario divided by its round trips. Peak RSS sums the server and its "
         "child processes (shared library pages are counted in every process, so it overstates the memory in use):",
         "",
-        "| recording | cost | clients | HTTP requests | errors | wall | p50 | p95 | worker CPU per round trip | peak RSS |",
+        "| recording | cost | clients | HTTP requests | errors | wall | p50 | p95 | worker CPU per round trip "
+        "| peak RSS |",
         "|---|---|---|---|---|---|---|---|---|---|",
-        *(f"| {r['recording']} | {r['cost']} | {r['clients']} | {r['requests']} | {len(r['errors'])} | {r['wall']:.1f} s "
-          f"| {r['p50']:.2f} s | {r['p95']:.2f} s | {r['cpu_per_analysis']:.2f} s | {r['peak_rss'] / mib:.0f} MiB |"
+        *(f"| {r['recording']} | {r['cost']} | {r['clients']} | {r['requests']} | {len(r['errors'])} "
+          f"| {r['wall']:.1f} s | {r['p50']:.2f} s | {r['p95']:.2f} s | {r['cpu_per_analysis']:.2f} s "
+          f"| {r['peak_rss'] / mib:.0f} MiB |"
           for r in runs),
         "",
         f"Upload of a {big['rows']:,}-row table ({big['bytes'] / mib:.1f} MiB Parquet, streamed to disk, footer "
