@@ -32,8 +32,23 @@ from gaitlab.swimmer import Swimmer
 from gaitlab.table import validate
 
 STARTS = {3: "pair:0,1", 9: "pair:1,6"}
-NOTES_LENGTHS = "Before this change (eq. 13's design alone) the model efficiency of the fitted cycle ran 0.6 % low at every length (-0.16 / -0.60 / -2.3 % at 0.5 / 1 / 2 x the default noise: the noise-averaging bias 1/2 d2A : S, growing as noise^2, not shrinking with data) and the gradient's per-parameter mean/SE at the fitted cycle grew with the data (rms 6.2 at 120 cycles, 3 links); the radial companions (gaitlab.connection) remove it. The 9-link phi = 0 spike of the gradient field is not an estimator seam: the true swimmer's field of the same cycle has it (|G(0)| = 0.35 at 256 samples, 0.71 at 512: a point mass G(0) dphi = 0.0087 at the cycle's start, where the body frame of the x-displacement is set; the 9-link gait drifts in y)."
-NOTES_NOISE = "At 30 samples per cycle the table's 9-point derivative filter spans 30 % of a cycle: with noise-free positions A comes out 0.91 of the swimmer's, so even the clean rows' gradient bias grows with the cycles. The errors-in-variables fit (LocalModel(shape_noise=...), experimental, off by default) is unbiased at 480 cycles but unstable at 120 (the derivative noise, variance 0.0023, is as large as the off-cycle velocity signal); neither fit keeps the held-out error within 20 % of the clean recording's (that error is dominated by the test trial's own noisy inputs)."
+NOTES_LENGTHS = (
+    "Before this change (eq. 13's design alone) the model efficiency of the fitted cycle ran 0.6 % low at every "
+    "length (-0.16 / -0.60 / -2.3 % at 0.5 / 1 / 2 x the default noise: the noise-averaging bias 1/2 d2A : S, "
+    "growing as noise^2, not shrinking with data) and the gradient's per-parameter mean/SE at the fitted cycle "
+    "grew with the data (rms 6.2 at 120 cycles, 3 links); the radial companions (gaitlab.connection) remove it. "
+    "The 9-link phi = 0 spike of the gradient field is not an estimator seam: the true swimmer's field of the "
+    "same cycle has it (|G(0)| = 0.35 at 256 samples, 0.71 at 512: a point mass G(0) dphi = 0.0087 at the cycle's "
+    "start, where the body frame of the x-displacement is set; the 9-link gait drifts in y)."
+)
+NOTES_NOISE = (
+    "At 30 samples per cycle the table's 9-point derivative filter spans 30 % of a cycle: with noise-free "
+    "positions A comes out 0.91 of the swimmer's, so even the clean rows' gradient bias grows with the cycles. "
+    "The errors-in-variables fit (LocalModel(shape_noise=...), experimental, off by default) is unbiased at 480 "
+    "cycles but unstable at 120 (the derivative noise, variance 0.0023, is as large as the off-cycle velocity "
+    "signal); neither fit keeps the held-out error within 20 % of the clean recording's (that error is dominated "
+    "by the test trial's own noisy inputs)."
+)
 SAMPLES = 256
 
 
