@@ -3,8 +3,7 @@
 import numpy as np
 import pytest
 
-from gaitlab.connection import (ConnectionRegression, connection_features, count_cycles, cycle_units,
-                                interpolate_bins)
+from gaitlab.connection import ConnectionRegression, connection_features, count_cycles, cycle_units, interpolate_bins
 from gaitlab.metric import MetricRegression
 
 
@@ -215,7 +214,7 @@ def test_exact_replicates_equal_refits_on_repeated_cycles():
     weights = np.random.default_rng(0).integers(0, 3, (3, model.n_units_)).astype(float)
     weights[:, 0] = 1.0  # every phase bin keeps samples
     replicas = model.bootstrap_coefficients(weights, exact=True)
-    for w, rep in zip(weights, replicas):
+    for w, rep in zip(weights, replicas, strict=True):
         rows = _repeat_units(units, w)
         refit = MetricRegression(phase_bins=model.phase_bins_.size, window=model.window_,
                                      smoothing_order=model.smoothing_order_, ridge=model.ridge_,
