@@ -17,12 +17,11 @@ import warnings
 
 import numpy as np
 
+from benchmarks.results import publish
 from gaitlab.gaits import Fourier, Gait, circle, reciprocal_pair, serpenoid
 from gaitlab.phase import Phaser, circular_rms_error, hilbert_phase, kralemann_phase
 from gaitlab.simulate import simulate
 from gaitlab.swimmer import Swimmer
-
-from benchmarks.results import publish
 
 SEEDS = 5
 REPEATS = 7
@@ -64,7 +63,7 @@ def _accuracy_rows() -> list[str]:
                 errs["hilbert"].append(circular_rms_error(hilbert_phase(X), true))
                 errs["kralemann"].append(circular_rms_error(kralemann_phase(X), true))
             med = {k: float(np.median(v)) for k, v in errs.items()}
-            wins = sum(p < min(h, k) for p, h, k in zip(errs["phaser"], errs["hilbert"], errs["kralemann"]))
+            wins = sum(p < min(h, k) for p, h, k in zip(errs["phaser"], errs["hilbert"], errs["kralemann"], strict=True))
             rows.append(
                 f"| {name} | {noise:g} | {med['phaser']:.4f} | {med['hilbert']:.4f} | {med['kralemann']:.4f} "
                 f"| {wins}/{SEEDS} |"
@@ -123,7 +122,8 @@ def _speed_rows() -> list[str]:
             Phaser().fit_transform([X])
 
     return [
-        f"| fit + transform, {len(small)} samples x 8 channels (30 cycles) | {_time(lambda: run(small), REPEATS)} | < 0.2 s |",
+        f"| fit + transform, {len(small)} samples x 8 channels (30 cycles) "
+        f"| {_time(lambda: run(small), REPEATS)} | < 0.2 s |",
         f"| fit_transform, {len(small)} samples x 8 channels | {_time(lambda: run_once(small), REPEATS)} | < 0.2 s |",
         f"| fit + transform, {len(big)} samples x 8 channels (5000 cycles) | {_time(lambda: run(big), 3)} | < 10 s |",
         f"| fit_transform, {len(big)} samples x 8 channels | {_time(lambda: run_once(big), 3)} | < 10 s |",

@@ -29,8 +29,8 @@ from gaitlab import gaits
 from gaitlab.gaits import cycle_parameterization
 from gaitlab.model import LocalModel
 from gaitlab.score import headroom_of, score_gait, trusted_subspace
-from gaitlab.studies.simulated import cached_true_optimum
 from gaitlab.simulate import simulate
+from gaitlab.studies.simulated import cached_true_optimum
 from gaitlab.swimmer import Swimmer
 from gaitlab.table import from_frame
 
@@ -95,7 +95,8 @@ def render(path: Path, not_run: list[str], notes: list[str] = ()) -> list[str]:
              "efficiency of the next gait (0 when none is proposed) and the share of runs that proposed one; "
              "coverage of the fitted cycle's true efficiency by `model_efficiency_ci`; median CPU per score.",
              f"Goals (issue 13): {GOALS}.", "",
-             "| links | cost | meas. noise | gait | cycles | seeds (replicates) | near / not / inconcl. | headroom covered | "
+             "| links | cost | meas. noise | gait | cycles | seeds (replicates) | near / not / inconcl. "
+             "| headroom covered | "
              "headroom (median) | true headroom (median) | next gait true change: median, worst (proposed) | "
              "model eff. CI covers | CPU s |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
