@@ -48,7 +48,7 @@ class Problem(Exception):
         return out
 
 
-RESPONSES = {code: {"description": text, "content": {PROBLEM_JSON: {}}} for code, text in
+RESPONSES: dict[int | str, dict[str, Any]] = {code: {"description": text, "content": {PROBLEM_JSON: {}}} for code, text in
              ((401, "missing or unknown API key"), (404, "unknown resource"), (413, "body or table too large"),
               (415, "not sent as Parquet"), (422, "invalid input, naming the field or column"),
               (503, "a worker process died or is busy: retry after Retry-After seconds"),

@@ -55,6 +55,7 @@ async def create_analysis(body: AnalysisRequest, request: Request, response: Res
     if wait > 0:
         await runner.wait(job_id, wait)
     job = await run_in_threadpool(storage.get_job, job_id)
+    assert job is not None, "jobs are never deleted"
     if job["status"] == "failed" and 400 <= int(job["error"].get("status", 500)) < 500:
         raise job_problem(job["error"], location)
     if job["status"] in ("done", "failed"):
@@ -79,6 +80,7 @@ async def get_analysis(analysis_id: str, request: Request, response: Response, t
     if wait > 0 and job["status"] in ("queued", "running"):
         await runner.wait(analysis_id, wait)
         job = await run_in_threadpool(storage.get_job, analysis_id, tenant, "analysis")
+        assert job is not None, "jobs are never deleted"
     if job["status"] in ("queued", "running"):
         response.headers["Retry-After"] = "1"
     return resource(job)

@@ -15,7 +15,7 @@ from ..problems import RESPONSES, Problem, from_worker, not_found
 from ..storage import Storage
 
 router = APIRouter(tags=["recordings"])
-RRD = {200: {"content": {"application/octet-stream": {}}, "description": "an .rrd for the Rerun viewer"},
+RRD: dict[int | str, dict[str, Any]] = {200: {"content": {"application/octet-stream": {}}, "description": "an .rrd for the Rerun viewer"},
        409: {"description": "not finished yet"}, **RESPONSES}
 RRD_TYPE = "application/octet-stream"
 
