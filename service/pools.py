@@ -23,7 +23,7 @@ import resource
 import signal
 import threading
 import time
-from collections.abc import Awaitable, Callable
+from collections.abc import Awaitable, Callable, Sequence
 from concurrent.futures import Executor, ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from typing import Any
@@ -142,7 +142,7 @@ class SharedExecutor:
     def __init__(self, executor: Executor, name: str) -> None:
         self.name = name
         self.executor = executor
-        self.pid = None
+        self.pid: int | None = None
         self.over_memory = False
 
     def kill(self) -> None:
@@ -158,9 +158,9 @@ class SharedExecutor:
 class WorkerPool:
     """Runs calls on ``size`` workers, at most one call per worker at a time."""
 
-    def __init__(self, workers: list[Worker] | list[SharedExecutor], warm: Callable[[], Any] | None = None,
+    def __init__(self, workers: Sequence[Worker | SharedExecutor], warm: Callable[[], Any] | None = None,
                  memory_bytes: int | None = None) -> None:
-        self.workers = list(workers)
+        self.workers: list[Worker | SharedExecutor] = list(workers)
         self._warm = warm
         self.memory_bytes = memory_bytes
         self._watchdog: asyncio.Task | None = None

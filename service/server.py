@@ -6,6 +6,7 @@ import argparse
 import logging
 import os
 from pathlib import Path
+from typing import Any
 
 from . import auth
 from .middleware import is_loopback
@@ -25,7 +26,7 @@ def run(host: str = "127.0.0.1", port: int = 8000, data_dir: str | os.PathLike[s
     from .app import create_app
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
-    overrides = {k: v for k, v in (("data_dir", Path(data_dir) if data_dir else None), ("workers", workers))
+    overrides: dict[str, Any] = {k: v for k, v in (("data_dir", Path(data_dir) if data_dir else None), ("workers", workers))
                  if v is not None}
     settings = Settings(**overrides)
     try:
