@@ -43,21 +43,21 @@ class JobRunner:
         self._events: dict[str, asyncio.Event] = {}
         self._warm: asyncio.Task | None = None
 
-    def _make_pools(self) -> None:
+    def _make_pools(self) -> tuple[WorkerPool, WorkerPool]:
+        """The pool for jobs and the pool for interactive requests."""
         settings = self.settings
         if settings.dask_scheduler:
             from distributed import Client
 
             self._client = Client(settings.dask_scheduler, timeout="10s")
             executor = self._client.get_executor(pure=False)
-            self.jobs = WorkerPool.shared(executor, settings.workers, "job")
-            self.interactive = WorkerPool.shared(executor, settings.interactive_workers, "live")
-        else:
-            self.jobs = WorkerPool.local(settings, settings.workers, "job", tasks.warm)
-            self.interactive = WorkerPool.local(settings, settings.interactive_workers, "live", tasks.warm)
+            return (WorkerPool.shared(executor, settings.workers, "job"),
+                    WorkerPool.shared(executor, settings.interactive_workers, "live"))
+        return (WorkerPool.local(settings, settings.workers, "job", tasks.warm),
+                WorkerPool.local(settings, settings.interactive_workers, "live", tasks.warm))
 
     async def start(self) -> dict[str, int]:
-        self._make_pools()
+        self.jobs, self.interactive = pools = self._make_pools()
         recovered = {"requeued": 0, "failed": 0}
         for job in await asyncio.to_thread(self.storage.active_jobs):
             if job["status"] == "running":
@@ -71,8 +71,8 @@ class JobRunner:
                                         f"attempt {job['attempts']} interrupted by a server stop; re-run")
             recovered["requeued"] += 1
             self._queue.put_nowait(job["id"])
-        self.jobs.watch()
-        self.interactive.watch()
+        for pool in pools:
+            pool.watch()
         self._warm = asyncio.create_task(self._warm_up())
         self._slots = [asyncio.create_task(self._slot()) for _ in range(self.settings.workers)]
         return recovered

@@ -18,7 +18,7 @@ import resource
 import signal
 import threading
 import traceback
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -229,7 +229,7 @@ def run_job(kind: str, data_dir: str, job_id: str, params: dict[str, Any],
         return {"error": {"status": 504, "title": "Job timed out", "detail": str(exc)}}
 
 
-def _write_recording(root: Path, job_id: str, build) -> str | None:
+def _write_recording(root: Path, job_id: str, build: Callable[[str], object]) -> str:
     """Write recordings/<job_id>.rrd via ``build(path)`` (gaitlab.recording writes atomically: temp file,
     fsync, rename)."""
     target = root / "recordings" / f"{job_id}.rrd"
