@@ -227,7 +227,7 @@ class _Bootstrap:
 
 def cheap_replicates(model: Any) -> bool:
     """Whether the fitted model makes bootstrap replicates without refitting (LocalModel.replicates over
-    per-cycle sufficient statistics; /work/coord/replicates-api.md)."""
+    per-cycle sufficient statistics; see LocalModel.replicates and the gaitlab.connection module docstring)."""
     return hasattr(model, "replicates") and hasattr(model, "n_units_")
 
 
