@@ -14,7 +14,6 @@ added later); ``--write`` renders the ``## Score calibration`` section of RESULT
 from __future__ import annotations
 
 import argparse
-import inspect
 import json
 import platform
 import time
@@ -38,17 +37,25 @@ HEADING = "Score calibration"
 STARTS = {3: "pair:0,1", 9: "pair:1,6"}
 GAITS = {"optimum": 1.0, "half amplitude": 0.5}
 DEFAULT_OUT = Path(__file__).with_name("score_calibration.jsonl")
+CODE = "cheap replicates"  # rows without "code" were run with refits before the merge of branch consistency
 GOALS = ("false not-optimal at the optimum <= 10 % at every length; near-optimal at the optimum >= 80 % at "
          "480 cycles; not-optimal at half amplitude >= 95 % at 30 cycles")
 
 
-def run_one(links: int, cost: str, gait: str, cycles: int, seed: int, noise: float, refits: int,
-            noise_keyword: str) -> dict:
+def tracking_noise(noise: float) -> dict:
+    """simulate()'s keywords for measurement noise ``noise`` rad on the shapes (and theta), a tenth of it in
+    body lengths on x, y, at 30 samples per cycle (a worm tracked at 30 Hz; issue 13 deliverable 2)."""
+    if noise <= 0:
+        return {}
+    return {"samples_per_cycle": 30, "shape_noise": noise, "pose_noise": (noise / 10, noise / 10, noise)}
+
+
+def run_one(links: int, cost: str, gait: str, cycles: int, seed: int, noise: float, refits: int) -> dict:
     """One simulated recording scored, with the truth beside it."""
     swimmer = Swimmer(links)
     par, _ = gaits.parse_gait_spec(STARTS[links], links - 1)
     p_opt, _ = cached_true_optimum(links, STARTS[links])
-    extra = {noise_keyword: noise} if noise > 0 else {}
+    extra = tracking_noise(noise)
     sim_seed = int(np.random.SeedSequence([links, int(GAITS[gait] * 100), cycles, seed]).generate_state(1)[0])
     table = from_frame(simulate(swimmer, gaits.Gait(par, GAITS[gait] * p_opt), cycles, seed=sim_seed, **extra))
     start = time.process_time()
@@ -68,7 +75,9 @@ def run_one(links: int, cost: str, gait: str, cycles: int, seed: int, noise: flo
             "headroom_raw": r["headroom_raw"], "headroom_ci": [lo, hi], "true_headroom": true_headroom,
             "covered": bool(lo <= true_headroom <= hi), "step_proposed": r["step_proposed"],
             "next_true_change": float(after / before - 1.0), "p_value": r["p_value"],
-            "model_ci_covers_true": bool(mlo <= before <= mhi), "cpu": cpu}
+            "model_ci_covers_true": bool(mlo <= before <= mhi), "true_model_efficiency": float(before),
+            "model_efficiency": r["model_efficiency"], "model_efficiency_ci": [mlo, mhi], "cpu": cpu,
+            "code": CODE}
 
 
 def cells(path: Path) -> dict:
@@ -119,6 +128,59 @@ def render(path: Path, not_run: list[str], notes: list[str] = ()) -> list[str]:
     return lines
 
 
+SPEED_HEADING = "Score speed"
+SPEED_STAGES = ("_replicates", "efficiency_and_gradient", "_headroom", "_curvature", "_hessian", "best_gait_in_region",
+                "_cost_check", "_recorded_efficiency")
+
+
+def speed(repeats: int = 3) -> list[str]:
+    """CPU (time.process_time, one BLAS thread) of LocalModel.fit and score_gait at their defaults on a 9-link,
+    30-cycle recording (serpenoid:0.6,-1, 200 samples per cycle), per cost; then one profiled score per cost
+    for the share of its stages (cProfile cumulative time over the profiled total)."""
+    import cProfile
+    import pstats
+
+    from threadpoolctl import threadpool_limits
+
+    swimmer = Swimmer(9)
+    par, p = gaits.parse_gait_spec("serpenoid:0.6,-1", swimmer.dim)
+    table = from_frame(simulate(swimmer, gaits.Gait(par, p), 30, seed=1))
+    targets = {"measured": 0.4, "swimmer": 0.15}
+    lines = [f"## {SPEED_HEADING}", "",
+             f"`python -m benchmarks.bench_score_calibration --speed`, {platform.machine()}, python "
+             f"{platform.python_version()}, {time.strftime('%Y-%m-%d')}, shared 2-core machine (other jobs running). "
+             "9 links, 30 cycles x 200 samples (`serpenoid:0.6,-1`, seed 1), defaults (200 cheap replicates, "
+             "bootstrap 200, ascent 20 iterations); CPU seconds by time.process_time in one process, BLAS "
+             f"limited to one thread (threadpoolctl); median of {repeats}. Target: issue 13 deliverable 6.", "",
+             "| cost | LocalModel.fit CPU s | score_gait CPU s | fit + score CPU s | target s | verdict |",
+             "|---|---|---|---|---|---|"]
+    shares = []
+    with threadpool_limits(1), warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        for cost in ("measured", "swimmer"):
+            fit, score = [], []
+            for _ in range(repeats):
+                t0 = time.process_time()
+                model = LocalModel(cost=cost).fit(table)
+                t1 = time.process_time()
+                report = score_gait(table, cost, model=model)
+                fit.append(t1 - t0), score.append(time.process_time() - t1)
+            lines.append(f"| {cost} | {np.median(fit):.3f} | {np.median(score):.3f} | "
+                         f"{np.median(np.add(fit, score)):.3f} | {targets[cost]} | {report['verdict_kind']} |")
+            profile = cProfile.Profile()
+            profile.runcall(score_gait, table, cost, model=model)
+            st = pstats.Stats(profile)
+            total = st.total_tt  # type: ignore[attr-defined]
+            cum = {name: 0.0 for name in SPEED_STAGES}
+            for (_, _, name), (_, _, _, ct, _) in st.stats.items():  # type: ignore[attr-defined]
+                if name in cum:
+                    cum[name] = max(cum[name], ct)
+            shares.append(f"{cost}: " + ", ".join(f"{k} {v / total:.0%}" for k, v in cum.items()))
+    lines += ["", "Share of one profiled score_gait's time by stage (cumulative, stages overlap: "
+              "efficiency_and_gradient includes the replicates' gradients and the Hessian's): " + "; ".join(shares) + "."]
+    return lines
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--links", default="3", help="link counts, e.g. 3,9")
@@ -126,9 +188,8 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--cycles", default="30,120,480")
     parser.add_argument("--seeds", type=int, default=10)
     parser.add_argument("--first-seed", type=int, default=0, help="seeds first-seed .. first-seed + seeds - 1")
-    parser.add_argument("--noise", default="0", help="measurement noise levels (rad on the shapes), e.g. 0,0.03")
-    parser.add_argument("--noise-keyword", default="measurement_noise",
-                        help="simulate()'s keyword for measurement noise")
+    parser.add_argument("--noise", default="0", help="measurement noise levels (rad on the shapes, `tracking_noise`), "
+                        "e.g. 0,0.03")
     parser.add_argument("--refits", type=int, default=60)
     parser.add_argument("--gaits", default=",".join(GAITS), help="optimum,half amplitude")
     parser.add_argument("--out", type=Path, default=DEFAULT_OUT, help="JSON lines of runs (a glob for --report-only)")
@@ -136,25 +197,24 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--not-run", action="append", default=[], help="a cell not run, for the section")
     parser.add_argument("--note", action="append", default=[], help="a paragraph of findings for the section")
     parser.add_argument("--write", action="store_true", help="write the section to RESULTS.md")
+    parser.add_argument("--speed", action="store_true", help="only the CPU of fit + score (## Score speed)")
     args = parser.parse_args(argv)
+    if args.speed:
+        publish(SPEED_HEADING, speed(), args.write)
+        return
     not_run = list(args.not_run)
     if not args.report_only:
         done = {(r["links"], r["cost"], r["noise"], r["gait"], r["cycles"], r["seed"])
                 for rows in cells(args.out).values() for r in rows}
-        has_noise = args.noise_keyword in inspect.signature(simulate).parameters
         for links in map(int, args.links.split(",")):
             for cost in args.costs.split(","):
                 for noise in map(float, args.noise.split(",")):
-                    if noise > 0 and not has_noise:
-                        not_run.append(f"{links} links, {cost}, measurement noise {noise:g}: simulate() has no "
-                                       f"{args.noise_keyword!r} option on this branch")
-                        continue
                     for cycles in map(int, args.cycles.split(",")):
                         for gait in args.gaits.split(","):
                             for seed in range(args.first_seed, args.first_seed + args.seeds):
                                 if (links, cost, noise, gait, cycles, seed) in done:
                                     continue
-                                row = run_one(links, cost, gait, cycles, seed, noise, args.refits, args.noise_keyword)
+                                row = run_one(links, cost, gait, cycles, seed, noise, args.refits)
                                 with args.out.open("a") as fh:
                                     fh.write(json.dumps(row) + "\n")
                                 print(json.dumps(row), flush=True)

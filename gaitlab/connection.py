@@ -97,7 +97,7 @@ class BinnedFit:
 
     def at(self, phi: np.ndarray) -> np.ndarray:
         """Fourier-interpolated coefficients at phi: (..., p, q)."""
-        return np.einsum("...b,bpq->...pq", fourier_design(phi, self.smoothing_order), self.fourier)
+        return np.tensordot(fourier_design(phi, self.smoothing_order), self.fourier, axes=1)  # BLAS, not einsum
 
 
 def check_samples(name: str, x: np.ndarray, n: int, cols: int | None = None) -> np.ndarray:

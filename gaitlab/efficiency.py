@@ -66,13 +66,15 @@ class ModelField:
     With delta = r_mid - theta(phi_m) and e = dr - theta'(phi_m) dphi (the offset of the shape increment
     from the cycle's), xi_k = (C + B delta) dphi / omega + A e + dA[delta, e]: the regression's body
     velocity paced at the fitted phase rate omega, times the segment's duration dphi / omega. The cost
-    metric is the model's cost hypothesis, linearized about the cycle (see ``metric``).
+    metric is the model's cost hypothesis, linearized about the cycle (see ``metric``). ``cost_cache`` may be
+    one dict shared by fields of the same cycle, offset and cost (bootstrap replicates that keep the cycle
+    and a cost hypothesis): the cost along the cycle is then computed once for all of them.
     """
 
-    def __init__(self, model: FittedLocalModel, offset: float = 0.0):
+    def __init__(self, model: FittedLocalModel, offset: float = 0.0, cost_cache: dict | None = None):
         self.model = model
         self.offset = float(offset)
-        self._cost_cache: dict = {}
+        self._cost_cache: dict = {} if cost_cache is None else cost_cache
         self._coef_cache: dict = {}
         self.dim = int(np.asarray(model.cycle_.shape(np.zeros(1))).shape[-1])
 
@@ -90,15 +92,15 @@ class ModelField:
         delta = r_mid - theta
         e = dr - dtheta * dphi[:, None]
         tau = (dphi / omega)[:, None]
+        dA_delta = np.einsum("...aij,...j->...ai", dA, delta)  # two-operand einsums: far faster than one of three
         xi = (
             (C + np.einsum("...aj,...j->...a", B, delta)) * tau
-            + np.einsum("...ai,...i->...a", A, e)
-            + np.einsum("...aij,...j,...i->...a", dA, delta, e)
+            + np.einsum("...ai,...i->...a", A + dA_delta, e)
         )
         if not derivatives:
             return xi, None, None
         dxi_dr = B * tau[..., None] + np.einsum("...aij,...i->...aj", dA, e)
-        dxi_ddr = A + np.einsum("...aij,...j->...ai", dA, delta)
+        dxi_ddr = A + dA_delta
         return xi, dxi_dr, dxi_ddr
 
     def metric(self, r_mid: NDArray, phi_mid: NDArray, derivatives: bool = True):
@@ -196,7 +198,7 @@ def cycle_efficiency(field: MotionField, shapes: NDArray, phi: NDArray,
         cost = field.cycle_cost(r_mid, dr, phi_mid, dphi, derivatives=False)[0]
     else:
         M = field.metric(r_mid, phi_mid, derivatives=False)[0]
-        cost = np.sqrt(np.maximum(np.einsum("...ki,...kij,...kj->...k", dr, M, dr), 0.0)).sum(-1)
+        cost = np.sqrt(np.maximum(np.sum(dr * np.einsum("...kij,...kj->...ki", M, dr), -1), 0.0)).sum(-1)
     efficiency = np.divide(g_net[..., index], cost, out=np.zeros_like(cost), where=cost > 0)
     return efficiency, g_net, cost
 
@@ -234,7 +236,7 @@ def cycle_gradient(field: MotionField, shapes: NDArray, phi: NDArray,
         inv = np.divide(1.0, seg, out=np.zeros_like(seg), where=seg > 0)
         cost = seg.sum()
         ds_ddr = Mdr * inv[:, None]
-        ds_drmid = 0.5 * np.einsum("ki,kijl,kj->kl", dr, dM, dr) * inv[:, None]
+        ds_drmid = 0.5 * np.einsum("kjl,kj->kl", np.einsum("ki,kijl->kjl", dr, dM), dr) * inv[:, None]
     if cost <= 0:
         raise NoMotionError("the gait does not move (zero cost): efficiency and its gradient are undefined")
 

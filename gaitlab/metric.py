@@ -249,6 +249,15 @@ class MeasuredCost(CostModel):
         r = np.asarray(r, dtype=float)
         return np.broadcast_to(dM, r.shape[:-1] + dM.shape[-3:]).copy()
 
+    def metric_and_derivative(self, r, phi=None):
+        """(metric, metric_derivative) from one evaluation of the regression's coefficients."""
+        if phi is None:
+            raise InputError("MeasuredCost.metric_and_derivative needs the phase phi of each shape")
+        co = self.regression.coefficients(phi)
+        r = np.asarray(r, dtype=float)
+        M = co.M + np.einsum("...ijk,...k->...ij", co.dM, r - self.regression.cycle_.shape(phi))
+        return M, np.broadcast_to(co.dM, r.shape[:-1] + co.dM.shape[-3:]).copy()
+
     def to_dict(self) -> dict:
         reg = self.regression
         return {"kind": "measured", "dim": self.dim, "phase_bins": int(reg.phase_bins_.size),

@@ -657,7 +657,8 @@ def score_gait(
         refits = 200 if cheap_replicates(model) else 40
     region = float(table.dim if radius is None else radius)
     par, p = cycle_parameterization(model.cycle_.coefficients_)
-    field = eff.ModelField(model, 0.0)
+    shared: dict = {}  # the cost along the cycle, shared by the replicates that keep cycle and cost
+    field = eff.ModelField(model, 0.0, shared)
     evaluation = eff.efficiency_and_gradient(field, par, p, direction, samples)
     rng = np.random.default_rng(seed)
     tail = 0.5 * (1.0 - level)
@@ -666,7 +667,8 @@ def score_gait(
     boot = _Bootstrap(model, table)
     model_effs, grads = np.empty(refits), np.empty((refits, par.n_params))
     replicas = _replicates(model, boot, refits, rng)
-    fields_b = [eff.ModelField(refit, 0.0) for refit in replicas]  # one per replicate: its caches are reused
+    fields_b = [eff.ModelField(refit, 0.0, shared if refit.cycle_ is model.cycle_ and refit.cost_ is model.cost_
+                               else None) for refit in replicas]  # one per replicate: its caches are reused
     for b, refit in enumerate(replicas):
         p_b = cycle_parameterization(refit.cycle_.coefficients_)[1]
         ev_b = eff.efficiency_and_gradient(fields_b[b], par, p_b, direction, samples)
