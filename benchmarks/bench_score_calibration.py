@@ -37,7 +37,8 @@ HEADING = "Score calibration"
 STARTS = {3: "pair:0,1", 9: "pair:1,6"}
 GAITS = {"optimum": 1.0, "half amplitude": 0.5}
 DEFAULT_OUT = Path(__file__).with_name("score_calibration.jsonl")
-CODE = "cheap replicates"  # rows without "code" were run with refits before the merge of branch consistency
+CODE = "cheap replicates"  # this code: LocalModel.replicates, radial companions (branch consistency merged)
+OLDER = "older: refits"  # rows without "code": refits, before the merge of branch consistency
 GOALS = ("false not-optimal at the optimum <= 10 % at every length; near-optimal at the optimum >= 80 % at "
          "480 cycles; not-optimal at half amplitude >= 95 % at 30 cycles")
 
@@ -85,8 +86,11 @@ def cells(path: Path) -> dict:
     rows = [json.loads(line) for p in paths if p.exists() for line in p.read_text().splitlines() if line.strip()]
     out: dict = {}
     seen = set()
+    current = {(r["links"], r["cost"], r["noise"], r["gait"], r["cycles"]) for r in rows if r.get("code") == CODE}
     for row in rows:  # one run per cell and seed (parallel runs of a study may overlap)
         key = (row["links"], row["cost"], row["noise"], row["gait"], row["cycles"])
+        if key in current and row.get("code") != CODE:
+            continue  # an older code's run of a cell this code has run
         if key + (row["seed"],) not in seen:
             seen.add(key + (row["seed"],))
             out.setdefault(key, []).append(row)
@@ -107,8 +111,8 @@ def render(path: Path, not_run: list[str], notes: list[str] = ()) -> list[str]:
              "| links | cost | meas. noise | gait | cycles | seeds (replicates) | near / not / inconcl. "
              "| headroom covered | "
              "headroom (median) | true headroom (median) | next gait true change: median, worst (proposed) | "
-             "model eff. CI covers | CPU s |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             "model eff. CI covers | CPU s | code |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for key in sorted(groups, key=lambda k: (k[0], k[1], k[2], list(GAITS).index(k[3]), k[4])):
         rows = groups[key]
         n = len(rows)
@@ -120,7 +124,7 @@ def render(path: Path, not_run: list[str], notes: list[str] = ()) -> list[str]:
             f"{sum(r['covered'] for r in rows)}/{n} | {np.median([r['headroom'] for r in rows]):.2%} | "
             f"{np.median([r['true_headroom'] for r in rows]):.2%} | {np.median(change):+.2%}, {change.min():+.2%} "
             f"({sum(r['step_proposed'] for r in rows)}/{n}) | {sum(r['model_ci_covers_true'] for r in rows)}/{n} | "
-            f"{np.median([r['cpu'] for r in rows]):.1f} |")
+            f"{np.median([r['cpu'] for r in rows]):.1f} | {rows[0].get('code', OLDER)} |")
     if not_run:
         lines += ["", "Not run: " + "; ".join(not_run) + "."]
     for note in notes:
@@ -200,7 +204,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--speed", action="store_true", help="only the CPU of fit + score (## Score speed)")
     args = parser.parse_args(argv)
     if args.speed:
-        publish(SPEED_HEADING, speed(), args.write)
+        publish(SPEED_HEADING, speed() + [line for note in args.note for line in ("", note)], args.write)
         return
     not_run = list(args.not_run)
     if not args.report_only:
