@@ -18,6 +18,7 @@ import json
 import platform
 import time
 import warnings
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -97,7 +98,7 @@ def cells(path: Path) -> dict:
     return out
 
 
-def render(path: Path, not_run: list[str], notes: list[str] = ()) -> list[str]:
+def render(path: Path, not_run: list[str], notes: Sequence[str] = ()) -> list[str]:
     groups = cells(path)
     lines = [f"## {HEADING}", "",
              f"`python -m benchmarks.bench_score_calibration` (runs in `{path.name}`), {platform.machine()}, "
@@ -168,20 +169,22 @@ def speed(repeats: int = 3) -> list[str]:
                 model = LocalModel(cost=cost).fit(table)
                 t1 = time.process_time()
                 report = score_gait(table, cost, model=model)
-                fit.append(t1 - t0), score.append(time.process_time() - t1)
+                fit.append(t1 - t0)
+                score.append(time.process_time() - t1)
             lines.append(f"| {cost} | {np.median(fit):.3f} | {np.median(score):.3f} | "
                          f"{np.median(np.add(fit, score)):.3f} | {targets[cost]} | {report['verdict_kind']} |")
             profile = cProfile.Profile()
             profile.runcall(score_gait, table, cost, model=model)
             st = pstats.Stats(profile)
             total = st.total_tt  # type: ignore[attr-defined]
-            cum = {name: 0.0 for name in SPEED_STAGES}
+            cum = dict.fromkeys(SPEED_STAGES, 0.0)
             for (_, _, name), (_, _, _, ct, _) in st.stats.items():  # type: ignore[attr-defined]
                 if name in cum:
                     cum[name] = max(cum[name], ct)
             shares.append(f"{cost}: " + ", ".join(f"{k} {v / total:.0%}" for k, v in cum.items()))
     lines += ["", "Share of one profiled score_gait's time by stage (cumulative, stages overlap: "
-              "efficiency_and_gradient includes the replicates' gradients and the Hessian's): " + "; ".join(shares) + "."]
+              "efficiency_and_gradient includes the replicates' gradients and the Hessian's): "
+              + "; ".join(shares) + "."]
     return lines
 
 
