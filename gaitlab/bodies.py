@@ -47,12 +47,12 @@ __all__ = ["Departures", "Body", "lag_filter", "lag_filter_adjoint", "lagged_ste
 _FD_STEP = 1e-6  # central differences in r of the force residual at fixed velocities (error ~1e-12)
 
 
-def _real(name: str, value: Any, low: float, high: float = np.inf) -> float:
-    if isinstance(value, bool) or not isinstance(value, numbers.Real) or not np.isfinite(value):
+def _real(name: str, value: object, low: float, high: float = np.inf) -> float:
+    if isinstance(value, bool) or not isinstance(value, numbers.Real) or not np.isfinite(number := float(value)):
         raise InputError(f"{name} must be a finite number; got {value!r}")
-    if not low <= value <= high:
+    if not low <= number <= high:
         raise InputError(f"{name} must be in [{low:g}, {high:g}]; got {value!r}")
-    return float(value)
+    return number
 
 
 @dataclass(frozen=True)
@@ -164,7 +164,7 @@ class Body:
         self.phase_rate = _real("phase_rate", phase_rate, 1e-9)
         if isinstance(nodes, bool) or not isinstance(nodes, numbers.Integral) or nodes < 2:
             raise InputError(f"nodes must be an integer >= 2; got {nodes!r}")
-        self.nodes = int(nodes)
+        self.nodes: int = int(nodes)
 
     def __repr__(self) -> str:
         return f"Body({self.swimmer!r}, {self.departures!r}, negative_work={self.negative_work!r})"
@@ -401,15 +401,15 @@ class Body:
         (..., K+1, d), as Swimmer.evaluate_cycle (midpoint shapes, SE(2) product), with this body's
         quasi-static steps passed through the lag's periodic steady state and its own cost."""
         index = direction_index(direction)
-        shapes = self.swimmer._shapes(shapes, "shapes")
-        if shapes.ndim < 2 or shapes.shape[-2] < 2:
-            raise InputError(f"shapes must have shape (..., K+1, d) with K >= 1; got shape {shapes.shape}")
-        gap = np.max(np.abs(shapes[..., -1, :] - shapes[..., 0, :]), initial=0.0)
-        if gap > 1e-8 * max(1.0, float(np.max(np.abs(shapes), initial=0.0))):
+        samples = self.swimmer._shapes(shapes, "shapes")
+        if samples.ndim < 2 or samples.shape[-2] < 2:
+            raise InputError(f"shapes must have shape (..., K+1, d) with K >= 1; got shape {samples.shape}")
+        gap = np.max(np.abs(samples[..., -1, :] - samples[..., 0, :]), initial=0.0)
+        if gap > 1e-8 * max(1.0, float(np.max(np.abs(samples), initial=0.0))):
             raise InputError(f"shapes must be a closed cycle (first sample == last); largest gap is {gap:.3g}")
-        K = shapes.shape[-2] - 1
-        mid = 0.5 * (shapes[..., 1:, :] + shapes[..., :-1, :])
-        dr = np.diff(shapes, axis=-2)
+        K = samples.shape[-2] - 1
+        mid = 0.5 * (samples[..., 1:, :] + samples[..., :-1, :])
+        dr = np.diff(samples, axis=-2)
         xi = lag_filter(self.cycle_steps(mid, dr, derivatives=False)[0], self.departures.lag_cycles)
         g_net = se2.path_product(xi)
         cost = self.cycle_cost(mid, dr, np.full(K, TWO_PI / K), derivatives=False)[0]
