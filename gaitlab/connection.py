@@ -44,8 +44,8 @@ The engine (`fit_binned_regression`) is shared with the metric regression (gaitl
 from __future__ import annotations
 
 from collections import namedtuple
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import numpy as np
 from threadpoolctl import ThreadpoolController
@@ -93,7 +93,7 @@ class BinnedFit:
     residuals: np.ndarray         # (M, q) in-bin residual RMS
     samples_per_bin: np.ndarray   # (M,)
     n_cycles: float
-    units: "UnitStatistics | None" = None  # per-unit sufficient statistics for cheap bootstrap replicates
+    units: UnitStatistics | None = None  # per-unit sufficient statistics for cheap bootstrap replicates
 
     def at(self, phi: np.ndarray) -> np.ndarray:
         """Fourier-interpolated coefficients at phi: (..., p, q)."""
@@ -354,6 +354,7 @@ def fit_binned_regression(
             raise InputError(f"{label}: smoothing_order must be in 0..{k_max} for {M} phase bins, got {smoothing_order}")
         K = int(smoothing_order)
     else:
+        assert se is not None  # the order is chosen only with diagnostics on (checked on entry)
         wts = 1.0 / np.maximum(np.mean(se.reshape(M, p * q) ** 2, axis=0), 1e-300)
         gcv = []
         for k in range(k_max + 1):
@@ -409,7 +410,7 @@ class UnitStatistics:
     def exact(self, weights: np.ndarray) -> np.ndarray:
         """(B, 2K+1, p, q) replicates re-solving each bin's reweighted normal equations (standardization
         and ridge recomputed as a refit on data with unit u repeated w_u times would)."""
-        if self.grams is None:
+        if self.grams is None or self.moments is None or self.counts is None:
             raise InputError("exact replicates need the per-unit Gram matrices: fit with exact_replicates=True")
         out = np.empty((len(weights),) + self.fourier.shape)
         M, _, p, q = self.moments.shape
@@ -457,7 +458,7 @@ def _unit_statistics(unit: np.ndarray, U: int, m_idx: np.ndarray, X: np.ndarray,
         rhs = score.transpose(1, 0, 2).reshape(p, U * q)
         infl = (H_inv[m] @ rhs if H_inv is not None else np.linalg.solve(H[m], rhs)).reshape(p, U, q).transpose(1, 0, 2)
         influence += smoother[:, m][None, :, None, None] * (infl / scale[m][None, :, None])[:, None]
-        if exact:
+        if grams is not None and moments is not None:  # exact replicates
             for u in np.flatnonzero(counts[m]):
                 xu = X[rows[unit[rows] == u]]
                 grams[m, u] = xu.T @ xu
@@ -487,7 +488,7 @@ def bin_precision(delta: np.ndarray, m_idx: np.ndarray, M: int) -> np.ndarray:
     d = delta.shape[1]
     counts = np.bincount(m_idx, minlength=M).astype(float)
     outer = (delta[:, :, None] * delta[:, None, :]).reshape(-1, d * d)
-    S = np.stack([np.bincount(m_idx, outer[:, k], minlength=M) for k in range(d * d)], -1).reshape(M, d, d)
+    S = np.stack([np.bincount(m_idx, outer[:, k], minlength=M) for k in range(d * d)], -1, dtype=float).reshape(M, d, d)
     S /= np.maximum(counts, 1.0)[:, None, None]
     S += 1e-9 * max(float(np.trace(S, axis1=1, axis2=2).mean()) / d, 1e-300) * np.eye(d)
     return np.linalg.inv(S)
@@ -536,6 +537,8 @@ class PhaseBinnedRegression:
 
     TARGET_PER_UNKNOWN = 5.0
     MIN_PER_UNKNOWN = 3.0
+    features: Callable[[np.ndarray, np.ndarray], np.ndarray]  # set by subclasses: design rows (..., p)
+    unknowns: Callable[[int], int]                             # set by subclasses: p for shape dimension d
 
     def __init__(self, phase_bins: int | None = None, window: float | None = None,
                  smoothing_order: int | None = None, ridge: float | None = None, diagnostics: bool = True,
@@ -644,6 +647,7 @@ class PhaseBinnedRegression:
         k = self.radial_
         if not k:
             return X
+        assert precision is not None  # radial companions are fitted with their bins' precision
         q = np.einsum("...i,...ij,...j->...", delta, precision, delta)
         return np.concatenate([X, X[..., :k] * q[..., None]], axis=-1)
 
@@ -677,7 +681,7 @@ class ConnectionRegression(PhaseBinnedRegression):
 
     def fit(self, phase: np.ndarray, r: np.ndarray, r_dot: np.ndarray, xi: np.ndarray, cycle,
             groups: np.ndarray | None = None, units: np.ndarray | None = None,
-            noise: tuple[np.ndarray, np.ndarray] | None = None) -> "ConnectionRegression":
+            noise: tuple[np.ndarray, np.ndarray] | None = None) -> ConnectionRegression:
         """Fit eq. 12 per phase bin. phase (n,) (wrapped or unwrapped), r, r_dot (n, d), xi (n, 3) body
         velocity; cycle has shape(phi), derivative(phi), phase_rate_. groups (n,) optional held-out blocks;
         units (n,) resampling units 0..U-1 of `bootstrap_coefficients` (default: cycles, `cycle_units`);
