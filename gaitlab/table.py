@@ -38,7 +38,7 @@ from dataclasses import dataclass, field
 from typing import IO, Any
 
 import numpy as np
-import pandas as pd
+import pandas as pd  # type: ignore[import-untyped]  # pandas has no inline types; pandas-stubs is not a dev dependency
 import pyarrow as pa
 import pyarrow.parquet as pq
 from numpy.lib.stride_tricks import sliding_window_view
@@ -97,7 +97,7 @@ class TableError(InputError):
     def __init__(self, problems: str | list[dict[str, Any]]):
         if isinstance(problems, str):
             problems = [_problem(None, None, problems)]
-        super().__init__(problems)
+        super().__init__(problems)  # type: ignore[arg-type]  # args keep the problem list (the error re-raises and pickles whole); __str__ formats it
         self.problems: list[dict[str, Any]] = list(problems)
 
     def __str__(self) -> str:
@@ -392,14 +392,13 @@ class TrajectoryTable:
         if "xi" not in self._cache:
             if self.has_body_velocities:
                 xi = self.data[list(BODY_VELOCITY_COLUMNS)].to_numpy(dtype=np.float64)
-            elif not self.has_pose:
+            elif (poses := self.poses()) is None:
                 raise InputError(
                     "the table has no pose columns (x, y, theta) with data (absent or all NaN: a shape-only "
                     "recording) and no xi_x, xi_y, xi_theta columns, so body velocities cannot be estimated "
                     "and a connection cannot be fitted; phase and cycle analysis still work on the shapes"
                 )
             else:
-                poses = self.poses()
                 theta = np.empty(len(poses))
                 for rows in self._trial_rows():
                     theta[rows] = np.unwrap(poses[rows, 2])
@@ -507,6 +506,7 @@ def _checked(frame: Any, metadata: Mapping | None, copy: bool = True) -> tuple[p
             f"shape velocity columns must be all of rdot0 .. rdot{len(shape_idx) - 1} to match the shape "
             f"columns, or none (found {', '.join(f'rdot{k}' for k in rdot_idx)})",
         ))
+    group: Sequence[str]
     for group in (POSE_COLUMNS, BODY_VELOCITY_COLUMNS):
         present = [c for c in group if c in columns]
         if present and len(present) < len(group):
@@ -535,7 +535,7 @@ def _checked(frame: Any, metadata: Mapping | None, copy: bool = True) -> tuple[p
                 first, last, count = _row_span(bad)
                 problems.append(_problem(c, (first, last), f"{count} non-finite value(s) (NaN or inf)"))
 
-    optional_groups = [
+    optional_groups: list[tuple[Sequence[str], str]] = [
         (POSE_COLUMNS, "pose"), (BODY_VELOCITY_COLUMNS, "body velocity"),
         ([f"rdot{j}" for j in rdot_idx], "shape velocity"), (("power",), "power"), (("phase",), "phase"),
     ]
