@@ -49,7 +49,7 @@ import numbers
 from typing import Any
 
 import numpy as np
-import pandas as pd
+import pandas as pd  # type: ignore[import-untyped]  # pandas has no inline types; pandas-stubs is not a dev dependency
 from scipy.linalg import cholesky, expm, solve_continuous_lyapunov
 from scipy.signal import lfilter
 
@@ -59,19 +59,18 @@ from gaitlab.constants import TWO_PI
 from gaitlab.errors import InputError
 
 
-
 def _integer(name: str, value: Any, minimum: int) -> int:
     if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < minimum:
         raise InputError(f"{name} must be an integer >= {minimum}, got {value!r}")
     return int(value)
 
 
-def _real(name: str, value: Any, *, positive: bool) -> float:
-    if isinstance(value, bool) or not isinstance(value, numbers.Real) or not np.isfinite(value):
+def _real(name: str, value: object, *, positive: bool) -> float:
+    if isinstance(value, bool) or not isinstance(value, numbers.Real) or not np.isfinite(number := float(value)):
         raise InputError(f"{name} must be a finite number, got {value!r}")
-    if value < 0 or (positive and value == 0):
+    if number < 0 or (positive and number == 0):
         raise InputError(f"{name} must be {'> 0' if positive else '>= 0'}, got {value!r}")
-    return float(value)
+    return number
 
 
 def _noise_paths(
