@@ -197,11 +197,12 @@ class _Body:
         return self.path.stat().st_size if self.path is not None else len(self.data or b"")
 
     def content(self) -> Iterator[bytes] | bytes:
-        if self.path is None:
+        path = self.path
+        if path is None:
             return self.data or b""
 
         def chunks() -> Iterator[bytes]:
-            with open(self.path, "rb") as handle:
+            with open(path, "rb") as handle:
                 while chunk := handle.read(CHUNK_BYTES):
                     yield chunk
 
