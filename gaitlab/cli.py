@@ -171,7 +171,8 @@ def _cmd_fit(args: argparse.Namespace) -> int:
     from gaitlab.table import read_table
 
     table = read_table(args.table)
-    summary = fit_summary(table, cost=args.cost, record=args.record, channels=args.channels).to_dict()
+    summary = fit_summary(table, cost=args.cost, record=args.record, channels=args.channels,
+                          power_exponent=args.power_exponent).to_dict()
 
     def human(s: dict[str, Any]) -> str:
         phase = s["phase"]
@@ -196,12 +197,23 @@ def _cmd_fit(args: argparse.Namespace) -> int:
                 )
             if model.get("metric_r2_heldout") is not None:
                 lines.append(f"metric R^2 (held-out): {model['metric_r2_heldout']:.3f}")
+            exponent = model["cost"].get("power_exponent") if isinstance(model.get("cost"), dict) else None
+            if exponent:
+                lines.append(f"power exponent:   {_exponent_text(exponent)}")
         if args.record:
             lines.append(f"recording:        {args.record}")
         return "\n".join(lines)
 
     _emit(summary, args.json, human)
     return 0
+
+
+def _exponent_text(exponent: dict) -> str:
+    if not exponent.get("fitted"):
+        return f"k = {exponent['value']:g} (named; cost integral P^(1/k) dt)"
+    lo, hi = exponent["interval"]
+    return (f"k = {exponent['value']:.3f}  {100 * exponent['level']:.0f}% interval [{lo:.3f}, {hi:.3f}] "
+            "(fitted; cost integral P^(1/k) dt)")
 
 
 # ---------------------------------------------------------------------------------------------- score
@@ -232,14 +244,18 @@ def _cmd_score(args: argparse.Namespace) -> int:
         radius=args.radius,
         directions=args.along,
         negative_work=args.negative_work,
+        power_exponent=args.power_exponent,
     ).to_dict()
 
     def human(r: dict[str, Any]) -> str:
         lo, hi = r["efficiency_ci"]
         hlo, hhi = r["headroom_ci"]
+        exponent = r["cost"].get("power_exponent") if isinstance(r.get("cost"), dict) else None
         lines = [
             f"efficiency ({args.direction}): {r['efficiency']:.4g}  95% CI [{lo:.4g}, {hi:.4g}]  under cost {args.cost}",
         ]
+        if exponent:
+            lines.append(f"power exponent:     {_exponent_text(exponent)}")
         if r["efficiency_measured_power"] is not None and args.cost != "measured":
             plo, phi = r["efficiency_measured_power_ci"]
             lines.append(f"efficiency from the power column: {r['efficiency_measured_power']:.4g}  "
@@ -278,7 +294,9 @@ def _cmd_optimize(args: argparse.Namespace) -> int:
             cot = entry["cot"]
             print(
                 f"trial {entry['iteration']:>3}  COT {cot:>9.3f}  true efficiency {entry['true_efficiency']:.4f}"
-                f"  measured {entry['measured_efficiency']:.4f}  step {entry['step']:.3g}  Z {entry['Z']:.3g}",
+                f"  measured {entry['measured_efficiency']:.4f}  step {entry['step']:.3g}  Z {entry['Z']:.3g}"
+                + (f"  k {entry['power_exponent']['value']:.3f}" if entry.get("power_exponent") else "")
+                + ("  converged" if entry.get("converged") else ""),
                 file=sys.stderr if args.json == "-" else sys.stdout,
             )
 
@@ -295,6 +313,7 @@ def _cmd_optimize(args: argparse.Namespace) -> int:
         state_path=args.state,
         departures=_departures(args),
         negative_work=getattr(args, "negative_work", "none"),
+        power_exponent=args.power_exponent,
     ).to_dict()
     bar.close()
     result["wall_seconds"] = time.perf_counter() - started
@@ -309,11 +328,13 @@ def _cmd_optimize(args: argparse.Namespace) -> int:
     if args.plot:
         _try_plot("optimization_plot", result, Path(args.plot))
     if args.json != "-":
-        final, optimum = result["final"], result["optimum"]
+        final, optimum, proposal = result["final"], result["optimum"], result["proposal"]
         print(
-            f"final COT {final['cot']:.3f} (true efficiency {final['true_efficiency']:.4f}); "
+            f"final = best gait ({final['rule']}): trial(s) {final['trials']}, COT {final['cot']:.3f} (true "
+            f"efficiency {final['true_efficiency']:.4f}) = {final['true_efficiency'] / optimum['efficiency']:.0%} of "
+            f"the ceiling; last proposal: COT {proposal['cot']:.3f} (true efficiency {proposal['true_efficiency']:.4f}); "
             f"true-model optimum COT {optimum['cot']:.3f} (efficiency {optimum['efficiency']:.4f}); "
-            f"{final['true_efficiency'] / optimum['efficiency']:.0%} of the ceiling in {result['wall_seconds']:.1f} s"
+            f"{'converged' if result['converged'] else 'not converged'}; {result['wall_seconds']:.1f} s"
         )
     return 0
 
@@ -479,6 +500,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
         plot=str(out / "optimization.png"),
         state=None,
         quiet=False,
+        power_exponent=args.power_exponent,
     )
     status = _cmd_optimize(ns)
     print(
@@ -535,6 +557,11 @@ def build_parser() -> argparse.ArgumentParser:
                        help="how negative power counts: none (costs nothing) | full (credited) | a recovered "
                             "fraction in [0, 1]; default none")
 
+    def power_exponent_option(p: argparse.ArgumentParser) -> None:
+        p.add_argument("--power-exponent", type=float, default=DEFAULTS.power_exponent,
+                       help="degree k of the power in the shape velocity (2 viscous, 3 quadratic drag); the cost "
+                            "is integral P^(1/k) dt. Default: estimated from the power column with --cost measured")
+
     gait_help = "gait: pair:I,J | circle:A | serpenoid:A,WAVES | a gait JSON file"
 
     p = command("simulate", "simulate the noisy swimmer (eq. 18) and write a trajectory table", _cmd_simulate)
@@ -570,6 +597,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--channels", type=_channel_list, help="analyse only these shape channels, e.g. 0,1 (0-based; default all)"
     )
+    power_exponent_option(p)
     p.add_argument("--record", help="write a Rerun recording (.rrd)")
     p.add_argument("--json", action="store_true")
 
@@ -588,6 +616,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--along", type=_direction_list,
                    help="also score along named directions only: amplitude, wavenumber (comma-separated)")
     negative_work_option(p)
+    power_exponent_option(p)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--record", help="write a Rerun recording (.rrd)")
     p.add_argument("--json", action="store_true")
@@ -603,8 +632,10 @@ def build_parser() -> argparse.ArgumentParser:
             "--cost",
             default=DEFAULTS.simulated_cost,
             help="cost to optimize: swimmer[:RATIO] (the viscous power hypothesis, default), measured (the metric "
-            "fitted from each trial's power column), identity, diagonal:w1,...,wd",
+            "fitted from each trial's power column, its power exponent k fitted unless --power-exponent), "
+            "identity, diagonal:w1,...,wd",
         )
+        power_exponent_option(p)
 
     p = command("optimize", "optimize a gait with the simulator in the loop", _cmd_optimize)
     optimize_options(p)

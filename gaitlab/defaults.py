@@ -8,6 +8,8 @@ rules), the ``gaitlab`` command and the REST service, so the three agree.
   power must name a hypothesis. The simulator loop (``run_simulated_optimization``, ``gaitlab optimize``, a
   REST session with ``simulate: true``) optimizes the swimmer's viscous power ("swimmer"): the simulator's
   true cost, named as a hypothesis (cheaper, and at 9 links far less noisy than refitting it every trial).
+- The measured cost's speed exponent k is fitted per trial (``power_exponent=None``, gaitlab.exponent).
+- The loop keeps the best gait so far by a lower confidence bound and holds it once converged (gaitlab.loop).
 """
 
 from __future__ import annotations
@@ -32,6 +34,12 @@ class OptimizerDefaults:
     line_search_points: int = 8
     inner_iterations: int = 20
     channel_fraction: float = 0.25
+    power_exponent: float | None = None  # degree k of the power in the shape velocity; None = fitted per trial
+    best_z: float = 1.0  # best so far: the gait whose efficiency's lower bound m - best_z * se is largest
+    convergence_patience: int = 3  # trials at the radius floor without a significant gain before converged
+    convergence_z: float = 2.0  # a gain is significant beyond convergence_z combined standard errors
+    on_convergence: str = "hold"  # "hold": command the best gait from then on; "explore": keep stepping
+    exploration: dict[str, float] | None = None  # ask()'s designed exploration: {"amplitude", "correlation_cycles"}
 
 
 DEFAULTS = OptimizerDefaults()

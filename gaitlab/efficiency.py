@@ -407,21 +407,30 @@ class MeasuredCycles:
 
 
 def measured_cycles(table: TrajectoryTable, phase: ArrayLike, direction: str = "x",
-                    cost: CostMetric | None = None, negative_work: Any = "none") -> MeasuredCycles:
+                    cost: CostMetric | None = None, negative_work: Any = "none",
+                    source: str = "auto") -> MeasuredCycles:
     """Cut a table into whole cycles by its (unwrapped, per-sample) estimated phase and measure each cycle:
-    g_start^-1 g_end from the poses and integral sqrt(P_draw) dt (trapezoid) from the power column, or from
-    ``cost.metric(r, phase)`` applied to the shape velocities when the table has no power. A signed power
-    counts by ``negative_work`` (gaitlab.power: per cycle, P_draw = max(P, 0) (1 - f E-/E+); default
-    "none", f = 0: negative power costs nothing)."""
+    g_start^-1 g_end from the poses and its cost, the time at unit power integral P_draw^(1/k) dt (trapezoid;
+    k = ``cost.exponent`` of a power-law cost, else 2: eq. 2), either from the power column (``source``
+    "power") or from ``cost.metric(r, phase)`` applied to the shape velocities (``source`` "cost", the
+    cost hypothesis a model optimizes: its efficiency is then in the model's units). "auto": the power
+    column if the table has one. A signed power counts by ``negative_work`` (gaitlab.power: per cycle,
+    P_draw = max(P, 0) (1 - f E-/E+); default "none", f = 0: negative power costs nothing)."""
     direction_index(direction)
+    if source not in ("auto", "power", "cost"):
+        raise InputError(f"source must be 'auto', 'power' or 'cost'; got {source!r}")
     phase = np.asarray(phase, dtype=float)
     if phase.shape != (table.n_rows,):
         raise InputError(f"phase must have one value per row ({table.n_rows}); got shape {phase.shape}")
     if not table.has_pose:
         raise InputError("the table has no pose columns (x, y, theta): displacement cannot be measured")
     poses, t = table.poses(), table.times()
-    if table.has_power:
+    exponent = 2.0
+    if source == "power" or (source == "auto" and table.has_power):
+        if not table.has_power:
+            raise InputError("source 'power': the table has no power column")
         power = table.power()
+        exponent = float(getattr(cost, "exponent", 2.0))
     elif cost is not None:
         rdot = table.shape_velocities()
         power = np.einsum("ni,nij,nj->n", rdot, np.asarray(cost.metric(table.shapes(), phase)), rdot)
@@ -429,7 +438,7 @@ def measured_cycles(table: TrajectoryTable, phase: ArrayLike, direction: str = "
         raise InputError("the table has no power column and no cost model was given")
     recovered = recovered_fraction(negative_work)
     positive, negative = np.maximum(power, 0.0), np.maximum(-power, 0.0)
-    series = np.stack([np.sqrt(positive), positive, negative], axis=-1)  # rate, E+ and E- integrands
+    series = np.stack([positive ** (1.0 / exponent), positive, negative], axis=-1)  # rate, E+ and E- integrands
     trial = table.trial_labels()
     displacement, cycle_cost = [], []
     for tid in np.unique(trial):
@@ -444,7 +453,7 @@ def measured_cycles(table: TrajectoryTable, phase: ArrayLike, direction: str = "
         displacement.append(se2.compose(se2.inverse(poses[cut[:-1]]), poses[cut[1:]]))
         rate, e_plus, e_minus = (cum[local[1:]] - cum[local[:-1]]).T
         share = np.divide(e_minus, e_plus, out=np.zeros_like(e_plus), where=e_plus > 0)
-        cycle_cost.append(np.sqrt(np.maximum(1.0 - recovered * share, 0.0)) * rate)
+        cycle_cost.append(np.maximum(1.0 - recovered * share, 0.0) ** (1.0 / exponent) * rate)
     if not displacement:
         raise InputError("the table holds no complete cycle of the estimated phase")
     return MeasuredCycles(np.concatenate(displacement), np.concatenate(cycle_cost), direction)

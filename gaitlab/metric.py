@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import json
 import warnings
+from dataclasses import replace
 from abc import ABC, abstractmethod
 from collections import namedtuple
 from collections.abc import Mapping
@@ -91,9 +92,10 @@ class MetricRegression(PhaseBinnedRegression):
         self.signal_to_noise_ = None
         if fit.bin_std_errors is not None:  # median over bins of |block estimate| / |its standard error|
             est, se = fit.bin_coefficients[..., 0], fit.bin_std_errors[..., 0]
-            self.signal_to_noise_ = {
-                k: float(np.median(np.linalg.norm(est[:, b], axis=1) / np.linalg.norm(se[:, b], axis=1)))
-                for k, b in blocks.items()}
+            norms = {k: (np.linalg.norm(est[:, b], axis=1), np.linalg.norm(se[:, b], axis=1)) for k, b in blocks.items()}
+            self.signal_to_noise_ = {  # an exact fit (zero standard error) has infinite signal/noise
+                k: float(np.median(np.divide(v, e, out=np.full_like(v, np.inf), where=e > 0)))
+                for k, (v, e) in norms.items()}
         grid = np.linspace(0.0, 2 * np.pi, 64, endpoint=False)
         self.min_eigenvalue_ = float(np.linalg.eigvalsh(self.coefficients(grid).M).min())
         self.warnings_ = []
@@ -131,6 +133,116 @@ class MetricRegression(PhaseBinnedRegression):
         """Power (...,) from eq. 24 expanded at each sample's own phase."""
         phase, r, r_dot = prediction_inputs(phase, r, r_dot, self.dim_)
         return np.einsum("...p,...p->...", self._design_at(phase, r, r_dot), self.fit_.at(phase)[..., 0])
+
+
+def _without_dm(delta: np.ndarray, delta_dot: np.ndarray) -> np.ndarray:
+    d = delta.shape[-1]
+    return metric_features(delta, delta_dot)[..., :1 + 2 * d + d * (d + 1) // 2 + d * d]
+
+
+def _dm_only(delta: np.ndarray, delta_dot: np.ndarray) -> np.ndarray:
+    d = delta.shape[-1]
+    rows = metric_features(delta, delta_dot)
+    return np.concatenate([rows[..., :1], rows[..., 1 + 2 * d + d * (d + 1) // 2 + d * d:]], axis=-1)
+
+
+class _MetricBlocks(PhaseBinnedRegression):
+    """A part of eq. 24's design regressed on its own (SeparateRidgeMetricRegression)."""
+
+    TARGET_PER_UNKNOWN = MetricRegression.TARGET_PER_UNKNOWN
+    MIN_PER_UNKNOWN = MetricRegression.MIN_PER_UNKNOWN
+
+    def fit_target(self, phase, r, r_dot, y, cycle, groups=None, units=None) -> "_MetricBlocks":
+        self._fit_bins(phase, r, r_dot, y, "power", 1, cycle, groups, units)
+        return self
+
+    def predict_target(self, phase, r, r_dot) -> np.ndarray:
+        phase, r, r_dot = prediction_inputs(phase, r, r_dot, self.dim_)
+        return np.einsum("...p,...p->...", self._design_at(phase, r, r_dot), self.fit_.at(phase)[..., 0])
+
+
+class _NoDMRegression(_MetricBlocks):
+    features = staticmethod(_without_dm)
+    unknowns = staticmethod(lambda d: 1 + 2 * d + d * (d + 1) // 2 + d * d)
+
+
+class _DMRegression(_MetricBlocks):
+    features = staticmethod(_dm_only)
+    unknowns = staticmethod(lambda d: 1 + d * d * (d + 1) // 2)
+
+
+class SeparateRidgeMetricRegression(MetricRegression):
+    """Eq. 24 with the shape derivative dM regularized on its own: the blocks without dM (M and the free
+    blocks, 1 + 2d + d(d+1)/2 + d^2 unknowns) are fitted first, with their own ridge and phase bins chosen
+    by held-out error, and dM (d * d(d+1)/2 unknowns, the bulk at 9 links) is then fitted to their
+    residual power with its own held-out ridge, bins and smoothing; ``backfit`` more rounds alternate the
+    two. So the noisy dM no longer sets the shrinkage of M. The dM features (delta (x) dd (x^) dd) are of
+    third order in the noise and nearly uncorrelated with the others, so one round is close to the joint
+    fit. Learned as MetricRegression (``ridge_``, ``phase_bins_``, ``smoothing_order_`` and the held-out
+    R^2 are the M blocks'), plus ``dm_ridge_``, ``dm_phase_bins_``, ``dm_smoothing_order_``."""
+
+    def __init__(self, phase_bins: int | None = None, window: float | None = None,
+                 smoothing_order: int | None = None, ridge: float | None = None, diagnostics: bool = True,
+                 exact_replicates: bool = False, backfit: int = 0) -> None:
+        super().__init__(phase_bins, window, smoothing_order, ridge, diagnostics, exact_replicates)
+        self.backfit = backfit
+
+    def fit(self, phase, r, r_dot, power, cycle, groups=None, units=None) -> "SeparateRidgeMetricRegression":
+        settings = dict(phase_bins=self.phase_bins, window=self.window, smoothing_order=self.smoothing_order,
+                        ridge=self.ridge, diagnostics=self.diagnostics, exact_replicates=self.exact_replicates)
+        power = np.asarray(power, dtype=float)
+        dm_part = np.zeros_like(power)
+        for _ in range(1 + max(int(self.backfit), 0)):
+            base = _NoDMRegression(**settings).fit_target(phase, r, r_dot, power - dm_part, cycle, groups, units)
+            m_part = base.predict_target(phase, r, r_dot)
+            dm = _DMRegression(diagnostics=self.diagnostics, ridge=None if self.ridge is None else self.ridge,
+                               smoothing_order=None if self.diagnostics else self.smoothing_order,
+                               exact_replicates=self.exact_replicates
+                               ).fit_target(phase, r, r_dot, power - m_part, cycle, groups, units)
+            dm_part = dm.predict_target(phase, r, r_dot)
+        self.base_, self.dm_ = base, dm
+        d = base.dim_
+        k = max(base.fit_.smoothing_order, dm.fit_.smoothing_order)
+        self.fit_ = replace(base.fit_, fourier=self._joined(base.fit_.fourier, dm.fit_.fourier), smoothing_order=k,
+                            units=None)
+        for name in ("cycle_", "phase_rate_", "dim_", "phase_bins_", "window_", "ridge_", "conditioning_",
+                     "samples_per_bin_", "n_cycles_", "n_units_", "precision_", "radial_"):
+            setattr(self, name, getattr(base, name))
+        self.smoothing_order_ = k
+        self.dm_ridge_, self.dm_phase_bins_ = dm.ridge_, dm.phase_bins_
+        self.dm_smoothing_order_ = dm.smoothing_order_
+        self.residuals_ = power - m_part - dm_part
+        self.signal_to_noise_ = None
+        if base.fit_.bin_std_errors is not None and dm.fit_.bin_std_errors is not None:
+            t = d * (d + 1) // 2
+
+            def snr(fit, block):
+                est, se = fit.bin_coefficients[..., 0][:, block], fit.bin_std_errors[..., 0][:, block]
+                norm, err = np.linalg.norm(est, axis=1), np.linalg.norm(se, axis=1)
+                return float(np.median(np.divide(norm, err, out=np.full_like(norm, np.inf), where=err > 0)))
+
+            self.signal_to_noise_ = {"M": snr(base.fit_, slice(1 + d, 1 + d + t)), "dM": snr(dm.fit_, slice(1, None))}
+        grid = np.linspace(0.0, 2 * np.pi, 64, endpoint=False)
+        self.min_eigenvalue_ = float(np.linalg.eigvalsh(self.coefficients(grid).M).min())
+        self.warnings_ = []
+        return self
+
+    def _joined(self, base: np.ndarray, dm: np.ndarray) -> np.ndarray:
+        """Fourier coefficients (..., 2K+1, p, 1) of eq. 24's full design from the two parts' (the dM part's
+        intercept adds to the base's)."""
+        kb, kd = (base.shape[-3] - 1) // 2, (dm.shape[-3] - 1) // 2
+        k, nb = max(kb, kd), base.shape[-2]
+        out = np.zeros(base.shape[:-3] + (2 * k + 1, nb + dm.shape[-2] - 1, 1))
+        out[..., :2 * kb + 1, :nb, :] = base
+        out[..., :2 * kd + 1, 0, :] += dm[..., :, 0, :]
+        out[..., :2 * kd + 1, nb:, :] = dm[..., :, 1:, :]
+        return out
+
+    def bootstrap_coefficients(self, weights: np.ndarray, exact: bool = False) -> np.ndarray:
+        """As MetricRegression's, from the two parts' replicates (each part re-weighted on the target it was
+        fitted to)."""
+        return self._joined(self.base_.bootstrap_coefficients(weights, exact),
+                            self.dm_.bootstrap_coefficients(weights, exact))
 
 
 class CostModel(ABC):
@@ -263,6 +375,65 @@ class MeasuredCost(CostModel):
         return {"kind": "measured", "dim": self.dim, "phase_bins": int(reg.phase_bins_.size),
                 "smoothing_order": int(reg.smoothing_order_), "ridge": float(reg.ridge_),
                 "min_eigenvalue": reg.min_eigenvalue_}
+
+
+class PowerLawCost(MeasuredCost):
+    """The measured cost of a power homogeneous of degree ``exponent`` k in the shape velocity (gaitlab.exponent):
+    ``regression`` is fitted to ``P^(2/k)``, so the segment cost ``sqrt(dr^T M dr)`` is ``P^(1/k) dt``, the
+    time at unit power (k = 2: eq. 2, the MeasuredCost of P itself).
+
+    M(phi) along the cycle is made positive definite by projection: its eigenvalues are raised to at least
+    ``floor`` times the largest eigenvalue along the cycle (``projection_`` reports by how much M moved,
+    and a warning says so when it did); dM is kept. ``exponent_fit`` is the PowerExponent that chose k
+    (None when k was named)."""
+
+    def __init__(self, regression: MetricRegression, exponent: float = 2.0, exponent_fit=None,
+                 floor: float = 1e-3) -> None:
+        super().__init__(regression)
+        self.exponent = float(exponent)
+        self.exponent_fit = exponent_fit
+        self.floor = float(floor)
+        grid = np.linspace(0.0, 2 * np.pi, 64, endpoint=False)
+        M = regression.coefficients(grid).M
+        eig = np.linalg.eigvalsh(M)
+        self._minimum = self.floor * max(float(eig.max()), 1e-300)
+        projected = self._project(M)
+        change = np.linalg.norm(projected - M, axis=(-2, -1)) / np.linalg.norm(M, axis=(-2, -1))
+        self.projection_ = {"min_eigenvalue": float(eig.min()), "floor": self._minimum,
+                            "projected_phases": int(np.sum(eig.min(axis=-1) < self._minimum)),
+                            "of_phases": int(grid.size), "max_relative_change": float(change.max())}
+        self.warnings_ = []
+        if self.projection_["projected_phases"]:
+            self.warnings_.append(
+                f"PowerLawCost: fitted M(phi) was not positive definite at {self.projection_['projected_phases']} of "
+                f"{grid.size} cycle phases (min eigenvalue {eig.min():.3g}); projected onto eigenvalues >= "
+                f"{self._minimum:.3g} ({self.floor:g} x the largest): M moved by up to "
+                f"{100 * change.max():.2g} % (Frobenius)")
+            warnings.warn(self.warnings_[-1], stacklevel=2)
+
+    def _project(self, M: np.ndarray) -> np.ndarray:
+        w, V = np.linalg.eigh(M)
+        if w.min() >= self._minimum:
+            return M
+        return np.einsum("...ij,...j,...kj->...ik", V, np.maximum(w, self._minimum), V)
+
+    def metric(self, r, phi=None):
+        if phi is None:
+            raise InputError("PowerLawCost.metric needs the phase phi of each shape")
+        co = self.regression.coefficients(phi)
+        delta = np.asarray(r, float) - self.regression.cycle_.shape(phi)
+        return self._project(co.M) + np.einsum("...ijk,...k->...ij", co.dM, delta)
+
+    def metric_and_derivative(self, r, phi=None):
+        return self.metric(r, phi), self.metric_derivative(r, phi)
+
+    def to_dict(self) -> dict:
+        out = super().to_dict()
+        exponent = (self.exponent_fit.to_dict() if self.exponent_fit is not None
+                    else {"value": self.exponent, "fitted": False})
+        out.update(kind="measured", power_exponent=exponent, projection=self.projection_,
+                   cost="integral of P^(1/k) dt (time at unit power); M fitted to P^(2/k)")
+        return out
 
 
 COST_SPECS = '"identity", "diagonal:w1,...,wd", "matrix:file.json", "swimmer", "swimmer:RATIO", "measured"'

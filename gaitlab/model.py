@@ -8,6 +8,7 @@ arbitrary offset from a commanded gait's phase (gaitlab.efficiency.align_phase f
 from __future__ import annotations
 
 import copy
+import warnings as python_warnings
 from collections import namedtuple
 from dataclasses import dataclass
 from typing import Any, Sequence
@@ -20,7 +21,8 @@ from gaitlab.connection import ConnectionRegression
 from gaitlab.constants import DIRECTIONS, TWO_PI
 from gaitlab.cycle import LimitCycle
 from gaitlab.errors import InputError
-from gaitlab.metric import CostModel, MeasuredCost, MetricRegression, parse_cost
+from gaitlab.exponent import PowerExponent, check_exponent
+from gaitlab.metric import CostModel, MetricRegression, PowerLawCost, SeparateRidgeMetricRegression, parse_cost
 from gaitlab.phase import Phaser
 from gaitlab.power import describe_negative_work, drawn_power, recovered_fraction
 from gaitlab.table import TrajectoryTable
@@ -92,6 +94,10 @@ class LocalModel:
     `negative_work`, how the measured cost counts negative power (gaitlab.power: "none" (default), "full"
     or a recovered fraction): a measured metric is fitted to the drawn power P_draw of that rule (the
     positive power, reduced evenly by the recovered share of the recording's negative work).
+    `power_exponent`, the degree k of the power in the shape velocity (gaitlab.exponent): None (default)
+    estimates it from the power column, a number names it; a measured metric is fitted to P_draw^(2/k) and
+    the cost is integral P_draw^(1/k) dt (metric.PowerLawCost, M projected positive definite).
+    The default metric regression is metric.SeparateRidgeMetricRegression (dM under its own held-out ridge).
     Learned: `phaser_`, `phase_` (per row, tables concatenated), `cycle_`, `connection_`, `metric_` (or None),
     `cost_`, `phase_rate_`, `dim_`, `quality_`, `cycle_units_` (per row: its whole cycle, numbered 0..U-1 by
     (table, trial, floor(phase / 2 pi)) in sorted order) and `n_units_` U, the resampling units of
@@ -101,8 +107,9 @@ class LocalModel:
     def __init__(self, cost: str | CostModel = "measured", phaser: Phaser | None = None,
                  cycle: LimitCycle | None = None, connection: ConnectionRegression | None = None,
                  metric: MetricRegression | None = None, shape_noise: float | str | None = None,
-                 negative_work: Any = "none") -> None:
+                 negative_work: Any = "none", power_exponent: float | None = None) -> None:
         self.cost = cost
+        self.power_exponent = power_exponent
         self.negative_work = negative_work
         self.phaser = phaser
         self.cycle = cycle
@@ -124,6 +131,8 @@ class LocalModel:
         d = tables[0].dim
         measured = isinstance(self.cost, str) and self.cost.strip().lower() == "measured"
         recovered_fraction(self.negative_work)
+        if self.power_exponent is not None:
+            check_exponent(self.power_exponent)
         if measured and not all(t.has_power for t in tables):
             raise InputError("LocalModel.fit: cost 'measured' needs a power column in every table; name a cost "
                              "hypothesis instead (identity, diagonal:..., matrix:..., swimmer)")
@@ -165,9 +174,16 @@ class LocalModel:
         self.metric_ = None
         if measured:
             power = np.concatenate([drawn_power(t.power(), self.negative_work, t.sample_durations()) for t in tables])
-            self.metric_ = copy.deepcopy(self.metric) if self.metric is not None else MetricRegression()
+            exponent_fit = None
+            if self.power_exponent is None:
+                exponent_fit = PowerExponent().fit(phase, r, r_dot, power, self.cycle_)
+                k = exponent_fit.exponent_
+            else:
+                k = float(self.power_exponent)
+            power = np.sign(power) * np.abs(power) ** (2.0 / k)  # the metric's target: a quadratic form
+            self.metric_ = copy.deepcopy(self.metric) if self.metric is not None else SeparateRidgeMetricRegression()
             self.metric_.fit(phase, r, r_dot, power, self.cycle_, units=self.cycle_units_)
-            self.cost_ = MeasuredCost(self.metric_)
+            self.cost_ = PowerLawCost(self.metric_, k, exponent_fit)
         else:
             self.cost_ = cost
         self.phase_ = phase
@@ -222,7 +238,7 @@ class LocalModel:
                     f"{met.signal_to_noise_['dM']:.2g} < {SNR_WARNING:g}); M along the cycle is better determined "
                     f"(signal/noise {met.signal_to_noise_['M']:.2g}), but shape gradients of the measured cost "
                     "are unreliable: record more cycles or name a cost hypothesis")
-            warnings += met.warnings_
+            warnings += met.warnings_ + self.cost_.warnings_
         return q
 
     # ---------------------------------------------------------------------------------- predictions
@@ -257,10 +273,13 @@ class LocalModel:
         self._check()
         connections = self.connection_.replicates(weights, exact)
         metrics = self.metric_.replicates(weights, exact) if self.metric_ is not None else [None] * len(connections)
-        return [ReplicateModel(cycle_=self.cycle_, connection_=con, metric_=met,
-                               cost_=MeasuredCost(met) if met is not None else self.cost_,
-                               phase_rate_=self.phase_rate_, dim_=self.dim_)
-                for con, met in zip(connections, metrics)]
+        with python_warnings.catch_warnings():
+            python_warnings.simplefilter("ignore")  # a replicate's projection warning repeats the fitted model's
+            return [ReplicateModel(cycle_=self.cycle_, connection_=con, metric_=met,
+                                   cost_=(PowerLawCost(met, self.cost_.exponent, self.cost_.exponent_fit)
+                                          if met is not None else self.cost_),
+                                   phase_rate_=self.phase_rate_, dim_=self.dim_)
+                    for con, met in zip(connections, metrics)]
 
     def covariance(self, phi: np.ndarray) -> np.ndarray:
         """Noise covariance C(phi) (..., d, d) of the off-cycle offset (validity region, eq. 22)."""

@@ -15,6 +15,7 @@ from gaitlab.defaults import DEFAULTS
 from gaitlab.efficiency import ModelField, align_phase, efficiency, efficiency_and_gradient, measured_cycles
 from gaitlab.errors import InputError
 from gaitlab.gaits import Gait
+from gaitlab.loop import BestGait, ExploringGait, best_so_far, converged
 from gaitlab.model import LocalModel
 from gaitlab.phase import Phaser
 from gaitlab.steps import StepContext, StepRule, step_rule
@@ -55,7 +56,11 @@ class TrialReport:
     model's phase offset, the model's efficiency at it and the one it had predicted (None at the first trial),
     the measured efficiency and its standard error, the gradient's norm (and its shape-space field's), the
     step rule's own entries ``rule`` ("radius"; the trust rule adds "trust", its verdict, and "direction"),
-    and the step: its length, alpha, Z (eq. 22) and the model's prediction for the next gait."""
+    and the step: its length, alpha, Z (eq. 22). ``measured_cost`` says where the measured efficiency came
+    from, ``power_exponent`` is the cost's k (None under a hypothesis without one). The loop's verdict:
+    the rule's ``proposal``, the ``best`` gait so far (gaitlab.loop.BestGait.to_dict), whether the loop has
+    ``converged``, the ``action`` ("step" to the proposal or "hold" the best gait) and the model's
+    prediction at the gait commanded next (``predicted_next``)."""
 
     iteration: int
     params: list[float]
@@ -66,10 +71,16 @@ class TrialReport:
     measured_se: float
     gradient_norm: float
     field_norm: float
+    measured_cost: str
+    power_exponent: float | None
     rule: dict
     step: float
     alpha: float
     Z: float
+    proposal: list[float]
+    best: dict
+    converged: bool
+    action: str
     predicted_next: float
 
     def to_dict(self) -> dict:
@@ -94,9 +105,24 @@ class GaitOptimizer:
     "trust" (default settings). The trust radius starts at the rule's ``threshold`` and is carried from
     trial to trial in ``radius``.
 
-    ``cost`` is the LocalModel's cost ("measured" or a hypothesis spec); ``model_options`` go to LocalModel.
-    Defaults: gaitlab.defaults.DEFAULTS (trust region, measured cost).
-    The model's phase is estimated on the joints the commanded gait drives (``channel_fraction``).
+    ``cost`` is the LocalModel's cost ("measured" or a hypothesis spec); ``power_exponent`` the power's
+    degree k in the shape velocity (None: estimated from each trial's power column, gaitlab.exponent);
+    ``model_options`` go to LocalModel. The model's phase is estimated on the joints the commanded gait
+    drives (``channel_fraction``). The measured efficiency is in the model's cost: from the power column as
+    integral P^(1/k) dt under a measured cost, from the hypothesis applied to the recorded shape velocities
+    under a hypothesis (so the trust rule compares predicted and measured gains in one unit).
+
+    After every trial the report carries ``best`` (gaitlab.loop.best_so_far with ``best_z``: the gait with
+    the largest lower bound m - best_z se, repeated trials pooled) and ``converged`` (gaitlab.loop.converged:
+    ``convergence_patience`` trials at the trust radius's floor without a gain beyond ``convergence_z``
+    standard errors). Once converged, ``on_convergence`` "hold" commands the best gait from then on (the
+    loop stops moving for good and keeps measuring it, which tightens its pooled estimate; the rule's
+    proposal is reported beside it), "explore" keeps stepping and re-tests convergence after every trial.
+    ``final()`` is the best gait with the last proposal beside it. ``exploration``
+    ({"amplitude": rad, "correlation_cycles": c}) makes ``ask()`` return the gait plus a designed
+    perturbation of that spread and correlation time (gaitlab.loop.ExploringGait; slow exploration probes
+    a lagging body where it is quasi-static). Defaults: gaitlab.defaults.DEFAULTS (trust region, measured
+    cost, k fitted, hold at convergence).
     """
 
     def __init__(
@@ -109,8 +135,32 @@ class GaitOptimizer:
         samples: int = DEFAULTS.samples,
         model_options: dict | None = None,
         channel_fraction: float = DEFAULTS.channel_fraction,
+        power_exponent: float | None = DEFAULTS.power_exponent,
+        best_z: float = DEFAULTS.best_z,
+        convergence_patience: int = DEFAULTS.convergence_patience,
+        convergence_z: float = DEFAULTS.convergence_z,
+        on_convergence: str = DEFAULTS.on_convergence,
+        exploration: dict | None = DEFAULTS.exploration,
     ):
+        from gaitlab.exponent import check_exponent
+
         rule = step_rule(step)
+        if power_exponent is not None:
+            power_exponent = check_exponent(power_exponent)
+        if isinstance(best_z, bool) or not isinstance(best_z, (int, float)) or not 0 <= best_z < 10:
+            raise InputError(f"best_z must be a number in [0, 10); got {best_z!r}", field="best_z")
+        if isinstance(convergence_patience, bool) or not isinstance(convergence_patience, int) \
+                or not 1 <= convergence_patience <= 100:
+            raise InputError(f"convergence_patience must be an integer in 1..100; got {convergence_patience!r}",
+                             field="convergence_patience")
+        if isinstance(convergence_z, bool) or not isinstance(convergence_z, (int, float)) \
+                or not 0 <= convergence_z < 10:
+            raise InputError(f"convergence_z must be a number in [0, 10); got {convergence_z!r}", field="convergence_z")
+        if on_convergence not in ("hold", "explore"):
+            raise InputError(f"on_convergence must be 'hold' or 'explore'; got {on_convergence!r}",
+                             field="on_convergence")
+        if exploration is not None:
+            ExploringGait.check(exploration)
         direction_index(direction)
         p0 = np.array(p0, dtype=float)
         if p0.shape != (parameterization.n_params,):
@@ -123,14 +173,44 @@ class GaitOptimizer:
         self.samples = int(samples)
         self.model_options = dict(model_options or {})
         self.channel_fraction = float(channel_fraction)
+        self.power_exponent = power_exponent
+        self.best_z = float(best_z)
+        self.convergence_patience = int(convergence_patience)
+        self.convergence_z = float(convergence_z)
+        self.on_convergence = on_convergence
+        self.exploration = None if exploration is None else dict(exploration)
         self.radius = float(rule.threshold)
         self.iteration = 0
         self.history: list[dict] = []
 
     # ------------------------------------------------------------------ ask / tell
-    def ask(self) -> Gait:
-        """The gait to command next (phase 0 of the gait is the gait's own phase origin)."""
-        return Gait(self.parameterization, self.params.copy())
+    def ask(self) -> Gait | ExploringGait:
+        """The gait to command next (phase 0 of the gait is the gait's own phase origin); with ``exploration``
+        the gait plus its designed perturbation (an ExploringGait, seeded by the iteration)."""
+        gait = Gait(self.parameterization, self.params.copy())
+        if self.exploration is None:
+            return gait
+        return ExploringGait(gait, seed=self.iteration, **self.exploration)
+
+    @property
+    def radius_floor(self) -> float | None:
+        """The step rule's smallest trust radius (None for a rule without one)."""
+        bounds = getattr(self.step, "radius_bounds", None)
+        return float(bounds[0]) if bounds is not None else None
+
+    def best(self) -> BestGait | None:
+        """The best gait measured so far (gaitlab.loop.best_so_far), None before the first trial."""
+        return best_so_far(self.history, self.best_z)
+
+    def final(self) -> dict:
+        """``{"best": the best gait so far (params, pooled measured efficiency, se, lower bound, trials),
+        "proposal": the step rule's last proposal (the params ask() gives unless holding), "converged"}``."""
+        best = self.best()
+        last = self.history[-1] if self.history else {}
+        return {"best": best.to_dict() if best is not None else None,
+                "proposal": last.get("proposal", self.params.tolist()),
+                "converged": bool(last.get("converged", False)),
+                "rule": f"largest m - {self.best_z:g} se over the measured gaits (repeats pooled)"}
 
     def driven_channels(self) -> list[int]:
         """Joints the commanded gait moves: standard deviation over phase >= ``channel_fraction`` of the
@@ -147,6 +227,7 @@ class GaitOptimizer:
         channels = self.driven_channels()
         if len(channels) < self.parameterization.dim and "phaser" not in options:
             options["phaser"] = ChannelPhaser(channels)
+        options.setdefault("power_exponent", self.power_exponent)
         return LocalModel(cost=self.cost, **options).fit(table)
 
     def tell(self, table: Any) -> TrialReport:
@@ -157,10 +238,23 @@ class GaitOptimizer:
         offset = align_phase(model, par, p)
         field = ModelField(model, offset)
         evaluation = efficiency_and_gradient(field, par, p, self.direction, self.samples)
-        measured = measured_cycles(table, model.phase_, self.direction, model.cost_, model.negative_work)
+        measured = measured_cycles(table, model.phase_, self.direction, model.cost_, model.negative_work,
+                                   source="power" if model.metric_ is not None else "cost")
         last = self.history[-1] if self.history else None
         proposal = self.step.propose(StepContext(par, p, field, model.covariance, evaluation, measured, self.direction,
                                                  self.samples, last, self.radius))
+        # best so far and convergence over the history with this trial (gaitlab.loop); "hold" is final: a held
+        # trial's gain over the last step (the rule may then widen its radius) does not restart the search,
+        # "explore" re-tests convergence after every trial
+        trials = [*self.history, {"params": p.tolist(), "measured_efficiency": measured.efficiency,
+                                  "measured_se": measured.standard_error, **proposal.report}]
+        best = best_so_far(trials, self.best_z)
+        assert best is not None  # trials holds this one
+        now = converged(trials, self.radius_floor, self.convergence_patience, self.convergence_z, self.best_z)
+        was = last is not None and bool(last.get("converged"))
+        is_converged = bool(now or (was and self.on_convergence == "hold"))
+        hold = is_converged and self.on_convergence == "hold"
+        p_next = np.asarray(best.params if hold else proposal.params, dtype=float)
         report = TrialReport(
             iteration=self.iteration,
             params=p.tolist(),
@@ -171,20 +265,28 @@ class GaitOptimizer:
             measured_se=measured.standard_error,
             gradient_norm=float(np.linalg.norm(evaluation.gradient)),
             field_norm=float(np.sqrt(np.mean(np.sum(evaluation.field**2, -1)) * TWO_PI)),
+            measured_cost=("power column, integral P^(1/k) dt" if model.metric_ is not None
+                           else "cost hypothesis on the recorded shape velocities"),
+            power_exponent=model.cost_.to_dict().get("power_exponent"),
             rule=dict(proposal.report),
             step=float(np.linalg.norm(proposal.params - p)),
             alpha=float(proposal.alpha),
             Z=float(proposal.z),
-            predicted_next=float(efficiency(field, par, proposal.params, self.direction, self.samples)),
+            proposal=np.asarray(proposal.params, dtype=float).tolist(),
+            best=best.to_dict(),
+            converged=is_converged,
+            action="hold" if hold else "step",
+            predicted_next=float(efficiency(field, par, p_next, self.direction, self.samples)),
         )
         self.radius = float(proposal.radius)
         self.history.append(report.to_dict())
-        self.params = np.asarray(proposal.params, dtype=float)
+        self.params = np.asarray(p_next, dtype=float)
         self.iteration += 1
         return report
 
     # ------------------------------------------------------------------ state
-    _SETTINGS = ("direction", "samples", "model_options", "channel_fraction")
+    _SETTINGS = ("direction", "samples", "model_options", "channel_fraction", "power_exponent", "best_z",
+                 "convergence_patience", "convergence_z", "on_convergence", "exploration")
     _RULE_SETTINGS = ("threshold", "tolerance", "radius_bounds", "line_search_points", "inner_iterations")
 
     def to_json(self) -> str:

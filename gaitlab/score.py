@@ -174,7 +174,7 @@ class _Bootstrap:
     def __init__(self, model: Any, table: Any):
         from gaitlab.connection import ConnectionRegression
         from gaitlab.cycle import LimitCycle
-        from gaitlab.metric import MeasuredCost, MetricRegression
+        from gaitlab.metric import MetricRegression, PowerLawCost
 
         self.model = model
         self.phase = np.asarray(model.phase_, dtype=float)
@@ -198,11 +198,13 @@ class _Bootstrap:
         if model.metric_ is not None:
             met = model.metric_
             power = drawn_power(table.power(), model.negative_work, table.sample_durations())
+            k = float(getattr(model.cost_, "exponent", 2.0))
+            power = np.sign(power) * np.abs(power) ** (2.0 / k)  # the refits regress what the model's metric did
             self.power = power
-            self._metric = lambda cyc, rows: MeasuredCost(MetricRegression(
+            self._metric = lambda cyc, rows: PowerLawCost(MetricRegression(
                 phase_bins=int(met.phase_bins_.size), window=met.window_, smoothing_order=int(met.smoothing_order_),
                 ridge=met.ridge_, diagnostics=False).fit(self.phase[rows], self.r[rows], self.r_dot[rows],
-                                                         power[rows], cyc))
+                                                         power[rows], cyc), k)
         else:
             self._metric = lambda cyc, rows: model.cost_
 
@@ -615,6 +617,7 @@ def score_gait(
     directions: Sequence[Any] | None = None,
     ascent_iterations: int = 20,
     negative_work: Any = "none",
+    power_exponent: float | None = None,
 ) -> ScoreReport:
     """Score a recorded gait under a cost hypothesis (spec string or CostModel; "measured" fits the metric
     from the power column).
@@ -640,7 +643,8 @@ def score_gait(
     (``step_proposed``) only when the headroom interval excludes 0, else ``next_params`` is None and
     ``next_efficiency`` the current model efficiency.
     ``directions`` (see ``direction_vectors``) adds the same analysis restricted to them (``directions``).
-    ``model`` is an already fitted LocalModel of ``table``. With ``record`` a path, a Rerun recording.
+    ``model`` is an already fitted LocalModel of ``table``; ``power_exponent`` the measured cost's power degree
+    k (None: fitted, gaitlab.exponent). With ``record`` a path, a Rerun recording.
     """
     table = _as_table(table)
     for name, value in (("bootstrap", bootstrap), ("refits", 10 if refits is None else refits)):
@@ -652,7 +656,8 @@ def score_gait(
         raise InputError(f"margin must be a relative gain in (0, 1); got {margin!r}")
     if radius is not None and not (isinstance(radius, (int, float)) and radius > 0):
         raise InputError(f"radius must be a positive Z (eq. 22); got {radius!r}")
-    model = LocalModel(cost=cost, negative_work=negative_work).fit(table) if model is None else model
+    model = (LocalModel(cost=cost, negative_work=negative_work, power_exponent=power_exponent).fit(table)
+             if model is None else model)
     if refits is None:
         refits = 200 if cheap_replicates(model) else 40
     region = float(table.dim if radius is None else radius)

@@ -132,6 +132,14 @@ StepSpec = Annotated[Annotated[Literal[tuple(STEP_RULES)], Tag("shorthand")]  # 
                                                         "'paper' or 'trust'")]
 
 
+class ExplorationSpec(Strict):
+    """Designed exploration of the commanded gait (gaitlab.loop.ExploringGait): an Ornstein-Uhlenbeck
+    perturbation per joint added to every trial's gait."""
+
+    amplitude: float = Field(ge=0, le=1, description="stationary spread of the perturbation, rad")
+    correlation_cycles: float = Field(ge=0.01, le=100, description="its correlation time, in cycles")
+
+
 class OptimizationRequest(Strict):
     """An optimization session. Every setting of ``gaitlab.optimize.GaitOptimizer`` and of its step rules
     (``gaitlab.steps``) can be given, with the library's defaults, except ``model_options`` (estimator
@@ -155,6 +163,21 @@ class OptimizationRequest(Strict):
     channel_fraction: float = Field(_library_default(_OPT, "channel_fraction"), gt=0, le=1,
                                     description="joints whose spread over phase is at least this fraction of "
                                                 "the largest joint's carry the phase estimate")
+    power_exponent: float | None = Field(DEFAULTS.power_exponent, ge=1.25, le=6,
+                                         description="measured cost: the power's degree k in the shape velocity "
+                                                     "(2 viscous, 3 quadratic drag); null: fitted per trial")
+    best_z: float = Field(DEFAULTS.best_z, ge=0, lt=10, description="best gait so far: largest lower bound "
+                                                                    "m - best_z se of its measured efficiency")
+    convergence_patience: int = Field(DEFAULTS.convergence_patience, ge=1, le=100,
+                                      description="trials at the trust radius's floor without a significant gain "
+                                                  "before the loop has converged")
+    convergence_z: float = Field(DEFAULTS.convergence_z, ge=0, lt=10,
+                                 description="a gain is significant beyond this many combined standard errors")
+    on_convergence: Literal["hold", "explore"] = Field(
+        DEFAULTS.on_convergence, description="once converged: hold (command the best gait from then on) or "
+                                             "explore (keep stepping)")
+    exploration: ExplorationSpec | None = Field(DEFAULTS.exploration, description="designed exploration added to "
+                                                "every commanded gait; null: none")
     simulate: bool = Field(False, description="run the whole loop on the built-in simulator as a job")
     iterations: int = Field(_library_default(_RUN, "iterations"), ge=1, le=500, description="simulate: trials")
     cycles: int = Field(_library_default(_RUN, "cycles"), ge=1, le=1000, description="simulate: cycles per trial")
@@ -166,4 +189,6 @@ class OptimizationRequest(Strict):
         """GaitOptimizer's keyword arguments besides parameterization, p0 and cost; the step as a rule dict
         (``gaitlab.steps.step_rule`` reads it)."""
         step = self.step if isinstance(self.step, str) else self.step.model_dump()
-        return {"step": step, **self.model_dump(include={"direction", "samples", "channel_fraction"})}
+        return {"step": step, **self.model_dump(include={
+            "direction", "samples", "channel_fraction", "power_exponent", "best_z", "convergence_patience",
+            "convergence_z", "on_convergence", "exploration"})}

@@ -90,4 +90,5 @@ def optimizer(config: dict[str, Any]):
     try:
         return GaitOptimizer(parameterization, np.asarray(start.params), cost=config["cost"], **config["settings"])
     except ValueError as exc:
-        raise invalid("body.step" if "step" in str(exc) else "body", str(exc)) from None
+        field = getattr(exc, "field", None)
+        raise invalid(f"body.{field}" if field else "body.step" if "step" in str(exc) else "body", str(exc)) from None

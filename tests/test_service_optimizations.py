@@ -43,6 +43,7 @@ def test_ask_tell_session_raises_the_true_efficiency(keyed_server, tmp_path):
             assert told.status_code == 200, told.text
             body = told.json()
             assert body["iteration"] == k and np.isfinite(body["report"]["measured_efficiency"])
+            assert body["report"]["action"] == "step" and body["report"]["best"]["trials"]  # the loop's verdict
             assert c.get(f"/v1/datasets/{body['dataset_id']}").status_code == 200  # the trial is kept
             command = body["next"]
         history = c.get(f"/v1/optimizations/{sid}").json()["history"]
@@ -62,6 +63,9 @@ def test_session_bad_input(keyed_server):
                            ({"links": 3, "start": "bogus"}, "bogus"),
                            ({"links": 3, "step": "sideways"}, "step"),
                            ({"links": 3, "cost": "matrix:/etc/passwd"}, "matrix"),
+                           ({"links": 3, "on_convergence": "stop"}, "on_convergence"),
+                           ({"links": 3, "power_exponent": 1.0}, "power_exponent"),
+                           ({"links": 3, "exploration": {"amplitude": 2.0, "correlation_cycles": 1}}, "amplitude"),
                            ({"links": 3, "simulate": True, "start": {"parameterization": {}, "params": []}}, "spec")):
             r = c.post("/v1/optimizations", json=body)
             assert r.status_code == 422 and word in r.json()["detail"], r.text
@@ -71,6 +75,21 @@ def test_session_bad_input(keyed_server):
         assert r.status_code == 422 and r.headers["content-type"].startswith("application/problem+json")
         assert c.get(f"/v1/optimizations/{sid}").json()["iterations"] == 0
         assert c.get("/v1/optimizations/op_0000000000000000/next").status_code == 404
+
+
+def test_session_loop_settings_reach_the_optimizer(keyed_server):
+    from gaitlab.gaits import Gait
+
+    exploration = {"amplitude": 0.05, "correlation_cycles": 1.0}
+    with keyed_server.client() as c:
+        r = c.post("/v1/optimizations", json={"links": 3, "start": "pair:0,1", "exploration": exploration,
+                                              "convergence_patience": 2, "on_convergence": "explore"})
+        assert r.status_code == 201, r.text
+        command = c.get(f"/v1/optimizations/{r.json()['id']}/next", params={"samples": 64}).json()
+    assert command["exploration"] == {**exploration, "seed": 0}
+    nominal = Gait.from_dict({"parameterization": command["parameterization"], "params": command["params"]})
+    offset = np.asarray(command["shapes"]) - nominal.shape(np.asarray(command["phase"]))
+    assert 0.01 < offset.std() < 0.2  # the commanded cycle carries the designed perturbation (spread 0.05 rad)
 
 
 @pytest.mark.slow

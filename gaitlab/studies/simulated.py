@@ -54,19 +54,25 @@ def trial_seed(seed: int, iteration: int) -> int:
 class SimulatedOptimization:
     """Result of ``run_simulated_optimization``: the gait family (``parameterization.to_dict()``), the run's
     ``settings``, one ``history`` entry per trial (the optimizer's report plus the commanded gait's noise-free
-    ``true_efficiency``, ``cost``, ``displacement`` and ``cot``), the ``final`` proposed gait and the true-model
-    ``optimum`` (None when not asked for)."""
+    ``true_efficiency``, ``cost``, ``displacement`` and ``cot``), the ``final`` gait (the best measured so far,
+    gaitlab.loop; None without trials), the ``proposal`` the optimizer commands next, the true efficiency of
+    the best commanded gait (``best_measured``), whether the loop ``converged`` and the true-model ``optimum``
+    (None when not asked for)."""
 
     parameterization: dict
     settings: dict
     history: list[dict]
-    final: dict
+    final: dict | None
+    proposal: dict
+    best_measured: dict
+    converged: bool
     optimum: dict | None
 
     def to_dict(self) -> dict:
         """The result JSON (the keys the CLI writes and the service returns)."""
         return {"parameterization": self.parameterization, "settings": self.settings,
-                "history": [dict(h) for h in self.history], "final": self.final, "optimum": self.optimum}
+                "history": [dict(h) for h in self.history], "final": self.final, "proposal": self.proposal,
+                "best_measured": self.best_measured, "converged": self.converged, "optimum": self.optimum}
 
 
 def run_simulated_optimization(
@@ -84,17 +90,23 @@ def run_simulated_optimization(
     samples: int = DEFAULTS.samples,
     departures: Departures | None = None,
     negative_work: Any = "none",
+    samples_per_cycle: int = 200,
     **settings: Any,
 ) -> SimulatedOptimization:
     """Optimize a gait of a ``links``-link swimmer in the simulator loop (sec. 8); ``to_dict()`` of the result
     is its JSON ``{"parameterization", "settings", "history": [{"iteration", "params", "true_efficiency",
     "measured_efficiency", "predicted_efficiency", "cot", "step", "Z", ...}], "final": {"params",
-    "true_efficiency", "cot"}, "optimum": {"params", "efficiency", "cot"} or null}``. ``true_efficiency`` is
+    "true_efficiency", "cot", ...}, "proposal": {"params", "true_efficiency", "cot"}, "best_measured",
+    "converged", "optimum": {"params", "efficiency", "cot"} or null}``. ``true_efficiency`` is
     ``Swimmer.evaluate_cycle`` of the commanded gait without noise. ``cost`` is the optimizer's cost
     hypothesis: by default the swimmer's viscous power (the simulator's true cost, a named hypothesis);
     "measured" fits the metric from the power column instead (slower, and at 9 links its gradient is far
-    noisier). ``final`` is the gait the optimizer proposes after the last trial. With ``state_path`` the optimizer state is saved after every trial
-    and a run finds and resumes it (same seeds, so it ends where an uninterrupted run ends).
+    noisier). ``final`` is the best gait measured so far by the optimizer's rule (gaitlab.loop: largest
+    m - best_z se, repeats pooled; its measured and true efficiency, the trials pooled), ``proposal`` the gait
+    the optimizer commands next after the last trial (what ask() would give), ``best_measured`` the true
+    efficiency of the best gait the loop commanded, ``converged`` the loop's convergence verdict after the
+    last trial. With ``state_path`` the optimizer state is saved after every trial and a run finds and
+    resumes it (same seeds, so it ends where an uninterrupted run ends).
     ``progress(entry)`` is called after every trial. ``departures`` (gaitlab.bodies.Departures) simulates a
     modified body; its truth and optimum are then the modified body's, under its cost with the
     ``negative_work`` rule.
@@ -122,7 +134,7 @@ def run_simulated_optimization(
     for i in range(opt.iteration, iterations):
         gait = opt.ask()
         frame = simulate(swimmer, gait, cycles, seed=trial_seed(seed, i), noise_scale=noise_scale,
-                         departures=departures)
+                         samples_per_cycle=samples_per_cycle, departures=departures)
         report = opt.tell(frame).to_dict()
         gamma, s, disp = truth(np.asarray(report["params"]))
         report.update(true_efficiency=gamma, cost=s, displacement=disp, cot=cost_of_transport(gamma))
@@ -132,6 +144,13 @@ def run_simulated_optimization(
         if progress is not None:
             progress(dict(report))
     gamma, s, _ = truth(opt.params)
+    best = opt.best()
+    final = None
+    if best is not None:
+        best_gamma = truth(np.asarray(best.params))[0]
+        final = {**best.to_dict(), "true_efficiency": best_gamma, "cot": cost_of_transport(best_gamma),
+                 "rule": opt.final()["rule"]}
+    commanded = [h["true_efficiency"] for h in opt.history[:iterations]]
     ceiling = None
     if optimum:
         params, value = cached_true_optimum(links, start, opt.direction, samples, departures, negative_work)
@@ -142,6 +161,9 @@ def run_simulated_optimization(
                   "noise_scale": noise_scale, "step": opt.step.name, "cost": opt.cost, "samples": samples,
                   "departures": departures.to_dict(), "negative_work": negative_work},
         history=[dict(h) for h in opt.history[:iterations]],
-        final={"params": opt.params.tolist(), "true_efficiency": gamma, "cot": cost_of_transport(gamma)},
+        final=final,
+        proposal={"params": opt.params.tolist(), "true_efficiency": gamma, "cot": cost_of_transport(gamma)},
+        best_measured={"true_efficiency": max(commanded) if commanded else None},
+        converged=bool(opt.history[-1].get("converged", False)) if opt.history else False,
         optimum=ceiling,
     )

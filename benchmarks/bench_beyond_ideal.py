@@ -1,0 +1,317 @@
+"""Beyond the ideal swimmer (issue 14, targets): gaitlab's loop on modified bodies beside the modified body's
+own true optimum, a 25-point serpenoid grid and CMA-ES, all at 30 trials x 30 cycles from pair starts.
+
+Cells (case x links x seed x method), each an independent run appended to ``benchmarks/beyond_ideal_runs.jsonl``
+(finished cells are not rerun; ``--cases``, ``--links``, ``--seeds``, ``--methods`` choose a subset):
+
+- ``gaitlab``: GaitOptimizer with its defaults (trust step, cost measured from the power column with the
+  power exponent fitted per trial, best-so-far by lower confidence bound, hold at convergence) through
+  ``run_simulated_optimization``. Reported: ``final`` = the best gait by the loop's rule, the last
+  proposal, and the best gait the loop commanded (all noise-free true efficiencies of the modified body).
+- ``grid``: serpenoid gaits, amplitude in GRID_AMPLITUDES x wave number in GRID_WAVES (25 trials, one each),
+  then the 5 best measured are measured once more (the budget's other 5 trials); the gait with the best
+  pooled measurement is the grid's answer.
+- ``cma``: gaitlab.studies.baselines.cma_es in the loop's parameterization from the same start (its tuned
+  sigma0), the distribution mean after the last generation.
+
+The grid and CMA-ES see the measured efficiency of each trial with the body's true exponent
+(integral P^(1/k) dt, cycles cut on the commanded clock), so they are not handicapped by the exponent fit.
+
+Run: ``python -m benchmarks.bench_beyond_ideal [--cases ideal,k3,lag] [--links 3,9] [--seeds 0,1,2,3]
+[--methods gaitlab,grid,cma] [--table-only] [--optima] [--diagnose] [--write]`` (``--optima`` computes the missing true optima,
+minutes of CPU for a 9-link modified body; without it the table uses benchmarks/beyond_ideal_optima.json) (one worker process: gaitlab.studies.experiments.make_executor).
+"""
+
+from __future__ import annotations
+
+import datetime
+import json
+import os
+import platform
+import sys
+import time
+import warnings
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+
+from gaitlab.bodies import Body, Departures
+from gaitlab.efficiency import cycle_phases, measured_cycles
+from gaitlab.gaits import Gait, parse_gait_spec
+from gaitlab.simulate import simulate
+from gaitlab.studies.baselines import DEFAULTS, cma_es
+from gaitlab.studies.simulated import cached_true_optimum, run_simulated_optimization, trial_seed
+from gaitlab.swimmer import Swimmer
+from gaitlab.table import from_frame
+
+from benchmarks.results import publish
+
+RUNS = Path(__file__).with_name("beyond_ideal_runs.jsonl")
+DIAGNOSTIC = RUNS.with_name("beyond_ideal_diagnostic.json")
+STARTS = {3: "pair:0,1", 9: "pair:1,6"}
+TRIALS, CYCLES = 30, 30
+CASES = {
+    "ideal": ("ideal swimmer, metric fitted from power", Departures(), 0.9),
+    "k3": ("power exponent 3 (quadratic drag), exponent fitted", Departures(drag_exponent=3.0), 0.9),
+    "lag": ("inertia: body lag 0.1 cycle", Departures(lag_cycles=0.1), 0.9),
+    # designed exploration for the simulator loop: the same body probed by slower exploration noise
+    "lag-slow": ("body lag 0.1 cycle, exploration noise correlation 0.5 cycle",
+                 Departures(lag_cycles=0.1, noise_correlation_cycles=0.5), 0.9),
+}
+TARGETS = {"ideal": {9: 0.95}, "k3": {3: 0.9, 9: 0.9}, "lag": {3: 0.9, 9: 0.9}, "lag-slow": {3: 0.9, 9: 0.9}}
+GRID_AMPLITUDES = np.linspace(0.3, 1.5, 5)
+GRID_WAVES = -np.linspace(0.3, 1.5, 5)  # negative: the wave runs head to tail and the swimmer moves +x
+SAMPLES = 256
+OPTIMUM_OF = {"lag-slow": "lag"}  # cases whose body (hence true optimum) is another case's
+
+
+def _body(links: int, departures: Departures):
+    swimmer = Swimmer(links)
+    return swimmer if departures.body_is_ideal else Body(swimmer, departures)
+
+
+def _truth(body, parameterization, params) -> float:
+    return float(body.evaluate_cycle(parameterization.shapes(np.asarray(params), cycle_phases(SAMPLES))).efficiency)
+
+
+class _Trials:
+    """One noisy 30-cycle trial of a gait, measured as a model-free user measures it (true exponent k)."""
+
+    def __init__(self, links: int, departures: Departures, parameterization, seed: int):
+        self.swimmer, self.departures, self.parameterization, self.seed = Swimmer(links), departures, parameterization, seed
+        self.cost = SimpleNamespace(exponent=departures.drag_exponent)
+        self.count = 0
+
+    def __call__(self, params) -> float:
+        frame = simulate(self.swimmer, Gait(self.parameterization, np.asarray(params, dtype=float)), CYCLES,
+                         seed=trial_seed(self.seed, self.count), departures=self.departures)
+        self.count += 1
+        table = from_frame(frame)
+        phase = table.times() * frame.attrs["gaitlab"]["phase_rate"]
+        return measured_cycles(table, phase, "x", self.cost, source="power").efficiency
+
+
+def run_cell(cell: dict) -> dict:
+    """One (case, links, seed, method) cell; returns its record (true efficiencies, CPU seconds), or the
+    error that stopped it (recorded, so the table says which cells failed and why)."""
+    t0 = time.process_time()
+    try:
+        return _run_cell(cell)
+    except Exception as exc:  # a failed cell is a result to report, not a reason to stop the others
+        return {**cell, "error": f"{type(exc).__name__}: {exc}", "cpu_s": time.process_time() - t0}
+
+
+def _run_cell(cell: dict) -> dict:
+    warnings.simplefilter("ignore")
+    case, links, seed, method = cell["case"], cell["links"], cell["seed"], cell["method"]
+    departures = CASES[case][1]
+    body = _body(links, departures)
+    start = STARTS[links]
+    t0 = time.process_time()
+    out = dict(cell)
+    if method == "gaitlab":
+        result = run_simulated_optimization(links, start, iterations=TRIALS, cycles=CYCLES, seed=seed, step="trust",
+                                            cost="measured", departures=departures, optimum=False).to_dict()
+        hist = result["history"]
+        first = next((h["iteration"] for h in hist if h.get("converged")), None)
+        out.update(final=result["final"]["true_efficiency"], proposal=result["proposal"]["true_efficiency"],
+                   best_measured=result["best_measured"]["true_efficiency"], converged_at=first,
+                   best_trials=result["final"]["trials"],
+                   exponents=[(h.get("power_exponent") or {}).get("value") for h in hist],
+                   true_by_trial=[h["true_efficiency"] for h in hist])
+    elif method == "grid":
+        parameterization, _ = parse_gait_spec(start, links - 1)
+        measure = _Trials(links, departures, parameterization, seed)
+        points = [(a, w) for a in GRID_AMPLITUDES for w in GRID_WAVES]
+        gaits = [parse_gait_spec(f"serpenoid:{a},{w}", links - 1)[1] for a, w in points]
+        first = np.array([measure(p) for p in gaits])
+        top = np.argsort(first)[::-1][:TRIALS - len(gaits)]
+        pooled = first.copy()
+        for i in top:
+            pooled[i] = 0.5 * (first[i] + measure(gaits[i]))
+        pick = int(np.argmax(np.where(np.isin(np.arange(len(gaits)), top), pooled, -np.inf)))
+        truths = [_truth(body, parameterization, p) for p in gaits]
+        out.update(final=truths[pick], grid_point=list(points[pick]), grid_ceiling=max(truths),
+                   trials=measure.count)
+    elif method == "cma":
+        parameterization, p0 = parse_gait_spec(start, links - 1)
+        measure = _Trials(links, departures, parameterization, seed)
+        recommended = cma_es(measure, p0, TRIALS, seed, **DEFAULTS["cma"])
+        out.update(final=_truth(body, parameterization, recommended[-1]), trials=measure.count)
+    else:
+        raise ValueError(f"unknown method {method!r}")
+    out["cpu_s"] = time.process_time() - t0
+    out["metric_regression"] = "SeparateRidgeMetricRegression (LocalModel default)"
+    return out
+
+
+def _optimum(cell: dict) -> float:
+    warnings.simplefilter("ignore")
+    d = CASES[cell["case"]][1]  # the exploration noise does not change the body: its optimum is the body's
+    body = Departures(drag_exponent=d.drag_exponent, lag_cycles=d.lag_cycles, joint_stiffness=d.joint_stiffness)
+    return cached_true_optimum(cell["links"], STARTS[cell["links"]], "x", SAMPLES, body)[1]
+
+
+def gradient_diagnostic(links: int = 9, seeds: int = 4) -> list[str]:
+    """What limits the measured-cost loop at 9 links: the cosine between the fitted model's efficiency
+    gradient and the true one at one gait (serpenoid A = 0.6, 1 wave head to tail), one 30-cycle trial per
+    seed, for the measured metric (joint ridge, MetricRegression; dM under its own ridge, the default) and
+    for the true cost named as a hypothesis (cost swimmer: connection fitted, metric exact)."""
+    from gaitlab.efficiency import ModelField, align_phase, efficiency_and_gradient
+    from gaitlab.metric import MetricRegression, SeparateRidgeMetricRegression
+    from gaitlab.model import LocalModel
+
+    warnings.simplefilter("ignore")
+    swimmer = Swimmer(links)
+    par, p0 = parse_gait_spec("serpenoid:0.6,-1", links - 1)
+    truth = efficiency_and_gradient(swimmer, par, p0, "x", SAMPLES).gradient
+    variants = {"measured, joint ridge": dict(cost="measured", metric=MetricRegression(), power_exponent=2.0),
+                "measured, dM own ridge": dict(cost="measured", metric=SeparateRidgeMetricRegression(),
+                                               power_exponent=2.0),
+                "true cost (swimmer)": dict(cost="swimmer")}
+    cosines: dict = {name: [] for name in variants}
+    for seed in range(seeds):
+        table = from_frame(simulate(swimmer, Gait(par, p0), CYCLES, seed=seed))
+        for name, options in variants.items():
+            model = LocalModel(**options).fit(table)
+            g = efficiency_and_gradient(ModelField(model, align_phase(model, par, p0)), par, p0, "x", SAMPLES).gradient
+            cosines[name].append(float(g @ truth / np.linalg.norm(g) / np.linalg.norm(truth)))
+    DIAGNOSTIC.write_text(json.dumps(cosines, indent=1))
+    return _diagnosis_rows()
+
+
+def _diagnosis_rows() -> list[str]:
+    if not DIAGNOSTIC.is_file():
+        return []
+    cosines = json.loads(DIAGNOSTIC.read_text())
+    return [f"| {name} | {', '.join(f'{c:.2f}' for c in cs)} | {np.mean(cs):.2f} |" for name, cs in cosines.items()]
+
+
+def _done() -> dict:
+    done = {}
+    if RUNS.is_file():
+        for line in RUNS.read_text().splitlines():
+            if line.strip():
+                rec = json.loads(line)
+                done[(rec["case"], rec["links"], rec["seed"], rec["method"])] = rec
+    return done
+
+
+def run(cells: list[dict]) -> None:
+    from gaitlab.studies.experiments import make_executor
+
+    done = _done()
+    todo = [c for c in cells if (c["case"], c["links"], c["seed"], c["method"]) not in done]
+    with make_executor("local:1") as pool, open(RUNS, "a", encoding="utf-8") as log:
+        for rec in pool.map(run_cell, todo):
+            log.write(json.dumps(rec) + "\n")
+            log.flush()
+            print(json.dumps({k: rec[k] for k in ("case", "links", "seed", "method", "final", "cpu_s")}), flush=True)
+
+
+def _known_optima() -> dict:
+    path = RUNS.with_name("beyond_ideal_optima.json")
+    return json.loads(path.read_text()) if path.is_file() else {}
+
+
+def optima(keys: set) -> dict:
+    path = RUNS.with_name("beyond_ideal_optima.json")
+    known = json.loads(path.read_text()) if path.is_file() else {}
+    from gaitlab.studies.experiments import make_executor
+
+    missing = [k for k in sorted(keys) if f"{k[0]}/{k[1]}" not in known]
+    with make_executor("local:1") as pool:
+        for k, value in zip(missing, pool.map(_optimum, [{"case": k[0], "links": k[1]} for k in missing])):
+            known = {**(json.loads(path.read_text()) if path.is_file() else {}), **known, f"{k[0]}/{k[1]}": value}
+            path.write_text(json.dumps(known, indent=1))
+    return known
+
+
+def table(write: bool, diagnosis: list[str] | None = None) -> str:
+    everything = _done()
+    failed = [r for r in everything.values() if "error" in r]
+    done = {k: r for k, r in everything.items() if "error" not in r}
+    keys = {(c, l) for c, l, _, _ in done}
+    ceiling = optima(keys) if "--optima" in sys.argv else _known_optima()
+    rows = []
+    for case, links in sorted(keys, key=lambda k: (list(CASES).index(k[0]), k[1])):
+        # the exploration noise changes the data, not the body: lag-slow's ceiling is lag's
+        opt = ceiling.get(f"{OPTIMUM_OF.get(case, case)}/{links}")
+        if opt is None:  # not computed: absolute efficiencies (the row says so)
+            opt = 1.0
+        recs = {m: sorted([r for (c, l, _, mm), r in done.items() if (c, l, mm) == (case, links, m)],
+                          key=lambda r: r["seed"]) for m in ("gaitlab", "grid", "cma")}
+        g = recs["gaitlab"]
+
+        def frac(rs, key="final"):
+            return [r[key] / opt for r in rs]
+
+        def cell(values):
+            return "-" if not values else (f"{np.mean(values):.3f} [{min(values):.3f}, {max(values):.3f}]")
+
+        keep = [r["final"] / r["best_measured"] for r in g]
+        target = TARGETS[case].get(links)
+        seeds = ",".join(str(r["seed"]) for r in g)
+        conv = [r["converged_at"] for r in g]
+        ks = [np.median([k for k in r["exponents"] if k is not None]) for r in g if any(r["exponents"])]
+        rows.append(
+            f"| {links} | {CASES[case][0]} | {'not computed (absolute values)' if opt == 1.0 else f'{opt:.4f}'} | {len(g)} ({seeds}) | {cell(frac(g))} | "
+            f"{cell(frac(g, 'proposal'))} | {cell(frac(g, 'best_measured'))} | {cell(keep)} | "
+            f"{cell(frac(recs['grid']))} | {cell(frac(recs['cma']))} | "
+            f"{'-' if target is None else f'>= {target:g}'} | {conv} | "
+            f"{'-' if not ks else ', '.join(f'{k:.3f}' for k in ks)} | "
+            f"{np.mean([r['cpu_s'] for r in g]) if g else float('nan'):.0f} |")
+    lines = [
+        "## Beyond the ideal swimmer",
+        "",
+        f"Measured {datetime.date.today().isoformat()} on {platform.machine()} ({os.cpu_count()} cores, shared by "
+        f"several sessions; Python {platform.python_version()}) by `python -m benchmarks.bench_beyond_ideal "
+        "--write` (cells in benchmarks/beyond_ideal_runs.jsonl, one worker). Issue 14's targets: "
+        f"{TRIALS} trials x {CYCLES} cycles from pair starts ({', '.join(f'{k} links {v}' for k, v in STARTS.items())}), "
+        "every efficiency the modified body's noise-free true efficiency in its own cost (integral P^(1/k) dt) "
+        "as a fraction of the modified body's true optimum (cached_true_optimum, ellipse + bumps). gaitlab = "
+        "GaitOptimizer's defaults (trust step, measured cost with the exponent fitted per trial, `final` = "
+        "largest m - 1 se over the measured gaits, hold at convergence); `final` / best commanded = the "
+        "loop's final over the best gait it commanded (target >= 0.95). grid = 25 serpenoid gaits (amplitude "
+        f"{GRID_AMPLITUDES.min():g}..{GRID_AMPLITUDES.max():g} x waves {GRID_WAVES.max():g}..{GRID_WAVES.min():g}) "
+        "+ 5 re-measures of the best five; cma = CMA-ES (sigma0 0.05) in the loop's parameterization. Cells "
+        "give mean [min, max] over the seeds listed. converged at = first trial the loop declared "
+        "convergence (None: never). k = median fitted exponent over the trials of each seed. CPU = mean "
+        "process seconds of a gaitlab run.",
+        "",
+        "| links | case | true optimum | gaitlab runs (seeds) | gaitlab final | last proposal | best commanded | "
+        "final / best commanded | grid | CMA-ES | target | converged at | k fitted | CPU s |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        *rows,
+        "",
+        *[f"Failed cell: {r['case']}, {r['links']} links, seed {r['seed']}, {r['method']}: {r['error']}"
+          + (f" (after {r['cpu_s']:.0f} s CPU)." if r.get("cpu_s") is not None else ".") for r in failed],
+        "",
+        *(["What limits the measured cost at 9 links (`--diagnose`): cosine between the fitted model's "
+           "efficiency gradient and the true gradient at one gait (serpenoid A = 0.6, one wave head to tail), "
+           "one 30-cycle trial per seed (seeds 0-3):", "", "| model cost | cosine per seed | mean |", "|---|---|---|",
+           *diagnosis, ""] if diagnosis else []),
+        "Measurement noise 0.03 rad at 30 samples per cycle: not run (the simulator's measurement-noise option "
+        "belongs to branch `consistency` and is not on main).",
+        "",
+    ]
+    return publish("Beyond the ideal swimmer", lines, write)
+
+
+def _arg(name: str, default: list) -> list:
+    if f"--{name}" in sys.argv:
+        return sys.argv[sys.argv.index(f"--{name}") + 1].split(",")
+    return default
+
+
+if __name__ == "__main__":
+    cases = _arg("cases", ["ideal", "k3", "lag"])
+    links = [int(x) for x in _arg("links", ["3", "9"])]
+    seeds = [int(x) for x in _arg("seeds", ["0", "1", "2", "3"])]
+    methods = _arg("methods", ["gaitlab", "grid", "cma"])
+    if "--table-only" not in sys.argv:
+        # seed-major order: an interrupted run still has every case at its first seeds
+        run([{"case": c, "links": n, "seed": s, "method": m} for n in links for s in seeds for c in cases
+             for m in methods])
+    table("--write" in sys.argv, gradient_diagnostic() if "--diagnose" in sys.argv else _diagnosis_rows())

@@ -1,0 +1,156 @@
+"""The power exponent fit (gaitlab.exponent), the power-law measured cost (metric.PowerLawCost) and the
+measured efficiency in the model's cost, against independent truth: synthetic powers of known degree, the
+modified simulator's drag exponent, closed-form cycle costs, and the eigenvalues of a projected metric."""
+
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from gaitlab.bodies import Departures
+from gaitlab.efficiency import measured_cycles
+from gaitlab.exponent import PowerExponent, check_exponent
+from gaitlab.gaits import Gait, parse_gait_spec
+from gaitlab.metric import IdentityCost, PowerLawCost
+from gaitlab.model import LocalModel
+from gaitlab.simulate import simulate
+from gaitlab.swimmer import Swimmer
+from gaitlab.table import from_frame
+
+
+def simulated(departures=None, seed=0, cycles=30):
+    par, p = parse_gait_spec("circle:1", 2)
+    return simulate(Swimmer(3), Gait(par, p), cycles, seed=seed, departures=departures)
+
+
+def trial(departures=None, seed=0, cycles=30):
+    return from_frame(simulated(departures, seed, cycles))
+
+
+@pytest.fixture(scope="module")
+def frame():
+    return simulated()
+
+
+@pytest.fixture(scope="module")
+def ideal(frame):
+    table = from_frame(frame)
+    return table, LocalModel(cost="identity").fit(table)
+
+
+@pytest.mark.parametrize("k", [2.0, 2.7, 3.5])
+def test_exponent_of_a_synthetic_power_law_is_recovered(ideal, k):
+    # P = (r_dot^T M0 r_dot)^(k/2) exactly: only the right k makes P^(2/k) a quadratic form
+    table, model = ideal
+    M0 = np.array([[2.0, 0.3], [0.3, 1.0]])
+    rdot = table.shape_velocities()
+    power = np.einsum("ni,ij,nj->n", rdot, M0, rdot) ** (k / 2)
+    fit = PowerExponent().fit(model.phase_, table.shapes(), rdot, power, model.cycle_)
+    assert fit.exponent_ == pytest.approx(k, abs=0.01)
+    assert fit.interval_[0] <= k + 0.01 and fit.interval_[1] >= k - 0.01
+
+
+def test_exponent_of_the_quadratic_drag_body_is_three():
+    table = trial(Departures(drag_exponent=3.0), seed=1)
+    model = LocalModel(cost="measured").fit(table)
+    assert model.cost_.exponent == pytest.approx(3.0, abs=0.03)
+    info = model.quality_["cost"]["power_exponent"]
+    assert info["fitted"] and info["interval"][0] <= info["value"] <= info["interval"][1]
+
+
+def test_a_named_exponent_is_used_and_checked(ideal):
+    table, _ = ideal
+    model = LocalModel(cost="measured", power_exponent=2.0).fit(table)
+    assert model.cost_.exponent == 2.0 and model.quality_["cost"]["power_exponent"] == {"value": 2.0, "fitted": False}
+    # k = 2 named: the metric is the one of P itself (the projection leaves a positive definite M unchanged)
+    if model.cost_.projection_["projected_phases"] == 0:
+        phi = np.linspace(0, 2 * np.pi, 9)
+        r = model.cycle_.shape(phi) + 0.01
+        assert np.allclose(model.cost_.metric(r, phi), model.metric_.metric_at(r, phi))
+    for bad in (1.0, "3", np.nan, True):
+        with pytest.raises(ValueError, match="power_exponent"):
+            check_exponent(bad)
+    with pytest.raises(ValueError, match="power_exponent"):
+        LocalModel(cost="measured", power_exponent=0.5).fit(table)
+
+
+def test_power_law_cost_projects_an_indefinite_metric():
+    # M(phi) = diag(1, -0.01 + 0.02 cos phi): indefinite where cos phi < 0.5; floor = 1e-3 x largest (1)
+    def coefficients(phi):
+        phi = np.asarray(phi, float)
+        M = np.zeros(phi.shape + (2, 2))
+        M[..., 0, 0] = 1.0
+        M[..., 1, 1] = -0.01 + 0.02 * np.cos(phi)
+        return SimpleNamespace(M=M, dM=np.zeros(phi.shape + (2, 2, 2)))
+
+    reg = SimpleNamespace(fit_=object(), dim_=2, coefficients=coefficients,
+                          cycle_=SimpleNamespace(shape=lambda phi: np.zeros(np.shape(phi) + (2,))),
+                          phase_bins_=np.zeros(8), smoothing_order_=0, ridge_=0.0, min_eigenvalue_=-0.03)
+    with pytest.warns(UserWarning, match="not positive definite"):
+        cost = PowerLawCost(reg, exponent=3.0)
+    grid = np.linspace(0, 2 * np.pi, 64, endpoint=False)
+    assert cost.projection_["projected_phases"] == int(np.sum(-0.01 + 0.02 * np.cos(grid) < 1e-3))
+    assert cost.projection_["min_eigenvalue"] == pytest.approx(-0.03, abs=1e-4)
+    M = cost.metric(np.zeros((64, 2)), grid)
+    assert np.linalg.eigvalsh(M).min() >= 1e-3 * (1 - 1e-12)
+    kept = -0.01 + 0.02 * np.cos(grid) >= 1e-3
+    assert np.allclose(M[kept, 1, 1], (-0.01 + 0.02 * np.cos(grid))[kept])  # positive definite phases unchanged
+    assert cost.to_dict()["power_exponent"] == {"value": 3.0, "fitted": False}
+
+
+def test_measured_cost_is_time_at_unit_power(ideal, frame):
+    # a constant power P0 over a cycle of duration T costs P0^(1/k) T
+    table, model = ideal
+    base = measured_cycles(table, model.phase_, "x", SimpleNamespace(exponent=3.0), source="power")
+    constant = frame.copy()
+    constant["power"] = 8.0
+    const = from_frame(constant)
+    cycles = measured_cycles(const, model.phase_, "x", SimpleNamespace(exponent=3.0), source="power")
+    t = table.times()
+    starts = np.flatnonzero(np.diff(np.floor(model.phase_ / (2 * np.pi))) > 0) + 1
+    assert np.allclose(cycles.cost, 2.0 * np.diff(t[starts]))  # 8^(1/3) = 2
+    assert np.allclose(cycles.displacement, base.displacement)
+
+
+def test_measured_efficiency_under_a_hypothesis_uses_the_shape_velocities(ideal):
+    # identity cost: the cycle cost is the integral of |r_dot| dt, not of sqrt(P)
+    table, model = ideal
+    cycles = measured_cycles(table, model.phase_, "x", IdentityCost(2), source="cost")
+    speed = np.linalg.norm(table.shape_velocities(), axis=1)
+    t = table.times()
+    cum = np.concatenate([[0.0], np.cumsum(0.5 * (speed[1:] + speed[:-1]) * np.diff(t))])
+    starts = np.flatnonzero(np.diff(np.floor(model.phase_ / (2 * np.pi))) > 0) + 1
+    assert np.allclose(cycles.cost, np.diff(cum[starts]))
+    power_based = measured_cycles(table, model.phase_, "x", IdentityCost(2), source="power")
+    assert abs(power_based.efficiency / cycles.efficiency - 1) > 0.1
+    with pytest.raises(ValueError, match="source"):
+        measured_cycles(table, model.phase_, "x", IdentityCost(2), source="both")
+
+
+def test_separate_ridge_metric_matches_the_swimmer_metric_along_the_cycle(ideal):
+    # independent truth: the simulated swimmer's own M(theta(phi)); the fitted layout is eq. 24's
+    from gaitlab.metric import SeparateRidgeMetricRegression
+
+    table, model = ideal
+    reg = SeparateRidgeMetricRegression(backfit=1).fit(model.phase_, table.shapes(), table.shape_velocities(),
+                                                       table.power(), model.cycle_)
+    phi = np.linspace(0, 2 * np.pi, 16, endpoint=False)
+    M_true = Swimmer(3).metric(model.cycle_.shape(phi))
+    M = reg.coefficients(phi).M
+    assert np.linalg.norm(M - M_true) / np.linalg.norm(M_true) < 0.02
+    predicted = reg.predict(model.phase_, table.shapes(), table.shape_velocities())
+    assert np.allclose(table.power() - predicted, reg.residuals_, atol=1e-9 * np.abs(table.power()).max())
+    assert reg.dm_ridge_ >= 0 and set(reg.signal_to_noise_) == {"M", "dM"}
+
+
+def test_separate_ridge_metric_of_a_constant_quadratic_power_has_no_shape_derivative(ideal):
+    from gaitlab.metric import SeparateRidgeMetricRegression
+
+    table, model = ideal
+    M0 = np.array([[2.0, 0.3], [0.3, 1.0]])
+    rdot = table.shape_velocities()
+    power = np.einsum("ni,ij,nj->n", rdot, M0, rdot)
+    reg = SeparateRidgeMetricRegression().fit(model.phase_, table.shapes(), rdot, power, model.cycle_)
+    co = reg.coefficients(np.linspace(0, 2 * np.pi, 8, endpoint=False))
+    assert np.allclose(co.M, M0, atol=1e-3 * np.abs(M0).max())
+    assert np.abs(co.dM).max() < 1e-3
