@@ -176,8 +176,8 @@ class OptimizationRequest(Strict):
     on_convergence: Literal["hold", "explore"] = Field(
         DEFAULTS.on_convergence, description="once converged: hold (command the best gait from then on) or "
                                              "explore (keep stepping)")
-    exploration: ExplorationSpec | None = Field(DEFAULTS.exploration, description="designed exploration added to "
-                                                "every commanded gait; null: none")
+    exploration: ExplorationSpec | None = Field(
+        DEFAULTS.exploration, description="designed exploration added to every commanded gait; null: none")
     simulate: bool = Field(False, description="run the whole loop on the built-in simulator as a job")
     iterations: int = Field(_library_default(_RUN, "iterations"), ge=1, le=500, description="simulate: trials")
     cycles: int = Field(_library_default(_RUN, "cycles"), ge=1, le=1000, description="simulate: cycles per trial")

@@ -210,7 +210,8 @@ def test_every_optimizer_setting_over_rest(keyed_server):
     from gaitlab.swimmer import Swimmer
 
     def documented(properties: dict, name: str, default) -> None:
-        assert properties[name]["default"] == (list(default) if isinstance(default, tuple) else default), name
+        # FastAPI's OpenAPI leaves a null default out: a missing default stands for None
+        assert properties[name].get("default") == (list(default) if isinstance(default, tuple) else default), name
         assert properties[name].get("description"), name
 
     signature = inspect.signature(GaitOptimizer).parameters
