@@ -18,8 +18,10 @@ The grid and CMA-ES see the measured efficiency of each trial with the body's tr
 (integral P^(1/k) dt, cycles cut on the commanded clock), so they are not handicapped by the exponent fit.
 
 Run: ``python -m benchmarks.bench_beyond_ideal [--cases ideal,k3,lag] [--links 3,9] [--seeds 0,1,2,3]
-[--methods gaitlab,grid,cma] [--table-only] [--optima] [--diagnose] [--write]`` (``--optima`` computes the missing true optima,
-minutes of CPU for a 9-link modified body; without it the table uses benchmarks/beyond_ideal_optima.json) (one worker process: gaitlab.studies.experiments.make_executor).
+[--methods gaitlab,grid,cma] [--table-only] [--optima] [--diagnose] [--write]``
+(``--optima`` computes the missing true optima,
+minutes of CPU for a 9-link modified body; without it the table uses benchmarks/beyond_ideal_optima.json)
+(one worker process: gaitlab.studies.experiments.make_executor).
 """
 
 from __future__ import annotations
@@ -36,6 +38,7 @@ from types import SimpleNamespace
 
 import numpy as np
 
+from benchmarks.results import publish
 from gaitlab.bodies import Body, Departures
 from gaitlab.efficiency import cycle_phases, measured_cycles
 from gaitlab.gaits import Gait, parse_gait_spec
@@ -44,8 +47,6 @@ from gaitlab.studies.baselines import DEFAULTS, cma_es
 from gaitlab.studies.simulated import cached_true_optimum, run_simulated_optimization, trial_seed
 from gaitlab.swimmer import Swimmer
 from gaitlab.table import from_frame
-
-from benchmarks.results import publish
 
 RUNS = Path(__file__).with_name("beyond_ideal_runs.jsonl")
 DIAGNOSTIC = RUNS.with_name("beyond_ideal_diagnostic.json")
@@ -56,8 +57,11 @@ CASES = {
     "k3": ("power exponent 3 (quadratic drag), exponent fitted", Departures(drag_exponent=3.0), 0.9),
     "lag": ("inertia: body lag 0.1 cycle", Departures(lag_cycles=0.1), 0.9),
     # designed exploration for the simulator loop: the same body probed by slower exploration noise
-    "lag-slow": ("body lag 0.1 cycle, exploration noise correlation 0.5 cycle",
-                 Departures(lag_cycles=0.1, noise_correlation_cycles=0.5), 0.9),
+    "lag-slow": (
+        "body lag 0.1 cycle, exploration noise correlation 0.5 cycle",
+        Departures(lag_cycles=0.1, noise_correlation_cycles=0.5),
+        0.9,
+    ),
 }
 TARGETS = {"ideal": {9: 0.95}, "k3": {3: 0.9, 9: 0.9}, "lag": {3: 0.9, 9: 0.9}, "lag-slow": {3: 0.9, 9: 0.9}}
 GRID_AMPLITUDES = np.linspace(0.3, 1.5, 5)
@@ -79,13 +83,23 @@ class _Trials:
     """One noisy 30-cycle trial of a gait, measured as a model-free user measures it (true exponent k)."""
 
     def __init__(self, links: int, departures: Departures, parameterization, seed: int):
-        self.swimmer, self.departures, self.parameterization, self.seed = Swimmer(links), departures, parameterization, seed
+        self.swimmer, self.departures, self.parameterization, self.seed = (
+            Swimmer(links),
+            departures,
+            parameterization,
+            seed,
+        )
         self.cost = SimpleNamespace(exponent=departures.drag_exponent)
         self.count = 0
 
     def __call__(self, params) -> float:
-        frame = simulate(self.swimmer, Gait(self.parameterization, np.asarray(params, dtype=float)), CYCLES,
-                         seed=trial_seed(self.seed, self.count), departures=self.departures)
+        frame = simulate(
+            self.swimmer,
+            Gait(self.parameterization, np.asarray(params, dtype=float)),
+            CYCLES,
+            seed=trial_seed(self.seed, self.count),
+            departures=self.departures,
+        )
         self.count += 1
         table = from_frame(frame)
         phase = table.times() * frame.attrs["gaitlab"]["phase_rate"]
@@ -111,29 +125,41 @@ def _run_cell(cell: dict) -> dict:
     t0 = time.process_time()
     out = dict(cell)
     if method == "gaitlab":
-        result = run_simulated_optimization(links, start, iterations=TRIALS, cycles=CYCLES, seed=seed, step="trust",
-                                            cost="measured", departures=departures, optimum=False).to_dict()
+        result = run_simulated_optimization(
+            links,
+            start,
+            iterations=TRIALS,
+            cycles=CYCLES,
+            seed=seed,
+            step="trust",
+            cost="measured",
+            departures=departures,
+            optimum=False,
+        ).to_dict()
         hist = result["history"]
         first = next((h["iteration"] for h in hist if h.get("converged")), None)
-        out.update(final=result["final"]["true_efficiency"], proposal=result["proposal"]["true_efficiency"],
-                   best_measured=result["best_measured"]["true_efficiency"], converged_at=first,
-                   best_trials=result["final"]["trials"],
-                   exponents=[(h.get("power_exponent") or {}).get("value") for h in hist],
-                   true_by_trial=[h["true_efficiency"] for h in hist])
+        out.update(
+            final=result["final"]["true_efficiency"],
+            proposal=result["proposal"]["true_efficiency"],
+            best_measured=result["best_measured"]["true_efficiency"],
+            converged_at=first,
+            best_trials=result["final"]["trials"],
+            exponents=[(h.get("power_exponent") or {}).get("value") for h in hist],
+            true_by_trial=[h["true_efficiency"] for h in hist],
+        )
     elif method == "grid":
         parameterization, _ = parse_gait_spec(start, links - 1)
         measure = _Trials(links, departures, parameterization, seed)
         points = [(a, w) for a in GRID_AMPLITUDES for w in GRID_WAVES]
         gaits = [parse_gait_spec(f"serpenoid:{a},{w}", links - 1)[1] for a, w in points]
         first = np.array([measure(p) for p in gaits])
-        top = np.argsort(first)[::-1][:TRIALS - len(gaits)]
+        top = np.argsort(first)[::-1][: TRIALS - len(gaits)]
         pooled = first.copy()
         for i in top:
             pooled[i] = 0.5 * (first[i] + measure(gaits[i]))
         pick = int(np.argmax(np.where(np.isin(np.arange(len(gaits)), top), pooled, -np.inf)))
         truths = [_truth(body, parameterization, p) for p in gaits]
-        out.update(final=truths[pick], grid_point=list(points[pick]), grid_ceiling=max(truths),
-                   trials=measure.count)
+        out.update(final=truths[pick], grid_point=list(points[pick]), grid_ceiling=max(truths), trials=measure.count)
     elif method == "cma":
         parameterization, p0 = parse_gait_spec(start, links - 1)
         measure = _Trials(links, departures, parameterization, seed)
@@ -166,10 +192,11 @@ def gradient_diagnostic(links: int = 9, seeds: int = 4) -> list[str]:
     swimmer = Swimmer(links)
     par, p0 = parse_gait_spec("serpenoid:0.6,-1", links - 1)
     truth = efficiency_and_gradient(swimmer, par, p0, "x", SAMPLES).gradient
-    variants = {"measured, joint ridge": dict(cost="measured", metric=MetricRegression(), power_exponent=2.0),
-                "measured, dM own ridge": dict(cost="measured", metric=SeparateRidgeMetricRegression(),
-                                               power_exponent=2.0),
-                "true cost (swimmer)": dict(cost="swimmer")}
+    variants = {
+        "measured, joint ridge": dict(cost="measured", metric=MetricRegression(), power_exponent=2.0),
+        "measured, dM own ridge": dict(cost="measured", metric=SeparateRidgeMetricRegression(), power_exponent=2.0),
+        "true cost (swimmer)": dict(cost="swimmer"),
+    }
     cosines: dict = {name: [] for name in variants}
     for seed in range(seeds):
         table = from_frame(simulate(swimmer, Gait(par, p0), CYCLES, seed=seed))
@@ -222,7 +249,7 @@ def optima(keys: set) -> dict:
 
     missing = [k for k in sorted(keys) if f"{k[0]}/{k[1]}" not in known]
     with make_executor("local:1") as pool:
-        for k, value in zip(missing, pool.map(_optimum, [{"case": k[0], "links": k[1]} for k in missing])):
+        for k, value in zip(missing, pool.map(_optimum, [{"case": k[0], "links": k[1]} for k in missing]), strict=True):
             known = {**(json.loads(path.read_text()) if path.is_file() else {}), **known, f"{k[0]}/{k[1]}": value}
             path.write_text(json.dumps(known, indent=1))
     return known
@@ -240,11 +267,15 @@ def table(write: bool, diagnosis: list[str] | None = None) -> str:
         opt = ceiling.get(f"{OPTIMUM_OF.get(case, case)}/{links}")
         if opt is None:  # not computed: absolute efficiencies (the row says so)
             opt = 1.0
-        recs = {m: sorted([r for (c, l, _, mm), r in done.items() if (c, l, mm) == (case, links, m)],
-                          key=lambda r: r["seed"]) for m in ("gaitlab", "grid", "cma")}
+        recs = {
+            m: sorted(
+                [r for (c, l, _, mm), r in done.items() if (c, l, mm) == (case, links, m)], key=lambda r: r["seed"]
+            )
+            for m in ("gaitlab", "grid", "cma")
+        }
         g = recs["gaitlab"]
 
-        def frac(rs, key="final"):
+        def frac(rs, key="final", opt=opt):
             return [r[key] / opt for r in rs]
 
         def cell(values):
@@ -256,19 +287,22 @@ def table(write: bool, diagnosis: list[str] | None = None) -> str:
         conv = [r["converged_at"] for r in g]
         ks = [np.median([k for k in r["exponents"] if k is not None]) for r in g if any(r["exponents"])]
         rows.append(
-            f"| {links} | {CASES[case][0]} | {'not computed (absolute values)' if opt == 1.0 else f'{opt:.4f}'} | {len(g)} ({seeds}) | {cell(frac(g))} | "
+            f"| {links} | {CASES[case][0]} | {'not computed (absolute values)' if opt == 1.0 else f'{opt:.4f}'} "
+            f"| {len(g)} ({seeds}) | {cell(frac(g))} | "
             f"{cell(frac(g, 'proposal'))} | {cell(frac(g, 'best_measured'))} | {cell(keep)} | "
             f"{cell(frac(recs['grid']))} | {cell(frac(recs['cma']))} | "
             f"{'-' if target is None else f'>= {target:g}'} | {conv} | "
             f"{'-' if not ks else ', '.join(f'{k:.3f}' for k in ks)} | "
-            f"{np.mean([r['cpu_s'] for r in g]) if g else float('nan'):.0f} |")
+            f"{np.mean([r['cpu_s'] for r in g]) if g else float('nan'):.0f} |"
+        )
     lines = [
         "## Beyond the ideal swimmer",
         "",
         f"Measured {datetime.date.today().isoformat()} on {platform.machine()} ({os.cpu_count()} cores, shared by "
         f"several sessions; Python {platform.python_version()}) by `python -m benchmarks.bench_beyond_ideal "
         "--write` (cells in benchmarks/beyond_ideal_runs.jsonl, one worker). Issue 14's targets: "
-        f"{TRIALS} trials x {CYCLES} cycles from pair starts ({', '.join(f'{k} links {v}' for k, v in STARTS.items())}), "
+        f"{TRIALS} trials x {CYCLES} cycles from pair starts "
+        f"({', '.join(f'{k} links {v}' for k, v in STARTS.items())}), "
         "every efficiency the modified body's noise-free true efficiency in its own cost (integral P^(1/k) dt) "
         "as a fraction of the modified body's true optimum (cached_true_optimum, ellipse + bumps). gaitlab = "
         "GaitOptimizer's defaults (trust step, measured cost with the exponent fitted per trial, `final` = "
@@ -285,13 +319,26 @@ def table(write: bool, diagnosis: list[str] | None = None) -> str:
         "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
         *rows,
         "",
-        *[f"Failed cell: {r['case']}, {r['links']} links, seed {r['seed']}, {r['method']}: {r['error']}"
-          + (f" (after {r['cpu_s']:.0f} s CPU)." if r.get("cpu_s") is not None else ".") for r in failed],
+        *[
+            f"Failed cell: {r['case']}, {r['links']} links, seed {r['seed']}, {r['method']}: {r['error']}"
+            + (f" (after {r['cpu_s']:.0f} s CPU)." if r.get("cpu_s") is not None else ".")
+            for r in failed
+        ],
         "",
-        *(["What limits the measured cost at 9 links (`--diagnose`): cosine between the fitted model's "
-           "efficiency gradient and the true gradient at one gait (serpenoid A = 0.6, one wave head to tail), "
-           "one 30-cycle trial per seed (seeds 0-3):", "", "| model cost | cosine per seed | mean |", "|---|---|---|",
-           *diagnosis, ""] if diagnosis else []),
+        *(
+            [
+                "What limits the measured cost at 9 links (`--diagnose`): cosine between the fitted model's "
+                "efficiency gradient and the true gradient at one gait (serpenoid A = 0.6, one wave head to tail), "
+                "one 30-cycle trial per seed (seeds 0-3):",
+                "",
+                "| model cost | cosine per seed | mean |",
+                "|---|---|---|",
+                *diagnosis,
+                "",
+            ]
+            if diagnosis
+            else []
+        ),
         "Measurement noise 0.03 rad at 30 samples per cycle: not run (the simulator's measurement-noise option "
         "belongs to branch `consistency` and is not on main).",
         "",
@@ -312,6 +359,13 @@ if __name__ == "__main__":
     methods = _arg("methods", ["gaitlab", "grid", "cma"])
     if "--table-only" not in sys.argv:
         # seed-major order: an interrupted run still has every case at its first seeds
-        run([{"case": c, "links": n, "seed": s, "method": m} for n in links for s in seeds for c in cases
-             for m in methods])
+        run(
+            [
+                {"case": c, "links": n, "seed": s, "method": m}
+                for n in links
+                for s in seeds
+                for c in cases
+                for m in methods
+            ]
+        )
     table("--write" in sys.argv, gradient_diagnostic() if "--diagnose" in sys.argv else _diagnosis_rows())

@@ -74,9 +74,16 @@ def run(links: int, cycles: int, seed: int, model_options: dict | None = None, *
     true_eff = opt.efficiency(swimmer, par, p, "x", SAMPLES)
     xi = table.body_velocities()
     pred = model.predict(model.phase_, table.shapes(), table.shape_velocities())[0]
-    return {"gradient": ev.gradient, "amplitude": amplitude, "eff_error": (model_eff - true_eff) / true_eff,
-            "cpu": cpu, "ridge": model.connection_.ridge_, "bins": model.connection_.phase_bins_.size,
-            "order": model.connection_.smoothing_order_, "rms_xi": float(np.sqrt(np.mean((pred - xi) ** 2)))}
+    return {
+        "gradient": ev.gradient,
+        "amplitude": amplitude,
+        "eff_error": (model_eff - true_eff) / true_eff,
+        "cpu": cpu,
+        "ridge": model.connection_.ridge_,
+        "bins": model.connection_.phase_bins_.size,
+        "order": model.connection_.smoothing_order_,
+        "rms_xi": float(np.sqrt(np.mean((pred - xi) ** 2))),
+    }
 
 
 NOISE = dict(samples_per_cycle=30, shape_noise=0.03, pose_noise=(0.003, 0.003, 0.03))
@@ -102,28 +109,39 @@ def noise_run(cycles: int, seed: int, noisy: bool, model_options: dict) -> dict:
     shapes = par0.shapes(popt, ev.phi)
     amplitude = float(np.sum(ev.field * (shapes - shapes.mean(0))) * (2 * np.pi / SAMPLES))
     pred = model.connection_.predict(model.phaser_.transform(test), test.shapes(), test.shape_velocities())
-    return {"gradient": ev.gradient, "amplitude": amplitude,
-            "heldout_rms": float(np.sqrt(np.mean((pred - truth) ** 2))),
-            "sigma": None if model.shape_noise_ is None else float(np.mean(model.shape_noise_))}
+    return {
+        "gradient": ev.gradient,
+        "amplitude": amplitude,
+        "heldout_rms": float(np.sqrt(np.mean((pred - truth) ** 2))),
+        "sigma": None if model.shape_noise_ is None else float(np.mean(model.shape_noise_)),
+    }
 
 
 def bench_noise(cycles_list: tuple, seeds: int) -> list[str]:
-    lines = ["| cycles | recording | fit | gradient mean/SE: rms over params | max | along amplitude | held-out "
-             "body-velocity RMS error | vs clean recording | shape noise used (rad) |", "|---|---|---|---|---|---|---|---|---|"]
+    lines = [
+        "| cycles | recording | fit | gradient mean/SE: rms over params | max | along amplitude | held-out "
+        "body-velocity RMS error | vs clean recording | shape noise used (rad) |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
     for cycles in cycles_list:
         base = None
-        for label, noisy, options in (("clean", False, {}), ("tracked", True, {}),
-                                      ("tracked", True, {"shape_noise": 0.03}),
-                                      ("tracked", True, {"shape_noise": "estimate"})):
+        for label, noisy, options in (
+            ("clean", False, {}),
+            ("tracked", True, {}),
+            ("tracked", True, {"shape_noise": 0.03}),
+            ("tracked", True, {"shape_noise": "estimate"}),
+        ):
             rows = [noise_run(cycles, 2000 + s, noisy, options) for s in range(seeds)]
             z = _z([r["gradient"] for r in rows])
             err = float(np.mean([r["heldout_rms"] for r in rows]))
             base = err if base is None else base
             fit = "least squares" if not options else f"errors in variables, shape_noise={options['shape_noise']}"
             sig = rows[0]["sigma"]
-            lines.append(f"| {cycles} | {label} | {fit} | {np.sqrt(np.mean(z ** 2)):.2f} | {np.abs(z).max():.1f} | "
-                         f"{_z([r['amplitude'] for r in rows]):+.2f} | {err:.4f} | {err / base:.2f} | "
-                         f"{'' if sig is None else f'{sig:.4f}'} |")
+            lines.append(
+                f"| {cycles} | {label} | {fit} | {np.sqrt(np.mean(z**2)):.2f} | {np.abs(z).max():.1f} | "
+                f"{_z([r['amplitude'] for r in rows]):+.2f} | {err:.4f} | {err / base:.2f} | "
+                f"{'' if sig is None else f'{sig:.4f}'} |"
+            )
             print(lines[-1], flush=True)
     return lines
 
@@ -137,24 +155,34 @@ def summary(rows: list[dict]) -> dict:
     g = np.array([r["gradient"] for r in rows])
     z = _z(g)
     eff = np.array([r["eff_error"] for r in rows])
-    return {"z_rms": float(np.sqrt(np.mean(z ** 2))), "z_max": float(np.abs(z).max()),
-            "z_amp": float(_z([r["amplitude"] for r in rows])),
-            "eff_bias": float(eff.mean()), "eff_se": float(eff.std(ddof=1) / np.sqrt(len(eff))),
-            "cpu": float(np.mean([r["cpu"] for r in rows])), "ridge": sorted({r["ridge"] for r in rows}),
-            "bins": rows[0]["bins"], "order": int(np.median([r["order"] for r in rows]))}
+    return {
+        "z_rms": float(np.sqrt(np.mean(z**2))),
+        "z_max": float(np.abs(z).max()),
+        "z_amp": float(_z([r["amplitude"] for r in rows])),
+        "eff_bias": float(eff.mean()),
+        "eff_se": float(eff.std(ddof=1) / np.sqrt(len(eff))),
+        "cpu": float(np.mean([r["cpu"] for r in rows])),
+        "ridge": sorted({r["ridge"] for r in rows}),
+        "bins": rows[0]["bins"],
+        "order": int(np.median([r["order"] for r in rows])),
+    }
 
 
 def bench_lengths(grid: dict, seeds: dict) -> list[str]:
-    lines = ["| links | cycles | seeds | gradient mean/SE: rms over params | max | along amplitude | model eff. of fitted "
-             "cycle / true - 1 (mean +- SE) | bins, Fourier order, ridge | CPU s per fit |",
-             "|---|---|---|---|---|---|---|---|---|"]
+    lines = [
+        "| links | cycles | seeds | gradient mean/SE: rms over params | max | along amplitude | model eff. of fitted "
+        "cycle / true - 1 (mean +- SE) | bins, Fourier order, ridge | CPU s per fit |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
     for links, lengths in grid.items():
         for cycles in lengths:
             rows = [run(links, cycles, 1000 + s) for s in range(seeds[links])]
             s = summary(rows)
-            lines.append(f"| {links} | {cycles} | {len(rows)} | {s['z_rms']:.2f} | {s['z_max']:.1f} | "
-                         f"{s['z_amp']:+.2f} | {s['eff_bias']:+.5f} +- {s['eff_se']:.5f} | {s['bins']}, {s['order']}, "
-                         f"{'/'.join(f'{v:g}' for v in s['ridge'])} | {s['cpu']:.2f} |")
+            lines.append(
+                f"| {links} | {cycles} | {len(rows)} | {s['z_rms']:.2f} | {s['z_max']:.1f} | "
+                f"{s['z_amp']:+.2f} | {s['eff_bias']:+.5f} +- {s['eff_se']:.5f} | {s['bins']}, {s['order']}, "
+                f"{'/'.join(f'{v:g}' for v in s['ridge'])} | {s['cpu']:.2f} |"
+            )
             print(lines[-1], flush=True)
     return lines
 
@@ -165,8 +193,11 @@ def bench_replicates(repeats: int) -> list[str]:
 
     frame = simulate(Swimmer(9), accuracy_gait(9), 30, seed=1)
     (table,) = validate(frame, frame.attrs["gaitlab"]).trials()
-    lines = ["| cost | LocalModel.fit CPU s (median) | 200 replicates CPU s | 40 replicate efficiency + gradient "
-             "evaluations CPU s |", "|---|---|---|---|"]
+    lines = [
+        "| cost | LocalModel.fit CPU s (median) | 200 replicates CPU s | 40 replicate efficiency + gradient "
+        "evaluations CPU s |",
+        "|---|---|---|---|",
+    ]
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         LocalModel(cost="swimmer").fit(table)  # warm-up
@@ -195,35 +226,54 @@ def main() -> None:
     ap.add_argument("--speed", action="store_true", help="only the replicate timing (## Local model replicates)")
     args = ap.parse_args()
     if args.speed:
-        publish("Local model replicates", [
-            "## Local model replicates", "",
-            f"machine: {platform.machine()}, {os.cpu_count()} cores (shared), python {platform.python_version()}, "
-            f"{time.strftime('%Y-%m-%d', time.gmtime())}; `python -m benchmarks.bench_consistency --speed`", "",
-            "9 links, 30 cycles x 200 samples (sec. 6.3 serpenoid), process CPU time in one process (other jobs "
-            "were running on the machine). Replicates: `LocalModel.replicates` (per-cycle sufficient "
-            "statistics, one step of the reweighted normal equations; no refit).", ""] + bench_replicates(3), args.write)
+        publish(
+            "Local model replicates",
+            [
+                "## Local model replicates",
+                "",
+                f"machine: {platform.machine()}, {os.cpu_count()} cores (shared), python {platform.python_version()}, "
+                f"{time.strftime('%Y-%m-%d', time.gmtime())}; `python -m benchmarks.bench_consistency --speed`",
+                "",
+                "9 links, 30 cycles x 200 samples (sec. 6.3 serpenoid), process CPU time in one process (other jobs "
+                "were running on the machine). Replicates: `LocalModel.replicates` (per-cycle sufficient "
+                "statistics, one step of the reweighted normal equations; no refit).",
+                "",
+            ]
+            + bench_replicates(3),
+            args.write,
+        )
         return
     grid = {3: (30, 120, 480), 9: (30, 120, 480)}
     seeds = {3: 10, 9: 5}
     if args.quick:
         grid, seeds = {3: (30, 120), 9: (30,)}, {3: 4, 9: 3}
-    lines = ["## Estimator consistency", "",
-             f"machine: {platform.machine()}, {os.cpu_count()} cores, python {platform.python_version()}, "
-             f"{time.strftime('%Y-%m-%d', time.gmtime())}; `python -m benchmarks.bench_consistency`", "",
-             "At the true optimum (`cached_true_optimum`: `pair:0,1` at 3 links, `pair:1,6` at 9 links), default "
-             "process noise, 200 samples per cycle, cost hypothesis `swimmer`. Gradient: of the commanded (optimal) "
-             "gait in its own parameters under the fitted model, truth 0; 'mean/SE' is its mean over seeds over the "
-             "standard error of that mean, per parameter (rms and max over the parameters; pure noise gives rms "
-             "about 1.1-1.3 with these few seeds) and along the gait's amplitude. Efficiency: model efficiency of "
-             "the fitted cycle over the swimmer's efficiency of the same cycle.", ""]
+    lines = [
+        "## Estimator consistency",
+        "",
+        f"machine: {platform.machine()}, {os.cpu_count()} cores, python {platform.python_version()}, "
+        f"{time.strftime('%Y-%m-%d', time.gmtime())}; `python -m benchmarks.bench_consistency`",
+        "",
+        "At the true optimum (`cached_true_optimum`: `pair:0,1` at 3 links, `pair:1,6` at 9 links), default "
+        "process noise, 200 samples per cycle, cost hypothesis `swimmer`. Gradient: of the commanded (optimal) "
+        "gait in its own parameters under the fitted model, truth 0; 'mean/SE' is its mean over seeds over the "
+        "standard error of that mean, per parameter (rms and max over the parameters; pure noise gives rms "
+        "about 1.1-1.3 with these few seeds) and along the gait's amplitude. Efficiency: model efficiency of "
+        "the fitted cycle over the swimmer's efficiency of the same cycle.",
+        "",
+    ]
     if not args.noise_only:
         lines += bench_lengths(grid, seeds) + ["", NOTES_LENGTHS]
-    lines += ["", "### Measurement (tracking) noise", "",
-              "3-link optimum at 30 samples per cycle; 'tracked' adds white noise of 0.03 rad on the shapes and "
-              "(0.003, 0.003, 0.03) on x, y, theta (`simulate(shape_noise=, pose_noise=)`), velocities then "
-              "estimated from the positions; 'clean' is the same simulation without it. Held-out error: the "
-              "model of trial 0 predicting trial 1's body velocity from its recorded shapes, against its "
-              "noise-free body velocity.", ""]
+    lines += [
+        "",
+        "### Measurement (tracking) noise",
+        "",
+        "3-link optimum at 30 samples per cycle; 'tracked' adds white noise of 0.03 rad on the shapes and "
+        "(0.003, 0.003, 0.03) on x, y, theta (`simulate(shape_noise=, pose_noise=)`), velocities then "
+        "estimated from the positions; 'clean' is the same simulation without it. Held-out error: the "
+        "model of trial 0 predicting trial 1's body velocity from its recorded shapes, against its "
+        "noise-free body velocity.",
+        "",
+    ]
     lines += bench_noise((120,) if args.quick else (120, 480), 4 if args.quick else 8) + ["", NOTES_NOISE]
     publish("Estimator consistency", lines, args.write)
 

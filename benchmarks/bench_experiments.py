@@ -64,8 +64,13 @@ def tune(executor: str = "local:1", previous: dict[str, Any] | None = None) -> d
     already measured in ``previous`` (an earlier tune()) are kept, not run again."""
     rows = [r for r in (previous or {}).get("rows", []) if r["gains"] in GRID[r["method"]]]
     known = {(r["method"], json.dumps(r["gains"], sort_keys=True)) for r in rows}
-    jobs = [(m, g, s) for m in METHODS for g in GRID[m] for s in TUNE_SEEDS
-            if (m, json.dumps(g, sort_keys=True)) not in known]
+    jobs = [
+        (m, g, s)
+        for m in METHODS
+        for g in GRID[m]
+        for s in TUNE_SEEDS
+        if (m, json.dumps(g, sort_keys=True)) not in known
+    ]
     started = time.perf_counter()
     with experiments.make_executor(executor) as pool:
         out = list(pool.map(_tune_one, jobs))
@@ -105,8 +110,15 @@ def walltime(repeats: int = 3) -> dict[str, Any]:
     from distributed import LocalCluster
 
     specs = experiments.study_specs(WALL_STUDY, runs=WALL_RUNS, iterations=WALL_ITERATIONS)
-    timings: dict[str, Any] = {"runs": len(specs), "iterations": WALL_ITERATIONS, "links": specs[0].links,
-                               "local:2": [], "dask": [], "run_seconds_local": [], "run_seconds_dask": []}
+    timings: dict[str, Any] = {
+        "runs": len(specs),
+        "iterations": WALL_ITERATIONS,
+        "links": specs[0].links,
+        "local:2": [],
+        "dask": [],
+        "run_seconds_local": [],
+        "run_seconds_dask": [],
+    }
     identical = True
     with tempfile.TemporaryDirectory() as tmp:
         t = time.perf_counter()
@@ -123,7 +135,8 @@ def walltime(repeats: int = 3) -> dict[str, Any]:
                 timings["run_seconds_local"].append(sum(r["wall_seconds"] for r in local))
                 timings["run_seconds_dask"].append(sum(r["wall_seconds"] for r in remote))
                 identical &= all(
-                    a["cost"] == b["cost"] and a["final_params"] == b["final_params"] for a, b in zip(local, remote, strict=True)
+                    a["cost"] == b["cost"] and a["final_params"] == b["final_params"]
+                    for a, b in zip(local, remote, strict=True)
                 )
         t = time.perf_counter()
         experiments.run_specs(specs[:1], Path(tmp) / "serial", executor="local:1")
@@ -136,20 +149,23 @@ def walltime_table(w: dict[str, Any]) -> str:
     def cell(values: list[float]) -> str:
         return f"{min(values):.1f} s (all: {', '.join(f'{v:.1f}' for v in values)})"
 
-    return "\n".join([
-        f"Study: `{WALL_STUDY}`, {w['links']} links, {w['runs']} runs x {w['iterations']} trials x 30 cycles, "
-        f"2 workers each, {len(w['dask'])} alternating repeats (results identical across executors: "
-        + ("yes" if w["identical"] else "**no**") + ").",
-        "",
-        "| executor | study wall time (best, all repeats) | sum of per-run wall times (best) "
-        "| runs / minute (best) |",
-        "|---|---|---|---|",
-        f"| `local:2` (process pool, started per study) | {cell(w['local:2'])} "
-        f"| {min(w['run_seconds_local']):.1f} s | {60 * w['runs'] / min(w['local:2']):.1f} |",
-        f"| `dask://` 2-worker LocalCluster (started once, {w['dask_startup']:.1f} s) | {cell(w['dask'])} | "
-        f"{min(w['run_seconds_dask']):.1f} s | {60 * w['runs'] / min(w['dask']):.1f} |",
-        f"| one run alone (`local:1`, incl. pool start) | {w['one_run_serial']:.1f} s | | |",
-    ])
+    return "\n".join(
+        [
+            f"Study: `{WALL_STUDY}`, {w['links']} links, {w['runs']} runs x {w['iterations']} trials x 30 cycles, "
+            f"2 workers each, {len(w['dask'])} alternating repeats (results identical across executors: "
+            + ("yes" if w["identical"] else "**no**")
+            + ").",
+            "",
+            "| executor | study wall time (best, all repeats) | sum of per-run wall times (best) "
+            "| runs / minute (best) |",
+            "|---|---|---|---|",
+            f"| `local:2` (process pool, started per study) | {cell(w['local:2'])} "
+            f"| {min(w['run_seconds_local']):.1f} s | {60 * w['runs'] / min(w['local:2']):.1f} |",
+            f"| `dask://` 2-worker LocalCluster (started once, {w['dask_startup']:.1f} s) | {cell(w['dask'])} | "
+            f"{min(w['run_seconds_dask']):.1f} s | {60 * w['runs'] / min(w['dask']):.1f} |",
+            f"| one run alone (`local:1`, incl. pool start) | {w['one_run_serial']:.1f} s | | |",
+        ]
+    )
 
 
 # ---------------------------------------------------------------------------------------------- study tables
@@ -180,7 +196,11 @@ def trials_to(share: np.ndarray, level: float = 0.9) -> tuple[str, list[int | No
     ``level``, None if never; and a cell "mean (runs that reached it / runs)"."""
     reached = [int(np.argmax(row >= level)) if (row >= level).any() else None for row in share]
     hit = [k for k in reached if k is not None]
-    cell = f"{np.mean(hit):.1f} ({len(hit)}/{len(reached)} runs)" if hit else f"never in {share.shape[1] - 1} (0/{len(reached)})"
+    cell = (
+        f"{np.mean(hit):.1f} ({len(hit)}/{len(reached)} runs)"
+        if hit
+        else f"never in {share.shape[1] - 1} (0/{len(reached)})"
+    )
     return cell, reached
 
 
@@ -211,7 +231,8 @@ def baselines_table(directory: Path) -> tuple[str, dict[str, Any]]:
         f"{gamma_star:.4f} (COT {1 / gamma_star:.2f}). Efficiency is the noise-free efficiency of the gait each "
         "method recommends after n trials (mean +- sd over seeds).",
         "",
-        "| method | runs | " + " | ".join(f"after {n} trials" for n in checkpoints)
+        "| method | runs | "
+        + " | ".join(f"after {n} trials" for n in checkpoints)
         + " | final / optimum | ours / theirs after 10 / 30 trials | trials to 90 % of optimum | s per trial |",
         "|---|---|" + "---|" * len(checkpoints) + "---|---|---|---|",
     ]
@@ -223,17 +244,21 @@ def baselines_table(directory: Path) -> tuple[str, dict[str, Any]]:
         ratio = "" if m == "gaitlab" else f"{ours[10] / e[:, 10].mean():.1f}x / {ours[30] / e[:, 30].mean():.1f}x"
         cols = [_ms(e[:, min(n, e.shape[1] - 1)], 4) for n in checkpoints]
         lines.append(
-            f"| {m} | {len(e)} | " + " | ".join(cols)
+            f"| {m} | {len(e)} | "
+            + " | ".join(cols)
             + f" | {e[:, -1].mean() / gamma_star:.2f} | {ratio} | {to90} | {per_trial:.2f} |"
         )
         stats[m] = {"final": float(e[:, -1].mean()), "to90": reached}
     if any(m.endswith("-fourier") for m in methods):
         spec = runs[0]["spec"]
         ceiling = fourier_ceiling(spec["links"], spec["start"])
-        lines += ["", f"The first-order Fourier space's own true-model optimum from `{spec['start']}`: efficiency "
-                      f"{ceiling:.4f} ({ceiling / gamma_star:.3f} of the optimum above); the Fourier baselines end at "
-                      + " and ".join(f"{eff[m][:, -1].mean() / ceiling:.2f} ({m})" for m in methods if m.endswith("-fourier"))
-                      + " of it."]
+        lines += [
+            "",
+            f"The first-order Fourier space's own true-model optimum from `{spec['start']}`: efficiency "
+            f"{ceiling:.4f} ({ceiling / gamma_star:.3f} of the optimum above); the Fourier baselines end at "
+            + " and ".join(f"{eff[m][:, -1].mean() / ceiling:.2f} ({m})" for m in methods if m.endswith("-fourier"))
+            + " of it.",
+        ]
         stats["fourier_ceiling"] = ceiling
     return "\n".join(lines), stats
 
@@ -253,10 +278,11 @@ def three_link_table(directory: Path) -> tuple[str, dict[str, Any]]:
     lines = [
         f"{len(runs)} runs; 3 links (EllipseBumps, 66 parameters), 30 trials x 30 cycles, step rule `trust`. "
         f"Efficiency of the commanded gait as a share of the best true-model optimum over the starts "
-        f"(efficiency {best:.4f}, COT {1 / best:.2f}), mean +- sd over runs; \"local optimum\" is the COT where "
+        f'(efficiency {best:.4f}, COT {1 / best:.2f}), mean +- sd over runs; "local optimum" is the COT where '
         "the true-model search from that start ends.",
         "",
-        "| start | runs | local optimum COT | " + " | ".join(f"after {n} trial{'s' * (n > 1)}" for n in checkpoints)
+        "| start | runs | local optimum COT | "
+        + " | ".join(f"after {n} trial{'s' * (n > 1)}" for n in checkpoints)
         + " | final COT | trials to 90 % of the best |",
         "|---|---|---|" + "---|" * len(checkpoints) + "---|---|",
     ]
@@ -265,9 +291,11 @@ def three_link_table(directory: Path) -> tuple[str, dict[str, Any]]:
         members = [r for r in runs if r["spec"]["start"] == start]
         share = np.array([r["efficiency"] for r in members]) / best
         to90, reached = trials_to(share)
-        lines.append(f"| `{start}` | {len(members)} | {1 / local[start]:.2f} | "
-                     + " | ".join(_ms(share[:, min(n, share.shape[1] - 1)], 3) for n in checkpoints)
-                     + f" | {_ms(1 / (share[:, -1] * best), 2)} | {to90} |")
+        lines.append(
+            f"| `{start}` | {len(members)} | {1 / local[start]:.2f} | "
+            + " | ".join(_ms(share[:, min(n, share.shape[1] - 1)], 3) for n in checkpoints)
+            + f" | {_ms(1 / (share[:, -1] * best), 2)} | {to90} |"
+        )
         stats[start] = {"final_share": float(share[:, -1].mean()), "to90": reached}
     return "\n".join(lines), stats
 
@@ -286,9 +314,10 @@ def fig7_table(directory: Path) -> tuple[str, dict[str, Any]]:
     starts = sorted({r["spec"]["start"] for r in runs})
     ratio = final_cot * star  # COT / optimum COT
     lines = [
-        f"{len(runs)} of 84 runs finished ({len(starts)} of the 28 starts" + (f", {len(failed)} failed" if failed else "")
+        f"{len(runs)} of 84 runs finished ({len(starts)} of the 28 starts"
+        + (f", {len(failed)} failed" if failed else "")
         + "); 9 links, 30 trials x 30 cycles, step rule `trust`. COT of a run = 1 / its noise-free efficiency; "
-        "\"optimum\" is the true-model optimum from that run's start (optima.json).",
+        '"optimum" is the true-model optimum from that run\'s start (optima.json).',
         "",
         "| quantity | ours | paper (fig. 7) |",
         "|---|---|---|",
@@ -316,7 +345,8 @@ def fig9_table(directory: Path) -> tuple[str, dict[str, Any]]:
     star = _optimum(optima, runs[0]["spec"])
     levels = sorted({r["spec"]["noise_scale"] for r in runs})
     lines = [
-        f"{len(runs)} of the paper's 4 x 48 runs" + (f" ({len(failed)} failed)" if failed else "")
+        f"{len(runs)} of the paper's 4 x 48 runs"
+        + (f" ({len(failed)} failed)" if failed else "")
         + "; 9 links from `pair:1,6`, 60 trials x 30 cycles. True-model optimum "
         f"from this start: COT {1 / star:.2f}. Paper: final COT 7.3 +- 0.4 over all levels, mean 6.9 (low noise) "
         "to 7.7 (high noise), higher noise moving to larger, costlier gaits.",
@@ -341,20 +371,29 @@ def fig9_table(directory: Path) -> tuple[str, dict[str, Any]]:
     if len(levels) > 1 and len(runs) > 3:
         noise = np.array([r["spec"]["noise_scale"] for r in runs])
         trends = []
-        for name, values in (("cost", [r["cost"][-1] for r in runs]), ("displacement", [r["displacement"][-1] for r in runs]),
-                             ("COT", all_cot)):
-            (slope, _), cov = np.polyfit(noise, np.asarray(values, dtype=float), 1, cov="unscaled" if len(runs) < 5 else True)
+        for name, values in (
+            ("cost", [r["cost"][-1] for r in runs]),
+            ("displacement", [r["displacement"][-1] for r in runs]),
+            ("COT", all_cot),
+        ):
+            (slope, _), cov = np.polyfit(
+                noise, np.asarray(values, dtype=float), 1, cov="unscaled" if len(runs) < 5 else True
+            )
             trends.append(f"{name} {slope:+.4f} +- {np.sqrt(cov[0, 0]):.4f}")
-        lines.append("Linear trend of the final gait per unit of noise multiplier (least squares over runs, +- SE): "
-                     + "; ".join(trends) + ".")
+        lines.append(
+            "Linear trend of the final gait per unit of noise multiplier (least squares over runs, +- SE): "
+            + "; ".join(trends)
+            + "."
+        )
     return "\n".join(lines), stats
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("parts", nargs="*", choices=["tune", "walltime", "report"], default=[])
-    parser.add_argument("--studies", type=Path,
-                        help="directory holding baselines/, baselines3/, three-link/, fig7/, fig9/")
+    parser.add_argument(
+        "--studies", type=Path, help="directory holding baselines/, baselines3/, three-link/, fig7/, fig9/"
+    )
     parser.add_argument("--executor", default="local:1", help="executor of the gain sweep")
     parser.add_argument("--write", action="store_true", help="replace RESULTS.md ## Experiments")
     args = parser.parse_args(argv)
@@ -370,8 +409,13 @@ def main(argv: list[str] | None = None) -> int:
         if args.studies is None:
             parser.error("report needs --studies DIR")
         tables = {}
-        for name, fn in (("baselines", baselines_table), ("baselines3", baselines_table),
-                         ("three-link", three_link_table), ("fig7", fig7_table), ("fig9", fig9_table)):
+        for name, fn in (
+            ("baselines", baselines_table),
+            ("baselines3", baselines_table),
+            ("three-link", three_link_table),
+            ("fig7", fig7_table),
+            ("fig9", fig9_table),
+        ):
             if (args.studies / name).exists():
                 tables[name] = fn(args.studies / name)[0]
                 print(f"== {name}\n{tables[name]}\n")
@@ -394,8 +438,10 @@ def _fill(state: dict[str, Any]) -> dict[str, str]:
         "machine": state.get("machine", _machine()),
         "tune": tune_table(state["tune"]) if "tune" in state else missing,
         "walltime": walltime_table(state["walltime"]) if "walltime" in state else missing,
-        **{name.replace("-", "_"): tables.get(name, missing)
-           for name in ("baselines", "baselines3", "three-link", "fig7", "fig9")},
+        **{
+            name.replace("-", "_"): tables.get(name, missing)
+            for name in ("baselines", "baselines3", "three-link", "fig7", "fig9")
+        },
     }
 
 

@@ -44,14 +44,19 @@ def bench_fit_time(repeats: int) -> str:
         type(model.metric_)().fit(*args, table.power(), model.cycle_)
         stage["metric"].append(time.perf_counter() - t0)
     q = model.quality_
-    lines = ["| what | median s | min s |", "|---|---|---|",
-             f"| LocalModel.fit (9 links, 6001 samples, measured metric) | {np.median(times):.3f} | {np.min(times):.3f} |"]
+    lines = [
+        "| what | median s | min s |",
+        "|---|---|---|",
+        f"| LocalModel.fit (9 links, 6001 samples, measured metric) | {np.median(times):.3f} | {np.min(times):.3f} |",
+    ]
     lines += [f"| of which {k}.fit | {np.median(v):.3f} | {np.min(v):.3f} |" for k, v in stage.items()]
     lines.append("")
-    lines.append(f"connection: {q['connection']['phase_bins']} bins, window {q['connection']['window']:.2f} rad, "
-                 f"Fourier order {q['connection']['smoothing_order']}, ridge {q['connection']['ridge']:g}; "
-                 f"metric: {q['metric']['phase_bins']} bins, ridge {q['metric']['ridge']:g}, held-out R^2 "
-                 f"{q['metric_r2_heldout']:.4f}")
+    lines.append(
+        f"connection: {q['connection']['phase_bins']} bins, window {q['connection']['window']:.2f} rad, "
+        f"Fourier order {q['connection']['smoothing_order']}, ridge {q['connection']['ridge']:g}; "
+        f"metric: {q['metric']['phase_bins']} bins, ridge {q['metric']['ridge']:g}, held-out R^2 "
+        f"{q['metric_r2_heldout']:.4f}"
+    )
     return "\n".join(lines)
 
 
@@ -63,8 +68,7 @@ def _recovery(links: int, cycles: int, seed: int, ridge=None) -> tuple[float, fl
     sw = Swimmer(links)
     co = model.coefficients(PHI)
     A, dA = sw.connection(theta), sw.connection_derivative(theta)
-    return (float(np.linalg.norm(co.A - A) / np.linalg.norm(A)),
-            float(np.linalg.norm(co.dA - dA) / np.linalg.norm(dA)))
+    return (float(np.linalg.norm(co.A - A) / np.linalg.norm(A)), float(np.linalg.norm(co.dA - dA) / np.linalg.norm(dA)))
 
 
 def bench_recovery(seeds: int) -> str:
@@ -98,15 +102,19 @@ def bench_ridge(seeds: int) -> str:
                     chosen = model.connection_.ridge_
             rows.append((chosen, *out))
         rows = np.array(rows)
-        lines.append(f"| {cycles} | {', '.join(f'{c:g}' for c in rows[:, 0])} | {rows[:, 1].mean():.3e} | "
-                     f"{rows[:, 2].mean():.3e} |")
+        lines.append(
+            f"| {cycles} | {', '.join(f'{c:g}' for c in rows[:, 0])} | {rows[:, 1].mean():.3e} | "
+            f"{rows[:, 2].mean():.3e} |"
+        )
     return "\n".join(lines)
 
 
 def bench_metric() -> str:
     """Measured metric (eq. 24) against the swimmer's M, dM at the fitted cycle, 30 cycles, one seed."""
-    lines = ["| links | rel. error M | rel. error dM | cycle cost from M / true | S/N M | S/N dM | held-out R^2 power |",
-             "|---|---|---|---|---|---|---|"]
+    lines = [
+        "| links | rel. error M | rel. error dM | cycle cost from M / true | S/N M | S/N dM | held-out R^2 power |",
+        "|---|---|---|---|---|---|---|",
+    ]
     for links in (3, 9):
         (table,) = _trials(links, 30, seed=2)
         model = LocalModel().fit(table)
@@ -116,21 +124,26 @@ def bench_metric() -> str:
         M, dM = sw.metric(theta), sw.metric_derivative(theta)
         cost = [np.sqrt(np.clip(np.einsum("pi,pij,pj->p", tangent, m, tangent), 0, None)).sum() for m in (co.M, M)]
         snr = model.metric_.signal_to_noise_
-        lines.append(f"| {links} | {np.linalg.norm(co.M - M) / np.linalg.norm(M):.3f} | "
-                     f"{np.linalg.norm(co.dM - dM) / np.linalg.norm(dM):.3f} | {cost[0] / cost[1]:.4f} | "
-                     f"{snr['M']:.1f} | {snr['dM']:.1f} | {model.quality_['metric_r2_heldout']:.4f} |")
+        lines.append(
+            f"| {links} | {np.linalg.norm(co.M - M) / np.linalg.norm(M):.3f} | "
+            f"{np.linalg.norm(co.dM - dM) / np.linalg.norm(dM):.3f} | {cost[0] / cost[1]:.4f} | "
+            f"{snr['M']:.1f} | {snr['dM']:.1f} | {model.quality_['metric_r2_heldout']:.4f} |"
+        )
     return "\n".join(lines)
 
 
 def bench_accuracy(trials: int) -> str:
     res = accuracy_experiment(links=(3, 9), noise_levels=(0.5, 1.0, 2.0, 4.0), trials=trials, cycles=30, seed=0)
-    lines = ["| links | noise x eta | data-driven | analytic | template | data-driven / template | failed runs |",
-             "|---|---|---|---|---|---|---|"]
+    lines = [
+        "| links | noise x eta | data-driven | analytic | template | data-driven / template | failed runs |",
+        "|---|---|---|---|---|---|---|",
+    ]
     for links, e in res["links"].items():
         for i, noise in enumerate(e["noise"]):
             dd, an, tp = (e["rms"][k][i] for k in ("data_driven", "analytic", "template"))
-            lines.append(f"| {links} | {noise:g} | {dd:.3e} | {an:.3e} | {tp:.3e} | {dd / tp:.3f} | "
-                         f"{len(e['failures'][i])} |")
+            lines.append(
+                f"| {links} | {noise:g} | {dd:.3e} | {an:.3e} | {tp:.3e} | {dd / tp:.3f} | {len(e['failures'][i])} |"
+            )
     return "\n".join(lines)
 
 
@@ -138,17 +151,30 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true", help="fewer repeats and seeds")
     quick = ap.parse_args().quick
-    print(f"machine: {platform.machine()}, {os.cpu_count()} cores, OPENBLAS_NUM_THREADS="
-          f"{os.environ.get('OPENBLAS_NUM_THREADS', 'unset')}, python {platform.python_version()}, "
-          f"{time.strftime('%Y-%m-%d', time.gmtime())}\n", flush=True)
+    print(
+        f"machine: {platform.machine()}, {os.cpu_count()} cores, OPENBLAS_NUM_THREADS="
+        f"{os.environ.get('OPENBLAS_NUM_THREADS', 'unset')}, python {platform.python_version()}, "
+        f"{time.strftime('%Y-%m-%d', time.gmtime())}\n",
+        flush=True,
+    )
     print("### Fit time\n\n" + bench_fit_time(3 if quick else 7) + "\n", flush=True)
-    print("### Recovery of A and dA along the cycle (default noise, mean over seeds)\n\n"
-          + bench_recovery(1 if quick else 3) + "\n", flush=True)
-    print("### Ridge chosen from held-out blocks vs least squares (9 links)\n\n" + bench_ridge(1 if quick else 3)
-          + "\n", flush=True)
+    print(
+        "### Recovery of A and dA along the cycle (default noise, mean over seeds)\n\n"
+        + bench_recovery(1 if quick else 3)
+        + "\n",
+        flush=True,
+    )
+    print(
+        "### Ridge chosen from held-out blocks vs least squares (9 links)\n\n" + bench_ridge(1 if quick else 3) + "\n",
+        flush=True,
+    )
     print("### Measured metric against the swimmer's (30 cycles)\n\n" + bench_metric() + "\n", flush=True)
-    print("### Accuracy experiment: held-out RMS error of x body velocity vs eq. 15\n\n"
-          + bench_accuracy(2 if quick else 5) + "\n", flush=True)
+    print(
+        "### Accuracy experiment: held-out RMS error of x body velocity vs eq. 15\n\n"
+        + bench_accuracy(2 if quick else 5)
+        + "\n",
+        flush=True,
+    )
 
 
 if __name__ == "__main__":

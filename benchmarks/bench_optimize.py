@@ -42,8 +42,10 @@ def _cosine(a: np.ndarray, b: np.ndarray) -> float:
 
 
 def gradients() -> list[str]:
-    rows = ["| case | params | time (median) | max rel. error vs central FD | cosine model vs true |",
-            "|---|---|---|---|---|"]
+    rows = [
+        "| case | params | time (median) | max rel. error vs central FD | cosine model vs true |",
+        "|---|---|---|---|---|",
+    ]
     rng = np.random.default_rng(0)
     for links, spec in ((3, "pair:0,1"), (9, "pair:1,6")):
         sw = Swimmer(links)
@@ -56,8 +58,10 @@ def gradients() -> list[str]:
         for i in idx:
             e = np.zeros_like(p)
             e[i] = 1e-6
-            fd = (sw.evaluate_cycle(par.shapes(p + e, phi)).efficiency
-                  - sw.evaluate_cycle(par.shapes(p - e, phi)).efficiency) / 2e-6
+            fd = (
+                sw.evaluate_cycle(par.shapes(p + e, phi)).efficiency
+                - sw.evaluate_cycle(par.shapes(p - e, phi)).efficiency
+            ) / 2e-6
             errs.append(abs(fd - ev.gradient[i]) / max(abs(fd), 1e-12))
         rows.append(f"| true swimmer, {links} links | {par.n_params} | {t * 1e3:.0f} ms | {max(errs):.1e} | - |")
     for links, noise in ((3, 0.3), (3, 1.0), (9, 0.3), (9, 1.0)):
@@ -75,8 +79,10 @@ def gradients() -> list[str]:
         t, ev = _timed(lambda m=model, par=par, p=p, o=offset: opt.efficiency_and_gradient(m, par, p, phase_offset=o))
         truth = opt.efficiency_and_gradient(sw, par, p)
         cos_field = float(np.sum(ev.field * truth.field) / np.linalg.norm(ev.field) / np.linalg.norm(truth.field))
-        rows.append(f"| local model, {links} links, noise x{noise} (fit {t_fit:.2f} s) | {par.n_params} | "
-                    f"{t * 1e3:.0f} ms | - | params {_cosine(ev.gradient, truth.gradient):.3f}, field {cos_field:.3f} |")
+        rows.append(
+            f"| local model, {links} links, noise x{noise} (fit {t_fit:.2f} s) | {par.n_params} | "
+            f"{t * 1e3:.0f} ms | - | params {_cosine(ev.gradient, truth.gradient):.3f}, field {cos_field:.3f} |"
+        )
     return rows
 
 
@@ -93,19 +99,28 @@ def iteration_time() -> list[str]:
         t = time.perf_counter()
         o.tell(table)
         tells.append(time.perf_counter() - t)
-    return ["| 9-link iteration (30 cycles, 264 params) | median |", "|---|---|",
-            f"| LocalModel fit alone | {median(fits):.2f} s |",
-            f"| tell: fit + align + gradient + trust step | {median(tells):.2f} s |",
-            f"| optimizer's own share (tell - fit) | {median(tells) - median(fits):.2f} s |"]
+    return [
+        "| 9-link iteration (30 cycles, 264 params) | median |",
+        "|---|---|",
+        f"| LocalModel fit alone | {median(fits):.2f} s |",
+        f"| tell: fit + align + gradient + trust step | {median(tells):.2f} s |",
+        f"| optimizer's own share (tell - fit) | {median(tells) - median(fits):.2f} s |",
+    ]
 
 
 def runs(quick: bool) -> list[str]:
-    rows = ["| links | start | rule | seed | trial 1 COT | final true eff. | final COT | ceiling eff. | final / ceiling "
-            "| wall |",
-            "|---|---|---|---|---|---|---|---|---|---|"]
-    plans = [(3, "pair:0,1", "paper", PaperStep()), (3, "pair:0,1", "trust-line", TrustRegionStep(inner_iterations=0)),
-             (3, "pair:0,1", "trust", TrustRegionStep()), (9, "pair:1,6", "paper", PaperStep()),
-             (9, "pair:1,6", "trust", TrustRegionStep())]
+    rows = [
+        "| links | start | rule | seed | trial 1 COT | final true eff. | final COT | ceiling eff. | final / ceiling "
+        "| wall |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    plans = [
+        (3, "pair:0,1", "paper", PaperStep()),
+        (3, "pair:0,1", "trust-line", TrustRegionStep(inner_iterations=0)),
+        (3, "pair:0,1", "trust", TrustRegionStep()),
+        (9, "pair:1,6", "paper", PaperStep()),
+        (9, "pair:1,6", "trust", TrustRegionStep()),
+    ]
     seeds = (0,) if quick else (0, 1)
     iterations = 10 if quick else 30
     for links, start, rule, step in plans:
@@ -115,8 +130,10 @@ def runs(quick: bool) -> list[str]:
             wall = time.perf_counter() - t
             ceiling = res["optimum"]["efficiency"]
             final = res["final"]["true_efficiency"]
-            rows.append(f"| {links} | {start} | {rule} | {seed} | {res['history'][1]['cot']:.1f} | {final:.4f} | "
-                        f"{res['final']['cot']:.2f} | {ceiling:.4f} | {final / ceiling:.0%} | {wall:.0f} s |")
+            rows.append(
+                f"| {links} | {start} | {rule} | {seed} | {res['history'][1]['cot']:.1f} | {final:.4f} | "
+                f"{res['final']['cot']:.2f} | {ceiling:.4f} | {final / ceiling:.0%} | {wall:.0f} s |"
+            )
     return rows
 
 
@@ -135,17 +152,22 @@ def scoring(quick: bool) -> list[str]:
     par, _ = gaits.parse_gait_spec("pair:0,1", 2)
     p_opt, _ = cached_true_optimum(3, "pair:0,1")
     m = 4 if quick else 10
-    at_opt = [score_gait(from_frame(simulate(sw, gaits.Gait(par, p_opt), 30, seed=s)), "swimmer", seed=s)
-              for s in range(m)]
-    at_circle = [score_gait(from_frame(simulate(sw, gaits.Gait(cpar, cp), 30, seed=s)), "swimmer", seed=s)
-                 for s in range(m)]
-    return ["| score (3 links, 30 cycles, 200 bootstrap, 40 refits) | result |", "|---|---|",
-            f"| 95 % efficiency interval covers the long-run efficiency (4 x 600 cycles) | {covered}/{n} seeds |",
-            f"| verdict 'consistent with optimal' on the true-model optimum | {sum(r['stationary'] for r in at_opt)}/{m} |",
-            f"| verdict 'not optimal' on a circle (A = 0.8) | {sum(not r['stationary'] for r in at_circle)}/{m} |",
-            f"| median p-value: optimum / circle | {median(r['p_value'] for r in at_opt):.2f} / "
-            f"{median(r['p_value'] for r in at_circle):.3f} |",
-            f"| time per score (median) | {median(times):.1f} s |"]
+    at_opt = [
+        score_gait(from_frame(simulate(sw, gaits.Gait(par, p_opt), 30, seed=s)), "swimmer", seed=s) for s in range(m)
+    ]
+    at_circle = [
+        score_gait(from_frame(simulate(sw, gaits.Gait(cpar, cp), 30, seed=s)), "swimmer", seed=s) for s in range(m)
+    ]
+    return [
+        "| score (3 links, 30 cycles, 200 bootstrap, 40 refits) | result |",
+        "|---|---|",
+        f"| 95 % efficiency interval covers the long-run efficiency (4 x 600 cycles) | {covered}/{n} seeds |",
+        f"| verdict 'consistent with optimal' on the true-model optimum | {sum(r['stationary'] for r in at_opt)}/{m} |",
+        f"| verdict 'not optimal' on a circle (A = 0.8) | {sum(not r['stationary'] for r in at_circle)}/{m} |",
+        f"| median p-value: optimum / circle | {median(r['p_value'] for r in at_opt):.2f} / "
+        f"{median(r['p_value'] for r in at_circle):.3f} |",
+        f"| time per score (median) | {median(times):.1f} s |",
+    ]
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -157,8 +179,12 @@ def main(argv: list[str] | None = None) -> None:
     parts = args.part or ["gradients", "iteration", "runs", "scoring"]
     print(f"machine: {platform.machine()}, python {platform.python_version()}, {time.strftime('%Y-%m-%d')}\n")
     for name in parts:
-        table = {"gradients": gradients, "iteration": iteration_time,
-                 "runs": lambda: runs(args.quick), "scoring": lambda: scoring(args.quick)}[name]()
+        table = {
+            "gradients": gradients,
+            "iteration": iteration_time,
+            "runs": lambda: runs(args.quick),
+            "scoring": lambda: scoring(args.quick),
+        }[name]()
         print("\n".join(table) + "\n", flush=True)
 
 

@@ -63,7 +63,9 @@ def _accuracy_rows() -> list[str]:
                 errs["hilbert"].append(circular_rms_error(hilbert_phase(X), true))
                 errs["kralemann"].append(circular_rms_error(kralemann_phase(X), true))
             med = {k: float(np.median(v)) for k, v in errs.items()}
-            wins = sum(p < min(h, k) for p, h, k in zip(errs["phaser"], errs["hilbert"], errs["kralemann"], strict=True))
+            wins = sum(
+                p < min(h, k) for p, h, k in zip(errs["phaser"], errs["hilbert"], errs["kralemann"], strict=True)
+            )
             rows.append(
                 f"| {name} | {noise:g} | {med['phaser']:.4f} | {med['hilbert']:.4f} | {med['kralemann']:.4f} "
                 f"| {wins}/{SEEDS} |"

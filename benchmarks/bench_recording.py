@@ -49,12 +49,24 @@ def _optimization_result(trials: int = 30) -> dict:
     rng = np.random.default_rng(0)
     params = np.asarray(p0) + 0.02 * np.cumsum(rng.standard_normal((trials, param.n_params)), axis=0)
     history = [
-        {"iteration": i, "params": params[i].tolist(), "true_efficiency": 0.01 * i, "measured_efficiency": 0.01 * i,
-         "predicted_efficiency": 0.01 * i, "cot": 100.0 / (i + 1), "step": 0.1, "Z": 9.5}
+        {
+            "iteration": i,
+            "params": params[i].tolist(),
+            "true_efficiency": 0.01 * i,
+            "measured_efficiency": 0.01 * i,
+            "predicted_efficiency": 0.01 * i,
+            "cot": 100.0 / (i + 1),
+            "step": 0.1,
+            "Z": 9.5,
+        }
         for i in range(trials)
     ]
-    return {"parameterization": param.to_dict(), "history": history, "final": {"params": params[-1].tolist()},
-            "optimum": {"params": params[-1].tolist(), "efficiency": 0.14}}
+    return {
+        "parameterization": param.to_dict(),
+        "history": history,
+        "final": {"params": params[-1].tolist()},
+        "optimum": {"params": params[-1].tolist(), "efficiency": 0.14},
+    }
 
 
 def main(write: bool = False) -> str:
@@ -70,14 +82,26 @@ def main(write: bool = False) -> str:
     with tempfile.TemporaryDirectory() as tmp:
         directory = Path(tmp)
         cases = [
-            ("record_model: 9 links, 30 cycles x 200 samples (data, links, cycle, connection, velocities)",
-             lambda p: recording.record_model(model, table, p, swimmer=swimmer), "< 2 s, < 20 MB"),
-            ("record_table: the same table with phase and limit cycle",
-             lambda p: recording.record_table(table, p, phase=model.phase_, swimmer=swimmer, cycle=model.cycle_), ""),
-            ("record_score: record_model plus the gradient field, next gait and verdict (score_gait, 10 bootstraps)",
-             lambda p: recording.record_score(score, table, p, model=model, swimmer=swimmer), ""),
-            ("record_optimization: 30 trials, 264 parameters, with swimmer truth",
-             lambda p: recording.record_optimization(result, p, swimmer=swimmer), ""),
+            (
+                "record_model: 9 links, 30 cycles x 200 samples (data, links, cycle, connection, velocities)",
+                lambda p: recording.record_model(model, table, p, swimmer=swimmer),
+                "< 2 s, < 20 MB",
+            ),
+            (
+                "record_table: the same table with phase and limit cycle",
+                lambda p: recording.record_table(table, p, phase=model.phase_, swimmer=swimmer, cycle=model.cycle_),
+                "",
+            ),
+            (
+                "record_score: record_model plus the gradient field, next gait and verdict (score_gait, 10 bootstraps)",
+                lambda p: recording.record_score(score, table, p, model=model, swimmer=swimmer),
+                "",
+            ),
+            (
+                "record_optimization: 30 trials, 264 parameters, with swimmer truth",
+                lambda p: recording.record_optimization(result, p, swimmer=swimmer),
+                "",
+            ),
         ]
         for name, call, target in cases:
             seconds, size = _measure(call, directory)

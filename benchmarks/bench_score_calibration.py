@@ -40,8 +40,10 @@ GAITS = {"optimum": 1.0, "half amplitude": 0.5}
 DEFAULT_OUT = Path(__file__).with_name("score_calibration.jsonl")
 CODE = "cheap replicates"  # this code: LocalModel.replicates, radial companions (branch consistency merged)
 OLDER = "older: refits"  # rows without "code": refits, before the merge of branch consistency
-GOALS = ("false not-optimal at the optimum <= 10 % at every length; near-optimal at the optimum >= 80 % at "
-         "480 cycles; not-optimal at half amplitude >= 95 % at 30 cycles")
+GOALS = (
+    "false not-optimal at the optimum <= 10 % at every length; near-optimal at the optimum >= 80 % at "
+    "480 cycles; not-optimal at half amplitude >= 95 % at 30 cycles"
+)
 
 
 def tracking_noise(noise: float) -> dict:
@@ -72,14 +74,30 @@ def run_one(links: int, cost: str, gait: str, cycles: int, seed: int, noise: flo
     before, after = eff.efficiency(swimmer, fpar, np.array([r["params"], r["next_params"] or r["params"]]))
     lo, hi = r["headroom_ci"]
     mlo, mhi = r["model_efficiency_ci"]
-    return {"links": links, "cost": cost, "gait": gait, "cycles": cycles, "seed": seed, "noise": noise,
-            "refits": refits, "verdict_kind": r["verdict_kind"], "headroom": r["headroom"],
-            "headroom_raw": r["headroom_raw"], "headroom_ci": [lo, hi], "true_headroom": true_headroom,
-            "covered": bool(lo <= true_headroom <= hi), "step_proposed": r["step_proposed"],
-            "next_true_change": float(after / before - 1.0), "p_value": r["p_value"],
-            "model_ci_covers_true": bool(mlo <= before <= mhi), "true_model_efficiency": float(before),
-            "model_efficiency": r["model_efficiency"], "model_efficiency_ci": [mlo, mhi], "cpu": cpu,
-            "code": CODE}
+    return {
+        "links": links,
+        "cost": cost,
+        "gait": gait,
+        "cycles": cycles,
+        "seed": seed,
+        "noise": noise,
+        "refits": refits,
+        "verdict_kind": r["verdict_kind"],
+        "headroom": r["headroom"],
+        "headroom_raw": r["headroom_raw"],
+        "headroom_ci": [lo, hi],
+        "true_headroom": true_headroom,
+        "covered": bool(lo <= true_headroom <= hi),
+        "step_proposed": r["step_proposed"],
+        "next_true_change": float(after / before - 1.0),
+        "p_value": r["p_value"],
+        "model_ci_covers_true": bool(mlo <= before <= mhi),
+        "true_model_efficiency": float(before),
+        "model_efficiency": r["model_efficiency"],
+        "model_efficiency_ci": [mlo, mhi],
+        "cpu": cpu,
+        "code": CODE,
+    }
 
 
 def cells(path: Path) -> dict:
@@ -100,20 +118,24 @@ def cells(path: Path) -> dict:
 
 def render(path: Path, not_run: list[str], notes: Sequence[str] = ()) -> list[str]:
     groups = cells(path)
-    lines = [f"## {HEADING}", "",
-             f"`python -m benchmarks.bench_score_calibration` (runs in `{path.name}`), {platform.machine()}, "
-             f"python {platform.python_version()}, {time.strftime('%Y-%m-%d')}, on the shared 2-core machine. "
-             "Per cell: seeds; share of verdicts near-optimal / not-optimal / inconclusive; coverage of the true "
-             "headroom by `headroom_ci` (95 %); median headroom (bias-corrected) and median true headroom (the "
-             "true swimmer's best gain in the same neighbourhood, Z <= d); median and worst true change of "
-             "efficiency of the next gait (0 when none is proposed) and the share of runs that proposed one; "
-             "coverage of the fitted cycle's true efficiency by `model_efficiency_ci`; median CPU per score.",
-             f"Goals (issue 13): {GOALS}.", "",
-             "| links | cost | meas. noise | gait | cycles | seeds (replicates) | near / not / inconcl. "
-             "| headroom covered | "
-             "headroom (median) | true headroom (median) | next gait true change: median, worst (proposed) | "
-             "model eff. CI covers | CPU s | code |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    lines = [
+        f"## {HEADING}",
+        "",
+        f"`python -m benchmarks.bench_score_calibration` (runs in `{path.name}`), {platform.machine()}, "
+        f"python {platform.python_version()}, {time.strftime('%Y-%m-%d')}, on the shared 2-core machine. "
+        "Per cell: seeds; share of verdicts near-optimal / not-optimal / inconclusive; coverage of the true "
+        "headroom by `headroom_ci` (95 %); median headroom (bias-corrected) and median true headroom (the "
+        "true swimmer's best gain in the same neighbourhood, Z <= d); median and worst true change of "
+        "efficiency of the next gait (0 when none is proposed) and the share of runs that proposed one; "
+        "coverage of the fitted cycle's true efficiency by `model_efficiency_ci`; median CPU per score.",
+        f"Goals (issue 13): {GOALS}.",
+        "",
+        "| links | cost | meas. noise | gait | cycles | seeds (replicates) | near / not / inconcl. "
+        "| headroom covered | "
+        "headroom (median) | true headroom (median) | next gait true change: median, worst (proposed) | "
+        "model eff. CI covers | CPU s | code |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
     for key in sorted(groups, key=lambda k: (k[0], k[1], k[2], list(GAITS).index(k[3]), k[4])):
         rows = groups[key]
         n = len(rows)
@@ -125,7 +147,8 @@ def render(path: Path, not_run: list[str], notes: Sequence[str] = ()) -> list[st
             f"{sum(r['covered'] for r in rows)}/{n} | {np.median([r['headroom'] for r in rows]):.2%} | "
             f"{np.median([r['true_headroom'] for r in rows]):.2%} | {np.median(change):+.2%}, {change.min():+.2%} "
             f"({sum(r['step_proposed'] for r in rows)}/{n}) | {sum(r['model_ci_covers_true'] for r in rows)}/{n} | "
-            f"{np.median([r['cpu'] for r in rows]):.1f} | {rows[0].get('code', OLDER)} |")
+            f"{np.median([r['cpu'] for r in rows]):.1f} | {rows[0].get('code', OLDER)} |"
+        )
     if not_run:
         lines += ["", "Not run: " + "; ".join(not_run) + "."]
     for note in notes:
@@ -134,8 +157,16 @@ def render(path: Path, not_run: list[str], notes: Sequence[str] = ()) -> list[st
 
 
 SPEED_HEADING = "Score speed"
-SPEED_STAGES = ("_replicates", "efficiency_and_gradient", "_headroom", "_curvature", "_hessian", "best_gait_in_region",
-                "_cost_check", "_recorded_efficiency")
+SPEED_STAGES = (
+    "_replicates",
+    "efficiency_and_gradient",
+    "_headroom",
+    "_curvature",
+    "_hessian",
+    "best_gait_in_region",
+    "_cost_check",
+    "_recorded_efficiency",
+)
 
 
 def speed(repeats: int = 3) -> list[str]:
@@ -151,14 +182,18 @@ def speed(repeats: int = 3) -> list[str]:
     par, p = gaits.parse_gait_spec("serpenoid:0.6,-1", swimmer.dim)
     table = from_frame(simulate(swimmer, gaits.Gait(par, p), 30, seed=1))
     targets = {"measured": 0.4, "swimmer": 0.15}
-    lines = [f"## {SPEED_HEADING}", "",
-             f"`python -m benchmarks.bench_score_calibration --speed`, {platform.machine()}, python "
-             f"{platform.python_version()}, {time.strftime('%Y-%m-%d')}, shared 2-core machine (other jobs running). "
-             "9 links, 30 cycles x 200 samples (`serpenoid:0.6,-1`, seed 1), defaults (200 cheap replicates, "
-             "bootstrap 200, ascent 20 iterations); CPU seconds by time.process_time in one process, BLAS "
-             f"limited to one thread (threadpoolctl); median of {repeats}. Target: issue 13 deliverable 6.", "",
-             "| cost | LocalModel.fit CPU s | score_gait CPU s | fit + score CPU s | target s | verdict |",
-             "|---|---|---|---|---|---|"]
+    lines = [
+        f"## {SPEED_HEADING}",
+        "",
+        f"`python -m benchmarks.bench_score_calibration --speed`, {platform.machine()}, python "
+        f"{platform.python_version()}, {time.strftime('%Y-%m-%d')}, shared 2-core machine (other jobs running). "
+        "9 links, 30 cycles x 200 samples (`serpenoid:0.6,-1`, seed 1), defaults (200 cheap replicates, "
+        "bootstrap 200, ascent 20 iterations); CPU seconds by time.process_time in one process, BLAS "
+        f"limited to one thread (threadpoolctl); median of {repeats}. Target: issue 13 deliverable 6.",
+        "",
+        "| cost | LocalModel.fit CPU s | score_gait CPU s | fit + score CPU s | target s | verdict |",
+        "|---|---|---|---|---|---|",
+    ]
     shares = []
     with threadpool_limits(1), warnings.catch_warnings():
         warnings.simplefilter("ignore")
@@ -171,8 +206,10 @@ def speed(repeats: int = 3) -> list[str]:
                 report = score_gait(table, cost, model=model)
                 fit.append(t1 - t0)
                 score.append(time.process_time() - t1)
-            lines.append(f"| {cost} | {np.median(fit):.3f} | {np.median(score):.3f} | "
-                         f"{np.median(np.add(fit, score)):.3f} | {targets[cost]} | {report['verdict_kind']} |")
+            lines.append(
+                f"| {cost} | {np.median(fit):.3f} | {np.median(score):.3f} | "
+                f"{np.median(np.add(fit, score)):.3f} | {targets[cost]} | {report['verdict_kind']} |"
+            )
             profile = cProfile.Profile()
             profile.runcall(score_gait, table, cost, model=model)
             st = pstats.Stats(profile)
@@ -182,9 +219,11 @@ def speed(repeats: int = 3) -> list[str]:
                 if name in cum:
                     cum[name] = max(cum[name], ct)
             shares.append(f"{cost}: " + ", ".join(f"{k} {v / total:.0%}" for k, v in cum.items()))
-    lines += ["", "Share of one profiled score_gait's time by stage (cumulative, stages overlap: "
-              "efficiency_and_gradient includes the replicates' gradients and the Hessian's): "
-              + "; ".join(shares) + "."]
+    lines += [
+        "",
+        "Share of one profiled score_gait's time by stage (cumulative, stages overlap: "
+        "efficiency_and_gradient includes the replicates' gradients and the Hessian's): " + "; ".join(shares) + ".",
+    ]
     return lines
 
 
@@ -195,8 +234,9 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--cycles", default="30,120,480")
     parser.add_argument("--seeds", type=int, default=10)
     parser.add_argument("--first-seed", type=int, default=0, help="seeds first-seed .. first-seed + seeds - 1")
-    parser.add_argument("--noise", default="0", help="measurement noise levels (rad on the shapes, `tracking_noise`), "
-                        "e.g. 0,0.03")
+    parser.add_argument(
+        "--noise", default="0", help="measurement noise levels (rad on the shapes, `tracking_noise`), e.g. 0,0.03"
+    )
     parser.add_argument("--refits", type=int, default=60)
     parser.add_argument("--gaits", default=",".join(GAITS), help="optimum,half amplitude")
     parser.add_argument("--out", type=Path, default=DEFAULT_OUT, help="JSON lines of runs (a glob for --report-only)")
@@ -211,8 +251,11 @@ def main(argv: list[str] | None = None) -> None:
         return
     not_run = list(args.not_run)
     if not args.report_only:
-        done = {(r["links"], r["cost"], r["noise"], r["gait"], r["cycles"], r["seed"])
-                for rows in cells(args.out).values() for r in rows}
+        done = {
+            (r["links"], r["cost"], r["noise"], r["gait"], r["cycles"], r["seed"])
+            for rows in cells(args.out).values()
+            for r in rows
+        }
         for links in map(int, args.links.split(",")):
             for cost in args.costs.split(","):
                 for noise in map(float, args.noise.split(",")):

@@ -102,8 +102,11 @@ async def load(server: Server, body: bytes, clients: int, rounds: int, options: 
                 if up.status_code != 201:
                     errors.append(f"upload {up.status_code}: {up.text[:200]}")
                     continue
-                an = await c.post("/v1/analyses", json={"dataset_id": up.json()["id"], "cost": cost, "options": options},
-                                  headers={"Prefer": "wait=240"})
+                an = await c.post(
+                    "/v1/analyses",
+                    json={"dataset_id": up.json()["id"], "cost": cost, "options": options},
+                    headers={"Prefer": "wait=240"},
+                )
                 if an.status_code != 200 or an.json()["status"] != "done":
                     errors.append(f"analysis {an.status_code}: {an.text[:300]}")
                     continue
@@ -113,17 +116,24 @@ async def load(server: Server, body: bytes, clients: int, rounds: int, options: 
     await asyncio.gather(*(client() for _ in range(clients)))
     wall = time.perf_counter() - start
     cpu = (tree_cpu_seconds(server.proc.pid) - cpu) / max(len(latencies), 1)
-    return {"clients": clients, "cost": cost, "requests": 2 * clients * rounds, "errors": errors, "wall": wall,
-            "cpu_per_analysis": cpu,
-            "p50": percentile(latencies, 50) if latencies else float("nan"),
-            "p95": percentile(latencies, 95) if latencies else float("nan")}
+    return {
+        "clients": clients,
+        "cost": cost,
+        "requests": 2 * clients * rounds,
+        "errors": errors,
+        "wall": wall,
+        "cpu_per_analysis": cpu,
+        "p50": percentile(latencies, 50) if latencies else float("nan"),
+        "p95": percentile(latencies, 95) if latencies else float("nan"),
+    }
 
 
 def big_table(rows: int) -> pd.DataFrame:
     """A valid 10^6-row shape + pose table (a synthetic 2-joint oscillation; the upload is what is timed)."""
     t = np.arange(rows) * 0.01
-    return pd.DataFrame({"t": t, "r0": np.sin(t), "r1": np.cos(t), "x": 0.01 * t, "y": np.zeros(rows),
-                         "theta": 0.1 * np.sin(t)})
+    return pd.DataFrame(
+        {"t": t, "r0": np.sin(t), "r1": np.cos(t), "x": 0.01 * t, "y": np.zeros(rows), "theta": 0.1 * np.sin(t)}
+    )
 
 
 def upload_big(server: Server, rows: int, repeats: int) -> dict:
@@ -138,8 +148,14 @@ def upload_big(server: Server, rows: int, repeats: int) -> dict:
                 times.append(time.perf_counter() - start)
             assert r.status_code == 201, r.text
             peaks.append((mem.peak, mem.peak - base))
-    return {"rows": rows, "bytes": len(body), "median": statistics.median(times), "max": max(times),
-            "peak_rss": max(p for p, _ in peaks), "peak_growth": max(g for _, g in peaks)}
+    return {
+        "rows": rows,
+        "bytes": len(body),
+        "median": statistics.median(times),
+        "max": max(times),
+        "peak_rss": max(p for p, _ in peaks),
+        "peak_growth": max(g for _, g in peaks),
+    }
 
 
 def worker_memory(analyses: int, max_tasks: int) -> dict:
@@ -153,9 +169,11 @@ def worker_memory(analyses: int, max_tasks: int) -> dict:
             with server.client(timeout=300) as c:
                 ds = c.post("/v1/datasets", content=body, headers=PARQUET).json()["id"]
                 for _ in range(analyses):
-                    r = c.post("/v1/analyses", json={"dataset_id": ds, "cost": "measured",
-                                                     "options": {"refits": 10, "bootstrap": 100}},
-                               headers={"Prefer": "wait=60"})
+                    r = c.post(
+                        "/v1/analyses",
+                        json={"dataset_id": ds, "cost": "measured", "options": {"refits": 10, "bootstrap": 100}},
+                        headers={"Prefer": "wait=60"},
+                    )
                     assert r.status_code == 200 and r.json()["status"] == "done", r.text
                     (worker,) = server.worker_processes("job")
                     rss.append(worker.memory_info().rss)
@@ -164,22 +182,33 @@ def worker_memory(analyses: int, max_tasks: int) -> dict:
             server.stop()
     lives = [[r for r, q in zip(rss, pids, strict=True) if q == pid] for pid in dict.fromkeys(pids)]
     slopes = [float(np.polyfit(np.arange(len(life)), life, 1)[0]) for life in lives if len(life) >= 10]
-    return {"analyses": analyses, "max_tasks": max_tasks, "processes": len(lives), "rss": rss,
-            "slope": statistics.median(slopes) if slopes else float("nan"),
-            "first10": float(np.median(rss[:10])), "last10": float(np.median(rss[-10:])), "max": max(rss)}
+    return {
+        "analyses": analyses,
+        "max_tasks": max_tasks,
+        "processes": len(lives),
+        "rss": rss,
+        "slope": statistics.median(slopes) if slopes else float("nan"),
+        "first10": float(np.median(rss[:10])),
+        "last10": float(np.median(rss[-10:])),
+        "max": max(rss),
+    }
 
 
 def memory_lines(mem: dict) -> list[str]:
     mib = 2**20
-    points = ", ".join(f"{k}: {mem['rss'][k - 1] / mib:.0f}" for k in (1, 10, 25, 49, 50, 75, 100)
-                       if k <= len(mem["rss"]))
-    return [f"Job worker memory over {mem['analyses']} sequential analyses of a 3-link 20-cycle recording (cost "
-            f"measured, refits 10, bootstrap 100, each writing its .rrd), one job worker recycled every "
-            f"{mem['max_tasks']} calls (`worker_max_tasks`, the warm-up counts as one): resident MiB after "
-            f"analysis {points}; median of the first 10 {mem['first10'] / mib:.0f} MiB, of the last 10 "
-            f"{mem['last10'] / mib:.0f} MiB, max {mem['max'] / mib:.0f} MiB over {mem['processes']} worker "
-            f"processes; growth within one process's life {mem['slope'] / mib:.2f} MiB per analysis (median of "
-            "the lives' linear fits), which recycling bounds.", ""]
+    points = ", ".join(
+        f"{k}: {mem['rss'][k - 1] / mib:.0f}" for k in (1, 10, 25, 49, 50, 75, 100) if k <= len(mem["rss"])
+    )
+    return [
+        f"Job worker memory over {mem['analyses']} sequential analyses of a 3-link 20-cycle recording (cost "
+        f"measured, refits 10, bootstrap 100, each writing its .rrd), one job worker recycled every "
+        f"{mem['max_tasks']} calls (`worker_max_tasks`, the warm-up counts as one): resident MiB after "
+        f"analysis {points}; median of the first 10 {mem['first10'] / mib:.0f} MiB, of the last 10 "
+        f"{mem['last10'] / mib:.0f} MiB, max {mem['max'] / mib:.0f} MiB over {mem['processes']} worker "
+        f"processes; growth within one process's life {mem['slope'] / mib:.2f} MiB per analysis (median of "
+        "the lives' linear fits), which recycling bounds.",
+        "",
+    ]
 
 
 def startup(repeats: int, workers: int) -> dict:
@@ -206,19 +235,27 @@ def startup(repeats: int, workers: int) -> dict:
                 worker_cpu.append(tree_cpu_seconds(server.proc.pid) / workers)
             finally:
                 server.stop()
-    return {"repeats": repeats, "workers": workers, "ready": statistics.median(ready),
-            "warm": statistics.median(warm), "first_job": statistics.median(first_job),
-            "cpu": statistics.median(cpu), "worker_cpu": statistics.median(worker_cpu)}
+    return {
+        "repeats": repeats,
+        "workers": workers,
+        "ready": statistics.median(ready),
+        "warm": statistics.median(warm),
+        "first_job": statistics.median(first_job),
+        "cpu": statistics.median(cpu),
+        "worker_cpu": statistics.median(worker_cpu),
+    }
 
 
 def startup_line(s: dict) -> str:
-    return (f"Start-up to ready (`python -m service.server`, {s['workers']} job workers, median of {s['repeats']}): "
-            f"`/readyz` 200 after {s['ready']:.2f} s (the server process's CPU by then {s['cpu']:.2f} s: "
-            f"importing FastAPI, pandas, pyarrow and the schemas); a small simulation posted at that moment done "
-            f"after {s['first_job']:.2f} s (each worker's CPU to start, import the library and run it: "
-            f"{s['worker_cpu']:.2f} s); the workers all started (what readiness waited for before) after "
-            f"{s['warm']:.2f} s. Wall times are of a shared machine (load {os.getloadavg()[0]:.0f} on "
-            f"{psutil.cpu_count()} cores here); the CPU times are what it costs. {platform.machine()}, {date.today()}.")
+    return (
+        f"Start-up to ready (`python -m service.server`, {s['workers']} job workers, median of {s['repeats']}): "
+        f"`/readyz` 200 after {s['ready']:.2f} s (the server process's CPU by then {s['cpu']:.2f} s: "
+        f"importing FastAPI, pandas, pyarrow and the schemas); a small simulation posted at that moment done "
+        f"after {s['first_job']:.2f} s (each worker's CPU to start, import the library and run it: "
+        f"{s['worker_cpu']:.2f} s); the workers all started (what readiness waited for before) after "
+        f"{s['warm']:.2f} s. Wall times are of a shared machine (load {os.getloadavg()[0]:.0f} on "
+        f"{psutil.cpu_count()} cores here); the CPU times are what it costs. {platform.machine()}, {date.today()}."
+    )
 
 
 def write_startup(line: str) -> None:
@@ -249,19 +286,40 @@ def schemathesis(examples: int) -> dict:
         server = Server(Path(tmp) / "data", env=env, workers=2).start()
         try:
             start = time.perf_counter()
-            run = subprocess.run([str(exe), "run", server.url + "/openapi.json", "--checks", "not_a_server_error",
-                                  "--max-examples", str(examples), "--request-timeout", "60", "--no-color",
-                                  "--header", f"Authorization: Bearer {KEY_A}"],
-                                 capture_output=True, text=True, timeout=1800)
+            run = subprocess.run(
+                [
+                    str(exe),
+                    "run",
+                    server.url + "/openapi.json",
+                    "--checks",
+                    "not_a_server_error",
+                    "--max-examples",
+                    str(examples),
+                    "--request-timeout",
+                    "60",
+                    "--no-color",
+                    "--header",
+                    f"Authorization: Bearer {KEY_A}",
+                ],
+                capture_output=True,
+                text=True,
+                timeout=1800,
+            )
             wall = time.perf_counter() - start
         finally:
             server.stop()
     out = run.stdout + run.stderr
     cases = re.search(r"(\d+) generated", out)
     errors = re.search(r"Server error: (\d+)", out)
-    return {"ran": True, "examples": examples, "cases": int(cases.group(1)) if cases else None,
-            "server_errors": int(errors.group(1)) if errors else 0, "exit": run.returncode, "wall": wall,
-            "tail": out.strip().splitlines()[-12:]}
+    return {
+        "ran": True,
+        "examples": examples,
+        "cases": int(cases.group(1)) if cases else None,
+        "server_errors": int(errors.group(1)) if errors else 0,
+        "exit": run.returncode,
+        "wall": wall,
+        "tail": out.strip().splitlines()[-12:],
+    }
 
 
 def _nine_link_verdict(runs: list[dict], workers: int) -> str:
@@ -272,9 +330,12 @@ def _nine_link_verdict(runs: list[dict], workers: int) -> str:
     parts = []
     for r in nine:
         bound = r["clients"] / workers * r["cpu_per_analysis"]
-        parts.append(f"{r['cost']} cost: p95 {r['p95']:.2f} s, " + ("met" if r["p95"] < 2.0 else "not met")
-                     + f" ({r['cpu_per_analysis']:.2f} s of worker CPU per round trip, so 8 clients on {workers} "
-                     f"workers wait at least {bound:.1f} s)")
+        parts.append(
+            f"{r['cost']} cost: p95 {r['p95']:.2f} s, "
+            + ("met" if r["p95"] < 2.0 else "not met")
+            + f" ({r['cpu_per_analysis']:.2f} s of worker CPU per round trip, so 8 clients on {workers} "
+            f"workers wait at least {bound:.1f} s)"
+        )
     return "; ".join(parts) + "."
 
 
@@ -305,12 +366,15 @@ def main(argv: list[str] | None = None) -> None:
             write_startup(startup_line(start_up))
         return
     options = {"refits": args.refits, "bootstrap": 100}
-    scenarios = ([(args.links, args.cycles, int(n), "measured") for n in args.clients.split(",")]
-                 + [(9, 30, int(n), cost) for cost in args.nine_link_costs.split(",")
-                    for n in args.nine_link_clients.split(",")])
-    bodies = {(links, cycles): parquet_bytes(simulated_frame(links=links, cycles=cycles, seed=2,
-                                                             gait="serpenoid:1,-0.5", samples_per_cycle=200))
-              for links, cycles, _, _ in scenarios}
+    scenarios = [(args.links, args.cycles, int(n), "measured") for n in args.clients.split(",")] + [
+        (9, 30, int(n), cost) for cost in args.nine_link_costs.split(",") for n in args.nine_link_clients.split(",")
+    ]
+    bodies = {
+        (links, cycles): parquet_bytes(
+            simulated_frame(links=links, cycles=cycles, seed=2, gait="serpenoid:1,-0.5", samples_per_cycle=200)
+        )
+        for links, cycles, _, _ in scenarios
+    }
     with tempfile.TemporaryDirectory() as tmp:
         server = Server(Path(tmp) / "data", env={"GAITLAB_API_KEYS": KEY_A}, workers=args.workers).start()
         try:
@@ -319,8 +383,13 @@ def main(argv: list[str] | None = None) -> None:
                 body = bodies[(links, cycles)]
                 with PeakMemory(server.proc.pid) as mem:
                     result = asyncio.run(load(server, body, clients, args.rounds, options, cost))
-                runs.append({**result, "peak_rss": mem.peak, "recording": f"{links} links, {cycles} cycles "
-                             f"({len(body) / 2**20:.2f} MiB)"})
+                runs.append(
+                    {
+                        **result,
+                        "peak_rss": mem.peak,
+                        "recording": f"{links} links, {cycles} cycles ({len(body) / 2**20:.2f} MiB)",
+                    }
+                )
             big = upload_big(server, 1_000_000, 3)
         finally:
             server.stop()
@@ -337,8 +406,8 @@ def main(argv: list[str] | None = None) -> None:
         "",
         f"Upload + analysis round trip (POST /v1/datasets with a simulated recording at 200 samples per cycle; "
         f"POST /v1/analyses under the cost named, options {options}, with `Prefer: wait`), {args.rounds} round(s) "
-        "per client, all clients at once. \"measured\" fits the metric from the power column (405 unknowns per "
-        "phase bin at 9 links, refitted in every bootstrap replicate); \"swimmer\" is a cost hypothesis (the "
+        'per client, all clients at once. "measured" fits the metric from the power column (405 unknowns per '
+        'phase bin at 9 links, refitted in every bootstrap replicate); "swimmer" is a cost hypothesis (the '
         "swimmer's viscous power metric), which needs no metric regression. Worker CPU is the job worker "
         "processes' CPU time over the scenario divided by its round trips. Peak RSS sums the server and its "
         "child processes (shared library pages are counted in every process, so it overstates the memory in use):",
@@ -346,10 +415,12 @@ def main(argv: list[str] | None = None) -> None:
         "| recording | cost | clients | HTTP requests | errors | wall | p50 | p95 | worker CPU per round trip "
         "| peak RSS |",
         "|---|---|---|---|---|---|---|---|---|---|",
-        *(f"| {r['recording']} | {r['cost']} | {r['clients']} | {r['requests']} | {len(r['errors'])} "
-          f"| {r['wall']:.1f} s | {r['p50']:.2f} s | {r['p95']:.2f} s | {r['cpu_per_analysis']:.2f} s "
-          f"| {r['peak_rss'] / mib:.0f} MiB |"
-          for r in runs),
+        *(
+            f"| {r['recording']} | {r['cost']} | {r['clients']} | {r['requests']} | {len(r['errors'])} "
+            f"| {r['wall']:.1f} s | {r['p50']:.2f} s | {r['p95']:.2f} s | {r['cpu_per_analysis']:.2f} s "
+            f"| {r['peak_rss'] / mib:.0f} MiB |"
+            for r in runs
+        ),
         "",
         f"Upload of a {big['rows']:,}-row table ({big['bytes'] / mib:.1f} MiB Parquet, streamed to disk, footer "
         f"check, validation in a worker): median {big['median']:.2f} s, max {big['max']:.2f} s over 3; peak RSS "
@@ -358,17 +429,24 @@ def main(argv: list[str] | None = None) -> None:
         "",
     ]
     if fuzz["ran"]:
-        lines += [f"schemathesis (`--checks not_a_server_error --max-examples {fuzz['examples']}`, every operation "
-                  f"of /openapi.json with a valid key): {fuzz['cases']} generated cases, {fuzz['server_errors']} "
-                  f"server errors (5xx), {fuzz['wall']:.0f} s.", ""]
+        lines += [
+            f"schemathesis (`--checks not_a_server_error --max-examples {fuzz['examples']}`, every operation "
+            f"of /openapi.json with a valid key): {fuzz['cases']} generated cases, {fuzz['server_errors']} "
+            f"server errors (5xx), {fuzz['wall']:.0f} s.",
+            "",
+        ]
     lines += memory_lines(memory)
     for r in runs:
         for e in r["errors"][:3]:
             lines.append(f"- error ({r['clients']} clients): {e}")
     lines += [startup_line(start_up), ""]
-    lines += ["Targets (issue 6): 10^6-row upload under 3 s: " + ("met" if big["median"] < 3 else "not met")
-              + f" ({big['median']:.2f} s median). Upload + analysis of a 30-cycle 9-link recording under 2 s p95 "
-              "with 8 clients: " + _nine_link_verdict(runs, args.workers), ""]
+    lines += [
+        "Targets (issue 6): 10^6-row upload under 3 s: "
+        + ("met" if big["median"] < 3 else "not met")
+        + f" ({big['median']:.2f} s median). Upload + analysis of a 30-cycle 9-link recording under 2 s p95 "
+        "with 8 clients: " + _nine_link_verdict(runs, args.workers),
+        "",
+    ]
     publish("Service", lines, args.write)
 
 

@@ -90,7 +90,10 @@ def main(write: bool = False) -> str:
             size_mb = path.stat().st_size / 2**20
             out = subprocess.run(
                 [sys.executable, "-m", "benchmarks.bench_table", "--case", str(path)],
-                check=True, capture_output=True, text=True, cwd=Path(__file__).resolve().parents[1],
+                check=True,
+                capture_output=True,
+                text=True,
+                cwd=Path(__file__).resolve().parents[1],
             )
             r = json.loads(out.stdout.strip().splitlines()[-1])
             assert r["regular"] == regular

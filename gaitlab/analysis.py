@@ -64,8 +64,14 @@ class FitSummary:
 
     def to_dict(self) -> dict[str, Any]:
         """The summary JSON (what ``gaitlab fit --json`` prints)."""
-        return {"table": self.table, "model": self.model, "model_skipped": self.model_skipped, "phase": self.phase,
-                "cycle": self.cycle, "warnings": self.warnings}
+        return {
+            "table": self.table,
+            "model": self.model,
+            "model_skipped": self.model_skipped,
+            "phase": self.phase,
+            "cycle": self.cycle,
+            "warnings": self.warnings,
+        }
 
 
 def fit_summary(
@@ -97,9 +103,14 @@ def fit_summary(
             record_model(model, table, record)
         else:
             record_table(table, record, phase=phase, cycle=cycle, phaser=phaser)
-    return FitSummary(table=summary["table"], phase=_phase_summary(phaser), cycle=_cycle_summary(cycle),
-                      model=summary["model"], model_skipped=summary["model_skipped"],
-                      warnings=list(dict.fromkeys(warnings)))
+    return FitSummary(
+        table=summary["table"],
+        phase=_phase_summary(phaser),
+        cycle=_cycle_summary(cycle),
+        model=summary["model"],
+        model_skipped=summary["model_skipped"],
+        warnings=list(dict.fromkeys(warnings)),
+    )
 
 
 def _fit(table: TrajectoryTable, cost: str, summary: dict[str, Any], power_exponent: float | None = None):
@@ -129,4 +140,3 @@ def _fit(table: TrajectoryTable, cost: str, summary: dict[str, Any], power_expon
             "cannot be fitted; phase and limit cycle only"
         )
     return model, phaser, cycle, phase, warnings
-

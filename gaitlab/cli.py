@@ -12,8 +12,9 @@ import json
 import sys
 import time
 import warnings
+from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any, Callable, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -29,9 +30,9 @@ EXAMPLES = {
     "score": "gaitlab score swim.parquet --cost measured --json",
     "optimize": "gaitlab optimize --links 9 --start pair:1,6 --iterations 30 --cycles 30 --seed 0 --json run.json",
     "experiment": "gaitlab experiment accuracy --links 3 9 --noise 0.5 1 2 4 --trials 20 -o out/accuracy",
-    "serve": "GAITLAB_API_KEYS=\"$(openssl rand -hex 24)\" gaitlab serve --host 0.0.0.0 --port 8000 --data-dir /data",
+    "serve": 'GAITLAB_API_KEYS="$(openssl rand -hex 24)" gaitlab serve --host 0.0.0.0 --port 8000 --data-dir /data',
     "demo": "gaitlab demo --out out/demo",
-    "remote": "GAITLAB_API_KEY=... gaitlab remote analyze \"$(gaitlab remote upload swim.parquet)\" --cost swimmer",
+    "remote": 'GAITLAB_API_KEY=... gaitlab remote analyze "$(gaitlab remote upload swim.parquet)" --cost swimmer',
 }
 
 
@@ -88,7 +89,7 @@ def _three_floats(text: str) -> tuple[float, float, float]:
 
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
-    from gaitlab.gaits import parse_gait_spec, Gait
+    from gaitlab.gaits import Gait, parse_gait_spec
     from gaitlab.simulate import simulate
     from gaitlab.swimmer import Swimmer
     from gaitlab.table import describe, from_frame, write_table
@@ -171,14 +172,17 @@ def _cmd_fit(args: argparse.Namespace) -> int:
     from gaitlab.table import read_table
 
     table = read_table(args.table)
-    summary = fit_summary(table, cost=args.cost, record=args.record, channels=args.channels,
-                          power_exponent=args.power_exponent).to_dict()
+    summary = fit_summary(
+        table, cost=args.cost, record=args.record, channels=args.channels, power_exponent=args.power_exponent
+    ).to_dict()
 
     def human(s: dict[str, Any]) -> str:
         phase = s["phase"]
         lines = [
-            f"table:            {args.table} ({s['table']['rows']} rows, {s['table']['trials']} trial(s), d={s['table']['dim']})",
-            f"cycles:           {phase['cycles']:.1f}  (per trial: {', '.join(f'{c:.1f}' for c in phase['cycles_per_trial'])})",
+            f"table:            {args.table} ({s['table']['rows']} rows, {s['table']['trials']} trial(s), "
+            f"d={s['table']['dim']})",
+            f"cycles:           {phase['cycles']:.1f}  "
+            f"(per trial: {', '.join(f'{c:.1f}' for c in phase['cycles_per_trial'])})",
             f"period:           {phase['period']:.4g} s",
             f"phase-rate CV:    {phase['rate_cv']:.3f}",
             f"reversals/pauses: {phase['reversal_fraction']:.1%} / {phase['pause_fraction']:.1%} of samples",
@@ -212,8 +216,10 @@ def _exponent_text(exponent: dict) -> str:
     if not exponent.get("fitted"):
         return f"k = {exponent['value']:g} (named; cost integral P^(1/k) dt)"
     lo, hi = exponent["interval"]
-    return (f"k = {exponent['value']:.3f}  {100 * exponent['level']:.0f}% interval [{lo:.3f}, {hi:.3f}] "
-            "(fitted; cost integral P^(1/k) dt)")
+    return (
+        f"k = {exponent['value']:.3f}  {100 * exponent['level']:.0f}% interval [{lo:.3f}, {hi:.3f}] "
+        "(fitted; cost integral P^(1/k) dt)"
+    )
 
 
 # ---------------------------------------------------------------------------------------------- score
@@ -252,28 +258,34 @@ def _cmd_score(args: argparse.Namespace) -> int:
         hlo, hhi = r["headroom_ci"]
         exponent = r["cost"].get("power_exponent") if isinstance(r.get("cost"), dict) else None
         lines = [
-            f"efficiency ({args.direction}): {r['efficiency']:.4g}  95% CI [{lo:.4g}, {hi:.4g}]  under cost {args.cost}",
+            f"efficiency ({args.direction}): {r['efficiency']:.4g}  95% CI [{lo:.4g}, {hi:.4g}]  "
+            f"under cost {args.cost}",
         ]
         if exponent:
             lines.append(f"power exponent:     {_exponent_text(exponent)}")
         if r["efficiency_measured_power"] is not None and args.cost != "measured":
             plo, phi = r["efficiency_measured_power_ci"]
-            lines.append(f"efficiency from the power column: {r['efficiency_measured_power']:.4g}  "
-                         f"95% CI [{plo:.4g}, {phi:.4g}]")
+            lines.append(
+                f"efficiency from the power column: {r['efficiency_measured_power']:.4g}  95% CI [{plo:.4g}, {phi:.4g}]"
+            )
         lines += [
             f"headroom:           {r['headroom']:.2%}  95% CI [{hlo:.2%}, {hhi:.2%}]  (margin {r['margin']:.2%})",
             f"gradient norm:      {r['gradient_norm']:.4g}  (bootstrap p = {r['p_value']:.3g})",
             f"verdict:            {r['verdict']}",
         ]
         if r["step_proposed"]:
-            lines.append(f"next gait:          step {r['step']:.4g} (Z = {r['Z']:.3g}), predicted efficiency "
-                         f"{r['next_efficiency']:.4g}")
+            lines.append(
+                f"next gait:          step {r['step']:.4g} (Z = {r['Z']:.3g}), predicted efficiency "
+                f"{r['next_efficiency']:.4g}"
+            )
         else:
             lines.append("next gait:          none proposed (no predicted gain beyond the noise)")
         if r["directions"] is not None:
             d = r["directions"]
-            lines.append(f"along {', '.join(d['names'])}: gradient {', '.join(f'{g:.3g}' for g in d['gradient'])}; "
-                         f"{d['verdict']}")
+            lines.append(
+                f"along {', '.join(d['names'])}: gradient {', '.join(f'{g:.3g}' for g in d['gradient'])}; "
+                f"{d['verdict']}"
+            )
         lines += [f"note: {n}" for n in r["model_error"]["notes"]]
         return "\n".join(lines)
 
@@ -332,7 +344,8 @@ def _cmd_optimize(args: argparse.Namespace) -> int:
         print(
             f"final = best gait ({final['rule']}): trial(s) {final['trials']}, COT {final['cot']:.3f} (true "
             f"efficiency {final['true_efficiency']:.4f}) = {final['true_efficiency'] / optimum['efficiency']:.0%} of "
-            f"the ceiling; last proposal: COT {proposal['cot']:.3f} (true efficiency {proposal['true_efficiency']:.4f}); "
+            f"the ceiling; last proposal: COT {proposal['cot']:.3f} "
+            f"(true efficiency {proposal['true_efficiency']:.4f}); "
             f"true-model optimum COT {optimum['cot']:.3f} (efficiency {optimum['efficiency']:.4f}); "
             f"{'converged' if result['converged'] else 'not converged'}; {result['wall_seconds']:.1f} s"
         )
@@ -412,23 +425,30 @@ def _remote_call(args: argparse.Namespace, call: Callable[[Any], int]) -> int:
 
 def _cmd_remote_upload(args: argparse.Namespace) -> int:
     """Prints the new dataset's id alone on standard output (for ``ID=$(gaitlab remote upload ...)``)."""
+
     def call(client: Any) -> int:
         dataset = client.upload(args.table, name=args.name or Path(args.table).stem)
         if args.json:
             _emit(dataset.summary, True, str)
         else:
             print(dataset.id)
-            print(f"{dataset.id}: {dataset.rows} rows, {dataset.trials} trial(s), shape dim {dataset.dim}, "
-                  f"pose {'yes' if dataset.has_pose else 'no'}, power {'yes' if dataset.has_power else 'no'}",
-                  file=sys.stderr)
+            print(
+                f"{dataset.id}: {dataset.rows} rows, {dataset.trials} trial(s), shape dim {dataset.dim}, "
+                f"pose {'yes' if dataset.has_pose else 'no'}, power {'yes' if dataset.has_power else 'no'}",
+                file=sys.stderr,
+            )
         return 0
+
     return _remote_call(args, call)
 
 
 def _cmd_remote_analyze(args: argparse.Namespace) -> int:
     def call(client: Any) -> int:
-        options = {k: v for k, v in (("bootstrap", args.bootstrap), ("refits", args.refits), ("seed", args.seed))
-                   if v is not None}
+        options = {
+            k: v
+            for k, v in (("bootstrap", args.bootstrap), ("refits", args.refits), ("seed", args.seed))
+            if v is not None
+        }
         analysis = client.analyze(args.dataset, cost=args.cost, direction=args.direction, wait=args.wait, **options)
         if args.record:
             client.recording(analysis, args.record)
@@ -436,17 +456,21 @@ def _cmd_remote_analyze(args: argparse.Namespace) -> int:
             _emit({"id": analysis.id, "dataset_id": analysis.dataset_id, **(analysis.result or {})}, True, str)
             return 0
         low, high = analysis.efficiency_ci
-        print(f"{analysis.id} of {analysis.dataset_id}: efficiency {analysis.efficiency:.4g} "
-              f"(CI {low:.4g} .. {high:.4g})\nverdict: {analysis.verdict}")
+        print(
+            f"{analysis.id} of {analysis.dataset_id}: efficiency {analysis.efficiency:.4g} "
+            f"(CI {low:.4g} .. {high:.4g})\nverdict: {analysis.verdict}"
+        )
         if args.record:
             print(f"recording: {args.record}")
         return 0
+
     return _remote_call(args, call)
 
 
 def _cmd_remote_optimize_step(args: argparse.Namespace) -> int:
     """Opens a session (without --session) or reports a trial to one; prints the session id alone on
     standard output and writes the next gait to --gait-out (the gait file ``gaitlab simulate --gait`` reads)."""
+
     def call(client: Any) -> int:
         if args.trial and not args.session:
             raise InputError("a trial is reported to a session: give --session op_...")
@@ -464,15 +488,30 @@ def _cmd_remote_optimize_step(args: argparse.Namespace) -> int:
         if args.gait_out:
             _write_json(args.gait_out, command.to_gait_file())
         if args.json:
-            _emit({"session": session.id, "iteration": command.iteration, "report": report,
-                   "next": command.to_gait_file()}, True, str)
+            _emit(
+                {
+                    "session": session.id,
+                    "iteration": command.iteration,
+                    "report": report,
+                    "next": command.to_gait_file(),
+                },
+                True,
+                str,
+            )
             return 0
         print(session.id)
-        done = (f"trial {command.iteration - 1}: measured efficiency {report['measured_efficiency']:.4g}; "
-                if report else "")
-        print(f"{session.id}: {done}next gait is trial {command.iteration}"
-              + (f", written to {args.gait_out}" if args.gait_out else ""), file=sys.stderr)
+        done = (
+            f"trial {command.iteration - 1}: measured efficiency {report['measured_efficiency']:.4g}; "
+            if report
+            else ""
+        )
+        print(
+            f"{session.id}: {done}next gait is trial {command.iteration}"
+            + (f", written to {args.gait_out}" if args.gait_out else ""),
+            file=sys.stderr,
+        )
         return 0
+
     return _remote_call(args, call)
 
 
@@ -515,7 +554,9 @@ def _channel_list(text: str) -> list[int]:
     try:
         return [int(v) for v in text.split(",")]
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected comma-separated channel numbers such as 0,1; got {text!r}") from None
+        raise argparse.ArgumentTypeError(
+            f"expected comma-separated channel numbers such as 0,1; got {text!r}"
+        ) from None
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -545,22 +586,41 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--frame", default="com", choices=["com", "middle", "tail", "head"], help="body frame")
 
     def body_options(p: argparse.ArgumentParser) -> None:
-        p.add_argument("--drag-exponent", type=float, default=2.0,
-                       help="k in drag ~ |v|^(k-2) v, power ~ speed^k (2 = viscous, 3 = quadratic drag); default 2")
-        p.add_argument("--lag-cycles", type=float, default=0.0,
-                       help="body inertia: lag of the body velocity toward A(r) rdot, in cycles; default 0")
-        p.add_argument("--joint-stiffness", type=float, default=0.0,
-                       help="joint springs k_s: power includes the signed k_s r . rdot; default 0")
+        p.add_argument(
+            "--drag-exponent",
+            type=float,
+            default=2.0,
+            help="k in drag ~ |v|^(k-2) v, power ~ speed^k (2 = viscous, 3 = quadratic drag); default 2",
+        )
+        p.add_argument(
+            "--lag-cycles",
+            type=float,
+            default=0.0,
+            help="body inertia: lag of the body velocity toward A(r) rdot, in cycles; default 0",
+        )
+        p.add_argument(
+            "--joint-stiffness",
+            type=float,
+            default=0.0,
+            help="joint springs k_s: power includes the signed k_s r . rdot; default 0",
+        )
 
     def negative_work_option(p: argparse.ArgumentParser) -> None:
-        p.add_argument("--negative-work", default="none",
-                       help="how negative power counts: none (costs nothing) | full (credited) | a recovered "
-                            "fraction in [0, 1]; default none")
+        p.add_argument(
+            "--negative-work",
+            default="none",
+            help="how negative power counts: none (costs nothing) | full (credited) | a recovered "
+            "fraction in [0, 1]; default none",
+        )
 
     def power_exponent_option(p: argparse.ArgumentParser) -> None:
-        p.add_argument("--power-exponent", type=float, default=DEFAULTS.power_exponent,
-                       help="degree k of the power in the shape velocity (2 viscous, 3 quadratic drag); the cost "
-                            "is integral P^(1/k) dt. Default: estimated from the power column with --cost measured")
+        p.add_argument(
+            "--power-exponent",
+            type=float,
+            default=DEFAULTS.power_exponent,
+            help="degree k of the power in the shape velocity (2 viscous, 3 quadratic drag); the cost "
+            "is integral P^(1/k) dt. Default: estimated from the power column with --cost measured",
+        )
 
     gait_help = "gait: pair:I,J | circle:A | serpenoid:A,WAVES | a gait JSON file"
 
@@ -572,14 +632,24 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--noise-scale", type=float, default=1.0, help="multiplier of eta = 0.025")
     p.add_argument("--samples-per-cycle", type=int, default=200)
     p.add_argument("--trials", type=int, default=1)
-    p.add_argument("--shape-noise", type=float, default=0.0, metavar="RAD",
-                   help="tracking noise (standard deviation) on the shape angles; velocities are then estimated")
-    p.add_argument("--pose-noise", default="0,0,0", metavar="L,L,RAD",
-                   help="tracking noise on x, y (body lengths) and theta (rad)")
+    p.add_argument(
+        "--shape-noise",
+        type=float,
+        default=0.0,
+        metavar="RAD",
+        help="tracking noise (standard deviation) on the shape angles; velocities are then estimated",
+    )
+    p.add_argument(
+        "--pose-noise", default="0,0,0", metavar="L,L,RAD", help="tracking noise on x, y (body lengths) and theta (rad)"
+    )
     body_options(p)
-    p.add_argument("--noise-correlation-cycles", type=float, default=0.0,
-                   help="exploration noise bandwidth: correlation time of delta's driving noise in cycles "
-                        "(0 = white, eq. 18); delta's stationary spread is kept")
+    p.add_argument(
+        "--noise-correlation-cycles",
+        type=float,
+        default=0.0,
+        help="exploration noise bandwidth: correlation time of delta's driving noise in cycles "
+        "(0 = white, eq. 18); delta's stationary spread is kept",
+    )
     p.add_argument("-o", "--output", required=True, help="output Parquet file")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
 
@@ -593,7 +663,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = command("fit", "phase, limit cycle and (with pose) the local model of a recording", _cmd_fit)
     p.add_argument("table", help="trajectory table (Parquet)")
-    p.add_argument("--cost", default="measured", help="cost for the metric: measured | identity | swimmer[:RATIO] | ...")
+    p.add_argument(
+        "--cost", default="measured", help="cost for the metric: measured | identity | swimmer[:RATIO] | ..."
+    )
     p.add_argument(
         "--channels", type=_channel_list, help="analyse only these shape channels, e.g. 0,1 (0-based; default all)"
     )
@@ -604,17 +676,29 @@ def build_parser() -> argparse.ArgumentParser:
     p = command("score", "efficiency of a recorded gait, its gradient and an optimality verdict", _cmd_score)
     p.add_argument("table", help="trajectory table (Parquet) with pose")
     p.add_argument(
-        "--cost", default="measured", help="measured | identity | diagonal:w1,...,wd | matrix:FILE.json | swimmer[:RATIO]"
+        "--cost",
+        default="measured",
+        help="measured | identity | diagonal:w1,...,wd | matrix:FILE.json | swimmer[:RATIO]",
     )
     p.add_argument("--direction", default="x", choices=["x", "y", "theta"])
     p.add_argument("--bootstrap", type=int, default=200, help="bootstrap resamples over cycles")
-    p.add_argument("--refits", type=int, help="model replicates for the gradient and headroom (default 200 cheap "
-                                             "re-weighted replicates, or 40 refits)")
-    p.add_argument("--margin", type=float, default=0.02,
-                   help="relative efficiency gain worth a change: near-optimal below it, not-optimal above")
+    p.add_argument(
+        "--refits",
+        type=int,
+        help="model replicates for the gradient and headroom (default 200 cheap re-weighted replicates, or 40 refits)",
+    )
+    p.add_argument(
+        "--margin",
+        type=float,
+        default=0.02,
+        help="relative efficiency gain worth a change: near-optimal below it, not-optimal above",
+    )
     p.add_argument("--radius", type=float, help="trusted neighbourhood Z <= RADIUS (eq. 22; default: shape dimension)")
-    p.add_argument("--along", type=_direction_list,
-                   help="also score along named directions only: amplitude, wavenumber (comma-separated)")
+    p.add_argument(
+        "--along",
+        type=_direction_list,
+        help="also score along named directions only: amplitude, wavenumber (comma-separated)",
+    )
     negative_work_option(p)
     power_exponent_option(p)
     p.add_argument("--seed", type=int, default=0)
@@ -646,8 +730,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--state", help="save optimizer state here after each trial and resume from it")
     p.add_argument("--quiet", action="store_true", help="no per-trial table")
     body_options(p)
-    p.add_argument("--noise-correlation-cycles", type=float, default=0.0,
-                   help="exploration noise bandwidth: correlation time of delta's driving noise in cycles")
+    p.add_argument(
+        "--noise-correlation-cycles",
+        type=float,
+        default=0.0,
+        help="exploration noise bandwidth: correlation time of delta's driving noise in cycles",
+    )
     negative_work_option(p)
 
     p = command("experiment", "the paper's experiments as ensembles of independent runs", _cmd_experiment)
@@ -690,8 +778,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--wait", type=float, default=600.0, help="seconds to wait for the result; default 600")
     r.add_argument("--record", help="also download the analysis recording (.rrd) here")
     r.add_argument("--json", action="store_true")
-    r = remote.add_parser("optimize-step", help="open an ask/tell session, or report a trial to one; writes "
-                          "the next gait")
+    r = remote.add_parser(
+        "optimize-step", help="open an ask/tell session, or report a trial to one; writes the next gait"
+    )
     r.set_defaults(handler=_cmd_remote_optimize_step)
     r.add_argument("trial", nargs="?", help="the executed trial (Parquet) to report (with --session)")
     r.add_argument("--session", help="the session id (op_...); without it a new session is opened")

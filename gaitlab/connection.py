@@ -55,8 +55,8 @@ from gaitlab.errors import InputError
 from gaitlab.fourier import fourier_design
 from gaitlab.phase import cycle_groups
 
-MIN_BINS = 8                   # fewest phase bins (and windows no wider than 2 pi / MIN_BINS)
-MAX_BINS = 96                   # narrower windows cut the window-width bias of dA (see benchmarks)
+MIN_BINS = 8  # fewest phase bins (and windows no wider than 2 pi / MIN_BINS)
+MAX_BINS = 96  # narrower windows cut the window-width bias of dA (see benchmarks)
 MAX_DEFAULT_WINDOW = np.pi / 2  # widest phase window chosen automatically for a sparse bin
 N_FOLDS = 3
 RIDGE_GRID = (0.0, 1e-6, 1e-5, 1e-4, 1e-3, 1e-2, 1e-1)  # per sample, on standardized columns
@@ -79,19 +79,19 @@ def count_cycles(phase: np.ndarray) -> float:
 class BinnedFit:
     """Result of `fit_binned_regression` (per-bin estimates, their Fourier smoothing and diagnostics)."""
 
-    phase_bins: np.ndarray        # (M,) bin centres
+    phase_bins: np.ndarray  # (M,) bin centres
     window: float
     bin_coefficients: np.ndarray  # (M, p, q)
     bin_std_errors: np.ndarray | None  # (M, p, q); None, like the other diagnostics, for a coefficients-only fit
-    fourier: np.ndarray           # (2K+1, p, q)
+    fourier: np.ndarray  # (2K+1, p, q)
     smoothing_order: int
     ridge: float
-    cv_scores: dict               # ridge -> normalized held-out SSE
-    heldout_r2: np.ndarray | None       # (q,) R^2 of each bin's regression on the blocks left out of its fit
+    cv_scores: dict  # ridge -> normalized held-out SSE
+    heldout_r2: np.ndarray | None  # (q,) R^2 of each bin's regression on the blocks left out of its fit
     heldout_r2_mean: np.ndarray | None  # (q,) the same for the per-bin mean alone (the data's template, eq. 17)
-    conditioning: np.ndarray | None     # (M,) condition number of the column-standardized design
-    residuals: np.ndarray         # (M, q) in-bin residual RMS
-    samples_per_bin: np.ndarray   # (M,)
+    conditioning: np.ndarray | None  # (M,) condition number of the column-standardized design
+    residuals: np.ndarray  # (M, q) in-bin residual RMS
+    samples_per_bin: np.ndarray  # (M,)
     n_cycles: float
     units: UnitStatistics | None = None  # per-unit sufficient statistics for cheap bootstrap replicates
 
@@ -121,7 +121,7 @@ class Penalty:
     the radial companions' prior (see `penalty`)."""
 
     per_sample: np.ndarray  # (p,)
-    absolute: np.ndarray    # (p,)
+    absolute: np.ndarray  # (p,)
 
     def diagonal(self, n: np.ndarray) -> np.ndarray:
         """(..., p - 1) diagonal shift of columns 1..p-1 for bins holding n (...,) samples."""
@@ -143,7 +143,7 @@ def penalty(lam: float, p: int, radial: int) -> Penalty:
     keeps their variance (a factor (d + 2) / 2 and more, free) from swamping the gradient."""
     absolute = np.zeros(p)
     if radial > 1:  # the intercept's companion (first of them) is left free: C's bias is the efficiency's
-        absolute[p - radial + 1:] = RADIAL_PRIOR * p
+        absolute[p - radial + 1 :] = RADIAL_PRIOR * p
     return Penalty(per_sample=np.full(p, max(lam, RIDGE_FLOOR)), absolute=absolute)
 
 
@@ -200,7 +200,8 @@ def fit_binned_regression(
         raise InputError(
             f"{label}: {n} samples over {cycles:.2f} cycles cannot identify {p} unknowns per phase bin "
             f"(at least {min_cycles:g} cycles, and each of {MIN_BINS} bins needs >= {min_per_unknown:g} x {p} "
-            f"samples); need at least {need_cycles} cycles at {per_cycle:.0f} samples per cycle")
+            f"samples); need at least {need_cycles} cycles at {per_cycle:.0f} samples per cycle"
+        )
 
     M = int(phase_bins) if phase_bins is not None else int(np.clip(n // (target_per_unknown * p), MIN_BINS, MAX_BINS))
     if M < 3:
@@ -236,7 +237,8 @@ def fit_binned_regression(
         m = int(np.argmin(counts))
         raise InputError(
             f"{label}: phase bin {m} (phase {m * h - w / 2:.2f}..{m * h + w / 2:.2f} rad) has {counts[m]} samples, "
-            f"needs >= {min_per_unknown:g} x {p}; record more cycles (about {need_cycles}) or set a wider window")
+            f"needs >= {min_per_unknown:g} x {p}; record more cycles (about {need_cycles}) or set a wider window"
+        )
 
     # Folds: the given groups, else contiguous blocks of samples (neighbouring cycles are correlated).
     if not diagnostics:
@@ -267,13 +269,13 @@ def fit_binned_regression(
     b = (Xt @ Yp).reshape(M, F, p, q)
     # the system solved: the noise-corrected normal matrix under errors in variables, else G itself
     GZ, bZ = (correction(G), b) if correction is not None else (G, b)
-    yy = (Yp ** 2).sum(axis=1).reshape(M, F, q)
+    yy = (Yp**2).sum(axis=1).reshape(M, F, q)
     nf = kc.reshape(M, F).astype(float)
 
     # Column standardization per bin (centred std of the whole bin); the intercept is not penalized.
     Gt, bt, nt = G.sum(1), b.sum(1), nf.sum(1)
     mean = Gt[:, 0, :] / nt[:, None]
-    scale = np.sqrt(np.maximum(np.einsum("mii->mi", Gt) / nt[:, None] - mean ** 2, 0.0))
+    scale = np.sqrt(np.maximum(np.einsum("mii->mi", Gt) / nt[:, None] - mean**2, 0.0))
     scale[scale <= 1e-12 * max(scale.max(), 1e-300)] = 1.0
     scale[:, 0] = 1.0
     sst = np.maximum(yy.sum((0, 1)) - bt[:, 0].sum(0) ** 2 / nt.sum(), 1e-300)  # (q,) about the mean
@@ -283,7 +285,11 @@ def fit_binned_regression(
     Ats, ats = GZ.sum(1) / outer, bZ.sum(1) / scale[:, :, None]  # the system solved (Z = X without instruments)
     if diagnostics:  # each fold's normal equations, and the solved system of the other folds
         Gs, bs = G / outer[:, None], b / scale[:, None, :, None]
-        Gtr, btr, ntr = Ats[:, None] - GZ / outer[:, None], ats[:, None] - bZ / scale[:, None, :, None], nt[:, None] - nf
+        Gtr, btr, ntr = (
+            Ats[:, None] - GZ / outer[:, None],
+            ats[:, None] - bZ / scale[:, None, :, None],
+            nt[:, None] - nf,
+        )
 
     diag = np.arange(1, p)
 
@@ -295,8 +301,11 @@ def fit_binned_regression(
             theta = np.linalg.solve(Gtr, btr)
         finally:
             Gtr[..., diag, diag] -= shift
-        sse = (yy - 2 * np.einsum("mfpq,mfpq->mfq", theta, bs)
-               + np.einsum("mfpq,mfpr,mfrq->mfq", theta, Gs, theta, optimize=True))
+        sse = (
+            yy
+            - 2 * np.einsum("mfpq,mfpq->mfq", theta, bs)
+            + np.einsum("mfpq,mfpr,mfrq->mfq", theta, Gs, theta, optimize=True)
+        )
         return sse.sum((0, 1))
 
     sse_by_lam: dict = {}
@@ -331,7 +340,11 @@ def fit_binned_regression(
         beta_s = inv @ ats
     else:
         beta_s = np.linalg.solve(H, ats)
-    sse = yy.sum(1) - 2 * np.einsum("mpq,mpq->mq", beta_s, bts) + np.einsum("mpq,mpr,mrq->mq", beta_s, Gts, beta_s, optimize=True)
+    sse = (
+        yy.sum(1)
+        - 2 * np.einsum("mpq,mpq->mq", beta_s, bts)
+        + np.einsum("mpq,mpr,mrq->mq", beta_s, Gts, beta_s, optimize=True)
+    )
     beta = beta_s / scale[:, :, None]
     se = heldout_r2 = heldout_r2_mean = conditioning = None
     if diagnostics:
@@ -339,7 +352,7 @@ def fit_binned_regression(
         se = np.sqrt(np.einsum("mii->mi", inv)[:, :, None] * sigma2[:, None, :]) / scale[:, :, None]
         mean_tr = bs[:, :, 0].sum(1)[:, None] - bs[:, :, 0]
         mean_tr = mean_tr / np.maximum(ntr, 1.0)[..., None]
-        sse_mean = (yy - 2 * mean_tr * bs[:, :, 0] + nf[..., None] * mean_tr ** 2).sum((0, 1))
+        sse_mean = (yy - 2 * mean_tr * bs[:, :, 0] + nf[..., None] * mean_tr**2).sum((0, 1))
         heldout_r2, heldout_r2_mean = 1 - sse_by_lam[lam_best] / sst, 1 - sse_mean / sst
         ms = mean[:, 1:] / scale[:, 1:]
         eig = np.linalg.eigvalsh(Gts[:, 1:, 1:] / nt[:, None, None] - ms[:, :, None] * ms[:, None, :])
@@ -351,7 +364,9 @@ def fit_binned_regression(
     k_max = (M - 2) // 2  # keep 2K+1 < M so the GCV denominator stays positive
     if smoothing_order is not None:
         if not 0 <= smoothing_order <= k_max:
-            raise InputError(f"{label}: smoothing_order must be in 0..{k_max} for {M} phase bins, got {smoothing_order}")
+            raise InputError(
+                f"{label}: smoothing_order must be in 0..{k_max} for {M} phase bins, got {smoothing_order}"
+            )
         K = int(smoothing_order)
     else:
         assert se is not None  # the order is chosen only with diagnostics on (checked on entry)
@@ -360,7 +375,7 @@ def fit_binned_regression(
         for k in range(k_max + 1):
             basis = fourier_design(centres, k)
             res = Yb - basis @ np.linalg.lstsq(basis, Yb, rcond=None)[0]
-            gcv.append(float((res ** 2 * wts).sum() / (M * (1 - (2 * k + 1) / M) ** 2)))
+            gcv.append(float((res**2 * wts).sum() / (M * (1 - (2 * k + 1) / M) ** 2)))
         K = int(np.argmin(gcv))
     smoother = np.linalg.pinv(fourier_design(centres, K))  # (2K+1, M): bin estimates -> Fourier coefficients
     fourier = (smoother @ Yb).reshape(2 * K + 1, p, q)
@@ -371,14 +386,40 @@ def fit_binned_regression(
             raise InputError(f"{label}: exact replicates are for least-squares fits, not noise-corrected ones")
         # a unit's share of the noise correction (G - G_hat) beta: its share of the bin's samples
         corrected = np.einsum("mpr,mrq->mpq", (Gt - GZ.sum(1)), beta) / nt[:, None, None]
-        stats = _unit_statistics(units[n_idx], int(units.max()) + 1, m_idx, X, Y, beta, beta_s, scale, H, pen,
-                                 smoother, M, exact_replicates, corrected, inv if diagnostics else None)
+        stats = _unit_statistics(
+            units[n_idx],
+            int(units.max()) + 1,
+            m_idx,
+            X,
+            Y,
+            beta,
+            beta_s,
+            scale,
+            H,
+            pen,
+            smoother,
+            M,
+            exact_replicates,
+            corrected,
+            inv if diagnostics else None,
+        )
     return BinnedFit(
-        phase_bins=centres, window=w, bin_coefficients=beta, bin_std_errors=se, fourier=fourier,
-        smoothing_order=K, ridge=lam_best, cv_scores=scores, heldout_r2=heldout_r2,
-        heldout_r2_mean=heldout_r2_mean, conditioning=conditioning,
-        residuals=np.sqrt(np.maximum(sse, 0.0) / nt[:, None]), samples_per_bin=counts, n_cycles=cycles,
-        units=stats)
+        phase_bins=centres,
+        window=w,
+        bin_coefficients=beta,
+        bin_std_errors=se,
+        fourier=fourier,
+        smoothing_order=K,
+        ridge=lam_best,
+        cv_scores=scores,
+        heldout_r2=heldout_r2,
+        heldout_r2_mean=heldout_r2_mean,
+        conditioning=conditioning,
+        residuals=np.sqrt(np.maximum(sse, 0.0) / nt[:, None]),
+        samples_per_bin=counts,
+        n_cycles=cycles,
+        units=stats,
+    )
 
 
 @dataclass(frozen=True)
@@ -395,13 +436,13 @@ class UnitStatistics:
     and the penalty, smoother and fitted coefficients to re-solve the reweighted equations exactly."""
 
     n_units: int
-    fourier: np.ndarray            # (2K+1, p, q) the fit's own
-    influence: np.ndarray          # (U, 2K+1, p, q)
+    fourier: np.ndarray  # (2K+1, p, q) the fit's own
+    influence: np.ndarray  # (U, 2K+1, p, q)
     penalty: Penalty
-    smoother: np.ndarray           # (2K+1, M)
-    grams: np.ndarray | None = None    # (M, U, p, p)
+    smoother: np.ndarray  # (2K+1, M)
+    grams: np.ndarray | None = None  # (M, U, p, p)
     moments: np.ndarray | None = None  # (M, U, p, q)
-    counts: np.ndarray | None = None   # (M, U)
+    counts: np.ndarray | None = None  # (M, U)
 
     def linear(self, weights: np.ndarray) -> np.ndarray:
         """(B, 2K+1, p, q) one-step replicates for unit weights (B, U)."""
@@ -421,7 +462,7 @@ class UnitStatistics:
             if np.any(n <= 0):
                 raise InputError("a replicate's weights leave a phase bin without samples")
             mean = G[:, 0, :] / n[:, None]
-            scale = np.sqrt(np.maximum(np.einsum("mii->mi", G) / n[:, None] - mean ** 2, 0.0))
+            scale = np.sqrt(np.maximum(np.einsum("mii->mi", G) / n[:, None] - mean**2, 0.0))
             scale[scale <= 1e-12 * max(scale.max(), 1e-300)] = 1.0
             scale[:, 0] = 1.0
             Gs = G / (scale[:, :, None] * scale[:, None, :])
@@ -430,9 +471,23 @@ class UnitStatistics:
         return out
 
 
-def _unit_statistics(unit: np.ndarray, U: int, m_idx: np.ndarray, X: np.ndarray, Y: np.ndarray, beta: np.ndarray,
-                     beta_s: np.ndarray, scale: np.ndarray, H: np.ndarray, pen: Penalty, smoother: np.ndarray,
-                     M: int, exact: bool, correction: np.ndarray, H_inv: np.ndarray | None = None) -> UnitStatistics:
+def _unit_statistics(
+    unit: np.ndarray,
+    U: int,
+    m_idx: np.ndarray,
+    X: np.ndarray,
+    Y: np.ndarray,
+    beta: np.ndarray,
+    beta_s: np.ndarray,
+    scale: np.ndarray,
+    H: np.ndarray,
+    pen: Penalty,
+    smoother: np.ndarray,
+    M: int,
+    exact: bool,
+    correction: np.ndarray,
+    H_inv: np.ndarray | None = None,
+) -> UnitStatistics:
     """UnitStatistics of a fit from its (pair) design X, targets Y and pair units; one bin at a time (memory
     stays at one bin's pairs x p x q). correction (M, p, q): per sample, the noise correction (G - G_hat) beta
     of an errors-in-variables fit (zero for least squares), shared by the units by their sample counts."""
@@ -447,7 +502,7 @@ def _unit_statistics(unit: np.ndarray, U: int, m_idx: np.ndarray, X: np.ndarray,
     order = np.argsort(m_idx, kind="stable")
     bounds = np.searchsorted(m_idx[order], np.arange(M + 1))
     for m in range(M):
-        rows = order[bounds[m]:bounds[m + 1]]
+        rows = order[bounds[m] : bounds[m + 1]]
         onehot = np.zeros((U, rows.size))
         onehot[unit[rows], np.arange(rows.size)] = 1.0
         counts[m] = onehot.sum(1)
@@ -464,8 +519,16 @@ def _unit_statistics(unit: np.ndarray, U: int, m_idx: np.ndarray, X: np.ndarray,
                 grams[m, u] = xu.T @ xu
                 moments[m, u] = xu.T @ Y[rows[unit[rows] == u]]
     fourier = (smoother @ beta.reshape(M, p * q)).reshape(-1, p, q)
-    return UnitStatistics(n_units=U, fourier=fourier, influence=influence, penalty=pen, smoother=smoother,
-                          grams=grams, moments=moments, counts=counts if exact else None)
+    return UnitStatistics(
+        n_units=U,
+        fourier=fourier,
+        influence=influence,
+        penalty=pen,
+        smoother=smoother,
+        grams=grams,
+        moments=moments,
+        counts=counts if exact else None,
+    )
 
 
 def prediction_inputs(phase, r, r_dot, d: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -473,12 +536,18 @@ def prediction_inputs(phase, r, r_dot, d: int) -> tuple[np.ndarray, np.ndarray, 
     phase = np.asarray(phase, dtype=float)
     r, r_dot = np.asarray(r, dtype=float), np.asarray(r_dot, dtype=float)
     try:
-        ok = r.shape[-1] == d and r_dot.shape == r.shape and np.broadcast_shapes(phase.shape, r.shape[:-1]) == r.shape[:-1]
+        ok = (
+            r.shape[-1] == d
+            and r_dot.shape == r.shape
+            and np.broadcast_shapes(phase.shape, r.shape[:-1]) == r.shape[:-1]
+        )
     except (ValueError, IndexError):
         ok = False
     if not ok:
-        raise InputError(f"predict: need r and r_dot (..., {d}) and phase broadcastable to r's leading axes; "
-                         f"got r {r.shape}, r_dot {r_dot.shape}, phase {phase.shape}")
+        raise InputError(
+            f"predict: need r and r_dot (..., {d}) and phase broadcastable to r's leading axes; "
+            f"got r {r.shape}, r_dot {r_dot.shape}, phase {phase.shape}"
+        )
     return np.broadcast_to(phase, r.shape[:-1]), r, r_dot
 
 
@@ -538,11 +607,17 @@ class PhaseBinnedRegression:
     TARGET_PER_UNKNOWN = 5.0
     MIN_PER_UNKNOWN = 3.0
     features: Callable[[np.ndarray, np.ndarray], np.ndarray]  # set by subclasses: design rows (..., p)
-    unknowns: Callable[[int], int]                             # set by subclasses: p for shape dimension d
+    unknowns: Callable[[int], int]  # set by subclasses: p for shape dimension d
 
-    def __init__(self, phase_bins: int | None = None, window: float | None = None,
-                 smoothing_order: int | None = None, ridge: float | None = None, diagnostics: bool = True,
-                 exact_replicates: bool = False) -> None:
+    def __init__(
+        self,
+        phase_bins: int | None = None,
+        window: float | None = None,
+        smoothing_order: int | None = None,
+        ridge: float | None = None,
+        diagnostics: bool = True,
+        exact_replicates: bool = False,
+    ) -> None:
         self.phase_bins = phase_bins
         self.window = window
         self.smoothing_order = smoothing_order
@@ -550,8 +625,9 @@ class PhaseBinnedRegression:
         self.diagnostics = diagnostics
         self.exact_replicates = exact_replicates
 
-    def _fit_bins(self, phase, r, r_dot, y: np.ndarray, name: str, columns: int, cycle, groups,
-                  units=None, noise=None) -> BinnedFit:
+    def _fit_bins(
+        self, phase, r, r_dot, y: np.ndarray, name: str, columns: int, cycle, groups, units=None, noise=None
+    ) -> BinnedFit:
         """Check the samples, regress the response y (n, columns), called ``name`` in errors, per phase bin
         on the re-centred design; set the learned state."""
         phase = check_samples("phase", np.reshape(phase, (-1, 1)), np.size(phase))[:, 0]
@@ -566,8 +642,10 @@ class PhaseBinnedRegression:
             units = cycle_units(phase)
         units = np.asarray(units)
         if units.shape != (n,) or not np.issubdtype(units.dtype, np.integer) or units.min() < 0:
-            raise InputError(f"units: expected ({n},) non-negative integer labels (one resampling unit, e.g. a "
-                             f"cycle, per sample), got {units.dtype} {units.shape}")
+            raise InputError(
+                f"units: expected ({n},) non-negative integer labels (one resampling unit, e.g. a "
+                f"cycle, per sample), got {units.dtype} {units.shape}"
+            )
 
         correction = None
         if noise is not None:
@@ -583,13 +661,25 @@ class PhaseBinnedRegression:
             return self._augmented(delta, r_dot[n_idx] - theta_dot, pm)
 
         fit = fit_binned_regression(
-            phase, y, design, self.unknowns(d) + min(self.radial_, 1), phase_bins=self.phase_bins,
+            phase,
+            y,
+            design,
+            self.unknowns(d) + min(self.radial_, 1),
+            phase_bins=self.phase_bins,
             window=self.window,
-            smoothing_order=self.smoothing_order, ridge=self.ridge, groups=groups,
+            smoothing_order=self.smoothing_order,
+            ridge=self.ridge,
+            groups=groups,
             target_per_unknown=self.TARGET_PER_UNKNOWN * (EIV_BIN_FACTOR if noise is not None else 1.0),
             min_per_unknown=self.MIN_PER_UNKNOWN,
-            min_cycles=min_cycles(d), label=f"{type(self).__name__} (d={d})", diagnostics=self.diagnostics,
-            radial=self.radial_, units=units, exact_replicates=self.exact_replicates, correction=correction)
+            min_cycles=min_cycles(d),
+            label=f"{type(self).__name__} (d={d})",
+            diagnostics=self.diagnostics,
+            radial=self.radial_,
+            units=units,
+            exact_replicates=self.exact_replicates,
+            correction=correction,
+        )
         self.fit_ = fit
         self.precision_ = precision["bins"]
         self.cycle_ = cycle
@@ -611,13 +701,16 @@ class PhaseBinnedRegression:
         window, smoothing order, ridge and the cycle are the fit's. Default: one step of the reweighted
         normal equations from the fit at its column scales (first order in w - 1 but for the weights' effect
         on the standardization of the ridge and prior, within 15 % of the exact change in the tests; the
-        multiplier bootstrap of the per-bin regressions). exact=True re-solves them (fit with exact_replicates=True), equal to a
+        multiplier bootstrap of the per-bin regressions). exact=True re-solves them (fit with
+        exact_replicates=True), equal to a
         refit on the data with every unit repeated w_u times (for the connection, a refit that keeps the
         fit's radial metric S, `precision_`: a refit re-estimates it from the resampled cycles)."""
         w = np.asarray(weights, dtype=float)
         if w.ndim != 2 or w.shape[1] != self.n_units_ or not np.isfinite(w).all() or (w < 0).any():
-            raise InputError(f"weights: expected finite (B, {self.n_units_}) weights >= 0 (one per resampling "
-                             f"unit), got shape {w.shape}")
+            raise InputError(
+                f"weights: expected finite (B, {self.n_units_}) weights >= 0 (one per resampling "
+                f"unit), got shape {w.shape}"
+            )
         return self.fit_.units.exact(w) if exact else self.fit_.units.linear(w)
 
     def replicates(self, weights: np.ndarray, exact: bool = False) -> list:
@@ -637,8 +730,7 @@ class PhaseBinnedRegression:
         """Design rows of each sample expanded at its own phase (footnote 3)."""
         cycle = self.cycle_
         precision = None if self.precision_ is None else interpolate_bins(self.precision_, phase)
-        return self._augmented(r - cycle.shape(phase), r_dot - cycle.derivative(phase) * self.phase_rate_,
-                               precision)
+        return self._augmented(r - cycle.shape(phase), r_dot - cycle.derivative(phase) * self.phase_rate_, precision)
 
     def _augmented(self, delta: np.ndarray, delta_dot: np.ndarray, precision: np.ndarray | None) -> np.ndarray:
         """`features` plus the radial companions X_k q, q = delta^T S^-1 delta (S the bin's second moment of
@@ -679,9 +771,17 @@ class ConnectionRegression(PhaseBinnedRegression):
         """C, B and A (the columns 1, delta, delta_dot) get radial companions: see the module docstring."""
         return 1 + 2 * d
 
-    def fit(self, phase: np.ndarray, r: np.ndarray, r_dot: np.ndarray, xi: np.ndarray, cycle,
-            groups: np.ndarray | None = None, units: np.ndarray | None = None,
-            noise: tuple[np.ndarray, np.ndarray] | None = None) -> ConnectionRegression:
+    def fit(
+        self,
+        phase: np.ndarray,
+        r: np.ndarray,
+        r_dot: np.ndarray,
+        xi: np.ndarray,
+        cycle,
+        groups: np.ndarray | None = None,
+        units: np.ndarray | None = None,
+        noise: tuple[np.ndarray, np.ndarray] | None = None,
+    ) -> ConnectionRegression:
         """Fit eq. 12 per phase bin. phase (n,) (wrapped or unwrapped), r, r_dot (n, d), xi (n, 3) body
         velocity; cycle has shape(phi), derivative(phi), phase_rate_. groups (n,) optional held-out blocks;
         units (n,) resampling units 0..U-1 of `bootstrap_coefficients` (default: cycles, `cycle_units`);
@@ -706,8 +806,12 @@ class ConnectionRegression(PhaseBinnedRegression):
         biases A, B and dA toward zero (the errors-in-variables attenuation). Returns G -> G_hat for raw
         normal matrices (..., p, p) whose column 0 is the intercept (G[..., 0, 0] = n)."""
         s = np.concatenate([np.asarray(var_delta, float), np.asarray(var_delta_dot, float)])  # z = (delta, delta_dot)
-        sets = [()] + [(j,) for j in range(d)] + [(d + i,) for i in range(d)] + \
-               [(j, d + i) for i in range(d) for j in range(d)]  # column 1 + 2d + i d + j: delta_dot_i delta_j
+        sets = (
+            [()]
+            + [(j,) for j in range(d)]
+            + [(d + i,) for i in range(d)]
+            + [(j, d + i) for i in range(d) for j in range(d)]
+        )  # column 1 + 2d + i d + j: delta_dot_i delta_j
         column = {frozenset(v): k for k, v in enumerate(sets)}
         single = []
         for v in range(2 * d):
@@ -730,8 +834,11 @@ class ConnectionRegression(PhaseBinnedRegression):
         d = self.dim_
         bt = np.swapaxes(beta, -1, -2)  # (..., 3, p)
         return ConnectionCoefficients(
-            C=bt[..., 0], B=bt[..., 1:1 + d], A=bt[..., 1 + d:1 + 2 * d],
-            dA=bt[..., 1 + 2 * d:1 + 2 * d + d * d].reshape(bt.shape[:-1] + (d, d)))
+            C=bt[..., 0],
+            B=bt[..., 1 : 1 + d],
+            A=bt[..., 1 + d : 1 + 2 * d],
+            dA=bt[..., 1 + 2 * d : 1 + 2 * d + d * d].reshape(bt.shape[:-1] + (d, d)),
+        )
 
     def coefficients(self, phi: np.ndarray) -> ConnectionCoefficients:
         """C (...,3), B (...,3,d), A (...,3,d), dA (...,3,d,d) (dA[k,i,j] = dA^k_i/dr_j) at phase phi."""
@@ -742,8 +849,8 @@ class ConnectionRegression(PhaseBinnedRegression):
         phi: `predict` adds q (R_C + R_B delta + R_A delta_dot), q = delta^T S(phi)^-1 delta (zero on the
         cycle, where C, B, A, dA alone give the body velocity and its first derivatives)."""
         d = self.dim_
-        bt = np.swapaxes(self.fit_.at(phi), -1, -2)[..., self.unknowns(d):]
-        return bt[..., 0], bt[..., 1:1 + d], bt[..., 1 + d:1 + 2 * d]
+        bt = np.swapaxes(self.fit_.at(phi), -1, -2)[..., self.unknowns(d) :]
+        return bt[..., 0], bt[..., 1 : 1 + d], bt[..., 1 + d : 1 + 2 * d]
 
     def bin_coefficients(self) -> ConnectionCoefficients:
         """The unsmoothed per-bin estimates at `phase_bins_`."""

@@ -114,7 +114,9 @@ class LimitCycle:
         self.covariance_order = covariance_order
 
     # ------------------------------------------------------------------ fitting
-    def fit(self, phase: npt.ArrayLike, r: npt.ArrayLike, r_dot: npt.ArrayLike, phase_rate: npt.ArrayLike) -> LimitCycle:
+    def fit(
+        self, phase: npt.ArrayLike, r: npt.ArrayLike, r_dot: npt.ArrayLike, phase_rate: npt.ArrayLike
+    ) -> LimitCycle:
         """Fit theta(phi) (sec. 4): phase (n,) wrapped or unwrapped, r and r_dot (n, d), phase_rate dphi/dt."""
         phase = np.asarray(phase, dtype=float)
         if phase.ndim != 1:
@@ -146,7 +148,8 @@ class LimitCycle:
             if n_cycles < 4:  # cross-validation leaves whole cycles out: 3 full cycles and the partial ends
                 raise InputError(
                     f"the data span {np.ptp(phase) / TWO_PI:.1f} cycles of phase; choosing the cycle's Fourier "
-                    "order needs at least 3 (record more cycles, or pass order= explicitly)")
+                    "order needs at least 3 (record more cycles, or pass order= explicitly)"
+                )
             max_order = int(min(self.max_order, max((n // 8 - 1) // 2, 1)))
             s = slice(None, None, max(1, n // _CV_SAMPLES))  # order selection on a strided subsample
             self.order_, self.cv_errors_ = self._select(phase[s], r[s], y[s], use[s], groups[s], max_order)
@@ -155,7 +158,9 @@ class LimitCycle:
                 raise InputError(f"order must be >= 1, got {self.order}")
             self.order_, self.cv_errors_ = int(self.order), None
         if n < 2 * (2 * self.order_ + 1):
-            raise InputError(f"{n} samples are too few for Fourier order {self.order_} (need >= {2 * (2 * self.order_ + 1)})")
+            raise InputError(
+                f"{n} samples are too few for Fourier order {self.order_} (need >= {2 * (2 * self.order_ + 1)})"
+            )
         if use.sum() < 2 * (2 * self.order_ + 1):
             raise InputError(f"only {int(use.sum())} samples have a usable phase_rate (> 10 % of its median)")
         phi = np.mod(phase, TWO_PI)
@@ -174,7 +179,9 @@ class LimitCycle:
         self.phase_rate_ = float(np.mean(rate))
         self.dim_ = r.shape[1]
         self.residual_std_ = np.std(r - X @ self.coefficients_, axis=0)
-        self.rate_residual_std_ = np.std(y[use] - fourier_derivative_design(phi[use], self.order_) @ self.coefficients_, axis=0)
+        self.rate_residual_std_ = np.std(
+            y[use] - fourier_derivative_design(phi[use], self.order_) @ self.coefficients_, axis=0
+        )
         self.rate_excluded_fraction_ = float(1.0 - use.mean())
         self._fit_covariance(phi, r - X @ self.coefficients_)
         return self
@@ -218,9 +225,19 @@ class LimitCycle:
             var0 = np.diagonal(gi, axis1=1, axis2=2)[:, :, None] * s0[:, None, :]
             varw = np.diagonal(giw, axis1=1, axis2=2)[:, :, None] * sw[:, None, :]
             theta, _ = self._combine(t0, om, var0, varw)
-            sse_r = RR - 2 * np.einsum("fpm,fpm->fm", theta, Br[:, :p]) + np.einsum("fpm,fpq,fqm->fm", theta, G[:, :p, :p], theta)
-            sse_y = YY - 2 * np.einsum("fpm,fpm->fm", theta, BD[:, :p]) + np.einsum("fpm,fpq,fqm->fm", theta, GD[:, :p, :p], theta)
-            errors[k] = (np.sum(sse_r / scale_r, axis=1) / counts + np.sum(sse_y / scale_y, axis=1) / np.maximum(counts_y, 1)) / (2 * d)
+            sse_r = (
+                RR
+                - 2 * np.einsum("fpm,fpm->fm", theta, Br[:, :p])
+                + np.einsum("fpm,fpq,fqm->fm", theta, G[:, :p, :p], theta)
+            )
+            sse_y = (
+                YY
+                - 2 * np.einsum("fpm,fpm->fm", theta, BD[:, :p])
+                + np.einsum("fpm,fpq,fqm->fm", theta, GD[:, :p, :p], theta)
+            )
+            errors[k] = (
+                np.sum(sse_r / scale_r, axis=1) / counts + np.sum(sse_y / scale_y, axis=1) / np.maximum(counts_y, 1)
+            ) / (2 * d)
         return smallest_adequate(errors), errors.mean(axis=1)
 
     def _fit_covariance(self, phi: np.ndarray, delta: np.ndarray) -> None:

@@ -24,7 +24,7 @@ from scipy import optimize as sp_optimize
 
 from gaitlab import se2
 from gaitlab.constants import DIRECTIONS, NOISE_FREE_SAMPLES, TWO_PI, direction_index
-from gaitlab.contracts import CostMetric, FittedLocalModel, MotionField, Parameterization, TrueModel
+from gaitlab.contracts import CostMetric, FittedLocalModel, GaitFamily, MotionField, Parameterization, TrueModel
 from gaitlab.errors import InputError, NoMotionError
 from gaitlab.phase import cycle_starts
 from gaitlab.power import recovered_fraction
@@ -93,10 +93,7 @@ class ModelField:
         e = dr - dtheta * dphi[:, None]
         tau = (dphi / omega)[:, None]
         dA_delta = np.einsum("...aij,...j->...ai", dA, delta)  # two-operand einsums: far faster than one of three
-        xi = (
-            (C + np.einsum("...aj,...j->...a", B, delta)) * tau
-            + np.einsum("...ai,...i->...a", A + dA_delta, e)
-        )
+        xi = (C + np.einsum("...aj,...j->...a", B, delta)) * tau + np.einsum("...ai,...i->...a", A + dA_delta, e)
         if not derivatives:
             return xi, None, None
         dxi_dr = B * tau[..., None] + np.einsum("...aij,...i->...aj", dA, e)
@@ -150,8 +147,9 @@ class BodyField:
 Model = TrueModel | FittedLocalModel | MotionField  # what the efficiency is evaluated under
 
 
-def _field(model_or_swimmer: Model, phase_offset: float | None, parameterization: Parameterization | None,
-           p: NDArray | None) -> MotionField:
+def _field(
+    model_or_swimmer: Model, phase_offset: float | None, parameterization: GaitFamily | None, p: NDArray | None
+) -> MotionField:
     """A motion field for a true model (a Swimmer, or a modified body gaitlab.bodies.Body) or a fitted local
     model (phase aligned to the gait unless ``phase_offset`` is given); a MotionField (SwimmerField,
     ModelField, BodyField) is used as it is (its caches kept)."""
@@ -187,8 +185,9 @@ def _segments(shapes: NDArray, phi: NDArray) -> tuple[NDArray, NDArray, NDArray,
     return r_mid, np.diff(shapes, axis=-2), 0.5 * (phi[1:] + phi[:-1]), np.diff(phi)
 
 
-def cycle_efficiency(field: MotionField, shapes: NDArray, phi: NDArray,
-                     direction: str) -> tuple[NDArray, NDArray, NDArray]:
+def cycle_efficiency(
+    field: MotionField, shapes: NDArray, phi: NDArray, direction: str
+) -> tuple[NDArray, NDArray, NDArray]:
     """(efficiency (...), g_net (..., 3), cost (...)) of closed cycles shapes (..., K+1, d); no gradient."""
     index = direction_index(direction)
     r_mid, dr, phi_mid, dphi = _segments(shapes, phi)
@@ -203,8 +202,9 @@ def cycle_efficiency(field: MotionField, shapes: NDArray, phi: NDArray,
     return efficiency, g_net, cost
 
 
-def cycle_gradient(field: MotionField, shapes: NDArray, phi: NDArray,
-                   direction: str) -> tuple[float, NDArray, float, NDArray]:
+def cycle_gradient(
+    field: MotionField, shapes: NDArray, phi: NDArray, direction: str
+) -> tuple[float, NDArray, float, NDArray]:
     """Efficiency of one closed cycle (K+1, d) and its exact gradient with respect to every sample.
 
     g_net = P_{k-1} exp(xi_k) S_k with S_k the product after k, so perturbing xi_k by eta moves g_net to
@@ -270,7 +270,7 @@ class GaitEvaluation:
 
 def efficiency_and_gradient(
     model_or_swimmer: Model,
-    parameterization: Parameterization,
+    parameterization: GaitFamily,
     p: ArrayLike,
     direction: str = "x",
     samples: int = NOISE_FREE_SAMPLES,
@@ -297,7 +297,7 @@ def efficiency_and_gradient(
 
 def efficiency(
     model_or_swimmer: Model,
-    parameterization: Parameterization,
+    parameterization: GaitFamily,
     p: ArrayLike,
     direction: str = "x",
     samples: int = NOISE_FREE_SAMPLES,
@@ -324,7 +324,7 @@ def shape_field_gradient(
 
 
 # --------------------------------------------------------------------------------------- phase alignment
-def align_phase(model: FittedLocalModel, parameterization: Parameterization, p: ArrayLike, samples: int = 512) -> float:
+def align_phase(model: FittedLocalModel, parameterization: GaitFamily, p: ArrayLike, samples: int = 512) -> float:
     """Offset (model phase minus gait phase) that best matches the fitted cycle theta(phi + offset) to the
     commanded gait r_p(phi): circular cross-correlation on a grid, refined by a bounded scalar search."""
     phi = np.linspace(0.0, TWO_PI, samples, endpoint=False)
@@ -339,8 +339,9 @@ def align_phase(model: FittedLocalModel, parameterization: Parameterization, p: 
     def mismatch(offset: float) -> float:
         return float(np.sum((np.asarray(model.cycle_.shape(phi + offset)) - target) ** 2))
 
-    res = sp_optimize.minimize_scalar(mismatch, bounds=(shift - step, shift + step), method="bounded",
-                                      options={"xatol": 1e-6})
+    res = sp_optimize.minimize_scalar(
+        mismatch, bounds=(shift - step, shift + step), method="bounded", options={"xatol": 1e-6}
+    )
     return float(np.mod(res.x + np.pi, TWO_PI) - np.pi)
 
 
@@ -368,10 +369,10 @@ def true_optimum(
             return 0.0, np.zeros_like(p)
         return -gamma, -np.einsum("kd,kdn->n", grad, parameterization.jacobian(p, phi))
 
-    res = sp_optimize.minimize(objective, p0, jac=True, method="L-BFGS-B",
-                               options={"maxiter": maxiter, "ftol": 1e-13, "gtol": 1e-9})
+    res = sp_optimize.minimize(
+        objective, p0, jac=True, method="L-BFGS-B", options={"maxiter": maxiter, "ftol": 1e-13, "gtol": 1e-9}
+    )
     return res.x, float(-res.fun)
-
 
 
 # --------------------------------------------------------------------------- measured efficiency (data)
@@ -406,9 +407,14 @@ class MeasuredCycles:
         return d[index].sum(-1) / self.cost[index].sum(-1)
 
 
-def measured_cycles(table: TrajectoryTable, phase: ArrayLike, direction: str = "x",
-                    cost: CostMetric | None = None, negative_work: Any = "none",
-                    source: str = "auto") -> MeasuredCycles:
+def measured_cycles(
+    table: TrajectoryTable,
+    phase: ArrayLike,
+    direction: str = "x",
+    cost: CostMetric | None = None,
+    negative_work: Any = "none",
+    source: str = "auto",
+) -> MeasuredCycles:
     """Cut a table into whole cycles by its (unwrapped, per-sample) estimated phase and measure each cycle:
     g_start^-1 g_end from the poses and its cost, the time at unit power integral P_draw^(1/k) dt (trapezoid;
     k = ``cost.exponent`` of a power-law cost, else 2: eq. 2), either from the power column (``source``

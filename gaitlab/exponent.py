@@ -44,10 +44,16 @@ EXPONENT_GRID = tuple(np.round(np.arange(1.5, 4.51, 0.125), 6))  # candidate k (
 
 def check_exponent(value: Any, name: str = "power_exponent") -> float:
     """A power exponent k: a finite number in [1.25, 6]."""
-    if isinstance(value, bool) or not isinstance(value, numbers.Real) or not np.isfinite(value) \
-            or not 1.25 <= value <= 6.0:
-        raise InputError(f"{name} must be a number in [1.25, 6] (the power's degree in the shape velocity; "
-                         f"2 = viscous, 3 = quadratic drag); got {value!r}")
+    if (
+        isinstance(value, bool)
+        or not isinstance(value, numbers.Real)
+        or not np.isfinite(value)
+        or not 1.25 <= value <= 6.0
+    ):
+        raise InputError(
+            f"{name} must be a number in [1.25, 6] (the power's degree in the shape velocity; "
+            f"2 = viscous, 3 = quadratic drag); got {value!r}"
+        )
     return float(value)
 
 
@@ -57,8 +63,9 @@ def homogeneous_features(delta: NDArray, r_dot: NDArray) -> NDArray:
     i, j = np.triu_indices(d)
     quad = r_dot[..., i] * r_dot[..., j]
     lead = quad.shape[:-1]
-    return np.concatenate([np.ones(lead + (1,)), quad, (delta[..., :, None] * quad[..., None, :]).reshape(lead + (-1,))],
-                          axis=-1)
+    return np.concatenate(
+        [np.ones(lead + (1,)), quad, (delta[..., :, None] * quad[..., None, :]).reshape(lead + (-1,))], axis=-1
+    )
 
 
 def homogeneous_unknowns(d: int) -> int:
@@ -81,7 +88,7 @@ class PowerExponent:
         self.grid = grid
         self.level = level
 
-    def fit(self, phase: NDArray, r: NDArray, r_dot: NDArray, power: NDArray, cycle: Any) -> "PowerExponent":
+    def fit(self, phase: NDArray, r: NDArray, r_dot: NDArray, power: NDArray, cycle: Any) -> PowerExponent:
         grid = np.asarray(self.grid, dtype=float)
         if grid.ndim != 1 or grid.size < 3 or np.any(np.diff(grid) <= 0) or grid[0] <= 1.0:
             raise ValueError(f"PowerExponent: grid must hold >= 3 increasing exponents > 1; got {self.grid!r}")
@@ -95,8 +102,10 @@ class PowerExponent:
         power = check_samples("power", np.reshape(power, (-1, 1)), n)[:, 0]
         keep = power > 0
         if keep.sum() < 0.5 * n:
-            raise ValueError(f"PowerExponent: only {keep.sum()} of {n} power samples are positive; the exponent "
-                             "is fitted to the positive (dissipative) power")
+            raise ValueError(
+                f"PowerExponent: only {keep.sum()} of {n} power samples are positive; the exponent "
+                "is fitted to the positive (dissipative) power"
+            )
         phase, r, r_dot, power = phase[keep], r[keep], r_dot[keep], power[keep]
         d_theta = lambda centres: cycle.shape(centres)  # noqa: E731
         log_p = np.log(power)
@@ -105,21 +114,32 @@ class PowerExponent:
             """Per-sample Box-Cox log-likelihood at each candidate k (all in one batched fit)."""
             lam = 2.0 / ks
             targets = power[:, None] ** lam[None, :]
-            scale = np.sqrt(np.mean(targets ** 2, axis=0))
+            scale = np.sqrt(np.mean(targets**2, axis=0))
             targets = targets / scale  # comparable columns for the shared ridge
 
             def design(centres, m_idx, n_idx):
                 return homogeneous_features(r[n_idx] - d_theta(centres)[m_idx], r_dot[n_idx])
 
             fit = fit_binned_regression(
-                phase, targets, design, homogeneous_unknowns(d), phase_bins=None, window=None, smoothing_order=0,
-                ridge=RIDGE, groups=None, target_per_unknown=self.TARGET_PER_UNKNOWN,
-                min_per_unknown=self.MIN_PER_UNKNOWN, min_cycles=min_cycles(d), label=f"PowerExponent (d={d})",
-                diagnostics=False)
+                phase,
+                targets,
+                design,
+                homogeneous_unknowns(d),
+                phase_bins=None,
+                window=None,
+                smoothing_order=0,
+                ridge=RIDGE,
+                groups=None,
+                target_per_unknown=self.TARGET_PER_UNKNOWN,
+                min_per_unknown=self.MIN_PER_UNKNOWN,
+                min_cycles=min_cycles(d),
+                label=f"PowerExponent (d={d})",
+                diagnostics=False,
+            )
             counts = fit.samples_per_bin.astype(float)
-            sse = np.sum(fit.residuals ** 2 * counts[:, None], axis=0) * scale ** 2  # over (bin, sample) pairs
+            sse = np.sum(fit.residuals**2 * counts[:, None], axis=0) * scale**2  # over (bin, sample) pairs
             # the pairs' average, so each sample counts once (a sample lies in ~window / bin width bins)
-            return -0.5 * np.log(np.maximum(sse, 1e-300) / (lam ** 2 * counts.sum())) + (lam - 1.0) * log_p.mean()
+            return -0.5 * np.log(np.maximum(sse, 1e-300) / (lam**2 * counts.sum())) + (lam - 1.0) * log_p.mean()
 
         coarse = profile(grid)
         best = int(np.argmax(coarse))
@@ -129,11 +149,11 @@ class PowerExponent:
         loglik = np.concatenate([coarse, profile(near)])
         ks, first = np.unique(np.round(ks, 9), return_index=True)  # sorted, a shared point once
         loglik = loglik[first]
-        self.profile_ = dict(zip(ks.tolist(), loglik.tolist()))
+        self.profile_ = dict(zip(ks.tolist(), loglik.tolist(), strict=True))
         best = int(np.argmax(loglik))
         k_hat = float(ks[best])
         if 0 < best < ks.size - 1:  # parabola through the best three points
-            (x0, x1, x2), (y0, y1, y2) = ks[best - 1: best + 2], loglik[best - 1: best + 2]
+            (x0, x1, x2), (y0, y1, y2) = ks[best - 1 : best + 2], loglik[best - 1 : best + 2]
             a = ((y2 - y1) / (x2 - x1) - (y1 - y0) / (x1 - x0)) / (x2 - x0)
             if a < 0:
                 b = (y1 - y0) / (x1 - x0) - a * (x0 + x1)
@@ -150,6 +170,11 @@ class PowerExponent:
         return self
 
     def to_dict(self) -> dict:
-        return {"value": self.exponent_, "interval": list(self.interval_), "level": self.level, "fitted": True,
-                "method": "Box-Cox profile likelihood of P^(2/k) as a quadratic form in r_dot per phase bin",
-                "samples": self.samples_}
+        return {
+            "value": self.exponent_,
+            "interval": list(self.interval_),
+            "level": self.level,
+            "fitted": True,
+            "method": "Box-Cox profile likelihood of P^(2/k) as a quadratic form in r_dot per phase bin",
+            "samples": self.samples_,
+        }

@@ -222,8 +222,10 @@ class Gait:
 
     def __post_init__(self) -> None:
         if not isinstance(self.parameterization, Parameterization):
-            raise InputError(f"parameterization must be a gaitlab.contracts.Parameterization (e.g. EllipseBumps or "
-                             f"Fourier), got {self.parameterization!r}")
+            raise InputError(
+                f"parameterization must be a gaitlab.contracts.Parameterization (e.g. EllipseBumps or "
+                f"Fourier), got {self.parameterization!r}"
+            )
         params = np.array(self.params, dtype=float)
         if params.shape != (self.parameterization.n_params,):
             raise InputError(f"params must have shape ({self.parameterization.n_params},), got {params.shape}")
@@ -278,9 +280,7 @@ class Gait:
         return cls.from_dict(d)
 
 
-def _sinusoid_params(
-    parameterization: Parameterization, amplitudes: np.ndarray, offsets: np.ndarray
-) -> np.ndarray:
+def _sinusoid_params(parameterization: Parameterization, amplitudes: np.ndarray, offsets: np.ndarray) -> np.ndarray:
     """Parameters giving joint ``i`` the shape ``amplitudes[i] * sin(phi + offsets[i])``."""
     if isinstance(parameterization, EllipseBumps):
         blocks = np.zeros((parameterization.dim, 3 + parameterization.order))
@@ -321,9 +321,7 @@ def reciprocal_pair(
     return param, _sinusoid_params(param, amplitudes, np.zeros(dim))
 
 
-def circle(
-    amplitude: float, parameterization: Parameterization | None = None
-) -> tuple[Parameterization, np.ndarray]:
+def circle(amplitude: float, parameterization: Parameterization | None = None) -> tuple[Parameterization, np.ndarray]:
     """Two-joint circle ``r = A (cos phi, sin phi)``: starts at ``(A, 0)``, counter-clockwise in (r0, r1)."""
     param = _resolve(2, parameterization)
     return param, _sinusoid_params(param, np.full(2, float(amplitude)), np.array([np.pi / 2, 0.0]))
@@ -390,14 +388,17 @@ def parse_gait(spec: str | Mapping, dim: int, *, files: bool = True) -> Gait:
     try:
         if isinstance(spec, str):
             if not files and spec.partition(":")[0] not in ("pair", "circle", "serpenoid"):
-                raise InputError(f"gait spec {spec!r}: expected pair:I,J, circle:A or serpenoid:A,WAVES (or an "
-                                 "object with parameterization and params)")
+                raise InputError(
+                    f"gait spec {spec!r}: expected pair:I,J, circle:A or serpenoid:A,WAVES (or an "
+                    "object with parameterization and params)"
+                )
             gait = Gait(*parse_gait_spec(spec, dim))
         elif isinstance(spec, Mapping):
             gait = Gait.from_dict(dict(spec))
         else:
-            raise InputError(f"gait must be a spec string or a {{parameterization, params}} object; got "
-                             f"{type(spec).__name__}")
+            raise InputError(
+                f"gait must be a spec string or a {{parameterization, params}} object; got {type(spec).__name__}"
+            )
         if gait.dim != dim:
             raise InputError(f"gait has dim {gait.dim}, the shape space has dim {dim}")
     except InputError as exc:

@@ -32,8 +32,13 @@ class BestGait:
     trials: list
 
     def to_dict(self) -> dict:
-        return {"params": list(self.params), "measured_efficiency": self.efficiency,
-                "measured_se": self.standard_error, "lower_bound": self.bound, "trials": list(self.trials)}
+        return {
+            "params": list(self.params),
+            "measured_efficiency": self.efficiency,
+            "measured_se": self.standard_error,
+            "lower_bound": self.bound,
+            "trials": list(self.trials),
+        }
 
 
 def pooled_gaits(history: list[dict]) -> list[tuple[tuple, float, float, list]]:
@@ -66,8 +71,9 @@ def best_so_far(history: list[dict], z: float = 1.0) -> BestGait | None:
     return BestGait(list(params), m, se, float(bounds[k]), idx)
 
 
-def converged(history: list[dict], radius_floor: float | None, patience: int = 3, z_gain: float = 2.0,
-              z_best: float = 1.0) -> bool:
+def converged(
+    history: list[dict], radius_floor: float | None, patience: int = 3, z_gain: float = 2.0, z_best: float = 1.0
+) -> bool:
     """Whether the loop has converged after the last trial of ``history`` (module docstring)."""
     if patience < 1:
         raise ValueError(f"patience must be >= 1; got {patience!r}")
@@ -118,19 +124,27 @@ class ExploringGait:
     @staticmethod
     def check(exploration: dict) -> None:
         if not isinstance(exploration, dict) or set(exploration) != {"amplitude", "correlation_cycles"}:
-            raise InputError("exploration must be {'amplitude': rad, 'correlation_cycles': cycles}; "
-                             f"got {exploration!r}", field="exploration")
+            raise InputError(
+                f"exploration must be {{'amplitude': rad, 'correlation_cycles': cycles}}; got {exploration!r}",
+                field="exploration",
+            )
         for key, (low, high) in {"amplitude": (0.0, 1.0), "correlation_cycles": (0.01, 100.0)}.items():
             v = exploration[key]
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v) or not low <= v <= high:
-                raise InputError(f"exploration {key} must be a number in [{low:g}, {high:g}]; got {v!r}",
-                                 field="exploration")
+                raise InputError(
+                    f"exploration {key} must be a number in [{low:g}, {high:g}]; got {v!r}", field="exploration"
+                )
 
     def to_dict(self) -> dict:
         """The nominal gait's dict with the exploration that perturbs it (its settings and seed)."""
-        return {**self.nominal.to_dict(), "exploration": {"amplitude": self.amplitude,
-                                                          "correlation_cycles": self.correlation_cycles,
-                                                          "seed": self.seed}}
+        return {
+            **self.nominal.to_dict(),
+            "exploration": {
+                "amplitude": self.amplitude,
+                "correlation_cycles": self.correlation_cycles,
+                "seed": self.seed,
+            },
+        }
 
     def perturbation(self, phi) -> np.ndarray:
         """e(phi) (..., d) at unwrapped phases phi (the path repeats after its ``cycles``)."""

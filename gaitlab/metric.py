@@ -19,10 +19,10 @@ from __future__ import annotations
 
 import json
 import warnings
-from dataclasses import replace
 from abc import ABC, abstractmethod
 from collections import namedtuple
 from collections.abc import Mapping
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -45,11 +45,17 @@ def metric_features(delta: np.ndarray, delta_dot: np.ndarray) -> np.ndarray:
     i, j, _ = _upper(d)
     lead = delta.shape[:-1]
     quad = delta_dot[..., i] * delta_dot[..., j]
-    return np.concatenate([
-        np.ones(lead + (1,)), delta_dot, quad, delta,
-        (delta[..., :, None] * delta_dot[..., None, :]).reshape(lead + (-1,)),
-        (delta[..., :, None] * quad[..., None, :]).reshape(lead + (-1,)),
-    ], axis=-1)
+    return np.concatenate(
+        [
+            np.ones(lead + (1,)),
+            delta_dot,
+            quad,
+            delta,
+            (delta[..., :, None] * delta_dot[..., None, :]).reshape(lead + (-1,)),
+            (delta[..., :, None] * quad[..., None, :]).reshape(lead + (-1,)),
+        ],
+        axis=-1,
+    )
 
 
 def metric_unknowns(d: int) -> int:
@@ -62,8 +68,9 @@ def _check_spd(M: np.ndarray, name: str) -> None:
     if not np.allclose(M, np.swapaxes(M, -1, -2), rtol=1e-8, atol=1e-10):
         raise InputError(f"{name}: metric matrix is not symmetric")
     if np.linalg.eigvalsh(M).min() <= 0:
-        raise InputError(f"{name}: metric matrix is not positive definite (min eigenvalue "
-                         f"{np.linalg.eigvalsh(M).min():.3g})")
+        raise InputError(
+            f"{name}: metric matrix is not positive definite (min eigenvalue {np.linalg.eigvalsh(M).min():.3g})"
+        )
 
 
 class MetricRegression(PhaseBinnedRegression):
@@ -78,8 +85,16 @@ class MetricRegression(PhaseBinnedRegression):
     features = staticmethod(metric_features)
     unknowns = staticmethod(metric_unknowns)
 
-    def fit(self, phase: np.ndarray, r: np.ndarray, r_dot: np.ndarray, power: np.ndarray, cycle,
-            groups: np.ndarray | None = None, units: np.ndarray | None = None) -> "MetricRegression":
+    def fit(
+        self,
+        phase: np.ndarray,
+        r: np.ndarray,
+        r_dot: np.ndarray,
+        power: np.ndarray,
+        cycle,
+        groups: np.ndarray | None = None,
+        units: np.ndarray | None = None,
+    ) -> MetricRegression:
         """Fit eq. 24 per phase bin; power (n,) is the instantaneous cost rate P = s_dot^2 (measured values
         may dip below zero with sensor noise; they are regressed as they are). groups, units as in
         ConnectionRegression.fit (no measurement-noise correction: eq. 24's squares of delta_dot need higher
@@ -92,17 +107,21 @@ class MetricRegression(PhaseBinnedRegression):
         self.signal_to_noise_ = None
         if fit.bin_std_errors is not None:  # median over bins of |block estimate| / |its standard error|
             est, se = fit.bin_coefficients[..., 0], fit.bin_std_errors[..., 0]
-            norms = {k: (np.linalg.norm(est[:, b], axis=1), np.linalg.norm(se[:, b], axis=1)) for k, b in blocks.items()}
+            norms = {
+                k: (np.linalg.norm(est[:, b], axis=1), np.linalg.norm(se[:, b], axis=1)) for k, b in blocks.items()
+            }
             self.signal_to_noise_ = {  # an exact fit (zero standard error) has infinite signal/noise
                 k: float(np.median(np.divide(v, e, out=np.full_like(v, np.inf), where=e > 0)))
-                for k, (v, e) in norms.items()}
+                for k, (v, e) in norms.items()
+            }
         grid = np.linspace(0.0, 2 * np.pi, 64, endpoint=False)
         self.min_eigenvalue_ = float(np.linalg.eigvalsh(self.coefficients(grid).M).min())
         self.warnings_ = []
         if self.min_eigenvalue_ <= 0:
             self.warnings_.append(
                 f"MetricRegression: fitted M(phi) is not positive definite along the cycle (min eigenvalue "
-                f"{self.min_eigenvalue_:.3g}); costs of gaits far from the cycle are unreliable")
+                f"{self.min_eigenvalue_:.3g}); costs of gaits far from the cycle are unreliable"
+            )
         for message in self.warnings_:
             warnings.warn(message, stacklevel=2)
         return self
@@ -114,8 +133,8 @@ class MetricRegression(PhaseBinnedRegression):
         t = i.size
         c = self.fit_.at(phi)[..., 0]
         lead = c.shape[:-1]
-        m_up = c[..., 1 + d:1 + d + t] / mult
-        dm_up = c[..., 1 + 2 * d + t + d * d:].reshape(lead + (d, t)) / mult
+        m_up = c[..., 1 + d : 1 + d + t] / mult
+        dm_up = c[..., 1 + 2 * d + t + d * d :].reshape(lead + (d, t)) / mult
         M = np.zeros(lead + (d, d))
         M[..., i, j] = m_up
         M[..., j, i] = m_up
@@ -137,13 +156,13 @@ class MetricRegression(PhaseBinnedRegression):
 
 def _without_dm(delta: np.ndarray, delta_dot: np.ndarray) -> np.ndarray:
     d = delta.shape[-1]
-    return metric_features(delta, delta_dot)[..., :1 + 2 * d + d * (d + 1) // 2 + d * d]
+    return metric_features(delta, delta_dot)[..., : 1 + 2 * d + d * (d + 1) // 2 + d * d]
 
 
 def _dm_only(delta: np.ndarray, delta_dot: np.ndarray) -> np.ndarray:
     d = delta.shape[-1]
     rows = metric_features(delta, delta_dot)
-    return np.concatenate([rows[..., :1], rows[..., 1 + 2 * d + d * (d + 1) // 2 + d * d:]], axis=-1)
+    return np.concatenate([rows[..., :1], rows[..., 1 + 2 * d + d * (d + 1) // 2 + d * d :]], axis=-1)
 
 
 class _MetricBlocks(PhaseBinnedRegression):
@@ -152,7 +171,7 @@ class _MetricBlocks(PhaseBinnedRegression):
     TARGET_PER_UNKNOWN = MetricRegression.TARGET_PER_UNKNOWN
     MIN_PER_UNKNOWN = MetricRegression.MIN_PER_UNKNOWN
 
-    def fit_target(self, phase, r, r_dot, y, cycle, groups=None, units=None) -> "_MetricBlocks":
+    def fit_target(self, phase, r, r_dot, y, cycle, groups=None, units=None) -> _MetricBlocks:
         self._fit_bins(phase, r, r_dot, y, "power", 1, cycle, groups, units)
         return self
 
@@ -181,32 +200,60 @@ class SeparateRidgeMetricRegression(MetricRegression):
     fit. Learned as MetricRegression (``ridge_``, ``phase_bins_``, ``smoothing_order_`` and the held-out
     R^2 are the M blocks'), plus ``dm_ridge_``, ``dm_phase_bins_``, ``dm_smoothing_order_``."""
 
-    def __init__(self, phase_bins: int | None = None, window: float | None = None,
-                 smoothing_order: int | None = None, ridge: float | None = None, diagnostics: bool = True,
-                 exact_replicates: bool = False, backfit: int = 0) -> None:
+    def __init__(
+        self,
+        phase_bins: int | None = None,
+        window: float | None = None,
+        smoothing_order: int | None = None,
+        ridge: float | None = None,
+        diagnostics: bool = True,
+        exact_replicates: bool = False,
+        backfit: int = 0,
+    ) -> None:
         super().__init__(phase_bins, window, smoothing_order, ridge, diagnostics, exact_replicates)
         self.backfit = backfit
 
-    def fit(self, phase, r, r_dot, power, cycle, groups=None, units=None) -> "SeparateRidgeMetricRegression":
-        settings = dict(phase_bins=self.phase_bins, window=self.window, smoothing_order=self.smoothing_order,
-                        ridge=self.ridge, diagnostics=self.diagnostics, exact_replicates=self.exact_replicates)
+    def fit(self, phase, r, r_dot, power, cycle, groups=None, units=None) -> SeparateRidgeMetricRegression:
+        settings = dict(
+            phase_bins=self.phase_bins,
+            window=self.window,
+            smoothing_order=self.smoothing_order,
+            ridge=self.ridge,
+            diagnostics=self.diagnostics,
+            exact_replicates=self.exact_replicates,
+        )
         power = np.asarray(power, dtype=float)
         dm_part = np.zeros_like(power)
         for _ in range(1 + max(int(self.backfit), 0)):
             base = _NoDMRegression(**settings).fit_target(phase, r, r_dot, power - dm_part, cycle, groups, units)
             m_part = base.predict_target(phase, r, r_dot)
-            dm = _DMRegression(diagnostics=self.diagnostics, ridge=None if self.ridge is None else self.ridge,
-                               smoothing_order=None if self.diagnostics else self.smoothing_order,
-                               exact_replicates=self.exact_replicates
-                               ).fit_target(phase, r, r_dot, power - m_part, cycle, groups, units)
+            dm = _DMRegression(
+                diagnostics=self.diagnostics,
+                ridge=None if self.ridge is None else self.ridge,
+                smoothing_order=None if self.diagnostics else self.smoothing_order,
+                exact_replicates=self.exact_replicates,
+            ).fit_target(phase, r, r_dot, power - m_part, cycle, groups, units)
             dm_part = dm.predict_target(phase, r, r_dot)
         self.base_, self.dm_ = base, dm
         d = base.dim_
         k = max(base.fit_.smoothing_order, dm.fit_.smoothing_order)
-        self.fit_ = replace(base.fit_, fourier=self._joined(base.fit_.fourier, dm.fit_.fourier), smoothing_order=k,
-                            units=None)
-        for name in ("cycle_", "phase_rate_", "dim_", "phase_bins_", "window_", "ridge_", "conditioning_",
-                     "samples_per_bin_", "n_cycles_", "n_units_", "precision_", "radial_"):
+        self.fit_ = replace(
+            base.fit_, fourier=self._joined(base.fit_.fourier, dm.fit_.fourier), smoothing_order=k, units=None
+        )
+        for name in (
+            "cycle_",
+            "phase_rate_",
+            "dim_",
+            "phase_bins_",
+            "window_",
+            "ridge_",
+            "conditioning_",
+            "samples_per_bin_",
+            "n_cycles_",
+            "n_units_",
+            "precision_",
+            "radial_",
+        ):
             setattr(self, name, getattr(base, name))
         self.smoothing_order_ = k
         self.dm_ridge_, self.dm_phase_bins_ = dm.ridge_, dm.phase_bins_
@@ -233,16 +280,17 @@ class SeparateRidgeMetricRegression(MetricRegression):
         kb, kd = (base.shape[-3] - 1) // 2, (dm.shape[-3] - 1) // 2
         k, nb = max(kb, kd), base.shape[-2]
         out = np.zeros(base.shape[:-3] + (2 * k + 1, nb + dm.shape[-2] - 1, 1))
-        out[..., :2 * kb + 1, :nb, :] = base
-        out[..., :2 * kd + 1, 0, :] += dm[..., :, 0, :]
-        out[..., :2 * kd + 1, nb:, :] = dm[..., :, 1:, :]
+        out[..., : 2 * kb + 1, :nb, :] = base
+        out[..., : 2 * kd + 1, 0, :] += dm[..., :, 0, :]
+        out[..., : 2 * kd + 1, nb:, :] = dm[..., :, 1:, :]
         return out
 
     def bootstrap_coefficients(self, weights: np.ndarray, exact: bool = False) -> np.ndarray:
         """As MetricRegression's, from the two parts' replicates (each part re-weighted on the target it was
         fitted to)."""
-        return self._joined(self.base_.bootstrap_coefficients(weights, exact),
-                            self.dm_.bootstrap_coefficients(weights, exact))
+        return self._joined(
+            self.base_.bootstrap_coefficients(weights, exact), self.dm_.bootstrap_coefficients(weights, exact)
+        )
 
 
 class CostModel(ABC):
@@ -372,9 +420,14 @@ class MeasuredCost(CostModel):
 
     def to_dict(self) -> dict:
         reg = self.regression
-        return {"kind": "measured", "dim": self.dim, "phase_bins": int(reg.phase_bins_.size),
-                "smoothing_order": int(reg.smoothing_order_), "ridge": float(reg.ridge_),
-                "min_eigenvalue": reg.min_eigenvalue_}
+        return {
+            "kind": "measured",
+            "dim": self.dim,
+            "phase_bins": int(reg.phase_bins_.size),
+            "smoothing_order": int(reg.smoothing_order_),
+            "ridge": float(reg.ridge_),
+            "min_eigenvalue": reg.min_eigenvalue_,
+        }
 
 
 class PowerLawCost(MeasuredCost):
@@ -387,8 +440,9 @@ class PowerLawCost(MeasuredCost):
     and a warning says so when it did); dM is kept. ``exponent_fit`` is the PowerExponent that chose k
     (None when k was named)."""
 
-    def __init__(self, regression: MetricRegression, exponent: float = 2.0, exponent_fit=None,
-                 floor: float = 1e-3) -> None:
+    def __init__(
+        self, regression: MetricRegression, exponent: float = 2.0, exponent_fit=None, floor: float = 1e-3
+    ) -> None:
         super().__init__(regression)
         self.exponent = float(exponent)
         self.exponent_fit = exponent_fit
@@ -399,16 +453,21 @@ class PowerLawCost(MeasuredCost):
         self._minimum = self.floor * max(float(eig.max()), 1e-300)
         projected = self._project(M)
         change = np.linalg.norm(projected - M, axis=(-2, -1)) / np.linalg.norm(M, axis=(-2, -1))
-        self.projection_ = {"min_eigenvalue": float(eig.min()), "floor": self._minimum,
-                            "projected_phases": int(np.sum(eig.min(axis=-1) < self._minimum)),
-                            "of_phases": int(grid.size), "max_relative_change": float(change.max())}
+        self.projection_ = {
+            "min_eigenvalue": float(eig.min()),
+            "floor": self._minimum,
+            "projected_phases": int(np.sum(eig.min(axis=-1) < self._minimum)),
+            "of_phases": int(grid.size),
+            "max_relative_change": float(change.max()),
+        }
         self.warnings_ = []
         if self.projection_["projected_phases"]:
             self.warnings_.append(
                 f"PowerLawCost: fitted M(phi) was not positive definite at {self.projection_['projected_phases']} of "
                 f"{grid.size} cycle phases (min eigenvalue {eig.min():.3g}); projected onto eigenvalues >= "
                 f"{self._minimum:.3g} ({self.floor:g} x the largest): M moved by up to "
-                f"{100 * change.max():.2g} % (Frobenius)")
+                f"{100 * change.max():.2g} % (Frobenius)"
+            )
             warnings.warn(self.warnings_[-1], stacklevel=2)
 
     def _project(self, M: np.ndarray) -> np.ndarray:
@@ -429,18 +488,24 @@ class PowerLawCost(MeasuredCost):
 
     def to_dict(self) -> dict:
         out = super().to_dict()
-        exponent = (self.exponent_fit.to_dict() if self.exponent_fit is not None
-                    else {"value": self.exponent, "fitted": False})
-        out.update(kind="measured", power_exponent=exponent, projection=self.projection_,
-                   cost="integral of P^(1/k) dt (time at unit power); M fitted to P^(2/k)")
+        exponent = (
+            self.exponent_fit.to_dict() if self.exponent_fit is not None else {"value": self.exponent, "fitted": False}
+        )
+        out.update(
+            kind="measured",
+            power_exponent=exponent,
+            projection=self.projection_,
+            cost="integral of P^(1/k) dt (time at unit power); M fitted to P^(2/k)",
+        )
         return out
 
 
 COST_SPECS = '"identity", "diagonal:w1,...,wd", "matrix:file.json", "swimmer", "swimmer:RATIO", "measured"'
 
 
-def parse_cost(spec: str | Mapping, dim: int, measured: MetricRegression | None = None, *,
-               files: bool = True) -> CostModel:
+def parse_cost(
+    spec: str | Mapping, dim: int, measured: MetricRegression | None = None, *, files: bool = True
+) -> CostModel:
     """The one reader of cost specs: a spec string (see COST_SPECS) or a mapping (a CostModel's ``to_dict()``,
     e.g. ``{"kind": "matrix", "matrix": [[...]]}``) for a d = dim shape space. "measured" needs the fitted
     MetricRegression of a table with a power column; ``files=False`` refuses "matrix:FILE" (a server never
@@ -456,8 +521,11 @@ def check_cost(spec: str | Mapping, dim: int, has_power: bool, *, files: bool = 
     "measured" needs a power column; every other spec is parsed (and the hypothesis built) by parse_cost."""
     if _kind(spec) == "measured":
         if not has_power:
-            raise InputError("cost 'measured' fits the metric from the power column, and the table has none; "
-                             f"name a hypothesis ({COST_SPECS})", field="cost")
+            raise InputError(
+                "cost 'measured' fits the metric from the power column, and the table has none; "
+                f"name a hypothesis ({COST_SPECS})",
+                field="cost",
+            )
         if isinstance(spec, str) and spec.strip().partition(":")[2]:
             raise InputError("cost 'measured' takes no argument", field="cost")
         return
@@ -515,8 +583,9 @@ def _parse_cost(spec: str | Mapping, dim: int, measured: MetricRegression | None
         return DiagonalCost(weights)
     if kind == "matrix":
         if not files:
-            raise InputError(f"cost {spec!r}: a matrix is given inline ({{\"kind\": \"matrix\", \"matrix\": [[...]]}}) here, "
-                             "not as a file")
+            raise InputError(
+                f'cost {spec!r}: a matrix is given inline ({{"kind": "matrix", "matrix": [[...]]}}) here, not as a file'
+            )
         path = Path(arg)
         if not arg or not path.is_file():
             raise InputError(f"cost {spec!r}: matrix file {arg!r} not found")
@@ -538,7 +607,6 @@ def _parse_cost(spec: str | Mapping, dim: int, measured: MetricRegression | None
         return SwimmerCost(dim + 1, drag_ratio=ratio)
     if kind == "measured" and not arg:
         if measured is None:
-            raise InputError("cost 'measured' needs a power column in the table (or name a hypothesis: "
-                             f"{COST_SPECS})")
+            raise InputError(f"cost 'measured' needs a power column in the table (or name a hypothesis: {COST_SPECS})")
         return MeasuredCost(measured)
     raise InputError(f"cost: unknown spec {spec!r}; expected one of {COST_SPECS}")

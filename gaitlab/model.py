@@ -10,8 +10,9 @@ from __future__ import annotations
 import copy
 import warnings as python_warnings
 from collections import namedtuple
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 from threadpoolctl import threadpool_limits
@@ -47,7 +48,8 @@ def _tables(table: Any) -> list[TrajectoryTable]:
             raise InputError(
                 f"LocalModel.fit: table {k} has no pose (x, y, theta) and no xi_x, xi_y, xi_theta columns: a "
                 "shape-only recording supports phase and cycle analysis, but the connection (eq. 12) needs body "
-                "velocities")
+                "velocities"
+            )
     return tables
 
 
@@ -64,7 +66,7 @@ def trial_phase_rate(table: TrajectoryTable, phase: np.ndarray) -> np.ndarray:
 
 def _r2(pred: np.ndarray, truth: np.ndarray) -> dict:
     r2 = 1.0 - np.sum((pred - truth) ** 2, axis=0) / np.sum((truth - truth.mean(0)) ** 2, axis=0)
-    return dict(zip(COMPONENTS, np.atleast_1d(r2).tolist()))
+    return dict(zip(COMPONENTS, np.atleast_1d(r2).tolist(), strict=True))
 
 
 def spectral_derivative(shapes: np.ndarray) -> np.ndarray:
@@ -104,10 +106,17 @@ class LocalModel:
     `replicates`.
     """
 
-    def __init__(self, cost: str | CostModel = "measured", phaser: Phaser | None = None,
-                 cycle: LimitCycle | None = None, connection: ConnectionRegression | None = None,
-                 metric: MetricRegression | None = None, shape_noise: float | str | None = None,
-                 negative_work: Any = "none", power_exponent: float | None = None) -> None:
+    def __init__(
+        self,
+        cost: str | CostModel = "measured",
+        phaser: Phaser | None = None,
+        cycle: LimitCycle | None = None,
+        connection: ConnectionRegression | None = None,
+        metric: MetricRegression | None = None,
+        shape_noise: float | str | None = None,
+        negative_work: Any = "none",
+        power_exponent: float | None = None,
+    ) -> None:
         self.cost = cost
         self.power_exponent = power_exponent
         self.negative_work = negative_work
@@ -117,7 +126,7 @@ class LocalModel:
         self.metric = metric
         self.shape_noise = shape_noise
 
-    def fit(self, table: TrajectoryTable | Sequence[TrajectoryTable]) -> "LocalModel":
+    def fit(self, table: TrajectoryTable | Sequence[TrajectoryTable]) -> LocalModel:
         """Phase (Phaser on the shapes), cycle, connection and metric from one or more tables.
 
         BLAS runs single-threaded here, as in the regressions (gaitlab.connection): the cycle's and the
@@ -126,7 +135,7 @@ class LocalModel:
         with threadpool_limits(limits=1, user_api="blas"):
             return self._fit(table)
 
-    def _fit(self, table: TrajectoryTable | Sequence[TrajectoryTable]) -> "LocalModel":
+    def _fit(self, table: TrajectoryTable | Sequence[TrajectoryTable]) -> LocalModel:
         tables = _tables(table)
         d = tables[0].dim
         measured = isinstance(self.cost, str) and self.cost.strip().lower() == "measured"
@@ -134,8 +143,10 @@ class LocalModel:
         if self.power_exponent is not None:
             check_exponent(self.power_exponent)
         if measured and not all(t.has_power for t in tables):
-            raise InputError("LocalModel.fit: cost 'measured' needs a power column in every table; name a cost "
-                             "hypothesis instead (identity, diagonal:..., matrix:..., swimmer)")
+            raise InputError(
+                "LocalModel.fit: cost 'measured' needs a power column in every table; name a cost "
+                "hypothesis instead (identity, diagonal:..., matrix:..., swimmer)"
+            )
         if not measured:
             cost = self.cost if not isinstance(self.cost, str) else parse_cost(self.cost, d)
             if not (hasattr(cost, "metric") and hasattr(cost, "metric_derivative")) or getattr(cost, "dim", d) != d:
@@ -146,9 +157,9 @@ class LocalModel:
         self.phaser_.fit([tr.shapes() for tr in trials], [tr.times() for tr in trials])
         phases = [self.phaser_.transform(t) for t in tables]
         if self.shape_noise is not None:
-            phases = [smoothed_phase(t, ph) for t, ph in zip(tables, phases)]
+            phases = [smoothed_phase(t, ph) for t, ph in zip(tables, phases, strict=True)]
         phase = np.concatenate(phases)
-        rate = np.concatenate([trial_phase_rate(t, ph) for t, ph in zip(tables, phases)])
+        rate = np.concatenate([trial_phase_rate(t, ph) for t, ph in zip(tables, phases, strict=True)])
         r = np.concatenate([t.shapes() for t in tables])
         r_dot = np.concatenate([t.shape_velocities() for t in tables])
         xi = np.concatenate([t.body_velocities() for t in tables])
@@ -161,10 +172,16 @@ class LocalModel:
         if self.shape_noise is not None:
             if isinstance(self.shape_noise, str):
                 if self.shape_noise != "estimate":
-                    raise InputError(f"shape_noise: a standard deviation in rad or 'estimate', got {self.shape_noise!r}")
-                var = np.mean([tracking_noise_variance(t, ph, self.cycle_) for t, ph in zip(tables, phases)], axis=0)
+                    raise InputError(
+                        f"shape_noise: a standard deviation in rad or 'estimate', got {self.shape_noise!r}"
+                    )
+                var = np.mean(
+                    [tracking_noise_variance(t, ph, self.cycle_) for t, ph in zip(tables, phases, strict=True)], axis=0
+                )
             elif not (np.isscalar(self.shape_noise) and float(self.shape_noise) >= 0):
-                raise InputError(f"shape_noise: a standard deviation >= 0 in rad or 'estimate', got {self.shape_noise!r}")
+                raise InputError(
+                    f"shape_noise: a standard deviation >= 0 in rad or 'estimate', got {self.shape_noise!r}"
+                )
             else:
                 var = np.full(d, float(self.shape_noise) ** 2)
             self.shape_noise_ = np.sqrt(var)
@@ -202,22 +219,31 @@ class LocalModel:
                 f"connection: {bad.size} of {con.conditioning_.size} phase bins are poorly conditioned (condition "
                 f"number up to {con.conditioning_.max():.3g} > {CONDITIONING_WARNING:g}, near phases "
                 f"{np.round(con.phase_bins_[bad[:5]], 2).tolist()}): the noise does not excite every shape "
-                "direction there and dA is unreliable; record more cycles")
+                "direction there and dA is unreliable; record more cycles"
+            )
         q = {
             "cycles": con.n_cycles_,
             "cycle_order": int(self.cycle_.order_),
             "connection": {
-                "phase_bins": int(con.phase_bins_.size), "window": con.window_,
-                "smoothing_order": int(con.smoothing_order_), "ridge": con.ridge_,
+                "phase_bins": int(con.phase_bins_.size),
+                "window": con.window_,
+                "smoothing_order": int(con.smoothing_order_),
+                "ridge": con.ridge_,
                 "samples_per_bin_min": int(con.samples_per_bin_.min()),
                 "max_conditioning": float(con.conditioning_.max()),
-                "residual_rms": dict(zip(COMPONENTS, np.sqrt(np.mean(con.residuals_ ** 2, axis=0)).tolist())),
+                "residual_rms": dict(
+                    zip(COMPONENTS, np.sqrt(np.mean(con.residuals_**2, axis=0)).tolist(), strict=True)
+                ),
             },
             "r2_insample": {"data_driven": _r2(pred, xi), "template": _r2(con.coefficients(phase).C, xi)},
-            "r2_heldout": {"data_driven": dict(zip(COMPONENTS, con.fit_.heldout_r2.tolist())),
-                           "template": dict(zip(COMPONENTS, con.fit_.heldout_r2_mean.tolist()))},
+            "r2_heldout": {
+                "data_driven": dict(zip(COMPONENTS, con.fit_.heldout_r2.tolist(), strict=True)),
+                "template": dict(zip(COMPONENTS, con.fit_.heldout_r2_mean.tolist(), strict=True)),
+            },
             "heldout_scheme": "3 contiguous blocks of samples; each phase bin refitted without the block",
-            "metric_r2_insample": None, "metric_r2_heldout": None, "metric": None,
+            "metric_r2_insample": None,
+            "metric_r2_heldout": None,
+            "metric": None,
             "cost": self.cost_.to_dict(),
             "negative_work": describe_negative_work(self.negative_work),
             "warnings": warnings,
@@ -227,17 +253,22 @@ class LocalModel:
             p_pred = met.predict(phase, r, r_dot)
             q["metric_r2_insample"] = float(1 - np.sum((p_pred - power) ** 2) / np.sum((power - power.mean()) ** 2))
             q["metric_r2_heldout"] = float(met.fit_.heldout_r2[0])
-            q["metric"] = {"phase_bins": int(met.phase_bins_.size), "window": met.window_,
-                           "smoothing_order": int(met.smoothing_order_), "ridge": met.ridge_,
-                           "min_eigenvalue": met.min_eigenvalue_,
-                           "max_conditioning": float(met.conditioning_.max()),
-                           "signal_to_noise": met.signal_to_noise_}
+            q["metric"] = {
+                "phase_bins": int(met.phase_bins_.size),
+                "window": met.window_,
+                "smoothing_order": int(met.smoothing_order_),
+                "ridge": met.ridge_,
+                "min_eigenvalue": met.min_eigenvalue_,
+                "max_conditioning": float(met.conditioning_.max()),
+                "signal_to_noise": met.signal_to_noise_,
+            }
             if met.signal_to_noise_["dM"] < SNR_WARNING:
                 warnings.append(
                     f"metric: dM is poorly identified by the power data (estimate / standard error "
                     f"{met.signal_to_noise_['dM']:.2g} < {SNR_WARNING:g}); M along the cycle is better determined "
                     f"(signal/noise {met.signal_to_noise_['M']:.2g}), but shape gradients of the measured cost "
-                    "are unreliable: record more cycles or name a cost hypothesis")
+                    "are unreliable: record more cycles or name a cost hypothesis"
+                )
             warnings += met.warnings_ + self.cost_.warnings_
         return q
 
@@ -262,7 +293,7 @@ class LocalModel:
         self._check()
         return self.connection_.coefficients(phi)
 
-    def replicates(self, weights: np.ndarray, exact: bool = False) -> list["ReplicateModel"]:
+    def replicates(self, weights: np.ndarray, exact: bool = False) -> list[ReplicateModel]:
         """B bootstrap replicates of the fitted model, without refitting: resampling unit u (a whole cycle,
         `cycle_units_`) weighted weights[b, u] >= 0 in replicate b ((B, n_units_), e.g. moving-block
         bootstrap counts). The connection and a measured metric come from their regressions'
@@ -275,19 +306,28 @@ class LocalModel:
         metrics = self.metric_.replicates(weights, exact) if self.metric_ is not None else [None] * len(connections)
         with python_warnings.catch_warnings():
             python_warnings.simplefilter("ignore")  # a replicate's projection warning repeats the fitted model's
-            return [ReplicateModel(cycle_=self.cycle_, connection_=con, metric_=met,
-                                   cost_=(PowerLawCost(met, self.cost_.exponent, self.cost_.exponent_fit)
-                                          if met is not None else self.cost_),
-                                   phase_rate_=self.phase_rate_, dim_=self.dim_)
-                    for con, met in zip(connections, metrics)]
+            return [
+                ReplicateModel(
+                    cycle_=self.cycle_,
+                    connection_=con,
+                    metric_=met,
+                    cost_=(
+                        PowerLawCost(met, self.cost_.exponent, self.cost_.exponent_fit)
+                        if met is not None
+                        else self.cost_
+                    ),
+                    phase_rate_=self.phase_rate_,
+                    dim_=self.dim_,
+                )
+                for con, met in zip(connections, metrics, strict=True)
+            ]
 
     def covariance(self, phi: np.ndarray) -> np.ndarray:
         """Noise covariance C(phi) (..., d, d) of the off-cycle offset (validity region, eq. 22)."""
         self._check()
         return self.cycle_.covariance(phi)
 
-    def body_velocity_per_phase(self, shapes: np.ndarray, shape_derivatives: np.ndarray,
-                                phi: np.ndarray) -> np.ndarray:
+    def body_velocity_per_phase(self, shapes: np.ndarray, shape_derivatives: np.ndarray, phi: np.ndarray) -> np.ndarray:
         """xi dt/dphi (..., K, 3) of a candidate gait r(phi) (..., K, d) with dr/dphi, paced at the fitted
         phase rate: eq. 12 with r_dot = dr/dphi * rate, divided by the rate."""
         self._check()
@@ -379,9 +419,9 @@ def tracking_noise_variance(table: TrajectoryTable, phase: np.ndarray, cycle: An
         parts = []
         for k in np.unique(labels):
             x = e[labels == k]
-            parts.append(x[2 * L:] - 2 * x[L:-L] + x[:-2 * L])
+            parts.append(x[2 * L :] - 2 * x[L:-L] + x[: -2 * L])
         V[i] = np.mean(np.concatenate(parts) ** 2, axis=0)
-    design = np.column_stack([np.full(lags.size, 6.0), lags, lags ** 4.0])
+    design = np.column_stack([np.full(lags.size, 6.0), lags, lags**4.0])
     return np.maximum(np.linalg.lstsq(design, V, rcond=None)[0][0], 0.0)
 
 
@@ -389,14 +429,15 @@ def cycle_units_of(tables: Sequence[TrajectoryTable], phases: Sequence[np.ndarra
     """Per row of the concatenated tables, its whole cycle as a resampling unit: (table, trial,
     floor(phase / 2 pi)) numbered 0..U-1 in sorted order (so consecutive units are consecutive cycles)."""
     keys = []
-    for k, (t, ph) in enumerate(zip(tables, phases)):
+    for k, (t, ph) in enumerate(zip(tables, phases, strict=True)):
         count = np.floor(np.asarray(ph, dtype=float) / TWO_PI).astype(np.int64)
         keys.append(np.column_stack([np.full(count.size, k), t.trial_labels().astype(np.int64), count]))
     return np.unique(np.concatenate(keys), axis=0, return_inverse=True)[1].ravel().astype(np.int64)
 
 
-def connection_along_cycle(swimmer: Any, cycle: Any, phase: np.ndarray,
-                           grid: int = ANALYTIC_GRID) -> tuple[np.ndarray, np.ndarray]:
+def connection_along_cycle(
+    swimmer: Any, cycle: Any, phase: np.ndarray, grid: int = ANALYTIC_GRID
+) -> tuple[np.ndarray, np.ndarray]:
     """The swimmer's A and dA at the cycle points theta(phase), (n, 3, d) and (n, 3, d, d): evaluated exactly
     on ``grid`` phases and interpolated by a periodic cubic spline in phase (exact at the grid phases;
     relative error 3e-8 at 512 on a 9-link serpenoid, falling as grid^-4), so the cost does not grow with the

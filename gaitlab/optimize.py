@@ -149,16 +149,25 @@ class GaitOptimizer:
             power_exponent = check_exponent(power_exponent)
         if isinstance(best_z, bool) or not isinstance(best_z, (int, float)) or not 0 <= best_z < 10:
             raise InputError(f"best_z must be a number in [0, 10); got {best_z!r}", field="best_z")
-        if isinstance(convergence_patience, bool) or not isinstance(convergence_patience, int) \
-                or not 1 <= convergence_patience <= 100:
-            raise InputError(f"convergence_patience must be an integer in 1..100; got {convergence_patience!r}",
-                             field="convergence_patience")
-        if isinstance(convergence_z, bool) or not isinstance(convergence_z, (int, float)) \
-                or not 0 <= convergence_z < 10:
+        if (
+            isinstance(convergence_patience, bool)
+            or not isinstance(convergence_patience, int)
+            or not 1 <= convergence_patience <= 100
+        ):
+            raise InputError(
+                f"convergence_patience must be an integer in 1..100; got {convergence_patience!r}",
+                field="convergence_patience",
+            )
+        if (
+            isinstance(convergence_z, bool)
+            or not isinstance(convergence_z, (int, float))
+            or not 0 <= convergence_z < 10
+        ):
             raise InputError(f"convergence_z must be a number in [0, 10); got {convergence_z!r}", field="convergence_z")
         if on_convergence not in ("hold", "explore"):
-            raise InputError(f"on_convergence must be 'hold' or 'explore'; got {on_convergence!r}",
-                             field="on_convergence")
+            raise InputError(
+                f"on_convergence must be 'hold' or 'explore'; got {on_convergence!r}", field="on_convergence"
+            )
         if exploration is not None:
             ExploringGait.check(exploration)
         direction_index(direction)
@@ -207,10 +216,12 @@ class GaitOptimizer:
         "proposal": the step rule's last proposal (the params ask() gives unless holding), "converged"}``."""
         best = self.best()
         last = self.history[-1] if self.history else {}
-        return {"best": best.to_dict() if best is not None else None,
-                "proposal": last.get("proposal", self.params.tolist()),
-                "converged": bool(last.get("converged", False)),
-                "rule": f"largest m - {self.best_z:g} se over the measured gaits (repeats pooled)"}
+        return {
+            "best": best.to_dict() if best is not None else None,
+            "proposal": last.get("proposal", self.params.tolist()),
+            "converged": bool(last.get("converged", False)),
+            "rule": f"largest m - {self.best_z:g} se over the measured gaits (repeats pooled)",
+        }
 
     def driven_channels(self) -> list[int]:
         """Joints the commanded gait moves: standard deviation over phase >= ``channel_fraction`` of the
@@ -238,16 +249,32 @@ class GaitOptimizer:
         offset = align_phase(model, par, p)
         field = ModelField(model, offset)
         evaluation = efficiency_and_gradient(field, par, p, self.direction, self.samples)
-        measured = measured_cycles(table, model.phase_, self.direction, model.cost_, model.negative_work,
-                                   source="power" if model.metric_ is not None else "cost")
+        measured = measured_cycles(
+            table,
+            model.phase_,
+            self.direction,
+            model.cost_,
+            model.negative_work,
+            source="power" if model.metric_ is not None else "cost",
+        )
         last = self.history[-1] if self.history else None
-        proposal = self.step.propose(StepContext(par, p, field, model.covariance, evaluation, measured, self.direction,
-                                                 self.samples, last, self.radius))
+        proposal = self.step.propose(
+            StepContext(
+                par, p, field, model.covariance, evaluation, measured, self.direction, self.samples, last, self.radius
+            )
+        )
         # best so far and convergence over the history with this trial (gaitlab.loop); "hold" is final: a held
         # trial's gain over the last step (the rule may then widen its radius) does not restart the search,
         # "explore" re-tests convergence after every trial
-        trials = [*self.history, {"params": p.tolist(), "measured_efficiency": measured.efficiency,
-                                  "measured_se": measured.standard_error, **proposal.report}]
+        trials = [
+            *self.history,
+            {
+                "params": p.tolist(),
+                "measured_efficiency": measured.efficiency,
+                "measured_se": measured.standard_error,
+                **proposal.report,
+            },
+        ]
         best = best_so_far(trials, self.best_z)
         assert best is not None  # trials holds this one
         now = converged(trials, self.radius_floor, self.convergence_patience, self.convergence_z, self.best_z)
@@ -265,8 +292,11 @@ class GaitOptimizer:
             measured_se=measured.standard_error,
             gradient_norm=float(np.linalg.norm(evaluation.gradient)),
             field_norm=float(np.sqrt(np.mean(np.sum(evaluation.field**2, -1)) * TWO_PI)),
-            measured_cost=("power column, integral P^(1/k) dt" if model.metric_ is not None
-                           else "cost hypothesis on the recorded shape velocities"),
+            measured_cost=(
+                "power column, integral P^(1/k) dt"
+                if model.metric_ is not None
+                else "cost hypothesis on the recorded shape velocities"
+            ),
             power_exponent=model.cost_.to_dict().get("power_exponent"),
             rule=dict(proposal.report),
             step=float(np.linalg.norm(proposal.params - p)),
@@ -285,8 +315,18 @@ class GaitOptimizer:
         return report
 
     # ------------------------------------------------------------------ state
-    _SETTINGS = ("direction", "samples", "model_options", "channel_fraction", "power_exponent", "best_z",
-                 "convergence_patience", "convergence_z", "on_convergence", "exploration")
+    _SETTINGS = (
+        "direction",
+        "samples",
+        "model_options",
+        "channel_fraction",
+        "power_exponent",
+        "best_z",
+        "convergence_patience",
+        "convergence_z",
+        "on_convergence",
+        "exploration",
+    )
     _RULE_SETTINGS = ("threshold", "tolerance", "radius_bounds", "line_search_points", "inner_iterations")
 
     def to_json(self) -> str:
@@ -317,8 +357,9 @@ class GaitOptimizer:
             state = json.loads(text)
         except json.JSONDecodeError as exc:
             raise InputError(f"optimizer state is not valid JSON: {exc}") from exc
-        missing = {"version", "parameterization", "params", "cost", "settings", "radius", "iteration",
-                   "history"} - set(state)
+        missing = {"version", "parameterization", "params", "cost", "settings", "radius", "iteration", "history"} - set(
+            state
+        )
         if missing:
             raise InputError(f"optimizer state lacks {sorted(missing)}")
         settings = dict(state["settings"])

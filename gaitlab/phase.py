@@ -179,8 +179,9 @@ def _analytic_signal_uneven(Z: np.ndarray, t: np.ndarray) -> np.ndarray:
     grid = t[0] + step * np.arange(int(np.floor(span / step)) + 1)
     even = np.column_stack([np.interp(grid, t, z) for z in Z.T])
     a = analytic_signal(even)
-    return np.column_stack([np.interp(t, grid, a[:, j].real) + 1j * np.interp(t, grid, a[:, j].imag)
-                            for j in range(a.shape[1])])
+    return np.column_stack(
+        [np.interp(t, grid, a[:, j].real) + 1j * np.interp(t, grid, a[:, j].imag) for j in range(a.shape[1])]
+    )
 
 
 def _first_pc(X: npt.ArrayLike) -> np.ndarray:
@@ -248,7 +249,9 @@ def _fit_correction(
     w = w / w.mean()
     if order is None:
         stride = max(1, len(theta) // _CV_SAMPLES)
-        order, _ = select_order(phi[::stride], rate[::stride], groups[::stride], max_order, min_order=0, weights=w[::stride])
+        order, _ = select_order(
+            phi[::stride], rate[::stride], groups[::stride], max_order, min_order=0, weights=w[::stride]
+        )
     sw = np.sqrt(w)
     beta = scipy.linalg.lstsq(fourier_design(phi, order) * sw[:, None], rate * sw)[0]
     grid = np.arange(_GRID) * TWO_PI / _GRID
@@ -384,7 +387,10 @@ class Phaser:
         return values[i] * (1 - a) + values[i + 1] * a
 
     def _channel_phases(self, theta: np.ndarray) -> np.ndarray:
-        return np.stack([c.apply(theta[:, j]) for j, c in enumerate(self.channel_corrections_)], axis=1) - self.channel_offsets_
+        return (
+            np.stack([c.apply(theta[:, j]) for j, c in enumerate(self.channel_corrections_)], axis=1)
+            - self.channel_offsets_
+        )
 
     def _combine(self, phi: np.ndarray, rho: np.ndarray) -> np.ndarray:
         """sum_c w_c rho_c e^{i phi_c} (real arithmetic: faster than a complex exponential)."""
@@ -473,7 +479,9 @@ class Phaser:
         self.rotation_weights_ = m[:, 0] + 1j * m[:, 1]
         self.rotation_r2_ = float(1.0 - np.sum((target - zs @ m) ** 2) / len(zs))
         reversals = [self._reversal(ph, z, t) for ph, (_, _, z), t in zip(final, proto, ts, strict=True)]
-        self._quality(final, [np.abs(u) for u in combined], reversals, ts, times is None and not hasattr(trials, "data"))
+        self._quality(
+            final, [np.abs(u) for u in combined], reversals, ts, times is None and not hasattr(trials, "data")
+        )
         return final, rows
 
     def _rhythmic_channels(self, thetas: list[np.ndarray]) -> np.ndarray:
@@ -517,7 +525,6 @@ class Phaser:
         for x, t, r in zip(xs, ts, rows, strict=True):
             out[r] = self._transform_one(x, t)[0]
         return out
-
 
     # ---------------------------------------------------------------- quality
     def _local_rate(self, phase: np.ndarray, t: np.ndarray, span: float = 1 / 16) -> np.ndarray:
@@ -565,7 +572,8 @@ class Phaser:
             msgs.append(
                 f"channel(s) {off.tolist()} do not oscillate at the gait's rhythm (their protophases make "
                 f"{np.round(self.channel_cycles_[off], 1).tolist()} cycles against "
-                f"{self.channel_cycles_[int(np.argmax(self.scale_))]:.1f}) and are left out of the phase")
+                f"{self.channel_cycles_[int(np.argmax(self.scale_))]:.1f}) and are left out of the phase"
+            )
         short = [k for k, c in enumerate(cycles) if c < self.min_cycles]
         if short:
             msgs.append(

@@ -94,16 +94,23 @@ def optimization_plot(
     elif optimum.get("cost") is not None and optimum.get("displacement") is not None:
         star = (float(optimum["cost"]), float(np.asarray(optimum["displacement"], dtype=float).reshape(-1)[k]))
     if star is not None:
-        ax.scatter([star[0]], [star[1]], marker="*", s=220, color="tab:orange", edgecolor="k", zorder=3,
-                   label="true-model optimum")
+        ax.scatter(
+            [star[0]],
+            [star[1]],
+            marker="*",
+            s=220,
+            color="tab:orange",
+            edgecolor="k",
+            zorder=3,
+            label="true-model optimum",
+        )
         slopes["optimum"] = star[1] / star[0] if star[0] > 0 else np.nan
     elif optimum.get("efficiency") is not None:
         slopes["optimum"] = float(optimum["efficiency"])
     top = max(float(np.nanmax(cost)), star[0] if star else 0.0) * 1.05
     for (name, slope), style in zip(slopes.items(), ("--", ":"), strict=False):  # one or two slopes
         if np.isfinite(slope) and slope != 0:
-            ax.plot([0, top], [0, slope * top], style, color="k", lw=1,
-                    label=f"{name}: COT = {1 / slope:.3g}")
+            ax.plot([0, top], [0, slope * top], style, color="k", lw=1, label=f"{name}: COT = {1 / slope:.3g}")
     ax.set_xlim(0, top)
     ax.set_xlabel("cost s per cycle")
     ax.set_ylabel(f"net displacement {direction} per cycle (body lengths)")
@@ -148,14 +155,26 @@ def study_plot(results: Mapping[str, Any], path: str | os.PathLike[str]) -> None
         top = max(top, float(np.nanmax(cost)))
         if cost[-1] > 0 and disp[-1] != 0:
             slope = disp[-1] / cost[-1]
-            ax.plot([0, 1.1 * top], [0, 1.1 * top * slope], "--", color=colour, lw=0.8,
-                    label=f"{group} final: COT = {1 / slope:.3g}")
+            ax.plot(
+                [0, 1.1 * top],
+                [0, 1.1 * top * slope],
+                "--",
+                color=colour,
+                lw=0.8,
+                label=f"{group} final: COT = {1 / slope:.3g}",
+            )
     optima = [float(o["efficiency"]) for o in (results.get("optima") or {}).values()]
     if optima:
         optimum = max(optima)
         where = "" if len(optima) == 1 else f", best over {len(optima)} starts"
-        ax.plot([0, 1.1 * top], [0, 1.1 * top * optimum], ":", color="k", lw=1.2,
-                label=f"true-model optimum{where}: COT = {1 / optimum:.3g}")
+        ax.plot(
+            [0, 1.1 * top],
+            [0, 1.1 * top * optimum],
+            ":",
+            color="k",
+            lw=1.2,
+            label=f"true-model optimum{where}: COT = {1 / optimum:.3g}",
+        )
     ax.set_xlim(0, 1.1 * top if top > 0 else 1.0)
     ax.axhline(0, color="0.8", lw=0.6, zorder=0)
     ax.set_xlabel("cost s per cycle")
@@ -192,8 +211,15 @@ def accuracy_plot(results: Mapping[str, Any], path: str | os.PathLike[str]) -> N
             label, color, marker = _MODEL_STYLE.get(model, (model, None, "x"))
             spread = (entry.get("rms_std") or {}).get(model)
             if spread is not None and np.shape(spread) == noise.shape:
-                ax.errorbar(noise, values, yerr=np.asarray(spread, dtype=float), marker=marker, color=color,
-                            label=label, capsize=3)
+                ax.errorbar(
+                    noise,
+                    values,
+                    yerr=np.asarray(spread, dtype=float),
+                    marker=marker,
+                    color=color,
+                    label=label,
+                    capsize=3,
+                )
             else:
                 ax.plot(noise, values, marker=marker, color=color, label=label)
         ax.set_yscale("log")
@@ -205,9 +231,7 @@ def accuracy_plot(results: Mapping[str, Any], path: str | os.PathLike[str]) -> N
     _save(fig, path)
 
 
-def phase_portrait(
-    table: Any, path: str | os.PathLike[str], phase: Any = None, channels: int = 4
-) -> None:
+def phase_portrait(table: Any, path: str | os.PathLike[str], phase: Any = None, channels: int = 4) -> None:
     """Left: shapes in the plane of their first two principal components, coloured by phase (``phase``,
     one value per row, wrapped) or by time. Right: the first ``channels`` shape channels against their
     velocities (``table.shape_velocities()``)."""

@@ -47,8 +47,11 @@ def recovered_fraction(negative_work: Any) -> float:
             raise InputError(
                 f"negative_work must be 'none', 'full' or a fraction in [0, 1]; got {negative_work!r}"
             ) from None
-    if (isinstance(negative_work, bool) or not isinstance(negative_work, numbers.Real)
-            or not 0 <= (fraction := float(negative_work)) <= 1):
+    if (
+        isinstance(negative_work, bool)
+        or not isinstance(negative_work, numbers.Real)
+        or not 0 <= (fraction := float(negative_work)) <= 1
+    ):
         raise InputError(f"negative_work must be 'none', 'full' or a fraction in [0, 1]; got {negative_work!r}")
     return fraction
 

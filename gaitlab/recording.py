@@ -111,8 +111,16 @@ PALETTE: dict[str, Style] = {
 """One fixed colour and width per quantity, used in every panel of every recording."""
 
 CHANNEL_COLORS: tuple[tuple[int, int, int, int], ...] = (
-    (31, 150, 255, 255), (255, 127, 14, 255), (44, 200, 44, 255), (230, 60, 60, 255), (170, 120, 230, 255),
-    (190, 120, 90, 255), (240, 120, 200, 255), (170, 170, 170, 255), (200, 200, 40, 255), (23, 200, 210, 255),
+    (31, 150, 255, 255),
+    (255, 127, 14, 255),
+    (44, 200, 44, 255),
+    (230, 60, 60, 255),
+    (170, 120, 230, 255),
+    (190, 120, 90, 255),
+    (240, 120, 200, 255),
+    (170, 170, 170, 255),
+    (200, 200, 40, 255),
+    (23, 200, 210, 255),
 )
 """Colours of shape channels r_j (and of the j-th series of per-channel quantities), cycling."""
 
@@ -442,8 +450,12 @@ def _label(rec: rr.RecordingStream, entity: str, at: np.ndarray, text: str, styl
         rec,
         entity,
         rr.Points2D(
-            [at], labels=[text], colors=[style.color], radii=rr.Radius.ui_points(style.width + 1.0),
-            show_labels=True, draw_order=40.0,
+            [at],
+            labels=[text],
+            colors=[style.color],
+            radii=rr.Radius.ui_points(style.width + 1.0),
+            show_labels=True,
+            draw_order=40.0,
         ),
     )
 
@@ -511,7 +523,9 @@ def _log_table(
     names = channel_names(table)
     phase_styles = [Style(CHANNEL_COLORS[0], 1.0), _style("reversal"), _style("pause")]
     phase_names = [
-        "phase φ (rad, wrapped to 0..2π)", "reversal (phase runs backwards)", "pause (amplitude < threshold)"
+        "phase φ (rad, wrapped to 0..2π)",
+        "reversal (phase runs backwards)",
+        "pause (amplitude < threshold)",
     ]
     for trial, rows in _trial_rows(table):
         idx = _time_indexes(times[rows], rows)
@@ -526,19 +540,28 @@ def _log_table(
                         rec,
                         f"phase/{kind}/{trial}",
                         rr.SeriesPoints(
-                            names=[phase_names[k]], colors=[phase_styles[k].color],
-                            marker_sizes=[phase_styles[k].width], markers=["square"],
+                            names=[phase_names[k]],
+                            colors=[phase_styles[k].color],
+                            marker_sizes=[phase_styles[k].width],
+                            markers=["square"],
                         ),
                     )
-                    _send(rec, f"phase/{kind}/{trial}", _time_indexes(times[hit], hit),
-                          rr.Scalars.columns(scalars=np.full(hit.size, -0.4 * k)))
+                    _send(
+                        rec,
+                        f"phase/{kind}/{trial}",
+                        _time_indexes(times[hit], hit),
+                        rr.Scalars.columns(scalars=np.full(hit.size, -0.4 * k)),
+                    )
         if poses is None:
             continue
         pose = poses[rows]
         xyz = _on_ground(pose[:, :2])
         path = _style("path")
-        _static(rec, f"world/{trial}/path", rr.LineStrips3D([xyz], radii=rr.Radius.ui_points(path.width),
-                                                            colors=[path.color]))
+        _static(
+            rec,
+            f"world/{trial}/path",
+            rr.LineStrips3D([xyz], radii=rr.Radius.ui_points(path.width), colors=[path.color]),
+        )
         sample = _style("sample")
         _send(
             rec,
@@ -575,8 +598,9 @@ def _log_table(
         phase_title += f", {counts[0]} reversal and {counts[1]} pause samples marked below 0"
 
     def views() -> list[Any]:
-        made: list[Any] = [_plot("/shape", f"shape channels ({unit}) vs time (s), {shown} · time timeline",
-                                 window=window)]
+        made: list[Any] = [
+            _plot("/shape", f"shape channels ({unit}) vs time (s), {shown} · time timeline", window=window)
+        ]
         if phase is not None:
             made.append(_plot("/phase", phase_title + " · time timeline"))
         if poses is not None:
@@ -676,8 +700,9 @@ def _log_fold(
     _static(
         rec,
         "cycle/limit_cycle",
-        rr.LineStrips2D([np.vstack([cyc, cyc[:1]])], colors=[style.color], radii=rr.Radius.ui_points(style.width),
-                        draw_order=30.0),
+        rr.LineStrips2D(
+            [np.vstack([cyc, cyc[:1]])], colors=[style.color], radii=rr.Radius.ui_points(style.width), draw_order=30.0
+        ),
     )
     _label(rec, "cycle/limit_cycle_label", _rightmost(cyc), "fitted limit cycle θ(φ)", style)
     shapes = table.shapes()
@@ -688,15 +713,19 @@ def _log_fold(
     _static(
         rec,
         "cycle/data",
-        rr.Points2D(points, colors=_hue_colors(phase[keep], alpha), radii=rr.Radius.ui_points(data.width),
-                    draw_order=10.0),
+        rr.Points2D(
+            points, colors=_hue_colors(phase[keep], alpha), radii=rr.Radius.ui_points(data.width), draw_order=10.0
+        ),
     )
     at = np.linspace(0, PHASE_STEPS, ELLIPSES, endpoint=False).astype(int)
     cov = np.asarray(cycle.covariance(phis[at]), dtype=float).reshape(ELLIPSES, table.dim, table.dim)
     rings = _ellipses(cyc[at], plane.covariances(cov))
     ring = _style("noise ellipse")
-    _static(rec, "cycle/noise_1sd", rr.LineStrips2D(rings, colors=[ring.color], radii=rr.Radius.ui_points(ring.width),
-                                                    draw_order=20.0))
+    _static(
+        rec,
+        "cycle/noise_1sd",
+        rr.LineStrips2D(rings, colors=[ring.color], radii=rr.Radius.ui_points(ring.width), draw_order=20.0),
+    )
     marker = _style("sample")
     _send(
         rec,
@@ -755,8 +784,7 @@ def _log_connection(R: _Recording, model: Any, plane: _Plane, cyc: np.ndarray, u
         for comp in _COMPONENTS
     ]
     da_views = [
-        _plot(f"/connection/dA/{comp}", f"dA_{comp}/dr ({per[comp]} per {unit}²), {d * d} lines by joint",
-              legend=False)
+        _plot(f"/connection/dA/{comp}", f"dA_{comp}/dr ({per[comp]} per {unit}²), {d * d} lines by joint", legend=False)
         for comp in _COMPONENTS
     ]
     R.tab("connection", rrb.Grid(*a_views, *da_views, grid_columns=3, name="connection"))
@@ -803,9 +831,14 @@ def _log_velocities(R: _Recording, model: Any, table: Any, swimmer: Any) -> None
     R.tab(
         "body velocity",
         rrb.Vertical(
-            *(_plot(f"/velocity/{comp}", f"body velocity ξ_{comp} ({unit[comp]}) vs time (s), {shown} · time",
-                    window=window)
-              for comp in _COMPONENTS),
+            *(
+                _plot(
+                    f"/velocity/{comp}",
+                    f"body velocity ξ_{comp} ({unit[comp]}) vs time (s), {shown} · time",
+                    window=window,
+                )
+                for comp in _COMPONENTS
+            ),
             name="body velocity",
         ),
     )
@@ -880,8 +913,13 @@ def _log_gradient(
     _static(
         rec,
         "gradient_view/gradient",
-        rr.Arrows2D(origins=current[at], vectors=vectors, colors=[style.color], radii=rr.Radius.ui_points(style.width),
-                    draw_order=35.0),
+        rr.Arrows2D(
+            origins=current[at],
+            vectors=vectors,
+            colors=[style.color],
+            radii=rr.Radius.ui_points(style.width),
+            draw_order=35.0,
+        ),
     )
     _label(rec, "gradient_view/scored_cycle_label", _rightmost(current), "observed gait (fitted cycle)", cycle_style)
     phis, _ = _phase_indexes()
@@ -896,8 +934,11 @@ def _log_gradient(
         proposed = param.shapes(np.asarray(score["next_params"], dtype=float), phis)
         strip = plane.points(np.vstack([proposed, proposed[:1]]))
         nxt = _style("next gait")
-        _static(rec, "gradient_view/next_gait", rr.LineStrips2D([strip], colors=[nxt.color],
-                                                                radii=rr.Radius.ui_points(nxt.width), draw_order=32.0))
+        _static(
+            rec,
+            "gradient_view/next_gait",
+            rr.LineStrips2D([strip], colors=[nxt.color], radii=rr.Radius.ui_points(nxt.width), draw_order=32.0),
+        )
         leftmost = strip[int(np.argmin(strip[:, 0]))]
         _label(rec, "gradient_view/next_gait_label", leftmost, "proposed next gait (eq. 22 step)", nxt)
         shown.append(strip)
@@ -939,8 +980,10 @@ def _cost_hypothesis(cost: Any, dim: int) -> Any:
 def cost_in_words(cost: Any) -> str:
     """A cost hypothesis (spec string or CostModel ``to_dict``) named for a person."""
     if not isinstance(cost, Mapping):
-        return {"measured": "the metric fitted from the recording's power column", "identity":
-                "joint-space path length (identity metric)"}.get(str(cost), f"cost '{cost}'")
+        return {
+            "measured": "the metric fitted from the recording's power column",
+            "identity": "joint-space path length (identity metric)",
+        }.get(str(cost), f"cost '{cost}'")
     kind = cost.get("kind")
     if kind == "measured":
         return "the metric fitted from the recording's power column (eq. 14)"
@@ -952,8 +995,10 @@ def cost_in_words(cost: Any) -> str:
     if kind == "matrix":
         return "a constant metric matrix (weighted joint-space path length)"
     if kind == "swimmer":
-        return (f"the {cost.get('links')}-link viscous swimmer's dissipated power "
-                f"(drag ratio {_sig(cost.get('drag_ratio', 2.0))})")
+        return (
+            f"the {cost.get('links')}-link viscous swimmer's dissipated power "
+            f"(drag ratio {_sig(cost.get('drag_ratio', 2.0))})"
+        )
     return str(kind or cost)
 
 
@@ -992,12 +1037,14 @@ def score_text(score: Mapping[str, Any]) -> str:
     if "verdict" in score:
         lines += [f"**{score['verdict']}**", ""]
     cost = f"cost: {cost_in_words(score.get('cost', 'measured'))}"
-    lines.append(f"*Efficiency = net displacement along {direction} per unit cost (body lengths per unit cost); "
-                 f"{cost}.*")
+    lines.append(
+        f"*Efficiency = net displacement along {direction} per unit cost (body lengths per unit cost); {cost}.*"
+    )
     lines.append("")
     if "efficiency" in score:
         source = {"recording": "from the recording's own cycles", "model": "from the local model"}.get(
-            str(score.get("efficiency_source", "")), "")
+            str(score.get("efficiency_source", "")), ""
+        )
         ci = f" ({pct} interval {_interval(score['efficiency_ci'])})" if "efficiency_ci" in score else ""
         lines.append(f"- **Efficiency**: {_sig(score['efficiency'])}{ci} {source}".rstrip())
     if "model_efficiency" in score:
@@ -1012,22 +1059,30 @@ def score_text(score: Mapping[str, Any]) -> str:
         gain = ""
         if score.get("next_efficiency") is not None:
             gain = f": predicted efficiency {_sig(score['next_efficiency'])}"
-        lines.append(f"- **Next gait to try** (red in the picture){gain}, a step of {_sig(score.get('step'))} "
-                     f"in the gait's Fourier coefficients")
+        lines.append(
+            f"- **Next gait to try** (red in the picture){gain}, a step of {_sig(score.get('step'))} "
+            f"in the gait's Fourier coefficients"
+        )
     elif "next_params" in score or "verdict_kind" in score:
         lines.append("- **Next gait**: none proposed (no step is predicted to gain efficiency)")
     lines += ["", "### Evidence", ""]
     if "gradient_norm" in score:
-        lines.append(f"- efficiency gradient length |∇γ| = {_sig(score['gradient_norm'])} "
-                     f"(magenta arrows: where moving the cycle raises efficiency; lengths scaled to their "
-                     f"{int(100 * ARROW_QUANTILE)}th percentile, longer ones clipped)")
+        lines.append(
+            f"- efficiency gradient length |∇γ| = {_sig(score['gradient_norm'])} "
+            f"(magenta arrows: where moving the cycle raises efficiency; lengths scaled to their "
+            f"{int(100 * ARROW_QUANTILE)}th percentile, longer ones clipped)"
+        )
     if "p_value" in score:
-        lines.append(f"- bootstrap p-value of the gradient against sampling noise: {_sig(score['p_value'], 2)}"
-                     f" ({score.get('refits', '?')} refits; {score.get('cycles', '?')} cycles)")
+        lines.append(
+            f"- bootstrap p-value of the gradient against sampling noise: {_sig(score['p_value'], 2)}"
+            f" ({score.get('refits', '?')} refits; {score.get('cycles', '?')} cycles)"
+        )
     if "Z" in score:
-        lines.append(f"- Z = {_sig(score['Z'])} (eq. 22): how many noise standard deviations (the cycle's noise "
-                     f"covariance C(φ)) the next gait lies from the observed one; the step is sized to "
-                     f"Z ≈ {_sig(score.get('threshold', 9.5))}, where the local model is still trusted")
+        lines.append(
+            f"- Z = {_sig(score['Z'])} (eq. 22): how many noise standard deviations (the cycle's noise "
+            f"covariance C(φ)) the next gait lies from the observed one; the step is sized to "
+            f"Z ≈ {_sig(score.get('threshold', 9.5))}, where the local model is still trusted"
+        )
     warnings = [str(w) for w in (score.get("warnings") or [])]
     if warnings:
         lines += ["", "### Warnings", ""] + [f"- {w}" for w in warnings]
@@ -1153,8 +1208,11 @@ def commanded_gaits(result: Mapping[str, Any], samples: int = _GAIT_SAMPLES) -> 
 def _gait_strip(rec: rr.RecordingStream, entity: str, strip: np.ndarray, name: str, order: float, at: int) -> None:
     """A static gait curve in its palette style with its label at sample ``at``."""
     style = _style(name)
-    _static(rec, entity, rr.LineStrips2D([strip], colors=[style.color], radii=rr.Radius.ui_points(style.width),
-                                         draw_order=order))
+    _static(
+        rec,
+        entity,
+        rr.LineStrips2D([strip], colors=[style.color], radii=rr.Radius.ui_points(style.width), draw_order=order),
+    )
     _label(rec, f"{entity}_label", strip[at % len(strip)], name, style)
 
 
@@ -1202,12 +1260,22 @@ def record_optimization(
     ):
         style = _style(name)
         _static(rec, entity, rr.LineStrips2D.from_fields(radii=rr.Radius.ui_points(style.width), draw_order=order))
-        _send(rec, entity, indexes=idx,
-              columns=rr.LineStrips2D.columns(strips=strips, colors=np.tile([style.color], (n, 1)).astype(np.uint8)))
-        _send(rec, f"{entity}_label", indexes=idx, columns=rr.Points2D.columns(
-            positions=strips[:, at], labels=[name] * n))
-        _static(rec, f"{entity}_label", rr.Points2D.from_fields(
-            colors=[style.color], radii=rr.Radius.ui_points(style.width + 1.0), show_labels=True, draw_order=40.0))
+        _send(
+            rec,
+            entity,
+            indexes=idx,
+            columns=rr.LineStrips2D.columns(strips=strips, colors=np.tile([style.color], (n, 1)).astype(np.uint8)),
+        )
+        _send(
+            rec, f"{entity}_label", indexes=idx, columns=rr.Points2D.columns(positions=strips[:, at], labels=[name] * n)
+        )
+        _static(
+            rec,
+            f"{entity}_label",
+            rr.Points2D.from_fields(
+                colors=[style.color], radii=rr.Radius.ui_points(style.width + 1.0), show_labels=True, draw_order=40.0
+            ),
+        )
     gait_view = rrb.Spatial2DView(
         origin="/gait",
         name="gaits in shape space (PC1, PC2 of all commanded gaits; rad) at the iteration cursor",
@@ -1227,14 +1295,27 @@ def record_optimization(
         efficiency["true-model optimum"] = np.full(n, float(optimum["efficiency"]))
     views: list[Any] = []
     if efficiency:
-        _series(rec, "efficiency", idx, np.stack(list(efficiency.values()), axis=-1), list(efficiency),
-                [_style(k) for k in efficiency])
-        views.append(_plot("/efficiency", "efficiency (body lengths per unit cost) vs trial · iteration timeline",
-                           corner=rrb.Corner2D.RightBottom))
+        _series(
+            rec,
+            "efficiency",
+            idx,
+            np.stack(list(efficiency.values()), axis=-1),
+            list(efficiency),
+            [_style(k) for k in efficiency],
+        )
+        views.append(
+            _plot(
+                "/efficiency",
+                "efficiency (body lengths per unit cost) vs trial · iteration timeline",
+                corner=rrb.Corner2D.RightBottom,
+            )
+        )
 
-    displacement = np.array([h["displacement"] for h in history], dtype=float) if all(
-        "displacement" in h for h in history
-    ) else None
+    displacement = (
+        np.array([h["displacement"] for h in history], dtype=float)
+        if all("displacement" in h for h in history)
+        else None
+    )
     cost = _floats(history, "cost")
     if swimmer is not None and (displacement is None or cost is None):
         truth = swimmer.evaluate_cycle(commanded_gaits(result, _EVALUATION_SAMPLES).closed)
@@ -1248,8 +1329,10 @@ def record_optimization(
         if infinite:
             shown_at = ", ".join(str(i) for i in infinite)
             title += f" (∞ at trial {shown_at}, not drawn: see notes)"
-            notes.append(f"COT is infinite at trial(s) {shown_at}: the gait made no net displacement along the "
-                         "direction (efficiency 0), so those points are not drawn on the COT axis.")
+            notes.append(
+                f"COT is infinite at trial(s) {shown_at}: the gait made no net displacement along the "
+                "direction (efficiency 0), so those points are not drawn on the COT axis."
+            )
         _series(rec, "cot", idx, np.where(np.isfinite(cot), cot, np.nan), ["COT"], [_style("COT")])
         views.append(_plot("/cot", title + " · iteration timeline"))
     progress: list[Any] = []
@@ -1257,14 +1340,19 @@ def record_optimization(
         displacement = displacement.reshape(n, 3)
         _series(rec, "displacement/translation", idx, displacement[:, :2], ["x", "y"], [_style("x"), _style("y")])
         _series(rec, "displacement/rotation", idx, displacement[:, 2], ["theta"], [_style("theta")])
-        progress.append(_plot("/displacement/translation",
-                              "net displacement per cycle x, y (body lengths) · iteration"))
+        progress.append(
+            _plot("/displacement/translation", "net displacement per cycle x, y (body lengths) · iteration")
+        )
         progress.append(_plot("/displacement/rotation", "net rotation per cycle θ (rad) · iteration"))
     for entity, values, name, title in (
         ("cost", cost, "cost", "cost per cycle ∫√P dt (cost units) · iteration"),
         ("step", _floats(history, "step"), "step size", "step size (norm of the parameter change) · iteration"),
-        ("Z", _floats(history, "Z"), "Z (eq. 22)",
-         "Z (eq. 22): noise standard deviations between the gait and the next · iteration"),
+        (
+            "Z",
+            _floats(history, "Z"),
+            "Z (eq. 22)",
+            "Z (eq. 22): noise standard deviations between the gait and the next · iteration",
+        ),
     ):
         if values is not None:
             _series(rec, entity, idx, values, [name], [_style(name)])
@@ -1274,8 +1362,12 @@ def record_optimization(
         views.append(rrb.TextDocumentView(origin="/notes", name="notes"))
     shares = [3 if isinstance(v, rrb.TimeSeriesView) else 1 for v in views]
     right = rrb.Vertical(*views, row_shares=shares) if views else None
-    R.tab("optimization", rrb.Horizontal(gait_view, right, name="optimization") if right else
-          rrb.Vertical(gait_view, name="optimization"))
+    R.tab(
+        "optimization",
+        rrb.Horizontal(gait_view, right, name="optimization")
+        if right
+        else rrb.Vertical(gait_view, name="optimization"),
+    )
     if progress:
         R.tab("progress", rrb.Grid(*progress, grid_columns=2, name="progress"))
     R.active_tab = "optimization"
@@ -1350,7 +1442,9 @@ def record_study(results: Mapping[str, Any], path: str | os.PathLike[str] | None
 
 
 _MODEL_STYLES = {
-    "data_driven": "data-driven (eq. 12)", "analytic": "analytic (eq. 16)", "template": "template (eq. 17)"
+    "data_driven": "data-driven (eq. 12)",
+    "analytic": "analytic (eq. 16)",
+    "template": "template (eq. 17)",
 }
 
 
@@ -1369,14 +1463,22 @@ def _record_accuracy(results: Mapping[str, Any], path: str | os.PathLike[str] | 
         if values.shape[0] != noise.size:
             raise ValueError(f"results['links']['{links}']['rms'] lists do not match the {noise.size} noise levels")
         idx = [rr.TimeColumn("noise_level", sequence=np.arange(noise.size))]
-        styles = [_style(_MODEL_STYLES[m]) if m in _MODEL_STYLES else _channel_style(j, 2.0)
-                  for j, m in enumerate(models)]
+        styles = [
+            _style(_MODEL_STYLES[m]) if m in _MODEL_STYLES else _channel_style(j, 2.0) for j, m in enumerate(models)
+        ]
         _series(R.rec, f"accuracy/{_entity_name(links)}_links", idx, values, models, styles)
         levels = ", ".join(f"{i}: {v:g}" for i, v in enumerate(noise))
         notes.append(f"{links} links: noise levels (x eta) by index: {levels}")
         title = f"{links} links: held-out RMS error of x body velocity (body lengths/s) vs noise level index"
         views.append(_plot(f"/accuracy/{_entity_name(links)}_links", title))
     _static(R.rec, "notes", rr.TextDocument("\n\n".join(notes)))
-    R.tab("accuracy", rrb.Vertical(*views, rrb.TextDocumentView(origin="/notes", name="noise levels"),
-                                   row_shares=[4] * len(views) + [1], name="accuracy"))
+    R.tab(
+        "accuracy",
+        rrb.Vertical(
+            *views,
+            rrb.TextDocumentView(origin="/notes", name="noise levels"),
+            row_shares=[4] * len(views) + [1],
+            name="accuracy",
+        ),
+    )
     return R.finish(path)

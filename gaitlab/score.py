@@ -46,10 +46,10 @@ from gaitlab.optimize import _as_table
 from gaitlab.power import drawn_power
 from gaitlab.steps import trust_region_ascent
 
-MARGIN = 0.02          # default relative efficiency gain that counts as worth changing the gait for
-MIN_CYCLES = 10        # fewer whole cycles than this: inconclusive (the bootstrap has too few blocks)
+MARGIN = 0.02  # default relative efficiency gain that counts as worth changing the gait for
+MIN_CYCLES = 10  # fewer whole cycles than this: inconclusive (the bootstrap has too few blocks)
 COST_TOLERANCE = 0.10  # measured cost: the fitted metric's cost of the recorded cycles may differ this much
-HESSIAN_STEP = 1.0     # central-difference step of the headroom's Hessian, in whitened units (Z = 1)
+HESSIAN_STEP = 1.0  # central-difference step of the headroom's Hessian, in whitened units (Z = 1)
 VERDICT_KINDS = ("near-optimal", "not-optimal", "inconclusive")
 NAMED_DIRECTIONS = ("amplitude", "wavenumber")
 
@@ -62,8 +62,8 @@ class DirectionalScore:
 
     names: list
     vectors: list
-    represented: list           # share of each named tangent the cycle's parameterization represents
-    gradient: list              # d gamma / d a_i
+    represented: list  # share of each named tangent the cycle's parameterization represents
+    gradient: list  # d gamma / d a_i
     headroom: float
     headroom_raw: float
     headroom_ci: list
@@ -193,18 +193,28 @@ class _Bootstrap:
         con = model.connection_
         self._cycle = lambda: LimitCycle(order=int(model.cycle_.order_))
         self._connection = lambda: ConnectionRegression(
-            phase_bins=int(con.phase_bins_.size), window=con.window_, smoothing_order=int(con.smoothing_order_),
-            ridge=con.ridge_, diagnostics=False)
+            phase_bins=int(con.phase_bins_.size),
+            window=con.window_,
+            smoothing_order=int(con.smoothing_order_),
+            ridge=con.ridge_,
+            diagnostics=False,
+        )
         if model.metric_ is not None:
             met = model.metric_
             power = drawn_power(table.power(), model.negative_work, table.sample_durations())
             k = float(getattr(model.cost_, "exponent", 2.0))
             power = np.sign(power) * np.abs(power) ** (2.0 / k)  # the refits regress what the model's metric did
             self.power = power
-            self._metric = lambda cyc, rows: PowerLawCost(MetricRegression(
-                phase_bins=int(met.phase_bins_.size), window=met.window_, smoothing_order=int(met.smoothing_order_),
-                ridge=met.ridge_, diagnostics=False).fit(self.phase[rows], self.r[rows], self.r_dot[rows],
-                                                         power[rows], cyc), k)
+            self._metric = lambda cyc, rows: PowerLawCost(
+                MetricRegression(
+                    phase_bins=int(met.phase_bins_.size),
+                    window=met.window_,
+                    smoothing_order=int(met.smoothing_order_),
+                    ridge=met.ridge_,
+                    diagnostics=False,
+                ).fit(self.phase[rows], self.r[rows], self.r_dot[rows], power[rows], cyc),
+                k,
+            )
         else:
             self._metric = lambda cyc, rows: model.cost_
 
@@ -273,8 +283,9 @@ def cycle_correlation(boot: _Bootstrap, cycle: Any) -> tuple[float, float]:
     return rho, float(max(1.0, (1.0 + rho) / (1.0 - rho) / f_block))
 
 
-def _significance(gradient: NDArray, replicates: NDArray, inflation: float = 1.0,
-                  shrink: float = 0.2) -> tuple[float, float]:
+def _significance(
+    gradient: NDArray, replicates: NDArray, inflation: float = 1.0, shrink: float = 0.2
+) -> tuple[float, float]:
     """Bootstrap test of 'true gradient = 0': T^2 = g^T S^-1 g with S the replicates' covariance shrunk
     toward its diagonal and scaled by ``inflation``; p = share of centred replicate statistics
     (g_b - g)^T S^-1 (g_b - g) (under the same scaling) >= T^2, at the resolution 1 / (replicates + 1)."""
@@ -324,8 +335,13 @@ def _z_metric(parameterization: Any, p0: NDArray, covariance: Any, samples: int)
     return np.einsum("kin,kij,kjm->nm", J, c_inv, J) / samples, c_inv
 
 
-def trusted_subspace(parameterization: Any, p0: NDArray, covariance: Any, vectors: NDArray | None = None,
-                     samples: int = NOISE_FREE_SAMPLES) -> Subspace:
+def trusted_subspace(
+    parameterization: Any,
+    p0: NDArray,
+    covariance: Any,
+    vectors: NDArray | None = None,
+    samples: int = NOISE_FREE_SAMPLES,
+) -> Subspace:
     """The gait space about p0 (or its span of ``vectors`` (n, m)) in coordinates whitened by the eq. 22
     metric of ``covariance`` (phi -> C(phi)), so the trusted neighbourhood Z <= threshold is the ball
     |x|^2 <= threshold. Directions that do not change the shape are dropped."""
@@ -378,9 +394,15 @@ def _hessian(field: Any, space: Subspace, direction: str, samples: int, step: fl
     return 0.5 * (H + H.T)
 
 
-def best_gait_in_region(field: Any, space: Subspace, radius: float, direction: str = "x",
-                        samples: int = NOISE_FREE_SAMPLES, start: NDArray | None = None,
-                        iterations: int = 20) -> tuple[NDArray, float, float]:
+def best_gait_in_region(
+    field: Any,
+    space: Subspace,
+    radius: float,
+    direction: str = "x",
+    samples: int = NOISE_FREE_SAMPLES,
+    start: NDArray | None = None,
+    iterations: int = 20,
+) -> tuple[NDArray, float, float]:
     """The optimizer's trust-region rule inside |x|^2 <= radius: the current gait, a line search along
     ``start`` (e.g. the quadratic model's maximizer) and along the gradient to the boundary, ranked by the
     field's efficiency, then L-BFGS-B ascent on the exact gradient inside the region
@@ -398,16 +420,23 @@ def best_gait_in_region(field: Any, space: Subspace, radius: float, direction: s
     x, value = candidates[best], float(values[best])
     if iterations > 0:
         phi = np.linspace(0.0, TWO_PI, samples, endpoint=False)
-        ascent = trust_region_ascent(field, space, np.zeros(k), space.c_inv, phi, radius, x, direction, samples,
-                                     iterations)
+        ascent = trust_region_ascent(
+            field, space, np.zeros(k), space.c_inv, phi, radius, x, direction, samples, iterations
+        )
         ascent_value = float(eff.efficiency(field, space, ascent, direction, samples))
         if ascent_value > value:
             x, value = ascent, ascent_value
     return x, value, float(values[0])
 
 
-def headroom_of(model_or_swimmer: Any, space: Subspace, radius: float, direction: str = "x",
-                samples: int = NOISE_FREE_SAMPLES, iterations: int = 50) -> float:
+def headroom_of(
+    model_or_swimmer: Any,
+    space: Subspace,
+    radius: float,
+    direction: str = "x",
+    samples: int = NOISE_FREE_SAMPLES,
+    iterations: int = 50,
+) -> float:
     """Best relative efficiency gain inside |x|^2 <= radius for a fitted model (phase offset 0) or the true
     Swimmer: the same rule the score's headroom uses (the truth for the calibration study)."""
     field = eff._field(model_or_swimmer, 0.0, space, np.zeros(space.n_params))
@@ -416,8 +445,9 @@ def headroom_of(model_or_swimmer: Any, space: Subspace, radius: float, direction
 
 
 # ------------------------------------------------------------------------------------ named directions
-def direction_vectors(parameterization: Any, p0: NDArray, cycle: Any, directions: Sequence[Any],
-                      samples: int = NOISE_FREE_SAMPLES) -> tuple[list[str], NDArray, NDArray]:
+def direction_vectors(
+    parameterization: Any, p0: NDArray, cycle: Any, directions: Sequence[Any], samples: int = NOISE_FREE_SAMPLES
+) -> tuple[list[str], NDArray, NDArray]:
     """Named directions of gait space as parameter vectors (n, m) of ``parameterization`` at p0 (the
     cycle's own parameters), by least squares of each shape-space tangent dr(phi) on the parameterization's
     Jacobian; also the share of each tangent's mean square the parameterization represents.
@@ -440,8 +470,10 @@ def direction_vectors(parameterization: Any, p0: NDArray, cycle: Any, directions
                 d = theta.shape[1]
                 tangent = -(TWO_PI * np.arange(d) / d) * np.asarray(cycle.derivative(phi), dtype=float)
             else:
-                raise InputError(f"direction {item!r} is not a named direction; use one of {NAMED_DIRECTIONS}, "
-                                 "a callable phi -> dr (K, d) or an array")
+                raise InputError(
+                    f"direction {item!r} is not a named direction; use one of {NAMED_DIRECTIONS}, "
+                    "a callable phi -> dr (K, d) or an array"
+                )
             name = key
         elif callable(item):
             tangent, name = np.asarray(item(phi), dtype=float), getattr(item, "__name__", f"direction {k}")
@@ -453,14 +485,18 @@ def direction_vectors(parameterization: Any, p0: NDArray, cycle: Any, directions
                 represented.append(1.0)
                 continue
             if arr.ndim != 2 or arr.shape[1] != parameterization.dim:
-                raise InputError(f"direction {k}: an array must have shape ({parameterization.n_params},) "
-                                 f"(parameters) or (K, {parameterization.dim}) (shape change at phi_k = 2 pi k / K); "
-                                 f"got {arr.shape}")
+                raise InputError(
+                    f"direction {k}: an array must have shape ({parameterization.n_params},) "
+                    f"(parameters) or (K, {parameterization.dim}) (shape change at phi_k = 2 pi k / K); "
+                    f"got {arr.shape}"
+                )
             grid = np.linspace(0.0, TWO_PI, arr.shape[0], endpoint=False)
             tangent = np.stack([np.interp(phi, grid, arr[:, j], period=TWO_PI) for j in range(arr.shape[1])], -1)
         if tangent.shape != (samples, parameterization.dim) or not np.all(np.isfinite(tangent)):
-            raise InputError(f"direction {name!r} must give finite shape changes of shape "
-                             f"({samples}, {parameterization.dim}); got {tangent.shape}")
+            raise InputError(
+                f"direction {name!r} must give finite shape changes of shape "
+                f"({samples}, {parameterization.dim}); got {tangent.shape}"
+            )
         total = float(np.sum(tangent**2))
         if total <= 0:
             raise InputError(f"direction {name!r} does not change the gait (zero tangent)")
@@ -493,8 +529,9 @@ def _recorded_efficiency(measured: Any, rng: np.random.Generator, bootstrap: int
     return value, value + widen * (np.quantile(effs, [tail, 1.0 - tail]) - value)
 
 
-def _cost_check(model: Any, table: Any, boot: _Bootstrap, rng: np.random.Generator, bootstrap: int,
-                tail: float) -> dict:
+def _cost_check(
+    model: Any, table: Any, boot: _Bootstrap, rng: np.random.Generator, bootstrap: int, tail: float
+) -> dict:
     """Measured cost: the fitted metric's cost of the recorded cycles, sum sqrt(P_model) dt, against the
     recorded sum sqrt(P) dt (whole cycles), with a block-bootstrap interval of their ratio. Consistent unless
     the whole interval lies outside 1 -+ COST_TOLERANCE."""
@@ -509,8 +546,12 @@ def _cost_check(model: Any, table: Any, boot: _Bootstrap, rng: np.random.Generat
     idx = block_indices(rng, per_pred.size, boot.block, bootstrap)
     ci = np.quantile(per_pred[idx].sum(-1) / per_rec[idx].sum(-1), [tail, 1.0 - tail])
     consistent = not (ci[0] > 1 + COST_TOLERANCE or ci[1] < 1 - COST_TOLERANCE)
-    return {"predicted_over_recorded": ratio, "ci": [float(ci[0]), float(ci[1])], "tolerance": COST_TOLERANCE,
-            "consistent": bool(consistent)}
+    return {
+        "predicted_over_recorded": ratio,
+        "ci": [float(ci[0]), float(ci[1])],
+        "tolerance": COST_TOLERANCE,
+        "consistent": bool(consistent),
+    }
 
 
 def model_error(model: Any, table: Any) -> dict:
@@ -528,12 +569,18 @@ def model_error(model: Any, table: Any) -> dict:
     for k, name in enumerate(COMPONENTS):
         unit = "rad per cycle" if name == "theta" else "body lengths per cycle"
         heldout = float(np.sqrt(max(1.0 - r2[k], 0.0)) * spread[k] * period)
-        out[name] = {"r2_heldout": float(r2[k]), "rms_heldout": heldout,
-                     "rms_insample": float(insample[k] * period), "spread": float(spread[k] * period), "unit": unit}
+        out[name] = {
+            "r2_heldout": float(r2[k]),
+            "rms_heldout": heldout,
+            "rms_insample": float(insample[k] * period),
+            "spread": float(spread[k] * period),
+            "unit": unit,
+        }
         if r2[k] < 0:
             out["notes"].append(
                 f"{name}: R^2 = {r2[k]:.2g} is negative because the {name} body velocity barely varies (spread "
-                f"{spread[k] * period:.3g} {unit}); its RMS error {heldout:.3g} {unit} is the meaningful figure")
+                f"{spread[k] * period:.3g} {unit}); its RMS error {heldout:.3g} {unit} is the meaningful figure"
+            )
     return out
 
 
@@ -543,7 +590,7 @@ class _Headroom:
     raw: float
     value: float
     ci: tuple[float, float]
-    x: NDArray            # the best gait's coordinates in the space
+    x: NDArray  # the best gait's coordinates in the space
     best_efficiency: float
 
 
@@ -553,8 +600,19 @@ def _curvature(field: Any, space: Subspace, u: NDArray, step: float, direction: 
     return float((e[0] - 2 * e[1] + e[2]) / step**2)
 
 
-def _headroom(field: Any, space: Subspace, gamma: float, grads_x: NDArray, gammas: NDArray, fields_b: list,
-              radius: float, direction: str, samples: int, z: float, iterations: int) -> _Headroom:
+def _headroom(
+    field: Any,
+    space: Subspace,
+    gamma: float,
+    grads_x: NDArray,
+    gammas: NDArray,
+    fields_b: list,
+    radius: float,
+    direction: str,
+    samples: int,
+    z: float,
+    iterations: int,
+) -> _Headroom:
     """The headroom in ``space`` (module docstring): the model's best gain in |x|^2 <= radius (the
     optimizer's rule), corrected by the replicates' excess of the quadratic model's maximum, and its
     interval. ``grads_x`` (B, k), ``gammas`` (B,) are the replicates' gradients (whitened) and efficiencies;
@@ -586,16 +644,20 @@ def _verdict(headroom: _Headroom, margin: float, blockers: list[str]) -> tuple[s
         return "near-optimal", f"the whole headroom interval [{lo:.3g}, {hi:.3g}] is below the margin {margin:.3g}"
     if lo > margin:
         return "not-optimal", f"the whole headroom interval [{lo:.3g}, {hi:.3g}] is above the margin {margin:.3g}"
-    return "inconclusive", (f"interval too wide: the headroom interval [{lo:.3g}, {hi:.3g}] contains the margin "
-                            f"{margin:.3g}; record more cycles")
+    return "inconclusive", (
+        f"interval too wide: the headroom interval [{lo:.3g}, {hi:.3g}] contains the margin "
+        f"{margin:.3g}; record more cycles"
+    )
 
 
 def _words(kind: str, reason: str, headroom: _Headroom, what: str) -> str:
     lo, hi = headroom.ci
     figures = f"headroom {headroom.value:.2%} (95% interval {lo:.2%} to {hi:.2%})"
     if kind == "near-optimal":
-        return (f"near-optimal{what}: no gait the model trusts is predicted to be more than the margin better; "
-                f"{figures}; {reason}")
+        return (
+            f"near-optimal{what}: no gait the model trusts is predicted to be more than the margin better; "
+            f"{figures}; {reason}"
+        )
     if kind == "not-optimal":
         return f"not optimal{what}: a gait the model trusts is predicted to be better; {figures}; {reason}"
     return f"inconclusive{what}: {reason}; {figures}"
@@ -656,8 +718,11 @@ def score_gait(
         raise InputError(f"margin must be a relative gain in (0, 1); got {margin!r}")
     if radius is not None and not (isinstance(radius, (int, float)) and radius > 0):
         raise InputError(f"radius must be a positive Z (eq. 22); got {radius!r}")
-    model = (LocalModel(cost=cost, negative_work=negative_work, power_exponent=power_exponent).fit(table)
-             if model is None else model)
+    model = (
+        LocalModel(cost=cost, negative_work=negative_work, power_exponent=power_exponent).fit(table)
+        if model is None
+        else model
+    )
     if refits is None:
         refits = 200 if cheap_replicates(model) else 40
     region = float(table.dim if radius is None else radius)
@@ -672,8 +737,10 @@ def score_gait(
     boot = _Bootstrap(model, table)
     model_effs, grads = np.empty(refits), np.empty((refits, par.n_params))
     replicas = _replicates(model, boot, refits, rng)
-    fields_b = [eff.ModelField(refit, 0.0, shared if refit.cycle_ is model.cycle_ and refit.cost_ is model.cost_
-                               else None) for refit in replicas]  # one per replicate: its caches are reused
+    fields_b = [
+        eff.ModelField(refit, 0.0, shared if refit.cycle_ is model.cycle_ and refit.cost_ is model.cost_ else None)
+        for refit in replicas
+    ]  # one per replicate: its caches are reused
     for b, refit in enumerate(replicas):
         p_b = cycle_parameterization(refit.cycle_.coefficients_)[1]
         ev_b = eff.efficiency_and_gradient(fields_b[b], par, p_b, direction, samples)
@@ -691,8 +758,9 @@ def score_gait(
             eff_power, eff_power_ci = _recorded_efficiency(measured_power, rng, bootstrap, tail)
     measured = None
     if table.has_pose:
-        measured = eff.measured_cycles(_without_power(table) if named and table.has_power else table,
-                                       model.phase_, direction, model.cost_)
+        measured = eff.measured_cycles(
+            _without_power(table) if named and table.has_power else table, model.phase_, direction, model.cost_
+        )
     if measured is not None and measured.cost.size >= 2:
         recorded, recorded_ci = _recorded_efficiency(measured, rng, bootstrap, tail)
         source = "recording"
@@ -708,13 +776,25 @@ def score_gait(
         blockers.append(
             f"model not trustworthy: the fitted metric's cost of the recorded cycles is "
             f"{cost_check['predicted_over_recorded']:.3g} x the recorded cost (interval {lo_c:.3g} to {hi_c:.3g}, "
-            f"tolerance {COST_TOLERANCE:.0%})")
+            f"tolerance {COST_TOLERANCE:.0%})"
+        )
 
     def analyse(vectors: NDArray | None) -> tuple[Subspace, _Headroom, str, str]:
         space = trusted_subspace(par, p, model.covariance, vectors, samples)
         grads_x = grads @ space.basis
-        hr = _headroom(field, space, evaluation.efficiency, grads_x, model_effs, fields_b, region, direction,
-                       samples, z, ascent_iterations)
+        hr = _headroom(
+            field,
+            space,
+            evaluation.efficiency,
+            grads_x,
+            model_effs,
+            fields_b,
+            region,
+            direction,
+            samples,
+            z,
+            ascent_iterations,
+        )
         kind, reason = _verdict(hr, margin, blockers)
         return space, hr, kind, reason
 
@@ -724,8 +804,10 @@ def score_gait(
     next_eff = hr.best_efficiency if proposed else evaluation.efficiency
     verdict = _words(kind, reason, hr, "")
     if proposed:
-        verdict += (f"; the proposed change within the trusted region (Z = {float(hr.x @ hr.x):.3g} <= {region:g}) "
-                    f"is predicted to raise the model's efficiency from {evaluation.efficiency:.4g} to {next_eff:.4g}")
+        verdict += (
+            f"; the proposed change within the trusted region (Z = {float(hr.x @ hr.x):.3g} <= {region:g}) "
+            f"is predicted to raise the model's efficiency from {evaluation.efficiency:.4g} to {next_eff:.4g}"
+        )
     else:
         verdict += "; no change is proposed: no gait in the trusted region is predicted to gain beyond the noise"
 
@@ -734,32 +816,61 @@ def score_gait(
         names, vectors, represented = direction_vectors(par, p, model.cycle_, list(directions), samples)
         sub, hr_d, kind_d, reason_d = analyse(vectors)
         restricted = DirectionalScore(
-            names=names, vectors=vectors.T.tolist(), represented=represented.tolist(),
-            gradient=(vectors.T @ evaluation.gradient).tolist(), headroom=hr_d.value, headroom_raw=hr_d.raw,
-            headroom_ci=list(hr_d.ci), verdict_kind=kind_d, verdict_reason=reason_d,
-            verdict=_words(kind_d, reason_d, hr_d, " along " + ", ".join(names)))
+            names=names,
+            vectors=vectors.T.tolist(),
+            represented=represented.tolist(),
+            gradient=(vectors.T @ evaluation.gradient).tolist(),
+            headroom=hr_d.value,
+            headroom_raw=hr_d.raw,
+            headroom_ci=list(hr_d.ci),
+            verdict_kind=kind_d,
+            verdict_reason=reason_d,
+            verdict=_words(kind_d, reason_d, hr_d, " along " + ", ".join(names)),
+        )
 
     report = ScoreReport(
         direction=direction,
         cost=model.cost_.to_dict() if hasattr(model.cost_, "to_dict") else str(cost),
-        cycles=int(boot.n_cycles), block=int(boot.block), level=level, bootstrap=int(bootstrap), refits=int(refits),
-        efficiency=float(recorded), efficiency_ci=[float(recorded_ci[0]), float(recorded_ci[1])],
+        cycles=int(boot.n_cycles),
+        block=int(boot.block),
+        level=level,
+        bootstrap=int(bootstrap),
+        refits=int(refits),
+        efficiency=float(recorded),
+        efficiency_ci=[float(recorded_ci[0]), float(recorded_ci[1])],
         efficiency_source=source,
         efficiency_measured_power=None if eff_power is None else float(eff_power),
         efficiency_measured_power_ci=None if eff_power_ci is None else [float(v) for v in eff_power_ci],
-        model_efficiency=evaluation.efficiency, model_efficiency_ci=[float(model_ci[0]), float(model_ci[1])],
-        cost_check=cost_check, model_error=model_error(model, table),
-        parameterization=par.to_dict(), params=p.tolist(), gradient=evaluation.gradient.tolist(),
+        model_efficiency=evaluation.efficiency,
+        model_efficiency_ci=[float(model_ci[0]), float(model_ci[1])],
+        cost_check=cost_check,
+        model_error=model_error(model, table),
+        parameterization=par.to_dict(),
+        params=p.tolist(),
+        gradient=evaluation.gradient.tolist(),
         gradient_norm=float(np.linalg.norm(evaluation.gradient)),
         gradient_bootstrap_std=np.std(grads, axis=0, ddof=1).tolist(),
-        phi=evaluation.phi.tolist(), field=evaluation.field.tolist(),
-        cycle_correlation=rho, variance_inflation=inflation, t2=t2, p_value=p_value, stationary=bool(stationary),
-        margin=float(margin), headroom=hr.value, headroom_raw=hr.raw, headroom_ci=list(hr.ci),
-        verdict_kind=kind, verdict_reason=reason, verdict=verdict,
-        step_proposed=bool(proposed), step=float(np.linalg.norm(p_next - p)),
+        phi=evaluation.phi.tolist(),
+        field=evaluation.field.tolist(),
+        cycle_correlation=rho,
+        variance_inflation=inflation,
+        t2=t2,
+        p_value=p_value,
+        stationary=bool(stationary),
+        margin=float(margin),
+        headroom=hr.value,
+        headroom_raw=hr.raw,
+        headroom_ci=list(hr.ci),
+        verdict_kind=kind,
+        verdict_reason=reason,
+        verdict=verdict,
+        step_proposed=bool(proposed),
+        step=float(np.linalg.norm(p_next - p)),
         alpha=float(np.linalg.norm(p_next - p) / max(float(np.linalg.norm(evaluation.gradient)), 1e-300)),
-        Z=float(hr.x @ hr.x) if proposed else 0.0, threshold=region,
-        next_params=p_next.tolist() if proposed else None, next_efficiency=float(next_eff),
+        Z=float(hr.x @ hr.x) if proposed else 0.0,
+        threshold=region,
+        next_params=p_next.tolist() if proposed else None,
+        next_efficiency=float(next_eff),
         directions=restricted,
         warnings=list(getattr(model, "quality_", {}).get("warnings", [])),
     )

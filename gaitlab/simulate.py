@@ -90,7 +90,13 @@ def _noise_paths(
 
 
 def _colored_noise_paths(
-    rngs: list[np.random.Generator], steps: int, dim: int, dt: float, phase_rate: float, alpha: float, eta: float,
+    rngs: list[np.random.Generator],
+    steps: int,
+    dim: int,
+    dt: float,
+    phase_rate: float,
+    alpha: float,
+    eta: float,
     correlation_time: float,
 ) -> tuple[np.ndarray, np.ndarray]:
     """As _noise_paths with delta driven by low-pass filtered noise of correlation time ``correlation_time``
@@ -107,10 +113,13 @@ def _colored_noise_paths(
     transition = van_loan[2:, 2:].T
     step_cov = transition @ van_loan[:2, 2:]
     stationary = solve_continuous_lyapunov(drift, -diffusion)
-    draws = np.concatenate([
-        np.einsum("ab,tnjb->tnja", cholesky(stationary, lower=True), z[:, :1]),
-        np.einsum("ab,tnjb->tnja", cholesky(0.5 * (step_cov + step_cov.T), lower=True), z[:, 1:]),
-    ], axis=1)
+    draws = np.concatenate(
+        [
+            np.einsum("ab,tnjb->tnja", cholesky(stationary, lower=True), z[:, :1]),
+            np.einsum("ab,tnjb->tnja", cholesky(0.5 * (step_cov + step_cov.T), lower=True), z[:, 1:]),
+        ],
+        axis=1,
+    )
     nu = lfilter([1.0], [1.0, -transition[1, 1]], draws[..., 1], axis=1)
     drive = draws[..., 0].copy()
     drive[:, 1:] += transition[0, 1] * nu[:, :-1]
@@ -182,8 +191,10 @@ def simulate(
     if not isinstance(departures, Departures):
         raise InputError(f"departures must be a gaitlab.bodies.Departures; got {type(departures).__name__}")
     if not departures.body_is_ideal and not callable(getattr(swimmer, "_chain", None)):
-        raise InputError(f"a modified body (drag exponent, lag, joint spring) needs a gaitlab.swimmer.Swimmer; "
-                         f"got {type(swimmer).__name__}")
+        raise InputError(
+            f"a modified body (drag exponent, lag, joint spring) needs a gaitlab.swimmer.Swimmer; "
+            f"got {type(swimmer).__name__}"
+        )
     dim = int(swimmer.dim)
     gait_dim = np.shape(gait.shape(np.zeros(1)))
     if gait_dim != (1, dim):
@@ -251,8 +262,11 @@ def simulate(
         "cycles": cycles,
         "departures": departures.to_dict(),
         "initial_state": "pose 0, phase 0 at t = 0; delta from its stationary law N(0, eta^2/(2 alpha))",
-        "velocities": ("window averages over [t - h/2, t + h/2], h = sample interval" if "xi_x" in frame else
-                       "not recorded (measurement noise): estimated from the noisy positions by the table"),
+        "velocities": (
+            "window averages over [t - h/2, t + h/2], h = sample interval"
+            if "xi_x" in frame
+            else "not recorded (measurement noise): estimated from the noisy positions by the table"
+        ),
         "shape_noise": float(shape_noise),
         "pose_noise": [float(v) for v in pose_noise],
         "units": {
@@ -295,17 +309,25 @@ def describe_departures(departures: Departures) -> dict[str, str]:
     """What each active departure does, for the table metadata (module docstring, gaitlab.bodies)."""
     out = {}
     if departures.drag_exponent != 2.0:
-        out["drag_exponent"] = (f"drag per unit length -c |v|^(k-2) v per link-frame component, k = "
-                                f"{departures.drag_exponent:g}: power homogeneous of degree k in rdot, "
-                                f"rate-independent cost integral P^(1/k) dt")
+        out["drag_exponent"] = (
+            f"drag per unit length -c |v|^(k-2) v per link-frame component, k = "
+            f"{departures.drag_exponent:g}: power homogeneous of degree k in rdot, "
+            f"rate-independent cost integral P^(1/k) dt"
+        )
     if departures.lag_cycles > 0:
-        out["lag_cycles"] = (f"body velocity lags the quasi-static xi_qs(r, rdot) with time constant "
-                             f"{departures.lag_cycles:g} cycle (body frame, first order); power unchanged")
+        out["lag_cycles"] = (
+            f"body velocity lags the quasi-static xi_qs(r, rdot) with time constant "
+            f"{departures.lag_cycles:g} cycle (body frame, first order); power unchanged"
+        )
     if departures.joint_stiffness > 0:
-        out["joint_stiffness"] = (f"joint springs k_s = {departures.joint_stiffness:g}: power includes "
-                                  f"k_s r . rdot (signed, zero over a closed cycle)")
+        out["joint_stiffness"] = (
+            f"joint springs k_s = {departures.joint_stiffness:g}: power includes "
+            f"k_s r . rdot (signed, zero over a closed cycle)"
+        )
     if departures.noise_correlation_cycles > 0:
-        out["noise_correlation_cycles"] = (f"delta driven by low-pass noise of correlation time "
-                                           f"{departures.noise_correlation_cycles:g} cycle; eta rescaled to "
-                                           f"keep delta's stationary spread eta^2 / (2 alpha)")
+        out["noise_correlation_cycles"] = (
+            f"delta driven by low-pass noise of correlation time "
+            f"{departures.noise_correlation_cycles:g} cycle; eta rescaled to "
+            f"keep delta's stationary spread eta^2 / (2 alpha)"
+        )
     return out

@@ -113,10 +113,17 @@ def paper_step(
     return p0 + alpha * gradient, alpha, z
 
 
-
 def trust_region_ascent(
-    field: MotionField, parameterization: GaitFamily, p0: NDArray, c_inv: NDArray, phi_z: NDArray, radius: float,
-    start: NDArray, direction: str = "x", samples: int = NOISE_FREE_SAMPLES, maxiter: int = 20,
+    field: MotionField,
+    parameterization: GaitFamily,
+    p0: NDArray,
+    c_inv: NDArray,
+    phi_z: NDArray,
+    radius: float,
+    start: NDArray,
+    direction: str = "x",
+    samples: int = NOISE_FREE_SAMPLES,
+    maxiter: int = 20,
 ) -> NDArray:
     """Maximize a field's efficiency over p inside Z(p0, p) <= radius (eq. 22): L-BFGS-B on the exact
     gradient with a quadratic penalty on Z beyond the radius, then pulled back onto the boundary along
@@ -219,9 +226,16 @@ class PaperStep:
         _check_threshold(self.threshold, self.tolerance)
 
     def propose(self, context: StepContext) -> Step:
-        p_next, alpha, z = paper_step(context.parameterization, context.params, context.evaluation.gradient,
-                                      context.covariance, self.threshold, self.tolerance, context.samples,
-                                      context.field.offset)
+        p_next, alpha, z = paper_step(
+            context.parameterization,
+            context.params,
+            context.evaluation.gradient,
+            context.covariance,
+            self.threshold,
+            self.tolerance,
+            context.samples,
+            context.field.offset,
+        )
         return Step(p_next, float(alpha), float(z), self.threshold, {"radius": self.threshold})
 
     def to_dict(self) -> dict:
@@ -273,8 +287,9 @@ class TrustRegionStep:
         ascent on the model inside the region."""
         par, p, fld = context.parameterization, context.params, context.field
         direction, samples = context.direction, context.samples
-        verdict, radius = self.update_radius(context.radius, context.last, context.measured.efficiency,
-                                             context.measured.standard_error)
+        verdict, radius = self.update_radius(
+            context.radius, context.last, context.measured.efficiency, context.measured.standard_error
+        )
         phi = np.linspace(0.0, TWO_PI, samples, endpoint=False)
         c_inv = _covariance_inverse(context.covariance, phi, fld.offset)
         d = context.evaluation.gradient
@@ -287,8 +302,9 @@ class TrustRegionStep:
         best = int(np.argmax(predicted))
         p_next, label = candidates[best], ("none" if best == 0 else "gradient")
         if self.inner_iterations > 0:
-            ascent = trust_region_ascent(fld, par, p, c_inv, phi, radius, p_next, direction, samples,
-                                         self.inner_iterations)
+            ascent = trust_region_ascent(
+                fld, par, p, c_inv, phi, radius, p_next, direction, samples, self.inner_iterations
+            )
             if float(efficiency(fld, par, ascent, direction, samples)) > predicted[best]:
                 p_next, label = ascent, "ascent"
         z = float(_mahalanobis(par, p, p_next, c_inv, phi))

@@ -118,8 +118,10 @@ class TableTooLarge(TableError):
     """
 
     def __init__(self, decoded_bytes: int, limit_bytes: int, when: str = "the Parquet footer declares") -> None:
-        super().__init__(f"{when} {decoded_bytes} bytes of decoded columns, over the limit of {limit_bytes} "
-                         "bytes (max_decoded_bytes)")
+        super().__init__(
+            f"{when} {decoded_bytes} bytes of decoded columns, over the limit of {limit_bytes} "
+            "bytes (max_decoded_bytes)"
+        )
         self.decoded_bytes = int(decoded_bytes)
         self.limit_bytes = int(limit_bytes)
 
@@ -495,27 +497,36 @@ def _checked(frame: Any, metadata: Mapping | None, copy: bool = True) -> tuple[p
     else:
         missing = sorted(set(range(shape_idx[-1] + 1)) - set(shape_idx))
         for j in missing:
-            problems.append(_problem(
-                f"r{j}", None,
-                f"missing shape column r{j}: shape columns must be r0 .. r{{d-1}} without gaps "
-                f"(found {', '.join(f'r{k}' for k in shape_idx)})",
-            ))
+            problems.append(
+                _problem(
+                    f"r{j}",
+                    None,
+                    f"missing shape column r{j}: shape columns must be r0 .. r{{d-1}} without gaps "
+                    f"(found {', '.join(f'r{k}' for k in shape_idx)})",
+                )
+            )
     if rdot_idx and shape_idx and rdot_idx != list(range(len(shape_idx))):
-        problems.append(_problem(
-            "rdot", None,
-            f"shape velocity columns must be all of rdot0 .. rdot{len(shape_idx) - 1} to match the shape "
-            f"columns, or none (found {', '.join(f'rdot{k}' for k in rdot_idx)})",
-        ))
+        problems.append(
+            _problem(
+                "rdot",
+                None,
+                f"shape velocity columns must be all of rdot0 .. rdot{len(shape_idx) - 1} to match the shape "
+                f"columns, or none (found {', '.join(f'rdot{k}' for k in rdot_idx)})",
+            )
+        )
     group: Sequence[str]
     for group in (POSE_COLUMNS, BODY_VELOCITY_COLUMNS):
         present = [c for c in group if c in columns]
         if present and len(present) < len(group):
             absent = [c for c in group if c not in columns]
-            problems.append(_problem(
-                absent[0], None,
-                f"columns {', '.join(group)} come together: {', '.join(present)} present but "
-                f"{', '.join(absent)} missing",
-            ))
+            problems.append(
+                _problem(
+                    absent[0],
+                    None,
+                    f"columns {', '.join(group)} come together: {', '.join(present)} present but "
+                    f"{', '.join(absent)} missing",
+                )
+            )
 
     numeric: dict[str, NDArray] = {}
     for c in columns:
@@ -536,8 +547,11 @@ def _checked(frame: Any, metadata: Mapping | None, copy: bool = True) -> tuple[p
                 problems.append(_problem(c, (first, last), f"{count} non-finite value(s) (NaN or inf)"))
 
     optional_groups: list[tuple[Sequence[str], str]] = [
-        (POSE_COLUMNS, "pose"), (BODY_VELOCITY_COLUMNS, "body velocity"),
-        ([f"rdot{j}" for j in rdot_idx], "shape velocity"), (("power",), "power"), (("phase",), "phase"),
+        (POSE_COLUMNS, "pose"),
+        (BODY_VELOCITY_COLUMNS, "body velocity"),
+        ([f"rdot{j}" for j in rdot_idx], "shape velocity"),
+        (("power",), "power"),
+        (("phase",), "phase"),
     ]
     for group, label in optional_groups:
         arrays = [(c, numeric[c]) for c in group if c in numeric]
@@ -551,11 +565,14 @@ def _checked(frame: Any, metadata: Mapping | None, copy: bool = True) -> tuple[p
             bad = ~np.isfinite(a)
             if bad.any():
                 first, last, count = _row_span(bad)
-                problems.append(_problem(
-                    c, (first, last),
-                    f"{count} non-finite value(s) in {label} column; {label} columns must be finite in every "
-                    f"row or entirely NaN (absent)",
-                ))
+                problems.append(
+                    _problem(
+                        c,
+                        (first, last),
+                        f"{count} non-finite value(s) in {label} column; {label} columns must be finite in every "
+                        f"row or entirely NaN (absent)",
+                    )
+                )
 
     n = len(frame)
     trial = None
@@ -586,10 +603,13 @@ def _checked(frame: Any, metadata: Mapping | None, copy: bool = True) -> tuple[p
         for k in np.flatnonzero(counts < MIN_SAMPLES):
             span = slice(starts[k], starts[k] + counts[k])
             rows = np.arange(n)[span] if order is None else order[span]
-            problems.append(_problem(
-                label_col, (rows.min(), rows.max()),
-                f"trial {int(uniques[k])} has {int(counts[k])} sample(s); at least {MIN_SAMPLES} are needed",
-            ))
+            problems.append(
+                _problem(
+                    label_col,
+                    (rows.min(), rows.max()),
+                    f"trial {int(uniques[k])} has {int(counts[k])} sample(s); at least {MIN_SAMPLES} are needed",
+                )
+            )
         if "t" in numeric and n > 1:
             ts = numeric["t"] if order is None else numeric["t"][order]
             finite = np.isfinite(ts)
@@ -600,11 +620,14 @@ def _checked(frame: Any, metadata: Mapping | None, copy: bool = True) -> tuple[p
                 bad_codes = sorted_codes[1:][bad_pair]
                 for k in np.unique(bad_codes):
                     rows = bad_rows[bad_codes == k]
-                    problems.append(_problem(
-                        "t", (rows.min(), rows.max()),
-                        f"t is not strictly increasing within trial {int(uniques[k])} "
-                        f"({rows.size} row(s) not later than the previous row of the trial)",
-                    ))
+                    problems.append(
+                        _problem(
+                            "t",
+                            (rows.min(), rows.max()),
+                            f"t is not strictly increasing within trial {int(uniques[k])} "
+                            f"({rows.size} row(s) not later than the previous row of the trial)",
+                        )
+                    )
 
     if problems:
         raise TableError(problems)
@@ -699,8 +722,9 @@ def _summary(pf: pq.ParquetFile) -> ParquetSummary:
     uncompressed = sum(md.row_group(i).total_byte_size for i in range(md.num_row_groups))
     names = tuple(pf.schema_arrow.names)
     decoded = int(md.num_rows) * _DECODED_WIDTH * len(_schema_columns(names))
-    return ParquetSummary(int(md.num_rows), int(md.num_columns), int(md.num_row_groups), int(uncompressed), names,
-                          decoded)
+    return ParquetSummary(
+        int(md.num_rows), int(md.num_columns), int(md.num_row_groups), int(uncompressed), names, decoded
+    )
 
 
 def inspect_parquet(path_or_file: Source) -> ParquetSummary:
@@ -728,8 +752,9 @@ def _metadata_from_schema(schema: pa.Schema) -> dict:
         raw = kv.get(key.encode())
         if raw is None:
             continue
-        too_deep = TableError(f"Parquet metadata key {key!r} nests arrays or objects deeper than "
-                              f"{MAX_METADATA_DEPTH} levels")
+        too_deep = TableError(
+            f"Parquet metadata key {key!r} nests arrays or objects deeper than {MAX_METADATA_DEPTH} levels"
+        )
         try:
             meta = json.loads(raw)
         except RecursionError:
@@ -747,8 +772,11 @@ def _metadata_from_schema(schema: pa.Schema) -> dict:
 def _non_numeric(pf: pq.ParquetFile, columns: Sequence[str]) -> list[dict[str, Any]]:
     """Schema columns stored as bytes or strings (refused before decoding: their decoded size is unbounded)."""
     physical = {pf.schema.column(i).name: pf.schema.column(i).physical_type for i in range(len(pf.schema))}
-    return [_problem(c, None, f"column is not numeric (Parquet type {physical[c]})")
-            for c in columns if physical.get(c, "DOUBLE") not in _NUMERIC_PHYSICAL]
+    return [
+        _problem(c, None, f"column is not numeric (Parquet type {physical[c]})")
+        for c in columns
+        if physical.get(c, "DOUBLE") not in _NUMERIC_PHYSICAL
+    ]
 
 
 def _column_dtype(arrow_type: pa.DataType) -> np.dtype:
@@ -771,15 +799,18 @@ def _decode(pf: pq.ParquetFile, columns: list[str], rows: int, max_decoded_bytes
         for batch in pf.iter_batches(batch_size=_BATCH_ROWS, columns=columns, use_threads=False):
             n = batch.num_rows
             if start + n > limit:
-                raise TableTooLarge((start + n) * _DECODED_WIDTH * len(columns),
-                                    max_decoded_bytes or rows * _DECODED_WIDTH * len(columns), "the row groups hold")
+                raise TableTooLarge(
+                    (start + n) * _DECODED_WIDTH * len(columns),
+                    max_decoded_bytes or rows * _DECODED_WIDTH * len(columns),
+                    "the row groups hold",
+                )
             for c in columns:
                 values = batch.column(c)
                 if values.null_count and out[c].dtype.kind in "iub":  # nulls in an integer column: NaN
                     out[c] = out[c].astype(np.float64)
                 if out[c].dtype.kind == "f" and values.type != pa.float64():
                     values = values.cast(pa.float64())
-                out[c][start:start + n] = values.to_numpy(zero_copy_only=False)
+                out[c][start : start + n] = values.to_numpy(zero_copy_only=False)
             start += n
     except MemoryError:  # pyarrow's ArrowMemoryError is also an ArrowException: not a corrupt file
         raise

@@ -41,9 +41,13 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         recovered = await runner.start()
         app.state.storage, app.state.runner = storage, runner
         app.state.idempotency = IdempotencyStore(storage.db_path)
-        log.info("data dir %s; swept %s; jobs %s; %s", storage.root, swept, recovered,
-                 "open server (no API keys): loopback clients only" if keys.open else
-                 f"{len(keys.digests)} API key(s)")
+        log.info(
+            "data dir %s; swept %s; jobs %s; %s",
+            storage.root,
+            swept,
+            recovered,
+            "open server (no API keys): loopback clients only" if keys.open else f"{len(keys.digests)} API key(s)",
+        )
         try:
             yield
         finally:
@@ -51,8 +55,15 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             app.state.idempotency.close()
             storage.close()
 
-    app = FastAPI(title="gaitlab", version="1", description=DESCRIPTION, lifespan=lifespan,
-                  openapi_url="/openapi.json", docs_url="/docs", redoc_url=None)
+    app = FastAPI(
+        title="gaitlab",
+        version="1",
+        description=DESCRIPTION,
+        lifespan=lifespan,
+        openapi_url="/openapi.json",
+        docs_url="/docs",
+        redoc_url=None,
+    )
     app.state.settings, app.state.keys = settings, keys
     install_handlers(app)
     app.include_router(health.router)
@@ -60,6 +71,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         app.include_router(module.router, prefix="/v1")
     app.add_middleware(Idempotency, stale_after_s=settings.request_timeout_s + TIMEOUT_GRACE_S)
     document(app)
-    app.add_middleware(Guard, timeout_s=settings.request_timeout_s, max_json_bytes=settings.max_json_bytes,
-                       loopback_only=keys.open)
+    app.add_middleware(
+        Guard, timeout_s=settings.request_timeout_s, max_json_bytes=settings.max_json_bytes, loopback_only=keys.open
+    )
     return app

@@ -60,8 +60,11 @@ def load_keys(settings: Settings) -> KeyRing:
     """Hash the keys from ``GAITLAB_API_KEYS`` and ``GAITLAB_API_KEYS_FILE`` (comments with #)."""
     digests: list[str] = []
     if settings.api_keys is not None:
-        digests += [_parse_entry(k.strip(), "GAITLAB_API_KEYS")
-                    for k in settings.api_keys.get_secret_value().split(",") if k.strip()]
+        digests += [
+            _parse_entry(k.strip(), "GAITLAB_API_KEYS")
+            for k in settings.api_keys.get_secret_value().split(",")
+            if k.strip()
+        ]
     if settings.api_keys_file is not None:
         path = Path(settings.api_keys_file)
         for n, line in enumerate(path.read_text().splitlines(), 1):

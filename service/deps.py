@@ -46,5 +46,10 @@ def prefer_wait(request: Request, settings: Settings) -> float:
 def job_problem(error: dict[str, Any], location: str) -> Problem:
     """The problem answer for a job that failed while the client waited (input errors keep their 4xx)."""
     extras = {k: v for k, v in error.items() if k not in ("status", "title", "detail", "trace")}
-    return Problem(int(error.get("status", 500)), error.get("detail", "job failed"),
-                   title=error.get("title"), headers={"Location": location}, **extras)
+    return Problem(
+        int(error.get("status", 500)),
+        error.get("detail", "job failed"),
+        title=error.get("title"),
+        headers={"Location": location},
+        **extras,
+    )

@@ -20,8 +20,12 @@ def open_or_none(path: Path) -> BinaryIO | None:
         return None
 
 
-def stream_file(handle: BinaryIO, media_type: str, filename: str, headers: dict[str, str] | None = None,
-                ) -> StreamingResponse:
+def stream_file(
+    handle: BinaryIO,
+    media_type: str,
+    filename: str,
+    headers: dict[str, str] | None = None,
+) -> StreamingResponse:
     """Stream an already open file whole (a delete meanwhile unlinks only the name: the reader keeps the
     bytes), with its length; the handle is closed when the response ends."""
     size = os.fstat(handle.fileno()).st_size
@@ -30,6 +34,13 @@ def stream_file(handle: BinaryIO, media_type: str, filename: str, headers: dict[
         while block := handle.read(CHUNK):
             yield block
 
-    return StreamingResponse(chunks(), media_type=media_type, background=BackgroundTask(handle.close),
-                             headers={"Content-Length": str(size),
-                                      "Content-Disposition": f'attachment; filename="{filename}"', **(headers or {})})
+    return StreamingResponse(
+        chunks(),
+        media_type=media_type,
+        background=BackgroundTask(handle.close),
+        headers={
+            "Content-Length": str(size),
+            "Content-Disposition": f'attachment; filename="{filename}"',
+            **(headers or {}),
+        },
+    )

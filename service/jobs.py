@@ -51,10 +51,14 @@ class JobRunner:
 
             self._client = Client(settings.dask_scheduler, timeout="10s")
             executor = self._client.get_executor(pure=False)
-            return (WorkerPool.shared(executor, settings.workers, "job"),
-                    WorkerPool.shared(executor, settings.interactive_workers, "live"))
-        return (WorkerPool.local(settings, settings.workers, "job", tasks.warm),
-                WorkerPool.local(settings, settings.interactive_workers, "live", tasks.warm))
+            return (
+                WorkerPool.shared(executor, settings.workers, "job"),
+                WorkerPool.shared(executor, settings.interactive_workers, "live"),
+            )
+        return (
+            WorkerPool.local(settings, settings.workers, "job", tasks.warm),
+            WorkerPool.local(settings, settings.interactive_workers, "live", tasks.warm),
+        )
 
     async def start(self) -> dict[str, int]:
         self.jobs, self.interactive = pools = self._make_pools()
@@ -62,13 +66,20 @@ class JobRunner:
         for job in await asyncio.to_thread(self.storage.active_jobs):
             if job["status"] == "running":
                 if job["attempts"] >= self.settings.job_max_attempts:
-                    await asyncio.to_thread(self._fail, job["id"], {
-                        "status": 500, "title": "Job interrupted",
-                        "detail": f"the server stopped during each of {job['attempts']} attempts; not retried"})
+                    await asyncio.to_thread(
+                        self._fail,
+                        job["id"],
+                        {
+                            "status": 500,
+                            "title": "Job interrupted",
+                            "detail": f"the server stopped during each of {job['attempts']} attempts; not retried",
+                        },
+                    )
                     recovered["failed"] += 1
                     continue
-                await asyncio.to_thread(self.storage.requeue, job["id"],
-                                        f"attempt {job['attempts']} interrupted by a server stop; re-run")
+                await asyncio.to_thread(
+                    self.storage.requeue, job["id"], f"attempt {job['attempts']} interrupted by a server stop; re-run"
+                )
             recovered["requeued"] += 1
             self._queue.put_nowait(job["id"])
         for pool in pools:
@@ -80,8 +91,10 @@ class JobRunner:
     async def _warm_up(self) -> None:
         """Start every worker process and import the library there before answering ready."""
         assert self.jobs is not None and self.interactive is not None
-        await asyncio.gather(*(self.jobs.run(tasks.warm) for _ in self.jobs.workers),
-                             *(self.interactive.run(tasks.warm) for _ in self.interactive.workers))
+        await asyncio.gather(
+            *(self.jobs.run(tasks.warm) for _ in self.jobs.workers),
+            *(self.interactive.run(tasks.warm) for _ in self.interactive.workers),
+        )
 
     async def stop(self) -> None:
         """Stop at once: running jobs stay 'running' in SQLite and run again at the next start."""
@@ -138,8 +151,9 @@ class JobRunner:
         try:
             return await self.interactive.run(fn, *args)
         except WorkerOverMemory as exc:
-            raise Problem(413, str(exc), title="Over the memory limit",
-                          limits={"memory_bytes": exc.limit_bytes}) from None
+            raise Problem(
+                413, str(exc), title="Over the memory limit", limits={"memory_bytes": exc.limit_bytes}
+            ) from None
         except WorkerDied:
             raise worker_died() from None
 
@@ -171,23 +185,53 @@ class JobRunner:
 
         async def started() -> None:  # 'running' once a worker has it
             await asyncio.to_thread(self.storage.mark_running, job_id)
+
         try:  # the worker stops the job at the limit (tasks.time_limit); this deadline is the backstop
-            outcome = await self.jobs.run(tasks.run_job, job["kind"], str(self.storage.root), job_id,
-                                          job["params"], limit, timeout=limit + TIMEOUT_GRACE_S, started=started)
+            outcome = await self.jobs.run(
+                tasks.run_job,
+                job["kind"],
+                str(self.storage.root),
+                job_id,
+                job["params"],
+                limit,
+                timeout=limit + TIMEOUT_GRACE_S,
+                started=started,
+            )
         except TimeoutError:  # the pool killed the worker
-            outcome = {"error": {"status": 504, "title": "Job timed out",
-                                 "detail": f"no result within {limit:g} s; the worker was stopped"}}
+            outcome = {
+                "error": {
+                    "status": 504,
+                    "title": "Job timed out",
+                    "detail": f"no result within {limit:g} s; the worker was stopped",
+                }
+            }
         except WorkerOverMemory as exc:  # not retried: it would need the same memory again
-            outcome = {"error": {"status": 413, "title": "Over the memory limit", "detail": str(exc),
-                                 "limits": {"memory_bytes": exc.limit_bytes}}}
+            outcome = {
+                "error": {
+                    "status": 413,
+                    "title": "Over the memory limit",
+                    "detail": str(exc),
+                    "limits": {"memory_bytes": exc.limit_bytes},
+                }
+            }
         except WorkerDied:
             if attempt < self.settings.job_max_attempts:
-                await asyncio.to_thread(self.storage.requeue, job_id, f"attempt {attempt}: the worker process "
-                                        "died (killed or out of memory); re-run")
+                await asyncio.to_thread(
+                    self.storage.requeue,
+                    job_id,
+                    f"attempt {attempt}: the worker process died (killed or out of memory); re-run",
+                )
                 self._queue.put_nowait(job_id)
                 return
-            outcome = {"error": {"status": 500, "title": "Worker died", "detail": (
-                f"the worker process running this job died on each of {attempt} attempts (killed or crashed)")}}
+            outcome = {
+                "error": {
+                    "status": 500,
+                    "title": "Worker died",
+                    "detail": (
+                        f"the worker process running this job died on each of {attempt} attempts (killed or crashed)"
+                    ),
+                }
+            }
         except Exception as exc:
             log.exception("job %s failed in the executor", job_id)
             outcome = {"error": {"status": 500, "title": "Job failed", "detail": f"{type(exc).__name__}: {exc}"}}

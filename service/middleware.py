@@ -32,17 +32,42 @@ def is_loopback(host: str | None) -> bool:
         return False
 
 
-async def _answer(send, status: int, title: str, detail: str, path: str, request_id: str = "",
-                  logged: bool = False, **extensions: Any) -> None:
+async def _answer(
+    send, status: int, title: str, detail: str, path: str, request_id: str = "", logged: bool = False, **extensions: Any
+) -> None:
     if not logged:
-        log.log(logging.INFO if status < 500 else logging.WARNING, "request %s: %s -> %d %s: %s", request_id,
-                path, status, title, detail)
-    body = json.dumps({"type": problem_type(title, status), "title": title, "status": status, "detail": detail,
-                       "instance": path, **({"request_id": request_id} if request_id else {}),
-                       **extensions}).encode()
-    await send({"type": "http.response.start", "status": status,
-                "headers": [(b"content-type", PROBLEM_JSON.encode()), (b"content-length", str(len(body)).encode()),
-                            (b"connection", b"close"), (b"x-request-id", request_id.encode())]})
+        log.log(
+            logging.INFO if status < 500 else logging.WARNING,
+            "request %s: %s -> %d %s: %s",
+            request_id,
+            path,
+            status,
+            title,
+            detail,
+        )
+    body = json.dumps(
+        {
+            "type": problem_type(title, status),
+            "title": title,
+            "status": status,
+            "detail": detail,
+            "instance": path,
+            **({"request_id": request_id} if request_id else {}),
+            **extensions,
+        }
+    ).encode()
+    await send(
+        {
+            "type": "http.response.start",
+            "status": status,
+            "headers": [
+                (b"content-type", PROBLEM_JSON.encode()),
+                (b"content-length", str(len(body)).encode()),
+                (b"connection", b"close"),
+                (b"x-request-id", request_id.encode()),
+            ],
+        }
+    )
     await send({"type": "http.response.body", "body": body})
 
 
@@ -84,26 +109,47 @@ class Guard:
         rid = given if REQUEST_ID.match(given) else secrets.token_hex(8)
         scope.setdefault("state", {})["request_id"] = rid
         if self.loopback_only and not is_loopback((scope.get("client") or ("",))[0]):
-            await _answer(send, 403, "Forbidden", "this server has no API keys configured and answers only "
-                                                   "loopback clients; set GAITLAB_API_KEYS", path, rid)
+            await _answer(
+                send,
+                403,
+                "Forbidden",
+                "this server has no API keys configured and answers only loopback clients; set GAITLAB_API_KEYS",
+                path,
+                rid,
+            )
             return
         ctype = headers.get("content-type", "").split(";")[0].strip().lower()
         limit = None if ctype in STREAMED_TYPES else self.max_json_bytes
         declared = headers.get("content-length", "")
         if limit is not None and declared.isdigit() and int(declared) > limit:
-            await _answer(send, 413, "Content Too Large", f"request body of {declared} bytes exceeds the JSON "
-                          f"limit of {limit} bytes (max_json_bytes)", path, rid, limits={"json_bytes": limit})
+            await _answer(
+                send,
+                413,
+                "Content Too Large",
+                f"request body of {declared} bytes exceeds the JSON limit of {limit} bytes (max_json_bytes)",
+                path,
+                rid,
+                limits={"json_bytes": limit},
+            )
             return
         if limit is not None and not declared.isdigit() and scope.get("method") not in ("GET", "HEAD"):
             buffered, over = await _read_limited(receive, limit)
             if over:
-                await _answer(send, 413, "Content Too Large", f"request body exceeds the JSON limit of {limit} "
-                              "bytes (max_json_bytes)", path, rid, limits={"json_bytes": limit})
+                await _answer(
+                    send,
+                    413,
+                    "Content Too Large",
+                    f"request body exceeds the JSON limit of {limit} bytes (max_json_bytes)",
+                    path,
+                    rid,
+                    limits={"json_bytes": limit},
+                )
                 return
             upstream = receive
 
             async def replay() -> Message:
                 return buffered.pop(0) if buffered else await upstream()
+
             receive = replay
         started = False
 
@@ -120,11 +166,26 @@ class Guard:
         except TimeoutError:
             if started:
                 raise
-            await _answer(send, 504, "Request timed out", f"no answer within {self.timeout_s} s; its work was "
-                          "stopped", path, rid)
+            await _answer(
+                send, 504, "Request timed out", f"no answer within {self.timeout_s} s; its work was stopped", path, rid
+            )
         except Exception as exc:
-            log.error("request %s: %s %s -> 500: %s: %s", rid, scope.get("method"), path, type(exc).__name__, exc,
-                      exc_info=exc)
+            log.error(
+                "request %s: %s %s -> 500: %s: %s",
+                rid,
+                scope.get("method"),
+                path,
+                type(exc).__name__,
+                exc,
+                exc_info=exc,
+            )
             if not started:
-                await _answer(send, 500, "Internal Server Error", f"internal error ({type(exc).__name__}); "
-                              f"quote request id {rid} to the operator", path, rid, logged=True)
+                await _answer(
+                    send,
+                    500,
+                    "Internal Server Error",
+                    f"internal error ({type(exc).__name__}); quote request id {rid} to the operator",
+                    path,
+                    rid,
+                    logged=True,
+                )

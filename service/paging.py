@@ -37,15 +37,27 @@ def decode_cursor(cursor: str | None) -> Position | None:
             return float(created), ident
     except (ValueError, TypeError, binascii.Error):
         pass
-    raise Problem(422, "query.cursor: not a cursor from this listing's 'next' link", title="Invalid request",
-                  errors=[{"location": "query.cursor", "message": "unknown cursor", "type": "value_error"}])
+    raise Problem(
+        422,
+        "query.cursor: not a cursor from this listing's 'next' link",
+        title="Invalid request",
+        errors=[{"location": "query.cursor", "message": "unknown cursor", "type": "value_error"}],
+    )
 
 
-def page(request: Request, listing: Callable[[Position | None, int], Page], cursor: str | None, limit: int,
-         render: Callable[[dict[str, Any]], dict[str, Any]] | None = None) -> dict[str, Any]:
+def page(
+    request: Request,
+    listing: Callable[[Position | None, int], Page],
+    cursor: str | None,
+    limit: int,
+    render: Callable[[dict[str, Any]], dict[str, Any]] | None = None,
+) -> dict[str, Any]:
     """``{"items", "next", "cursor"}``: one page of ``listing(after, limit)``; ``next`` is the URL of the
     following page (null on the last one)."""
     items, position = listing(decode_cursor(cursor), limit)
     token = encode_cursor(position) if position is not None else None
-    return {"items": [render(i) for i in items] if render else items,
-            "next": str(request.url.include_query_params(cursor=token)) if token else None, "cursor": token}
+    return {
+        "items": [render(i) for i in items] if render else items,
+        "next": str(request.url.include_query_params(cursor=token)) if token else None,
+        "cursor": token,
+    }

@@ -44,8 +44,9 @@ class WorkerOverMemory(WorkerDied):
     """The watchdog stopped the worker: its resident memory passed ``limit_bytes``."""
 
     def __init__(self, limit_bytes: int) -> None:
-        super().__init__(f"the call needed more than {limit_bytes} bytes of memory (worker_memory_bytes); "
-                         "its worker was stopped")
+        super().__init__(
+            f"the call needed more than {limit_bytes} bytes of memory (worker_memory_bytes); its worker was stopped"
+        )
         self.limit_bytes = limit_bytes
 
 
@@ -105,10 +106,13 @@ class Worker:
     def _new_executor(self) -> ProcessPoolExecutor:
         self._pid.value = 0
         self.over_memory = False
-        return ProcessPoolExecutor(max_workers=1, mp_context=self._context, initializer=_init_worker,
-                                   initargs=(os.getpid(), self._pid, self._settings.worker_address_space_bytes,
-                                             f"gaitlab-{self.name}"),
-                                   max_tasks_per_child=self._settings.worker_max_tasks)
+        return ProcessPoolExecutor(
+            max_workers=1,
+            mp_context=self._context,
+            initializer=_init_worker,
+            initargs=(os.getpid(), self._pid, self._settings.worker_address_space_bytes, f"gaitlab-{self.name}"),
+            max_tasks_per_child=self._settings.worker_max_tasks,
+        )
 
     @property
     def pid(self) -> int | None:
@@ -158,8 +162,12 @@ class SharedExecutor:
 class WorkerPool:
     """Runs calls on ``size`` workers, at most one call per worker at a time."""
 
-    def __init__(self, workers: Sequence[Worker | SharedExecutor], warm: Callable[[], Any] | None = None,
-                 memory_bytes: int | None = None) -> None:
+    def __init__(
+        self,
+        workers: Sequence[Worker | SharedExecutor],
+        warm: Callable[[], Any] | None = None,
+        memory_bytes: int | None = None,
+    ) -> None:
         self.workers: list[Worker | SharedExecutor] = list(workers)
         self._warm = warm
         self.memory_bytes = memory_bytes
@@ -189,8 +197,9 @@ class WorkerPool:
             await asyncio.sleep(WATCH_INTERVAL_S)
             for worker in self.workers:
                 if worker.pid and not worker.over_memory and resident_bytes(worker.pid) > limit:
-                    log.warning("worker %s (pid %s) passed %d bytes resident; stopping it", worker.name,
-                                worker.pid, limit)
+                    log.warning(
+                        "worker %s (pid %s) passed %d bytes resident; stopping it", worker.name, worker.pid, limit
+                    )
                     worker.over_memory = True
                     worker.kill()
 
@@ -213,10 +222,16 @@ class WorkerPool:
             if error is not None:
                 log.warning("worker %s did not start: %s", worker.name, error)
             self._free.put_nowait(worker)
+
         warming.add_done_callback(back)
 
-    async def run(self, fn: Callable[..., Any], *args: Any, timeout: float | None = None,
-                  started: Callable[[], Awaitable[None]] | None = None) -> Any:
+    async def run(
+        self,
+        fn: Callable[..., Any],
+        *args: Any,
+        timeout: float | None = None,
+        started: Callable[[], Awaitable[None]] | None = None,
+    ) -> Any:
         """Run ``fn(*args)`` on the next free worker (``started()`` is awaited once it has one). A worker that
         dies raises `WorkerDied` (and is replaced); when the caller is cancelled or ``timeout`` passes, the
         worker is killed at once (its work is abandoned, nothing of it runs on) and replaced, and the
@@ -233,8 +248,12 @@ class WorkerPool:
                 healthy = False
                 if worker.over_memory and self.memory_bytes:
                     raise WorkerOverMemory(self.memory_bytes) from None
-                log.warning("worker %s (pid %s) died during %s; starting a new one", worker.name, worker.pid,
-                            getattr(fn, "__name__", fn))
+                log.warning(
+                    "worker %s (pid %s) died during %s; starting a new one",
+                    worker.name,
+                    worker.pid,
+                    getattr(fn, "__name__", fn),
+                )
                 raise WorkerDied(f"the worker process died during {getattr(fn, '__name__', 'a call')}") from None
             except (asyncio.CancelledError, TimeoutError):
                 if future is not None and not future.done():

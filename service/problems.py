@@ -28,8 +28,15 @@ def problem_type(title: str, status: int) -> str:
 class Problem(Exception):
     """An error answered as ``application/problem+json``; ``extensions`` become extra members."""
 
-    def __init__(self, status: int, detail: str, title: str | None = None, type_: str = "about:blank",
-                 headers: dict[str, str] | None = None, **extensions: Any) -> None:
+    def __init__(
+        self,
+        status: int,
+        detail: str,
+        title: str | None = None,
+        type_: str = "about:blank",
+        headers: dict[str, str] | None = None,
+        **extensions: Any,
+    ) -> None:
         super().__init__(detail)
         self.status = status
         self.title = title or HTTPStatus(status).phrase
@@ -40,19 +47,25 @@ class Problem(Exception):
 
     def body(self, instance: str | None = None) -> dict[str, Any]:
         """The problem object (RFC 9457 section 3)."""
-        out: dict[str, Any] = {"type": self.type, "title": self.title, "status": self.status,
-                               "detail": self.detail}
+        out: dict[str, Any] = {"type": self.type, "title": self.title, "status": self.status, "detail": self.detail}
         if instance:
             out["instance"] = instance
         out.update(self.extensions)
         return out
 
 
-RESPONSES: dict[int | str, dict[str, Any]] = {code: {"description": text, "content": {PROBLEM_JSON: {}}} for code, text in
-             ((401, "missing or unknown API key"), (404, "unknown resource"), (413, "body or table too large"),
-              (415, "not sent as Parquet"), (422, "invalid input, naming the field or column"),
-              (503, "a worker process died or is busy: retry after Retry-After seconds"),
-              (507, "the server's disk is full: nothing was stored"))}
+RESPONSES: dict[int | str, dict[str, Any]] = {
+    code: {"description": text, "content": {PROBLEM_JSON: {}}}
+    for code, text in (
+        (401, "missing or unknown API key"),
+        (404, "unknown resource"),
+        (413, "body or table too large"),
+        (415, "not sent as Parquet"),
+        (422, "invalid input, naming the field or column"),
+        (503, "a worker process died or is busy: retry after Retry-After seconds"),
+        (507, "the server's disk is full: nothing was stored"),
+    )
+}
 """The problem+json answers every /v1 endpoint may give, for the OpenAPI description."""
 
 
@@ -66,13 +79,16 @@ def is_disk_full(exc: BaseException) -> bool:
 
 
 def disk_full() -> Problem:
-    return Problem(507, "the server's disk is full; nothing was stored: retry later", title="Insufficient Storage",
-                   headers={"Retry-After": "60"})
+    return Problem(
+        507,
+        "the server's disk is full; nothing was stored: retry later",
+        title="Insufficient Storage",
+        headers={"Retry-After": "60"},
+    )
 
 
 def worker_died(detail: str = "the worker process serving this request died (killed or out of memory)") -> Problem:
-    return Problem(503, detail + "; a new one was started: retry", title="Worker died",
-                   headers={"Retry-After": "1"})
+    return Problem(503, detail + "; a new one was started: retry", title="Worker died", headers={"Retry-After": "1"})
 
 
 def from_worker(error: dict[str, Any], **extensions: Any) -> Problem:
@@ -82,8 +98,9 @@ def from_worker(error: dict[str, Any], **extensions: Any) -> Problem:
         log.error("worker error: %s\n%s", error["detail"], error["trace"])
     extras = {k: v for k, v in error.items() if k not in ("status", "title", "detail", "trace")}
     headers = {"Retry-After": "60"} if int(error["status"]) == 507 else None
-    return Problem(int(error["status"]), error["detail"], title=error.get("title"), headers=headers,
-                   **{**extras, **extensions})
+    return Problem(
+        int(error["status"]), error["detail"], title=error.get("title"), headers=headers, **{**extras, **extensions}
+    )
 
 
 def not_found(kind: str, ident: str) -> Problem:
@@ -103,8 +120,16 @@ def problem_response(problem: Problem, request: Request) -> JSONResponse:
     if rid:
         body["request_id"] = rid
     level = logging.INFO if problem.status < 500 or problem.status == 503 else logging.WARNING  # 503: transient
-    log.log(level, "request %s: %s %s -> %d %s: %s", rid,
-            request.method, request.url.path, problem.status, problem.title, problem.detail)
+    log.log(
+        level,
+        "request %s: %s %s -> %d %s: %s",
+        rid,
+        request.method,
+        request.url.path,
+        problem.status,
+        problem.title,
+        problem.detail,
+    )
     return JSONResponse(body, status_code=problem.status, headers=problem.headers, media_type=PROBLEM_JSON)
 
 
@@ -122,8 +147,10 @@ def install_handlers(app: FastAPI) -> None:
 
     @app.exception_handler(RequestValidationError)
     async def _validation(request: Request, exc: RequestValidationError) -> JSONResponse:
-        errors = [{"location": _location(e.get("loc", ())), "message": e.get("msg", ""), "type": e.get("type")}
-                  for e in exc.errors()]
+        errors = [
+            {"location": _location(e.get("loc", ())), "message": e.get("msg", ""), "type": e.get("type")}
+            for e in exc.errors()
+        ]
         detail = "; ".join(f"{e['location']}: {e['message']}" for e in errors) or "invalid request"
         return problem_response(Problem(422, detail, title="Invalid request", errors=errors), request)
 

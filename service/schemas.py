@@ -33,14 +33,16 @@ class SimulationDepartures(Strict):
     drag_exponent: float = Field(2.0, ge=2, le=4, description="k: drag ~ |v|^(k-2) v, power ~ speed^k")
     lag_cycles: float = Field(0.0, ge=0, le=10, description="body velocity lag toward A(r) rdot, in cycles")
     joint_stiffness: float = Field(0.0, ge=0, le=1000, description="joint springs: signed power k_s r . rdot")
-    noise_correlation_cycles: float = Field(0.0, ge=0, le=10, description="correlation time of the "
-                                                                          "exploration noise's drive, cycles")
+    noise_correlation_cycles: float = Field(
+        0.0, ge=0, le=10, description="correlation time of the exploration noise's drive, cycles"
+    )
 
 
 class SimulationRequest(Strict):
     links: int = Field(3, ge=2, le=33, description="number of swimmer links (shape dimension links-1)")
-    gait: GaitSpec = Field("serpenoid:1,1", description="pair:I,J | circle:A | serpenoid:A,WAVES, or "
-                                                         "{parameterization, params}")
+    gait: GaitSpec = Field(
+        "serpenoid:1,1", description="pair:I,J | circle:A | serpenoid:A,WAVES, or {parameterization, params}"
+    )
     cycles: int = Field(30, ge=1, le=10_000)
     trials: int = Field(1, ge=1, le=1000)
     samples_per_cycle: int = Field(200, ge=8, le=10_000)
@@ -61,16 +63,26 @@ class AnalysisOptions(Strict):
 
     bootstrap: int | None = Field(None, ge=10, le=5000, description="bootstrap resamples over cycles")
     seed: int | None = Field(None, ge=0, le=2**32 - 1, description="bootstrap seed")
-    refits: int | None = Field(None, ge=10, le=1000, description="model refits for the gradient's significance "
-                                                                "(the dominant cost of an analysis)")
-    margin: float | None = Field(None, gt=0, lt=1, description="relative efficiency gain worth a change: "
-                                                               "near-optimal below it, not-optimal above (0.02)")
+    refits: int | None = Field(
+        None,
+        ge=10,
+        le=1000,
+        description="model refits for the gradient's significance (the dominant cost of an analysis)",
+    )
+    margin: float | None = Field(
+        None,
+        gt=0,
+        lt=1,
+        description="relative efficiency gain worth a change: near-optimal below it, not-optimal above (0.02)",
+    )
 
 
 class AnalysisRequest(Strict):
     dataset_id: str = Field(max_length=64)
-    cost: str | MatrixCostSpec = Field("measured", description="measured | identity | diagonal:w1,..,wd | "
-                                                             "swimmer[:RATIO] | {kind: matrix, matrix: [[..]]}")
+    cost: str | MatrixCostSpec = Field(
+        "measured",
+        description="measured | identity | diagonal:w1,..,wd | swimmer[:RATIO] | {kind: matrix, matrix: [[..]]}",
+    )
     direction: Direction = "x"
     options: AnalysisOptions = Field(default_factory=lambda: AnalysisOptions())
 
@@ -100,15 +112,23 @@ class TrustStepSpec(Strict):
     measured gain of each step."""
 
     rule: Literal["trust"]
-    threshold: float = Field(_library_default(TrustRegionStep, "threshold"), gt=0, le=1e6,
-                             description=THRESHOLD_DOC)
+    threshold: float = Field(_library_default(TrustRegionStep, "threshold"), gt=0, le=1e6, description=THRESHOLD_DOC)
     tolerance: float = Field(_library_default(TrustRegionStep, "tolerance"), gt=0, lt=1, description=TOLERANCE_DOC)
-    radius_bounds: tuple[float, float] = Field(_library_default(TrustRegionStep, "radius_bounds"),
-                                               description="[smallest, largest] radius, in Z")
-    line_search_points: int = Field(_library_default(TrustRegionStep, "line_search_points"), ge=1, le=64,
-                                    description="candidate step lengths along the gradient (halvings of the radius)")
-    inner_iterations: int = Field(_library_default(TrustRegionStep, "inner_iterations"), ge=0, le=1000,
-                                  description="L-BFGS-B iterations refining the best candidate inside the region")
+    radius_bounds: tuple[float, float] = Field(
+        _library_default(TrustRegionStep, "radius_bounds"), description="[smallest, largest] radius, in Z"
+    )
+    line_search_points: int = Field(
+        _library_default(TrustRegionStep, "line_search_points"),
+        ge=1,
+        le=64,
+        description="candidate step lengths along the gradient (halvings of the radius)",
+    )
+    inner_iterations: int = Field(
+        _library_default(TrustRegionStep, "inner_iterations"),
+        ge=0,
+        le=1000,
+        description="L-BFGS-B iterations refining the best candidate inside the region",
+    )
 
     @field_validator("radius_bounds")
     @classmethod
@@ -125,11 +145,16 @@ def _step_kind(value: Any) -> str | None:
     return rule if rule in STEP_RULES else None
 
 
-StepSpec = Annotated[Annotated[Literal[tuple(STEP_RULES)], Tag("shorthand")]  # type: ignore[valid-type]
-                     | Annotated[PaperStepSpec, Tag("paper")] | Annotated[TrustStepSpec, Tag("trust")],
-                     Discriminator(_step_kind, custom_error_type="step_rule",
-                                   custom_error_message="step must be 'paper', 'trust' or an object with rule "
-                                                        "'paper' or 'trust'")]
+StepSpec = Annotated[
+    Annotated[Literal[tuple(STEP_RULES)], Tag("shorthand")]  # type: ignore[valid-type]
+    | Annotated[PaperStepSpec, Tag("paper")]
+    | Annotated[TrustStepSpec, Tag("trust")],
+    Discriminator(
+        _step_kind,
+        custom_error_type="step_rule",
+        custom_error_message="step must be 'paper', 'trust' or an object with rule 'paper' or 'trust'",
+    ),
+]
 
 
 class ExplorationSpec(Strict):
@@ -147,48 +172,94 @@ class OptimizationRequest(Strict):
     (``gaitlab.studies.simulated.run_simulated_optimization``)."""
 
     links: int = Field(3, ge=2, le=33, description="number of swimmer links (shape dimension links-1)")
-    start: GaitSpec = Field("pair:0,1", description="initial gait: pair:I,J | circle:A | serpenoid:A,WAVES | "
-                                                    "{parameterization, params}")
+    start: GaitSpec = Field(
+        "pair:0,1", description="initial gait: pair:I,J | circle:A | serpenoid:A,WAVES | {parameterization, params}"
+    )
     parameterization: ParameterizationSpec | None = None
     step: StepSpec = Field(
-        _library_default(_OPT, "step"), description="step rule: paper (sec. 7.2) or trust, with its default "
-        "settings, or an object {rule, ...settings} (PaperStepSpec, TrustStepSpec)")
-    cost: str | None = Field(None, max_length=200, description="cost hypothesis: measured (the metric fitted from "
-                             "each trial's power column) | identity | diagonal:w1,..,wd | swimmer[:RATIO]; default "
-                             f"(gaitlab.defaults) {DEFAULTS.cost!r} for an ask/tell session, "
-                             f"{DEFAULTS.simulated_cost!r} with simulate")
+        _library_default(_OPT, "step"),
+        description="step rule: paper (sec. 7.2) or trust, with its default "
+        "settings, or an object {rule, ...settings} (PaperStepSpec, TrustStepSpec)",
+    )
+    cost: str | None = Field(
+        None,
+        max_length=200,
+        description="cost hypothesis: measured (the metric fitted from "
+        "each trial's power column) | identity | diagonal:w1,..,wd | swimmer[:RATIO]; default "
+        f"(gaitlab.defaults) {DEFAULTS.cost!r} for an ask/tell session, "
+        f"{DEFAULTS.simulated_cost!r} with simulate",
+    )
     direction: Direction = Field(_library_default(_OPT, "direction"), description="direction of motion optimized")
-    samples: int = Field(_library_default(_OPT, "samples"), ge=16, le=8192,
-                         description="phases at which the efficiency and its gradient are integrated")
-    channel_fraction: float = Field(_library_default(_OPT, "channel_fraction"), gt=0, le=1,
-                                    description="joints whose spread over phase is at least this fraction of "
-                                                "the largest joint's carry the phase estimate")
-    power_exponent: float | None = Field(DEFAULTS.power_exponent, ge=1.25, le=6,
-                                         description="measured cost: the power's degree k in the shape velocity "
-                                                     "(2 viscous, 3 quadratic drag); null: fitted per trial")
-    best_z: float = Field(DEFAULTS.best_z, ge=0, lt=10, description="best gait so far: largest lower bound "
-                                                                    "m - best_z se of its measured efficiency")
-    convergence_patience: int = Field(DEFAULTS.convergence_patience, ge=1, le=100,
-                                      description="trials at the trust radius's floor without a significant gain "
-                                                  "before the loop has converged")
-    convergence_z: float = Field(DEFAULTS.convergence_z, ge=0, lt=10,
-                                 description="a gain is significant beyond this many combined standard errors")
+    samples: int = Field(
+        _library_default(_OPT, "samples"),
+        ge=16,
+        le=8192,
+        description="phases at which the efficiency and its gradient are integrated",
+    )
+    channel_fraction: float = Field(
+        _library_default(_OPT, "channel_fraction"),
+        gt=0,
+        le=1,
+        description="joints whose spread over phase is at least this fraction of "
+        "the largest joint's carry the phase estimate",
+    )
+    power_exponent: float | None = Field(
+        DEFAULTS.power_exponent,
+        ge=1.25,
+        le=6,
+        description="measured cost: the power's degree k in the shape velocity "
+        "(2 viscous, 3 quadratic drag); null: fitted per trial",
+    )
+    best_z: float = Field(
+        DEFAULTS.best_z,
+        ge=0,
+        lt=10,
+        description="best gait so far: largest lower bound m - best_z se of its measured efficiency",
+    )
+    convergence_patience: int = Field(
+        DEFAULTS.convergence_patience,
+        ge=1,
+        le=100,
+        description="trials at the trust radius's floor without a significant gain before the loop has converged",
+    )
+    convergence_z: float = Field(
+        DEFAULTS.convergence_z,
+        ge=0,
+        lt=10,
+        description="a gain is significant beyond this many combined standard errors",
+    )
     on_convergence: Literal["hold", "explore"] = Field(
-        DEFAULTS.on_convergence, description="once converged: hold (command the best gait from then on) or "
-                                             "explore (keep stepping)")
+        DEFAULTS.on_convergence,
+        description="once converged: hold (command the best gait from then on) or explore (keep stepping)",
+    )
     exploration: ExplorationSpec | None = Field(
-        DEFAULTS.exploration, description="designed exploration added to every commanded gait; null: none")
+        DEFAULTS.exploration, description="designed exploration added to every commanded gait; null: none"
+    )
     simulate: bool = Field(False, description="run the whole loop on the built-in simulator as a job")
     iterations: int = Field(_library_default(_RUN, "iterations"), ge=1, le=500, description="simulate: trials")
     cycles: int = Field(_library_default(_RUN, "cycles"), ge=1, le=1000, description="simulate: cycles per trial")
-    noise_scale: float = Field(_library_default(_RUN, "noise_scale"), ge=0, le=100,
-                               description="simulate: multiplier of the simulator's noise")
+    noise_scale: float = Field(
+        _library_default(_RUN, "noise_scale"), ge=0, le=100, description="simulate: multiplier of the simulator's noise"
+    )
     seed: int = Field(_library_default(_RUN, "seed"), ge=0, le=2**63 - 1, description="simulate: random seed")
 
     def optimizer_settings(self) -> dict[str, Any]:
         """GaitOptimizer's keyword arguments besides parameterization, p0 and cost; the step as a rule dict
         (``gaitlab.steps.step_rule`` reads it)."""
         step = self.step if isinstance(self.step, str) else self.step.model_dump()
-        return {"step": step, **self.model_dump(include={
-            "direction", "samples", "channel_fraction", "power_exponent", "best_z", "convergence_patience",
-            "convergence_z", "on_convergence", "exploration"})}
+        return {
+            "step": step,
+            **self.model_dump(
+                include={
+                    "direction",
+                    "samples",
+                    "channel_fraction",
+                    "power_exponent",
+                    "best_z",
+                    "convergence_patience",
+                    "convergence_z",
+                    "on_convergence",
+                    "exploration",
+                }
+            ),
+        }

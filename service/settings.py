@@ -22,28 +22,50 @@ class Settings(BaseSettings):
     api_keys_file: Path | None = Field(default=None, description="file with one key or sha256:<hex> per line")
     dask_scheduler: str | None = Field(default=None, description="dask.distributed scheduler address")
     workers: int = Field(default=2, ge=1, le=64, description="job worker processes (analyses, simulated runs)")
-    interactive_workers: int = Field(default=1, ge=1, le=64, description="worker processes for interactive "
-                                     "requests (uploads, simulations, ask/tell, recordings), apart from the jobs")
-    worker_max_tasks: int = Field(default=50, ge=1, description="calls a worker process serves before it is "
-                                  "replaced by a fresh one (keeps its memory flat)")
-    worker_memory_bytes: int | None = Field(default=3 * 2**30, gt=0, description="resident memory one worker "
-                                            "process may use: a worker over it is stopped and its call fails "
-                                            "413 (checked every 0.2 s)")
-    worker_address_space_bytes: int | None = Field(default=16 * 2**30, gt=0, description="address-space cap of "
-                                                   "each worker (RLIMIT_AS; reservations count, so set it well "
-                                                   "above worker_memory_bytes): a larger allocation fails at once")
+    interactive_workers: int = Field(
+        default=1,
+        ge=1,
+        le=64,
+        description="worker processes for interactive "
+        "requests (uploads, simulations, ask/tell, recordings), apart from the jobs",
+    )
+    worker_max_tasks: int = Field(
+        default=50,
+        ge=1,
+        description="calls a worker process serves before it is replaced by a fresh one (keeps its memory flat)",
+    )
+    worker_memory_bytes: int | None = Field(
+        default=3 * 2**30,
+        gt=0,
+        description="resident memory one worker "
+        "process may use: a worker over it is stopped and its call fails "
+        "413 (checked every 0.2 s)",
+    )
+    worker_address_space_bytes: int | None = Field(
+        default=16 * 2**30,
+        gt=0,
+        description="address-space cap of "
+        "each worker (RLIMIT_AS; reservations count, so set it well "
+        "above worker_memory_bytes): a larger allocation fails at once",
+    )
 
     max_upload_bytes: int = Field(default=512 * 2**20, gt=0, description="largest accepted request body")
     max_rows: int = Field(default=5_000_000, gt=0, description="most rows a table may declare")
     max_columns: int = Field(default=512, gt=0, description="most columns a table may declare")
     max_uncompressed_bytes: int = Field(default=2 * 2**30, gt=0, description="largest declared encoded size")
-    max_decoded_bytes: int = Field(default=512 * 2**20, gt=0, description="largest decoded size of a table's "
-                                   "columns (rows x 8 bytes per column), checked before decoding")
+    max_decoded_bytes: int = Field(
+        default=512 * 2**20,
+        gt=0,
+        description="largest decoded size of a table's columns (rows x 8 bytes per column), checked before decoding",
+    )
     max_refits: int = Field(default=200, ge=10, description="most model refits one analysis may ask for")
     max_bootstrap: int = Field(default=2000, ge=10, description="most bootstrap resamples one analysis may ask for")
     max_optimization_cycles: int = Field(default=3000, gt=0, description="simulated run: iterations x cycles cap")
-    min_free_bytes: int = Field(default=16 * 2**20, ge=0, description="free space kept on the data directory's "
-                                "disk: writes that would leave less are refused with 507")
+    min_free_bytes: int = Field(
+        default=16 * 2**20,
+        ge=0,
+        description="free space kept on the data directory's disk: writes that would leave less are refused with 507",
+    )
     max_json_bytes: int = Field(default=2**20, gt=0, description="largest JSON request body")
     max_simulated_samples: int = Field(default=600_000, gt=0, description="cycles x trials x samples cap")
 

@@ -59,8 +59,9 @@ class DiskFull(OSError):
     """A write refused because it would leave less than the reserved free space (errno ENOSPC)."""
 
     def __init__(self, needed: int, free: int, reserve: int) -> None:
-        super().__init__(errno.ENOSPC, f"writing {needed} bytes would leave less than {reserve} bytes free "
-                                       f"({free} free)")
+        super().__init__(
+            errno.ENOSPC, f"writing {needed} bytes would leave less than {reserve} bytes free ({free} free)"
+        )
 
 
 class Storage:
@@ -93,8 +94,14 @@ class Storage:
         with self._lock:
             return self._db.execute(sql, tuple(args)).rowcount
 
-    def _page(self, table: str, where: str, args: tuple[Any, ...], after: Position | None, limit: int,
-              ) -> tuple[list[sqlite3.Row], Position | None]:
+    def _page(
+        self,
+        table: str,
+        where: str,
+        args: tuple[Any, ...],
+        after: Position | None,
+        limit: int,
+    ) -> tuple[list[sqlite3.Row], Position | None]:
         """One page of ``table`` rows matching ``where`` in (created, id) order, after ``after``."""
         sql, args = f"SELECT * FROM {table} WHERE {where}", tuple(args)
         if after is not None:
@@ -154,12 +161,14 @@ class Storage:
     def register_tenants(self, digests: Iterable[str], tenant_of) -> None:
         now = time.time()
         for d in digests:
-            self._change("INSERT OR IGNORE INTO tenants (digest, tenant, first_seen) VALUES (?, ?, ?)",
-                         (d, tenant_of(d), now))
+            self._change(
+                "INSERT OR IGNORE INTO tenants (digest, tenant, first_seen) VALUES (?, ?, ?)", (d, tenant_of(d), now)
+            )
 
     # -- datasets --------------------------------------------------------------------------------------
-    def add_dataset(self, tenant: str, temp_file: Path, name: str, sha256: str,
-                    summary: dict[str, Any]) -> dict[str, Any]:
+    def add_dataset(
+        self, tenant: str, temp_file: Path, name: str, sha256: str, summary: dict[str, Any]
+    ) -> dict[str, Any]:
         """Move a complete, validated temp file into place, then make it visible (row last); when the row
         cannot be written (a full disk) the file is removed again and the error raised."""
         dataset_id = new_id("ds")
@@ -170,9 +179,10 @@ class Storage:
         try:
             fsync_directory(target.parent)
             size = target.stat().st_size
-            self._change("INSERT INTO datasets (id, tenant, name, created, size, sha256, summary) "
-                         "VALUES (?, ?, ?, ?, ?, ?, ?)",
-                         (dataset_id, tenant, name, time.time(), size, sha256, json.dumps(summary)))
+            self._change(
+                "INSERT INTO datasets (id, tenant, name, created, size, sha256, summary) VALUES (?, ?, ?, ?, ?, ?, ?)",
+                (dataset_id, tenant, name, time.time(), size, sha256, json.dumps(summary)),
+            )
         except BaseException:
             target.unlink(missing_ok=True)
             raise
@@ -180,8 +190,14 @@ class Storage:
 
     @staticmethod
     def _dataset_row(row: sqlite3.Row) -> dict[str, Any]:
-        return {"id": row["id"], "name": row["name"], "created": row["created"], "size": row["size"],
-                "sha256": row["sha256"], **json.loads(row["summary"])}
+        return {
+            "id": row["id"],
+            "name": row["name"],
+            "created": row["created"],
+            "size": row["size"],
+            "sha256": row["sha256"],
+            **json.loads(row["summary"]),
+        }
 
     def get_dataset(self, tenant: str, dataset_id: str) -> dict[str, Any] | None:
         rows = self._run("SELECT * FROM datasets WHERE id = ? AND tenant = ?", (dataset_id, tenant))
@@ -215,18 +231,28 @@ class Storage:
     # -- jobs ------------------------------------------------------------------------------------------
     def add_job(self, tenant: str, kind: str, params: dict[str, Any], prefix: str) -> str:
         job_id = new_id(prefix)
-        self._change("INSERT INTO jobs (id, tenant, kind, status, params, created) VALUES (?, ?, ?, 'queued', ?, ?)",
-                     (job_id, tenant, kind, json.dumps(params), time.time()))
+        self._change(
+            "INSERT INTO jobs (id, tenant, kind, status, params, created) VALUES (?, ?, ?, 'queued', ?, ?)",
+            (job_id, tenant, kind, json.dumps(params), time.time()),
+        )
         return job_id
 
     @staticmethod
     def _job_row(row: sqlite3.Row) -> dict[str, Any]:
-        return {"id": row["id"], "tenant": row["tenant"], "kind": row["kind"], "status": row["status"],
-                "params": json.loads(row["params"]),
-                "result": json.loads(row["result"]) if row["result"] else None,
-                "error": json.loads(row["error"]) if row["error"] else None, "attempts": row["attempts"],
-                "created": row["created"], "started": row["started"], "finished": row["finished"],
-                "notes": json.loads(row["notes"])}
+        return {
+            "id": row["id"],
+            "tenant": row["tenant"],
+            "kind": row["kind"],
+            "status": row["status"],
+            "params": json.loads(row["params"]),
+            "result": json.loads(row["result"]) if row["result"] else None,
+            "error": json.loads(row["error"]) if row["error"] else None,
+            "attempts": row["attempts"],
+            "created": row["created"],
+            "started": row["started"],
+            "finished": row["finished"],
+            "notes": json.loads(row["notes"]),
+        }
 
     def get_job(self, job_id: str, tenant: str | None = None, kind: str | None = None) -> dict[str, Any] | None:
         rows = self._run("SELECT * FROM jobs WHERE id = ?", (job_id,))
@@ -243,40 +269,66 @@ class Storage:
         self.recording_path(job_id).unlink(missing_ok=True)
 
     def active_jobs(self) -> list[dict[str, Any]]:
-        return [self._job_row(r) for r in
-                self._run("SELECT * FROM jobs WHERE status IN ('queued', 'running') ORDER BY seq")]
+        return [
+            self._job_row(r) for r in self._run("SELECT * FROM jobs WHERE status IN ('queued', 'running') ORDER BY seq")
+        ]
 
     def mark_running(self, job_id: str) -> None:
-        self._change("UPDATE jobs SET status = 'running', started = ?, attempts = attempts + 1 WHERE id = ?",
-                     (time.time(), job_id))
+        self._change(
+            "UPDATE jobs SET status = 'running', started = ?, attempts = attempts + 1 WHERE id = ?",
+            (time.time(), job_id),
+        )
 
     def requeue(self, job_id: str, note: str) -> None:
         with self._lock:
             row = self._db.execute("SELECT notes FROM jobs WHERE id = ?", (job_id,)).fetchone()
             notes = json.loads(row["notes"]) + [note]
-            self._db.execute("UPDATE jobs SET status = 'queued', started = NULL, notes = ? WHERE id = ?",
-                             (json.dumps(notes), job_id))
+            self._db.execute(
+                "UPDATE jobs SET status = 'queued', started = NULL, notes = ? WHERE id = ?", (json.dumps(notes), job_id)
+            )
 
     def finish_job(self, job_id: str, result: dict[str, Any] | None, error: dict[str, Any] | None) -> None:
-        self._change("UPDATE jobs SET status = ?, result = ?, error = ?, finished = ? WHERE id = ?",
-                     ("failed" if error else "done", json.dumps(result) if result is not None else None,
-                      json.dumps(error) if error else None, time.time(), job_id))
+        self._change(
+            "UPDATE jobs SET status = ?, result = ?, error = ?, finished = ? WHERE id = ?",
+            (
+                "failed" if error else "done",
+                json.dumps(result) if result is not None else None,
+                json.dumps(error) if error else None,
+                time.time(),
+                job_id,
+            ),
+        )
 
     # -- optimization sessions -------------------------------------------------------------------------
-    def add_session(self, tenant: str, config: dict[str, Any], state: str | None,
-                    job_id: str | None = None, session_id: str | None = None) -> str:
+    def add_session(
+        self,
+        tenant: str,
+        config: dict[str, Any],
+        state: str | None,
+        job_id: str | None = None,
+        session_id: str | None = None,
+    ) -> str:
         session_id = session_id or new_id("op")
         now = time.time()
-        self._change("INSERT INTO sessions (id, tenant, created, updated, version, config, state, history, job_id) "
-                     "VALUES (?, ?, ?, ?, 0, ?, ?, '[]', ?)",
-                     (session_id, tenant, now, now, json.dumps(config), state, job_id))
+        self._change(
+            "INSERT INTO sessions (id, tenant, created, updated, version, config, state, history, job_id) "
+            "VALUES (?, ?, ?, ?, 0, ?, ?, '[]', ?)",
+            (session_id, tenant, now, now, json.dumps(config), state, job_id),
+        )
         return session_id
 
     @staticmethod
     def _session_row(row: sqlite3.Row) -> dict[str, Any]:
-        return {"id": row["id"], "created": row["created"], "updated": row["updated"], "version": row["version"],
-                "config": json.loads(row["config"]), "state": row["state"],
-                "history": json.loads(row["history"]), "job_id": row["job_id"]}
+        return {
+            "id": row["id"],
+            "created": row["created"],
+            "updated": row["updated"],
+            "version": row["version"],
+            "config": json.loads(row["config"]),
+            "state": row["state"],
+            "history": json.loads(row["history"]),
+            "job_id": row["job_id"],
+        }
 
     def get_session(self, tenant: str, session_id: str) -> dict[str, Any] | None:
         rows = self._run("SELECT * FROM sessions WHERE id = ? AND tenant = ?", (session_id, tenant))
@@ -293,7 +345,8 @@ class Storage:
             if row is None or row["version"] != version:
                 return False
             history = json.loads(row["history"]) + [entry]
-            self._db.execute("UPDATE sessions SET state = ?, history = ?, version = ?, updated = ? WHERE id = ?",
-                             (state, json.dumps(history), version + 1, time.time(), session_id))
+            self._db.execute(
+                "UPDATE sessions SET state = ?, history = ?, version = ?, updated = ? WHERE id = ?",
+                (state, json.dumps(history), version + 1, time.time(), session_id),
+            )
             return True
-

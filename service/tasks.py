@@ -26,9 +26,18 @@ import numpy as np
 
 from gaitlab.errors import InputError
 
-LIBRARY_MODULES = ("gaitlab.table", "gaitlab.gaits", "gaitlab.swimmer", "gaitlab.simulate", "gaitlab.model",
-                   "gaitlab.efficiency", "gaitlab.steps", "gaitlab.optimize", "gaitlab.studies.simulated",
-                   "gaitlab.recording")
+LIBRARY_MODULES = (
+    "gaitlab.table",
+    "gaitlab.gaits",
+    "gaitlab.swimmer",
+    "gaitlab.simulate",
+    "gaitlab.model",
+    "gaitlab.efficiency",
+    "gaitlab.steps",
+    "gaitlab.optimize",
+    "gaitlab.studies.simulated",
+    "gaitlab.recording",
+)
 DEGENERATE = ("All-NaN slice encountered", "Singular matrix", "singular matrix", "not positive definite")
 
 
@@ -64,8 +73,10 @@ def input_error(exc: BaseException, title: str, path: str | None = None) -> dict
     detail = str(exc)
     if path:
         detail = detail.replace(path, "the table")
-        problems = [{**q, "message": str(q.get("message", "")).replace(path, "the table")} if isinstance(q, dict)
-                    else q for q in problems]
+        problems = [
+            {**q, "message": str(q.get("message", "")).replace(path, "the table")} if isinstance(q, dict) else q
+            for q in problems
+        ]
     out = {"status": 422, "title": title, "detail": detail}
     if problems:
         out["problems"] = _safe(problems)
@@ -74,16 +85,24 @@ def input_error(exc: BaseException, title: str, path: str | None = None) -> dict
 
 
 def internal_error(exc: BaseException) -> dict[str, Any]:
-    return {"status": 500, "title": "Internal error", "detail": f"{type(exc).__name__}: {exc}",
-            "trace": traceback.format_exc(limit=4)}
+    return {
+        "status": 500,
+        "title": "Internal error",
+        "detail": f"{type(exc).__name__}: {exc}",
+        "trace": traceback.format_exc(limit=4),
+    }
 
 
 def degenerate(exc: BaseException) -> dict[str, Any]:
     """A numerical failure on a table that validated: a plain reason, the library's words as ``cause``."""
-    return {"status": 422, "title": "Degenerate table",
-            "detail": "the table validated, but its motion is degenerate for this analysis: the fitted model is "
-                      "singular or undefined (e.g. joints that do not move, a cycle too small to resolve, or too "
-                      "few distinct shapes per phase)", "cause": f"{type(exc).__name__}: {exc}"}
+    return {
+        "status": 422,
+        "title": "Degenerate table",
+        "detail": "the table validated, but its motion is degenerate for this analysis: the fitted model is "
+        "singular or undefined (e.g. joints that do not move, a cycle too small to resolve, or too "
+        "few distinct shapes per phase)",
+        "cause": f"{type(exc).__name__}: {exc}",
+    }
 
 
 def _guard(fn, *args: Any) -> dict[str, Any]:
@@ -92,21 +111,37 @@ def _guard(fn, *args: Any) -> dict[str, Any]:
     except MemoryError as exc:
         cap = resource.getrlimit(resource.RLIMIT_AS)[0]
         limit = f"{cap} bytes of address space" if cap != resource.RLIM_INFINITY else "all it could get"
-        return {"error": {"status": 413, "title": "Over the memory limit",
-                          "detail": f"the request needs more memory than a worker may use ({limit}, "
-                                    f"worker_address_space_bytes): {type(exc).__name__}",
-                          "limits": {"memory_bytes": cap}}}
+        return {
+            "error": {
+                "status": 413,
+                "title": "Over the memory limit",
+                "detail": f"the request needs more memory than a worker may use ({limit}, "
+                f"worker_address_space_bytes): {type(exc).__name__}",
+                "limits": {"memory_bytes": cap},
+            }
+        }
     except OSError as exc:
         if exc.errno in (errno.ENOSPC, errno.EDQUOT):
-            return {"error": {"status": 507, "title": "Insufficient Storage",
-                              "detail": "the server's disk is full; nothing was stored: retry later"}}
+            return {
+                "error": {
+                    "status": 507,
+                    "title": "Insufficient Storage",
+                    "detail": "the server's disk is full; nothing was stored: retry later",
+                }
+            }
         return {"error": internal_error(exc)}
     except InputError as exc:
         from gaitlab.table import TableTooLarge
 
         if isinstance(exc, TableTooLarge):
-            return {"error": {"status": 413, "title": "Table too large", "detail": str(exc),
-                              "limits": {"decoded_bytes": exc.limit_bytes}}}
+            return {
+                "error": {
+                    "status": 413,
+                    "title": "Table too large",
+                    "detail": str(exc),
+                    "limits": {"decoded_bytes": exc.limit_bytes},
+                }
+            }
         return {"error": input_error(exc, "Invalid input")}
     except ValueError as exc:  # numerics on a table that validated (LinAlgError is a ValueError)
         from numpy.linalg import LinAlgError
@@ -144,15 +179,26 @@ def inspect_table(path: str, max_decoded_bytes: int | None = None) -> dict[str, 
     try:
         table = read_table(path, max_decoded_bytes=max_decoded_bytes)
     except TableTooLarge as exc:
-        return {"error": {"status": 413, "title": "Table too large", "detail": f"{exc}; nothing was stored",
-                          "limits": {"decoded_bytes": exc.limit_bytes}}}
+        return {
+            "error": {
+                "status": 413,
+                "title": "Table too large",
+                "detail": f"{exc}; nothing was stored",
+                "limits": {"decoded_bytes": exc.limit_bytes},
+            }
+        }
     except TableError as exc:
         return {"error": input_error(exc, "Invalid trajectory table", path)}
     except (MemoryError, OSError) as exc:
         return _guard(_raise, exc)
     except Exception as exc:  # pyarrow errors on damaged pages
-        return {"error": {"status": 422, "title": "Unreadable Parquet file",
-                          "detail": f"{type(exc).__name__}: {exc}".replace(path, "the table")}}
+        return {
+            "error": {
+                "status": 422,
+                "title": "Unreadable Parquet file",
+                "detail": f"{type(exc).__name__}: {exc}".replace(path, "the table"),
+            }
+        }
     return {"result": summarize(table)}
 
 
@@ -170,6 +216,7 @@ def _gait(spec: Any, dim: int):
 
 def simulate_table(params: dict[str, Any], out_path: str) -> dict[str, Any]:
     """Simulate the noisy swimmer (gaitlab.simulate) and write the validated table to ``out_path``."""
+
     def work() -> dict[str, Any]:
         from gaitlab.bodies import Departures
         from gaitlab.simulate import simulate
@@ -178,12 +225,20 @@ def simulate_table(params: dict[str, Any], out_path: str) -> dict[str, Any]:
 
         swimmer = Swimmer(params["links"], drag_ratio=params["drag_ratio"])
         gait = _gait(params["gait"], swimmer.dim)
-        frame = simulate(swimmer, gait, cycles=params["cycles"], seed=params["seed"],
-                         noise_scale=params["noise_scale"], samples_per_cycle=params["samples_per_cycle"],
-                         trials=params["trials"], departures=Departures.from_dict(params.get("departures")))
+        frame = simulate(
+            swimmer,
+            gait,
+            cycles=params["cycles"],
+            seed=params["seed"],
+            noise_scale=params["noise_scale"],
+            samples_per_cycle=params["samples_per_cycle"],
+            trials=params["trials"],
+            departures=Departures.from_dict(params.get("departures")),
+        )
         table = validate(frame, frame.attrs.get("gaitlab"))
         write_table(table, out_path)
         return summarize(table)
+
     return _guard(work)
 
 
@@ -214,8 +269,9 @@ def time_limit(seconds: float | None) -> Iterator[None]:
         signal.signal(signal.SIGALRM, previous)
 
 
-def run_job(kind: str, data_dir: str, job_id: str, params: dict[str, Any],
-            timeout_s: float | None = None) -> dict[str, Any]:
+def run_job(
+    kind: str, data_dir: str, job_id: str, params: dict[str, Any], timeout_s: float | None = None
+) -> dict[str, Any]:
     """Entry point of a persisted job (re-runnable: outputs are keyed by job id and written atomically),
     stopped after ``timeout_s`` seconds (see time_limit)."""
     root = Path(data_dir)
@@ -239,6 +295,7 @@ def _write_recording(root: Path, job_id: str, build: Callable[[str], object]) ->
 
 def record_dataset(data_dir: str, dataset_id: str) -> dict[str, Any]:
     """gaitlab.recording.record_table of a stored dataset, written once to recordings/<dataset id>.rrd."""
+
     def work() -> str:
         from gaitlab.recording import record_table
         from gaitlab.table import read_table
@@ -249,21 +306,26 @@ def record_dataset(data_dir: str, dataset_id: str) -> dict[str, Any]:
             raise InputError(f"dataset {dataset_id} was deleted")
         table = read_table(path)
         return _write_recording(root, dataset_id, lambda path: record_table(table, path=path))
+
     return _guard(work)
 
 
 def record_session(data_dir: str, session_id: str, state: str) -> dict[str, Any]:
     """gaitlab.recording.record_optimization of an ask/tell session's trials so far, written to
     recordings/<session id>.rrd (rewritten on every request: the session grows)."""
+
     def work() -> str:
         from gaitlab.optimize import GaitOptimizer
         from gaitlab.recording import record_optimization
 
         optimizer = GaitOptimizer.from_json(state)
-        result = {"parameterization": optimizer.parameterization.to_dict(),
-                  "history": [{k: v for k, v in h.items() if k != "c_inv"} for h in optimizer.history],
-                  "final": {"params": optimizer.params.tolist()}}
+        result = {
+            "parameterization": optimizer.parameterization.to_dict(),
+            "history": [{k: v for k, v in h.items() if k != "c_inv"} for h in optimizer.history],
+            "final": {"params": optimizer.params.tolist()},
+        }
         return _write_recording(Path(data_dir), session_id, lambda path: record_optimization(result, path=path))
+
     return _guard(work)
 
 
@@ -295,14 +357,25 @@ def _analysis(root: Path, job_id: str, params: dict[str, Any]) -> dict[str, Any]
         report: dict[str, Any] = {}
 
         def build(out: str) -> None:
-            report.update(score_gait(table, cost=cost, direction=params["direction"], model=model, record=out,
-                                     **params.get("options", {})).to_dict())
+            report.update(
+                score_gait(
+                    table,
+                    cost=cost,
+                    direction=params["direction"],
+                    model=model,
+                    record=out,
+                    **params.get("options", {}),
+                ).to_dict()
+            )
+
         _write_recording(root, job_id, build)
     phi = np.asarray(report["phi"])
-    return {**report,
-            "phase": {"phase_rate": model.phase_rate_, **model.phaser_.quality_},
-            "cycle": {"order": int(model.cycle_.order_), "phi": phi, "shape": model.cycle_.shape(phi)},
-            "model_fit": model.quality_}
+    return {
+        **report,
+        "phase": {"phase_rate": model.phase_rate_, **model.phaser_.quality_},
+        "cycle": {"order": int(model.cycle_.order_), "phi": phi, "shape": model.cycle_.shape(phi)},
+        "model_fit": model.quality_,
+    }
 
 
 def _optimization_run(root: Path, job_id: str, params: dict[str, Any]) -> dict[str, Any]:
@@ -315,8 +388,15 @@ def _optimization_run(root: Path, job_id: str, params: dict[str, Any]) -> dict[s
         raise InputError(f"start {params['start']!r}: expected pair:I,J, circle:A or serpenoid:A,WAVES")
     settings = params.get("settings") or {"step": params["step"]}  # jobs queued before settings were accepted
     result = run_simulated_optimization(
-        links=params["links"], start=params["start"], iterations=params["iterations"], cycles=params["cycles"],
-        seed=params["seed"], noise_scale=params["noise_scale"], cost=params["cost"], **settings).to_dict()
+        links=params["links"],
+        start=params["start"],
+        iterations=params["iterations"],
+        cycles=params["cycles"],
+        seed=params["seed"],
+        noise_scale=params["noise_scale"],
+        cost=params["cost"],
+        **settings,
+    ).to_dict()
     _write_recording(root, job_id, lambda path: recording.record_optimization(result, path=path))
     return result
 
@@ -334,6 +414,7 @@ def optimizer_next(state: str, samples: int) -> dict[str, Any]:
         from gaitlab.optimize import GaitOptimizer
 
         return _command(GaitOptimizer.from_json(state), samples)
+
     return _guard(work)
 
 
@@ -345,4 +426,5 @@ def optimizer_tell(state: str, table_path: str, samples: int) -> dict[str, Any]:
         optimizer = GaitOptimizer.from_json(state)
         report = optimizer.tell(read_table(table_path)).to_dict()
         return {"state": optimizer.to_json(), "report": report, "next": _command(optimizer, samples)}
+
     return _guard(work)

@@ -23,8 +23,13 @@ GAIT_SPECS = "pair:I,J, circle:A or serpenoid:A,WAVES, or an object {parameteriz
 
 def invalid(field: str, message: str, **extensions: Any) -> Problem:
     """422 naming ``field`` (a dotted location, as FastAPI's own request validation names it)."""
-    return Problem(422, f"{field}: {message}", title="Invalid request",
-                   errors=[{"location": field, "message": message, "type": "value_error"}], **extensions)
+    return Problem(
+        422,
+        f"{field}: {message}",
+        title="Invalid request",
+        errors=[{"location": field, "message": message, "type": "value_error"}],
+        **extensions,
+    )
 
 
 def is_inline_gait(spec: Any) -> bool:
@@ -54,8 +59,11 @@ def cost(spec: str | dict[str, Any], dim: int, field: str = "body.cost", has_pow
     from gaitlab.metric import check_cost
 
     if isinstance(spec, str) and spec.strip().partition(":")[0].lower() not in STRING_COSTS:
-        raise invalid(field, f"unknown cost kind {spec.strip().partition(':')[0]!r}: use measured, identity, "
-                             'diagonal:w1,..,wd, swimmer[:RATIO] or {"kind": "matrix", "matrix": [[...]]}')
+        raise invalid(
+            field,
+            f"unknown cost kind {spec.strip().partition(':')[0]!r}: use measured, identity, "
+            'diagonal:w1,..,wd, swimmer[:RATIO] or {"kind": "matrix", "matrix": [[...]]}',
+        )
     try:
         check_cost(spec, dim, True if has_power is None else has_power, files=False)
     except InputError as exc:

@@ -31,8 +31,9 @@ def free_port() -> int:
 class Server:
     """Start, kill -9 (the whole process group) and restart ``python -m service.server``."""
 
-    def __init__(self, data_dir: Path, env: dict[str, str] | None = None, workers: int = 1,
-                 log_dir: Path | None = None) -> None:
+    def __init__(
+        self, data_dir: Path, env: dict[str, str] | None = None, workers: int = 1, log_dir: Path | None = None
+    ) -> None:
         self.data_dir = data_dir
         self.env = {**os.environ, "PYTHONPATH": str(ROOT), **(env or {})}
         self.workers = workers
@@ -49,9 +50,25 @@ class Server:
         tests that look at worker processes find them)."""
         log = open(self.log, "ab")
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "service.server", "--host", "127.0.0.1", "--port", str(self.port),
-             "--data-dir", str(self.data_dir), "--workers", str(self.workers)],
-            cwd=ROOT, env=self.env, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+            [
+                sys.executable,
+                "-m",
+                "service.server",
+                "--host",
+                "127.0.0.1",
+                "--port",
+                str(self.port),
+                "--data-dir",
+                str(self.data_dir),
+                "--workers",
+                str(self.workers),
+            ],
+            cwd=ROOT,
+            env=self.env,
+            stdout=log,
+            stderr=subprocess.STDOUT,
+            start_new_session=True,
+        )
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
             if self.proc.poll() is not None:
@@ -91,8 +108,11 @@ class Server:
         """The server's live worker processes of one pool ("job" or "live"), by their process names."""
         import psutil
 
-        return [p for p in psutil.Process(self.proc.pid).children(recursive=True)
-                if p.is_running() and p.name().startswith(f"gaitlab-{pool}-")]
+        return [
+            p
+            for p in psutil.Process(self.proc.pid).children(recursive=True)
+            if p.is_running() and p.name().startswith(f"gaitlab-{pool}-")
+        ]
 
     def client(self, key: str | None = KEY_A, timeout: float = 60.0) -> httpx.Client:
         headers = {"Authorization": f"Bearer {key}"} if key else {}
@@ -118,15 +138,21 @@ def parquet_bytes(frame: pd.DataFrame, **kwargs) -> bytes:
     return buffer.getvalue()
 
 
-def simulated_frame(links: int = 3, cycles: int = 12, seed: int = 1, gait: str = "serpenoid:1,1",
-                    samples_per_cycle: int = 100) -> pd.DataFrame:
+def simulated_frame(
+    links: int = 3, cycles: int = 12, seed: int = 1, gait: str = "serpenoid:1,1", samples_per_cycle: int = 100
+) -> pd.DataFrame:
     from gaitlab.gaits import Gait, parse_gait_spec
     from gaitlab.simulate import simulate
     from gaitlab.swimmer import Swimmer
 
     swimmer = Swimmer(links)
-    return simulate(swimmer, Gait(*parse_gait_spec(gait, swimmer.dim)), cycles=cycles, seed=seed,
-                    samples_per_cycle=samples_per_cycle)
+    return simulate(
+        swimmer,
+        Gait(*parse_gait_spec(gait, swimmer.dim)),
+        cycles=cycles,
+        seed=seed,
+        samples_per_cycle=samples_per_cycle,
+    )
 
 
 LIMITS = {"GAITLAB_MAX_UPLOAD_BYTES": str(4 * 2**20), "GAITLAB_MAX_ROWS": "200000", "GAITLAB_MAX_COLUMNS": "64"}
@@ -138,7 +164,8 @@ def keyed_server(tmp_path_factory):
     """One server shared by all service test modules: tenants KEY_A and KEY_B, small limits (LIMITS)."""
     if "server" not in _shared:
         root = tmp_path_factory.mktemp("svc-shared")
-        _shared["server"] = Server(root / "data", env={"GAITLAB_API_KEYS": f"{KEY_A},{KEY_B}", **LIMITS},
-                                   workers=2).start()
+        _shared["server"] = Server(
+            root / "data", env={"GAITLAB_API_KEYS": f"{KEY_A},{KEY_B}", **LIMITS}, workers=2
+        ).start()
         atexit.register(_shared["server"].stop)
     return _shared["server"]

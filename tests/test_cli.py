@@ -17,9 +17,7 @@ WORM = Path(__file__).resolve().parents[1] / "datasets" / "celegans_N2_brown2013
 
 
 def gaitlab(*args: str, timeout: float = 300) -> subprocess.CompletedProcess:
-    return subprocess.run(
-        [sys.executable, "-m", "gaitlab.cli", *args], capture_output=True, text=True, timeout=timeout
-    )
+    return subprocess.run([sys.executable, "-m", "gaitlab.cli", *args], capture_output=True, text=True, timeout=timeout)
 
 
 def test_evaluate_json_is_the_swimmer_cycle():
@@ -39,8 +37,24 @@ def test_evaluate_and_simulate_a_modified_body(tmp_path):
     from gaitlab.bodies import Body, Departures
     from gaitlab.table import read_table
 
-    out = gaitlab("evaluate", "--links", "3", "--gait", "circle:1", "--drag-exponent", "3", "--lag-cycles", "0.1",
-                  "--joint-stiffness", "0.2", "--negative-work", "full", "--samples", "400", "--json")
+    out = gaitlab(
+        "evaluate",
+        "--links",
+        "3",
+        "--gait",
+        "circle:1",
+        "--drag-exponent",
+        "3",
+        "--lag-cycles",
+        "0.1",
+        "--joint-stiffness",
+        "0.2",
+        "--negative-work",
+        "full",
+        "--samples",
+        "400",
+        "--json",
+    )
     assert out.returncode == 0, out.stderr
     payload = json.loads(out.stdout)
     dep = Departures(drag_exponent=3.0, lag_cycles=0.1, joint_stiffness=0.2)
@@ -48,10 +62,27 @@ def test_evaluate_and_simulate_a_modified_body(tmp_path):
     truth = Body(Swimmer(3), dep, negative_work="full").evaluate_cycle(np.stack([np.cos(phi), np.sin(phi)], axis=-1))
     assert payload["displacement"]["x"] == pytest.approx(float(truth.displacement[0]), rel=1e-12)
     assert payload["cost"] == pytest.approx(float(truth.cost), rel=1e-12)
-    assert payload["body"]["departures"] == dep.to_dict() and "all of the negative work" in payload["body"]["negative_work_rule"]
+    assert (
+        payload["body"]["departures"] == dep.to_dict()
+        and "all of the negative work" in payload["body"]["negative_work_rule"]
+    )
     path = tmp_path / "spring.parquet"
-    out = gaitlab("simulate", "--links", "3", "--gait", "circle:1", "--cycles", "2", "--joint-stiffness", "0.5",
-                  "--noise-correlation-cycles", "0.05", "-o", str(path), "--json")
+    out = gaitlab(
+        "simulate",
+        "--links",
+        "3",
+        "--gait",
+        "circle:1",
+        "--cycles",
+        "2",
+        "--joint-stiffness",
+        "0.5",
+        "--noise-correlation-cycles",
+        "0.05",
+        "-o",
+        str(path),
+        "--json",
+    )
     assert out.returncode == 0, out.stderr
     table = read_table(path)
     assert table.metadata["departures"] == Departures(joint_stiffness=0.5, noise_correlation_cycles=0.05).to_dict()
@@ -97,7 +128,9 @@ def test_not_parquet_is_a_clear_error(tmp_path):
 
 def test_simulate_then_fit(tmp_path):
     table = tmp_path / "swim.parquet"
-    out = gaitlab("simulate", "--links", "3", "--gait", "circle:1", "--cycles", "20", "--seed", "4", "-o", str(table), "--json")
+    out = gaitlab(
+        "simulate", "--links", "3", "--gait", "circle:1", "--cycles", "20", "--seed", "4", "-o", str(table), "--json"
+    )
     assert out.returncode == 0, out.stderr
     assert json.loads(out.stdout)["rows"] == 20 * 200 + 1
     read = read_table(table)
@@ -124,8 +157,23 @@ def test_worm_walkthrough_flags_reversals():
 @pytest.mark.slow
 def test_optimize_writes_the_result_json_plot_and_recording(tmp_path):
     out = gaitlab(
-        "optimize", "--links", "3", "--start", "pair:0,1", "--iterations", "2", "--cycles", "12", "--seed", "2",
-        "--json", str(tmp_path / "run.json"), "--plot", str(tmp_path / "run.png"), "--record", str(tmp_path / "run.rrd"),
+        "optimize",
+        "--links",
+        "3",
+        "--start",
+        "pair:0,1",
+        "--iterations",
+        "2",
+        "--cycles",
+        "12",
+        "--seed",
+        "2",
+        "--json",
+        str(tmp_path / "run.json"),
+        "--plot",
+        str(tmp_path / "run.png"),
+        "--record",
+        str(tmp_path / "run.rrd"),
     )
     assert out.returncode == 0, out.stderr
     result = json.loads((tmp_path / "run.json").read_text())
@@ -146,8 +194,24 @@ def test_optimize_writes_the_result_json_plot_and_recording(tmp_path):
 
 def test_simulate_with_tracking_noise_records_it(tmp_path):
     table = tmp_path / "tracked.parquet"
-    out = gaitlab("simulate", "--links", "3", "--gait", "circle:1", "--cycles", "12", "--samples-per-cycle", "30",
-                  "--shape-noise", "0.03", "--pose-noise", "0.003,0.003,0.03", "-o", str(table), "--json")
+    out = gaitlab(
+        "simulate",
+        "--links",
+        "3",
+        "--gait",
+        "circle:1",
+        "--cycles",
+        "12",
+        "--samples-per-cycle",
+        "30",
+        "--shape-noise",
+        "0.03",
+        "--pose-noise",
+        "0.003,0.003,0.03",
+        "-o",
+        str(table),
+        "--json",
+    )
     assert out.returncode == 0, out.stderr
     read = read_table(table)
     assert read.metadata["shape_noise"] == 0.03 and read.metadata["pose_noise"] == [0.003, 0.003, 0.03]
@@ -156,8 +220,24 @@ def test_simulate_with_tracking_noise_records_it(tmp_path):
 
 def test_optimize_on_a_modified_body(tmp_path):
     """gaitlab optimize --drag-exponent: the run simulates and judges the modified body (settings record it)."""
-    out = gaitlab("optimize", "--links", "3", "--start", "pair:0,1", "--iterations", "1", "--cycles", "6",
-                  "--drag-exponent", "3", "--negative-work", "full", "--json", str(tmp_path / "run.json"), "--quiet")
+    out = gaitlab(
+        "optimize",
+        "--links",
+        "3",
+        "--start",
+        "pair:0,1",
+        "--iterations",
+        "1",
+        "--cycles",
+        "6",
+        "--drag-exponent",
+        "3",
+        "--negative-work",
+        "full",
+        "--json",
+        str(tmp_path / "run.json"),
+        "--quiet",
+    )
     assert out.returncode == 0, out.stderr
     result = json.loads((tmp_path / "run.json").read_text())
     assert result["settings"]["departures"]["drag_exponent"] == 3.0 and result["settings"]["negative_work"] == "full"

@@ -56,17 +56,20 @@ def recovery_errors(d, cycles, seed=0):
     t, r, r_dot, xi, cyc, A, dA = synthetic(d, cycles, seed=seed)
     co = ConnectionRegression().fit(t, r, r_dot, xi, cyc).coefficients(PHI)
     th, thd = cyc.shape(PHI), cyc.derivative(PHI)
-    return (np.abs(co.A - A(th)).max(), np.abs(co.dA - dA(th)).max(),
-            np.abs(co.C - np.einsum("pki,pi->pk", A(th), thd)).max(),
-            np.abs(co.B - np.einsum("pkij,pi->pkj", dA(th), thd)).max())
+    return (
+        np.abs(co.A - A(th)).max(),
+        np.abs(co.dA - dA(th)).max(),
+        np.abs(co.C - np.einsum("pki,pi->pk", A(th), thd)).max(),
+        np.abs(co.B - np.einsum("pkij,pi->pkj", dA(th), thd)).max(),
+    )
 
 
 def test_recovers_A_and_dA_with_error_shrinking_in_cycles():
     few = np.array([recovery_errors(2, 8, seed) for seed in (0, 1)]).mean(0)
     many = np.array([recovery_errors(2, 32, seed) for seed in (0, 1)]).mean(0)
     eA, edA, eC, eB = many
-    assert eA < 0.01 and edA < 0.1           # |A1| ~ 1: a few percent
-    assert eC < 0.005 and eB < 0.05          # C = A(theta) theta_dot, B = dA(theta) theta_dot
+    assert eA < 0.01 and edA < 0.1  # |A1| ~ 1: a few percent
+    assert eC < 0.005 and eB < 0.05  # C = A(theta) theta_dot, B = dA(theta) theta_dot
     assert many[0] < 0.7 * few[0] and many[1] < 0.7 * few[1]
 
 
@@ -84,9 +87,13 @@ def test_predict_is_eq12_at_own_phase_and_matches_truth_on_new_data():
     delta, delta_dot = r2 - cyc.shape(phase), rd2 - cyc.derivative(phase)
     rc, rb, ra = model.radial_coefficients(phase)
     q = np.einsum("ni,nij,nj->n", delta, interpolate_bins(model.precision_, phase), delta)
-    manual = (co.C + np.einsum("nkj,nj->nk", co.B, delta) + np.einsum("nki,ni->nk", co.A, delta_dot)
-              + np.einsum("nkij,ni,nj->nk", co.dA, delta_dot, delta)
-              + q[:, None] * (rc + np.einsum("nkj,nj->nk", rb, delta) + np.einsum("nki,ni->nk", ra, delta_dot)))
+    manual = (
+        co.C
+        + np.einsum("nkj,nj->nk", co.B, delta)
+        + np.einsum("nki,ni->nk", co.A, delta_dot)
+        + np.einsum("nkij,ni,nj->nk", co.dA, delta_dot, delta)
+        + q[:, None] * (rc + np.einsum("nkj,nj->nk", rb, delta) + np.einsum("nki,ni->nk", ra, delta_dot))
+    )
     np.testing.assert_allclose(model.predict(phase, r2, rd2), manual, rtol=1e-10, atol=1e-12)
     truth = np.einsum("nki,ni->nk", A(r2), rd2)
     pred = model.predict(t2, r2, rd2)
@@ -188,12 +195,18 @@ def test_refit_without_diagnostics_solves_the_same_normal_equations():
     """A coefficients-only refit (the bootstrap's) with a fit's own settings gives that fit's coefficients."""
     t, r, r_dot, xi, cyc, *_ = synthetic(3, 16, seed=4)
     full = ConnectionRegression().fit(t, r, r_dot, xi, cyc)
-    lean = ConnectionRegression(phase_bins=full.phase_bins_.size, window=full.window_,
-                                smoothing_order=full.smoothing_order_, ridge=full.ridge_,
-                                diagnostics=False).fit(t, r, r_dot, xi, cyc)
+    lean = ConnectionRegression(
+        phase_bins=full.phase_bins_.size,
+        window=full.window_,
+        smoothing_order=full.smoothing_order_,
+        ridge=full.ridge_,
+        diagnostics=False,
+    ).fit(t, r, r_dot, xi, cyc)
     a, b = full.coefficients(PHI), lean.coefficients(PHI)
     for name in ("C", "B", "A", "dA"):
-        np.testing.assert_allclose(getattr(b, name), getattr(a, name), rtol=1e-8, atol=1e-10 * np.abs(getattr(a, name)).max())
+        np.testing.assert_allclose(
+            getattr(b, name), getattr(a, name), rtol=1e-8, atol=1e-10 * np.abs(getattr(a, name)).max()
+        )
     assert lean.conditioning_ is None and lean.fit_.heldout_r2 is None and lean.fit_.bin_std_errors is None
     with pytest.raises(ValueError, match="ridge and smoothing_order"):
         ConnectionRegression(diagnostics=False).fit(t, r, r_dot, xi, cyc)
@@ -216,9 +229,13 @@ def test_exact_replicates_equal_refits_on_repeated_cycles():
     replicas = model.bootstrap_coefficients(weights, exact=True)
     for w, rep in zip(weights, replicas, strict=True):
         rows = _repeat_units(units, w)
-        refit = MetricRegression(phase_bins=model.phase_bins_.size, window=model.window_,
-                                     smoothing_order=model.smoothing_order_, ridge=model.ridge_,
-                                     diagnostics=False).fit(t[rows], r[rows], r_dot[rows], xi[rows], cyc)
+        refit = MetricRegression(
+            phase_bins=model.phase_bins_.size,
+            window=model.window_,
+            smoothing_order=model.smoothing_order_,
+            ridge=model.ridge_,
+            diagnostics=False,
+        ).fit(t[rows], r[rows], r_dot[rows], xi[rows], cyc)
         np.testing.assert_allclose(rep, refit.fit_.fourier, rtol=1e-8, atol=1e-8 * np.abs(rep).max())
     assert np.abs(replicas[0] - model.fit_.fourier).max() > 1e-3 * np.abs(model.fit_.fourier).max()
 
@@ -231,7 +248,9 @@ def test_one_step_replicates_follow_the_exact_reweighted_fit():
     for eps in (0.02, 0.01):
         w = 1.0 + eps * direction
         change = model.bootstrap_coefficients(w, exact=True) - model.fit_.fourier
-        errors.append(np.abs(model.bootstrap_coefficients(w) - model.fit_.fourier - change).max() / np.abs(change).max())
+        errors.append(
+            np.abs(model.bootstrap_coefficients(w) - model.fit_.fourier - change).max() / np.abs(change).max()
+        )
     # one step of the reweighted equations at the fit's column scales: within 15 % of the exact change
     # (the part it leaves out is the weights' effect on the standardization of the ridge and prior)
     assert max(errors) < 0.15
@@ -261,8 +280,8 @@ def test_noise_correction_makes_the_normal_matrix_unbiased():
     Gn = (lambda X: X.T @ X)(connection_features(noisy[:, :d], noisy[:, d:]))
     Gh = ConnectionRegression.noise_correction(d, var[:d], var[d:])(Gn)
     scale = np.sqrt(np.outer(np.diag(G), np.diag(G)))
-    assert np.abs((Gn - G) / scale).max() > 0.05       # the attenuation the correction removes
-    assert np.abs((Gh - G) / scale).max() < 0.005      # sampling error only (n = 4e5)
+    assert np.abs((Gn - G) / scale).max() > 0.05  # the attenuation the correction removes
+    assert np.abs((Gh - G) / scale).max() < 0.005  # sampling error only (n = 4e5)
 
 
 def test_errors_in_variables_fit_is_unbiased_under_known_regressor_noise():
@@ -276,8 +295,9 @@ def test_errors_in_variables_fit_is_unbiased_under_known_regressor_noise():
         rd_obs = r_dot + noise_rd * rng.normal(size=r.shape)
         for corrected in (False, True):
             model = ConnectionRegression(ridge=1e-6).fit(
-                t, r_obs, rd_obs, xi, cyc, noise=(noise_r ** 2, noise_rd ** 2) if corrected else None)
+                t, r_obs, rd_obs, xi, cyc, noise=(noise_r**2, noise_rd**2) if corrected else None
+            )
             true_A = A(cyc.shape(PHI))
-            ratios[corrected].append(np.sum(model.coefficients(PHI).A * true_A) / np.sum(true_A ** 2))
-    assert np.mean(ratios[False]) < 0.97          # attenuated toward zero
-    assert abs(np.mean(ratios[True]) - 1.0) < 0.03    # small-sample bias of the corrected solve ~1 %
+            ratios[corrected].append(np.sum(model.coefficients(PHI).A * true_A) / np.sum(true_A**2))
+    assert np.mean(ratios[False]) < 0.97  # attenuated toward zero
+    assert abs(np.mean(ratios[True]) - 1.0) < 0.03  # small-sample bias of the corrected solve ~1 %

@@ -54,8 +54,9 @@ def test_gradient_matches_finite_differences_nine_links_and_field():
     np.testing.assert_allclose(ev.gradient[idx], _fd_efficiency(swimmer, par, p, idx), rtol=1e-5, atol=1e-9)
     # the field over phase is the parameterization-free gradient: d gamma/dp = integral G . dr/dp dphi
     jac = par.jacobian(p, ev.phi)
-    np.testing.assert_allclose(np.einsum("kd,kdn->n", ev.field, jac) * (2 * np.pi / ev.phi.size), ev.gradient,
-                               rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(
+        np.einsum("kd,kdn->n", ev.field, jac) * (2 * np.pi / ev.phi.size), ev.gradient, rtol=1e-9, atol=1e-12
+    )
 
 
 def test_shape_field_gradient_matches_perturbation(three):

@@ -83,9 +83,16 @@ def test_power_law_cost_projects_an_indefinite_metric():
         M[..., 1, 1] = -0.01 + 0.02 * np.cos(phi)
         return SimpleNamespace(M=M, dM=np.zeros(phi.shape + (2, 2, 2)))
 
-    reg = SimpleNamespace(fit_=object(), dim_=2, coefficients=coefficients,
-                          cycle_=SimpleNamespace(shape=lambda phi: np.zeros(np.shape(phi) + (2,))),
-                          phase_bins_=np.zeros(8), smoothing_order_=0, ridge_=0.0, min_eigenvalue_=-0.03)
+    reg = SimpleNamespace(
+        fit_=object(),
+        dim_=2,
+        coefficients=coefficients,
+        cycle_=SimpleNamespace(shape=lambda phi: np.zeros(np.shape(phi) + (2,))),
+        phase_bins_=np.zeros(8),
+        smoothing_order_=0,
+        ridge_=0.0,
+        min_eigenvalue_=-0.03,
+    )
     with pytest.warns(UserWarning, match="not positive definite"):
         cost = PowerLawCost(reg, exponent=3.0)
     grid = np.linspace(0, 2 * np.pi, 64, endpoint=False)
@@ -132,8 +139,9 @@ def test_separate_ridge_metric_matches_the_swimmer_metric_along_the_cycle(ideal)
     from gaitlab.metric import SeparateRidgeMetricRegression
 
     table, model = ideal
-    reg = SeparateRidgeMetricRegression(backfit=1).fit(model.phase_, table.shapes(), table.shape_velocities(),
-                                                       table.power(), model.cycle_)
+    reg = SeparateRidgeMetricRegression(backfit=1).fit(
+        model.phase_, table.shapes(), table.shape_velocities(), table.power(), model.cycle_
+    )
     phi = np.linspace(0, 2 * np.pi, 16, endpoint=False)
     M_true = Swimmer(3).metric(model.cycle_.shape(phi))
     M = reg.coefficients(phi).M

@@ -262,8 +262,12 @@ def test_parse_gait_reads_specs_and_objects_and_names_the_field(tmp_path):
     path = tmp_path / "g.json"
     gait.save(path)
     assert parse_gait(str(path), 8).to_dict() == gait.to_dict()
-    for spec, kwargs, message in ((str(path), {"files": False}, "expected pair"), ("pair:0,9", {}, "out of range"),
-                                  (gait.to_dict(), {"dim": 2}, "dim 8"), (3, {}, "spec string")):
+    for spec, kwargs, message in (
+        (str(path), {"files": False}, "expected pair"),
+        ("pair:0,9", {}, "out of range"),
+        (gait.to_dict(), {"dim": 2}, "dim 8"),
+        (3, {}, "spec string"),
+    ):
         with pytest.raises(InputError, match=message) as info:
             parse_gait(spec, kwargs.pop("dim", 8), **kwargs)
         assert info.value.field == "gait"

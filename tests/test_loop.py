@@ -45,7 +45,7 @@ def test_best_of_an_empty_history_is_none_and_z_is_checked():
 
 def plateau(m3=0.126, radii=(9.5, 4.0, 1.0, 1.0, 1.0)):
     ms = [0.10, 0.12, 0.125, m3, 0.124]
-    return [trial([float(i)], m, 0.002, r) for i, (m, r) in enumerate(zip(ms, radii))]
+    return [trial([float(i)], m, 0.002, r) for i, (m, r) in enumerate(zip(ms, radii, strict=True))]
 
 
 def test_converged_at_the_radius_floor_without_a_significant_gain():

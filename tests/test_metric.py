@@ -150,8 +150,12 @@ def test_parse_cost_reads_its_own_to_dict_and_names_the_field():
     from gaitlab.metric import check_cost
 
     r = np.array([[0.3, -0.2], [0.0, 0.5]])
-    for cost in (IdentityCost(2), DiagonalCost([1.0, 3.0]), MatrixCost(np.array([[2.0, 0.5], [0.5, 1.0]])),
-                 SwimmerCost(3, drag_ratio=4.0)):
+    for cost in (
+        IdentityCost(2),
+        DiagonalCost([1.0, 3.0]),
+        MatrixCost(np.array([[2.0, 0.5], [0.5, 1.0]])),
+        SwimmerCost(3, drag_ratio=4.0),
+    ):
         again = parse_cost(cost.to_dict(), 2)
         assert type(again) is type(cost)
         np.testing.assert_allclose(again.metric(r), cost.metric(r))

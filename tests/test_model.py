@@ -105,7 +105,7 @@ def test_hypothesis_costs_tables_without_power_and_pose(trials):
     model = LocalModel(cost="identity").fit(no_power)
     r_dot = no_power.shape_velocities()[:10]
     _, power = model.predict(model.phase_[:10], no_power.shapes()[:10], r_dot)
-    np.testing.assert_allclose(power, np.sum(r_dot ** 2, axis=1))
+    np.testing.assert_allclose(power, np.sum(r_dot**2, axis=1))
     assert model.metric_ is None and model.quality_["metric_r2_heldout"] is None
     weighted = LocalModel(cost=DiagonalCost([1.0, 4.0])).fit(no_power)
     _, power = weighted.predict(weighted.phase_[:10], no_power.shapes()[:10], r_dot)
@@ -158,7 +158,7 @@ def test_replicates_feed_the_efficiency_code_and_unit_weights_reproduce_the_fit(
     weights = np.ones((3, model.n_units_))
     weights[1] = np.random.default_rng(0).poisson(1.0, model.n_units_)
     weights[2, : model.n_units_ // 2] = 2.0
-    weights[2, model.n_units_ // 2:] = 0.0
+    weights[2, model.n_units_ // 2 :] = 0.0
     reps = model.replicates(weights)
     base = efficiency_and_gradient(model, par, p, "x", 128, phase_offset=0.0)
     evs = [efficiency_and_gradient(rep, par, p, "x", 128, phase_offset=0.0) for rep in reps]

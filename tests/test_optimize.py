@@ -36,9 +36,18 @@ def test_step_rules_by_shorthand_and_object_and_state_versions():
     # a version-1 state (flat settings of both rules, as saved before the step rules were objects) still loads
     state = json.loads(optimizer.to_json())
     state["version"] = 1
-    state["settings"] = {"step": "paper", "direction": "x", "threshold": 7.0, "tolerance": 0.05, "samples": 256,
-                         "radius_bounds": [1.0, 200.0], "model_options": {}, "line_search_points": 8,
-                         "inner_iterations": 20, "channel_fraction": 0.25}
+    state["settings"] = {
+        "step": "paper",
+        "direction": "x",
+        "threshold": 7.0,
+        "tolerance": 0.05,
+        "samples": 256,
+        "radius_bounds": [1.0, 200.0],
+        "model_options": {},
+        "line_search_points": 8,
+        "inner_iterations": 20,
+        "channel_fraction": 0.25,
+    }
     old = opt.GaitOptimizer.from_json(json.dumps(state))
     assert old.step == PaperStep(threshold=7.0, tolerance=0.05) and old.samples == 256
 
@@ -48,18 +57,45 @@ def test_loop_settings_are_checked_and_round_trip():
 
     par, p0 = gaits.parse_gait_spec("pair:0,1", 2)
     default = opt.GaitOptimizer(par, p0)
-    assert (default.step.name, default.cost, default.power_exponent, default.best_z, default.convergence_patience,
-            default.convergence_z, default.on_convergence, default.exploration) == (
-        DEFAULTS.step, DEFAULTS.cost, DEFAULTS.power_exponent, DEFAULTS.best_z, DEFAULTS.convergence_patience,
-        DEFAULTS.convergence_z, DEFAULTS.on_convergence, DEFAULTS.exploration)
-    for bad, match in [({"power_exponent": 0.5}, "power_exponent"), ({"best_z": -1}, "best_z"),
-                       ({"convergence_patience": 0}, "convergence_patience"), ({"convergence_z": "2"}, "convergence_z"),
-                       ({"on_convergence": "stop"}, "on_convergence"),
-                       ({"exploration": {"amplitude": 0.1}}, "exploration")]:
+    assert (
+        default.step.name,
+        default.cost,
+        default.power_exponent,
+        default.best_z,
+        default.convergence_patience,
+        default.convergence_z,
+        default.on_convergence,
+        default.exploration,
+    ) == (
+        DEFAULTS.step,
+        DEFAULTS.cost,
+        DEFAULTS.power_exponent,
+        DEFAULTS.best_z,
+        DEFAULTS.convergence_patience,
+        DEFAULTS.convergence_z,
+        DEFAULTS.on_convergence,
+        DEFAULTS.exploration,
+    )
+    for bad, match in [
+        ({"power_exponent": 0.5}, "power_exponent"),
+        ({"best_z": -1}, "best_z"),
+        ({"convergence_patience": 0}, "convergence_patience"),
+        ({"convergence_z": "2"}, "convergence_z"),
+        ({"on_convergence": "stop"}, "on_convergence"),
+        ({"exploration": {"amplitude": 0.1}}, "exploration"),
+    ]:
         with pytest.raises(ValueError, match=match):
             opt.GaitOptimizer(par, p0, **bad)
-    custom = opt.GaitOptimizer(par, p0, cost="swimmer", power_exponent=3.0, best_z=0.5, convergence_patience=4,
-                               on_convergence="explore", exploration={"amplitude": 0.05, "correlation_cycles": 1.0})
+    custom = opt.GaitOptimizer(
+        par,
+        p0,
+        cost="swimmer",
+        power_exponent=3.0,
+        best_z=0.5,
+        convergence_patience=4,
+        on_convergence="explore",
+        exploration={"amplitude": 0.05, "correlation_cycles": 1.0},
+    )
     restored = opt.GaitOptimizer.from_json(custom.to_json())
     assert restored.to_json() == custom.to_json() and restored.exploration == custom.exploration
     gait = custom.ask()

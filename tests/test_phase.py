@@ -152,7 +152,9 @@ def test_diagnose_flags_reversal_and_pause():
 def test_non_convex_cycle_is_not_a_reversal():
     """A harmonic-rich cycle whose channel-space angle wobbles backwards within the cycle is still forward."""
     psi = true_phase(9, sigma=0.02)
-    X = np.column_stack([np.cos(psi) + 0.5 * np.cos(2 * psi) + 0.25 * np.sin(3 * psi), np.sin(psi) - 0.4 * np.sin(2 * psi)])
+    X = np.column_stack(
+        [np.cos(psi) + 0.5 * np.cos(2 * psi) + 0.25 * np.sin(3 * psi), np.sin(psi) - 0.4 * np.sin(2 * psi)]
+    )
     phaser = quiet_fit([X])  # no reversal (or other) warning
     assert phaser.quality_["reversal_fraction"] < 0.01
     assert circular_rms_error(phaser.transform(X), psi) < 0.03

@@ -67,7 +67,11 @@ def test_study_plot(tmp_path: Path) -> None:
         "covariance": np.tile(np.diag([1e-3, 1e-5]), (k, 1, 1)).tolist(),
     }
     target = tmp_path / "study.png"
-    study = {"study": "noise", "summary": {"noise 1": group, "noise 2": group}, "optima": {"9/pair:1,6": {"links": 9, "start": "pair:1,6", "efficiency": 0.05}}}
+    study = {
+        "study": "noise",
+        "summary": {"noise 1": group, "noise 2": group},
+        "optima": {"9/pair:1,6": {"links": 9, "start": "pair:1,6", "efficiency": 0.05}},
+    }
     plots.study_plot(study, target)
     _check_png(target, 750, 550)
     with pytest.raises(ValueError, match="summary"):

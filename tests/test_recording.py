@@ -253,8 +253,15 @@ def test_optimization_one_row_per_trial(tmp_path: Path) -> None:
     got = read_back(target)
     n = len(result["history"])
     per_trial = (
-        "/gait/commanded", "/gait/proposed_next", "/efficiency", "/cot", "/displacement/translation",
-        "/displacement/rotation", "/cost", "/step", "/Z",
+        "/gait/commanded",
+        "/gait/proposed_next",
+        "/efficiency",
+        "/cot",
+        "/displacement/translation",
+        "/displacement/rotation",
+        "/cost",
+        "/step",
+        "/Z",
     )
     for entity in per_trial:
         assert got[entity]["rows"] == n, entity
@@ -272,10 +279,12 @@ def test_optimization_one_row_per_trial(tmp_path: Path) -> None:
     K = recording._EVALUATION_SAMPLES
     same = swimmer.evaluate_cycle(param.shapes(P, 2 * np.pi * np.arange(K + 1) / K))
     fine = swimmer.evaluate_cycle(param.shapes(P, np.linspace(0, 2 * np.pi, 4 * K + 1)))
-    disp = np.column_stack([  # x, y (body lengths) and theta (rad) on separate axes
-        np.array(got["/displacement/translation"]["columns"]["Scalars:scalars"], dtype=float),
-        np.array(got["/displacement/rotation"]["columns"]["Scalars:scalars"], dtype=float),
-    ])
+    disp = np.column_stack(
+        [  # x, y (body lengths) and theta (rad) on separate axes
+            np.array(got["/displacement/translation"]["columns"]["Scalars:scalars"], dtype=float),
+            np.array(got["/displacement/rotation"]["columns"]["Scalars:scalars"], dtype=float),
+        ]
+    )
     cost = np.array(got["/cost"]["columns"]["Scalars:scalars"], dtype=float)[:, 0]
     np.testing.assert_allclose(disp, same.displacement, rtol=1e-9, atol=1e-12)
     np.testing.assert_allclose(cost, same.cost, rtol=1e-9)
@@ -503,8 +512,12 @@ def test_real_optimization_run(tmp_path: Path) -> None:
     for entity in ("/gait/commanded", "/efficiency", "/cot", "/displacement/translation", "/cost", "/step", "/Z"):
         assert got[entity]["rows"] == 3 and got[entity]["columns"]["iteration"] == [0, 1, 2], entity
     displacement = np.array([h["displacement"] for h in result["history"]])
-    np.testing.assert_allclose(np.array(got["/displacement/translation"]["columns"]["Scalars:scalars"]), displacement[:, :2])
-    np.testing.assert_allclose(np.array(got["/displacement/rotation"]["columns"]["Scalars:scalars"])[:, 0], displacement[:, 2])
+    np.testing.assert_allclose(
+        np.array(got["/displacement/translation"]["columns"]["Scalars:scalars"]), displacement[:, :2]
+    )
+    np.testing.assert_allclose(
+        np.array(got["/displacement/rotation"]["columns"]["Scalars:scalars"])[:, 0], displacement[:, 2]
+    )
     assert "/gait/optimum" not in got
     verify(target)
 
@@ -536,8 +549,13 @@ def layout(path: Path) -> dict:
     def views_under(p: str) -> list[tuple[str, str, str]]:
         entry = bp[norm(p)]
         if "ViewBlueprint:class_identifier" in entry:
-            return [(entry["ViewBlueprint:class_identifier"], entry["ViewBlueprint:space_origin"],
-                     entry.get("ViewBlueprint:display_name", ""))]
+            return [
+                (
+                    entry["ViewBlueprint:class_identifier"],
+                    entry["ViewBlueprint:space_origin"],
+                    entry.get("ViewBlueprint:display_name", ""),
+                )
+            ]
         contents = entry.get("ContainerBlueprint:contents") or []
         contents = [contents] if isinstance(contents, str) else contents
         return [v for c in contents for v in views_under(c)]
@@ -549,8 +567,11 @@ def layout(path: Path) -> dict:
     names = [bp[norm(c)].get("ContainerBlueprint:display_name") for c in contents]
     active = names[[norm(c) for c in contents].index(norm(tabs_entry["ContainerBlueprint:active_tab"]))]
     time_axes = {p.split("/")[2]: e["TimeAxis:view_range"] for p, e in bp.items() if p.endswith("/TimeAxis")}
-    series_views = {p.split("/")[2]: e.get("ViewBlueprint:display_name", "") for p, e in bp.items()
-                    if e.get("ViewBlueprint:class_identifier") == "TimeSeries"}
+    series_views = {
+        p.split("/")[2]: e.get("ViewBlueprint:display_name", "")
+        for p, e in bp.items()
+        if e.get("ViewBlueprint:class_identifier") == "TimeSeries"
+    }
     return {
         "tabs": {n: views_under(c) for n, c in zip(names, contents, strict=True)},
         "active": active,
@@ -558,9 +579,13 @@ def layout(path: Path) -> dict:
         "speed": bp["/time_panel"]["TimePanelBlueprint:playback_speed"],
         "collapsed": {p for p in ("/blueprint_panel", "/selection_panel") if bp[p]["PanelBlueprint:state"] == 2},
         # the whole recording on the time axis, or a window the view's title states
-        "whole_time_axis": all(time_axes.get(v) == {"start": None, "end": None} or "cycles from the cursor" in name
-                               for v, name in series_views.items()),
-        "windowed": sorted(name for v, name in series_views.items() if time_axes.get(v) != {"start": None, "end": None}),
+        "whole_time_axis": all(
+            time_axes.get(v) == {"start": None, "end": None} or "cycles from the cursor" in name
+            for v, name in series_views.items()
+        ),
+        "windowed": sorted(
+            name for v, name in series_views.items() if time_axes.get(v) != {"start": None, "end": None}
+        ),
     }
 
 
@@ -581,14 +606,30 @@ def test_blueprints_open_on_the_answer(tmp_path: Path, sim_table, fitted, scored
     cycle = LimitCycle(order=3).fit(phase, sim_table.shapes(), sim_table.shape_velocities(), 1.0)
     cases = {
         "table": (lambda p: recording.record_table(sim_table, p), "data", "time", {"/world", "/shape"}),
-        "fold": (lambda p: recording.record_table(sim_table, p, phase=phase, cycle=cycle), "cycle", "time",
-                 {"/cycle", "/shape", "/phase"}),
-        "model": (lambda p: recording.record_model(model, table, p, swimmer=swimmer3), "cycle", "time",
-                  {"/cycle", "/connection/C", "/phase"}),
-        "score": (lambda p: recording.record_score(scored, table, p, model=model, swimmer=swimmer3), "score", "time",
-                  {"/score", "/gradient_view", "/gradient"}),
-        "optimization": (lambda p: recording.record_optimization(_result(), p, swimmer=swimmer3), "optimization",
-                         "iteration", {"/gait", "/efficiency", "/cot"}),
+        "fold": (
+            lambda p: recording.record_table(sim_table, p, phase=phase, cycle=cycle),
+            "cycle",
+            "time",
+            {"/cycle", "/shape", "/phase"},
+        ),
+        "model": (
+            lambda p: recording.record_model(model, table, p, swimmer=swimmer3),
+            "cycle",
+            "time",
+            {"/cycle", "/connection/C", "/phase"},
+        ),
+        "score": (
+            lambda p: recording.record_score(scored, table, p, model=model, swimmer=swimmer3),
+            "score",
+            "time",
+            {"/score", "/gradient_view", "/gradient"},
+        ),
+        "optimization": (
+            lambda p: recording.record_optimization(_result(), p, swimmer=swimmer3),
+            "optimization",
+            "iteration",
+            {"/gait", "/efficiency", "/cot"},
+        ),
     }
     for label, (write, active, timeline, origins) in cases.items():
         target = tmp_path / f"{label}.rrd"
@@ -609,7 +650,10 @@ def test_blueprints_open_on_the_answer(tmp_path: Path, sim_table, fitted, scored
     # the score's gradient has a view of its own: neither data points nor A arrows in it
     score_entities = read_back(tmp_path / "score.rrd")
     assert {e for e in score_entities if e.startswith("/gradient_view/")} >= {
-        "/gradient_view/scored_cycle", "/gradient_view/gradient", "/gradient_view/next_gait"}
+        "/gradient_view/scored_cycle",
+        "/gradient_view/gradient",
+        "/gradient_view/next_gait",
+    }
     assert not any(e.startswith("/gradient_view/") and ("data" in e or "connection" in e) for e in score_entities)
 
 
@@ -631,12 +675,24 @@ def test_phase_quantities_also_on_time(tmp_path: Path, fitted, swimmer3: Swimmer
 
 def test_score_text_for_a_person() -> None:
     score = {
-        "verdict": "not optimal: the gradient is significant", "verdict_kind": "not_optimal",
-        "direction": "x", "cost": {"kind": "swimmer", "dim": 2, "links": 3, "drag_ratio": 2.0},
-        "efficiency": 0.0123456789, "efficiency_ci": [0.0101010101, 0.0145454545], "efficiency_source": "recording",
-        "level": 0.95, "headroom": 0.00212345, "headroom_ci": [0.001, 0.0031], "gradient_norm": 1.23456,
-        "p_value": 0.001, "Z": 9.4321, "threshold": 9.5, "step": 0.123456, "next_params": [0.0],
-        "next_efficiency": 0.0145678, "warnings": ["phase runs backwards in 3.6% of samples (reversals)"],
+        "verdict": "not optimal: the gradient is significant",
+        "verdict_kind": "not_optimal",
+        "direction": "x",
+        "cost": {"kind": "swimmer", "dim": 2, "links": 3, "drag_ratio": 2.0},
+        "efficiency": 0.0123456789,
+        "efficiency_ci": [0.0101010101, 0.0145454545],
+        "efficiency_source": "recording",
+        "level": 0.95,
+        "headroom": 0.00212345,
+        "headroom_ci": [0.001, 0.0031],
+        "gradient_norm": 1.23456,
+        "p_value": 0.001,
+        "Z": 9.4321,
+        "threshold": 9.5,
+        "step": 0.123456,
+        "next_params": [0.0],
+        "next_efficiency": 0.0145678,
+        "warnings": ["phase runs backwards in 3.6% of samples (reversals)"],
     }
     text = recording.score_text(score)
     assert "0.0123 (95 % interval 0.0101 to 0.0145)" in text  # 3 significant digits, interval named
@@ -658,8 +714,9 @@ def test_robust_arrow_scale() -> None:
     lengths = np.linalg.norm(scaled, axis=1)
     assert np.quantile(lengths[1:], 0.5) > 0.3  # the others are not shrunk to dots by the outlier
     assert lengths.max() == pytest.approx(2.0)  # the outlier is clipped to twice the drawn length
-    np.testing.assert_allclose(np.quantile(np.linalg.norm(field, axis=1), 0.9) * lengths[1] / np.linalg.norm(field[1]),
-                               1.0, rtol=1e-9)  # the 90th percentile of the lengths is drawn at length 1
+    np.testing.assert_allclose(
+        np.quantile(np.linalg.norm(field, axis=1), 0.9) * lengths[1] / np.linalg.norm(field[1]), 1.0, rtol=1e-9
+    )  # the 90th percentile of the lengths is drawn at length 1
     cos = np.sum(scaled * field, axis=1) / (lengths * np.linalg.norm(field, axis=1))
     np.testing.assert_allclose(cos, 1.0)  # directions kept
     assert np.all(recording.robust_scale(np.zeros((3, 2)), 1.0) == 0)
@@ -691,8 +748,11 @@ def test_worm_channels_and_phase_flags(tmp_path: Path) -> None:
         assert mask.any() and entity is not None, kind
         np.testing.assert_array_equal(entity["columns"]["sample"], np.flatnonzero(mask))
     reader = RrdReader(target)
-    names = [c.to_record_batch().column("SeriesLines:names").to_pylist()[0]
-             for c in reader.store().stream() if c.entity_path == "/shape/trial_0" and c.is_static]
+    names = [
+        c.to_record_batch().column("SeriesLines:names").to_pylist()[0]
+        for c in reader.store().stream()
+        if c.entity_path == "/shape/trial_0" and c.is_static
+    ]
     assert names == [["a1 (eigenworm amplitude)", "a2 (eigenworm amplitude)"]]
 
 
@@ -705,8 +765,11 @@ def test_infinite_cot_is_noted_not_dropped(tmp_path: Path) -> None:
     cot = np.array(got["/cot"]["columns"]["Scalars:scalars"])[:, 0]
     assert got["/cot"]["rows"] == 4 and np.isnan(cot[0]) and np.all(np.isfinite(cot[1:]))
     reader = RrdReader(target)
-    (note,) = [c.to_record_batch().column("TextDocument:text").to_pylist()[0][0]
-               for c in reader.store().stream() if c.entity_path == "/notes"]
+    (note,) = [
+        c.to_record_batch().column("TextDocument:text").to_pylist()[0][0]
+        for c in reader.store().stream()
+        if c.entity_path == "/notes"
+    ]
     assert "infinite at trial(s) 0" in note
     names = [n for views in layout(target)["tabs"].values() for _, _, n in views]
     assert any("∞ at trial 0" in n for n in names)

@@ -90,9 +90,14 @@ def test_trust_region_gain_matches_brute_force_on_the_ball():
         value, x = trust_region_gain(g, H, radius)
         f = pts @ g + 0.5 * np.einsum("ni,ij,nj->n", pts, H, pts)
         # the best sample refined by SLSQP on the ball: an independent maximum
-        res = sp_optimize.minimize(lambda y, g, H: -(g @ y + 0.5 * y @ H @ y), pts[np.argmax(f)], args=(g, H),
-                                   method="SLSQP", constraints=[{"type": "ineq", "fun": lambda y: radius - y @ y}],
-                                   options={"ftol": 1e-14})
+        res = sp_optimize.minimize(
+            lambda y, g, H: -(g @ y + 0.5 * y @ H @ y),
+            pts[np.argmax(f)],
+            args=(g, H),
+            method="SLSQP",
+            constraints=[{"type": "ineq", "fun": lambda y: radius - y @ y}],
+            options={"ftol": 1e-14},
+        )
         brute = max(f.max(), -res.fun)
         assert x @ x <= radius * (1 + 1e-9)
         assert value == pytest.approx(brute, rel=1e-6, abs=1e-10)
@@ -172,9 +177,25 @@ def test_report_is_frozen_and_json_ready(swimmer, optimum):
     with pytest.raises(AttributeError):
         r.verdict = "x"  # type: ignore[misc]
     d = json.loads(json.dumps(r.to_dict()))
-    for key in ("stationary", "verdict", "p_value", "efficiency_ci", "gradient", "field", "phi", "next_params",
-                "verdict_kind", "verdict_reason", "headroom", "headroom_ci", "margin", "efficiency_measured_power",
-                "model_error", "cost_check", "directions"):
+    for key in (
+        "stationary",
+        "verdict",
+        "p_value",
+        "efficiency_ci",
+        "gradient",
+        "field",
+        "phi",
+        "next_params",
+        "verdict_kind",
+        "verdict_reason",
+        "headroom",
+        "headroom_ci",
+        "margin",
+        "efficiency_measured_power",
+        "model_error",
+        "cost_check",
+        "directions",
+    ):
         assert key in d and key in r
     assert d["margin"] == 0.02 and d["directions"]["names"] == ["amplitude"]
     assert dict(r) == r.to_dict()
@@ -225,15 +246,20 @@ def test_model_error_in_physical_units(swimmer, optimum):
     err = score_gait(table, "swimmer", refits=10, bootstrap=50, model=model)["model_error"]
     # against the ground truth A(r) r_dot (eq. 15) on the recording, per cycle
     truth = np.einsum("nki,ni->nk", swimmer.connection(table.shapes()), table.shape_velocities())
-    rms_truth = np.sqrt(np.mean((model.connection_.predict(model.phase_, table.shapes(),
-                                                           table.shape_velocities()) - truth) ** 2, axis=0))
+    rms_truth = np.sqrt(
+        np.mean(
+            (model.connection_.predict(model.phase_, table.shapes(), table.shape_velocities()) - truth) ** 2, axis=0
+        )
+    )
     for k, name in enumerate(("x", "y", "theta")):
         assert err[name]["unit"] == ("rad per cycle" if name == "theta" else "body lengths per cycle")
         # the regression's error to the data bounds its error to the truth (the data add the noise's part)
         assert err[name]["rms_heldout"] >= 0.8 * rms_truth[k] * err["period"]
         assert err[name]["rms_heldout"] < err[name]["spread"] * (1.2 if err[name]["r2_heldout"] < 0 else 1.0)
     negative = [name for name in ("x", "y", "theta") if err[name]["r2_heldout"] < 0]
-    assert len(err["notes"]) == len(negative) and all(n.startswith(name) for n, name in zip(err["notes"], negative, strict=True))
+    assert len(err["notes"]) == len(negative) and all(
+        n.startswith(name) for n, name in zip(err["notes"], negative, strict=True)
+    )
 
 
 def test_along_the_serpenoid_amplitude_at_its_restricted_optimum():
@@ -268,10 +294,28 @@ def test_cli_score_reports_the_verdict_and_margin(tmp_path, swimmer, optimum, ca
     par, p, _ = optimum
     path = tmp_path / "t.parquet"
     write_table(_trial(swimmer, par, 0.5 * p, 1, cycles=20), path)
-    assert main(["score", str(path), "--cost", "swimmer", "--margin", "0.05", "--refits", "10",
-                 "--along", "amplitude", "--json"]) == 0
+    assert (
+        main(
+            [
+                "score",
+                str(path),
+                "--cost",
+                "swimmer",
+                "--margin",
+                "0.05",
+                "--refits",
+                "10",
+                "--along",
+                "amplitude",
+                "--json",
+            ]
+        )
+        == 0
+    )
     out = json.loads(capsys.readouterr().out)
-    assert out["margin"] == 0.05 and out["verdict_kind"] in VERDICT_KINDS and out["directions"]["names"] == ["amplitude"]
+    assert (
+        out["margin"] == 0.05 and out["verdict_kind"] in VERDICT_KINDS and out["directions"]["names"] == ["amplitude"]
+    )
     assert main(["score", str(path), "--cost", "swimmer", "--refits", "10"]) == 0
     text = capsys.readouterr().out
     assert "headroom:" in text and "verdict:" in text

@@ -32,9 +32,14 @@ from tests.service_fixtures import (
 PROBLEM = "application/problem+json"
 MiB = 2**20
 DECODED_LIMIT = 64 * MiB
-ABUSE_ENV = {"GAITLAB_API_KEYS": f"{KEY_A},{KEY_B}", "GAITLAB_MAX_ROWS": "5000000",
-             "GAITLAB_MAX_DECODED_BYTES": str(DECODED_LIMIT), "GAITLAB_MAX_UPLOAD_BYTES": str(4 * MiB),
-             "GAITLAB_MAX_SIMULATED_SAMPLES": "5000000", "GAITLAB_MAX_JSON_BYTES": str(MiB)}
+ABUSE_ENV = {
+    "GAITLAB_API_KEYS": f"{KEY_A},{KEY_B}",
+    "GAITLAB_MAX_ROWS": "5000000",
+    "GAITLAB_MAX_DECODED_BYTES": str(DECODED_LIMIT),
+    "GAITLAB_MAX_UPLOAD_BYTES": str(4 * MiB),
+    "GAITLAB_MAX_SIMULATED_SAMPLES": "5000000",
+    "GAITLAB_MAX_JSON_BYTES": str(MiB),
+}
 WORKER_MEMORY = 500_000_000  # resident bytes per worker on the capped server
 LONG_SIMULATION = {"links": 9, "gait": "serpenoid:1,1", "cycles": 100, "trials": 20, "samples_per_cycle": 200}
 
@@ -63,8 +68,9 @@ def problem(response: httpx.Response, status: int, *words: str) -> dict:
 
 
 def counts(c: httpx.Client) -> tuple[int, int, int]:
-    return tuple(len(c.get(f"/v1/{kind}?limit=1000").json()["items"]) for kind in
-                 ("datasets", "analyses", "optimizations"))
+    return tuple(
+        len(c.get(f"/v1/{kind}?limit=1000").json()["items"]) for kind in ("datasets", "analyses", "optimizations")
+    )
 
 
 def wait_for(predicate, timeout: float = 60.0, step: float = 0.05):
@@ -88,25 +94,35 @@ def test_requests_that_cannot_succeed_are_refused_at_the_door_and_create_nothing
         before = counts(c)
         opt = lambda **body: c.post("/v1/optimizations", json={"links": 3, **body})  # noqa: E731
         for body, field, word in (
-                ({"cost": "diagonal:1"}, "body.cost", "2-dimensional"),
-                ({"cost": "swimmer:-1"}, "body.cost", "> 0"),
-                ({"cost": "swimmer:abc"}, "body.cost", "number"),
-                ({"cost": "matrix:/etc/passwd"}, "body.cost", "matrix"),
-                ({"simulate": True, "step": "bogus"}, "body.step", "paper"),
-                ({"simulate": True, "start": "bogus"}, "body.start", "bogus"),
-                ({"simulate": True, "iterations": 500, "cycles": 1000}, "body.iterations x body.cycles", "limit"),
-                ({"step": "bogus"}, "body.step", "paper")):
+            ({"cost": "diagonal:1"}, "body.cost", "2-dimensional"),
+            ({"cost": "swimmer:-1"}, "body.cost", "> 0"),
+            ({"cost": "swimmer:abc"}, "body.cost", "number"),
+            ({"cost": "matrix:/etc/passwd"}, "body.cost", "matrix"),
+            ({"simulate": True, "step": "bogus"}, "body.step", "paper"),
+            ({"simulate": True, "start": "bogus"}, "body.start", "bogus"),
+            ({"simulate": True, "iterations": 500, "cycles": 1000}, "body.iterations x body.cycles", "limit"),
+            ({"step": "bogus"}, "body.step", "paper"),
+        ):
             refused = problem(opt(**body), 422, field, word)
             assert refused["errors"][0]["location"].startswith(field)
         # a path names no file: the same words whether it exists, is a valid gait file, or is missing
         answers: dict[str, set[str]] = {"run": set(), "session": set(), "simulation": set()}
         for path in ("/etc/passwd", "/proc/self/environ", str(gait_file), str(tmp_path / "missing.json")):
-            for where, answer in (("run", opt(simulate=True, start=path)), ("session", opt(start=path)),
-                                  ("simulation", c.post("/v1/simulations", json={"links": 3, "gait": path}))):
+            for where, answer in (
+                ("run", opt(simulate=True, start=path)),
+                ("session", opt(start=path)),
+                ("simulation", c.post("/v1/simulations", json={"links": 3, "gait": path})),
+            ):
                 answers[where].add(problem(answer, 422, path)["detail"].replace(path, "PATH"))
         assert all(len(words) == 1 for words in answers.values()), answers
-        analyse = lambda cost, **extra: c.post("/v1/analyses", json={"dataset_id": ds["id"], "cost": cost,  # noqa: E731
-                                                                      **extra})
+        analyse = lambda cost, **extra: c.post(
+            "/v1/analyses",
+            json={
+                "dataset_id": ds["id"],
+                "cost": cost,  # noqa: E731
+                **extra,
+            },
+        )
         problem(analyse({"kind": "matrix", "matrix": [[1.0, 2.0], [0.0, 1.0]]}), 422, "body.cost", "symmetric")
         problem(analyse({"kind": "matrix", "matrix": [[1.0, 0.0], [0.0, -1.0]]}), 422, "body.cost", "positive")
         problem(analyse("measured"), 422, "body.cost", "power")
@@ -129,11 +145,13 @@ def test_deeply_nested_metadata_is_refused_and_listing_keeps_working(abuse, fram
         before = counts(c)
         for depth in (40, 400, 990, 5000):
             raw = '{"a":' * depth + "1" + "}" * depth
-            problem(c.post("/v1/datasets", content=_with_metadata(small, raw), headers=PARQUET), 422,
-                    "deeper than 32")
+            problem(c.post("/v1/datasets", content=_with_metadata(small, raw), headers=PARQUET), 422, "deeper than 32")
         assert counts(c) == before
-        fine = c.post("/v1/datasets", content=_with_metadata(small, json.dumps({"source": {"units": {"t": "s"}}})),
-                      headers=PARQUET)
+        fine = c.post(
+            "/v1/datasets",
+            content=_with_metadata(small, json.dumps({"source": {"units": {"t": "s"}}})),
+            headers=PARQUET,
+        )
         assert fine.status_code == 201 and fine.json()["metadata"]["source"] == {"units": {"t": "s"}}
         assert c.get("/v1/datasets?limit=1000").status_code == 200
 
@@ -160,8 +178,12 @@ def test_decompression_bomb_is_refused_before_memory_is_spent(abuse, tmp_path):
         reset_peak_rss(pid)
     base = {pid: peak_rss(pid) for pid in (live.pid, server)}
     with abuse.client() as c:
-        refused = problem(c.post("/v1/datasets", content=bomb.read_bytes(), headers=PARQUET), 413,
-                          "max_decoded_bytes", str(DECODED_LIMIT))
+        refused = problem(
+            c.post("/v1/datasets", content=bomb.read_bytes(), headers=PARQUET),
+            413,
+            "max_decoded_bytes",
+            str(DECODED_LIMIT),
+        )
         assert refused["declared"]["decoded_bytes"] == rows * 8 * len(columns)
         # just under the limit: decoded one row group at a time (then refused by validation: t is constant)
         under = tmp_path / "under.parquet"
@@ -182,8 +204,12 @@ def test_oversize_chunked_json_is_413_naming_the_limit(abuse):
         yield b'"}'
 
     with abuse.client() as c:
-        body = problem(c.post("/v1/simulations", content=chunks(), headers={"Content-Type": "application/json"}),
-                       413, "max_json_bytes", str(MiB))
+        body = problem(
+            c.post("/v1/simulations", content=chunks(), headers={"Content-Type": "application/json"}),
+            413,
+            "max_json_bytes",
+            str(MiB),
+        )
         assert body["limits"] == {"json_bytes": MiB}
 
 
@@ -212,9 +238,11 @@ def _consistent(server: Server, c: httpx.Client) -> set[str]:
 
 
 def test_a_full_disk_is_507_and_leaves_no_orphan(small_disk, tmp_path, frame):
-    server = Server(small_disk / "data", env={"GAITLAB_API_KEYS": KEY_A, "GAITLAB_MIN_FREE_BYTES": "0",
-                                              "GAITLAB_MAX_UPLOAD_BYTES": str(4 * MiB)},
-                    log_dir=tmp_path).start()
+    server = Server(
+        small_disk / "data",
+        env={"GAITLAB_API_KEYS": KEY_A, "GAITLAB_MIN_FREE_BYTES": "0", "GAITLAB_MAX_UPLOAD_BYTES": str(4 * MiB)},
+        log_dir=tmp_path,
+    ).start()
     body = parquet_bytes(simulated_frame(links=3, cycles=60, seed=2), compression="none")  # about 0.9 MB
     try:
         with server.client() as c:
@@ -246,8 +274,9 @@ def test_a_full_disk_is_507_and_leaves_no_orphan(small_disk, tmp_path, frame):
                 handle.write(bytes(shutil.disk_usage(small_disk).free - 3 * MiB))
     finally:
         server.stop()
-    reserved = Server(small_disk / "data", env={"GAITLAB_API_KEYS": KEY_A, "GAITLAB_MIN_FREE_BYTES": str(4 * MiB)},
-                      log_dir=tmp_path).start()
+    reserved = Server(
+        small_disk / "data", env={"GAITLAB_API_KEYS": KEY_A, "GAITLAB_MIN_FREE_BYTES": str(4 * MiB)}, log_dir=tmp_path
+    ).start()
     try:
         with reserved.client() as c:
             problem(c.post("/v1/datasets", content=body, headers=PARQUET), 507)
@@ -286,16 +315,19 @@ def test_a_worker_killed_mid_request_is_503_and_replaced(abuse):
 
 
 def _slow_analysis(c: httpx.Client, dataset_id: str) -> str:
-    r = c.post("/v1/analyses", json={"dataset_id": dataset_id, "cost": "measured",
-                                     "options": {"refits": 200, "bootstrap": 2000}})
+    r = c.post(
+        "/v1/analyses",
+        json={"dataset_id": dataset_id, "cost": "measured", "options": {"refits": 200, "bootstrap": 2000}},
+    )
     assert r.status_code == 202, r.text
     return r.json()["id"]
 
 
 @pytest.fixture(scope="module")
 def two_job_workers(tmp_path_factory):
-    server = Server(tmp_path_factory.mktemp("two") / "data", env={**ABUSE_ENV, "GAITLAB_REQUEST_TIMEOUT_S": "6"},
-                    workers=2)
+    server = Server(
+        tmp_path_factory.mktemp("two") / "data", env={**ABUSE_ENV, "GAITLAB_REQUEST_TIMEOUT_S": "6"}, workers=2
+    )
     yield server.start()
     server.stop()
 
@@ -332,8 +364,12 @@ def test_a_job_whose_worker_dies_twice_fails_with_the_reason(abuse, frame):
         failed = c.get(f"/v1/analyses/{doomed}", headers={"Prefer": "wait=30"}).json()
         assert failed["status"] == "failed" and "each of 2 attempts" in failed["error"]["detail"], failed
         assert not (abuse.data_dir / "recordings" / f"{doomed}.rrd").exists()
-        assert c.post("/v1/analyses", json={"dataset_id": ds, "cost": "identity"},
-                      headers={"Prefer": "wait=50"}).json()["status"] == "done"  # the replacement works
+        assert (
+            c.post("/v1/analyses", json={"dataset_id": ds, "cost": "identity"}, headers={"Prefer": "wait=50"}).json()[
+                "status"
+            ]
+            == "done"
+        )  # the replacement works
 
 
 def test_interactive_requests_never_wait_behind_analyses(abuse, frame):
@@ -368,8 +404,12 @@ def test_one_request_cannot_take_the_servers_memory(tmp_path):
 def _over_the_memory_cap(server: Server, big) -> None:
     jobs_before = {p.pid for p in server.worker_processes("job")}
     with server.client(timeout=120) as c:
-        over = problem(c.post("/v1/datasets", content=big.read_bytes(), headers=PARQUET), 413,
-                       "worker_memory_bytes", str(WORKER_MEMORY))
+        over = problem(
+            c.post("/v1/datasets", content=big.read_bytes(), headers=PARQUET),
+            413,
+            "worker_memory_bytes",
+            str(WORKER_MEMORY),
+        )
         assert over["limits"] == {"memory_bytes": WORKER_MEMORY}
         wait_for(lambda: c.post("/v1/simulations", json={"links": 3, "cycles": 6}).status_code == 201, 60, 1)
     assert {p.pid for p in server.worker_processes("job")} == jobs_before  # the job workers were untouched
@@ -457,5 +497,5 @@ def test_zz_the_log_has_one_line_per_error_and_no_leaks_at_shutdown(abuse):
     abuse.stop()
     log = abuse.log.read_text()
     assert log.count("abuse-check-1") == 1
-    assert "Traceback" not in log, log[log.find("Traceback") - 2000:][:4000]
+    assert "Traceback" not in log, log[log.find("Traceback") - 2000 :][:4000]
     assert "leaked semaphore" not in log and "resource_tracker" not in log

@@ -83,8 +83,9 @@ def test_bad_analysis_requests(keyed_server, recording):
         few = _upload(c, simulated_frame(links=3, cycles=3, seed=4, samples_per_cycle=100))
         failed = _problem(post({"dataset_id": few["id"], "cost": "identity"}), 422, "cycle")
         assert failed["status"] == 422
-        job = c.get(c.post("/v1/analyses", json={"dataset_id": few["id"], "cost": "identity"}).headers["location"],
-                    headers=WAIT).json()
+        job = c.get(
+            c.post("/v1/analyses", json={"dataset_id": few["id"], "cost": "identity"}).headers["location"], headers=WAIT
+        ).json()
         assert job["status"] == "failed" and "cycle" in job["error"]["detail"] and job["error"]["status"] == 422
         _problem(c.get(f"/v1/analyses/{job['id']}/recording"), 409, "failed")
         _problem(c.get("/v1/analyses/an_0000000000000000"), 404)

@@ -72,13 +72,19 @@ def test_key_file_with_digests_and_comments(tmp_path):
         load_keys(Settings(api_keys_file=keys, data_dir=tmp_path))
 
 
-@pytest.mark.parametrize("keys, message", [(None, "refusing to bind 0.0.0.0"), ("secret", "at least 16")],
-                         ids=["no-keys", "short-key"])
+@pytest.mark.parametrize(
+    "keys, message", [(None, "refusing to bind 0.0.0.0"), ("secret", "at least 16")], ids=["no-keys", "short-key"]
+)
 def test_server_refuses_to_start_open_on_a_network_or_with_a_weak_key(tmp_path, keys, message):
     env = {"PATH": "/usr/bin:/bin", "PYTHONPATH": str(ROOT), **({"GAITLAB_API_KEYS": keys} if keys else {})}
-    run = subprocess.run([sys.executable, "-m", "service.server", "--host", "0.0.0.0", "--port", "9",
-                          "--data-dir", str(tmp_path / "d")], env=env, cwd=ROOT, capture_output=True,
-                         text=True, timeout=60)
+    run = subprocess.run(
+        [sys.executable, "-m", "service.server", "--host", "0.0.0.0", "--port", "9", "--data-dir", str(tmp_path / "d")],
+        env=env,
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert run.returncode == 2 and message in run.stderr, run.stderr
 
 

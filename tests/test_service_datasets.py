@@ -72,8 +72,10 @@ def test_listing_pages_and_delete(keyed_server, frame):
 
 def test_simulation_through_the_api(keyed_server):
     with keyed_server.client() as c:
-        r = c.post("/v1/simulations", json={"links": 4, "gait": "pair:0,2", "cycles": 6, "trials": 2,
-                                            "samples_per_cycle": 50, "seed": 5})
+        r = c.post(
+            "/v1/simulations",
+            json={"links": 4, "gait": "pair:0,2", "cycles": 6, "trials": 2, "samples_per_cycle": 50, "seed": 5},
+        )
         assert r.status_code == 201, r.text
         ds = r.json()
         assert ds["dim"] == 3 and ds["trials"] == 2 and ds["rows"] == 2 * (6 * 50 + 1)
@@ -90,11 +92,19 @@ def test_simulation_departures_through_the_api(keyed_server):
     of a joint spring) and out-of-range values are a 422 naming the field."""
     import json
 
-
     departures = {"drag_exponent": 3.0, "lag_cycles": 0.1, "joint_stiffness": 0.2, "noise_correlation_cycles": 0.05}
     with keyed_server.client() as c:
-        r = c.post("/v1/simulations", json={"links": 3, "gait": "circle:1", "cycles": 4, "samples_per_cycle": 50,
-                                            "seed": 2, "departures": departures})
+        r = c.post(
+            "/v1/simulations",
+            json={
+                "links": 3,
+                "gait": "circle:1",
+                "cycles": 4,
+                "samples_per_cycle": 50,
+                "seed": 2,
+                "departures": departures,
+            },
+        )
         assert r.status_code == 201, r.text
         ds = r.json()
         assert ds["simulation"]["departures"] == departures
@@ -121,20 +131,23 @@ def _backwards(frame):
     return bad
 
 
-@pytest.mark.parametrize("make, words", [
-    (lambda f: f.drop(columns=["t"]), ["t"]),
-    (lambda f: f.drop(columns=["r0", "r1", "rdot0", "rdot1"]), ["no shape columns"]),
-    (lambda f: f.drop(columns=["r0"]), ["r0"]),
-    (_nan_frame, ["r1", "x", "non-finite"]),
-    (_backwards, ["t", "strictly increasing"]),
-    (lambda f: f.iloc[:5], ["5 sample"]),
-    (lambda f: f.assign(r0=f["r0"].astype(str)), ["r0", "not numeric"]),
-], ids=["missing-t", "no-shape", "missing-r0", "nan-inf", "t-backwards", "too-few-samples", "text-column"])
+@pytest.mark.parametrize(
+    "make, words",
+    [
+        (lambda f: f.drop(columns=["t"]), ["t"]),
+        (lambda f: f.drop(columns=["r0", "r1", "rdot0", "rdot1"]), ["no shape columns"]),
+        (lambda f: f.drop(columns=["r0"]), ["r0"]),
+        (_nan_frame, ["r1", "x", "non-finite"]),
+        (_backwards, ["t", "strictly increasing"]),
+        (lambda f: f.iloc[:5], ["5 sample"]),
+        (lambda f: f.assign(r0=f["r0"].astype(str)), ["r0", "not numeric"]),
+    ],
+    ids=["missing-t", "no-shape", "missing-r0", "nan-inf", "t-backwards", "too-few-samples", "text-column"],
+)
 def test_invalid_tables_are_422_naming_the_column(keyed_server, frame, make, words):
     with keyed_server.client() as c:
         before = c.get("/v1/datasets?limit=1000").json()["items"]
-        body = assert_problem(c.post("/v1/datasets", content=parquet_bytes(make(frame)), headers=PARQUET),
-                              422, *words)
+        body = assert_problem(c.post("/v1/datasets", content=parquet_bytes(make(frame)), headers=PARQUET), 422, *words)
         assert body["problems"] and all("message" in p for p in body["problems"])
         assert c.get("/v1/datasets?limit=1000").json()["items"] == before
 
@@ -157,9 +170,12 @@ def test_oversized_body_is_413_declared_or_streamed(keyed_server):
         def chunks():  # no Content-Length: the limit is enforced while streaming
             for _ in range(6):
                 yield bytes(2**20)
+
         assert_problem(c.post("/v1/datasets", content=chunks(), headers=PARQUET), 413, "limit")
-        assert_problem(c.post("/v1/simulations", content=b"{" + b" " * 2**21 + b"}",
-                              headers={"Content-Type": "application/json"}), 413)
+        assert_problem(
+            c.post("/v1/simulations", content=b"{" + b" " * 2**21 + b"}", headers={"Content-Type": "application/json"}),
+            413,
+        )
 
 
 def test_decompression_bomb_refused_from_the_footer(keyed_server):
@@ -168,8 +184,9 @@ def test_decompression_bomb_refused_from_the_footer(keyed_server):
     body = parquet_bytes(frame, compression="zstd")
     assert len(body) < 100_000
     with keyed_server.client() as c:
-        problem = assert_problem(c.post("/v1/datasets", content=body, headers=PARQUET), 413, "rows",
-                                 "nothing was decoded")
+        problem = assert_problem(
+            c.post("/v1/datasets", content=body, headers=PARQUET), 413, "rows", "nothing was decoded"
+        )
         assert problem["declared"]["rows"] == rows
         wide = pd.DataFrame({f"c{k}": np.zeros(20) for k in range(100)})
         assert_problem(c.post("/v1/datasets", content=parquet_bytes(wide), headers=PARQUET), 413, "columns")
@@ -179,8 +196,9 @@ def test_request_validation_errors_are_problems_not_500(keyed_server):
     with keyed_server.client() as c:
         assert_problem(c.get("/v1/datasets?limit=0"), 422, "limit")
         assert_problem(c.get("/v1/datasets?cursor=abc"), 422, "cursor")
-        assert_problem(c.post("/v1/simulations", content=b"{nope", headers={"Content-Type": "application/json"}),
-                       422, "JSON")
+        assert_problem(
+            c.post("/v1/simulations", content=b"{nope", headers={"Content-Type": "application/json"}), 422, "JSON"
+        )
         assert_problem(c.post("/v1/simulations", json={"cycles": -1}), 422, "cycles")
         assert_problem(c.get("/v1/nothing-here"), 404, "/v1/nothing-here")
         assert_problem(c.put("/v1/datasets"), 405)

@@ -46,12 +46,16 @@ def test_kill_during_upload_and_during_analysis(crashy):
     def slow_body():
         yield body[: len(body) // 2]
         time.sleep(30)  # the server dies meanwhile
-        yield body[len(body) // 2:]
+        yield body[len(body) // 2 :]
 
     def upload():
         try:
-            httpx.post(crashy.url + "/v1/datasets", content=slow_body(),
-                       headers={**PARQUET, "Authorization": f"Bearer {KEY_A}"}, timeout=60)
+            httpx.post(
+                crashy.url + "/v1/datasets",
+                content=slow_body(),
+                headers={**PARQUET, "Authorization": f"Bearer {KEY_A}"},
+                timeout=60,
+            )
         except httpx.TransportError:
             pass
 

@@ -55,9 +55,21 @@ def test_a_timed_out_job_stops_and_frees_its_worker(tmp_path):
 
     async def work(runner, storage):
         before = await runner.call(tasks.warm)
-        long = storage.add_job("t", "optimization", {"links": 9, "start": "pair:1,6", "iterations": 200,
-                                                      "cycles": 30, "seed": 0, "noise_scale": 1.0,
-                                                      "step": "trust", "cost": "swimmer"}, "op")
+        long = storage.add_job(
+            "t",
+            "optimization",
+            {
+                "links": 9,
+                "start": "pair:1,6",
+                "iterations": 200,
+                "cycles": 30,
+                "seed": 0,
+                "noise_scale": 1.0,
+                "step": "trust",
+                "cost": "swimmer",
+            },
+            "op",
+        )
         short = storage.add_job("t", "analysis", GONE, "an")
         start = time.monotonic()
         runner.submit(long)

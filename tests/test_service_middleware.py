@@ -29,7 +29,9 @@ async def test_request_over_the_time_limit_is_504_problem():
 async def test_declared_json_body_over_the_limit_is_413_before_the_app_runs():
     guard = Guard(slow_app, timeout_s=10, max_json_bytes=1000, loopback_only=False)
     async with httpx.AsyncClient(transport=httpx.ASGITransport(app=guard), base_url="http://x") as c:
-        r = await c.post("/v1/analyses", content=b"{" + b" " * 2000 + b"}", headers={"Content-Type": "application/json"})
+        r = await c.post(
+            "/v1/analyses", content=b"{" + b" " * 2000 + b"}", headers={"Content-Type": "application/json"}
+        )
     assert r.status_code == 413 and "1000 bytes" in r.json()["detail"]
 
 

@@ -38,8 +38,9 @@ def test_ask_tell_session_raises_the_true_efficiency(keyed_server, tmp_path):
             assert np.allclose(command["shapes"], gait.shape(np.asarray(command["phase"])))  # the sampled cycle
             true.append(swimmer.evaluate_cycle(gait.shape(phi)).efficiency)
             frame = simulate(swimmer, gait, cycles=15, seed=40 + k)
-            told = c.post(f"/v1/optimizations/{sid}/trials", content=parquet_bytes(frame), headers=PARQUET,
-                          params={"samples": 64})
+            told = c.post(
+                f"/v1/optimizations/{sid}/trials", content=parquet_bytes(frame), headers=PARQUET, params={"samples": 64}
+            )
             assert told.status_code == 200, told.text
             body = told.json()
             assert body["iteration"] == k and np.isfinite(body["report"]["measured_efficiency"])
@@ -59,14 +60,16 @@ def test_ask_tell_session_raises_the_true_efficiency(keyed_server, tmp_path):
 
 def test_session_bad_input(keyed_server):
     with keyed_server.client() as c:
-        for body, word in (({"links": 3, "start": "pair:0,5"}, "pair:0,5"),
-                           ({"links": 3, "start": "bogus"}, "bogus"),
-                           ({"links": 3, "step": "sideways"}, "step"),
-                           ({"links": 3, "cost": "matrix:/etc/passwd"}, "matrix"),
-                           ({"links": 3, "on_convergence": "stop"}, "on_convergence"),
-                           ({"links": 3, "power_exponent": 1.0}, "power_exponent"),
-                           ({"links": 3, "exploration": {"amplitude": 2.0, "correlation_cycles": 1}}, "amplitude"),
-                           ({"links": 3, "simulate": True, "start": {"parameterization": {}, "params": []}}, "spec")):
+        for body, word in (
+            ({"links": 3, "start": "pair:0,5"}, "pair:0,5"),
+            ({"links": 3, "start": "bogus"}, "bogus"),
+            ({"links": 3, "step": "sideways"}, "step"),
+            ({"links": 3, "cost": "matrix:/etc/passwd"}, "matrix"),
+            ({"links": 3, "on_convergence": "stop"}, "on_convergence"),
+            ({"links": 3, "power_exponent": 1.0}, "power_exponent"),
+            ({"links": 3, "exploration": {"amplitude": 2.0, "correlation_cycles": 1}}, "amplitude"),
+            ({"links": 3, "simulate": True, "start": {"parameterization": {}, "params": []}}, "spec"),
+        ):
             r = c.post("/v1/optimizations", json=body)
             assert r.status_code == 422 and word in r.json()["detail"], r.text
         sid = c.post("/v1/optimizations", json={"links": 3, "start": "pair:0,1"}).json()["id"]
@@ -82,8 +85,16 @@ def test_session_loop_settings_reach_the_optimizer(keyed_server):
 
     exploration = {"amplitude": 0.05, "correlation_cycles": 1.0}
     with keyed_server.client() as c:
-        r = c.post("/v1/optimizations", json={"links": 3, "start": "pair:0,1", "exploration": exploration,
-                                              "convergence_patience": 2, "on_convergence": "explore"})
+        r = c.post(
+            "/v1/optimizations",
+            json={
+                "links": 3,
+                "start": "pair:0,1",
+                "exploration": exploration,
+                "convergence_patience": 2,
+                "on_convergence": "explore",
+            },
+        )
         assert r.status_code == 201, r.text
         command = c.get(f"/v1/optimizations/{r.json()['id']}/next", params={"samples": 64}).json()
     assert command["exploration"] == {**exploration, "seed": 0}
@@ -95,8 +106,10 @@ def test_session_loop_settings_reach_the_optimizer(keyed_server):
 @pytest.mark.slow
 def test_simulated_run_as_a_job(keyed_server):
     with keyed_server.client() as c:
-        r = c.post("/v1/optimizations", json={"links": 3, "start": "pair:0,1", "simulate": True, "iterations": 2,
-                                              "cycles": 12, "seed": 3})
+        r = c.post(
+            "/v1/optimizations",
+            json={"links": 3, "start": "pair:0,1", "simulate": True, "iterations": 2, "cycles": 12, "seed": 3},
+        )
         assert r.status_code == 202, r.text
         location = r.headers["location"]
         run = c.get(location, headers={"Prefer": "wait=60"}).json()

@@ -190,11 +190,11 @@ def test_tracking_noise_is_white_on_positions_and_drops_recorded_velocities():
     meta = noisy.attrs["gaitlab"]
     assert meta["shape_noise"] == 0.03 and meta["pose_noise"] == [0.003, 0.002, 0.02]
     assert not any(c.startswith(("rdot", "xi_")) for c in noisy.columns)  # a tracker records positions only
-    np.testing.assert_array_equal(noisy["power"], clean["power"])         # same process path, power sensor
+    np.testing.assert_array_equal(noisy["power"], clean["power"])  # same process path, power sensor
     errors = {c: (noisy[c] - clean[c]).to_numpy() for c in ("r0", "r1", "x", "y", "theta")}
     n = len(noisy)
     for c, sd in (("r0", 0.03), ("r1", 0.03), ("x", 0.003), ("y", 0.002), ("theta", 0.02)):
-        assert abs(errors[c].std() / sd - 1) < 4 / np.sqrt(2 * n)            # standard deviation as asked
+        assert abs(errors[c].std() / sd - 1) < 4 / np.sqrt(2 * n)  # standard deviation as asked
         assert abs(np.corrcoef(errors[c][1:], errors[c][:-1])[0, 1]) < 4 / np.sqrt(n)  # white
     assert abs(np.corrcoef(errors["r0"], errors["r1"])[0, 1]) < 4 / np.sqrt(n)
     assert "xi_x" in clean and clean.attrs["gaitlab"]["shape_noise"] == 0.0

@@ -25,22 +25,31 @@ def test_mahalanobis_distance_closed_form_and_paper_step():
 
 
 # ------------------------------------------------------------------ the trust rule on made-up numbers
-LAST = {"measured_efficiency": 0.10, "measured_se": 0.001, "model_efficiency": 0.10, "predicted_next": 0.12,
-        "Z": 9.0, "radius": 10.0}  # promised gain 0.02; noise allowance 2 hypot(0.001, 0.001) = 0.00283
+LAST = {
+    "measured_efficiency": 0.10,
+    "measured_se": 0.001,
+    "model_efficiency": 0.10,
+    "predicted_next": 0.12,
+    "Z": 9.0,
+    "radius": 10.0,
+}  # promised gain 0.02; noise allowance 2 hypot(0.001, 0.001) = 0.00283
 
 
-@pytest.mark.parametrize("measured, last, radius, expected", [
-    (0.12, LAST, 10.0, ("confirmed", 20.0)),                  # gain 0.02 >= 0.75 * 0.02 - 0.00283
-    (0.12, {**LAST, "Z": 4.0}, 10.0, ("kept", 10.0)),         # agreed, but the step used < half the radius
-    (0.105, LAST, 10.0, ("kept", 10.0)),                      # 0.00217 <= gain 0.005 < 0.01217
-    (0.101, LAST, 10.0, ("short", 5.0)),                      # gain 0.001 < 0.25 * 0.02 - 0.00283
-    (0.098, LAST, 10.0, ("short", 5.0)),                      # a loss within the noise is short, not worse
-    (0.09, LAST, 10.0, ("worse", 2.5)),                       # gain -0.01 < -0.00283
-    (0.09, LAST, 2.0, ("worse", 1.0)),                        # floor: radius_bounds[0]
-    (0.12, LAST, 150.0, ("confirmed", 200.0)),                # ceiling: radius_bounds[1]
-    (0.12, None, 10.0, ("first", 10.0)),                      # no step to judge yet
-    (0.12, {**LAST, "predicted_next": None}, 10.0, ("first", 10.0)),
-])
+@pytest.mark.parametrize(
+    "measured, last, radius, expected",
+    [
+        (0.12, LAST, 10.0, ("confirmed", 20.0)),  # gain 0.02 >= 0.75 * 0.02 - 0.00283
+        (0.12, {**LAST, "Z": 4.0}, 10.0, ("kept", 10.0)),  # agreed, but the step used < half the radius
+        (0.105, LAST, 10.0, ("kept", 10.0)),  # 0.00217 <= gain 0.005 < 0.01217
+        (0.101, LAST, 10.0, ("short", 5.0)),  # gain 0.001 < 0.25 * 0.02 - 0.00283
+        (0.098, LAST, 10.0, ("short", 5.0)),  # a loss within the noise is short, not worse
+        (0.09, LAST, 10.0, ("worse", 2.5)),  # gain -0.01 < -0.00283
+        (0.09, LAST, 2.0, ("worse", 1.0)),  # floor: radius_bounds[0]
+        (0.12, LAST, 150.0, ("confirmed", 200.0)),  # ceiling: radius_bounds[1]
+        (0.12, None, 10.0, ("first", 10.0)),  # no step to judge yet
+        (0.12, {**LAST, "predicted_next": None}, 10.0, ("first", 10.0)),
+    ],
+)
 def test_trust_radius_follows_the_measured_gain(measured, last, radius, expected):
     verdict, new = steps.TrustRegionStep().update_radius(radius, last, measured, 0.001)
     assert (verdict, new) == (expected[0], pytest.approx(expected[1]))
@@ -71,8 +80,9 @@ def test_trust_step_accepts_an_uphill_step_inside_the_radius():
 
     assert step.report["direction"] == "gradient" and step.report["trust"] == "first" and step.radius == 2.0
     assert 0 < step.z <= 2.0 * 1.05
-    assert float(steps.mahalanobis_distance(context.parameterization, context.params, step.params,
-                                            context.covariance)) == pytest.approx(step.z)
+    assert float(
+        steps.mahalanobis_distance(context.parameterization, context.params, step.params, context.covariance)
+    ) == pytest.approx(step.z)
     assert float(efficiency(field, context.parameterization, step.params)) > context.evaluation.efficiency
 
 
@@ -103,5 +113,6 @@ def test_the_inner_ascent_does_not_hide_a_bug_in_the_field():
     phi = np.linspace(0.0, 2 * np.pi, 256, endpoint=False)
     c_inv = np.broadcast_to(np.eye(2) / 0.04, (256, 2, 2))
     with pytest.raises(ValueError, match="broadcast"):
-        steps.trust_region_ascent(Broken(Swimmer(3)), context.parameterization, context.params, c_inv, phi, 2.0,
-                                  context.params)
+        steps.trust_region_ascent(
+            Broken(Swimmer(3)), context.parameterization, context.params, c_inv, phi, 2.0, context.params
+        )

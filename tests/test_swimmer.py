@@ -18,7 +18,9 @@ def reference_links_world(links, total_length, frame, r, g):
     phi = np.concatenate([[0.0], np.cumsum(r)])
     centres = [np.zeros(2)]
     for i in range(1, links):
-        step = 0.5 * L * (np.array([np.cos(phi[i - 1]), np.sin(phi[i - 1])]) + np.array([np.cos(phi[i]), np.sin(phi[i])]))
+        step = (
+            0.5 * L * (np.array([np.cos(phi[i - 1]), np.sin(phi[i - 1])]) + np.array([np.cos(phi[i]), np.sin(phi[i])]))
+        )
         centres.append(centres[-1] + step)
     centres = np.array(centres)
     if frame == "com":
@@ -69,7 +71,9 @@ def test_defaults():
 
 
 # ---------------------------------------------------------------- physics
-@pytest.mark.parametrize("links,frame", [(3, "com"), (3, "middle"), (4, "tail"), (5, "head"), (9, "com"), (9, "middle")])
+@pytest.mark.parametrize(
+    "links,frame", [(3, "com"), (3, "middle"), (4, "tail"), (5, "head"), (9, "com"), (9, "middle")]
+)
 def test_zero_net_force_and_torque_and_power(links, frame):
     sw = Swimmer(links, drag_ratio=2.0, frame=frame)
     for _ in range(3):

@@ -410,10 +410,16 @@ def test_trials_are_never_differentiated_across():
     t = np.arange(2 * n) * 0.05  # continuous clock; a jump in every signal between the trials
     jump = np.where(np.arange(2 * n) < n, 0.0, 50.0)
     w = 0.8
-    df = pd.DataFrame({
-        "t": t, "r0": np.sin(t) + jump, "x": 0.3 * t + jump, "y": -jump,
-        "theta": (w * t + jump + np.pi) % (2 * np.pi) - np.pi, "trial": np.repeat([3, 4], n),
-    })
+    df = pd.DataFrame(
+        {
+            "t": t,
+            "r0": np.sin(t) + jump,
+            "x": 0.3 * t + jump,
+            "y": -jump,
+            "theta": (w * t + jump + np.pi) % (2 * np.pi) - np.pi,
+            "trial": np.repeat([3, 4], n),
+        }
+    )
     table = validate(df)
     assert np.allclose(table.shape_velocities()[:, 0], np.cos(t), atol=1e-3)  # across trials: error ~ 50 / (9 dt)
     c, s = np.cos(w * t + jump), np.sin(w * t + jump)
@@ -423,7 +429,7 @@ def test_trials_are_never_differentiated_across():
     with pytest.raises(ValueError, match="read-only"):
         table.shape_velocities()[0, 0] = 1.0
     # interleaved rows of two trials are grouped by trial, not by position
-    shuffled = df.iloc[np.r_[0:60, n:n + 60, 60:n, n + 60:2 * n]].reset_index(drop=True)
+    shuffled = df.iloc[np.r_[0:60, n : n + 60, 60:n, n + 60 : 2 * n]].reset_index(drop=True)
     rdot = validate(shuffled).shape_velocities()[:, 0]
     assert np.allclose(rdot, np.cos(shuffled["t"]), atol=1e-3)
 

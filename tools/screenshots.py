@@ -54,8 +54,11 @@ def _display() -> Iterator[dict[str, str]]:
     number = 90
     while Path(f"/tmp/.X11-unix/X{number}").exists() or Path(f"/tmp/.X{number}-lock").exists():
         number += 1
-    server = subprocess.Popen(["Xvfb", f":{number}", "-screen", "0", "1920x1080x24", "-nolisten", "tcp"],
-                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    server = subprocess.Popen(
+        ["Xvfb", f":{number}", "-screen", "0", "1920x1080x24", "-nolisten", "tcp"],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     try:
         time.sleep(2)
         yield dict(os.environ, DISPLAY=f":{number}")
@@ -97,8 +100,20 @@ def shoot(rrd: Path, out: Path, name: str, next_tabs: list[str], env: dict[str, 
     binary = Path(rerun_cli.__file__).parent / "rerun"
     env = dict(env, HOME=str(home), XDG_RUNTIME_DIR=str(home), WGPU_BACKEND=env.get("WGPU_BACKEND", "vulkan"))
     viewer_proc = subprocess.Popen(
-        [str(binary), "--bind", "127.0.0.1", "--port", str(port), "--window-size", f"{WINDOW[0]}x{WINDOW[1]}",
-         str(rrd)], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        [
+            str(binary),
+            "--bind",
+            "127.0.0.1",
+            "--port",
+            str(port),
+            "--window-size",
+            f"{WINDOW[0]}x{WINDOW[1]}",
+            str(rrd),
+        ],
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     written: list[Path] = []
     try:
         if shutil.which("xdotool"):  # the pointer at the screen centre would hover a plot and draw a tooltip
@@ -131,8 +146,11 @@ def shoot(rrd: Path, out: Path, name: str, next_tabs: list[str], env: dict[str, 
             tab, _, timeline = spec.partition("@")
             if tab not in names:
                 raise RuntimeError(f"{rrd.name} has no tab {tab!r} (tabs: {names})")
-            viewer.set_blueprint({root: {"ContainerBlueprint": {"active_tab": tabs[names.index(tab)]}}},
-                                 store_id=info.store_id, mode="partial")
+            viewer.set_blueprint(
+                {root: {"ContainerBlueprint": {"active_tab": tabs[names.index(tab)]}}},
+                store_id=info.store_id,
+                mode="partial",
+            )
             if timeline:  # plots keep the previous timeline's y range for a few frames: move the cursor twice
                 viewer.set_time(timeline, sequence=0, play_state="paused")
                 time.sleep(3)

@@ -31,17 +31,31 @@ def accuracy_gait(links: int):
     return Gait(*serpenoid(links - 1, 0.6, 1.0))
 
 
-def accuracy_experiment(links: Sequence[int] = (3, 9), noise_levels: Sequence[float] = (0.5, 1.0, 2.0, 4.0),
-                        trials: int = 5, cycles: int = 30, seed: int = 0, samples_per_cycle: int = 200) -> dict:
+def accuracy_experiment(
+    links: Sequence[int] = (3, 9),
+    noise_levels: Sequence[float] = (0.5, 1.0, 2.0, 4.0),
+    trials: int = 5,
+    cycles: int = 30,
+    seed: int = 0,
+    samples_per_cycle: int = 200,
+) -> dict:
     """Model accuracy against noise (sec. 6.3, fig. 5): per link count and noise multiplier of eta, `trials`
     independent runs; each fits a LocalModel on one simulated trial and measures the RMS error of the x body
     velocity against the ground truth (eq. 15) on a second, held-out trial, for the data-driven (eq. 12),
     analytic (eq. 16) and template (eq. 17) predictions. Returns {"links": {"3": {"noise": [...], "rms":
     {"data_driven": [...], "analytic": [...], "template": [...]}, "rms_std": {...}, "failures": [...]}}, ...}."""
     kinds = ("data_driven", "analytic", "template")
-    out: dict = {"links": {}, "settings": {"trials": int(trials), "cycles": int(cycles), "seed": int(seed),
-                                           "samples_per_cycle": int(samples_per_cycle), "component": "x",
-                                           "truth": "eq. 15 on a held-out trial"}}
+    out: dict = {
+        "links": {},
+        "settings": {
+            "trials": int(trials),
+            "cycles": int(cycles),
+            "seed": int(seed),
+            "samples_per_cycle": int(samples_per_cycle),
+            "component": "x",
+            "truth": "eq. 15 on a held-out trial",
+        },
+    }
     for n_links in links:
         swimmer, gait = Swimmer(int(n_links)), accuracy_gait(int(n_links))
         rms: dict[str, list[float]] = {k: [] for k in kinds}
@@ -52,8 +66,15 @@ def accuracy_experiment(links: Sequence[int] = (3, 9), noise_levels: Sequence[fl
             failures: list[str] = []
             for trial in range(int(trials)):
                 run_seed = int(np.random.SeedSequence([int(seed), int(n_links), i_noise, trial]).generate_state(1)[0])
-                df = simulate(swimmer, gait, cycles, seed=run_seed, noise_scale=float(noise), trials=2,
-                              samples_per_cycle=samples_per_cycle)
+                df = simulate(
+                    swimmer,
+                    gait,
+                    cycles,
+                    seed=run_seed,
+                    noise_scale=float(noise),
+                    trials=2,
+                    samples_per_cycle=samples_per_cycle,
+                )
                 train, test = validate(df, df.attrs.get("gaitlab")).trials()
                 try:
                     model = LocalModel(cost="swimmer").fit(train)
@@ -68,6 +89,10 @@ def accuracy_experiment(links: Sequence[int] = (3, 9), noise_levels: Sequence[fl
                 rms[k].append(float(table[:, j].mean()) if table.size else float("nan"))
                 rms_std[k].append(float(table[:, j].std()) if table.size else float("nan"))
             all_failures.append(failures)
-        out["links"][str(n_links)] = {"noise": [float(v) for v in noise_levels], "rms": rms, "rms_std": rms_std,
-                                      "failures": all_failures}
+        out["links"][str(n_links)] = {
+            "noise": [float(v) for v in noise_levels],
+            "rms": rms,
+            "rms_std": rms_std,
+            "failures": all_failures,
+        }
     return out

@@ -78,8 +78,9 @@ class TrialEvaluator:
         return efficiency
 
 
-def cma_es(evaluate: Callable[[NDArray], float], p0: NDArray, budget: int, seed: int,
-           sigma0: float = 0.2) -> list[NDArray]:
+def cma_es(
+    evaluate: Callable[[NDArray], float], p0: NDArray, budget: int, seed: int, sigma0: float = 0.2
+) -> list[NDArray]:
     """CMA-ES maximizing measured efficiency; returns its recommendation (the distribution mean) after each
     trial. The population is small (4-8, chosen to use the whole budget: 30 trials -> 6 x 5 generations;
     the package's default for 264 parameters, 20, would allow only one and a half generations). Trials left
@@ -159,4 +160,3 @@ def run_baseline(
         "final": {"params": after[-1].tolist()},
         "trials": evaluate.trials,
     }
-

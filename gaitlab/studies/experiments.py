@@ -76,8 +76,9 @@ def study_specs(name: str, runs: int | None = None, iterations: int | None = Non
     elif name == "initial-gaits":
         pairs = [(i, j) for i in range(8) for j in range(i + 1, 8)]
         specs = [
-            RunSpec(name, f"pair:{i},{j}#{rep}", 9, f"pair:{i},{j}", iterations or 30, PAPER_CYCLES,
-                    seed + 100 * k + rep)
+            RunSpec(
+                name, f"pair:{i},{j}#{rep}", 9, f"pair:{i},{j}", iterations or 30, PAPER_CYCLES, seed + 100 * k + rep
+            )
             for k, (i, j) in enumerate(pairs)
             for rep in range(3)
         ]
@@ -96,8 +97,16 @@ def study_specs(name: str, runs: int | None = None, iterations: int | None = Non
             for method in ("gaitlab", *METHODS)
             for rep in range(4)
         ] + [  # gaitlab without the known cost model: it fits the metric from the measured power, as the baselines
-            RunSpec(name, f"gaitlab-measured#{rep}", links, start, iterations or 30, PAPER_CYCLES, seed + rep,
-                    cost="measured")
+            RunSpec(
+                name,
+                f"gaitlab-measured#{rep}",
+                links,
+                start,
+                iterations or 30,
+                PAPER_CYCLES,
+                seed + rep,
+                cost="measured",
+            )
             for rep in range(4)
         ]
     else:
@@ -163,7 +172,13 @@ def _optimize(spec: RunSpec, on_trial: Callable[..., None]) -> dict[str, Any]:
     from gaitlab.studies.baselines import run_baseline
 
     return run_baseline(
-        spec.method, spec.links, spec.start, spec.iterations, spec.cycles, spec.seed, spec.noise_scale,
+        spec.method,
+        spec.links,
+        spec.start,
+        spec.iterations,
+        spec.cycles,
+        spec.seed,
+        spec.noise_scale,
         on_trial=on_trial,
     )
 
@@ -208,8 +223,9 @@ def make_executor(spec: str = "local") -> Iterator[Executor]:
         try:
             from distributed import Client
         except ImportError as exc:
-            raise InputError("a dask:// executor needs the 'distributed' extra: "
-                             "pip install 'gaitlab[distributed]'") from exc
+            raise InputError(
+                "a dask:// executor needs the 'distributed' extra: pip install 'gaitlab[distributed]'"
+            ) from exc
         address = "tcp://" + spec[len("dask://") :]
         with Client(address, timeout="10s") as client:
             yield client.get_executor()
@@ -320,8 +336,13 @@ def _ceiling(links: int, start: str) -> dict[str, Any]:
     from gaitlab.studies.simulated import cached_true_optimum
 
     params, efficiency = cached_true_optimum(links, start)
-    return {"links": links, "start": start, "efficiency": efficiency, "cot": cost_of_transport(efficiency),
-            "params": params.tolist()}
+    return {
+        "links": links,
+        "start": start,
+        "efficiency": efficiency,
+        "cot": cost_of_transport(efficiency),
+        "params": params.tolist(),
+    }
 
 
 def true_optima(specs: list[RunSpec], out_dir: str | os.PathLike[str], executor: str = "local") -> dict[str, Any]:

@@ -25,8 +25,14 @@ from gaitlab.swimmer import Swimmer
 _OPTIMA: dict = {}
 
 
-def cached_true_optimum(links: int, start: str, direction: str = "x", samples: int = NOISE_FREE_SAMPLES,
-                        departures: Departures | None = None, negative_work: Any = "none") -> tuple[NDArray, float]:
+def cached_true_optimum(
+    links: int,
+    start: str,
+    direction: str = "x",
+    samples: int = NOISE_FREE_SAMPLES,
+    departures: Departures | None = None,
+    negative_work: Any = "none",
+) -> tuple[NDArray, float]:
     """true_optimum for a link count and start spec, computed once per process. With ``departures`` (a
     modified body, gaitlab.bodies) it is the modified body's optimum under its own cost (``negative_work``
     rule), the better of the searches from the ideal swimmer's optimum and from the start."""
@@ -70,9 +76,16 @@ class SimulatedOptimization:
 
     def to_dict(self) -> dict:
         """The result JSON (the keys the CLI writes and the service returns)."""
-        return {"parameterization": self.parameterization, "settings": self.settings,
-                "history": [dict(h) for h in self.history], "final": self.final, "proposal": self.proposal,
-                "best_measured": self.best_measured, "converged": self.converged, "optimum": self.optimum}
+        return {
+            "parameterization": self.parameterization,
+            "settings": self.settings,
+            "history": [dict(h) for h in self.history],
+            "final": self.final,
+            "proposal": self.proposal,
+            "best_measured": self.best_measured,
+            "converged": self.converged,
+            "optimum": self.optimum,
+        }
 
 
 def run_simulated_optimization(
@@ -123,8 +136,9 @@ def run_simulated_optimization(
         options = dict(settings.pop("model_options", None) or {})
         if negative_work != "none":  # the measured cost counts negative power as the truth does
             options.setdefault("negative_work", negative_work)
-        opt = GaitOptimizer(parameterization, p0, step=step, cost=cost, samples=samples, model_options=options,
-                            **settings)
+        opt = GaitOptimizer(
+            parameterization, p0, step=step, cost=cost, samples=samples, model_options=options, **settings
+        )
     phi = cycle_phases(samples)
 
     def truth(p: NDArray) -> tuple[float, float, list]:
@@ -133,8 +147,15 @@ def run_simulated_optimization(
 
     for i in range(opt.iteration, iterations):
         gait = opt.ask()
-        frame = simulate(swimmer, gait, cycles, seed=trial_seed(seed, i), noise_scale=noise_scale,
-                         samples_per_cycle=samples_per_cycle, departures=departures)
+        frame = simulate(
+            swimmer,
+            gait,
+            cycles,
+            seed=trial_seed(seed, i),
+            noise_scale=noise_scale,
+            samples_per_cycle=samples_per_cycle,
+            departures=departures,
+        )
         report = opt.tell(frame).to_dict()
         gamma, s, disp = truth(np.asarray(report["params"]))
         report.update(true_efficiency=gamma, cost=s, displacement=disp, cot=cost_of_transport(gamma))
@@ -148,8 +169,12 @@ def run_simulated_optimization(
     final = None
     if best is not None:
         best_gamma = truth(np.asarray(best.params))[0]
-        final = {**best.to_dict(), "true_efficiency": best_gamma, "cot": cost_of_transport(best_gamma),
-                 "rule": opt.final()["rule"]}
+        final = {
+            **best.to_dict(),
+            "true_efficiency": best_gamma,
+            "cot": cost_of_transport(best_gamma),
+            "rule": opt.final()["rule"],
+        }
     commanded = [h["true_efficiency"] for h in opt.history[:iterations]]
     ceiling = None
     if optimum:
@@ -157,9 +182,19 @@ def run_simulated_optimization(
         ceiling = {"params": params.tolist(), "efficiency": value, "cot": cost_of_transport(value)}
     return SimulatedOptimization(
         parameterization=parameterization.to_dict(),
-        settings={"links": links, "start": start, "iterations": iterations, "cycles": cycles, "seed": seed,
-                  "noise_scale": noise_scale, "step": opt.step.name, "cost": opt.cost, "samples": samples,
-                  "departures": departures.to_dict(), "negative_work": negative_work},
+        settings={
+            "links": links,
+            "start": start,
+            "iterations": iterations,
+            "cycles": cycles,
+            "seed": seed,
+            "noise_scale": noise_scale,
+            "step": opt.step.name,
+            "cost": opt.cost,
+            "samples": samples,
+            "departures": departures.to_dict(),
+            "negative_work": negative_work,
+        },
         history=[dict(h) for h in opt.history[:iterations]],
         final=final,
         proposal={"params": opt.params.tolist(), "true_efficiency": gamma, "cot": cost_of_transport(gamma)},

@@ -18,10 +18,20 @@ router = APIRouter(prefix="/analyses", tags=["analyses"])
 
 def resource(job: dict[str, Any]) -> dict[str, Any]:
     params = job["params"]
-    out = {"id": job["id"], "status": job["status"], "dataset_id": params["dataset_id"], "cost": params["cost"],
-           "direction": params["direction"], "options": params.get("options", {}), "created": job["created"],
-           "started": job["started"], "finished": job["finished"], "attempts": job["attempts"],
-           "notes": job["notes"], "links": {"self": f"/v1/analyses/{job['id']}"}}
+    out = {
+        "id": job["id"],
+        "status": job["status"],
+        "dataset_id": params["dataset_id"],
+        "cost": params["cost"],
+        "direction": params["direction"],
+        "options": params.get("options", {}),
+        "created": job["created"],
+        "started": job["started"],
+        "finished": job["finished"],
+        "attempts": job["attempts"],
+        "notes": job["notes"],
+        "links": {"self": f"/v1/analyses/{job['id']}"},
+    }
     if job["status"] == "done":
         out["result"] = job["result"]
         out["links"]["recording"] = f"/v1/analyses/{job['id']}/recording"
@@ -30,23 +40,42 @@ def resource(job: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
-@router.post("", status_code=202, summary="Queue an analysis (send 'Prefer: wait=N' to wait up to N s)",
-             responses={200: {"description": "finished within the requested wait"}, **RESPONSES})
-async def create_analysis(body: AnalysisRequest, request: Request, response: Response, tenant: Tenant,
-                          storage: Store, runner: Runner, settings: Config) -> dict[str, Any]:
+@router.post(
+    "",
+    status_code=202,
+    summary="Queue an analysis (send 'Prefer: wait=N' to wait up to N s)",
+    responses={200: {"description": "finished within the requested wait"}, **RESPONSES},
+)
+async def create_analysis(
+    body: AnalysisRequest,
+    request: Request,
+    response: Response,
+    tenant: Tenant,
+    storage: Store,
+    runner: Runner,
+    settings: Config,
+) -> dict[str, Any]:
     dataset = await run_in_threadpool(storage.get_dataset, tenant, body.dataset_id)
     if dataset is None:
         raise not_found("dataset", body.dataset_id)
     if not dataset["has_pose"]:
-        raise Problem(422, f"dataset {body.dataset_id} is shape-only (no x, y, theta pose columns): a connection "
-                           "fit needs the body's motion; phase and cycle analysis alone do not need it",
-                      title="Shape-only table", columns=["x", "y", "theta"])
+        raise Problem(
+            422,
+            f"dataset {body.dataset_id} is shape-only (no x, y, theta pose columns): a connection "
+            "fit needs the body's motion; phase and cycle analysis alone do not need it",
+            title="Shape-only table",
+            columns=["x", "y", "theta"],
+        )
     cost = body.cost.model_dump() if isinstance(body.cost, MatrixCostSpec) else body.cost
     validation.cost(cost, dataset["dim"], has_power=dataset["has_power"])
     validation.bounded("body.options.refits", body.options.refits, settings.max_refits)
     validation.bounded("body.options.bootstrap", body.options.bootstrap, settings.max_bootstrap)
-    params = {"dataset_id": body.dataset_id, "cost": cost, "direction": body.direction,
-              "options": body.options.model_dump(exclude_none=True)}
+    params = {
+        "dataset_id": body.dataset_id,
+        "cost": cost,
+        "direction": body.direction,
+        "options": body.options.model_dump(exclude_none=True),
+    }
     job_id = await run_in_threadpool(storage.add_job, tenant, "analysis", params, "an")
     runner.submit(job_id)
     location = f"/v1/analyses/{job_id}"
@@ -64,15 +93,28 @@ async def create_analysis(body: AnalysisRequest, request: Request, response: Res
 
 
 @router.get("", summary="List analyses (paged)", responses=RESPONSES)
-def list_analyses(request: Request, tenant: Tenant, storage: Store, settings: Config,
-                  limit: Limit = None, cursor: Cursor = None) -> dict[str, Any]:
-    return page(request, lambda after, n: storage.list_jobs(tenant, "analysis", after, n), cursor,
-                limit or settings.page_size, resource)
+def list_analyses(
+    request: Request, tenant: Tenant, storage: Store, settings: Config, limit: Limit = None, cursor: Cursor = None
+) -> dict[str, Any]:
+    return page(
+        request,
+        lambda after, n: storage.list_jobs(tenant, "analysis", after, n),
+        cursor,
+        limit or settings.page_size,
+        resource,
+    )
 
 
 @router.get("/{analysis_id}", summary="Status and, when done, the result", responses=RESPONSES)
-async def get_analysis(analysis_id: str, request: Request, response: Response, tenant: Tenant, storage: Store,
-                       runner: Runner, settings: Config) -> dict[str, Any]:
+async def get_analysis(
+    analysis_id: str,
+    request: Request,
+    response: Response,
+    tenant: Tenant,
+    storage: Store,
+    runner: Runner,
+    settings: Config,
+) -> dict[str, Any]:
     job = await run_in_threadpool(storage.get_job, analysis_id, tenant, "analysis")
     if job is None:
         raise not_found("analysis", analysis_id)

@@ -17,10 +17,14 @@ async def healthz() -> dict[str, str]:
     return {"status": "ok"}
 
 
-@router.get("/readyz", summary="Ready as soon as a job can be queued and run: storage answers and the job runner "
-            "is up (its workers may still be starting: 'workers': 'starting')",
-            responses={503: {"description": "not ready: 'waiting_for' says for what",
-                             "content": {"application/problem+json": {}}}})
+@router.get(
+    "/readyz",
+    summary="Ready as soon as a job can be queued and run: storage answers and the job runner "
+    "is up (its workers may still be starting: 'workers': 'starting')",
+    responses={
+        503: {"description": "not ready: 'waiting_for' says for what", "content": {"application/problem+json": {}}}
+    },
+)
 async def readyz(storage: Store, runner: Runner) -> dict[str, Any]:
     waiting_for = []
     try:
@@ -29,6 +33,7 @@ async def readyz(storage: Store, runner: Runner) -> dict[str, Any]:
         waiting_for.append(f"storage unavailable: {exc}")
     waiting_for += runner.waiting_for()
     if waiting_for:
-        raise Problem(503, "not ready: " + "; ".join(waiting_for), waiting_for=waiting_for,
-                      headers={"Retry-After": "1"})
+        raise Problem(
+            503, "not ready: " + "; ".join(waiting_for), waiting_for=waiting_for, headers={"Retry-After": "1"}
+        )
     return {"status": "ready", "workers": "starting" if runner.warming else "started"}

@@ -23,9 +23,16 @@ Samples = Annotated[int, Query(ge=8, le=10_000, description="phases at which to 
 
 def _resource(session: dict[str, Any], job: dict[str, Any] | None) -> dict[str, Any]:
     sid = session["id"]
-    out = {"id": sid, "mode": "simulated" if session["job_id"] else "ask_tell", "config": session["config"],
-           "created": session["created"], "updated": session["updated"], "iterations": len(session["history"]),
-           "history": session["history"], "links": {"self": f"/v1/optimizations/{sid}"}}
+    out = {
+        "id": sid,
+        "mode": "simulated" if session["job_id"] else "ask_tell",
+        "config": session["config"],
+        "created": session["created"],
+        "updated": session["updated"],
+        "iterations": len(session["history"]),
+        "history": session["history"],
+        "links": {"self": f"/v1/optimizations/{sid}"},
+    }
     if job is None:
         out["status"] = "open"
         out["links"].update(next=f"/v1/optimizations/{sid}/next", trials=f"/v1/optimizations/{sid}/trials")
@@ -64,25 +71,35 @@ def _open_session(storage: Storage, tenant: str, config: dict[str, Any]) -> str:
 def _queue_run(storage: Storage, tenant: str, config: dict[str, Any]) -> tuple[str, str]:
     """A simulated run: the same checks as a session, then the job and its session."""
     validation.optimizer(config)
-    params = {k: config[k] for k in ("links", "start", "iterations", "cycles", "seed", "noise_scale", "cost",
-                                     "settings")}
+    params = {
+        k: config[k] for k in ("links", "start", "iterations", "cycles", "seed", "noise_scale", "cost", "settings")
+    }
     job_id = storage.add_job(tenant, "optimization", params, "oj")
     return storage.add_session(tenant, config, None, job_id=job_id), job_id
 
 
-@router.post("", status_code=201, summary="Open an ask/tell session, or (simulate: true) run the loop as a job",
-             responses={202: {"description": "simulated run queued"}, **RESPONSES})
-async def create_optimization(body: OptimizationRequest, response: Response, tenant: Tenant, storage: Store,
-                              runner: Runner, settings: Config) -> dict[str, Any]:
+@router.post(
+    "",
+    status_code=201,
+    summary="Open an ask/tell session, or (simulate: true) run the loop as a job",
+    responses={202: {"description": "simulated run queued"}, **RESPONSES},
+)
+async def create_optimization(
+    body: OptimizationRequest, response: Response, tenant: Tenant, storage: Store, runner: Runner, settings: Config
+) -> dict[str, Any]:
     config = {**body.model_dump(), "settings": body.optimizer_settings()}
     if config["cost"] is None:
         config["cost"] = DEFAULTS.simulated_cost if body.simulate else DEFAULTS.cost
     if body.simulate:
         if not isinstance(body.start, str) or body.parameterization is not None or body.direction != "x":
-            raise validation.invalid("body.start", "a simulated run starts from a gait spec string (pair:I,J, "
-                                     "circle:A or serpenoid:A,WAVES) with the default parameterization, direction x")
-        validation.bounded("body.iterations x body.cycles", body.iterations * body.cycles,
-                           settings.max_optimization_cycles)
+            raise validation.invalid(
+                "body.start",
+                "a simulated run starts from a gait spec string (pair:I,J, "
+                "circle:A or serpenoid:A,WAVES) with the default parameterization, direction x",
+            )
+        validation.bounded(
+            "body.iterations x body.cycles", body.iterations * body.cycles, settings.max_optimization_cycles
+        )
         session_id, job_id = await run_in_threadpool(_queue_run, storage, tenant, config)
         runner.submit(job_id)
         response.status_code = 202
@@ -93,17 +110,26 @@ async def create_optimization(body: OptimizationRequest, response: Response, ten
 
 
 @router.get("", summary="List optimization sessions (paged)", responses=RESPONSES)
-def list_optimizations(request: Request, tenant: Tenant, storage: Store, settings: Config,
-                       limit: Limit = None, cursor: Cursor = None) -> dict[str, Any]:
-    return page(request, lambda after, n: storage.list_sessions(tenant, after, n), cursor,
-                limit or settings.page_size,
-                lambda s: _resource(s, storage.get_job(s["job_id"]) if s["job_id"] else None))
+def list_optimizations(
+    request: Request, tenant: Tenant, storage: Store, settings: Config, limit: Limit = None, cursor: Cursor = None
+) -> dict[str, Any]:
+    return page(
+        request,
+        lambda after, n: storage.list_sessions(tenant, after, n),
+        cursor,
+        limit or settings.page_size,
+        lambda s: _resource(s, storage.get_job(s["job_id"]) if s["job_id"] else None),
+    )
 
 
-@router.get("/{session_id}", summary="The session: configuration, status and history ('Prefer: wait=N' waits "
-            "for a simulated run)", responses=RESPONSES)
-async def get_optimization(session_id: str, request: Request, tenant: Tenant, storage: Store, runner: Runner,
-                           settings: Config) -> dict[str, Any]:
+@router.get(
+    "/{session_id}",
+    summary="The session: configuration, status and history ('Prefer: wait=N' waits for a simulated run)",
+    responses=RESPONSES,
+)
+async def get_optimization(
+    session_id: str, request: Request, tenant: Tenant, storage: Store, runner: Runner, settings: Config
+) -> dict[str, Any]:
     session, job = await run_in_threadpool(_session, storage, tenant, session_id)
     wait = prefer_wait(request, settings)
     if job is not None and wait > 0 and job["status"] in ("queued", "running"):
@@ -112,34 +138,50 @@ async def get_optimization(session_id: str, request: Request, tenant: Tenant, st
     return _resource(session, job)
 
 
-@router.get("/{session_id}/next", summary="The gait to command next: parameters and one sampled cycle",
-            responses=RESPONSES)
-async def next_gait(session_id: str, tenant: Tenant, storage: Store, runner: Runner,
-                    samples: Samples = 100) -> dict[str, Any]:
+@router.get(
+    "/{session_id}/next", summary="The gait to command next: parameters and one sampled cycle", responses=RESPONSES
+)
+async def next_gait(
+    session_id: str, tenant: Tenant, storage: Store, runner: Runner, samples: Samples = 100
+) -> dict[str, Any]:
     session, job = await run_in_threadpool(_session, storage, tenant, session_id)
     if job is not None:
         raise Problem(409, "a simulated run has no next gait to command; see its history")
-    return {"iteration": len(session["history"]),
-            **_unwrap(await runner.call(tasks.optimizer_next, session["state"], samples))}
+    return {
+        "iteration": len(session["history"]),
+        **_unwrap(await runner.call(tasks.optimizer_next, session["state"], samples)),
+    }
 
 
-@router.post("/{session_id}/trials", summary="Report an executed trial (Parquet): fit, gradient, step, next gait",
-             responses={409: {"description": "the session moved on meanwhile"}, **RESPONSES},
-             openapi_extra=PARQUET_BODY)
-async def post_trial(session_id: str, request: Request, tenant: Tenant, storage: Store, runner: Runner,
-                     settings: Config, samples: Samples = 100) -> dict[str, Any]:
+@router.post(
+    "/{session_id}/trials",
+    summary="Report an executed trial (Parquet): fit, gradient, step, next gait",
+    responses={409: {"description": "the session moved on meanwhile"}, **RESPONSES},
+    openapi_extra=PARQUET_BODY,
+)
+async def post_trial(
+    session_id: str,
+    request: Request,
+    tenant: Tenant,
+    storage: Store,
+    runner: Runner,
+    settings: Config,
+    samples: Samples = 100,
+) -> dict[str, Any]:
     session, job = await run_in_threadpool(_session, storage, tenant, session_id)
     if job is not None:
         raise Problem(409, "a simulated run takes no trials")
     iteration = len(session["history"])
     dataset = await store_upload(request, tenant, f"{session_id} trial {iteration}", storage, runner, settings)
-    outcome = await runner.call(tasks.optimizer_tell, session["state"], str(storage.dataset_path(dataset["id"])),
-                                samples)
+    outcome = await runner.call(
+        tasks.optimizer_tell, session["state"], str(storage.dataset_path(dataset["id"])), samples
+    )
     if "error" in outcome:  # the trial stays stored as a dataset; the session does not move
         raise from_worker(outcome["error"], dataset_id=dataset["id"])
     told = outcome["result"]
     entry = {"iteration": iteration, "dataset_id": dataset["id"], **told["report"]}
     if not await run_in_threadpool(storage.update_session, session_id, session["version"], told["state"], entry):
-        raise Problem(409, "another trial was reported to this session meanwhile; GET next and retry",
-                      dataset_id=dataset["id"])
+        raise Problem(
+            409, "another trial was reported to this session meanwhile; GET next and retry", dataset_id=dataset["id"]
+        )
     return {"iteration": iteration, "dataset_id": dataset["id"], "report": told["report"], "next": told["next"]}

@@ -15,8 +15,11 @@ from ..problems import RESPONSES, Problem, from_worker, not_found
 from ..storage import Storage
 
 router = APIRouter(tags=["recordings"])
-RRD: dict[int | str, dict[str, Any]] = {200: {"content": {"application/octet-stream": {}}, "description": "an .rrd for the Rerun viewer"},
-       409: {"description": "not finished yet"}, **RESPONSES}
+RRD: dict[int | str, dict[str, Any]] = {
+    200: {"content": {"application/octet-stream": {}}, "description": "an .rrd for the Rerun viewer"},
+    409: {"description": "not finished yet"},
+    **RESPONSES,
+}
 RRD_TYPE = "application/octet-stream"
 
 
@@ -31,17 +34,23 @@ def _job_file(storage: Storage, job: dict[str, Any] | None, kind: str, ident: st
     return stream_file(handle, RRD_TYPE, f"{ident}.rrd")
 
 
-@router.get("/analyses/{analysis_id}/recording", summary="The analysis as an .rrd",
-            response_class=StreamingResponse, responses=RRD)
+@router.get(
+    "/analyses/{analysis_id}/recording",
+    summary="The analysis as an .rrd",
+    response_class=StreamingResponse,
+    responses=RRD,
+)
 def analysis_recording(analysis_id: str, tenant: Tenant, storage: Store) -> StreamingResponse:
     return _job_file(storage, storage.get_job(analysis_id, tenant, "analysis"), "analysis", analysis_id)
 
 
-@router.get("/optimizations/{session_id}/recording",
-            summary="An optimization as an .rrd: a simulated run once done, an ask/tell session's trials so far",
-            response_class=StreamingResponse, responses=RRD)
-async def optimization_recording(session_id: str, tenant: Tenant, storage: Store,
-                                 runner: Runner) -> StreamingResponse:
+@router.get(
+    "/optimizations/{session_id}/recording",
+    summary="An optimization as an .rrd: a simulated run once done, an ask/tell session's trials so far",
+    response_class=StreamingResponse,
+    responses=RRD,
+)
+async def optimization_recording(session_id: str, tenant: Tenant, storage: Store, runner: Runner) -> StreamingResponse:
     session = await run_in_threadpool(storage.get_session, tenant, session_id)
     if session is None:
         raise not_found("optimization", session_id)
@@ -59,8 +68,12 @@ async def optimization_recording(session_id: str, tenant: Tenant, storage: Store
     return stream_file(handle, RRD_TYPE, f"{session_id}.rrd")
 
 
-@router.get("/datasets/{dataset_id}/recording", summary="A dataset as an .rrd (made on first request)",
-            response_class=StreamingResponse, responses=RRD)
+@router.get(
+    "/datasets/{dataset_id}/recording",
+    summary="A dataset as an .rrd (made on first request)",
+    response_class=StreamingResponse,
+    responses=RRD,
+)
 async def dataset_recording(dataset_id: str, tenant: Tenant, storage: Store, runner: Runner) -> StreamingResponse:
     if await run_in_threadpool(storage.get_dataset, tenant, dataset_id) is None:
         raise not_found("dataset", dataset_id)

@@ -21,13 +21,14 @@ def _store(storage: Storage, tenant: str, temp, name: str, summary: dict[str, An
     return storage.add_dataset(tenant, temp, name, file_sha256(temp), summary)
 
 
-@router.post("", status_code=201, summary="Simulate a noisy swimmer trial set; returns the stored dataset",
-             responses=RESPONSES)
-async def create_simulation(body: SimulationRequest, response: Response, tenant: Tenant, storage: Store,
-                            runner: Runner, settings: Config) -> dict[str, Any]:
+@router.post(
+    "", status_code=201, summary="Simulate a noisy swimmer trial set; returns the stored dataset", responses=RESPONSES
+)
+async def create_simulation(
+    body: SimulationRequest, response: Response, tenant: Tenant, storage: Store, runner: Runner, settings: Config
+) -> dict[str, Any]:
     samples = body.cycles * body.trials * body.samples_per_cycle
-    validation.bounded("body.cycles x body.trials x body.samples_per_cycle", samples,
-                       settings.max_simulated_samples)
+    validation.bounded("body.cycles x body.trials x body.samples_per_cycle", samples, settings.max_simulated_samples)
     validation.gait(body.gait, body.links - 1, "body.gait")
     params = body.model_dump(exclude={"name"})
     temp = storage.temp_path(".parquet")
@@ -36,8 +37,9 @@ async def create_simulation(body: SimulationRequest, response: Response, tenant:
         outcome = await runner.call(tasks.simulate_table, params, str(temp))
         if "error" in outcome:
             raise from_worker(outcome["error"])
-        dataset = await run_in_threadpool(_store, storage, tenant, temp, body.name,
-                                          {**outcome["result"], "simulation": params})
+        dataset = await run_in_threadpool(
+            _store, storage, tenant, temp, body.name, {**outcome["result"], "simulation": params}
+        )
     finally:
         temp.unlink(missing_ok=True)
     response.headers["Location"] = f"/v1/datasets/{dataset['id']}"

@@ -63,8 +63,9 @@ def test_recommendations_move_only_after_whole_generations_and_pairs():
 
 def test_run_baseline_history_starts_at_the_start_gait_and_counts_trials():
     stamps = []
-    result = run_baseline("cma", 3, "pair:0,1", iterations=8, cycles=6, seed=2, on_trial=lambda: stamps.append(1),
-                          sigma0=0.05)
+    result = run_baseline(
+        "cma", 3, "pair:0,1", iterations=8, cycles=6, seed=2, on_trial=lambda: stamps.append(1), sigma0=0.05
+    )
     _, p0 = parse_gait_spec("pair:0,1", 2)
     assert np.allclose(result["history"][0]["params"], p0)  # entry k: recommended after k trials
     assert len(result["history"]) == 8 and result["trials"] == len(stamps) == 8

@@ -53,8 +53,19 @@ def test_dask_cluster_matches_local_executor(tmp_path):
 def test_killed_study_resumes_only_missing_runs(tmp_path):
     out = tmp_path / "study"
     cmd = [
-        sys.executable, "-m", "gaitlab.cli", "experiment", "three-link",
-        "--runs", "4", "--iterations", "2", "--executor", "local:1", "-o", str(out),
+        sys.executable,
+        "-m",
+        "gaitlab.cli",
+        "experiment",
+        "three-link",
+        "--runs",
+        "4",
+        "--iterations",
+        "2",
+        "--executor",
+        "local:1",
+        "-o",
+        str(out),
     ]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
     log = out / "runs.jsonl"

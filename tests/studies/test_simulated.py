@@ -21,8 +21,17 @@ def three():
 @pytest.mark.slow
 def test_optimizer_state_round_trips_and_resumes(tmp_path):
     state = tmp_path / "state.json"
-    kw = {"links": 3, "start": "pair:0,1", "iterations": 4, "cycles": 10, "seed": 5, "noise_scale": 1.0,
-          "step": "trust", "cost": "swimmer", "optimum": False}
+    kw = {
+        "links": 3,
+        "start": "pair:0,1",
+        "iterations": 4,
+        "cycles": 10,
+        "seed": 5,
+        "noise_scale": 1.0,
+        "step": "trust",
+        "cost": "swimmer",
+        "optimum": False,
+    }
     whole = run_simulated_optimization(**kw)
 
     class Kill(Exception):
@@ -45,17 +54,26 @@ def test_optimizer_state_round_trips_and_resumes(tmp_path):
 
 @pytest.mark.slow
 def test_three_link_optimization_reaches_the_ceiling(three):
-    result = run_simulated_optimization(3, "pair:0,1", iterations=6, cycles=30, seed=0, cost="swimmer",
-                                        step="trust").to_dict()
+    result = run_simulated_optimization(
+        3, "pair:0,1", iterations=6, cycles=30, seed=0, cost="swimmer", step="trust"
+    ).to_dict()
     history = result["history"]
-    assert len(history) == 6 and set(history[0]) >= {"iteration", "params", "true_efficiency",
-                                                      "measured_efficiency", "predicted_efficiency", "cot",
-                                                      "step", "Z"}
+    assert len(history) == 6 and set(history[0]) >= {
+        "iteration",
+        "params",
+        "true_efficiency",
+        "measured_efficiency",
+        "predicted_efficiency",
+        "cot",
+        "step",
+        "Z",
+    }
     par, _ = gaits.parse_gait_spec("pair:0,1", 2)
     # true_efficiency is the noise-free evaluation of the commanded gait
     p5 = np.array(history[5]["params"])
-    assert history[5]["true_efficiency"] == pytest.approx(float(three.evaluate_cycle(
-        par.shapes(p5, cycle_phases(NOISE_FREE_SAMPLES))).efficiency))
+    assert history[5]["true_efficiency"] == pytest.approx(
+        float(three.evaluate_cycle(par.shapes(p5, cycle_phases(NOISE_FREE_SAMPLES))).efficiency)
+    )
     assert result["final"]["true_efficiency"] >= 0.9 * result["optimum"]["efficiency"]
     assert result["optimum"]["efficiency"] > 0.1
 
@@ -66,8 +84,9 @@ def test_simulated_loop_on_a_modified_body_is_judged_by_that_body():
     from gaitlab.bodies import Body, Departures
 
     dep = Departures(drag_exponent=3.0, lag_cycles=0.1)
-    result = run_simulated_optimization(3, "pair:0,1", iterations=2, cycles=6, seed=1, cost="swimmer",
-                                        optimum=False, samples=64, departures=dep).to_dict()
+    result = run_simulated_optimization(
+        3, "pair:0,1", iterations=2, cycles=6, seed=1, cost="swimmer", optimum=False, samples=64, departures=dep
+    ).to_dict()
     assert result["settings"]["departures"] == dep.to_dict()
     par = gaits.parameterization_from_dict(result["parameterization"])
     body, phi = Body(Swimmer(3), dep), cycle_phases(64)
