@@ -169,3 +169,14 @@ def keyed_server(tmp_path_factory):
         ).start()
         atexit.register(_shared["server"].stop)
     return _shared["server"]
+
+
+def wait_for(predicate, timeout: float = 60.0, step: float = 0.05):
+    """Poll ``predicate`` every ``step`` seconds until it returns something truthy (returned), or fail."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        value = predicate()
+        if value:
+            return value
+        time.sleep(step)
+    raise AssertionError("condition not reached")

@@ -27,6 +27,7 @@ from tests.service_fixtures import (
     peak_rss,
     reset_peak_rss,
     simulated_frame,
+    wait_for,
 )
 
 PROBLEM = "application/problem+json"
@@ -71,16 +72,6 @@ def counts(c: httpx.Client) -> tuple[int, int, int]:
     return tuple(
         len(c.get(f"/v1/{kind}?limit=1000").json()["items"]) for kind in ("datasets", "analyses", "optimizations")
     )
-
-
-def wait_for(predicate, timeout: float = 60.0, step: float = 0.05):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        value = predicate()
-        if value:
-            return value
-        time.sleep(step)
-    raise AssertionError("condition not reached")
 
 
 # -- 1. refused at the door -------------------------------------------------------------------------------

@@ -15,7 +15,7 @@ import pytest
 from service.jobs import JobRunner
 from service.settings import Settings
 from service.storage import Storage
-from tests.service_fixtures import KEY_A, PARQUET, Server, parquet_bytes, simulated_frame
+from tests.service_fixtures import KEY_A, PARQUET, Server, parquet_bytes, simulated_frame, wait_for
 
 
 @pytest.fixture(scope="module")
@@ -23,16 +23,6 @@ def crashy(tmp_path_factory):
     server = Server(tmp_path_factory.mktemp("crash") / "data", env={"GAITLAB_API_KEYS": KEY_A}, workers=1)
     yield server.start()
     server.stop()
-
-
-def _wait_for(predicate, timeout: float = 30.0, step: float = 0.05):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        value = predicate()
-        if value:
-            return value
-        time.sleep(step)
-    raise AssertionError("condition not reached")
 
 
 def test_kill_during_upload_and_during_analysis(crashy):
@@ -61,9 +51,9 @@ def test_kill_during_upload_and_during_analysis(crashy):
 
     uploader = threading.Thread(target=upload, daemon=True)
     uploader.start()
-    _wait_for(lambda: any(p.stat().st_size > 0 for p in tmp.iterdir()))  # half a table on disk
+    wait_for(lambda: any(p.stat().st_size > 0 for p in tmp.iterdir()), timeout=30)  # half a table on disk
     with crashy.client() as c:
-        _wait_for(lambda: c.get(f"/v1/analyses/{queued}").json()["status"] == "running")
+        wait_for(lambda: c.get(f"/v1/analyses/{queued}").json()["status"] == "running", timeout=30)
     workers = psutil.Process(crashy.proc.pid).children(recursive=True)
     assert workers
     os.kill(crashy.proc.pid, signal.SIGKILL)  # the server process only: its workers must not outlive it
