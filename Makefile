@@ -24,7 +24,7 @@ test: $(STAMP)
 test-fast: $(STAMP)
 	$(BIN)/python -m pytest -q -m "not slow"
 
-# style: ruff's checks and formatting (run by .ci/run before the tests); lint: style and mypy
+# style: ruff's checks and formatting; lint: style and mypy (run by .ci/run before the tests)
 style: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .

@@ -143,7 +143,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
         "efficiency": efficiency,
         "cot": _json_cost_of_transport(efficiency),
     }
-    if body is not swimmer:
+    if isinstance(body, Body):
         payload["body"] = body.to_dict()
 
     def human(p: dict[str, Any]) -> str:

@@ -97,12 +97,10 @@ class FittedLocalModel(Protocol):
     def coefficients(self, phi: NDArray) -> Any: ...
 
 
-@runtime_checkable
-class MotionField(Protocol):
-    """Per-segment body motion and cost metric along a sampled cycle (gaitlab.efficiency.SwimmerField,
-    ModelField). ``steps`` gives xi_k (K, 3) and, with ``derivatives``, d xi / d r_mid (K, 3, d) and
-    d xi / d dr (K, 3, d); ``metric`` gives M (K, d, d) and dM (K, d, d, d). ``offset`` is the model phase
-    minus the gait phase (0 for a true model)."""
+class SegmentMotion(Protocol):
+    """What every motion field gives along a sampled cycle: ``steps`` gives the segments' body motion xi_k
+    (K, 3) and, with ``derivatives``, d xi / d r_mid (K, 3, d) and d xi / d dr (K, 3, d); ``offset`` is the
+    model phase minus the gait phase (0 for a true model)."""
 
     @property
     def dim(self) -> int: ...
@@ -114,4 +112,29 @@ class MotionField(Protocol):
         self, r_mid: NDArray, dr: NDArray, phi_mid: NDArray, dphi: NDArray, derivatives: bool = True
     ) -> tuple[NDArray, NDArray | None, NDArray | None]: ...
 
+
+@runtime_checkable
+class MetricField(SegmentMotion, Protocol):
+    """A motion field whose segments are independent and whose cost is a metric (gaitlab.efficiency.SwimmerField,
+    ModelField): ``metric`` gives M (K, d, d) and dM (K, d, d, d) at the segments' midpoints."""
+
     def metric(self, r_mid: NDArray, phi_mid: NDArray, derivatives: bool = True) -> tuple[NDArray, NDArray | None]: ...
+
+
+@runtime_checkable
+class CycleCostField(SegmentMotion, Protocol):
+    """A motion field whose segments depend on each other (gaitlab.efficiency.BodyField: a body whose velocity
+    lags its shape, or whose cost is not a metric): the steps are mixed along the cycle by the linear ``mix``
+    (K, 3) -> (K, 3) (``mix_adjoint`` its adjoint, for the gradient), and ``cycle_cost`` gives the whole
+    cycle's cost (...) and, with ``derivatives``, d cost / d r_mid and d cost / d dr (..., K, d)."""
+
+    def mix(self, xi: NDArray) -> NDArray: ...
+
+    def mix_adjoint(self, weights: NDArray) -> NDArray: ...
+
+    def cycle_cost(
+        self, r_mid: NDArray, dr: NDArray, phi_mid: NDArray, dphi: NDArray, derivatives: bool = True
+    ) -> tuple[NDArray, NDArray | None, NDArray | None]: ...
+
+
+MotionField = MetricField | CycleCostField  # what the efficiency and its gradient are evaluated on

@@ -15,8 +15,11 @@ rules), the ``gaitlab`` command and the REST service, so the three agree.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Literal
 
 from gaitlab.constants import NOISE_FREE_SAMPLES, STEP_THRESHOLD, STEP_TOLERANCE
+
+OnConvergence = Literal["hold", "explore"]  # what a converged loop does (gaitlab.optimize.GaitOptimizer)
 
 
 @dataclass(frozen=True)
@@ -38,7 +41,7 @@ class OptimizerDefaults:
     best_z: float = 1.0  # best so far: the gait whose efficiency's lower bound m - best_z * se is largest
     convergence_patience: int = 3  # trials at the radius floor without a significant gain before converged
     convergence_z: float = 2.0  # a gain is significant beyond convergence_z combined standard errors
-    on_convergence: str = "hold"  # "hold": command the best gait from then on; "explore": keep stepping
+    on_convergence: OnConvergence = "hold"  # "hold": command the best gait from then on; "explore": keep stepping
     exploration: dict[str, float] | None = None  # ask()'s designed exploration: {"amplitude", "correlation_cycles"}
 
 

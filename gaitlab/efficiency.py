@@ -16,7 +16,7 @@ one vectorized evaluation.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -24,11 +24,23 @@ from scipy import optimize as sp_optimize
 
 from gaitlab import se2
 from gaitlab.constants import DIRECTIONS, NOISE_FREE_SAMPLES, TWO_PI, direction_index
-from gaitlab.contracts import CostMetric, FittedLocalModel, GaitFamily, MotionField, Parameterization, TrueModel
+from gaitlab.contracts import (
+    CostMetric,
+    CycleCostField,
+    FittedLocalModel,
+    GaitFamily,
+    MetricField,
+    MotionField,
+    Parameterization,
+    TrueModel,
+)
 from gaitlab.errors import InputError, NoMotionError
 from gaitlab.phase import cycle_starts
 from gaitlab.power import recovered_fraction
 from gaitlab.table import TrajectoryTable
+
+if TYPE_CHECKING:
+    from gaitlab.bodies import Body
 
 
 def _direction_row(g_net: NDArray, direction: str) -> NDArray:
@@ -155,7 +167,7 @@ def _field(
     ModelField, BodyField) is used as it is (its caches kept)."""
     from gaitlab.bodies import Body
 
-    if isinstance(model_or_swimmer, (MotionField, BodyField)):
+    if isinstance(model_or_swimmer, (MetricField, CycleCostField)):
         return model_or_swimmer
     if isinstance(model_or_swimmer, Body):
         return BodyField(model_or_swimmer)
@@ -192,8 +204,8 @@ def cycle_efficiency(
     index = direction_index(direction)
     r_mid, dr, phi_mid, dphi = _segments(shapes, phi)
     xi = field.steps(r_mid, dr, phi_mid, dphi, derivatives=False)[0]
-    g_net = se2.path_product(field.mix(xi) if hasattr(field, "mix") else xi)
-    if hasattr(field, "cycle_cost"):
+    g_net = se2.path_product(field.mix(xi) if isinstance(field, CycleCostField) else xi)
+    if isinstance(field, CycleCostField):
         cost = field.cycle_cost(r_mid, dr, phi_mid, dphi, derivatives=False)[0]
     else:
         M = field.metric(r_mid, phi_mid, derivatives=False)[0]
@@ -215,18 +227,18 @@ def cycle_gradient(
     r_mid, dr, phi_mid, dphi = _segments(shapes, phi)
     xi, dxi_dr, dxi_ddr = field.steps(r_mid, dr, phi_mid, dphi, derivatives=True)
     assert dxi_dr is not None and dxi_ddr is not None  # derivatives=True gives them (MotionField)
-    mixed = hasattr(field, "mix")  # a segment's motion depends on the others' (a lagging body)
-    moved = field.mix(xi) if mixed else xi
+    # a lagging body: a segment's motion depends on the others'
+    moved = field.mix(xi) if isinstance(field, CycleCostField) else xi
     partial = se2.cumulative_product(moved)
     g_net = partial[-1]
     carry = se2.adjoint(se2.compose(se2.inverse(g_net), partial)) @ se2.right_jacobian(moved)  # (K, 3, 3)
     dg_dxi = _direction_row(g_net, direction) @ carry  # (K, 3)
-    if mixed:
+    if isinstance(field, CycleCostField):
         dg_dxi = field.mix_adjoint(dg_dxi)
     dg_drmid = np.einsum("ka,kaj->kj", dg_dxi, dxi_dr)
     dg_ddr = np.einsum("ka,kaj->kj", dg_dxi, dxi_ddr)
 
-    if hasattr(field, "cycle_cost"):  # a body's own cost (non-quadratic or signed power)
+    if isinstance(field, CycleCostField):  # a body's own cost (non-quadratic or signed power)
         cost, ds_drmid, ds_ddr = field.cycle_cost(r_mid, dr, phi_mid, dphi, derivatives=True)
     else:
         M, dM = field.metric(r_mid, phi_mid, derivatives=True)
@@ -247,7 +259,7 @@ def cycle_gradient(
     grad = np.zeros_like(shapes)
     grad[:-1] += 0.5 * dgam_drmid - dgam_ddr
     grad[1:] += 0.5 * dgam_drmid + dgam_ddr
-    return gamma, g_net, cost, grad
+    return float(gamma), g_net, float(cost), grad
 
 
 @dataclass(frozen=True)
@@ -268,6 +280,25 @@ class GaitEvaluation:
     phase_offset: float
 
 
+def _evaluation(
+    model_or_swimmer: Model,
+    parameterization: GaitFamily,
+    p: ArrayLike,
+    samples: int,
+    phase_offset: float | None,
+    batched: bool,
+) -> tuple[NDArray, MotionField, NDArray]:
+    """What efficiency and efficiency_and_gradient start from: the gait p as floats ((n_params,), or with
+    ``batched`` (..., n_params)), the motion field (a fitted model's phase aligned to the first gait unless
+    ``phase_offset`` is given) and the closed phases."""
+    p = np.asarray(p, dtype=float)
+    n = parameterization.n_params
+    if p.shape[-1:] != (n,) or (p.ndim != 1 and not batched):
+        raise InputError(f"p must have shape ({'..., ' if batched else ''}{n},); got {p.shape}")
+    field = _field(model_or_swimmer, phase_offset, parameterization, p.reshape(-1, n)[0])
+    return p, field, cycle_phases(samples)
+
+
 def efficiency_and_gradient(
     model_or_swimmer: Model,
     parameterization: GaitFamily,
@@ -281,11 +312,7 @@ def efficiency_and_gradient(
     For a model the gait's phase is matched to the model's phase (``align_phase``) unless
     ``phase_offset`` (model phase minus gait phase) is given.
     """
-    p = np.asarray(p, dtype=float)
-    if p.shape != (parameterization.n_params,):
-        raise InputError(f"p must have shape ({parameterization.n_params},); got {p.shape}")
-    field = _field(model_or_swimmer, phase_offset, parameterization, p)
-    phi = cycle_phases(samples)
+    p, field, phi = _evaluation(model_or_swimmer, parameterization, p, samples, phase_offset, batched=False)
     shapes = parameterization.shapes(p, phi)
     gamma, g_net, cost, grad = cycle_gradient(field, shapes, phi, direction)
     jac = parameterization.jacobian(p, phi)  # (K+1, d, n)
@@ -304,9 +331,7 @@ def efficiency(
     phase_offset: float | None = None,
 ) -> NDArray:
     """Efficiency of gaits p (..., n_params) in one batched evaluation (no gradient)."""
-    p = np.asarray(p, dtype=float)
-    field = _field(model_or_swimmer, phase_offset, parameterization, p.reshape(-1, p.shape[-1])[0])
-    phi = cycle_phases(samples)
+    p, field, phi = _evaluation(model_or_swimmer, parameterization, p, samples, phase_offset, batched=True)
     return cycle_efficiency(field, parameterization.shapes(p, phi), phi, direction)[0]
 
 
@@ -347,7 +372,7 @@ def align_phase(model: FittedLocalModel, parameterization: GaitFamily, p: ArrayL
 
 # ------------------------------------------------------------------------------------- true-model optimum
 def true_optimum(
-    swimmer: TrueModel,
+    swimmer: TrueModel | Body,
     parameterization: Parameterization,
     p0: ArrayLike,
     direction: str = "x",
@@ -358,7 +383,9 @@ def true_optimum(
     exact gradient) from p0; ``swimmer`` may also be a modified body (gaitlab.bodies.Body), whose own
     motion and cost are used. Returns (params, efficiency)."""
     p0 = np.asarray(p0, dtype=float)
-    field = BodyField(swimmer) if hasattr(swimmer, "cycle_cost") else SwimmerField(swimmer)
+    from gaitlab.bodies import Body
+
+    field: MotionField = BodyField(swimmer) if isinstance(swimmer, Body) else SwimmerField(swimmer)
     phi = cycle_phases(samples)
 
     def objective(p: NDArray) -> tuple[float, NDArray]:
@@ -428,14 +455,14 @@ def measured_cycles(
     phase = np.asarray(phase, dtype=float)
     if phase.shape != (table.n_rows,):
         raise InputError(f"phase must have one value per row ({table.n_rows}); got shape {phase.shape}")
-    if not table.has_pose:
-        raise InputError("the table has no pose columns (x, y, theta): displacement cannot be measured")
     poses, t = table.poses(), table.times()
+    if poses is None:
+        raise InputError("the table has no pose columns (x, y, theta): displacement cannot be measured")
     exponent = 2.0
     if source == "power" or (source == "auto" and table.has_power):
-        if not table.has_power:
-            raise InputError("source 'power': the table has no power column")
         power = table.power()
+        if power is None:
+            raise InputError("source 'power': the table has no power column")
         exponent = float(getattr(cost, "exponent", 2.0))
     elif cost is not None:
         rdot = table.shape_velocities()

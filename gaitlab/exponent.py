@@ -44,17 +44,13 @@ EXPONENT_GRID = tuple(np.round(np.arange(1.5, 4.51, 0.125), 6))  # candidate k (
 
 def check_exponent(value: Any, name: str = "power_exponent") -> float:
     """A power exponent k: a finite number in [1.25, 6]."""
-    if (
-        isinstance(value, bool)
-        or not isinstance(value, numbers.Real)
-        or not np.isfinite(value)
-        or not 1.25 <= value <= 6.0
-    ):
+    k = float(value) if isinstance(value, numbers.Real) and not isinstance(value, bool) else np.nan
+    if not np.isfinite(k) or not 1.25 <= k <= 6.0:
         raise InputError(
             f"{name} must be a number in [1.25, 6] (the power's degree in the shape velocity; "
             f"2 = viscous, 3 = quadratic drag); got {value!r}"
         )
-    return float(value)
+    return k
 
 
 def homogeneous_features(delta: NDArray, r_dot: NDArray) -> NDArray:

@@ -84,6 +84,7 @@ def converged(
         return False
     for i in range(len(history) - patience, len(history)):
         before = best_so_far(history[:i], z_best)
+        assert before is not None, "history[:i] holds at least one trial (i >= 1)"
         h = history[i]
         if h["measured_efficiency"] - before.efficiency >= z_gain * np.hypot(h["measured_se"], before.standard_error):
             return False

@@ -214,18 +214,17 @@ class SeparateRidgeMetricRegression(MetricRegression):
         self.backfit = backfit
 
     def fit(self, phase, r, r_dot, power, cycle, groups=None, units=None) -> SeparateRidgeMetricRegression:
-        settings = dict(
-            phase_bins=self.phase_bins,
-            window=self.window,
-            smoothing_order=self.smoothing_order,
-            ridge=self.ridge,
-            diagnostics=self.diagnostics,
-            exact_replicates=self.exact_replicates,
-        )
         power = np.asarray(power, dtype=float)
         dm_part = np.zeros_like(power)
         for _ in range(1 + max(int(self.backfit), 0)):
-            base = _NoDMRegression(**settings).fit_target(phase, r, r_dot, power - dm_part, cycle, groups, units)
+            base = _NoDMRegression(
+                phase_bins=self.phase_bins,
+                window=self.window,
+                smoothing_order=self.smoothing_order,
+                ridge=self.ridge,
+                diagnostics=self.diagnostics,
+                exact_replicates=self.exact_replicates,
+            ).fit_target(phase, r, r_dot, power - dm_part, cycle, groups, units)
             m_part = base.predict_target(phase, r, r_dot)
             dm = _DMRegression(
                 diagnostics=self.diagnostics,

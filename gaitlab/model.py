@@ -8,6 +8,7 @@ arbitrary offset from a commanded gait's phase (gaitlab.efficiency.align_phase f
 from __future__ import annotations
 
 import copy
+import numbers
 import warnings as python_warnings
 from collections import namedtuple
 from collections.abc import Sequence
@@ -34,6 +35,13 @@ SNR_WARNING = 3.0
 ANALYTIC_GRID = 512  # cycle phases at which the analytic Taylor model (eq. 16) is evaluated exactly
 
 ModelEvaluation = namedtuple("ModelEvaluation", "displacement cost efficiency")
+
+
+def _power(table: TrajectoryTable) -> np.ndarray:
+    """The table's power column; an InputError if it has none (a measured cost needs one)."""
+    if (power := table.power()) is None:
+        raise InputError("LocalModel.fit: cost 'measured' needs a power column in every table")
+    return power
 
 
 def _tables(table: Any) -> list[TrajectoryTable]:
@@ -178,7 +186,7 @@ class LocalModel:
                 var = np.mean(
                     [tracking_noise_variance(t, ph, self.cycle_) for t, ph in zip(tables, phases, strict=True)], axis=0
                 )
-            elif not (np.isscalar(self.shape_noise) and float(self.shape_noise) >= 0):
+            elif not (isinstance(self.shape_noise, numbers.Real) and float(self.shape_noise) >= 0):
                 raise InputError(
                     f"shape_noise: a standard deviation >= 0 in rad or 'estimate', got {self.shape_noise!r}"
                 )
@@ -190,7 +198,7 @@ class LocalModel:
         self.connection_.fit(phase, r, r_dot, xi, self.cycle_, units=self.cycle_units_, noise=noise)
         self.metric_ = None
         if measured:
-            power = np.concatenate([drawn_power(t.power(), self.negative_work, t.sample_durations()) for t in tables])
+            power = np.concatenate([drawn_power(_power(t), self.negative_work, t.sample_durations()) for t in tables])
             exponent_fit = None
             if self.power_exponent is None:
                 exponent_fit = PowerExponent().fit(phase, r, r_dot, power, self.cycle_)
@@ -200,7 +208,7 @@ class LocalModel:
             power = np.sign(power) * np.abs(power) ** (2.0 / k)  # the metric's target: a quadratic form
             self.metric_ = copy.deepcopy(self.metric) if self.metric is not None else SeparateRidgeMetricRegression()
             self.metric_.fit(phase, r, r_dot, power, self.cycle_, units=self.cycle_units_)
-            self.cost_ = PowerLawCost(self.metric_, k, exponent_fit)
+            self.cost_: CostModel = PowerLawCost(self.metric_, k, exponent_fit)
         else:
             self.cost_ = cost
         self.phase_ = phase
@@ -250,6 +258,8 @@ class LocalModel:
         }
         if self.metric_ is not None:
             met = self.metric_
+            if (snr := met.signal_to_noise_) is None:  # no held-out R^2, conditioning or signal/noise either
+                raise InputError("LocalModel: the metric regression must be fitted with diagnostics=True")
             p_pred = met.predict(phase, r, r_dot)
             q["metric_r2_insample"] = float(1 - np.sum((p_pred - power) ** 2) / np.sum((power - power.mean()) ** 2))
             q["metric_r2_heldout"] = float(met.fit_.heldout_r2[0])
@@ -262,14 +272,16 @@ class LocalModel:
                 "max_conditioning": float(met.conditioning_.max()),
                 "signal_to_noise": met.signal_to_noise_,
             }
-            if met.signal_to_noise_["dM"] < SNR_WARNING:
+            if snr["dM"] < SNR_WARNING:
                 warnings.append(
                     f"metric: dM is poorly identified by the power data (estimate / standard error "
-                    f"{met.signal_to_noise_['dM']:.2g} < {SNR_WARNING:g}); M along the cycle is better determined "
-                    f"(signal/noise {met.signal_to_noise_['M']:.2g}), but shape gradients of the measured cost "
+                    f"{snr['dM']:.2g} < {SNR_WARNING:g}); M along the cycle is better determined "
+                    f"(signal/noise {snr['M']:.2g}), but shape gradients of the measured cost "
                     "are unreliable: record more cycles or name a cost hypothesis"
                 )
-            warnings += met.warnings_ + self.cost_.warnings_
+            warnings += met.warnings_
+            if isinstance(self.cost_, PowerLawCost):  # a measured metric's cost (LocalModel._fit)
+                warnings += self.cost_.warnings_
         return q
 
     # ---------------------------------------------------------------------------------- predictions
@@ -313,7 +325,7 @@ class LocalModel:
                     metric_=met,
                     cost_=(
                         PowerLawCost(met, self.cost_.exponent, self.cost_.exponent_fit)
-                        if met is not None
+                        if met is not None and isinstance(self.cost_, PowerLawCost)
                         else self.cost_
                     ),
                     phase_rate_=self.phase_rate_,

@@ -4,14 +4,14 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, fields
-from typing import Any
+from typing import Any, get_args
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from gaitlab.constants import TWO_PI, direction_index
 from gaitlab.contracts import Parameterization
-from gaitlab.defaults import DEFAULTS
+from gaitlab.defaults import DEFAULTS, OnConvergence
 from gaitlab.efficiency import ModelField, align_phase, efficiency, efficiency_and_gradient, measured_cycles
 from gaitlab.errors import InputError
 from gaitlab.gaits import Gait
@@ -139,7 +139,7 @@ class GaitOptimizer:
         best_z: float = DEFAULTS.best_z,
         convergence_patience: int = DEFAULTS.convergence_patience,
         convergence_z: float = DEFAULTS.convergence_z,
-        on_convergence: str = DEFAULTS.on_convergence,
+        on_convergence: OnConvergence = DEFAULTS.on_convergence,
         exploration: dict | None = DEFAULTS.exploration,
     ):
         from gaitlab.exponent import check_exponent
@@ -164,7 +164,7 @@ class GaitOptimizer:
             or not 0 <= convergence_z < 10
         ):
             raise InputError(f"convergence_z must be a number in [0, 10); got {convergence_z!r}", field="convergence_z")
-        if on_convergence not in ("hold", "explore"):
+        if on_convergence not in get_args(OnConvergence):
             raise InputError(
                 f"on_convergence must be 'hold' or 'explore'; got {on_convergence!r}", field="on_convergence"
             )
@@ -315,7 +315,7 @@ class GaitOptimizer:
         return report
 
     # ------------------------------------------------------------------ state
-    _SETTINGS = (
+    SETTINGS = (  # the settings besides the step rule, saved with the state (and read by the REST service)
         "direction",
         "samples",
         "model_options",
@@ -340,7 +340,7 @@ class GaitOptimizer:
             "parameterization": self.parameterization.to_dict(),
             "params": self.params.tolist(),
             "cost": self.cost,
-            "settings": {"step": self.step.to_dict(), **{k: getattr(self, k) for k in self._SETTINGS}},
+            "settings": {"step": self.step.to_dict(), **{k: getattr(self, k) for k in self.SETTINGS}},
             "radius": self.radius,
             "iteration": self.iteration,
             "history": self.history,

@@ -39,6 +39,7 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from gaitlab.constants import TWO_PI as _TWO_PI
+from gaitlab.errors import InputError
 from gaitlab.io import atomic_write_bytes
 
 APPLICATION_ID = "gaitlab"
@@ -386,13 +387,13 @@ def _trial_rows(table: Any) -> list[tuple[str, np.ndarray]]:
 def _check_rows(name: str, values: Any, n: int) -> np.ndarray:
     values = np.asarray(values, dtype=float)
     if values.ndim != 1 or len(values) != n:
-        raise ValueError(f"{name} must be a 1-D array with one value per table row ({n}), got shape {values.shape}")
+        raise InputError(f"{name} must be a 1-D array with one value per table row ({n}), got shape {values.shape}")
     return values
 
 
 def _check_swimmer(swimmer: Any, dim: int) -> None:
     if swimmer is not None and swimmer.dim != dim:
-        raise ValueError(f"swimmer has shape dimension {swimmer.dim} but the data has {dim} shape columns")
+        raise InputError(f"swimmer has shape dimension {swimmer.dim} but the data has {dim} shape columns")
 
 
 def _table_swimmer(table: Any, swimmer: Any) -> Any:
@@ -666,7 +667,7 @@ def record_table(
     n = len(table.data)
     phase = None if phase is None else _check_rows("phase", phase, n)
     if cycle is not None and phase is None:
-        raise ValueError("cycle needs phase: pass the phase of every row to fold the data onto the cycle")
+        raise InputError("cycle needs phase: pass the phase of every row to fold the data onto the cycle")
     R = _Recording("gaitlab table")
     flags = phaser.diagnose(table) if phaser is not None else None
     if phase is not None:
@@ -900,7 +901,7 @@ def _log_gradient(
     phi = np.asarray(score["phi"], dtype=float)
     field = np.asarray(score["field"], dtype=float)
     if phi.ndim != 1 or field.shape != (len(phi), param.dim):
-        raise ValueError(
+        raise InputError(
             f"score field must have shape (len(phi), {param.dim}), got {field.shape} for {phi.shape} phases"
         )
     current = plane.points(param.shapes(np.asarray(score["params"], dtype=float), phi))
@@ -958,23 +959,15 @@ def _log_gradient(
 
 
 def _cost_hypothesis(cost: Any, dim: int) -> Any:
-    """A LocalModel cost from a score's ``cost`` entry (a spec string or a CostModel's ``to_dict``)."""
-    if not isinstance(cost, Mapping):
-        return "measured" if cost is None else cost
-    from gaitlab import metric
-
-    kind = cost.get("kind")
-    if kind == "measured":
+    """A LocalModel cost from a score's ``cost`` entry (a spec string or a CostModel's ``to_dict``, read by
+    gaitlab.metric.parse_cost; "measured" is fitted again from the table's power)."""
+    if cost is None or (isinstance(cost, Mapping) and cost.get("kind") == "measured"):
         return "measured"
-    if kind == "identity":
-        return metric.IdentityCost(dim)
-    if kind == "diagonal":
-        return metric.DiagonalCost(cost["weights"])
-    if kind == "matrix":
-        return metric.MatrixCost(np.asarray(cost["matrix"], dtype=float))
-    if kind == "swimmer":
-        return metric.SwimmerCost(int(cost["links"]), float(cost.get("drag_ratio", 2.0)))
-    raise ValueError(f"score cost {cost!r} is not a known cost hypothesis")
+    if not isinstance(cost, Mapping):
+        return cost
+    from gaitlab.metric import parse_cost
+
+    return parse_cost(cost, dim)
 
 
 def cost_in_words(cost: Any) -> str:
@@ -1108,10 +1101,10 @@ def record_score(
     if hasattr(score, "to_dict") and not isinstance(score, Mapping):
         score = score.to_dict()
     if not isinstance(score, Mapping):
-        raise ValueError("score must be the mapping returned by score_gait")
+        raise InputError("score must be the mapping returned by score_gait")
     missing = [k for k in ("parameterization", "params", "phi", "field") if k not in score]
     if missing:
-        raise ValueError(f"score lacks {missing} (expected score_gait's result)")
+        raise InputError(f"score lacks {missing} (expected score_gait's result)")
     if model is None:
         from gaitlab.model import LocalModel
 
@@ -1184,18 +1177,18 @@ def result_swimmer(result: Mapping[str, Any], swimmer: Any = None) -> Any:
 
 
 def commanded_gaits(result: Mapping[str, Any], samples: int = _GAIT_SAMPLES) -> CommandedGaits:
-    """Validate an optimization result's history and rebuild its gaits (ValueError naming what is wrong)."""
+    """Validate an optimization result's history and rebuild its gaits (InputError naming what is wrong)."""
     from gaitlab.gaits import parameterization_from_dict
 
     history = result.get("history") if isinstance(result, Mapping) else None
     if not history or not all(isinstance(h, Mapping) and "params" in h for h in history):
-        raise ValueError("result['history'] must be a non-empty list of entries with 'params'")
+        raise InputError("result['history'] must be a non-empty list of entries with 'params'")
     if "parameterization" not in result:
-        raise ValueError("result has no 'parameterization'")
+        raise InputError("result has no 'parameterization'")
     param = parameterization_from_dict(result["parameterization"])
     params = np.array([h["params"] for h in history], dtype=float)
     if params.ndim != 2 or params.shape[-1] != param.n_params:
-        raise ValueError(
+        raise InputError(
             f"result['history'] params have shape {params.shape[1:]} but the parameterization takes {param.n_params}"
         )
     final = (result.get("final") or {}).get("params", params[-1])
@@ -1394,12 +1387,12 @@ def record_study(results: Mapping[str, Any], path: str | os.PathLike[str] | None
     .rrd bytes when ``path`` is None.
     """
     if not isinstance(results, Mapping):
-        raise ValueError("results must be a mapping (an experiment's results.json)")
+        raise InputError("results must be a mapping (an experiment's results.json)")
     if "links" in results:
         return _record_accuracy(results, path)
     runs = results.get("runs")
     if not runs:
-        raise ValueError("results has neither 'runs' (an optimization study) nor 'links' (the accuracy experiment)")
+        raise InputError("results has neither 'runs' (an optimization study) nor 'links' (the accuracy experiment)")
     R = _Recording(f"gaitlab study {results.get('study', '')}".strip())
     R.timeline = "iteration"
     rec = R.rec
@@ -1457,11 +1450,11 @@ def _record_accuracy(results: Mapping[str, Any], path: str | os.PathLike[str] | 
         noise = np.asarray(entry.get("noise", []), dtype=float)
         rms = entry.get("rms") or {}
         if noise.size == 0 or not rms:
-            raise ValueError(f"results['links']['{links}'] needs 'noise' and 'rms'")
+            raise InputError(f"results['links']['{links}'] needs 'noise' and 'rms'")
         models = list(rms)
         values = np.stack([np.asarray(rms[m], dtype=float) for m in models], axis=-1)
         if values.shape[0] != noise.size:
-            raise ValueError(f"results['links']['{links}']['rms'] lists do not match the {noise.size} noise levels")
+            raise InputError(f"results['links']['{links}']['rms'] lists do not match the {noise.size} noise levels")
         idx = [rr.TimeColumn("noise_level", sequence=np.arange(noise.size))]
         styles = [
             _style(_MODEL_STYLES[m]) if m in _MODEL_STYLES else _channel_style(j, 2.0) for j, m in enumerate(models)

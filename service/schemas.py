@@ -8,7 +8,7 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Discriminator, Field, Tag, field_validator
 
-from gaitlab.defaults import DEFAULTS
+from gaitlab.defaults import DEFAULTS, OnConvergence
 from gaitlab.optimize import GaitOptimizer
 from gaitlab.steps import STEP_RULES, PaperStep, TrustRegionStep
 from gaitlab.studies.simulated import run_simulated_optimization
@@ -145,8 +145,9 @@ def _step_kind(value: Any) -> str | None:
     return rule if rule in STEP_RULES else None
 
 
+StepShorthand = Literal["paper", "trust"]  # gaitlab.steps.STEP_RULES' names (tests/test_defaults.py checks)
 StepSpec = Annotated[
-    Annotated[Literal[tuple(STEP_RULES)], Tag("shorthand")]  # type: ignore[valid-type]
+    Annotated[StepShorthand, Tag("shorthand")]
     | Annotated[PaperStepSpec, Tag("paper")]
     | Annotated[TrustStepSpec, Tag("trust")],
     Discriminator(
@@ -228,12 +229,13 @@ class OptimizationRequest(Strict):
         lt=10,
         description="a gain is significant beyond this many combined standard errors",
     )
-    on_convergence: Literal["hold", "explore"] = Field(
+    on_convergence: OnConvergence = Field(
         DEFAULTS.on_convergence,
         description="once converged: hold (command the best gait from then on) or explore (keep stepping)",
     )
     exploration: ExplorationSpec | None = Field(
-        DEFAULTS.exploration, description="designed exploration added to every commanded gait; null: none"
+        None if DEFAULTS.exploration is None else ExplorationSpec(**DEFAULTS.exploration),
+        description="designed exploration added to every commanded gait; null: none",
     )
     simulate: bool = Field(False, description="run the whole loop on the built-in simulator as a job")
     iterations: int = Field(_library_default(_RUN, "iterations"), ge=1, le=500, description="simulate: trials")
@@ -244,22 +246,7 @@ class OptimizationRequest(Strict):
     seed: int = Field(_library_default(_RUN, "seed"), ge=0, le=2**63 - 1, description="simulate: random seed")
 
     def optimizer_settings(self) -> dict[str, Any]:
-        """GaitOptimizer's keyword arguments besides parameterization, p0 and cost; the step as a rule dict
-        (``gaitlab.steps.step_rule`` reads it)."""
+        """GaitOptimizer's keyword arguments besides parameterization, p0 and cost (``GaitOptimizer.SETTINGS``
+        but model_options); the step as a rule dict (``gaitlab.steps.step_rule`` reads it)."""
         step = self.step if isinstance(self.step, str) else self.step.model_dump()
-        return {
-            "step": step,
-            **self.model_dump(
-                include={
-                    "direction",
-                    "samples",
-                    "channel_fraction",
-                    "power_exponent",
-                    "best_z",
-                    "convergence_patience",
-                    "convergence_z",
-                    "on_convergence",
-                    "exploration",
-                }
-            ),
-        }
+        return {"step": step, **self.model_dump(include=set(GaitOptimizer.SETTINGS) - {"model_options"})}

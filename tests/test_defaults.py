@@ -28,3 +28,17 @@ def test_service_request_schema_reads_the_defaults():
 
     request = OptimizationRequest()
     assert request.step == DEFAULTS.step and request.cost is None  # resolved per mode by the router
+
+
+def test_service_request_schema_has_every_optimizer_setting():
+    from typing import get_args
+
+    from gaitlab.steps import STEP_RULES
+    from service.schemas import OptimizationRequest, StepShorthand
+
+    fields = set(OptimizationRequest.model_fields)
+    assert set(GaitOptimizer.SETTINGS) - {"model_options"} <= fields  # model_options: estimators, not JSON
+    settings = OptimizationRequest(on_convergence="explore", samples=64).optimizer_settings()
+    assert set(settings) == set(GaitOptimizer.SETTINGS) - {"model_options"} | {"step"}
+    assert (settings["on_convergence"], settings["samples"]) == ("explore", 64)
+    assert set(get_args(StepShorthand)) == set(STEP_RULES)

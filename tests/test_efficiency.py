@@ -43,6 +43,20 @@ def test_gradient_matches_finite_differences_three_links(three, direction):
     np.testing.assert_allclose(ev.gradient, fd, rtol=1e-5, atol=1e-8 * np.abs(fd).max())
 
 
+def test_batched_efficiency_is_each_gaits_and_bad_shapes_are_named(three):
+    from gaitlab.errors import InputError
+
+    par, p0 = gaits.parse_gait_spec("pair:0,1", 2)
+    batch = p0 + 0.1 * np.random.default_rng(3).standard_normal((2, 3, p0.size))
+    single = [[eff.efficiency_and_gradient(three, par, q).efficiency for q in row] for row in batch]
+    np.testing.assert_allclose(eff.efficiency(three, par, batch), single, rtol=1e-12)
+    for bad in (p0[:-1], np.float64(1.0)):
+        with pytest.raises(InputError, match="p must have shape"):
+            eff.efficiency(three, par, bad)
+    with pytest.raises(InputError, match=rf"p must have shape \({p0.size},\)"):
+        eff.efficiency_and_gradient(three, par, batch)
+
+
 def test_gradient_matches_finite_differences_nine_links_and_field():
     swimmer = Swimmer(9)
     par, p0 = gaits.parse_gait_spec("pair:1,6", 8)

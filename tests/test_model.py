@@ -182,3 +182,14 @@ def test_connection_converges_to_the_swimmers_along_the_cycle():
             err.append(np.linalg.norm(m.coefficients(phi).A - A) / np.linalg.norm(A))
         errors.append(np.mean(err))
     assert errors[1] < 0.02 and errors[1] < 0.6 * errors[0]
+
+
+def test_bad_settings_are_input_errors_naming_the_setting(trials):
+    from gaitlab.errors import InputError
+    from gaitlab.metric import SeparateRidgeMetricRegression
+
+    with pytest.raises(InputError, match="shape_noise"):  # a complex number was a TypeError from float()
+        LocalModel(cost="swimmer", shape_noise=1j).fit(trials[0])
+    silent = SeparateRidgeMetricRegression(diagnostics=False, ridge=1e-3, smoothing_order=3)
+    with pytest.raises(InputError, match="diagnostics=True"):  # was a TypeError on the missing held-out R^2
+        LocalModel(metric=silent).fit(trials[0])

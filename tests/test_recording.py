@@ -17,6 +17,7 @@ import pytest
 from rerun.chunk import RrdReader
 
 from gaitlab import gaits, recording
+from gaitlab.errors import InputError
 from gaitlab.simulate import simulate
 from gaitlab.swimmer import Swimmer
 from gaitlab.table import from_frame, read_table
@@ -207,11 +208,11 @@ def test_fold_onto_cycle_in_pc_plane(tmp_path: Path, sim_table) -> None:
 
 
 def test_table_bad_input(sim_table) -> None:
-    with pytest.raises(ValueError, match="phase"):
+    with pytest.raises(InputError, match="phase"):
         recording.record_table(sim_table, phase=np.zeros(3))
-    with pytest.raises(ValueError, match="shape dimension"):
+    with pytest.raises(InputError, match="shape dimension"):
         recording.record_table(sim_table, swimmer=Swimmer(5))
-    with pytest.raises(ValueError, match="cycle needs phase"):
+    with pytest.raises(InputError, match="cycle needs phase"):
         recording.record_table(sim_table, cycle=object())
 
 
@@ -321,12 +322,12 @@ def test_disabled_rerun_is_an_error_not_an_empty_file(tmp_path: Path, monkeypatc
 
 def test_optimization_bad_input() -> None:
     result = _result()
-    with pytest.raises(ValueError, match="history"):
+    with pytest.raises(InputError, match="history"):
         recording.record_optimization({**result, "history": []})
     bad = {**result, "history": [{**h, "params": h["params"][:-1]} for h in result["history"]]}
-    with pytest.raises(ValueError, match="parameterization takes"):
+    with pytest.raises(InputError, match="parameterization takes"):
         recording.record_optimization(bad)
-    with pytest.raises(ValueError, match="shape dimension"):
+    with pytest.raises(InputError, match="shape dimension"):
         recording.record_optimization(result, swimmer=Swimmer(4))
 
 
@@ -366,9 +367,9 @@ def test_accuracy_study(tmp_path: Path) -> None:
     series = got["/accuracy/3_links"]
     assert series["rows"] == 3 and series["timelines"] == {"noise_level"}
     np.testing.assert_allclose(series["columns"]["Scalars:scalars"], [[1, 4], [2, 5], [3, 6]])
-    with pytest.raises(ValueError, match="noise levels"):
+    with pytest.raises(InputError, match="noise levels"):
         recording.record_study({"links": {"3": {"noise": [1, 2], "rms": {"template": [1, 2, 3]}}}})
-    with pytest.raises(ValueError, match="neither"):
+    with pytest.raises(InputError, match="neither"):
         recording.record_study({"study": "x"})
 
 
@@ -436,7 +437,7 @@ def test_model_without_swimmer_bytes(tmp_path: Path, fitted) -> None:
     assert values.shape == (table.n_rows, 3)  # measured, data-driven, template
     np.testing.assert_allclose(values[:, 2], model.coefficients(np.mod(model.phase_, 2 * np.pi)).C[:, 1])
     assert not any(e.endswith("/body") for e in got)
-    with pytest.raises(ValueError, match="phase_"):
+    with pytest.raises(InputError, match="phase_"):
         recording.record_model(model, from_frame(table.data.iloc[:50]))
 
 
@@ -489,6 +490,18 @@ def test_score_gradient_field_and_next_gait(tmp_path: Path, fitted, scored, swim
     verify(target)
 
 
+def test_a_scores_cost_entry_is_read_by_the_librarys_cost_parser() -> None:
+    from gaitlab.metric import DiagonalCost, IdentityCost, MatrixCost, SwimmerCost
+
+    r = np.array([[0.3, -0.2], [0.1, 0.5]])
+    for cost in (IdentityCost(2), DiagonalCost([1.0, 2.0]), MatrixCost([[2.0, 0.5], [0.5, 1.0]]), SwimmerCost(3, 3.0)):
+        back = recording._cost_hypothesis(cost.to_dict(), 2)
+        assert type(back) is type(cost) and np.allclose(back.metric(r), cost.metric(r))
+    assert recording._cost_hypothesis(None, 2) == recording._cost_hypothesis({"kind": "measured"}, 2) == "measured"
+    with pytest.raises(InputError, match="dimension 3"):
+        recording._cost_hypothesis(IdentityCost(3).to_dict(), 2)
+
+
 def test_score_refits_its_model(tmp_path: Path, fitted, scored) -> None:
     model, table = fitted
     target = tmp_path / "refit.rrd"
@@ -496,7 +509,7 @@ def test_score_refits_its_model(tmp_path: Path, fitted, scored) -> None:
     A = np.array(read_back(target)["/connection/A/x"]["columns"]["Scalars:scalars"])
     phis = 2 * np.pi * np.arange(recording.PHASE_STEPS) / recording.PHASE_STEPS
     np.testing.assert_allclose(A, model.coefficients(phis).A[:, 0], rtol=1e-6, atol=1e-9)
-    with pytest.raises(ValueError, match="field"):
+    with pytest.raises(InputError, match="field"):
         recording.record_score({k: v for k, v in scored.items() if k != "field"}, table, model=model)
 
 
