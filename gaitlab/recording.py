@@ -244,7 +244,7 @@ class _Recording:
         )
 
     def finish(self, path: str | os.PathLike[str] | None) -> bytes | None:
-        self.rec.send_blueprint(self.blueprint())
+        _send_blueprint(self.rec, self.blueprint())
         self.rec.flush()
         data = self._stream.read() or b""
         self.rec.disconnect()
@@ -252,6 +252,23 @@ class _Recording:
             return data
         atomic_write_bytes(path, data)
         return None
+
+
+def _send_blueprint(rec: rr.RecordingStream, blueprint: rrb.Blueprint) -> None:
+    """``rec.send_blueprint(blueprint)`` (make active and default), minus its leak in rerun-sdk 0.46: that
+    buffers the blueprint in a stream whose memory sink holds the stream itself, a cycle that nothing
+    disconnects, so every call kept a stream with its two batcher threads and buffers for the life of the
+    process. The same steps here (rerun.blueprint.api.create_in_memory_blueprint), then the blueprint
+    stream is disconnected, which lets rerun free it once it is dropped."""
+    stream = rr.RecordingStream._from_native(
+        rr.bindings.new_blueprint(
+            application_id=APPLICATION_ID, make_default=False, make_thread_default=False, default_enabled=True
+        )
+    )
+    stream.set_time("blueprint", sequence=0)
+    blueprint._log_to_stream(stream)
+    rr.bindings.send_blueprint(stream.memory_recording().storage, True, True, recording=rec.to_native())
+    stream.disconnect()
 
 
 # ---------------------------------------------------------------------------------------------- helpers

@@ -287,10 +287,28 @@ def run_job(
 
 def _write_recording(root: Path, job_id: str, build: Callable[[str], object]) -> str:
     """Write recordings/<job_id>.rrd via ``build(path)`` (gaitlab.recording writes atomically: temp file,
-    fsync, rename)."""
+    fsync, rename), then free the recording streams it dropped (release_recordings)."""
     target = root / "recordings" / f"{job_id}.rrd"
-    build(str(target))
+    try:
+        build(str(target))
+    finally:
+        release_recordings()
     return target.name
+
+
+def release_recordings() -> None:
+    """Free the rerun recording streams this worker process has dropped.
+
+    rerun-sdk's Python bindings keep every ``RecordingStream`` in a process-wide list: when its last Python
+    reference goes, the stream is only disconnected and moved to a list of orphans, with its two batcher
+    threads and their allocator heaps still alive (measured: 2 threads and about 5 MiB resident more per
+    analysis, without end). ``flush_and_cleanup_orphaned_recordings`` (what ``rerun.init`` calls before
+    a new global recording) drops the orphans; it also unsets the global data recording, which no worker
+    uses (gaitlab.recording logs to explicit streams only), so it is called here in the worker, not in
+    the library. A stream still referenced (e.g. by a traceback in flight) is kept and freed next time."""
+    import rerun_bindings
+
+    rerun_bindings.flush_and_cleanup_orphaned_recordings()
 
 
 def record_dataset(data_dir: str, dataset_id: str) -> dict[str, Any]:
