@@ -13,7 +13,9 @@
 
 Run: ``python -m benchmarks.bench_service [--write]`` (``--write`` updates ``## Service`` in RESULTS.md);
 ``--part memory`` runs only part 3 and prints its paragraph; ``--part startup`` measures 4 alone and with
-``--write`` replaces only its paragraph of the section.
+``--write`` replaces only its paragraph of the section; ``--part nine-link`` runs only the issue-6 target of
+part 1 (8 clients, a 9-link 30-cycle recording each, 2 workers, p95 per cost) and with ``--write`` replaces
+only those table rows and the verdict.
 """
 
 from __future__ import annotations
@@ -159,9 +161,10 @@ def upload_big(server: Server, rows: int, repeats: int) -> dict:
 
 
 def worker_memory(analyses: int, max_tasks: int) -> dict:
-    """Resident memory of the one job worker after each of ``analyses`` sequential analyses of one recording."""
+    """Resident memory and thread count of the one job worker after each of ``analyses`` sequential analyses
+    of one recording (each writing its .rrd)."""
     body = parquet_bytes(simulated_frame(links=3, cycles=20, seed=2, gait="serpenoid:1,-0.5", samples_per_cycle=200))
-    rss, pids = [], []
+    rss, threads, pids = [], [], []
     with tempfile.TemporaryDirectory() as tmp:
         env = {"GAITLAB_API_KEYS": KEY_A, "GAITLAB_WORKER_MAX_TASKS": str(max_tasks)}
         server = Server(Path(tmp) / "data", env=env, workers=1).start()
@@ -177,6 +180,7 @@ def worker_memory(analyses: int, max_tasks: int) -> dict:
                     assert r.status_code == 200 and r.json()["status"] == "done", r.text
                     (worker,) = server.worker_processes("job")
                     rss.append(worker.memory_info().rss)
+                    threads.append(worker.num_threads())
                     pids.append(worker.pid)
         finally:
             server.stop()
@@ -187,6 +191,7 @@ def worker_memory(analyses: int, max_tasks: int) -> dict:
         "max_tasks": max_tasks,
         "processes": len(lives),
         "rss": rss,
+        "threads": threads,
         "slope": statistics.median(slopes) if slopes else float("nan"),
         "first10": float(np.median(rss[:10])),
         "last10": float(np.median(rss[-10:])),
@@ -199,14 +204,20 @@ def memory_lines(mem: dict) -> list[str]:
     points = ", ".join(
         f"{k}: {mem['rss'][k - 1] / mib:.0f}" for k in (1, 10, 25, 49, 50, 75, 100) if k <= len(mem["rss"])
     )
+    recycling = (
+        f"one job worker recycled every {mem['max_tasks']} calls (`worker_max_tasks`, the warm-up counts as one)"
+        if mem["max_tasks"] <= mem["analyses"]
+        else f"one job worker, not recycled (`worker_max_tasks` {mem['max_tasks']})"
+    )
     return [
-        f"Job worker memory over {mem['analyses']} sequential analyses of a 3-link 20-cycle recording (cost "
-        f"measured, refits 10, bootstrap 100, each writing its .rrd), one job worker recycled every "
-        f"{mem['max_tasks']} calls (`worker_max_tasks`, the warm-up counts as one): resident MiB after "
-        f"analysis {points}; median of the first 10 {mem['first10'] / mib:.0f} MiB, of the last 10 "
-        f"{mem['last10'] / mib:.0f} MiB, max {mem['max'] / mib:.0f} MiB over {mem['processes']} worker "
-        f"processes; growth within one process's life {mem['slope'] / mib:.2f} MiB per analysis (median of "
-        "the lives' linear fits), which recycling bounds.",
+        f"Job worker memory ({date.today()}, load average {os.getloadavg()[0]:.0f}, `python -m "
+        f"benchmarks.bench_service --part memory --max-tasks {mem['max_tasks']}`): over {mem['analyses']} "
+        "sequential analyses of a 3-link 20-cycle recording (cost measured, refits 10, bootstrap 100, each "
+        f"writing its .rrd), {recycling}: resident MiB after analysis {points}; median of the first 10 "
+        f"{mem['first10'] / mib:.0f} MiB, of the last 10 {mem['last10'] / mib:.0f} MiB, max "
+        f"{mem['max'] / mib:.0f} MiB over {mem['processes']} worker process(es); growth within one process's "
+        f"life {mem['slope'] / mib:.2f} MiB per analysis (median of the lives' linear fits); worker threads "
+        f"{min(mem['threads'])}-{max(mem['threads'])} (each rerun recording stream left alive would keep two).",
         "",
     ]
 
@@ -339,6 +350,85 @@ def _nine_link_verdict(runs: list[dict], workers: int) -> str:
     return "; ".join(parts) + "."
 
 
+def load_scenarios(server: Server, scenarios: list[tuple[int, int, int, str]], rounds: int, options: dict) -> list:
+    """Run each (links, cycles, clients, cost) load scenario on ``server``, one after the other."""
+    bodies = {
+        (links, cycles): parquet_bytes(
+            simulated_frame(links=links, cycles=cycles, seed=2, gait="serpenoid:1,-0.5", samples_per_cycle=200)
+        )
+        for links, cycles, _, _ in scenarios
+    }
+    runs = []
+    for links, cycles, clients, cost in scenarios:
+        body = bodies[(links, cycles)]
+        with PeakMemory(server.proc.pid) as mem:
+            result = asyncio.run(load(server, body, clients, rounds, options, cost))
+        runs.append(
+            {
+                **result,
+                "peak_rss": mem.peak,
+                "recording": f"{links} links, {cycles} cycles ({len(body) / 2**20:.2f} MiB)",
+            }
+        )
+    return runs
+
+
+def load_row(r: dict) -> str:
+    mib = 2**20
+    return (
+        f"| {r['recording']} | {r['cost']} | {r['clients']} | {r['requests']} | {len(r['errors'])} "
+        f"| {r['wall']:.1f} s | {r['p50']:.2f} s | {r['p95']:.2f} s | {r['cpu_per_analysis']:.2f} s "
+        f"| {r['peak_rss'] / mib:.0f} MiB |"
+    )
+
+
+def nine_link(args: argparse.Namespace) -> None:
+    """The issue-6 target measurement alone: 8 clients at once, each uploading a 9-link 30-cycle recording
+    and analysing it, on ``--workers`` job workers, once per cost of ``--nine-link-costs``. Prints the table
+    rows and the verdict; ``--write`` replaces those rows and the verdict in ``## Service``."""
+    from benchmarks.results import RESULTS
+
+    options = {"refits": args.refits, "bootstrap": 100}
+    scenarios = [(9, 30, 8, cost) for cost in args.nine_link_costs.split(",")]
+    with tempfile.TemporaryDirectory() as tmp:
+        server = Server(Path(tmp) / "data", env={"GAITLAB_API_KEYS": KEY_A}, workers=args.workers).start()
+        try:
+            runs = load_scenarios(server, scenarios, args.rounds, options)
+        finally:
+            server.stop()
+    rows = [load_row(r) for r in runs]
+    verdict = _nine_link_verdict(runs, args.workers)
+    errors = [f"- error ({r['cost']}): {e}" for r in runs for e in r["errors"][:3]]
+    print(
+        "\n".join(
+            [
+                f"{date.today()}, {platform.machine()}, load average {os.getloadavg()[0]:.0f}, options {options}:",
+                *rows,
+                *errors,
+                "9-link target: " + verdict,
+            ]
+        )
+    )
+    if not args.write:
+        return
+    text = RESULTS.read_text()
+    head = text.index("## Service\n")
+    end = text.find("\n## ", head + 1)
+    section = text[head : len(text) if end < 0 else end + 1].rstrip("\n")
+    lines = section.split("\n")
+    for row, r in zip(rows, runs, strict=True):
+        key = f"| {r['recording'].split(' (')[0]} "
+        at = [k for k, line in enumerate(lines) if line.startswith(key) and f"| {r['cost']} | 8 |" in line]
+        if at:
+            lines[at[0]] = row
+        else:  # after the table's last row
+            last = max(k for k, line in enumerate(lines) if line.startswith("| ") and " MiB |" in line)
+            lines.insert(last + 1, row)
+    marker = "recording under 2 s p95 with 8 clients: "
+    lines = [line.split(marker)[0] + marker + verdict if marker in line else line for line in lines]
+    write_section("Service", "\n".join(lines))
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--write", action="store_true", help="update ## Service in benchmarks/RESULTS.md")
@@ -351,13 +441,16 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--nine-link-costs", default="measured,swimmer", help="costs analysed on the 9-link recording")
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--schemathesis-examples", type=int, default=10, help="0 skips the fuzzing run")
-    parser.add_argument("--part", choices=("all", "memory", "startup"), default="all")
+    parser.add_argument("--part", choices=("all", "memory", "startup", "nine-link"), default="all")
     parser.add_argument("--analyses", type=int, default=100, help="analyses of the worker-memory part")
     parser.add_argument("--max-tasks", type=int, default=50, help="worker_max_tasks of the worker-memory part")
     parser.add_argument("--startup-repeats", type=int, default=5, help="server starts timed")
     args = parser.parse_args(argv)
     if args.part == "memory":
         print("\n".join(memory_lines(worker_memory(args.analyses, args.max_tasks))))
+        return
+    if args.part == "nine-link":
+        nine_link(args)
         return
     start_up = startup(args.startup_repeats, args.workers)
     if args.part == "startup":
@@ -369,27 +462,10 @@ def main(argv: list[str] | None = None) -> None:
     scenarios = [(args.links, args.cycles, int(n), "measured") for n in args.clients.split(",")] + [
         (9, 30, int(n), cost) for cost in args.nine_link_costs.split(",") for n in args.nine_link_clients.split(",")
     ]
-    bodies = {
-        (links, cycles): parquet_bytes(
-            simulated_frame(links=links, cycles=cycles, seed=2, gait="serpenoid:1,-0.5", samples_per_cycle=200)
-        )
-        for links, cycles, _, _ in scenarios
-    }
     with tempfile.TemporaryDirectory() as tmp:
         server = Server(Path(tmp) / "data", env={"GAITLAB_API_KEYS": KEY_A}, workers=args.workers).start()
         try:
-            runs = []
-            for links, cycles, clients, cost in scenarios:
-                body = bodies[(links, cycles)]
-                with PeakMemory(server.proc.pid) as mem:
-                    result = asyncio.run(load(server, body, clients, args.rounds, options, cost))
-                runs.append(
-                    {
-                        **result,
-                        "peak_rss": mem.peak,
-                        "recording": f"{links} links, {cycles} cycles ({len(body) / 2**20:.2f} MiB)",
-                    }
-                )
+            runs = load_scenarios(server, scenarios, args.rounds, options)
             big = upload_big(server, 1_000_000, 3)
         finally:
             server.stop()
@@ -415,12 +491,7 @@ def main(argv: list[str] | None = None) -> None:
         "| recording | cost | clients | HTTP requests | errors | wall | p50 | p95 | worker CPU per round trip "
         "| peak RSS |",
         "|---|---|---|---|---|---|---|---|---|---|",
-        *(
-            f"| {r['recording']} | {r['cost']} | {r['clients']} | {r['requests']} | {len(r['errors'])} "
-            f"| {r['wall']:.1f} s | {r['p50']:.2f} s | {r['p95']:.2f} s | {r['cpu_per_analysis']:.2f} s "
-            f"| {r['peak_rss'] / mib:.0f} MiB |"
-            for r in runs
-        ),
+        *(load_row(r) for r in runs),
         "",
         f"Upload of a {big['rows']:,}-row table ({big['bytes'] / mib:.1f} MiB Parquet, streamed to disk, footer "
         f"check, validation in a worker): median {big['median']:.2f} s, max {big['max']:.2f} s over 3; peak RSS "

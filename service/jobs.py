@@ -20,7 +20,7 @@ from collections.abc import Callable
 from typing import Any
 
 from . import tasks
-from .pools import WorkerDied, WorkerOverMemory, WorkerPool
+from .pools import ClusterWorkersDied, WorkerDied, WorkerOverMemory, WorkerPool
 from .problems import Problem, worker_died
 from .settings import Settings
 from .storage import Storage
@@ -50,10 +50,9 @@ class JobRunner:
             from distributed import Client
 
             self._client = Client(settings.dask_scheduler, timeout="10s")
-            executor = self._client.get_executor(pure=False)
             return (
-                WorkerPool.shared(executor, settings.workers, "job"),
-                WorkerPool.shared(executor, settings.interactive_workers, "live"),
+                WorkerPool.cluster(self._client, settings.workers, "job"),
+                WorkerPool.cluster(self._client, settings.interactive_workers, "live"),
             )
         return (
             WorkerPool.local(settings, settings.workers, "job", tasks.warm),
@@ -61,7 +60,7 @@ class JobRunner:
         )
 
     async def start(self) -> dict[str, int]:
-        self.jobs, self.interactive = pools = self._make_pools()
+        self.jobs, self.interactive = self._make_pools()
         recovered = {"requeued": 0, "failed": 0}
         for job in await asyncio.to_thread(self.storage.active_jobs):
             if job["status"] == "running":
@@ -82,8 +81,6 @@ class JobRunner:
                 )
             recovered["requeued"] += 1
             self._queue.put_nowait(job["id"])
-        for pool in pools:
-            pool.watch()
         self._warm = asyncio.create_task(self._warm_up())
         self._slots = [asyncio.create_task(self._slot()) for _ in range(self.settings.workers)]
         return recovered
@@ -214,6 +211,10 @@ class JobRunner:
                     "limits": {"memory_bytes": exc.limit_bytes},
                 }
             }
+        except ClusterWorkersDied as exc:  # not retried: the scheduler has already tried it on several workers
+            outcome = {"error": {"status": 500, "title": "Worker died", "detail": str(exc)}}
+            if exc.memory_limit:
+                outcome["error"]["limits"] = {"memory_bytes": exc.memory_limit}
         except WorkerDied:
             if attempt < self.settings.job_max_attempts:
                 await asyncio.to_thread(

@@ -2,9 +2,12 @@
 
 Each `Worker` is a ``ProcessPoolExecutor(max_workers=1)`` whose process is replaced after
 ``settings.worker_max_tasks`` calls (memory stays flat), runs one BLAS thread, and exits when the server
-process is gone. One request cannot take the server's memory: the pool's watchdog stops a worker whose
-resident memory passes ``worker_memory_bytes`` (its call fails with `WorkerOverMemory`), and an address-space
-cap (``RLIMIT_AS``, ``worker_address_space_bytes``) makes a single huge allocation fail at once. The
+process is gone. One request cannot take the server's memory: while a call runs, its wait checks the
+worker's resident memory every ``WATCH_INTERVAL_S`` and stops the worker past ``worker_memory_bytes`` (the
+call fails with `WorkerOverMemory`; Linux gives no event for a resident size crossing a bound outside a
+cgroup, so this one check polls, and only busy workers), and an address-space cap (``RLIMIT_AS``,
+``worker_address_space_bytes``) makes a single huge allocation fail at once. The call's end and a worker's
+death wake the wait at once (the executor watches its process's sentinel). The
 worker writes its pid into a shared slot at start, so the server can kill exactly that process (a call whose
 caller gave up, a job past its deadline, shutdown) without reading the executor's private state.
 
@@ -24,7 +27,7 @@ import signal
 import threading
 import time
 from collections.abc import Awaitable, Callable, Sequence
-from concurrent.futures import Executor, ProcessPoolExecutor
+from concurrent.futures import Future, ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from typing import Any
 
@@ -119,6 +122,10 @@ class Worker:
         """The worker process's pid, once it has started."""
         return self._pid.value or None
 
+    def died(self, error: BaseException) -> WorkerDied | None:
+        """None: a dead process shows as BrokenProcessPool, which `WorkerPool.run` handles itself."""
+        return None
+
     def kill(self) -> None:
         """SIGKILL the worker process (the executor then reports the pool broken)."""
         pid = self.pid
@@ -139,18 +146,86 @@ class Worker:
         self.executor.shutdown(wait=True, cancel_futures=True)
 
 
-class SharedExecutor:
-    """A stand-in `Worker` over an executor that schedules its own processes (a Dask ``ClientExecutor``):
-    nothing to kill or renew here, the cluster replaces its workers itself."""
+def dask_worker_options(settings: Settings, lifetime_s: float = 3600.0) -> dict[str, Any]:
+    """This service's worker bounds as the dask.distributed worker options that offer them, for a
+    ``LocalCluster(n_workers=N, processes=True, **options)`` or the ``dask worker`` flags ``--nthreads 1
+    --memory-limit BYTES --lifetime SECONDSs --lifetime-restart``: one call at a time per worker process, the
+    nanny restarts a worker past 95% of ``memory_limit`` (``worker_memory_bytes``; dask's
+    ``distributed.worker.memory.terminate``), and each worker is restarted after ``lifetime_s`` (dask counts
+    no calls per worker: its lifetime stands in for ``worker_max_tasks``)."""
+    return {
+        "threads_per_worker": 1,
+        "memory_limit": settings.worker_memory_bytes or 0,
+        "lifetime": f"{lifetime_s:g}s",
+        "lifetime_stagger": f"{lifetime_s / 10:g}s",
+        "lifetime_restart": True,
+    }
 
-    def __init__(self, executor: Executor, name: str) -> None:
+
+class ClusterWorkersDied(WorkerDied):
+    """Every Dask worker that ran the call died (killed, crashed, or restarted by its nanny past its
+    ``memory_limit``) and the scheduler gave up after its allowed failures: not worth another attempt."""
+
+    def __init__(self, attempts: int, memory_limit: int | None) -> None:
+        limit = f", or past their memory_limit of {memory_limit} bytes" if memory_limit else ""
+        super().__init__(
+            f"the Dask workers running the call died on each of its {attempts} attempts (killed, crashed{limit})"
+        )
+        self.memory_limit = memory_limit
+
+
+class ClusterSlot:
+    """A stand-in `Worker` for one call at a time on a dask.distributed cluster, whose workers (started with
+    `dask_worker_options`) have their own memory cap and recycling. ``kill`` stops the slot's call: it is
+    cancelled and the Dask worker running it restarted through its nanny (a running task's thread cannot
+    be stopped otherwise)."""
+
+    def __init__(self, client: Any, name: str) -> None:
         self.name = name
-        self.executor = executor
+        self.executor = self
         self.pid: int | None = None
         self.over_memory = False
+        self._client = client
+        self._task: Any = None  # the distributed.Future of the call in progress
+
+    def submit(self, fn: Callable[..., Any], *args: Any) -> Future:
+        """Send ``fn(*args)`` to the cluster; a Future of its outcome, running from the start (so cancelling
+        it does not pretend to stop the task: only `kill` does)."""
+        task = self._task = self._client.submit(fn, *args, pure=False)
+        outcome: Future = Future()
+        outcome.set_running_or_notify_cancel()
+
+        def finished(task: Any) -> None:  # in a thread of the client's
+            try:
+                outcome.set_result(task.result())
+            except BaseException as exc:
+                outcome.set_exception(exc)
+
+        task.add_done_callback(finished)
+        return outcome
+
+    def died(self, error: BaseException) -> WorkerDied | None:
+        """The `WorkerDied` that a call's ``error`` stands for (None when the call itself failed)."""
+        from distributed import KilledWorker
+
+        if not isinstance(error, KilledWorker):
+            return None
+        return ClusterWorkersDied(error.allowed_failures + 1, getattr(error.last_worker, "memory_limit", None))
 
     def kill(self) -> None:
-        pass
+        task = self._task
+        if task is not None and not task.done():
+            threading.Thread(target=self._stop, args=(task,), name=f"stop-{self.name}", daemon=True).start()
+
+    def _stop(self, task: Any) -> None:
+        try:
+            running_on = [where for where, keys in self._client.processing().items() if task.key in keys]
+            task.cancel()
+            if running_on:
+                self._client.restart_workers(running_on, raise_for_error=False)
+            log.warning("slot %s: call stopped, Dask worker(s) %s restarted", self.name, running_on)
+        except Exception as exc:  # the cluster is gone or busy: its own timeouts apply
+            log.warning("slot %s: could not stop its call on the cluster: %r", self.name, exc)
 
     def renew(self) -> None:
         pass
@@ -164,14 +239,13 @@ class WorkerPool:
 
     def __init__(
         self,
-        workers: Sequence[Worker | SharedExecutor],
+        workers: Sequence[Worker | ClusterSlot],
         warm: Callable[[], Any] | None = None,
         memory_bytes: int | None = None,
     ) -> None:
-        self.workers: list[Worker | SharedExecutor] = list(workers)
+        self.workers: list[Worker | ClusterSlot] = list(workers)
         self._warm = warm
         self.memory_bytes = memory_bytes
-        self._watchdog: asyncio.Task | None = None
         self.closing = False  # set before a shutdown: a worker lost then is not replaced
         self._free: asyncio.Queue[Any] = asyncio.Queue()
         for worker in self.workers:
@@ -183,27 +257,28 @@ class WorkerPool:
         return cls([Worker(settings, f"{name}-{k}") for k in range(size)], warm, settings.worker_memory_bytes)
 
     @classmethod
-    def shared(cls, executor: Executor, size: int, name: str) -> WorkerPool:
-        """``size`` slots on one executor that runs its own workers (a Dask ``ClientExecutor``)."""
-        return cls([SharedExecutor(executor, f"{name}-{k}") for k in range(size)])
+    def cluster(cls, client: Any, size: int, name: str) -> WorkerPool:
+        """``size`` slots on a dask.distributed cluster (a ``Client``), which runs its own workers."""
+        return cls([ClusterSlot(client, f"{name}-{k}") for k in range(size)])
 
-    def watch(self) -> None:
-        """Start the memory watchdog (in the running event loop)."""
-        if self.memory_bytes and self._watchdog is None:
-            self._watchdog = asyncio.create_task(self._watch(self.memory_bytes))
-
-    async def _watch(self, limit: int) -> None:
-        while True:
-            await asyncio.sleep(WATCH_INTERVAL_S)
-            for worker in self.workers:
-                if worker.pid and not worker.over_memory and resident_bytes(worker.pid) > limit:
-                    log.warning(
-                        "worker %s (pid %s) passed %d bytes resident; stopping it", worker.name, worker.pid, limit
-                    )
+    async def _outcome(self, worker: Worker | ClusterSlot, future: Future) -> Any:
+        """The result of ``future`` running on ``worker``, the moment it is done; meanwhile, every
+        ``WATCH_INTERVAL_S``, the worker is stopped if its resident memory passed ``memory_bytes`` (the future
+        then fails with BrokenProcessPool)."""
+        waiting = asyncio.wrap_future(future)
+        try:
+            while not waiting.done():
+                await asyncio.wait({waiting}, timeout=WATCH_INTERVAL_S if self.memory_bytes else None)
+                limit, pid = self.memory_bytes, worker.pid
+                if limit and pid and not waiting.done() and not worker.over_memory and resident_bytes(pid) > limit:
+                    log.warning("worker %s (pid %s) passed %d bytes resident; stopping it", worker.name, pid, limit)
                     worker.over_memory = True
                     worker.kill()
+            return waiting.result()
+        finally:
+            waiting.cancel()  # given up (cancelled, timed out): nobody is left to read its outcome
 
-    def _replace(self, worker: Worker | SharedExecutor) -> None:
+    def _replace(self, worker: Worker | ClusterSlot) -> None:
         """Give ``worker`` a new process and put it back in service once ``warm`` has run there (callers wait
         for a free worker meanwhile, rather than on a cold one that their own time limit would kill again)."""
         if self.closing:
@@ -243,7 +318,7 @@ class WorkerPool:
                 await started()
             try:
                 future = worker.executor.submit(fn, *args)
-                return await asyncio.wait_for(asyncio.wrap_future(future), timeout)
+                return await asyncio.wait_for(self._outcome(worker, future), timeout)
             except BrokenProcessPool:
                 healthy = False
                 if worker.over_memory and self.memory_bytes:
@@ -260,6 +335,12 @@ class WorkerPool:
                     worker.kill()
                     healthy = False
                 raise
+            except Exception as exc:
+                died = worker.died(exc)
+                if died is None:
+                    raise
+                log.warning("%s during %s", died, getattr(fn, "__name__", fn))
+                raise died from None
         finally:
             if healthy:
                 self._free.put_nowait(worker)
@@ -269,7 +350,5 @@ class WorkerPool:
     def close(self) -> None:
         """Stop every worker process at once (a running call is abandoned)."""
         self.closing = True
-        if self._watchdog is not None:
-            self._watchdog.cancel()
         for worker in self.workers:
             worker.close()

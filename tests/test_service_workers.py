@@ -1,0 +1,150 @@
+"""Worker bounds against real processes: rerun recordings leave nothing behind in a job worker, the memory
+check of a busy worker, and a real dask.distributed LocalCluster started with the service's worker bounds
+(a job over its memory limit fails with the reason, a timed-out call restarts its Dask worker, and the
+cluster goes on serving)."""
+
+from __future__ import annotations
+
+import asyncio
+import time
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+import pytest
+
+from service import tasks
+from service.pools import WorkerPool, dask_worker_options
+from service.settings import Settings
+from tests.service_fixtures import PARQUET, Server, parquet_bytes, simulated_frame
+from tests.test_service_jobs import GONE, with_runner
+
+
+def test_analyses_with_recordings_leave_no_rerun_stream_in_the_worker(tmp_path):
+    """Each rerun recording stream left alive keeps two threads and its buffers in the worker (rerun-sdk
+    keeps dropped streams in a process-wide list): after the first analysis, more analyses with their .rrd
+    must not add a thread, and the worker's resident memory must not grow with them."""
+    body = parquet_bytes(simulated_frame(links=3, cycles=8, seed=2, gait="serpenoid:1,-0.5", samples_per_cycle=100))
+    server = Server(tmp_path / "data", env={"GAITLAB_API_KEYS": "k" * 20}, workers=1).start()
+    threads, rss = [], []
+    try:
+        with server.client(key="k" * 20, timeout=120) as c:
+            ds = c.post("/v1/datasets", content=body, headers=PARQUET).json()["id"]
+            for _ in range(6):
+                r = c.post(
+                    "/v1/analyses",
+                    json={"dataset_id": ds, "cost": "measured", "options": {"refits": 10, "bootstrap": 20}},
+                    headers={"Prefer": "wait=60"},
+                )
+                assert r.status_code == 200 and r.json()["status"] == "done", r.text
+                assert c.get(f"/v1/analyses/{r.json()['id']}/recording").status_code == 200
+                (worker,) = server.worker_processes("job")
+                threads.append(worker.num_threads())
+                rss.append(worker.memory_info().rss)
+    finally:
+        server.stop()
+    assert len(set(threads[1:])) == 1, threads  # before the fix: +4 threads per analysis
+    assert rss[-1] - rss[1] < 4 * 2**20 * 4, rss  # before: about 5 MiB more per analysis
+
+
+def _hog(megabytes: int, seconds: float) -> int:
+    """Hold ``megabytes`` of touched memory for ``seconds`` (a call over the worker's memory cap)."""
+    block = np.ones(megabytes * 2**17)
+    time.sleep(seconds)
+    return int(block.size)
+
+
+def test_a_busy_worker_over_its_memory_cap_is_stopped_and_replaced(tmp_path):
+    """The memory check runs in the call's own wait: a call holding more than worker_memory_bytes fails
+    with WorkerOverMemory, and the pool's next call runs on a fresh process."""
+    from service.pools import WorkerOverMemory
+
+    settings = Settings(data_dir=tmp_path, worker_memory_bytes=400 * 2**20, worker_address_space_bytes=None)
+
+    async def scenario():
+        pool = WorkerPool.local(settings, 1, "test", tasks.warm)
+        try:
+            first = await pool.run(tasks.warm)
+            start = time.monotonic()
+            with pytest.raises(WorkerOverMemory):
+                await pool.run(_hog, 800, 30.0)
+            stopped_after = time.monotonic() - start
+            return first, stopped_after, await pool.run(tasks.warm)
+        finally:
+            pool.close()
+
+    first, stopped_after, second = asyncio.run(scenario())
+    assert stopped_after < 20, stopped_after  # not the 30 s the call would have held its memory
+    assert second != first
+
+
+@pytest.fixture
+def cluster_settings(tmp_path):
+    distributed = pytest.importorskip("distributed")
+    import dask
+
+    settings = Settings(data_dir=tmp_path, workers=1, worker_memory_bytes=700 * 2**20)
+    options = dask_worker_options(settings)
+    assert options["memory_limit"] == 700 * 2**20 and options["lifetime_restart"]
+    with (
+        dask.config.set({"distributed.scheduler.allowed-failures": 1}),
+        distributed.LocalCluster(n_workers=1, processes=True, dashboard_address=None, **options) as cluster,
+    ):
+        yield settings.model_copy(update={"dask_scheduler": cluster.scheduler_address})
+
+
+def _big_table(path, rows: int, columns: int) -> None:
+    """A valid-looking table of constant columns, small on disk, ``rows x columns x 8`` bytes decoded."""
+    names = ["t", "x", "y", "theta", *[f"r{k}" for k in range(columns - 4)]]
+    schema = pa.schema([(name, pa.float64()) for name in names])
+    per = rows // 4
+    column = pa.array(np.zeros(per))
+    with pq.ParquetWriter(path, schema, compression="zstd", use_dictionary=True) as writer:
+        for _ in range(4):
+            writer.write_table(pa.table([column] * len(names), schema=schema))
+
+
+def test_a_dask_job_over_the_memory_limit_fails_with_the_reason_and_the_cluster_serves_on(cluster_settings):
+    """On a LocalCluster with the service's bounds (memory_limit = worker_memory_bytes, one thread, lifetime
+    restarts): an analysis whose table decodes to 1.2 GB kills its Dask worker (its nanny restarts it past
+    95% of 700 MiB) on each allowed attempt; the job fails 'Worker died' naming the memory limit, is not
+    retried, and the restarted worker then runs the next job."""
+    settings = cluster_settings
+    (settings.data_dir / "datasets").mkdir(parents=True)
+    _big_table(settings.data_dir / "datasets" / "ds_big.parquet", 6_000_000, 25)
+
+    async def work(runner, storage):
+        before = await runner.call(tasks.warm)
+        big = storage.add_job("t", "analysis", {**GONE, "dataset_id": "ds_big"}, "an")
+        runner.submit(big)
+        await runner.wait(big, 240)
+        after = storage.add_job("t", "analysis", GONE, "an")
+        runner.submit(after)
+        await runner.wait(after, 120)
+        return before, storage.get_job(big), storage.get_job(after), await runner.call(tasks.warm)
+
+    before, big, after, pid = with_runner(settings, work)
+    assert big["status"] == "failed" and big["attempts"] == 1, big
+    error = big["error"]
+    assert error["title"] == "Worker died" and "2 attempts" in error["detail"], error
+    assert str(700 * 2**20) in error["detail"] and error["limits"] == {"memory_bytes": 700 * 2**20}
+    assert after["status"] == "failed" and after["error"]["status"] == 422  # ran: its dataset is gone
+    assert pid != before  # on the Dask worker the nanny started anew
+
+
+def test_a_timed_out_call_on_dask_restarts_its_worker(cluster_settings):
+    """A call past its time limit cannot be stopped in a Dask worker's thread: its worker is restarted, so
+    the next call runs on a new process at once, not after the abandoned one."""
+    settings = cluster_settings
+
+    async def work(runner, storage):
+        before = await runner.call(tasks.warm)
+        pool = runner.jobs
+        with pytest.raises(TimeoutError):
+            await pool.run(time.sleep, 120, timeout=2)
+        start = time.monotonic()
+        after = await pool.run(tasks.warm, timeout=90)
+        return before, after, time.monotonic() - start
+
+    before, after, waited = with_runner(settings, work)
+    assert after != before and waited < 90, (before, after, waited)
