@@ -8,8 +8,11 @@ Jobs live in SQLite. A job is ``queued`` until a job worker takes it, ``running`
 ``done`` or ``failed`` with a reason. A job whose worker died (killed, out of memory) runs once more, then
 fails with the reason; the others are untouched (each worker is its own process pool). A job past its time
 limit is stopped in its worker (tasks.time_limit); if the worker does not stop it, the worker is killed. A
-failed or timed-out job's files are removed at once. At start, jobs a crash left ``queued`` run again and
-jobs left ``running`` run again until ``job_max_attempts`` starts were interrupted, then are marked failed.
+failed or timed-out job's files are removed at once. On a Dask cluster (service.pools.ClusterSlot) the
+scheduler itself retries a job whose worker died on other workers, so such a job then fails at once with the
+reason, and a job past its time limit has its Dask worker restarted. At start, jobs a crash left ``queued``
+run again and jobs left ``running`` run again until ``job_max_attempts`` starts were interrupted, then are
+marked failed.
 """
 
 from __future__ import annotations

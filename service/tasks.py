@@ -252,7 +252,8 @@ class JobTimeout(BaseException):
 def time_limit(seconds: float | None) -> Iterator[None]:
     """Raise JobTimeout after ``seconds`` of wall time, by SIGALRM in a process pool worker's main thread,
     so the worker stops and takes the next job. Elsewhere (a Dask worker's thread, a platform without
-    setitimer) it does nothing, and the server's own deadline marks the job failed."""
+    setitimer) it does nothing, and the server's own deadline marks the job failed (restarting the Dask
+    worker that runs it, service.pools.ClusterSlot)."""
     if not seconds or not hasattr(signal, "setitimer") or threading.current_thread() is not threading.main_thread():
         yield
         return
