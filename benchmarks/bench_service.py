@@ -425,7 +425,8 @@ def nine_link(args: argparse.Namespace) -> None:
             last = max(k for k, line in enumerate(lines) if line.startswith("| ") and " MiB |" in line)
             lines.insert(last + 1, row)
     marker = "recording under 2 s p95 with 8 clients: "
-    lines = [line.split(marker)[0] + marker + verdict if marker in line else line for line in lines]
+    dated = f"{verdict[:-1]} (the 8-client 9-link rows measured {date.today()}, `--part nine-link`)."
+    lines = [line.split(marker)[0] + marker + dated if marker in line else line for line in lines]
     write_section("Service", "\n".join(lines))
 
 
