@@ -44,7 +44,7 @@ class WorkerDied(Exception):
 
 
 class WorkerOverMemory(WorkerDied):
-    """The watchdog stopped the worker: its resident memory passed ``limit_bytes``."""
+    """The pool stopped the worker during the call: its resident memory passed ``limit_bytes``."""
 
     def __init__(self, limit_bytes: int) -> None:
         super().__init__(
