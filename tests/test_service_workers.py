@@ -6,6 +6,7 @@ cluster goes on serving)."""
 from __future__ import annotations
 
 import asyncio
+import os
 import time
 
 import numpy as np
@@ -45,6 +46,77 @@ def test_analyses_with_recordings_leave_no_rerun_stream_in_the_worker(tmp_path):
         server.stop()
     assert len(set(threads[1:])) == 1, threads  # before the fix: +4 threads per analysis
     assert rss[-1] - rss[1] < 4 * 2**20 * 4, rss  # before: about 5 MiB more per analysis
+
+
+def _threads() -> int:
+    return len(os.listdir("/proc/self/task"))
+
+
+@pytest.mark.skipif(not os.path.isdir("/proc/self/task"), reason="counts threads in Linux /proc")
+def test_writing_recordings_leaves_no_rerun_stream_behind(tmp_path):
+    """Each recording written through the worker's path frees its streams (data and blueprint): the
+    process's thread count is back where it was, which it is not after rerun's own send_blueprint."""
+    import rerun as rr
+    import rerun.blueprint as rrb
+
+    from gaitlab.recording import record_table
+    from gaitlab.table import validate
+
+    frame = simulated_frame(links=3, cycles=3, seed=1, gait="serpenoid:1,-0.5", samples_per_cycle=40)
+    table = validate(frame, frame.attrs.get("gaitlab"))
+    tasks.release_recordings()
+    before = _threads()
+    for k in range(3):
+        tasks._write_recording(tmp_path, f"r{k}", lambda path: record_table(table, path=path))
+        assert (tmp_path / "recordings" / f"r{k}.rrd").stat().st_size > 0
+    assert _threads() == before
+
+    rec = rr.RecordingStream("gaitlab", recording_id="probe")
+    rec.binary_stream()
+    rec.send_blueprint(rrb.Blueprint(rrb.TimePanel(state="collapsed")))
+    rec.disconnect()
+    del rec
+    tasks.release_recordings()
+    # the check above can see a leak: rerun's own blueprint stream stays (once this fails, rerun-sdk has
+    # fixed it and gaitlab.recording._send_blueprint can go back to RecordingStream.send_blueprint)
+    assert _threads() > before, "rerun-sdk's send_blueprint no longer leaks its stream"
+
+
+def _blueprint_rows(data: bytes, tmp_path) -> list:
+    from rerun.chunk import RrdReader
+
+    path = tmp_path / "b.rrd"
+    path.write_bytes(data)
+    reader = RrdReader(path)
+    (store,) = reader.blueprints()
+    rows = []
+    for chunk in reader.store(store=store).stream():
+        batch = chunk.to_record_batch()
+        rows.append(sorted((n, str(batch.column(n).to_pylist())) for n in batch.schema.names if ":" in n))
+    return sorted(rows)
+
+
+def test_the_blueprint_sent_without_the_leak_is_rerun_s_own(tmp_path):
+    """gaitlab.recording._send_blueprint writes the same blueprint store as RecordingStream.send_blueprint."""
+    import rerun as rr
+    import rerun.blueprint as rrb
+
+    from gaitlab.recording import APPLICATION_ID, _send_blueprint
+
+    blueprint = rrb.Blueprint(
+        rrb.Tabs(rrb.Spatial2DView(origin="/a", name="a"), rrb.TimeSeriesView(origin="/b"), active_tab=1),
+        rrb.TimePanel(timeline="phase", playback_speed=0.0, state="collapsed"),
+    )
+    files = []
+    for send in (lambda rec: rec.send_blueprint(blueprint), lambda rec: _send_blueprint(rec, blueprint)):
+        rec = rr.RecordingStream(APPLICATION_ID, recording_id=f"probe-{len(files)}")
+        stream = rec.binary_stream()
+        rec.log("a", rr.Points2D([[0.0, 1.0]]))
+        send(rec)
+        files.append(stream.read() or b"")
+        rec.disconnect()
+    ours, theirs = (_blueprint_rows(data, tmp_path) for data in files[::-1])
+    assert len(ours) >= 4 and ours == theirs
 
 
 def _hog(megabytes: int, seconds: float) -> int:
