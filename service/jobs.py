@@ -23,7 +23,7 @@ from collections.abc import Callable
 from typing import Any
 
 from . import tasks
-from .pools import ClusterWorkersDied, WorkerDied, WorkerOverMemory, WorkerPool
+from .pools import ClusterWorkersDied, WorkerDied, WorkerOverMemory, WorkerPool, unbounded_workers
 from .problems import Problem, worker_died
 from .settings import Settings
 from .storage import Storage
@@ -53,6 +53,8 @@ class JobRunner:
             from distributed import Client
 
             self._client = Client(settings.dask_scheduler, timeout="10s")
+            for worker in unbounded_workers(self._client):
+                log.warning("Dask worker %s: start it with service.pools.dask_worker_options", worker)
             return (
                 WorkerPool.cluster(self._client, settings.workers, "job"),
                 WorkerPool.cluster(self._client, settings.interactive_workers, "live"),

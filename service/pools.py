@@ -162,6 +162,20 @@ def dask_worker_options(settings: Settings, lifetime_s: float = 3600.0) -> dict[
     }
 
 
+def unbounded_workers(client: Any) -> list[str]:
+    """The cluster's workers that lack a bound of `dask_worker_options` (no memory limit, or more than one
+    thread, so calls share a process and its memory), each with what it lacks."""
+    found = []
+    for address, info in client.scheduler_info(n_workers=-1)["workers"].items():
+        lacks = [
+            *(["no memory_limit"] if not info.get("memory_limit") else []),
+            *([f"{info['nthreads']} threads"] if info.get("nthreads", 1) > 1 else []),
+        ]
+        if lacks:
+            found.append(f"{address}: {', '.join(lacks)}")
+    return found
+
+
 class ClusterWorkersDied(WorkerDied):
     """Every Dask worker that ran the call died (killed, crashed, or restarted by its nanny past its
     ``memory_limit``) and the scheduler gave up after its allowed failures: not worth another attempt."""

@@ -165,6 +165,21 @@ def cluster_settings(tmp_path):
         yield settings.model_copy(update={"dask_scheduler": cluster.scheduler_address})
 
 
+def test_workers_without_the_bounds_are_named(cluster_settings):
+    from distributed import Client, LocalCluster
+
+    from service.pools import unbounded_workers
+
+    with Client(cluster_settings.dask_scheduler) as client:
+        assert unbounded_workers(client) == []
+    with (
+        LocalCluster(n_workers=1, threads_per_worker=2, memory_limit=0, processes=False, dashboard_address=":0") as c,
+        Client(c) as client,
+    ):
+        (found,) = unbounded_workers(client)
+    assert found.endswith(": no memory_limit, 2 threads"), found
+
+
 def _big_table(path, rows: int, columns: int) -> None:
     """A valid-looking table of constant columns, small on disk, ``rows x columns x 8`` bytes decoded."""
     names = ["t", "x", "y", "theta", *[f"r{k}" for k in range(columns - 4)]]
