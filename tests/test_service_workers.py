@@ -21,6 +21,7 @@ from tests.service_fixtures import PARQUET, Server, parquet_bytes, simulated_fra
 from tests.test_service_jobs import GONE, with_runner
 
 
+@pytest.mark.slow
 def test_analyses_with_recordings_leave_no_rerun_stream_in_the_worker(tmp_path):
     """Each rerun recording stream left alive keeps two threads and its buffers in the worker (rerun-sdk
     keeps dropped streams in a process-wide list): after the first analysis, more analyses with their .rrd
@@ -191,6 +192,7 @@ def _big_table(path, rows: int, columns: int) -> None:
             writer.write_table(pa.table([column] * len(names), schema=schema))
 
 
+@pytest.mark.slow
 def test_a_dask_job_over_the_memory_limit_fails_with_the_reason_and_the_cluster_serves_on(cluster_settings):
     """On a LocalCluster with the service's bounds (memory_limit = worker_memory_bytes, one thread, lifetime
     restarts): an analysis whose table decodes to 1.2 GB kills its Dask worker (its nanny restarts it past
