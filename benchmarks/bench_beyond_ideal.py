@@ -62,12 +62,21 @@ CASES = {
         Departures(lag_cycles=0.1, noise_correlation_cycles=0.5),
         0.9,
     ),
+    # the same body, the loop's model fitting the body lag (gaitlab.lag, LocalModel(lag="fit"))
+    "lag-model": ("inertia: body lag 0.1 cycle, lag-aware model (lag fitted)", Departures(lag_cycles=0.1), 0.9),
 }
-TARGETS = {"ideal": {9: 0.95}, "k3": {3: 0.9, 9: 0.9}, "lag": {3: 0.9, 9: 0.9}, "lag-slow": {3: 0.9, 9: 0.9}}
+MODEL_OPTIONS = {"lag-model": {"lag": "fit"}}  # LocalModel settings of a case's gaitlab cells
+TARGETS = {
+    "ideal": {9: 0.95},
+    "k3": {3: 0.9, 9: 0.9},
+    "lag": {3: 0.9, 9: 0.9},
+    "lag-slow": {3: 0.9, 9: 0.9},
+    "lag-model": {3: 0.9, 9: 0.9},
+}
 GRID_AMPLITUDES = np.linspace(0.3, 1.5, 5)
 GRID_WAVES = -np.linspace(0.3, 1.5, 5)  # negative: the wave runs head to tail and the swimmer moves +x
 SAMPLES = 256
-OPTIMUM_OF = {"lag-slow": "lag"}  # cases whose body (hence true optimum) is another case's
+OPTIMUM_OF = {"lag-slow": "lag", "lag-model": "lag"}  # cases whose body (hence true optimum) is another case's
 
 
 def _body(links: int, departures: Departures):
@@ -135,6 +144,7 @@ def _run_cell(cell: dict) -> dict:
             cost="measured",
             departures=departures,
             optimum=False,
+            model_options=MODEL_OPTIONS.get(case),
         ).to_dict()
         hist = result["history"]
         first = next((h["iteration"] for h in hist if h.get("converged")), None)
@@ -146,6 +156,7 @@ def _run_cell(cell: dict) -> dict:
             best_trials=result["final"]["trials"],
             exponents=[(h.get("power_exponent") or {}).get("value") for h in hist],
             true_by_trial=[h["true_efficiency"] for h in hist],
+            lag_by_trial=[(h.get("lag") or {}).get("cycles") for h in hist],
         )
     elif method == "grid":
         parameterization, _ = parse_gait_spec(start, links - 1)
@@ -169,6 +180,7 @@ def _run_cell(cell: dict) -> dict:
         raise ValueError(f"unknown method {method!r}")
     out["cpu_s"] = time.process_time() - t0
     out["metric_regression"] = "SeparateRidgeMetricRegression (LocalModel default)"
+    out["model_options"] = MODEL_OPTIONS.get(case)
     return out
 
 

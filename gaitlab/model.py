@@ -24,6 +24,7 @@ from gaitlab.constants import DIRECTIONS, TWO_PI
 from gaitlab.cycle import LimitCycle
 from gaitlab.errors import InputError
 from gaitlab.exponent import PowerExponent, check_exponent
+from gaitlab.lag import LagEstimate, check_lag, delag
 from gaitlab.metric import CostModel, MetricRegression, PowerLawCost, SeparateRidgeMetricRegression, parse_cost
 from gaitlab.phase import Phaser
 from gaitlab.power import describe_negative_work, drawn_power, recovered_fraction
@@ -108,6 +109,10 @@ class LocalModel:
     estimates it from the power column, a number names it; a measured metric is fitted to P_draw^(2/k) and
     the cost is integral P_draw^(1/k) dt (metric.PowerLawCost, M projected positive definite).
     The default metric regression is metric.SeparateRidgeMetricRegression (dM under its own held-out ridge).
+    `lag`, a body that lags its shape changes (gaitlab.lag): None (default) fits eq. 13 to the recorded body
+    velocity; "fit" estimates the lag's time constant and, when it is significant, fits the connection to the
+    de-lagged (quasi-static) velocity, so A is the body's own; a number names the time constant in cycles.
+    Learned with it: `lag_` (gaitlab.lag.LagEstimate; also `quality_["lag"]`).
     Learned: `phaser_`, `phase_` (per row, tables concatenated), `cycle_`, `connection_`, `metric_` (or None),
     `cost_`, `phase_rate_`, `dim_`, `quality_`, `cycle_units_` (per row: its whole cycle, numbered 0..U-1 by
     (table, trial, floor(phase / 2 pi)) in sorted order) and `n_units_` U, the resampling units of
@@ -124,8 +129,10 @@ class LocalModel:
         shape_noise: float | str | None = None,
         negative_work: Any = "none",
         power_exponent: float | None = None,
+        lag: float | str | None = None,
     ) -> None:
         self.cost = cost
+        self.lag = lag
         self.power_exponent = power_exponent
         self.negative_work = negative_work
         self.phaser = phaser
@@ -150,6 +157,9 @@ class LocalModel:
         recovered_fraction(self.negative_work)
         if self.power_exponent is not None:
             check_exponent(self.power_exponent)
+        lag = check_lag(self.lag)
+        if lag is not None and self.shape_noise is not None:
+            raise InputError("LocalModel: lag and shape_noise cannot be combined (the lag model smooths the data)")
         if measured and not all(t.has_power for t in tables):
             raise InputError(
                 "LocalModel.fit: cost 'measured' needs a power column in every table; name a cost "
@@ -194,8 +204,16 @@ class LocalModel:
                 var = np.full(d, float(self.shape_noise) ** 2)
             self.shape_noise_ = np.sqrt(var)
             noise = (var, var * np.mean([derivative_noise_gain(t) for t in tables]))
-        self.connection_ = copy.deepcopy(self.connection) if self.connection is not None else ConnectionRegression()
-        self.connection_.fit(phase, r, r_dot, xi, self.cycle_, units=self.cycle_units_, noise=noise)
+        connection = self.connection if self.connection is not None else ConnectionRegression()
+        self.lag_, r_c, rdot_c, xi_c = LagEstimate(0.0, None, None, "off"), r, r_dot, xi
+        if lag is not None:
+            t = np.concatenate([tb.times() for tb in tables])
+            labels = np.concatenate([tb.trial_labels() + 1_000_000 * k for k, tb in enumerate(tables)])
+            self.lag_, data = delag(t, labels, phase, r, r_dot, xi, self.cycle_, self.cycle_units_, connection, lag)
+            if data is not None:
+                r_c, rdot_c, xi_c = data
+        self.connection_ = copy.deepcopy(connection)
+        self.connection_.fit(phase, r_c, rdot_c, xi_c, self.cycle_, units=self.cycle_units_, noise=noise)
         self.metric_ = None
         if measured:
             power = np.concatenate([drawn_power(_power(t), self.negative_work, t.sample_durations()) for t in tables])
@@ -214,12 +232,14 @@ class LocalModel:
         self.phase_ = phase
         self.phase_rate_ = float(self.cycle_.phase_rate_)
         self.dim_ = d
-        self.quality_ = self._quality(phase, r, r_dot, xi, power if measured else None)
+        self.quality_ = self._quality(phase, r_c, rdot_c, xi_c, power if measured else None, (r, r_dot))
         return self
 
-    def _quality(self, phase, r, r_dot, xi, power) -> dict:
+    def _quality(self, phase, r, r_dot, xi, power, power_rows) -> dict:
+        """Fit diagnostics; the connection's on its (possibly de-lagged, `lag_`) data, the metric's on the
+        recorded shapes and velocities ``power_rows``."""
         con = self.connection_
-        pred, _ = self.predict(phase, r, r_dot)
+        pred = con.predict(phase, r, r_dot)
         warnings = list(getattr(self.phaser_, "warnings_", []))
         bad = np.flatnonzero(con.conditioning_ > CONDITIONING_WARNING)
         if bad.size:
@@ -253,6 +273,7 @@ class LocalModel:
             "metric_r2_heldout": None,
             "metric": None,
             "cost": self.cost_.to_dict(),
+            "lag": self.lag_.to_dict(),
             "negative_work": describe_negative_work(self.negative_work),
             "warnings": warnings,
         }
@@ -260,7 +281,7 @@ class LocalModel:
             met = self.metric_
             if (snr := met.signal_to_noise_) is None:  # no held-out R^2, conditioning or signal/noise either
                 raise InputError("LocalModel: the metric regression must be fitted with diagnostics=True")
-            p_pred = met.predict(phase, r, r_dot)
+            p_pred = met.predict(phase, *power_rows)
             q["metric_r2_insample"] = float(1 - np.sum((p_pred - power) ** 2) / np.sum((power - power.mean()) ** 2))
             q["metric_r2_heldout"] = float(met.fit_.heldout_r2[0])
             q["metric"] = {

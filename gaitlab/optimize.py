@@ -82,6 +82,7 @@ class TrialReport:
     converged: bool
     action: str
     predicted_next: float
+    lag: dict | None = None  # the body lag the model used (gaitlab.lag.LagEstimate.to_dict)
 
     def to_dict(self) -> dict:
         """The report as one flat JSON object (the rule's entries after ``field_norm``), as saved in history."""
@@ -298,6 +299,7 @@ class GaitOptimizer:
                 else "cost hypothesis on the recorded shape velocities"
             ),
             power_exponent=model.cost_.to_dict().get("power_exponent"),
+            lag=model.lag_.to_dict(),
             rule=dict(proposal.report),
             step=float(np.linalg.norm(proposal.params - p)),
             alpha=float(proposal.alpha),

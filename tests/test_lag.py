@@ -1,0 +1,117 @@
+"""The lag-aware connection (gaitlab.lag) against independent truth: the smoother's exactness on cubics,
+the de-lagged target of a closed-form lagged signal, and on the simulator's lagging body (gaitlab.bodies) the
+fitted time constant, the de-lagged connection against the swimmer's own A, and lag = 0 as today's fit."""
+
+import numpy as np
+import pytest
+
+from gaitlab.bodies import Departures
+from gaitlab.constants import TWO_PI
+from gaitlab.errors import InputError
+from gaitlab.gaits import Gait, parse_gait_spec
+from gaitlab.lag import LAG_WINDOW, check_lag, smooth_per_trial
+from gaitlab.model import LocalModel
+from gaitlab.optimize import GaitOptimizer
+from gaitlab.simulate import simulate
+from gaitlab.swimmer import Swimmer
+from gaitlab.table import from_frame
+
+THREE = Swimmer(3)
+PAR, P0 = parse_gait_spec("serpenoid:0.9,-0.5", 2)
+PHI = np.linspace(0.0, TWO_PI, 64, endpoint=False)
+
+
+def _table(cycles: int, lag: float, seed: int = 0):
+    return from_frame(simulate(THREE, Gait(PAR, P0), cycles, seed=seed, departures=Departures(lag_cycles=lag)))
+
+
+def _connection_error(model) -> float:
+    """Relative RMS error of the fitted A along the fitted cycle against the swimmer's A there."""
+    A, truth = model.coefficients(PHI).A, THREE.connection(model.cycle_.shape(PHI))
+    return float(np.sqrt(np.mean((A - truth) ** 2) / np.mean(truth**2)))
+
+
+def test_smoother_is_exact_on_cubics_per_trial():
+    t = np.concatenate([np.arange(40) * 0.1, np.arange(30) * 0.1])
+    labels = np.repeat([0, 1], [40, 30])
+    y = np.column_stack([1 + t - 2 * t**2 + 0.5 * t**3, np.where(labels == 0, t**2, -t)])
+    dy = np.column_stack([1 - 4 * t + 1.5 * t**2, np.where(labels == 0, 2 * t, -1.0)])
+    np.testing.assert_allclose(smooth_per_trial(t, labels, y), y, atol=1e-9)
+    np.testing.assert_allclose(smooth_per_trial(t, labels, y, deriv=1), dy, atol=1e-8)
+
+
+def test_delagged_target_recovers_the_input_of_a_closed_form_lag():
+    """tau xi' + xi = u with u = sin(w t) + 0.3 cos(3 w t): the steady state xi is closed form; the
+    de-lagged target S xi + tau (S xi)' equals u to the smoother's error (O((w h)^4) inside a trial, larger
+    within half a window of its ends, where the Savitzky-Golay fit is one-sided)."""
+    tau, w, h = 0.6, 1.0, TWO_PI / 200
+    t = np.arange(2000) * h
+    labels = np.zeros(t.size, dtype=int)
+
+    def response(a, omega, phase):  # steady state of tau x' + x = a sin(omega t + phase)
+        return a * np.sin(omega * t + phase - np.arctan(omega * tau)) / np.sqrt(1 + (omega * tau) ** 2)
+
+    u = np.sin(w * t) + 0.3 * np.cos(3 * w * t)
+    xi = response(1.0, w, 0.0) + response(0.3, 3 * w, np.pi / 2)
+    target = smooth_per_trial(t, labels, xi[:, None]) + tau * smooth_per_trial(t, labels, xi[:, None], deriv=1)
+    error = np.abs(target[:, 0] - u)
+    assert np.max(error[LAG_WINDOW:-LAG_WINDOW]) < 1e-4 and np.max(error) < 2e-3
+    assert np.max(np.abs(xi - u)) > 0.3  # the lag itself is large
+
+
+def test_fitted_lag_recovers_the_simulated_lag_and_its_error_shrinks():
+    fits = {c: LocalModel(cost="swimmer", lag="fit").fit(_table(c, 0.1)) for c in (15, 60)}
+    for model in fits.values():
+        lag = model.lag_
+        assert lag.rule == "fitted" and lag.cycles == lag.estimate
+        # bias of the equation-error estimate at 200 samples per cycle: +3 .. +6 % (module docstring)
+        assert abs(lag.estimate - 0.1) < 0.008
+        assert model.quality_["lag"]["interval_95"][0] > 0.08
+    assert fits[60].lag_.std_error < 0.7 * fits[15].lag_.std_error  # ~ 1 / sqrt(cycles): 0.5 expected
+    # the de-lagged connection is the swimmer's own A (the lag-blind fit learns an attenuated one)
+    blind = LocalModel(cost="swimmer").fit(_table(60, 0.1))
+    assert _connection_error(fits[60]) < 0.05 < 0.5 < _connection_error(blind)
+    assert _connection_error(fits[60]) < _connection_error(fits[15])
+
+
+def test_no_lag_is_todays_fit_exactly():
+    table = _table(30, 0.0)
+    today = LocalModel(cost="swimmer").fit(table)
+    for lag in (0.0, "fit"):
+        model = LocalModel(cost="swimmer", lag=lag).fit(table)
+        assert model.lag_.cycles == 0.0
+        np.testing.assert_array_equal(model.connection_.fit_.fourier, today.connection_.fit_.fourier)
+    fitted = LocalModel(cost="swimmer", lag="fit").fit(table).lag_
+    assert fitted.rule.startswith("not significant") and abs(fitted.estimate) < 3 * fitted.std_error
+    assert today.lag_.rule == "off" and today.quality_["lag"]["cycles"] == 0.0
+
+
+def test_named_lag_is_used_as_given():
+    model = LocalModel(cost="swimmer", lag=0.1).fit(_table(15, 0.1))
+    assert model.lag_.rule == "named" and model.lag_.cycles == 0.1 and model.lag_.estimate is None
+    assert _connection_error(model) < 0.15
+
+
+@pytest.mark.parametrize("bad", [-0.1, 11.0, "auto", True, float("nan")])
+def test_bad_lag_is_refused(bad):
+    with pytest.raises(InputError, match="lag must be"):
+        check_lag(bad)
+    with pytest.raises(InputError, match="lag must be"):
+        LocalModel(lag=bad).fit(_table(8, 0.0))
+
+
+def test_lag_needs_regular_sampling_and_no_noise_correction():
+    t = np.cumsum(np.r_[0.0, np.full(20, 0.1), np.full(20, 0.13)])
+    with pytest.raises(InputError, match="regular sampling"):
+        smooth_per_trial(t, np.zeros(t.size, dtype=int), np.zeros((t.size, 1)))
+    with pytest.raises(InputError, match=f"at least {LAG_WINDOW} samples"):
+        smooth_per_trial(t[:5], np.zeros(5, dtype=int), np.zeros((5, 1)))
+    with pytest.raises(InputError, match="lag and shape_noise"):
+        LocalModel(cost="swimmer", lag="fit", shape_noise=0.01).fit(_table(8, 0.0))
+
+
+def test_optimizer_reports_the_lag_of_each_trial():
+    opt = GaitOptimizer(PAR, P0, cost="swimmer", model_options={"lag": "fit"})
+    gait = opt.ask()
+    report = opt.tell(simulate(THREE, gait, 15, seed=3, departures=Departures(lag_cycles=0.1))).to_dict()
+    assert report["lag"]["rule"] == "fitted" and abs(report["lag"]["cycles"] - 0.1) < 0.01
