@@ -62,10 +62,10 @@ CASES = {
         Departures(lag_cycles=0.1, noise_correlation_cycles=0.5),
         0.9,
     ),
-    # the same body, the loop's model fitting the body lag (gaitlab.lag, LocalModel(lag="fit"))
+    # the same body, the loop's model fitting the body lag (gaitlab.lag, LocalModel(body_lag="fit"))
     "lag-model": ("inertia: body lag 0.1 cycle, lag-aware model (lag fitted)", Departures(lag_cycles=0.1), 0.9),
 }
-MODEL_OPTIONS = {"lag-model": {"lag": "fit"}}  # LocalModel settings of a case's gaitlab cells
+MODEL_OPTIONS = {"lag-model": {"body_lag": "fit"}}  # LocalModel settings of a case's gaitlab cells
 TARGETS = {
     "ideal": {9: 0.95},
     "k3": {3: 0.9, 9: 0.9},
@@ -156,7 +156,7 @@ def _run_cell(cell: dict) -> dict:
             best_trials=result["final"]["trials"],
             exponents=[(h.get("power_exponent") or {}).get("value") for h in hist],
             true_by_trial=[h["true_efficiency"] for h in hist],
-            lag_by_trial=[(h.get("lag") or {}).get("cycles") for h in hist],
+            lag_by_trial=[(h.get("body_lag") or {}).get("cycles") for h in hist],
         )
     elif method == "grid":
         parameterization, _ = parse_gait_spec(start, links - 1)

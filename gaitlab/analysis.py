@@ -80,6 +80,7 @@ def fit_summary(
     record: str | os.PathLike[str] | None = None,
     channels: list[int] | None = None,
     power_exponent: float | None = None,
+    body_lag: float | str | None = None,
 ) -> FitSummary:
     """Fit phase, cycle and (with pose) the local model of ``table``; summarize, and optionally record.
 
@@ -87,14 +88,15 @@ def fit_summary(
     metric's held-out R^2 with a power column, and the regression's conditioning. ``channels`` restricts the
     analysis to those shape channels (e.g. the first two eigenworms, the worm's undulation oscillator).
     ``power_exponent`` names the power's degree k in the shape velocity (None: estimated from the power
-    column; reported under model.cost.power_exponent).
+    column; reported under model.cost.power_exponent); ``body_lag`` the model's body lag (gaitlab.lag;
+    reported under model.body_lag).
     """
     if channels is not None:
         table = table.select_shapes(channels)
     summary: dict[str, Any] = {"table": describe(table), "model": None, "model_skipped": None}
     with python_warnings.catch_warnings(record=True) as caught:
         python_warnings.simplefilter("always")
-        model, phaser, cycle, phase, warnings = _fit(table, cost, summary, power_exponent)
+        model, phaser, cycle, phase, warnings = _fit(table, cost, summary, power_exponent, body_lag)
     warnings += [str(w.message) for w in caught]
     if record is not None:
         from gaitlab.recording import record_model, record_table
@@ -113,17 +115,32 @@ def fit_summary(
     )
 
 
-def _fit(table: TrajectoryTable, cost: str, summary: dict[str, Any], power_exponent: float | None = None):
+def _fit(
+    table: TrajectoryTable,
+    cost: str,
+    summary: dict[str, Any],
+    power_exponent: float | None = None,
+    body_lag: float | str | None = None,
+):
     """The local model with pose; Phaser and LimitCycle alone without (fills summary's model fields)."""
     warnings: list[str] = []
     if table.has_pose:
         model_cost, note = _cost_for(table, cost)
-        model = LocalModel(cost=model_cost, power_exponent=power_exponent).fit(table)
+        model = LocalModel(cost=model_cost, power_exponent=power_exponent, body_lag=body_lag).fit(table)
         phaser, cycle, phase = model.phaser_, model.cycle_, model.phase_
         quality = model.quality_
         summary["model"] = {
             key: quality[key]
-            for key in ("r2_insample", "r2_heldout", "metric_r2_heldout", "connection", "metric", "cost", "cycles")
+            for key in (
+                "r2_insample",
+                "r2_heldout",
+                "metric_r2_heldout",
+                "connection",
+                "metric",
+                "cost",
+                "body_lag",
+                "cycles",
+            )
         }
         warnings += quality["warnings"]
         if note:

@@ -173,7 +173,12 @@ def _cmd_fit(args: argparse.Namespace) -> int:
 
     table = read_table(args.table)
     summary = fit_summary(
-        table, cost=args.cost, record=args.record, channels=args.channels, power_exponent=args.power_exponent
+        table,
+        cost=args.cost,
+        record=args.record,
+        channels=args.channels,
+        power_exponent=args.power_exponent,
+        body_lag=args.body_lag,
     ).to_dict()
 
     def human(s: dict[str, Any]) -> str:
@@ -251,6 +256,7 @@ def _cmd_score(args: argparse.Namespace) -> int:
         directions=args.along,
         negative_work=args.negative_work,
         power_exponent=args.power_exponent,
+        body_lag=args.body_lag,
     ).to_dict()
 
     def human(r: dict[str, Any]) -> str:
@@ -326,6 +332,7 @@ def _cmd_optimize(args: argparse.Namespace) -> int:
         departures=_departures(args),
         negative_work=getattr(args, "negative_work", "none"),
         power_exponent=args.power_exponent,
+        body_lag=getattr(args, "body_lag", DEFAULTS.body_lag),
     ).to_dict()
     bar.close()
     result["wall_seconds"] = time.perf_counter() - started
@@ -540,6 +547,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
         state=None,
         quiet=False,
         power_exponent=args.power_exponent,
+        body_lag=args.body_lag,
     )
     status = _cmd_optimize(ns)
     print(
@@ -557,6 +565,20 @@ def _channel_list(text: str) -> list[int]:
         raise argparse.ArgumentTypeError(
             f"expected comma-separated channel numbers such as 0,1; got {text!r}"
         ) from None
+
+
+def _body_lag(text: str) -> str | float:
+    """--body-lag: "fit" or a time constant in cycles."""
+    from gaitlab.lag import check_lag
+
+    try:
+        value = check_lag(text if text == "fit" else float(text))
+    except (ValueError, InputError):
+        raise argparse.ArgumentTypeError(
+            f"expected fit or a time constant in cycles in [0, 10]; got {text!r}"
+        ) from None
+    assert value is not None
+    return value
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -622,6 +644,16 @@ def build_parser() -> argparse.ArgumentParser:
             "is integral P^(1/k) dt. Default: estimated from the power column with --cost measured",
         )
 
+    def body_lag_option(p: argparse.ArgumentParser) -> None:
+        p.add_argument(
+            "--body-lag",
+            type=_body_lag,
+            default=DEFAULTS.body_lag,
+            help="a body whose velocity lags its shape changes (inertia): fit (estimate the lag's time constant "
+            "and fit the connection to the de-lagged velocity when it is significant) | a time constant in "
+            "cycles; default: no lag model",
+        )
+
     gait_help = "gait: pair:I,J | circle:A | serpenoid:A,WAVES | a gait JSON file"
 
     p = command("simulate", "simulate the noisy swimmer (eq. 18) and write a trajectory table", _cmd_simulate)
@@ -670,6 +702,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--channels", type=_channel_list, help="analyse only these shape channels, e.g. 0,1 (0-based; default all)"
     )
     power_exponent_option(p)
+    body_lag_option(p)
     p.add_argument("--record", help="write a Rerun recording (.rrd)")
     p.add_argument("--json", action="store_true")
 
@@ -701,6 +734,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     negative_work_option(p)
     power_exponent_option(p)
+    body_lag_option(p)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--record", help="write a Rerun recording (.rrd)")
     p.add_argument("--json", action="store_true")
@@ -720,6 +754,7 @@ def build_parser() -> argparse.ArgumentParser:
             "identity, diagonal:w1,...,wd",
         )
         power_exponent_option(p)
+        body_lag_option(p)
 
     p = command("optimize", "optimize a gait with the simulator in the loop", _cmd_optimize)
     optimize_options(p)

@@ -9,6 +9,9 @@ rules), the ``gaitlab`` command and the REST service, so the three agree.
   REST session with ``simulate: true``) optimizes the swimmer's viscous power ("swimmer"): the simulator's
   true cost, named as a hypothesis (cheaper, and at 9 links far less noisy than refitting it every trial).
 - The measured cost's speed exponent k is fitted per trial (``power_exponent=None``, gaitlab.exponent).
+- The body lag (gaitlab.lag) is not modelled unless asked for (``body_lag=None``): "fit" estimates it per
+  trial (about 1.5-2 x the connection's fit time) and raises a lagging body's result from 0.82 to 0.97 of its optimum
+  at 3 links (benchmarks/RESULTS.md, ## Beyond the ideal swimmer).
 - The loop keeps the best gait so far by a lower confidence bound and holds it once converged (gaitlab.loop).
 """
 
@@ -38,6 +41,7 @@ class OptimizerDefaults:
     inner_iterations: int = 20
     channel_fraction: float = 0.25
     power_exponent: float | None = None  # degree k of the power in the shape velocity; None = fitted per trial
+    body_lag: float | str | None = None  # LocalModel's body lag (gaitlab.lag): None off, "fit", or cycles
     best_z: float = 1.0  # best so far: the gait whose efficiency's lower bound m - best_z * se is largest
     convergence_patience: int = 3  # trials at the radius floor without a significant gain before converged
     convergence_z: float = 2.0  # a gain is significant beyond convergence_z combined standard errors

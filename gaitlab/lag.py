@@ -30,8 +30,8 @@ cycle, 0.103 at 400), 0.125 at 9 links; the bias does not shrink with cycles, so
 derivative filter are not exactly d/dt of each other above a few samples' bandwidth, where the white
 exploration noise aliases, and the fitted tau absorbs the difference (the de-lagged A is closer to the
 swimmer's with the fitted tau than with the true one: 2 % against 5 % relative error at 3 links).
-``lag="fit"`` uses tau_hat when it exceeds LAG_Z standard errors, else tau = 0: today's fit on the raw data
-exactly; a number names tau in cycles (0 = no lag model).
+``body_lag="fit"`` (LocalModel) uses tau_hat when it exceeds LAG_Z standard errors, else tau = 0:
+today's fit on the raw data exactly; a number names tau in cycles (0 = no lag model).
 """
 
 from __future__ import annotations
@@ -53,11 +53,13 @@ LAG_WINDOW = 9
 
 
 def check_lag(lag: Any) -> float | str | None:
-    """``lag`` as given (None, "fit" or a time constant in cycles in [0, 10]), else InputError."""
+    """A body_lag setting as given (None, "fit" or a time constant in cycles in [0, 10]), else InputError."""
     if lag is None or (isinstance(lag, str) and lag == "fit"):
         return lag
     if isinstance(lag, bool) or not isinstance(lag, numbers.Real) or not 0.0 <= float(lag) <= 10.0:
-        raise InputError(f"lag must be None, 'fit' or a time constant in cycles in [0, 10]; got {lag!r}")
+        raise InputError(
+            f"body_lag must be None, 'fit' or a time constant in cycles in [0, 10]; got {lag!r}", field="body_lag"
+        )
     return float(lag)
 
 

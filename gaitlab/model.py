@@ -109,10 +109,10 @@ class LocalModel:
     estimates it from the power column, a number names it; a measured metric is fitted to P_draw^(2/k) and
     the cost is integral P_draw^(1/k) dt (metric.PowerLawCost, M projected positive definite).
     The default metric regression is metric.SeparateRidgeMetricRegression (dM under its own held-out ridge).
-    `lag`, a body that lags its shape changes (gaitlab.lag): None (default) fits eq. 13 to the recorded body
+    `body_lag`, a body that lags its shape changes (gaitlab.lag): None (default) fits eq. 13 to the recorded body
     velocity; "fit" estimates the lag's time constant and, when it is significant, fits the connection to the
     de-lagged (quasi-static) velocity, so A is the body's own; a number names the time constant in cycles.
-    Learned with it: `lag_` (gaitlab.lag.LagEstimate; also `quality_["lag"]`).
+    Learned with it: `body_lag_` (gaitlab.lag.LagEstimate; also `quality_["body_lag"]`).
     Learned: `phaser_`, `phase_` (per row, tables concatenated), `cycle_`, `connection_`, `metric_` (or None),
     `cost_`, `phase_rate_`, `dim_`, `quality_`, `cycle_units_` (per row: its whole cycle, numbered 0..U-1 by
     (table, trial, floor(phase / 2 pi)) in sorted order) and `n_units_` U, the resampling units of
@@ -129,10 +129,10 @@ class LocalModel:
         shape_noise: float | str | None = None,
         negative_work: Any = "none",
         power_exponent: float | None = None,
-        lag: float | str | None = None,
+        body_lag: float | str | None = None,
     ) -> None:
         self.cost = cost
-        self.lag = lag
+        self.body_lag = body_lag
         self.power_exponent = power_exponent
         self.negative_work = negative_work
         self.phaser = phaser
@@ -157,7 +157,7 @@ class LocalModel:
         recovered_fraction(self.negative_work)
         if self.power_exponent is not None:
             check_exponent(self.power_exponent)
-        lag = check_lag(self.lag)
+        lag = check_lag(self.body_lag)
         if lag is not None and self.shape_noise is not None:
             raise InputError("LocalModel: lag and shape_noise cannot be combined (the lag model smooths the data)")
         if measured and not all(t.has_power for t in tables):
@@ -205,11 +205,13 @@ class LocalModel:
             self.shape_noise_ = np.sqrt(var)
             noise = (var, var * np.mean([derivative_noise_gain(t) for t in tables]))
         connection = self.connection if self.connection is not None else ConnectionRegression()
-        self.lag_, r_c, rdot_c, xi_c = LagEstimate(0.0, None, None, "off"), r, r_dot, xi
+        self.body_lag_, r_c, rdot_c, xi_c = LagEstimate(0.0, None, None, "off"), r, r_dot, xi
         if lag is not None:
             t = np.concatenate([tb.times() for tb in tables])
             labels = np.concatenate([tb.trial_labels() + 1_000_000 * k for k, tb in enumerate(tables)])
-            self.lag_, data = delag(t, labels, phase, r, r_dot, xi, self.cycle_, self.cycle_units_, connection, lag)
+            self.body_lag_, data = delag(
+                t, labels, phase, r, r_dot, xi, self.cycle_, self.cycle_units_, connection, lag
+            )
             if data is not None:
                 r_c, rdot_c, xi_c = data
         self.connection_ = copy.deepcopy(connection)
@@ -236,7 +238,7 @@ class LocalModel:
         return self
 
     def _quality(self, phase, r, r_dot, xi, power, power_rows) -> dict:
-        """Fit diagnostics; the connection's on its (possibly de-lagged, `lag_`) data, the metric's on the
+        """Fit diagnostics; the connection's on its (possibly de-lagged, `body_lag_`) data, the metric's on the
         recorded shapes and velocities ``power_rows``."""
         con = self.connection_
         pred = con.predict(phase, r, r_dot)
@@ -273,7 +275,7 @@ class LocalModel:
             "metric_r2_heldout": None,
             "metric": None,
             "cost": self.cost_.to_dict(),
-            "lag": self.lag_.to_dict(),
+            "body_lag": self.body_lag_.to_dict(),
             "negative_work": describe_negative_work(self.negative_work),
             "warnings": warnings,
         }

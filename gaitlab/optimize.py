@@ -82,7 +82,7 @@ class TrialReport:
     converged: bool
     action: str
     predicted_next: float
-    lag: dict | None = None  # the body lag the model used (gaitlab.lag.LagEstimate.to_dict)
+    body_lag: dict | None = None  # the body lag the model used (gaitlab.lag.LagEstimate.to_dict)
 
     def to_dict(self) -> dict:
         """The report as one flat JSON object (the rule's entries after ``field_norm``), as saved in history."""
@@ -108,8 +108,9 @@ class GaitOptimizer:
 
     ``cost`` is the LocalModel's cost ("measured" or a hypothesis spec); ``power_exponent`` the power's
     degree k in the shape velocity (None: estimated from each trial's power column, gaitlab.exponent);
-    ``model_options`` go to LocalModel. The model's phase is estimated on the joints the commanded gait
-    drives (``channel_fraction``). The measured efficiency is in the model's cost: from the power column as
+    ``body_lag`` the LocalModel's body lag (gaitlab.lag: None off, "fit" estimated per trial, or a time
+    constant in cycles); ``model_options`` go to LocalModel. The model's phase is estimated on the joints
+    the commanded gait drives (``channel_fraction``). The measured efficiency is in the model's cost: from the power column as
     integral P^(1/k) dt under a measured cost, from the hypothesis applied to the recorded shape velocities
     under a hypothesis (so the trust rule compares predicted and measured gains in one unit).
 
@@ -137,6 +138,7 @@ class GaitOptimizer:
         model_options: dict | None = None,
         channel_fraction: float = DEFAULTS.channel_fraction,
         power_exponent: float | None = DEFAULTS.power_exponent,
+        body_lag: float | str | None = DEFAULTS.body_lag,
         best_z: float = DEFAULTS.best_z,
         convergence_patience: int = DEFAULTS.convergence_patience,
         convergence_z: float = DEFAULTS.convergence_z,
@@ -144,8 +146,10 @@ class GaitOptimizer:
         exploration: dict | None = DEFAULTS.exploration,
     ):
         from gaitlab.exponent import check_exponent
+        from gaitlab.lag import check_lag
 
         rule = step_rule(step)
+        body_lag = check_lag(body_lag)
         if power_exponent is not None:
             power_exponent = check_exponent(power_exponent)
         if isinstance(best_z, bool) or not isinstance(best_z, (int, float)) or not 0 <= best_z < 10:
@@ -184,6 +188,7 @@ class GaitOptimizer:
         self.model_options = dict(model_options or {})
         self.channel_fraction = float(channel_fraction)
         self.power_exponent = power_exponent
+        self.body_lag = body_lag
         self.best_z = float(best_z)
         self.convergence_patience = int(convergence_patience)
         self.convergence_z = float(convergence_z)
@@ -240,6 +245,7 @@ class GaitOptimizer:
         if len(channels) < self.parameterization.dim and "phaser" not in options:
             options["phaser"] = ChannelPhaser(channels)
         options.setdefault("power_exponent", self.power_exponent)
+        options.setdefault("body_lag", self.body_lag)
         return LocalModel(cost=self.cost, **options).fit(table)
 
     def tell(self, table: Any) -> TrialReport:
@@ -299,7 +305,7 @@ class GaitOptimizer:
                 else "cost hypothesis on the recorded shape velocities"
             ),
             power_exponent=model.cost_.to_dict().get("power_exponent"),
-            lag=model.lag_.to_dict(),
+            body_lag=model.body_lag_.to_dict(),
             rule=dict(proposal.report),
             step=float(np.linalg.norm(proposal.params - p)),
             alpha=float(proposal.alpha),
@@ -323,6 +329,7 @@ class GaitOptimizer:
         "model_options",
         "channel_fraction",
         "power_exponent",
+        "body_lag",
         "best_z",
         "convergence_patience",
         "convergence_z",

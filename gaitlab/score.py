@@ -680,6 +680,7 @@ def score_gait(
     ascent_iterations: int = 20,
     negative_work: Any = "none",
     power_exponent: float | None = None,
+    body_lag: float | str | None = None,
 ) -> ScoreReport:
     """Score a recorded gait under a cost hypothesis (spec string or CostModel; "measured" fits the metric
     from the power column).
@@ -706,7 +707,8 @@ def score_gait(
     ``next_efficiency`` the current model efficiency.
     ``directions`` (see ``direction_vectors``) adds the same analysis restricted to them (``directions``).
     ``model`` is an already fitted LocalModel of ``table``; ``power_exponent`` the measured cost's power degree
-    k (None: fitted, gaitlab.exponent). With ``record`` a path, a Rerun recording.
+    k (None: fitted, gaitlab.exponent), ``body_lag`` its body lag (gaitlab.lag). With ``record`` a path, a
+    Rerun recording.
     """
     table = _as_table(table)
     for name, value in (("bootstrap", bootstrap), ("refits", 10 if refits is None else refits)):
@@ -719,7 +721,7 @@ def score_gait(
     if radius is not None and not (isinstance(radius, (int, float)) and radius > 0):
         raise InputError(f"radius must be a positive Z (eq. 22); got {radius!r}")
     model = (
-        LocalModel(cost=cost, negative_work=negative_work, power_exponent=power_exponent).fit(table)
+        LocalModel(cost=cost, negative_work=negative_work, power_exponent=power_exponent, body_lag=body_lag).fit(table)
         if model is None
         else model
     )

@@ -60,14 +60,14 @@ def test_delagged_target_recovers_the_input_of_a_closed_form_lag():
 
 
 def test_fitted_lag_recovers_the_simulated_lag_and_its_error_shrinks():
-    fits = {c: LocalModel(cost="swimmer", lag="fit").fit(_table(c, 0.1)) for c in (15, 60)}
+    fits = {c: LocalModel(cost="swimmer", body_lag="fit").fit(_table(c, 0.1)) for c in (15, 60)}
     for model in fits.values():
-        lag = model.lag_
+        lag = model.body_lag_
         assert lag.rule == "fitted" and lag.cycles == lag.estimate
         # bias of the equation-error estimate at 200 samples per cycle: +3 .. +6 % (module docstring)
         assert abs(lag.estimate - 0.1) < 0.008
-        assert model.quality_["lag"]["interval_95"][0] > 0.08
-    assert fits[60].lag_.std_error < 0.7 * fits[15].lag_.std_error  # ~ 1 / sqrt(cycles): 0.5 expected
+        assert model.quality_["body_lag"]["interval_95"][0] > 0.08
+    assert fits[60].body_lag_.std_error < 0.7 * fits[15].body_lag_.std_error  # ~ 1 / sqrt(cycles): 0.5 expected
     # the de-lagged connection is the swimmer's own A (the lag-blind fit learns an attenuated one)
     blind = LocalModel(cost="swimmer").fit(_table(60, 0.1))
     assert _connection_error(fits[60]) < 0.05 < 0.5 < _connection_error(blind)
@@ -78,26 +78,26 @@ def test_no_lag_is_todays_fit_exactly():
     table = _table(30, 0.0)
     today = LocalModel(cost="swimmer").fit(table)
     for lag in (0.0, "fit"):
-        model = LocalModel(cost="swimmer", lag=lag).fit(table)
-        assert model.lag_.cycles == 0.0
+        model = LocalModel(cost="swimmer", body_lag=lag).fit(table)
+        assert model.body_lag_.cycles == 0.0
         np.testing.assert_array_equal(model.connection_.fit_.fourier, today.connection_.fit_.fourier)
-    fitted = LocalModel(cost="swimmer", lag="fit").fit(table).lag_
+    fitted = LocalModel(cost="swimmer", body_lag="fit").fit(table).body_lag_
     assert fitted.rule.startswith("not significant") and abs(fitted.estimate) < 3 * fitted.std_error
-    assert today.lag_.rule == "off" and today.quality_["lag"]["cycles"] == 0.0
+    assert today.body_lag_.rule == "off" and today.quality_["body_lag"]["cycles"] == 0.0
 
 
 def test_named_lag_is_used_as_given():
-    model = LocalModel(cost="swimmer", lag=0.1).fit(_table(15, 0.1))
-    assert model.lag_.rule == "named" and model.lag_.cycles == 0.1 and model.lag_.estimate is None
+    model = LocalModel(cost="swimmer", body_lag=0.1).fit(_table(15, 0.1))
+    assert model.body_lag_.rule == "named" and model.body_lag_.cycles == 0.1 and model.body_lag_.estimate is None
     assert _connection_error(model) < 0.15
 
 
 @pytest.mark.parametrize("bad", [-0.1, 11.0, "auto", True, float("nan")])
 def test_bad_lag_is_refused(bad):
-    with pytest.raises(InputError, match="lag must be"):
+    with pytest.raises(InputError, match="body_lag must be"):
         check_lag(bad)
-    with pytest.raises(InputError, match="lag must be"):
-        LocalModel(lag=bad).fit(_table(8, 0.0))
+    with pytest.raises(InputError, match="body_lag must be"):
+        LocalModel(body_lag=bad).fit(_table(8, 0.0))
 
 
 def test_lag_needs_regular_sampling_and_no_noise_correction():
@@ -107,11 +107,11 @@ def test_lag_needs_regular_sampling_and_no_noise_correction():
     with pytest.raises(InputError, match=f"at least {LAG_WINDOW} samples"):
         smooth_per_trial(t[:5], np.zeros(5, dtype=int), np.zeros((5, 1)))
     with pytest.raises(InputError, match="lag and shape_noise"):
-        LocalModel(cost="swimmer", lag="fit", shape_noise=0.01).fit(_table(8, 0.0))
+        LocalModel(cost="swimmer", body_lag="fit", shape_noise=0.01).fit(_table(8, 0.0))
 
 
 def test_optimizer_reports_the_lag_of_each_trial():
-    opt = GaitOptimizer(PAR, P0, cost="swimmer", model_options={"lag": "fit"})
+    opt = GaitOptimizer(PAR, P0, cost="swimmer", body_lag="fit")
     gait = opt.ask()
     report = opt.tell(simulate(THREE, gait, 15, seed=3, departures=Departures(lag_cycles=0.1))).to_dict()
-    assert report["lag"]["rule"] == "fitted" and abs(report["lag"]["cycles"] - 0.1) < 0.01
+    assert report["body_lag"]["rule"] == "fitted" and abs(report["body_lag"]["cycles"] - 0.1) < 0.01
