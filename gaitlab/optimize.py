@@ -110,9 +110,10 @@ class GaitOptimizer:
     degree k in the shape velocity (None: estimated from each trial's power column, gaitlab.exponent);
     ``body_lag`` the LocalModel's body lag (gaitlab.lag: None off, "fit" estimated per trial, or a time
     constant in cycles); ``model_options`` go to LocalModel. The model's phase is estimated on the joints
-    the commanded gait drives (``channel_fraction``). The measured efficiency is in the model's cost: from the power column as
-    integral P^(1/k) dt under a measured cost, from the hypothesis applied to the recorded shape velocities
-    under a hypothesis (so the trust rule compares predicted and measured gains in one unit).
+    the commanded gait drives (``channel_fraction``). The measured efficiency is in the model's cost: from
+    the power column as integral P^(1/k) dt under a measured cost, from the hypothesis applied to the
+    recorded shape velocities under a hypothesis (so the trust rule compares predicted and measured gains in
+    one unit).
 
     After every trial the report carries ``best`` (gaitlab.loop.best_so_far with ``best_z``: the gait with
     the largest lower bound m - best_z se, repeated trials pooled) and ``converged`` (gaitlab.loop.converged:
