@@ -10,28 +10,35 @@ the body barely follows it, so A and dA come out attenuated and phase-shifted an
 gradient can point the wrong way (measured: cosine -0.35 .. -0.69 with the true gradient at 3 and 9
 links, tau = 0.1 cycle). The quasi-static velocity u = xi + tau xi_dot is what eq. 12 describes.
 
-Differentiating xi needs a filter, and the regression must see the same filter on both sides: with
-S a short smoother (Savitzky-Golay, the table's own derivative window and order) the data are
-(S r, S r_dot) and the target S u = S xi + tau (S xi)', where (S xi)' is the Savitzky-Golay derivative of
-xi. S spans a few samples, far less than a phase bin, so eq. 12's local expansion holds across it; a
-derivative taken without smoothing the regressors alike (central differences of xi, raw r_dot) mixes the
-white r_dot of neighbouring samples into the target and biases A again (measured: gradient cosine about
-0.1 against 0.98 with S on both sides; benchmarks/RESULTS.md, ## Beyond the ideal swimmer).
+Differentiating xi needs a filter, and the regression must see the same filter on both sides. Integrated,
+(lag) reads  integral xi dt + tau xi = integral A(r) r_dot dt  (up to a constant), so with D the table's
+derivative filter (Savitzky-Golay, gaitlab.table.default_window, cubic) the target
+D[integral xi dt + tau xi] = D[integral u dt] is the same short filter applied to the quasi-static motion
+as the regressor D[integral r_dot dt] is to r_dot (r itself enters smoothed by the matching Savitzky-Golay
+smoother S). D spans a few samples, far less than a phase bin, so eq. 12's local expansion holds across it.
+Measured (tau = 0.1 cycle, 30 cycles, gradient cosine with the lagging body's true gradient): a derivative
+of xi without filtering the regressors alike (central differences, raw r_dot) mixes the white r_dot of
+neighbouring samples into the target (cosine -0.0 .. 0.12 at 3 links); S xi + tau D xi on S-smoothed
+regressors reaches 0.98-0.996 at 3 links but only 0.55-0.76 at 9 links with the true tau, because D is not
+d/dt of S above a few samples' bandwidth (the white noise lives there); the integrated form gives
+0.73-0.86 at 9 links with the true tau (A's relative error 0.06-0.07 against 0.09-0.10). At the true tau
+the de-lagged A converges to the swimmer's (3 links: relative error 0.03-0.04 at 15 cycles, 0.012-0.015
+at 60, 0.007-0.008 at 120).
 
-tau is estimated with the connection (equation error): the regressions of y = S xi and z = (S xi)' on
-eq. 13's design (same bins, window, ridge and smoothing order) leave residuals e_y, e_z, and the de-lagged
-residual is m = e_y + tau e_z. z carries the model's misfit m / tau, so regressing e_y on e_z attenuates
-tau (measured: 0.035-0.040 for 0.1); the reverse regression, e_z on e_y, is consistent when the misfit is
-uncorrelated with e_y: tau_hat = -<e_y, e_y> / <e_z, e_y> (components weighted by 1 / var e_y), with a
-sandwich standard error clustered by whole cycles. Measured on the simulator (tau = 0.1 cycle,
-200 samples per cycle): tau_hat 0.103-0.106 at 3 links (bias +3 .. +6 %, 0.108 at 100 samples per
-cycle, 0.103 at 400), 0.125 at 9 links; the bias does not shrink with cycles, so the 95 % interval
-(+-0.002 at 30 cycles) does not cover the simulated value. It is the discrete smoother's: S and its
-derivative filter are not exactly d/dt of each other above a few samples' bandwidth, where the white
-exploration noise aliases, and the fitted tau absorbs the difference (the de-lagged A is closer to the
-swimmer's with the fitted tau than with the true one: 2 % against 5 % relative error at 3 links).
-``body_lag="fit"`` (LocalModel) uses tau_hat when it exceeds LAG_Z standard errors, else tau = 0:
-today's fit on the raw data exactly; a number names tau in cycles (0 = no lag model).
+tau is estimated with the connection (equation error): the regressions of y = D[integral xi dt] and
+z = D[xi] on eq. 13's design (same bins, window, ridge and smoothing order) leave residuals e_y, e_z, and
+the de-lagged residual is m = e_y + tau e_z. z carries the model's misfit m / tau, so regressing e_y on
+e_z attenuates tau (measured: 0.035-0.040 for 0.1); the reverse regression, e_z on e_y, is consistent
+when the misfit is uncorrelated with e_y: tau_hat = -<e_y, e_y> / <e_z, e_y> (components weighted by
+1 / var e_y), with a sandwich standard error clustered by whole cycles. Its bias is +|m|^2 / (tau |e_z|^2):
+the misfit's share. Measured on the simulator (tau = 0.1 cycle, 200 samples per cycle, 30 cycles):
+tau_hat 0.103 at 3 links, 0.121-0.122 at 9 links (and 0.13-0.22 along a 9-link optimization's path); the
+bias does not shrink with cycles, so the 95 % interval (+-0.002 at 30 cycles) does not cover the simulated
+value, and the fitted tau leaves A about 3 % off at 3 links. An over-estimate costs the 9-link gradient
+less than an under-estimate (cosine 0.88-0.89 at the fitted 0.122, 0.73-0.86 at the true 0.1, 0.03-0.40
+at 0.08), so the reverse regression's upward bias is the safer side. ``body_lag="fit"`` (LocalModel)
+uses tau_hat when it exceeds LAG_Z standard errors, else tau = 0: today's fit on the raw data exactly; a
+number names tau in cycles (0 = no lag model).
 """
 
 from __future__ import annotations
@@ -127,13 +134,26 @@ def estimate_lag(connection: Any, phase, r_s, rdot_s, y, z, cycle, units) -> tup
     return tau, float(np.sqrt(U / max(U - 1, 1) * np.sum(per_unit**2)) / abs(slope))
 
 
+def integrate_per_trial(t: np.ndarray, labels: np.ndarray, values: np.ndarray) -> np.ndarray:
+    """Running integral of values dt per trial at the sample times (from the trial's first half-interval):
+    values read as averages over their sampling intervals, summed, the current interval's first half."""
+    out = np.empty_like(values, dtype=float)
+    for k in np.unique(labels):
+        rows = np.flatnonzero(labels == k)
+        h = float(np.mean(np.diff(t[rows])))
+        c = np.cumsum(values[rows], axis=0) * h
+        out[rows] = c - 0.5 * h * values[rows]
+    return out
+
+
 def delag(t, labels, phase, r, r_dot, xi, cycle, units, connection, lag) -> tuple[LagEstimate, tuple | None]:
-    """The lag estimate and, when tau > 0, the de-lagged data (S r, S r_dot, S xi + tau (S xi)') for eq. 13."""
+    """The lag estimate and, when tau > 0, the de-lagged data for eq. 13: S r, D[integral r_dot dt] and the
+    target D[integral xi dt] + tau D[xi] (module docstring)."""
     rate = float(cycle.phase_rate_)
     to_cycles = rate / TWO_PI
     r_s = smooth_per_trial(t, labels, r)
-    rdot_s = smooth_per_trial(t, labels, r_dot)
-    y = smooth_per_trial(t, labels, xi)
+    rdot_s = smooth_per_trial(t, labels, integrate_per_trial(t, labels, r_dot), deriv=1)
+    y = smooth_per_trial(t, labels, integrate_per_trial(t, labels, xi), deriv=1)
     z = smooth_per_trial(t, labels, xi, deriv=1)
     if lag == "fit":
         tau, se = estimate_lag(connection, phase, r_s, rdot_s, y, z, cycle, units)

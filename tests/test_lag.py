@@ -9,7 +9,7 @@ from gaitlab.bodies import Departures
 from gaitlab.constants import TWO_PI
 from gaitlab.errors import InputError
 from gaitlab.gaits import Gait, parse_gait_spec
-from gaitlab.lag import LAG_WINDOW, check_lag, smooth_per_trial
+from gaitlab.lag import LAG_WINDOW, check_lag, integrate_per_trial, smooth_per_trial
 from gaitlab.model import LocalModel
 from gaitlab.optimize import GaitOptimizer
 from gaitlab.simulate import simulate
@@ -42,8 +42,9 @@ def test_smoother_is_exact_on_cubics_per_trial():
 
 def test_delagged_target_recovers_the_input_of_a_closed_form_lag():
     """tau xi' + xi = u with u = sin(w t) + 0.3 cos(3 w t): the steady state xi is closed form; the
-    de-lagged target S xi + tau (S xi)' equals u to the smoother's error (O((w h)^4) inside a trial, larger
-    within half a window of its ends, where the Savitzky-Golay fit is one-sided)."""
+    de-lagged target D[integral xi dt + tau xi] equals u to the filter's and the running sum's error
+    (smooth signals: O(h^2) for the sum, larger within half a window of the trial's ends, where the
+    Savitzky-Golay fit is one-sided), and the regressor D[integral r_dot dt] is r_dot the same way."""
     tau, w, h = 0.6, 1.0, TWO_PI / 200
     t = np.arange(2000) * h
     labels = np.zeros(t.size, dtype=int)
@@ -52,11 +53,13 @@ def test_delagged_target_recovers_the_input_of_a_closed_form_lag():
         return a * np.sin(omega * t + phase - np.arctan(omega * tau)) / np.sqrt(1 + (omega * tau) ** 2)
 
     u = np.sin(w * t) + 0.3 * np.cos(3 * w * t)
-    xi = response(1.0, w, 0.0) + response(0.3, 3 * w, np.pi / 2)
-    target = smooth_per_trial(t, labels, xi[:, None]) + tau * smooth_per_trial(t, labels, xi[:, None], deriv=1)
-    error = np.abs(target[:, 0] - u)
-    assert np.max(error[LAG_WINDOW:-LAG_WINDOW]) < 1e-4 and np.max(error) < 2e-3
-    assert np.max(np.abs(xi - u)) > 0.3  # the lag itself is large
+    xi = (response(1.0, w, 0.0) + response(0.3, 3 * w, np.pi / 2))[:, None]
+    target = smooth_per_trial(t, labels, integrate_per_trial(t, labels, xi) + tau * xi, deriv=1)[:, 0]
+    error = np.abs(target - u)
+    assert np.max(error[LAG_WINDOW:-LAG_WINDOW]) < 1e-3 and np.max(error) < 3e-3
+    assert np.max(np.abs(xi[:, 0] - u)) > 0.3  # the lag itself is large
+    rdot = smooth_per_trial(t, labels, integrate_per_trial(t, labels, u[:, None]), deriv=1)[:, 0]
+    assert np.max(np.abs(rdot - u)[LAG_WINDOW:-LAG_WINDOW]) < 1e-3
 
 
 def test_fitted_lag_recovers_the_simulated_lag_and_its_error_shrinks():
@@ -68,10 +71,17 @@ def test_fitted_lag_recovers_the_simulated_lag_and_its_error_shrinks():
         assert abs(lag.estimate - 0.1) < 0.008
         assert model.quality_["body_lag"]["interval_95"][0] > 0.08
     assert fits[60].body_lag_.std_error < 0.7 * fits[15].body_lag_.std_error  # ~ 1 / sqrt(cycles): 0.5 expected
-    # the de-lagged connection is the swimmer's own A (the lag-blind fit learns an attenuated one)
+    # the de-lagged connection is close to the swimmer's own A (the lag-blind fit learns an attenuated one);
+    # the estimate's bias leaves about 3 % (module docstring)
     blind = LocalModel(cost="swimmer").fit(_table(60, 0.1))
-    assert _connection_error(fits[60]) < 0.05 < 0.5 < _connection_error(blind)
-    assert _connection_error(fits[60]) < _connection_error(fits[15])
+    assert _connection_error(fits[60]) < 0.06 and _connection_error(blind) > 0.5
+
+
+def test_delagged_connection_converges_to_the_swimmers_at_the_true_lag():
+    """Named at the simulated tau, the de-lagged A converges to the swimmer's A as cycles grow (measured:
+    relative error 0.03-0.04 at 15 cycles, 0.012-0.015 at 60, 0.007-0.008 at 120)."""
+    errors = [_connection_error(LocalModel(cost="swimmer", body_lag=0.1).fit(_table(c, 0.1))) for c in (15, 60)]
+    assert errors[1] < 0.025 and errors[1] < 0.6 * errors[0]
 
 
 def test_no_lag_is_todays_fit_exactly():
@@ -87,9 +97,9 @@ def test_no_lag_is_todays_fit_exactly():
 
 
 def test_named_lag_is_used_as_given():
-    model = LocalModel(cost="swimmer", body_lag=0.1).fit(_table(15, 0.1))
+    model = LocalModel(cost="swimmer", body_lag=0.1).fit(_table(8, 0.1))
     assert model.body_lag_.rule == "named" and model.body_lag_.cycles == 0.1 and model.body_lag_.estimate is None
-    assert _connection_error(model) < 0.15
+    assert model.quality_["body_lag"]["interval_95"] is None
 
 
 @pytest.mark.parametrize("bad", [-0.1, 11.0, "auto", True, float("nan")])
