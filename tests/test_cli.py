@@ -242,3 +242,27 @@ def test_optimize_on_a_modified_body(tmp_path):
     result = json.loads((tmp_path / "run.json").read_text())
     assert result["settings"]["departures"]["drag_exponent"] == 3.0 and result["settings"]["negative_work"] == "full"
     assert result["optimum"]["efficiency"] > result["final"]["true_efficiency"]
+
+
+def test_fit_a_lagging_body_with_body_lag(tmp_path):
+    table = tmp_path / "lag.parquet"
+    out = gaitlab(
+        "simulate",
+        "--links",
+        "3",
+        "--gait",
+        "serpenoid:0.9,-0.5",
+        "--cycles",
+        "15",
+        "--lag-cycles",
+        "0.1",
+        "-o",
+        str(table),
+    )
+    assert out.returncode == 0, out.stderr
+    fit = gaitlab("fit", str(table), "--cost", "swimmer", "--body-lag", "fit", "--json")
+    assert fit.returncode == 0, fit.stderr
+    lag = json.loads(fit.stdout)["model"]["body_lag"]
+    assert lag["rule"] == "fitted" and lag["cycles"] == pytest.approx(0.1, abs=0.01)
+    bad = gaitlab("fit", str(table), "--body-lag", "soon")
+    assert bad.returncode == 2 and "--body-lag" in bad.stderr and "Traceback" not in bad.stderr
