@@ -63,20 +63,39 @@ CASES = {
         0.9,
     ),
     # the same body, the loop's model fitting the body lag (gaitlab.lag, LocalModel(body_lag="fit"))
-    "lag-model": ("inertia: body lag 0.1 cycle, lag-aware model (lag fitted)", Departures(lag_cycles=0.1), 0.9),
+    "lag-model": (
+        'inertia: body lag 0.1 cycle, lag-aware model (`body_lag="fit"`, gaitlab.lag at branch `lag` e2395ee)',
+        Departures(lag_cycles=0.1),
+        0.9,
+    ),
+    # recorded cells of gaitlab.lag's first form (target S xi + tau D xi on S-smoothed regressors, 97959c8)
+    "lag-model-v1": (
+        "inertia: body lag 0.1 cycle, lag-aware model, first form (S xi + tau D xi; branch `lag` 97959c8)",
+        Departures(lag_cycles=0.1),
+        0.9,
+    ),
 }
-MODEL_OPTIONS = {"lag-model": {"body_lag": "fit"}}  # LocalModel settings of a case's gaitlab cells
+MODEL_OPTIONS = {
+    "lag-model": {"body_lag": "fit"},
+    "lag-model-v1": {"body_lag": "fit"},
+}  # LocalModel settings of a case's gaitlab cells
 TARGETS = {
     "ideal": {9: 0.95},
     "k3": {3: 0.9, 9: 0.9},
     "lag": {3: 0.9, 9: 0.9},
     "lag-slow": {3: 0.9, 9: 0.9},
     "lag-model": {3: 0.9, 9: 0.9},
+    "lag-model-v1": {3: 0.9, 9: 0.9},
 }
 GRID_AMPLITUDES = np.linspace(0.3, 1.5, 5)
 GRID_WAVES = -np.linspace(0.3, 1.5, 5)  # negative: the wave runs head to tail and the swimmer moves +x
 SAMPLES = 256
-OPTIMUM_OF = {"lag-slow": "lag", "lag-model": "lag"}  # cases whose body (hence true optimum) is another case's
+OPTIMUM_OF = {
+    "lag-slow": "lag",
+    "lag-model": "lag",
+    "lag-model-v1": "lag",
+}  # cases whose body (hence true optimum) is another case's
+RECORDED_ONLY = {"lag-model-v1"}  # cells of earlier code, kept in the runs file; never run again
 
 
 def _body(links: int, departures: Departures):
@@ -378,6 +397,7 @@ if __name__ == "__main__":
                 for s in seeds
                 for c in cases
                 for m in methods
+                if c not in RECORDED_ONLY
             ]
         )
     table("--write" in sys.argv, gradient_diagnostic() if "--diagnose" in sys.argv else _diagnosis_rows())
