@@ -10,8 +10,9 @@ rules), the ``gaitlab`` command and the REST service, so the three agree.
   true cost, named as a hypothesis (cheaper, and at 9 links far less noisy than refitting it every trial).
 - The measured cost's speed exponent k is fitted per trial (``power_exponent=None``, gaitlab.exponent).
 - The body lag (gaitlab.lag) is not modelled unless asked for (``body_lag=None``): "fit" estimates it per
-  trial (about 1.5-2 x the connection's fit time) and raises a lagging body's result from 0.82 to 0.97 of its optimum
-  at 3 links (benchmarks/RESULTS.md, ## Beyond the ideal swimmer).
+  trial (+10-40 % CPU per LocalModel fit; on bodies without lag it found none in 17 fits and then fits exactly
+  today's model) and raises a lagging body's loop from 0.82 to 0.98 of its optimum at 3 links, 0.09 to 0.76 at
+  9 (benchmarks/RESULTS.md, ## Beyond the ideal swimmer).
 - The loop keeps the best gait so far by a lower confidence bound and holds it once converged (gaitlab.loop).
 """
 
@@ -41,7 +42,7 @@ class OptimizerDefaults:
     inner_iterations: int = 20
     channel_fraction: float = 0.25
     power_exponent: float | None = None  # degree k of the power in the shape velocity; None = fitted per trial
-    body_lag: float | str | None = None  # LocalModel's body lag (gaitlab.lag): None off, "fit", or cycles
+    body_lag: float | Literal["fit"] | None = None  # LocalModel's body lag (gaitlab.lag): None off, "fit", or cycles
     best_z: float = 1.0  # best so far: the gait whose efficiency's lower bound m - best_z * se is largest
     convergence_patience: int = 3  # trials at the radius floor without a significant gain before converged
     convergence_z: float = 2.0  # a gain is significant beyond convergence_z combined standard errors
