@@ -209,12 +209,24 @@ def _cmd_fit(args: argparse.Namespace) -> int:
             exponent = model["cost"].get("power_exponent") if isinstance(model.get("cost"), dict) else None
             if exponent:
                 lines.append(f"power exponent:   {_exponent_text(exponent)}")
+            lag = model.get("body_lag") or {}
+            if lag.get("rule", "off") != "off":
+                lines.append(f"body lag:         {_lag_text(lag)}")
         if args.record:
             lines.append(f"recording:        {args.record}")
         return "\n".join(lines)
 
     _emit(summary, args.json, human)
     return 0
+
+
+def _lag_text(lag: dict) -> str:
+    """A LagEstimate.to_dict in words: the time constant used and, when fitted, the estimate and interval."""
+    if lag["estimate"] is None:
+        return f"tau = {lag['cycles']:g} cycle ({lag['rule']})"
+    interval = lag["interval_95"]
+    spread = f", 95% interval [{interval[0]:.4f}, {interval[1]:.4f}]" if interval is not None else ""
+    return f"tau = {lag['cycles']:.4f} cycle ({lag['rule']}; estimate {lag['estimate']:.4f}{spread})"
 
 
 def _exponent_text(exponent: dict) -> str:

@@ -264,5 +264,7 @@ def test_fit_a_lagging_body_with_body_lag(tmp_path):
     assert fit.returncode == 0, fit.stderr
     lag = json.loads(fit.stdout)["model"]["body_lag"]
     assert lag["rule"] == "fitted" and lag["cycles"] == pytest.approx(0.1, abs=0.01)
+    words = gaitlab("fit", str(table), "--cost", "swimmer", "--body-lag", "0.1")
+    assert words.returncode == 0 and "body lag:         tau = 0.1 cycle (named)" in words.stdout, words.stderr
     bad = gaitlab("fit", str(table), "--body-lag", "soon")
     assert bad.returncode == 2 and "--body-lag" in bad.stderr and "Traceback" not in bad.stderr
