@@ -124,6 +124,7 @@ class ScoreReport(Mapping):
     next_efficiency: float
     directions: DirectionalScore | None
     warnings: list
+    body_lag: dict | None = None  # the model's body lag (gaitlab.lag.LagEstimate.to_dict)
 
     def to_dict(self) -> dict:
         out = {f.name: getattr(self, f.name) for f in fields(self)}
@@ -875,6 +876,7 @@ def score_gait(
         next_efficiency=float(next_eff),
         directions=restricted,
         warnings=list(getattr(model, "quality_", {}).get("warnings", [])),
+        body_lag=getattr(model, "quality_", {}).get("body_lag"),
     )
     if record is not None:
         from gaitlab.recording import record_score
