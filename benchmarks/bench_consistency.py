@@ -87,60 +87,85 @@ def run(links: int, cycles: int, seed: int, model_options: dict | None = None, *
 
 
 NOISE = dict(samples_per_cycle=30, shape_noise=0.03, pose_noise=(0.003, 0.003, 0.03))
+NOISE_FITS = (  # (recording of the training trial, fit label, LocalModel options)
+    ("clean", "default (auto: no noise shown)", {}),
+    ("tracked", "least squares (shape_noise=None)", {"shape_noise": None}),
+    ("tracked", "default (auto: noise estimated)", {}),
+    ("tracked", "known noise (shape_noise=0.03)", {"shape_noise": 0.03}),
+    ("pose noise only", "default (auto)", {}),
+)
 
 
-def noise_run(cycles: int, seed: int, noisy: bool, model_options: dict) -> dict:
-    """3-link optimum at 30 samples per cycle, two trials: the model is fitted on trial 0 and predicts the
-    body velocity of trial 1 from its recorded (noisy or clean) shapes; the error is against trial 1's
-    noise-free body velocity (the same seed without tracking noise)."""
+def noise_run(cycles: int, seed: int, recording: str, model_options: dict) -> dict:
+    """3-link optimum at 30 samples per cycle, two trials: the model is fitted on trial 0 of `recording`
+    ("clean": no tracking noise; "tracked": NOISE; "pose noise only": NOISE's pose noise, noise-free
+    shapes) and predicts the body velocity of trial 1 from its recorded shapes (the clean recording's for
+    "clean", else the tracked recording's); the error is against trial 1's noise-free body velocity (the
+    same seed without tracking noise). The floor: the swimmer's own connection A(r) r_dot on the same
+    recorded inputs, against the same truth."""
     popt, _ = cached_true_optimum(3, STARTS[3])
     par0, _ = parse_gait_spec(STARTS[3], 2)
     gait, swimmer = Gait(par0, popt), Swimmer(3)
-    sim = NOISE if noisy else {**NOISE, "shape_noise": 0.0, "pose_noise": (0.0, 0.0, 0.0)}
-    frame = simulate(swimmer, gait, cycles, seed=seed, trials=2, **sim)
     clean = simulate(swimmer, gait, cycles, seed=seed, trials=2, samples_per_cycle=30)
-    train, test = validate(frame, frame.attrs["gaitlab"]).trials()
+    tracked = simulate(swimmer, gait, cycles, seed=seed, trials=2, **NOISE) if recording != "clean" else clean
+    source = {"clean": clean, "tracked": tracked}.get(recording)
+    if source is None:
+        source = simulate(swimmer, gait, cycles, seed=seed, trials=2, **{**NOISE, "shape_noise": 0.0})
+    train = validate(source, source.attrs["gaitlab"]).trials()[0]
+    test = validate(tracked, tracked.attrs["gaitlab"]).trials()[1]
     truth = validate(clean, clean.attrs["gaitlab"]).trials()[1].body_velocities()
+    t0 = time.process_time()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         model = LocalModel(cost="swimmer", **model_options).fit(train)
+    cpu = time.process_time() - t0
     offset = opt.align_phase(model, par0, popt)
     ev = opt.efficiency_and_gradient(model, par0, popt, "x", SAMPLES, phase_offset=offset)
     shapes = par0.shapes(popt, ev.phi)
     amplitude = float(np.sum(ev.field * (shapes - shapes.mean(0))) * (2 * np.pi / SAMPLES))
-    pred = model.connection_.predict(model.phaser_.transform(test), test.shapes(), test.shape_velocities())
+    r, r_dot = test.shapes(), test.shape_velocities()
+    pred = model.connection_.predict(model.phaser_.transform(test), r, r_dot)
+    floor = np.einsum("nki,ni->nk", swimmer.connection(r), r_dot)
+    level = model.tracking_noise_
     return {
         "gradient": ev.gradient,
         "amplitude": amplitude,
         "heldout_rms": float(np.sqrt(np.mean((pred - truth) ** 2))),
-        "sigma": None if model.shape_noise_ is None else float(np.mean(model.shape_noise_)),
+        "floor_rms": float(np.sqrt(np.mean((floor - truth) ** 2))),
+        "sigma": None if level is None else float(np.mean(level.sigma)),
+        "interval": None if level is None else (float(np.mean(level.low)), float(np.mean(level.high))),
+        "corrected": model.shape_noise_ is not None,
+        "cpu": cpu,
     }
 
 
 def bench_noise(cycles_list: tuple, seeds: int) -> list[str]:
     lines = [
-        "| cycles | recording | fit | gradient mean/SE: rms over params | max | along amplitude | held-out "
-        "body-velocity RMS error | vs clean recording | shape noise used (rad) |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| cycles | recording | fit | corrected (seeds) | gradient mean/SE: rms over params | max | along "
+        "amplitude | held-out body-velocity RMS error | floor: true A on the same inputs | error / floor | "
+        "vs clean recording | noise estimate (rad), mean 95 % interval | CPU s per fit |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for cycles in cycles_list:
         base = None
-        for label, noisy, options in (
-            ("clean", False, {}),
-            ("tracked", True, {}),
-            ("tracked", True, {"shape_noise": 0.03}),
-            ("tracked", True, {"shape_noise": "estimate"}),
-        ):
-            rows = [noise_run(cycles, 2000 + s, noisy, options) for s in range(seeds)]
+        for label, fit, options in NOISE_FITS:
+            rows = [noise_run(cycles, 2000 + s, label, options) for s in range(seeds)]
             z = _z([r["gradient"] for r in rows])
             err = float(np.mean([r["heldout_rms"] for r in rows]))
+            floor = float(np.mean([r["floor_rms"] for r in rows]))
             base = err if base is None else base
-            fit = "least squares" if not options else f"errors in variables, shape_noise={options['shape_noise']}"
-            sig = rows[0]["sigma"]
+            est = [r for r in rows if r["sigma"] is not None]
+            noise = (
+                f"{np.mean([r['sigma'] for r in est]):.4f} [{np.mean([r['interval'][0] for r in est]):.4f}, "
+                f"{np.mean([r['interval'][1] for r in est]):.4f}]"
+                if est
+                else ""
+            )
             lines.append(
-                f"| {cycles} | {label} | {fit} | {np.sqrt(np.mean(z**2)):.2f} | {np.abs(z).max():.1f} | "
-                f"{_z([r['amplitude'] for r in rows]):+.2f} | {err:.4f} | {err / base:.2f} | "
-                f"{'' if sig is None else f'{sig:.4f}'} |"
+                f"| {cycles} | {label} | {fit} | {sum(r['corrected'] for r in rows)}/{len(rows)} | "
+                f"{np.sqrt(np.mean(z**2)):.2f} | {np.abs(z).max():.1f} | {_z([r['amplitude'] for r in rows]):+.2f} | "
+                f"{err:.5f} | {floor:.5f} | {err / floor:.2f} | {err / base:.2f} | {noise} | "
+                f"{np.mean([r['cpu'] for r in rows]):.2f} |"
             )
             print(lines[-1], flush=True)
     return lines

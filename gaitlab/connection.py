@@ -35,8 +35,10 @@ normal equations (`UnitStatistics`), so `bootstrap_coefficients(weights)` re-wei
 without refitting (one step from the fit, or exactly with `exact_replicates=True`).
 
 Measurement noise. `fit(..., noise=(var_r, var_r_dot))` corrects eq. 13's normal matrix for white tracking
-noise on r and r_dot (adjusted least squares, `ConnectionRegression.noise_correction`), in bins holding
-EIV_BIN_FACTOR times the samples (the corrected solve's small-sample bias).
+noise on r and r_dot (adjusted least squares, `ConnectionRegression.noise_correction`; gaitlab.tracking_noise
+estimates the level), with windows EIV_WINDOW_FACTOR times as wide as the default (overlapping, the bins
+as many: the corrected solve's small-sample bias) and the ridge EIV_RIDGE; its held-out errors use the
+corrected normal matrices (errors against the noise-free regressors).
 
 The engine (`fit_binned_regression`) is shared with the metric regression (gaitlab.metric).
 """
@@ -62,8 +64,8 @@ N_FOLDS = 3
 RIDGE_GRID = (0.0, 1e-6, 1e-5, 1e-4, 1e-3, 1e-2, 1e-1)  # per sample, on standardized columns
 RIDGE_START = 4  # the held-out search starts at 1e-3
 RIDGE_FLOOR = 1e-12  # keeps "ridge=0" (least squares) solvable
-EIV_BIN_FACTOR = 10.0  # a noise-corrected fit's bins hold this many times the samples (its small-sample bias)
-EIV_RIDGE = 1e-4  # ridge of a noise-corrected fit unless set (held-out error on noisy regressors favours attenuation)
+EIV_WINDOW_FACTOR = 10.0  # a noise-corrected fit's windows hold this many times the samples (RESULTS.md)
+EIV_RIDGE = 1e-5  # ridge of a noise-corrected fit unless set: a held-out choice favours attenuation (RESULTS.md)
 RADIAL_PRIOR = 1.0  # prior weight of the radial companions of B and A, in samples per unknown (see penalty)
 
 ConnectionCoefficients = namedtuple("ConnectionCoefficients", "C B A dA")
@@ -186,7 +188,8 @@ def fit_binned_regression(
     ``radial``: the last `radial` design columns are radial companions (`penalty`); ``units`` (n,) integer
     resampling units: per-unit statistics for replicates (``exact_replicates``: also per-unit Gram
     matrices); ``correction``: G -> G_hat applied to the raw normal matrices before solving (errors in
-    variables; the ridge is then EIV_RIDGE unless given, held-out errors are still on the noisy design)."""
+    variables; the ridge is then EIV_RIDGE unless given, held-out errors those of the corrected system on
+    the corrected fold matrices: an estimate of the error against the noise-free design)."""
     if not diagnostics and (ridge is None or smoothing_order is None):
         raise InputError(f"{label}: a fit without diagnostics needs ridge and smoothing_order (an earlier fit's)")
     phase = np.asarray(phase, dtype=float)
@@ -283,8 +286,8 @@ def fit_binned_regression(
     outer = scale[:, :, None] * scale[:, None, :]
     Gts, bts = Gt / outer, bt / scale[:, :, None]
     Ats, ats = GZ.sum(1) / outer, bZ.sum(1) / scale[:, :, None]  # the system solved (Z = X without instruments)
-    if diagnostics:  # each fold's normal equations, and the solved system of the other folds
-        Gs, bs = G / outer[:, None], b / scale[:, None, :, None]
+    if diagnostics:  # each fold's normal equations (noise-corrected, if so), and the solved system of the others
+        Gs, bs = GZ / outer[:, None], bZ / scale[:, None, :, None]
         Gtr, btr, ntr = (
             Ats[:, None] - GZ / outer[:, None],
             ats[:, None] - bZ / scale[:, None, :, None],
@@ -660,17 +663,21 @@ class PhaseBinnedRegression:
             pm = None if precision["bins"] is None else precision["bins"][m_idx]
             return self._augmented(delta, r_dot[n_idx] - theta_dot, pm)
 
+        window = self.window
+        if noise is not None and window is None:  # overlapping windows, bins as many as least squares would use
+            per_window = self.unknowns(d) * self.TARGET_PER_UNKNOWN * EIV_WINDOW_FACTOR
+            window = float(np.clip(TWO_PI * per_window / n, TWO_PI / MAX_BINS, MAX_DEFAULT_WINDOW))
         fit = fit_binned_regression(
             phase,
             y,
             design,
             self.unknowns(d) + min(self.radial_, 1),
             phase_bins=self.phase_bins,
-            window=self.window,
+            window=window,
             smoothing_order=self.smoothing_order,
             ridge=self.ridge,
             groups=groups,
-            target_per_unknown=self.TARGET_PER_UNKNOWN * (EIV_BIN_FACTOR if noise is not None else 1.0),
+            target_per_unknown=self.TARGET_PER_UNKNOWN,
             min_per_unknown=self.MIN_PER_UNKNOWN,
             min_cycles=min_cycles(d),
             label=f"{type(self).__name__} (d={d})",

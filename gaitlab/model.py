@@ -29,6 +29,7 @@ from gaitlab.metric import CostModel, MetricRegression, PowerLawCost, SeparateRi
 from gaitlab.phase import Phaser
 from gaitlab.power import describe_negative_work, drawn_power, recovered_fraction
 from gaitlab.table import TrajectoryTable
+from gaitlab.tracking_noise import derivative_noise_gain, estimate_tracking_noise, smoothed_phase
 
 COMPONENTS = ("x", "y", "theta")
 CONDITIONING_WARNING = 1e3
@@ -93,15 +94,16 @@ class LocalModel:
 
     Settings: `cost` ("measured" or a `parse_cost` spec or a CostModel); unfitted `phaser`, `cycle`,
     `connection`, `metric` estimators to use instead of the defaults (copied, not modified);
-    `shape_noise`: white measurement (tracking) noise on the recorded shapes, a standard deviation in rad
-    or "estimate" (`tracking_noise_variance`); the connection is then fitted with the errors-in-variables
-    correction (ConnectionRegression.noise_correction) for that noise on r and, through the table's
-    derivative filter (`derivative_noise_gain`), on r_dot (None: no correction; the metric is not corrected).
-    Experimental, off by default: exact on a linear regression with known noise (tests); on the 3-link
-    swimmer at 30 samples per cycle (RESULTS.md, ## Estimator consistency) it removes the gradient's bias at
-    480 cycles (amplitude z -13.5 -> +0.1) but is unstable at 120 (the derivative noise is as large as the
-    off-cycle velocity signal, and the wider bins it needs add window bias).
-    Learned with it: `shape_noise_` (d,) standard deviations used.
+    `shape_noise`, white measurement (tracking) noise on the recorded shapes (gaitlab.tracking_noise):
+    "auto" (default) estimates its level with an interval and corrects the connection when the data show
+    it (`NoiseLevel.detected`), "estimate" always corrects with the estimated level, a number >= 0 is the
+    known standard deviation in rad, None (or "off") never corrects. The correction: the phase smoothed
+    over half a cycle (`smoothed_phase`), the connection fitted by adjusted least squares
+    (ConnectionRegression.noise_correction) for that noise on r and, through the table's derivative filter
+    (`derivative_noise_gain`), on r_dot; the metric is not corrected. Measured (RESULTS.md, ## Estimator
+    consistency): at 30 samples per cycle with 0.03 rad it removes the gradient's bias at 120 and 480 cycles.
+    Learned: `tracking_noise_` (NoiseLevel, or None when not estimated) and `shape_noise_` ((d,) standard
+    deviations corrected for, None when uncorrected).
     `negative_work`, how the measured cost counts negative power (gaitlab.power: "none" (default), "full"
     or a recovered fraction): a measured metric is fitted to the drawn power P_draw of that rule (the
     positive power, reduced evenly by the recovered share of the recording's negative work).
@@ -126,7 +128,7 @@ class LocalModel:
         cycle: LimitCycle | None = None,
         connection: ConnectionRegression | None = None,
         metric: MetricRegression | None = None,
-        shape_noise: float | str | None = None,
+        shape_noise: float | str | None = "auto",
         negative_work: Any = "none",
         power_exponent: float | None = None,
         body_lag: float | str | None = None,
@@ -158,7 +160,7 @@ class LocalModel:
         if self.power_exponent is not None:
             check_exponent(self.power_exponent)
         lag = check_lag(self.body_lag)
-        if lag is not None and self.shape_noise is not None:
+        if lag is not None and self.shape_noise not in (None, "off", "auto"):
             raise InputError("LocalModel: lag and shape_noise cannot be combined (the lag model smooths the data)")
         if measured and not all(t.has_power for t in tables):
             raise InputError(
@@ -173,37 +175,26 @@ class LocalModel:
         self.phaser_ = copy.deepcopy(self.phaser) if self.phaser is not None else Phaser()
         trials = [tr for t in tables for tr in t.trials()]
         self.phaser_.fit([tr.shapes() for tr in trials], [tr.times() for tr in trials])
+        known = _known_shape_noise(self.shape_noise)
         phases = [self.phaser_.transform(t) for t in tables]
-        if self.shape_noise is not None:
-            phases = [smoothed_phase(t, ph) for t, ph in zip(tables, phases, strict=True)]
-        phase = np.concatenate(phases)
-        rate = np.concatenate([trial_phase_rate(t, ph) for t, ph in zip(tables, phases, strict=True)])
         r = np.concatenate([t.shapes() for t in tables])
         r_dot = np.concatenate([t.shape_velocities() for t in tables])
         xi = np.concatenate([t.body_velocities() for t in tables])
-
-        self.cycle_ = copy.deepcopy(self.cycle) if self.cycle is not None else LimitCycle()
-        self.cycle_.fit(phase, r, r_dot, rate)
-        self.cycle_units_ = cycle_units_of(tables, phases)
-        self.n_units_ = int(self.cycle_units_.max()) + 1
+        phase, self.cycle_ = self._fit_cycle(tables, phases, r, r_dot)
+        self.tracking_noise_ = None
+        if self.shape_noise in ("auto", "estimate"):
+            self.tracking_noise_ = estimate_tracking_noise(tables, phases, self.cycle_)
+            if self.shape_noise == "estimate" or (self.tracking_noise_.detected and lag is None):
+                known = self.tracking_noise_.sigma
         noise, self.shape_noise_ = None, None
-        if self.shape_noise is not None:
-            if isinstance(self.shape_noise, str):
-                if self.shape_noise != "estimate":
-                    raise InputError(
-                        f"shape_noise: a standard deviation in rad or 'estimate', got {self.shape_noise!r}"
-                    )
-                var = np.mean(
-                    [tracking_noise_variance(t, ph, self.cycle_) for t, ph in zip(tables, phases, strict=True)], axis=0
-                )
-            elif not (isinstance(self.shape_noise, numbers.Real) and float(self.shape_noise) >= 0):
-                raise InputError(
-                    f"shape_noise: a standard deviation >= 0 in rad or 'estimate', got {self.shape_noise!r}"
-                )
-            else:
-                var = np.full(d, float(self.shape_noise) ** 2)
+        if known is not None and np.any(known > 0):  # the phase and cycle again, on the smoothed phase
+            phases = [smoothed_phase(t, ph) for t, ph in zip(tables, phases, strict=True)]
+            phase, self.cycle_ = self._fit_cycle(tables, phases, r, r_dot)
+            var = np.broadcast_to(known, (d,)) ** 2
             self.shape_noise_ = np.sqrt(var)
             noise = (var, var * np.mean([derivative_noise_gain(t) for t in tables]))
+        self.cycle_units_ = cycle_units_of(tables, phases)
+        self.n_units_ = int(self.cycle_units_.max()) + 1
         connection = self.connection if self.connection is not None else ConnectionRegression()
         self.body_lag_, r_c, rdot_c, xi_c = LagEstimate(0.0, None, None, "off"), r, r_dot, xi
         if lag is not None:
@@ -237,12 +228,24 @@ class LocalModel:
         self.quality_ = self._quality(phase, r_c, rdot_c, xi_c, power if measured else None, (r, r_dot))
         return self
 
+    def _fit_cycle(self, tables, phases, r, r_dot) -> tuple[np.ndarray, LimitCycle]:
+        """The concatenated phase and the limit cycle fitted on it (at each trial's mean pace)."""
+        phase = np.concatenate(phases)
+        rate = np.concatenate([trial_phase_rate(t, ph) for t, ph in zip(tables, phases, strict=True)])
+        cycle = copy.deepcopy(self.cycle) if self.cycle is not None else LimitCycle()
+        return phase, cycle.fit(phase, r, r_dot, rate)
+
     def _quality(self, phase, r, r_dot, xi, power, power_rows) -> dict:
         """Fit diagnostics; the connection's on its (possibly de-lagged, `body_lag_`) data, the metric's on the
         recorded shapes and velocities ``power_rows``."""
         con = self.connection_
         pred = con.predict(phase, r, r_dot)
         warnings = list(getattr(self.phaser_, "warnings_", []))
+        if self.tracking_noise_ is not None and self.tracking_noise_.detected and self.shape_noise_ is None:
+            warnings.append(
+                f"tracking noise of about {float(np.mean(self.tracking_noise_.sigma)):.3g} rad on the shapes is not "
+                "corrected (the lag model smooths the data): the connection is attenuated toward zero"
+            )
         bad = np.flatnonzero(con.conditioning_ > CONDITIONING_WARNING)
         if bad.size:
             warnings.append(
@@ -271,6 +274,10 @@ class LocalModel:
                 "template": dict(zip(COMPONENTS, con.fit_.heldout_r2_mean.tolist(), strict=True)),
             },
             "heldout_scheme": "3 contiguous blocks of samples; each phase bin refitted without the block",
+            "tracking_noise": {
+                "estimate": None if self.tracking_noise_ is None else self.tracking_noise_.to_dict(),
+                "corrected_for": None if self.shape_noise_ is None else self.shape_noise_.tolist(),
+            },
             "metric_r2_insample": None,
             "metric_r2_heldout": None,
             "metric": None,
@@ -409,55 +416,15 @@ class ReplicateModel:
         return self.cycle_.covariance(phi)
 
 
-def smoothed_phase(table: TrajectoryTable, phase: np.ndarray) -> np.ndarray:
-    """The estimated phase smoothed over about half a cycle (Savitzky-Golay, cubic, per trial).
-
-    Under tracking noise the Phaser's phase carries each sample's own shape noise (its Hilbert angle reads
-    the sample), so binning samples by it selects on their noise (the tangential part of the noise is
-    absorbed into the phase) and the regressors' noise is no longer what the correction assumes; a phase
-    smoothed over many samples depends on any one of them by O(1 / window) only."""
-    from scipy.signal import savgol_filter
-
-    out = np.array(phase, dtype=float)
-    labels = table.trial_labels()
-    for k in np.unique(labels):
-        rows = np.flatnonzero(labels == k)
-        per_cycle = rows.size * TWO_PI / max(out[rows[-1]] - out[rows[0]], 1e-12)
-        window = int(max(5, per_cycle // 2)) | 1
-        if rows.size > window:
-            out[rows] = savgol_filter(out[rows], window, 3)
-    return out
-
-
-def derivative_noise_gain(table: TrajectoryTable) -> float:
-    """Variance of the table's velocity estimate (`estimate_derivative`) per unit variance of white noise on
-    the positions: sum_k w_k^2 of its weights, from its response to a unit impulse at a trial's middle row."""
-    from gaitlab.table import estimate_derivative
-
-    rows = np.flatnonzero(table.trial_labels() == table.trial_labels()[0])
-    t = table.times()[rows]
-    impulse = np.zeros(t.size)
-    impulse[t.size // 2] = 1.0
-    return float(np.sum(estimate_derivative(t, impulse) ** 2))
-
-
-def tracking_noise_variance(table: TrajectoryTable, phase: np.ndarray, cycle: Any) -> np.ndarray:
-    """Per joint, the variance of white measurement noise on the shapes, from the high-frequency residual:
-    second differences e_{i+L} - 2 e_i + e_{i-L} of the off-cycle offsets e = r - theta(phase) have variance
-    6 s^2 + c L + k L^4 (white noise, the Brownian-like process noise of eq. 18, the residual smooth
-    motion); V_L for L = 1..4 fitted by least squares gives s^2 (floored at 0)."""
-    e = np.asarray(table.shapes(), float) - cycle.shape(np.asarray(phase, float))
-    labels = table.trial_labels()
-    lags = np.arange(1, 5)
-    V = np.zeros((lags.size, e.shape[1]))
-    for i, L in enumerate(lags):
-        parts = []
-        for k in np.unique(labels):
-            x = e[labels == k]
-            parts.append(x[2 * L :] - 2 * x[L:-L] + x[: -2 * L])
-        V[i] = np.mean(np.concatenate(parts) ** 2, axis=0)
-    design = np.column_stack([np.full(lags.size, 6.0), lags, lags**4.0])
-    return np.maximum(np.linalg.lstsq(design, V, rcond=None)[0][0], 0.0)
+def _known_shape_noise(setting: Any) -> np.ndarray | None:
+    """The shape_noise setting as a known standard deviation (None: not known; estimated or off)."""
+    if setting is None or (isinstance(setting, str) and setting in ("auto", "estimate", "off")):
+        return None
+    if not isinstance(setting, numbers.Real) or not np.isfinite(float(setting)) or float(setting) < 0:
+        raise InputError(
+            f"shape_noise: 'auto', 'estimate', 'off', None or a standard deviation >= 0 in rad, got {setting!r}"
+        )
+    return np.asarray(float(setting))
 
 
 def cycle_units_of(tables: Sequence[TrajectoryTable], phases: Sequence[np.ndarray]) -> np.ndarray:
