@@ -1,0 +1,99 @@
+"""Tracking (measurement) noise: its level from the data, and the connection fit's correction, against the
+simulator's known noise level and the swimmer's known connection."""
+
+import warnings
+
+import numpy as np
+import pytest
+
+from gaitlab.errors import InputError
+from gaitlab.gaits import Gait, parse_gait_spec
+from gaitlab.model import LocalModel
+from gaitlab.simulate import simulate
+from gaitlab.studies.simulated import cached_true_optimum
+from gaitlab.swimmer import Swimmer
+from gaitlab.table import validate
+from gaitlab.tracking_noise import NOISE_Z, second_difference_variance
+
+PHI = np.linspace(0, 2 * np.pi, 64, endpoint=False)
+
+
+def optimum_table(cycles: int, seed: int, shape_noise: float, samples_per_cycle: int = 30):
+    popt, _ = cached_true_optimum(3, "pair:0,1")
+    par0, _ = parse_gait_spec("pair:0,1", 2)
+    pose = (shape_noise / 10, shape_noise / 10, shape_noise)
+    frame = simulate(
+        Swimmer(3), Gait(par0, popt), cycles, seed=seed, samples_per_cycle=samples_per_cycle, shape_noise=shape_noise,
+        pose_noise=pose,
+    )  # fmt: skip
+    return validate(frame, frame.attrs["gaitlab"]).trials()[0]
+
+
+def fit(table, **options) -> LocalModel:
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return LocalModel(cost="swimmer", **options).fit(table)
+
+
+def test_second_differences_separate_white_noise_from_a_random_walk_and_smooth_motion():
+    rng = np.random.default_rng(0)
+    n, sigma = 20_000, 0.02
+    t = np.arange(n) * 0.2
+    walk = np.cumsum(0.01 * rng.normal(size=(n, 2)), axis=0)  # Brownian-like, variance 1e-4 per step
+    smooth = 0.05 * np.column_stack([np.sin(0.3 * t), np.cos(0.7 * t)])
+    e = walk + smooth + sigma * rng.normal(size=(n, 2))
+    np.testing.assert_allclose(second_difference_variance(e), sigma**2, rtol=0.06)
+    assert np.all(np.abs(second_difference_variance(walk + smooth)) < 0.03 * sigma**2)  # no white noise: ~0
+
+
+@pytest.mark.parametrize("sigma", [0.01, 0.03])
+def test_noise_level_recovers_the_simulated_tracking_noise(sigma):
+    model = fit(optimum_table(60, 11, sigma))
+    level = model.tracking_noise_
+    assert level.detected and level.z > NOISE_Z
+    se = (level.high - level.low) / (2 * 1.96)  # the interval's standard error
+    assert np.all(np.abs(level.sigma - sigma) < np.minimum(2.5 * se, 0.25 * sigma))
+    np.testing.assert_allclose(model.shape_noise_, level.sigma)  # corrected for the estimate
+    assert model.quality_["tracking_noise"]["estimate"]["detected"] is True
+
+
+@pytest.mark.parametrize("samples_per_cycle", [30, 200])
+def test_clean_recordings_show_no_noise_and_are_fitted_exactly_as_without_the_option(samples_per_cycle):
+    table = optimum_table(30, 3, 0.0, samples_per_cycle)
+    auto, off = fit(table), fit(table, shape_noise=None)
+    assert not auto.tracking_noise_.detected and auto.shape_noise_ is None
+    assert auto.tracking_noise_.low.max() < 0.003  # the interval reaches down to (about) no noise
+    for a, b in zip(auto.coefficients(PHI), off.coefficients(PHI), strict=True):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_bad_shape_noise_settings_are_refused_by_name():
+    table = optimum_table(10, 0, 0.0)
+    for bad in ("loud", -0.1, float("nan")):
+        with pytest.raises(InputError, match="shape_noise"):
+            fit(table, shape_noise=bad)
+
+
+def _a_ratio(model: LocalModel) -> float:
+    """The fitted A along the fitted cycle projected on the swimmer's: 1 without attenuation."""
+    A = Swimmer(3).connection(model.cycle_.shape(PHI))
+    return float(np.sum(model.coefficients(PHI).A * A) / np.sum(A * A))
+
+
+@pytest.mark.slow
+def test_the_correction_removes_the_attenuation_of_A_and_its_error_shrinks_with_cycles():
+    """3-link optimum, 30 samples per cycle, 0.03 rad: least squares keeps A at about 0.6 of the swimmer's
+    however long the recording; the corrected fit's A is about 1, its spread over seeds falling with the
+    cycles (4 seeds per length)."""
+    ratios = {}
+    for cycles in (60, 240):
+        tables = [optimum_table(cycles, 100 + s, 0.03) for s in range(4)]
+        ratios[cycles] = (
+            np.array([_a_ratio(fit(t, shape_noise=None)) for t in tables]),
+            np.array([_a_ratio(fit(t)) for t in tables]),
+        )
+    for ls, corrected in ratios.values():
+        assert ls.mean() < 0.8  # attenuated, at every length
+        assert abs(corrected.mean() - 1) < 0.5 * abs(ls.mean() - 1)
+    assert abs(ratios[240][1].mean() - 1) < 0.15
+    assert np.abs(ratios[240][1] - 1).mean() < np.abs(ratios[60][1] - 1).mean() + 0.05
