@@ -42,12 +42,14 @@ NOTES_LENGTHS = (
     "start, where the body frame of the x-displacement is set; the 9-link gait drifts in y)."
 )
 NOTES_NOISE = (
-    "At 30 samples per cycle the table's 9-point derivative filter spans 30 % of a cycle: with noise-free "
-    "positions A comes out 0.91 of the swimmer's, so even the clean rows' gradient bias grows with the cycles. "
-    "The errors-in-variables fit (LocalModel(shape_noise=...), experimental, off by default) is unbiased at 480 "
-    "cycles but unstable at 120 (the derivative noise, variance 0.0023, is as large as the off-cycle velocity "
-    "signal); neither fit keeps the held-out error within 20 % of the clean recording's (that error is dominated "
-    "by the test trial's own noisy inputs)."
+    "Method (gaitlab.tracking_noise, gaitlab.connection): the noise level is estimated from the second "
+    "differences of the off-cycle offset r - theta(smoothed phase) (V_L = 6 sigma^2 + c L + k L^4, L = 1..4: "
+    "white noise, the random-walk process noise, smooth residual motion), per contiguous block, with an "
+    "interval over 10 blocks; the connection is then fitted by adjusted least squares (eq. 13's normal matrix "
+    "corrected by the Hermite identity for noise sigma^2 on r and sigma^2 x the derivative filter's gain on "
+    "r_dot), on the phase smoothed over half a cycle, in windows 10 times as wide as least squares' "
+    "(overlapping, the same number of bins), ridge 1e-5. 'pose noise only' is the reference a fit cannot beat "
+    "by removing the shape noise: the same recording and test inputs, the training trial's shapes noise-free."
 )
 SAMPLES = 256
 
@@ -294,9 +296,11 @@ def main() -> None:
         "",
         "3-link optimum at 30 samples per cycle; 'tracked' adds white noise of 0.03 rad on the shapes and "
         "(0.003, 0.003, 0.03) on x, y, theta (`simulate(shape_noise=, pose_noise=)`), velocities then "
-        "estimated from the positions; 'clean' is the same simulation without it. Held-out error: the "
-        "model of trial 0 predicting trial 1's body velocity from its recorded shapes, against its "
-        "noise-free body velocity.",
+        "estimated from the positions; 'clean' is the same simulation without it; 'pose noise only' keeps the "
+        "pose noise and drops the shape noise. Held-out error: the model of trial 0 predicting trial 1's body "
+        "velocity from trial 1's recorded inputs (tracked for every row but 'clean'), against its noise-free "
+        "body velocity; floor: the swimmer's own connection A(r) r_dot on the same inputs. 'corrected': seeds "
+        "whose fit used the errors-in-variables correction (default shape_noise='auto').",
         "",
     ]
     lines += bench_noise((120,) if args.quick else (120, 480), 4 if args.quick else 8) + ["", NOTES_NOISE]
