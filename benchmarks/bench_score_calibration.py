@@ -157,73 +157,167 @@ def render(path: Path, not_run: list[str], notes: Sequence[str] = ()) -> list[st
 
 
 SPEED_HEADING = "Score speed"
-SPEED_STAGES = (
+SPEED_STAGES = (  # score_gait's stages timed by the probe: this code's names and an earlier code's
     "_replicates",
+    "_over_replicates",
+    "efficiencies_and_gradients",
     "efficiency_and_gradient",
     "_headroom",
     "_curvature",
     "_hessian",
     "best_gait_in_region",
+    "trust_region_gain",
+    "measured_cycles",
     "_cost_check",
-    "_recorded_efficiency",
 )
+SPEED_TARGETS = {"measured": 0.4, "swimmer": 0.15}
 
 
-def speed(repeats: int = 3) -> list[str]:
-    """CPU (time.process_time, one BLAS thread) of LocalModel.fit and score_gait at their defaults on a 9-link,
-    30-cycle recording (serpenoid:0.6,-1, 200 samples per cycle), per cost; then one profiled score per cost
-    for the share of its stages (cProfile cumulative time over the profiled total)."""
-    import cProfile
-    import pstats
+def _stage_clock(modules: Sequence) -> tuple[dict, list]:
+    """Wrap the SPEED_STAGES functions found in ``modules`` so that each call adds its CPU seconds
+    (time.process_time, inclusive of the stages it calls) to the returned dict; and the undo list."""
+    import functools
 
+    spent: dict = {}
+    undo = []
+    for module in modules:
+        for name in SPEED_STAGES:
+            original = module.__dict__.get(name)
+            if not callable(original):
+                continue
+
+            @functools.wraps(original)
+            def timed(*args, _f=original, _name=name, **kwargs):
+                start = time.process_time()
+                try:
+                    return _f(*args, **kwargs)
+                finally:
+                    spent[_name] = spent.get(_name, 0.0) + time.process_time() - start
+
+            setattr(module, name, timed)
+            undo.append((module, name, original))
+    return spent, undo
+
+
+def speed_probe(stages: bool = False) -> dict:
+    """One LocalModel.fit and score_gait per cost at their defaults on a 9-link, 30-cycle recording
+    (serpenoid:0.6,-1, 200 samples per cycle, seed 1): CPU seconds (time.process_time, one BLAS thread), the
+    verdict and headline numbers; with ``stages``, one more score per cost with its stages' CPU seconds
+    (``_stage_clock``). Imports only gaitlab, so a child process can run it on another checkout's code."""
     from threadpoolctl import threadpool_limits
+
+    import gaitlab.efficiency
+    import gaitlab.score
 
     swimmer = Swimmer(9)
     par, p = gaits.parse_gait_spec("serpenoid:0.6,-1", swimmer.dim)
     table = from_frame(simulate(swimmer, gaits.Gait(par, p), 30, seed=1))
-    targets = {"measured": 0.4, "swimmer": 0.15}
-    lines = [
-        f"## {SPEED_HEADING}",
-        "",
-        f"`python -m benchmarks.bench_score_calibration --speed`, {platform.machine()}, python "
-        f"{platform.python_version()}, {time.strftime('%Y-%m-%d')}, shared 2-core machine (other jobs running). "
-        "9 links, 30 cycles x 200 samples (`serpenoid:0.6,-1`, seed 1), defaults (200 cheap replicates, "
-        "bootstrap 200, ascent 20 iterations); CPU seconds by time.process_time in one process, BLAS "
-        f"limited to one thread (threadpoolctl); median of {repeats}. Target: issue 13 deliverable 6.",
-        "",
-        "| cost | LocalModel.fit CPU s | score_gait CPU s | fit + score CPU s | target s | verdict |",
-        "|---|---|---|---|---|---|",
-    ]
-    shares = []
+    out: dict = {}
     with threadpool_limits(1), warnings.catch_warnings():
         warnings.simplefilter("ignore")
         for cost in ("measured", "swimmer"):
-            fit, score = [], []
-            for _ in range(repeats):
-                t0 = time.process_time()
-                model = LocalModel(cost=cost).fit(table)
-                t1 = time.process_time()
-                report = score_gait(table, cost, model=model)
-                fit.append(t1 - t0)
-                score.append(time.process_time() - t1)
+            t0 = time.process_time()
+            model = LocalModel(cost=cost).fit(table)
+            t1 = time.process_time()
+            report = score_gait(table, cost, model=model)
+            t2 = time.process_time()
+            row = {"fit": t1 - t0, "score": t2 - t1}
+            row.update({k: report[k] for k in ("verdict_kind", "model_efficiency", "p_value", "headroom")})
+            row["model_efficiency_ci"] = list(report["model_efficiency_ci"])
+            row["headroom_ci"] = list(report["headroom_ci"])
+            if stages:
+                spent, undo = _stage_clock([gaitlab.score, gaitlab.efficiency])
+                start = time.process_time()
+                gaitlab.score.score_gait(table, cost, model=model)
+                row["stages_total"] = time.process_time() - start
+                row["stages"] = spent
+                for module, name, original in undo:
+                    setattr(module, name, original)
+            out[cost] = row
+    return out
+
+
+def _probe(root: Path, stages: bool) -> dict:
+    """``speed_probe`` in a child process on the gaitlab of checkout ``root`` (PYTHONPATH first)."""
+    import os
+    import subprocess
+    import sys
+
+    env = dict(os.environ, PYTHONPATH=str(root))
+    args = [sys.executable, str(Path(__file__).resolve()), "--speed-probe"] + (["--stages"] if stages else [])
+    done = subprocess.run(args, env=env, cwd=root, capture_output=True, text=True, check=True)
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+def speed(repeats: int = 3, baseline: Path | None = None) -> list[str]:
+    """CPU of LocalModel.fit and score_gait (``speed_probe``) on this checkout and, with ``baseline`` (an
+    earlier checkout's root), on its code in the same run: child processes alternate between the two, so
+    both see the same load; medians over ``repeats``; then one more score per cost and code for the stages'
+    CPU seconds."""
+    here = Path(__file__).resolve().parents[1]
+    codes = {"this code": here} | ({"before": baseline.resolve()} if baseline is not None else {})
+    runs: dict = {label: [] for label in codes}
+    for _ in range(repeats):
+        for label, root in codes.items():
+            runs[label].append(_probe(root, stages=False))
+    profiles = {label: _probe(root, stages=True) for label, root in codes.items()}
+    lines = [
+        f"## {SPEED_HEADING}",
+        "",
+        f"`python -m benchmarks.bench_score_calibration --speed{' --baseline ' + str(baseline) if baseline else ''}`, "
+        f"{platform.machine()}, python {platform.python_version()}, {time.strftime('%Y-%m-%d')}, shared 2-core "
+        "machine (other jobs running). 9 links, 30 cycles x 200 samples (`serpenoid:0.6,-1`, seed 1), defaults "
+        "(200 cheap replicates, bootstrap 200, ascent 20 iterations); CPU seconds by time.process_time, BLAS "
+        f"limited to one thread (threadpoolctl), median of {repeats} child processes per code, the codes "
+        "alternating in one run. Target: issue 13 deliverable 6.",
+        "",
+        "| cost | code | LocalModel.fit CPU s | score_gait CPU s | fit + score CPU s | target s | verdict |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for cost in ("measured", "swimmer"):
+        for label in codes:
+            fit = [r[cost]["fit"] for r in runs[label]]
+            score = [r[cost]["score"] for r in runs[label]]
+            verdict = runs[label][0][cost]["verdict_kind"]
             lines.append(
-                f"| {cost} | {np.median(fit):.3f} | {np.median(score):.3f} | "
-                f"{np.median(np.add(fit, score)):.3f} | {targets[cost]} | {report['verdict_kind']} |"
+                f"| {cost} | {label} | {np.median(fit):.3f} | {np.median(score):.3f} | "
+                f"{np.median(np.add(fit, score)):.3f} | {SPEED_TARGETS[cost]} | {verdict} |"
             )
-            profile = cProfile.Profile()
-            profile.runcall(score_gait, table, cost, model=model)
-            st = pstats.Stats(profile)
-            total = st.total_tt  # type: ignore[attr-defined]
-            cum = dict.fromkeys(SPEED_STAGES, 0.0)
-            for (_, _, name), (_, _, _, ct, _) in st.stats.items():  # type: ignore[attr-defined]
-                if name in cum:
-                    cum[name] = max(cum[name], ct)
-            shares.append(f"{cost}: " + ", ".join(f"{k} {v / total:.0%}" for k, v in cum.items()))
+    stages = [
+        name for name in SPEED_STAGES if any(name in profiles[c][k]["stages"] for c in codes for k in profiles[c])
+    ]
     lines += [
         "",
-        "Share of one profiled score_gait's time by stage (cumulative, stages overlap: "
-        "efficiency_and_gradient includes the replicates' gradients and the Hessian's): " + "; ".join(shares) + ".",
+        "CPU seconds of score_gait's stages in one more score per cost and code (time.process_time around each "
+        "call, summed; inclusive: `_headroom` holds `_curvature`, `_hessian`, `best_gait_in_region` and "
+        "`trust_region_gain`; the earlier code's `efficiency_and_gradient` holds its loop over the 200 replicates "
+        "and the Hessian's 2k gradients, this code's `efficiencies_and_gradients` the replicates' and the "
+        "Hessian's batched evaluations; `measured_cycles` is the recording's own efficiency):",
+        "",
+        "| cost | code | score | " + " | ".join(f"`{name}`" for name in stages) + " |",
+        "|---|---|---|" + "---|" * len(stages),
     ]
+    for cost in ("measured", "swimmer"):
+        for label in codes:
+            row = profiles[label][cost]
+            cells = [f"{row['stages'][name]:.3f}" if name in row["stages"] else "-" for name in stages]
+            lines.append(f"| {cost} | {label} | {row['stages_total']:.3f} | " + " | ".join(cells) + " |")
+    if baseline is not None:
+        keys = ("model_efficiency", "model_efficiency_ci", "p_value", "headroom", "headroom_ci")
+        worst = {
+            key: max(
+                float(np.max(np.abs(np.subtract(runs["this code"][0][c][key], runs["before"][0][c][key]))))
+                / max(float(np.max(np.abs(runs["before"][0][c][key]))), 1e-300)
+                for c in ("measured", "swimmer")
+            )
+            for key in keys
+        }
+        lines += [
+            "",
+            "Largest relative change from the earlier code, over both costs: "
+            + ", ".join(f"{key} {value:.1e}" for key, value in worst.items())
+            + ".",
+        ]
     return lines
 
 
@@ -245,9 +339,16 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--note", action="append", default=[], help="a paragraph of findings for the section")
     parser.add_argument("--write", action="store_true", help="write the section to RESULTS.md")
     parser.add_argument("--speed", action="store_true", help="only the CPU of fit + score (## Score speed)")
+    parser.add_argument("--baseline", type=Path, help="--speed: an earlier checkout's root, measured alongside")
+    parser.add_argument("--speed-probe", action="store_true", help=argparse.SUPPRESS)  # a child of --speed
+    parser.add_argument("--stages", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
+    if args.speed_probe:
+        print(json.dumps(speed_probe(args.stages)))
+        return
     if args.speed:
-        publish(SPEED_HEADING, speed() + [line for note in args.note for line in ("", note)], args.write)
+        lines = speed(baseline=args.baseline) + [line for note in args.note for line in ("", note)]
+        publish(SPEED_HEADING, lines, args.write)
         return
     not_run = list(args.not_run)
     if not args.report_only:

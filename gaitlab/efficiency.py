@@ -15,6 +15,7 @@ one vectorized evaluation.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
@@ -44,9 +45,31 @@ if TYPE_CHECKING:
 
 
 def _direction_row(g_net: NDArray, direction: str) -> NDArray:
-    """Row w with d g_net[e] = w . eta for g_net exp(eta) (first order)."""
-    c, s = np.cos(g_net[2]), np.sin(g_net[2])
-    return {"x": np.array([c, -s, 0.0]), "y": np.array([s, c, 0.0]), "theta": np.array([0.0, 0.0, 1.0])}[direction]
+    """Rows w (..., 3) with d g_net[e] = w . eta for g_net exp(eta) (first order), g_net (..., 3)."""
+    c, s = np.cos(g_net[..., 2]), np.sin(g_net[..., 2])
+    zero, one = np.zeros_like(c), np.ones_like(c)
+    rows = {"x": (c, -s, zero), "y": (s, c, zero), "theta": (zero, zero, one)}[direction]
+    return np.stack(rows, axis=-1)
+
+
+def _row_adjoint(w: NDArray, h: NDArray) -> NDArray:
+    """Rows w^T Ad_h (..., 3) for rows w (..., 3) and poses h (..., 3) (se2.adjoint, without the matrices)."""
+    c, s = np.cos(h[..., 2]), np.sin(h[..., 2])
+    w0, w1 = w[..., 0], w[..., 1]
+    return np.stack([w0 * c + w1 * s, w1 * c - w0 * s, w0 * h[..., 1] - w1 * h[..., 0] + w[..., 2]], axis=-1)
+
+
+def _row_right_jacobian(u: NDArray, xi: NDArray, terms: int = 16) -> NDArray:
+    """Rows u^T J_r(xi) (..., 3): se2.right_jacobian's series sum_n (-ad_xi)^n / (n + 1)! (the same terms),
+    applied to the rows term by term instead of summing 3 x 3 matrices."""
+    vx, vy, w = xi[..., 0], xi[..., 1], xi[..., 2]
+    term = np.broadcast_to(u, np.broadcast_shapes(u.shape, xi.shape))
+    total = np.array(term)
+    for n in range(1, terms + 1):
+        t0, t1 = term[..., 0], term[..., 1]
+        term = np.stack([-t1 * w, t0 * w, t1 * vx - t0 * vy], axis=-1) / (n + 1)  # term (-ad_xi) / (n + 1)
+        total += term
+    return total
 
 
 # ------------------------------------------------------------------------------------- motion fields
@@ -70,6 +93,32 @@ class SwimmerField:
     def metric(self, r_mid: NDArray, phi_mid: NDArray, derivatives: bool = True):
         M = self.swimmer.metric(r_mid)
         return M, (self.swimmer.metric_derivative(r_mid) if derivatives else None)
+
+
+def _model_steps(
+    coefficients: tuple, omega: float, r_mid: NDArray, dr: NDArray, dphi: NDArray, derivatives: bool
+) -> tuple[NDArray, NDArray | None, NDArray | None]:
+    """Eq. 12's per-segment body motion from the connection's Taylor coefficients along the cycle
+    (C, B, A, dA, theta, theta') at the segments' model phases (ModelField, ReplicateFields)."""
+    C, B, A, dA, theta, dtheta = coefficients
+    delta = r_mid - theta
+    e = dr - dtheta * dphi[:, None]
+    tau = (dphi / omega)[:, None]
+    dA_delta = np.einsum("...aij,...j->...ai", dA, delta)  # two-operand einsums: far faster than one of three
+    xi = (C + np.einsum("...aj,...j->...a", B, delta)) * tau + np.einsum("...ai,...i->...a", A + dA_delta, e)
+    if not derivatives:
+        return xi, None, None
+    dxi_dr = B * tau[..., None] + np.einsum("...aij,...i->...aj", dA, e)
+    dxi_ddr = A + dA_delta
+    return xi, dxi_dr, dxi_ddr
+
+
+def _linearized_metric(
+    theta: NDArray, M0: NDArray, dM0: NDArray, r_mid: NDArray, derivatives: bool
+) -> tuple[NDArray, NDArray | None]:
+    """M(r) = M(theta) + dM(theta) (r - theta) and dM (ModelField.metric, ReplicateFields.metric)."""
+    M = M0 + np.einsum("...ijk,...k->...ij", dM0, r_mid - theta)
+    return M, (np.broadcast_to(dM0, M.shape + (M.shape[-1],)) if derivatives else None)
 
 
 class ModelField:
@@ -99,18 +148,7 @@ class ModelField:
                 np.asarray(self.model.cycle_.shape(phi_m), dtype=float),
                 np.asarray(self.model.cycle_.derivative(phi_m), dtype=float),
             )
-        C, B, A, dA, theta, dtheta = self._coef_cache[key]
-        omega = float(self.model.phase_rate_)
-        delta = r_mid - theta
-        e = dr - dtheta * dphi[:, None]
-        tau = (dphi / omega)[:, None]
-        dA_delta = np.einsum("...aij,...j->...ai", dA, delta)  # two-operand einsums: far faster than one of three
-        xi = (C + np.einsum("...aj,...j->...a", B, delta)) * tau + np.einsum("...ai,...i->...a", A + dA_delta, e)
-        if not derivatives:
-            return xi, None, None
-        dxi_dr = B * tau[..., None] + np.einsum("...aij,...i->...aj", dA, e)
-        dxi_ddr = A + dA_delta
-        return xi, dxi_dr, dxi_ddr
+        return _model_steps(self._coef_cache[key], float(self.model.phase_rate_), r_mid, dr, dphi, derivatives)
 
     def metric(self, r_mid: NDArray, phi_mid: NDArray, derivatives: bool = True):
         """The cost hypothesis linearized about the fitted cycle like the connection (eq. 10, 14):
@@ -123,8 +161,200 @@ class ModelField:
             M0, dM0 = self.model.cost_.metric_and_derivative(theta, phi_m)
             self._cost_cache[key] = (theta, np.asarray(M0, dtype=float), np.asarray(dM0, dtype=float))
         theta, M0, dM0 = self._cost_cache[key]
-        M = M0 + np.einsum("...ijk,...k->...ij", dM0, r_mid - theta)
-        return M, (np.broadcast_to(dM0, M.shape + (M.shape[-1],)) if derivatives else None)
+        return _linearized_metric(theta, M0, dM0, r_mid, derivatives)
+
+
+class ReplicateFields:
+    """The ModelFields of B fitted models that share one cycle and phase rate (bootstrap replicates of one
+    LocalModel: ``LocalModel.replicates``), evaluated together: ``steps`` and ``cycle_cost`` put the models
+    on a leading axis B in front of the cycles' own axes, so one ``cycle_efficiency`` / ``cycle_gradient``
+    (or ``efficiencies_and_gradients``) call evaluates every model, results (B, ...).
+
+    Eq. 12's motion is linear in the connection's coefficients, and those are Fourier series in phase
+    (ConnectionRegression's smoothing), so xi_k, d xi / d r_mid and d xi / d dr of all models come from
+    products of the segments' design (Fourier design times delta_k, e_k: eq. 12's regressors) with the
+    models' stacked Fourier coefficients, without the coefficients of every model at every phase; the
+    arithmetic is ModelField's otherwise. A cost hypothesis all models share (one object) is evaluated once
+    along the cycle (``cost_cache`` as ModelField's); the models' own measured metrics the same way
+    (``gaitlab.metric.stacked_metric_fourier``). Models that are not replicates of one regression are
+    refused (``stackable``). A CycleCostField (contracts): its cost comes whole from ``cycle_cost``, and its
+    segments are independent (``mix`` and ``mix_adjoint`` are the identity)."""
+
+    def __init__(self, models: Sequence[Any], offset: float = 0.0, cost_cache: dict | None = None):
+        self.models = list(models)
+        if not self.stackable(self.models):
+            raise InputError(
+                "ReplicateFields: the models must be replicates of one fitted model (one cycle and phase rate, "
+                "connection regressions of one Fourier layout, one cost or measured metrics of one layout)"
+            )
+        first = self.models[0]
+        self.size = len(self.models)
+        self.offset = float(offset)
+        self.dim = d = int(np.asarray(first.cycle_.shape(np.zeros(1))).shape[-1])
+        self._omega = float(first.phase_rate_)
+        self._shared_cost = all(m.cost_ is first.cost_ for m in self.models)
+        self._cost_cache: dict = {} if cost_cache is None or not self._shared_cost else cost_cache
+        self._grids: dict = {}
+        con = first.connection_
+        self._order = int(con.fit_.smoothing_order)
+        stack = np.stack([m.connection_.fit_.fourier for m in self.models])  # (B, F, p, 3)
+        co = con._unpack(stack)  # the regression's own layout: C (B, F, 3), B (B, F, 3, d), A, dA (B, F, 3, d, d)
+        F, nb = stack.shape[1], self.size
+        # Fourier coefficients with (f, regressor) as rows and (model, output...) as columns: xi^a is linear
+        # in eq. 12's regressors (tau, tau delta_j, e_i, e_i delta_j) with coefficients (C, B, A, dA)^a
+        unknowns = np.concatenate([co.C[..., None], co.B, co.A, co.dA.reshape(co.dA.shape[:-2] + (d * d,))], -1)
+        self._motion = np.transpose(unknowns, (1, 3, 0, 2)).reshape(F * unknowns.shape[-1], nb * 3)
+        self._A = np.moveaxis(co.A, 0, 1).reshape(F, nb * 3 * d)
+        self._B = np.moveaxis(co.B, 0, 1).reshape(F, nb * 3 * d)
+        self._dA_j = np.transpose(co.dA, (1, 4, 0, 2, 3)).reshape(F * d, nb * 3 * d)  # rows (f, j), cols (b, a, i)
+        self._dA_i = np.transpose(co.dA, (1, 3, 0, 2, 4)).reshape(F * d, nb * 3 * d)  # rows (f, i), cols (b, a, j)
+
+    @staticmethod
+    def stackable(models: Sequence[Any]) -> bool:
+        """Whether the models can be evaluated together: one cycle object and phase rate, connections of one
+        regression class and Fourier layout, and one shared cost or measured costs of one layout."""
+        if not models:
+            return False
+        first = models[0]
+        con = getattr(first, "connection_", None)
+        fit = getattr(con, "fit_", None)
+        if fit is None or not hasattr(con, "_unpack"):
+            return False
+        for m in models:
+            c = getattr(m, "connection_", None)
+            f = getattr(c, "fit_", None)
+            if (
+                m.cycle_ is not first.cycle_
+                or m.phase_rate_ != first.phase_rate_
+                or type(c) is not type(con)
+                or f is None
+                or f.smoothing_order != fit.smoothing_order
+                or f.fourier.shape != fit.fourier.shape
+            ):
+                return False
+        if all(m.cost_ is first.cost_ for m in models):
+            return True
+        from gaitlab.metric import stackable_costs
+
+        return stackable_costs([m.cost_ for m in models])
+
+    def _grid(self, phi_mid: NDArray) -> dict:
+        """The connection's design at the segments' model phases and the cycle there (cached per grid)."""
+        key = phi_mid.tobytes()
+        if key not in self._grids:
+            from gaitlab.fourier import fourier_design
+
+            phi_m = phi_mid + self.offset
+            cycle = self.models[0].cycle_
+            design = fourier_design(phi_m, self._order)
+            K, nb, d = phi_m.size, self.size, self.dim
+            self._grids[key] = {
+                "design": design,
+                "theta": np.asarray(cycle.shape(phi_m), dtype=float),
+                "dtheta": np.asarray(cycle.derivative(phi_m), dtype=float),
+                "A": (design @ self._A).reshape(K, nb, 3, d),
+                "B": (design @ self._B).reshape(K, nb, 3, d),
+            }
+        return self._grids[key]
+
+    def _regressors(self, design: NDArray, v: NDArray) -> NDArray:
+        """(S * K, F * n) rows design_kf v_skj of cycles' per-segment vectors v (S, K, n)."""
+        S, K, d = v.shape
+        return (design[None, :, :, None] * v[:, :, None, :]).reshape(S * K, -1)
+
+    def _front(self, a: NDArray, lead: tuple) -> NDArray:
+        """(S, K, B, ...) -> (B, *lead, K, ...)."""
+        out = np.moveaxis(a, 2, 0)
+        return out.reshape(out.shape[:1] + lead + out.shape[2:])
+
+    def steps(self, r_mid: NDArray, dr: NDArray, phi_mid: NDArray, dphi: NDArray, derivatives: bool = True):
+        grid = self._grid(phi_mid)
+        lead, K, d, nb = r_mid.shape[:-2], r_mid.shape[-2], self.dim, self.size
+        delta = (r_mid - grid["theta"]).reshape(-1, K, d)
+        e = (dr - grid["dtheta"] * dphi[:, None]).reshape(-1, K, d)
+        S = delta.shape[0]
+        tau = np.broadcast_to((dphi / self._omega)[:, None], (S, K, 1))
+        regressors = np.concatenate(
+            [tau, tau * delta, e, (e[..., :, None] * delta[..., None, :]).reshape(S, K, -1)], -1
+        )
+        xi = (self._regressors(grid["design"], regressors) @ self._motion).reshape(S, K, nb, 3)
+        if not derivatives:
+            return self._front(xi, lead), None, None
+        dxi_ddr = grid["A"] + (self._regressors(grid["design"], delta) @ self._dA_j).reshape(S, K, nb, 3, d)
+        dxi_dr = grid["B"] * tau[..., None, None] + (self._regressors(grid["design"], e) @ self._dA_i).reshape(
+            S, K, nb, 3, d
+        )
+        return self._front(xi, lead), self._front(dxi_dr, lead), self._front(dxi_ddr, lead)
+
+    def mix(self, xi: NDArray) -> NDArray:
+        """The identity: eq. 12's segments are independent."""
+        return xi
+
+    def mix_adjoint(self, weights: NDArray) -> NDArray:
+        return weights
+
+    def cycle_cost(self, r_mid: NDArray, dr: NDArray, phi_mid: NDArray, dphi: NDArray, derivatives: bool = True):
+        """(cost (B, ...) or (...) for a shared hypothesis, d cost / d r_mid, d cost / d dr) of the cycles:
+        sum_k sqrt(dr_k^T M(r_mid,k) dr_k) with each model's cost linearized about the cycle (ModelField)."""
+        key = phi_mid.tobytes()
+        phi_m = phi_mid + self.offset
+        if self._shared_cost:
+            if key not in self._cost_cache:
+                theta = np.asarray(self.models[0].cycle_.shape(phi_m), dtype=float)
+                M0, dM0 = self.models[0].cost_.metric_and_derivative(theta, phi_m)
+                self._cost_cache[key] = (theta, np.asarray(M0, dtype=float), np.asarray(dM0, dtype=float))
+            theta, M0, dM0 = self._cost_cache[key]
+            M, dM = _linearized_metric(theta, M0, dM0, r_mid, derivatives)
+            return _metric_cost(M, dM, dr)
+        grid = self._grid(phi_mid)
+        if "metric" not in grid:
+            from gaitlab.fourier import fourier_design
+            from gaitlab.metric import stacked_metric_fourier
+
+            order, M0, dM_f = stacked_metric_fourier([m.cost_ for m in self.models], phi_m)
+            F, nb, d = dM_f.shape[0], self.size, self.dim
+            i, j = np.triu_indices(d)
+            grid["metric"] = {
+                "design": fourier_design(phi_m, order),
+                "M0": np.moveaxis(M0, 0, 1),  # (K, B, d, d)
+                "upper": (i, j, np.where(i == j, 1.0, 2.0)),
+                # dr^T dM_l dr = sum over i <= j of mult_ij dM_ijl dr_i dr_j: rows (f, i <= j), columns (b, l)
+                "dM_quad": np.transpose(dM_f[:, :, i, j, :], (0, 2, 1, 3)).reshape(F * i.size, nb * d),
+                # (dM[delta] dr)_i = sum_jl dM_ijl delta_l dr_j: rows (f, l, j), columns (b, i)
+                "dM_lj": np.transpose(dM_f, (0, 4, 3, 1, 2)).reshape(F * d * d, nb * d),
+            }
+        met = grid["metric"]
+        lead, K, d, nb = r_mid.shape[:-2], r_mid.shape[-2], self.dim, self.size
+        delta = (r_mid - grid["theta"]).reshape(-1, K, d)
+        step = dr.reshape(-1, K, d)
+        S = delta.shape[0]
+        i, j, mult = met["upper"]
+        M0dr = np.einsum("kbij,skj->skbi", met["M0"], step)
+        quad = (self._regressors(met["design"], step[..., i] * step[..., j] * mult) @ met["dM_quad"]).reshape(
+            S, K, nb, d
+        )  # dr^T dM_l dr
+        power = np.einsum("skbi,ski->skb", M0dr, step) + np.einsum("skbl,skl->skb", quad, delta)  # dr^T M(r_mid) dr
+        seg = np.sqrt(np.maximum(power, 0.0))
+        cost = self._front(seg.sum(1)[:, None], lead)[..., 0]  # (B, ...)
+        if not derivatives:
+            return cost, None, None
+        inv = np.divide(1.0, seg, out=np.zeros_like(seg), where=seg > 0)
+        pairs = (delta[..., :, None] * step[..., None, :]).reshape(S, K, d * d)  # delta_l dr_j
+        Mdr = M0dr + (self._regressors(met["design"], pairs) @ met["dM_lj"]).reshape(S, K, nb, d)
+        return cost, self._front(0.5 * quad * inv[..., None], lead), self._front(Mdr * inv[..., None], lead)
+
+
+def _metric_cost(M: NDArray, dM: NDArray | None, dr: NDArray) -> tuple[NDArray, NDArray | None, NDArray | None]:
+    """(cost (...), d cost / d r_mid (..., K, d), d cost / d dr) of s = sum_k sqrt(dr_k^T M_k dr_k) (eq. 2)
+    for metrics M (..., K, d, d) at the segments' midpoints and their shape derivatives dM (or None)."""
+    Mdr = np.einsum("...kij,...kj->...ki", M, dr)
+    seg = np.sqrt(np.maximum(np.sum(dr * Mdr, -1), 0.0))
+    cost = seg.sum(-1)
+    if dM is None:
+        return cost, None, None
+    inv = np.divide(1.0, seg, out=np.zeros_like(seg), where=seg > 0)
+    ds_drmid = 0.5 * np.einsum("...kjl,...kj->...kl", np.einsum("...ki,...kijl->...kjl", dr, dM), dr) * inv[..., None]
+    return cost, ds_drmid, Mdr * inv[..., None]
 
 
 class BodyField:
@@ -208,16 +438,20 @@ def cycle_efficiency(
     if isinstance(field, CycleCostField):
         cost = field.cycle_cost(r_mid, dr, phi_mid, dphi, derivatives=False)[0]
     else:
-        M = field.metric(r_mid, phi_mid, derivatives=False)[0]
-        cost = np.sqrt(np.maximum(np.sum(dr * np.einsum("...kij,...kj->...ki", M, dr), -1), 0.0)).sum(-1)
-    efficiency = np.divide(g_net[..., index], cost, out=np.zeros_like(cost), where=cost > 0)
+        cost = _metric_cost(field.metric(r_mid, phi_mid, derivatives=False)[0], None, dr)[0]
+    forward = g_net[..., index]
+    cost = np.broadcast_to(cost, forward.shape)  # a cost shared by a batched field's models
+    efficiency = np.divide(forward, cost, out=np.zeros(forward.shape), where=cost > 0)
     return efficiency, g_net, cost
 
 
 def cycle_gradient(
     field: MotionField, shapes: NDArray, phi: NDArray, direction: str
-) -> tuple[float, NDArray, float, NDArray]:
-    """Efficiency of one closed cycle (K+1, d) and its exact gradient with respect to every sample.
+) -> tuple[Any, NDArray, Any, NDArray]:
+    """Efficiency of closed cycles (..., K+1, d) and its exact gradient with respect to every sample:
+    (efficiency (...), g_net (..., 3), cost (...), gradient (..., K+1, d)), efficiency and cost 0-d (float
+    like) for one cycle; a batched field (``ReplicateFields``) adds its models' axis in front of the
+    cycles' (the lead of every result).
 
     g_net = P_{k-1} exp(xi_k) S_k with S_k the product after k, so perturbing xi_k by eta moves g_net to
     g_net exp(Ad_{S_k^-1} J_r(xi_k) eta) (S_k^-1 = g_net^-1 P_k). Eq. 9 combines the displacement's and the
@@ -230,36 +464,34 @@ def cycle_gradient(
     # a lagging body: a segment's motion depends on the others'
     moved = field.mix(xi) if isinstance(field, CycleCostField) else xi
     partial = se2.cumulative_product(moved)
-    g_net = partial[-1]
-    carry = se2.adjoint(se2.compose(se2.inverse(g_net), partial)) @ se2.right_jacobian(moved)  # (K, 3, 3)
-    dg_dxi = _direction_row(g_net, direction) @ carry  # (K, 3)
+    g_net = partial[..., -1, :]
+    to_end = se2.compose(se2.inverse(g_net)[..., None, :], partial)  # S_k^-1 (..., K, 3)
+    dg_dxi = _row_right_jacobian(_row_adjoint(_direction_row(g_net, direction)[..., None, :], to_end), moved)
     if isinstance(field, CycleCostField):
         dg_dxi = field.mix_adjoint(dg_dxi)
-    dg_drmid = np.einsum("ka,kaj->kj", dg_dxi, dxi_dr)
-    dg_ddr = np.einsum("ka,kaj->kj", dg_dxi, dxi_ddr)
+    dg_drmid = np.einsum("...ka,...kaj->...kj", dg_dxi, dxi_dr)
+    dg_ddr = np.einsum("...ka,...kaj->...kj", dg_dxi, dxi_ddr)
 
     if isinstance(field, CycleCostField):  # a body's own cost (non-quadratic or signed power)
         cost, ds_drmid, ds_ddr = field.cycle_cost(r_mid, dr, phi_mid, dphi, derivatives=True)
     else:
         M, dM = field.metric(r_mid, phi_mid, derivatives=True)
         assert dM is not None
-        Mdr = np.einsum("kij,kj->ki", M, dr)
-        seg = np.sqrt(np.maximum(np.einsum("ki,ki->k", dr, Mdr), 0.0))
-        inv = np.divide(1.0, seg, out=np.zeros_like(seg), where=seg > 0)
-        cost = seg.sum()
-        ds_ddr = Mdr * inv[:, None]
-        ds_drmid = 0.5 * np.einsum("kjl,kj->kl", np.einsum("ki,kijl->kjl", dr, dM), dr) * inv[:, None]
-    if cost <= 0:
+        cost, ds_drmid, ds_ddr = _metric_cost(M, dM, dr)
+    cost = np.asarray(cost)
+    if np.any(cost <= 0):
         raise NoMotionError("the gait does not move (zero cost): efficiency and its gradient are undefined")
 
-    forward = g_net[index]
+    forward = g_net[..., index]
     gamma = forward / cost
-    dgam_drmid = dg_drmid / cost - gamma / cost * ds_drmid
-    dgam_ddr = dg_ddr / cost - gamma / cost * ds_ddr
-    grad = np.zeros_like(shapes)
-    grad[:-1] += 0.5 * dgam_drmid - dgam_ddr
-    grad[1:] += 0.5 * dgam_drmid + dgam_ddr
-    return float(gamma), g_net, float(cost), grad
+    scale, slope = (1.0 / cost)[..., None, None], (gamma / cost)[..., None, None]
+    dgam_drmid = dg_drmid * scale - slope * ds_drmid
+    dgam_ddr = dg_ddr * scale - slope * ds_ddr
+    half, step = 0.5 * dgam_drmid, dgam_ddr
+    grad = np.zeros(half.shape[:-2] + shapes.shape[-2:])
+    grad[..., :-1, :] += half - step
+    grad[..., 1:, :] += half + step
+    return gamma, g_net, cost, grad
 
 
 @dataclass(frozen=True)
@@ -288,9 +520,9 @@ def _evaluation(
     phase_offset: float | None,
     batched: bool,
 ) -> tuple[NDArray, MotionField, NDArray]:
-    """What efficiency and efficiency_and_gradient start from: the gait p as floats ((n_params,), or with
-    ``batched`` (..., n_params)), the motion field (a fitted model's phase aligned to the first gait unless
-    ``phase_offset`` is given) and the closed phases."""
+    """What efficiency, efficiency_and_gradient and efficiencies_and_gradients start from: the gait p as
+    floats ((n_params,), or with ``batched`` (..., n_params)), the motion field (a fitted model's phase
+    aligned to the first gait unless ``phase_offset`` is given) and the closed phases."""
     p = np.asarray(p, dtype=float)
     n = parameterization.n_params
     if p.shape[-1:] != (n,) or (p.ndim != 1 and not batched):
@@ -320,6 +552,25 @@ def efficiency_and_gradient(
     dphi = TWO_PI / samples
     fieldv = np.concatenate([grad[:1] + grad[-1:], grad[1:-1]]) / dphi
     return GaitEvaluation(float(gamma), g_net, float(cost), gradient, fieldv, phi[:-1], float(field.offset))
+
+
+def efficiencies_and_gradients(
+    model_or_swimmer: Model,
+    parameterization: GaitFamily,
+    p: ArrayLike,
+    direction: str = "x",
+    samples: int = NOISE_FREE_SAMPLES,
+    phase_offset: float | None = None,
+) -> tuple[NDArray, NDArray]:
+    """Efficiencies (...) and exact gradients (..., n_params) of gaits p (..., n_params) in one batched
+    evaluation (``efficiency_and_gradient``'s arithmetic); a batched field (``ReplicateFields``) puts its
+    models' axis in front: (B, ...) and (B, ..., n_params)."""
+    p, field, phi = _evaluation(model_or_swimmer, parameterization, p, samples, phase_offset, batched=True)
+    gamma, _, _, grad = cycle_gradient(field, parameterization.shapes(p, phi), phi, direction)
+    jac = parameterization.jacobian(p, phi)  # (..., K+1, d, n)
+    if jac.ndim == 3:  # one Jacobian for every gait (p of one gait, a batched field's models): one BLAS product
+        return gamma, grad.reshape(grad.shape[:-2] + (-1,)) @ jac.reshape(-1, jac.shape[-1])
+    return gamma, np.einsum("...kd,...kdn->...n", grad, jac)
 
 
 def efficiency(

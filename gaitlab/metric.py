@@ -21,8 +21,9 @@ import json
 import warnings
 from abc import ABC, abstractmethod
 from collections import namedtuple
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import replace
+from functools import cache
 from pathlib import Path
 
 import numpy as np
@@ -41,21 +42,30 @@ def _upper(d: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 def metric_features(delta: np.ndarray, delta_dot: np.ndarray) -> np.ndarray:
     """Design rows of eq. 24 (..., p); delta (x) y is flattened with delta's index outermost."""
+    return _design_blocks(delta, delta_dot, head=True, dm=True)
+
+
+def _design_blocks(delta: np.ndarray, delta_dot: np.ndarray, head: bool, dm: bool) -> np.ndarray:
+    """The intercept and eq. 24's blocks before dM (``head``: dd, dd (x^) dd, delta, delta (x) dd) and/or
+    its dM block delta (x) (dd (x^) dd), written into one array (no per-block temporaries)."""
     d = delta.shape[-1]
     i, j, _ = _upper(d)
+    t = i.size
     lead = delta.shape[:-1]
     quad = delta_dot[..., i] * delta_dot[..., j]
-    return np.concatenate(
-        [
-            np.ones(lead + (1,)),
-            delta_dot,
-            quad,
-            delta,
-            (delta[..., :, None] * delta_dot[..., None, :]).reshape(lead + (-1,)),
-            (delta[..., :, None] * quad[..., None, :]).reshape(lead + (-1,)),
-        ],
-        axis=-1,
-    )
+    width = 1 + (d + t + d + d * d if head else 0) + (d * t if dm else 0)
+    out = np.empty(lead + (width,))
+    out[..., 0] = 1.0
+    at = 1
+    if head:
+        for block in (delta_dot, quad, delta):
+            out[..., at : at + block.shape[-1]] = block
+            at += block.shape[-1]
+        np.multiply(delta[..., :, None], delta_dot[..., None, :], out=out[..., at : at + d * d].reshape(lead + (d, d)))
+        at += d * d
+    if dm:
+        np.multiply(delta[..., :, None], quad[..., None, :], out=out[..., at:].reshape(lead + (d, t)))
+    return out
 
 
 def metric_unknowns(d: int) -> int:
@@ -71,6 +81,35 @@ def _check_spd(M: np.ndarray, name: str) -> None:
         raise InputError(
             f"{name}: metric matrix is not positive definite (min eigenvalue {np.linalg.eigvalsh(M).min():.3g})"
         )
+
+
+@cache
+def _unpacking(d: int) -> np.ndarray:
+    """E (t, d * d) with M.ravel() = m @ E for eq. 24's coefficients m (t,) of dd (x^) dd: each M_ij = M_ji
+    is its coefficient over its multiplicity in r^T M r (1 on, 2 off the diagonal; exact in binary)."""
+    i, j, mult = _upper(d)
+    E = np.zeros((i.size, d * d))
+    E[np.arange(i.size), i * d + j] = 1.0 / mult
+    E[np.arange(i.size), j * d + i] = 1.0 / mult
+    return E
+
+
+def metric_matrix(values: np.ndarray, d: int) -> np.ndarray:
+    """M (..., d, d) alone from eq. 24's coefficients (..., p) (``metric_coefficients``' M)."""
+    t = d * (d + 1) // 2
+    return (values[..., 1 + d : 1 + d + t] @ _unpacking(d)).reshape(values.shape[:-1] + (d, d))
+
+
+def metric_coefficients(values: np.ndarray, d: int) -> MetricCoefficients:
+    """M (..., d, d) and dM (..., d, d, d) (dM[..., i, j, k] = dM_ij / dr_k) from eq. 24's coefficients
+    (..., p) at some phases (third and sixth blocks), by one product with the unpacking matrix each."""
+    t = d * (d + 1) // 2
+    lead = values.shape[:-1]
+    E = _unpacking(d)
+    M = metric_matrix(values, d)
+    dm = values[..., 1 + 2 * d + t + d * d :].reshape(lead + (d, t)) @ E  # (..., k, d * d)
+    dM = np.ascontiguousarray(np.moveaxis(dm.reshape(lead + (d, d, d)), -3, -1))
+    return MetricCoefficients(M=M, dM=dM)
 
 
 class MetricRegression(PhaseBinnedRegression):
@@ -128,20 +167,11 @@ class MetricRegression(PhaseBinnedRegression):
 
     def coefficients(self, phi: np.ndarray) -> MetricCoefficients:
         """M (..., d, d) symmetric and dM (..., d, d, d) with dM[..., i, j, k] = dM_ij/dr_k, at phase phi."""
-        d = self.dim_
-        i, j, mult = _upper(d)
-        t = i.size
-        c = self.fit_.at(phi)[..., 0]
-        lead = c.shape[:-1]
-        m_up = c[..., 1 + d : 1 + d + t] / mult
-        dm_up = c[..., 1 + 2 * d + t + d * d :].reshape(lead + (d, t)) / mult
-        M = np.zeros(lead + (d, d))
-        M[..., i, j] = m_up
-        M[..., j, i] = m_up
-        dM = np.zeros(lead + (d, d, d))
-        dM[..., i, j, :] = np.moveaxis(dm_up, -2, -1)
-        dM[..., j, i, :] = np.moveaxis(dm_up, -2, -1)
-        return MetricCoefficients(M=M, dM=dM)
+        return metric_coefficients(self.fit_.at(phi)[..., 0], self.dim_)
+
+    def matrix(self, phi: np.ndarray) -> np.ndarray:
+        """M (..., d, d) alone at phase phi (``coefficients``' M, without dM)."""
+        return metric_matrix(self.fit_.at(phi)[..., 0], self.dim_)
 
     def metric_at(self, r: np.ndarray, phi: np.ndarray) -> np.ndarray:
         """Linearized metric M(phi) + dM(phi) (r - theta(phi)) (eq. 14), (..., d, d)."""
@@ -155,14 +185,11 @@ class MetricRegression(PhaseBinnedRegression):
 
 
 def _without_dm(delta: np.ndarray, delta_dot: np.ndarray) -> np.ndarray:
-    d = delta.shape[-1]
-    return metric_features(delta, delta_dot)[..., : 1 + 2 * d + d * (d + 1) // 2 + d * d]
+    return _design_blocks(delta, delta_dot, head=True, dm=False)
 
 
 def _dm_only(delta: np.ndarray, delta_dot: np.ndarray) -> np.ndarray:
-    d = delta.shape[-1]
-    rows = metric_features(delta, delta_dot)
-    return np.concatenate([rows[..., :1], rows[..., 1 + 2 * d + d * (d + 1) // 2 + d * d :]], axis=-1)
+    return _design_blocks(delta, delta_dot, head=False, dm=True)
 
 
 class _MetricBlocks(PhaseBinnedRegression):
@@ -447,11 +474,11 @@ class PowerLawCost(MeasuredCost):
         self.exponent_fit = exponent_fit
         self.floor = float(floor)
         grid = np.linspace(0.0, 2 * np.pi, 64, endpoint=False)
-        M = regression.coefficients(grid).M
-        eig = np.linalg.eigvalsh(M)
+        matrix = getattr(regression, "matrix", None)  # M alone (MetricRegression.matrix), else coefficients' M
+        eig = np.linalg.eigvalsh(matrix(grid) if matrix is not None else regression.coefficients(grid).M)
         self._minimum = self.floor * max(float(eig.max()), 1e-300)
-        projected = self._project(M)
-        change = np.linalg.norm(projected - M, axis=(-2, -1)) / np.linalg.norm(M, axis=(-2, -1))
+        # Frobenius norms from the eigenvalues (the eigenvectors are orthonormal): |P(M) - M| = |max(w, m) - w|
+        change = np.linalg.norm(np.maximum(eig, self._minimum) - eig, axis=-1) / np.linalg.norm(eig, axis=-1)
         self.projection_ = {
             "min_eigenvalue": float(eig.min()),
             "floor": self._minimum,
@@ -470,20 +497,19 @@ class PowerLawCost(MeasuredCost):
             warnings.warn(self.warnings_[-1], stacklevel=2)
 
     def _project(self, M: np.ndarray) -> np.ndarray:
-        w, V = np.linalg.eigh(M)
-        if w.min() >= self._minimum:
-            return M
-        return np.einsum("...ij,...j,...kj->...ik", V, np.maximum(w, self._minimum), V)
+        return _project(M, self._minimum)
 
     def metric(self, r, phi=None):
+        return self.metric_and_derivative(r, phi)[0]
+
+    def metric_and_derivative(self, r, phi=None):
+        """(metric, metric_derivative) from one evaluation of the regression's coefficients."""
         if phi is None:
             raise InputError("PowerLawCost.metric needs the phase phi of each shape")
         co = self.regression.coefficients(phi)
-        delta = np.asarray(r, float) - self.regression.cycle_.shape(phi)
-        return self._project(co.M) + np.einsum("...ijk,...k->...ij", co.dM, delta)
-
-    def metric_and_derivative(self, r, phi=None):
-        return self.metric(r, phi), self.metric_derivative(r, phi)
+        r = np.asarray(r, dtype=float)
+        M = self._project(co.M) + np.einsum("...ijk,...k->...ij", co.dM, r - self.regression.cycle_.shape(phi))
+        return M, np.broadcast_to(co.dM, r.shape[:-1] + co.dM.shape[-3:]).copy()
 
     def to_dict(self) -> dict:
         out = super().to_dict()
@@ -497,6 +523,81 @@ class PowerLawCost(MeasuredCost):
             cost="integral of P^(1/k) dt (time at unit power); M fitted to P^(2/k)",
         )
         return out
+
+
+def _project(M: np.ndarray, minimum: float, below: bool = False) -> np.ndarray:
+    """M (..., d, d) with every eigenvalue raised to at least ``minimum`` (all of M rebuilt from its
+    eigenvectors), or M itself when none is below it: a Cholesky factorization of M - minimum I, far
+    cheaper than the eigendecomposition, shows the common case (skipped when ``below``: some eigenvalue is
+    known to be below the floor)."""
+    if not below:
+        try:
+            np.linalg.cholesky(M - minimum * np.eye(M.shape[-1]))
+            return M
+        except np.linalg.LinAlgError:
+            pass  # some eigenvalue is at or below the floor (or within rounding of it): decide exactly
+    w, V = np.linalg.eigh(M)
+    if w.min() >= minimum:
+        return M
+    return np.einsum("...ij,...j,...kj->...ik", V, np.maximum(w, minimum), V)
+
+
+def stackable_costs(costs: Sequence[CostModel]) -> bool:
+    """Whether ``stacked_metric_fourier`` takes the costs: measured costs of one class (and so one exponent
+    rule) whose regressions are replicates of one fit (one class, cycle and Fourier coefficient layout), as
+    ``LocalModel.replicates`` makes them."""
+    head = costs[0] if costs else None
+    if not isinstance(head, MeasuredCost):
+        return False
+    first = head.regression
+    for c in costs:
+        reg = getattr(c, "regression", None)
+        fit = getattr(reg, "fit_", None)
+        if (
+            type(c) is not type(costs[0])
+            or type(reg) is not type(first)
+            or reg.cycle_ is not first.cycle_
+            or fit is None
+            or fit.smoothing_order != first.fit_.smoothing_order
+            or fit.fourier.shape != first.fit_.fourier.shape
+        ):
+            return False
+    return True
+
+
+def stacked_metric_fourier(costs: Sequence[CostModel], phi: np.ndarray) -> tuple[int, np.ndarray, np.ndarray]:
+    """B measured costs that are replicates of one fitted metric (``stackable_costs``) along the cycle:
+    (Fourier order K, M (B, ..., d, d) at the cycle theta(phi) as each cost's ``metric`` gives it (a
+    PowerLawCost's projected), dM's Fourier coefficients (2K + 1, B, d, d, d) across phase), so that each
+    cost's metric_and_derivative(r, phi) is (M + dM(phi) (r - theta(phi)), dM(phi)) (eq. 14)."""
+    if not stackable_costs(costs):
+        raise InputError("stacked_metric_fourier: the costs are not replicates of one measured metric")
+    from gaitlab.fourier import fourier_design
+
+    first = costs[0]
+    assert isinstance(first, MeasuredCost)  # stackable_costs
+    order = int(first.regression.fit_.smoothing_order)
+    d = first.dim
+    t = d * (d + 1) // 2
+    regressions = [c.regression for c in costs if isinstance(c, MeasuredCost)]  # all of them (stackable_costs)
+    stack = np.stack([reg.fit_.fourier[..., 0] for reg in regressions], axis=1)  # (2K+1, B, p)
+    m_block = np.tensordot(fourier_design(phi, order), stack[..., : 1 + d + t], axes=1)  # (..., B, up to M's block)
+    at_phi = metric_matrix(np.moveaxis(m_block, -2, 0), d)  # (B, ..., d, d)
+    if isinstance(first, PowerLawCost):
+        floors = np.array([c._minimum for c in costs])  # type: ignore[attr-defined]
+        # projected on the cost's own check grid: decided by the eigendecomposition; the others are checked
+        # together by one Cholesky factorization (M - floor I positive definite: M is kept, as _project does)
+        decide = np.array([c.projection_["projected_phases"] > 0 for c in costs])  # type: ignore[attr-defined]
+        if not decide.all():
+            rest = at_phi[~decide] - floors[~decide].reshape((-1,) + (1,) * (at_phi.ndim - 1)) * np.eye(d)
+            try:
+                np.linalg.cholesky(rest)
+            except np.linalg.LinAlgError:
+                decide[:] = True
+        at_phi = np.array(at_phi)
+        for b in np.flatnonzero(decide):
+            at_phi[b] = _project(at_phi[b], floors[b], below=True)
+    return order, at_phi, metric_coefficients(stack, d).dM
 
 
 COST_SPECS = '"identity", "diagonal:w1,...,wd", "matrix:file.json", "swimmer", "swimmer:RATIO", "measured"'

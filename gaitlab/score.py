@@ -40,7 +40,7 @@ from scipy import stats
 from gaitlab import efficiency as eff
 from gaitlab.constants import NOISE_FREE_SAMPLES, TWO_PI
 from gaitlab.errors import InputError
-from gaitlab.gaits import cycle_parameterization
+from gaitlab.gaits import Fourier, cycle_parameterization
 from gaitlab.model import COMPONENTS, LocalModel, trial_phase_rate
 from gaitlab.optimize import _as_table
 from gaitlab.power import drawn_power
@@ -315,6 +315,7 @@ class Subspace:
         self.c_inv = np.asarray(c_inv, dtype=float)
         self.dim = parameterization.dim
         self.n_params = self.basis.shape[1]
+        self._fixed: dict = {}
 
     def params(self, x: Any) -> NDArray:
         """Parent parameters of x (..., n_params)."""
@@ -324,7 +325,17 @@ class Subspace:
         return self.parent.shapes(self.params(x), phi)
 
     def jacobian(self, x: Any, phi: Any) -> NDArray:
-        return self.parent.jacobian(self.params(x), phi) @ self.basis
+        """d r / d x (..., K, dim, n_params); for a Fourier parent (whose Jacobian is independent of p) one
+        (K, dim, n_params) product per phase grid, broadcast over the leading axes of x (a read-only view)."""
+        params = self.params(x)
+        if not isinstance(self.parent, Fourier):
+            return self.parent.jacobian(params, phi) @ self.basis
+        phi = np.asarray(phi, dtype=float)
+        key = phi.tobytes()
+        if key not in self._fixed:
+            self._fixed = {key: self.parent.jacobian(self.base, phi) @ self.basis}  # the latest grid only
+        fixed = self._fixed[key]
+        return np.broadcast_to(fixed, params.shape[:-1] + fixed.shape)
 
 
 def _z_metric(parameterization: Any, p0: NDArray, covariance: Any, samples: int) -> tuple[NDArray, NDArray]:
@@ -385,13 +396,9 @@ def trust_region_gain(g: NDArray, H: NDArray, radius: float) -> tuple[NDArray, N
 def _hessian(field: Any, space: Subspace, direction: str, samples: int, step: float = HESSIAN_STEP) -> NDArray:
     """d^2 gamma / dx^2 at x = 0 by central differences of the exact gradient (step in whitened units)."""
     k = space.n_params
-    H = np.empty((k, k))
-    for i in range(k):
-        e = np.zeros(k)
-        e[i] = step
-        up = eff.efficiency_and_gradient(field, space, e, direction, samples).gradient
-        down = eff.efficiency_and_gradient(field, space, -e, direction, samples).gradient
-        H[:, i] = (up - down) / (2 * step)
+    steps = step * np.eye(k)
+    gradients = eff.efficiencies_and_gradients(field, space, np.concatenate([steps, -steps]), direction, samples)[1]
+    H = (gradients[:k] - gradients[k:]).T / (2 * step)  # column i: the gradient's change along e_i
     return 0.5 * (H + H.T)
 
 
@@ -595,10 +602,36 @@ class _Headroom:
     best_efficiency: float
 
 
-def _curvature(field: Any, space: Subspace, u: NDArray, step: float, direction: str, samples: int) -> float:
-    """Secant curvature of gamma along the unit vector u: (gamma(s u) - 2 gamma(0) + gamma(-s u)) / s^2."""
+def _curvature(field: Any, space: Subspace, u: NDArray, step: float, direction: str, samples: int) -> NDArray:
+    """Secant curvature of gamma along the unit vector u: (gamma(s u) - 2 gamma(0) + gamma(-s u)) / s^2
+    (one per model of a batched field, eff.ReplicateFields)."""
     e = eff.efficiency(field, space, np.array([-step * u, 0 * u, step * u]), direction, samples)
-    return float((e[0] - 2 * e[1] + e[2]) / step**2)
+    return (e[..., 0] - 2 * e[..., 1] + e[..., 2]) / step**2
+
+
+def _replicate_fields(model: Any, replicas: list, shared: dict, chunk: int = 100) -> list:
+    """Motion fields of the replicates, in order: ReplicateFields of up to ``chunk`` replicates each when they
+    are the model's own re-weighted replicates (one cycle: evaluated together), else one ModelField per
+    refit (its own cycle); ``shared`` is the model's cost cache (the replicates that keep its cost)."""
+    if eff.ReplicateFields.stackable(replicas) and all(r.cycle_ is model.cycle_ for r in replicas):
+        cache = shared if all(r.cost_ is model.cost_ for r in replicas) else None
+        return [eff.ReplicateFields(replicas[i : i + chunk], 0.0, cache) for i in range(0, len(replicas), chunk)]
+    return [
+        eff.ModelField(r, 0.0, shared if r.cycle_ is model.cycle_ and r.cost_ is model.cost_ else None)
+        for r in replicas
+    ]
+
+
+def _over_replicates(fields_b: list, evaluate: Any) -> tuple:
+    """``evaluate(field, p)`` for every replicate field (``_replicate_fields``) at its cycle's gait p,
+    stacked along the replicates: a ReplicateFields gives its models' results at once."""
+    parts = []
+    for f in fields_b:
+        cycle = (f.models[0] if isinstance(f, eff.ReplicateFields) else f.model).cycle_
+        out = evaluate(f, cycle_parameterization(cycle.coefficients_)[1])
+        out = out if isinstance(out, tuple) else (out,)
+        parts.append(tuple(np.asarray(o) if isinstance(f, eff.ReplicateFields) else np.asarray(o)[None] for o in out))
+    return tuple(np.concatenate(column) for column in zip(*parts, strict=True))
 
 
 def _headroom(
@@ -625,8 +658,8 @@ def _headroom(
     q_model, x_q = trust_region_gain(g, H, radius)
     u = x_q / max(np.linalg.norm(x_q), 1e-300) if np.linalg.norm(x_q) > 0 else np.eye(space.n_params)[0]
     step = 0.5 * np.sqrt(radius)
-    kappa = _curvature(field, space, u, step, direction, samples)
-    kappa_b = np.array([_curvature(f, space, u, step, direction, samples) for f in fields_b])
+    kappa = float(_curvature(field, space, u, step, direction, samples))
+    (kappa_b,) = _over_replicates(fields_b, lambda f, _: _curvature(f, space, u, step, direction, samples))
     H_b = H + (kappa_b - kappa)[:, None, None] * np.outer(u, u)
     q_b, _ = trust_region_gain(grads_x, H_b, radius)
     q_hat, q_b = float(q_model) / abs(gamma), q_b / np.abs(gammas)
@@ -738,16 +771,11 @@ def score_gait(
     z = float(stats.norm.ppf(1.0 - tail))
 
     boot = _Bootstrap(model, table)
-    model_effs, grads = np.empty(refits), np.empty((refits, par.n_params))
     replicas = _replicates(model, boot, refits, rng)
-    fields_b = [
-        eff.ModelField(refit, 0.0, shared if refit.cycle_ is model.cycle_ and refit.cost_ is model.cost_ else None)
-        for refit in replicas
-    ]  # one per replicate: its caches are reused
-    for b, refit in enumerate(replicas):
-        p_b = cycle_parameterization(refit.cycle_.coefficients_)[1]
-        ev_b = eff.efficiency_and_gradient(fields_b[b], par, p_b, direction, samples)
-        model_effs[b], grads[b] = ev_b.efficiency, ev_b.gradient
+    fields_b = _replicate_fields(model, replicas, shared)  # their caches are reused by the headroom
+    model_effs, grads = _over_replicates(
+        fields_b, lambda f, p_b: eff.efficiencies_and_gradients(f, par, p_b, direction, samples)
+    )
     model_ci = np.quantile(model_effs, [tail, 1.0 - tail])
     rho, inflation = cycle_correlation(boot, model.cycle_)
     t2, p_value = _significance(evaluation.gradient, grads, inflation)

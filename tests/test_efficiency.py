@@ -9,6 +9,7 @@ import pytest
 from gaitlab import efficiency as eff
 from gaitlab import gaits
 from gaitlab.constants import NOISE_FREE_SAMPLES
+from gaitlab.errors import InputError
 from gaitlab.swimmer import Swimmer
 
 
@@ -152,3 +153,70 @@ def test_measured_cycles_match_the_noise_free_efficiency_at_low_noise(ellipse_tr
     assert measured.cost.size >= 28
     assert measured.efficiency == pytest.approx(float(truth), rel=0.02)
     assert 0 < measured.standard_error < 0.01 * abs(measured.efficiency)
+
+
+@pytest.fixture(scope="module", params=["swimmer", "measured"])
+def replicated(request):
+    """A LocalModel of 30 cycles at the 3-link optimum (cost hypothesis or measured metric) and 12 of its
+    re-weighted moving-block bootstrap replicates (LocalModel.replicates)."""
+    import warnings
+
+    from gaitlab.gaits import cycle_parameterization
+    from gaitlab.model import LocalModel
+    from gaitlab.score import block_indices
+    from gaitlab.simulate import simulate
+    from gaitlab.studies.simulated import cached_true_optimum
+    from gaitlab.table import from_frame
+
+    par, _ = gaits.parse_gait_spec("pair:0,1", 2)
+    p_opt, _ = cached_true_optimum(3, "pair:0,1")
+    table = from_frame(simulate(Swimmer(3), gaits.Gait(par, p_opt), 30, seed=5))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        model = LocalModel(cost=request.param).fit(table)
+        picks = block_indices(np.random.default_rng(1), model.n_units_, 4, 12)
+        weights = np.stack([np.bincount(pick, minlength=model.n_units_) for pick in picks]).astype(float)
+        reps = model.replicates(weights)
+    fpar, fp = cycle_parameterization(model.cycle_.coefficients_)
+    return model, reps, fpar, fp
+
+
+def test_replicate_fields_equal_each_replicate_evaluated_alone(replicated):
+    model, reps, par, p = replicated
+    fields = eff.ReplicateFields(reps)
+    gammas, grads = eff.efficiencies_and_gradients(fields, par, p)
+    alone = [eff.efficiency_and_gradient(eff.ModelField(rep), par, p) for rep in reps]
+    assert gammas.shape == (len(reps),) and grads.shape == (len(reps), par.n_params)
+    np.testing.assert_allclose(gammas, [a.efficiency for a in alone], rtol=1e-10)
+    np.testing.assert_allclose(grads, [a.gradient for a in alone], rtol=1e-10, atol=1e-10 * np.abs(grads).max())
+    # several gaits at once (the headroom's secant curvature): (B, gaits)
+    rng = np.random.default_rng(2)
+    gaits_p = p + 0.02 * rng.standard_normal((3, p.size))
+    batched = eff.efficiency(fields, par, gaits_p)
+    each = np.array([eff.efficiency(eff.ModelField(rep), par, gaits_p) for rep in reps])
+    assert batched.shape == (len(reps), 3)
+    np.testing.assert_allclose(batched, each, rtol=1e-10)
+    assert np.ptp(gammas) > 1e-6 * abs(gammas.mean())  # the replicates differ: the comparison is not vacuous
+
+
+def test_replicate_fields_gradient_matches_finite_differences(replicated):
+    _, reps, par, p = replicated
+    fields = eff.ReplicateFields(reps[:3])
+    _, grads = eff.efficiencies_and_gradients(fields, par, p)
+    h = 1e-6
+    for i in (0, 3, par.n_params - 1):
+        e = np.zeros_like(p)
+        e[i] = h
+        up, dn = eff.efficiency(fields, par, np.stack([p + e, p - e])).T
+        np.testing.assert_allclose(grads[:, i], (up - dn) / (2 * h), rtol=1e-5, atol=1e-9)
+
+
+def test_replicate_fields_refuse_models_of_different_cycles(replicated):
+    import copy
+    from dataclasses import replace
+
+    model, reps, _, _ = replicated
+    other = replace(reps[0], cycle_=copy.copy(model.cycle_))  # an equal cycle, but another fit's object
+    assert not eff.ReplicateFields.stackable([reps[0], other])
+    with pytest.raises(InputError, match="replicates of one fitted model"):
+        eff.ReplicateFields([reps[0], other])

@@ -124,6 +124,30 @@ def test_whitened_neighbourhood_is_the_eq22_ball(swimmer, optimum):
     np.testing.assert_allclose(z, np.sum(x**2, axis=1), rtol=1e-9)
 
 
+def test_headroom_hessian_is_the_central_difference_of_the_exact_gradient(swimmer, optimum):
+    from gaitlab.score import HESSIAN_STEP, _hessian
+
+    par, p, _ = optimum
+    model = LocalModel(cost="swimmer").fit(_trial(swimmer, par, p, seed=2))
+    fpar, fp = cycle_parameterization(model.cycle_.coefficients_)
+    space = trusted_subspace(fpar, fp, model.covariance)
+    field = eff.ModelField(model)
+    H = _hessian(field, space, "x", 128)
+    k = space.n_params
+    columns = []
+    for i in range(k):  # one gait at a time, d gamma / dx by the single-gait evaluation
+        e = HESSIAN_STEP * np.eye(k)[i]
+        up = eff.efficiency_and_gradient(field, space, e, "x", 128).gradient
+        down = eff.efficiency_and_gradient(field, space, -e, "x", 128).gradient
+        columns.append((up - down) / (2 * HESSIAN_STEP))
+    one_by_one = np.array(columns).T
+    np.testing.assert_allclose(H, 0.5 * (one_by_one + one_by_one.T), rtol=1e-10, atol=1e-12 * np.abs(H).max())
+    # the subspace's Jacobian (one product per grid for a Fourier parent) is the parent's times the basis
+    phi = eff.cycle_phases(128)
+    x = np.random.default_rng(1).normal(size=(3, k))
+    np.testing.assert_allclose(space.jacobian(x, phi), fpar.jacobian(space.params(x), phi) @ space.basis, rtol=1e-12)
+
+
 def test_named_directions_are_the_serpenoid_family_derivatives():
     par = gaits.Fourier(4, 1)
     amp, waves, eps = 0.7, 0.8, 1e-6
