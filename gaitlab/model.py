@@ -239,6 +239,8 @@ class LocalModel:
         """Fit diagnostics; the connection's on its (possibly de-lagged, `body_lag_`) data, the metric's on the
         recorded shapes and velocities ``power_rows``."""
         con = self.connection_
+        if con.conditioning_ is None:  # fitted without diagnostics: no held-out R^2 or conditioning to report
+            raise InputError("LocalModel: the connection regression must be fitted with diagnostics=True")
         pred = con.predict(phase, r, r_dot)
         warnings = list(getattr(self.phaser_, "warnings_", []))
         if self.tracking_noise_ is not None and self.tracking_noise_.detected and self.shape_noise_ is None:

@@ -193,3 +193,8 @@ def test_bad_settings_are_input_errors_naming_the_setting(trials):
     silent = SeparateRidgeMetricRegression(diagnostics=False, ridge=1e-3, smoothing_order=3)
     with pytest.raises(InputError, match="diagnostics=True"):  # was a TypeError on the missing held-out R^2
         LocalModel(metric=silent).fit(trials[0])
+    from gaitlab.connection import ConnectionRegression
+
+    quiet = ConnectionRegression(diagnostics=False, ridge=1e-3, smoothing_order=3)
+    with pytest.raises(InputError, match="connection regression must be fitted with diagnostics=True"):
+        LocalModel(cost="swimmer", connection=quiet).fit(trials[0])  # was a TypeError on conditioning_ None
