@@ -11,6 +11,7 @@ from . import auth
 from .idempotency import Idempotency, IdempotencyStore, document
 from .jobs import TIMEOUT_GRACE_S, JobRunner
 from .middleware import Guard
+from .problems import document as document_problems
 from .problems import install_handlers
 from .routers import analyses, datasets, health, optimizations, recordings, simulations
 from .settings import Settings
@@ -71,6 +72,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         app.include_router(module.router, prefix="/v1")
     app.add_middleware(Idempotency, stale_after_s=settings.request_timeout_s + TIMEOUT_GRACE_S)
     document(app)
+    document_problems(app)
     app.add_middleware(
         Guard, timeout_s=settings.request_timeout_s, max_json_bytes=settings.max_json_bytes, loopback_only=keys.open
     )

@@ -12,6 +12,7 @@ from typing import Any
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
+from pydantic import BaseModel, ConfigDict, Field
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 PROBLEM_JSON = "application/problem+json"
@@ -54,19 +55,66 @@ class Problem(Exception):
         return out
 
 
+class FieldError(BaseModel):
+    """One rule a request broke: where (``body.cost``, ``query.cursor``) and why."""
+
+    location: str
+    message: str
+    type: str | None = None
+
+
+class ProblemDetails(BaseModel):
+    """RFC 9457 problem details (``application/problem+json``), every 4xx and 5xx answer; a problem's own
+    members (``errors``, ``columns``, ``limits``, ``dataset_id``, ...) beside the standard ones."""
+
+    model_config = ConfigDict(extra="allow")
+    type: str = Field(description="about:blank, or a tag: URI naming the problem")
+    title: str
+    status: int
+    detail: str = Field(description="what is wrong, naming the field, column or limit")
+    instance: str | None = Field(None, description="the request's path")
+    request_id: str | None = Field(None, description="the X-Request-ID of the request, as logged")
+    errors: list[FieldError] | None = Field(None, description="invalid request: each rule broken")
+
+
+def problem_response_doc(description: str) -> dict[str, Any]:
+    """One problem+json answer for a route's ``responses=``, its schema ProblemDetails."""
+    return {"description": description, "model": ProblemDetails}
+
+
 RESPONSES: dict[int | str, dict[str, Any]] = {
-    code: {"description": text, "content": {PROBLEM_JSON: {}}}
+    code: problem_response_doc(text)
     for code, text in (
         (401, "missing or unknown API key"),
         (404, "unknown resource"),
         (413, "body or table too large"),
         (415, "not sent as Parquet"),
         (422, "invalid input, naming the field or column"),
+        (500, "an internal error, logged with the request id"),
         (503, "a worker process died or is busy: retry after Retry-After seconds"),
+        (504, "no answer within the request time limit; the request's work was stopped"),
         (507, "the server's disk is full: nothing was stored"),
     )
 }
 """The problem+json answers every /v1 endpoint may give, for the OpenAPI description."""
+
+
+def document(app: FastAPI) -> None:
+    """Publish every 4xx and 5xx answer of the app's /openapi.json as ``application/problem+json`` (FastAPI
+    files a ``responses=`` model under application/json)."""
+    build = app.openapi
+
+    def openapi() -> dict[str, Any]:
+        schema = build()
+        for operations in schema.get("paths", {}).values():
+            for operation in operations.values():
+                for code, answer in operation.get("responses", {}).items():
+                    content = answer.get("content", {})
+                    if code[0] in "45" and "application/json" in content:
+                        content[PROBLEM_JSON] = content.pop("application/json")
+        return schema
+
+    app.openapi = openapi  # type: ignore[method-assign]
 
 
 def is_disk_full(exc: BaseException) -> bool:

@@ -11,6 +11,7 @@ from .. import validation
 from ..deps import Config, Runner, Store, Tenant, job_problem, prefer_wait
 from ..paging import Cursor, Limit, page
 from ..problems import RESPONSES, Problem, not_found
+from ..responses import AnalysesPublic, AnalysisPublic
 from ..schemas import AnalysisRequest, MatrixCostSpec
 
 router = APIRouter(prefix="/analyses", tags=["analyses"])
@@ -44,7 +45,9 @@ def resource(job: dict[str, Any]) -> dict[str, Any]:
     "",
     status_code=202,
     summary="Queue an analysis (send 'Prefer: wait=N' to wait up to N s)",
-    responses={200: {"description": "finished within the requested wait"}, **RESPONSES},
+    response_model=AnalysisPublic,
+    response_model_exclude_unset=True,
+    responses={200: {"description": "finished within the requested wait", "model": AnalysisPublic}, **RESPONSES},
 )
 async def create_analysis(
     body: AnalysisRequest,
@@ -92,7 +95,13 @@ async def create_analysis(
     return resource(job)
 
 
-@router.get("", summary="List analyses (paged)", responses=RESPONSES)
+@router.get(
+    "",
+    summary="List analyses (paged)",
+    response_model=AnalysesPublic,
+    response_model_exclude_unset=True,
+    responses=RESPONSES,
+)
 def list_analyses(
     request: Request, tenant: Tenant, storage: Store, settings: Config, limit: Limit = None, cursor: Cursor = None
 ) -> dict[str, Any]:
@@ -105,7 +114,13 @@ def list_analyses(
     )
 
 
-@router.get("/{analysis_id}", summary="Status and, when done, the result", responses=RESPONSES)
+@router.get(
+    "/{analysis_id}",
+    summary="Status and, when done, the result",
+    response_model=AnalysisPublic,
+    response_model_exclude_unset=True,
+    responses=RESPONSES,
+)
 async def get_analysis(
     analysis_id: str,
     request: Request,

@@ -11,6 +11,7 @@ from ..deps import Config, Runner, Store, Tenant
 from ..files import stream_file
 from ..paging import Cursor, Limit, page
 from ..problems import RESPONSES, not_found
+from ..responses import DatasetPublic, DatasetsPublic
 from ..uploads import PARQUET_BODY, store_upload
 
 router = APIRouter(prefix="/datasets", tags=["datasets"])
@@ -20,6 +21,8 @@ router = APIRouter(prefix="/datasets", tags=["datasets"])
     "",
     status_code=201,
     summary="Upload a trajectory table (Parquet body)",
+    response_model=DatasetPublic,
+    response_model_exclude_unset=True,
     responses=RESPONSES,
     openapi_extra=PARQUET_BODY,
 )
@@ -37,14 +40,26 @@ async def upload_dataset(
     return dataset
 
 
-@router.get("", summary="List datasets (paged)", responses=RESPONSES)
+@router.get(
+    "",
+    summary="List datasets (paged)",
+    response_model=DatasetsPublic,
+    response_model_exclude_unset=True,
+    responses=RESPONSES,
+)
 def list_datasets(
     request: Request, tenant: Tenant, storage: Store, settings: Config, limit: Limit = None, cursor: Cursor = None
 ) -> dict[str, Any]:
     return page(request, lambda after, n: storage.list_datasets(tenant, after, n), cursor, limit or settings.page_size)
 
 
-@router.get("/{dataset_id}", summary="One dataset's summary", responses=RESPONSES)
+@router.get(
+    "/{dataset_id}",
+    summary="One dataset's summary",
+    response_model=DatasetPublic,
+    response_model_exclude_unset=True,
+    responses=RESPONSES,
+)
 def get_dataset(dataset_id: str, tenant: Tenant, storage: Store) -> dict[str, Any]:
     dataset = storage.get_dataset(tenant, dataset_id)
     if dataset is None:

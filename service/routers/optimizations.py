@@ -12,7 +12,8 @@ from gaitlab.defaults import DEFAULTS
 from .. import tasks, validation
 from ..deps import Config, Runner, Store, Tenant, prefer_wait
 from ..paging import Cursor, Limit, page
-from ..problems import RESPONSES, Problem, from_worker, not_found
+from ..problems import RESPONSES, Problem, from_worker, not_found, problem_response_doc
+from ..responses import NextGaitPublic, OptimizationPublic, OptimizationsPublic, TrialPublic
 from ..schemas import OptimizationRequest
 from ..storage import Storage
 from ..uploads import PARQUET_BODY, store_upload
@@ -82,7 +83,9 @@ def _queue_run(storage: Storage, tenant: str, config: dict[str, Any]) -> tuple[s
     "",
     status_code=201,
     summary="Open an ask/tell session, or (simulate: true) run the loop as a job",
-    responses={202: {"description": "simulated run queued"}, **RESPONSES},
+    response_model=OptimizationPublic,
+    response_model_exclude_unset=True,
+    responses={202: {"description": "simulated run queued", "model": OptimizationPublic}, **RESPONSES},
 )
 async def create_optimization(
     body: OptimizationRequest, response: Response, tenant: Tenant, storage: Store, runner: Runner, settings: Config
@@ -109,7 +112,13 @@ async def create_optimization(
     return _resource(*await run_in_threadpool(_session, storage, tenant, session_id))
 
 
-@router.get("", summary="List optimization sessions (paged)", responses=RESPONSES)
+@router.get(
+    "",
+    summary="List optimization sessions (paged)",
+    response_model=OptimizationsPublic,
+    response_model_exclude_unset=True,
+    responses=RESPONSES,
+)
 def list_optimizations(
     request: Request, tenant: Tenant, storage: Store, settings: Config, limit: Limit = None, cursor: Cursor = None
 ) -> dict[str, Any]:
@@ -125,6 +134,8 @@ def list_optimizations(
 @router.get(
     "/{session_id}",
     summary="The session: configuration, status and history ('Prefer: wait=N' waits for a simulated run)",
+    response_model=OptimizationPublic,
+    response_model_exclude_unset=True,
     responses=RESPONSES,
 )
 async def get_optimization(
@@ -139,7 +150,11 @@ async def get_optimization(
 
 
 @router.get(
-    "/{session_id}/next", summary="The gait to command next: parameters and one sampled cycle", responses=RESPONSES
+    "/{session_id}/next",
+    summary="The gait to command next: parameters and one sampled cycle",
+    response_model=NextGaitPublic,
+    response_model_exclude_unset=True,
+    responses={409: problem_response_doc("a simulated run has no next gait"), **RESPONSES},
 )
 async def next_gait(
     session_id: str, tenant: Tenant, storage: Store, runner: Runner, samples: Samples = 100
@@ -156,7 +171,12 @@ async def next_gait(
 @router.post(
     "/{session_id}/trials",
     summary="Report an executed trial (Parquet): fit, gradient, step, next gait",
-    responses={409: {"description": "the session moved on meanwhile"}, **RESPONSES},
+    response_model=TrialPublic,
+    response_model_exclude_unset=True,
+    responses={
+        409: problem_response_doc("the session moved on meanwhile, or it is a simulated run"),
+        **RESPONSES,
+    },
     openapi_extra=PARQUET_BODY,
 )
 async def post_trial(

@@ -11,13 +11,13 @@ from starlette.concurrency import run_in_threadpool
 from .. import tasks
 from ..deps import Runner, Store, Tenant
 from ..files import open_or_none, stream_file
-from ..problems import RESPONSES, Problem, from_worker, not_found
+from ..problems import RESPONSES, Problem, from_worker, not_found, problem_response_doc
 from ..storage import Storage
 
 router = APIRouter(tags=["recordings"])
 RRD: dict[int | str, dict[str, Any]] = {
     200: {"content": {"application/octet-stream": {}}, "description": "an .rrd for the Rerun viewer"},
-    409: {"description": "not finished yet"},
+    409: problem_response_doc("not finished yet"),
     **RESPONSES,
 }
 RRD_TYPE = "application/octet-stream"

@@ -10,6 +10,7 @@ from starlette.concurrency import run_in_threadpool
 from .. import tasks, validation
 from ..deps import Config, Runner, Store, Tenant
 from ..problems import RESPONSES, from_worker
+from ..responses import DatasetPublic
 from ..schemas import SimulationRequest
 from ..storage import Storage
 from ..uploads import file_sha256
@@ -22,7 +23,12 @@ def _store(storage: Storage, tenant: str, temp, name: str, summary: dict[str, An
 
 
 @router.post(
-    "", status_code=201, summary="Simulate a noisy swimmer trial set; returns the stored dataset", responses=RESPONSES
+    "",
+    status_code=201,
+    summary="Simulate a noisy swimmer trial set; returns the stored dataset",
+    response_model=DatasetPublic,
+    response_model_exclude_unset=True,
+    responses=RESPONSES,
 )
 async def create_simulation(
     body: SimulationRequest, response: Response, tenant: Tenant, storage: Store, runner: Runner, settings: Config
