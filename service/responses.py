@@ -88,9 +88,10 @@ def from_fields(
 ) -> Callable[[type[M]], type[M]]:
     """Decorate a ``Public`` class with one member per field of ``source`` (a result dataclass, or a request
     model whose fields a response echoes), in the source's order and before the class's own members.
-    ``types_`` names a tighter JSON type for some fields, ``spread`` the members a field's ``to_dict`` spreads
-    into its parent in its place (TrialReport's ``rule``), ``exclude`` fields a response leaves out. Naming a
-    field the source does not have raises (so a rename in the library fails at import)."""
+    ``types_`` names a tighter JSON type for some fields; ``spread`` the members a field's ``to_dict`` spreads
+    into its parent in its place (TrialReport's ``rule``), each a type (required) or a (type, default) pair;
+    ``exclude`` the fields a response leaves out. Naming a field the source does not have raises (so a rename
+    in the library fails at import)."""
     types_, spread = dict(types_ or {}), dict(spread or {})
 
     def decorate(cls: type[M]) -> type[M]:
@@ -103,7 +104,7 @@ def from_fields(
             if name in exclude:
                 continue
             if name in spread:
-                members.update({k: (v, None) for k, v in spread[name].items()})
+                members.update({k: v if isinstance(v, tuple) else (v, ...) for k, v in spread[name].items()})
                 continue
             if name in types_:
                 annotation = types_[name]
@@ -423,33 +424,39 @@ class BestGaitPublic(Public):
 
 
 STEP_REPORT = {
-    "trust": Annotated[str | None, Field(description="trust rule: first, worse, short, confirmed or kept")],
+    "trust": (str | None, Field(None, description="trust rule: first, worse, short, confirmed or kept")),
     "radius": Number,
-    "direction": Annotated[str | None, Field(description="trust rule: the step taken: none, gradient or ascent")],
+    "direction": (str | None, Field(None, description="trust rule: the step taken: none, gradient or ascent")),
 }
 """The members a step rule's report spreads into a TrialReport (gaitlab.steps: ``radius``; the trust rule adds
 its verdict ``trust`` and the ``direction`` it took)."""
 
 
-@from_fields(
-    TrialReport,
-    types_={
-        "params": Numbers,
-        "power_exponent": PowerExponentPublic | None,  # the cost's exponent dict (annotated float in the library)
-        "proposal": Numbers,
-        "best": BestGaitPublic,
-    },
-    spread={"rule": STEP_REPORT},
-)
+TRIAL_REPORT_TYPES = {
+    "params": Numbers,
+    "power_exponent": PowerExponentPublic | None,  # the cost's exponent dict (annotated float in the library)
+    "proposal": Numbers,
+    "best": BestGaitPublic,
+}
+
+
+@from_fields(TrialReport, types_=TRIAL_REPORT_TYPES, spread={"rule": STEP_REPORT})
 class TrialReportPublic(Public):
     """``gaitlab.optimize.TrialReport.to_dict()``: what one trial taught the optimizer, and its step."""
 
 
-class HistoryEntryPublic(TrialReportPublic):
-    """One trial of a session: its report, the dataset it was posted as (ask/tell), and the simulator's truth
+@from_fields(
+    TrialReport,
+    types_=TRIAL_REPORT_TYPES,
+    spread={
+        "iteration": {"iteration": int, "dataset_id": (str | None, Field(None, description="ask/tell: the trial"))},
+        "rule": STEP_REPORT,
+    },
+)
+class HistoryEntryPublic(Public):
+    """One trial of a session: the dataset it was posted as (ask/tell), its report, and the simulator's truth
     for the commanded gait (simulated runs)."""
 
-    dataset_id: str | None = None
     true_efficiency: Number = None
     cost: Number = Field(None, description="simulated: the noise-free cost of the commanded cycle")
     displacement: Numbers | None = None
