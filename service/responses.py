@@ -109,7 +109,9 @@ def from_fields(
             if name in types_:
                 annotation = types_[name]
                 if isinstance(default, FieldInfo):  # keep the request field's default and description only
-                    default = Field(default.get_default(), description=default.description)
+                    default = Field(
+                        default.default, default_factory=default.default_factory, description=default.description
+                    )
             members[name] = (annotation, default)
         own = {name: (info.annotation, info) for name, info in cls.model_fields.items()}
         return create_model(  # type: ignore[call-overload]
