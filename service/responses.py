@@ -24,7 +24,6 @@ from collections.abc import Callable, Mapping
 from typing import Annotated, Any, Literal, TypeVar
 
 from pydantic import BaseModel, ConfigDict, Field, WithJsonSchema, create_model
-from pydantic.fields import FieldInfo
 
 from gaitlab.optimize import GaitOptimizer, TrialReport
 from gaitlab.score import VERDICT_KINDS, DirectionalScore, ScoreReport
@@ -106,13 +105,7 @@ def from_fields(
             if name in spread:
                 members.update({k: v if isinstance(v, tuple) else (v, ...) for k, v in spread[name].items()})
                 continue
-            if name in types_:
-                annotation = types_[name]
-                if isinstance(default, FieldInfo):  # keep the request field's default and description only
-                    default = Field(
-                        default.default, default_factory=default.default_factory, description=default.description
-                    )
-            members[name] = (annotation, default)
+            members[name] = (types_.get(name, annotation), default)
         own = {name: (info.annotation, info) for name, info in cls.model_fields.items()}
         return create_model(  # type: ignore[call-overload]
             cls.__name__, __base__=cls.__base__, __doc__=cls.__doc__, __module__=cls.__module__, **members, **own
