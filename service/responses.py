@@ -6,10 +6,16 @@ The models of the library's typed results (``gaitlab.score.ScoreReport``, ``gait
 member per dataclass field, in its order, typed by the field's annotation unless a tighter JSON type is named,
 so a field added to a result appears here without an edit, and a renamed or removed field that is named here
 fails at import. Numbers are ``Number``: a JSON number, or null where the library's value was not finite (the
-workers answer NaN and inf as null, service.tasks). Every model lets members it does not declare through (a
+workers answer NaN and inf as null, service.tasks).
+
+Answers are validated against these models (``response_model``), so the schema holds for every answer. A
+result dataclass's fields are typed but not required: results are stored, and one stored before a field was
+added lacks it, so it is answered as stored rather than refused with a 500 (a member added to a hand-written
+model below needs a default for the same reason). Every model lets members it does not declare through (a
 newer library's key is answered, not dropped); tests/test_service_openapi.py fails on any member a real
-response has and its schema does not declare. Routes answer with ``response_model_exclude_unset``: a member
-the resource does not have (a queued analysis's ``result``) stays absent rather than null.
+answer has and its schema does not declare, and on any result dataclass field a fresh answer lacks. Routes
+answer with ``response_model_exclude_unset``: a member a resource does not have (a queued analysis's
+``result``) stays absent rather than null.
 """
 
 from __future__ import annotations
@@ -70,11 +76,11 @@ def _wire(annotation: Any) -> Any:
 
 
 def _source_fields(source: type) -> dict[str, tuple[Any, Any]]:
-    """(annotation, default) of each field of a dataclass (required: ``...``) or of a pydantic model (its
-    FieldInfo, so defaults, bounds and descriptions carry over)."""
+    """(annotation, default) of each field of a result dataclass (not required: see the module docstring) or
+    of a request model (its FieldInfo, so defaults, bounds and descriptions carry over)."""
     if dataclasses.is_dataclass(source):
         hints = typing.get_type_hints(source)
-        return {f.name: (_wire(hints[f.name]), ...) for f in dataclasses.fields(source)}
+        return {f.name: (_wire(hints[f.name]), None) for f in dataclasses.fields(source)}
     assert issubclass(source, BaseModel)
     return {name: (info.annotation, info) for name, info in source.model_fields.items()}
 

@@ -142,6 +142,10 @@ def answer(spec: dict[str, Any], r: httpx.Response, path: str, status: int) -> A
     return body
 
 
+def fields_of(result: type) -> set[str]:
+    return {f.name for f in dataclasses.fields(result)}
+
+
 def stored(server, table: str, ident: str, column: str) -> Any:
     """A JSON column of the server's own SQLite row (read-only), as the server wrote it."""
     with sqlite3.connect(f"file:{server.data_dir / 'gaitlab.sqlite3'}?mode=ro", uri=True) as db:
@@ -183,6 +187,9 @@ def test_datasets_and_simulations_validate(keyed_server, spec, recording):
 
 
 def test_an_analysis_with_its_score_report_validates_and_is_stored_as_answered(keyed_server, spec, recording):
+    from gaitlab.score import ScoreReport
+    from service.responses import AnalysisResultPublic
+
     with keyed_server.client() as c:
         ds = c.post("/v1/datasets", content=parquet_bytes(recording), headers=PARQUET).json()
         request = {"dataset_id": ds["id"], "cost": "measured", "options": {"bootstrap": 20, "refits": 10}}
@@ -193,15 +200,19 @@ def test_an_analysis_with_its_score_report_validates_and_is_stored_as_answered(k
         done = answer(spec, c.get(queued.headers["location"], headers=WAIT), "/v1/analyses/{analysis_id}", 200)
         assert done["status"] == "done", done
         result = done["result"]
+        assert fields_of(ScoreReport) <= set(result)  # every field of the library's result, in a fresh answer
         assert result["verdict_kind"] in ("near-optimal", "not-optimal", "inconclusive")
         assert result["cost"]["kind"] == "measured" and result["cost_check"] is not None  # measured-cost members
         assert json.dumps(result) == json.dumps(stored(keyed_server, "jobs", done["id"], "result"))
+        older = {k: v for k, v in result.items() if k != "headroom_ci"}  # stored before a field was added
+        assert AnalysisResultPublic.model_validate(older).model_dump(mode="json", exclude_unset=True) == older
         listing = answer(spec, c.get("/v1/analyses", params={"limit": 3}), "/v1/analyses", 200)
         assert listing["items"]
 
 
 def test_an_ask_tell_session_validates_at_every_step(keyed_server, spec):
     from gaitlab.gaits import Gait
+    from gaitlab.optimize import TrialReport
     from gaitlab.simulate import simulate
     from gaitlab.swimmer import Swimmer
 
@@ -222,6 +233,7 @@ def test_an_ask_tell_session_validates_at_every_step(keyed_server, spec):
             f"/v1/optimizations/{sid}/trials", content=parquet_bytes(frame), headers=PARQUET, params={"samples": 32}
         )
         trial = answer(spec, told, "/v1/optimizations/{session_id}/trials", 200)
+        assert fields_of(TrialReport) - {"rule"} | {"radius"} <= set(trial["report"])
         assert trial["report"]["trust"] == "first" and trial["report"]["power_exponent"]["fitted"]
         after = answer(spec, c.get(f"/v1/optimizations/{sid}"), "/v1/optimizations/{session_id}", 200)
         assert json.dumps(after["history"]) == json.dumps(stored(keyed_server, "sessions", sid, "history"))
@@ -231,6 +243,8 @@ def test_an_ask_tell_session_validates_at_every_step(keyed_server, spec):
 
 @pytest.mark.slow
 def test_a_simulated_run_validates_queued_and_done(keyed_server, spec):
+    from gaitlab.studies.simulated import SimulatedOptimization
+
     with keyed_server.client() as c:
         body = {"links": 3, "start": "pair:0,1", "simulate": True, "iterations": 1, "cycles": 10, "seed": 4}
         queued = answer(spec, c.post("/v1/optimizations", json=body), "/v1/optimizations", 202)
@@ -239,6 +253,7 @@ def test_a_simulated_run_validates_queued_and_done(keyed_server, spec):
             spec, c.get(f"/v1/optimizations/{queued['id']}", headers=WAIT), "/v1/optimizations/{session_id}", 200
         )
         assert done["status"] == "done", done
+        assert fields_of(SimulatedOptimization) <= set(done["result"])
         assert done["result"]["settings"]["iterations"] == 1 and done["history"][0]["true_efficiency"] is not None
 
 
@@ -267,5 +282,6 @@ def test_a_result_model_follows_its_dataclass():
     wire = {"count": 2, "value": 1, "values": [0.5, None], "note": None, "extra": {"a": 1}}
     assert json.loads(ResultPublic.model_validate(wire).model_dump_json(exclude_unset=True)) == wire
     assert ResultPublic.model_validate(wire).model_dump(exclude_unset=True)["value"] == 1  # an int stays an int
+    assert ResultPublic.model_validate({"count": 2}).model_dump(exclude_unset=True) == {"count": 2}  # older record
     with pytest.raises(TypeError, match="renamed"):
         from_fields(Result, types_={"renamed": int})(copy.deepcopy(ResultPublic))
