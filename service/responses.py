@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import inspect
 import operator
 import types
 import typing
@@ -514,9 +513,9 @@ class SimulatedOptimizationPublic(Public):
     """``gaitlab.studies.simulated.SimulatedOptimization.to_dict()``: a finished simulated run."""
 
 
-_OPTIMIZER_SETTINGS = set(inspect.signature(GaitOptimizer).parameters) - {"parameterization", "p0", "cost"}
-"""GaitOptimizer's settings (``OptimizationRequest.optimizer_settings``): its keyword arguments besides the
-gait family, the start and the cost."""
+_OPTIMIZER_SETTINGS = {"step", *GaitOptimizer.SETTINGS} - {"model_options"}
+"""The members of ``OptimizationRequest.optimizer_settings()``: the step rule and GaitOptimizer's settings but
+model_options."""
 
 
 @from_fields(OptimizationRequest, exclude=tuple(set(OptimizationRequest.model_fields) - _OPTIMIZER_SETTINGS))
