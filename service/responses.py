@@ -154,6 +154,17 @@ class PowerExponentPublic(Public):
     samples: int | None = None
 
 
+class LagPublic(Public):
+    """The body lag a fit used (``gaitlab.lag.LagEstimate.to_dict()``): tau in cycles, its estimate, standard
+    error and 95 % interval, and how it was chosen."""
+
+    cycles: Number
+    estimate: Number
+    std_error: Number
+    interval_95: Numbers | None
+    rule: str
+
+
 class CostPublic(Public):
     """A cost model (``gaitlab.metric.CostModel.to_dict()``): its kind and dimension, plus the kind's own
     members (matrix, weights, links and drag_ratio, or the measured metric's fit)."""
@@ -302,6 +313,7 @@ class DirectionalScorePublic(Public):
         "verdict_kind": VerdictKind,
         "next_params": Numbers | None,
         "directions": DirectionalScorePublic | None,
+        "body_lag": LagPublic | None,
         "warnings": list[str],
     },
 )
@@ -372,6 +384,7 @@ class ModelQualityPublic(Public):
     metric_r2_heldout: Number
     metric: MetricFitPublic | None
     cost: CostPublic
+    body_lag: LagPublic | None = None  # added after the first results were stored
     negative_work: str
     warnings: list[str]
 
@@ -437,6 +450,7 @@ TRIAL_REPORT_TYPES = {
     "power_exponent": PowerExponentPublic | None,  # the cost's exponent dict (annotated float in the library)
     "proposal": Numbers,
     "best": BestGaitPublic,
+    "body_lag": LagPublic | None,
 }
 
 
