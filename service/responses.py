@@ -371,6 +371,23 @@ class R2Public(Public):
     template: ComponentsPublic
 
 
+class NoiseLevelPublic(Public):
+    """Tracking noise per shape coordinate (``gaitlab.tracking_noise.NoiseLevel.to_dict()``): sigma, its 95 %
+    interval [low, high], the z of its mean variance over the floor, whether the data show it."""
+
+    sigma: Numbers
+    interval_95: list[Numbers]
+    z: Number
+    detected: bool
+
+
+class TrackingNoisePublic(Public):
+    """The tracking noise estimated from the recording, and the one the fit corrected for (null: none)."""
+
+    estimate: NoiseLevelPublic | None
+    corrected_for: Numbers | None
+
+
 class ModelQualityPublic(Public):
     """The local model's fit figures (``gaitlab.model.LocalModel.quality_``)."""
 
@@ -380,6 +397,7 @@ class ModelQualityPublic(Public):
     r2_insample: R2Public
     r2_heldout: R2Public
     heldout_scheme: str
+    tracking_noise: TrackingNoisePublic | None = None  # added after the first results were stored
     metric_r2_insample: Number
     metric_r2_heldout: Number
     metric: MetricFitPublic | None
