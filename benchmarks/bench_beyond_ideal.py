@@ -216,7 +216,7 @@ def gradient_diagnostic(links: int = 9, seeds: int = 4) -> list[str]:
     seed, for the measured metric (joint ridge, MetricRegression; dM under its own ridge, the default) and
     for the true cost named as a hypothesis (cost swimmer: connection fitted, metric exact)."""
     from gaitlab.efficiency import ModelField, align_phase, efficiency_and_gradient
-    from gaitlab.metric import MetricRegression, SeparateRidgeMetricRegression
+    from gaitlab.metric import MetricRegression, SeparateRidgeMetricRegression, ShapeMetricRegression
     from gaitlab.model import LocalModel
 
     warnings.simplefilter("ignore")
@@ -226,15 +226,21 @@ def gradient_diagnostic(links: int = 9, seeds: int = 4) -> list[str]:
     variants = {
         "measured, joint ridge": dict(cost="measured", metric=MetricRegression(), power_exponent=2.0),
         "measured, dM own ridge": dict(cost="measured", metric=SeparateRidgeMetricRegression(), power_exponent=2.0),
+        "measured, M(r) in shape coordinates": dict(
+            cost="measured", metric=ShapeMetricRegression(), power_exponent=2.0
+        ),
         "true cost (swimmer)": dict(cost="swimmer"),
     }
+    known = json.loads(DIAGNOSTIC.read_text()) if DIAGNOSTIC.is_file() else {}
     cosines: dict = {name: [] for name in variants}
-    for seed in range(seeds):
+    todo = {name: v for name, v in variants.items() if len(known.get(name, [])) != seeds}  # stored rows are kept
+    for seed in range(seeds if todo else 0):
         table = from_frame(simulate(swimmer, Gait(par, p0), CYCLES, seed=seed))
-        for name, options in variants.items():
+        for name, options in todo.items():
             model = LocalModel(**options).fit(table)
             g = efficiency_and_gradient(ModelField(model, align_phase(model, par, p0)), par, p0, "x", SAMPLES).gradient
             cosines[name].append(float(g @ truth / np.linalg.norm(g) / np.linalg.norm(truth)))
+    cosines = {name: cosines[name] if name in todo else known[name] for name in variants}
     DIAGNOSTIC.write_text(json.dumps(cosines, indent=1))
     return _diagnosis_rows()
 

@@ -24,6 +24,7 @@ from collections import namedtuple
 from collections.abc import Mapping, Sequence
 from dataclasses import replace
 from functools import cache
+from itertools import combinations_with_replacement
 from pathlib import Path
 
 import numpy as np
@@ -319,6 +320,225 @@ class SeparateRidgeMetricRegression(MetricRegression):
         )
 
 
+def shape_monomials(degree: int, d: int) -> list[tuple[int, ...]]:
+    """The monomials of a d-dimensional shape offset up to ``degree``, as index tuples (() is the constant)."""
+    return [m for k in range(int(degree) + 1) for m in combinations_with_replacement(range(d), k)]
+
+
+def monomial_values(x: np.ndarray, monomials: list[tuple[int, ...]]) -> np.ndarray:
+    """Values (..., nb) of the monomials at offsets x (..., d)."""
+    out = np.ones(x.shape[:-1] + (len(monomials),))
+    for b, m in enumerate(monomials):
+        for i in m:
+            out[..., b] *= x[..., i]
+    return out
+
+
+def monomial_derivatives(x: np.ndarray, monomials: list[tuple[int, ...]]) -> np.ndarray:
+    """Derivatives (..., nb, d) of the monomials at offsets x (..., d)."""
+    d = x.shape[-1]
+    out = np.zeros(x.shape[:-1] + (len(monomials), d))
+    for b, m in enumerate(monomials):
+        for pos, i in enumerate(m):
+            term = np.ones(x.shape[:-1])
+            for j in m[:pos] + m[pos + 1 :]:
+                term = term * x[..., j]
+            out[..., b, i] += term
+    return out
+
+
+class ShapeMetricRegression:
+    """The metric as a function of the shape, fitted from a power column over all samples (not per phase bin):
+    ``P = r_dot^T M(r) r_dot`` with ``M(r) = sum_b m_b(r - c) M_b``, the m_b the monomials of the offset from
+    the data's mean shape c up to ``degree``, each M_b symmetric; P is regressed on ``r_dot (x^) r_dot (x)
+    m(r - c)`` (36 x 45 = 1620 unknowns for d = 8 at degree 2).
+
+    M(r) is a property of the body, not of the gait: one regression in shape coordinates uses every sample
+    for every coefficient, and the shape derivative dM is the derivative of the fitted M (not a separate
+    block of unknowns, as eq. 24's dM(phi) is), so M and dM along the cycle are consistent. It is the
+    Taylor expansion of eq. 14 taken about one shape instead of about each cycle point, one order higher.
+
+    Settings: ``degree`` (None: chosen among ``degrees`` by held-out error), ``ridge`` (None: chosen from
+    RIDGE_GRID by held-out error; per sample, on columns scaled to unit mean square), ``blocks`` (the
+    held-out scheme: that many contiguous blocks of samples, each predicted from a fit without it).
+    ``fit(phase, r, r_dot, power, cycle, groups=None, units=None)`` as MetricRegression's (phase and groups
+    are not used: M depends on the shape only; the cycle gives M and dM along the cycle, ``coefficients``).
+    Learned: ``degree_``, ``ridge_``, ``center_`` (d,), ``coef_`` (d(d+1)/2, nb) (M_b's upper triangles),
+    ``heldout_r2_`` (of the chosen fit), ``heldout_errors_`` ({(degree, ridge): held-out SSE / SST}),
+    ``min_eigenvalue_`` (of M along the cycle), ``signal_to_noise_`` ({"M", "dM"}: norm of the constant and
+    of the linear coefficients over their standard errors, cluster-robust by resampling unit),
+    ``residuals_``, ``cycle_``, ``dim_``, ``warnings_``.
+    """
+
+    RIDGE_GRID = (1e-10, 1e-9, 1e-8, 1e-7, 1e-6, 1e-5, 1e-4, 1e-3, 1e-2)
+
+    def __init__(
+        self, degree: int | None = None, ridge: float | None = None, degrees: tuple = (1, 2), blocks: int = 3
+    ) -> None:
+        self.degree = degree
+        self.ridge = ridge
+        self.degrees = degrees
+        self.blocks = blocks
+
+    def _design(self, r: np.ndarray, r_dot: np.ndarray, monomials: list) -> np.ndarray:
+        i, j, mult = _upper(r.shape[-1])
+        quad = r_dot[..., i] * r_dot[..., j] * mult
+        basis = monomial_values(r - self.center_, monomials)
+        return (quad[..., :, None] * basis[..., None, :]).reshape(r.shape[:-1] + (-1,))
+
+    def fit(self, phase, r, r_dot, power, cycle, groups=None, units=None) -> ShapeMetricRegression:
+        r = np.asarray(r, dtype=float)
+        r_dot = np.asarray(r_dot, dtype=float)
+        y = np.asarray(power, dtype=float).ravel()
+        n, d = r.shape
+        if r_dot.shape != r.shape or y.size != n:
+            raise InputError(f"ShapeMetricRegression: r {r.shape}, r_dot {r_dot.shape}, power {y.shape} disagree")
+        degrees = (self.degree,) if self.degree is not None else tuple(self.degrees)
+        if not degrees or any(isinstance(k, bool) or int(k) != k or k < 0 for k in degrees):
+            raise InputError(f"ShapeMetricRegression: degrees must be integers >= 0; got {degrees!r}")
+        ridges = (self.ridge,) if self.ridge is not None else self.RIDGE_GRID
+        if any(not np.isfinite(lam) or lam < 0 for lam in ridges):
+            raise InputError(f"ShapeMetricRegression: ridge must be >= 0; got {self.ridge!r}")
+        t = d * (d + 1) // 2
+        if t * len(shape_monomials(min(degrees), d)) * 1.5 > n:
+            raise InputError(f"ShapeMetricRegression: {n} samples are too few for degree {min(degrees)} at d = {d}")
+        self.center_ = r.mean(axis=0)
+        self.dim_, self.cycle_ = d, cycle
+        folds = np.array_split(np.arange(n), max(int(self.blocks), 2))
+        sst = float(np.sum((y - y.mean()) ** 2)) or 1.0
+        errors: dict = {}
+        best = None
+        for degree in degrees:
+            monomials = shape_monomials(int(degree), d)
+            if t * len(monomials) * 1.5 > n:
+                continue  # too many unknowns for the data
+            X = self._design(r, r_dot, monomials)
+            scale = np.sqrt(np.mean(X**2, axis=0))
+            scale[scale == 0] = 1.0
+            X /= scale
+            G = [X[f].T @ X[f] for f in folds]
+            b = [X[f].T @ y[f] for f in folds]
+            G_all, b_all = sum(G), sum(b)
+            sse = dict.fromkeys(ridges, 0.0)
+            for k, f in enumerate(folds):  # one eigendecomposition per fold serves every ridge
+                w, V = np.linalg.eigh(G_all - G[k])
+                rhs = V.T @ (b_all - b[k])
+                n_train = n - f.size
+                for lam in ridges:
+                    beta = V @ (rhs / (w + max(lam, 1e-14) * n_train))
+                    sse[lam] += float(np.sum((X[f] @ beta - y[f]) ** 2))
+            for lam in ridges:
+                errors[(int(degree), float(lam))] = sse[lam] / sst
+                if best is None or sse[lam] / sst < best[0]:
+                    best = (sse[lam] / sst, int(degree), float(lam), monomials, X, scale, G_all, b_all)
+        if best is None:
+            raise InputError(f"ShapeMetricRegression: {n} samples are too few for any degree in {degrees}")
+        err, self.degree_, self.ridge_, self.monomials_, X, scale, G_all, b_all = best
+        H = G_all + max(self.ridge_, 1e-14) * n * np.eye(G_all.shape[0])
+        beta_s = np.linalg.solve(H, b_all)
+        self.coef_ = (beta_s / scale).reshape(t, len(self.monomials_))
+        self.heldout_errors_, self.heldout_r2_ = errors, 1.0 - err
+        fitted = X @ beta_s
+        self.residuals_ = y - fitted
+        # influence of each resampling unit on the coefficients (the replicates' one linear step, and a
+        # standard error robust to the residuals' correlation within a unit)
+        units = np.zeros(n, dtype=np.int64) if units is None else np.asarray(units, dtype=np.int64)
+        self.n_units_ = int(units.max()) + 1
+        scores = np.zeros((self.n_units_, X.shape[1]))
+        np.add.at(scores, units, X * self.residuals_[:, None])
+        self._influence = (np.linalg.solve(H, scores.T) / scale[:, None]).T  # (U, p): coefficient shift per unit
+        se = np.sqrt(np.sum(self._influence**2, axis=0)).reshape(t, -1)
+        est = self.coef_
+        constant, linear = [0], [k for k, m in enumerate(self.monomials_) if len(m) == 1]
+
+        def snr(cols: list) -> float:
+            e = float(np.linalg.norm(se[:, cols])) if cols else 0.0
+            return float(np.linalg.norm(est[:, cols]) / e) if e > 0 else float("inf")
+
+        self.signal_to_noise_ = {"M": snr(constant), "dM": snr(linear)}
+        grid = np.linspace(0.0, 2 * np.pi, 64, endpoint=False)
+        self.min_eigenvalue_ = float(np.linalg.eigvalsh(self.coefficients(grid).M).min())
+        self.warnings_ = []
+        if self.min_eigenvalue_ <= 0:
+            self.warnings_.append(
+                f"ShapeMetricRegression: fitted M(r) is not positive definite along the cycle (min eigenvalue "
+                f"{self.min_eigenvalue_:.3g})"
+            )
+        return self
+
+    def _check(self) -> None:
+        if not hasattr(self, "coef_"):
+            raise InputError("ShapeMetricRegression is not fitted")
+
+    def _matrices(self, upper: np.ndarray) -> np.ndarray:
+        """Symmetric matrices (..., d, d) from upper triangles (..., t) (M_ij, i <= j)."""
+        d = self.dim_
+        i, j, _ = _upper(d)
+        M = np.zeros(upper.shape[:-1] + (d, d))
+        M[..., i, j] = upper
+        M[..., j, i] = upper
+        return M
+
+    def metric(self, r: np.ndarray) -> np.ndarray:
+        """M(r) (..., d, d) at shapes r (..., d)."""
+        self._check()
+        x = np.asarray(r, dtype=float) - self.center_
+        return self._matrices(monomial_values(x, self.monomials_) @ self.coef_.T)
+
+    def metric_derivative(self, r: np.ndarray) -> np.ndarray:
+        """dM (..., d, d, d), dM[..., i, j, k] = dM_ij / dr_k, at shapes r (..., d)."""
+        self._check()
+        x = np.asarray(r, dtype=float) - self.center_
+        up = np.einsum("...bk,tb->...kt", monomial_derivatives(x, self.monomials_), self.coef_)
+        return np.moveaxis(self._matrices(up), -3, -1)
+
+    def coefficients(self, phi: np.ndarray) -> MetricCoefficients:
+        """M and dM at the cycle points theta(phi) (as MetricRegression.coefficients)."""
+        theta = self.cycle_.shape(np.asarray(phi, dtype=float))
+        return MetricCoefficients(M=self.metric(theta), dM=self.metric_derivative(theta))
+
+    def metric_at(self, r: np.ndarray, phi: np.ndarray | None = None) -> np.ndarray:
+        """M(r) (..., d, d): the shape's own metric (phi is not needed)."""
+        return self.metric(r)
+
+    def predict(self, phase: np.ndarray, r: np.ndarray, r_dot: np.ndarray) -> np.ndarray:
+        """Power r_dot^T M(r) r_dot (...,) (phase is not used)."""
+        r_dot = np.asarray(r_dot, dtype=float)
+        return np.einsum("...i,...ij,...j->...", r_dot, self.metric(r), r_dot)
+
+    def replicates(self, weights: np.ndarray, exact: bool = False) -> list:
+        """B copies whose coefficients move by one linear step of the normal equations reweighted by
+        ``weights`` (B, n_units_) per resampling unit: coef + H^-1 sum_u (w_bu - 1) X_u^T e_u, H the fitted
+        system (the one-step bootstrap of the regressions in gaitlab.connection with H kept)."""
+        import copy
+
+        self._check()
+        if exact:
+            raise InputError("ShapeMetricRegression: exact replicates (a re-solve per replicate) are not implemented")
+        weights = np.asarray(weights, dtype=float)
+        if weights.ndim != 2 or weights.shape[1] != self.n_units_:
+            raise InputError(f"replicate weights must have shape (B, {self.n_units_}); got {weights.shape}")
+        out = []
+        for shift in (weights - 1.0) @ self._influence:
+            rep = copy.copy(self)
+            rep.coef_ = self.coef_ + shift.reshape(self.coef_.shape)
+            out.append(rep)
+        return out
+
+    def summary(self) -> dict:
+        """The fit's choices and diagnostics, JSON-able (LocalModel.quality_["metric"], the cost's to_dict)."""
+        self._check()
+        return {
+            "regression": "shape polynomial (one regression of P on r_dot r_dot m(r - c))",
+            "degree": int(self.degree_),
+            "ridge": float(self.ridge_),
+            "unknowns": int(self.coef_.size),
+            "heldout_r2": float(self.heldout_r2_),
+            "min_eigenvalue": self.min_eigenvalue_,
+            "signal_to_noise": self.signal_to_noise_,
+        }
+
+
 class CostModel(ABC):
     """A cost hypothesis: metric(r, phi) (..., d, d) and metric_derivative(r, phi) (..., d, d, d); the
     default derivative is zero (a metric constant in shape)."""
@@ -417,8 +637,8 @@ class SwimmerCost(CostModel):
 class MeasuredCost(CostModel):
     """The metric fitted from a power column: M(phi) + dM(phi) (r - theta(phi)) (eq. 14)."""
 
-    def __init__(self, regression: MetricRegression) -> None:
-        if not hasattr(regression, "fit_"):
+    def __init__(self, regression: MetricRegression | ShapeMetricRegression) -> None:
+        if not hasattr(regression, "fit_" if isinstance(regression, MetricRegression) else "coef_"):
             raise InputError("MeasuredCost: the MetricRegression is not fitted")
         self.regression = regression
         self.dim = regression.dim_
@@ -446,6 +666,8 @@ class MeasuredCost(CostModel):
 
     def to_dict(self) -> dict:
         reg = self.regression
+        if isinstance(reg, ShapeMetricRegression):
+            return {"kind": "measured", "dim": self.dim, **reg.summary()}
         return {
             "kind": "measured",
             "dim": self.dim,
@@ -467,7 +689,11 @@ class PowerLawCost(MeasuredCost):
     (None when k was named)."""
 
     def __init__(
-        self, regression: MetricRegression, exponent: float = 2.0, exponent_fit=None, floor: float = 1e-3
+        self,
+        regression: MetricRegression | ShapeMetricRegression,
+        exponent: float = 2.0,
+        exponent_fit=None,
+        floor: float = 1e-3,
     ) -> None:
         super().__init__(regression)
         self.exponent = float(exponent)

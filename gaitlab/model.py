@@ -25,7 +25,14 @@ from gaitlab.cycle import LimitCycle
 from gaitlab.errors import InputError
 from gaitlab.exponent import PowerExponent, check_exponent
 from gaitlab.lag import LagEstimate, check_lag, delag
-from gaitlab.metric import CostModel, MetricRegression, PowerLawCost, SeparateRidgeMetricRegression, parse_cost
+from gaitlab.metric import (
+    CostModel,
+    MetricRegression,
+    PowerLawCost,
+    SeparateRidgeMetricRegression,
+    ShapeMetricRegression,
+    parse_cost,
+)
 from gaitlab.phase import Phaser
 from gaitlab.power import describe_negative_work, drawn_power, recovered_fraction
 from gaitlab.table import TrajectoryTable
@@ -127,7 +134,7 @@ class LocalModel:
         phaser: Phaser | None = None,
         cycle: LimitCycle | None = None,
         connection: ConnectionRegression | None = None,
-        metric: MetricRegression | None = None,
+        metric: MetricRegression | ShapeMetricRegression | None = None,
         shape_noise: float | str | None = "auto",
         negative_work: Any = "none",
         power_exponent: float | None = None,
@@ -294,16 +301,20 @@ class LocalModel:
                 raise InputError("LocalModel: the metric regression must be fitted with diagnostics=True")
             p_pred = met.predict(phase, *power_rows)
             q["metric_r2_insample"] = float(1 - np.sum((p_pred - power) ** 2) / np.sum((power - power.mean()) ** 2))
-            q["metric_r2_heldout"] = float(met.fit_.heldout_r2[0])
-            q["metric"] = {
-                "phase_bins": int(met.phase_bins_.size),
-                "window": met.window_,
-                "smoothing_order": int(met.smoothing_order_),
-                "ridge": met.ridge_,
-                "min_eigenvalue": met.min_eigenvalue_,
-                "max_conditioning": float(met.conditioning_.max()),
-                "signal_to_noise": met.signal_to_noise_,
-            }
+            if isinstance(met, ShapeMetricRegression):  # one regression in shape coordinates, not per phase bin
+                q["metric_r2_heldout"] = float(met.heldout_r2_)
+                q["metric"] = met.summary()
+            else:
+                q["metric_r2_heldout"] = float(met.fit_.heldout_r2[0])
+                q["metric"] = {
+                    "phase_bins": int(met.phase_bins_.size),
+                    "window": met.window_,
+                    "smoothing_order": int(met.smoothing_order_),
+                    "ridge": met.ridge_,
+                    "min_eigenvalue": met.min_eigenvalue_,
+                    "max_conditioning": float(met.conditioning_.max()),
+                    "signal_to_noise": met.signal_to_noise_,
+                }
             if snr["dM"] < SNR_WARNING:
                 warnings.append(
                     f"metric: dM is poorly identified by the power data (estimate / standard error "

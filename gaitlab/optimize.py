@@ -16,8 +16,10 @@ from gaitlab.efficiency import ModelField, align_phase, efficiency, efficiency_a
 from gaitlab.errors import InputError
 from gaitlab.gaits import Gait
 from gaitlab.loop import BestGait, ExploringGait, best_so_far, converged
+from gaitlab.metric import ShapeMetricRegression
 from gaitlab.model import LocalModel
 from gaitlab.phase import Phaser
+from gaitlab.power import describe_negative_work
 from gaitlab.steps import StepContext, StepRule, step_rule
 from gaitlab.table import TrajectoryTable, validate
 
@@ -57,7 +59,8 @@ class TrialReport:
     the measured efficiency and its standard error, the gradient's norm (and its shape-space field's), the
     step rule's own entries ``rule`` ("radius"; the trust rule adds "trust", its verdict, and "direction"),
     and the step: its length, alpha, Z (eq. 22). ``measured_cost`` says where the measured efficiency came
-    from, ``power_exponent`` is the cost's k (None under a hypothesis without one). The loop's verdict:
+    from, ``power_exponent`` is the cost's k (None under a hypothesis without one), ``negative_work`` how
+    the cost counts negative power (gaitlab.power.describe_negative_work). The loop's verdict:
     the rule's ``proposal``, the ``best`` gait so far (gaitlab.loop.BestGait.to_dict), whether the loop has
     ``converged``, the ``action`` ("step" to the proposal or "hold" the best gait) and the model's
     prediction at the gait commanded next (``predicted_next``)."""
@@ -73,6 +76,7 @@ class TrialReport:
     field_norm: float
     measured_cost: str
     power_exponent: float | None
+    negative_work: str
     rule: dict
     step: float
     alpha: float
@@ -240,8 +244,14 @@ class GaitOptimizer:
     def fit_model(self, table: TrajectoryTable) -> LocalModel:
         """LocalModel of one trial. Its phase is estimated from the joints the commanded gait drives only:
         at a reciprocal start of a 9-link swimmer six of eight joints carry nothing but noise, which the
-        Phaser's channel combination does not reject (circular phase error 1.8 rad on pair:1,6)."""
+        Phaser's channel combination does not reject (circular phase error 1.8 rad on pair:1,6). A measured
+        cost's metric is gaitlab.metric.ShapeMetricRegression (M(r) in shape coordinates, one regression
+        over the trial, degree and ridge by held-out error) unless ``model_options`` names one: at 9 links its
+        efficiency gradient agrees with the true one as well as the true metric's does (cosine 0.96 against
+        0.68 for the per-phase eq. 24 fit; benchmarks/RESULTS.md, ## Beyond the ideal swimmer)."""
         options = dict(self.model_options)
+        if isinstance(self.cost, str) and self.cost.strip().lower() == "measured":
+            options.setdefault("metric", ShapeMetricRegression())
         channels = self.driven_channels()
         if len(channels) < self.parameterization.dim and "phaser" not in options:
             options["phaser"] = ChannelPhaser(channels)
@@ -307,6 +317,7 @@ class GaitOptimizer:
             ),
             power_exponent=model.cost_.to_dict().get("power_exponent"),
             body_lag=model.body_lag_.to_dict(),
+            negative_work=describe_negative_work(model.negative_work),
             rule=dict(proposal.report),
             step=float(np.linalg.norm(proposal.params - p)),
             alpha=float(proposal.alpha),

@@ -43,7 +43,7 @@ from gaitlab.errors import InputError
 from gaitlab.gaits import Fourier, cycle_parameterization
 from gaitlab.model import COMPONENTS, LocalModel, trial_phase_rate
 from gaitlab.optimize import _as_table
-from gaitlab.power import drawn_power
+from gaitlab.power import describe_negative_work, drawn_power
 from gaitlab.steps import trust_region_ascent
 
 MARGIN = 0.02  # default relative efficiency gain that counts as worth changing the gait for
@@ -90,6 +90,7 @@ class ScoreReport(Mapping):
     efficiency: float
     efficiency_ci: list
     efficiency_source: str
+    negative_work: str
     efficiency_measured_power: float | None
     efficiency_measured_power_ci: list | None
     model_efficiency: float
@@ -870,6 +871,7 @@ def score_gait(
         efficiency=float(recorded),
         efficiency_ci=[float(recorded_ci[0]), float(recorded_ci[1])],
         efficiency_source=source,
+        negative_work=describe_negative_work(model.negative_work),
         efficiency_measured_power=None if eff_power is None else float(eff_power),
         efficiency_measured_power_ci=None if eff_power_ci is None else [float(v) for v in eff_power_ci],
         model_efficiency=evaluation.efficiency,

@@ -11,6 +11,7 @@ from gaitlab.metric import (
     MatrixCost,
     MeasuredCost,
     MetricRegression,
+    ShapeMetricRegression,
     SwimmerCost,
     metric_features,
     metric_unknowns,
@@ -171,3 +172,93 @@ def test_parse_cost_reads_its_own_to_dict_and_names_the_field():
     for spec, message in (("measured", "power column"), ("measured:x", "no argument"), ("diagonal:1", "1 weights")):
         with pytest.raises(InputError, match=message):
             check_cost(spec, 2, has_power=spec != "measured")
+
+
+# ------------------------------------------------------------------------- metric in shape coordinates
+def quadratic_metric(d, seed=7):
+    """M(r) = M0 + sum_k M1_k r_k + sum_kl M2_kl r_k r_l, positive definite near r = 0, and its dM."""
+    rng = np.random.default_rng(seed)
+    L = rng.normal(size=(d, d))
+    M0 = L @ L.T + d * np.eye(d)
+    M1 = 0.3 * rng.normal(size=(d, d, d))
+    M1 = M1 + M1.transpose(1, 0, 2)
+    M2 = 0.2 * rng.normal(size=(d, d, d, d))
+    M2 = M2 + M2.transpose(1, 0, 2, 3)
+    M2 = M2 + M2.transpose(0, 1, 3, 2)
+
+    def M(r):
+        return M0 + np.einsum("ijk,...k->...ij", M1, r) + np.einsum("ijkl,...k,...l->...ij", M2, r, r)
+
+    def dM(r):
+        return np.broadcast_to(M1, r.shape[:-1] + M1.shape) + 2 * np.einsum("ijkl,...l->...ijk", M2, r)
+
+    return M, dM
+
+
+@pytest.mark.parametrize("d", [2, 3])
+def test_shape_metric_recovers_a_quadratic_metric_and_picks_its_degree(d):
+    """Exact power of a metric quadratic in r: held-out error picks degree 2 over 1, and M(r), dM(r) (its
+    closed-form derivative) are recovered at shapes of another recording."""
+    t, r, r_dot, _, cyc, *_ = synthetic(d, 12, spread=0.3)
+    M, dM = quadratic_metric(d)
+    P = np.einsum("ni,nij,nj->n", r_dot, M(r), r_dot)
+    reg = ShapeMetricRegression().fit(t, r, r_dot, P, cyc)
+    assert reg.degree_ == 2 and reg.heldout_r2_ > 1 - 1e-8
+    assert reg.heldout_errors_[(1, reg.ridge_)] > 1e3 * reg.heldout_errors_[(2, reg.ridge_)]
+    _, r2, rd2, *_ = synthetic(d, 2, seed=3, spread=0.3)
+    np.testing.assert_allclose(reg.metric(r2), M(r2), atol=1e-5 * np.abs(M(r2)).max())
+    np.testing.assert_allclose(reg.metric_derivative(r2), dM(r2), atol=1e-4 * np.abs(dM(r2)).max())
+    np.testing.assert_allclose(reg.predict(None, r2, rd2), np.einsum("ni,nij,nj->n", rd2, M(r2), rd2), rtol=1e-5)
+    co = reg.coefficients(PHI)  # along the cycle: the metric at the cycle's shapes
+    np.testing.assert_allclose(co.M, M(cyc.shape(PHI)), atol=1e-5 * np.abs(co.M).max())
+    assert reg.signal_to_noise_["M"] > 1e3 and reg.signal_to_noise_["dM"] > 1e3  # exact data
+
+
+def test_shape_metric_derivative_is_the_derivative_of_its_metric():
+    """dM of a fitted degree-2 model equals central differences of its M (the derivative code, independently)."""
+    t, r, r_dot, _, cyc, *_ = synthetic(3, 8, spread=0.3)
+    M, _ = quadratic_metric(3, seed=2)
+    P = np.einsum("ni,nij,nj->n", r_dot, M(r), r_dot) * (1 + 0.05 * np.sin(3 * r[:, :1]).sum(-1))  # not quadratic
+    reg = ShapeMetricRegression(degree=2).fit(t, r, r_dot, P, cyc)
+    x, h = r[::97], 1e-6
+    fd = np.stack([(reg.metric(x + h * e) - reg.metric(x - h * e)) / (2 * h) for e in np.eye(3)], axis=-1)
+    np.testing.assert_allclose(reg.metric_derivative(x), fd, atol=1e-7 * np.abs(fd).max())
+
+
+def test_shape_metric_replicates_are_the_linearized_weighted_refit():
+    """A replicate's coefficients equal the exact refit with those unit weights to first order: the gap
+    shrinks as the square of the weights' departure from one."""
+    t, r, r_dot, _, cyc, *_ = synthetic(2, 12, spread=0.3)
+    M, _ = quadratic_metric(2)
+    rng = np.random.default_rng(1)
+    P = np.einsum("ni,nij,nj->n", r_dot, M(r), r_dot) + 0.5 * rng.normal(size=t.size)
+    units = np.floor(t / (2 * np.pi)).astype(int)
+    reg = ShapeMetricRegression(degree=2, ridge=1e-8).fit(t, r, r_dot, P, cyc, units=units)
+    same = reg.replicates(np.ones((1, reg.n_units_)))[0]
+    np.testing.assert_array_equal(same.coef_, reg.coef_)
+    u = rng.normal(size=reg.n_units_)
+    gaps = []
+    for eps in (0.1, 0.05):
+        w = 1 + eps * u
+        rep = reg.replicates(w[None])[0]
+        Xw = reg._design(r, r_dot, reg.monomials_) * np.sqrt(w[units])[:, None]  # the weighted least squares
+        beta = np.linalg.lstsq(Xw, P * np.sqrt(w[units]), rcond=None)[0]
+        gaps.append(np.abs(rep.coef_.ravel() - beta).max() / np.abs(beta).max())
+    assert gaps[1] < 0.35 * gaps[0]  # second order: halving eps quarters the gap
+    with pytest.raises(ValueError, match="exact"):
+        reg.replicates(np.ones((1, reg.n_units_)), exact=True)
+
+
+def test_shape_metric_refusals_and_measured_cost():
+    t, r, r_dot, _, cyc, *_ = synthetic(3, 1, spread=0.3, spc=60)
+    M, _ = quadratic_metric(3)
+    P = np.einsum("ni,nij,nj->n", r_dot, M(r), r_dot)
+    with pytest.raises(ValueError, match="too few"):
+        ShapeMetricRegression(degree=2).fit(t, r, r_dot, P, cyc)
+    with pytest.raises(ValueError, match="degrees"):
+        ShapeMetricRegression(degrees=(1.5,)).fit(t, r, r_dot, P, cyc)
+    with pytest.raises(ValueError, match="not fitted"):
+        MeasuredCost(ShapeMetricRegression())
+    reg = ShapeMetricRegression(degree=1).fit(t, r, r_dot, P, cyc)
+    out = MeasuredCost(reg).to_dict()
+    assert out["kind"] == "measured" and out["degree"] == 1 and json.dumps(out)
