@@ -198,9 +198,24 @@ def _run_cell(cell: dict) -> dict:
     else:
         raise ValueError(f"unknown method {method!r}")
     out["cpu_s"] = time.process_time() - t0
-    out["metric_regression"] = "SeparateRidgeMetricRegression (LocalModel default)"
+    if method == "gaitlab":
+        out["metric_regression"] = "ShapeMetricRegression (GaitOptimizer's measured-cost default)"
     out["model_options"] = MODEL_OPTIONS.get(case)
+    out["code"] = _commit()
     return out
+
+
+def _commit() -> str | None:
+    """The checkout's commit (with "+" if the tree has changes), recorded with each cell."""
+    import subprocess
+
+    root = Path(__file__).resolve().parent
+    try:
+        head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=root, capture_output=True, text=True)
+        dirty = subprocess.run(["git", "status", "--porcelain", "gaitlab"], cwd=root, capture_output=True, text=True)
+    except OSError:
+        return None
+    return head.stdout.strip() + ("+" if dirty.stdout.strip() else "") if head.returncode == 0 else None
 
 
 def _optimum(cell: dict) -> float:

@@ -358,9 +358,11 @@ class ShapeMetricRegression:
     block of unknowns, as eq. 24's dM(phi) is), so M and dM along the cycle are consistent. It is the
     Taylor expansion of eq. 14 taken about one shape instead of about each cycle point, one order higher.
 
-    Settings: ``degree`` (None: chosen among ``degrees`` by held-out error), ``ridge`` (None: chosen from
-    RIDGE_GRID by held-out error; per sample, on columns scaled to unit mean square), ``blocks`` (the
-    held-out scheme: that many contiguous blocks of samples, each predicted from a fit without it).
+    Settings: ``degree`` (None: chosen among ``degrees`` by held-out error; a degree whose unknowns exceed
+    a third of the samples or MAX_UNKNOWNS, the compute bound, is skipped: at d = 8 degree 3 has 5940),
+    ``ridge`` (None: chosen from RIDGE_GRID by held-out error; per sample, on columns scaled to unit mean
+    square), ``blocks`` (the held-out scheme: that many contiguous blocks of samples, each predicted from
+    a fit without it).
     ``fit(phase, r, r_dot, power, cycle, groups=None, units=None)`` as MetricRegression's (phase and groups
     are not used: M depends on the shape only; the cycle gives M and dM along the cycle, ``coefficients``).
     Learned: ``degree_``, ``ridge_``, ``center_`` (d,), ``coef_`` (d(d+1)/2, nb) (M_b's upper triangles),
@@ -371,9 +373,11 @@ class ShapeMetricRegression:
     """
 
     RIDGE_GRID = (1e-10, 1e-9, 1e-8, 1e-7, 1e-6, 1e-5, 1e-4, 1e-3, 1e-2)
+    MAX_UNKNOWNS = 2000
+    PER_UNKNOWN = 3.0
 
     def __init__(
-        self, degree: int | None = None, ridge: float | None = None, degrees: tuple = (1, 2), blocks: int = 3
+        self, degree: int | None = None, ridge: float | None = None, degrees: tuple = (1, 2, 3, 4), blocks: int = 3
     ) -> None:
         self.degree = degree
         self.ridge = ridge
@@ -400,8 +404,16 @@ class ShapeMetricRegression:
         if any(not np.isfinite(lam) or lam < 0 for lam in ridges):
             raise InputError(f"ShapeMetricRegression: ridge must be >= 0; got {self.ridge!r}")
         t = d * (d + 1) // 2
-        if t * len(shape_monomials(min(degrees), d)) * 1.5 > n:
-            raise InputError(f"ShapeMetricRegression: {n} samples are too few for degree {min(degrees)} at d = {d}")
+
+        def allowed(degree: int) -> bool:
+            unknowns = t * len(shape_monomials(degree, d))
+            return unknowns * self.PER_UNKNOWN <= n and unknowns <= self.MAX_UNKNOWNS
+
+        if not any(allowed(int(k)) for k in degrees):
+            raise InputError(
+                f"ShapeMetricRegression: {n} samples are too few for degree {min(degrees)} at d = {d} (or its "
+                f"unknowns exceed {self.MAX_UNKNOWNS})"
+            )
         self.center_ = r.mean(axis=0)
         self.dim_, self.cycle_ = d, cycle
         folds = np.array_split(np.arange(n), max(int(self.blocks), 2))
@@ -409,9 +421,9 @@ class ShapeMetricRegression:
         errors: dict = {}
         best = None
         for degree in degrees:
+            if not allowed(int(degree)):
+                continue
             monomials = shape_monomials(int(degree), d)
-            if t * len(monomials) * 1.5 > n:
-                continue  # too many unknowns for the data
             X = self._design(r, r_dot, monomials)
             scale = np.sqrt(np.mean(X**2, axis=0))
             scale[scale == 0] = 1.0
@@ -431,8 +443,7 @@ class ShapeMetricRegression:
                 errors[(int(degree), float(lam))] = sse[lam] / sst
                 if best is None or sse[lam] / sst < best[0]:
                     best = (sse[lam] / sst, int(degree), float(lam), monomials, X, scale, G_all, b_all)
-        if best is None:
-            raise InputError(f"ShapeMetricRegression: {n} samples are too few for any degree in {degrees}")
+        assert best is not None  # some degree is allowed
         err, self.degree_, self.ridge_, self.monomials_, X, scale, G_all, b_all = best
         H = G_all + max(self.ridge_, 1e-14) * n * np.eye(G_all.shape[0])
         beta_s = np.linalg.solve(H, b_all)

@@ -202,7 +202,7 @@ def test_shape_metric_recovers_a_quadratic_metric_and_picks_its_degree(d):
     t, r, r_dot, _, cyc, *_ = synthetic(d, 12, spread=0.3)
     M, dM = quadratic_metric(d)
     P = np.einsum("ni,nij,nj->n", r_dot, M(r), r_dot)
-    reg = ShapeMetricRegression().fit(t, r, r_dot, P, cyc)
+    reg = ShapeMetricRegression(degrees=(1, 2)).fit(t, r, r_dot, P, cyc)
     assert reg.degree_ == 2 and reg.heldout_r2_ > 1 - 1e-8
     assert reg.heldout_errors_[(1, reg.ridge_)] > 1e3 * reg.heldout_errors_[(2, reg.ridge_)]
     _, r2, rd2, *_ = synthetic(d, 2, seed=3, spread=0.3)
@@ -250,7 +250,7 @@ def test_shape_metric_replicates_are_the_linearized_weighted_refit():
 
 
 def test_shape_metric_refusals_and_measured_cost():
-    t, r, r_dot, _, cyc, *_ = synthetic(3, 1, spread=0.3, spc=60)
+    t, r, r_dot, _, cyc, *_ = synthetic(3, 1, spread=0.3, spc=120)  # 120 samples: 3 per unknown at degree 1
     M, _ = quadratic_metric(3)
     P = np.einsum("ni,nij,nj->n", r_dot, M(r), r_dot)
     with pytest.raises(ValueError, match="too few"):
