@@ -228,32 +228,50 @@ def _optimum(cell: dict) -> float:
 def gradient_diagnostic(links: int = 9, seeds: int = 4) -> list[str]:
     """What limits the measured-cost loop at 9 links: the cosine between the fitted model's efficiency
     gradient and the true one at one gait (serpenoid A = 0.6, 1 wave head to tail), one 30-cycle trial per
-    seed, for the measured metric (joint ridge, MetricRegression; dM under its own ridge, the default) and
-    for the true cost named as a hypothesis (cost swimmer: connection fitted, metric exact)."""
+    seed, for the measured metric (joint ridge, MetricRegression; dM under its own ridge,
+    SeparateRidgeMetricRegression; M(r) in shape coordinates, ShapeMetricRegression, the optimizer's
+    default), for that gradient shrunk per parameter by its own bootstrap signal/noise (g_j max(0, 1 -
+    var_j / g_j^2), var_j over 100 moving-block replicates, LocalModel.replicates: the signal-to-noise step
+    direction) and for the true cost named as a hypothesis (cost swimmer: connection fitted, metric exact)."""
     from gaitlab.efficiency import ModelField, align_phase, efficiency_and_gradient
     from gaitlab.metric import MetricRegression, SeparateRidgeMetricRegression, ShapeMetricRegression
     from gaitlab.model import LocalModel
+    from gaitlab.score import block_indices, block_length
 
     warnings.simplefilter("ignore")
     swimmer = Swimmer(links)
     par, p0 = parse_gait_spec("serpenoid:0.6,-1", links - 1)
     truth = efficiency_and_gradient(swimmer, par, p0, "x", SAMPLES).gradient
-    variants = {
-        "measured, joint ridge": dict(cost="measured", metric=MetricRegression(), power_exponent=2.0),
-        "measured, dM own ridge": dict(cost="measured", metric=SeparateRidgeMetricRegression(), power_exponent=2.0),
-        "measured, M(r) in shape coordinates": dict(
-            cost="measured", metric=ShapeMetricRegression(), power_exponent=2.0
+    shape = dict(cost="measured", metric=ShapeMetricRegression(), power_exponent=2.0)
+    variants = {  # name: (LocalModel settings, shrink the gradient by its bootstrap signal/noise)
+        "measured, joint ridge": (dict(cost="measured", metric=MetricRegression(), power_exponent=2.0), False),
+        "measured, dM own ridge": (
+            dict(cost="measured", metric=SeparateRidgeMetricRegression(), power_exponent=2.0),
+            False,
         ),
-        "true cost (swimmer)": dict(cost="swimmer"),
+        "measured, M(r) in shape coordinates": (shape, False),
+        "measured, M(r) in shape coordinates, gradient shrunk by its signal/noise": (shape, True),
+        "true cost (swimmer)": (dict(cost="swimmer"), False),
     }
     known = json.loads(DIAGNOSTIC.read_text()) if DIAGNOSTIC.is_file() else {}
     cosines: dict = {name: [] for name in variants}
     todo = {name: v for name, v in variants.items() if len(known.get(name, [])) != seeds}  # stored rows are kept
     for seed in range(seeds if todo else 0):
         table = from_frame(simulate(swimmer, Gait(par, p0), CYCLES, seed=seed))
-        for name, options in todo.items():
+        for name, (options, shrink) in todo.items():
             model = LocalModel(**options).fit(table)
-            g = efficiency_and_gradient(ModelField(model, align_phase(model, par, p0)), par, p0, "x", SAMPLES).gradient
+            offset = align_phase(model, par, p0)
+            g = efficiency_and_gradient(ModelField(model, offset), par, p0, "x", SAMPLES).gradient
+            if shrink:
+                rng = np.random.default_rng(seed)
+                picks = block_indices(rng, model.n_units_, block_length(model.n_units_), 100)
+                weights = np.stack([np.bincount(pick, minlength=model.n_units_) for pick in picks]).astype(float)
+                reps = [
+                    efficiency_and_gradient(ModelField(rep, offset), par, p0, "x", SAMPLES).gradient
+                    for rep in model.replicates(weights)
+                ]
+                var = np.var(reps, axis=0, ddof=1)
+                g = g * np.maximum(0.0, 1.0 - var / np.maximum(g**2, 1e-300))
             cosines[name].append(float(g @ truth / np.linalg.norm(g) / np.linalg.norm(truth)))
     cosines = {name: cosines[name] if name in todo else known[name] for name in variants}
     DIAGNOSTIC.write_text(json.dumps(cosines, indent=1))

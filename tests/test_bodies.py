@@ -370,3 +370,22 @@ def test_drag_law_newton_converges_on_hard_shapes():
     residual = body._residual(r, xi_tail, v)[0]
     scale = np.einsum("nra,nr->na", np.abs(K[..., :3]), wts * np.abs(V) ** 2).max(axis=-1)
     assert np.all(np.abs(residual).max(axis=-1) < 1e-12 * scale)
+
+
+def test_drag_law_tends_to_the_ideal_swimmer_as_k_tends_to_two():
+    """At 9 links on hard shapes the Newton force balance is continuous in k at 2: xi and P^(2/k) (the
+    quadratic form of the cost) move from the swimmer's A r_dot and r_dot^T M r_dot by O(k - 2) (ten times
+    smaller at a ten times smaller k - 2) and converge at every k (no RuntimeError)."""
+    sw = Swimmer(9)
+    r, v = 2.0 * RNG.normal(size=(200, 8)), RNG.normal(size=(200, 8))
+    v[::4, 3:] = 0.0
+    A, M = sw.connection_and_metric(r)
+    xi2, p2 = np.einsum("naj,nj->na", A, v), np.einsum("ni,nij,nj->n", v, M, v)
+    gaps = []
+    for h in (1e-2, 1e-3):
+        body = Body(sw, Departures(drag_exponent=2.0 + h))
+        xi, p = body.body_velocity(r, v), body.dissipation(r, v)
+        gaps.append((np.abs(xi - xi2).max() / np.abs(xi2).max(), np.abs(p ** (2 / (2 + h)) / p2 - 1).max()))
+    for coarse, fine in zip(*gaps, strict=True):
+        assert 0.05 < fine / coarse < 0.2  # first order in k - 2
+    assert gaps[1][0] < 1e-2 and gaps[1][1] < 1e-2
