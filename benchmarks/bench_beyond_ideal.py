@@ -138,10 +138,11 @@ def run_cell(cell: dict) -> dict:
     """One (case, links, seed, method) cell; returns its record (true efficiencies, CPU seconds), or the
     error that stopped it (recorded, so the table says which cells failed and why)."""
     t0 = time.process_time()
+    code = _commit()  # at the start: the code the cell runs
     try:
-        return _run_cell(cell)
+        return {**_run_cell(cell), "code": code}
     except Exception as exc:  # a failed cell is a result to report, not a reason to stop the others
-        return {**cell, "error": f"{type(exc).__name__}: {exc}", "cpu_s": time.process_time() - t0}
+        return {**cell, "error": f"{type(exc).__name__}: {exc}", "cpu_s": time.process_time() - t0, "code": code}
 
 
 def _run_cell(cell: dict) -> dict:
@@ -201,7 +202,6 @@ def _run_cell(cell: dict) -> dict:
     if method == "gaitlab":
         out["metric_regression"] = "ShapeMetricRegression (GaitOptimizer's measured-cost default)"
     out["model_options"] = MODEL_OPTIONS.get(case)
-    out["code"] = _commit()
     return out
 
 
