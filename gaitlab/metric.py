@@ -369,7 +369,8 @@ class ShapeMetricRegression:
     ``heldout_r2_`` (of the chosen fit), ``heldout_errors_`` ({(degree, ridge): held-out SSE / SST}),
     ``min_eigenvalue_`` (of M along the cycle), ``signal_to_noise_`` ({"M", "dM"}: norm of the constant and
     of the linear coefficients over their standard errors, cluster-robust by resampling unit),
-    ``residuals_``, ``cycle_``, ``dim_``, ``warnings_``.
+    ``influence_`` (U, p) (each resampling unit's shift of the coefficients, H^-1 X_u^T e_u),
+    ``n_units_``, ``residuals_``, ``cycle_``, ``dim_``, ``warnings_``.
     """
 
     RIDGE_GRID = (1e-10, 1e-9, 1e-8, 1e-7, 1e-6, 1e-5, 1e-4, 1e-3, 1e-2)
@@ -457,8 +458,8 @@ class ShapeMetricRegression:
         self.n_units_ = int(units.max()) + 1
         scores = np.zeros((self.n_units_, X.shape[1]))
         np.add.at(scores, units, X * self.residuals_[:, None])
-        self._influence = (np.linalg.solve(H, scores.T) / scale[:, None]).T  # (U, p): coefficient shift per unit
-        se = np.sqrt(np.sum(self._influence**2, axis=0)).reshape(t, -1)
+        self.influence_ = (np.linalg.solve(H, scores.T) / scale[:, None]).T  # (U, p): coefficient shift per unit
+        se = np.sqrt(np.sum(self.influence_**2, axis=0)).reshape(t, -1)
         est = self.coef_
         constant, linear = [0], [k for k, m in enumerate(self.monomials_) if len(m) == 1]
 
@@ -530,7 +531,7 @@ class ShapeMetricRegression:
         if weights.ndim != 2 or weights.shape[1] != self.n_units_:
             raise InputError(f"replicate weights must have shape (B, {self.n_units_}); got {weights.shape}")
         out = []
-        for shift in (weights - 1.0) @ self._influence:
+        for shift in (weights - 1.0) @ self.influence_:
             rep = copy.copy(self)
             rep.coef_ = self.coef_ + shift.reshape(self.coef_.shape)
             out.append(rep)
