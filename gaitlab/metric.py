@@ -650,7 +650,7 @@ class MeasuredCost(CostModel):
     """The metric fitted from a power column: M(phi) + dM(phi) (r - theta(phi)) (eq. 14)."""
 
     def __init__(self, regression: MetricRegression | ShapeMetricRegression) -> None:
-        if not hasattr(regression, "fit_" if isinstance(regression, MetricRegression) else "coef_"):
+        if not (hasattr(regression, "fit_") or hasattr(regression, "coef_")):  # fitted per phase or in shape
             raise InputError("MeasuredCost: the MetricRegression is not fitted")
         self.regression = regression
         self.dim = regression.dim_
