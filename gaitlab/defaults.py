@@ -7,7 +7,8 @@ rules), the ``gaitlab`` command and the REST service, so the three agree.
   each trial's power column ("measured"): a recording's own cost, no hypothesis assumed. A recording without
   power must name a hypothesis. The simulator loop (``run_simulated_optimization``, ``gaitlab optimize``, a
   REST session with ``simulate: true``) optimizes the swimmer's viscous power ("swimmer"): the simulator's
-  true cost, named as a hypothesis (cheaper, and at 9 links far less noisy than refitting it every trial).
+  true cost, named as a hypothesis (cheaper: the measured cost's M(r) fit, metric.ShapeMetricRegression, is
+  about 4x the CPU of a 9-link trial's fit; both reach about 0.96 of the 9-link optimum).
 - The measured cost's speed exponent k is fitted per trial (``power_exponent=None``, gaitlab.exponent).
 - The body lag (gaitlab.lag) is not modelled unless asked for (``body_lag=None``): "fit" estimates it per
   trial (+10-40 % CPU per LocalModel fit; on bodies without lag it found none in 17 fits and then fits exactly

@@ -113,8 +113,8 @@ def run_simulated_optimization(
     "converged", "optimum": {"params", "efficiency", "cot"} or null}``. ``true_efficiency`` is
     ``Swimmer.evaluate_cycle`` of the commanded gait without noise. ``cost`` is the optimizer's cost
     hypothesis: by default the swimmer's viscous power (the simulator's true cost, a named hypothesis);
-    "measured" fits the metric from the power column instead (slower, and at 9 links its gradient is far
-    noisier). ``final`` is the best gait measured so far by the optimizer's rule (gaitlab.loop: largest
+    "measured" fits the metric from the power column instead (the optimizer's M(r) in shape
+    coordinates, metric.ShapeMetricRegression: about 4x the CPU of a trial's fit at 9 links). ``final`` is the best gait measured so far by the optimizer's rule (gaitlab.loop: largest
     m - best_z se, repeats pooled; its measured and true efficiency, the trials pooled), ``proposal`` the gait
     the optimizer commands next after the last trial (what ask() would give), ``best_measured`` the true
     efficiency of the best gait the loop commanded, ``converged`` the loop's convergence verdict after the
