@@ -679,7 +679,7 @@ def _check_magic(source: Source) -> None:
     if isinstance(source, (str, os.PathLike)):
         try:
             with open(source, "rb") as f:
-                _check_magic_handle(f)
+                _check_magic_handle(f, f"{os.fspath(source)!r}")
         except OSError as exc:
             raise TableError(f"cannot open {os.fspath(source)!r}: {exc.strerror or exc}") from exc
     else:
@@ -690,13 +690,18 @@ def _check_magic(source: Source) -> None:
             source.seek(pos)
 
 
-def _check_magic_handle(f: IO[bytes]) -> None:
+def _check_magic_handle(f: IO[bytes], name: str = "the data") -> None:
     f.seek(0, os.SEEK_END)
     size = f.tell()
     f.seek(0)
     head = f.read(4)
+    if size == 0:
+        raise TableError(f"{name} is empty (0 bytes), not a Parquet file")
     if head != b"PAR1":
-        raise TableError("not a Parquet file (no PAR1 magic bytes at the start)")
+        raise TableError(
+            f"{name} is not a Parquet file (no PAR1 magic bytes at the start); a CSV must be converted first, "
+            "e.g. pandas.read_csv(IN).to_parquet(OUT)"
+        )
     if size < 12:
         raise TableError("truncated or corrupt Parquet: the file is too short to hold a footer")
     f.seek(size - 4)
