@@ -60,10 +60,13 @@ def _progress(total: int, description: str):
     return tqdm(total=total, desc=description, disable=not sys.stderr.isatty(), leave=False)
 
 
-def _summarize_warnings(caught: list[warnings.WarningMessage]) -> None:
-    """One line per kind of library warning (the first message of each), not one per refit or trial."""
+def _summarize_warnings(caught: list[warnings.WarningMessage], reported: frozenset[str] = frozenset()) -> None:
+    """One line per kind of library warning (the first message of each), not one per refit or trial; those
+    the command's own output already lists (`reported`) are left out."""
     kinds: dict[str, list[str]] = {}
     for w in caught:
+        if str(w.message) in reported:
+            continue
         kinds.setdefault(str(w.message).split(":")[0], []).append(str(w.message))
     for messages in kinds.values():
         more = f" (and {len(messages) - 1} similar)" if len(messages) > 1 else ""
@@ -255,6 +258,11 @@ def _cmd_score(args: argparse.Namespace) -> int:
     from gaitlab.table import read_table
 
     table = read_table(args.table)
+    if not (table.has_pose or table.has_body_velocities):
+        raise InputError(
+            f"{args.table} is shape-only (no x, y, theta pose columns): a score needs the body's motion to fit "
+            f"the connection; `gaitlab fit {args.table}` gives its phase and limit cycle"
+        )
     report = score_gait(
         table,
         cost=args.cost,
@@ -304,9 +312,20 @@ def _cmd_score(args: argparse.Namespace) -> int:
                 f"along {', '.join(d['names'])}: gradient {', '.join(f'{g:.3g}' for g in d['gradient'])}; "
                 f"{d['verdict']}"
             )
-        lines += [f"note: {n}" for n in r["model_error"]["notes"]]
+        error = r["model_error"]
+        lines.append(
+            "model error:        held-out RMS per cycle "
+            + ", ".join(
+                f"{c} {error[c]['rms_heldout']:.3g} {error[c]['unit'].removesuffix(' per cycle')} "
+                f"(R^2 {error[c]['r2_heldout']:.3f})"
+                for c in ("x", "y", "theta")
+            )
+        )
+        lines += [f"note: {n}" for n in error["notes"]]
+        lines += [f"warning:            {w}" for w in r["warnings"]]
         return "\n".join(lines)
 
+    args.reported_warnings = frozenset(report["warnings"])
     _emit(report, args.json, human)
     return 0
 
@@ -666,7 +685,8 @@ def build_parser() -> argparse.ArgumentParser:
             "cycles; default: no lag model",
         )
 
-    gait_help = "gait: pair:I,J | circle:A | serpenoid:A,WAVES | a gait JSON file"
+    gait_specs = "pair:I,J | circle:A | serpenoid:A,WAVES | a gait JSON file"
+    gait_help = "gait: " + gait_specs
 
     p = command("simulate", "simulate the noisy swimmer (eq. 18) and write a trajectory table", _cmd_simulate)
     swimmer_options(p)
@@ -725,8 +745,8 @@ def build_parser() -> argparse.ArgumentParser:
         default="measured",
         help="measured | identity | diagonal:w1,...,wd | matrix:FILE.json | swimmer[:RATIO]",
     )
-    p.add_argument("--direction", default="x", choices=["x", "y", "theta"])
-    p.add_argument("--bootstrap", type=int, default=200, help="bootstrap resamples over cycles")
+    p.add_argument("--direction", default="x", choices=["x", "y", "theta"], help="body displacement scored; default x")
+    p.add_argument("--bootstrap", type=int, default=200, help="bootstrap resamples over cycles; default 200")
     p.add_argument(
         "--refits",
         type=int,
@@ -736,7 +756,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--margin",
         type=float,
         default=0.02,
-        help="relative efficiency gain worth a change: near-optimal below it, not-optimal above",
+        help="relative efficiency gain worth a change, in (0, 1): near-optimal below it, not-optimal above; "
+        "default 0.02",
     )
     p.add_argument("--radius", type=float, help="trusted neighbourhood Z <= RADIUS (eq. 22; default: shape dimension)")
     p.add_argument(
@@ -753,7 +774,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     def optimize_options(p: argparse.ArgumentParser) -> None:
         p.add_argument("--links", type=int, default=9)
-        p.add_argument("--start", default="pair:1,6", help="start gait: " + gait_help)
+        p.add_argument("--start", default="pair:1,6", help="start gait: " + gait_specs)
         p.add_argument("--iterations", type=int, default=30, help="trials")
         p.add_argument("--cycles", type=int, default=30, help="cycles per trial")
         p.add_argument("--seed", type=int, default=0)
@@ -853,7 +874,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             try:
                 return args.handler(args)
             finally:
-                _summarize_warnings(caught)
+                _summarize_warnings(caught, getattr(args, "reported_warnings", frozenset()))
     except (InputError, FileNotFoundError, IsADirectoryError, PermissionError) as exc:
         print(f"gaitlab {args.command}: error: {exc}", file=sys.stderr)
         return 2
