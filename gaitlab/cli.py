@@ -26,7 +26,7 @@ from gaitlab.studies.experiments import STUDIES
 EXAMPLES = {
     "simulate": "gaitlab simulate --links 3 --gait circle:1 --cycles 30 --seed 1 -o swim.parquet",
     "evaluate": "gaitlab evaluate --links 9 --gait serpenoid:0.6,1 --json",
-    "fit": "gaitlab fit datasets/celegans_N2_brown2013_eigenworms.parquet",
+    "fit": "gaitlab fit datasets/celegans_N2_brown2013_eigenworms.parquet --channels 0,1 --record worm.rrd",
     "score": "gaitlab score swim.parquet --cost measured --json",
     "optimize": "gaitlab optimize --links 9 --start pair:1,6 --iterations 30 --cycles 30 --seed 0 --json run.json",
     "experiment": "gaitlab experiment accuracy --links 3 9 --noise 0.5 1 2 4 --trials 20 -o out/accuracy",

@@ -268,3 +268,11 @@ def test_fit_a_lagging_body_with_body_lag(tmp_path):
     assert words.returncode == 0 and "body lag:         tau = 0.1 cycle (named)" in words.stdout, words.stderr
     bad = gaitlab("fit", str(table), "--body-lag", "soon")
     assert bad.returncode == 2 and "--body-lag" in bad.stderr and "Traceback" not in bad.stderr
+
+
+def test_fit_help_example_is_the_readme_worm_command():
+    """`fit --help` shows the walkthrough's worm command (the undulation pair a1, a2), not the fit on all six
+    eigenworm channels, whose phase runs backwards in several times more samples."""
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    example = gaitlab("fit", "--help").stdout.split("example:")[1].strip().splitlines()[0]
+    assert example in readme and "--channels 0,1" in example
