@@ -270,6 +270,63 @@ def test_fit_a_lagging_body_with_body_lag(tmp_path):
     assert bad.returncode == 2 and "--body-lag" in bad.stderr and "Traceback" not in bad.stderr
 
 
+def _one_error_line(out: subprocess.CompletedProcess) -> str:
+    assert out.returncode == 2 and "Traceback" not in out.stderr, out.stderr
+    lines = out.stderr.strip().splitlines()
+    assert len(lines) == 1, out.stderr
+    return lines[0]
+
+
+def test_empty_file_and_csv_are_named_as_such(tmp_path):
+    empty = tmp_path / "empty.parquet"
+    empty.write_bytes(b"")
+    line = _one_error_line(gaitlab("fit", str(empty)))
+    assert "empty (0 bytes)" in line and "empty.parquet" in line
+    csv = tmp_path / "trial.csv"
+    csv.write_text("t,r0,r1\n0,1,0\n0.1,0,1\n")
+    line = _one_error_line(gaitlab("score", str(csv), "--cost", "identity"))
+    assert "trial.csv" in line and "not a Parquet file" in line and "CSV" in line
+
+
+def test_score_of_a_shape_only_table_points_to_fit(tmp_path):
+    """A posture-only recording (like the worm's eigenworms) cannot be scored: the error says why and what
+    command does work on it, in the user's words (no internal class names)."""
+    import pandas as pd
+
+    from gaitlab.table import from_frame, write_table
+
+    t = np.arange(2000) / 30.0
+    frame = pd.DataFrame({"t": t, "r0": np.cos(2 * np.pi * 0.3 * t), "r1": np.sin(2 * np.pi * 0.3 * t)})
+    path = tmp_path / "posture.parquet"
+    write_table(from_frame(frame), path)
+    line = _one_error_line(gaitlab("score", str(path), "--cost", "identity"))
+    assert "shape-only" in line and "gaitlab fit" in line and "LocalModel" not in line
+
+
+def test_score_prints_its_warnings_once_and_the_model_error_in_units(tmp_path):
+    """The human summary lists the report's warnings (the poorly identified dM of a short measured-cost
+    recording) exactly once, none of them again on standard error, and the held-out RMS error in body
+    lengths beside R^2."""
+    table = tmp_path / "short.parquet"
+    sim = gaitlab("simulate", "--links", "3", "--gait", "circle:1", "--cycles", "12", "--seed", "3", "-o", str(table))
+    assert sim.returncode == 0, sim.stderr
+    common = ("score", str(table), "--cost", "measured", "--refits", "10", "--bootstrap", "20")
+    report = json.loads(gaitlab(*common, "--json").stdout)
+    assert report["warnings"], "this recording should carry at least one warning"
+    human = gaitlab(*common)
+    assert human.returncode == 0, human.stderr
+    for w in report["warnings"]:
+        assert human.stdout.count(w) == 1 and w not in human.stderr
+    (error_line,) = [line for line in human.stdout.splitlines() if line.startswith("model error:")]
+    assert "body lengths" in error_line and "rad" in error_line and "R^2" in error_line
+
+
+def test_help_texts_name_defaults_and_do_not_stutter():
+    score_help = gaitlab("score", "--help").stdout
+    assert "default 0.02" in score_help and "default 200" in score_help
+    assert "gait: gait:" not in gaitlab("optimize", "--help").stdout
+
+
 def test_fit_help_example_is_the_readme_worm_command():
     """`fit --help` shows the walkthrough's worm command (the undulation pair a1, a2), not the fit on all six
     eigenworm channels, whose phase runs backwards in several times more samples."""
