@@ -114,8 +114,9 @@ def run_simulated_optimization(
     ``Swimmer.evaluate_cycle`` of the commanded gait without noise. ``cost`` is the optimizer's cost
     hypothesis: by default the swimmer's viscous power (the simulator's true cost, a named hypothesis);
     "measured" fits the metric from the power column instead (the optimizer's M(r) in shape
-    coordinates, metric.ShapeMetricRegression: about 4x the CPU of a trial's fit at 9 links). ``final`` is the best gait measured so far by the optimizer's rule (gaitlab.loop: largest
-    m - best_z se, repeats pooled; its measured and true efficiency, the trials pooled), ``proposal`` the gait
+    coordinates, metric.ShapeMetricRegression: about 4x the CPU of a trial's fit at 9 links). ``final`` is
+    the best gait measured so far by the optimizer's rule (gaitlab.loop: largest m - best_z se, repeats
+    pooled; its measured and true efficiency, the trials pooled), ``proposal`` the gait
     the optimizer commands next after the last trial (what ask() would give), ``best_measured`` the true
     efficiency of the best gait the loop commanded, ``converged`` the loop's convergence verdict after the
     last trial. With ``state_path`` the optimizer state is saved after every trial and a run finds and
