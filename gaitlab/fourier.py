@@ -104,14 +104,20 @@ def select_order(
     Y = Y.reshape(len(Y), -1)
     folds = fold_labels(groups, n_folds)
     n_folds = int(folds.max()) + 1
+    errors = np.full((max_order + 1, n_folds), np.nan)
+    if n_folds < 2:  # one cycle: nothing to hold out
+        return min_order, errors.mean(axis=1)
     X = fourier_design(phi, max_order)
     G, B, YY, W = fold_grams(X, Y, folds, n_folds, weights)
     scale = np.maximum(Y.var(axis=0), 1e-300)
     Gt, Bt = G.sum(0), B.sum(0)
-    errors = np.full((max_order + 1, n_folds), np.nan)
     for k in range(min_order, max_order + 1):
         p = 2 * k + 1
         beta = solve_ridged((Gt - G)[:, :p, :p], (Bt - B)[:, :p])  # all folds at once: (F, p, m)
         sse = YY - 2 * np.einsum("fpm,fpm->fm", beta, B[:, :p]) + np.einsum("fpm,fpq,fqm->fm", beta, G[:, :p, :p], beta)
-        errors[k] = np.sum(sse / scale, axis=1) / W
+        with np.errstate(divide="ignore", invalid="ignore"):
+            errors[k] = np.sum(sse / scale, axis=1) / W
+    errors[~np.isfinite(errors).all(axis=1)] = np.nan  # an order some fold cannot be held out for (few cycles)
+    if np.isnan(errors).all():
+        return min_order, errors.mean(axis=1)
     return smallest_adequate(errors), errors.mean(axis=1)

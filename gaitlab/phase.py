@@ -63,6 +63,7 @@ _MAX_CORRECTION_HARMONICS = 64
 _TABLE = 8192  # grid on which a correction is tabulated for evaluation
 _CV_SAMPLES = 50_000  # order selection uses at most this many (strided) samples
 RHYTHM_RATIO = 2.0  # a channel whose protophase makes 1/2..2 x the main channel's cycles oscillates with it
+MIN_PHASE_CYCLES = 2.0  # fewer cycles than this give no phase estimate (nor held-out cycles to choose its order)
 MAX_GRID_FACTOR = 4  # the even grid of an unevenly sampled record has at most this many points per sample
 
 
@@ -434,6 +435,12 @@ class Phaser:
         section = int(np.flatnonzero(self.rhythmic_)[0]) if self.section is None else int(self.section)
         self.rhythmic_[section] = True
         self._section = section
+        cycles = sum(th[-1, section] - th[0, section] for th in thetas) / TWO_PI
+        if cycles < MIN_PHASE_CYCLES:
+            raise InputError(
+                f"recording too short for a phase estimate: {len(allx)} samples, the main channel makes "
+                f"{cycles:.1f} cycles; at least {MIN_PHASE_CYCLES:g} are needed"
+            )
         # 3. per-channel corrections
         self.channel_corrections_ = [
             _fit_correction([th[:, j] for th in thetas], ts, [p[1][:, j] for p in proto], self.order, self.max_order)

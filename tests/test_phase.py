@@ -222,3 +222,29 @@ def test_channels_off_the_rhythm_get_no_weight():
     assert np.all(np.abs(ph.weights_[[0, 1, 4, 5]]) == 0)
     assert any("do not oscillate at the gait's rhythm" in str(w.message) for w in caught)
     assert circular_rms_error(ph.transform(X), psi) < 0.1
+
+
+def test_a_recording_too_short_for_a_phase_is_an_input_error_naming_its_cycles():
+    """Under 2 cycles the phase has no held-out cycles to choose its correction's order: a plain InputError
+    (was LinAlgError 'Singular matrix' or ValueError 'All-NaN slice'); from 2.4 cycles on it fits."""
+    from gaitlab.errors import InputError
+
+    rng = np.random.default_rng(0)
+    for n, fits in ((16, False), (50, False), (200, False), (480, True), (560, True)):
+        t = np.arange(n) * 0.01
+        ph = 2 * np.pi * t / 2.0
+        X = np.c_[np.cos(ph), np.sin(ph), np.cos(2 * ph)] + 0.01 * rng.standard_normal((n, 3))
+        if fits:
+            phase = Phaser().fit([X], [t]).transform(X, t)
+            assert circular_rms_error(phase, ph) < 0.2  # rad, against the simulated phase
+        else:
+            with pytest.raises(InputError, match=r"too short for a phase estimate: .* cycles; at least 2"):
+                Phaser().fit([X], [t])
+
+
+def test_order_selection_over_a_single_cycle_returns_the_smallest_order():
+    from gaitlab.fourier import select_order
+
+    phi = np.linspace(0, 2 * np.pi, 50, endpoint=False)
+    order, errors = select_order(phi, np.cos(phi), np.zeros(50, dtype=int), max_order=4, min_order=1)
+    assert order == 1 and np.isnan(errors).all()
