@@ -30,9 +30,10 @@ The companions of B and A cost variance (a factor about (d + 2) / 2): they carry
 RADIAL_PRIOR samples per unknown toward zero (`penalty`), whose share, and the bias it leaves, falls as
 1 / n (consistent), while the intercept's companion is free.
 
-Replicates. Per resampling unit (a whole cycle) the fit keeps the unit's share of every bin's penalized
-normal equations (`UnitStatistics`), so `bootstrap_coefficients(weights)` re-weights cycles and re-solves
-without refitting (one step from the fit, or exactly with `exact_replicates=True`).
+Replicates. Per resampling unit (a whole cycle) the fit keeps the unit's leave-one-out influence on every
+bin's penalized normal equations (`UnitStatistics`), so `bootstrap_coefficients(weights)` re-weights cycles
+without refitting (one step from the fit with the jackknife's covariance, or the exact re-solve with
+`exact_replicates=True`).
 
 Measurement noise. `fit(..., noise=(var_r, var_r_dot))` corrects eq. 13's normal matrix for white tracking
 noise on r and r_dot (adjusted least squares, `ConnectionRegression.noise_correction`; gaitlab.tracking_noise
@@ -430,11 +431,16 @@ class UnitStatistics:
     """Per resampling unit (a cycle) sufficient statistics of a binned fit, for bootstrap replicates that
     re-weight units instead of refitting.
 
-    influence (U, 2K+1, p, q): the one-step change of the Fourier coefficients per unit weight,
-    H_m^-1 s_mu mapped through the bins' standardization and the Fourier smoother, where s_mu =
-    X_mu^T e_mu - ridge * n_mu * beta_m is the unit's share of bin m's penalized normal equations at the
-    fitted coefficients (sum_u w_u s_mu - prior = 0 is the reweighted fit's equation, so
-    beta(w) = beta + H^-1 sum_u (w_u - 1) s_mu + O(|w - 1|^2)).
+    influence (U, 2K+1, p, q): minus the change of the Fourier coefficients when unit u is left out (its
+    jackknife influence): H_m^-1 s_mu mapped through the bins' standardization and the Fourier smoother,
+    where s_mu = X_mu^T (I - P_mu)^-1 e_mu - ridge * n_mu * beta_m is the unit's share of bin m's
+    penalized normal equations at its leave-one-out residuals (P_mu = X_mu H_m^-1 X_mu^T, its leverage;
+    `_leave_one_out_residuals`). `linear` replicates, beta + sum_u (w_u - 1) influence_u, are thus exact
+    for a unit left out (at the fit's standardization and ridge) and carry the jackknife's covariance.
+    The fitted residuals e_mu alone (the first-order step of the reweighted equations) are shrunk by the
+    leverage, p / U per unit on average (e.g. 14 columns per bin over 30 cycles at 3 links): their
+    replicates' spread was 0.5-0.6 of the seed-to-seed spread at 30 cycles (benchmarks/RESULTS.md,
+    ## Score calibration).
     With exact statistics also grams (M, U, p, p), moments (M, U, p, q), counts (M, U) of the raw design,
     and the penalty, smoother and fitted coefficients to re-solve the reweighted equations exactly."""
 
@@ -448,7 +454,7 @@ class UnitStatistics:
     counts: np.ndarray | None = None  # (M, U)
 
     def linear(self, weights: np.ndarray) -> np.ndarray:
-        """(B, 2K+1, p, q) one-step replicates for unit weights (B, U)."""
+        """(B, 2K+1, p, q) one-step replicates for unit weights (B, U): fourier + sum_u (w_u - 1) influence_u."""
         return self.fourier + np.einsum("bu,ukpq->bkpq", weights - 1.0, self.influence, optimize=True)
 
     def exact(self, weights: np.ndarray) -> np.ndarray:
@@ -510,11 +516,12 @@ def _unit_statistics(
         onehot[unit[rows], np.arange(rows.size)] = 1.0
         counts[m] = onehot.sum(1)
         Xs = X[rows] / scale[m]
-        score = (onehot @ (Xs[:, :, None] * resid[rows][:, None, :]).reshape(rows.size, p * q)).reshape(U, p, q)
+        H_inv_m = H_inv[m] if H_inv is not None else np.linalg.inv(H[m])
+        e = _leave_one_out_residuals(Xs, resid[rows], unit[rows], H_inv_m)
+        score = (onehot @ (Xs[:, :, None] * e[:, None, :]).reshape(rows.size, p * q)).reshape(U, p, q)
         score += counts[m][:, None, None] * (correction[m] / scale[m][:, None])[None]
         score -= (ridge[:, None] * beta_s[m])[None] * counts[m][:, None, None]
-        rhs = score.transpose(1, 0, 2).reshape(p, U * q)
-        infl = (H_inv[m] @ rhs if H_inv is not None else np.linalg.solve(H[m], rhs)).reshape(p, U, q).transpose(1, 0, 2)
+        infl = (H_inv_m @ score.transpose(1, 0, 2).reshape(p, U * q)).reshape(p, U, q).transpose(1, 0, 2)
         influence += smoother[:, m][None, :, None, None] * (infl / scale[m][None, :, None])[:, None]
         if grams is not None and moments is not None:  # exact replicates
             for u in np.flatnonzero(counts[m]):
@@ -532,6 +539,25 @@ def _unit_statistics(
         moments=moments,
         counts=counts if exact else None,
     )
+
+
+def _leave_one_out_residuals(Xs: np.ndarray, e: np.ndarray, unit: np.ndarray, H_inv: np.ndarray) -> np.ndarray:
+    """One bin's residuals e (n, q) of its pairs (standardized design Xs (n, p), solved system H^-1) as
+    they would be in a fit without their own unit: (I - P_uu)^-1 e_u, P_uu = X_u H^-1 X_u^T (the unit's
+    leverage). H^-1 X_u^T (I - P_uu)^-1 e_u is the exact change of the bin's coefficients when unit u is
+    left out (Woodbury), at the fit's standardization and ridge."""
+    order = np.argsort(unit, kind="stable")
+    _, start, count = np.unique(unit[order], return_index=True, return_counts=True)
+    slot = np.repeat(np.arange(count.size), count)
+    pos = np.arange(unit.size) - np.repeat(start, count)
+    Xu = np.zeros((count.size, int(count.max()), Xs.shape[1]))
+    Eu = np.zeros((count.size, int(count.max()), e.shape[1]))
+    Xu[slot, pos] = Xs[order]
+    Eu[slot, pos] = e[order]
+    leverage = Xu @ H_inv @ Xu.transpose(0, 2, 1)  # padding rows and columns are zero: I - P is regular there
+    out = np.empty_like(e)
+    out[order] = np.linalg.solve(np.eye(Xu.shape[1]) - leverage, Eu)[slot, pos]
+    return out
 
 
 def prediction_inputs(phase, r, r_dot, d: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -705,13 +731,13 @@ class PhaseBinnedRegression:
     def bootstrap_coefficients(self, weights: np.ndarray, exact: bool = False) -> np.ndarray:
         """Fourier coefficients (B, 2K+1, p, q) (layout of `fit_.fourier`) of B replicate fits that weight
         resampling unit u (a cycle, see `fit`'s units) by weights[b, u] >= 0, without refitting: bins,
-        window, smoothing order, ridge and the cycle are the fit's. Default: one step of the reweighted
-        normal equations from the fit at its column scales (first order in w - 1 but for the weights' effect
-        on the standardization of the ridge and prior, within 15 % of the exact change in the tests; the
-        multiplier bootstrap of the per-bin regressions). exact=True re-solves them (fit with
-        exact_replicates=True), equal to a
-        refit on the data with every unit repeated w_u times (for the connection, a refit that keeps the
-        fit's radial metric S, `precision_`: a refit re-estimates it from the resampled cycles)."""
+        window, smoothing order, ridge and the cycle are the fit's. Default: one step from the fit along
+        the units' leave-one-out influences (`UnitStatistics`; exact for a unit left out, at the fit's
+        column scales; the multiplier bootstrap of the per-bin regressions with the jackknife's
+        covariance). exact=True re-solves the reweighted normal equations (fit with
+        exact_replicates=True), equal to a refit on the data with every unit repeated w_u times (for the
+        connection, a refit that keeps the fit's radial metric S, `precision_`: a refit re-estimates it
+        from the resampled cycles)."""
         w = np.asarray(weights, dtype=float)
         if w.ndim != 2 or w.shape[1] != self.n_units_ or not np.isfinite(w).all() or (w < 0).any():
             raise InputError(

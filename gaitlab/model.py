@@ -339,8 +339,9 @@ class LocalModel:
         """B bootstrap replicates of the fitted model, without refitting: resampling unit u (a whole cycle,
         `cycle_units_`) weighted weights[b, u] >= 0 in replicate b ((B, n_units_), e.g. moving-block
         bootstrap counts). The connection and a measured metric come from their regressions'
-        `bootstrap_coefficients` (per-cycle sufficient statistics: one step of the reweighted normal
-        equations, or with exact=True and regressions fitted with exact_replicates=True the exact re-solve);
+        `bootstrap_coefficients` (per-cycle sufficient statistics: one step along each cycle's
+        leave-one-out influence, with the jackknife's covariance, or with exact=True and regressions
+        fitted with exact_replicates=True the exact re-solve);
         the phase, the cycle, a cost hypothesis and every setting are the fitted model's, so the replicates
         measure the sampling noise of the model of the same gait."""
         self._check()

@@ -18,10 +18,16 @@ exact gradient), and maximized over |x|^2 <= radius (the trust-region subproblem
 Sampling noise comes from replicates over whole cycles (a moving-block bootstrap: ``_replicates``): the
 model's own re-weighted replicates where it has them, else refits of the cycle, connection and (measured)
 metric with the original fit's settings. A maximum over a neighbourhood is biased upward under noise (the
-noise alone raises it). With h_b the quadratic model's maximum of replicate b (its gradient, and its
-curvature along the original maximizer) and h_q the original's, the headroom h (the model's best gain by
-the optimizer's rule) is corrected by the replicates' own excess, h_c = h - (mean_b h_b - h_q), and its
-interval is h_c -+ z sd_b(h_b), cut at 0. It covers sampling noise, not the model's own bias.
+noise alone raises it): with gradient noise e of covariance S (whitened), E|g + e|^2 = |g|^2 + tr S. The
+headroom h (the model's best gain by the optimizer's rule) is corrected by the replicates' excess of the
+quadratic model's maximum q about the debiased gradient g~ (g shrunk to |g~|^2 = |g|^2 - tr S, S the
+replicates' covariance: ``debiased_gradient``): h_c = h - (mean_b q(g~ + g_b - g, H_b) - q(g~, H)), H_b
+the Hessian with replicate b's curvature along the maximizer. About g itself the excess falls short where
+the noise is comparable to the gradient: on the boundary q = sqrt(R)|g|, the bias sqrt(R)(sqrt(|g|^2 +
+tr S) - |g|) against an excess sqrt(R)(sqrt(|g|^2 + 2 tr S) - sqrt(|g|^2 + tr S)) about g (0.41 of it at
+g = 0); about g~ the two agree, and for an interior maximum (quadratic in g) the excess is -tr(H^-1 S) / 2
+about any centre. The interval is h_c -+ z sd_b(q_b), cut at 0. It covers sampling noise, not the model's
+own bias (at 9 links the first-order model's missing curvature: benchmarks/RESULTS.md).
 Verdicts: "near-optimal" when the whole interval is below ``margin``, "not-optimal" when the whole interval
 is above it, else "inconclusive" with the reason. Error rates are measured in
 benchmarks/bench_score_calibration.py.
@@ -622,19 +628,40 @@ def _headroom(
     interval too."""
     g = eff.efficiency_and_gradient(field, space, np.zeros(space.n_params), direction, samples).gradient
     H = _hessian(field, space, direction, samples)
-    q_model, x_q = trust_region_gain(g, H, radius)
+    _, x_q = trust_region_gain(g, H, radius)
     u = x_q / max(np.linalg.norm(x_q), 1e-300) if np.linalg.norm(x_q) > 0 else np.eye(space.n_params)[0]
     step = 0.5 * np.sqrt(radius)
     kappa = _curvature(field, space, u, step, direction, samples)
     kappa_b = np.array([_curvature(f, space, u, step, direction, samples) for f in fields_b])
     H_b = H + (kappa_b - kappa)[:, None, None] * np.outer(u, u)
-    q_b, _ = trust_region_gain(grads_x, H_b, radius)
-    q_hat, q_b = float(q_model) / abs(gamma), q_b / np.abs(gammas)
+    q_tilde, q_b = noise_excess(g, H, grads_x, H_b, radius)
+    q_b = q_b / np.abs(gammas)
+    excess = float(np.mean(q_b)) - q_tilde / abs(gamma)
     x, best, base = best_gait_in_region(field, space, radius, direction, samples, start=x_q, iterations=iterations)
     raw = max((best - base) / abs(base), 0.0)
-    value = max(raw - (float(np.mean(q_b)) - q_hat), 0.0)
+    value = max(raw - excess, 0.0)
     spread = z * float(np.std(q_b, ddof=1))
     return _Headroom(raw, value, (max(value - spread, 0.0), value + spread), x, best)
+
+
+def noise_excess(g: NDArray, H: NDArray, replicates: NDArray, H_b: NDArray, radius: float) -> tuple[float, NDArray]:
+    """The trust-region maxima (module docstring) of the quadratic model about the debiased gradient g~,
+    q(g~, H), and of the replicates about it, q(g~ + g_b - g, H_b) (B,): mean_b of the latter minus the
+    former is the noise's excess of the maximum (g (k,), replicates g_b (B, k), H (k, k), H_b (B, k, k))."""
+    g_tilde = debiased_gradient(g, replicates)
+    q_tilde, _ = trust_region_gain(g_tilde, H, radius)
+    q_b, _ = trust_region_gain(g_tilde + (replicates - g), H_b, radius)
+    return float(q_tilde), q_b
+
+
+def debiased_gradient(g: NDArray, replicates: NDArray) -> NDArray:
+    """The gradient g (k,) shrunk to the unbiased estimate of its squared length, |g|^2 - tr S (S the
+    replicates' covariance (B, k), in the whitened coordinates where the trusted region is a ball):
+    g sqrt(max(0, 1 - tr S / |g|^2)). Under noise e of covariance S, E|g + e|^2 = |g|^2 + tr S."""
+    centred = replicates - replicates.mean(0)
+    trace = float(np.sum(centred**2) / max(len(replicates) - 1, 1))
+    size = float(g @ g)
+    return g * np.sqrt(max(0.0, 1.0 - trace / size)) if size > 0 else g
 
 
 def _verdict(headroom: _Headroom, margin: float, blockers: list[str]) -> tuple[str, str]:

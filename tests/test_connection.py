@@ -240,20 +240,19 @@ def test_exact_replicates_equal_refits_on_repeated_cycles():
     assert np.abs(replicas[0] - model.fit_.fourier).max() > 1e-3 * np.abs(model.fit_.fourier).max()
 
 
-def test_one_step_replicates_follow_the_exact_reweighted_fit():
+def test_one_step_replicates_leave_a_cycle_out_like_the_exact_refit():
+    """Weights that drop one cycle: the one-step replicate is that cycle's leave-one-out fit (the units'
+    influences carry their leverage, Woodbury), against the exact re-solve without it. The residuals alone
+    (no leverage) miss most of the change (76 % median error measured); what is left is the standardization
+    and ridge the exact re-solve recomputes."""
     t, r, r_dot, xi, cyc, *_ = synthetic(2, 12, seed=4)
     model = ConnectionRegression(exact_replicates=True).fit(t, r, r_dot, xi, cyc)
-    direction = np.random.default_rng(1).normal(size=(1, model.n_units_))
-    errors = []
-    for eps in (0.02, 0.01):
-        w = 1.0 + eps * direction
-        change = model.bootstrap_coefficients(w, exact=True) - model.fit_.fourier
-        errors.append(
-            np.abs(model.bootstrap_coefficients(w) - model.fit_.fourier - change).max() / np.abs(change).max()
-        )
-    # one step of the reweighted equations at the fit's column scales: within 15 % of the exact change
-    # (the part it leaves out is the weights' effect on the standardization of the ridge and prior)
-    assert max(errors) < 0.15
+    U = model.n_units_
+    drop_one = np.ones((U, U)) - np.eye(U)
+    change = model.bootstrap_coefficients(drop_one, exact=True) - model.fit_.fourier
+    error = model.bootstrap_coefficients(drop_one) - model.fit_.fourier - change
+    relative = np.abs(error).reshape(U, -1).max(1) / np.abs(change).reshape(U, -1).max(1)
+    assert np.median(relative) < 0.08 and relative.max() < 0.2
 
 
 def test_replicates_are_fitted_copies_with_replicate_coefficients():

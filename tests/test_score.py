@@ -21,6 +21,7 @@ from gaitlab.score import (
     block_indices,
     direction_vectors,
     headroom_of,
+    noise_excess,
     score_gait,
     trust_region_gain,
     trusted_subspace,
@@ -334,6 +335,34 @@ def test_score_rejects_bad_settings(swimmer):
         score_gait(table, "swimmer", margin=0.0)
     with pytest.raises(ValueError, match="radius"):
         score_gait(table, "swimmer", radius=-1.0)
+
+
+def test_noise_excess_unbiases_the_maximum_of_a_noisy_quadratic():
+    """A known quadratic gain g . x + x^T H x / 2 over |x|^2 <= R, its gradient seen with noise of
+    covariance S (k = 24, tr S = |g|^2): over many draws the noisy maximum is biased up (+55 %); minus the
+    replicates' excess about the debiased gradient it keeps less than a tenth of that bias (measured -7 %
+    of it), while the excess about the noisy gradient itself leaves a quarter (measured 25 %)."""
+    rng = np.random.default_rng(0)
+    k, radius, draws, B = 24, 8.0, 300, 200
+    g = rng.normal(size=k)
+    g *= 0.01 / np.linalg.norm(g)
+    H = -0.001 * np.eye(k)
+    sd = 0.01 * np.sqrt(1.0 / k) * rng.uniform(0.5, 1.5, k)  # tr S about |g|^2
+    truth = trust_region_gain(g, H, radius)[0]
+    H_b = np.broadcast_to(H, (B, k, k))
+    raw, new, old = [], [], []
+    for _ in range(draws):
+        g_hat = g + sd * rng.normal(size=k)
+        reps = g_hat + sd * rng.normal(size=(B, k))
+        q_hat = trust_region_gain(g_hat, H, radius)[0]
+        q_tilde, q_b = noise_excess(g_hat, H, reps, H_b, radius)
+        raw.append(q_hat)
+        new.append(q_hat - (q_b.mean() - q_tilde))
+        old.append(q_hat - (trust_region_gain(reps, H_b, radius)[0].mean() - q_hat))
+    bias = np.mean(raw) - truth
+    assert bias > 0.3 * truth
+    assert abs(np.mean(new) - truth) < 0.15 * bias
+    assert np.mean(old) - truth > 0.15 * bias
 
 
 @pytest.mark.slow
