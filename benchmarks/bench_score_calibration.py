@@ -38,7 +38,7 @@ HEADING = "Score calibration"
 STARTS = {3: "pair:0,1", 9: "pair:1,6"}
 GAITS = {"optimum": 1.0, "half amplitude": 0.5}
 DEFAULT_OUT = Path(__file__).with_name("score_calibration.jsonl")
-CODE = "cheap replicates"  # this code: LocalModel.replicates, radial companions (branch consistency merged)
+CODE = "jackknife replicates"  # this code: replicates along each cycle's leave-one-out influence (branch calib)
 OLDER = "older: refits"  # rows without "code": refits, before the merge of branch consistency
 GOALS = (
     "false not-optimal at the optimum <= 10 % at every length; near-optimal at the optimum >= 80 % at "
@@ -156,6 +156,63 @@ def render(path: Path, not_run: list[str], notes: Sequence[str] = ()) -> list[st
     return lines
 
 
+def dispersion_one(links: int, cycles: int, seed: int, count: int = 100) -> dict:
+    """At the true optimum (swimmer cost, the calibration's simulation of ``seed``): the model's error of the
+    fitted cycle's efficiency (relative) and gradient (whitened by the trusted region's metric, over the
+    efficiency) against the true swimmer's, and the spread of ``count`` replicates of the score
+    (``score._replicates``: moving-block counts, LocalModel.replicates) of both."""
+    from gaitlab.score import _Bootstrap, _replicates
+
+    swimmer = Swimmer(links)
+    par, _ = gaits.parse_gait_spec(STARTS[links], links - 1)
+    p_opt, _ = cached_true_optimum(links, STARTS[links])
+    sim_seed = int(np.random.SeedSequence([links, 100, cycles, seed]).generate_state(1)[0])
+    table = from_frame(simulate(swimmer, gaits.Gait(par, p_opt), cycles, seed=sim_seed))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        model = LocalModel(cost="swimmer").fit(table)
+    fpar, fp = cycle_parameterization(model.cycle_.coefficients_)
+    basis = trusted_subspace(fpar, fp, model.covariance).basis
+    shared: dict = {}
+    fitted = eff.efficiency_and_gradient(eff.ModelField(model, 0.0, shared), fpar, fp, "x", phase_offset=0.0)
+    truth = eff.efficiency_and_gradient(swimmer, fpar, fp, "x")
+    scale = abs(truth.efficiency)
+    reps = _replicates(model, _Bootstrap(model, table), count, np.random.default_rng(seed))
+    evs = [eff.efficiency_and_gradient(eff.ModelField(r, 0.0, shared), fpar, fp, "x", phase_offset=0.0) for r in reps]
+    effs = np.array([e.efficiency for e in evs]) / fitted.efficiency - 1.0
+    grads = np.array([e.gradient for e in evs]) @ basis / scale
+    return {
+        "links": links,
+        "cycles": cycles,
+        "seed": seed,
+        "efficiency_error": fitted.efficiency / truth.efficiency - 1.0,
+        "gradient_error2": float(np.sum((((fitted.gradient - truth.gradient) @ basis) / scale) ** 2)),
+        "replicate_sd": float(np.std(effs, ddof=1)),
+        "replicate_trace": float(np.sum(np.var(grads, axis=0, ddof=1))),
+    }
+
+
+def dispersion(links: Sequence[int], lengths: Sequence[int], seeds: int) -> list[str]:
+    """The replicates' spread against the seed-to-seed spread of the model's error (``dispersion_one``)."""
+    lines = [
+        "| links | cycles | seeds | efficiency error: mean, seed SD | replicate SD (median) | seed SD / replicate SD "
+        "| covered by +-1.96 replicate SD | gradient error: E abs^2 / replicate trace |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for n_links in links:
+        for cycles in lengths:
+            rows = [dispersion_one(n_links, cycles, seed) for seed in range(seeds)]
+            err = np.array([r["efficiency_error"] for r in rows])
+            sd = np.array([r["replicate_sd"] for r in rows])
+            ratio = np.mean([r["gradient_error2"] for r in rows]) / np.mean([r["replicate_trace"] for r in rows])
+            lines.append(
+                f"| {n_links} | {cycles} | {seeds} | {err.mean():+.5f}, {err.std(ddof=1):.5f} | {np.median(sd):.5f} | "
+                f"{err.std(ddof=1) / np.median(sd):.2f} | {np.sum(np.abs(err) <= 1.96 * sd)}/{seeds} | {ratio:.2f} |"
+            )
+            print(lines[-1], flush=True)
+    return lines
+
+
 SPEED_HEADING = "Score speed"
 SPEED_STAGES = (
     "_replicates",
@@ -245,9 +302,15 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--note", action="append", default=[], help="a paragraph of findings for the section")
     parser.add_argument("--write", action="store_true", help="write the section to RESULTS.md")
     parser.add_argument("--speed", action="store_true", help="only the CPU of fit + score (## Score speed)")
+    parser.add_argument(
+        "--dispersion", action="store_true", help="only the replicates' spread against the seeds' (printed)"
+    )
     args = parser.parse_args(argv)
     if args.speed:
         publish(SPEED_HEADING, speed() + [line for note in args.note for line in ("", note)], args.write)
+        return
+    if args.dispersion:
+        dispersion([int(v) for v in args.links.split(",")], [int(v) for v in args.cycles.split(",")], args.seeds)
         return
     not_run = list(args.not_run)
     if not args.report_only:
@@ -255,6 +318,7 @@ def main(argv: list[str] | None = None) -> None:
             (r["links"], r["cost"], r["noise"], r["gait"], r["cycles"], r["seed"])
             for rows in cells(args.out).values()
             for r in rows
+            if r.get("code") == CODE  # a cell and seed run by an older code is run again
         }
         for links in map(int, args.links.split(",")):
             for cost in args.costs.split(","):

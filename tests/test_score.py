@@ -369,16 +369,23 @@ def test_noise_excess_unbiases_the_maximum_of_a_noisy_quadratic():
 def test_calibration_small(swimmer, optimum):
     """A small version of benchmarks/bench_score_calibration.py (3 links, swimmer cost, 30 cycles): no false
     'not-optimal' at the optimum in 5 seeds, 'not-optimal' at half amplitude in 5 of 5, the next gait at the
-    optimum loses at most 1 %, and the true headroom at half amplitude is within the headroom's reach."""
+    optimum loses at most 1 %, the true headroom at half amplitude is within the headroom's reach, and
+    model_efficiency_ci covers the fitted cycle's true efficiency in at least 8 of the 10 runs (replicates
+    without the units' leverage covered about half of them: RESULTS.md, ## Score calibration)."""
     par, p, _ = optimum
+    covered = 0
     for seed in range(5):
-        table = _trial(swimmer, par, p, 100 + seed)
-        r = score_gait(table, "swimmer", refits=40, seed=seed)
-        assert r["verdict_kind"] != "not-optimal" and _true_change(swimmer, r) >= -0.01
-        table = _trial(swimmer, par, 0.5 * p, 200 + seed)
-        model = LocalModel(cost="swimmer").fit(table)
-        r = score_gait(table, "swimmer", refits=40, seed=seed, model=model)
-        assert r["verdict_kind"] == "not-optimal"
-        fpar, fp = cycle_parameterization(model.cycle_.coefficients_)
-        truth = headroom_of(swimmer, trusted_subspace(fpar, fp, model.covariance), r["threshold"])
-        assert truth == pytest.approx(r["headroom"], rel=0.25)
+        for scale in (1.0, 0.5):
+            table = _trial(swimmer, par, scale * p, (100 if scale == 1.0 else 200) + seed)
+            model = LocalModel(cost="swimmer").fit(table)
+            r = score_gait(table, "swimmer", refits=100, seed=seed, model=model)
+            fpar, fp = cycle_parameterization(model.cycle_.coefficients_)
+            lo, hi = r["model_efficiency_ci"]
+            covered += lo <= eff.efficiency(swimmer, fpar, fp) <= hi
+            if scale == 1.0:
+                assert r["verdict_kind"] != "not-optimal" and _true_change(swimmer, r) >= -0.01
+            else:
+                assert r["verdict_kind"] == "not-optimal"
+                truth = headroom_of(swimmer, trusted_subspace(fpar, fp, model.covariance), r["threshold"])
+                assert truth == pytest.approx(r["headroom"], rel=0.25)
+    assert covered >= 8
