@@ -40,6 +40,7 @@ GAITS = {"optimum": 1.0, "half amplitude": 0.5}
 DEFAULT_OUT = Path(__file__).with_name("score_calibration.jsonl")
 CODE = "jackknife replicates"  # this code: replicates along each cycle's leave-one-out influence (branch calib)
 OLDER = "older: refits"  # rows without "code": refits, before the merge of branch consistency
+CODES = (CODE, "cheap replicates")  # newest first: "cheap replicates" = first-order one-step replicates (main 482f64f)
 GOALS = (
     "false not-optimal at the optimum <= 10 % at every length; near-optimal at the optimum >= 80 % at "
     "480 cycles; not-optimal at half amplitude >= 95 % at 30 cycles"
@@ -101,16 +102,20 @@ def run_one(links: int, cost: str, gait: str, cycles: int, seed: int, noise: flo
 
 
 def cells(path: Path) -> dict:
+    """Runs per cell (links, cost, noise, gait, cycles), one per seed, from the newest code that ran the cell
+    (CODES, newest first; rows without a code are the oldest)."""
     paths = sorted(path.parent.glob(path.name)) if any(c in path.name for c in "*?[") else [path]
     rows = [json.loads(line) for p in paths if p.exists() for line in p.read_text().splitlines() if line.strip()]
+    rank = lambda row: CODES.index(row["code"]) if row.get("code") in CODES else len(CODES)  # noqa: E731
+    newest: dict = {}
+    for row in rows:
+        key = (row["links"], row["cost"], row["noise"], row["gait"], row["cycles"])
+        newest[key] = min(newest.get(key, len(CODES)), rank(row))
     out: dict = {}
     seen = set()
-    current = {(r["links"], r["cost"], r["noise"], r["gait"], r["cycles"]) for r in rows if r.get("code") == CODE}
     for row in rows:  # one run per cell and seed (parallel runs of a study may overlap)
         key = (row["links"], row["cost"], row["noise"], row["gait"], row["cycles"])
-        if key in current and row.get("code") != CODE:
-            continue  # an older code's run of a cell this code has run
-        if key + (row["seed"],) not in seen:
+        if rank(row) == newest[key] and key + (row["seed"],) not in seen:
             seen.add(key + (row["seed"],))
             out.setdefault(key, []).append(row)
     return out
