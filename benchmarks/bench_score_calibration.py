@@ -38,8 +38,9 @@ HEADING = "Score calibration"
 STARTS = {3: "pair:0,1", 9: "pair:1,6"}
 GAITS = {"optimum": 1.0, "half amplitude": 0.5}
 DEFAULT_OUT = Path(__file__).with_name("score_calibration.jsonl")
-CODE = "cheap replicates"  # this code: LocalModel.replicates, radial companions (branch consistency merged)
+CODE = "jackknife replicates"  # this code: replicates along each cycle's leave-one-out influence (branch calib)
 OLDER = "older: refits"  # rows without "code": refits, before the merge of branch consistency
+CODES = (CODE, "cheap replicates")  # newest first: "cheap replicates" = first-order one-step replicates (main 482f64f)
 GOALS = (
     "false not-optimal at the optimum <= 10 % at every length; near-optimal at the optimum >= 80 % at "
     "480 cycles; not-optimal at half amplitude >= 95 % at 30 cycles"
@@ -101,16 +102,20 @@ def run_one(links: int, cost: str, gait: str, cycles: int, seed: int, noise: flo
 
 
 def cells(path: Path) -> dict:
+    """Runs per cell (links, cost, noise, gait, cycles), one per seed, from the newest code that ran the cell
+    (CODES, newest first; rows without a code are the oldest)."""
     paths = sorted(path.parent.glob(path.name)) if any(c in path.name for c in "*?[") else [path]
     rows = [json.loads(line) for p in paths if p.exists() for line in p.read_text().splitlines() if line.strip()]
+    rank = lambda row: CODES.index(row["code"]) if row.get("code") in CODES else len(CODES)  # noqa: E731
+    newest: dict = {}
+    for row in rows:
+        key = (row["links"], row["cost"], row["noise"], row["gait"], row["cycles"])
+        newest[key] = min(newest.get(key, len(CODES)), rank(row))
     out: dict = {}
     seen = set()
-    current = {(r["links"], r["cost"], r["noise"], r["gait"], r["cycles"]) for r in rows if r.get("code") == CODE}
     for row in rows:  # one run per cell and seed (parallel runs of a study may overlap)
         key = (row["links"], row["cost"], row["noise"], row["gait"], row["cycles"])
-        if key in current and row.get("code") != CODE:
-            continue  # an older code's run of a cell this code has run
-        if key + (row["seed"],) not in seen:
+        if rank(row) == newest[key] and key + (row["seed"],) not in seen:
             seen.add(key + (row["seed"],))
             out.setdefault(key, []).append(row)
     return out
@@ -153,6 +158,63 @@ def render(path: Path, not_run: list[str], notes: Sequence[str] = ()) -> list[st
         lines += ["", "Not run: " + "; ".join(not_run) + "."]
     for note in notes:
         lines += ["", note]
+    return lines
+
+
+def dispersion_one(links: int, cycles: int, seed: int, count: int = 100) -> dict:
+    """At the true optimum (swimmer cost, the calibration's simulation of ``seed``): the model's error of the
+    fitted cycle's efficiency (relative) and gradient (whitened by the trusted region's metric, over the
+    efficiency) against the true swimmer's, and the spread of ``count`` replicates of the score
+    (``score._replicates``: moving-block counts, LocalModel.replicates) of both."""
+    from gaitlab.score import _Bootstrap, _replicates
+
+    swimmer = Swimmer(links)
+    par, _ = gaits.parse_gait_spec(STARTS[links], links - 1)
+    p_opt, _ = cached_true_optimum(links, STARTS[links])
+    sim_seed = int(np.random.SeedSequence([links, 100, cycles, seed]).generate_state(1)[0])
+    table = from_frame(simulate(swimmer, gaits.Gait(par, p_opt), cycles, seed=sim_seed))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        model = LocalModel(cost="swimmer").fit(table)
+    fpar, fp = cycle_parameterization(model.cycle_.coefficients_)
+    basis = trusted_subspace(fpar, fp, model.covariance).basis
+    shared: dict = {}
+    fitted = eff.efficiency_and_gradient(eff.ModelField(model, 0.0, shared), fpar, fp, "x", phase_offset=0.0)
+    truth = eff.efficiency_and_gradient(swimmer, fpar, fp, "x")
+    scale = abs(truth.efficiency)
+    reps = _replicates(model, _Bootstrap(model, table), count, np.random.default_rng(seed))
+    evs = [eff.efficiency_and_gradient(eff.ModelField(r, 0.0, shared), fpar, fp, "x", phase_offset=0.0) for r in reps]
+    effs = np.array([e.efficiency for e in evs]) / fitted.efficiency - 1.0
+    grads = np.array([e.gradient for e in evs]) @ basis / scale
+    return {
+        "links": links,
+        "cycles": cycles,
+        "seed": seed,
+        "efficiency_error": fitted.efficiency / truth.efficiency - 1.0,
+        "gradient_error2": float(np.sum((((fitted.gradient - truth.gradient) @ basis) / scale) ** 2)),
+        "replicate_sd": float(np.std(effs, ddof=1)),
+        "replicate_trace": float(np.sum(np.var(grads, axis=0, ddof=1))),
+    }
+
+
+def dispersion(links: Sequence[int], lengths: Sequence[int], seeds: int) -> list[str]:
+    """The replicates' spread against the seed-to-seed spread of the model's error (``dispersion_one``)."""
+    lines = [
+        "| links | cycles | seeds | efficiency error: mean, seed SD | replicate SD (median) | seed SD / replicate SD "
+        "| covered by +-1.96 replicate SD | gradient error: E abs^2 / replicate trace |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for n_links in links:
+        for cycles in lengths:
+            rows = [dispersion_one(n_links, cycles, seed) for seed in range(seeds)]
+            err = np.array([r["efficiency_error"] for r in rows])
+            sd = np.array([r["replicate_sd"] for r in rows])
+            ratio = np.mean([r["gradient_error2"] for r in rows]) / np.mean([r["replicate_trace"] for r in rows])
+            lines.append(
+                f"| {n_links} | {cycles} | {seeds} | {err.mean():+.5f}, {err.std(ddof=1):.5f} | {np.median(sd):.5f} | "
+                f"{err.std(ddof=1) / np.median(sd):.2f} | {np.sum(np.abs(err) <= 1.96 * sd)}/{seeds} | {ratio:.2f} |"
+            )
+            print(lines[-1], flush=True)
     return lines
 
 
@@ -342,6 +404,9 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--baseline", type=Path, help="--speed: an earlier checkout's root, measured alongside")
     parser.add_argument("--speed-probe", action="store_true", help=argparse.SUPPRESS)  # a child of --speed
     parser.add_argument("--stages", action="store_true", help=argparse.SUPPRESS)
+    parser.add_argument(
+        "--dispersion", action="store_true", help="only the replicates' spread against the seeds' (printed)"
+    )
     args = parser.parse_args(argv)
     if args.speed_probe:
         print(json.dumps(speed_probe(args.stages)))
@@ -350,12 +415,16 @@ def main(argv: list[str] | None = None) -> None:
         lines = speed(baseline=args.baseline) + [line for note in args.note for line in ("", note)]
         publish(SPEED_HEADING, lines, args.write)
         return
+    if args.dispersion:
+        dispersion([int(v) for v in args.links.split(",")], [int(v) for v in args.cycles.split(",")], args.seeds)
+        return
     not_run = list(args.not_run)
     if not args.report_only:
         done = {
             (r["links"], r["cost"], r["noise"], r["gait"], r["cycles"], r["seed"])
             for rows in cells(args.out).values()
             for r in rows
+            if r.get("code") == CODE  # a cell and seed run by an older code is run again
         }
         for links in map(int, args.links.split(",")):
             for cost in args.costs.split(","):

@@ -21,6 +21,7 @@ from gaitlab.score import (
     block_indices,
     direction_vectors,
     headroom_of,
+    noise_excess,
     score_gait,
     trust_region_gain,
     trusted_subspace,
@@ -360,20 +361,55 @@ def test_score_rejects_bad_settings(swimmer):
         score_gait(table, "swimmer", radius=-1.0)
 
 
+def test_noise_excess_unbiases_the_maximum_of_a_noisy_quadratic():
+    """A known quadratic gain g . x + x^T H x / 2 over |x|^2 <= R, its gradient seen with noise of
+    covariance S (k = 24, tr S = |g|^2): over many draws the noisy maximum is biased up (+55 %); minus the
+    replicates' excess about the debiased gradient it keeps less than a tenth of that bias (measured -7 %
+    of it), while the excess about the noisy gradient itself leaves a quarter (measured 25 %)."""
+    rng = np.random.default_rng(0)
+    k, radius, draws, B = 24, 8.0, 300, 200
+    g = rng.normal(size=k)
+    g *= 0.01 / np.linalg.norm(g)
+    H = -0.001 * np.eye(k)
+    sd = 0.01 * np.sqrt(1.0 / k) * rng.uniform(0.5, 1.5, k)  # tr S about |g|^2
+    truth = trust_region_gain(g, H, radius)[0]
+    H_b = np.broadcast_to(H, (B, k, k))
+    raw, new, old = [], [], []
+    for _ in range(draws):
+        g_hat = g + sd * rng.normal(size=k)
+        reps = g_hat + sd * rng.normal(size=(B, k))
+        q_hat = trust_region_gain(g_hat, H, radius)[0]
+        q_tilde, q_b = noise_excess(g_hat, H, reps, H_b, radius)
+        raw.append(q_hat)
+        new.append(q_hat - (q_b.mean() - q_tilde))
+        old.append(q_hat - (trust_region_gain(reps, H_b, radius)[0].mean() - q_hat))
+    bias = np.mean(raw) - truth
+    assert bias > 0.3 * truth
+    assert abs(np.mean(new) - truth) < 0.15 * bias
+    assert np.mean(old) - truth > 0.15 * bias
+
+
 @pytest.mark.slow
 def test_calibration_small(swimmer, optimum):
     """A small version of benchmarks/bench_score_calibration.py (3 links, swimmer cost, 30 cycles): no false
     'not-optimal' at the optimum in 5 seeds, 'not-optimal' at half amplitude in 5 of 5, the next gait at the
-    optimum loses at most 1 %, and the true headroom at half amplitude is within the headroom's reach."""
+    optimum loses at most 1 %, the true headroom at half amplitude is within the headroom's reach, and
+    model_efficiency_ci covers the fitted cycle's true efficiency in at least 8 of the 10 runs (replicates
+    without the units' leverage covered about half of them: RESULTS.md, ## Score calibration)."""
     par, p, _ = optimum
+    covered = 0
     for seed in range(5):
-        table = _trial(swimmer, par, p, 100 + seed)
-        r = score_gait(table, "swimmer", refits=40, seed=seed)
-        assert r["verdict_kind"] != "not-optimal" and _true_change(swimmer, r) >= -0.01
-        table = _trial(swimmer, par, 0.5 * p, 200 + seed)
-        model = LocalModel(cost="swimmer").fit(table)
-        r = score_gait(table, "swimmer", refits=40, seed=seed, model=model)
-        assert r["verdict_kind"] == "not-optimal"
-        fpar, fp = cycle_parameterization(model.cycle_.coefficients_)
-        truth = headroom_of(swimmer, trusted_subspace(fpar, fp, model.covariance), r["threshold"])
-        assert truth == pytest.approx(r["headroom"], rel=0.25)
+        for scale in (1.0, 0.5):
+            table = _trial(swimmer, par, scale * p, (100 if scale == 1.0 else 200) + seed)
+            model = LocalModel(cost="swimmer").fit(table)
+            r = score_gait(table, "swimmer", refits=100, seed=seed, model=model)
+            fpar, fp = cycle_parameterization(model.cycle_.coefficients_)
+            lo, hi = r["model_efficiency_ci"]
+            covered += lo <= eff.efficiency(swimmer, fpar, fp) <= hi
+            if scale == 1.0:
+                assert r["verdict_kind"] != "not-optimal" and _true_change(swimmer, r) >= -0.01
+            else:
+                assert r["verdict_kind"] == "not-optimal"
+                truth = headroom_of(swimmer, trusted_subspace(fpar, fp, model.covariance), r["threshold"])
+                assert truth == pytest.approx(r["headroom"], rel=0.25)
+    assert covered >= 8
