@@ -357,8 +357,9 @@ def _cost(spec: Any):
     return spec
 
 
-def _analysis(root: Path, job_id: str, params: dict[str, Any]) -> dict[str, Any]:
-    """gaitlab.score.score_gait on the dataset (with its recording), plus the fitted model's own diagnostics."""
+def _score(root: Path, params: dict[str, Any], record: str | None = None):
+    """The analysis's fitted LocalModel and gaitlab.score.score_gait report of its dataset (deterministic:
+    the same params give the same model and report), with the score's Rerun recording at ``record``."""
     import warnings
 
     from gaitlab.model import LocalModel
@@ -371,23 +372,19 @@ def _analysis(root: Path, job_id: str, params: dict[str, Any]) -> dict[str, Any]
     table = read_table(path)
     cost = _cost(params["cost"])
     with warnings.catch_warnings():
-        warnings.simplefilter("ignore")  # the same messages are in the quality dicts returned below
+        warnings.simplefilter("ignore")  # the same messages are in the quality dicts of the analysis
         model = LocalModel(cost=cost).fit(table)
-        report: dict[str, Any] = {}
+        report = score_gait(
+            table, cost=cost, direction=params["direction"], model=model, record=record, **params.get("options", {})
+        )
+    return model, report.to_dict()
 
-        def build(out: str) -> None:
-            report.update(
-                score_gait(
-                    table,
-                    cost=cost,
-                    direction=params["direction"],
-                    model=model,
-                    record=out,
-                    **params.get("options", {}),
-                ).to_dict()
-            )
 
-        _write_recording(root, job_id, build)
+def _analysis(root: Path, job_id: str, params: dict[str, Any]) -> dict[str, Any]:
+    """gaitlab.score.score_gait on the dataset, plus the fitted model's own diagnostics. Its recording is
+    made on first request (record_analysis), not here: writing it was a fifth of the job's CPU (RESULTS.md
+    ``## Service``)."""
+    model, report = _score(root, params)
     phi = np.asarray(report["phi"])
     return {
         **report,
@@ -395,6 +392,14 @@ def _analysis(root: Path, job_id: str, params: dict[str, Any]) -> dict[str, Any]
         "cycle": {"order": int(model.cycle_.order_), "phi": phi, "shape": model.cycle_.shape(phi)},
         "model_fit": model.quality_,
     }
+
+
+def record_analysis(data_dir: str, job_id: str, params: dict[str, Any]) -> dict[str, Any]:
+    """The recording of a done analysis (gaitlab.score.score_gait's, with its model and table), written
+    once to recordings/<job id>.rrd on first request: the analysis is recomputed from its params, which
+    gives the same model and report as the job's."""
+    root = Path(data_dir)
+    return _guard(lambda: _write_recording(root, job_id, lambda path: _score(root, params, record=path)))
 
 
 def _optimization_run(root: Path, job_id: str, params: dict[str, Any]) -> dict[str, Any]:

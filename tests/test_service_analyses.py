@@ -50,8 +50,11 @@ def test_upload_analyse_result_and_recording(keyed_server, recording):
         assert low <= result["efficiency"] <= high
         assert result["efficiency"] == pytest.approx(truth, rel=0.25)  # the swimmer's noise-free efficiency
         assert result["verdict"] and np.isfinite(result["gradient_norm"])
+        recordings = keyed_server.data_dir / "recordings"
+        assert not (recordings / f"{done['id']}.rrd").exists()  # made on first request, not by the job
         rrd = c.get(done["links"]["recording"])
         assert rrd.status_code == 200 and rrd.content[:4] == b"RRF2"
+        assert c.get(done["links"]["recording"]).content == rrd.content  # written once, then served
         listed = c.get("/v1/analyses?limit=1000").json()["items"]
         assert done["id"] in {a["id"] for a in listed}
 
@@ -62,6 +65,11 @@ def test_analysis_of_a_hypothesized_cost_waits_inline(keyed_server, recording):
         r = c.post("/v1/analyses", json={"dataset_id": ds["id"], "cost": "swimmer", "direction": "x"}, headers=WAIT)
         assert r.status_code == 200 and r.json()["status"] == "done", r.text
         assert np.isfinite(r.json()["result"]["efficiency"])
+        assert c.delete(f"/v1/datasets/{ds['id']}").status_code == 204
+        # the recording is made from the dataset on first request: once it is deleted there is none, and
+        # the analysis's result stays
+        _problem(c.get(r.json()["links"]["recording"]), 404, "deleted")
+        assert c.get(f"/v1/analyses/{r.json()['id']}").json()["result"] == r.json()["result"]
 
 
 def test_bad_analysis_requests(keyed_server, recording):

@@ -25,7 +25,8 @@ from tests.test_service_jobs import GONE, with_runner
 def test_analyses_with_recordings_leave_no_rerun_stream_in_the_worker(tmp_path):
     """Each rerun recording stream left alive keeps two threads and its buffers in the worker (rerun-sdk
     keeps dropped streams in a process-wide list): after the first analysis, more analyses with their .rrd
-    must not add a thread, and the worker's resident memory must not grow with them."""
+    must not add a thread, and the worker's resident memory must not grow with them. An analysis's .rrd is
+    made on first request, in the interactive worker: that is the one watched."""
     body = parquet_bytes(simulated_frame(links=3, cycles=8, seed=2, gait="serpenoid:1,-0.5", samples_per_cycle=100))
     server = Server(tmp_path / "data", env={"GAITLAB_API_KEYS": "k" * 20}, workers=1).start()
     threads, rss = [], []
@@ -40,7 +41,7 @@ def test_analyses_with_recordings_leave_no_rerun_stream_in_the_worker(tmp_path):
                 )
                 assert r.status_code == 200 and r.json()["status"] == "done", r.text
                 assert c.get(f"/v1/analyses/{r.json()['id']}/recording").status_code == 200
-                (worker,) = server.worker_processes("job")
+                (worker,) = server.worker_processes("live")
                 threads.append(worker.num_threads())
                 rss.append(worker.memory_info().rss)
     finally:

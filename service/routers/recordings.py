@@ -36,12 +36,25 @@ def _job_file(storage: Storage, job: dict[str, Any] | None, kind: str, ident: st
 
 @router.get(
     "/analyses/{analysis_id}/recording",
-    summary="The analysis as an .rrd",
+    summary="The analysis as an .rrd (made on first request)",
     response_class=StreamingResponse,
     responses=RRD,
 )
-def analysis_recording(analysis_id: str, tenant: Tenant, storage: Store) -> StreamingResponse:
-    return _job_file(storage, storage.get_job(analysis_id, tenant, "analysis"), "analysis", analysis_id)
+async def analysis_recording(analysis_id: str, tenant: Tenant, storage: Store, runner: Runner) -> StreamingResponse:
+    job = await run_in_threadpool(storage.get_job, analysis_id, tenant, "analysis")
+    if job is not None and job["status"] == "done" and not storage.recording_path(analysis_id).is_file():
+        dataset_id = job["params"]["dataset_id"]
+        if await run_in_threadpool(storage.get_dataset, tenant, dataset_id) is None:
+            raise Problem(
+                404,
+                f"analysis {analysis_id} has no recording: it is made from its dataset on first request, "
+                f"and dataset {dataset_id} was deleted",
+                title="No recording",
+            )
+        outcome = await runner.call(tasks.record_analysis, str(storage.root), analysis_id, job["params"])
+        if "error" in outcome:
+            raise from_worker(outcome["error"])
+    return await run_in_threadpool(_job_file, storage, job, "analysis", analysis_id)
 
 
 @router.get(
