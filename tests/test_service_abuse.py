@@ -58,6 +58,13 @@ def frame():
     return simulated_frame(links=3, cycles=20, seed=5, gait="serpenoid:1,-0.5")
 
 
+@pytest.fixture(scope="module")
+def slow_frame():
+    """A recording whose measured-cost analysis takes seconds of CPU (9 links, 40 cycles: about 2.7 s of CPU with the
+    options of `_slow_analysis`), so a test can kill its worker mid-job, twice."""
+    return simulated_frame(links=9, cycles=40, seed=5, gait="serpenoid:0.6,-1")
+
+
 def problem(response: httpx.Response, status: int, *words: str) -> dict:
     assert response.status_code == status, response.text
     assert response.headers["content-type"].startswith(PROBLEM), response.headers
@@ -323,10 +330,10 @@ def two_job_workers(tmp_path_factory):
     server.stop()
 
 
-def test_a_dying_job_worker_affects_only_its_own_job(two_job_workers, frame):
+def test_a_dying_job_worker_affects_only_its_own_job(two_job_workers, slow_frame):
     server = two_job_workers
     with server.client() as c:
-        ds = c.post("/v1/datasets", content=parquet_bytes(frame), headers=PARQUET).json()["id"]
+        ds = c.post("/v1/datasets", content=parquet_bytes(slow_frame), headers=PARQUET).json()["id"]
         first, second = _slow_analysis(c, ds), _slow_analysis(c, ds)
         wait_for(lambda: all(c.get(f"/v1/analyses/{j}").json()["status"] == "running" for j in (first, second)))
         victim = server.worker_processes("job")[0]
@@ -342,9 +349,9 @@ def test_a_dying_job_worker_affects_only_its_own_job(two_job_workers, frame):
         assert "died" in retried["notes"][0]
 
 
-def test_a_job_whose_worker_dies_twice_fails_with_the_reason(abuse, frame):
+def test_a_job_whose_worker_dies_twice_fails_with_the_reason(abuse, slow_frame):
     with abuse.client() as c:
-        ds = c.post("/v1/datasets", content=parquet_bytes(frame), headers=PARQUET).json()["id"]
+        ds = c.post("/v1/datasets", content=parquet_bytes(slow_frame), headers=PARQUET).json()["id"]
         doomed = _slow_analysis(c, ds)
         for attempt in (1, 2):  # the abuse server has one job worker: the one running it
             wait_for(lambda n=attempt: c.get(f"/v1/analyses/{doomed}").json()["attempts"] == n)
@@ -363,9 +370,9 @@ def test_a_job_whose_worker_dies_twice_fails_with_the_reason(abuse, frame):
         )  # the replacement works
 
 
-def test_interactive_requests_never_wait_behind_analyses(abuse, frame):
+def test_interactive_requests_never_wait_behind_analyses(abuse, frame, slow_frame):
     with abuse.client() as c:
-        ds = c.post("/v1/datasets", content=parquet_bytes(frame), headers=PARQUET).json()["id"]
+        ds = c.post("/v1/datasets", content=parquet_bytes(slow_frame), headers=PARQUET).json()["id"]
         job = _slow_analysis(c, ds)  # the only job worker is busy with it
         wait_for(lambda: c.get(f"/v1/analyses/{job}").json()["status"] == "running")
         start = time.monotonic()
