@@ -53,10 +53,11 @@ from scipy.signal import savgol_filter
 
 from gaitlab.constants import TWO_PI
 from gaitlab.errors import InputError
+from gaitlab.table import default_window
 
 LAG_Z = 3.0  # a fitted lag is used when it exceeds this many standard errors
 LAG_POLYORDER = 3  # the smoother S: the table's default derivative filter (gaitlab.table.default_window)
-LAG_WINDOW = 9
+LAG_WINDOW = default_window(LAG_POLYORDER)
 
 
 def check_lag(lag: Any) -> float | str | None:

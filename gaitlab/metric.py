@@ -256,7 +256,7 @@ class SeparateRidgeMetricRegression(MetricRegression):
             m_part = base.predict_target(phase, r, r_dot)
             dm = _DMRegression(
                 diagnostics=self.diagnostics,
-                ridge=None if self.ridge is None else self.ridge,
+                ridge=self.ridge,
                 smoothing_order=None if self.diagnostics else self.smoothing_order,
                 exact_replicates=self.exact_replicates,
             ).fit_target(phase, r, r_dot, power - m_part, cycle, groups, units)
