@@ -59,9 +59,9 @@ class TrialReport:
     the measured efficiency and its standard error, the gradient's norm (and its shape-space field's), the
     step rule's own entries ``rule`` ("radius"; the trust rule adds "trust", its verdict, and "direction"),
     and the step: its length, alpha, Z (eq. 22). ``measured_cost`` says where the measured efficiency came
-    from, ``power_exponent`` is the cost's k (None under a hypothesis without one), ``negative_work`` how
-    the cost counts negative power (gaitlab.power.describe_negative_work). The loop's verdict:
-    the rule's ``proposal``, the ``best`` gait so far (gaitlab.loop.BestGait.to_dict), whether the loop has
+    from, ``power_exponent`` is the cost's k as ``PowerExponent.to_dict()`` (value, interval, fitted; None under
+    a hypothesis without one), ``negative_work`` how the cost counts negative power
+    (gaitlab.power.describe_negative_work). The loop's verdict: the rule's ``proposal``, the ``best`` gait so far (gaitlab.loop.BestGait.to_dict), whether the loop has
     ``converged``, the ``action`` ("step" to the proposal or "hold" the best gait) and the model's
     prediction at the gait commanded next (``predicted_next``)."""
 
@@ -75,7 +75,7 @@ class TrialReport:
     gradient_norm: float
     field_norm: float
     measured_cost: str
-    power_exponent: float | None
+    power_exponent: dict | None
     negative_work: str
     rule: dict
     step: float

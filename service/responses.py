@@ -465,7 +465,7 @@ its verdict ``trust`` and the ``direction`` it took)."""
 
 TRIAL_REPORT_TYPES = {
     "params": Numbers,
-    "power_exponent": PowerExponentPublic | None,  # the cost's exponent dict (annotated float in the library)
+    "power_exponent": PowerExponentPublic | None,
     "proposal": Numbers,
     "best": BestGaitPublic,
     "body_lag": LagPublic | None,
