@@ -102,6 +102,15 @@ class BinnedFit:
         """Fourier-interpolated coefficients at phi: (..., p, q)."""
         return np.tensordot(fourier_design(phi, self.smoothing_order), self.fourier, axes=1)  # BLAS, not einsum
 
+    def predict(self, phi: np.ndarray, X: np.ndarray) -> np.ndarray:
+        """Design rows X (..., p) times the coefficients at their phases phi (...,): (..., q), without the
+        coefficients at every phase: sum_f design_f(phi) (X @ fourier_f), one BLAS product of X with all
+        Fourier terms' coefficients."""
+        F, p, q = self.fourier.shape
+        design = fourier_design(phi, self.smoothing_order).reshape(-1, F)
+        terms = (X.reshape(-1, p) @ self.fourier.transpose(1, 0, 2).reshape(p, F * q)).reshape(-1, F, q)
+        return np.einsum("nf,nfq->nq", design, terms).reshape(X.shape[:-1] + (q,))
+
 
 def check_samples(name: str, x: np.ndarray, n: int, cols: int | None = None) -> np.ndarray:
     """x as a float (n, cols) matrix of finite values, else ValueError naming `name` and the bad rows."""
@@ -499,35 +508,41 @@ def _unit_statistics(
 ) -> UnitStatistics:
     """UnitStatistics of a fit from its (pair) design X, targets Y and pair units; one bin at a time (memory
     stays at one bin's pairs x p x q). correction (M, p, q): per sample, the noise correction (G - G_hat) beta
-    of an errors-in-variables fit (zero for least squares), shared by the units by their sample counts."""
+    of an errors-in-variables fit (zero for least squares), shared by the units by their sample counts.
+    A unit's score is the sum of its pairs' rows (sorted by unit, np.add.reduceat); the bins' influences
+    go through the Fourier smoother in one product at the end."""
     p, q = X.shape[1], Y.shape[1]
-    resid = Y - np.einsum("np,npq->nq", X, beta[m_idx], optimize=True)
     ridge = pen.per_sample.copy()
     ridge[0] = 0.0
-    influence = np.zeros((U, smoother.shape[0], p, q))
+    per_bin = np.zeros((M, U, p, q))  # each bin's influence of each unit on its standardized coefficients
     grams = np.zeros((M, U, p, p)) if exact else None
     moments = np.zeros((M, U, p, q)) if exact else None
     counts = np.zeros((M, U))
-    order = np.argsort(m_idx, kind="stable")
+    order = np.lexsort((unit, m_idx))  # by bin, then by unit within a bin
     bounds = np.searchsorted(m_idx[order], np.arange(M + 1))
     for m in range(M):
         rows = order[bounds[m] : bounds[m + 1]]
-        onehot = np.zeros((U, rows.size))
-        onehot[unit[rows], np.arange(rows.size)] = 1.0
-        counts[m] = onehot.sum(1)
-        Xs = X[rows] / scale[m]
+        u_rows = unit[rows]
+        counts[m] = np.bincount(u_rows, minlength=U)
+        Xm = X[rows]
+        Xs = Xm / scale[m]
         H_inv_m = H_inv[m] if H_inv is not None else np.linalg.inv(H[m])
-        e = _leave_one_out_residuals(Xs, resid[rows], unit[rows], H_inv_m)
-        score = (onehot @ (Xs[:, :, None] * e[:, None, :]).reshape(rows.size, p * q)).reshape(U, p, q)
+        e = _leave_one_out_residuals(Xs, Y[rows] - Xm @ beta[m], u_rows, H_inv_m)
+        present = np.flatnonzero(counts[m])
+        starts = np.searchsorted(u_rows, present)
+        score = np.zeros((U, p * q))
+        score[present] = np.add.reduceat((Xs[:, :, None] * e[:, None, :]).reshape(rows.size, p * q), starts)
+        score = score.reshape(U, p, q)
         score += counts[m][:, None, None] * (correction[m] / scale[m][:, None])[None]
         score -= (ridge[:, None] * beta_s[m])[None] * counts[m][:, None, None]
         infl = (H_inv_m @ score.transpose(1, 0, 2).reshape(p, U * q)).reshape(p, U, q).transpose(1, 0, 2)
-        influence += smoother[:, m][None, :, None, None] * (infl / scale[m][None, :, None])[:, None]
+        per_bin[m] = infl / scale[m][None, :, None]
         if grams is not None and moments is not None:  # exact replicates
-            for u in np.flatnonzero(counts[m]):
-                xu = X[rows[unit[rows] == u]]
+            for u in present:
+                xu = X[rows[u_rows == u]]
                 grams[m, u] = xu.T @ xu
-                moments[m, u] = xu.T @ Y[rows[unit[rows] == u]]
+                moments[m, u] = xu.T @ Y[rows[u_rows == u]]
+    influence = np.moveaxis((smoother @ per_bin.reshape(M, -1)).reshape((-1, U, p, q)), 1, 0)
     fourier = (smoother @ beta.reshape(M, p * q)).reshape(-1, p, q)
     return UnitStatistics(
         n_units=U,
@@ -892,4 +907,4 @@ class ConnectionRegression(PhaseBinnedRegression):
     def predict(self, phase: np.ndarray, r: np.ndarray, r_dot: np.ndarray) -> np.ndarray:
         """Body velocity (..., 3) from eq. 12 expanded at each sample's own phase (footnote 3)."""
         phase, r, r_dot = prediction_inputs(phase, r, r_dot, self.dim_)
-        return np.einsum("...p,...pq->...q", self._design_at(phase, r, r_dot), self.fit_.at(phase))
+        return self.fit_.predict(phase, self._design_at(phase, r, r_dot))

@@ -25,6 +25,7 @@ from gaitlab.fourier import (
     fold_labels,
     fourier_derivative_design,
     fourier_design,
+    fourier_designs_by_recurrence,
     inv_ridged,
     smallest_adequate,
 )
@@ -201,8 +202,7 @@ class LimitCycle:
         phi = np.mod(phase, TWO_PI)
         folds = fold_labels(groups, 5)
         n_folds = int(folds.max()) + 1
-        X = fourier_design(phi, max_order)
-        D = fourier_derivative_design(phi, max_order)
+        X, D = fourier_designs_by_recurrence(phi, max_order)
         d = r.shape[1]
         w = use.astype(float)
         G, Br, RR, counts = fold_grams(X, r, folds, n_folds, None)

@@ -59,13 +59,31 @@ def _row_adjoint(w: NDArray, h: NDArray) -> NDArray:
     return np.stack([w0 * c + w1 * s, w1 * c - w0 * s, w0 * h[..., 1] - w1 * h[..., 0] + w[..., 2]], axis=-1)
 
 
+RIGHT_JACOBIAN_TAIL = 1e-17  # bound on the dropped terms of _row_right_jacobian's series, relative to |u|
+
+
+def right_jacobian_terms(xi: NDArray, terms: int = 16, tail: float = RIGHT_JACOBIAN_TAIL) -> int:
+    """How many terms of the series sum_n (-ad_xi)^n / (n + 1)! leave a remainder below ``tail`` |u| (at most
+    ``terms``): on rows, |u (-ad_xi)^n|_inf <= |u|_inf c^n with c = max(|w|, |v_x| + |v_y|) over all xi, so
+    the terms after N sum to at most c^(N+1) / (N+2)! / (1 - c / (N+3)) |u|_inf. A sampled cycle's segments
+    have c of a few hundredths, and 8 terms leave less than 1e-18 (the full 16 are summed for c >= 1)."""
+    c = float(np.max(np.maximum(np.abs(xi[..., 2]), np.abs(xi[..., 0]) + np.abs(xi[..., 1])), initial=0.0))
+    bound = 1.0
+    for n in range(1, terms + 1):  # bound = c^n / (n + 1)!, the size of term n
+        bound *= c / (n + 1)
+        if c < n + 3 and bound * c / (n + 2) / (1.0 - c / (n + 3)) <= tail:
+            return n
+    return terms
+
+
 def _row_right_jacobian(u: NDArray, xi: NDArray, terms: int = 16) -> NDArray:
     """Rows u^T J_r(xi) (..., 3): se2.right_jacobian's series sum_n (-ad_xi)^n / (n + 1)! (the same terms),
-    applied to the rows term by term instead of summing 3 x 3 matrices."""
+    applied to the rows term by term instead of summing 3 x 3 matrices, up to the terms that can still
+    change the result by more than RIGHT_JACOBIAN_TAIL of |u| (``right_jacobian_terms``)."""
     vx, vy, w = xi[..., 0], xi[..., 1], xi[..., 2]
     term = np.broadcast_to(u, np.broadcast_shapes(u.shape, xi.shape))
     total = np.array(term)
-    for n in range(1, terms + 1):
+    for n in range(1, right_jacobian_terms(xi, terms) + 1):
         t0, t1 = term[..., 0], term[..., 1]
         term = np.stack([-t1 * w, t0 * w, t1 * vx - t0 * vy], axis=-1) / (n + 1)  # term (-ad_xi) / (n + 1)
         total += term
@@ -488,8 +506,9 @@ def cycle_gradient(
     dgam_drmid = dg_drmid * scale - slope * ds_drmid
     dgam_ddr = dg_ddr * scale - slope * ds_ddr
     half, step = 0.5 * dgam_drmid, dgam_ddr
-    grad = np.zeros(half.shape[:-2] + shapes.shape[-2:])
-    grad[..., :-1, :] += half - step
+    grad = np.empty(half.shape[:-2] + shapes.shape[-2:])
+    np.subtract(half, step, out=grad[..., :-1, :])
+    grad[..., -1, :] = 0.0
     grad[..., 1:, :] += half + step
     return gamma, g_net, cost, grad
 

@@ -24,6 +24,7 @@ from gaitlab.constants import DIRECTIONS, TWO_PI
 from gaitlab.cycle import LimitCycle
 from gaitlab.errors import InputError
 from gaitlab.exponent import PowerExponent, check_exponent
+from gaitlab.fourier import fourier_design
 from gaitlab.lag import LagEstimate, check_lag, delag
 from gaitlab.metric import (
     CostModel,
@@ -181,9 +182,15 @@ class LocalModel:
 
         self.phaser_ = copy.deepcopy(self.phaser) if self.phaser is not None else Phaser()
         trials = [tr for t in tables for tr in t.trials()]
-        self.phaser_.fit([tr.shapes() for tr in trials], [tr.times() for tr in trials])
+        # the training phases from the fit itself (Phaser.fit_transform: each trial's analytic signal once)
+        trial_phases = iter(
+            np.split(
+                self.phaser_.fit_transform([tr.shapes() for tr in trials], [tr.times() for tr in trials]),
+                np.cumsum([tr.n_rows for tr in trials])[:-1],
+            )
+        )
         known = _known_shape_noise(self.shape_noise)
-        phases = [self.phaser_.transform(t) for t in tables]
+        phases = [_rows_of_trials(t, trial_phases) for t in tables]
         r = np.concatenate([t.shapes() for t in tables])
         r_dot = np.concatenate([t.shape_velocities() for t in tables])
         xi = np.concatenate([t.body_velocities() for t in tables])
@@ -249,6 +256,7 @@ class LocalModel:
         if con.conditioning_ is None:  # fitted without diagnostics: no held-out R^2 or conditioning to report
             raise InputError("LocalModel: the connection regression must be fitted with diagnostics=True")
         pred = con.predict(phase, r, r_dot)
+        template = fourier_design(phase, con.smoothing_order_) @ con.fit_.fourier[:, 0, :]  # C(phi) alone (eq. 17)
         warnings = list(getattr(self.phaser_, "warnings_", []))
         if self.tracking_noise_ is not None and self.tracking_noise_.detected and self.shape_noise_ is None:
             warnings.append(
@@ -277,7 +285,7 @@ class LocalModel:
                     zip(COMPONENTS, np.sqrt(np.mean(con.residuals_**2, axis=0)).tolist(), strict=True)
                 ),
             },
-            "r2_insample": {"data_driven": _r2(pred, xi), "template": _r2(con.coefficients(phase).C, xi)},
+            "r2_insample": {"data_driven": _r2(pred, xi), "template": _r2(template, xi)},
             "r2_heldout": {
                 "data_driven": dict(zip(COMPONENTS, con.fit_.heldout_r2.tolist(), strict=True)),
                 "template": dict(zip(COMPONENTS, con.fit_.heldout_r2_mean.tolist(), strict=True)),
@@ -428,6 +436,16 @@ class ReplicateModel:
 
     def covariance(self, phi: np.ndarray) -> np.ndarray:
         return self.cycle_.covariance(phi)
+
+
+def _rows_of_trials(table: TrajectoryTable, per_trial: Any) -> np.ndarray:
+    """Per row of ``table``, the values of its trials taken in trial-id order from the iterator ``per_trial``
+    (one array per trial, rows in table order: how ``table.trials()`` splits it)."""
+    labels = table.trial_labels()
+    out = np.empty(table.n_rows)
+    for k in np.unique(labels):
+        out[labels == k] = next(per_trial)
+    return out
 
 
 def _known_shape_noise(setting: Any) -> np.ndarray | None:

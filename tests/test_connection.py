@@ -114,6 +114,17 @@ def test_predict_broadcasts_over_leading_axes():
         model.predict(t[:7], r[:400].reshape(2, 200, 2), r_dot[:400].reshape(2, 200, 2))
 
 
+def test_binned_fit_predict_is_the_design_times_the_coefficients_at_each_phase():
+    """BinnedFit.predict (design rows times every Fourier term's coefficients, then the series) equals the
+    coefficients interpolated at each phase (``at``) applied to the rows, on any leading axes."""
+    t, r, r_dot, xi, cyc, *_ = synthetic(2, 10)
+    fit = ConnectionRegression().fit(t, r, r_dot, xi, cyc).fit_
+    X = np.random.default_rng(2).standard_normal((2, 150, fit.fourier.shape[1]))
+    phase = t[:300].reshape(2, 150)
+    direct = np.einsum("...p,...pq->...q", X, fit.at(phase))
+    np.testing.assert_allclose(fit.predict(phase, X), direct, rtol=1e-12, atol=1e-12 * np.abs(direct).max())
+
+
 def test_diagnostics_shapes_and_sizes():
     t, r, r_dot, xi, cyc, *_ = synthetic(2, 12)
     model = ConnectionRegression(phase_bins=16, smoothing_order=3).fit(t, r, r_dot, xi, cyc)

@@ -220,3 +220,26 @@ def test_replicate_fields_refuse_models_of_different_cycles(replicated):
     assert not eff.ReplicateFields.stackable([reps[0], other])
     with pytest.raises(InputError, match="replicates of one fitted model"):
         eff.ReplicateFields([reps[0], other])
+
+
+@pytest.mark.parametrize("size", [0.0, 1e-3, 0.05, 0.3, 1.5])
+def test_row_right_jacobian_truncated_series_equals_the_full_series(size):
+    """The rows u^T J_r(xi) summed only up to the terms that can matter (``right_jacobian_terms``) equal
+    u^T of se2.right_jacobian's full 16-term series (independent: 3 x 3 matrices by Horner's rule) to
+    1e-15 of |u|, and the truncation's own bound holds against the explicit tail."""
+    from gaitlab import se2
+
+    rng = np.random.default_rng(4)
+    xi = size * rng.uniform(-1, 1, (50, 3))
+    u = rng.standard_normal((50, 3))
+    full = np.einsum("ni,nij->nj", u, se2.right_jacobian(xi))
+    fast = eff._row_right_jacobian(u, xi)
+    assert np.max(np.abs(fast - full)) <= 1e-15 * np.max(np.abs(u))
+    n = eff.right_jacobian_terms(xi)
+    assert 1 <= n <= 16
+    if size <= 0.05:
+        assert n <= 9  # a sampled cycle's segments need about half the series
+    tail = np.einsum("ni,nij->nj", u, se2.right_jacobian(xi)) - np.einsum(
+        "ni,nij->nj", u, se2.right_jacobian(xi, terms=n)
+    )
+    assert np.max(np.abs(tail)) <= max(eff.RIGHT_JACOBIAN_TAIL, 1e-16) * np.max(np.abs(u)) * 4

@@ -198,3 +198,12 @@ def test_bad_settings_are_input_errors_naming_the_setting(trials):
     quiet = ConnectionRegression(diagnostics=False, ridge=1e-3, smoothing_order=3)
     with pytest.raises(InputError, match="connection regression must be fitted with diagnostics=True"):
         LocalModel(cost="swimmer", connection=quiet).fit(trials[0])  # was a TypeError on conditioning_ None
+
+
+def test_fitted_phase_is_the_phasers_transform_of_each_table(trials):
+    """The fit takes its training phases from the Phaser's own fit (fit_transform, each trial's analytic signal
+    once); they are the fitted Phaser's transform of each table, trials in place, on a two-trial table."""
+    two = validate(simulate(THREE, accuracy_gait(3), 12, seed=5, trials=2))
+    model = LocalModel(cost="identity").fit([two, trials[0]])
+    again = np.concatenate([model.phaser_.transform(two), model.phaser_.transform(trials[0])])
+    np.testing.assert_allclose(model.phase_, again, rtol=1e-14, atol=1e-12)
