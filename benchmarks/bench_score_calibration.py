@@ -233,6 +233,37 @@ SPEED_STAGES = (  # score_gait's stages timed by the probe: this code's names an
     "_cost_check",
 )
 SPEED_TARGETS = {"measured": 0.4, "swimmer": 0.15}
+SPEED_FIT_STAGES = (  # LocalModel.fit's stages timed by the probe: (module, class, method), inclusive
+    ("gaitlab.phase", "Phaser", "fit"),
+    ("gaitlab.phase", "Phaser", "transform"),
+    ("gaitlab.cycle", "LimitCycle", "fit"),
+    ("gaitlab.connection", "ConnectionRegression", "fit"),
+    ("gaitlab.model", "LocalModel", "_quality"),
+)
+
+
+def _fit_stage_clock(spent: dict) -> list:
+    """Wrap the SPEED_FIT_STAGES methods so that each call adds its CPU seconds to ``spent`` under
+    'Class.method'; returns the undo list."""
+    import functools
+    import importlib
+
+    undo = []
+    for module, cls, name in SPEED_FIT_STAGES:
+        owner = getattr(importlib.import_module(module), cls)
+        original = owner.__dict__[name]
+
+        @functools.wraps(original)
+        def timed(*args, _f=original, _name=f"{cls}.{name}", **kwargs):
+            start = time.process_time()
+            try:
+                return _f(*args, **kwargs)
+            finally:
+                spent[_name] = spent.get(_name, 0.0) + time.process_time() - start
+
+        setattr(owner, name, timed)
+        undo.append((owner, name, original))
+    return undo
 
 
 def _stage_clock(modules: Sequence) -> tuple[dict, list]:
@@ -261,7 +292,7 @@ def _stage_clock(modules: Sequence) -> tuple[dict, list]:
     return spent, undo
 
 
-def speed_probe(stages: bool = False) -> dict:
+def speed_probe(stages: bool = False, costs: Sequence[str] = ("measured", "swimmer")) -> dict:
     """One LocalModel.fit and score_gait per cost at their defaults on a 9-link, 30-cycle recording
     (serpenoid:0.6,-1, 200 samples per cycle, seed 1): CPU seconds (time.process_time, one BLAS thread), the
     verdict and headline numbers; with ``stages``, one more score per cost with its stages' CPU seconds
@@ -277,7 +308,7 @@ def speed_probe(stages: bool = False) -> dict:
     out: dict = {}
     with threadpool_limits(1), warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        for cost in ("measured", "swimmer"):
+        for cost in costs:
             t0 = time.process_time()
             model = LocalModel(cost=cost).fit(table)
             t1 = time.process_time()
@@ -288,6 +319,14 @@ def speed_probe(stages: bool = False) -> dict:
             row["model_efficiency_ci"] = list(report["model_efficiency_ci"])
             row["headroom_ci"] = list(report["headroom_ci"])
             if stages:
+                fit_spent: dict = {}
+                fit_undo = _fit_stage_clock(fit_spent)
+                start = time.process_time()
+                LocalModel(cost=cost).fit(table)
+                row["fit_stages_total"] = time.process_time() - start
+                row["fit_stages"] = fit_spent
+                for owner, name, original in fit_undo:
+                    setattr(owner, name, original)
                 spent, undo = _stage_clock([gaitlab.score, gaitlab.efficiency])
                 start = time.process_time()
                 gaitlab.score.score_gait(table, cost, model=model)
@@ -299,19 +338,20 @@ def speed_probe(stages: bool = False) -> dict:
     return out
 
 
-def _probe(root: Path, stages: bool) -> dict:
+def _probe(root: Path, stages: bool, costs: Sequence[str]) -> dict:
     """``speed_probe`` in a child process on the gaitlab of checkout ``root`` (PYTHONPATH first)."""
     import os
     import subprocess
     import sys
 
     env = dict(os.environ, PYTHONPATH=str(root))
-    args = [sys.executable, str(Path(__file__).resolve()), "--speed-probe"] + (["--stages"] if stages else [])
+    args = [sys.executable, str(Path(__file__).resolve()), "--speed-probe", "--costs", ",".join(costs)]
+    args += ["--stages"] if stages else []
     done = subprocess.run(args, env=env, cwd=root, capture_output=True, text=True, check=True)
     return json.loads(done.stdout.strip().splitlines()[-1])
 
 
-def speed(repeats: int = 3, baseline: Path | None = None) -> list[str]:
+def speed(repeats: int = 3, baseline: Path | None = None, costs: Sequence[str] = ("measured", "swimmer")) -> list[str]:
     """CPU of LocalModel.fit and score_gait (``speed_probe``) on this checkout and, with ``baseline`` (an
     earlier checkout's root), on its code in the same run: child processes alternate between the two, so
     both see the same load; medians over ``repeats``; then one more score per cost and code for the stages'
@@ -321,8 +361,8 @@ def speed(repeats: int = 3, baseline: Path | None = None) -> list[str]:
     runs: dict = {label: [] for label in codes}
     for _ in range(repeats):
         for label, root in codes.items():
-            runs[label].append(_probe(root, stages=False))
-    profiles = {label: _probe(root, stages=True) for label, root in codes.items()}
+            runs[label].append(_probe(root, stages=False, costs=costs))
+    profiles = {label: _probe(root, stages=True, costs=costs) for label, root in codes.items()}
     lines = [
         f"## {SPEED_HEADING}",
         "",
@@ -336,7 +376,7 @@ def speed(repeats: int = 3, baseline: Path | None = None) -> list[str]:
         "| cost | code | LocalModel.fit CPU s | score_gait CPU s | fit + score CPU s | target s | verdict |",
         "|---|---|---|---|---|---|---|",
     ]
-    for cost in ("measured", "swimmer"):
+    for cost in costs:
         for label in codes:
             fit = [r[cost]["fit"] for r in runs[label]]
             score = [r[cost]["score"] for r in runs[label]]
@@ -359,18 +399,37 @@ def speed(repeats: int = 3, baseline: Path | None = None) -> list[str]:
         "| cost | code | score | " + " | ".join(f"`{name}`" for name in stages) + " |",
         "|---|---|---|" + "---|" * len(stages),
     ]
-    for cost in ("measured", "swimmer"):
+    for cost in costs:
         for label in codes:
             row = profiles[label][cost]
             cells = [f"{row['stages'][name]:.3f}" if name in row["stages"] else "-" for name in stages]
             lines.append(f"| {cost} | {label} | {row['stages_total']:.3f} | " + " | ".join(cells) + " |")
+    fit_stages = [f"{cls}.{name}" for _, cls, name in SPEED_FIT_STAGES]
+    lines += [
+        "",
+        "CPU seconds of LocalModel.fit's stages in one more fit per cost and code (time.process_time around each "
+        "call, summed; `Phaser.transform` is the phase of the recording after the Phaser's fit, "
+        "`LocalModel._quality` the fit's diagnostics):",
+        "",
+        "| cost | code | fit | " + " | ".join(f"`{name}`" for name in fit_stages) + " | rest |",
+        "|---|---|---|" + "---|" * (len(fit_stages) + 1),
+    ]
+    for cost in costs:
+        for label in codes:
+            row = profiles[label][cost]
+            cells = [row["fit_stages"].get(name, 0.0) for name in fit_stages]
+            lines.append(
+                f"| {cost} | {label} | {row['fit_stages_total']:.3f} | "
+                + " | ".join(f"{v:.3f}" for v in cells)
+                + f" | {row['fit_stages_total'] - sum(cells):.3f} |"
+            )
     if baseline is not None:
         keys = ("model_efficiency", "model_efficiency_ci", "p_value", "headroom", "headroom_ci")
         worst = {
             key: max(
                 float(np.max(np.abs(np.subtract(runs["this code"][0][c][key], runs["before"][0][c][key]))))
                 / max(float(np.max(np.abs(runs["before"][0][c][key]))), 1e-300)
-                for c in ("measured", "swimmer")
+                for c in costs
             )
             for key in keys
         }
@@ -402,6 +461,8 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--write", action="store_true", help="write the section to RESULTS.md")
     parser.add_argument("--speed", action="store_true", help="only the CPU of fit + score (## Score speed)")
     parser.add_argument("--baseline", type=Path, help="--speed: an earlier checkout's root, measured alongside")
+    parser.add_argument("--repeats", type=int, default=3, help="--speed: child processes per code")
+    parser.add_argument("--speed-costs", default="measured,swimmer", help="--speed: the costs measured")
     parser.add_argument("--speed-probe", action="store_true", help=argparse.SUPPRESS)  # a child of --speed
     parser.add_argument("--stages", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument(
@@ -409,10 +470,11 @@ def main(argv: list[str] | None = None) -> None:
     )
     args = parser.parse_args(argv)
     if args.speed_probe:
-        print(json.dumps(speed_probe(args.stages)))
+        print(json.dumps(speed_probe(args.stages, args.costs.split(","))))
         return
     if args.speed:
-        lines = speed(baseline=args.baseline) + [line for note in args.note for line in ("", note)]
+        costs = args.speed_costs.split(",")
+        lines = speed(args.repeats, args.baseline, costs) + [line for note in args.note for line in ("", note)]
         publish(SPEED_HEADING, lines, args.write)
         return
     if args.dispersion:

@@ -398,7 +398,11 @@ def fit_binned_regression(
         if exact_replicates and correction is not None:
             raise InputError(f"{label}: exact replicates are for least-squares fits, not noise-corrected ones")
         # a unit's share of the noise correction (G - G_hat) beta: its share of the bin's samples
-        corrected = np.einsum("mpr,mrq->mpq", (Gt - GZ.sum(1)), beta) / nt[:, None, None]
+        corrected = (
+            np.einsum("mpr,mrq->mpq", (Gt - GZ.sum(1)), beta) / nt[:, None, None]
+            if correction is not None
+            else np.zeros_like(beta)
+        )
         stats = _unit_statistics(
             units[n_idx],
             int(units.max()) + 1,
@@ -600,9 +604,15 @@ def bin_precision(delta: np.ndarray, m_idx: np.ndarray, M: int) -> np.ndarray:
     (sample, bin) pairs: the metric of the radial companions (floored at 1e-9 of its mean trace)."""
     d = delta.shape[1]
     counts = np.bincount(m_idx, minlength=M).astype(float)
-    outer = (delta[:, :, None] * delta[:, None, :]).reshape(-1, d * d)
-    S = np.stack([np.bincount(m_idx, outer[:, k], minlength=M) for k in range(d * d)], -1, dtype=float).reshape(M, d, d)
-    S /= np.maximum(counts, 1.0)[:, None, None]
+    order = np.argsort(m_idx, kind="stable")
+    present = np.flatnonzero(counts)
+    S = np.zeros((M, d * d))
+    sorted_delta = delta[order]
+    S[present] = np.add.reduceat(
+        (sorted_delta[:, :, None] * sorted_delta[:, None, :]).reshape(-1, d * d),
+        np.searchsorted(m_idx[order], present),
+    )  # each bin's sum of delta delta^T
+    S = S.reshape(M, d, d) / np.maximum(counts, 1.0)[:, None, None]
     S += 1e-9 * max(float(np.trace(S, axis1=1, axis2=2).mean()) / d, 1e-300) * np.eye(d)
     return np.linalg.inv(S)
 

@@ -26,7 +26,7 @@ from gaitlab.fourier import (
     fourier_derivative_design,
     fourier_design,
     fourier_designs_by_recurrence,
-    inv_ridged,
+    leading_blocks,
     smallest_adequate,
 )
 from gaitlab.phase import cycle_groups
@@ -198,46 +198,52 @@ class LimitCycle:
 
     def _select(self, phase, r, y, use, groups, max_order):
         """Order by cross-validation over blocks of cycles of the matched-filter estimate, scored on held-out
-        r and dr/dphi (samples `use` only), each normalized by its variance (i.i.d. variances inside the CV)."""
+        r and dr/dphi (samples `use` only), each normalized by its variance (i.i.d. variances inside the CV).
+
+        Every order and fold at once: order k's normal equations are the leading 2k+1 block of the largest
+        order's, solved as that block padded with the identity (``leading_blocks``), and the derivative
+        design's Gram matrices are the weighted design's, permuted and scaled by the harmonic numbers."""
         phi = np.mod(phase, TWO_PI)
         folds = fold_labels(groups, 5)
         n_folds = int(folds.max()) + 1
-        X, D = fourier_designs_by_recurrence(phi, max_order)
+        X = fourier_designs_by_recurrence(phi, max_order)[0]
         d = r.shape[1]
-        w = use.astype(float)
-        G, Br, RR, counts = fold_grams(X, r, folds, n_folds, None)
-        Gw, By, YY, counts_y = fold_grams(X, y, folds, n_folds, w)
-        GD, BD, _, _ = fold_grams(D, y, folds, n_folds, w)  # held-out dr/dphi error: D^T D, D^T y
+        if use.all():  # one pass: the rate's weights are all 1, so its Gram matrices are the shapes'
+            G, B, YY2, counts = fold_grams(X, np.concatenate([r, y], axis=1), folds, n_folds, None)
+            Br, By, RR, YY, Gw, counts_y = B[..., :d], B[..., d:], YY2[:, :d], YY2[:, d:], G, counts
+        else:
+            G, Br, RR, counts = fold_grams(X, r, folds, n_folds, None)
+            Gw, By, YY, counts_y = fold_grams(X, y, folds, n_folds, use.astype(float))
+        # d/dphi of column 2n-1 (cos) is -n x column 2n (sin), of column 2n n x column 2n-1; the constant's is 0
+        P = 2 * max_order + 1
+        harmonic = np.arange(1, max_order + 1, dtype=float)
+        source, factor = np.zeros(P, dtype=int), np.zeros(P)
+        source[1::2], factor[1::2] = np.arange(2, P, 2), -harmonic
+        source[2::2], factor[2::2] = np.arange(1, P, 2), harmonic
+        GD = factor[:, None] * factor[None, :] * Gw[:, source][:, :, source]  # held-out dr/dphi error: D^T D
+        BD = factor[:, None] * By[:, source]  # D^T y
         scale_r = np.maximum(r.var(axis=0), 1e-300)
         scale_y = np.maximum(y[use].var(axis=0), 1e-300)
-        Gt, Gwt, Brt, Byt, RRt, YYt = G.sum(0), Gw.sum(0), Br.sum(0), By.sum(0), RR.sum(0), YY.sum(0)
         errors = np.full((max_order + 1, n_folds), np.nan)
-        ntr = (counts.sum() - counts)[:, None]
-        ntr_y = (counts_y.sum() - counts_y)[:, None]
-        for k in range(1, max_order + 1):  # each order: all folds at once
-            p = 2 * k + 1
-            gi, giw = inv_ridged((Gt - G)[:, :p, :p]), inv_ridged((Gwt - Gw)[:, :p, :p])
-            b0, bw = (Brt - Br)[:, :p], (Byt - By)[:, :p]
-            t0 = gi @ b0
-            om = giw @ bw
-            s0 = (RRt - RR - np.einsum("fpm,fpm->fm", t0, b0)) / np.maximum(ntr - p, 1)
-            sw = (YYt - YY - np.einsum("fpm,fpm->fm", om, bw)) / np.maximum(ntr_y - p, 1)
-            var0 = np.diagonal(gi, axis1=1, axis2=2)[:, :, None] * s0[:, None, :]
-            varw = np.diagonal(giw, axis1=1, axis2=2)[:, :, None] * sw[:, None, :]
-            theta, _ = self._combine(t0, om, var0, varw)
-            sse_r = (
-                RR
-                - 2 * np.einsum("fpm,fpm->fm", theta, Br[:, :p])
-                + np.einsum("fpm,fpq,fqm->fm", theta, G[:, :p, :p], theta)
-            )
-            sse_y = (
-                YY
-                - 2 * np.einsum("fpm,fpm->fm", theta, BD[:, :p])
-                + np.einsum("fpm,fpq,fqm->fm", theta, GD[:, :p, :p], theta)
-            )
-            errors[k] = (
-                np.sum(sse_r / scale_r, axis=1) / counts + np.sum(sse_y / scale_y, axis=1) / np.maximum(counts_y, 1)
-            ) / (2 * d)
+        sizes = 2 * np.arange(1, max_order + 1) + 1  # columns of orders 1..max_order
+        inside = np.arange(P) < sizes[:, None]  # (orders, P)
+        ntr = (counts.sum() - counts)[None, :, None]
+        ntr_y = (counts_y.sum() - counts_y)[None, :, None]
+        gi = np.linalg.inv(leading_blocks(G.sum(0) - G, sizes))  # (orders, folds, P, P)
+        giw = gi if Gw is G else np.linalg.inv(leading_blocks(Gw.sum(0) - Gw, sizes))
+        b0 = np.where(inside[:, None, :, None], (Br.sum(0) - Br)[None], 0.0)
+        bw = np.where(inside[:, None, :, None], (By.sum(0) - By)[None], 0.0)
+        t0, om = gi @ b0, giw @ bw  # zero beyond each order's columns
+        s0 = (RR.sum(0) - RR - np.einsum("kfpm,kfpm->kfm", t0, b0)) / np.maximum(ntr - sizes[:, None, None], 1)
+        sw = (YY.sum(0) - YY - np.einsum("kfpm,kfpm->kfm", om, bw)) / np.maximum(ntr_y - sizes[:, None, None], 1)
+        var0 = np.diagonal(gi, axis1=-2, axis2=-1)[..., None] * s0[:, :, None, :]
+        varw = np.diagonal(giw, axis1=-2, axis2=-1)[..., None] * sw[:, :, None, :]
+        theta, _ = self._combine(t0, om, var0, varw)  # zero beyond each order's columns, as t0 and om
+        sse_r = RR - 2 * np.einsum("kfpm,fpm->kfm", theta, Br) + np.einsum("kfpm,kfpm->kfm", theta, G @ theta)
+        sse_y = YY - 2 * np.einsum("kfpm,fpm->kfm", theta, BD) + np.einsum("kfpm,kfpm->kfm", theta, GD @ theta)
+        errors[1:] = (
+            np.sum(sse_r / scale_r, axis=-1) / counts + np.sum(sse_y / scale_y, axis=-1) / np.maximum(counts_y, 1)
+        ) / (2 * d)
         return smallest_adequate(errors), errors.mean(axis=1)
 
     def _fit_covariance(self, phi: np.ndarray, delta: np.ndarray) -> None:

@@ -68,20 +68,23 @@ def fold_labels(groups: np.ndarray, n_folds: int) -> np.ndarray:
     return (inverse * n_folds) // n_groups
 
 
-def ridged(G: np.ndarray) -> np.ndarray:
-    """G plus a relative ridge of 1e-10 (rank-deficient Gram matrices of high orders / few samples)."""
-    p = G.shape[-1]
-    return G + 1e-10 * np.trace(G, axis1=-2, axis2=-1)[..., None, None] / p * np.eye(p)
-
-
-def solve_ridged(G: np.ndarray, B: np.ndarray) -> np.ndarray:
-    """Batched solve of Gram systems G x = B (ridged)."""
-    return np.linalg.solve(ridged(G), B)
-
-
-def inv_ridged(G: np.ndarray) -> np.ndarray:
-    """Batched inverse of ridged Gram matrices."""
-    return np.linalg.inv(ridged(G))
+def leading_blocks(G: np.ndarray, sizes: np.ndarray) -> np.ndarray:
+    """(len(sizes), ..., P, P): for each size p, the leading p x p blocks of the Gram matrices G (..., P, P)
+    plus a relative ridge of 1e-10 trace / p (rank-deficient Gram matrices of high orders / few samples),
+    padded with the identity beyond p. Solving with (or inverting) the
+    padded matrix solves with (inverts) the block alone, so the nested designs of every Fourier order
+    (the leading 2k+1 columns of the largest) are solved in one batched call."""
+    P = G.shape[-1]
+    inside = np.arange(P) < np.asarray(sizes)[:, None]  # (sizes, P)
+    lead = (slice(None),) + (None,) * (G.ndim - 2)
+    A = np.where((inside[:, :, None] & inside[:, None, :])[lead], G[None], 0.0)
+    trace = np.moveaxis(  # each block's trace
+        np.cumsum(np.diagonal(G, axis1=-2, axis2=-1), axis=-1)[..., np.asarray(sizes) - 1], -1, 0
+    )
+    shift = (1e-10 * trace / np.asarray(sizes).reshape((-1,) + (1,) * (G.ndim - 2)))[..., None]
+    idx = np.arange(P)
+    A[..., idx, idx] += np.where(inside[lead], shift, 1.0)
+    return A
 
 
 def fold_grams(X: np.ndarray, Y: np.ndarray, folds: np.ndarray, n_folds: int, weights: np.ndarray | None):
@@ -134,13 +137,14 @@ def select_order(
     X = fourier_designs_by_recurrence(phi, max_order)[0]
     G, B, YY, W = fold_grams(X, Y, folds, n_folds, weights)
     scale = np.maximum(Y.var(axis=0), 1e-300)
-    Gt, Bt = G.sum(0), B.sum(0)
-    for k in range(min_order, max_order + 1):
-        p = 2 * k + 1
-        beta = solve_ridged((Gt - G)[:, :p, :p], (Bt - B)[:, :p])  # all folds at once: (F, p, m)
-        sse = YY - 2 * np.einsum("fpm,fpm->fm", beta, B[:, :p]) + np.einsum("fpm,fpq,fqm->fm", beta, G[:, :p, :p], beta)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            errors[k] = np.sum(sse / scale, axis=1) / W
+    # every order at once: order k's training system is the leading 2k+1 block, padded with the identity
+    sizes = 2 * np.arange(min_order, max_order + 1) + 1
+    inside = np.arange(2 * max_order + 1) < sizes[:, None]  # (orders, P)
+    rhs = np.where(inside[:, None, :, None], (B.sum(0) - B)[None], 0.0)
+    beta = np.linalg.solve(leading_blocks(G.sum(0) - G, sizes), rhs)  # (orders, F, P, m), zero beyond each order
+    sse = YY - 2 * np.einsum("kfpm,fpm->kfm", beta, B) + np.einsum("kfpm,kfpm->kfm", beta, G @ beta)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        errors[min_order:] = np.sum(sse / scale, axis=-1) / W
     errors[~np.isfinite(errors).all(axis=1)] = np.nan  # an order some fold cannot be held out for (few cycles)
     if np.isnan(errors).all():
         return min_order, errors.mean(axis=1)

@@ -466,7 +466,12 @@ def cycle_units_of(tables: Sequence[TrajectoryTable], phases: Sequence[np.ndarra
     for k, (t, ph) in enumerate(zip(tables, phases, strict=True)):
         count = np.floor(np.asarray(ph, dtype=float) / TWO_PI).astype(np.int64)
         keys.append(np.column_stack([np.full(count.size, k), t.trial_labels().astype(np.int64), count]))
-    return np.unique(np.concatenate(keys), axis=0, return_inverse=True)[1].ravel().astype(np.int64)
+    key = np.concatenate(keys)
+    order = np.lexsort(key.T[::-1])  # rows sorted by (table, trial, cycle): np.unique(key, axis=0)'s order
+    new = np.concatenate([[0], np.any(np.diff(key[order], axis=0) != 0, axis=1)])
+    units = np.empty(len(key), dtype=np.int64)
+    units[order] = np.cumsum(new)
+    return units
 
 
 def connection_along_cycle(

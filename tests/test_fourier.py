@@ -2,7 +2,14 @@
 
 import numpy as np
 
-from gaitlab.fourier import fourier_derivative_design, fourier_design, fourier_designs_by_recurrence, select_order
+from gaitlab.fourier import (
+    fold_labels,
+    fourier_derivative_design,
+    fourier_design,
+    fourier_designs_by_recurrence,
+    leading_blocks,
+    select_order,
+)
 
 
 def test_column_order_is_constant_then_cos_sin_per_harmonic():
@@ -35,3 +42,46 @@ def test_designs_by_recurrence_equal_the_direct_designs():
     np.testing.assert_allclose(D, fourier_derivative_design(phi, 30), rtol=0, atol=30 * 1e-13)
     X0, D0 = fourier_designs_by_recurrence(phi, 0)
     assert X0.shape == (500, 1) and np.all(X0 == 1.0) and np.all(D0 == 0.0)
+
+
+def test_leading_blocks_solve_each_block_alone():
+    """A padded block solves (and inverts) as the ridged block itself, with the identity beyond it."""
+    rng = np.random.default_rng(3)
+    Z = rng.standard_normal((2, 40, 9))
+    G = np.swapaxes(Z, -1, -2) @ Z
+    sizes = np.array([1, 3, 7, 9])
+    A = leading_blocks(G, sizes)
+    b = rng.standard_normal((2, 9, 2))
+    for k, p in enumerate(sizes):
+        block = G[:, :p, :p] + 1e-10 * np.trace(G[:, :p, :p], axis1=1, axis2=2)[:, None, None] / p * np.eye(p)
+        np.testing.assert_array_equal(A[k][:, :p, :p], block)
+        np.testing.assert_array_equal(A[k][:, p:, p:], np.broadcast_to(np.eye(9 - p), (2, 9 - p, 9 - p)))
+        assert not A[k][:, :p, p:].any() and not A[k][:, p:, :p].any()
+        x = np.linalg.solve(A[k], np.where(np.arange(9)[:, None] < p, b, 0.0))
+        np.testing.assert_allclose(x[:, :p], np.linalg.solve(block, b[:, :p]), rtol=1e-10, atol=1e-12)
+        assert not x[:, p:].any()
+
+
+def test_select_order_errors_are_each_orders_held_out_refit():
+    """select_order's errors against an explicit refit of every order on the other folds (the direct design,
+    one least-squares solve per order and fold), weighted, scored on the fold left out."""
+    rng = np.random.default_rng(5)
+    phase = np.linspace(0.0, 25 * 2 * np.pi, 3000, endpoint=False) + 0.05 * rng.standard_normal(3000)
+    y = np.column_stack([np.cos(2 * phase), np.sin(phase) ** 3]) + 0.2 * rng.standard_normal((3000, 2))
+    groups = np.floor(phase / (2 * np.pi)).astype(int)
+    w = rng.uniform(0.5, 2.0, 3000)
+    phi = np.mod(phase, 2 * np.pi)
+    order, errors = select_order(phi, y, groups, max_order=7, weights=w, min_order=1)
+    folds = fold_labels(groups, 5)
+    scale = y.var(axis=0)
+    for k in range(1, 8):
+        X = fourier_design(phi, k)
+        total = []
+        for f in range(5):
+            train, test = folds != f, folds == f
+            sw = np.sqrt(w[train])[:, None]
+            beta = np.linalg.lstsq(X[train] * sw, y[train] * sw, rcond=None)[0]
+            sse = (w[test][:, None] * (y[test] - X[test] @ beta) ** 2).sum(0)
+            total.append(np.sum(sse / scale) / w[test].sum())
+        np.testing.assert_allclose(errors[k], np.mean(total), rtol=1e-8)
+    assert np.isnan(errors[0]) and order == 3

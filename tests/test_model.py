@@ -207,3 +207,30 @@ def test_fitted_phase_is_the_phasers_transform_of_each_table(trials):
     model = LocalModel(cost="identity").fit([two, trials[0]])
     again = np.concatenate([model.phaser_.transform(two), model.phaser_.transform(trials[0])])
     np.testing.assert_allclose(model.phase_, again, rtol=1e-14, atol=1e-12)
+
+
+def test_cycle_units_number_the_sorted_distinct_table_trial_cycle_keys():
+    """cycle_units_of's numbering (one sort of the rows) against numpy's np.unique over key rows: tables of
+    unsorted, large and negative trial ids and negative phases."""
+    from gaitlab.model import cycle_units_of
+
+    class Labels:
+        def __init__(self, labels):
+            self.labels = labels
+
+        def trial_labels(self):
+            return self.labels
+
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        n1, n2 = rng.integers(1, 300, 2)
+        tables = [Labels(rng.integers(-3, 4, n1)), Labels(rng.integers(0, 10**12, n2))]
+        phases = [rng.uniform(-20, 60, n1), rng.uniform(-5, 40, n2)]
+        keys = np.concatenate(
+            [
+                np.column_stack([np.full(len(ph), k), t.trial_labels(), np.floor(ph / (2 * np.pi))]).astype(np.int64)
+                for k, (t, ph) in enumerate(zip(tables, phases, strict=True))
+            ]
+        )
+        expected = np.unique(keys, axis=0, return_inverse=True)[1].ravel()
+        np.testing.assert_array_equal(cycle_units_of(tables, phases), expected)
