@@ -25,7 +25,7 @@ from gaitlab.fourier import (
     fold_labels,
     fourier_derivative_design,
     fourier_design,
-    fourier_designs_by_recurrence,
+    fourier_design_by_recurrence,
     leading_blocks,
     smallest_adequate,
 )
@@ -206,7 +206,7 @@ class LimitCycle:
         phi = np.mod(phase, TWO_PI)
         folds = fold_labels(groups, 5)
         n_folds = int(folds.max()) + 1
-        X = fourier_designs_by_recurrence(phi, max_order)[0]
+        X = fourier_design_by_recurrence(phi, max_order)
         d = r.shape[1]
         if use.all():  # one pass: the rate's weights are all 1, so its Gram matrices are the shapes'
             G, B, YY2, counts = fold_grams(X, np.concatenate([r, y], axis=1), folds, n_folds, None)

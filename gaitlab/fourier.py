@@ -37,28 +37,23 @@ def fourier_derivative_design(phi: npt.ArrayLike, order: int) -> np.ndarray:
     return out
 
 
-def fourier_designs_by_recurrence(phi: npt.ArrayLike, order: int) -> tuple[np.ndarray, np.ndarray]:
-    """`fourier_design` and `fourier_derivative_design` of phi (n,) together, cos n phi + i sin n phi by
-    repeated multiplication with e^{i phi} (one complex exponential per sample instead of 2 * order
-    cosines and sines). Agrees with the direct designs to about order x 1e-16 (rounding accumulated over the
-    products), so it serves cross-validation, whose outcome is an order, not evaluation."""
+def fourier_design_by_recurrence(phi: npt.ArrayLike, order: int) -> np.ndarray:
+    """`fourier_design` of phi with cos n phi + i sin n phi by repeated multiplication with e^{i phi} (one
+    complex exponential per sample instead of 2 * order cosines and sines). Agrees with the direct design to
+    about order x 1e-16 (rounding accumulated over the products), so it serves cross-validation, whose
+    outcome is an order, not evaluation."""
     phi = np.asarray(phi, dtype=float)
     z = np.exp(1j * phi)
-    powers = np.empty(phi.shape + (order,), dtype=complex)
+    powers = np.empty((order,) + phi.shape, dtype=complex)  # harmonic first: each product is contiguous
     if order:
-        powers[..., 0] = z
+        powers[0] = z
         for k in range(1, order):
-            np.multiply(powers[..., k - 1], z, out=powers[..., k])
+            np.multiply(powers[k - 1], z, out=powers[k])
     X = np.empty(phi.shape + (2 * order + 1,))
     X[..., 0] = 1.0
-    X[..., 1::2] = powers.real
-    X[..., 2::2] = powers.imag
-    n = np.arange(1, order + 1)
-    D = np.empty_like(X)
-    D[..., 0] = 0.0
-    D[..., 1::2] = -n * X[..., 2::2]
-    D[..., 2::2] = n * X[..., 1::2]
-    return X, D
+    X[..., 1::2] = np.moveaxis(powers.real, 0, -1)
+    X[..., 2::2] = np.moveaxis(powers.imag, 0, -1)
+    return X
 
 
 def fold_labels(groups: np.ndarray, n_folds: int) -> np.ndarray:
@@ -134,7 +129,7 @@ def select_order(
     errors = np.full((max_order + 1, n_folds), np.nan)
     if n_folds < 2:  # one cycle: nothing to hold out
         return min_order, errors.mean(axis=1)
-    X = fourier_designs_by_recurrence(phi, max_order)[0]
+    X = fourier_design_by_recurrence(phi, max_order)
     G, B, YY, W = fold_grams(X, Y, folds, n_folds, weights)
     scale = np.maximum(Y.var(axis=0), 1e-300)
     # every order at once: order k's training system is the leading 2k+1 block, padded with the identity

@@ -180,3 +180,36 @@ def test_too_few_cycles_for_order_selection_is_a_clear_error():
     with pytest.raises(ValueError, match="2.5 cycles of phase.*at least 3"):
         LimitCycle().fit(phi, r, np.stack([-np.sin(phi), np.cos(phi)], axis=-1), 1.0)
     assert LimitCycle(order=1).fit(phi, r, np.stack([-np.sin(phi), np.cos(phi)], axis=-1), 1.0).order_ == 1
+
+
+@pytest.mark.parametrize("all_rates", [True, False])
+def test_order_selection_errors_are_each_orders_held_out_matched_filter(all_rates):
+    """cv_errors_ against an explicit refit per order and fold (direct designs of r and of dr/dphi, least
+    squares on the other folds, i.i.d. coefficient variances, the matched filter), scored on the fold left
+    out; with some samples' phase rate below 10 % of the median (left out of omega) and without."""
+    from gaitlab.fourier import fold_labels
+
+    phase, r, r_dot, rate = samples(7, cycles=30, sigma_r=0.1, sigma_v=0.1)
+    rates = np.full(len(phase), rate)
+    if not all_rates:
+        rates[::17] = 0.01  # a pause: these samples' dr/dphi is unusable
+    cycle = LimitCycle(max_order=6).fit(phase, r, r_dot, rates)
+    use = rates > 0.1 * np.median(rates)
+    y = np.where(use[:, None], r_dot / rates[:, None], 0.0)
+    phi, folds = np.mod(phase, 2 * np.pi), fold_labels(cycle_groups(phase), 5)
+    d = r.shape[1]
+    for k in range(1, 7):
+        X, D = fourier_design(phi, k), fourier_derivative_design(phi, k)
+        p, per_fold = 2 * k + 1, []
+        for f in range(5):
+            train, test, train_y = folds != f, folds == f, (folds != f) & use
+            t0, rss0 = np.linalg.lstsq(X[train], r[train], rcond=None)[:2]
+            om, rssw = np.linalg.lstsq(X[train_y], y[train_y], rcond=None)[:2]
+            var0 = np.diag(np.linalg.inv(X[train].T @ X[train]))[:, None] * rss0 / (train.sum() - p)
+            varw = np.diag(np.linalg.inv(X[train_y].T @ X[train_y]))[:, None] * rssw / (train_y.sum() - p)
+            theta, _ = LimitCycle._combine(t0, om, var0, varw)
+            err_r = np.sum(np.sum((r[test] - X[test] @ theta) ** 2, 0) / r.var(0)) / test.sum()
+            test_y = test & use
+            err_y = np.sum(np.sum((y[test_y] - D[test_y] @ theta) ** 2, 0) / y[use].var(0)) / test_y.sum()
+            per_fold.append((err_r + err_y) / (2 * d))
+        np.testing.assert_allclose(cycle.cv_errors_[k], np.mean(per_fold), rtol=1e-7)

@@ -6,7 +6,7 @@ from gaitlab.fourier import (
     fold_labels,
     fourier_derivative_design,
     fourier_design,
-    fourier_designs_by_recurrence,
+    fourier_design_by_recurrence,
     leading_blocks,
     select_order,
 )
@@ -33,15 +33,13 @@ def test_select_order_finds_the_order_of_a_noisy_series():
     assert order == 3 and errors.shape == (9,)
 
 
-def test_designs_by_recurrence_equal_the_direct_designs():
-    """cos n phi + i sin n phi by repeated products with e^{i phi} (cross-validation's designs) against the
+def test_design_by_recurrence_equals_the_direct_design():
+    """cos n phi + i sin n phi by repeated products with e^{i phi} (cross-validation's design) against the
     direct cosines and sines: equal to rounding accumulated over 30 products, and order 0 is the constant."""
     phi = np.random.default_rng(1).uniform(0.0, 2 * np.pi, 500)
-    X, D = fourier_designs_by_recurrence(phi, 30)
-    np.testing.assert_allclose(X, fourier_design(phi, 30), rtol=0, atol=1e-13)
-    np.testing.assert_allclose(D, fourier_derivative_design(phi, 30), rtol=0, atol=30 * 1e-13)
-    X0, D0 = fourier_designs_by_recurrence(phi, 0)
-    assert X0.shape == (500, 1) and np.all(X0 == 1.0) and np.all(D0 == 0.0)
+    np.testing.assert_allclose(fourier_design_by_recurrence(phi, 30), fourier_design(phi, 30), rtol=0, atol=1e-13)
+    X0 = fourier_design_by_recurrence(phi, 0)
+    assert X0.shape == (500, 1) and np.all(X0 == 1.0)
 
 
 def test_leading_blocks_solve_each_block_alone():
