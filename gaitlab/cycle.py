@@ -32,6 +32,7 @@ from gaitlab.fourier import (
 from gaitlab.phase import cycle_groups
 
 _CV_SAMPLES = 60_000  # LimitCycle order selection uses at most about this many (strided) samples
+_ORDERS_PER_SOLVE = 5  # LimitCycle._select solves this many orders' held-out fits together (padded)
 _MIN_RATE_FRACTION = 0.1  # samples with phase_rate below this fraction of its median are left out of omega
 
 
@@ -200,8 +201,8 @@ class LimitCycle:
         """Order by cross-validation over blocks of cycles of the matched-filter estimate, scored on held-out
         r and dr/dphi (samples `use` only), each normalized by its variance (i.i.d. variances inside the CV).
 
-        Every order and fold at once: order k's normal equations are the leading 2k+1 block of the largest
-        order's, solved as that block padded with the identity (``leading_blocks``), and the derivative
+        Several orders and every fold at once: order k's normal equations are the leading 2k+1 block of the
+        largest order's, solved as that block padded with the identity (``leading_blocks``), and the derivative
         design's Gram matrices are the weighted design's, permuted and scaled by the harmonic numbers."""
         phi = np.mod(phase, TWO_PI)
         folds = fold_labels(groups, 5)
@@ -225,25 +226,31 @@ class LimitCycle:
         scale_r = np.maximum(r.var(axis=0), 1e-300)
         scale_y = np.maximum(y[use].var(axis=0), 1e-300)
         errors = np.full((max_order + 1, n_folds), np.nan)
-        sizes = 2 * np.arange(1, max_order + 1) + 1  # columns of orders 1..max_order
-        inside = np.arange(P) < sizes[:, None]  # (orders, P)
         ntr = (counts.sum() - counts)[None, :, None]
         ntr_y = (counts_y.sum() - counts_y)[None, :, None]
-        gi = np.linalg.inv(leading_blocks(G.sum(0) - G, sizes))  # (orders, folds, P, P)
-        giw = gi if Gw is G else np.linalg.inv(leading_blocks(Gw.sum(0) - Gw, sizes))
-        b0 = np.where(inside[:, None, :, None], (Br.sum(0) - Br)[None], 0.0)
-        bw = np.where(inside[:, None, :, None], (By.sum(0) - By)[None], 0.0)
-        t0, om = gi @ b0, giw @ bw  # zero beyond each order's columns
-        s0 = (RR.sum(0) - RR - np.einsum("kfpm,kfpm->kfm", t0, b0)) / np.maximum(ntr - sizes[:, None, None], 1)
-        sw = (YY.sum(0) - YY - np.einsum("kfpm,kfpm->kfm", om, bw)) / np.maximum(ntr_y - sizes[:, None, None], 1)
-        var0 = np.diagonal(gi, axis1=-2, axis2=-1)[..., None] * s0[:, :, None, :]
-        varw = np.diagonal(giw, axis1=-2, axis2=-1)[..., None] * sw[:, :, None, :]
-        theta, _ = self._combine(t0, om, var0, varw)  # zero beyond each order's columns, as t0 and om
-        sse_r = RR - 2 * np.einsum("kfpm,fpm->kfm", theta, Br) + np.einsum("kfpm,kfpm->kfm", theta, G @ theta)
-        sse_y = YY - 2 * np.einsum("kfpm,fpm->kfm", theta, BD) + np.einsum("kfpm,kfpm->kfm", theta, GD @ theta)
-        errors[1:] = (
-            np.sum(sse_r / scale_r, axis=-1) / counts + np.sum(sse_y / scale_y, axis=-1) / np.maximum(counts_y, 1)
-        ) / (2 * d)
+        G_train, Gw_train, Br_train, By_train = G.sum(0) - G, Gw.sum(0) - Gw, Br.sum(0) - Br, By.sum(0) - By
+        for first in range(1, max_order + 1, _ORDERS_PER_SOLVE):  # a few orders per solve: padding costs little
+            orders = np.arange(first, min(first + _ORDERS_PER_SOLVE, max_order + 1))
+            sizes = 2 * orders + 1
+            P = int(sizes[-1])
+            inside = np.arange(P) < sizes[:, None]  # (orders, P)
+            gi = np.linalg.inv(leading_blocks(G_train[:, :P, :P], sizes))  # (orders, folds, P, P)
+            giw = gi if Gw is G else np.linalg.inv(leading_blocks(Gw_train[:, :P, :P], sizes))
+            b0 = np.where(inside[:, None, :, None], Br_train[None, :, :P], 0.0)
+            bw = np.where(inside[:, None, :, None], By_train[None, :, :P], 0.0)
+            t0, om = gi @ b0, giw @ bw  # zero beyond each order's columns
+            s0 = (RR.sum(0) - RR - np.einsum("kfpm,kfpm->kfm", t0, b0)) / np.maximum(ntr - sizes[:, None, None], 1)
+            sw = (YY.sum(0) - YY - np.einsum("kfpm,kfpm->kfm", om, bw)) / np.maximum(ntr_y - sizes[:, None, None], 1)
+            var0 = np.diagonal(gi, axis1=-2, axis2=-1)[..., None] * s0[:, :, None, :]
+            varw = np.diagonal(giw, axis1=-2, axis2=-1)[..., None] * sw[:, :, None, :]
+            theta, _ = self._combine(t0, om, var0, varw)  # zero beyond each order's columns, as t0 and om
+            fit_r = np.einsum("kfpm,kfpm->kfm", theta, G[:, :P, :P] @ theta)
+            fit_y = np.einsum("kfpm,kfpm->kfm", theta, GD[:, :P, :P] @ theta)
+            sse_r = RR - 2 * np.einsum("kfpm,fpm->kfm", theta, Br[:, :P]) + fit_r
+            sse_y = YY - 2 * np.einsum("kfpm,fpm->kfm", theta, BD[:, :P]) + fit_y
+            errors[orders] = (
+                np.sum(sse_r / scale_r, axis=-1) / counts + np.sum(sse_y / scale_y, axis=-1) / np.maximum(counts_y, 1)
+            ) / (2 * d)
         return smallest_adequate(errors), errors.mean(axis=1)
 
     def _fit_covariance(self, phi: np.ndarray, delta: np.ndarray) -> None:

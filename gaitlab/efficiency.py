@@ -503,13 +503,18 @@ def cycle_gradient(
     forward = g_net[..., index]
     gamma = forward / cost
     scale, slope = (1.0 / cost)[..., None, None], (gamma / cost)[..., None, None]
-    dgam_drmid = dg_drmid * scale - slope * ds_drmid
-    dgam_ddr = dg_ddr * scale - slope * ds_ddr
-    half, step = 0.5 * dgam_drmid, dgam_ddr
+    # d gamma / d r_mid and / d dr, then onto the samples: r_k gets half of its segments' r_mid parts and the
+    # dr parts with signs -1 (segment k) and +1 (segment k - 1); in place (the batched arrays are large)
+    half = np.multiply(dg_drmid, scale)
+    half -= slope * ds_drmid
+    half *= 0.5
+    step = np.multiply(dg_ddr, scale)
+    step -= slope * ds_ddr
     grad = np.empty(half.shape[:-2] + shapes.shape[-2:])
     np.subtract(half, step, out=grad[..., :-1, :])
     grad[..., -1, :] = 0.0
-    grad[..., 1:, :] += half + step
+    half += step
+    grad[..., 1:, :] += half
     return gamma, g_net, cost, grad
 
 
