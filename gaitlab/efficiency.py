@@ -113,20 +113,33 @@ class SwimmerField:
         return M, (self.swimmer.metric_derivative(r_mid) if derivatives else None)
 
 
+def _per_segment(coef: NDArray, v: NDArray) -> NDArray:
+    """sum_j coef[k, m, j] v[..., k, j] -> (..., K, m) for per-segment coefficients coef (K, m, j) shared by
+    every cycle of v (..., K, j): one BLAS product per segment over all cycles (an einsum broadcasting coef
+    over the cycles does not use BLAS)."""
+    K, j = v.shape[-2:]
+    lead = v.shape[:-2]
+    cycles = np.moveaxis(v.reshape((-1, K, j)), 0, -1)  # (K, j, cycles)
+    return np.moveaxis(coef @ cycles, -1, 0).reshape(lead + (K, coef.shape[1]))
+
+
 def _model_steps(
     coefficients: tuple, omega: float, r_mid: NDArray, dr: NDArray, dphi: NDArray, derivatives: bool
 ) -> tuple[NDArray, NDArray | None, NDArray | None]:
     """Eq. 12's per-segment body motion from the connection's Taylor coefficients along the cycle
-    (C, B, A, dA, theta, theta') at the segments' model phases (ModelField, ReplicateFields)."""
+    (C, B, A, dA, theta, theta') at the segments' model phases (ModelField); the coefficients are shared by
+    every cycle of r_mid, dr (..., K, d)."""
     C, B, A, dA, theta, dtheta = coefficients
+    K, d = r_mid.shape[-2:]
     delta = r_mid - theta
     e = dr - dtheta * dphi[:, None]
     tau = (dphi / omega)[:, None]
-    dA_delta = np.einsum("...aij,...j->...ai", dA, delta)  # two-operand einsums: far faster than one of three
-    xi = (C + np.einsum("...aj,...j->...a", B, delta)) * tau + np.einsum("...ai,...i->...a", A + dA_delta, e)
+    dA_delta = _per_segment(dA.reshape(K, 3 * d, d), delta).reshape(delta.shape[:-1] + (3, d))  # dA[.., j] delta_j
+    xi = (C + _per_segment(B, delta)) * tau + np.einsum("...ai,...i->...a", A + dA_delta, e)
     if not derivatives:
         return xi, None, None
-    dxi_dr = B * tau[..., None] + np.einsum("...aij,...i->...aj", dA, e)
+    dA_e = _per_segment(np.swapaxes(dA, -1, -2).reshape(K, 3 * d, d), e).reshape(e.shape[:-1] + (3, d))
+    dxi_dr = B * tau[..., None] + dA_e  # dA[.., i, :] e_i
     dxi_ddr = A + dA_delta
     return xi, dxi_dr, dxi_ddr
 
@@ -134,9 +147,11 @@ def _model_steps(
 def _linearized_metric(
     theta: NDArray, M0: NDArray, dM0: NDArray, r_mid: NDArray, derivatives: bool
 ) -> tuple[NDArray, NDArray | None]:
-    """M(r) = M(theta) + dM(theta) (r - theta) and dM (ModelField.metric, ReplicateFields.metric)."""
-    M = M0 + np.einsum("...ijk,...k->...ij", dM0, r_mid - theta)
-    return M, (np.broadcast_to(dM0, M.shape + (M.shape[-1],)) if derivatives else None)
+    """M(r) = M(theta) + dM(theta) (r - theta) (..., K, d, d) and dM, the cycle's dM(theta) (K, d, d, d) that
+    every cycle of r_mid (..., K, d) shares (ModelField.metric, ReplicateFields.cycle_cost)."""
+    K, d = r_mid.shape[-2:]
+    M = M0 + _per_segment(dM0.reshape(K, d * d, d), r_mid - theta).reshape(r_mid.shape[:-1] + (d, d))
+    return M, (dM0 if derivatives else None)
 
 
 class ModelField:
@@ -364,15 +379,21 @@ class ReplicateFields:
 
 def _metric_cost(M: NDArray, dM: NDArray | None, dr: NDArray) -> tuple[NDArray, NDArray | None, NDArray | None]:
     """(cost (...), d cost / d r_mid (..., K, d), d cost / d dr) of s = sum_k sqrt(dr_k^T M_k dr_k) (eq. 2)
-    for metrics M (..., K, d, d) at the segments' midpoints and their shape derivatives dM (or None)."""
+    for metrics M (..., K, d, d) at the segments' midpoints and their shape derivatives dM (or None):
+    dM (..., K, d, d, d), or (K, d, d, d) shared by every cycle of dr (a linearized metric's)."""
     Mdr = np.einsum("...kij,...kj->...ki", M, dr)
     seg = np.sqrt(np.maximum(np.sum(dr * Mdr, -1), 0.0))
     cost = seg.sum(-1)
     if dM is None:
         return cost, None, None
     inv = np.divide(1.0, seg, out=np.zeros_like(seg), where=seg > 0)
-    ds_drmid = 0.5 * np.einsum("...kjl,...kj->...kl", np.einsum("...ki,...kijl->...kjl", dr, dM), dr) * inv[..., None]
-    return cost, ds_drmid, Mdr * inv[..., None]
+    K, d = dr.shape[-2:]
+    if dM.ndim == 4 and dr.ndim > 2:  # shared by the cycles: dr^T dM_l dr as one product per segment
+        outer = (dr[..., :, None] * dr[..., None, :]).reshape(dr.shape[:-1] + (d * d,))
+        quad = _per_segment(np.swapaxes(dM.reshape(K, d * d, d), -1, -2), outer)
+    else:
+        quad = np.einsum("...kjl,...kj->...kl", np.einsum("...ki,...kijl->...kjl", dr, dM), dr)
+    return cost, 0.5 * quad * inv[..., None], Mdr * inv[..., None]
 
 
 class BodyField:
@@ -592,6 +613,8 @@ def efficiencies_and_gradients(
     p, field, phi = _evaluation(model_or_swimmer, parameterization, p, samples, phase_offset, batched=True)
     gamma, _, _, grad = cycle_gradient(field, parameterization.shapes(p, phi), phi, direction)
     jac = parameterization.jacobian(p, phi)  # (..., K+1, d, n)
+    if jac.ndim > 3 and not any(jac.strides[:-3]):  # one Jacobian broadcast to every gait (a linear family)
+        jac = jac[(0,) * (jac.ndim - 3)]
     if jac.ndim == 3:  # one Jacobian for every gait (p of one gait, a batched field's models): one BLAS product
         return gamma, grad.reshape(grad.shape[:-2] + (-1,)) @ jac.reshape(-1, jac.shape[-1])
     return gamma, np.einsum("...kd,...kdn->...n", grad, jac)
