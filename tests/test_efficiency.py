@@ -243,3 +243,35 @@ def test_row_right_jacobian_truncated_series_equals_the_full_series(size):
         "ni,nij->nj", u, se2.right_jacobian(xi, terms=n)
     )
     assert np.max(np.abs(tail)) <= max(eff.RIGHT_JACOBIAN_TAIL, 1e-16) * np.max(np.abs(u)) * 4
+
+
+def test_shared_coefficients_contract_as_the_broadcast_einsums():
+    """The fitted model's per-segment coefficients and linearized metric, shared by a batch of gaits and
+    contracted by one product per segment, against the same sums written as broadcast einsums."""
+    rng = np.random.default_rng(6)
+    K, d, lead = 12, 3, (4, 2)
+    C, B, A, dA = (rng.standard_normal((K, 3) + (d,) * n) for n in (0, 1, 1, 2))
+    theta, dtheta, r_mid, dr = (
+        rng.standard_normal((K, d)),
+        rng.standard_normal((K, d)),
+        *rng.standard_normal((2,) + lead + (K, d)),
+    )
+    dphi = np.full(K, 0.1)
+    xi, dxi_dr, dxi_ddr = eff._model_steps((C, B, A, dA, theta, dtheta), 2.0, r_mid, dr, dphi, True)
+    delta, e, tau = r_mid - theta, dr - dtheta * 0.1, 0.05
+    expected_ddr = A + np.einsum("kaij,...kj->...kai", dA, delta)
+    np.testing.assert_allclose(dxi_ddr, expected_ddr, rtol=1e-13)
+    np.testing.assert_allclose(dxi_dr, B * tau + np.einsum("kaij,...ki->...kaj", dA, e), rtol=1e-13)
+    expected_xi = (C + np.einsum("kaj,...kj->...ka", B, delta)) * tau + np.einsum(
+        "...kai,...ki->...ka", expected_ddr, e
+    )
+    np.testing.assert_allclose(xi, expected_xi, rtol=1e-13)
+    S = rng.standard_normal((K, d, d))
+    M0, dM0 = S @ np.swapaxes(S, -1, -2) + d * np.eye(d), 0.1 * rng.standard_normal((K, d, d, d))
+    dM0 = 0.5 * (dM0 + np.swapaxes(dM0, 1, 2))
+    M, dM = eff._linearized_metric(theta, M0, dM0, r_mid, True)
+    np.testing.assert_allclose(M, M0 + np.einsum("kijl,...kl->...kij", dM0, delta), rtol=1e-13)
+    shared = eff._metric_cost(M, dM, dr)
+    broadcast = eff._metric_cost(M, np.broadcast_to(dM0, lead + dM0.shape), dr)
+    for a, b in zip(shared, broadcast, strict=True):
+        np.testing.assert_allclose(a, b, rtol=1e-13)
