@@ -351,7 +351,7 @@ def _z_metric(parameterization: Any, p0: NDArray, covariance: Any, samples: int)
     phi = np.linspace(0.0, TWO_PI, samples, endpoint=False)
     c_inv = np.linalg.inv(np.asarray(covariance(phi), dtype=float))
     J = parameterization.jacobian(p0, phi)  # (K, d, n)
-    return np.einsum("kin,kij,kjm->nm", J, c_inv, J) / samples, c_inv
+    return np.einsum("kin,kij,kjm->nm", J, c_inv, J, optimize=True) / samples, c_inv  # pairwise: 10 -> 0.3 ms
 
 
 def trusted_subspace(
