@@ -235,6 +235,7 @@ SPEED_STAGES = (  # score_gait's stages timed by the probe: this code's names an
 SPEED_TARGETS = {"measured": 0.4, "swimmer": 0.15}
 SPEED_FIT_STAGES = (  # LocalModel.fit's stages timed by the probe: (module, class, method), inclusive
     ("gaitlab.phase", "Phaser", "fit"),
+    ("gaitlab.phase", "Phaser", "fit_transform"),
     ("gaitlab.phase", "Phaser", "transform"),
     ("gaitlab.cycle", "LimitCycle", "fit"),
     ("gaitlab.connection", "ConnectionRegression", "fit"),
@@ -385,6 +386,16 @@ def speed(repeats: int = 3, baseline: Path | None = None, costs: Sequence[str] =
                 f"| {cost} | {label} | {np.median(fit):.3f} | {np.median(score):.3f} | "
                 f"{np.median(np.add(fit, score)):.3f} | {SPEED_TARGETS[cost]} | {verdict} |"
             )
+    lines += [
+        "",
+        "Each child's fit + score CPU s, in run order: "
+        + "; ".join(
+            f"{cost} {label}: " + ", ".join(f"{r[cost]['fit'] + r[cost]['score']:.3f}" for r in runs[label])
+            for cost in costs
+            for label in codes
+        )
+        + ".",
+    ]
     stages = [
         name for name in SPEED_STAGES if any(name in profiles[c][k]["stages"] for c in codes for k in profiles[c])
     ]
@@ -408,7 +419,8 @@ def speed(repeats: int = 3, baseline: Path | None = None, costs: Sequence[str] =
     lines += [
         "",
         "CPU seconds of LocalModel.fit's stages in one more fit per cost and code (time.process_time around each "
-        "call, summed; `Phaser.transform` is the phase of the recording after the Phaser's fit, "
+        "call, summed; `Phaser.fit_transform` the Phaser's fit returning the recording's phase, `Phaser.transform` "
+        "that phase computed again after `Phaser.fit`, "
         "`LocalModel._quality` the fit's diagnostics):",
         "",
         "| cost | code | fit | " + " | ".join(f"`{name}`" for name in fit_stages) + " | rest |",
