@@ -293,11 +293,14 @@ def _stage_clock(modules: Sequence) -> tuple[dict, list]:
     return spent, undo
 
 
-def speed_probe(stages: bool = False, costs: Sequence[str] = ("measured", "swimmer")) -> dict:
+def speed_probe(stages: bool = False, costs: Sequence[str] = ("measured", "swimmer"), warm: int = 0) -> dict:
     """One LocalModel.fit and score_gait per cost at their defaults on a 9-link, 30-cycle recording
     (serpenoid:0.6,-1, 200 samples per cycle, seed 1): CPU seconds (time.process_time, one BLAS thread), the
-    verdict and headline numbers; with ``stages``, one more score per cost with its stages' CPU seconds
-    (``_stage_clock``). Imports only gaitlab, so a child process can run it on another checkout's code."""
+    verdict and headline numbers; with ``warm`` > 0 also ``warm_fit`` / ``warm_score``, those of the
+    fastest of ``warm`` more fits and scores in the same process (a worker's steady state, and the least
+    disturbed by other jobs on a shared machine); with ``stages``, one more score per cost with its stages'
+    CPU seconds (``_stage_clock``). Imports only gaitlab, so a child process can run it on another
+    checkout's code."""
     from threadpoolctl import threadpool_limits
 
     import gaitlab.efficiency
@@ -316,6 +319,15 @@ def speed_probe(stages: bool = False, costs: Sequence[str] = ("measured", "swimm
             report = score_gait(table, cost, model=model)
             t2 = time.process_time()
             row = {"fit": t1 - t0, "score": t2 - t1}
+            again = []
+            for _ in range(warm):
+                t0 = time.process_time()
+                LocalModel(cost=cost).fit(table)
+                t1 = time.process_time()
+                score_gait(table, cost, model=model)
+                again.append((t1 - t0, time.process_time() - t1))
+            if again:
+                row["warm_fit"], row["warm_score"] = min(again, key=sum)
             row.update({k: report[k] for k in ("verdict_kind", "model_efficiency", "p_value", "headroom")})
             row["model_efficiency_ci"] = list(report["model_efficiency_ci"])
             row["headroom_ci"] = list(report["headroom_ci"])
@@ -339,7 +351,7 @@ def speed_probe(stages: bool = False, costs: Sequence[str] = ("measured", "swimm
     return out
 
 
-def _probe(root: Path, stages: bool, costs: Sequence[str]) -> dict:
+def _probe(root: Path, stages: bool, costs: Sequence[str], warm: int = 0) -> dict:
     """``speed_probe`` in a child process on the gaitlab of checkout ``root`` (PYTHONPATH first)."""
     import os
     import subprocess
@@ -347,12 +359,14 @@ def _probe(root: Path, stages: bool, costs: Sequence[str]) -> dict:
 
     env = dict(os.environ, PYTHONPATH=str(root))
     args = [sys.executable, str(Path(__file__).resolve()), "--speed-probe", "--costs", ",".join(costs)]
-    args += ["--stages"] if stages else []
+    args += (["--stages"] if stages else []) + ["--warm", str(warm)]
     done = subprocess.run(args, env=env, cwd=root, capture_output=True, text=True, check=True)
     return json.loads(done.stdout.strip().splitlines()[-1])
 
 
-def speed(repeats: int = 3, baseline: Path | None = None, costs: Sequence[str] = ("measured", "swimmer")) -> list[str]:
+def speed(
+    repeats: int = 3, baseline: Path | None = None, costs: Sequence[str] = ("measured", "swimmer"), warm: int = 0
+) -> list[str]:
     """CPU of LocalModel.fit and score_gait (``speed_probe``) on this checkout and, with ``baseline`` (an
     earlier checkout's root), on its code in the same run: child processes alternate between the two, so
     both see the same load; medians over ``repeats``; then one more score per cost and code for the stages'
@@ -362,12 +376,13 @@ def speed(repeats: int = 3, baseline: Path | None = None, costs: Sequence[str] =
     runs: dict = {label: [] for label in codes}
     for _ in range(repeats):
         for label, root in codes.items():
-            runs[label].append(_probe(root, stages=False, costs=costs))
+            runs[label].append(_probe(root, stages=False, costs=costs, warm=warm))
     profiles = {label: _probe(root, stages=True, costs=costs) for label, root in codes.items()}
     lines = [
         f"## {SPEED_HEADING}",
         "",
-        f"`python -m benchmarks.bench_score_calibration --speed{' --baseline ' + str(baseline) if baseline else ''}`, "
+        f"`python -m benchmarks.bench_score_calibration --speed{' --baseline ' + str(baseline) if baseline else ''} "
+        f"--repeats {repeats} --speed-costs {','.join(costs)} --warm {warm}`, "
         f"{platform.machine()}, python {platform.python_version()}, {time.strftime('%Y-%m-%d')}, shared 2-core "
         "machine (other jobs running). 9 links, 30 cycles x 200 samples (`serpenoid:0.6,-1`, seed 1), defaults "
         "(200 cheap replicates, bootstrap 200, ascent 20 iterations); CPU seconds by time.process_time, BLAS "
@@ -386,6 +401,23 @@ def speed(repeats: int = 3, baseline: Path | None = None, costs: Sequence[str] =
                 f"| {cost} | {label} | {np.median(fit):.3f} | {np.median(score):.3f} | "
                 f"{np.median(np.add(fit, score)):.3f} | {SPEED_TARGETS[cost]} | {verdict} |"
             )
+    if warm:
+        lines += [
+            "",
+            f"The same children's fastest of {warm} more fits and scores in the process (after the first), median "
+            "over the children:",
+            "",
+            "| cost | code | LocalModel.fit CPU s | score_gait CPU s | fit + score CPU s | target s |",
+            "|---|---|---|---|---|---|",
+        ]
+        for cost in costs:
+            for label in codes:
+                fit = [r[cost]["warm_fit"] for r in runs[label]]
+                score = [r[cost]["warm_score"] for r in runs[label]]
+                lines.append(
+                    f"| {cost} | {label} | {np.median(fit):.3f} | {np.median(score):.3f} | "
+                    f"{np.median(np.add(fit, score)):.3f} | {SPEED_TARGETS[cost]} |"
+                )
     lines += [
         "",
         "Each child's fit + score CPU s, in run order: "
@@ -475,6 +507,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--baseline", type=Path, help="--speed: an earlier checkout's root, measured alongside")
     parser.add_argument("--repeats", type=int, default=3, help="--speed: child processes per code")
     parser.add_argument("--speed-costs", default="measured,swimmer", help="--speed: the costs measured")
+    parser.add_argument("--warm", type=int, default=0, help="--speed: repeats after the first in each child")
     parser.add_argument("--speed-probe", action="store_true", help=argparse.SUPPRESS)  # a child of --speed
     parser.add_argument("--stages", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument(
@@ -482,11 +515,12 @@ def main(argv: list[str] | None = None) -> None:
     )
     args = parser.parse_args(argv)
     if args.speed_probe:
-        print(json.dumps(speed_probe(args.stages, args.costs.split(","))))
+        print(json.dumps(speed_probe(args.stages, args.costs.split(","), args.warm)))
         return
     if args.speed:
         costs = args.speed_costs.split(",")
-        lines = speed(args.repeats, args.baseline, costs) + [line for note in args.note for line in ("", note)]
+        lines = speed(args.repeats, args.baseline, costs, args.warm)
+        lines += [line for note in args.note for line in ("", note)]
         publish(SPEED_HEADING, lines, args.write)
         return
     if args.dispersion:
