@@ -81,12 +81,14 @@ def _row_right_jacobian(u: NDArray, xi: NDArray, terms: int = 16) -> NDArray:
     applied to the rows term by term instead of summing 3 x 3 matrices, up to the terms that can still
     change the result by more than RIGHT_JACOBIAN_TAIL of |u| (``right_jacobian_terms``)."""
     vx, vy, w = xi[..., 0], xi[..., 1], xi[..., 2]
-    term = np.broadcast_to(u, np.broadcast_shapes(u.shape, xi.shape))
-    total = np.array(term)
-    for n in range(1, right_jacobian_terms(xi, terms) + 1):
-        t0, t1 = term[..., 0], term[..., 1]
-        term = np.stack([-t1 * w, t0 * w, t1 * vx - t0 * vy], axis=-1) / (n + 1)  # term (-ad_xi) / (n + 1)
-        total += term
+    shape = np.broadcast_shapes(u.shape, xi.shape)
+    total = np.array(np.broadcast_to(u, shape))
+    t0, t1 = total[..., 0].copy(), total[..., 1].copy()  # the current term's components (the third is not needed)
+    for n in range(1, right_jacobian_terms(xi, terms) + 1):  # term <- term (-ad_xi) / (n + 1)
+        t0, t1, t2 = (-t1 * w) / (n + 1), (t0 * w) / (n + 1), (t1 * vx - t0 * vy) / (n + 1)
+        total[..., 0] += t0
+        total[..., 1] += t1
+        total[..., 2] += t2
     return total
 
 
