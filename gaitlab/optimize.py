@@ -61,9 +61,10 @@ class TrialReport:
     and the step: its length, alpha, Z (eq. 22). ``measured_cost`` says where the measured efficiency came
     from, ``power_exponent`` is the cost's k as ``PowerExponent.to_dict()`` (value, interval, fitted; None under
     a hypothesis without one), ``negative_work`` how the cost counts negative power
-    (gaitlab.power.describe_negative_work). The loop's verdict: the rule's ``proposal``, the ``best`` gait so far (gaitlab.loop.BestGait.to_dict), whether the loop has
-    ``converged``, the ``action`` ("step" to the proposal or "hold" the best gait) and the model's
-    prediction at the gait commanded next (``predicted_next``)."""
+    (gaitlab.power.describe_negative_work). The loop's verdict: the rule's ``proposal``, the ``best`` gait
+    so far (gaitlab.loop.BestGait.to_dict), whether the loop has ``converged``, the ``action`` ("step" to
+    the proposal or "hold" the best gait) and the model's prediction at the gait commanded next
+    (``predicted_next``)."""
 
     iteration: int
     params: list[float]
