@@ -54,14 +54,17 @@ def check_exponent(value: Any, name: str = "power_exponent") -> float:
 
 
 def homogeneous_features(delta: NDArray, r_dot: NDArray) -> NDArray:
-    """Rows ``[1, quad, delta (x) quad]`` with quad the upper-triangular products of r_dot (i <= j)."""
+    """Rows ``[1, quad, delta (x) quad]`` with quad the upper-triangular products of r_dot (i <= j), written
+    into one array (no per-block temporaries)."""
     d = r_dot.shape[-1]
     i, j = np.triu_indices(d)
-    quad = r_dot[..., i] * r_dot[..., j]
-    lead = quad.shape[:-1]
-    return np.concatenate(
-        [np.ones(lead + (1,)), quad, (delta[..., :, None] * quad[..., None, :]).reshape(lead + (-1,))], axis=-1
-    )
+    t = i.size
+    lead = r_dot.shape[:-1]
+    out = np.empty(lead + (1 + t + d * t,))
+    out[..., 0] = 1.0
+    quad = np.multiply(r_dot[..., i], r_dot[..., j], out=out[..., 1 : 1 + t])
+    np.multiply(delta[..., :, None], quad[..., None, :], out=out[..., 1 + t :].reshape(lead + (d, t)))
+    return out
 
 
 def homogeneous_unknowns(d: int) -> int:
@@ -103,8 +106,14 @@ class PowerExponent:
                 "is fitted to the positive (dissipative) power"
             )
         phase, r, r_dot, power = phase[keep], r[keep], r_dot[keep], power[keep]
-        d_theta = lambda centres: cycle.shape(centres)  # noqa: E731
         log_p = np.log(power)
+        designs: dict = {}  # the two passes bin the same samples alike: their design is built once
+
+        def design(centres, m_idx, n_idx):
+            key = (centres.tobytes(), m_idx.tobytes(), n_idx.tobytes())
+            if key not in designs:
+                designs[key] = homogeneous_features(r[n_idx] - cycle.shape(centres)[m_idx], r_dot[n_idx])
+            return designs[key]
 
         def profile(ks: NDArray) -> NDArray:
             """Per-sample Box-Cox log-likelihood at each candidate k (all in one batched fit)."""
@@ -112,10 +121,6 @@ class PowerExponent:
             targets = power[:, None] ** lam[None, :]
             scale = np.sqrt(np.mean(targets**2, axis=0))
             targets = targets / scale  # comparable columns for the shared ridge
-
-            def design(centres, m_idx, n_idx):
-                return homogeneous_features(r[n_idx] - d_theta(centres)[m_idx], r_dot[n_idx])
-
             fit = fit_binned_regression(
                 phase,
                 targets,

@@ -162,3 +162,53 @@ def test_separate_ridge_metric_of_a_constant_quadratic_power_has_no_shape_deriva
     co = reg.coefficients(np.linspace(0, 2 * np.pi, 8, endpoint=False))
     assert np.allclose(co.M, M0, atol=1e-3 * np.abs(M0).max())
     assert np.abs(co.dM).max() < 1e-3
+
+
+def test_homogeneous_features_are_the_products_of_their_definition():
+    # rows [1, rdot_i rdot_j (i <= j), delta_k rdot_i rdot_j (k outermost)], written out by loops
+    from gaitlab.exponent import homogeneous_features, homogeneous_unknowns
+
+    rng = np.random.default_rng(3)
+    delta, r_dot = rng.normal(size=(2, 5, 3)), rng.normal(size=(2, 5, 3))
+    pairs = [(i, j) for i in range(3) for j in range(i, 3)]
+    for a in range(2):
+        for n in range(5):
+            quad = [r_dot[a, n, i] * r_dot[a, n, j] for i, j in pairs]
+            row = [1.0] + quad + [delta[a, n, k] * q for k in range(3) for q in quad]
+            np.testing.assert_array_equal(homogeneous_features(delta, r_dot)[a, n], row)
+    assert homogeneous_features(delta, r_dot).shape == (2, 5, homogeneous_unknowns(3))
+
+
+def test_stacked_replicate_metrics_are_each_replicates_projection(ideal):
+    # replicates of a measured metric with a floor above the smallest eigenvalue at some phases and below
+    # it at others (the median over phases of smallest / largest eigenvalue): the stacked M(theta(phi)) of
+    # all replicates is each cost's own metric there, and that is the eigenvalue clip of its definition
+    # (V max(w, floor) V^T), M itself where no eigenvalue is below the floor
+    import warnings
+
+    from gaitlab.metric import SeparateRidgeMetricRegression, stacked_metric_fourier
+
+    table, model = ideal
+    reg = SeparateRidgeMetricRegression().fit(
+        model.phase_, table.shapes(), table.shape_velocities(), table.power(), model.cycle_, units=model.cycle_units_
+    )
+    phi = np.linspace(0, 2 * np.pi, 48, endpoint=False)
+    w = np.linalg.eigvalsh(reg.coefficients(phi).M)
+    floor = float(np.median(w[:, 0]) / w.max())
+    weights = np.random.default_rng(4).poisson(1.0, (6, reg.n_units_)).astype(float)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        costs = [PowerLawCost(rep, 2.0, floor=floor) for rep in reg.replicates(weights)]
+    theta = model.cycle_.shape(phi)
+    _, stacked, _ = stacked_metric_fourier(costs, phi)
+    raw = np.stack([c.regression.coefficients(phi).M for c in costs])
+    floors = np.array([c._minimum for c in costs])[:, None]
+    w, V = np.linalg.eigh(raw)
+    low = w.min(-1) < floors
+    assert low.any() and not low.all()  # both kinds of phase are compared
+    clipped = np.einsum("bkij,bkj,bklj->bkil", V, np.maximum(w, floors[..., None]), V)
+    np.testing.assert_allclose(stacked, clipped, rtol=0, atol=1e-13 * np.abs(raw).max())
+    np.testing.assert_array_equal(stacked[~low], raw[~low])
+    for b, cost in enumerate(costs):
+        np.testing.assert_allclose(stacked[b], cost.metric(theta, phi), rtol=0, atol=1e-14 * np.abs(raw).max())
+    assert np.linalg.eigvalsh(stacked).min(-1).min() >= floors.min() * (1 - 1e-12)
