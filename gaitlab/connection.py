@@ -295,14 +295,11 @@ def fit_binned_regression(
 
     outer = scale[:, :, None] * scale[:, None, :]
     Gts, bts = Gt / outer, bt / scale[:, :, None]
-    Ats, ats = GZ.sum(1) / outer, bZ.sum(1) / scale[:, :, None]  # the system solved (Z = X without instruments)
+    # the system solved: the data's own normal equations unless noise-corrected (Z = X without instruments)
+    Ats, ats = (Gts, bts) if correction is None else (GZ.sum(1) / outer, bZ.sum(1) / scale[:, :, None])
     if diagnostics:  # each fold's normal equations (noise-corrected, if so), and the solved system of the others
         Gs, bs = GZ / outer[:, None], bZ / scale[:, None, :, None]
-        Gtr, btr, ntr = (
-            Ats[:, None] - GZ / outer[:, None],
-            ats[:, None] - bZ / scale[:, None, :, None],
-            nt[:, None] - nf,
-        )
+        Gtr, btr, ntr = Ats[:, None] - Gs, ats[:, None] - bs, nt[:, None] - nf
 
     diag = np.arange(1, p)
 

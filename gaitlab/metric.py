@@ -780,8 +780,8 @@ def _project(M: np.ndarray, minimum: float | np.ndarray, below: bool = False) ->
     low = w.min(axis=-1) < minimum
     if not low.any():
         return M
-    raised = np.maximum(w, minimum[..., None])
-    return np.where(low[..., None, None], (V * raised[..., None, :]) @ np.swapaxes(V, -1, -2), M)
+    rebuilt = np.einsum("...ij,...j,...kj->...ik", V, np.maximum(w, minimum[..., None]), V)
+    return np.where(low[..., None, None], rebuilt, M)
 
 
 def stackable_costs(costs: Sequence[CostModel]) -> bool:
