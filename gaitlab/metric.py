@@ -763,25 +763,21 @@ class PowerLawCost(MeasuredCost):
         return out
 
 
-def _project(M: np.ndarray, minimum: float | np.ndarray, below: bool = False) -> np.ndarray:
-    """M (..., d, d) with every eigenvalue raised to at least ``minimum`` (a number, or one per matrix
-    (...,)): each matrix with an eigenvalue below it rebuilt from its eigenvectors, the others kept as they
-    are. A Cholesky factorization of M - minimum I, far cheaper than the eigendecomposition, shows the
-    common case of none below (skipped when ``below``: some eigenvalue is known to be below the floor)."""
-    minimum = np.asarray(minimum, dtype=float)
-    d = M.shape[-1]
+def _project(M: np.ndarray, minimum: float, below: bool = False) -> np.ndarray:
+    """M (..., d, d) with every eigenvalue raised to at least ``minimum`` (all of M rebuilt from its
+    eigenvectors), or M itself when none is below it: a Cholesky factorization of M - minimum I, far
+    cheaper than the eigendecomposition, shows the common case (skipped when ``below``: some eigenvalue is
+    known to be below the floor)."""
     if not below:
         try:
-            np.linalg.cholesky(M - minimum[..., None, None] * np.eye(d))
+            np.linalg.cholesky(M - minimum * np.eye(M.shape[-1]))
             return M
         except np.linalg.LinAlgError:
             pass  # some eigenvalue is at or below the floor (or within rounding of it): decide exactly
     w, V = np.linalg.eigh(M)
-    low = w.min(axis=-1) < minimum
-    if not low.any():
+    if w.min() >= minimum:
         return M
-    rebuilt = np.einsum("...ij,...j,...kj->...ik", V, np.maximum(w, minimum[..., None]), V)
-    return np.where(low[..., None, None], rebuilt, M)
+    return np.einsum("...ij,...j,...kj->...ik", V, np.maximum(w, minimum), V)
 
 
 def stackable_costs(costs: Sequence[CostModel]) -> bool:
@@ -836,10 +832,9 @@ def stacked_metric_fourier(costs: Sequence[CostModel], phi: np.ndarray) -> tuple
                 np.linalg.cholesky(rest)
             except np.linalg.LinAlgError:
                 decide[:] = True
-        if decide.any():  # one eigendecomposition of every decided replicate's M at every phase
-            at_phi = np.array(at_phi)
-            floor = floors[decide].reshape((-1,) + (1,) * (at_phi.ndim - 3))  # each replicate's own
-            at_phi[decide] = _project(at_phi[decide], floor, below=True)
+        at_phi = np.array(at_phi)
+        for b in np.flatnonzero(decide):
+            at_phi[b] = _project(at_phi[b], floors[b], below=True)
     return order, at_phi, metric_coefficients(stack, d).dM
 
 

@@ -183,7 +183,8 @@ def test_stacked_replicate_metrics_are_each_replicates_projection(ideal):
     # replicates of a measured metric with a floor above the smallest eigenvalue at some phases and below
     # it at others (the median over phases of smallest / largest eigenvalue): the stacked M(theta(phi)) of
     # all replicates is each cost's own metric there, and that is the eigenvalue clip of its definition
-    # (V max(w, floor) V^T), M itself where no eigenvalue is below the floor
+    # (V max(w, floor) V^T), M itself where no eigenvalue is below the floor (to rounding: a replicate
+    # projected anywhere is rebuilt from its eigenvectors at every phase)
     import warnings
 
     from gaitlab.metric import SeparateRidgeMetricRegression, stacked_metric_fourier
@@ -208,7 +209,7 @@ def test_stacked_replicate_metrics_are_each_replicates_projection(ideal):
     assert low.any() and not low.all()  # both kinds of phase are compared
     clipped = np.einsum("bkij,bkj,bklj->bkil", V, np.maximum(w, floors[..., None]), V)
     np.testing.assert_allclose(stacked, clipped, rtol=0, atol=1e-13 * np.abs(raw).max())
-    np.testing.assert_array_equal(stacked[~low], raw[~low])
+    np.testing.assert_allclose(stacked[~low], raw[~low], rtol=0, atol=1e-14 * np.abs(raw).max())
     for b, cost in enumerate(costs):
         np.testing.assert_allclose(stacked[b], cost.metric(theta, phi), rtol=0, atol=1e-14 * np.abs(raw).max())
     assert np.linalg.eigvalsh(stacked).min(-1).min() >= floors.min() * (1 - 1e-12)
