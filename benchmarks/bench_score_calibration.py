@@ -55,6 +55,15 @@ def tracking_noise(noise: float) -> dict:
     return {"samples_per_cycle": 30, "shape_noise": noise, "pose_noise": (noise / 10, noise / 10, noise)}
 
 
+def code_commit() -> str:
+    """The checkout's commit (with '+' when its tracked files differ from it), to write beside each run."""
+    import subprocess
+
+    root = Path(__file__).resolve().parents[1]
+    run = lambda *a: subprocess.run(["git", *a], cwd=root, capture_output=True, text=True).stdout.strip()  # noqa: E731
+    return run("rev-parse", "--short", "HEAD") + ("+" if run("status", "--porcelain", "--untracked-files=no") else "")
+
+
 def run_one(links: int, cost: str, gait: str, cycles: int, seed: int, noise: float, refits: int) -> dict:
     """One simulated recording scored, with the truth beside it."""
     swimmer = Swimmer(links)
@@ -98,7 +107,12 @@ def run_one(links: int, cost: str, gait: str, cycles: int, seed: int, noise: flo
         "model_efficiency_ci": [mlo, mhi],
         "cpu": cpu,
         "code": CODE,
+        "commit": COMMIT,
+        "date": time.strftime("%Y-%m-%d"),
     }
+
+
+COMMIT = code_commit()
 
 
 def cells(path: Path) -> dict:
