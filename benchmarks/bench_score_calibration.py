@@ -38,9 +38,11 @@ HEADING = "Score calibration"
 STARTS = {3: "pair:0,1", 9: "pair:1,6"}
 GAITS = {"optimum": 1.0, "half amplitude": 0.5}
 DEFAULT_OUT = Path(__file__).with_name("score_calibration.jsonl")
-CODE = "jackknife replicates"  # this code: replicates along each cycle's leave-one-out influence (branch calib)
+CODE = "noise floor"  # this code: a noise-corrected connection's reliability floor and exact jackknife (noisecalib)
 OLDER = "older: refits"  # rows without "code": refits, before the merge of branch consistency
-CODES = (CODE, "cheap replicates")  # newest first: "cheap replicates" = first-order one-step replicates (main 482f64f)
+CODES = (CODE, "jackknife replicates", "cheap replicates")  # newest first: "jackknife replicates" = main 10ebe8a and
+# branch calib (replicates along each cycle's leave-one-out influence), "cheap replicates" = first-order one-step
+# replicates (main 482f64f)
 GOALS = (
     "false not-optimal at the optimum <= 10 % at every length; near-optimal at the optimum >= 80 % at "
     "480 cycles; not-optimal at half amplitude >= 95 % at 30 cycles"
@@ -61,7 +63,8 @@ def code_commit() -> str:
 
     root = Path(__file__).resolve().parents[1]
     run = lambda *a: subprocess.run(["git", *a], cwd=root, capture_output=True, text=True).stdout.strip()  # noqa: E731
-    return run("rev-parse", "--short", "HEAD") + ("+" if run("status", "--porcelain", "--untracked-files=no") else "")
+    dirty = run("status", "--porcelain", "--untracked-files=no", "--", ".", ":!benchmarks/*.jsonl")
+    return run("rev-parse", "--short", "HEAD") + ("+" if dirty else "")
 
 
 def run_one(links: int, cost: str, gait: str, cycles: int, seed: int, noise: float, refits: int) -> dict:
@@ -175,18 +178,23 @@ def render(path: Path, not_run: list[str], notes: Sequence[str] = ()) -> list[st
     return lines
 
 
-def dispersion_one(links: int, cycles: int, seed: int, count: int = 100) -> dict:
-    """At the true optimum (swimmer cost, the calibration's simulation of ``seed``): the model's error of the
-    fitted cycle's efficiency (relative) and gradient (whitened by the trusted region's metric, over the
-    efficiency) against the true swimmer's, and the spread of ``count`` replicates of the score
-    (``score._replicates``: moving-block counts, LocalModel.replicates) of both."""
+def dispersion_one(
+    links: int, cycles: int, seed: int, count: int = 100, noise: float = 0.0, gait: str = "optimum"
+) -> dict:
+    """At the true optimum or ``gait`` (swimmer cost, the calibration's simulation of ``seed``, with tracking
+    noise ``noise``): the model's error of the fitted cycle's efficiency (relative) and gradient (whitened by
+    the trusted region's metric, over the efficiency) against the true swimmer's, and the spread of
+    ``count`` replicates of the score (``score._replicates``: moving-block counts, LocalModel.replicates) of
+    both."""
     from gaitlab.score import _Bootstrap, _replicates
 
     swimmer = Swimmer(links)
     par, _ = gaits.parse_gait_spec(STARTS[links], links - 1)
     p_opt, _ = cached_true_optimum(links, STARTS[links])
-    sim_seed = int(np.random.SeedSequence([links, 100, cycles, seed]).generate_state(1)[0])
-    table = from_frame(simulate(swimmer, gaits.Gait(par, p_opt), cycles, seed=sim_seed))
+    sim_seed = int(np.random.SeedSequence([links, int(GAITS[gait] * 100), cycles, seed]).generate_state(1)[0])
+    table = from_frame(
+        simulate(swimmer, gaits.Gait(par, GAITS[gait] * p_opt), cycles, seed=sim_seed, **tracking_noise(noise))
+    )
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         model = LocalModel(cost="swimmer").fit(table)
@@ -211,16 +219,19 @@ def dispersion_one(links: int, cycles: int, seed: int, count: int = 100) -> dict
     }
 
 
-def dispersion(links: Sequence[int], lengths: Sequence[int], seeds: int) -> list[str]:
+def dispersion(
+    links: Sequence[int], lengths: Sequence[int], seeds: int, noise: float = 0.0, gait: str = "optimum"
+) -> list[str]:
     """The replicates' spread against the seed-to-seed spread of the model's error (``dispersion_one``)."""
     lines = [
+        f"{gait}, tracking noise {noise:g}:",
         "| links | cycles | seeds | efficiency error: mean, seed SD | replicate SD (median) | seed SD / replicate SD "
         "| covered by +-1.96 replicate SD | gradient error: E abs^2 / replicate trace |",
         "|---|---|---|---|---|---|---|---|",
     ]
     for n_links in links:
         for cycles in lengths:
-            rows = [dispersion_one(n_links, cycles, seed) for seed in range(seeds)]
+            rows = [dispersion_one(n_links, cycles, seed, noise=noise, gait=gait) for seed in range(seeds)]
             err = np.array([r["efficiency_error"] for r in rows])
             sd = np.array([r["replicate_sd"] for r in rows])
             ratio = np.mean([r["gradient_error2"] for r in rows]) / np.mean([r["replicate_trace"] for r in rows])
@@ -538,7 +549,15 @@ def main(argv: list[str] | None = None) -> None:
         publish(SPEED_HEADING, lines, args.write)
         return
     if args.dispersion:
-        dispersion([int(v) for v in args.links.split(",")], [int(v) for v in args.cycles.split(",")], args.seeds)
+        for noise in map(float, args.noise.split(",")):
+            for gait in args.gaits.split(","):
+                dispersion(
+                    [int(v) for v in args.links.split(",")],
+                    [int(v) for v in args.cycles.split(",")],
+                    args.seeds,
+                    noise,
+                    gait,
+                )
         return
     not_run = list(args.not_run)
     if not args.report_only:

@@ -39,7 +39,9 @@ Measurement noise. `fit(..., noise=(var_r, var_r_dot))` corrects eq. 13's normal
 noise on r and r_dot (adjusted least squares, `ConnectionRegression.noise_correction`; gaitlab.tracking_noise
 estimates the level), with windows EIV_WINDOW_FACTOR times as wide as the default (overlapping, the bins
 as many: the corrected solve's small-sample bias) and the ridge EIV_RIDGE; its held-out errors use the
-corrected normal matrices (errors against the noise-free regressors).
+corrected normal matrices (errors against the noise-free regressors). Directions whose signal share the
+data do not show (`reliability_floor`) are held at RELIABILITY_Z sampling errors, and its replicates
+leave each cycle out exactly with that cycle's own share of the correction (`_corrected_influence`).
 
 The engine (`fit_binned_regression`) is shared with the metric regression (gaitlab.metric).
 """
@@ -66,6 +68,7 @@ RIDGE_GRID = (0.0, 1e-6, 1e-5, 1e-4, 1e-3, 1e-2, 1e-1)  # per sample, on standar
 RIDGE_START = 4  # the held-out search starts at 1e-3
 RIDGE_FLOOR = 1e-12  # keeps "ridge=0" (least squares) solvable
 EIV_WINDOW_FACTOR = 10.0  # a noise-corrected fit's windows hold this many times the samples (RESULTS.md)
+RELIABILITY_Z = 2.0  # a noise-corrected fit's reliabilities are floored at this many sampling errors
 EIV_RIDGE = 1e-5  # ridge of a noise-corrected fit unless set: a held-out choice favours attenuation (RESULTS.md)
 RADIAL_PRIOR = 1.0  # prior weight of the radial companions of B and A, in samples per unknown (see penalty)
 
@@ -297,9 +300,15 @@ def fit_binned_regression(
     Gts, bts = Gt / outer, bt / scale[:, :, None]
     # the system solved: the data's own normal equations unless noise-corrected (Z = X without instruments)
     Ats, ats = (Gts, bts) if correction is None else (GZ.sum(1) / outer, bZ.sum(1) / scale[:, :, None])
+    floor = np.zeros_like(Ats)
+    if correction is not None:  # no direction's reliability below its sampling error
+        floor = reliability_floor(Gts, Ats, nt)
+        Ats = Ats + floor
     if diagnostics:  # each fold's normal equations (noise-corrected, if so), and the solved system of the others
         Gs, bs = GZ / outer[:, None], bZ / scale[:, None, :, None]
         Gtr, btr, ntr = Ats[:, None] - Gs, ats[:, None] - bs, nt[:, None] - nf
+        if correction is not None:  # each fold's share of the floor leaves with it
+            Gtr = Gtr - floor[:, None] * (nf / nt[:, None])[..., None, None]
 
     diag = np.arange(1, p)
 
@@ -394,12 +403,6 @@ def fit_binned_regression(
         units = np.asarray(units)
         if exact_replicates and correction is not None:
             raise InputError(f"{label}: exact replicates are for least-squares fits, not noise-corrected ones")
-        # a unit's share of the noise correction (G - G_hat) beta: its share of the bin's samples
-        corrected = (
-            np.einsum("mpr,mrq->mpq", (Gt - GZ.sum(1)), beta) / nt[:, None, None]
-            if correction is not None
-            else np.zeros_like(beta)
-        )
         stats = _unit_statistics(
             units[n_idx],
             int(units.max()) + 1,
@@ -414,7 +417,8 @@ def fit_binned_regression(
             smoother,
             M,
             exact_replicates,
-            corrected,
+            correction,
+            floor / nt[:, None, None],
             inv if diagnostics else None,
         )
     return BinnedFit(
@@ -504,12 +508,13 @@ def _unit_statistics(
     smoother: np.ndarray,
     M: int,
     exact: bool,
-    correction: np.ndarray,
+    correction: Callable[[np.ndarray], np.ndarray] | None,
+    floor: np.ndarray,
     H_inv: np.ndarray | None = None,
 ) -> UnitStatistics:
     """UnitStatistics of a fit from its (pair) design X, targets Y and pair units; one bin at a time (memory
-    stays at one bin's pairs x p x q). correction (M, p, q): per sample, the noise correction (G - G_hat) beta
-    of an errors-in-variables fit (zero for least squares), shared by the units by their sample counts.
+    stays at one bin's pairs x p x q). correction: the errors-in-variables fit's G -> G_hat (None for least
+    squares), whose influences are `_corrected_influence`; floor (M, p, p) its `reliability_floor` per sample.
     A unit's score is the sum of its pairs' rows (sorted by unit, np.add.reduceat); the bins' influences
     go through the Fourier smoother in one product at the end."""
     p, q = X.shape[1], Y.shape[1]
@@ -526,17 +531,19 @@ def _unit_statistics(
         u_rows = unit[rows]
         counts[m] = np.bincount(u_rows, minlength=U)
         Xm = X[rows]
-        Xs = Xm / scale[m]
-        H_inv_m = H_inv[m] if H_inv is not None else np.linalg.inv(H[m])
-        e = _leave_one_out_residuals(Xs, Y[rows] - Xm @ beta[m], u_rows, H_inv_m)
         present = np.flatnonzero(counts[m])
-        starts = np.searchsorted(u_rows, present)
-        score = np.zeros((U, p * q))
-        score[present] = np.add.reduceat((Xs[:, :, None] * e[:, None, :]).reshape(rows.size, p * q), starts)
-        score = score.reshape(U, p, q)
-        score += counts[m][:, None, None] * (correction[m] / scale[m][:, None])[None]
-        score -= (ridge[:, None] * beta_s[m])[None] * counts[m][:, None, None]
-        infl = (H_inv_m @ score.transpose(1, 0, 2).reshape(p, U * q)).reshape(p, U, q).transpose(1, 0, 2)
+        if correction is not None:
+            infl = _corrected_influence(Xm, Y[rows], u_rows, U, correction, scale[m], beta_s[m], H[m], ridge, floor[m])
+        else:
+            Xs = Xm / scale[m]
+            H_inv_m = H_inv[m] if H_inv is not None else np.linalg.inv(H[m])
+            e = _leave_one_out_residuals(Xs, Y[rows] - Xm @ beta[m], u_rows, H_inv_m)
+            starts = np.searchsorted(u_rows, present)
+            score = np.zeros((U, p * q))
+            score[present] = np.add.reduceat((Xs[:, :, None] * e[:, None, :]).reshape(rows.size, p * q), starts)
+            score = score.reshape(U, p, q)
+            score -= (ridge[:, None] * beta_s[m])[None] * counts[m][:, None, None]
+            infl = (H_inv_m @ score.transpose(1, 0, 2).reshape(p, U * q)).reshape(p, U, q).transpose(1, 0, 2)
         per_bin[m] = infl / scale[m][None, :, None]
         if grams is not None and moments is not None:  # exact replicates
             for u in present:
@@ -555,6 +562,62 @@ def _unit_statistics(
         moments=moments,
         counts=counts if exact else None,
     )
+
+
+def reliability_floor(Gs: np.ndarray, G_hat: np.ndarray, n: np.ndarray) -> np.ndarray:
+    """(M, p, p) what an errors-in-variables fit adds to its corrected normal matrices G_hat (standardized,
+    (M, p, p), with the raw Gs and n samples per bin) so that no direction's reliability falls below its
+    sampling error. The reliability of a direction v of the design's centred columns is its signal share
+    v^T C_hat v / v^T C v (C the observed covariance, C_hat the noise-corrected one; 1 without noise, 0
+    where the noise is all there is); adjusted least squares divides the least-squares estimate by it, so
+    where it is near 0 (a weak signal: the shape velocity's off-cycle part at half amplitude, 30 samples
+    per cycle, 0.03 rad) the estimate and its replicates diverge. An observed variance has relative
+    sampling error sqrt(2 / n), so reliabilities below RELIABILITY_Z sqrt(2 / n) are raised to it (the
+    generalized eigenvalues of (C_hat, C)); the floor falls as n^-1/2, so the fit stays consistent."""
+    p = Gs.shape[-1]
+    mean = Gs[:, 0, 1:] / n[:, None]
+    centred = mean[:, :, None] * mean[:, None, :]
+    C = Gs[:, 1:, 1:] / n[:, None, None] - centred
+    C_hat = G_hat[:, 1:, 1:] / n[:, None, None] - centred
+    L = np.linalg.cholesky(C + 1e-12 * np.eye(p - 1))
+    L_inv = np.linalg.inv(L)
+    s, V = np.linalg.eigh(L_inv @ C_hat @ np.swapaxes(L_inv, -1, -2))
+    raise_by = np.maximum(RELIABILITY_Z * np.sqrt(2.0 / n)[:, None] - s, 0.0)
+    LV = L @ V
+    out = np.zeros_like(Gs)
+    out[:, 1:, 1:] = n[:, None, None] * np.einsum("mik,mk,mjk->mij", LV, raise_by, LV)
+    return out
+
+
+def _corrected_influence(
+    X: np.ndarray,
+    Y: np.ndarray,
+    unit: np.ndarray,
+    U: int,
+    correction: Callable[[np.ndarray], np.ndarray],
+    scale: np.ndarray,
+    beta_s: np.ndarray,
+    H: np.ndarray,
+    ridge: np.ndarray,
+    floor: np.ndarray,
+) -> np.ndarray:
+    """(U, p, q) one bin's jackknife influences in an errors-in-variables fit (raw pair design X, targets Y,
+    pair units; column scales, standardized coefficients beta_s and solved system H): the exact change of
+    the coefficients when unit u is left out, H_(-u)^-1 s_u. The correction is linear in the Gram matrix, so
+    each unit carries its own corrected share G_hat_u = correction(X_u^T X_u): H_(-u) = H - G_hat_u - ridge
+    n_u and s_u = X_u^T Y_u - G_hat_u beta - ridge n_u beta (standardized). Woodbury's (I - P_uu)^-1 of the
+    least-squares path would downdate the noisy X_u^T X_u, more than the corrected system holds of that unit,
+    and diverges as the noise nears the signal."""
+    p, q = X.shape[1], Y.shape[1]
+    outer = scale[:, None] * scale[None, :]
+    out = np.zeros((U, p, q))
+    for u in np.unique(unit):
+        xu, yu = X[unit == u], Y[unit == u]
+        g_hat = correction(xu.T @ xu) / outer
+        shift = np.diag(ridge) * xu.shape[0] + floor * xu.shape[0]
+        s_u = (xu.T @ yu) / scale[:, None] - (g_hat + shift) @ beta_s
+        out[u] = np.linalg.solve(H - g_hat - shift, s_u)
+    return out
 
 
 def _leave_one_out_residuals(Xs: np.ndarray, e: np.ndarray, unit: np.ndarray, H_inv: np.ndarray) -> np.ndarray:

@@ -6,6 +6,7 @@ import warnings
 import numpy as np
 import pytest
 
+from gaitlab.connection import ConnectionRegression
 from gaitlab.errors import InputError
 from gaitlab.gaits import Gait, parse_gait_spec
 from gaitlab.model import LocalModel
@@ -13,7 +14,7 @@ from gaitlab.simulate import simulate
 from gaitlab.studies.simulated import cached_true_optimum
 from gaitlab.swimmer import Swimmer
 from gaitlab.table import validate
-from gaitlab.tracking_noise import NOISE_Z, second_difference_variance
+from gaitlab.tracking_noise import NOISE_Z, derivative_noise_gain, second_difference_variance
 
 PHI = np.linspace(0, 2 * np.pi, 64, endpoint=False)
 
@@ -97,3 +98,38 @@ def test_the_correction_removes_the_attenuation_of_A_and_its_error_shrinks_with_
         assert abs(corrected.mean() - 1) < 0.5 * abs(ls.mean() - 1)
     assert abs(ratios[240][1].mean() - 1) < 0.15
     assert np.abs(ratios[240][1] - 1).mean() < np.abs(ratios[60][1] - 1).mean() + 0.05
+
+
+def test_a_corrected_fits_replicate_leaving_a_cycle_out_is_the_corrected_refit_without_it():
+    """The jackknife influences of the noise-corrected connection (connection._corrected_influence) against
+    the independent truth, a corrected refit on the recording without that cycle (same bins, window,
+    smoothing order, ridge and noise): equal up to the refit's recomputed column scales (ridge 1e-5)."""
+    table = optimum_table(30, 5, 0.03)
+    model = fit(table)
+    con = model.connection_
+    var = model.shape_noise_**2
+    noise = (var, var * derivative_noise_gain(table))
+    r, r_dot, xi, units = table.shapes(), table.shape_velocities(), table.body_velocities(), model.cycle_units_
+    for u in (0, 11, model.n_units_ - 1):
+        keep = units != u
+        refit = ConnectionRegression(
+            phase_bins=con.phase_bins_.size,
+            window=con.window_,
+            smoothing_order=con.smoothing_order_,
+            ridge=con.ridge_,
+            diagnostics=False,
+        ).fit(
+            model.phase_[keep],
+            r[keep],
+            r_dot[keep],
+            xi[keep],
+            model.cycle_,
+            units=np.unique(units[keep], return_inverse=True)[1],
+            noise=noise,
+        )
+        weights = np.ones((1, model.n_units_))
+        weights[0, u] = 0.0
+        change = con.fit_.fourier - refit.fit_.fourier
+        replicate_change = con.fit_.fourier - con.bootstrap_coefficients(weights)[0]
+        assert np.linalg.norm(change) > 0.03 * np.linalg.norm(con.fit_.fourier)  # a cycle matters at all
+        assert np.linalg.norm(replicate_change - change) < 1e-3 * np.linalg.norm(change)
