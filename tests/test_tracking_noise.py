@@ -5,8 +5,9 @@ import warnings
 
 import numpy as np
 import pytest
+import scipy.linalg
 
-from gaitlab.connection import ConnectionRegression
+from gaitlab.connection import RELIABILITY_Z, ConnectionRegression, reliability_floor
 from gaitlab.errors import InputError
 from gaitlab.gaits import Gait, parse_gait_spec
 from gaitlab.model import LocalModel
@@ -133,3 +134,34 @@ def test_a_corrected_fits_replicate_leaving_a_cycle_out_is_the_corrected_refit_w
         replicate_change = con.fit_.fourier - con.bootstrap_coefficients(weights)[0]
         assert np.linalg.norm(change) > 0.03 * np.linalg.norm(con.fit_.fourier)  # a cycle matters at all
         assert np.linalg.norm(replicate_change - change) < 1e-3 * np.linalg.norm(change)
+
+
+def test_the_reliability_floor_raises_only_the_directions_the_data_do_not_show():
+    """reliability_floor against closed form: a design whose centred covariance C and noise-corrected C_hat
+    have known generalized eigenvalues (reliabilities) 0.9 and 0.01 along known directions; after the floor
+    they are 0.9 and RELIABILITY_Z sqrt(2 / n), and a design with both above the floor is left alone."""
+    rng = np.random.default_rng(4)
+    n = 200.0
+    level = RELIABILITY_Z * np.sqrt(2.0 / n)
+    L = rng.normal(size=(2, 2)) + 2 * np.eye(2)
+    V = np.linalg.qr(rng.normal(size=(2, 2)))[0]
+    mean = np.array([0.3, -0.2])
+
+    def gram(reliabilities):
+        C = L @ L.T
+        C_hat = L @ V @ np.diag(reliabilities) @ V.T @ L.T
+        out = []
+        for cov in (C, C_hat):
+            G = np.empty((3, 3))
+            G[0, 0], G[0, 1:], G[1:, 0] = n, n * mean, n * mean
+            G[1:, 1:] = n * (cov + np.outer(mean, mean))
+            out.append(G[None])
+        return out, C, C_hat
+
+    (G, G_hat), C, C_hat = gram([0.9, 0.01])
+    floor = reliability_floor(G, G_hat, np.array([n]))[0]
+    assert np.all(floor[0] == 0) and np.all(floor[:, 0] == 0)  # the intercept is not touched
+    raised = scipy.linalg.eigh(C_hat + floor[1:, 1:] / n, C, eigvals_only=True)
+    np.testing.assert_allclose(raised, [level, 0.9], rtol=1e-9)
+    (G, G_hat), *_ = gram([0.9, 0.5])
+    np.testing.assert_array_equal(reliability_floor(G, G_hat, np.array([n])), 0.0)
