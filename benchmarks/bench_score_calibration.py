@@ -38,11 +38,13 @@ HEADING = "Score calibration"
 STARTS = {3: "pair:0,1", 9: "pair:1,6"}
 GAITS = {"optimum": 1.0, "half amplitude": 0.5}
 DEFAULT_OUT = Path(__file__).with_name("score_calibration.jsonl")
-CODE = "noise floor"  # this code: a noise-corrected connection's reliability floor and exact jackknife (noisecalib)
+CODE = "noise floor, steps beyond noise"  # this code (branch noisecalib): "noise floor" and the score's gradient test
+# gating 'not-optimal' and the step
 OLDER = "older: refits"  # rows without "code": refits, before the merge of branch consistency
-CODES = (CODE, "jackknife replicates", "cheap replicates")  # newest first: "jackknife replicates" = main 10ebe8a and
-# branch calib (replicates along each cycle's leave-one-out influence), "cheap replicates" = first-order one-step
-# replicates (main 482f64f)
+# newest first: "noise floor" = a noise-corrected connection's reliability floor and exact jackknife (58f9cfd);
+# "jackknife replicates" = main 10ebe8a and branch calib (replicates along each cycle's leave-one-out influence);
+# "cheap replicates" = first-order one-step replicates (main 482f64f)
+CODES = (CODE, "noise floor", "jackknife replicates", "cheap replicates")
 GOALS = (
     "false not-optimal at the optimum <= 10 % at every length; near-optimal at the optimum >= 80 % at "
     "480 cycles; not-optimal at half amplitude >= 95 % at 30 cycles"

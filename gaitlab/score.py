@@ -29,7 +29,12 @@ g = 0); about g~ the two agree, and for an interior maximum (quadratic in g) the
 about any centre. The interval is h_c -+ z sd_b(q_b), cut at 0. It covers sampling noise, not the model's
 own bias (at 9 links the first-order model's missing curvature: benchmarks/RESULTS.md).
 Verdicts: "near-optimal" when the whole interval is below ``margin``, "not-optimal" when the whole interval
-is above it, else "inconclusive" with the reason. Error rates are measured in
+is above it and the gradient is beyond its noise (the replicates' test, p < 1 - level), else "inconclusive"
+with the reason; a next gait is proposed only for a gain beyond the noise (the interval above 0 and the test
+passed). The test guards the maximum's anisotropy: under tracking noise the replicates' spread lies in a few
+directions, and a gradient along them can exceed the interval's Euclidean debiasing by chance (3-link
+optimum, 30 cycles, 0.03 rad: 2 of 10 seeds 'not-optimal' at p = 0.85 and 0.98, their steps losing 0.8 and
+2.1 %). Error rates are measured in
 benchmarks/bench_score_calibration.py.
 """
 
@@ -698,12 +703,19 @@ def debiased_gradient(g: NDArray, replicates: NDArray) -> NDArray:
     return g * np.sqrt(max(0.0, 1.0 - trace / size)) if size > 0 else g
 
 
-def _verdict(headroom: _Headroom, margin: float, blockers: list[str]) -> tuple[str, str]:
+def _verdict(headroom: _Headroom, margin: float, blockers: list[str], noise: str | None = None) -> tuple[str, str]:
+    """The verdict kind and its reason; ``noise`` (the gradient test's words, when its p-value says the gradient
+    is within its noise) keeps a headroom above the margin from reading 'not-optimal' (``score_gait``)."""
     lo, hi = headroom.ci
     if blockers:
         return "inconclusive", "; ".join(blockers)
     if hi < margin:
         return "near-optimal", f"the whole headroom interval [{lo:.3g}, {hi:.3g}] is below the margin {margin:.3g}"
+    if lo > margin and noise is not None:
+        return (
+            "inconclusive",
+            f"the headroom interval [{lo:.3g}, {hi:.3g}] is above the margin {margin:.3g}, but {noise}",
+        )
     if lo > margin:
         return "not-optimal", f"the whole headroom interval [{lo:.3g}, {hi:.3g}] is above the margin {margin:.3g}"
     return "inconclusive", (
@@ -838,9 +850,15 @@ def score_gait(
             f"tolerance {COST_TOLERANCE:.0%})"
         )
 
-    def analyse(vectors: NDArray | None) -> tuple[Subspace, _Headroom, str, str]:
+    def analyse(vectors: NDArray | None) -> tuple[Subspace, _Headroom, str, str, bool]:
         space = trusted_subspace(par, p, model.covariance, vectors, samples)
         grads_x = grads @ space.basis
+        # the gradient in this space against its replicates (the test of eq. 9's stationarity, restricted)
+        p_space = (
+            p_value if vectors is None else _significance(evaluation.gradient @ space.basis, grads_x, inflation)[1]
+        )
+        within = p_space >= 1.0 - level
+        noise = f"the gradient is within its noise (p = {p_space:.3g} >= {1.0 - level:.3g})" if within else None
         hr = _headroom(
             field,
             space,
@@ -854,11 +872,11 @@ def score_gait(
             z,
             ascent_iterations,
         )
-        kind, reason = _verdict(hr, margin, blockers)
-        return space, hr, kind, reason
+        kind, reason = _verdict(hr, margin, blockers, noise)
+        return space, hr, kind, reason, within
 
-    space, hr, kind, reason = analyse(None)
-    proposed = hr.ci[0] > 0
+    space, hr, kind, reason, within = analyse(None)
+    proposed = hr.ci[0] > 0 and not within  # a gain beyond the noise: the headroom's interval and the gradient's test
     p_next = space.params(hr.x) if proposed else p
     next_eff = hr.best_efficiency if proposed else evaluation.efficiency
     verdict = _words(kind, reason, hr, "")
@@ -873,7 +891,7 @@ def score_gait(
     restricted = None
     if directions is not None:
         names, vectors, represented = direction_vectors(par, p, model.cycle_, list(directions), samples)
-        sub, hr_d, kind_d, reason_d = analyse(vectors)
+        sub, hr_d, kind_d, reason_d, _ = analyse(vectors)
         restricted = DirectionalScore(
             names=names,
             vectors=vectors.T.tolist(),
