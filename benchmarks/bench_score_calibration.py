@@ -180,6 +180,55 @@ def render(path: Path, not_run: list[str], notes: Sequence[str] = ()) -> list[st
     return lines
 
 
+NOISE_HEADING = "Score calibration under tracking noise"
+NOISE_CODES = {"jackknife replicates": "before (main)", "noise floor": "floor only", CODE: "after"}
+
+
+def noise_section(path: Path, notes: Sequence[str] = ()) -> list[str]:
+    """The measurement-noise cells (``tracking_noise``) of every code in NOISE_CODES side by side, same seeds:
+    the ``## Score calibration`` columns plus the median p-value and the commit and date the rows name."""
+    paths = sorted(path.parent.glob(path.name)) if any(c in path.name for c in "*?[") else [path]
+    rows = [json.loads(line) for p in paths if p.exists() for line in p.read_text().splitlines() if line.strip()]
+    groups: dict = {}
+    for row in rows:
+        if row["noise"] > 0 and row.get("code") in NOISE_CODES:
+            key = (row["links"], row["cost"], row["noise"], row["gait"], row["cycles"], row["code"])
+            groups.setdefault(key, {}).setdefault(row["seed"], row)  # one run per seed
+    lines = [
+        f"## {NOISE_HEADING}",
+        "",
+        f"`python -m benchmarks.bench_score_calibration --noise-section` (runs in `{path.name}`), the "
+        "measurement-noise cells of `## Score calibration` (`tracking_noise(0.03)`: "
+        "simulate(samples_per_cycle=30, shape_noise=0.03, pose_noise=(0.003, 0.003, 0.03)), LocalModel at its "
+        "default shape_noise='auto', 200 replicates) per code on the same seeds (0..n-1), columns as there; "
+        "p = the gradient test's median p-value.",
+        f"Goals (issue 13): {GOALS}.",
+        "",
+        "| links | cost | gait | cycles | code | seeds | near / not / inconcl. | headroom covered | "
+        "headroom (median) | true headroom (median) | next gait true change: median, worst (proposed) | "
+        "model eff. CI covers | p (median) | commit, date |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    order = list(NOISE_CODES)
+    for key in sorted(groups, key=lambda k: (k[0], k[1], k[2], list(GAITS).index(k[3]), k[4], order.index(k[5]))):
+        runs = list(groups[key].values())
+        n = len(runs)
+        share = {k: sum(r["verdict_kind"] == k for r in runs) for k in ("near-optimal", "not-optimal", "inconclusive")}
+        change = np.array([r["next_true_change"] for r in runs])
+        stamp = ", ".join(sorted({f"{r.get('commit', '?')} {r.get('date', '')}".strip() for r in runs}))
+        lines.append(
+            f"| {key[0]} | {key[1]} | {key[3]} | {key[4]} | {NOISE_CODES[key[5]]} | {n} | "
+            f"{share['near-optimal']}/{share['not-optimal']}/{share['inconclusive']} | "
+            f"{sum(r['covered'] for r in runs)}/{n} | {np.median([r['headroom'] for r in runs]):.2%} | "
+            f"{np.median([r['true_headroom'] for r in runs]):.2%} | {np.median(change):+.2%}, {change.min():+.2%} "
+            f"({sum(r['step_proposed'] for r in runs)}/{n}) | {sum(r['model_ci_covers_true'] for r in runs)}/{n} | "
+            f"{np.median([r['p_value'] for r in runs]):.2f} | {stamp} |"
+        )
+    for note in notes:
+        lines += ["", note]
+    return lines
+
+
 def dispersion_one(
     links: int, cycles: int, seed: int, count: int = 100, noise: float = 0.0, gait: str = "optimum"
 ) -> dict:
@@ -540,6 +589,9 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument(
         "--dispersion", action="store_true", help="only the replicates' spread against the seeds' (printed)"
     )
+    parser.add_argument(
+        "--noise-section", action="store_true", help=f"only the measurement-noise cells per code (## {NOISE_HEADING})"
+    )
     args = parser.parse_args(argv)
     if args.speed_probe:
         print(json.dumps(speed_probe(args.stages, args.costs.split(","), args.warm)))
@@ -549,6 +601,9 @@ def main(argv: list[str] | None = None) -> None:
         lines = speed(args.repeats, args.baseline, costs, args.warm)
         lines += [line for note in args.note for line in ("", note)]
         publish(SPEED_HEADING, lines, args.write)
+        return
+    if args.noise_section:
+        publish(NOISE_HEADING, noise_section(args.out, args.note), args.write)
         return
     if args.dispersion:
         for noise in map(float, args.noise.split(",")):
