@@ -17,7 +17,7 @@ Cells (case x links x seed x method), each an independent run appended to ``benc
 The grid and CMA-ES see the measured efficiency of each trial with the body's true exponent
 (integral P^(1/k) dt, cycles cut on the commanded clock), so they are not handicapped by the exponent fit.
 
-Run: ``python -m benchmarks.bench_beyond_ideal [--cases ideal,k3,lag] [--links 3,9] [--seeds 0,1,2,3]
+Run: ``python -m benchmarks.bench_beyond_ideal [--cases ideal,k3,lag,noise] [--links 3,9] [--seeds 0,1,2,3]
 [--methods gaitlab,grid,cma] [--table-only] [--optima] [--diagnose] [--write]``
 (``--optima`` computes the missing true optima,
 minutes of CPU for a 9-link modified body; without it the table uses benchmarks/beyond_ideal_optima.json)
@@ -74,7 +74,16 @@ CASES = {
         Departures(lag_cycles=0.1),
         0.9,
     ),
+    # the ideal body recorded by a tracker (the score's calibration noise, MEASUREMENT below)
+    "noise": (
+        "measurement noise 0.03 rad at 30 samples per cycle (pose 0.003, 0.003 body lengths, 0.03 rad)",
+        Departures(),
+        0.9,
+    ),
 }
+MEASUREMENT = {
+    "noise": {"samples_per_cycle": 30, "shape_noise": 0.03, "pose_noise": (0.003, 0.003, 0.03)},
+}  # simulate's sampling and tracking-noise settings of a case (default: 200 samples per cycle, no noise)
 MODEL_OPTIONS = {
     "lag-model": {"body_lag": "fit"},
     "lag-model-v1": {"body_lag": "fit"},
@@ -86,6 +95,7 @@ TARGETS = {
     "lag-slow": {3: 0.9, 9: 0.9},
     "lag-model": {3: 0.9, 9: 0.9},
     "lag-model-v1": {3: 0.9, 9: 0.9},
+    "noise": {3: 0.9, 9: 0.9},
 }
 GRID_AMPLITUDES = np.linspace(0.3, 1.5, 5)
 GRID_WAVES = -np.linspace(0.3, 1.5, 5)  # negative: the wave runs head to tail and the swimmer moves +x
@@ -94,6 +104,7 @@ OPTIMUM_OF = {
     "lag-slow": "lag",
     "lag-model": "lag",
     "lag-model-v1": "lag",
+    "noise": "ideal",
 }  # cases whose body (hence true optimum) is another case's
 RECORDED_ONLY = {"lag-model-v1"}  # cells of earlier code, kept in the runs file; never run again
 
@@ -110,12 +121,13 @@ def _truth(body, parameterization, params) -> float:
 class _Trials:
     """One noisy 30-cycle trial of a gait, measured as a model-free user measures it (true exponent k)."""
 
-    def __init__(self, links: int, departures: Departures, parameterization, seed: int):
-        self.swimmer, self.departures, self.parameterization, self.seed = (
+    def __init__(self, links: int, departures: Departures, parameterization, seed: int, measurement: dict):
+        self.swimmer, self.departures, self.parameterization, self.seed, self.measurement = (
             Swimmer(links),
             departures,
             parameterization,
             seed,
+            measurement,
         )
         self.cost = SimpleNamespace(exponent=departures.drag_exponent)
         self.count = 0
@@ -127,6 +139,7 @@ class _Trials:
             CYCLES,
             seed=trial_seed(self.seed, self.count),
             departures=self.departures,
+            **self.measurement,
         )
         self.count += 1
         table = from_frame(frame)
@@ -148,7 +161,7 @@ def run_cell(cell: dict) -> dict:
 def _run_cell(cell: dict) -> dict:
     warnings.simplefilter("ignore")
     case, links, seed, method = cell["case"], cell["links"], cell["seed"], cell["method"]
-    departures = CASES[case][1]
+    departures, measurement = CASES[case][1], MEASUREMENT.get(case, {})
     body = _body(links, departures)
     start = STARTS[links]
     t0 = time.process_time()
@@ -165,6 +178,7 @@ def _run_cell(cell: dict) -> dict:
             departures=departures,
             optimum=False,
             model_options=MODEL_OPTIONS.get(case),
+            **measurement,
         ).to_dict()
         hist = result["history"]
         first = next((h["iteration"] for h in hist if h.get("converged")), None)
@@ -180,7 +194,7 @@ def _run_cell(cell: dict) -> dict:
         )
     elif method == "grid":
         parameterization, _ = parse_gait_spec(start, links - 1)
-        measure = _Trials(links, departures, parameterization, seed)
+        measure = _Trials(links, departures, parameterization, seed, measurement)
         points = [(a, w) for a in GRID_AMPLITUDES for w in GRID_WAVES]
         gaits = [parse_gait_spec(f"serpenoid:{a},{w}", links - 1)[1] for a, w in points]
         first = np.array([measure(p) for p in gaits])
@@ -193,7 +207,7 @@ def _run_cell(cell: dict) -> dict:
         out.update(final=truths[pick], grid_point=list(points[pick]), grid_ceiling=max(truths), trials=measure.count)
     elif method == "cma":
         parameterization, p0 = parse_gait_spec(start, links - 1)
-        measure = _Trials(links, departures, parameterization, seed)
+        measure = _Trials(links, departures, parameterization, seed, measurement)
         recommended = cma_es(measure, p0, TRIALS, seed, **DEFAULTS["cma"])
         out.update(final=_truth(body, parameterization, recommended[-1]), trials=measure.count)
     else:
@@ -202,6 +216,7 @@ def _run_cell(cell: dict) -> dict:
     if method == "gaitlab":
         out["metric_regression"] = "ShapeMetricRegression (GaitOptimizer's measured-cost default)"
     out["model_options"] = MODEL_OPTIONS.get(case)
+    out["measurement"] = measurement or None
     return out
 
 
@@ -423,7 +438,7 @@ def _arg(name: str, default: list) -> list:
 
 
 if __name__ == "__main__":
-    cases = _arg("cases", ["ideal", "k3", "lag"])
+    cases = _arg("cases", ["ideal", "k3", "lag", "noise"])
     links = [int(x) for x in _arg("links", ["3", "9"])]
     seeds = [int(x) for x in _arg("seeds", ["0", "1", "2", "3"])]
     methods = _arg("methods", ["gaitlab", "grid", "cma"])

@@ -104,6 +104,8 @@ def run_simulated_optimization(
     departures: Departures | None = None,
     negative_work: Any = "none",
     samples_per_cycle: int = 200,
+    shape_noise: float = 0.0,
+    pose_noise: tuple[float, float, float] = (0.0, 0.0, 0.0),
     **settings: Any,
 ) -> SimulatedOptimization:
     """Optimize a gait of a ``links``-link swimmer in the simulator loop (sec. 8); ``to_dict()`` of the result
@@ -123,7 +125,8 @@ def run_simulated_optimization(
     resumes it (same seeds, so it ends where an uninterrupted run ends).
     ``progress(entry)`` is called after every trial. ``departures`` (gaitlab.bodies.Departures) simulates a
     modified body; its truth and optimum are then the modified body's, under its cost with the
-    ``negative_work`` rule.
+    ``negative_work`` rule. ``shape_noise`` and ``pose_noise`` add the tracker's measurement noise to every
+    trial (gaitlab.simulate.add_tracking_noise); they do not change the body, so its truth and optimum stay.
     """
     departures = Departures() if departures is None else departures
     swimmer = Swimmer(links)
@@ -155,6 +158,8 @@ def run_simulated_optimization(
             seed=trial_seed(seed, i),
             noise_scale=noise_scale,
             samples_per_cycle=samples_per_cycle,
+            shape_noise=shape_noise,
+            pose_noise=pose_noise,
             departures=departures,
         )
         report = opt.tell(frame).to_dict()
@@ -195,6 +200,9 @@ def run_simulated_optimization(
             "samples": samples,
             "departures": departures.to_dict(),
             "negative_work": negative_work,
+            "samples_per_cycle": samples_per_cycle,
+            "shape_noise": shape_noise,
+            "pose_noise": list(pose_noise),
         },
         history=[dict(h) for h in opt.history[:iterations]],
         final=final,
