@@ -14,6 +14,9 @@ Cells (case x links x seed x method), each an independent run appended to ``benc
 - ``cma``: gaitlab.studies.baselines.cma_es in the loop's parameterization from the same start (its tuned
   sigma0), the distribution mean after the last generation.
 
+Case ``noise`` records the ideal body through a tracker (MEASUREMENT: 30 samples per cycle, white noise on
+the shapes and poses); every method sees the same noisy trials and the ceiling is the ideal body's optimum.
+
 The grid and CMA-ES see the measured efficiency of each trial with the body's true exponent
 (integral P^(1/k) dt, cycles cut on the commanded clock), so they are not handicapped by the exponent fit.
 
@@ -319,7 +322,8 @@ def run(cells: list[dict]) -> None:
         for rec in pool.map(run_cell, todo):
             log.write(json.dumps(rec) + "\n")
             log.flush()
-            print(json.dumps({k: rec[k] for k in ("case", "links", "seed", "method", "final", "cpu_s")}), flush=True)
+            keys = ("case", "links", "seed", "method", "error" if "error" in rec else "final", "cpu_s")
+            print(json.dumps({k: rec[k] for k in keys}), flush=True)
 
 
 def _known_optima() -> dict:
@@ -424,8 +428,10 @@ def table(write: bool, diagnosis: list[str] | None = None) -> str:
             if diagnosis
             else []
         ),
-        "Measurement noise 0.03 rad at 30 samples per cycle: not run (the simulator's measurement-noise option "
-        "belongs to branch `consistency` and is not on main).",
+        "Measurement noise (case `noise`): the ideal body at 30 samples per cycle, simulate(shape_noise=0.03, "
+        "pose_noise=(0.003, 0.003, 0.03)) on every trial of every method (the score calibration's noise; "
+        "velocities then estimated from the noisy positions), the model's default shape_noise='auto'; the "
+        "ceiling is the ideal body's optimum (the noise does not change the body).",
         "",
     ]
     return publish("Beyond the ideal swimmer", lines, write)
