@@ -14,8 +14,10 @@ Cells (case x links x seed x method), each an independent run appended to ``benc
 - ``cma``: gaitlab.studies.baselines.cma_es in the loop's parameterization from the same start (its tuned
   sigma0), the distribution mean after the last generation.
 
-Case ``noise`` records the ideal body through a tracker (MEASUREMENT: 30 samples per cycle, white noise on
-the shapes and poses); every method sees the same noisy trials and the ceiling is the ideal body's optimum.
+Cases ``noise`` and ``noise-ls`` record the ideal body through a tracker (MEASUREMENT: 30 samples per cycle,
+white noise on the shapes and poses); every method sees the same noisy trials and the ceiling is the ideal
+body's optimum. They differ in the loop's connection fit only (MODEL_OPTIONS), so the grid and CMA-ES run
+once, under ``noise``.
 
 The grid and CMA-ES see the measured efficiency of each trial with the body's true exponent
 (integral P^(1/k) dt, cycles cut on the commanded clock), so they are not handicapped by the exponent fit.
@@ -79,17 +81,27 @@ CASES = {
     ),
     # the ideal body recorded by a tracker (the score's calibration noise, MEASUREMENT below)
     "noise": (
-        "measurement noise 0.03 rad at 30 samples per cycle (pose 0.003, 0.003 body lengths, 0.03 rad)",
+        "measurement noise 0.03 rad at 30 samples per cycle (pose 0.003, 0.003 body lengths, 0.03 rad), "
+        "connection corrected for the noise (`shape_noise='auto'`, the loop's default before beyondruns)",
+        Departures(),
+        0.9,
+    ),
+    "noise-ls": (
+        "measurement noise 0.03 rad at 30 samples per cycle, connection by least squares "
+        "(`shape_noise=None`, GaitOptimizer's default from branch beyondruns)",
         Departures(),
         0.9,
     ),
 }
 MEASUREMENT = {
     "noise": {"samples_per_cycle": 30, "shape_noise": 0.03, "pose_noise": (0.003, 0.003, 0.03)},
+    "noise-ls": {"samples_per_cycle": 30, "shape_noise": 0.03, "pose_noise": (0.003, 0.003, 0.03)},
 }  # simulate's sampling and tracking-noise settings of a case (default: 200 samples per cycle, no noise)
 MODEL_OPTIONS = {
     "lag-model": {"body_lag": "fit"},
     "lag-model-v1": {"body_lag": "fit"},
+    "noise": {"shape_noise": "auto"},
+    "noise-ls": {"shape_noise": None},
 }  # LocalModel settings of a case's gaitlab cells
 TARGETS = {
     "ideal": {9: 0.95},
@@ -99,6 +111,7 @@ TARGETS = {
     "lag-model": {3: 0.9, 9: 0.9},
     "lag-model-v1": {3: 0.9, 9: 0.9},
     "noise": {3: 0.9, 9: 0.9},
+    "noise-ls": {3: 0.9, 9: 0.9},
 }
 GRID_AMPLITUDES = np.linspace(0.3, 1.5, 5)
 GRID_WAVES = -np.linspace(0.3, 1.5, 5)  # negative: the wave runs head to tail and the swimmer moves +x
@@ -108,6 +121,7 @@ OPTIMUM_OF = {
     "lag-model": "lag",
     "lag-model-v1": "lag",
     "noise": "ideal",
+    "noise-ls": "ideal",
 }  # cases whose body (hence true optimum) is another case's
 RECORDED_ONLY = {"lag-model-v1"}  # cells of earlier code, kept in the runs file; never run again
 
@@ -444,7 +458,7 @@ def _arg(name: str, default: list) -> list:
 
 
 if __name__ == "__main__":
-    cases = _arg("cases", ["ideal", "k3", "lag", "noise"])
+    cases = _arg("cases", ["ideal", "k3", "lag", "noise", "noise-ls"])
     links = [int(x) for x in _arg("links", ["3", "9"])]
     seeds = [int(x) for x in _arg("seeds", ["0", "1", "2", "3"])]
     methods = _arg("methods", ["gaitlab", "grid", "cma"])

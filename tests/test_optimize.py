@@ -129,3 +129,33 @@ def test_tell_measures_in_the_hypothesis_cost_and_holds_the_best_gait_once_conve
     assert np.allclose(optimizer.params, best.params)  # ask() commands the best gait
     final = optimizer.final()
     assert final["best"]["params"] == best.params and final["proposal"] == reports[-1]["proposal"]
+
+
+def test_the_loop_model_keeps_the_gradient_direction_on_a_tracked_recording():
+    """On a tracked trial (0.03 rad at 30 samples per cycle) the optimizer's model is fitted by least squares
+    (no errors-in-variables correction unless model_options asks), and its efficiency gradient points along
+    the swimmer's true gradient (the step needs the direction; the correction is honoured when named)."""
+    from gaitlab.simulate import simulate
+    from gaitlab.table import from_frame
+
+    swimmer = Swimmer(3)
+    par, p0 = gaits.parse_gait_spec("pair:0,1", 2)
+    truth = efficiency.efficiency_and_gradient(swimmer, par, p0, "x", 256).gradient
+    for seed in (0, 1):
+        frame = simulate(
+            swimmer,
+            gaits.Gait(par, p0),
+            30,
+            seed=seed,
+            samples_per_cycle=30,
+            shape_noise=0.03,
+            pose_noise=(0.003, 0.003, 0.03),
+        )
+        table = from_frame(frame)
+        model = opt.GaitOptimizer(par, p0, cost="swimmer").fit_model(table)
+        assert model.shape_noise_ is None
+        field = efficiency.ModelField(model, efficiency.align_phase(model, par, p0))
+        g = efficiency.efficiency_and_gradient(field, par, p0, "x", 256).gradient
+        assert g @ truth / np.linalg.norm(g) / np.linalg.norm(truth) > 0.6
+        named = opt.GaitOptimizer(par, p0, cost="swimmer", model_options={"shape_noise": "auto"}).fit_model(table)
+        assert named.shape_noise_ is not None and 0.025 < float(np.mean(named.shape_noise_)) < 0.035
