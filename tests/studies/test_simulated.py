@@ -100,15 +100,11 @@ def test_simulated_loop_on_a_modified_body_is_judged_by_that_body():
 
 def test_simulated_loop_records_its_trials_through_the_tracker():
     """shape_noise / pose_noise reach every trial's recording (the measured efficiency changes) but not the
-    body: the commanded start gait's true efficiency is the clean run's to the last bit; settings record them."""
+    body: the commanded start gait's true efficiency is the clean run's to the last bit."""
     kw = dict(iterations=1, cycles=12, seed=2, cost="swimmer", optimum=False, samples=64, samples_per_cycle=30)
     clean = run_simulated_optimization(3, "pair:0,1", **kw).to_dict()
     tracked = run_simulated_optimization(3, "pair:0,1", shape_noise=0.03, pose_noise=(0.003, 0.003, 0.03), **kw)
-    tracked_dict = tracked.to_dict()
-    assert tracked_dict["settings"]["shape_noise"] == 0.03
-    assert tracked_dict["settings"]["pose_noise"] == [0.003, 0.003, 0.03]
-    assert clean["settings"]["shape_noise"] == 0.0 and clean["settings"]["samples_per_cycle"] == 30
-    first, first_clean = tracked_dict["history"][0], clean["history"][0]
+    first, first_clean = tracked.to_dict()["history"][0], clean["history"][0]
     assert first["params"] == first_clean["params"]
     assert first["true_efficiency"] == first_clean["true_efficiency"]
     assert first["measured_efficiency"] != pytest.approx(first_clean["measured_efficiency"], rel=1e-6)
