@@ -14,10 +14,15 @@ Cells (case x links x seed x method), each an independent run appended to ``benc
 - ``cma``: gaitlab.studies.baselines.cma_es in the loop's parameterization from the same start (its tuned
   sigma0), the distribution mean after the last generation.
 
+Cases ``noise`` and ``noise-ls`` record the ideal body through a tracker (MEASUREMENT: 30 samples per cycle,
+white noise on the shapes and poses); every method sees the same noisy trials and the ceiling is the ideal
+body's optimum. They differ in the loop's connection fit only (MODEL_OPTIONS), so the grid and CMA-ES run
+once, under ``noise``.
+
 The grid and CMA-ES see the measured efficiency of each trial with the body's true exponent
 (integral P^(1/k) dt, cycles cut on the commanded clock), so they are not handicapped by the exponent fit.
 
-Run: ``python -m benchmarks.bench_beyond_ideal [--cases ideal,k3,lag] [--links 3,9] [--seeds 0,1,2,3]
+Run: ``python -m benchmarks.bench_beyond_ideal [--cases ideal,k3,lag,noise] [--links 3,9] [--seeds 0,1,2,3]
 [--methods gaitlab,grid,cma] [--table-only] [--optima] [--diagnose] [--write]``
 (``--optima`` computes the missing true optima,
 minutes of CPU for a 9-link modified body; without it the table uses benchmarks/beyond_ideal_optima.json)
@@ -74,10 +79,29 @@ CASES = {
         Departures(lag_cycles=0.1),
         0.9,
     ),
+    # the ideal body recorded by a tracker (the score's calibration noise, MEASUREMENT below)
+    "noise": (
+        "measurement noise 0.03 rad at 30 samples per cycle (pose 0.003, 0.003 body lengths, 0.03 rad), "
+        "connection corrected for the noise (`shape_noise='auto'`, the loop's default before beyondruns)",
+        Departures(),
+        0.9,
+    ),
+    "noise-ls": (
+        "measurement noise 0.03 rad at 30 samples per cycle, connection by least squares "
+        "(`shape_noise=None`, GaitOptimizer's default from branch beyondruns)",
+        Departures(),
+        0.9,
+    ),
 }
+MEASUREMENT = {
+    "noise": {"samples_per_cycle": 30, "shape_noise": 0.03, "pose_noise": (0.003, 0.003, 0.03)},
+    "noise-ls": {"samples_per_cycle": 30, "shape_noise": 0.03, "pose_noise": (0.003, 0.003, 0.03)},
+}  # simulate's sampling and tracking-noise settings of a case (default: 200 samples per cycle, no noise)
 MODEL_OPTIONS = {
     "lag-model": {"body_lag": "fit"},
     "lag-model-v1": {"body_lag": "fit"},
+    "noise": {"shape_noise": "auto"},
+    "noise-ls": {"shape_noise": None},
 }  # LocalModel settings of a case's gaitlab cells
 TARGETS = {
     "ideal": {9: 0.95},
@@ -86,6 +110,8 @@ TARGETS = {
     "lag-slow": {3: 0.9, 9: 0.9},
     "lag-model": {3: 0.9, 9: 0.9},
     "lag-model-v1": {3: 0.9, 9: 0.9},
+    "noise": {3: 0.9, 9: 0.9},
+    "noise-ls": {3: 0.9, 9: 0.9},
 }
 GRID_AMPLITUDES = np.linspace(0.3, 1.5, 5)
 GRID_WAVES = -np.linspace(0.3, 1.5, 5)  # negative: the wave runs head to tail and the swimmer moves +x
@@ -94,6 +120,8 @@ OPTIMUM_OF = {
     "lag-slow": "lag",
     "lag-model": "lag",
     "lag-model-v1": "lag",
+    "noise": "ideal",
+    "noise-ls": "ideal",
 }  # cases whose body (hence true optimum) is another case's
 RECORDED_ONLY = {"lag-model-v1"}  # cells of earlier code, kept in the runs file; never run again
 
@@ -110,12 +138,13 @@ def _truth(body, parameterization, params) -> float:
 class _Trials:
     """One noisy 30-cycle trial of a gait, measured as a model-free user measures it (true exponent k)."""
 
-    def __init__(self, links: int, departures: Departures, parameterization, seed: int):
-        self.swimmer, self.departures, self.parameterization, self.seed = (
+    def __init__(self, links: int, departures: Departures, parameterization, seed: int, measurement: dict):
+        self.swimmer, self.departures, self.parameterization, self.seed, self.measurement = (
             Swimmer(links),
             departures,
             parameterization,
             seed,
+            measurement,
         )
         self.cost = SimpleNamespace(exponent=departures.drag_exponent)
         self.count = 0
@@ -127,6 +156,7 @@ class _Trials:
             CYCLES,
             seed=trial_seed(self.seed, self.count),
             departures=self.departures,
+            **self.measurement,
         )
         self.count += 1
         table = from_frame(frame)
@@ -148,7 +178,7 @@ def run_cell(cell: dict) -> dict:
 def _run_cell(cell: dict) -> dict:
     warnings.simplefilter("ignore")
     case, links, seed, method = cell["case"], cell["links"], cell["seed"], cell["method"]
-    departures = CASES[case][1]
+    departures, measurement = CASES[case][1], MEASUREMENT.get(case, {})
     body = _body(links, departures)
     start = STARTS[links]
     t0 = time.process_time()
@@ -165,6 +195,7 @@ def _run_cell(cell: dict) -> dict:
             departures=departures,
             optimum=False,
             model_options=MODEL_OPTIONS.get(case),
+            **measurement,
         ).to_dict()
         hist = result["history"]
         first = next((h["iteration"] for h in hist if h.get("converged")), None)
@@ -180,7 +211,7 @@ def _run_cell(cell: dict) -> dict:
         )
     elif method == "grid":
         parameterization, _ = parse_gait_spec(start, links - 1)
-        measure = _Trials(links, departures, parameterization, seed)
+        measure = _Trials(links, departures, parameterization, seed, measurement)
         points = [(a, w) for a in GRID_AMPLITUDES for w in GRID_WAVES]
         gaits = [parse_gait_spec(f"serpenoid:{a},{w}", links - 1)[1] for a, w in points]
         first = np.array([measure(p) for p in gaits])
@@ -193,7 +224,7 @@ def _run_cell(cell: dict) -> dict:
         out.update(final=truths[pick], grid_point=list(points[pick]), grid_ceiling=max(truths), trials=measure.count)
     elif method == "cma":
         parameterization, p0 = parse_gait_spec(start, links - 1)
-        measure = _Trials(links, departures, parameterization, seed)
+        measure = _Trials(links, departures, parameterization, seed, measurement)
         recommended = cma_es(measure, p0, TRIALS, seed, **DEFAULTS["cma"])
         out.update(final=_truth(body, parameterization, recommended[-1]), trials=measure.count)
     else:
@@ -202,6 +233,7 @@ def _run_cell(cell: dict) -> dict:
     if method == "gaitlab":
         out["metric_regression"] = "ShapeMetricRegression (GaitOptimizer's measured-cost default)"
     out["model_options"] = MODEL_OPTIONS.get(case)
+    out["measurement"] = measurement or None
     return out
 
 
@@ -304,7 +336,8 @@ def run(cells: list[dict]) -> None:
         for rec in pool.map(run_cell, todo):
             log.write(json.dumps(rec) + "\n")
             log.flush()
-            print(json.dumps({k: rec[k] for k in ("case", "links", "seed", "method", "final", "cpu_s")}), flush=True)
+            keys = ("case", "links", "seed", "method", "error" if "error" in rec else "final", "cpu_s")
+            print(json.dumps({k: rec[k] for k in keys}), flush=True)
 
 
 def _known_optima() -> dict:
@@ -409,8 +442,10 @@ def table(write: bool, diagnosis: list[str] | None = None) -> str:
             if diagnosis
             else []
         ),
-        "Measurement noise 0.03 rad at 30 samples per cycle: not run (the simulator's measurement-noise option "
-        "belongs to branch `consistency` and is not on main).",
+        "Measurement noise (case `noise`): the ideal body at 30 samples per cycle, simulate(shape_noise=0.03, "
+        "pose_noise=(0.003, 0.003, 0.03)) on every trial of every method (the score calibration's noise; "
+        "velocities then estimated from the noisy positions), the model's default shape_noise='auto'; the "
+        "ceiling is the ideal body's optimum (the noise does not change the body).",
         "",
     ]
     return publish("Beyond the ideal swimmer", lines, write)
@@ -423,7 +458,7 @@ def _arg(name: str, default: list) -> list:
 
 
 if __name__ == "__main__":
-    cases = _arg("cases", ["ideal", "k3", "lag"])
+    cases = _arg("cases", ["ideal", "k3", "lag", "noise", "noise-ls"])
     links = [int(x) for x in _arg("links", ["3", "9"])]
     seeds = [int(x) for x in _arg("seeds", ["0", "1", "2", "3"])]
     methods = _arg("methods", ["gaitlab", "grid", "cma"])
