@@ -38,9 +38,11 @@ HEADING = "Score calibration"
 STARTS = {3: "pair:0,1", 9: "pair:1,6"}
 GAITS = {"optimum": 1.0, "half amplitude": 0.5}
 DEFAULT_OUT = Path(__file__).with_name("score_calibration.jsonl")
-CODE = "jackknife replicates"  # this code: replicates along each cycle's leave-one-out influence (branch calib)
+CODE = "second-order headroom"  # this code: cost hypothesis to second order, directional d2A (branch headroom)
 OLDER = "older: refits"  # rows without "code": refits, before the merge of branch consistency
-CODES = (CODE, "cheap replicates")  # newest first: "cheap replicates" = first-order one-step replicates (main 482f64f)
+# newest first: "jackknife replicates" = replicates along each cycle's leave-one-out influence (branch calib),
+# "cheap replicates" = first-order one-step replicates (main 482f64f)
+CODES = (CODE, "jackknife replicates", "cheap replicates")
 GOALS = (
     "false not-optimal at the optimum <= 10 % at every length; near-optimal at the optimum >= 80 % at "
     "480 cycles; not-optimal at half amplitude >= 95 % at 30 cycles"

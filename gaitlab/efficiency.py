@@ -156,20 +156,53 @@ def _linearized_metric(
     return M, (dM0 if derivatives else None)
 
 
+COST_STEP = 1e-4  # central-difference step (rad) of a hypothesis' d2M from its exact dM (ModelField cost_order=2)
+
+
+def _cost_expansion(cost: Any, theta: NDArray, phi: NDArray, order: int) -> tuple:
+    """(theta, M, dM) of ``cost`` at the cycle's shapes theta (K, d) and phases phi, and with ``order`` 2 also
+    d2M (K, d, d, d, d) (d2M[..., i, j, k, l] = d^2 M_ij / dr_k dr_l) by central differences of the exact dM."""
+    M0, dM0 = cost.metric_and_derivative(theta, phi)
+    out = (theta, np.asarray(M0, dtype=float), np.asarray(dM0, dtype=float))
+    if order < 2:
+        return out
+    d = theta.shape[-1]
+    shifted = theta[None] + COST_STEP * np.concatenate([np.eye(d), -np.eye(d)])[:, None, :]  # (2d, K, d)
+    dM = np.asarray(cost.metric_and_derivative(shifted, np.broadcast_to(phi, shifted.shape[:-1]))[1], dtype=float)
+    d2M = np.moveaxis((dM[:d] - dM[d:]) / (2 * COST_STEP), 0, -1)  # (K, d, d, d, d): the last axis l
+    return out + (0.5 * (d2M + np.swapaxes(d2M, -1, -2)),)
+
+
+def _expanded_metric(expansion: tuple, r_mid: NDArray, derivatives: bool) -> tuple[NDArray, NDArray | None]:
+    """M(r) = M + dM delta (+ 1/2 d2M[delta, delta]) and its dM(r), delta = r_mid - theta, from an expansion
+    about the cycle (``_cost_expansion``)."""
+    if len(expansion) == 3:
+        return _linearized_metric(*expansion, r_mid, derivatives)
+    theta, M0, dM0, d2M0 = expansion
+    delta = r_mid - theta
+    slope = dM0 + np.einsum("...ijkl,...l->...ijk", d2M0, delta)  # dM at r_mid
+    M = M0 + 0.5 * np.einsum("...ijk,...k->...ij", dM0 + slope, delta)
+    return M, (slope if derivatives else None)
+
+
 class ModelField:
     """Per-segment body motion of the fitted local model (eq. 12) at model phase ``phi + offset``.
 
     With delta = r_mid - theta(phi_m) and e = dr - theta'(phi_m) dphi (the offset of the shape increment
     from the cycle's), xi_k = (C + B delta) dphi / omega + A e + dA[delta, e]: the regression's body
     velocity paced at the fitted phase rate omega, times the segment's duration dphi / omega. The cost
-    metric is the model's cost hypothesis, linearized about the cycle (see ``metric``). ``cost_cache`` may be
-    one dict shared by fields of the same cycle, offset and cost (bootstrap replicates that keep the cycle
-    and a cost hypothesis): the cost along the cycle is then computed once for all of them.
+    metric is the model's cost hypothesis, expanded about the cycle to ``cost_order`` 1 (linearized, the
+    default) or 2 (see ``metric``). ``cost_cache`` may be one dict shared by fields of the same cycle, offset
+    and cost (bootstrap replicates that keep the cycle and a cost hypothesis): the cost along the cycle is
+    then computed once for all of them.
     """
 
-    def __init__(self, model: FittedLocalModel, offset: float = 0.0, cost_cache: dict | None = None):
+    def __init__(
+        self, model: FittedLocalModel, offset: float = 0.0, cost_cache: dict | None = None, cost_order: int = 1
+    ):
         self.model = model
         self.offset = float(offset)
+        self.cost_order = int(cost_order)
         self._cost_cache: dict = {} if cost_cache is None else cost_cache
         self._coef_cache: dict = {}
         self.dim = int(np.asarray(model.cycle_.shape(np.zeros(1))).shape[-1])
@@ -188,15 +221,16 @@ class ModelField:
     def metric(self, r_mid: NDArray, phi_mid: NDArray, derivatives: bool = True):
         """The cost hypothesis linearized about the fitted cycle like the connection (eq. 10, 14):
         M(r) = M(theta) + dM(theta) (r - theta), with M and dM at theta(phi_m) computed once per phase grid
-        (exact for a measured metric, which is this linearization; cheap for a hypothesis like the swimmer's)."""
-        key = phi_mid.tobytes()
+        (exact for a measured metric, which is this linearization; cheap for a hypothesis like the swimmer's).
+        With ``cost_order`` 2 a hypothesis is expanded to second order, M + dM delta + 1/2 d2M[delta, delta]:
+        a named cost is a known function of the shape, and the linearization drops its curvature off the
+        cycle (at the 9-link optimum most of the first-order model's excess headroom: RESULTS.md)."""
+        key = phi_mid.tobytes() + bytes([self.cost_order])
         if key not in self._cost_cache:
             phi_m = phi_mid + self.offset
             theta = np.asarray(self.model.cycle_.shape(phi_m), dtype=float)
-            M0, dM0 = self.model.cost_.metric_and_derivative(theta, phi_m)
-            self._cost_cache[key] = (theta, np.asarray(M0, dtype=float), np.asarray(dM0, dtype=float))
-        theta, M0, dM0 = self._cost_cache[key]
-        return _linearized_metric(theta, M0, dM0, r_mid, derivatives)
+            self._cost_cache[key] = _cost_expansion(self.model.cost_, theta, phi_m, self.cost_order)
+        return _expanded_metric(self._cost_cache[key], r_mid, derivatives)
 
 
 class ReplicateFields:
@@ -213,9 +247,10 @@ class ReplicateFields:
     along the cycle (``cost_cache`` as ModelField's); the models' own measured metrics the same way
     (``gaitlab.metric.stacked_metric_fourier``). Models that are not replicates of one regression are
     refused (``stackable``). A CycleCostField (contracts): its cost comes whole from ``cycle_cost``, and its
-    segments are independent (``mix`` and ``mix_adjoint`` are the identity)."""
+    segments are independent (``mix`` and ``mix_adjoint`` are the identity). ``cost_order``: the expansion of a
+    cost the models share (ModelField's)."""
 
-    def __init__(self, models: Sequence[Any], offset: float = 0.0, cost_cache: dict | None = None):
+    def __init__(self, models: Sequence[Any], offset: float = 0.0, cost_cache: dict | None = None, cost_order: int = 1):
         self.models = list(models)
         if not self.stackable(self.models):
             raise InputError(
@@ -225,6 +260,7 @@ class ReplicateFields:
         first = self.models[0]
         self.size = len(self.models)
         self.offset = float(offset)
+        self.cost_order = int(cost_order)
         self.dim = d = int(np.asarray(first.cycle_.shape(np.zeros(1))).shape[-1])
         self._omega = float(first.phase_rate_)
         self._shared_cost = all(m.cost_ is first.cost_ for m in self.models)
@@ -330,16 +366,14 @@ class ReplicateFields:
 
     def cycle_cost(self, r_mid: NDArray, dr: NDArray, phi_mid: NDArray, dphi: NDArray, derivatives: bool = True):
         """(cost (B, ...) or (...) for a shared hypothesis, d cost / d r_mid, d cost / d dr) of the cycles:
-        sum_k sqrt(dr_k^T M(r_mid,k) dr_k) with each model's cost linearized about the cycle (ModelField)."""
-        key = phi_mid.tobytes()
+        sum_k sqrt(dr_k^T M(r_mid,k) dr_k) with each model's cost expanded about the cycle (ModelField)."""
         phi_m = phi_mid + self.offset
         if self._shared_cost:
+            key = phi_mid.tobytes() + bytes([self.cost_order])
             if key not in self._cost_cache:
                 theta = np.asarray(self.models[0].cycle_.shape(phi_m), dtype=float)
-                M0, dM0 = self.models[0].cost_.metric_and_derivative(theta, phi_m)
-                self._cost_cache[key] = (theta, np.asarray(M0, dtype=float), np.asarray(dM0, dtype=float))
-            theta, M0, dM0 = self._cost_cache[key]
-            M, dM = _linearized_metric(theta, M0, dM0, r_mid, derivatives)
+                self._cost_cache[key] = _cost_expansion(self.models[0].cost_, theta, phi_m, self.cost_order)
+            M, dM = _expanded_metric(self._cost_cache[key], r_mid, derivatives)
             return _metric_cost(M, dM, dr)
         grid = self._grid(phi_mid)
         if "metric" not in grid:

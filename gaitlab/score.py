@@ -45,6 +45,7 @@ from scipy import stats
 
 from gaitlab import efficiency as eff
 from gaitlab.constants import NOISE_FREE_SAMPLES, TWO_PI
+from gaitlab.curvature import CurvedField, fit_directional_curvature
 from gaitlab.errors import InputError
 from gaitlab.gaits import Fourier, cycle_parameterization
 from gaitlab.model import COMPONENTS, LocalModel, trial_phase_rate
@@ -417,6 +418,7 @@ def best_gait_in_region(
     samples: int = NOISE_FREE_SAMPLES,
     start: NDArray | None = None,
     iterations: int = 20,
+    extra: NDArray | None = None,
 ) -> tuple[NDArray, float, float]:
     """The optimizer's trust-region rule inside |x|^2 <= radius: the current gait, a line search along
     ``start`` (e.g. the quadratic model's maximizer) and along the gradient to the boundary, ranked by the
@@ -426,8 +428,9 @@ def best_gait_in_region(
     k = space.n_params
     g = eff.efficiency_and_gradient(field, space, np.zeros(k), direction, samples).gradient
     rays = [g * np.sqrt(radius) / max(np.linalg.norm(g), 1e-300)]
-    if start is not None and np.linalg.norm(start) > 0:
-        rays.append(np.asarray(start, dtype=float))
+    for ray in (start, extra):
+        if ray is not None and np.linalg.norm(ray) > 0:
+            rays.append(np.asarray(ray, dtype=float))
     fractions = 2.0 ** -np.arange(6)[::-1]
     candidates = np.concatenate([np.zeros((1, k))] + [fractions[:, None] * ray for ray in rays])
     values = eff.efficiency(field, space, candidates, direction, samples)
@@ -616,15 +619,17 @@ def _curvature(field: Any, space: Subspace, u: NDArray, step: float, direction: 
     return (e[..., 0] - 2 * e[..., 1] + e[..., 2]) / step**2
 
 
-def _replicate_fields(model: Any, replicas: list, shared: dict, chunk: int = 100) -> list:
+def _replicate_fields(model: Any, replicas: list, shared: dict, cost_order: int, chunk: int = 100) -> list:
     """Motion fields of the replicates, in order: ReplicateFields of up to ``chunk`` replicates each when they
     are the model's own re-weighted replicates (one cycle: evaluated together), else one ModelField per
     refit (its own cycle); ``shared`` is the model's cost cache (the replicates that keep its cost)."""
     if eff.ReplicateFields.stackable(replicas) and all(r.cycle_ is model.cycle_ for r in replicas):
         cache = shared if all(r.cost_ is model.cost_ for r in replicas) else None
-        return [eff.ReplicateFields(replicas[i : i + chunk], 0.0, cache) for i in range(0, len(replicas), chunk)]
+        return [
+            eff.ReplicateFields(replicas[i : i + chunk], 0.0, cache, cost_order) for i in range(0, len(replicas), chunk)
+        ]
     return [
-        eff.ModelField(r, 0.0, shared if r.cycle_ is model.cycle_ and r.cost_ is model.cost_ else None)
+        eff.ModelField(r, 0.0, shared if r.cycle_ is model.cycle_ and r.cost_ is model.cost_ else None, cost_order)
         for r in replicas
     ]
 
@@ -653,29 +658,90 @@ def _headroom(
     samples: int,
     z: float,
     iterations: int,
+    curve: Any = None,
 ) -> _Headroom:
     """The headroom in ``space`` (module docstring): the model's best gain in |x|^2 <= radius (the
     optimizer's rule), corrected by the replicates' excess of the quadratic model's maximum, and its
     interval. ``grads_x`` (B, k), ``gammas`` (B,) are the replicates' gradients (whitened) and efficiencies;
     each replicate's quadratic model is the original's Hessian with its own secant curvature along the
     original maximizer (the direction that carries the headroom), so the curvature's noise is in the
-    interval too."""
+    interval too. ``curve`` (directions X (k, n) -> a field, or None): the field with the connection's
+    second derivative estimated in the span of the best gait's direction (gaitlab.curvature), with which
+    the headroom is evaluated again (the first-order model's missing curvature; module docstring)."""
+    hr = _headroom_of_field(
+        field, field, space, gamma, grads_x, gammas, fields_b, radius, direction, samples, z, iterations
+    )
+    if curve is None or not np.any(hr.x):
+        return hr
+    curved = curve(hr.x[None])
+    if curved is None:
+        return hr
+    return _headroom_of_field(
+        curved, field, space, gamma, grads_x, gammas, fields_b, radius, direction, samples, z, iterations, hr.x
+    )
+
+
+def _headroom_of_field(
+    field: Any,
+    first_order: Any,
+    space: Subspace,
+    gamma: float,
+    grads_x: NDArray,
+    gammas: NDArray,
+    fields_b: list,
+    radius: float,
+    direction: str,
+    samples: int,
+    z: float,
+    iterations: int,
+    start: NDArray | None = None,
+) -> _Headroom:
+    """``_headroom`` under ``field``; the replicates' curvature noise about ``first_order`` (the field the
+    replicates share the form of); ``start`` an extra ray for the search."""
     g = eff.efficiency_and_gradient(field, space, np.zeros(space.n_params), direction, samples).gradient
     H = _hessian(field, space, direction, samples)
     _, x_q = trust_region_gain(g, H, radius)
     u = x_q / max(np.linalg.norm(x_q), 1e-300) if np.linalg.norm(x_q) > 0 else np.eye(space.n_params)[0]
     step = 0.5 * np.sqrt(radius)
-    kappa = float(_curvature(field, space, u, step, direction, samples))
+    kappa = float(_curvature(first_order, space, u, step, direction, samples))
     (kappa_b,) = _over_replicates(fields_b, lambda f, _: _curvature(f, space, u, step, direction, samples))
     H_b = H + (kappa_b - kappa)[:, None, None] * np.outer(u, u)
     q_tilde, q_b = noise_excess(g, H, grads_x, H_b, radius)
     q_b = q_b / np.abs(gammas)
     excess = float(np.mean(q_b)) - q_tilde / abs(gamma)
-    x, best, base = best_gait_in_region(field, space, radius, direction, samples, start=x_q, iterations=iterations)
+    x, best, base = best_gait_in_region(
+        field, space, radius, direction, samples, start=x_q, iterations=iterations, extra=start
+    )
     raw = max((best - base) / abs(base), 0.0)
     value = max(raw - excess, 0.0)
     spread = z * float(np.std(q_b, ddof=1))
     return _Headroom(raw, value, (max(value - spread, 0.0), value + spread), x, best)
+
+
+def _curvature_stage(model: Any, boot: _Bootstrap, space: Subspace, field: Any) -> Any:
+    """directions X (k, n) of ``space`` -> ``field`` with the connection's second derivative in their span
+    (gaitlab.curvature), fitted on the recording; None where that regression does not apply (a connection
+    fitted under the measurement-noise correction or to de-lagged data, or a field of refits) or its bins
+    cannot hold it."""
+    if not isinstance(field, eff.ModelField) or getattr(model, "shape_noise_", None) is not None:
+        return None
+    if getattr(getattr(model, "body_lag_", None), "cycles", 0.0):
+        return None
+
+    def curve(X: NDArray) -> Any:
+        U = np.linalg.qr(np.asarray(X, dtype=float).T)[0]  # (n, k) orthonormal
+        zero = np.zeros(space.n_params)
+
+        def directions(phi: NDArray) -> NDArray:
+            return np.asarray(space.jacobian(zero, phi)) @ U
+
+        try:
+            fit = fit_directional_curvature(model, boot.phase, boot.r, boot.r_dot, boot.xi, directions)
+        except InputError:
+            return None
+        return CurvedField(field, fit)
+
+    return curve
 
 
 def noise_excess(g: NDArray, H: NDArray, replicates: NDArray, H_b: NDArray, radius: float) -> tuple[float, NDArray]:
@@ -792,7 +858,8 @@ def score_gait(
     region = float(table.dim if radius is None else radius)
     par, p = cycle_parameterization(model.cycle_.coefficients_)
     shared: dict = {}  # the cost along the cycle, shared by the replicates that keep cycle and cost
-    field = eff.ModelField(model, 0.0, shared)
+    named = model.metric_ is None  # a cost hypothesis: a known function of the shape, expanded to second order
+    field = eff.ModelField(model, 0.0, shared, cost_order=2 if named else 1)
     evaluation = eff.efficiency_and_gradient(field, par, p, direction, samples)
     rng = np.random.default_rng(seed)
     tail = 0.5 * (1.0 - level)
@@ -800,7 +867,7 @@ def score_gait(
 
     boot = _Bootstrap(model, table)
     replicas = _replicates(model, boot, refits, rng)
-    fields_b = _replicate_fields(model, replicas, shared)  # their caches are reused by the headroom
+    fields_b = _replicate_fields(model, replicas, shared, field.cost_order)  # their caches are reused by the headroom
     model_effs, grads = _over_replicates(
         fields_b, lambda f, p_b: eff.efficiencies_and_gradients(f, par, p_b, direction, samples)
     )
@@ -809,7 +876,6 @@ def score_gait(
     t2, p_value = _significance(evaluation.gradient, grads, inflation)
     stationary = p_value >= 1.0 - level
 
-    named = model.metric_ is None
     eff_power = eff_power_ci = None
     if table.has_pose and table.has_power:
         measured_power = eff.measured_cycles(table, model.phase_, direction, model.cost_, model.negative_work)
@@ -853,6 +919,7 @@ def score_gait(
             samples,
             z,
             ascent_iterations,
+            curve=_curvature_stage(model, boot, space, field),
         )
         kind, reason = _verdict(hr, margin, blockers)
         return space, hr, kind, reason
