@@ -38,11 +38,13 @@ HEADING = "Score calibration"
 STARTS = {3: "pair:0,1", 9: "pair:1,6"}
 GAITS = {"optimum": 1.0, "half amplitude": 0.5}
 DEFAULT_OUT = Path(__file__).with_name("score_calibration.jsonl")
-CODE = "second-order headroom"  # this code: cost hypothesis to second order, directional d2A (branch headroom)
+CODE = "second-order headroom, P-unit directions"  # this code (branch headroom): cost hypothesis to second order,
+# the connection's d2A along the best gait's direction scaled per phase to the noise (gaitlab.curvature)
 OLDER = "older: refits"  # rows without "code": refits, before the merge of branch consistency
 # newest first: "jackknife replicates" = replicates along each cycle's leave-one-out influence (branch calib),
 # "cheap replicates" = first-order one-step replicates (main 482f64f)
-CODES = (CODE, "jackknife replicates", "cheap replicates")
+# "second-order headroom" = that code's first commit (directions unscaled: 1 / |w|^2 blow-up, one 3-link seed)
+CODES = (CODE, "second-order headroom", "jackknife replicates", "cheap replicates")
 GOALS = (
     "false not-optimal at the optimum <= 10 % at every length; near-optimal at the optimum >= 80 % at "
     "480 cycles; not-optimal at half amplitude >= 95 % at 30 cycles"

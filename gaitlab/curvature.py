@@ -39,7 +39,10 @@ from gaitlab.errors import InputError
 
 def _coordinates(delta: NDArray, W: NDArray, P: NDArray) -> tuple[NDArray, NDArray, NDArray]:
     """(a (..., k), q_perp (...), dual (..., k, d)) of offsets delta (..., d) in directions W (..., d, k)
-    under the metric P (..., d, d): a = dual delta with dual = (W^T P W)^-1 W^T P."""
+    under the metric P (..., d, d): a = dual delta with dual = (W^T P W)^-1 W^T P, each direction first
+    scaled to unit length in P (a in units of the noise's spread at that phase: where a gait direction
+    barely moves the shape, a stays bounded and the Fourier-smoothed K carries no 1 / |w|^2)."""
+    W = W / np.sqrt(np.einsum("...ik,...ij,...jk->...k", W, P, W))[..., None, :]
     PW = P @ W
     gram = np.swapaxes(W, -1, -2) @ PW
     dual = np.linalg.solve(gram, np.swapaxes(PW, -1, -2))
@@ -55,7 +58,8 @@ def _pairs(k: int) -> tuple[NDArray, NDArray]:
 @dataclass(frozen=True)
 class DirectionalCurvature:
     """The fitted second-order families (``fit_directional_curvature``): K_ij(phi) (3, d) per pair i <= j of
-    the directions ``direction(phi) -> W (..., d, k)``, at phase phi from the regression's Fourier series."""
+    the directions ``direction(phi) -> W (..., d, k)`` (each scaled to unit length in the bin's P,
+    ``_coordinates``), at phase phi from the regression's Fourier series."""
 
     fit: BinnedFit
     start: int  # first column of the families in the design
@@ -69,6 +73,14 @@ class DirectionalCurvature:
         n = _pairs(self.k)[0].size
         block = self.fit.at(phi)[..., self.start : self.start + n * self.dim, :]  # (..., pairs * d, 3)
         return np.swapaxes(block.reshape(block.shape[:-2] + (n, self.dim, 3)), -1, -2)
+
+    def second_order(self, phi: NDArray, delta: NDArray) -> NDArray:
+        """sum_{i<=j} a_i a_j K_ij (..., 3, d) at phases phi (...,) and offsets delta (..., d): the second-order
+        term's matrix on r_dot (1/2 d2A[delta, delta] for an offset in the directions' span)."""
+        P = interpolate_bins(self.precision, phi)
+        a, _, _ = _coordinates(delta, np.asarray(self.direction(phi), dtype=float), P)
+        i, j = _pairs(self.k)
+        return np.einsum("...n,...nai->...ai", a[..., i] * a[..., j], self.coefficients(phi))
 
 
 def fit_directional_curvature(
