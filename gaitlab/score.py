@@ -7,13 +7,23 @@ Efficiency and its gradient (eq. 9) come from gaitlab.efficiency on the local mo
 
 The effect size is the *headroom*: the model's predicted relative efficiency gain (over |gamma|) of the best
 gait inside the neighbourhood where the model is trusted: a trust region Z <= radius of eq. 22, Z measured
-in the noise covariance C(phi) of the recording. The default radius is the shape dimension d, the mean Z of
-the recorded offsets themselves (delta ~ N(0, C) has E[delta^T C^-1 delta] = d): the region the data
-explore, where the first-order local model (eq. 12) has support. (The paper's step threshold Z = 9.5 reaches
-beyond the data, where the model's missing second-order terms of A bias its curvature: at the 3-link optimum
-that alone gave 1-3 % of spurious headroom, 3 seeds of 30 cycles.) In coordinates x whitened by that metric (Z =
-|x|^2) the model's gain is expanded to second order, g . x + x^T H x / 2 (H by central differences of the
-exact gradient), and maximized over |x|^2 <= radius (the trust-region subproblem).
+in the noise covariance C(phi) of the recording. The default radius is the shape dimension d, the mean Z
+of the recorded offsets themselves (delta ~ N(0, C) has E[delta^T C^-1 delta] = d): the region the data
+explore. (The paper's step threshold Z = 9.5 reaches beyond the data.) In coordinates x whitened by that
+metric (Z = |x|^2) the model's gain is expanded to second order, g . x + x^T H x / 2 (H by central
+differences of the exact gradient), and maximized over |x|^2 <= radius (the trust-region subproblem).
+
+The model the headroom is evaluated on is second order where the headroom needs it. Eq. 12 is first order in
+the offset from the cycle, and so was the cost: at the 9-link optimum its curvature along the ray to the
+region's boundary was a third of the truth's (a bias of the model's form: it does not shrink with the data,
+and the replicates cannot see it; benchmarks/RESULTS.md, ## Score calibration). (1) A cost hypothesis, a
+known function of the shape, is expanded to second order about the cycle (ModelField ``cost_order=2``);
+(2) after the first search, the connection's second derivative along the best gait's shape change w(phi) is
+estimated from the recording (gaitlab.curvature: the connection regression again, with the families a^2 r_dot,
+a the offset's coordinate along w in units of the noise's spread), and the headroom, its interval and the
+next gait are found again on that model (``CurvedField``). Not done: the second derivative across the rest of
+the region; its own sampling noise in the interval; a measured metric's curvature (first order, eq. 24); (2)
+under the measurement-noise correction or a body lag (the connection there is fitted to other data).
 
 Sampling noise comes from replicates over whole cycles (a moving-block bootstrap: ``_replicates``): the
 model's own re-weighted replicates where it has them, else refits of the cycle, connection and (measured)
@@ -27,7 +37,7 @@ the noise is comparable to the gradient: on the boundary q = sqrt(R)|g|, the bia
 tr S) - |g|) against an excess sqrt(R)(sqrt(|g|^2 + 2 tr S) - sqrt(|g|^2 + tr S)) about g (0.41 of it at
 g = 0); about g~ the two agree, and for an interior maximum (quadratic in g) the excess is -tr(H^-1 S) / 2
 about any centre. The interval is h_c -+ z sd_b(q_b), cut at 0. It covers sampling noise, not the model's
-own bias (at 9 links the first-order model's missing curvature: benchmarks/RESULTS.md).
+own bias (what is left of it after the second-order terms above: benchmarks/RESULTS.md).
 Verdicts: "near-optimal" when the whole interval is below ``margin``, "not-optimal" when the whole interval
 is above it, else "inconclusive" with the reason. Error rates are measured in
 benchmarks/bench_score_calibration.py.

@@ -393,11 +393,12 @@ def test_noise_excess_unbiases_the_maximum_of_a_noisy_quadratic():
 def test_calibration_small(swimmer, optimum):
     """A small version of benchmarks/bench_score_calibration.py (3 links, swimmer cost, 30 cycles): no false
     'not-optimal' at the optimum in 5 seeds, 'not-optimal' at half amplitude in 5 of 5, the next gait at the
-    optimum loses at most 1 %, the true headroom at half amplitude is within the headroom's reach, and
+    optimum loses at most 1 %, the headroom is the true headroom's to 5 % at half amplitude and within 0.2 point
+    of it at the optimum (median), and
     model_efficiency_ci covers the fitted cycle's true efficiency in at least 8 of the 10 runs (replicates
     without the units' leverage covered about half of them: RESULTS.md, ## Score calibration)."""
     par, p, _ = optimum
-    covered = 0
+    covered, excess = 0, []
     for seed in range(5):
         for scale in (1.0, 0.5):
             table = _trial(swimmer, par, scale * p, (100 if scale == 1.0 else 200) + seed)
@@ -406,10 +407,14 @@ def test_calibration_small(swimmer, optimum):
             fpar, fp = cycle_parameterization(model.cycle_.coefficients_)
             lo, hi = r["model_efficiency_ci"]
             covered += lo <= eff.efficiency(swimmer, fpar, fp) <= hi
+            truth = headroom_of(swimmer, trusted_subspace(fpar, fp, model.covariance), r["threshold"])
             if scale == 1.0:
                 assert r["verdict_kind"] != "not-optimal" and _true_change(swimmer, r) >= -0.01
+                excess.append(r["headroom"] - truth)
             else:
                 assert r["verdict_kind"] == "not-optimal"
-                truth = headroom_of(swimmer, trusted_subspace(fpar, fp, model.covariance), r["threshold"])
-                assert truth == pytest.approx(r["headroom"], rel=0.25)
+                assert truth == pytest.approx(r["headroom"], rel=0.05)
     assert covered >= 8
+    # the model's headroom at the optimum against the true swimmer's in the same neighbourhood: the first-order
+    # model (linearized cost, no second derivative of A) ran 0.5-0.9 point above it (RESULTS.md)
+    assert np.median(excess) < 0.002
