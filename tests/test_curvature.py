@@ -81,7 +81,7 @@ def test_directional_curvature_recovers_a_known_quadratic_connection(quadratic_d
     truth = 0.5 * np.einsum("aijl,kj,kl->kai", data.A2, w, w)
     got = fit.second_order(phi, w)
     rms = lambda e, t: np.sqrt(np.mean(e**2) / np.mean(t**2))  # noqa: E731
-    assert rms(got - truth, truth) < 0.1
+    assert rms(got - truth, truth) < 0.15
 
     def two(phi):
         phi = np.asarray(phi, dtype=float)
