@@ -38,13 +38,25 @@ HEADING = "Score calibration"
 STARTS = {3: "pair:0,1", 9: "pair:1,6"}
 GAITS = {"optimum": 1.0, "half amplitude": 0.5}
 DEFAULT_OUT = Path(__file__).with_name("score_calibration.jsonl")
-CODE = "noise floor, steps beyond noise"  # this code (branch noisecalib): "noise floor" and the score's gradient test
-# gating 'not-optimal' and the step
+CODE = "second-order headroom, steps beyond noise"  # merged main: branch headroom's second-order headroom and
+# branch noisecalib's noise floor and gradient test gating 'not-optimal' and the step
 OLDER = "older: refits"  # rows without "code": refits, before the merge of branch consistency
-# newest first: "noise floor" = a noise-corrected connection's reliability floor and exact jackknife (58f9cfd);
+# newest first: "second-order headroom, P-unit directions" = branch headroom (cost hypothesis to second order, the
+# connection's d2A along the best gait's direction scaled per phase to the noise, gaitlab.curvature);
+# "noise floor, steps beyond noise" = branch noisecalib (a noise-corrected connection's reliability floor and
+# exact jackknife, 'not-optimal' and the step only beyond the gradient's noise); "noise floor" = its first part;
+# "second-order headroom" = branch headroom's first commit (directions unscaled: 1 / |w|^2 blow-up, one 3-link seed);
 # "jackknife replicates" = main 10ebe8a and branch calib (replicates along each cycle's leave-one-out influence);
 # "cheap replicates" = first-order one-step replicates (main 482f64f)
-CODES = (CODE, "noise floor", "jackknife replicates", "cheap replicates")
+CODES = (
+    CODE,
+    "second-order headroom, P-unit directions",
+    "noise floor, steps beyond noise",
+    "noise floor",
+    "second-order headroom",
+    "jackknife replicates",
+    "cheap replicates",
+)
 GOALS = (
     "false not-optimal at the optimum <= 10 % at every length; near-optimal at the optimum >= 80 % at "
     "480 cycles; not-optimal at half amplitude >= 95 % at 30 cycles"
@@ -181,7 +193,11 @@ def render(path: Path, not_run: list[str], notes: Sequence[str] = ()) -> list[st
 
 
 NOISE_HEADING = "Score calibration under tracking noise"
-NOISE_CODES = {"jackknife replicates": "before (main)", "noise floor": "floor only", CODE: "after"}
+NOISE_CODES = {
+    "jackknife replicates": "before (main)",
+    "noise floor": "floor only",
+    "noise floor, steps beyond noise": "after",
+}
 
 
 def noise_section(path: Path, notes: Sequence[str] = ()) -> list[str]:

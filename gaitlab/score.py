@@ -7,13 +7,23 @@ Efficiency and its gradient (eq. 9) come from gaitlab.efficiency on the local mo
 
 The effect size is the *headroom*: the model's predicted relative efficiency gain (over |gamma|) of the best
 gait inside the neighbourhood where the model is trusted: a trust region Z <= radius of eq. 22, Z measured
-in the noise covariance C(phi) of the recording. The default radius is the shape dimension d, the mean Z of
-the recorded offsets themselves (delta ~ N(0, C) has E[delta^T C^-1 delta] = d): the region the data
-explore, where the first-order local model (eq. 12) has support. (The paper's step threshold Z = 9.5 reaches
-beyond the data, where the model's missing second-order terms of A bias its curvature: at the 3-link optimum
-that alone gave 1-3 % of spurious headroom, 3 seeds of 30 cycles.) In coordinates x whitened by that metric (Z =
-|x|^2) the model's gain is expanded to second order, g . x + x^T H x / 2 (H by central differences of the
-exact gradient), and maximized over |x|^2 <= radius (the trust-region subproblem).
+in the noise covariance C(phi) of the recording. The default radius is the shape dimension d, the mean Z
+of the recorded offsets themselves (delta ~ N(0, C) has E[delta^T C^-1 delta] = d): the region the data
+explore. (The paper's step threshold Z = 9.5 reaches beyond the data.) In coordinates x whitened by that
+metric (Z = |x|^2) the model's gain is expanded to second order, g . x + x^T H x / 2 (H by central
+differences of the exact gradient), and maximized over |x|^2 <= radius (the trust-region subproblem).
+
+The model the headroom is evaluated on is second order where the headroom needs it. Eq. 12 is first order in
+the offset from the cycle, and so was the cost: at the 9-link optimum its curvature along the ray to the
+region's boundary was a third of the truth's (a bias of the model's form: it does not shrink with the data,
+and the replicates cannot see it; benchmarks/RESULTS.md, ## Score calibration). (1) A cost hypothesis, a
+known function of the shape, is expanded to second order about the cycle (ModelField ``cost_order=2``);
+(2) after the first search, the connection's second derivative along the best gait's shape change w(phi) is
+estimated from the recording (gaitlab.curvature: the connection regression again, with the families a^2 r_dot,
+a the offset's coordinate along w in units of the noise's spread), and the headroom, its interval and the
+next gait are found again on that model (``CurvedField``). Not done: the second derivative across the rest of
+the region; its own sampling noise in the interval; a measured metric's curvature (first order, eq. 24); (2)
+under the measurement-noise correction or a body lag (the connection there is fitted to other data).
 
 Sampling noise comes from replicates over whole cycles (a moving-block bootstrap: ``_replicates``): the
 model's own re-weighted replicates where it has them, else refits of the cycle, connection and (measured)
@@ -27,7 +37,7 @@ the noise is comparable to the gradient: on the boundary q = sqrt(R)|g|, the bia
 tr S) - |g|) against an excess sqrt(R)(sqrt(|g|^2 + 2 tr S) - sqrt(|g|^2 + tr S)) about g (0.41 of it at
 g = 0); about g~ the two agree, and for an interior maximum (quadratic in g) the excess is -tr(H^-1 S) / 2
 about any centre. The interval is h_c -+ z sd_b(q_b), cut at 0. It covers sampling noise, not the model's
-own bias (at 9 links the first-order model's missing curvature: benchmarks/RESULTS.md).
+own bias (what is left of it after the second-order terms above: benchmarks/RESULTS.md).
 Verdicts: "near-optimal" when the whole interval is below ``margin``, "not-optimal" when the whole interval
 is above it and the gradient is beyond its noise (the replicates' test, p < 1 - level), else "inconclusive"
 with the reason; a next gait is proposed only for a gain beyond the noise (the interval above 0 and the test
@@ -50,6 +60,7 @@ from scipy import stats
 
 from gaitlab import efficiency as eff
 from gaitlab.constants import NOISE_FREE_SAMPLES, TWO_PI
+from gaitlab.curvature import CurvedField, fit_directional_curvature
 from gaitlab.errors import InputError
 from gaitlab.gaits import Fourier, cycle_parameterization
 from gaitlab.model import COMPONENTS, LocalModel, trial_phase_rate
@@ -422,6 +433,7 @@ def best_gait_in_region(
     samples: int = NOISE_FREE_SAMPLES,
     start: NDArray | None = None,
     iterations: int = 20,
+    extra: NDArray | None = None,
 ) -> tuple[NDArray, float, float]:
     """The optimizer's trust-region rule inside |x|^2 <= radius: the current gait, a line search along
     ``start`` (e.g. the quadratic model's maximizer) and along the gradient to the boundary, ranked by the
@@ -431,8 +443,9 @@ def best_gait_in_region(
     k = space.n_params
     g = eff.efficiency_and_gradient(field, space, np.zeros(k), direction, samples).gradient
     rays = [g * np.sqrt(radius) / max(np.linalg.norm(g), 1e-300)]
-    if start is not None and np.linalg.norm(start) > 0:
-        rays.append(np.asarray(start, dtype=float))
+    for ray in (start, extra):
+        if ray is not None and np.linalg.norm(ray) > 0:
+            rays.append(np.asarray(ray, dtype=float))
     fractions = 2.0 ** -np.arange(6)[::-1]
     candidates = np.concatenate([np.zeros((1, k))] + [fractions[:, None] * ray for ray in rays])
     values = eff.efficiency(field, space, candidates, direction, samples)
@@ -621,15 +634,17 @@ def _curvature(field: Any, space: Subspace, u: NDArray, step: float, direction: 
     return (e[..., 0] - 2 * e[..., 1] + e[..., 2]) / step**2
 
 
-def _replicate_fields(model: Any, replicas: list, shared: dict, chunk: int = 100) -> list:
+def _replicate_fields(model: Any, replicas: list, shared: dict, cost_order: int, chunk: int = 100) -> list:
     """Motion fields of the replicates, in order: ReplicateFields of up to ``chunk`` replicates each when they
     are the model's own re-weighted replicates (one cycle: evaluated together), else one ModelField per
     refit (its own cycle); ``shared`` is the model's cost cache (the replicates that keep its cost)."""
     if eff.ReplicateFields.stackable(replicas) and all(r.cycle_ is model.cycle_ for r in replicas):
         cache = shared if all(r.cost_ is model.cost_ for r in replicas) else None
-        return [eff.ReplicateFields(replicas[i : i + chunk], 0.0, cache) for i in range(0, len(replicas), chunk)]
+        return [
+            eff.ReplicateFields(replicas[i : i + chunk], 0.0, cache, cost_order) for i in range(0, len(replicas), chunk)
+        ]
     return [
-        eff.ModelField(r, 0.0, shared if r.cycle_ is model.cycle_ and r.cost_ is model.cost_ else None)
+        eff.ModelField(r, 0.0, shared if r.cycle_ is model.cycle_ and r.cost_ is model.cost_ else None, cost_order)
         for r in replicas
     ]
 
@@ -658,29 +673,90 @@ def _headroom(
     samples: int,
     z: float,
     iterations: int,
+    curve: Any = None,
 ) -> _Headroom:
     """The headroom in ``space`` (module docstring): the model's best gain in |x|^2 <= radius (the
     optimizer's rule), corrected by the replicates' excess of the quadratic model's maximum, and its
     interval. ``grads_x`` (B, k), ``gammas`` (B,) are the replicates' gradients (whitened) and efficiencies;
     each replicate's quadratic model is the original's Hessian with its own secant curvature along the
     original maximizer (the direction that carries the headroom), so the curvature's noise is in the
-    interval too."""
+    interval too. ``curve`` (directions X (k, n) -> a field, or None): the field with the connection's
+    second derivative estimated in the span of the best gait's direction (gaitlab.curvature), with which
+    the headroom is evaluated again (the first-order model's missing curvature; module docstring)."""
+    hr = _headroom_of_field(
+        field, field, space, gamma, grads_x, gammas, fields_b, radius, direction, samples, z, iterations
+    )
+    if curve is None or not np.any(hr.x):
+        return hr
+    curved = curve(hr.x[None])
+    if curved is None:
+        return hr
+    return _headroom_of_field(
+        curved, field, space, gamma, grads_x, gammas, fields_b, radius, direction, samples, z, iterations, hr.x
+    )
+
+
+def _headroom_of_field(
+    field: Any,
+    first_order: Any,
+    space: Subspace,
+    gamma: float,
+    grads_x: NDArray,
+    gammas: NDArray,
+    fields_b: list,
+    radius: float,
+    direction: str,
+    samples: int,
+    z: float,
+    iterations: int,
+    start: NDArray | None = None,
+) -> _Headroom:
+    """``_headroom`` under ``field``; the replicates' curvature noise about ``first_order`` (the field the
+    replicates share the form of); ``start`` an extra ray for the search."""
     g = eff.efficiency_and_gradient(field, space, np.zeros(space.n_params), direction, samples).gradient
     H = _hessian(field, space, direction, samples)
     _, x_q = trust_region_gain(g, H, radius)
     u = x_q / max(np.linalg.norm(x_q), 1e-300) if np.linalg.norm(x_q) > 0 else np.eye(space.n_params)[0]
     step = 0.5 * np.sqrt(radius)
-    kappa = float(_curvature(field, space, u, step, direction, samples))
+    kappa = float(_curvature(first_order, space, u, step, direction, samples))
     (kappa_b,) = _over_replicates(fields_b, lambda f, _: _curvature(f, space, u, step, direction, samples))
     H_b = H + (kappa_b - kappa)[:, None, None] * np.outer(u, u)
     q_tilde, q_b = noise_excess(g, H, grads_x, H_b, radius)
     q_b = q_b / np.abs(gammas)
     excess = float(np.mean(q_b)) - q_tilde / abs(gamma)
-    x, best, base = best_gait_in_region(field, space, radius, direction, samples, start=x_q, iterations=iterations)
+    x, best, base = best_gait_in_region(
+        field, space, radius, direction, samples, start=x_q, iterations=iterations, extra=start
+    )
     raw = max((best - base) / abs(base), 0.0)
     value = max(raw - excess, 0.0)
     spread = z * float(np.std(q_b, ddof=1))
     return _Headroom(raw, value, (max(value - spread, 0.0), value + spread), x, best)
+
+
+def _curvature_stage(model: Any, boot: _Bootstrap, space: Subspace, field: Any) -> Any:
+    """directions X (k, n) of ``space`` -> ``field`` with the connection's second derivative in their span
+    (gaitlab.curvature), fitted on the recording; None where that regression does not apply (a connection
+    fitted under the measurement-noise correction or to de-lagged data, or a field of refits) or its bins
+    cannot hold it."""
+    if not isinstance(field, eff.ModelField) or getattr(model, "shape_noise_", None) is not None:
+        return None
+    if getattr(getattr(model, "body_lag_", None), "cycles", 0.0):
+        return None
+
+    def curve(X: NDArray) -> Any:
+        U = np.linalg.qr(np.asarray(X, dtype=float).T)[0]  # (n, k) orthonormal
+        zero = np.zeros(space.n_params)
+
+        def directions(phi: NDArray) -> NDArray:
+            return np.asarray(space.jacobian(zero, phi)) @ U
+
+        try:
+            fit = fit_directional_curvature(model, boot.phase, boot.r, boot.r_dot, boot.xi, directions)
+        except InputError:
+            return None
+        return CurvedField(field, fit)
+
+    return curve
 
 
 def noise_excess(g: NDArray, H: NDArray, replicates: NDArray, H_b: NDArray, radius: float) -> tuple[float, NDArray]:
@@ -804,7 +880,8 @@ def score_gait(
     region = float(table.dim if radius is None else radius)
     par, p = cycle_parameterization(model.cycle_.coefficients_)
     shared: dict = {}  # the cost along the cycle, shared by the replicates that keep cycle and cost
-    field = eff.ModelField(model, 0.0, shared)
+    named = model.metric_ is None  # a cost hypothesis: a known function of the shape, expanded to second order
+    field = eff.ModelField(model, 0.0, shared, cost_order=2 if named else 1)
     evaluation = eff.efficiency_and_gradient(field, par, p, direction, samples)
     rng = np.random.default_rng(seed)
     tail = 0.5 * (1.0 - level)
@@ -812,7 +889,7 @@ def score_gait(
 
     boot = _Bootstrap(model, table)
     replicas = _replicates(model, boot, refits, rng)
-    fields_b = _replicate_fields(model, replicas, shared)  # their caches are reused by the headroom
+    fields_b = _replicate_fields(model, replicas, shared, field.cost_order)  # their caches are reused by the headroom
     model_effs, grads = _over_replicates(
         fields_b, lambda f, p_b: eff.efficiencies_and_gradients(f, par, p_b, direction, samples)
     )
@@ -821,7 +898,6 @@ def score_gait(
     t2, p_value = _significance(evaluation.gradient, grads, inflation)
     stationary = p_value >= 1.0 - level
 
-    named = model.metric_ is None
     eff_power = eff_power_ci = None
     if table.has_pose and table.has_power:
         measured_power = eff.measured_cycles(table, model.phase_, direction, model.cost_, model.negative_work)
@@ -871,6 +947,7 @@ def score_gait(
             samples,
             z,
             ascent_iterations,
+            curve=_curvature_stage(model, boot, space, field),
         )
         kind, reason = _verdict(hr, margin, blockers, noise)
         return space, hr, kind, reason, within
