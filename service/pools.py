@@ -1,15 +1,15 @@
 """Worker processes: pools of one-process executors, so a worker's death touches only the call it was running.
 
 Each `Worker` is a ``ProcessPoolExecutor(max_workers=1)`` whose process is replaced after
-``settings.worker_max_tasks`` calls (memory stays flat), runs one BLAS thread, and exits when the server
-process is gone. One request cannot take the server's memory: while a call runs, its wait checks the
-worker's resident memory every ``WATCH_INTERVAL_S`` and stops the worker past ``worker_memory_bytes`` (the
-call fails with `WorkerOverMemory`; Linux gives no event for a resident size crossing a bound outside a
-cgroup, so this one check polls, and only busy workers), and an address-space cap (``RLIMIT_AS``,
-``worker_address_space_bytes``) makes a single huge allocation fail at once. The call's end and a worker's
-death wake the wait at once (the executor watches its process's sentinel). The
-worker writes its pid into a shared slot at start, so the server can kill exactly that process (a call whose
-caller gave up, a job past its deadline, shutdown) without reading the executor's private state.
+``settings.worker_max_tasks`` calls (memory stays flat), runs one BLAS thread, keeps the memory its calls free
+for the next (`keep_freed_memory`), and exits when the server process is gone. One request cannot take the
+server's memory: while a call runs, its wait checks the worker's resident memory every ``WATCH_INTERVAL_S``
+and stops the worker past ``worker_memory_bytes`` (the call fails with `WorkerOverMemory`; Linux gives no
+event for a resident size crossing a bound outside a cgroup, so this one check polls, and only busy workers),
+and an address-space cap (``RLIMIT_AS``, ``worker_address_space_bytes``) makes a single huge allocation fail
+at once. The call's end and a worker's death wake the wait at once (the executor watches its process's
+sentinel). The worker writes its pid into a shared slot at start, so the server can kill exactly that process
+(a call whose caller gave up, a job past its deadline, shutdown) without reading the executor's private state.
 
 A `WorkerPool` hands each call to a free worker. Worker processes are named `gaitlab-job-N` (jobs) and
 `gaitlab-live-N` (interactive requests) in `ps`. When the worker dies mid-call (killed, out of memory) the
@@ -37,6 +37,9 @@ log = logging.getLogger("gaitlab.service")
 
 
 WATCH_INTERVAL_S = 0.2
+MMAP_THRESHOLD_BYTES = 32 * 2**20  # glibc's largest: blocks above it are still mapped and unmapped
+TRIM_THRESHOLD_BYTES = 256 * 2**20  # free memory a worker keeps at the top of its heap
+M_TRIM_THRESHOLD, M_MMAP_THRESHOLD = -1, -3  # mallopt parameters (malloc.h)
 
 
 class WorkerDied(Exception):
@@ -62,10 +65,40 @@ def resident_bytes(pid: int) -> int:
         return 0
 
 
+def keep_freed_memory() -> None:
+    """Keep the memory a call frees in the worker's heap for the next call, rather than returning it to the
+    kernel and faulting it in again, zeroed, page by page (glibc ``mallopt``; nothing elsewhere).
+
+    By default glibc maps each block over its adaptive mmap threshold on its own and trims the heap's free
+    top past twice that threshold. A 9-link 30-cycle analysis then took 17,000-20,000 page faults and
+    0.1-0.5 s of system time per job (10-40 % of its CPU, the most under load); with the thresholds fixed
+    here, about 1,500 and 0.01 s (RESULTS.md ``## Service``). The worker holds its heap at its largest call's
+    size, at most ``TRIM_THRESHOLD_BYTES`` above what is in use. numpy's transparent huge pages (arrays of
+    4 MiB and more) are turned off too: the kernel compacts memory to provide them, 0.5-0.7 s of system time
+    on a worker's first analysis on this shared machine against 0.1-0.2 s with 4 KiB pages, the same later;
+    the cost is more faults on arrays above 32 MiB, which are still mapped and unmapped each time."""
+    import ctypes
+    import importlib
+
+    try:
+        multiarray = importlib.import_module("numpy._core.multiarray")
+    except ImportError:  # numpy 1.x
+        multiarray = importlib.import_module("numpy.core.multiarray")
+    multiarray._set_madvise_hugepage(False)
+    try:
+        mallopt = ctypes.CDLL(None).mallopt
+    except (OSError, AttributeError):  # not glibc
+        return
+    mallopt.argtypes = [ctypes.c_int, ctypes.c_int]
+    mallopt(M_MMAP_THRESHOLD, MMAP_THRESHOLD_BYTES)
+    mallopt(M_TRIM_THRESHOLD, TRIM_THRESHOLD_BYTES)
+
+
 def _init_worker(parent: int, pid_slot: Any, memory_bytes: int | None, title: str) -> None:
     """Worker initializer: publish the pid, name the process (``ps`` shows e.g. ``gaitlab-job-0``), one BLAS
-    thread, the memory cap, and exit as soon as the server process is gone (e.g. after kill -9), so no orphan
-    keeps running a job that the restarted server runs again."""
+    thread, freed memory kept for the next call (keep_freed_memory), the memory cap, and exit as soon as the
+    server process is gone (e.g. after kill -9), so no orphan keeps running a job that the restarted server
+    runs again."""
     from gaitlab.workers import single_threaded_worker
 
     pid_slot.value = os.getpid()
@@ -75,6 +108,7 @@ def _init_worker(parent: int, pid_slot: Any, memory_bytes: int | None, title: st
     except OSError:  # not Linux: the name is only for operators
         pass
     single_threaded_worker()
+    keep_freed_memory()
     if memory_bytes:
         resource.setrlimit(resource.RLIMIT_AS, (memory_bytes, memory_bytes))
 

@@ -1,13 +1,17 @@
-"""Worker bounds against real processes: rerun recordings leave nothing behind in a job worker, the memory
-check of a busy worker, and a real dask.distributed LocalCluster started with the service's worker bounds
-(a job over its memory limit fails with the reason, a timed-out call restarts its Dask worker, and the
-cluster goes on serving)."""
+"""Worker bounds against real processes: rerun recordings leave nothing behind in a job worker, a worker
+reuses the memory its calls free, the memory check of a busy worker, and a real dask.distributed LocalCluster
+started with the service's worker bounds (a job over its memory limit fails with the reason, a timed-out call
+restarts its Dask worker, and the cluster goes on serving)."""
 
 from __future__ import annotations
 
 import asyncio
+import ctypes
+import multiprocessing
 import os
+import resource
 import time
+from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
 import pyarrow as pa
@@ -126,6 +130,44 @@ def _hog(megabytes: int, seconds: float) -> int:
     block = np.ones(megabytes * 2**17)
     time.sleep(seconds)
     return int(block.size)
+
+
+def _heap_churn(rounds: int = 5) -> tuple[int, int]:
+    """Minor page faults while 100 arrays of 1 MiB are written and freed ``rounds`` times (after one round
+    that grows the heap), and the pages those rounds write."""
+
+    def churn() -> None:
+        blocks = [np.ones(2**17) for _ in range(100)]
+        del blocks
+
+    churn()
+    before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+    for _ in range(rounds):
+        churn()
+    return resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before, rounds * 100 * 2**20 // os.sysconf(
+        "SC_PAGE_SIZE"
+    )
+
+
+def test_a_worker_reuses_the_memory_its_calls_free(tmp_path):
+    """In a pool's worker (service.pools.keep_freed_memory) memory freed by one call is reused by the next
+    without faulting its pages in again; a plain spawned process under glibc's defaults returns it to the
+    kernel and faults nearly every page again (what cost a 9-link analysis 0.1-0.5 s of system time)."""
+    if not hasattr(ctypes.CDLL(None), "mallopt"):
+        pytest.skip("not glibc")
+
+    async def in_worker():
+        pool = WorkerPool.local(Settings(data_dir=tmp_path, worker_address_space_bytes=None), 1, "test")
+        try:
+            return await pool.run(_heap_churn)
+        finally:
+            pool.close()
+
+    kept, pages = asyncio.run(in_worker())
+    with ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn")) as plain:
+        returned, _ = plain.submit(_heap_churn).result()
+    assert kept < 0.01 * pages, (kept, pages)
+    assert returned > 0.5 * pages, (returned, pages)
 
 
 def test_a_busy_worker_over_its_memory_cap_is_stopped_and_replaced(tmp_path):
