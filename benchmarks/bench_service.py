@@ -15,7 +15,8 @@ Run: ``python -m benchmarks.bench_service [--write]`` (``--write`` updates ``## 
 ``--part memory`` runs only part 3 and prints its paragraph; ``--part startup`` measures 4 alone and with
 ``--write`` replaces only its paragraph of the section; ``--part nine-link`` runs only the issue-6 target of
 part 1 (8 clients, a 9-link 30-cycle recording each, 2 workers, p95 per cost) and with ``--write`` replaces
-only those table rows and the verdict.
+only those table rows, the verdict and where the round trip's CPU goes (with ``--baseline DIR``, a source tree
+of the code before a change, measured first in the same run).
 """
 
 from __future__ import annotations
@@ -87,6 +88,21 @@ def tree_cpu_seconds(pid: int) -> float:
     return total
 
 
+def cpu_by_process(pid: int) -> dict[str, np.ndarray]:
+    """User and system CPU seconds of the server process (``server``) and of its children by pool (``job``:
+    the job workers ``gaitlab-job-N``, ``live``: the interactive workers, ``other``)."""
+    out = {kind: np.zeros(2) for kind in ("server", "job", "live", "other")}
+    root = psutil.Process(pid)
+    for proc in [root, *root.children(recursive=True)]:
+        try:
+            name, times = proc.name(), proc.cpu_times()
+        except psutil.Error:
+            continue
+        kind = "server" if proc.pid == pid else next((k for k in ("job", "live") if f"-{k}-" in name), "other")
+        out[kind] += (times.user, times.system)
+    return out
+
+
 def percentile(values: list[float], q: float) -> float:
     return float(np.percentile(np.asarray(values), q))
 
@@ -114,11 +130,14 @@ async def load(server: Server, body: bytes, clients: int, rounds: int, options: 
                     continue
                 latencies.append(time.perf_counter() - start)
 
-    start, cpu = time.perf_counter(), tree_cpu_seconds(server.proc.pid)
+    start, before = time.perf_counter(), cpu_by_process(server.proc.pid)
     await asyncio.gather(*(client() for _ in range(clients)))
     wall = time.perf_counter() - start
-    cpu = (tree_cpu_seconds(server.proc.pid) - cpu) / max(len(latencies), 1)
+    after = cpu_by_process(server.proc.pid)
+    split = {kind: (after[kind] - before[kind]) / max(len(latencies), 1) for kind in after}
+    cpu = float(sum(split[kind].sum() for kind in ("job", "live", "other")))
     return {
+        "cpu_split": split,
         "clients": clients,
         "cost": cost,
         "requests": 2 * clients * rounds,
@@ -382,33 +401,126 @@ def load_row(r: dict) -> str:
     )
 
 
+def library_cpu(body: bytes, cost: str, options: dict, keep_freed: bool, repeats: int = 3) -> np.ndarray:
+    """User and system CPU seconds of gaitlab's own analysis of the Parquet ``body`` (read_table,
+    LocalModel.fit, score_gait under ``cost`` with ``options``: what a job worker calls) in this process, one
+    BLAS thread, median of ``repeats`` after one unmeasured run; with ``keep_freed``, under the job workers'
+    allocator setting (service.pools.keep_freed_memory). Run it in a fresh process (see nine_link)."""
+    import resource
+    import warnings
+
+    from gaitlab.model import LocalModel
+    from gaitlab.score import score_gait
+    from gaitlab.table import read_table
+    from gaitlab.workers import single_threaded_worker
+
+    single_threaded_worker()
+    if keep_freed:
+        from service.pools import keep_freed_memory
+
+        keep_freed_memory()
+    runs = []
+    with tempfile.TemporaryDirectory() as tmp, warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        path = Path(tmp) / "table.parquet"
+        path.write_bytes(body)
+        for _ in range(repeats + 1):
+            start = resource.getrusage(resource.RUSAGE_SELF)
+            table = read_table(path)
+            model = LocalModel(cost=cost).fit(table)
+            score_gait(table, cost=cost, direction="x", model=model, **options)
+            end = resource.getrusage(resource.RUSAGE_SELF)
+            runs.append((end.ru_utime - start.ru_utime, end.ru_stime - start.ru_stime))
+    return np.median(np.asarray(runs[1:]), axis=0)
+
+
+def tree_commit(root: Path) -> str:
+    """The source tree's commit (short), with "+changes" when it has uncommitted changes to tracked files."""
+    import subprocess
+
+    def git(*args: str) -> str:
+        return subprocess.run(["git", "-C", str(root), *args], capture_output=True, text=True).stdout.strip()
+
+    return git("rev-parse", "--short", "HEAD") + ("+changes" if git("status", "--porcelain", "-uno") else "")
+
+
+def nine_link_breakdown(runs: list[dict], library: dict, options: dict) -> str:
+    """The paragraph and table of where a 9-link round trip's CPU goes, per code tree and cost."""
+    rows = []
+    for r in runs:
+        split, (plain, kept) = r["cpu_split"], library[r["cost"]]
+        service = sum(split[k].sum() for k in ("job", "live", "other", "server"))
+        rows.append(
+            f"| {r['tree']} | {r['cost']} | {r['p50']:.2f} s | {r['p95']:.2f} s | {split['job'][0]:.2f} + "
+            f"{split['job'][1]:.2f} s | {split['live'].sum():.3f} s | {split['server'].sum():.3f} s | "
+            f"{service:.2f} s | {plain.sum():.2f} s ({plain[1]:.2f} system) / {kept.sum():.2f} s | "
+            f"{service - plain.sum():+.2f} s |"
+        )
+    return "\n".join(
+        [
+            f"9-link round trip, where the CPU goes ({date.today()}, {platform.machine()}, {psutil.cpu_count()} "
+            f"cores shared, load average {os.getloadavg()[0]:.0f}; `python -m benchmarks.bench_service --part "
+            "nine-link --baseline DIR`: 8 clients at once, each uploading the 9-link 30-cycle recording and "
+            f"analysing it with options {options}, on a fresh server of each code tree in turn, 2 job workers, "
+            "1 round). CPU per round trip from each process's user and system time over the scenario: the job "
+            "workers (user + system), the interactive worker (the upload's validation), the server process "
+            '(HTTP, SQLite, JSON); "library alone" is the same read_table + LocalModel.fit + score_gait in a '
+            "fresh process, one BLAS thread, median of 3 (user + system; plain glibc allocator / the job "
+            "workers' `keep_freed_memory`); the service's extra is the round trip's total minus the plain "
+            "library's:",
+            "",
+            "| code | cost | p50 | p95 | job workers (user + system) | interactive worker | server | total "
+            "| library alone (plain / workers' allocator) | service's extra |",
+            "|---|---|---|---|---|---|---|---|---|---|",
+            *rows,
+        ]
+    )
+
+
 def nine_link(args: argparse.Namespace) -> None:
     """The issue-6 target measurement alone: 8 clients at once, each uploading a 9-link 30-cycle recording
-    and analysing it, on ``--workers`` job workers, once per cost of ``--nine-link-costs``. Prints the table
-    rows and the verdict; ``--write`` replaces those rows and the verdict in ``## Service``."""
+    and analysing it, on ``--workers`` job workers, once per cost of ``--nine-link-costs`` (and, with
+    ``--baseline DIR``, first on a server of the source tree DIR, e.g. a worktree of the commit before a
+    change, in the same run), and the library's own CPU for the same analysis in a fresh process. Prints the
+    table rows, the verdict and the CPU breakdown; ``--write`` replaces those rows (of this tree), the
+    verdict and the breakdown in ``## Service``."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
     from benchmarks.results import RESULTS
+    from tests.service_fixtures import ROOT
 
     options = {"refits": args.refits, "bootstrap": 100}
-    scenarios = [(9, 30, 8, cost) for cost in args.nine_link_costs.split(",")]
-    with tempfile.TemporaryDirectory() as tmp:
-        server = Server(Path(tmp) / "data", env={"GAITLAB_API_KEYS": KEY_A}, workers=args.workers).start()
-        try:
-            runs = load_scenarios(server, scenarios, args.rounds, options)
-        finally:
-            server.stop()
-    rows = [load_row(r) for r in runs]
-    verdict = _nine_link_verdict(runs, args.workers)
-    errors = [f"- error ({r['cost']}): {e}" for r in runs for e in r["errors"][:3]]
-    print(
-        "\n".join(
-            [
-                f"{date.today()}, {platform.machine()}, load average {os.getloadavg()[0]:.0f}, options {options}:",
-                *rows,
-                *errors,
-                "9-link target: " + verdict,
-            ]
-        )
-    )
+    costs = args.nine_link_costs.split(",")
+    body = parquet_bytes(simulated_frame(links=9, cycles=30, seed=2, gait="serpenoid:1,-0.5", samples_per_cycle=200))
+    trees = [*([Path(args.baseline).resolve()] if args.baseline else []), ROOT]
+    runs, current = [], []
+    for cost in costs:
+        for root in trees:
+            with tempfile.TemporaryDirectory() as tmp:
+                server = Server(Path(tmp) / "data", env={"GAITLAB_API_KEYS": KEY_A}, workers=args.workers, root=root)
+                server.start()
+                try:
+                    (run,) = load_scenarios(server, [(9, 30, 8, cost)], args.rounds, options)
+                finally:
+                    server.stop()
+            run["tree"] = ("before: " if root != ROOT else "") + tree_commit(root)
+            runs.append(run)
+            if root == ROOT:
+                current.append(run)
+    library = {}
+    spawn = multiprocessing.get_context("spawn")
+    for cost in costs:
+        with ProcessPoolExecutor(1, mp_context=spawn) as plain, ProcessPoolExecutor(1, mp_context=spawn) as kept:
+            library[cost] = (
+                plain.submit(library_cpu, body, cost, options, False).result(),
+                kept.submit(library_cpu, body, cost, options, True).result(),
+            )
+    rows = [load_row(r) for r in current]
+    verdict = _nine_link_verdict(current, args.workers)
+    breakdown = nine_link_breakdown(runs, library, options)
+    errors = [f"- error ({r['tree']}, {r['cost']}): {e}" for r in runs for e in r["errors"][:3]]
+    print("\n".join([*rows, *errors, "9-link target: " + verdict, "", breakdown]))
     if not args.write:
         return
     text = RESULTS.read_text()
@@ -416,7 +528,7 @@ def nine_link(args: argparse.Namespace) -> None:
     end = text.find("\n## ", head + 1)
     section = text[head : len(text) if end < 0 else end + 1].rstrip("\n")
     lines = section.split("\n")
-    for row, r in zip(rows, runs, strict=True):
+    for row, r in zip(rows, current, strict=True):
         key = f"| {r['recording'].split(' (')[0]} "
         at = [k for k, line in enumerate(lines) if line.startswith(key) and f"| {r['cost']} | 8 |" in line]
         if at:
@@ -427,7 +539,10 @@ def nine_link(args: argparse.Namespace) -> None:
     marker = "recording under 2 s p95 with 8 clients: "
     dated = f"{verdict[:-1]} (the 8-client 9-link rows measured {date.today()}, `--part nine-link`)."
     lines = [line.split(marker)[0] + marker + dated if marker in line else line for line in lines]
-    write_section("Service", "\n".join(lines))
+    paragraphs = [p for p in "\n".join(lines).split("\n\n") if not p.startswith("9-link round trip, where the CPU")]
+    at = next((k for k, p in enumerate(paragraphs) if p.startswith("Targets")), len(paragraphs))
+    paragraphs.insert(at, breakdown)
+    write_section("Service", "\n\n".join(paragraphs))
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -441,6 +556,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--nine-link-clients", default="1,8", help="client counts of the 30-cycle 9-link recording")
     parser.add_argument("--nine-link-costs", default="measured,swimmer", help="costs analysed on the 9-link recording")
     parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--baseline", help="--part nine-link: also measure a server of this source tree first")
     parser.add_argument("--schemathesis-examples", type=int, default=10, help="0 skips the fuzzing run")
     parser.add_argument("--part", choices=("all", "memory", "startup", "nine-link"), default="all")
     parser.add_argument("--analyses", type=int, default=100, help="analyses of the worker-memory part")

@@ -33,7 +33,8 @@ TIMEOUT_GRACE_S = 30.0  # past a job's limit, how long the server waits for its 
 
 
 class JobRunner:
-    """Dispatches persisted jobs to the job pool, at most one per job worker; runs interactive calls."""
+    """Dispatches persisted jobs to the job pool, at most one per job worker (the pool's bound; a spare slot
+    dispatches the next job while another records the last one); runs interactive calls."""
 
     def __init__(self, storage: Storage, settings: Settings) -> None:
         self.storage = storage
@@ -87,7 +88,9 @@ class JobRunner:
             recovered["requeued"] += 1
             self._queue.put_nowait(job["id"])
         self._warm = asyncio.create_task(self._warm_up())
-        self._slots = [asyncio.create_task(self._slot()) for _ in range(self.settings.workers)]
+        # one slot more than workers: while a slot writes a finished job to SQLite, another hands the next job
+        # to the worker just freed (the pool still runs one call per worker)
+        self._slots = [asyncio.create_task(self._slot()) for _ in range(self.settings.workers + 1)]
         return recovered
 
     async def _warm_up(self) -> None:

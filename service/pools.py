@@ -355,17 +355,18 @@ class WorkerPool:
         timeout: float | None = None,
         started: Callable[[], Awaitable[None]] | None = None,
     ) -> Any:
-        """Run ``fn(*args)`` on the next free worker (``started()`` is awaited once it has one). A worker that
-        dies raises `WorkerDied` (and is replaced); when the caller is cancelled or ``timeout`` passes, the
-        worker is killed at once (its work is abandoned, nothing of it runs on) and replaced, and the
-        cancellation or TimeoutError propagates."""
+        """Run ``fn(*args)`` on the next free worker (``started()`` is awaited once the call is on it, while it
+        runs: e.g. a job's 'running' written to SQLite does not keep the worker waiting). A worker that dies
+        raises `WorkerDied` (and is replaced); when the caller is cancelled, ``timeout`` passes or
+        ``started()`` fails, the worker is killed at once (its work is abandoned, nothing of it runs on) and
+        replaced, and the cancellation, TimeoutError or error propagates."""
         worker = await self._free.get()
         healthy, future = True, None
         try:
-            if started is not None:
-                await started()
             try:
                 future = worker.executor.submit(fn, *args)
+                if started is not None:
+                    await started()
                 return await asyncio.wait_for(self._outcome(worker, future), timeout)
             except BrokenProcessPool:
                 healthy = False
@@ -386,6 +387,9 @@ class WorkerPool:
             except Exception as exc:
                 died = worker.died(exc)
                 if died is None:
+                    if future is not None and not future.done():  # started() failed: nobody awaits the call
+                        worker.kill()
+                        healthy = False
                     raise
                 log.warning("%s during %s", died, getattr(fn, "__name__", fn))
                 raise died from None

@@ -35,6 +35,7 @@ LIBRARY_MODULES = (
     "gaitlab.efficiency",
     "gaitlab.steps",
     "gaitlab.optimize",
+    "gaitlab.score",
     "gaitlab.studies.simulated",
     "gaitlab.recording",
 )

@@ -29,13 +29,20 @@ def free_port() -> int:
 
 
 class Server:
-    """Start, kill -9 (the whole process group) and restart ``python -m service.server``."""
+    """Start, kill -9 (the whole process group) and restart ``python -m service.server`` (of the source tree
+    ``root``: this one unless a benchmark compares another)."""
 
     def __init__(
-        self, data_dir: Path, env: dict[str, str] | None = None, workers: int = 1, log_dir: Path | None = None
+        self,
+        data_dir: Path,
+        env: dict[str, str] | None = None,
+        workers: int = 1,
+        log_dir: Path | None = None,
+        root: Path = ROOT,
     ) -> None:
         self.data_dir = data_dir
-        self.env = {**os.environ, "PYTHONPATH": str(ROOT), **(env or {})}
+        self.root = root
+        self.env = {**os.environ, "PYTHONPATH": str(root), **(env or {})}
         self.workers = workers
         self.port = free_port()
         self.proc: subprocess.Popen | None = None
@@ -63,7 +70,7 @@ class Server:
                 "--workers",
                 str(self.workers),
             ],
-            cwd=ROOT,
+            cwd=self.root,
             env=self.env,
             stdout=log,
             stderr=subprocess.STDOUT,

@@ -194,6 +194,32 @@ def test_a_busy_worker_over_its_memory_cap_is_stopped_and_replaced(tmp_path):
     assert second != first
 
 
+def test_a_call_whose_start_fails_does_not_run_on(tmp_path):
+    """``started()`` runs while the call is already on its worker (a job's 'running' is written meanwhile):
+    when it fails, the error propagates and the call is abandoned, its worker killed and replaced, so the
+    next call runs at once on a fresh process rather than behind the abandoned one."""
+    settings = Settings(data_dir=tmp_path, worker_address_space_bytes=None)
+
+    async def fails() -> None:
+        raise RuntimeError("the job store is unavailable")
+
+    async def scenario():
+        pool = WorkerPool.local(settings, 1, "test", tasks.warm)
+        try:
+            first = await pool.run(tasks.warm)
+            with pytest.raises(RuntimeError, match="store is unavailable"):
+                await pool.run(time.sleep, 60.0, started=fails)
+            start = time.monotonic()
+            second = await pool.run(tasks.warm)
+            return first, second, time.monotonic() - start
+        finally:
+            pool.close()
+
+    first, second, waited = asyncio.run(scenario())
+    assert second != first
+    assert waited < 40, waited  # not behind the 60 s call
+
+
 @pytest.fixture
 def cluster_settings(tmp_path):
     distributed = pytest.importorskip("distributed")
