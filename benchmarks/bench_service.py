@@ -401,17 +401,9 @@ def load_row(r: dict) -> str:
     )
 
 
-def library_cpu(body: bytes, cost: str, options: dict, keep_freed: bool, repeats: int = 3) -> np.ndarray:
-    """User and system CPU seconds of gaitlab's own analysis of the Parquet ``body`` (read_table,
-    LocalModel.fit, score_gait under ``cost`` with ``options``: what a job worker calls) in this process, one
-    BLAS thread, median of ``repeats`` after one unmeasured run; with ``keep_freed``, under the job workers'
-    allocator setting (service.pools.keep_freed_memory). Run it in a fresh process (see nine_link)."""
-    import resource
-    import warnings
-
-    from gaitlab.model import LocalModel
-    from gaitlab.score import score_gait
-    from gaitlab.table import read_table
+def analysis_process(keep_freed: bool) -> None:
+    """Initializer of the process that times the library alone: one BLAS thread as in a job worker and, with
+    ``keep_freed``, the job workers' allocator setting (service.pools.keep_freed_memory)."""
     from gaitlab.workers import single_threaded_worker
 
     single_threaded_worker()
@@ -419,19 +411,47 @@ def library_cpu(body: bytes, cost: str, options: dict, keep_freed: bool, repeats
         from service.pools import keep_freed_memory
 
         keep_freed_memory()
-    runs = []
+
+
+def library_cpu(body: bytes, cost: str, options: dict) -> tuple[float, float]:
+    """User and system CPU seconds of gaitlab's own analysis of the Parquet ``body`` (read_table,
+    LocalModel.fit, score_gait under ``cost`` with ``options``: what a job worker calls) in this process."""
+    import resource
+    import warnings
+
+    from gaitlab.model import LocalModel
+    from gaitlab.score import score_gait
+    from gaitlab.table import read_table
+
     with tempfile.TemporaryDirectory() as tmp, warnings.catch_warnings():
         warnings.simplefilter("ignore")
         path = Path(tmp) / "table.parquet"
         path.write_bytes(body)
+        start = resource.getrusage(resource.RUSAGE_SELF)
+        table = read_table(path)
+        model = LocalModel(cost=cost).fit(table)
+        score_gait(table, cost=cost, direction="x", model=model, **options)
+        end = resource.getrusage(resource.RUSAGE_SELF)
+    return end.ru_utime - start.ru_utime, end.ru_stime - start.ru_stime
+
+
+def library_alone(body: bytes, cost: str, options: dict, repeats: int = 5) -> tuple[np.ndarray, np.ndarray]:
+    """Median (user, system) CPU seconds of `library_cpu` in a fresh process with glibc's default allocator
+    and in one with the job workers' (`analysis_process`), alternately ``repeats`` times after one unmeasured
+    run each."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    spawn = multiprocessing.get_context("spawn")
+    with (
+        ProcessPoolExecutor(1, spawn, initializer=analysis_process, initargs=(False,)) as plain,
+        ProcessPoolExecutor(1, spawn, initializer=analysis_process, initargs=(True,)) as kept,
+    ):
+        runs: dict[str, list] = {"plain": [], "kept": []}
         for _ in range(repeats + 1):
-            start = resource.getrusage(resource.RUSAGE_SELF)
-            table = read_table(path)
-            model = LocalModel(cost=cost).fit(table)
-            score_gait(table, cost=cost, direction="x", model=model, **options)
-            end = resource.getrusage(resource.RUSAGE_SELF)
-            runs.append((end.ru_utime - start.ru_utime, end.ru_stime - start.ru_stime))
-    return np.median(np.asarray(runs[1:]), axis=0)
+            for name, pool in (("plain", plain), ("kept", kept)):
+                runs[name].append(pool.submit(library_cpu, body, cost, options).result())
+    return np.median(np.asarray(runs["plain"][1:]), axis=0), np.median(np.asarray(runs["kept"][1:]), axis=0)
 
 
 def tree_commit(root: Path) -> str:
@@ -465,9 +485,10 @@ def nine_link_breakdown(runs: list[dict], library: dict, options: dict) -> str:
             "1 round). CPU per round trip from each process's user and system time over the scenario: the job "
             "workers (user + system), the interactive worker (the upload's validation), the server process "
             '(HTTP, SQLite, JSON); "library alone" is the same read_table + LocalModel.fit + score_gait in a '
-            "fresh process, one BLAS thread, median of 3 (user + system; plain glibc allocator / the job "
-            "workers' `keep_freed_memory`); the service's extra is the round trip's total minus the plain "
-            "library's:",
+            "fresh process, one BLAS thread, median of 5 after one unmeasured run (user + system; glibc's "
+            "default allocator / the job workers' `keep_freed_memory`, the two processes alternately), while "
+            "each worker's first analysis (2 of the 8) is in the round trips; the service's extra is the round "
+            "trip's total minus the library's with the default allocator:",
             "",
             "| code | cost | p50 | p95 | job workers (user + system) | interactive worker | server | total "
             "| library alone (plain / workers' allocator) | service's extra |",
@@ -484,9 +505,6 @@ def nine_link(args: argparse.Namespace) -> None:
     change, in the same run), and the library's own CPU for the same analysis in a fresh process. Prints the
     table rows, the verdict and the CPU breakdown; ``--write`` replaces those rows (of this tree), the
     verdict and the breakdown in ``## Service``."""
-    import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor
-
     from benchmarks.results import RESULTS
     from tests.service_fixtures import ROOT
 
@@ -508,14 +526,7 @@ def nine_link(args: argparse.Namespace) -> None:
             runs.append(run)
             if root == ROOT:
                 current.append(run)
-    library = {}
-    spawn = multiprocessing.get_context("spawn")
-    for cost in costs:
-        with ProcessPoolExecutor(1, mp_context=spawn) as plain, ProcessPoolExecutor(1, mp_context=spawn) as kept:
-            library[cost] = (
-                plain.submit(library_cpu, body, cost, options, False).result(),
-                kept.submit(library_cpu, body, cost, options, True).result(),
-            )
+    library = {cost: library_alone(body, cost, options) for cost in costs}
     rows = [load_row(r) for r in current]
     verdict = _nine_link_verdict(current, args.workers)
     breakdown = nine_link_breakdown(runs, library, options)
