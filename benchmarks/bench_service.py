@@ -548,9 +548,15 @@ def nine_link(args: argparse.Namespace) -> None:
             last = max(k for k, line in enumerate(lines) if line.startswith("| ") and " MiB |" in line)
             lines.insert(last + 1, row)
     marker = "recording under 2 s p95 with 8 clients: "
-    dated = f"{verdict[:-1]} (the 8-client 9-link rows measured {date.today()}, `--part nine-link`)."
+    dated = (
+        f"{verdict[:-1]} (the 8-client 9-link rows measured {date.today()} at load average "
+        f"{os.getloadavg()[0]:.0f}, `--part nine-link`)."
+    )
     lines = [line.split(marker)[0] + marker + dated if marker in line else line for line in lines]
-    paragraphs = [p for p in "\n".join(lines).split("\n\n") if not p.startswith("9-link round trip, where the CPU")]
+    paragraphs = "\n".join(lines).split("\n\n")
+    old = [k for k, p in enumerate(paragraphs) if p.startswith("9-link round trip, where the CPU")]
+    old += [k + 1 for k in old if k + 1 < len(paragraphs) and paragraphs[k + 1].startswith("| code |")]
+    paragraphs = [p for k, p in enumerate(paragraphs) if k not in old]
     at = next((k for k, p in enumerate(paragraphs) if p.startswith("Targets")), len(paragraphs))
     paragraphs.insert(at, breakdown)
     write_section("Service", "\n\n".join(paragraphs))
