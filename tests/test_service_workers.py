@@ -1,13 +1,17 @@
-"""Worker bounds against real processes: rerun recordings leave nothing behind in a job worker, the memory
-check of a busy worker, and a real dask.distributed LocalCluster started with the service's worker bounds
-(a job over its memory limit fails with the reason, a timed-out call restarts its Dask worker, and the
-cluster goes on serving)."""
+"""Worker bounds against real processes: rerun recordings leave nothing behind in a job worker, a worker
+reuses the memory its calls free, the memory check of a busy worker, and a real dask.distributed LocalCluster
+started with the service's worker bounds (a job over its memory limit fails with the reason, a timed-out call
+restarts its Dask worker, and the cluster goes on serving)."""
 
 from __future__ import annotations
 
 import asyncio
+import ctypes
+import multiprocessing
 import os
+import resource
 import time
+from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
 import pyarrow as pa
@@ -128,6 +132,44 @@ def _hog(megabytes: int, seconds: float) -> int:
     return int(block.size)
 
 
+def _heap_churn(rounds: int = 5) -> tuple[int, int]:
+    """Minor page faults while 100 arrays of 1 MiB are written and freed ``rounds`` times (after one round
+    that grows the heap), and the pages those rounds write."""
+
+    def churn() -> None:
+        blocks = [np.ones(2**17) for _ in range(100)]
+        del blocks
+
+    churn()
+    before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+    for _ in range(rounds):
+        churn()
+    return resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before, rounds * 100 * 2**20 // os.sysconf(
+        "SC_PAGE_SIZE"
+    )
+
+
+def test_a_worker_reuses_the_memory_its_calls_free(tmp_path):
+    """In a pool's worker (service.pools.keep_freed_memory) memory freed by one call is reused by the next
+    without faulting its pages in again; a plain spawned process under glibc's defaults returns it to the
+    kernel and faults nearly every page again (what cost a 9-link analysis 0.1-0.5 s of system time)."""
+    if not hasattr(ctypes.CDLL(None), "mallopt"):
+        pytest.skip("not glibc")
+
+    async def in_worker():
+        pool = WorkerPool.local(Settings(data_dir=tmp_path, worker_address_space_bytes=None), 1, "test")
+        try:
+            return await pool.run(_heap_churn)
+        finally:
+            pool.close()
+
+    kept, pages = asyncio.run(in_worker())
+    with ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn")) as plain:
+        returned, _ = plain.submit(_heap_churn).result()
+    assert kept < 0.01 * pages, (kept, pages)
+    assert returned > 0.5 * pages, (returned, pages)
+
+
 def test_a_busy_worker_over_its_memory_cap_is_stopped_and_replaced(tmp_path):
     """The memory check runs in the call's own wait: a call holding more than worker_memory_bytes fails
     with WorkerOverMemory, and the pool's next call runs on a fresh process."""
@@ -150,6 +192,32 @@ def test_a_busy_worker_over_its_memory_cap_is_stopped_and_replaced(tmp_path):
     first, stopped_after, second = asyncio.run(scenario())
     assert stopped_after < 20, stopped_after  # not the 30 s the call would have held its memory
     assert second != first
+
+
+def test_a_call_whose_start_fails_does_not_run_on(tmp_path):
+    """``started()`` runs while the call is already on its worker (a job's 'running' is written meanwhile):
+    when it fails, the error propagates and the call is abandoned, its worker killed and replaced, so the
+    next call runs at once on a fresh process rather than behind the abandoned one."""
+    settings = Settings(data_dir=tmp_path, worker_address_space_bytes=None)
+
+    async def fails() -> None:
+        raise RuntimeError("the job store is unavailable")
+
+    async def scenario():
+        pool = WorkerPool.local(settings, 1, "test", tasks.warm)
+        try:
+            first = await pool.run(tasks.warm)
+            with pytest.raises(RuntimeError, match="store is unavailable"):
+                await pool.run(time.sleep, 60.0, started=fails)
+            start = time.monotonic()
+            second = await pool.run(tasks.warm)
+            return first, second, time.monotonic() - start
+        finally:
+            pool.close()
+
+    first, second, waited = asyncio.run(scenario())
+    assert second != first
+    assert waited < 40, waited  # not behind the 60 s call
 
 
 @pytest.fixture
