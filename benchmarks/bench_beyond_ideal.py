@@ -74,10 +74,18 @@ CASES = {
         Departures(lag_cycles=0.1),
         0.9,
     ),
+    # gaitlab.lag with tau estimated on the de-lagged target's own design (branch `lagtau`; module docstring)
+    "lag-model-tau": (
+        'inertia: body lag 0.1 cycle, lag-aware model (`body_lag="fit"`, tau on the de-lagged design: '
+        "gaitlab.lag at branch `lagtau`)",
+        Departures(lag_cycles=0.1),
+        0.9,
+    ),
 }
 MODEL_OPTIONS = {
     "lag-model": {"body_lag": "fit"},
     "lag-model-v1": {"body_lag": "fit"},
+    "lag-model-tau": {"body_lag": "fit"},
 }  # LocalModel settings of a case's gaitlab cells
 TARGETS = {
     "ideal": {9: 0.95},
@@ -86,6 +94,7 @@ TARGETS = {
     "lag-slow": {3: 0.9, 9: 0.9},
     "lag-model": {3: 0.9, 9: 0.9},
     "lag-model-v1": {3: 0.9, 9: 0.9},
+    "lag-model-tau": {3: 0.9, 9: 0.9},
 }
 GRID_AMPLITUDES = np.linspace(0.3, 1.5, 5)
 GRID_WAVES = -np.linspace(0.3, 1.5, 5)  # negative: the wave runs head to tail and the swimmer moves +x
@@ -94,8 +103,9 @@ OPTIMUM_OF = {
     "lag-slow": "lag",
     "lag-model": "lag",
     "lag-model-v1": "lag",
+    "lag-model-tau": "lag",
 }  # cases whose body (hence true optimum) is another case's
-RECORDED_ONLY = {"lag-model-v1"}  # cells of earlier code, kept in the runs file; never run again
+RECORDED_ONLY = {"lag-model-v1", "lag-model"}  # cells of earlier code, kept in the runs file; never run again
 
 
 def _body(links: int, departures: Departures):

@@ -25,25 +25,44 @@ d/dt of S above a few samples' bandwidth (the white noise lives there); the inte
 the de-lagged A converges to the swimmer's (3 links: relative error 0.03-0.04 at 15 cycles, 0.012-0.015
 at 60, 0.007-0.008 at 120).
 
-tau is estimated with the connection (equation error): the regressions of y = D[integral xi dt] and
-z = D[xi] on eq. 13's design (same bins, window, ridge and smoothing order) leave residuals e_y, e_z, and
-the de-lagged residual is m = e_y + tau e_z. z carries the model's misfit m / tau, so regressing e_y on
-e_z attenuates tau (measured: 0.035-0.040 for 0.1); the reverse regression, e_z on e_y, is consistent
-when the misfit is uncorrelated with e_y: tau_hat = -<e_y, e_y> / <e_z, e_y> (components weighted by
-1 / var e_y), with a sandwich standard error clustered by whole cycles. Its bias is +|m|^2 / (tau |e_z|^2):
-the misfit's share. Measured on the simulator (tau = 0.1 cycle, 200 samples per cycle, 30 cycles):
-tau_hat 0.103 at 3 links, 0.121-0.122 at 9 links (and 0.13-0.22 along a 9-link optimization's path); the
-bias does not shrink with cycles, so the 95 % interval (+-0.002 at 30 cycles) does not cover the simulated
-value, and the fitted tau leaves A about 3 % off at 3 links. An over-estimate costs the 9-link gradient
-less than an under-estimate (cosine 0.88-0.89 at the fitted 0.122, 0.73-0.86 at the true 0.1, 0.03-0.40
-at 0.08), so the reverse regression's upward bias is the safer side. ``body_lag="fit"`` (LocalModel)
-uses tau_hat when it exceeds LAG_Z standard errors, else tau = 0: today's fit on the raw data exactly; a
-number names tau in cycles (0 = no lag model).
+tau is estimated by equation error: regressions of y = D[integral xi dt] and z = D[xi] on one design (same
+bins, window, ridge and smoothing order: the fit is linear in its target) leave residuals e_y, e_z, and the
+de-lagged residual is m = e_y + tau e_z. z carries the misfit's fast part m / tau, so regressing e_y on e_z
+(the forward regression, equivalently the tau that minimizes the de-lagged fit's residual) attenuates tau
+(measured: 0.07 for 0.1 at 3 links); the reverse regression, e_z on e_y, tau_hat = -<e_y, e_y> / <e_z, e_y>
+(components weighted by 1 / var e_y, sandwich standard error clustered by whole cycles), is consistent
+when the misfit m is uncorrelated with e_y: its bias is the part of the misfit slow enough to pass through
+the lag into y. Measured with an oracle (the same noise path on the body without lag, whose xi is the
+quasi-static velocity; tau = 0.1 cycle, 200 samples per cycle, 30 cycles, 9 links seed 0): with the design
+chosen on y alone (as first written) the regression's misfit on the oracle target was 0.50 of
+|tau e_z|^2 and correlated with e_y (0.18): tau_hat 0.122 (3 links 0.103), 0.100 with that misfit removed;
+the target's own construction error (D of window averages, not of the pointwise xi) is 0.15 of
+|tau e_z|^2 but uncorrelated with e_y (0.01; it is what attenuates the forward regression). The misfit
+had two sources, both removed here:
+
+- settings chosen on the lagged y: the lag smooths y, so held-out blocks and GCV chose a ridge of 0.1
+  (the grid's top) and a Fourier order of 2 across phase at 9 links, which cannot carry the quasi-static
+  velocity's third harmonic along the cycle (41 % of the misfit's covariance with e_y sits at 3 per
+  cycle). tau_hat by smoothing order at ridge 1e-3..1e-2 (9 links, seeds 0-2): order 1 0.25-0.30, 2
+  0.113-0.115, 3..6 0.102-0.104 (3 links: orders 4..47 all 0.1001-0.1010). So the estimate uses the
+  richest order the bins allow ((bins - 2) // 2) and a ridge chosen on the held-out blocks of the
+  de-lagged target y + tau z at the current tau (tau = 0 first), until the choice repeats (2-3 rounds);
+- eq. 13 omits the offset's second-order terms delta (x) delta, which vary as slowly as the offset
+  (correlation time ~ 3 cycles) and so pass through the lag: with them (LagRegression) 9-link seeds 1-2
+  0.104 -> 0.099-0.102. More bins did not help (20 and 28: 0.104-0.106). Under TARGET_PER_UNKNOWN samples
+  per unknown in MIN_BINS bins (9 links: under ~24 cycles at 200 samples per cycle) eq. 13's design is
+  used.
+
+Measured (simulator, tau = 0.1 cycle, 200 samples per cycle, serpenoid gaits, seeds 0-1 or 0-2; tau_hat +-
+se): 3 links 15 cycles 0.0998-0.1007 +- 0.0007-0.0010, 30 0.0999-0.1008 +- 0.0005, 60 0.0996-0.0998 +-
+0.0002-0.0003, 120 0.0998-0.0999 +- 0.0002; 9 links 15 cycles 0.1017-0.1024 +- 0.0012, 30 0.1008-0.1029
++- 0.0009, 60 0.0996-0.1007 +- 0.0006 (first written: 3 links 0.103-0.105, 9 links 0.121-0.125, not
+shrinking). ``body_lag="fit"`` (LocalModel) uses tau_hat when it exceeds LAG_Z standard errors, else
+tau = 0: today's fit on the raw data exactly; a number names tau in cycles (0 = no lag model).
 """
 
 from __future__ import annotations
 
-import copy
 import numbers
 from dataclasses import dataclass
 from typing import Any
@@ -51,6 +70,7 @@ from typing import Any
 import numpy as np
 from scipy.signal import savgol_filter
 
+from gaitlab.connection import MIN_BINS, ConnectionRegression, connection_features
 from gaitlab.constants import TWO_PI
 from gaitlab.errors import InputError
 from gaitlab.table import default_window
@@ -115,24 +135,71 @@ class LagEstimate:
         }
 
 
-def estimate_lag(connection: Any, phase, r_s, rdot_s, y, z, cycle, units) -> tuple[float, float]:
+MAX_RIDGE_ROUNDS = 4  # ridge choices on the de-lagged target until one repeats (module docstring)
+
+
+class LagRegression(ConnectionRegression):
+    """Eq. 13's regression of the lag estimate, both targets y and z (n, 3) in one solve (`fit_pair`;
+    `predict` then gives (n, 6): y's columns, then z's)."""
+
+    def fit_pair(self, phase, r, r_dot, y, z, cycle, units) -> LagRegression:
+        self._fit_bins(phase, r, r_dot, np.concatenate([y, z], axis=1), "y, z", 6, cycle, None, units)
+        return self
+
+
+class SecondOrderLagRegression(LagRegression):
+    """LagRegression whose design adds the offset's second-order terms delta_i delta_j (i <= j), which
+    eq. 13 omits; they vary as slowly as the offset, so the lag passes them into xi (module docstring)."""
+
+    @staticmethod
+    def features(delta: np.ndarray, delta_dot: np.ndarray) -> np.ndarray:
+        i, j = np.triu_indices(delta.shape[-1])
+        return np.concatenate([connection_features(delta, delta_dot), delta[..., i] * delta[..., j]], axis=-1)
+
+    @staticmethod
+    def unknowns(d: int) -> int:
+        return ConnectionRegression.unknowns(d) + d * (d + 1) // 2
+
+
+def _richest(regression: type, fit: Any, ridge: float | None, diagnostics: bool) -> Any:
+    """An unfitted ``regression`` with ``fit``'s bins and window, the richest smoothing order they allow
+    ((bins - 2) // 2: no smoothing across phase beyond the bins' resolution) and the given ridge (None:
+    chosen on held-out blocks)."""
+    bins = int(fit.phase_bins_.size)
+    return regression(bins, float(fit.window_), (bins - 2) // 2, ridge, diagnostics)
+
+
+def estimate_lag(phase, r_s, rdot_s, y, z, cycle, units) -> tuple[float, float]:
     """Reverse-regression estimate of tau (seconds) and its cycle-clustered standard error (module
-    docstring). ``connection`` is an unfitted ConnectionRegression (copied, not modified)."""
-    fit_y = copy.deepcopy(connection).fit(phase, r_s, rdot_s, y, cycle, units=units)
-    fit_z = copy.deepcopy(connection)
-    fit_z.phase_bins, fit_z.window = int(fit_y.phase_bins_.size), float(fit_y.window_)
-    fit_z.smoothing_order, fit_z.ridge, fit_z.diagnostics = int(fit_y.smoothing_order_), float(fit_y.ridge_), False
-    fit_z.fit(phase, r_s, rdot_s, z, cycle, units=units)
-    e_y = y - fit_y.predict(phase, r_s, rdot_s)
-    e_z = z - fit_z.predict(phase, r_s, rdot_s)
-    w = 1.0 / np.maximum(np.mean(e_y**2, axis=0), 1e-300)
-    slope = float(np.sum(w * e_z * e_y))
-    if slope == 0.0:  # e_z and e_y uncorrelated: no lag is identified
-        return 0.0, np.inf
-    tau = -float(np.sum(w * e_y * e_y)) / slope
+    docstring): SecondOrderLagRegression (LagRegression where the samples are too few for it: under
+    TARGET_PER_UNKNOWN per unknown in MIN_BINS bins) with its default bins and window, the richest
+    smoothing order, and a ridge chosen on the de-lagged target y + tau z at the current tau (tau = 0
+    first) until the choice repeats or tau is not significant (then no lag is used, its ridge is moot)."""
+    n, d = r_s.shape
+    regression: type[LagRegression] = SecondOrderLagRegression
+    if n < MIN_BINS * regression.TARGET_PER_UNKNOWN * (regression.unknowns(d) + 1):
+        regression = LagRegression
+    first = regression().fit(phase, r_s, rdot_s, y, cycle, units=units)
+    tau, se, ridge = 0.0, np.inf, float(first.ridge_)
     U = int(units.max()) + 1
-    per_unit = np.bincount(units, np.sum(w * e_y * (e_y + tau * e_z), axis=1), minlength=U)
-    return tau, float(np.sqrt(U / max(U - 1, 1) * np.sum(per_unit**2)) / abs(slope))
+    for _ in range(MAX_RIDGE_ROUNDS):
+        pair = _richest(regression, first, ridge, False).fit_pair(phase, r_s, rdot_s, y, z, cycle, units)
+        e = np.concatenate([y, z], axis=1) - pair.predict(phase, r_s, rdot_s)
+        e_y, e_z = e[:, :3], e[:, 3:]
+        w = 1.0 / np.maximum(np.mean(e_y**2, axis=0), 1e-300)
+        slope = float(np.sum(w * e_z * e_y))
+        if slope == 0.0:  # e_z and e_y uncorrelated: no lag is identified
+            return 0.0, np.inf
+        tau = -float(np.sum(w * e_y * e_y)) / slope
+        per_unit = np.bincount(units, np.sum(w * e_y * (e_y + tau * e_z), axis=1), minlength=U)
+        se = float(np.sqrt(U / max(U - 1, 1) * np.sum(per_unit**2)) / abs(slope))
+        if not tau > LAG_Z * se:
+            break
+        chosen = _richest(regression, first, None, True).fit(phase, r_s, rdot_s, y + tau * z, cycle, units=units)
+        if float(chosen.ridge_) == ridge:
+            break
+        ridge = float(chosen.ridge_)
+    return tau, se
 
 
 def integrate_per_trial(t: np.ndarray, labels: np.ndarray, values: np.ndarray) -> np.ndarray:
@@ -147,7 +214,7 @@ def integrate_per_trial(t: np.ndarray, labels: np.ndarray, values: np.ndarray) -
     return out
 
 
-def delag(t, labels, phase, r, r_dot, xi, cycle, units, connection, lag) -> tuple[LagEstimate, tuple | None]:
+def delag(t, labels, phase, r, r_dot, xi, cycle, units, lag) -> tuple[LagEstimate, tuple | None]:
     """The lag estimate and, when tau > 0, the de-lagged data for eq. 13: S r, D[integral r_dot dt] and the
     target D[integral xi dt] + tau D[xi] (module docstring)."""
     rate = float(cycle.phase_rate_)
@@ -157,7 +224,7 @@ def delag(t, labels, phase, r, r_dot, xi, cycle, units, connection, lag) -> tupl
     y = smooth_per_trial(t, labels, integrate_per_trial(t, labels, xi), deriv=1)
     z = smooth_per_trial(t, labels, xi, deriv=1)
     if lag == "fit":
-        tau, se = estimate_lag(connection, phase, r_s, rdot_s, y, z, cycle, units)
+        tau, se = estimate_lag(phase, r_s, rdot_s, y, z, cycle, units)
         used = tau > LAG_Z * se
         estimate = LagEstimate(
             cycles=tau * to_cycles if used else 0.0,

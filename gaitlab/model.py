@@ -207,9 +207,7 @@ class LocalModel:
         if lag is not None:
             t = np.concatenate([tb.times() for tb in tables])
             labels = np.concatenate([tb.trial_labels() + 1_000_000 * k for k, tb in enumerate(tables)])
-            self.body_lag_, data = delag(
-                t, labels, phase, r, r_dot, xi, self.cycle_, self.cycle_units_, connection, lag
-            )
+            self.body_lag_, data = delag(t, labels, phase, r, r_dot, xi, self.cycle_, self.cycle_units_, lag)
             if data is not None:
                 r_c, rdot_c, xi_c = data
         self.connection_ = copy.deepcopy(connection)
