@@ -9,7 +9,14 @@ from gaitlab.bodies import Departures
 from gaitlab.constants import TWO_PI
 from gaitlab.errors import InputError
 from gaitlab.gaits import Gait, parse_gait_spec
-from gaitlab.lag import LAG_WINDOW, check_lag, integrate_per_trial, smooth_per_trial
+from gaitlab.lag import (
+    LAG_WINDOW,
+    LagRegression,
+    SecondOrderLagRegression,
+    check_lag,
+    integrate_per_trial,
+    smooth_per_trial,
+)
 from gaitlab.model import LocalModel
 from gaitlab.optimize import GaitOptimizer
 from gaitlab.simulate import simulate
@@ -67,14 +74,48 @@ def test_fitted_lag_recovers_the_simulated_lag_and_its_error_shrinks():
     for model in fits.values():
         lag = model.body_lag_
         assert lag.rule == "fitted" and lag.cycles == lag.estimate
-        # bias of the equation-error estimate at 200 samples per cycle: +3 .. +6 % (module docstring)
-        assert abs(lag.estimate - 0.1) < 0.008
-        assert model.quality_["body_lag"]["interval_95"][0] > 0.08
+        low, high = lag.interval
+        assert low < 0.1 < high  # the interval covers the simulated lag (the first estimator's 0.103 did not)
     assert fits[60].body_lag_.std_error < 0.7 * fits[15].body_lag_.std_error  # ~ 1 / sqrt(cycles): 0.5 expected
-    # the de-lagged connection is close to the swimmer's own A (the lag-blind fit learns an attenuated one);
-    # the estimate's bias leaves about 3 % (module docstring)
+    # the connection at the fitted lag is as close to the swimmer's own A as at the simulated one (measured:
+    # 0.012 at 60 cycles either way); the lag-blind fit learns an attenuated one
     blind = LocalModel(cost="swimmer").fit(_table(60, 0.1))
-    assert _connection_error(fits[60]) < 0.06 and _connection_error(blind) > 0.5
+    assert _connection_error(fits[60]) < 0.025 and _connection_error(blind) > 0.5
+
+
+@pytest.mark.slow
+def test_fitted_lag_at_nine_links_covers_the_simulated_lag_and_finds_none_on_the_ideal_body():
+    """9 links, where the first estimator's design (chosen on the lagged y) gave 0.121-0.125 at any length."""
+    nine = Swimmer(9)
+    par, p0 = parse_gait_spec("serpenoid:0.6,-1", 8)
+
+    def lag_of(cycles: int, lag: float):
+        frame = simulate(nine, Gait(par, p0), cycles, seed=0, departures=Departures(lag_cycles=lag))
+        return LocalModel(cost="swimmer", body_lag="fit").fit(from_frame(frame)).body_lag_
+
+    fitted = lag_of(60, 0.1)
+    assert fitted.rule == "fitted" and fitted.interval[0] < 0.1 < fitted.interval[1]
+    ideal = lag_of(30, 0.0)
+    assert ideal.rule.startswith("not significant") and ideal.cycles == 0.0
+
+
+def test_second_order_design_and_fit_pair():
+    """SecondOrderLagRegression's design is eq. 13's plus delta_i delta_j (i <= j); fit_pair's two targets
+    in one solve equal two fits of the same settings."""
+    delta, delta_dot = np.array([[0.3, -0.2]]), np.array([[1.5, 0.7]])
+    columns = SecondOrderLagRegression.features(delta, delta_dot)
+    np.testing.assert_array_equal(columns[:, :-3], LagRegression.features(delta, delta_dot))
+    np.testing.assert_allclose(columns[0, -3:], [0.09, -0.06, 0.04])
+    assert SecondOrderLagRegression.unknowns(2) == LagRegression.unknowns(2) + 3 == columns.shape[1]
+    table = _table(15, 0.1)
+    model = LocalModel(cost="swimmer").fit(table)
+    args = (model.phase_, table.shapes(), table.shape_velocities())
+    y, z = table.body_velocities(), np.sin(model.phase_)[:, None] * table.shape_velocities()[:, [0, 1, 0]]
+    settings = dict(phase_bins=24, window=TWO_PI / 24, smoothing_order=11, ridge=1e-3, diagnostics=False)
+    pair = SecondOrderLagRegression(**settings).fit_pair(*args, y, z, model.cycle_, model.cycle_units_)
+    for k, target in enumerate((y, z)):
+        single = SecondOrderLagRegression(**settings).fit(*args, target, model.cycle_, units=model.cycle_units_)
+        np.testing.assert_allclose(pair.predict(*args)[:, 3 * k : 3 * k + 3], single.predict(*args), atol=1e-10)
 
 
 def test_delagged_connection_converges_to_the_swimmers_at_the_true_lag():
