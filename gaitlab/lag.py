@@ -70,12 +70,13 @@ from typing import Any
 import numpy as np
 from scipy.signal import savgol_filter
 
-from gaitlab.connection import MIN_BINS, ConnectionRegression, connection_features
+from gaitlab.connection import ConnectionRegression
 from gaitlab.constants import TWO_PI
 from gaitlab.errors import InputError
 from gaitlab.table import default_window
 
 LAG_Z = 3.0  # a fitted lag is used when it exceeds this many standard errors
+LAG_RIDGE = 1e-4  # the lag estimate's ridge (per sample, standardized columns): near least squares (module docstring)
 LAG_POLYORDER = 3  # the smoother S: the table's default derivative filter (gaitlab.table.default_window)
 LAG_WINDOW = default_window(LAG_POLYORDER)
 
@@ -135,9 +136,6 @@ class LagEstimate:
         }
 
 
-MAX_RIDGE_ROUNDS = 4  # ridge choices on the de-lagged target until one repeats (module docstring)
-
-
 class LagRegression(ConnectionRegression):
     """Eq. 13's regression of the lag estimate, both targets y and z (n, 3) in one solve (`fit_pair`;
     `predict` then gives (n, 6): y's columns, then z's)."""
@@ -147,59 +145,38 @@ class LagRegression(ConnectionRegression):
         return self
 
 
-class SecondOrderLagRegression(LagRegression):
-    """LagRegression whose design adds the offset's second-order terms delta_i delta_j (i <= j), which
-    eq. 13 omits; they vary as slowly as the offset, so the lag passes them into xi (module docstring)."""
-
-    @staticmethod
-    def features(delta: np.ndarray, delta_dot: np.ndarray) -> np.ndarray:
-        i, j = np.triu_indices(delta.shape[-1])
-        return np.concatenate([connection_features(delta, delta_dot), delta[..., i] * delta[..., j]], axis=-1)
-
-    @staticmethod
-    def unknowns(d: int) -> int:
-        return ConnectionRegression.unknowns(d) + d * (d + 1) // 2
-
-
-def _richest(regression: type, fit: Any, ridge: float | None, diagnostics: bool) -> Any:
-    """An unfitted ``regression`` with ``fit``'s bins and window, the richest smoothing order they allow
-    ((bins - 2) // 2: no smoothing across phase beyond the bins' resolution) and the given ridge (None:
-    chosen on held-out blocks)."""
-    bins = int(fit.phase_bins_.size)
-    return regression(bins, float(fit.window_), (bins - 2) // 2, ridge, diagnostics)
-
-
 def estimate_lag(phase, r_s, rdot_s, y, z, cycle, units) -> tuple[float, float]:
     """Reverse-regression estimate of tau (seconds) and its cycle-clustered standard error (module
-    docstring): SecondOrderLagRegression (LagRegression where the samples are too few for it: under
-    TARGET_PER_UNKNOWN per unknown in MIN_BINS bins) with its default bins and window, the richest
-    smoothing order, and a ridge chosen on the de-lagged target y + tau z at the current tau (tau = 0
-    first) until the choice repeats or tau is not significant (then no lag is used, its ridge is moot)."""
-    n, d = r_s.shape
-    regression: type[LagRegression] = SecondOrderLagRegression
-    if n < MIN_BINS * regression.TARGET_PER_UNKNOWN * (regression.unknowns(d) + 1):
-        regression = LagRegression
-    first = regression().fit(phase, r_s, rdot_s, y, cycle, units=units)
-    tau, se, ridge = 0.0, np.inf, float(first.ridge_)
+    docstring): eq. 13 at its default bins and window, the richest smoothing order they allow
+    ((bins - 2) // 2), ridge LAG_RIDGE; one estimate per body-velocity component, combined by their
+    cycle-clustered covariance (generalized least squares)."""
+    bins = LagRegression(ridge=LAG_RIDGE, smoothing_order=0, diagnostics=False).fit(
+        phase, r_s, rdot_s, y, cycle, units=units
+    )
+    M = int(bins.phase_bins_.size)
+    pair = LagRegression(M, float(bins.window_), (M - 2) // 2, LAG_RIDGE, False)
+    pair.fit_pair(phase, r_s, rdot_s, y, z, cycle, units)
+    e = np.concatenate([y, z], axis=1) - pair.predict(phase, r_s, rdot_s)
+    e_y, e_z = e[:, :3], e[:, 3:]
+    slope = np.sum(e_z * e_y, axis=0)
+    ok = slope != 0.0  # a component whose e_z and e_y are uncorrelated identifies no lag
+    if not ok.any():
+        return 0.0, np.inf
+    e_y, e_z, slope = e_y[:, ok], e_z[:, ok], slope[ok]
+    taus = -np.sum(e_y * e_y, axis=0) / slope
     U = int(units.max()) + 1
-    for _ in range(MAX_RIDGE_ROUNDS):
-        pair = _richest(regression, first, ridge, False).fit_pair(phase, r_s, rdot_s, y, z, cycle, units)
-        e = np.concatenate([y, z], axis=1) - pair.predict(phase, r_s, rdot_s)
-        e_y, e_z = e[:, :3], e[:, 3:]
-        w = 1.0 / np.maximum(np.mean(e_y**2, axis=0), 1e-300)
-        slope = float(np.sum(w * e_z * e_y))
-        if slope == 0.0:  # e_z and e_y uncorrelated: no lag is identified
-            return 0.0, np.inf
-        tau = -float(np.sum(w * e_y * e_y)) / slope
-        per_unit = np.bincount(units, np.sum(w * e_y * (e_y + tau * e_z), axis=1), minlength=U)
-        se = float(np.sqrt(U / max(U - 1, 1) * np.sum(per_unit**2)) / abs(slope))
-        if not tau > LAG_Z * se:
-            break
-        chosen = _richest(regression, first, None, True).fit(phase, r_s, rdot_s, y + tau * z, cycle, units=units)
-        if float(chosen.ridge_) == ridge:
-            break
-        ridge = float(chosen.ridge_)
-    return tau, se
+    influence = np.stack(  # each cycle's share of each component's estimate (its linearization)
+        [
+            -np.bincount(units, e_y[:, k] * (e_y[:, k] + taus[k] * e_z[:, k]), minlength=U) / slope[k]
+            for k in range(taus.size)
+        ],
+        axis=1,
+    )
+    precision = np.linalg.pinv(U / max(U - 1, 1) * influence.T @ influence)
+    weight = float(np.sum(precision))
+    if not weight > 0.0:
+        return 0.0, np.inf
+    return float(np.sum(precision @ taus)) / weight, 1.0 / np.sqrt(weight)
 
 
 def integrate_per_trial(t: np.ndarray, labels: np.ndarray, values: np.ndarray) -> np.ndarray:

@@ -12,7 +12,6 @@ from gaitlab.gaits import Gait, parse_gait_spec
 from gaitlab.lag import (
     LAG_WINDOW,
     LagRegression,
-    SecondOrderLagRegression,
     check_lag,
     integrate_per_trial,
     smooth_per_trial,
@@ -99,22 +98,15 @@ def test_fitted_lag_at_nine_links_covers_the_simulated_lag_and_finds_none_on_the
     assert ideal.rule.startswith("not significant") and ideal.cycles == 0.0
 
 
-def test_second_order_design_and_fit_pair():
-    """SecondOrderLagRegression's design is eq. 13's plus delta_i delta_j (i <= j); fit_pair's two targets
-    in one solve equal two fits of the same settings."""
-    delta, delta_dot = np.array([[0.3, -0.2]]), np.array([[1.5, 0.7]])
-    columns = SecondOrderLagRegression.features(delta, delta_dot)
-    np.testing.assert_array_equal(columns[:, :-3], LagRegression.features(delta, delta_dot))
-    np.testing.assert_allclose(columns[0, -3:], [0.09, -0.06, 0.04])
-    assert SecondOrderLagRegression.unknowns(2) == LagRegression.unknowns(2) + 3 == columns.shape[1]
+def test_fit_pair_equals_two_fits_of_the_same_design():
     table = _table(15, 0.1)
     model = LocalModel(cost="swimmer").fit(table)
     args = (model.phase_, table.shapes(), table.shape_velocities())
     y, z = table.body_velocities(), np.sin(model.phase_)[:, None] * table.shape_velocities()[:, [0, 1, 0]]
     settings = dict(phase_bins=24, window=TWO_PI / 24, smoothing_order=11, ridge=1e-3, diagnostics=False)
-    pair = SecondOrderLagRegression(**settings).fit_pair(*args, y, z, model.cycle_, model.cycle_units_)
+    pair = LagRegression(**settings).fit_pair(*args, y, z, model.cycle_, model.cycle_units_)
     for k, target in enumerate((y, z)):
-        single = SecondOrderLagRegression(**settings).fit(*args, target, model.cycle_, units=model.cycle_units_)
+        single = LagRegression(**settings).fit(*args, target, model.cycle_, units=model.cycle_units_)
         np.testing.assert_allclose(pair.predict(*args)[:, 3 * k : 3 * k + 3], single.predict(*args), atol=1e-10)
 
 
