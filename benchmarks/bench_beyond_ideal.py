@@ -74,10 +74,17 @@ CASES = {
         Departures(lag_cycles=0.1),
         0.9,
     ),
-    # gaitlab.lag with tau estimated on the de-lagged target's own design (branch `lagtau`; module docstring)
+    # recorded cells of gaitlab.lag with tau on the de-lagged target's own design (branch `lagtau` 5a45b4f)
     "lag-model-tau": (
         'inertia: body lag 0.1 cycle, lag-aware model (`body_lag="fit"`, tau on the de-lagged design: '
-        "gaitlab.lag at branch `lagtau`)",
+        "branch `lagtau` 5a45b4f)",
+        Departures(lag_cycles=0.1),
+        0.9,
+    ),
+    # gaitlab.lag: tau per body-velocity component at the richest phase order, combined (branch `lagtau`)
+    "lag-model-gls": (
+        'inertia: body lag 0.1 cycle, lag-aware model (`body_lag="fit"`, tau per component combined: '
+        "gaitlab.lag at branch `lagtau` f24c24d)",
         Departures(lag_cycles=0.1),
         0.9,
     ),
@@ -86,6 +93,7 @@ MODEL_OPTIONS = {
     "lag-model": {"body_lag": "fit"},
     "lag-model-v1": {"body_lag": "fit"},
     "lag-model-tau": {"body_lag": "fit"},
+    "lag-model-gls": {"body_lag": "fit"},
 }  # LocalModel settings of a case's gaitlab cells
 TARGETS = {
     "ideal": {9: 0.95},
@@ -95,6 +103,7 @@ TARGETS = {
     "lag-model": {3: 0.9, 9: 0.9},
     "lag-model-v1": {3: 0.9, 9: 0.9},
     "lag-model-tau": {3: 0.9, 9: 0.9},
+    "lag-model-gls": {3: 0.9, 9: 0.9},
 }
 GRID_AMPLITUDES = np.linspace(0.3, 1.5, 5)
 GRID_WAVES = -np.linspace(0.3, 1.5, 5)  # negative: the wave runs head to tail and the swimmer moves +x
@@ -104,8 +113,9 @@ OPTIMUM_OF = {
     "lag-model": "lag",
     "lag-model-v1": "lag",
     "lag-model-tau": "lag",
+    "lag-model-gls": "lag",
 }  # cases whose body (hence true optimum) is another case's
-RECORDED_ONLY = {"lag-model-v1", "lag-model"}  # cells of earlier code, kept in the runs file; never run again
+RECORDED_ONLY = {"lag-model-v1", "lag-model", "lag-model-tau"}  # cells of earlier code, kept in the runs file; never run again
 
 
 def _body(links: int, departures: Departures):
