@@ -115,7 +115,8 @@ OPTIMUM_OF = {
     "lag-model-tau": "lag",
     "lag-model-gls": "lag",
 }  # cases whose body (hence true optimum) is another case's
-RECORDED_ONLY = {"lag-model-v1", "lag-model", "lag-model-tau"}  # cells of earlier code, kept in the runs file; never run again
+# cells of earlier code, kept in the runs file; never run again
+RECORDED_ONLY = {"lag-model-v1", "lag-model", "lag-model-tau"}
 
 
 def _body(links: int, departures: Departures):

@@ -28,37 +28,43 @@ at 60, 0.007-0.008 at 120).
 tau is estimated by equation error: regressions of y = D[integral xi dt] and z = D[xi] on one design (same
 bins, window, ridge and smoothing order: the fit is linear in its target) leave residuals e_y, e_z, and the
 de-lagged residual is m = e_y + tau e_z. z carries the misfit's fast part m / tau, so regressing e_y on e_z
-(the forward regression, equivalently the tau that minimizes the de-lagged fit's residual) attenuates tau
-(measured: 0.07 for 0.1 at 3 links); the reverse regression, e_z on e_y, tau_hat = -<e_y, e_y> / <e_z, e_y>
-(components weighted by 1 / var e_y, sandwich standard error clustered by whole cycles), is consistent
-when the misfit m is uncorrelated with e_y: its bias is the part of the misfit slow enough to pass through
-the lag into y. Measured with an oracle (the same noise path on the body without lag, whose xi is the
-quasi-static velocity; tau = 0.1 cycle, 200 samples per cycle, 30 cycles, 9 links seed 0): with the design
-chosen on y alone (as first written) the regression's misfit on the oracle target was 0.50 of
-|tau e_z|^2 and correlated with e_y (0.18): tau_hat 0.122 (3 links 0.103), 0.100 with that misfit removed;
-the target's own construction error (D of window averages, not of the pointwise xi) is 0.15 of
-|tau e_z|^2 but uncorrelated with e_y (0.01; it is what attenuates the forward regression). The misfit
-had two sources, both removed here:
+(the forward regression; the tau that minimizes the de-lagged fit's held-out error is the same: 0.06 for
+0.1 at 9 links) attenuates tau; the reverse regression, e_z on e_y, tau_hat = -<e_y, e_y> / <e_z, e_y>, is
+consistent when the misfit m is uncorrelated with e_y: its bias is the part of the misfit slow enough to
+pass through the lag into y. Measured with an oracle (the same noise path on the body without lag, whose
+xi is the quasi-static velocity; tau = 0.1 cycle, 200 samples per cycle, 30 cycles, 9 links seed 0): with
+the design first used (settings chosen on y) the regression's misfit on the oracle target was 0.50 of
+|tau e_z|^2 and correlated with e_y (0.18): tau_hat 0.122 (3 links 0.103), 0.100 with that misfit
+removed; the target's construction error (D of window averages, not of the pointwise xi) is 0.15 of
+|tau e_z|^2 but uncorrelated with e_y (0.01; with the misfit it attenuates the forward regression).
+Where the misfit came from, and what the estimate does about it:
 
 - settings chosen on the lagged y: the lag smooths y, so held-out blocks and GCV chose a ridge of 0.1
   (the grid's top) and a Fourier order of 2 across phase at 9 links, which cannot carry the quasi-static
   velocity's third harmonic along the cycle (41 % of the misfit's covariance with e_y sits at 3 per
   cycle). tau_hat by smoothing order at ridge 1e-3..1e-2 (9 links, seeds 0-2): order 1 0.25-0.30, 2
-  0.113-0.115, 3..6 0.102-0.104 (3 links: orders 4..47 all 0.1001-0.1010). So the estimate uses the
-  richest order the bins allow ((bins - 2) // 2) and a ridge chosen on the held-out blocks of the
-  de-lagged target y + tau z at the current tau (tau = 0 first), until the choice repeats (2-3 rounds);
-- eq. 13 omits the offset's second-order terms delta (x) delta, which vary as slowly as the offset
-  (correlation time ~ 3 cycles) and so pass through the lag: with them (LagRegression) 9-link seeds 1-2
-  0.104 -> 0.099-0.102. More bins did not help (20 and 28: 0.104-0.106). Under TARGET_PER_UNKNOWN samples
-  per unknown in MIN_BINS bins (9 links: under ~24 cycles at 200 samples per cycle) eq. 13's design is
-  used.
+  0.113-0.115, 3..6 0.102-0.104 (3 links: orders 4..47 all 0.1001-0.1010); by ridge it is flat from 0
+  to 1e-3 and rises above (pair:1,6 at 9 links: 0.107 up to 1e-3, 0.112 at 1e-2, 0.151 at 0.1, which
+  held-out blocks chose on y, and on y + tau z for one of three seeds). The estimate fits eq. 13 at its default
+  bins and window with the richest order they allow ((bins - 2) // 2) and ridge LAG_RIDGE;
+- one body-velocity component can carry most of the misfit: on pair:1,6 (9 links) the per-component
+  estimates were x 0.100, y 0.124-0.152, theta 0.100, the y estimate's cycle-clustered standard error 3-6
+  times the others'. The three per-component estimates are combined by generalized least squares with
+  their cycle-clustered covariance (each cycle's linearized share), which weighs a component by its
+  noise; the standard error is the combination's. (Equal weights: 0.107-0.112 on pair:1,6.) The offset's
+  second-order terms delta (x) delta, which eq. 13 omits and the lag passes on, lowered the equal-weight
+  serpenoid estimates (0.104 -> 0.099-0.102) but, combined, left a larger error over six 9-link cases
+  (RMS 0.0032 against 0.0024 for eq. 13), so they are not used.
 
-Measured (simulator, tau = 0.1 cycle, 200 samples per cycle, serpenoid gaits, seeds 0-1 or 0-2; tau_hat +-
-se): 3 links 15 cycles 0.0998-0.1007 +- 0.0007-0.0010, 30 0.0999-0.1008 +- 0.0005, 60 0.0996-0.0998 +-
-0.0002-0.0003, 120 0.0998-0.0999 +- 0.0002; 9 links 15 cycles 0.1017-0.1024 +- 0.0012, 30 0.1008-0.1029
-+- 0.0009, 60 0.0996-0.1007 +- 0.0006 (first written: 3 links 0.103-0.105, 9 links 0.121-0.125, not
-shrinking). ``body_lag="fit"`` (LocalModel) uses tau_hat when it exceeds LAG_Z standard errors, else
-tau = 0: today's fit on the raw data exactly; a number names tau in cycles (0 = no lag model).
+Measured (simulator, tau = 0.1 cycle, 200 samples per cycle; tau_hat +- se): 3 links serpenoid:0.9,-0.5
+15 cycles 0.1004, 0.1013 +- 0.0008; 30 0.0998, 0.1003 +- 0.0005; 60 0.1003, 0.0999 +- 0.0003; 120 0.1005,
+0.0999 +- 0.0002; 9 links serpenoid:0.6,-1 15 cycles 0.0983, 0.1013 +- 0.0011-0.0016; 30 (seeds 0-5)
+0.1008-0.1029 +- 0.0006-0.0011; 60 0.1010, 0.1010 +- 0.0005; pair:1,6 30 cycles 0.0996, 0.1034 +-
+0.0007-0.0010 (first written: 3 links 0.103-0.105, 9 links 0.121-0.125 and 0.146-0.198 on pair:1,6, not
+shrinking with cycles). At 9 links about +1-2 % is left (the 95 % interval covers 0.1 in 2 of 6 seeds at
+30 cycles): eq. 13's remaining misfit. ``body_lag="fit"`` (LocalModel) uses tau_hat when it exceeds LAG_Z
+standard errors, else tau = 0: today's fit on the raw data exactly; a number names tau in cycles (0 = no
+lag model).
 """
 
 from __future__ import annotations
@@ -76,7 +82,7 @@ from gaitlab.errors import InputError
 from gaitlab.table import default_window
 
 LAG_Z = 3.0  # a fitted lag is used when it exceeds this many standard errors
-LAG_RIDGE = 1e-4  # the lag estimate's ridge (per sample, standardized columns): near least squares (module docstring)
+LAG_RIDGE = 1e-4  # the lag estimate's ridge (per sample, standardized columns): tau_hat is flat below 1e-3
 LAG_POLYORDER = 3  # the smoother S: the table's default derivative filter (gaitlab.table.default_window)
 LAG_WINDOW = default_window(LAG_POLYORDER)
 
