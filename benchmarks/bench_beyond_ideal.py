@@ -74,17 +74,17 @@ CASES = {
         Departures(lag_cycles=0.1),
         0.9,
     ),
-    # recorded cells of gaitlab.lag with tau on the de-lagged target's own design (branch `lagtau` 5a45b4f)
+    # recorded cells of gaitlab.lag with tau on the de-lagged target's own design (branch `lagtau` 06766fd)
     "lag-model-tau": (
         'inertia: body lag 0.1 cycle, lag-aware model (`body_lag="fit"`, tau on the de-lagged design: '
-        "branch `lagtau` 5a45b4f)",
+        "branch `lagtau` 06766fd, 5a45b4f before the rebase)",
         Departures(lag_cycles=0.1),
         0.9,
     ),
     # gaitlab.lag: tau per body-velocity component at the richest phase order, combined (branch `lagtau`)
     "lag-model-gls": (
         'inertia: body lag 0.1 cycle, lag-aware model (`body_lag="fit"`, tau per component combined: '
-        "gaitlab.lag at branch `lagtau` f24c24d)",
+        "gaitlab.lag at branch `lagtau` 928e6cd, f24c24d before the rebase)",
         Departures(lag_cycles=0.1),
         0.9,
     ),
