@@ -92,6 +92,20 @@ CASES = {
         Departures(),
         0.9,
     ),
+    # recorded cells of gaitlab.lag with tau on the de-lagged target's own design (branch `lagtau` 06766fd)
+    "lag-model-tau": (
+        'inertia: body lag 0.1 cycle, lag-aware model (`body_lag="fit"`, tau on the de-lagged design: '
+        "branch `lagtau` 06766fd, 5a45b4f before the rebase)",
+        Departures(lag_cycles=0.1),
+        0.9,
+    ),
+    # gaitlab.lag: tau per body-velocity component at the richest phase order, combined (branch `lagtau`)
+    "lag-model-gls": (
+        'inertia: body lag 0.1 cycle, lag-aware model (`body_lag="fit"`, tau per component combined: '
+        "gaitlab.lag at branch `lagtau` 928e6cd, f24c24d before the rebase)",
+        Departures(lag_cycles=0.1),
+        0.9,
+    ),
 }
 MEASUREMENT = {
     "noise": {"samples_per_cycle": 30, "shape_noise": 0.03, "pose_noise": (0.003, 0.003, 0.03)},
@@ -102,6 +116,8 @@ MODEL_OPTIONS = {
     "lag-model-v1": {"body_lag": "fit"},
     "noise": {"shape_noise": "auto"},
     "noise-ls": {"shape_noise": None},
+    "lag-model-tau": {"body_lag": "fit"},
+    "lag-model-gls": {"body_lag": "fit"},
 }  # LocalModel settings of a case's gaitlab cells
 TARGETS = {
     "ideal": {9: 0.95},
@@ -112,6 +128,8 @@ TARGETS = {
     "lag-model-v1": {3: 0.9, 9: 0.9},
     "noise": {3: 0.9, 9: 0.9},
     "noise-ls": {3: 0.9, 9: 0.9},
+    "lag-model-tau": {3: 0.9, 9: 0.9},
+    "lag-model-gls": {3: 0.9, 9: 0.9},
 }
 GRID_AMPLITUDES = np.linspace(0.3, 1.5, 5)
 GRID_WAVES = -np.linspace(0.3, 1.5, 5)  # negative: the wave runs head to tail and the swimmer moves +x
@@ -122,8 +140,11 @@ OPTIMUM_OF = {
     "lag-model-v1": "lag",
     "noise": "ideal",
     "noise-ls": "ideal",
+    "lag-model-tau": "lag",
+    "lag-model-gls": "lag",
 }  # cases whose body (hence true optimum) is another case's
-RECORDED_ONLY = {"lag-model-v1"}  # cells of earlier code, kept in the runs file; never run again
+# cells of earlier code, kept in the runs file; never run again
+RECORDED_ONLY = {"lag-model-v1", "lag-model", "lag-model-tau"}
 
 
 def _body(links: int, departures: Departures):

@@ -25,25 +25,50 @@ d/dt of S above a few samples' bandwidth (the white noise lives there); the inte
 the de-lagged A converges to the swimmer's (3 links: relative error 0.03-0.04 at 15 cycles, 0.012-0.015
 at 60, 0.007-0.008 at 120).
 
-tau is estimated with the connection (equation error): the regressions of y = D[integral xi dt] and
-z = D[xi] on eq. 13's design (same bins, window, ridge and smoothing order) leave residuals e_y, e_z, and
-the de-lagged residual is m = e_y + tau e_z. z carries the model's misfit m / tau, so regressing e_y on
-e_z attenuates tau (measured: 0.035-0.040 for 0.1); the reverse regression, e_z on e_y, is consistent
-when the misfit is uncorrelated with e_y: tau_hat = -<e_y, e_y> / <e_z, e_y> (components weighted by
-1 / var e_y), with a sandwich standard error clustered by whole cycles. Its bias is +|m|^2 / (tau |e_z|^2):
-the misfit's share. Measured on the simulator (tau = 0.1 cycle, 200 samples per cycle, 30 cycles):
-tau_hat 0.103 at 3 links, 0.121-0.122 at 9 links (and 0.13-0.22 along a 9-link optimization's path); the
-bias does not shrink with cycles, so the 95 % interval (+-0.002 at 30 cycles) does not cover the simulated
-value, and the fitted tau leaves A about 3 % off at 3 links. An over-estimate costs the 9-link gradient
-less than an under-estimate (cosine 0.88-0.89 at the fitted 0.122, 0.73-0.86 at the true 0.1, 0.03-0.40
-at 0.08), so the reverse regression's upward bias is the safer side. ``body_lag="fit"`` (LocalModel)
-uses tau_hat when it exceeds LAG_Z standard errors, else tau = 0: today's fit on the raw data exactly; a
-number names tau in cycles (0 = no lag model).
+tau is estimated by equation error: regressions of y = D[integral xi dt] and z = D[xi] on one design (same
+bins, window, ridge and smoothing order: the fit is linear in its target) leave residuals e_y, e_z, and the
+de-lagged residual is m = e_y + tau e_z. z carries the misfit's fast part m / tau, so regressing e_y on e_z
+(the forward regression; the tau that minimizes the de-lagged fit's held-out error is the same: 0.06 for
+0.1 at 9 links) attenuates tau; the reverse regression, e_z on e_y, tau_hat = -<e_y, e_y> / <e_z, e_y>, is
+consistent when the misfit m is uncorrelated with e_y: its bias is the part of the misfit slow enough to
+pass through the lag into y. Measured with an oracle (the same noise path on the body without lag, whose
+xi is the quasi-static velocity; tau = 0.1 cycle, 200 samples per cycle, 30 cycles, 9 links seed 0): with
+the design first used (settings chosen on y) the regression's misfit on the oracle target was 0.50 of
+|tau e_z|^2 and correlated with e_y (0.18): tau_hat 0.122 (3 links 0.103), 0.100 with that misfit
+removed; the target's construction error (D of window averages, not of the pointwise xi) is 0.15 of
+|tau e_z|^2 but uncorrelated with e_y (0.01; with the misfit it attenuates the forward regression).
+Where the misfit came from, and what the estimate does about it:
+
+- settings chosen on the lagged y: the lag smooths y, so held-out blocks and GCV chose a ridge of 0.1
+  (the grid's top) and a Fourier order of 2 across phase at 9 links, which cannot carry the quasi-static
+  velocity's third harmonic along the cycle (41 % of the misfit's covariance with e_y sits at 3 per
+  cycle). tau_hat by smoothing order at ridge 1e-3..1e-2 (9 links, seeds 0-2): order 1 0.25-0.30, 2
+  0.113-0.115, 3..6 0.102-0.104 (3 links: orders 4..47 all 0.1001-0.1010); by ridge it is flat from 0
+  to 1e-3 and rises above (pair:1,6 at 9 links: 0.107 up to 1e-3, 0.112 at 1e-2, 0.151 at 0.1, which
+  held-out blocks chose on y, and on y + tau z for one of three seeds). The estimate fits eq. 13 at its default
+  bins and window with the richest order they allow ((bins - 2) // 2) and ridge LAG_RIDGE;
+- one body-velocity component can carry most of the misfit: on pair:1,6 (9 links) the per-component
+  estimates were x 0.100, y 0.124-0.152, theta 0.100, the y estimate's cycle-clustered standard error 3-6
+  times the others'. The three per-component estimates are combined by generalized least squares with
+  their cycle-clustered covariance (each cycle's linearized share), which weighs a component by its
+  noise; the standard error is the combination's. (Equal weights: 0.107-0.112 on pair:1,6.) The offset's
+  second-order terms delta (x) delta, which eq. 13 omits and the lag passes on, lowered the equal-weight
+  serpenoid estimates (0.104 -> 0.099-0.102) but, combined, left a larger error over six 9-link cases
+  (RMS 0.0032 against 0.0024 for eq. 13), so they are not used.
+
+Measured (simulator, tau = 0.1 cycle, 200 samples per cycle; tau_hat +- se): 3 links serpenoid:0.9,-0.5
+15 cycles 0.1004, 0.1013 +- 0.0008; 30 0.0998, 0.1003 +- 0.0005; 60 0.1003, 0.0999 +- 0.0003; 120 0.1005,
+0.0999 +- 0.0002; 9 links serpenoid:0.6,-1 15 cycles 0.0983, 0.1013 +- 0.0011-0.0016; 30 (seeds 0-5)
+0.1008-0.1029 +- 0.0006-0.0011; 60 0.1010, 0.1010 +- 0.0005; pair:1,6 30 cycles 0.0996, 0.1034 +-
+0.0007-0.0010 (first written: 3 links 0.103-0.105, 9 links 0.121-0.125 and 0.146-0.198 on pair:1,6, not
+shrinking with cycles). At 9 links about +1-2 % is left (the 95 % interval covers 0.1 in 2 of 6 seeds at
+30 cycles): eq. 13's remaining misfit. ``body_lag="fit"`` (LocalModel) uses tau_hat when it exceeds LAG_Z
+standard errors, else tau = 0: today's fit on the raw data exactly; a number names tau in cycles (0 = no
+lag model).
 """
 
 from __future__ import annotations
 
-import copy
 import numbers
 from dataclasses import dataclass
 from typing import Any
@@ -51,11 +76,13 @@ from typing import Any
 import numpy as np
 from scipy.signal import savgol_filter
 
+from gaitlab.connection import ConnectionRegression
 from gaitlab.constants import TWO_PI
 from gaitlab.errors import InputError
 from gaitlab.table import default_window
 
 LAG_Z = 3.0  # a fitted lag is used when it exceeds this many standard errors
+LAG_RIDGE = 1e-4  # the lag estimate's ridge (per sample, standardized columns): tau_hat is flat below 1e-3
 LAG_POLYORDER = 3  # the smoother S: the table's default derivative filter (gaitlab.table.default_window)
 LAG_WINDOW = default_window(LAG_POLYORDER)
 
@@ -115,24 +142,47 @@ class LagEstimate:
         }
 
 
-def estimate_lag(connection: Any, phase, r_s, rdot_s, y, z, cycle, units) -> tuple[float, float]:
+class LagRegression(ConnectionRegression):
+    """Eq. 13's regression of the lag estimate, both targets y and z (n, 3) in one solve (`fit_pair`;
+    `predict` then gives (n, 6): y's columns, then z's)."""
+
+    def fit_pair(self, phase, r, r_dot, y, z, cycle, units) -> LagRegression:
+        self._fit_bins(phase, r, r_dot, np.concatenate([y, z], axis=1), "y, z", 6, cycle, None, units)
+        return self
+
+
+def estimate_lag(phase, r_s, rdot_s, y, z, cycle, units) -> tuple[float, float]:
     """Reverse-regression estimate of tau (seconds) and its cycle-clustered standard error (module
-    docstring). ``connection`` is an unfitted ConnectionRegression (copied, not modified)."""
-    fit_y = copy.deepcopy(connection).fit(phase, r_s, rdot_s, y, cycle, units=units)
-    fit_z = copy.deepcopy(connection)
-    fit_z.phase_bins, fit_z.window = int(fit_y.phase_bins_.size), float(fit_y.window_)
-    fit_z.smoothing_order, fit_z.ridge, fit_z.diagnostics = int(fit_y.smoothing_order_), float(fit_y.ridge_), False
-    fit_z.fit(phase, r_s, rdot_s, z, cycle, units=units)
-    e_y = y - fit_y.predict(phase, r_s, rdot_s)
-    e_z = z - fit_z.predict(phase, r_s, rdot_s)
-    w = 1.0 / np.maximum(np.mean(e_y**2, axis=0), 1e-300)
-    slope = float(np.sum(w * e_z * e_y))
-    if slope == 0.0:  # e_z and e_y uncorrelated: no lag is identified
+    docstring): eq. 13 at its default bins and window, the richest smoothing order they allow
+    ((bins - 2) // 2), ridge LAG_RIDGE; one estimate per body-velocity component, combined by their
+    cycle-clustered covariance (generalized least squares)."""
+    bins = LagRegression(ridge=LAG_RIDGE, smoothing_order=0, diagnostics=False).fit(
+        phase, r_s, rdot_s, y, cycle, units=units
+    )
+    M = int(bins.phase_bins_.size)
+    pair = LagRegression(M, float(bins.window_), (M - 2) // 2, LAG_RIDGE, False)
+    pair.fit_pair(phase, r_s, rdot_s, y, z, cycle, units)
+    e = np.concatenate([y, z], axis=1) - pair.predict(phase, r_s, rdot_s)
+    e_y, e_z = e[:, :3], e[:, 3:]
+    slope = np.sum(e_z * e_y, axis=0)
+    ok = slope != 0.0  # a component whose e_z and e_y are uncorrelated identifies no lag
+    if not ok.any():
         return 0.0, np.inf
-    tau = -float(np.sum(w * e_y * e_y)) / slope
+    e_y, e_z, slope = e_y[:, ok], e_z[:, ok], slope[ok]
+    taus = -np.sum(e_y * e_y, axis=0) / slope
     U = int(units.max()) + 1
-    per_unit = np.bincount(units, np.sum(w * e_y * (e_y + tau * e_z), axis=1), minlength=U)
-    return tau, float(np.sqrt(U / max(U - 1, 1) * np.sum(per_unit**2)) / abs(slope))
+    influence = np.stack(  # each cycle's share of each component's estimate (its linearization)
+        [
+            -np.bincount(units, e_y[:, k] * (e_y[:, k] + taus[k] * e_z[:, k]), minlength=U) / slope[k]
+            for k in range(taus.size)
+        ],
+        axis=1,
+    )
+    precision = np.linalg.pinv(U / max(U - 1, 1) * influence.T @ influence)
+    weight = float(np.sum(precision))
+    if not weight > 0.0:
+        return 0.0, np.inf
+    return float(np.sum(precision @ taus)) / weight, 1.0 / np.sqrt(weight)
 
 
 def integrate_per_trial(t: np.ndarray, labels: np.ndarray, values: np.ndarray) -> np.ndarray:
@@ -147,7 +197,7 @@ def integrate_per_trial(t: np.ndarray, labels: np.ndarray, values: np.ndarray) -
     return out
 
 
-def delag(t, labels, phase, r, r_dot, xi, cycle, units, connection, lag) -> tuple[LagEstimate, tuple | None]:
+def delag(t, labels, phase, r, r_dot, xi, cycle, units, lag) -> tuple[LagEstimate, tuple | None]:
     """The lag estimate and, when tau > 0, the de-lagged data for eq. 13: S r, D[integral r_dot dt] and the
     target D[integral xi dt] + tau D[xi] (module docstring)."""
     rate = float(cycle.phase_rate_)
@@ -157,7 +207,7 @@ def delag(t, labels, phase, r, r_dot, xi, cycle, units, connection, lag) -> tupl
     y = smooth_per_trial(t, labels, integrate_per_trial(t, labels, xi), deriv=1)
     z = smooth_per_trial(t, labels, xi, deriv=1)
     if lag == "fit":
-        tau, se = estimate_lag(connection, phase, r_s, rdot_s, y, z, cycle, units)
+        tau, se = estimate_lag(phase, r_s, rdot_s, y, z, cycle, units)
         used = tau > LAG_Z * se
         estimate = LagEstimate(
             cycles=tau * to_cycles if used else 0.0,
