@@ -73,6 +73,17 @@ CASES = {
         Departures(lag_cycles=0.1),
         0.9,
     ),
+    # the same body as k3, the measured cost a Finsler metric (gaitlab.finsler, LocalModel(metric="finsler"))
+    "k3-finsler": (
+        'power exponent 3 (quadratic drag), exponent fitted, Finsler cost (`metric="finsler"`, branch `k3`)',
+        Departures(drag_exponent=3.0),
+        0.9,
+    ),
+    "ideal-finsler": (
+        'ideal swimmer, metric fitted from power, Finsler cost (`metric="finsler"`, branch `k3`)',
+        Departures(),
+        0.9,
+    ),
     # recorded cells of gaitlab.lag's first form (target S xi + tau D xi on S-smoothed regressors, 97959c8)
     "lag-model-v1": (
         "inertia: body lag 0.1 cycle, lag-aware model, first form (S xi + tau D xi; branch `lag` 97959c8)",
@@ -98,6 +109,8 @@ MEASUREMENT = {
     "noise-ls": {"samples_per_cycle": 30, "shape_noise": 0.03, "pose_noise": (0.003, 0.003, 0.03)},
 }  # simulate's sampling and tracking-noise settings of a case (default: 200 samples per cycle, no noise)
 MODEL_OPTIONS = {
+    "k3-finsler": {"metric": "finsler"},
+    "ideal-finsler": {"metric": "finsler"},
     "lag-model": {"body_lag": "fit"},
     "lag-model-v1": {"body_lag": "fit"},
     "noise": {"shape_noise": "auto"},
@@ -106,6 +119,8 @@ MODEL_OPTIONS = {
 TARGETS = {
     "ideal": {9: 0.95},
     "k3": {3: 0.9, 9: 0.9},
+    "k3-finsler": {3: 0.9, 9: 0.9},
+    "ideal-finsler": {9: 0.95},
     "lag": {3: 0.9, 9: 0.9},
     "lag-slow": {3: 0.9, 9: 0.9},
     "lag-model": {3: 0.9, 9: 0.9},
@@ -117,6 +132,8 @@ GRID_AMPLITUDES = np.linspace(0.3, 1.5, 5)
 GRID_WAVES = -np.linspace(0.3, 1.5, 5)  # negative: the wave runs head to tail and the swimmer moves +x
 SAMPLES = 256
 OPTIMUM_OF = {
+    "k3-finsler": "k3",
+    "ideal-finsler": "ideal",
     "lag-slow": "lag",
     "lag-model": "lag",
     "lag-model-v1": "lag",
@@ -231,7 +248,12 @@ def _run_cell(cell: dict) -> dict:
         raise ValueError(f"unknown method {method!r}")
     out["cpu_s"] = time.process_time() - t0
     if method == "gaitlab":
-        out["metric_regression"] = "ShapeMetricRegression (GaitOptimizer's measured-cost default)"
+        named = (MODEL_OPTIONS.get(case) or {}).get("metric")
+        out["metric_regression"] = (
+            f"{named} (gaitlab.finsler.measured_metric)"
+            if named
+            else "ShapeMetricRegression (GaitOptimizer's measured-cost default)"
+        )
     out["model_options"] = MODEL_OPTIONS.get(case)
     out["measurement"] = measurement or None
     return out

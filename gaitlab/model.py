@@ -24,6 +24,7 @@ from gaitlab.constants import DIRECTIONS, TWO_PI
 from gaitlab.cycle import LimitCycle
 from gaitlab.errors import InputError
 from gaitlab.exponent import PowerExponent, check_exponent
+from gaitlab.finsler import measured_metric
 from gaitlab.fourier import fourier_design
 from gaitlab.lag import LagEstimate, check_lag, delag
 from gaitlab.metric import (
@@ -118,7 +119,10 @@ class LocalModel:
     `power_exponent`, the degree k of the power in the shape velocity (gaitlab.exponent): None (default)
     estimates it from the power column, a number names it; a measured metric is fitted to P_draw^(2/k) and
     the cost is integral P_draw^(1/k) dt (metric.PowerLawCost, M projected positive definite).
-    The default metric regression is metric.SeparateRidgeMetricRegression (dM under its own held-out ridge).
+    The default metric regression is metric.SeparateRidgeMetricRegression (dM under its own held-out ridge);
+    `metric` may also name a measured cost's form (gaitlab.finsler.measured_metric): "quadratic"
+    (metric.ShapeMetricRegression) or "finsler" (gaitlab.finsler.FinslerMetricRegression, a power that is not
+    a quadratic form in the shape velocity).
     `body_lag`, a body that lags its shape changes (gaitlab.lag): None (default) fits eq. 13 to the recorded body
     velocity; "fit" estimates the lag's time constant and, when it is significant, fits the connection to the
     de-lagged (quasi-static) velocity, so A is the body's own; a number names the time constant in cycles.
@@ -135,7 +139,7 @@ class LocalModel:
         phaser: Phaser | None = None,
         cycle: LimitCycle | None = None,
         connection: ConnectionRegression | None = None,
-        metric: MetricRegression | ShapeMetricRegression | None = None,
+        metric: MetricRegression | ShapeMetricRegression | str | None = None,
         shape_noise: float | str | None = "auto",
         negative_work: Any = "none",
         power_exponent: float | None = None,
@@ -167,6 +171,7 @@ class LocalModel:
         recovered_fraction(self.negative_work)
         if self.power_exponent is not None:
             check_exponent(self.power_exponent)
+        metric = measured_metric(self.metric) if isinstance(self.metric, str) else self.metric
         lag = check_lag(self.body_lag)
         if lag is not None and self.shape_noise not in (None, "off", "auto"):
             raise InputError("LocalModel: lag and shape_noise cannot be combined (the lag model smooths the data)")
@@ -231,7 +236,7 @@ class LocalModel:
             else:
                 k = float(self.power_exponent)
             power = np.sign(power) * np.abs(power) ** (2.0 / k)  # the metric's target: a quadratic form
-            self.metric_ = copy.deepcopy(self.metric) if self.metric is not None else SeparateRidgeMetricRegression()
+            self.metric_ = copy.deepcopy(metric) if metric is not None else SeparateRidgeMetricRegression()
             self.metric_.fit(phase, r, r_dot, power, self.cycle_, units=self.cycle_units_)
             self.cost_: CostModel = PowerLawCost(self.metric_, k, exponent_fit)
         else:
