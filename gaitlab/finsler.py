@@ -43,6 +43,7 @@ from itertools import combinations_with_replacement, permutations
 import numpy as np
 from numpy.typing import NDArray
 from scipy.linalg import LinAlgError, cho_solve, cholesky
+from threadpoolctl import threadpool_limits
 
 from gaitlab.errors import InputError
 from gaitlab.metric import (
@@ -119,7 +120,11 @@ class FinslerMetricRegression(ShapeMetricRegression):
 
     Settings as ShapeMetricRegression's, plus ``quartic_degree``: the degree in the shape offset of Q's
     coefficients, or None to choose among ``quartic_degrees`` (-1 = no Q: today's quadratic form) by the
-    held-out error; a candidate whose unknowns exceed a third of the samples or MAX_UNKNOWNS is skipped.
+    held-out error; a candidate whose unknowns exceed a third of the samples or MAX_UNKNOWNS is skipped. The
+    ridges are tried from the strongest down and the scan of a degree stops once every candidate's held-out
+    error has risen twice (taken to be unimodal in the ridge); one Cholesky factor per fold and ridge serves
+    the nested candidates of a degree (about the CPU of ShapeMetricRegression's fit at 9 links: 4-5 s
+    against 3-4 s for a 30-cycle trial).
     Learned as ShapeMetricRegression's (``coef_`` are M's), plus ``quartic_degree_`` (-1: Q = 0),
     ``quartic_coef_`` (q, nb_Q), ``norm_matrix_`` N_0 (d, d), ``heldout_quadratic_r2_`` (the best held-out
     R^2 with Q = 0, for comparison); ``heldout_errors_`` is keyed by (degree, quartic_degree, ridge).
@@ -170,6 +175,13 @@ class FinslerMetricRegression(ShapeMetricRegression):
 
     # ---------------------------------------------------------------------------------------- fit
     def fit(self, phase, r, r_dot, power, cycle, groups=None, units=None) -> FinslerMetricRegression:
+        """As ShapeMetricRegression.fit (power: the cost's target P^(2/k)); BLAS single-threaded, as in
+        LocalModel.fit (the many mid-sized factorizations are several times slower multi-threaded on a
+        shared machine)."""
+        with threadpool_limits(limits=1, user_api="blas"):
+            return self._fit(r, r_dot, power, cycle, units)
+
+    def _fit(self, r, r_dot, power, cycle, units) -> FinslerMetricRegression:
         r = np.asarray(r, dtype=float)
         r_dot = np.asarray(r_dot, dtype=float)
         y = np.asarray(power, dtype=float).ravel()
