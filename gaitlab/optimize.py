@@ -255,7 +255,9 @@ class GaitOptimizer:
         errors-in-variables correction's variance loses it (3 links, 0.03 rad at 30 samples per cycle, true
         metric, 3 seeds, from the start to 0.6 of the way to the optimum: cosine with the true gradient -0.25
         to 0.34 corrected, 0.72 to 0.96 by least squares, at 30 and 120 cycles; the 30 x 30 loop 0.11 of the
-        optimum against 0.80, 4 seeds; same section). A clean recording shows no noise: there the fits are the same."""
+        optimum against 0.80, 4 seeds; same section). A clean recording shows no noise: there the fits are the same.
+        ``model_options={"metric": "finsler"}`` fits the measured cost as a Finsler metric instead (gaitlab.finsler:
+        a power that is not a quadratic form in the shape velocity, e.g. a drag law of exponent k != 2)."""
         options = dict(self.model_options)
         options.setdefault("shape_noise", None)
         if isinstance(self.cost, str) and self.cost.strip().lower() == "measured":
