@@ -250,16 +250,14 @@ class GaitOptimizer:
         over the trial, degree and ridge by held-out error) unless ``model_options`` names one: at 9 links its
         efficiency gradient agrees with the true one as well as the true metric's does (cosine 0.96 against
         0.68 for the per-phase eq. 24 fit; benchmarks/RESULTS.md, ## Beyond the ideal swimmer).
-        The connection is fitted by least squares even on a tracked (noisy) recording (``shape_noise=None``
-        unless ``model_options`` names it): the step needs the gradient's direction, and from one trial the
-        errors-in-variables correction's variance loses it (3 links, 0.03 rad at 30 samples per cycle, true
-        metric, 3 seeds, from the start to 0.6 of the way to the optimum: cosine with the true gradient -0.25
-        to 0.34 corrected, 0.72 to 0.96 by least squares, at 30 and 120 cycles; the 30 x 30 loop 0.11 of the
-        optimum against 0.80, 4 seeds; same section). A clean recording shows no noise: there the fits are the same.
+        On a tracked (noisy) recording the connection is corrected for the noise as LocalModel's default
+        (``shape_noise="auto"``; ``model_options`` may name None for least squares): with the corrected fit's
+        reliability floor (gaitlab.connection) the 3-link loop under 0.03 rad at 30 samples per cycle reaches
+        0.87 of the optimum against 0.77 by least squares (30 x 30, seeds 0-3; benchmarks/RESULTS.md, same
+        section). A clean recording shows no noise: there the fits are the same.
         ``model_options={"metric": "finsler"}`` fits the measured cost as a Finsler metric instead (gaitlab.finsler:
         a power that is not a quadratic form in the shape velocity, e.g. a drag law of exponent k != 2)."""
         options = dict(self.model_options)
-        options.setdefault("shape_noise", None)
         if isinstance(self.cost, str) and self.cost.strip().lower() == "measured":
             options.setdefault("metric", ShapeMetricRegression())
         channels = self.driven_channels()

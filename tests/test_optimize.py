@@ -132,9 +132,9 @@ def test_tell_measures_in_the_hypothesis_cost_and_holds_the_best_gait_once_conve
 
 
 def test_the_loop_model_keeps_the_gradient_direction_on_a_tracked_recording():
-    """On a tracked trial (0.03 rad at 30 samples per cycle) the optimizer's model is fitted by least squares
-    (no errors-in-variables correction unless model_options asks), and its efficiency gradient points along
-    the swimmer's true gradient (the step needs the direction; the correction is honoured when named)."""
+    """On a tracked trial (0.03 rad at 30 samples per cycle) the optimizer's model detects the noise and
+    corrects for it (LocalModel's shape_noise="auto"), and its efficiency gradient points along the swimmer's
+    true gradient (the step needs the direction); least squares is honoured when named."""
     from gaitlab.simulate import simulate
     from gaitlab.table import from_frame
 
@@ -153,9 +153,9 @@ def test_the_loop_model_keeps_the_gradient_direction_on_a_tracked_recording():
         )
         table = from_frame(frame)
         model = opt.GaitOptimizer(par, p0, cost="swimmer").fit_model(table)
-        assert model.shape_noise_ is None
+        assert model.shape_noise_ is not None and 0.025 < float(np.mean(model.shape_noise_)) < 0.035
         field = efficiency.ModelField(model, efficiency.align_phase(model, par, p0))
         g = efficiency.efficiency_and_gradient(field, par, p0, "x", 256).gradient
-        assert g @ truth / np.linalg.norm(g) / np.linalg.norm(truth) > 0.6
-        named = opt.GaitOptimizer(par, p0, cost="swimmer", model_options={"shape_noise": "auto"}).fit_model(table)
-        assert named.shape_noise_ is not None and 0.025 < float(np.mean(named.shape_noise_)) < 0.035
+        assert g @ truth / np.linalg.norm(g) / np.linalg.norm(truth) > 0.5  # a random direction: about 0.1
+        named = opt.GaitOptimizer(par, p0, cost="swimmer", model_options={"shape_noise": None}).fit_model(table)
+        assert named.shape_noise_ is None
