@@ -93,13 +93,13 @@ CASES = {
     # the ideal body recorded by a tracker (the score's calibration noise, MEASUREMENT below)
     "noise": (
         "measurement noise 0.03 rad at 30 samples per cycle (pose 0.003, 0.003 body lengths, 0.03 rad), "
-        "connection corrected for the noise (`shape_noise='auto'`, the loop's default before beyondruns)",
+        "connection corrected for the noise (`shape_noise='auto'`, the loop's default)",
         Departures(),
         0.9,
     ),
     "noise-ls": (
         "measurement noise 0.03 rad at 30 samples per cycle, connection by least squares "
-        "(`shape_noise=None`, GaitOptimizer's default from branch beyondruns)",
+        "(`shape_noise=None`, the loop's default on branch beyondruns only)",
         Departures(),
         0.9,
     ),
