@@ -267,21 +267,7 @@ class FinslerMetricRegression(ShapeMetricRegression):
         np.add.at(scores, units, X * self.residuals_[:, None])
         self.influence_ = (np.linalg.solve(H, scores.T) / scale[:, None]).T  # (U, p): coefficient shift per unit
         se = np.sqrt(np.sum(self.influence_[:, : self.coef_.size] ** 2, axis=0)).reshape(t, -1)
-        constant, linear = [0], [k for k, m in enumerate(self.monomials_) if len(m) == 1]
-
-        def snr(cols: list) -> float:
-            e = float(np.linalg.norm(se[:, cols])) if cols else 0.0
-            return float(np.linalg.norm(self.coef_[:, cols]) / e) if e > 0 else float("inf")
-
-        self.signal_to_noise_ = {"M": snr(constant), "dM": snr(linear)}
-        grid = np.linspace(0.0, 2 * np.pi, 64, endpoint=False)
-        self.min_eigenvalue_ = float(np.linalg.eigvalsh(self.coefficients(grid).M).min())
-        self.warnings_ = []
-        if self.min_eigenvalue_ <= 0:
-            self.warnings_.append(
-                f"FinslerMetricRegression: the fitted fundamental tensor is not positive definite along the cycle "
-                f"(min eigenvalue {self.min_eigenvalue_:.3g})"
-            )
+        self._diagnose(se, "the fitted fundamental tensor")
         return self
 
     def _set_coefficients(self, beta: NDArray) -> None:

@@ -459,13 +459,18 @@ class ShapeMetricRegression:
         scores = np.zeros((self.n_units_, X.shape[1]))
         np.add.at(scores, units, X * self.residuals_[:, None])
         self.influence_ = (np.linalg.solve(H, scores.T) / scale[:, None]).T  # (U, p): coefficient shift per unit
-        se = np.sqrt(np.sum(self.influence_**2, axis=0)).reshape(t, -1)
-        est = self.coef_
+        self._diagnose(np.sqrt(np.sum(self.influence_**2, axis=0)).reshape(t, -1), "fitted M(r)")
+        return self
+
+    def _diagnose(self, se: np.ndarray, what: str) -> None:
+        """Signal/noise of M (the constant monomial) and dM (the linear ones) from the coefficients' standard
+        errors ``se`` (t, monomials), and the smallest eigenvalue of ``what`` along the cycle, with a warning
+        where it is not positive definite."""
         constant, linear = [0], [k for k, m in enumerate(self.monomials_) if len(m) == 1]
 
         def snr(cols: list) -> float:
             e = float(np.linalg.norm(se[:, cols])) if cols else 0.0
-            return float(np.linalg.norm(est[:, cols]) / e) if e > 0 else float("inf")
+            return float(np.linalg.norm(self.coef_[:, cols]) / e) if e > 0 else float("inf")
 
         self.signal_to_noise_ = {"M": snr(constant), "dM": snr(linear)}
         grid = np.linspace(0.0, 2 * np.pi, 64, endpoint=False)
@@ -473,10 +478,9 @@ class ShapeMetricRegression:
         self.warnings_ = []
         if self.min_eigenvalue_ <= 0:
             self.warnings_.append(
-                f"ShapeMetricRegression: fitted M(r) is not positive definite along the cycle (min eigenvalue "
+                f"{type(self).__name__}: {what} is not positive definite along the cycle (min eigenvalue "
                 f"{self.min_eigenvalue_:.3g})"
             )
-        return self
 
     def _check(self) -> None:
         if not hasattr(self, "coef_"):
