@@ -224,13 +224,7 @@ class FinslerMetricRegression(ShapeMetricRegression):
             # factor of the leading block
             monomials = shape_monomials(degree, d)
             top = shape_monomials(qds[-1], d) if qds[-1] >= 0 else None
-            X = self._full_design(r, r_dot, monomials, top)
-            scale = np.sqrt(np.mean(X**2, axis=0))
-            scale[scale == 0] = 1.0
-            X /= scale
-            G = [X[f].T @ X[f] for f in folds]
-            b = [X[f].T @ y[f] for f in folds]
-            G_all, b_all = sum(G), sum(b)
+            X, scale, G, b, G_all, b_all = self._fold_systems(self._full_design(r, r_dot, monomials, top), y, folds)
             lowest, rises = dict.fromkeys(qds, np.inf), dict.fromkeys(qds, 0)
             for lam in sorted(ridges, reverse=True):  # from the strongest ridge down, while some error falls
                 sse = dict.fromkeys(qds, 0.0)
@@ -260,12 +254,7 @@ class FinslerMetricRegression(ShapeMetricRegression):
         self.heldout_errors_, self.heldout_r2_ = errors, 1.0 - err
         quadratic = [e for (_, qd, _), e in errors.items() if qd < 0]
         self.heldout_quadratic_r2_ = 1.0 - min(quadratic) if quadratic else None
-        self.residuals_ = y - X @ beta_s
-        units = np.zeros(n, dtype=np.int64) if units is None else np.asarray(units, dtype=np.int64)
-        self.n_units_ = int(units.max()) + 1
-        scores = np.zeros((self.n_units_, X.shape[1]))
-        np.add.at(scores, units, X * self.residuals_[:, None])
-        self.influence_ = (np.linalg.solve(H, scores.T) / scale[:, None]).T  # (U, p): coefficient shift per unit
+        self._set_residuals_and_influence(X, y, beta_s, H, scale, units)
         se = np.sqrt(np.sum(self.influence_[:, : self.coef_.size] ** 2, axis=0)).reshape(t, -1)
         self._diagnose(se, "the fitted fundamental tensor")
         return self

@@ -425,13 +425,7 @@ class ShapeMetricRegression:
             if not allowed(int(degree)):
                 continue
             monomials = shape_monomials(int(degree), d)
-            X = self._design(r, r_dot, monomials)
-            scale = np.sqrt(np.mean(X**2, axis=0))
-            scale[scale == 0] = 1.0
-            X /= scale
-            G = [X[f].T @ X[f] for f in folds]
-            b = [X[f].T @ y[f] for f in folds]
-            G_all, b_all = sum(G), sum(b)
+            X, scale, G, b, G_all, b_all = self._fold_systems(self._design(r, r_dot, monomials), y, folds)
             sse = dict.fromkeys(ridges, 0.0)
             for k, f in enumerate(folds):  # one eigendecomposition per fold serves every ridge
                 w, V = np.linalg.eigh(G_all - G[k])
@@ -450,17 +444,39 @@ class ShapeMetricRegression:
         beta_s = np.linalg.solve(H, b_all)
         self.coef_ = (beta_s / scale).reshape(t, len(self.monomials_))
         self.heldout_errors_, self.heldout_r2_ = errors, 1.0 - err
-        fitted = X @ beta_s
-        self.residuals_ = y - fitted
-        # influence of each resampling unit on the coefficients (the replicates' one linear step, and a
-        # standard error robust to the residuals' correlation within a unit)
-        units = np.zeros(n, dtype=np.int64) if units is None else np.asarray(units, dtype=np.int64)
+        self._set_residuals_and_influence(X, y, beta_s, H, scale, units)
+        self._diagnose(np.sqrt(np.sum(self.influence_**2, axis=0)).reshape(t, -1), "fitted M(r)")
+        return self
+
+    @staticmethod
+    def _fold_systems(X: np.ndarray, y: np.ndarray, folds: Sequence) -> tuple:
+        """(X scaled to unit RMS columns in place, the scale, each fold's Gram G_f and X_f^T y_f, their sums):
+        the normal equations every held-out fit of one design is solved from."""
+        scale = np.sqrt(np.mean(X**2, axis=0))
+        scale[scale == 0] = 1.0
+        X /= scale
+        G = [X[f].T @ X[f] for f in folds]
+        b = [X[f].T @ y[f] for f in folds]
+        return X, scale, G, b, sum(G), sum(b)
+
+    def _set_residuals_and_influence(
+        self,
+        X: np.ndarray,
+        y: np.ndarray,
+        beta_s: np.ndarray,
+        H: np.ndarray,
+        scale: np.ndarray,
+        units: np.ndarray | None,
+    ) -> None:
+        """``residuals_`` of the scaled fit X beta_s and each resampling unit's influence on the coefficients,
+        ``influence_`` (U, p) (the replicates' one linear step, and a standard error robust to the residuals'
+        correlation within a unit)."""
+        self.residuals_ = y - X @ beta_s
+        units = np.zeros(y.shape[0], dtype=np.int64) if units is None else np.asarray(units, dtype=np.int64)
         self.n_units_ = int(units.max()) + 1
         scores = np.zeros((self.n_units_, X.shape[1]))
         np.add.at(scores, units, X * self.residuals_[:, None])
         self.influence_ = (np.linalg.solve(H, scores.T) / scale[:, None]).T  # (U, p): coefficient shift per unit
-        self._diagnose(np.sqrt(np.sum(self.influence_**2, axis=0)).reshape(t, -1), "fitted M(r)")
-        return self
 
     def _diagnose(self, se: np.ndarray, what: str) -> None:
         """Signal/noise of M (the constant monomial) and dM (the linear ones) from the coefficients' standard
