@@ -149,6 +149,15 @@ class CurvedField:
     def metric(self, r_mid: NDArray, phi_mid: NDArray, derivatives: bool = True):
         return self.field.metric(r_mid, phi_mid, derivatives)
 
+    def mix(self, xi: NDArray) -> NDArray:
+        return self.field.mix(xi)
+
+    def mix_adjoint(self, weights: NDArray) -> NDArray:
+        return self.field.mix_adjoint(weights)
+
+    def cycle_cost(self, r_mid: NDArray, dr: NDArray, phi_mid: NDArray, dphi: NDArray, derivatives: bool = True):
+        return self.field.cycle_cost(r_mid, dr, phi_mid, dphi, derivatives)
+
     def _at(self, phi_mid: NDArray) -> tuple[NDArray, NDArray, NDArray]:
         key = phi_mid.tobytes()
         if key not in self._grid:

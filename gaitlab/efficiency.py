@@ -159,30 +159,70 @@ def _linearized_metric(
 COST_STEP = 1e-4  # central-difference step (rad) of a hypothesis' d2M from its exact dM (ModelField cost_order=2)
 
 
-def _cost_expansion(cost: Any, theta: NDArray, phi: NDArray, order: int) -> tuple:
-    """(theta, M, dM) of ``cost`` at the cycle's shapes theta (K, d) and phases phi, and with ``order`` 2 also
-    d2M (K, d, d, d, d) (d2M[..., i, j, k, l] = d^2 M_ij / dr_k dr_l) by central differences of the exact dM."""
-    M0, dM0 = cost.metric_and_derivative(theta, phi)
-    out = (theta, np.asarray(M0, dtype=float), np.asarray(dM0, dtype=float))
-    if order < 2:
-        return out
-    d = theta.shape[-1]
-    shifted = theta[None] + COST_STEP * np.concatenate([np.eye(d), -np.eye(d)])[:, None, :]  # (2d, K, d)
-    dM = np.asarray(cost.metric_and_derivative(shifted, np.broadcast_to(phi, shifted.shape[:-1]))[1], dtype=float)
-    d2M = np.moveaxis((dM[:d] - dM[d:]) / (2 * COST_STEP), 0, -1)  # (K, d, d, d, d): the last axis l
-    return out + (0.5 * (d2M + np.swapaxes(d2M, -1, -2)),)
+class CostExpansion:
+    """A cost metric expanded about the cycle: theta (K, d), M (K, d, d) and dM (K, d, d, d) of ``cost`` at the
+    cycle's shapes theta and phases phi and, with ``order`` 2, d2M (K, d, d, d, d) (d2M[..., i, j, k, l] =
+    d^2 M_ij / dr_k dr_l) by central differences of the exact dM (ModelField ``cost_order``). ``metric``
+    gives M(r) = M + dM delta (+ 1/2 d2M[delta, delta]) and its dM(r), delta = r_mid - theta; ``cost`` the
+    cycles' cost sum_k sqrt(dr_k^T M(r_mid,k) dr_k) (eq. 2) and its derivatives from the same expansion
+    without dM(r) itself, which is (..., K, d, d, d) per cycle: to second order d cost / d r_mid needs only
+    dr^T dM(r)_l dr = dr^T dM_l dr + (d2M[dr, dr] delta)_l, and d2M enters through two products per segment
+    with the pairs delta_k delta_l and dr_i dr_j (k <= l, i <= j)."""
 
+    def __init__(self, cost: Any, theta: NDArray, phi: NDArray, order: int):
+        M0, dM0 = cost.metric_and_derivative(theta, phi)
+        self.theta, self.M, self.dM = theta, np.asarray(M0, dtype=float), np.asarray(dM0, dtype=float)
+        self.d2M: NDArray | None = None
+        if order < 2:
+            return
+        K, d = theta.shape
+        shifted = theta[None] + COST_STEP * np.concatenate([np.eye(d), -np.eye(d)])[:, None, :]  # (2d, K, d)
+        dM = np.asarray(cost.metric_and_derivative(shifted, np.broadcast_to(phi, shifted.shape[:-1]))[1], dtype=float)
+        d2M = np.moveaxis((dM[:d] - dM[d:]) / (2 * COST_STEP), 0, -1)  # (K, d, d, d, d): the last axis l
+        self.d2M = 0.5 * (d2M + np.swapaxes(d2M, -1, -2))
+        i, j = np.triu_indices(d)
+        twice = np.where(i == j, 1.0, 2.0)
+        # N_ab = d2M_abkl delta_k delta_l over pairs k <= l (d2M is symmetric in k, l): (K, a b, pairs)
+        self._pairs_of_delta = np.ascontiguousarray(self.d2M[..., i, j].reshape(K, d * d, i.size) * twice)
+        # T_lm = d2M_ijlm dr_i dr_j over pairs i <= j (X_ij + X_ji off the diagonal), rows the pairs l <= m
+        upper = self.d2M[:, i, j] + np.where((i == j)[None, :, None, None], 0.0, self.d2M[:, j, i])  # (K, P, d, d)
+        self._pairs_of_step = np.ascontiguousarray(np.swapaxes(upper[..., i, j], -1, -2))  # (K, pairs lm, pairs ij)
+        full = np.empty((d, d), dtype=np.intp)
+        full[i, j] = full[j, i] = np.arange(i.size)
+        self._pair = (i, j, full)
 
-def _expanded_metric(expansion: tuple, r_mid: NDArray, derivatives: bool) -> tuple[NDArray, NDArray | None]:
-    """M(r) = M + dM delta (+ 1/2 d2M[delta, delta]) and its dM(r), delta = r_mid - theta, from an expansion
-    about the cycle (``_cost_expansion``)."""
-    if len(expansion) == 3:
-        return _linearized_metric(*expansion, r_mid, derivatives)
-    theta, M0, dM0, d2M0 = expansion
-    delta = r_mid - theta
-    slope = dM0 + np.einsum("...ijkl,...l->...ijk", d2M0, delta)  # dM at r_mid
-    M = M0 + 0.5 * np.einsum("...ijk,...k->...ij", dM0 + slope, delta)
-    return M, (slope if derivatives else None)
+    def metric(self, r_mid: NDArray, derivatives: bool) -> tuple[NDArray, NDArray | None]:
+        """M(r) (..., K, d, d) at the segments' midpoints r_mid (..., K, d) and its shape derivative: the
+        expansion's (K, d, d, d), which every cycle shares, to first order, else dM + d2M[delta] per cycle."""
+        if self.d2M is None:
+            return _linearized_metric(self.theta, self.M, self.dM, r_mid, derivatives)
+        delta = r_mid - self.theta
+        slope = self.dM + np.einsum("...ijkl,...l->...ijk", self.d2M, delta)  # dM at r_mid
+        M = self.M + 0.5 * np.einsum("...ijk,...k->...ij", self.dM + slope, delta)
+        return M, (slope if derivatives else None)
+
+    def cost(self, r_mid: NDArray, dr: NDArray, derivatives: bool) -> tuple[NDArray, NDArray | None, NDArray | None]:
+        """(cost (...), d cost / d r_mid, d cost / d dr (..., K, d)) of cycles with segments r_mid, dr
+        (..., K, d) under the expanded metric (``_metric_cost``'s, without forming dM(r))."""
+        if self.d2M is None:
+            return _metric_cost(*_linearized_metric(self.theta, self.M, self.dM, r_mid, derivatives), dr)
+        K, d = r_mid.shape[-2:]
+        i, j, full = self._pair
+        delta = r_mid - self.theta
+        lead = delta.shape[:-1]
+        M = self.M + _per_segment(self.dM.reshape(K, d * d, d), delta).reshape(lead + (d, d))
+        M += 0.5 * _per_segment(self._pairs_of_delta, delta[..., i] * delta[..., j]).reshape(lead + (d, d))
+        Mdr = np.einsum("...kij,...kj->...ki", M, dr)
+        seg = np.sqrt(np.maximum(np.sum(dr * Mdr, -1), 0.0))
+        cost = seg.sum(-1)
+        if not derivatives:
+            return cost, None, None
+        inv = np.divide(1.0, seg, out=np.zeros_like(seg), where=seg > 0)
+        outer = (dr[..., :, None] * dr[..., None, :]).reshape(lead + (d * d,))
+        quad = _per_segment(np.swapaxes(self.dM.reshape(K, d * d, d), -1, -2), outer)  # dr^T dM_l dr
+        T = _per_segment(self._pairs_of_step, dr[..., i] * dr[..., j])[..., full]  # (..., K, d, d) d2M[dr, dr]
+        quad += np.einsum("...lm,...m->...l", T, delta)
+        return cost, 0.5 * quad * inv[..., None], Mdr * inv[..., None]
 
 
 class ModelField:
@@ -225,12 +265,27 @@ class ModelField:
         With ``cost_order`` 2 a hypothesis is expanded to second order, M + dM delta + 1/2 d2M[delta, delta]:
         a named cost is a known function of the shape, and the linearization drops its curvature off the
         cycle (at the 9-link optimum most of the first-order model's excess headroom: RESULTS.md)."""
+        return self._expansion(phi_mid).metric(r_mid, derivatives)
+
+    def _expansion(self, phi_mid: NDArray) -> CostExpansion:
         key = phi_mid.tobytes() + bytes([self.cost_order])
         if key not in self._cost_cache:
             phi_m = phi_mid + self.offset
             theta = np.asarray(self.model.cycle_.shape(phi_m), dtype=float)
-            self._cost_cache[key] = _cost_expansion(self.model.cost_, theta, phi_m, self.cost_order)
-        return _expanded_metric(self._cost_cache[key], r_mid, derivatives)
+            self._cost_cache[key] = CostExpansion(self.model.cost_, theta, phi_m, self.cost_order)
+        return self._cost_cache[key]
+
+    def mix(self, xi: NDArray) -> NDArray:
+        """The identity: eq. 12's segments are independent (``cycle_cost`` makes this a CycleCostField)."""
+        return xi
+
+    def mix_adjoint(self, weights: NDArray) -> NDArray:
+        return weights
+
+    def cycle_cost(self, r_mid: NDArray, dr: NDArray, phi_mid: NDArray, dphi: NDArray, derivatives: bool = True):
+        """(cost (...), d cost / d r_mid, d cost / d dr) of the cycles under ``metric`` (CostExpansion.cost: to
+        second order without the per-cycle dM(r))."""
+        return self._expansion(phi_mid).cost(r_mid, dr, derivatives)
 
 
 class ReplicateFields:
@@ -372,9 +427,8 @@ class ReplicateFields:
             key = phi_mid.tobytes() + bytes([self.cost_order])
             if key not in self._cost_cache:
                 theta = np.asarray(self.models[0].cycle_.shape(phi_m), dtype=float)
-                self._cost_cache[key] = _cost_expansion(self.models[0].cost_, theta, phi_m, self.cost_order)
-            M, dM = _expanded_metric(self._cost_cache[key], r_mid, derivatives)
-            return _metric_cost(M, dM, dr)
+                self._cost_cache[key] = CostExpansion(self.models[0].cost_, theta, phi_m, self.cost_order)
+            return self._cost_cache[key].cost(r_mid, dr, derivatives)
         grid = self._grid(phi_mid)
         if "metric" not in grid:
             from gaitlab.fourier import fourier_design
@@ -509,8 +563,9 @@ def cycle_efficiency(
     index = direction_index(direction)
     r_mid, dr, phi_mid, dphi = _segments(shapes, phi)
     xi = field.steps(r_mid, dr, phi_mid, dphi, derivatives=False)[0]
-    g_net = se2.path_product(field.mix(xi) if isinstance(field, CycleCostField) else xi)
-    if isinstance(field, CycleCostField):
+    whole = isinstance(field, CycleCostField)
+    g_net = se2.path_product(field.mix(xi) if whole else xi)
+    if whole:
         cost = field.cycle_cost(r_mid, dr, phi_mid, dphi, derivatives=False)[0]
     else:
         cost = _metric_cost(field.metric(r_mid, phi_mid, derivatives=False)[0], None, dr)[0]
@@ -537,17 +592,18 @@ def cycle_gradient(
     xi, dxi_dr, dxi_ddr = field.steps(r_mid, dr, phi_mid, dphi, derivatives=True)
     assert dxi_dr is not None and dxi_ddr is not None  # derivatives=True gives them (MotionField)
     # a lagging body: a segment's motion depends on the others'
-    moved = field.mix(xi) if isinstance(field, CycleCostField) else xi
+    whole = isinstance(field, CycleCostField)  # its cost is the cycle's (a body's, or a model's expansion)
+    moved = field.mix(xi) if whole else xi
     partial = se2.cumulative_product(moved)
     g_net = partial[..., -1, :]
     to_end = se2.compose(se2.inverse(g_net)[..., None, :], partial)  # S_k^-1 (..., K, 3)
     dg_dxi = _row_right_jacobian(_row_adjoint(_direction_row(g_net, direction)[..., None, :], to_end), moved)
-    if isinstance(field, CycleCostField):
+    if whole:
         dg_dxi = field.mix_adjoint(dg_dxi)
     dg_drmid = np.einsum("...ka,...kaj->...kj", dg_dxi, dxi_dr)
     dg_ddr = np.einsum("...ka,...kaj->...kj", dg_dxi, dxi_ddr)
 
-    if isinstance(field, CycleCostField):  # a body's own cost (non-quadratic or signed power)
+    if whole:  # a body's own cost (non-quadratic or signed power), or a model's expanded metric
         cost, ds_drmid, ds_ddr = field.cycle_cost(r_mid, dr, phi_mid, dphi, derivatives=True)
     else:
         M, dM = field.metric(r_mid, phi_mid, derivatives=True)

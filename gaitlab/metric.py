@@ -659,8 +659,7 @@ class SwimmerCost(CostModel):
         return self.swimmer.metric_derivative(r)
 
     def metric_and_derivative(self, r, phi=None):
-        _, M, _, dM = self.swimmer.derivatives(r)  # one forward-mode pass gives both
-        return M, dM
+        return self.swimmer.metric_and_derivative(r)  # one forward-mode pass gives both
 
     def to_dict(self) -> dict:
         return {"kind": "swimmer", "dim": self.dim, "links": self.links, "drag_ratio": self.drag_ratio}

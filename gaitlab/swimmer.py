@@ -144,9 +144,10 @@ class Swimmer:
         h = np.concatenate([np.zeros((mask.shape[0], 2)), np.ones((mask.shape[0], 1)), mask], axis=1)
         return ww**2 * h.T @ h
 
-    def _block(self, r: NDArray, derivatives: bool) -> tuple[NDArray, ...]:
+    def _block(self, r: NDArray, derivatives: bool, metric_only: bool = False) -> tuple[NDArray, ...]:
         """A (n, 3, d) in the swimmer's frame and M (n, d, d) for r of shape (n, d); with derivatives
-        also dA (n, d_k, 3, d) and dM (n, d_k, d, d), the derivatives along each shape direction k."""
+        also dA (n, d_k, 3, d) and dM (n, d_k, d, d), the derivatives along each shape direction k. With
+        ``metric_only`` (and derivatives) just (M, dM), by the same arithmetic."""
         d, L = self.dim, self.total_length / self.links
         geo = self._chain(r)
         e, centres, joints, mask = geo["e"], geo["centres"], geo["joints"], geo["mask"]
@@ -167,6 +168,8 @@ class Swimmer:
         A_tail = -np.linalg.solve(Q[:, :3, :3], Q[:, :3, 3:])
         M = Q[:, 3:, 3:] + np.swapaxes(Q[:, :3, 3:], -1, -2) @ A_tail
         M = 0.5 * (M + np.swapaxes(M, -1, -2))
+        if metric_only:
+            return M, self._forward_mode(J, mask, mask2, joints, A_tail, P, d)[3]
         h, dp, dbeta, w = self._frame(geo)
         c, s = np.cos(h[:, 2]), np.sin(h[:, 2])
         Rinv = np.stack([np.stack([c, s], -1), np.stack([-s, c], -1)], -2)[:, None]  # R(-beta)
@@ -179,19 +182,8 @@ class Swimmer:
         # d e_i = m_ik perp(e_i), d c_i = m_ik perp(c_i - q_k), d q_j = m_jk perp(q_j - q_k), hence
         # dP = m perp(P), d(perp P) = -m P, d(P.c) = -m P.perp(q_k), and the joint columns change by
         # m_ij (m_ik - m_jk) P.perp(q_j - q_k).
-        mk = mask2.T[None, :, :]  # (1, k, 2N)
-        S = P @ np.swapaxes(_perp(joints), 1, 2)  # (n, 2N, d): S[row, j] = P.perp(q_j)
-        dJ = np.empty((n, d, 2 * N, 3 + d), dtype=r.dtype)
-        dJ[..., :2] = -mk[..., None] * P[:, None]
-        dJ[..., 2] = -mk * np.swapaxes(S, 1, 2)
-        factor = mask2[None, :, :] * (mask2.T[:, :, None] - mask[:d].T[:, None, :])  # (k, 2N, j)
-        dJ[..., 3:] = factor * (S[:, None, :, :] - np.swapaxes(S, 1, 2)[..., None])
-        T = np.concatenate([A_tail, np.broadcast_to(np.eye(d, dtype=r.dtype), (n, d, d))], axis=1)
-        V = (J @ T)[:, None]  # (n, 1, 2N, d): link velocities per unit r_dot
-        W = dJ @ T[:, None]  # (n, k, 2N, d)
-        # dM = T^T dQ T (the Schur complement is stationary in A), dA_tail = -Q_gg^-1 dQ_g: T
-        VtW = np.swapaxes(V, -1, -2) @ W
-        dM = VtW + np.swapaxes(VtW, -1, -2)
+        dJ, V, W, dM = self._forward_mode(J, mask, mask2, joints, A_tail, P, d)
+        # dA_tail = -Q_gg^-1 dQ_g: T
         dQgT = np.swapaxes(dJ[..., :3], -1, -2) @ V + np.swapaxes(J[:, None, :, :3], -1, -2) @ W
         dA_tail = -np.linalg.solve(Q[:, None, :3, :3], dQgT)  # (n, k, 3, d)
         # second derivatives of the frame position:
@@ -213,22 +205,52 @@ class Swimmer:
         dA = np.concatenate([Rinv @ (dU - dbeta[None, :, None, None] * perpU[:, None]), dA_tail[:, :, 2:]], axis=2)
         return A, M, dA, dM
 
+    @staticmethod
+    def _forward_mode(
+        J: NDArray, mask: NDArray, mask2: NDArray, joints: NDArray, A_tail: NDArray, P: NDArray, d: int
+    ) -> tuple[NDArray, NDArray, NDArray, NDArray]:
+        """(dJ (n, k, 2N, 3 + d), V (n, 1, 2N, d), W (n, k, 2N, d), dM (n, k, d, d)) of _block's forward mode:
+        dJ the per-link Jacobians' derivative along shape direction k, V = J T and W = dJ T the link
+        velocities per unit r_dot and their derivative (T = [A_tail; I]), dM = T^T dQ T = V^T W + W^T V (the
+        Schur complement is stationary in A)."""
+        n, rows = J.shape[0], J.shape[1]
+        mk = mask2.T[None, :, :]  # (1, k, 2N)
+        S = P @ np.swapaxes(_perp(joints), 1, 2)  # (n, 2N, d): S[row, j] = P.perp(q_j)
+        dJ = np.empty((n, d, rows, 3 + d), dtype=J.dtype)
+        dJ[..., :2] = -mk[..., None] * P[:, None]
+        dJ[..., 2] = -mk * np.swapaxes(S, 1, 2)
+        factor = mask2[None, :, :] * (mask2.T[:, :, None] - mask[:d].T[:, None, :])  # (k, 2N, j)
+        dJ[..., 3:] = factor * (S[:, None, :, :] - np.swapaxes(S, 1, 2)[..., None])
+        T = np.concatenate([A_tail, np.broadcast_to(np.eye(d, dtype=J.dtype), (n, d, d))], axis=1)
+        V = (J @ T)[:, None]  # (n, 1, 2N, d): link velocities per unit r_dot
+        W = dJ @ T[:, None]  # (n, k, 2N, d)
+        VtW = np.swapaxes(V, -1, -2) @ W
+        return dJ, V, W, VtW + np.swapaxes(VtW, -1, -2)
+
     def _blockwise(self, r: NDArray, derivatives: bool = False) -> tuple[NDArray, ...]:
         """Apply _block to blocks of the flattened shapes; outputs keep r's leading axes. Derivatives
         come out as dA[..., a, i, j] = d A^a_i / d r_j and dM[..., i, j, k] = d M_ij / d r_k."""
+        return self._in_blocks(r, derivatives, metric_only=False)
+
+    def _in_blocks(self, r: NDArray, derivatives: bool, metric_only: bool) -> tuple[NDArray, ...]:
+        """_blockwise, or with ``metric_only`` (M, dM) alone."""
         lead, d = r.shape[:-1], self.dim
         flat = r.reshape(-1, d)
         n = flat.shape[0]
         shapes = [(3, d), (d, d)] + ([(d, 3, d), (d, d, d)] if derivatives else [])
+        if metric_only:
+            shapes = [(d, d), (d, d, d)]
         out = [np.empty((n,) + s, dtype=r.dtype) for s in shapes]
         size = _BLOCK_DERIVATIVES if derivatives else _BLOCK
         for start in range(0, n, size):
             block = slice(start, start + size)
-            for target, value in zip(out, self._block(flat[block], derivatives), strict=True):
+            for target, value in zip(out, self._block(flat[block], derivatives, metric_only), strict=True):
                 target[block] = value
         out = [o.reshape(lead + o.shape[1:]) for o in out]
         if derivatives:
-            out[2:] = [np.moveaxis(o, -3, -1) for o in out[2:]]
+            out[-1:] = [np.moveaxis(o, -3, -1) for o in out[-1:]]
+            if not metric_only:
+                out[2] = np.moveaxis(out[2], -3, -1)
         return tuple(out)
 
     def connection_and_metric(self, r: ArrayLike) -> tuple[NDArray, NDArray]:
@@ -250,13 +272,19 @@ class Swimmer:
         A, M, dA, dM = self._blockwise(self._shapes(r), derivatives=True)
         return A, M, dA, dM
 
+    def metric_and_derivative(self, r: ArrayLike) -> tuple[NDArray, NDArray]:
+        """(M, dM) of ``derivatives`` without the connection's part of the forward mode (the same arithmetic
+        for M and dM: equal to it bitwise)."""
+        M, dM = self._in_blocks(self._shapes(r), derivatives=True, metric_only=True)
+        return M, dM
+
     def connection_derivative(self, r: ArrayLike) -> NDArray:
         """dA[..., a, i, j] = d A^a_i / d r_j, shape (..., 3, d, d) (analytic)."""
         return self.derivatives(r)[2]
 
     def metric_derivative(self, r: ArrayLike) -> NDArray:
         """dM[..., i, j, k] = d M_ij / d r_k, shape (..., d, d, d) (analytic), symmetric in i, j."""
-        return self.derivatives(r)[3]
+        return self.metric_and_derivative(r)[1]
 
     # ------------------------------------------------------------------ gaits
     def evaluate_cycle(self, shapes: ArrayLike, direction: str = "x") -> CycleEvaluation:

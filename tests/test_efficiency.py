@@ -275,3 +275,42 @@ def test_shared_coefficients_contract_as_the_broadcast_einsums():
     broadcast = eff._metric_cost(M, np.broadcast_to(dM0, lead + dM0.shape), dr)
     for a, b in zip(shared, broadcast, strict=True):
         np.testing.assert_allclose(a, b, rtol=1e-13)
+
+
+@pytest.mark.parametrize("order", [1, 2])
+def test_cost_expansion_cost_equals_the_metric_and_finite_differences(order):
+    """CostExpansion.cost (to second order without forming dM(r) per cycle) against the cost of its own
+    ``metric`` (M(r) and dM(r) written out: dM + d2M[delta] per cycle) through _metric_cost, and its
+    derivatives against central differences of that cost."""
+    from gaitlab.metric import SwimmerCost
+
+    K, d = 24, 3
+    phi = np.linspace(0.0, 2 * np.pi, K, endpoint=False)
+    theta = 0.5 * np.stack([np.cos(phi), np.sin(phi), np.cos(phi + 1.0)], -1)
+    expansion = eff.CostExpansion(SwimmerCost(d + 1), theta, phi, order)
+    rng = np.random.default_rng(4)
+    r_mid = theta + 0.2 * rng.standard_normal((2, 3, K, d))
+    dr = 0.1 * rng.standard_normal((2, 3, K, d))
+    cost, ds_dr, ds_ddr = expansion.cost(r_mid, dr, derivatives=True)
+    M, dM = expansion.metric(r_mid, derivatives=True)
+    assert M.shape == (2, 3, K, d, d)
+    ref = eff._metric_cost(M, dM, dr)
+    for fast, slow in zip((cost, ds_dr, ds_ddr), ref, strict=True):
+        np.testing.assert_allclose(fast, slow, rtol=1e-12, atol=1e-14 * np.abs(slow).max())
+    if order == 1:  # the linearized metric: the same arithmetic as before
+        assert all(np.array_equal(a, b) for a, b in zip((cost, ds_dr, ds_ddr), ref, strict=True))
+    assert np.allclose(expansion.cost(r_mid, dr, derivatives=False)[0], cost, rtol=1e-14, atol=0)
+    h = 1e-6
+    for k, i in ((0, 0), (7, 2), (K - 1, 1)):
+        e = np.zeros((K, d))
+        e[k, i] = h
+        total = lambda r, s: eff._metric_cost(expansion.metric(r, False)[0], None, s)[0]  # noqa: E731
+        np.testing.assert_allclose(
+            ds_dr[..., k, i], (total(r_mid + e, dr) - total(r_mid - e, dr)) / (2 * h), rtol=1e-6, atol=1e-9
+        )
+        np.testing.assert_allclose(
+            ds_ddr[..., k, i], (total(r_mid, dr + e) - total(r_mid, dr - e)) / (2 * h), rtol=1e-6, atol=1e-9
+        )
+    if order == 2:  # the second-order terms act (the comparison is not of the linearized metric)
+        lin = eff.CostExpansion(SwimmerCost(d + 1), theta, phi, 1).cost(r_mid, dr, derivatives=False)[0]
+        assert np.max(np.abs(lin - cost)) > 1e-4 * np.max(np.abs(cost))

@@ -178,6 +178,9 @@ def test_derivatives_match_complex_step(links, frame):
     np.testing.assert_allclose(A, sw.connection(r), atol=1e-15)
     np.testing.assert_allclose(M, sw.metric(r), atol=1e-15)
     np.testing.assert_allclose(sw.connection_derivative(r[0]), dA[0], atol=1e-15)
+    M_only, dM_only = sw.metric_and_derivative(r)  # without the connection's forward mode: the same arithmetic
+    np.testing.assert_allclose(dM_only, np.moveaxis(sw.metric(steps).imag / h, 1, -1), atol=1e-13)
+    assert np.array_equal(M_only, M) and np.array_equal(dM_only, dM)
 
 
 # ---------------------------------------------------------------- cycles
