@@ -17,7 +17,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -563,12 +563,12 @@ def cycle_efficiency(
     index = direction_index(direction)
     r_mid, dr, phi_mid, dphi = _segments(shapes, phi)
     xi = field.steps(r_mid, dr, phi_mid, dphi, derivatives=False)[0]
-    whole = isinstance(field, CycleCostField)
-    g_net = se2.path_product(field.mix(xi) if whole else xi)
-    if whole:
-        cost = field.cycle_cost(r_mid, dr, phi_mid, dphi, derivatives=False)[0]
+    whole = field if isinstance(field, CycleCostField) else None
+    g_net = se2.path_product(whole.mix(xi) if whole is not None else xi)
+    if whole is not None:
+        cost = whole.cycle_cost(r_mid, dr, phi_mid, dphi, derivatives=False)[0]
     else:
-        cost = _metric_cost(field.metric(r_mid, phi_mid, derivatives=False)[0], None, dr)[0]
+        cost = _metric_cost(cast(MetricField, field).metric(r_mid, phi_mid, derivatives=False)[0], None, dr)[0]
     forward = g_net[..., index]
     cost = np.broadcast_to(cost, forward.shape)  # a cost shared by a batched field's models
     efficiency = np.divide(forward, cost, out=np.zeros(forward.shape), where=cost > 0)
@@ -592,21 +592,21 @@ def cycle_gradient(
     xi, dxi_dr, dxi_ddr = field.steps(r_mid, dr, phi_mid, dphi, derivatives=True)
     assert dxi_dr is not None and dxi_ddr is not None  # derivatives=True gives them (MotionField)
     # a lagging body: a segment's motion depends on the others'
-    whole = isinstance(field, CycleCostField)  # its cost is the cycle's (a body's, or a model's expansion)
-    moved = field.mix(xi) if whole else xi
+    whole = field if isinstance(field, CycleCostField) else None  # the cycle's cost: a body's, a model's expansion
+    moved = whole.mix(xi) if whole is not None else xi
     partial = se2.cumulative_product(moved)
     g_net = partial[..., -1, :]
     to_end = se2.compose(se2.inverse(g_net)[..., None, :], partial)  # S_k^-1 (..., K, 3)
     dg_dxi = _row_right_jacobian(_row_adjoint(_direction_row(g_net, direction)[..., None, :], to_end), moved)
-    if whole:
-        dg_dxi = field.mix_adjoint(dg_dxi)
+    if whole is not None:
+        dg_dxi = whole.mix_adjoint(dg_dxi)
     dg_drmid = np.einsum("...ka,...kaj->...kj", dg_dxi, dxi_dr)
     dg_ddr = np.einsum("...ka,...kaj->...kj", dg_dxi, dxi_ddr)
 
-    if whole:  # a body's own cost (non-quadratic or signed power), or a model's expanded metric
-        cost, ds_drmid, ds_ddr = field.cycle_cost(r_mid, dr, phi_mid, dphi, derivatives=True)
+    if whole is not None:  # a body's own cost (non-quadratic or signed power), or a model's expanded metric
+        cost, ds_drmid, ds_ddr = whole.cycle_cost(r_mid, dr, phi_mid, dphi, derivatives=True)
     else:
-        M, dM = field.metric(r_mid, phi_mid, derivatives=True)
+        M, dM = cast(MetricField, field).metric(r_mid, phi_mid, derivatives=True)
         assert dM is not None
         cost, ds_drmid, ds_ddr = _metric_cost(M, dM, dr)
     cost = np.asarray(cost)

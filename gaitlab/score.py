@@ -434,14 +434,19 @@ def best_gait_in_region(
     start: NDArray | None = None,
     iterations: int = 20,
     extra: NDArray | None = None,
+    gradient: NDArray | None = None,
 ) -> tuple[NDArray, float, float]:
     """The optimizer's trust-region rule inside |x|^2 <= radius: the current gait, a line search along
     ``start`` (e.g. the quadratic model's maximizer) and along the gradient to the boundary, ranked by the
     field's efficiency, then L-BFGS-B ascent on the exact gradient inside the region
     (optimize.trust_region_ascent). Returns (x, efficiency there, efficiency at x = 0); never worse than
-    x = 0."""
+    x = 0. ``gradient``: the field's gradient at x = 0 when the caller has it."""
     k = space.n_params
-    g = eff.efficiency_and_gradient(field, space, np.zeros(k), direction, samples).gradient
+    g = (
+        gradient
+        if gradient is not None
+        else eff.efficiency_and_gradient(field, space, np.zeros(k), direction, samples).gradient
+    )
     rays = [g * np.sqrt(radius) / max(np.linalg.norm(g), 1e-300)]
     for ray in (start, extra):
         if ray is not None and np.linalg.norm(ray) > 0:
@@ -725,7 +730,7 @@ def _headroom_of_field(
     q_b = q_b / np.abs(gammas)
     excess = float(np.mean(q_b)) - q_tilde / abs(gamma)
     x, best, base = best_gait_in_region(
-        field, space, radius, direction, samples, start=x_q, iterations=iterations, extra=start
+        field, space, radius, direction, samples, start=x_q, iterations=iterations, extra=start, gradient=g
     )
     raw = max((best - base) / abs(base), 0.0)
     value = max(raw - excess, 0.0)
