@@ -124,7 +124,8 @@ class MetricField(SegmentMotion, Protocol):
 @runtime_checkable
 class CycleCostField(SegmentMotion, Protocol):
     """A motion field whose segments depend on each other (gaitlab.efficiency.BodyField: a body whose velocity
-    lags its shape, or whose cost is not a metric): the steps are mixed along the cycle by the linear ``mix``
+    lags its shape, or whose cost is not a metric), or whose cost comes whole from an expansion about a fitted
+    cycle (ModelField, ReplicateFields: ``mix`` the identity): the steps are mixed along the cycle by the linear ``mix``
     (K, 3) -> (K, 3) (``mix_adjoint`` its adjoint, for the gradient), and ``cycle_cost`` gives the whole
     cycle's cost (...) and, with ``derivatives``, d cost / d r_mid and d cost / d dr (..., K, d)."""
 
