@@ -103,6 +103,20 @@ CASES = {
         Departures(),
         0.9,
     ),
+    # the noise case with the power exponent corrected for the noise too (gaitlab.exponent, branch noiseloop)
+    "noise-k": (
+        "measurement noise 0.03 rad at 30 samples per cycle, connection and power exponent corrected for the "
+        "noise (`shape_noise='auto'`, the exponent's errors-in-variables fit: branch noiseloop)",
+        Departures(),
+        0.9,
+    ),
+    # the same noisy trials with the true metric named (cost swimmer): the connection is the only fit
+    "noise-truecost": (
+        "measurement noise 0.03 rad at 30 samples per cycle, connection corrected, the true cost named "
+        "(`cost='swimmer'`: no metric or exponent fitted; what the measured cost costs)",
+        Departures(),
+        0.9,
+    ),
     # recorded cells of gaitlab.lag with tau on the de-lagged target's own design (branch `lagtau` 06766fd)
     "lag-model-tau": (
         'inertia: body lag 0.1 cycle, lag-aware model (`body_lag="fit"`, tau on the de-lagged design: '
@@ -119,8 +133,8 @@ CASES = {
     ),
 }
 MEASUREMENT = {
-    "noise": {"samples_per_cycle": 30, "shape_noise": 0.03, "pose_noise": (0.003, 0.003, 0.03)},
-    "noise-ls": {"samples_per_cycle": 30, "shape_noise": 0.03, "pose_noise": (0.003, 0.003, 0.03)},
+    case: {"samples_per_cycle": 30, "shape_noise": 0.03, "pose_noise": (0.003, 0.003, 0.03)}
+    for case in ("noise", "noise-ls", "noise-k", "noise-truecost")
 }  # simulate's sampling and tracking-noise settings of a case (default: 200 samples per cycle, no noise)
 MODEL_OPTIONS = {
     "k3-finsler": {"metric": "finsler"},
@@ -129,9 +143,12 @@ MODEL_OPTIONS = {
     "lag-model-v1": {"body_lag": "fit"},
     "noise": {"shape_noise": "auto"},
     "noise-ls": {"shape_noise": None},
+    "noise-k": {"shape_noise": "auto"},
+    "noise-truecost": {"shape_noise": "auto"},
     "lag-model-tau": {"body_lag": "fit"},
     "lag-model-gls": {"body_lag": "fit"},
 }  # LocalModel settings of a case's gaitlab cells
+COST = {"noise-truecost": "swimmer"}  # the gaitlab cells' cost where it is not measured from the power column
 TARGETS = {
     "ideal": {9: 0.95},
     "k3": {3: 0.9, 9: 0.9},
@@ -143,6 +160,8 @@ TARGETS = {
     "lag-model-v1": {3: 0.9, 9: 0.9},
     "noise": {3: 0.9, 9: 0.9},
     "noise-ls": {3: 0.9, 9: 0.9},
+    "noise-k": {3: 0.9, 9: 0.9},
+    "noise-truecost": {3: 0.9, 9: 0.9},
     "lag-model-tau": {3: 0.9, 9: 0.9},
     "lag-model-gls": {3: 0.9, 9: 0.9},
 }
@@ -157,6 +176,8 @@ OPTIMUM_OF = {
     "lag-model-v1": "lag",
     "noise": "ideal",
     "noise-ls": "ideal",
+    "noise-k": "ideal",
+    "noise-truecost": "ideal",
     "lag-model-tau": "lag",
     "lag-model-gls": "lag",
 }  # cases whose body (hence true optimum) is another case's
@@ -229,7 +250,7 @@ def _run_cell(cell: dict) -> dict:
             cycles=CYCLES,
             seed=seed,
             step="trust",
-            cost="measured",
+            cost=COST.get(case, "measured"),
             departures=departures,
             optimum=False,
             model_options=MODEL_OPTIONS.get(case),
@@ -271,7 +292,9 @@ def _run_cell(cell: dict) -> dict:
     if method == "gaitlab":
         named = (MODEL_OPTIONS.get(case) or {}).get("metric")
         out["metric_regression"] = (
-            f"{named} (gaitlab.finsler.measured_metric)"
+            f"none (cost hypothesis {COST[case]!r})"
+            if case in COST
+            else f"{named} (gaitlab.finsler.measured_metric)"
             if named
             else "ShapeMetricRegression (GaitOptimizer's measured-cost default)"
         )

@@ -21,6 +21,26 @@ likelihood-ratio set ``2 (l_max - l(k)) <= chi2_1(level)``, with the samples cou
 lies in ~window/bin-width phase bins) but otherwise treated as independent, so it is narrower than it
 should be where the power's residuals are correlated in time. Only positive powers enter (a signed power
 is first made effective by the cost's negative-work rule, gaitlab.power).
+
+Tracking noise (``fit(..., noise=(var_r, var_r_dot))``, gaitlab.tracking_noise; LocalModel passes the level
+its connection is corrected for). White noise on the recorded shapes enters the regressors (delta and,
+through the derivative filter, r_dot), not the power: least squares then attenuates the quadratic form and
+the profile prefers the k whose P^(2/k) varies least with the shape velocity. The fit is corrected as the
+connection is (errors in variables, adjusted least squares): every column is a monomial in z = (delta,
+r_dot), so every entry of X^T X is one, and its noise-free value has the unbiased estimate ``sum_n prod_c
+He_{e_c}(z_nc; s_c)`` (He_e the Hermite polynomial of variance s_c: E[He_e(z + u; s)] = z^e for u ~ N(0, s);
+`hermite_gram`), with the connection's reliability floor (gaitlab.connection.reliability_floor) on
+directions the noise swamps; the profile's SSE is the corrected one, ``y^T y - 2 beta^T X^T y + beta^T G_hat
+beta`` at the corrected beta (the residual against the noise-free regressors). Measured on the 3-link
+swimmer at 0.03 rad (RESULTS.md, ## Beyond the ideal swimmer): at a pair start k = 1.82-1.95 for a k = 2 body
+and 2.73-2.92 for k = 3 at 30 samples per cycle (1.84-1.85, 2.75-2.79 at 200) where least squares gives
+4.2-4.5 (the grid's top); not unbiased, and on the larger gaits of an optimization the estimate scatters over
+the whole grid. What limits it: the off-cycle shape velocity that identifies k (RMS 0.066-0.072 rad per unit
+time at 30 samples per cycle) is no larger than the velocity estimate's error, the tracking noise through the
+filter (0.048) plus the filter's own smoothing of the exploration noise (0.055-0.060, there on a clean
+recording too, where the simulator's velocity columns are used instead). X^T y is left as observed: with the
+squared columns' noise shift removed as well (unbiased for white noise alone: k = 1.96-2.12 and 2.94-3.17 on
+synthetic powers with white regressor noise) the simulated recordings give 3.2-4.5.
 """
 
 from __future__ import annotations
@@ -29,13 +49,20 @@ import numbers
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 from scipy import stats
 
-from gaitlab.connection import check_samples, fit_binned_regression, min_cycles
+from gaitlab.connection import check_samples, fit_binned_regression, min_cycles, reliability_floor
 from gaitlab.errors import InputError
 
-__all__ = ["EXPONENT_GRID", "PowerExponent", "homogeneous_features", "homogeneous_unknowns", "check_exponent"]
+__all__ = [
+    "EXPONENT_GRID",
+    "PowerExponent",
+    "homogeneous_features",
+    "homogeneous_unknowns",
+    "check_exponent",
+    "hermite_gram",
+]
 
 RIDGE = 1e-6  # per sample on standardized columns: fixed, so every candidate k is fitted alike (a ridge chosen
 # by the total held-out error of all columns would follow the wrong k's and bias the comparison)
@@ -72,12 +99,57 @@ def homogeneous_unknowns(d: int) -> int:
     return 1 + t + d * t
 
 
+def homogeneous_exponents(d: int) -> NDArray:
+    """(p, 2d) the exponents of each column of `homogeneous_features` in z = (delta, r_dot)."""
+    i, j = np.triu_indices(d)
+    quad = np.zeros((i.size, 2 * d), dtype=int)
+    np.add.at(quad, (np.arange(i.size), d + i), 1)
+    np.add.at(quad, (np.arange(i.size), d + j), 1)
+    shifted = np.repeat(quad[None], d, axis=0)
+    shifted[np.arange(d), :, np.arange(d)] += 1
+    return np.concatenate([np.zeros((1, 2 * d), dtype=int), quad, shifted.reshape(-1, 2 * d)])
+
+
+def _hermite(z: NDArray, s: NDArray, order: int) -> NDArray:
+    """(n, c, order + 1) He_e(z; s) for e = 0..order: He_0 = 1, He_1 = z, He_{e+1} = z He_e - e s He_{e-1}."""
+    out = np.empty(z.shape + (order + 1,))
+    out[..., 0] = 1.0
+    out[..., 1] = z
+    for e in range(1, order):
+        out[..., e + 1] = z * out[..., e] - e * s * out[..., e - 1]
+    return out
+
+
+def hermite_gram(z: NDArray, exponents: NDArray, variances: NDArray, groups: NDArray, n_groups: int) -> NDArray:
+    """(n_groups, p, p) unbiased estimates of the noise-free normal matrices sum_n x(z_n) x(z_n)^T of a design
+    whose columns are the monomials ``prod_c z_c^exponents[k, c]``, from z observed with independent Gaussian
+    noise of ``variances`` (c,): entry (k, l) is ``sum_n prod_c He_{e_kc + e_lc}(z_nc; s_c)``, summed over the
+    rows of each group (module docstring)."""
+    p = exponents.shape[0]
+    a, b = np.triu_indices(p)
+    pair = exponents[a] + exponents[b]  # (entries, c)
+    used = pair.max(axis=0)
+    H = _hermite(z, np.asarray(variances, float), int(used.max()))
+    out = np.zeros((n_groups, a.size))
+    for g in range(n_groups):
+        rows = groups == g
+        prod = np.ones((int(rows.sum()), a.size))
+        for c in np.flatnonzero(used):
+            prod *= H[rows, c][:, pair[:, c]]
+        out[g] = prod.sum(axis=0)
+    gram = np.zeros((n_groups, p, p))
+    gram[:, a, b] = out
+    gram[:, b, a] = out
+    return gram
+
+
 class PowerExponent:
     """Estimator of the power's speed exponent k (module docstring).
 
     Settings: ``grid`` (candidate exponents, increasing), ``level`` (of the likelihood-ratio interval).
     Learned: ``exponent_``, ``interval_`` (low, high; a bound at the grid's end means "at least/most"),
-    ``profile_`` (grid -> log-likelihood per sample), ``samples_`` (positive powers used).
+    ``profile_`` (grid -> log-likelihood per sample), ``samples_`` (positive powers used), ``noise_corrected_``
+    (whether the fit was corrected for tracking noise).
     """
 
     TARGET_PER_UNKNOWN = 3.0
@@ -87,7 +159,17 @@ class PowerExponent:
         self.grid = grid
         self.level = level
 
-    def fit(self, phase: NDArray, r: NDArray, r_dot: NDArray, power: NDArray, cycle: Any) -> PowerExponent:
+    def fit(
+        self,
+        phase: NDArray,
+        r: NDArray,
+        r_dot: NDArray,
+        power: NDArray,
+        cycle: Any,
+        noise: tuple[ArrayLike, ArrayLike] | None = None,
+    ) -> PowerExponent:
+        """Fit k. ``noise`` (var_r, var_r_dot), (d,) or scalars: variances of white tracking noise on r and on
+        r_dot (independent at a sample), for the errors-in-variables correction (module docstring)."""
         grid = np.asarray(self.grid, dtype=float)
         if grid.ndim != 1 or grid.size < 3 or np.any(np.diff(grid) <= 0) or grid[0] <= 1.0:
             raise ValueError(f"PowerExponent: grid must hold >= 3 increasing exponents > 1; got {self.grid!r}")
@@ -107,13 +189,56 @@ class PowerExponent:
             )
         phase, r, r_dot, power = phase[keep], r[keep], r_dot[keep], power[keep]
         log_p = np.log(power)
+        variances = None
+        if noise is not None:
+            variances = np.concatenate([np.broadcast_to(np.asarray(v, float), (d,)) for v in noise])
+            if not np.all(np.isfinite(variances)) or np.any(variances < 0):
+                raise ValueError(f"PowerExponent: noise variances must be finite and >= 0; got {noise!r}")
+            if not np.any(variances > 0):
+                variances = None
         designs: dict = {}  # the two passes bin the same samples alike: their design is built once
+        corrected: dict = {}  # (bin index, corrected normal matrices) of a design, under tracking noise
 
         def design(centres, m_idx, n_idx):
             key = (centres.tobytes(), m_idx.tobytes(), n_idx.tobytes())
             if key not in designs:
-                designs[key] = homogeneous_features(r[n_idx] - cycle.shape(centres)[m_idx], r_dot[n_idx])
+                delta = r[n_idx] - cycle.shape(centres)[m_idx]
+                designs[key] = homogeneous_features(delta, r_dot[n_idx])
+                if variances is not None:
+                    z = np.concatenate([delta, r_dot[n_idx]], axis=1)
+                    gram = hermite_gram(z, homogeneous_exponents(d), variances, m_idx, centres.size)
+                    corrected[key] = (m_idx, n_idx, designs[key], gram)
+            if variances is not None:  # the system of the fit being made, for corrected_sse
+                corrected["last"] = corrected[key]
             return designs[key]
+
+        def corrected_sse(targets: NDArray) -> NDArray:
+            """(q,) the errors-in-variables fit's SSE against the noise-free regressors, summed over bins."""
+            m_idx, n_idx, X, G_hat = corrected["last"]
+            M, p = G_hat.shape[0], X.shape[1]
+            Y = targets[n_idx]
+            G = np.zeros((M, p, p))
+            b = np.zeros((M, p, Y.shape[1]))
+            yy = np.zeros((M, Y.shape[1]))
+            for m in range(M):
+                rows = m_idx == m
+                G[m] = X[rows].T @ X[rows]
+                b[m] = X[rows].T @ Y[rows]
+                yy[m] = np.sum(Y[rows] ** 2, axis=0)
+            n_m = G[:, 0, 0]
+            mean = G[:, 0, :] / n_m[:, None]
+            scale = np.sqrt(np.maximum(np.einsum("mii->mi", G) / n_m[:, None] - mean**2, 0.0))
+            scale[scale <= 1e-12 * max(scale.max(), 1e-300)] = 1.0
+            scale[:, 0] = 1.0
+            outer = scale[:, :, None] * scale[:, None, :]
+            Gs, Hs, bs = G / outer, G_hat / outer, b / scale[:, :, None]
+            Hs = Hs + reliability_floor(Gs, Hs, n_m)
+            system = Hs.copy()
+            idx = np.arange(1, p)
+            system[:, idx, idx] += RIDGE * n_m[:, None]
+            beta = np.linalg.solve(system, bs)
+            sse = yy - 2 * np.einsum("mpq,mpq->mq", beta, bs) + np.einsum("mpq,mpr,mrq->mq", beta, Hs, beta)
+            return np.maximum(sse, 1e-300).sum(axis=0)
 
         def profile(ks: NDArray) -> NDArray:
             """Per-sample Box-Cox log-likelihood at each candidate k (all in one batched fit)."""
@@ -138,7 +263,10 @@ class PowerExponent:
                 diagnostics=False,
             )
             counts = fit.samples_per_bin.astype(float)
-            sse = np.sum(fit.residuals**2 * counts[:, None], axis=0) * scale**2  # over (bin, sample) pairs
+            if variances is None:
+                sse = np.sum(fit.residuals**2 * counts[:, None], axis=0) * scale**2  # over (bin, sample) pairs
+            else:
+                sse = corrected_sse(targets) * scale**2
             # the pairs' average, so each sample counts once (a sample lies in ~window / bin width bins)
             return -0.5 * np.log(np.maximum(sse, 1e-300) / (lam**2 * counts.sum())) + (lam - 1.0) * log_p.mean()
 
@@ -168,6 +296,7 @@ class PowerExponent:
         self.exponent_ = k_hat
         self.interval_ = (float(fine[inside].min()), float(fine[inside].max()))
         self.samples_ = int(keep.sum())
+        self.noise_corrected_ = variances is not None
         return self
 
     def to_dict(self) -> dict:
@@ -176,6 +305,7 @@ class PowerExponent:
             "interval": list(self.interval_),
             "level": self.level,
             "fitted": True,
-            "method": "Box-Cox profile likelihood of P^(2/k) as a quadratic form in r_dot per phase bin",
+            "method": "Box-Cox profile likelihood of P^(2/k) as a quadratic form in r_dot per phase bin"
+            + (", corrected for tracking noise (errors in variables)" if self.noise_corrected_ else ""),
             "samples": self.samples_,
         }

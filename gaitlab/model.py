@@ -229,7 +229,7 @@ class LocalModel:
             power = np.concatenate([drawn_power(_power(t), self.negative_work, t.sample_durations()) for t in tables])
             exponent_fit = None
             if self.power_exponent is None:
-                exponent_fit = PowerExponent().fit(phase, r, r_dot, power, self.cycle_)
+                exponent_fit = PowerExponent().fit(phase, r, r_dot, power, self.cycle_, noise=noise)
                 k = exponent_fit.exponent_
             else:
                 k = float(self.power_exponent)

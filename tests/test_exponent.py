@@ -213,3 +213,46 @@ def test_stacked_replicate_metrics_are_each_replicates_projection(ideal):
     for b, cost in enumerate(costs):
         np.testing.assert_allclose(stacked[b], cost.metric(theta, phi), rtol=0, atol=1e-14 * np.abs(raw).max())
     assert np.linalg.eigvalsh(stacked).min(-1).min() >= floors.min() * (1 - 1e-12)
+
+
+def test_hermite_gram_is_unbiased_for_the_noise_free_normal_matrix():
+    # independent truth: the noise-free Gram matrix of known z; the Hermite estimates from z plus Gaussian
+    # noise average to it (to their Monte Carlo error), the raw noisy Gram does not
+    from gaitlab.exponent import hermite_gram, homogeneous_exponents, homogeneous_features
+
+    rng = np.random.default_rng(5)
+    d, n, draws = 2, 40, 4000
+    z = rng.normal(size=(n, 2 * d))
+    variances = np.array([0.02, 0.03, 0.2, 0.1])
+    exps = homogeneous_exponents(d)
+    clean = homogeneous_features(z[:, :d], z[:, d:])
+    np.testing.assert_allclose(np.prod(z[:, None, :] ** exps[None], axis=-1), clean)  # the exponents are the design's
+    groups = np.zeros(n, dtype=int)
+    truth = clean.T @ clean
+    grams, raw = [], []
+    for _ in range(draws):
+        zn = z + rng.normal(size=z.shape) * np.sqrt(variances)
+        grams.append(hermite_gram(zn, exps, variances, groups, 1)[0])
+        x = homogeneous_features(zn[:, :d], zn[:, d:])
+        raw.append(x.T @ x)
+    grams, raw = np.array(grams), np.array(raw)
+    se = grams.std(axis=0) / np.sqrt(draws)
+    assert np.all(np.abs(grams.mean(axis=0) - truth) <= 4.5 * se + 1e-9)
+    assert np.abs(raw.mean(axis=0) - truth).max() > 20 * se.max()  # the noise biases the raw Gram
+    np.testing.assert_allclose(hermite_gram(z, exps, np.zeros(2 * d), groups, 1)[0], truth, rtol=1e-12)
+
+
+def test_exponent_under_tracking_noise_is_corrected_toward_the_bodys():
+    # independent truth: the simulator's drag exponent (2 ideal, 3 quadratic drag); 0.03 rad at 30 samples per
+    # cycle puts the least-squares fit near the candidate grid's top (4.2-4.5), the corrected fit within 0.35
+    par, p = parse_gait_spec("pair:0,1", 2)
+    noise = dict(samples_per_cycle=30, shape_noise=0.03, pose_noise=(0.003, 0.003, 0.03))
+    for k in (2.0, 3.0):
+        frame = simulate(Swimmer(3), Gait(par, p), 30, seed=0, departures=Departures(drag_exponent=k), **noise)
+        table = from_frame(frame)
+        corrected = LocalModel(cost="measured").fit(table)
+        info = corrected.quality_["cost"]["power_exponent"]
+        assert abs(info["value"] - k) < 0.35 and "tracking noise" in info["method"]
+        assert corrected.cost_.exponent_fit.noise_corrected_
+        plain = LocalModel(cost="measured", shape_noise=None).fit(table)
+        assert abs(plain.cost_.exponent - k) > 1.0
