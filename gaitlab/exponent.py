@@ -34,8 +34,9 @@ directions the noise swamps; the profile's SSE is the corrected one, ``y^T y - 2
 beta`` at the corrected beta (the residual against the noise-free regressors). Measured on the 3-link
 swimmer at 0.03 rad (RESULTS.md, ## Beyond the ideal swimmer): at a pair start k = 1.82-1.95 for a k = 2 body
 and 2.73-2.92 for k = 3 at 30 samples per cycle (1.84-1.85, 2.75-2.79 at 200) where least squares gives
-4.2-4.5 (the grid's top); not unbiased, and on the larger gaits of an optimization the estimate scatters over
-the whole grid. What limits it: the off-cycle shape velocity that identifies k (RMS 0.066-0.072 rad per unit
+4.2-4.5 (the grid's top); not unbiased, and on the larger gaits an optimization commands (halfway to the
+optimum and at it, 3 seeds each) it sits at the grid's floor 1.5 where least squares sits at its top 4.5,
+both intervals excluding 2. What limits it: the off-cycle shape velocity that identifies k (RMS 0.066-0.072 rad per unit
 time at 30 samples per cycle) is no larger than the velocity estimate's error, the tracking noise through the
 filter (0.048) plus the filter's own smoothing of the exploration noise (0.055-0.060, there on a clean
 recording too, where the simulator's velocity columns are used instead). X^T y is left as observed: with the
