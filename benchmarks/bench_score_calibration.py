@@ -38,7 +38,9 @@ HEADING = "Score calibration"
 STARTS = {3: "pair:0,1", 9: "pair:1,6"}
 GAITS = {"optimum": 1.0, "half amplitude": 0.5}
 DEFAULT_OUT = Path(__file__).with_name("score_calibration.jsonl")
-CODE = "second-order headroom, steps beyond noise"  # merged main: branch headroom's second-order headroom and
+CODE = "floor-aware jackknife"  # branch noisepower: a noise-corrected connection's leave-one-cycle-out
+# replicates recompute the reliability floor without the cycle (connection._corrected_influence)
+MERGED = "second-order headroom, steps beyond noise"  # merged main: branch headroom's second-order headroom and
 # branch noisecalib's noise floor and gradient test gating 'not-optimal' and the step
 OLDER = "older: refits"  # rows without "code": refits, before the merge of branch consistency
 # newest first: "second-order headroom, P-unit directions" = branch headroom (cost hypothesis to second order, the
@@ -50,6 +52,7 @@ OLDER = "older: refits"  # rows without "code": refits, before the merge of bran
 # "cheap replicates" = first-order one-step replicates (main 482f64f)
 CODES = (
     CODE,
+    MERGED,
     "second-order headroom, P-unit directions",
     "noise floor, steps beyond noise",
     "noise floor",
@@ -197,6 +200,7 @@ NOISE_CODES = {
     "jackknife replicates": "before (main)",
     "noise floor": "floor only",
     "noise floor, steps beyond noise": "after",
+    CODE: "floor-aware jackknife",
 }
 
 

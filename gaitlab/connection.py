@@ -418,7 +418,7 @@ def fit_binned_regression(
             M,
             exact_replicates,
             correction,
-            floor / nt[:, None, None],
+            (Gts, Ats - floor, floor, nt),
             inv if diagnostics else None,
         )
     return BinnedFit(
@@ -509,12 +509,13 @@ def _unit_statistics(
     M: int,
     exact: bool,
     correction: Callable[[np.ndarray], np.ndarray] | None,
-    floor: np.ndarray,
+    systems: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray],
     H_inv: np.ndarray | None = None,
 ) -> UnitStatistics:
     """UnitStatistics of a fit from its (pair) design X, targets Y and pair units; one bin at a time (memory
     stays at one bin's pairs x p x q). correction: the errors-in-variables fit's G -> G_hat (None for least
-    squares), whose influences are `_corrected_influence`; floor (M, p, p) its `reliability_floor` per sample.
+    squares), whose influences are `_corrected_influence`; systems: its bins' standardized raw normal
+    matrices, corrected ones (before the floor), `reliability_floor` (each (M, p, p)) and samples (M,).
     A unit's score is the sum of its pairs' rows (sorted by unit, np.add.reduceat); the bins' influences
     go through the Fourier smoother in one product at the end."""
     p, q = X.shape[1], Y.shape[1]
@@ -533,7 +534,10 @@ def _unit_statistics(
         Xm = X[rows]
         present = np.flatnonzero(counts[m])
         if correction is not None:
-            infl = _corrected_influence(Xm, Y[rows], u_rows, U, correction, scale[m], beta_s[m], H[m], ridge, floor[m])
+            raw, corrected, floor, n = (part[m] for part in systems)
+            infl = _corrected_influence(
+                Xm, Y[rows], u_rows, U, correction, scale[m], beta_s[m], H[m], ridge, (raw, corrected, floor, n)
+            )
         else:
             Xs = Xm / scale[m]
             H_inv_m = H_inv[m] if H_inv is not None else np.linalg.inv(H[m])
@@ -599,24 +603,30 @@ def _corrected_influence(
     beta_s: np.ndarray,
     H: np.ndarray,
     ridge: np.ndarray,
-    floor: np.ndarray,
+    system: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray],
 ) -> np.ndarray:
     """(U, p, q) one bin's jackknife influences in an errors-in-variables fit (raw pair design X, targets Y,
-    pair units; column scales, standardized coefficients beta_s and solved system H): the exact change of
-    the coefficients when unit u is left out, H_(-u)^-1 s_u. The correction is linear in the Gram matrix, so
-    each unit carries its own corrected share G_hat_u = correction(X_u^T X_u): H_(-u) = H - G_hat_u - ridge
-    n_u and s_u = X_u^T Y_u - G_hat_u beta - ridge n_u beta (standardized). Woodbury's (I - P_uu)^-1 of the
-    least-squares path would downdate the noisy X_u^T X_u, more than the corrected system holds of that unit,
-    and diverges as the noise nears the signal."""
-    p, q = X.shape[1], Y.shape[1]
+    pair units; column scales, standardized coefficients beta_s and solved system H; ``system`` the bin's
+    standardized raw and corrected normal matrices, its reliability floor and samples): the exact change of
+    the coefficients when unit u is left out, H_(-u)^-1 s_u, as a corrected refit without u makes it. The
+    correction is linear in the Gram matrix, so each unit carries its own corrected share G_hat_u =
+    correction(X_u^T X_u), and the refit's floor is `reliability_floor` of what is left: H_(-u) = H - G_hat_u
+    - ridge n_u - floor + floor_(-u), s_u = X_u^T Y_u - (H - H_(-u)) beta (standardized). Woodbury's
+    (I - P_uu)^-1 of the least-squares path would downdate the noisy X_u^T X_u, more than the corrected
+    system holds of that unit; and a floor kept at the whole fit's where a cycle carries most of a weak
+    direction's signal leaves that direction's reliability below its sampling error: at half amplitude
+    (3 links, 30 cycles, 0.03 rad) such a cycle's influence on the gradient was 13-25 x its refit's."""
+    raw, corrected, floor, n = system
     outer = scale[:, None] * scale[None, :]
-    out = np.zeros((U, p, q))
-    for u in np.unique(unit):
-        xu, yu = X[unit == u], Y[unit == u]
-        g_hat = correction(xu.T @ xu) / outer
-        shift = np.diag(ridge) * xu.shape[0] + floor * xu.shape[0]
-        s_u = (xu.T @ yu) / scale[:, None] - (g_hat + shift) @ beta_s
-        out[u] = np.linalg.solve(H - g_hat - shift, s_u)
+    present = np.unique(unit)
+    grams = np.stack([X[unit == u].T @ X[unit == u] for u in present])
+    moments = np.stack([X[unit == u].T @ Y[unit == u] for u in present]) / scale[:, None]
+    g_raw, g_hat = grams / outer, correction(grams) / outer
+    n_u = grams[:, 0, 0]
+    floor_u = reliability_floor(raw - g_raw, corrected - g_hat, n - n_u)
+    leaves = g_hat + n_u[:, None, None] * np.diag(ridge) + floor - floor_u  # what each unit takes with it
+    out = np.zeros((U, X.shape[1], Y.shape[1]))
+    out[present] = np.linalg.solve(H - leaves, moments - leaves @ beta_s)
     return out
 
 
