@@ -20,12 +20,13 @@ from gaitlab.tracking_noise import NOISE_Z, derivative_noise_gain, second_differ
 PHI = np.linspace(0, 2 * np.pi, 64, endpoint=False)
 
 
-def optimum_table(cycles: int, seed: int, shape_noise: float, samples_per_cycle: int = 30):
+def optimum_table(cycles: int, seed: int, shape_noise: float, samples_per_cycle: int = 30, scale: float = 1.0):
     popt, _ = cached_true_optimum(3, "pair:0,1")
     par0, _ = parse_gait_spec("pair:0,1", 2)
     pose = (shape_noise / 10, shape_noise / 10, shape_noise)
+    gait = Gait(par0, scale * popt)
     frame = simulate(
-        Swimmer(3), Gait(par0, popt), cycles, seed=seed, samples_per_cycle=samples_per_cycle, shape_noise=shape_noise,
+        Swimmer(3), gait, cycles, seed=seed, samples_per_cycle=samples_per_cycle, shape_noise=shape_noise,
         pose_noise=pose,
     )  # fmt: skip
     return validate(frame, frame.attrs["gaitlab"]).trials()[0]
@@ -101,39 +102,63 @@ def test_the_correction_removes_the_attenuation_of_A_and_its_error_shrinks_with_
     assert np.abs(ratios[240][1] - 1).mean() < np.abs(ratios[60][1] - 1).mean() + 0.05
 
 
+def _corrected_refit_change(model: LocalModel, table, u: int) -> tuple[np.ndarray, np.ndarray]:
+    """The change of the connection's Fourier coefficients when cycle u is left out: by a corrected refit on
+    the recording without it (same bins, window, smoothing order, ridge and noise; its own reliability floor)
+    and by the fit's replicate with weight 0 on u."""
+    con = model.connection_
+    var = model.shape_noise_**2
+    noise = (var, var * derivative_noise_gain(table))
+    r, r_dot, xi, units = table.shapes(), table.shape_velocities(), table.body_velocities(), model.cycle_units_
+    keep = units != u
+    refit = ConnectionRegression(
+        phase_bins=con.phase_bins_.size,
+        window=con.window_,
+        smoothing_order=con.smoothing_order_,
+        ridge=con.ridge_,
+        diagnostics=False,
+    ).fit(
+        model.phase_[keep],
+        r[keep],
+        r_dot[keep],
+        xi[keep],
+        model.cycle_,
+        units=np.unique(units[keep], return_inverse=True)[1],
+        noise=noise,
+    )
+    weights = np.ones((1, model.n_units_))
+    weights[0, u] = 0.0
+    return con.fit_.fourier - refit.fit_.fourier, con.fit_.fourier - con.bootstrap_coefficients(weights)[0]
+
+
 def test_a_corrected_fits_replicate_leaving_a_cycle_out_is_the_corrected_refit_without_it():
     """The jackknife influences of the noise-corrected connection (connection._corrected_influence) against
     the independent truth, a corrected refit on the recording without that cycle (same bins, window,
     smoothing order, ridge and noise): equal up to the refit's recomputed column scales (ridge 1e-5)."""
     table = optimum_table(30, 5, 0.03)
     model = fit(table)
-    con = model.connection_
-    var = model.shape_noise_**2
-    noise = (var, var * derivative_noise_gain(table))
-    r, r_dot, xi, units = table.shapes(), table.shape_velocities(), table.body_velocities(), model.cycle_units_
     for u in (0, 11, model.n_units_ - 1):
-        keep = units != u
-        refit = ConnectionRegression(
-            phase_bins=con.phase_bins_.size,
-            window=con.window_,
-            smoothing_order=con.smoothing_order_,
-            ridge=con.ridge_,
-            diagnostics=False,
-        ).fit(
-            model.phase_[keep],
-            r[keep],
-            r_dot[keep],
-            xi[keep],
-            model.cycle_,
-            units=np.unique(units[keep], return_inverse=True)[1],
-            noise=noise,
-        )
-        weights = np.ones((1, model.n_units_))
-        weights[0, u] = 0.0
-        change = con.fit_.fourier - refit.fit_.fourier
-        replicate_change = con.fit_.fourier - con.bootstrap_coefficients(weights)[0]
-        assert np.linalg.norm(change) > 0.03 * np.linalg.norm(con.fit_.fourier)  # a cycle matters at all
+        change, replicate_change = _corrected_refit_change(model, table, u)
+        assert np.linalg.norm(change) > 0.03 * np.linalg.norm(model.connection_.fit_.fourier)  # a cycle matters
         assert np.linalg.norm(replicate_change - change) < 1e-3 * np.linalg.norm(change)
+
+
+@pytest.mark.parametrize("seed", [155354277, 1377655659])
+def test_where_the_reliability_floor_binds_a_cycle_left_out_is_its_corrected_refit(seed):
+    """At half amplitude (3 links, 30 cycles, 0.03 rad; the calibration's simulations of seeds 4 and 5) the
+    reliability floor holds weak directions, and a cycle that carries much of one's signal leaves it below
+    its sampling error: the refit without it floors it again. The most influential cycle's replicate against
+    that refit (independent truth): equal to 1e-3. With the whole fit's floor kept (the earlier replicates)
+    its change was 13-25 x the refit's on the gradient and 7-22 x the median cycle's."""
+    table = optimum_table(30, seed, 0.03, scale=0.5)
+    model = fit(table)
+    assert model.shape_noise_ is not None
+    influence = model.connection_.fit_.units.influence
+    sizes = np.sqrt((influence**2).reshape(model.n_units_, -1).sum(1))
+    u = int(np.argmax(sizes))
+    change, replicate_change = _corrected_refit_change(model, table, u)
+    assert np.linalg.norm(replicate_change - change) < 1e-3 * np.linalg.norm(change)
+    assert sizes.max() < 6 * np.median(sizes)  # no one cycle carries the replicates' spread
 
 
 def test_the_reliability_floor_raises_only_the_directions_the_data_do_not_show():
