@@ -38,8 +38,10 @@ HEADING = "Score calibration"
 STARTS = {3: "pair:0,1", 9: "pair:1,6"}
 GAITS = {"optimum": 1.0, "half amplitude": 0.5}
 DEFAULT_OUT = Path(__file__).with_name("score_calibration.jsonl")
-CODE = "floor-aware jackknife"  # branch noisepower: a noise-corrected connection's leave-one-cycle-out
-# replicates recompute the reliability floor without the cycle (connection._corrected_influence)
+CODE = "floor-aware jackknife, gradient correlation"  # branch noisepower: the gradient test's inflation from the
+# gradient's own per-cycle influences (score.gradient_correlation), on top of FLOOR
+FLOOR = "floor-aware jackknife"  # branch noisepower's first commit: a noise-corrected connection's
+# leave-one-cycle-out replicates recompute the reliability floor without the cycle (connection._corrected_influence)
 MERGED = "second-order headroom, steps beyond noise"  # merged main: branch headroom's second-order headroom and
 # branch noisecalib's noise floor and gradient test gating 'not-optimal' and the step
 OLDER = "older: refits"  # rows without "code": refits, before the merge of branch consistency
@@ -52,6 +54,7 @@ OLDER = "older: refits"  # rows without "code": refits, before the merge of bran
 # "cheap replicates" = first-order one-step replicates (main 482f64f)
 CODES = (
     CODE,
+    FLOOR,
     MERGED,
     "second-order headroom, P-unit directions",
     "noise floor, steps beyond noise",
@@ -200,7 +203,8 @@ NOISE_CODES = {
     "jackknife replicates": "before (main)",
     "noise floor": "floor only",
     "noise floor, steps beyond noise": "after",
-    CODE: "floor-aware jackknife",
+    FLOOR: "floor-aware jackknife",
+    CODE: "floor-aware jackknife + gradient's correlation",
 }
 
 

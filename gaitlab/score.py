@@ -301,10 +301,40 @@ def cycle_correlation(boot: _Bootstrap, cycle: Any) -> tuple[float, float]:
     same = np.diff(boot.trial_of_cycle) == 0
     num = np.sum(means[:-1][same] * means[1:][same])
     den = np.sum(means**2)
-    rho = float(np.clip(num / den, 0.0, 0.95)) if den > 0 else 0.0
-    k = np.arange(1, boot.block)
-    f_block = 1.0 + 2.0 * np.sum((1.0 - k / boot.block) * rho**k)
+    return _ar1_inflation(num / den if den > 0 else 0.0, boot.block)
+
+
+def _ar1_inflation(rho: float, block: int) -> tuple[float, float]:
+    """rho clipped to [0, 0.95] and the AR(1) inflation (1 + rho) / (1 - rho) / f_block (cycle_correlation)."""
+    rho = float(np.clip(rho, 0.0, 0.95))
+    k = np.arange(1, block)
+    f_block = 1.0 + 2.0 * np.sum((1.0 - k / block) * rho**k)
     return rho, float(max(1.0, (1.0 + rho) / (1.0 - rho) / f_block))
+
+
+def gradient_correlation(
+    model: Any, table: Any, shared: dict, cost_order: int, evaluate: Any, grads: NDArray, block: int
+) -> tuple[float, float]:
+    """Lag-one correlation of the gradient's per-cycle influences (consecutive cycles of a trial, in the
+    metric of the replicates' covariance ``grads`` (B, n)) and its AR(1) inflation (``_ar1_inflation``): the
+    correlation a moving-block bootstrap of the gradient misses is the gradient's own, not the shape offsets'
+    (cycle_correlation). The influences are the delete-one replicates (weight 0 on cycle u) of a model with
+    cheap replicates; ``evaluate(field, p)`` gives (efficiencies, gradients). Measured under tracking noise
+    (3 links, 0.03 rad, 30 and 120 cycles, 28 seeds): -0.34 to 0.00, where the offsets' rho is 0.6-0.8 (an
+    inflation of 1.6-4.3 that made the gradient test conservative: p 0.6-1.0 at the optimum; RESULTS.md)."""
+    U = int(model.n_units_)
+    replicas = model.replicates(np.ones((U, U)) - np.eye(U))
+    _, left_out = _over_replicates(_replicate_fields(model, replicas, shared, cost_order), evaluate)
+    psi = left_out - left_out.mean(0)
+    trial = np.zeros(U, dtype=np.int64)
+    trial[np.asarray(model.cycle_units_)] = table.trial_labels()
+    same = np.diff(trial) == 0
+    centred = grads - grads.mean(0)
+    vals, vecs = np.linalg.eigh(centred.T @ centred / max(len(grads) - 1, 1))
+    keep = vals > 1e-12 * max(vals.max(), 1e-300)
+    z = psi @ (vecs[:, keep] / np.sqrt(vals[keep]))
+    den = float(np.sum(z**2))
+    return _ar1_inflation(float(np.sum(z[:-1][same] * z[1:][same])) / den if den > 0 else 0.0, block)
 
 
 def _significance(
@@ -900,6 +930,16 @@ def score_gait(
     )
     model_ci = np.quantile(model_effs, [tail, 1.0 - tail])
     rho, inflation = cycle_correlation(boot, model.cycle_)
+    if cheap_replicates(model) and getattr(model, "cycle_units_", None) is not None:
+        inflation = gradient_correlation(
+            model,
+            table,
+            shared,
+            field.cost_order,
+            lambda f, p_b: eff.efficiencies_and_gradients(f, par, p_b, direction, samples),
+            grads,
+            boot.block,
+        )[1]
     t2, p_value = _significance(evaluation.gradient, grads, inflation)
     stationary = p_value >= 1.0 - level
 
