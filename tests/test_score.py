@@ -418,3 +418,29 @@ def test_calibration_small(swimmer, optimum):
     # the model's headroom at the optimum against the true swimmer's in the same neighbourhood: the first-order
     # model (linearized cost, no second derivative of A) ran 0.5-0.9 point above it (RESULTS.md)
     assert np.median(excess) < 0.002
+
+
+@pytest.mark.slow
+def test_replicates_under_tracking_noise_spread_as_the_models_error(swimmer, optimum):
+    """3-link optimum at half amplitude, 30 cycles at 30 samples per cycle, 0.03 rad tracking noise (the
+    calibration's simulations of seeds 0, 3 and 4): the score's replicate spread of the gradient
+    (``gradient_bootstrap_std``) against the model's error, the independent truth being the swimmer's
+    gradient of the same fitted cycle: mean |error|^2 over mean replicate variance, over the seeds, within
+    0.4-2.5 (1 = calibrated). Before the replicates left a cycle out with its own reliability floor
+    (connection._corrected_influence) they spread 5-16 x too far here (ratio 0.06 in Z units)."""
+    par, p, _ = optimum
+    errors, spreads = [], []
+    for seed in (2354511305, 1648132004, 155354277):
+        noisy = simulate(
+            swimmer, gaits.Gait(par, 0.5 * p), 30, seed=seed, samples_per_cycle=30, shape_noise=0.03,
+            pose_noise=(0.003, 0.003, 0.03),
+        )  # fmt: skip
+        table = from_frame(noisy)
+        model = LocalModel(cost="swimmer").fit(table)
+        assert model.shape_noise_ is not None  # the errors-in-variables fit
+        r = score_gait(table, "swimmer", refits=100, bootstrap=50, seed=0, model=model)
+        fpar = gaits.parameterization_from_dict(r["parameterization"])
+        truth = eff.efficiency_and_gradient(swimmer, fpar, np.array(r["params"]), "x").gradient
+        errors.append(np.sum((np.array(r["gradient"]) - truth) ** 2))
+        spreads.append(np.sum(np.array(r["gradient_bootstrap_std"]) ** 2))
+    assert 0.4 < np.mean(errors) / np.mean(spreads) < 2.5
