@@ -41,7 +41,9 @@ own bias (what is left of it after the second-order terms above: benchmarks/RESU
 Verdicts: "near-optimal" when the whole interval is below ``margin``, "not-optimal" when the whole interval
 is above it and the gradient is beyond its noise (the replicates' test, p < 1 - level), else "inconclusive"
 with the reason; a next gait is proposed only for a gain beyond the noise (the interval above 0 and the test
-passed). The test guards the maximum's anisotropy: under tracking noise the replicates' spread lies in a few
+passed). The test's covariance is scaled by the AR(1) inflation of the gradient's own per-cycle influences
+(``gradient_correlation``; refits: of the shape offsets, ``cycle_correlation``). The test guards the maximum's
+anisotropy: under tracking noise the replicates' spread lies in a few
 directions, and a gradient along them can exceed the interval's Euclidean debiasing by chance (3-link
 optimum, 30 cycles, 0.03 rad: 2 of 10 seeds 'not-optimal' at p = 0.85 and 0.98, their steps losing 0.8 and
 2.1 %). Error rates are measured in
