@@ -76,6 +76,7 @@ COST_TOLERANCE = 0.10  # measured cost: the fitted metric's cost of the recorded
 HESSIAN_STEP = 1.0  # central-difference step of the headroom's Hessian, in whitened units (Z = 1)
 VERDICT_KINDS = ("near-optimal", "not-optimal", "inconclusive")
 NAMED_DIRECTIONS = ("amplitude", "wavenumber")
+CORRELATION_UNITS = 120  # delete-one replicates of the gradient test's correlation, at most (gradient_correlation)
 
 
 # ------------------------------------------------------------------------------------------ the report
@@ -321,22 +322,29 @@ def gradient_correlation(
     metric of the replicates' covariance ``grads`` (B, n)) and its AR(1) inflation (``_ar1_inflation``): the
     correlation a moving-block bootstrap of the gradient misses is the gradient's own, not the shape offsets'
     (cycle_correlation). The influences are the delete-one replicates (weight 0 on cycle u) of a model with
-    cheap replicates; ``evaluate(field, p)`` gives (efficiencies, gradients). Measured under tracking noise
+    cheap replicates (beyond CORRELATION_UNITS cycles, of pairs of consecutive cycles spread over the
+    recording); ``evaluate(field, p)`` gives (efficiencies, gradients). Measured under tracking noise
     (3 links, 0.03 rad, 30 and 120 cycles, 28 seeds): -0.34 to 0.00, where the offsets' rho is 0.6-0.8 (an
     inflation of 1.6-4.3 that made the gradient test conservative: p 0.6-1.0 at the optimum; RESULTS.md)."""
     U = int(model.n_units_)
-    replicas = model.replicates(np.ones((U, U)) - np.eye(U))
-    _, left_out = _over_replicates(_replicate_fields(model, replicas, shared, cost_order), evaluate)
-    psi = left_out - left_out.mean(0)
+    first = np.arange(U - 1)
+    if U > CORRELATION_UNITS:  # pairs of consecutive cycles spread over the recording
+        first = np.unique(np.linspace(0, U - 2, CORRELATION_UNITS // 2).round().astype(np.int64))
+    units = np.unique(np.concatenate([first, first + 1]))
+    weights = np.ones((units.size, U))
+    weights[np.arange(units.size), units] = 0.0
+    _, left_out = _over_replicates(_replicate_fields(model, model.replicates(weights), shared, cost_order), evaluate)
     trial = np.zeros(U, dtype=np.int64)
     trial[np.asarray(model.cycle_units_)] = table.trial_labels()
-    same = np.diff(trial) == 0
+    first = first[trial[first] == trial[first + 1]]
     centred = grads - grads.mean(0)
     vals, vecs = np.linalg.eigh(centred.T @ centred / max(len(grads) - 1, 1))
     keep = vals > 1e-12 * max(vals.max(), 1e-300)
-    z = psi @ (vecs[:, keep] / np.sqrt(vals[keep]))
-    den = float(np.sum(z**2))
-    return _ar1_inflation(float(np.sum(z[:-1][same] * z[1:][same])) / den if den > 0 else 0.0, block)
+    z = (left_out - left_out.mean(0)) @ (vecs[:, keep] / np.sqrt(vals[keep]))
+    at = np.searchsorted(units, first)
+    den = float(np.mean(np.sum(z**2, 1)))
+    num = float(np.mean(np.sum(z[at] * z[at + 1], 1))) if first.size else 0.0
+    return _ar1_inflation(num / den if den > 0 else 0.0, block)
 
 
 def _significance(
