@@ -38,8 +38,10 @@ HEADING = "Score calibration"
 STARTS = {3: "pair:0,1", 9: "pair:1,6"}
 GAITS = {"optimum": 1.0, "half amplitude": 0.5}
 DEFAULT_OUT = Path(__file__).with_name("score_calibration.jsonl")
-CODE = "floor-aware jackknife, gradient correlation"  # branch noisepower: the gradient test's inflation from the
-# gradient's own per-cycle influences (score.gradient_correlation), on top of FLOOR
+CODE = "measured M(r) in shape coordinates"  # branch measuredopt: the measured cost's metric fitted in shape
+# coordinates (metric.ShapeMetricRegression), evaluated exactly at second order in the score
+NOISEPOWER = "floor-aware jackknife, gradient correlation"  # branch noisepower: the gradient test's inflation from
+# the gradient's own per-cycle influences (score.gradient_correlation), on top of FLOOR
 FLOOR = "floor-aware jackknife"  # branch noisepower's first commit: a noise-corrected connection's
 # leave-one-cycle-out replicates recompute the reliability floor without the cycle (connection._corrected_influence)
 MERGED = "second-order headroom, steps beyond noise"  # merged main: branch headroom's second-order headroom and
@@ -54,6 +56,7 @@ OLDER = "older: refits"  # rows without "code": refits, before the merge of bran
 # "cheap replicates" = first-order one-step replicates (main 482f64f)
 CODES = (
     CODE,
+    NOISEPOWER,
     FLOOR,
     MERGED,
     "second-order headroom, P-unit directions",
@@ -204,7 +207,7 @@ NOISE_CODES = {
     "noise floor": "floor only",
     "noise floor, steps beyond noise": "after",
     FLOOR: "floor-aware jackknife",
-    CODE: "floor-aware jackknife + gradient's correlation",
+    NOISEPOWER: "floor-aware jackknife + gradient's correlation",
 }
 
 

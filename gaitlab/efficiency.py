@@ -225,6 +225,22 @@ class CostExpansion:
         return cost, 0.5 * quad * inv[..., None], Mdr * inv[..., None]
 
 
+class ShapeCost:
+    """A measured metric in shape coordinates (metric.ShapeMetricRegression) at the segments' own shapes, with
+    CostExpansion's ``metric`` and ``cost`` (ModelField at ``cost_order`` 2): exact, its M(r) being a
+    polynomial in r, so it needs no expansion about the cycle."""
+
+    def __init__(self, cost: Any, phi: NDArray):
+        self.measured, self.phi = cost, phi
+
+    def metric(self, r_mid: NDArray, derivatives: bool) -> tuple[NDArray, NDArray | None]:
+        M, dM = self.measured.metric_and_derivative(r_mid, np.broadcast_to(self.phi, r_mid.shape[:-1]))
+        return M, (dM if derivatives else None)
+
+    def cost(self, r_mid: NDArray, dr: NDArray, derivatives: bool) -> tuple[NDArray, NDArray | None, NDArray | None]:
+        return _metric_cost(*self.metric(r_mid, derivatives), dr)
+
+
 class ModelField:
     """Per-segment body motion of the fitted local model (eq. 12) at model phase ``phi + offset``.
 
@@ -264,10 +280,14 @@ class ModelField:
         (exact for a measured metric, which is this linearization; cheap for a hypothesis like the swimmer's).
         With ``cost_order`` 2 a hypothesis is expanded to second order, M + dM delta + 1/2 d2M[delta, delta]:
         a named cost is a known function of the shape, and the linearization drops its curvature off the
-        cycle (at the 9-link optimum most of the first-order model's excess headroom: RESULTS.md)."""
+        cycle (at the 9-link optimum most of the first-order model's excess headroom: RESULTS.md). A measured
+        metric in shape coordinates (metric.ShapeMetricRegression) is one too, and at ``cost_order`` 2 it is
+        evaluated at the segments' shapes themselves (exact for its polynomial: ``ShapeCost``)."""
         return self._expansion(phi_mid).metric(r_mid, derivatives)
 
-    def _expansion(self, phi_mid: NDArray) -> CostExpansion:
+    def _expansion(self, phi_mid: NDArray) -> CostExpansion | ShapeCost:
+        if self.cost_order >= 2 and _shape_metric(self.model.cost_):
+            return ShapeCost(self.model.cost_, phi_mid + self.offset)
         key = phi_mid.tobytes() + bytes([self.cost_order])
         if key not in self._cost_cache:
             phi_m = phi_mid + self.offset
@@ -286,6 +306,13 @@ class ModelField:
         """(cost (...), d cost / d r_mid, d cost / d dr) of the cycles under ``metric`` (CostExpansion.cost: to
         second order without the per-cycle dM(r))."""
         return self._expansion(phi_mid).cost(r_mid, dr, derivatives)
+
+
+def _shape_metric(cost: Any) -> bool:
+    """Whether ``cost`` is a measured metric fitted in shape coordinates (a polynomial M(r), exact at any r)."""
+    from gaitlab.metric import MeasuredCost, ShapeMetricRegression
+
+    return isinstance(cost, MeasuredCost) and type(cost.regression) is ShapeMetricRegression
 
 
 class ReplicateFields:
@@ -319,6 +346,11 @@ class ReplicateFields:
         self.dim = d = int(np.asarray(first.cycle_.shape(np.zeros(1))).shape[-1])
         self._omega = float(first.phase_rate_)
         self._shared_cost = all(m.cost_ is first.cost_ for m in self.models)
+        self._shape_costs = not self._shared_cost and _shape_metric(first.cost_)
+        if self._shape_costs and self.cost_order < 2:
+            raise InputError(
+                "ReplicateFields: measured metrics in shape coordinates are evaluated exactly (cost_order 2)"
+            )
         self._cost_cache: dict = {} if cost_cache is None or not self._shared_cost else cost_cache
         self._grids: dict = {}
         con = first.connection_
@@ -360,9 +392,9 @@ class ReplicateFields:
                 return False
         if all(m.cost_ is first.cost_ for m in models):
             return True
-        from gaitlab.metric import stackable_costs
+        from gaitlab.metric import stackable_costs, stackable_shape_costs
 
-        return stackable_costs([m.cost_ for m in models])
+        return stackable_costs([m.cost_ for m in models]) or stackable_shape_costs([m.cost_ for m in models])
 
     def _grid(self, phi_mid: NDArray) -> dict:
         """The connection's design at the segments' model phases and the cycle there (cached per grid)."""
@@ -429,6 +461,16 @@ class ReplicateFields:
                 theta = np.asarray(self.models[0].cycle_.shape(phi_m), dtype=float)
                 self._cost_cache[key] = CostExpansion(self.models[0].cost_, theta, phi_m, self.cost_order)
             return self._cost_cache[key].cost(r_mid, dr, derivatives)
+        if self._shape_costs:  # the models' M(r) at the segments' shapes (ModelField's at cost_order 2)
+            from gaitlab.metric import stacked_shape_metric
+
+            M, slope = stacked_shape_metric([m.cost_ for m in self.models], r_mid, dr if derivatives else None)
+            Mdr = np.einsum("b...kij,...kj->b...ki", M, dr)
+            seg = np.sqrt(np.maximum(np.sum(dr * Mdr, -1), 0.0))
+            if slope is None:
+                return seg.sum(-1), None, None
+            inv = np.divide(1.0, seg, out=np.zeros_like(seg), where=seg > 0)
+            return seg.sum(-1), 0.5 * slope * inv[..., None], Mdr * inv[..., None]
         grid = self._grid(phi_mid)
         if "metric" not in grid:
             from gaitlab.fourier import fourier_design

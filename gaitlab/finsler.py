@@ -211,7 +211,7 @@ class FinslerMetricRegression(ShapeMetricRegression):
                 f"FinslerMetricRegression: {n} samples are too few for degree {min(degrees)} at d = {d} (or its "
                 f"unknowns exceed {self.MAX_UNKNOWNS})"
             )
-        self.center_ = r.mean(axis=0)
+        self._set_axes(r)  # the identity: Q and M in the shape's own coordinates
         self.dim_, self.cycle_ = d, cycle
         self.norm_matrix_ = self._norm_matrix(r_dot, y)
         folds = [slice(int(f[0]), int(f[-1]) + 1) for f in np.array_split(np.arange(n), max(int(self.blocks), 2))]
@@ -304,6 +304,13 @@ class FinslerMetricRegression(ShapeMetricRegression):
         """The fundamental tensor and its shape derivative at the cycle, g(theta(phi), theta'(phi))."""
         phi = np.asarray(phi, dtype=float)
         g, dg = self.fundamental_tensor(self.cycle_.shape(phi), self.cycle_.derivative(phi))
+        return MetricCoefficients(M=g, dM=dg)
+
+    def at(self, r: NDArray, phi: NDArray | None = None) -> MetricCoefficients:
+        """The fundamental tensor and its shape derivative at the shape r in the cycle's direction at phi."""
+        if phi is None:
+            raise InputError("FinslerMetricRegression.at needs the phase phi (the cycle's direction)")
+        g, dg = self.fundamental_tensor(r, self.cycle_.derivative(np.asarray(phi, dtype=float)))
         return MetricCoefficients(M=g, dM=dg)
 
     def metric_at(self, r: NDArray, phi: NDArray | None = None) -> NDArray:

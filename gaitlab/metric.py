@@ -85,6 +85,16 @@ def _check_spd(M: np.ndarray, name: str) -> None:
 
 
 @cache
+def _symmetrizer(d: int) -> np.ndarray:
+    """S (t, d * d) with M.ravel() = u @ S for the upper triangle u (t,) of a symmetric M (M_ij, i <= j)."""
+    i, j, _ = _upper(d)
+    S = np.zeros((i.size, d * d))
+    S[np.arange(i.size), i * d + j] = 1.0
+    S[np.arange(i.size), j * d + i] = 1.0
+    return S
+
+
+@cache
 def _unpacking(d: int) -> np.ndarray:
     """E (t, d * d) with M.ravel() = m @ E for eq. 24's coefficients m (t,) of dd (x^) dd: each M_ij = M_ji
     is its coefficient over its multiplicity in r^T M r (1 on, 2 off the diagonal; exact in binary)."""
@@ -320,31 +330,35 @@ class SeparateRidgeMetricRegression(MetricRegression):
         )
 
 
-def shape_monomials(degree: int, d: int) -> list[tuple[int, ...]]:
-    """The monomials of a d-dimensional shape offset up to ``degree``, as index tuples (() is the constant)."""
-    return [m for k in range(int(degree) + 1) for m in combinations_with_replacement(range(d), k)]
+def shape_monomials(degree: int, d: int, curved: int | None = None) -> list[tuple[int, ...]]:
+    """The monomials of a d-dimensional shape offset up to ``degree``, as index tuples (() is the constant);
+    with ``curved`` those of degree 2 and more only where they hold one of the first ``curved`` coordinates."""
+    top = d if curved is None else int(curved)
+    monomials = (m for k in range(int(degree) + 1) for m in combinations_with_replacement(range(d), k))
+    return [m for m in monomials if len(m) < 2 or m[0] < top]
 
 
 def monomial_values(x: np.ndarray, monomials: list[tuple[int, ...]]) -> np.ndarray:
     """Values (..., nb) of the monomials at offsets x (..., d)."""
-    out = np.ones(x.shape[:-1] + (len(monomials),))
+    out = np.ones((len(monomials),) + x.shape[:-1])  # each monomial's values contiguous, then moved last
     for b, m in enumerate(monomials):
         for i in m:
-            out[..., b] *= x[..., i]
-    return out
+            out[b] *= x[..., i]
+    return np.moveaxis(out, 0, -1)
 
 
 def monomial_derivatives(x: np.ndarray, monomials: list[tuple[int, ...]]) -> np.ndarray:
     """Derivatives (..., nb, d) of the monomials at offsets x (..., d)."""
     d = x.shape[-1]
-    out = np.zeros(x.shape[:-1] + (len(monomials), d))
+    out = np.zeros((len(monomials), d) + x.shape[:-1])  # each derivative's values contiguous, then moved last
     for b, m in enumerate(monomials):
         for pos, i in enumerate(m):
-            term = np.ones(x.shape[:-1])
-            for j in m[:pos] + m[pos + 1 :]:
+            rest = m[:pos] + m[pos + 1 :]
+            term = x[..., rest[0]] if rest else 1.0
+            for j in rest[1:]:
                 term = term * x[..., j]
-            out[..., b, i] += term
-    return out
+            out[b, i] += term
+    return np.moveaxis(out, (0, 1), (-2, -1))
 
 
 class ShapeMetricRegression:
@@ -362,10 +376,15 @@ class ShapeMetricRegression:
     a third of the samples or MAX_UNKNOWNS, the compute bound, is skipped: at d = 8 degree 3 has 5940),
     ``ridge`` (None: chosen from RIDGE_GRID by held-out error; per sample, on columns scaled to unit mean
     square), ``blocks`` (the held-out scheme: that many contiguous blocks of samples, each predicted from
-    a fit without it).
+    a fit without it), ``curved_axes`` (None: the monomials of degree 2 and more in every shape coordinate;
+    a number q: in the offset's first q principal axes only, the plane a cycle of Fourier order 1 sweeps
+    at q = 2, with M linear in the rest: 36 x 12 = 432 unknowns for d = 8 at degree 2 and q = 2, so the
+    fit costs a tenth of the full degree 2's).
     ``fit(phase, r, r_dot, power, cycle, groups=None, units=None)`` as MetricRegression's (phase and groups
     are not used: M depends on the shape only; the cycle gives M and dM along the cycle, ``coefficients``).
-    Learned: ``degree_``, ``ridge_``, ``center_`` (d,), ``coef_`` (d(d+1)/2, nb) (M_b's upper triangles),
+    Learned: ``degree_``, ``ridge_``, ``center_`` (d,), ``axes_`` (d, d) (the offset's coordinates' axes,
+    columns: the principal axes of the recorded shapes with ``curved_axes``, else the identity),
+    ``coef_`` (d(d+1)/2, nb) (M_b's upper triangles),
     ``heldout_r2_`` (of the chosen fit), ``heldout_errors_`` ({(degree, ridge): held-out SSE / SST}),
     ``min_eigenvalue_`` (of M along the cycle), ``signal_to_noise_`` ({"M", "dM"}: norm of the constant and
     of the linear coefficients over their standard errors, cluster-robust by resampling unit),
@@ -378,17 +397,38 @@ class ShapeMetricRegression:
     PER_UNKNOWN = 3.0
 
     def __init__(
-        self, degree: int | None = None, ridge: float | None = None, degrees: tuple = (1, 2, 3, 4), blocks: int = 3
+        self,
+        degree: int | None = None,
+        ridge: float | None = None,
+        degrees: tuple = (1, 2, 3, 4),
+        blocks: int = 3,
+        curved_axes: int | None = None,
     ) -> None:
         self.degree = degree
         self.ridge = ridge
         self.degrees = degrees
         self.blocks = blocks
+        self.curved_axes = curved_axes
+
+    def _offset(self, r: np.ndarray) -> np.ndarray:
+        """The monomials' coordinates x = axes_^T (r - center_) (..., d) of shapes r (..., d)."""
+        return (np.asarray(r, dtype=float) - self.center_) @ self.axes_
+
+    def _set_axes(self, r: np.ndarray) -> None:
+        """``center_`` and ``axes_`` from the recorded shapes r (n, d) (principal axes with ``curved_axes``)."""
+        self.center_ = r.mean(axis=0)
+        self.axes_ = np.eye(r.shape[1])
+        if self.curved_axes is not None:
+            if isinstance(self.curved_axes, bool) or int(self.curved_axes) != self.curved_axes or self.curved_axes < 0:
+                raise InputError(
+                    f"{type(self).__name__}: curved_axes must be an integer >= 0; got {self.curved_axes!r}"
+                )
+            self.axes_ = np.linalg.svd(r - self.center_, full_matrices=False)[2].T  # largest spread first
 
     def _design(self, r: np.ndarray, r_dot: np.ndarray, monomials: list) -> np.ndarray:
         i, j, mult = _upper(r.shape[-1])
         quad = r_dot[..., i] * r_dot[..., j] * mult
-        basis = monomial_values(r - self.center_, monomials)
+        basis = monomial_values(self._offset(r), monomials)
         return (quad[..., :, None] * basis[..., None, :]).reshape(r.shape[:-1] + (-1,))
 
     def fit(self, phase, r, r_dot, power, cycle, groups=None, units=None) -> ShapeMetricRegression:
@@ -407,7 +447,7 @@ class ShapeMetricRegression:
         t = d * (d + 1) // 2
 
         def allowed(degree: int) -> bool:
-            unknowns = t * len(shape_monomials(degree, d))
+            unknowns = t * len(shape_monomials(degree, d, self.curved_axes))
             return unknowns * self.PER_UNKNOWN <= n and unknowns <= self.MAX_UNKNOWNS
 
         if not any(allowed(int(k)) for k in degrees):
@@ -415,7 +455,7 @@ class ShapeMetricRegression:
                 f"ShapeMetricRegression: {n} samples are too few for degree {min(degrees)} at d = {d} (or its "
                 f"unknowns exceed {self.MAX_UNKNOWNS})"
             )
-        self.center_ = r.mean(axis=0)
+        self._set_axes(r)
         self.dim_, self.cycle_ = d, cycle
         folds = np.array_split(np.arange(n), max(int(self.blocks), 2))
         sst = float(np.sum((y - y.mean()) ** 2)) or 1.0
@@ -424,7 +464,7 @@ class ShapeMetricRegression:
         for degree in degrees:
             if not allowed(int(degree)):
                 continue
-            monomials = shape_monomials(int(degree), d)
+            monomials = shape_monomials(int(degree), d, self.curved_axes)
             X, scale, G, b, G_all, b_all = self._fold_systems(self._design(r, r_dot, monomials), y, folds)
             sse = dict.fromkeys(ridges, 0.0)
             for k, f in enumerate(folds):  # one eigendecomposition per fold serves every ridge
@@ -503,31 +543,29 @@ class ShapeMetricRegression:
             raise InputError("ShapeMetricRegression is not fitted")
 
     def _matrices(self, upper: np.ndarray) -> np.ndarray:
-        """Symmetric matrices (..., d, d) from upper triangles (..., t) (M_ij, i <= j)."""
+        """Symmetric matrices (..., d, d) from upper triangles (..., t) (M_ij, i <= j), by one product."""
         d = self.dim_
-        i, j, _ = _upper(d)
-        M = np.zeros(upper.shape[:-1] + (d, d))
-        M[..., i, j] = upper
-        M[..., j, i] = upper
-        return M
+        return (upper @ _symmetrizer(d)).reshape(upper.shape[:-1] + (d, d))
 
     def metric(self, r: np.ndarray) -> np.ndarray:
         """M(r) (..., d, d) at shapes r (..., d)."""
         self._check()
-        x = np.asarray(r, dtype=float) - self.center_
-        return self._matrices(monomial_values(x, self.monomials_) @ self.coef_.T)
+        return self._matrices(monomial_values(self._offset(r), self.monomials_) @ self.coef_.T)
 
     def metric_derivative(self, r: np.ndarray) -> np.ndarray:
         """dM (..., d, d, d), dM[..., i, j, k] = dM_ij / dr_k, at shapes r (..., d)."""
         self._check()
-        x = np.asarray(r, dtype=float) - self.center_
-        up = np.einsum("...bk,tb->...kt", monomial_derivatives(x, self.monomials_), self.coef_)
+        up = np.swapaxes(monomial_derivatives(self._offset(r), self.monomials_), -1, -2) @ self.coef_.T  # (..., l, t)
+        up = self.axes_ @ up  # d/dr_k = sum_l axes_kl d/dx_l
         return np.moveaxis(self._matrices(up), -3, -1)
 
     def coefficients(self, phi: np.ndarray) -> MetricCoefficients:
         """M and dM at the cycle points theta(phi) (as MetricRegression.coefficients)."""
-        theta = self.cycle_.shape(np.asarray(phi, dtype=float))
-        return MetricCoefficients(M=self.metric(theta), dM=self.metric_derivative(theta))
+        return self.at(self.cycle_.shape(np.asarray(phi, dtype=float)), phi)
+
+    def at(self, r: np.ndarray, phi: np.ndarray | None = None) -> MetricCoefficients:
+        """M(r) and dM(r) at shapes r (..., d), exactly (phi is not needed: M is a function of the shape)."""
+        return MetricCoefficients(M=self.metric(r), dM=self.metric_derivative(r))
 
     def metric_at(self, r: np.ndarray, phi: np.ndarray | None = None) -> np.ndarray:
         """M(r) (..., d, d): the shape's own metric (phi is not needed)."""
@@ -563,6 +601,7 @@ class ShapeMetricRegression:
         return {
             "regression": "shape polynomial (one regression of P on r_dot r_dot m(r - c))",
             "degree": int(self.degree_),
+            "curved_axes": None if self.curved_axes is None else int(self.curved_axes),
             "ridge": float(self.ridge_),
             "unknowns": int(self.coef_.size),
             "heldout_r2": float(self.heldout_r2_),
@@ -666,7 +705,9 @@ class SwimmerCost(CostModel):
 
 
 class MeasuredCost(CostModel):
-    """The metric fitted from a power column: M(phi) + dM(phi) (r - theta(phi)) (eq. 14)."""
+    """The metric fitted from a power column: M(phi) + dM(phi) (r - theta(phi)) (eq. 14) of a per-phase
+    regression; a regression in shape coordinates (ShapeMetricRegression) gives M(r) and dM(r) at the shape
+    itself (``ShapeMetricRegression.at``): a known function of the shape, as a cost hypothesis is."""
 
     def __init__(self, regression: MetricRegression | ShapeMetricRegression) -> None:
         if not (hasattr(regression, "fit_") or hasattr(regression, "coef_")):  # fitted per phase or in shape
@@ -680,18 +721,16 @@ class MeasuredCost(CostModel):
         return self.regression.metric_at(r, phi)
 
     def metric_derivative(self, r, phi=None):
-        if phi is None:
-            raise InputError("MeasuredCost.metric_derivative needs the phase phi of each shape")
-        dM = self.regression.coefficients(phi).dM
-        r = np.asarray(r, dtype=float)
-        return np.broadcast_to(dM, r.shape[:-1] + dM.shape[-3:]).copy()
+        return self.metric_and_derivative(r, phi)[1]
 
     def metric_and_derivative(self, r, phi=None):
         """(metric, metric_derivative) from one evaluation of the regression's coefficients."""
         if phi is None:
             raise InputError("MeasuredCost.metric_and_derivative needs the phase phi of each shape")
-        co = self.regression.coefficients(phi)
         r = np.asarray(r, dtype=float)
+        if isinstance(self.regression, ShapeMetricRegression):
+            return tuple(self.regression.at(r, phi))
+        co = self.regression.coefficients(phi)
         M = co.M + np.einsum("...ijk,...k->...ij", co.dM, r - self.regression.cycle_.shape(phi))
         return M, np.broadcast_to(co.dM, r.shape[:-1] + co.dM.shape[-3:]).copy()
 
@@ -763,8 +802,10 @@ class PowerLawCost(MeasuredCost):
         """(metric, metric_derivative) from one evaluation of the regression's coefficients."""
         if phi is None:
             raise InputError("PowerLawCost.metric needs the phase phi of each shape")
-        co = self.regression.coefficients(phi)
         r = np.asarray(r, dtype=float)
+        if isinstance(self.regression, ShapeMetricRegression):  # M(r) at the shape itself (not projected)
+            return tuple(self.regression.at(r, phi))
+        co = self.regression.coefficients(phi)
         M = self._project(co.M) + np.einsum("...ijk,...k->...ij", co.dM, r - self.regression.cycle_.shape(phi))
         return M, np.broadcast_to(co.dM, r.shape[:-1] + co.dM.shape[-3:]).copy()
 
@@ -855,6 +896,51 @@ def stacked_metric_fourier(costs: Sequence[CostModel], phi: np.ndarray) -> tuple
         for b in np.flatnonzero(decide):
             at_phi[b] = _project(at_phi[b], floors[b], below=True)
     return order, at_phi, metric_coefficients(stack, d).dM
+
+
+def stackable_shape_costs(costs: Sequence[CostModel]) -> bool:
+    """Whether ``stacked_shape_metric`` takes the costs: measured costs of one class whose regressions are
+    ShapeMetricRegression replicates of one fit (one cycle, monomials, centre and axes; only ``coef_``
+    differs), as ``LocalModel.replicates`` makes them."""
+    head = costs[0] if costs else None
+    if not isinstance(head, MeasuredCost) or type(head.regression) is not ShapeMetricRegression:
+        return False
+    first = head.regression
+    return all(
+        type(c) is type(head)
+        and type(c.regression) is ShapeMetricRegression
+        and c.regression.cycle_ is first.cycle_
+        and c.regression.monomials_ == first.monomials_
+        and c.regression.center_ is first.center_
+        and c.regression.axes_ is first.axes_
+        for c in costs
+    )
+
+
+def stacked_shape_metric(costs: Sequence[CostModel], r: np.ndarray, v: np.ndarray | None = None) -> tuple:
+    """B measured costs in shape coordinates that are replicates of one fit (``stackable_shape_costs``) at
+    shapes r (..., d), in one product over their stacked coefficients: (M (B, ..., d, d) as each cost's
+    ``metric`` gives it, and with vectors v (..., d) the power's shape
+    derivative v^T dM_l(r) v (B, ..., d), else None)."""
+    if not stackable_shape_costs(costs):
+        raise InputError("stacked_shape_metric: the costs are not replicates of one metric in shape coordinates")
+    regs = [
+        c.regression for c in costs if isinstance(c, MeasuredCost) and isinstance(c.regression, ShapeMetricRegression)
+    ]
+    first = regs[0]
+    d = first.dim_
+    x = first._offset(r)
+    lead, n = x.shape[:-1], len(first.monomials_)
+    coef = np.stack([reg.coef_ for reg in regs])  # (B, t, n)
+    values = monomial_values(x, first.monomials_).reshape(-1, n)  # (N, n)
+    M = first._matrices(np.swapaxes(coef @ values.T, -1, -2)).reshape((len(regs),) + lead + (d, d))
+    if v is None:
+        return M, None
+    i, j, mult = _upper(d)
+    v = np.broadcast_to(np.asarray(v, dtype=float), lead + (d,)).reshape(-1, d)
+    weighted = (v[:, i] * v[:, j] * mult) @ coef  # (B, N, n): sum_t v_i v_j mult_t coef_tn
+    slope = (weighted[..., None, :] @ monomial_derivatives(x, first.monomials_).reshape(-1, n, d))[..., 0, :]
+    return M, (slope @ first.axes_.T).reshape((len(regs),) + lead + (d,))
 
 
 COST_SPECS = '"identity", "diagonal:w1,...,wd", "matrix:file.json", "swimmer", "swimmer:RATIO", "measured"'

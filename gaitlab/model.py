@@ -31,7 +31,6 @@ from gaitlab.metric import (
     CostModel,
     MetricRegression,
     PowerLawCost,
-    SeparateRidgeMetricRegression,
     ShapeMetricRegression,
     parse_cost,
 )
@@ -119,10 +118,13 @@ class LocalModel:
     `power_exponent`, the degree k of the power in the shape velocity (gaitlab.exponent): None (default)
     estimates it from the power column, a number names it; a measured metric is fitted to P_draw^(2/k) and
     the cost is integral P_draw^(1/k) dt (metric.PowerLawCost, M projected positive definite).
-    The default metric regression is metric.SeparateRidgeMetricRegression (dM under its own held-out ridge);
-    `metric` may also name a measured cost's form (gaitlab.finsler.measured_metric): "quadratic"
+    The default metric regression is metric.ShapeMetricRegression (M(r) in shape coordinates, one regression
+    over every sample, so its dM is the derivative of M: at the 9-link optimum within 25 % of the truth where
+    the per-phase eq. 24 fit's dM, metric.SeparateRidgeMetricRegression, is noise; RESULTS.md, ## Score
+    calibration); `metric` may also name a measured cost's form (gaitlab.finsler.measured_metric): "quadratic"
     (metric.ShapeMetricRegression) or "finsler" (gaitlab.finsler.FinslerMetricRegression, a power that is not
-    a quadratic form in the shape velocity).
+    a quadratic form in the shape velocity), or be a per-phase regression (metric.MetricRegression,
+    metric.SeparateRidgeMetricRegression).
     `body_lag`, a body that lags its shape changes (gaitlab.lag): None (default) fits eq. 13 to the recorded body
     velocity; "fit" estimates the lag's time constant and, when it is significant, fits the connection to the
     de-lagged (quasi-static) velocity, so A is the body's own; a number names the time constant in cycles.
@@ -234,7 +236,7 @@ class LocalModel:
             else:
                 k = float(self.power_exponent)
             power = np.sign(power) * np.abs(power) ** (2.0 / k)  # the metric's target: a quadratic form
-            self.metric_ = copy.deepcopy(metric) if metric is not None else SeparateRidgeMetricRegression()
+            self.metric_ = copy.deepcopy(metric) if metric is not None else ShapeMetricRegression()
             self.metric_.fit(phase, r, r_dot, power, self.cycle_, units=self.cycle_units_)
             self.cost_: CostModel = PowerLawCost(self.metric_, k, exponent_fit)
         else:

@@ -17,12 +17,15 @@ The model the headroom is evaluated on is second order where the headroom needs 
 the offset from the cycle, and so was the cost: at the 9-link optimum its curvature along the ray to the
 region's boundary was a third of the truth's (a bias of the model's form: it does not shrink with the data,
 and the replicates cannot see it; benchmarks/RESULTS.md, ## Score calibration). (1) A cost hypothesis, a
-known function of the shape, is expanded to second order about the cycle (ModelField ``cost_order=2``);
+known function of the shape, is expanded to second order about the cycle (ModelField ``cost_order=2``), and so
+is the measured cost, whose metric LocalModel fits in shape coordinates (metric.ShapeMetricRegression, M(r) a
+polynomial in r, evaluated exactly at every shape: at the 9-link optimum the per-phase eq. 24 metric's dM was
+noise, 100 % off the truth, and its headroom 2-3 points above the true one; RESULTS.md, ## Score calibration);
 (2) after the first search, the connection's second derivative along the best gait's shape change w(phi) is
 estimated from the recording (gaitlab.curvature: the connection regression again, with the families a^2 r_dot,
 a the offset's coordinate along w in units of the noise's spread), and the headroom, its interval and the
 next gait are found again on that model (``CurvedField``). Not done: the second derivative across the rest of
-the region; its own sampling noise in the interval; a measured metric's curvature (first order, eq. 24); (2)
+the region; its own sampling noise in the interval; (2)
 under the measurement-noise correction or a body lag (the connection there is fitted to other data).
 
 Sampling noise comes from replicates over whole cycles (a moving-block bootstrap: ``_replicates``): the
@@ -65,6 +68,7 @@ from gaitlab.constants import NOISE_FREE_SAMPLES, TWO_PI
 from gaitlab.curvature import CurvedField, fit_directional_curvature
 from gaitlab.errors import InputError
 from gaitlab.gaits import Fourier, cycle_parameterization
+from gaitlab.metric import ShapeMetricRegression
 from gaitlab.model import COMPONENTS, LocalModel, trial_phase_rate
 from gaitlab.optimize import _as_table
 from gaitlab.power import describe_negative_work, drawn_power
@@ -925,8 +929,10 @@ def score_gait(
     region = float(table.dim if radius is None else radius)
     par, p = cycle_parameterization(model.cycle_.coefficients_)
     shared: dict = {}  # the cost along the cycle, shared by the replicates that keep cycle and cost
-    named = model.metric_ is None  # a cost hypothesis: a known function of the shape, expanded to second order
-    field = eff.ModelField(model, 0.0, shared, cost_order=2 if named else 1)
+    named = model.metric_ is None  # a cost hypothesis
+    # a known function of the shape (a hypothesis, or a measured M(r) in shape coordinates): second order
+    of_shape = named or isinstance(model.metric_, ShapeMetricRegression)
+    field = eff.ModelField(model, 0.0, shared, cost_order=2 if of_shape else 1)
     evaluation = eff.efficiency_and_gradient(field, par, p, direction, samples)
     rng = np.random.default_rng(seed)
     tail = 0.5 * (1.0 - level)

@@ -304,11 +304,10 @@ def test_score_of_a_shape_only_table_points_to_fit(tmp_path):
 
 
 def test_score_prints_its_warnings_once_and_the_model_error_in_units(tmp_path):
-    """The human summary lists the report's warnings (the poorly identified dM of a short measured-cost
-    recording) exactly once, none of them again on standard error, and the held-out RMS error in body
-    lengths beside R^2."""
+    """The human summary lists the report's warnings (the unreliable phase of a recording of 6 cycles) exactly
+    once, none of them again on standard error, and the held-out RMS error in body lengths beside R^2."""
     table = tmp_path / "short.parquet"
-    sim = gaitlab("simulate", "--links", "3", "--gait", "circle:1", "--cycles", "12", "--seed", "3", "-o", str(table))
+    sim = gaitlab("simulate", "--links", "3", "--gait", "circle:1", "--cycles", "6", "--seed", "3", "-o", str(table))
     assert sim.returncode == 0, sim.stderr
     common = ("score", str(table), "--cost", "measured", "--refits", "10", "--bootstrap", "20")
     report = json.loads(gaitlab(*common, "--json").stdout)

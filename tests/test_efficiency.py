@@ -183,9 +183,10 @@ def replicated(request):
 
 def test_replicate_fields_equal_each_replicate_evaluated_alone(replicated):
     model, reps, par, p = replicated
-    fields = eff.ReplicateFields(reps)
+    order = 1 if model.metric_ is None else 2  # a measured M(r) in shape coordinates: exact (the score's order)
+    fields = eff.ReplicateFields(reps, cost_order=order)
     gammas, grads = eff.efficiencies_and_gradients(fields, par, p)
-    alone = [eff.efficiency_and_gradient(eff.ModelField(rep), par, p) for rep in reps]
+    alone = [eff.efficiency_and_gradient(eff.ModelField(rep, cost_order=order), par, p) for rep in reps]
     assert gammas.shape == (len(reps),) and grads.shape == (len(reps), par.n_params)
     np.testing.assert_allclose(gammas, [a.efficiency for a in alone], rtol=1e-10)
     np.testing.assert_allclose(grads, [a.gradient for a in alone], rtol=1e-10, atol=1e-10 * np.abs(grads).max())
@@ -193,15 +194,15 @@ def test_replicate_fields_equal_each_replicate_evaluated_alone(replicated):
     rng = np.random.default_rng(2)
     gaits_p = p + 0.02 * rng.standard_normal((3, p.size))
     batched = eff.efficiency(fields, par, gaits_p)
-    each = np.array([eff.efficiency(eff.ModelField(rep), par, gaits_p) for rep in reps])
+    each = np.array([eff.efficiency(eff.ModelField(rep, cost_order=order), par, gaits_p) for rep in reps])
     assert batched.shape == (len(reps), 3)
     np.testing.assert_allclose(batched, each, rtol=1e-10)
     assert np.ptp(gammas) > 1e-6 * abs(gammas.mean())  # the replicates differ: the comparison is not vacuous
 
 
 def test_replicate_fields_gradient_matches_finite_differences(replicated):
-    _, reps, par, p = replicated
-    fields = eff.ReplicateFields(reps[:3])
+    model, reps, par, p = replicated
+    fields = eff.ReplicateFields(reps[:3], cost_order=1 if model.metric_ is None else 2)
     _, grads = eff.efficiencies_and_gradients(fields, par, p)
     h = 1e-6
     for i in (0, 3, par.n_params - 1):

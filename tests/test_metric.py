@@ -214,6 +214,39 @@ def test_shape_metric_recovers_a_quadratic_metric_and_picks_its_degree(d):
     assert reg.signal_to_noise_["M"] > 1e3 and reg.signal_to_noise_["dM"] > 1e3  # exact data
 
 
+def test_shape_metric_in_principal_axes_spans_the_same_polynomials():
+    """curved_axes = d is the full degree-2 basis rotated to the data's principal axes: it recovers a metric
+    quadratic in r as exactly, with dM through the rotation; curved_axes = 1 keeps only the second-order
+    monomials that hold the first axis (1 + d + d of them) and recovers a metric curved that way."""
+    d = 3
+    t, r, r_dot, _, cyc, *_ = synthetic(d, 12, spread=0.3)
+    _, r2, _, *_ = synthetic(d, 2, seed=3, spread=0.3)
+    M, dM = quadratic_metric(d)
+    P = np.einsum("ni,nij,nj->n", r_dot, M(r), r_dot)
+    rotated = ShapeMetricRegression(degree=2, curved_axes=d).fit(t, r, r_dot, P, cyc)
+    assert len(rotated.monomials_) == 1 + d + d * (d + 1) // 2 and not np.allclose(rotated.axes_, np.eye(d))
+    np.testing.assert_allclose(rotated.axes_.T @ rotated.axes_, np.eye(d), atol=1e-12)
+    np.testing.assert_allclose(rotated.metric(r2), M(r2), atol=1e-5 * np.abs(M(r2)).max())
+    np.testing.assert_allclose(rotated.metric_derivative(r2), dM(r2), atol=1e-4 * np.abs(dM(r2)).max())
+    u, c = rotated.axes_[:, 0], r.mean(axis=0)  # the recording's first principal axis and mean shape
+    rng = np.random.default_rng(4)
+    N = rng.normal(size=(d, d, d))
+    N = 0.3 * (N + N.transpose(1, 0, 2))
+
+    def curved(x):  # M0 + (u . y) N[y], y = x - c: second order only through the first axis
+        return M(np.zeros(d)) + ((x - c) @ u)[..., None, None] * np.einsum("ijk,...k->...ij", N, x - c)
+
+    P1 = np.einsum("ni,nij,nj->n", r_dot, curved(r), r_dot)
+    one = ShapeMetricRegression(degree=2, curved_axes=1).fit(t, r, r_dot, P1, cyc)
+    assert len(one.monomials_) == 1 + d + d and one.heldout_r2_ > 1 - 1e-8
+    np.testing.assert_allclose(one.metric(r2), curved(r2), atol=1e-5 * np.abs(curved(r2)).max())
+    x, h = r2[::50], 1e-6
+    fd = np.stack([(one.metric(x + h * e) - one.metric(x - h * e)) / (2 * h) for e in np.eye(d)], axis=-1)
+    np.testing.assert_allclose(one.metric_derivative(x), fd, atol=1e-7 * np.abs(fd).max())
+    np.testing.assert_array_equal(one.at(x).M, one.metric(x))
+    np.testing.assert_array_equal(one.at(x).dM, one.metric_derivative(x))
+
+
 def test_shape_metric_derivative_is_the_derivative_of_its_metric():
     """dM of a fitted degree-2 model equals central differences of its M (the derivative code, independently)."""
     t, r, r_dot, _, cyc, *_ = synthetic(3, 8, spread=0.3)

@@ -444,3 +444,31 @@ def test_replicates_under_tracking_noise_spread_as_the_models_error(swimmer, opt
         errors.append(np.sum((np.array(r["gradient"]) - truth) ** 2))
         spreads.append(np.sum(np.array(r["gradient_bootstrap_std"]) ** 2))
     assert 0.4 < np.mean(errors) / np.mean(spreads) < 2.5
+
+
+@pytest.mark.slow
+def test_measured_cost_at_the_nine_link_optimum():
+    """The measured cost at the 9-link true optimum (30 cycles; the calibration's simulations of seeds 0-1):
+    the metric fitted in shape coordinates (LocalModel's default) has dM along the cycle within 40 % of the
+    swimmer's (the per-phase eq. 24 fit's dM was all noise, 100 % off), the verdict is not 'not-optimal', and
+    the headroom is the true swimmer's best gain in the same neighbourhood to 0.6 point (the per-phase
+    first-order metric ran 2-3 points above it, 4 of 5 seeds 'not-optimal': RESULTS.md, ## Score
+    calibration); at half amplitude the verdict is 'not-optimal'."""
+    nine = Swimmer(9)
+    par, _ = gaits.parse_gait_spec("pair:1,6", 8)
+    p, _ = cached_true_optimum(9, "pair:1,6")
+    for seed, scale in ((0, 1.0), (1, 1.0), (0, 0.5)):
+        sim = int(np.random.SeedSequence([9, int(scale * 100), 30, seed]).generate_state(1)[0])
+        table = _trial(nine, par, scale * p, sim)
+        model = LocalModel(cost="measured").fit(table)
+        r = score_gait(table, "measured", seed=seed, model=model)
+        if scale == 0.5:
+            assert r["verdict_kind"] == "not-optimal"
+            continue
+        theta = model.cycle_.shape(np.linspace(0.0, 2 * np.pi, 16, endpoint=False))
+        dM, true_dM = model.cost_.metric_derivative(theta, np.zeros(16)), nine.metric_derivative(theta)
+        assert np.linalg.norm(dM - true_dM) < 0.4 * np.linalg.norm(true_dM)
+        fpar, fp = cycle_parameterization(model.cycle_.coefficients_)
+        truth = headroom_of(nine, trusted_subspace(fpar, fp, model.covariance), r["threshold"])
+        assert r["verdict_kind"] != "not-optimal"
+        assert abs(r["headroom"] - truth) < 0.006
