@@ -177,6 +177,12 @@ class CostPublic(Public):
     drag_ratio: Number = None
     phase_bins: int | None = None
     smoothing_order: int | None = None
+    regression: str | None = None
+    degree: int | None = None
+    curved_axes: int | None = None
+    unknowns: int | None = None
+    heldout_r2: Number = None
+    signal_to_noise: dict[str, Number] | None = None
     ridge: Number = None
     min_eigenvalue: Number = None
     power_exponent: PowerExponentPublic | None = None
@@ -357,12 +363,20 @@ class ConnectionFitPublic(Public):
 
 
 class MetricFitPublic(Public):
-    phase_bins: int
-    window: Number
-    smoothing_order: int
+    """The measured metric's fit: a per-phase regression's bins, window and smoothing, or a regression in shape
+    coordinates' (``gaitlab.metric.ShapeMetricRegression.summary()``, the default) degree and unknowns."""
+
+    regression: str | None = None
+    degree: int | None = None
+    curved_axes: int | None = None
+    unknowns: int | None = None
+    heldout_r2: Number = None
+    phase_bins: int | None = None
+    window: Number = None
+    smoothing_order: int | None = None
     ridge: Number
     min_eigenvalue: Number
-    max_conditioning: Number
+    max_conditioning: Number = None
     signal_to_noise: dict[str, Number] = Field(description="estimate over standard error of M and dM")
 
 
