@@ -602,9 +602,9 @@ class ShapeMetricRegression:
             "regression": "shape polynomial (one regression of P on r_dot r_dot m(r - c))",
             "degree": int(self.degree_),
             "curved_axes": None if self.curved_axes is None else int(self.curved_axes),
-            "ridge": float(self.ridge_),
             "unknowns": int(self.coef_.size),
             "heldout_r2": float(self.heldout_r2_),
+            "ridge": float(self.ridge_),
             "min_eigenvalue": self.min_eigenvalue_,
             "signal_to_noise": self.signal_to_noise_,
         }

@@ -182,9 +182,9 @@ class CostPublic(Public):
     curved_axes: int | None = None
     unknowns: int | None = None
     heldout_r2: Number = None
-    signal_to_noise: dict[str, Number] | None = None
     ridge: Number = None
     min_eigenvalue: Number = None
+    signal_to_noise: dict[str, Number] | None = None
     power_exponent: PowerExponentPublic | None = None
     projection: dict[str, Number] | None = Field(None, description="PSD projection of the fitted metric")
     cost: str | None = Field(None, description="what the measured cost integrates")
