@@ -79,6 +79,13 @@ CASES = {
         Departures(drag_exponent=3.0),
         0.9,
     ),
+    # the k3 body explored by band-limited noise (correlation 0.02 cycle, 4 samples): the white noise's
+    # velocity is half below the recording's resolution, which a nonlinear body averages (RESULTS.md)
+    "k3-band": (
+        "power exponent 3 (quadratic drag), exponent fitted, exploration noise correlation 0.02 cycle",
+        Departures(drag_exponent=3.0, noise_correlation_cycles=0.02),
+        0.9,
+    ),
     "ideal-finsler": (
         'ideal swimmer, metric fitted from power, Finsler cost (`metric="finsler"`, branch `k3`)',
         Departures(),
@@ -153,6 +160,7 @@ TARGETS = {
     "ideal": {9: 0.95},
     "k3": {3: 0.9, 9: 0.9},
     "k3-finsler": {3: 0.9, 9: 0.9},
+    "k3-band": {3: 0.9, 9: 0.9},
     "ideal-finsler": {9: 0.95},
     "lag": {3: 0.9, 9: 0.9},
     "lag-slow": {3: 0.9, 9: 0.9},
@@ -170,6 +178,7 @@ GRID_WAVES = -np.linspace(0.3, 1.5, 5)  # negative: the wave runs head to tail a
 SAMPLES = 256
 OPTIMUM_OF = {
     "k3-finsler": "k3",
+    "k3-band": "k3",
     "ideal-finsler": "ideal",
     "lag-slow": "lag",
     "lag-model": "lag",
@@ -376,6 +385,98 @@ def gradient_diagnostic(links: int = 9, seeds: int = 4) -> list[str]:
     return _diagnosis_rows()
 
 
+def connection_bias(gait: np.ndarray, seed: int = 0, links: int = 9, exponent: float = 3.0) -> list[str]:
+    """What biases the fitted connection on a drag-law body (k != 2), one 30-cycle trial of ``gait`` (pair
+    parameterization) per row: the relative error along the fitted cycle (64 phases) of the connection's
+    C, B, A, dA against the body's own (gaitlab.bodies: xi, its r and r_dot derivatives, dA by central
+    differences of d xi / d r_dot), and the cosine and norm ratio of the efficiency gradient with the fitted
+    connection and the body's true cost (so only the connection is fitted), for white exploration noise at
+    the simulator's 2 internal steps per sample and at 8, for band-limited noise (correlation 0.02 cycle) and
+    for white noise scaled by 0.5 and 0.25;
+    then the relative difference between A at the cycle's velocity and A averaged over Gaussian velocity
+    clouds of spread sigma per joint (200 draws, 8 phases): the regression's slope is that average (Stein's
+    lemma), and the white noise's velocity per internal step is eta / sqrt(h / 2) = 0.2 rad/s a joint."""
+    from gaitlab.connection import ConnectionCoefficients
+    from gaitlab.efficiency import ModelField, align_phase, efficiency_and_gradient
+    from gaitlab.optimize import GaitOptimizer
+
+    warnings.simplefilter("ignore")
+    body = Body(Swimmer(links), Departures(drag_exponent=exponent))
+    par, _ = parse_gait_spec(STARTS[links], links - 1)
+    truth = efficiency_and_gradient(body, par, gait, "x", SAMPLES).gradient
+
+    def true_coefficients(cycle, rate, phi):
+        theta, theta_dot = cycle.shape(phi), cycle.derivative(phi) * rate
+        q = body._quasi_static(theta, theta_dot, derivatives=True)
+        step, d = 1e-5, theta.shape[-1]
+        dA = np.stack(
+            [
+                body._quasi_static(theta + e, theta_dot, derivatives=True)["dxi_drdot"]
+                - body._quasi_static(theta - e, theta_dot, derivatives=True)["dxi_drdot"]
+                for e in step * np.eye(d)
+            ],
+            axis=-1,
+        ) / (2 * step)
+        return ConnectionCoefficients(C=q["xi"], B=q["dxi_dr"], A=q["dxi_drdot"], dA=dA)
+
+    class TrueCost(ModelField):  # the fitted connection's steps, the body's own cost of the cycle
+        def mix(self, xi):
+            return xi
+
+        def mix_adjoint(self, weights):
+            return weights
+
+        def cycle_cost(self, r_mid, dr, phi_mid, dphi, derivatives=True):
+            return body.cycle_cost(r_mid, dr, dphi, derivatives)
+
+    rows = []
+    phi = np.linspace(0.0, 2 * np.pi, 64, endpoint=False)
+    configurations = (  # label, noise correlation (cycles), internal steps per sample, noise scale
+        ("white", 0.0, 2, 1.0),
+        ("white, 8 internal steps", 0.0, 8, 1.0),
+        ("band 0.02", 0.02, 2, 1.0),
+        ("white, noise x 0.5", 0.0, 2, 0.5),
+        ("white, noise x 0.25", 0.0, 2, 0.25),
+    )
+    for label, correlation, substeps, scale in configurations:
+        departures = Departures(drag_exponent=exponent, noise_correlation_cycles=correlation)
+        frame = simulate(Swimmer(links), Gait(par, gait), CYCLES, seed, scale, departures=departures, substeps=substeps)
+        table = from_frame(frame)
+        model = GaitOptimizer(par, gait, cost="identity").fit_model(table)
+        cycle, rate = model.cycle_, model.phase_rate_
+        fitted, exact = model.connection_.coefficients(phi), true_coefficients(cycle, rate, phi)
+        errors = [
+            np.linalg.norm(getattr(fitted, n) - getattr(exact, n)) / np.linalg.norm(getattr(exact, n)) for n in "CBA"
+        ] + [np.linalg.norm(fitted.dA - exact.dA) / np.linalg.norm(exact.dA)]
+        g = efficiency_and_gradient(TrueCost(model, align_phase(model, par, gait)), par, gait, "x", SAMPLES).gradient
+        theta_dot = cycle.derivative(model.phase_) * rate
+        spread = np.sqrt(
+            np.mean(np.sum((table.shape_velocities() - theta_dot) ** 2, 1)) / np.mean(np.sum(theta_dot**2, 1))
+        )
+        cosine, ratio = g @ truth / np.linalg.norm(g) / np.linalg.norm(truth), np.linalg.norm(g) / np.linalg.norm(truth)
+        rows.append(
+            f"| {label} | {spread:.2f} | {' / '.join(f'{e:.3f}' for e in errors)} | {cosine:.3f} ({ratio:.2f}) |"
+        )
+    phases = np.linspace(0.0, 2 * np.pi, 9)[:-1]
+    theta = par.shapes(gait, phases)
+    theta_dot = (par.shapes(gait, phases + 1e-4) - par.shapes(gait, phases - 1e-4)) / 2e-4
+    A0 = body._quasi_static(theta, theta_dot, derivatives=True)["dxi_drdot"]
+    rng = np.random.default_rng(seed)
+    for sigma in (0.05, 0.1, 0.14, 0.2):
+        cloud = np.mean(
+            [
+                body._quasi_static(theta, theta_dot + sigma * rng.standard_normal(theta_dot.shape), derivatives=True)[
+                    "dxi_drdot"
+                ]
+                for _ in range(200)
+            ],
+            axis=0,
+        )
+        error = np.linalg.norm(cloud - A0) / np.linalg.norm(A0)
+        rows.append(f"| A averaged over a velocity cloud of {sigma} rad/s a joint | - | A: {error:.3f} | - |")
+    return rows
+
+
 def _diagnosis_rows() -> list[str]:
     if not DIAGNOSTIC.is_file():
         return []
@@ -528,6 +629,11 @@ if __name__ == "__main__":
     links = [int(x) for x in _arg("links", ["3", "9"])]
     seeds = [int(x) for x in _arg("seeds", ["0", "1", "2", "3"])]
     methods = _arg("methods", ["gaitlab", "grid", "cma"])
+    if "--connection-bias" in sys.argv:  # a gait file (np.save of pair-parameterization params), seed, exponent
+        at = sys.argv.index("--connection-bias")
+        gait_file, bias_seed, exponent = (sys.argv[at + 1 : at + 4] + ["3"])[:3]
+        print("\n".join(connection_bias(np.load(gait_file), int(bias_seed), exponent=float(exponent))))
+        sys.exit(0)
     if "--table-only" not in sys.argv:
         # seed-major order: an interrupted run still has every case at its first seeds
         run(
