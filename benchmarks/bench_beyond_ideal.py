@@ -316,7 +316,7 @@ def _commit() -> str | None:
     """The checkout's commit (with "+" if the tree has changes), recorded with each cell."""
     import subprocess
 
-    root = Path(__file__).resolve().parent
+    root = Path(__file__).resolve().parent.parent  # the checkout (the pathspec gaitlab is relative to it)
     try:
         head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=root, capture_output=True, text=True)
         dirty = subprocess.run(["git", "status", "--porcelain", "gaitlab"], cwd=root, capture_output=True, text=True)
