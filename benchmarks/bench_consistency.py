@@ -250,6 +250,7 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true", help="fewer seeds and lengths")
     ap.add_argument("--write", action="store_true", help="write the section to RESULTS.md")
     ap.add_argument("--noise-only", action="store_true", help="only the measurement-noise table")
+    ap.add_argument("--lengths-only", action="store_true", help="only the table over recording lengths (printed)")
     ap.add_argument("--speed", action="store_true", help="only the replicate timing (## Local model replicates)")
     args = ap.parse_args()
     if args.speed:
@@ -290,6 +291,9 @@ def main() -> None:
     ]
     if not args.noise_only:
         lines += bench_lengths(grid, seeds) + ["", NOTES_LENGTHS]
+    if args.lengths_only:
+        print("\n".join(lines))
+        return
     lines += [
         "",
         "### Measurement (tracking) noise",

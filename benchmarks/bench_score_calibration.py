@@ -38,10 +38,12 @@ HEADING = "Score calibration"
 STARTS = {3: "pair:0,1", 9: "pair:1,6"}
 GAITS = {"optimum": 1.0, "half amplitude": 0.5}
 DEFAULT_OUT = Path(__file__).with_name("score_calibration.jsonl")
-CODE = "second-order headroom, steps beyond noise"  # merged main: branch headroom's second-order headroom and
-# branch noisecalib's noise floor and gradient test gating 'not-optimal' and the step
+CODE = "second-order headroom, two directions"  # branch calib480: the connection's second derivative fitted again
+# in the span of the first and the second search's best gaits (score.CURVATURE_DIRECTIONS)
 OLDER = "older: refits"  # rows without "code": refits, before the merge of branch consistency
-# newest first: "second-order headroom, P-unit directions" = branch headroom (cost hypothesis to second order, the
+# newest first: "second-order headroom, steps beyond noise" = merged main 8e7b736..61790ae (branch headroom's
+# second-order headroom and branch noisecalib's noise floor and gradient test gating 'not-optimal' and the step);
+# "second-order headroom, P-unit directions" = branch headroom (cost hypothesis to second order, the
 # connection's d2A along the best gait's direction scaled per phase to the noise, gaitlab.curvature);
 # "noise floor, steps beyond noise" = branch noisecalib (a noise-corrected connection's reliability floor and
 # exact jackknife, 'not-optimal' and the step only beyond the gradient's noise); "noise floor" = its first part;
@@ -50,6 +52,7 @@ OLDER = "older: refits"  # rows without "code": refits, before the merge of bran
 # "cheap replicates" = first-order one-step replicates (main 482f64f)
 CODES = (
     CODE,
+    "second-order headroom, steps beyond noise",
     "second-order headroom, P-unit directions",
     "noise floor, steps beyond noise",
     "noise floor",

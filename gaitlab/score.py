@@ -21,8 +21,12 @@ known function of the shape, is expanded to second order about the cycle (ModelF
 (2) after the first search, the connection's second derivative along the best gait's shape change w(phi) is
 estimated from the recording (gaitlab.curvature: the connection regression again, with the families a^2 r_dot,
 a the offset's coordinate along w in units of the noise's spread), and the headroom, its interval and the
-next gait are found again on that model (``CurvedField``). Not done: the second derivative across the rest of
-the region; its own sampling noise in the interval; a measured metric's curvature (first order, eq. 24); (2)
+next gait are found again on that model (``CurvedField``); where that search's best gait leaves w's span, the
+fit and search are repeated in the span of both directions (with their cross family; ``CURVATURE_DIRECTIONS``:
+at the 9-link optimum, 120 cycles, the search on one direction moves to another whose curvature the model
+lacks; with the true second derivative in the two directions the headroom was within 0.1 point of the truth,
+RESULTS.md). Not done: the second derivative across the rest of the region; its own sampling noise in the
+interval; a measured metric's curvature (first order, eq. 24); (2)
 under the measurement-noise correction or a body lag (the connection there is fitted to other data).
 
 Sampling noise comes from replicates over whole cycles (a moving-block bootstrap: ``_replicates``): the
@@ -72,6 +76,8 @@ MARGIN = 0.02  # default relative efficiency gain that counts as worth changing 
 MIN_CYCLES = 10  # fewer whole cycles than this: inconclusive (the bootstrap has too few blocks)
 COST_TOLERANCE = 0.10  # measured cost: the fitted metric's cost of the recorded cycles may differ this much
 HESSIAN_STEP = 1.0  # central-difference step of the headroom's Hessian, in whitened units (Z = 1)
+CURVATURE_DIRECTIONS = 2  # most best-gait directions the connection's second derivative is fitted in (RESULTS.md)
+SPAN_TOLERANCE = 0.1  # a best gait this close (relative) to the fitted directions' span ends the iteration
 VERDICT_KINDS = ("near-optimal", "not-optimal", "inconclusive")
 NAMED_DIRECTIONS = ("amplitude", "wavenumber")
 
@@ -687,18 +693,32 @@ def _headroom(
     original maximizer (the direction that carries the headroom), so the curvature's noise is in the
     interval too. ``curve`` (directions X (k, n) -> a field, or None): the field with the connection's
     second derivative estimated in the span of the best gait's direction (gaitlab.curvature), with which
-    the headroom is evaluated again (the first-order model's missing curvature; module docstring)."""
+    the headroom is evaluated again (the first-order model's missing curvature; module docstring); while the
+    best gait leaves the span of the directions fitted, up to CURVATURE_DIRECTIONS, again in the span of
+    them and the new one."""
     hr = _headroom_of_field(
         field, field, space, gamma, grads_x, gammas, fields_b, radius, direction, samples, z, iterations
     )
-    if curve is None or not np.any(hr.x):
-        return hr
-    curved = curve(hr.x[None])
-    if curved is None:
-        return hr
-    return _headroom_of_field(
-        curved, field, space, gamma, grads_x, gammas, fields_b, radius, direction, samples, z, iterations, hr.x
-    )
+    found: list = []  # the best gaits' directions the second derivative is fitted in
+    while curve is not None and np.any(hr.x) and len(found) < CURVATURE_DIRECTIONS and not _in_span(hr.x, found):
+        curved = curve(np.array(found + [hr.x]))
+        if curved is None:
+            return hr
+        found.append(hr.x)
+        hr = _headroom_of_field(
+            curved, field, space, gamma, grads_x, gammas, fields_b, radius, direction, samples, z, iterations, hr.x
+        )
+    return hr
+
+
+def _in_span(x: NDArray, directions: list, tolerance: float = SPAN_TOLERANCE) -> bool:
+    """Whether x (k,) lies in the span of ``directions`` to ``tolerance`` of its length (its residual off
+    their least-squares span)."""
+    if not directions:
+        return False
+    X = np.array(directions).T
+    residual = x - X @ np.linalg.lstsq(X, x, rcond=None)[0]
+    return bool(np.linalg.norm(residual) <= tolerance * np.linalg.norm(x))
 
 
 def _headroom_of_field(
