@@ -38,8 +38,9 @@ HEADING = "Score calibration"
 STARTS = {3: "pair:0,1", 9: "pair:1,6"}
 GAITS = {"optimum": 1.0, "half amplitude": 0.5}
 DEFAULT_OUT = Path(__file__).with_name("score_calibration.jsonl")
-CODE = "second-order headroom, two directions"  # branch calib480: the connection's second derivative fitted again
-# in the span of the first and the second search's best gaits (score.CURVATURE_DIRECTIONS)
+CODE = "second-order headroom, two directions where lower"  # branch calib480: the connection's second derivative
+# fitted again in the span of the first and the second search's best gaits (score.CURVATURE_DIRECTIONS), kept
+# where it lowers the headroom; "second-order headroom, two directions" = the same, always kept (e8bd8ec)
 OLDER = "older: refits"  # rows without "code": refits, before the merge of branch consistency
 # newest first: "second-order headroom, steps beyond noise" = merged main 8e7b736..61790ae (branch headroom's
 # second-order headroom and branch noisecalib's noise floor and gradient test gating 'not-optimal' and the step);
@@ -52,6 +53,7 @@ OLDER = "older: refits"  # rows without "code": refits, before the merge of bran
 # "cheap replicates" = first-order one-step replicates (main 482f64f)
 CODES = (
     CODE,
+    "second-order headroom, two directions",
     "second-order headroom, steps beyond noise",
     "second-order headroom, P-unit directions",
     "noise floor, steps beyond noise",

@@ -24,10 +24,11 @@ a the offset's coordinate along w in units of the noise's spread), and the headr
 next gait are found again on that model (``CurvedField``); where that search's best gait leaves w's span, the
 fit and search are repeated in the span of both directions (with their cross family; ``CURVATURE_DIRECTIONS``:
 at the 9-link optimum, 120 cycles, the search on one direction moves to another whose curvature the model
-lacks; with the true second derivative in the two directions the headroom was within 0.1 point of the truth,
-RESULTS.md). Not done: the second derivative across the rest of the region; its own sampling noise in the
-interval; a measured metric's curvature (first order, eq. 24); (2)
-under the measurement-noise correction or a body lag (the connection there is fitted to other data).
+lacks; with the true second derivative in the two directions the headroom was within 0.13 point of the truth,
+RESULTS.md), and kept where it lowers the headroom (at 30 cycles the wider fit's noise raised it instead).
+Not done: the second derivative across the rest of the region; its own sampling noise in the interval; a
+measured metric's curvature (first order, eq. 24); (2) under the measurement-noise correction or a body lag
+(the connection there is fitted to other data).
 
 Sampling noise comes from replicates over whole cycles (a moving-block bootstrap: ``_replicates``): the
 model's own re-weighted replicates where it has them, else refits of the cycle, connection and (measured)
@@ -695,7 +696,8 @@ def _headroom(
     second derivative estimated in the span of the best gait's direction (gaitlab.curvature), with which
     the headroom is evaluated again (the first-order model's missing curvature; module docstring); while the
     best gait leaves the span of the directions fitted, up to CURVATURE_DIRECTIONS, again in the span of
-    them and the new one."""
+    them and the new one, kept where it lowers the raw headroom (the missing curvature the directions add is
+    concave about an optimum; a rise is the search finding the added families' sampling noise: RESULTS.md)."""
     hr = _headroom_of_field(
         field, field, space, gamma, grads_x, gammas, fields_b, radius, direction, samples, z, iterations
     )
@@ -704,10 +706,13 @@ def _headroom(
         curved = curve(np.array(found + [hr.x]))
         if curved is None:
             return hr
-        found.append(hr.x)
-        hr = _headroom_of_field(
+        wider = _headroom_of_field(
             curved, field, space, gamma, grads_x, gammas, fields_b, radius, direction, samples, z, iterations, hr.x
         )
+        if found and wider.raw > hr.raw:  # a direction more raised the headroom: its families' noise, not curvature
+            return hr
+        found.append(hr.x)
+        hr = wider
     return hr
 
 

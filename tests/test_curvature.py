@@ -160,3 +160,115 @@ def test_curvature_stage_is_skipped_where_the_regression_does_not_apply():
     assert _curvature_stage(model, None, None, field) is None  # a noise-corrected connection
     model = SimpleNamespace(shape_noise_=None, body_lag_=SimpleNamespace(cycles=0.1))
     assert _curvature_stage(model, None, None, field) is None  # a de-lagged connection
+
+
+class TaylorSwimmer:
+    """The true swimmer's connection expanded about a fitted model's cycle theta(phi): A + dA delta, plus
+    1/2 d2A[P delta, P delta] with ``projector`` P(phi) (K, d, d) (None: first order); the swimmer's exact
+    metric. d2A by central differences of the swimmer's analytic dA. An independent truth for the headroom's
+    second-order stage: what the curvature fit would give with no sampling noise."""
+
+    offset = 0.0
+
+    def __init__(self, swimmer, model, projector=None):
+        self.swimmer, self.model, self.projector = swimmer, model, projector
+        self.dim = swimmer.dim
+        self._grid: dict = {}
+
+    def _at(self, phi):
+        key = phi.tobytes()
+        if key not in self._grid:
+            theta = np.asarray(self.model.cycle_.shape(phi), dtype=float)
+            _, _, dA, _ = self.swimmer.derivatives(theta)
+            d, h = theta.shape[-1], 1e-4
+            moved = self.swimmer.connection_derivative(
+                theta[None] + h * np.concatenate([np.eye(d), -np.eye(d)])[:, None]
+            )
+            d2A = np.moveaxis((moved[:d] - moved[d:]) / (2 * h), 0, -1)
+            P = None if self.projector is None else self.projector(phi)
+            self._grid = {key: (theta, self.swimmer.connection(theta), dA, 0.5 * (d2A + np.swapaxes(d2A, -1, -2)), P)}
+        return self._grid[key]
+
+    def steps(self, r_mid, dr, phi_mid, dphi, derivatives=True):
+        theta, A, dA, d2A, P = self._at(phi_mid)
+        delta = r_mid - theta
+        Ad = A + np.einsum("kaij,...kj->...kai", dA, delta)
+        dxi_dr = np.einsum("kaij,...ki->...kaj", dA, dr)
+        if P is not None:
+            pd = np.einsum("kij,...kj->...ki", P, delta)
+            Ad = Ad + 0.5 * np.einsum("kaijl,...kj,...kl->...kai", d2A, pd, pd)
+            dxi_dr = dxi_dr + np.einsum("kaijl,...kl,...ki,kjm->...kam", d2A, pd, dr, P)
+        return np.einsum("...kai,...ki->...ka", Ad, dr), dxi_dr, Ad
+
+    def metric(self, r_mid, phi_mid, derivatives=True):
+        return self.swimmer.metric(r_mid), (self.swimmer.metric_derivative(r_mid) if derivatives else None)
+
+
+@pytest.mark.slow
+def test_second_order_headroom_in_two_directions_reaches_the_true_headroom(monkeypatch):
+    """At the 9-link optimum the first-order connection overshoots the true headroom; its exact second
+    derivative along the first search's best gait alone still overshoots (the search moves to another
+    direction), and fitted again in the span of the first and second best gaits (score.CURVATURE_DIRECTIONS)
+    the headroom comes within 0.25 point of the true swimmer's (measured on this cycle: first order +0.9,
+    one direction +0.5, two -0.05 point). No sampling noise: two identical replicates, the exact derivatives."""
+    import warnings
+
+    from gaitlab import gaits, score
+    from gaitlab.gaits import cycle_parameterization
+    from gaitlab.model import LocalModel
+    from gaitlab.simulate import simulate
+    from gaitlab.studies.simulated import cached_true_optimum
+    from gaitlab.swimmer import Swimmer
+    from gaitlab.table import from_frame
+
+    swimmer = Swimmer(9)
+    par, _ = gaits.parse_gait_spec("pair:1,6", 8)
+    p_opt, _ = cached_true_optimum(9, "pair:1,6")
+    table = from_frame(simulate(swimmer, gaits.Gait(par, p_opt), 30, seed=5))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        model = LocalModel(cost="swimmer").fit(table)
+    fpar, fp = cycle_parameterization(model.cycle_.coefficients_)
+    space = score.trusted_subspace(fpar, fp, model.covariance)
+    radius = 8.0
+    first = TaylorSwimmer(swimmer, model)
+
+    def curve(X):
+        U = np.linalg.qr(np.asarray(X, dtype=float).T)[0]
+
+        def projector(phi):  # onto the directions' span, P-orthogonally (P = C^-1, as gaitlab.curvature)
+            W = np.asarray(space.jacobian(np.zeros(space.n_params), phi)) @ U
+            P = np.linalg.inv(np.asarray(model.covariance(phi), dtype=float))
+            PW = P @ W
+            return W @ np.linalg.solve(np.swapaxes(W, -1, -2) @ PW, np.swapaxes(PW, -1, -2))
+
+        return TaylorSwimmer(swimmer, model, projector)
+
+    ev = eff.efficiency_and_gradient(first, space, np.zeros(space.n_params), "x", 256)
+    grads, gammas = np.stack([ev.gradient, ev.gradient]), np.array([ev.efficiency, ev.efficiency])
+    truth = score.headroom_of(swimmer, space, radius)
+
+    def headroom(directions, with_curve=True):
+        monkeypatch.setattr(score, "CURVATURE_DIRECTIONS", directions)
+        hr = score._headroom(
+            first,
+            space,
+            ev.efficiency,
+            grads,
+            gammas,
+            [first, first],
+            radius,
+            "x",
+            256,
+            1.96,
+            20,
+            curve if with_curve else None,
+        )
+        assert hr.ci[0] == pytest.approx(hr.value, abs=1e-5) and hr.value == pytest.approx(hr.raw, abs=1e-5)  # no noise
+        return hr.value
+
+    first_order, one, two = headroom(1, with_curve=False), headroom(1), headroom(2)
+    print("HEADROOMS", truth, first_order, one, two)
+    assert first_order > truth + 0.005  # the first-order model's missing curvature
+    assert one > truth + 0.003  # one direction leaves most of it
+    assert abs(two - truth) < 0.0025
