@@ -209,8 +209,9 @@ def test_second_order_headroom_in_two_directions_reaches_the_true_headroom(monke
     """At the 9-link optimum the first-order connection overshoots the true headroom; its exact second
     derivative along the first search's best gait alone still overshoots (the search moves to another
     direction), and fitted again in the span of the first and second best gaits (score.CURVATURE_DIRECTIONS)
-    the headroom comes within 0.25 point of the true swimmer's (measured on this cycle: first order +0.9,
-    one direction +0.5, two -0.05 point). No sampling noise: two identical replicates, the exact derivatives."""
+    the headroom comes within 0.2 point of the true swimmer's (measured on this cycle: true headroom 1.10 %,
+    first order +1.12, one direction +0.60, two +0.05 point). No sampling noise: two identical replicates, the
+    exact derivatives."""
     import warnings
 
     from gaitlab import gaits, score
@@ -268,7 +269,6 @@ def test_second_order_headroom_in_two_directions_reaches_the_true_headroom(monke
         return hr.value
 
     first_order, one, two = headroom(1, with_curve=False), headroom(1), headroom(2)
-    print("HEADROOMS", truth, first_order, one, two)
-    assert first_order > truth + 0.005  # the first-order model's missing curvature
-    assert one > truth + 0.003  # one direction leaves most of it
-    assert abs(two - truth) < 0.0025
+    assert first_order > truth + 0.008  # the first-order model's missing curvature
+    assert one > truth + 0.004  # one direction leaves half of it
+    assert abs(two - truth) < 0.002
