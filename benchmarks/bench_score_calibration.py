@@ -38,8 +38,13 @@ HEADING = "Score calibration"
 STARTS = {3: "pair:0,1", 9: "pair:1,6"}
 GAITS = {"optimum": 1.0, "half amplitude": 0.5}
 DEFAULT_OUT = Path(__file__).with_name("score_calibration.jsonl")
-CODE = "measured M(r) in shape coordinates"  # branch measuredopt: the measured cost's metric fitted in shape
-# coordinates (metric.ShapeMetricRegression), evaluated exactly at second order in the score
+CODE = "merged main: M(r), floor-aware gradient test, two directions"  # main after 2026-12-15's fourth sitting:
+# the branches measuredopt, noisepower and calib480 below together (and speed6, results equal to 3e-4)
+MEASURED_SHAPE = "measured M(r) in shape coordinates"  # branch measuredopt: the measured cost's metric fitted in
+# shape coordinates (metric.ShapeMetricRegression), evaluated exactly at second order in the score
+TWO_DIRECTIONS = "second-order headroom, two directions where lower"  # branch calib480: the connection's second
+# derivative fitted again in the span of the first and the second search's best gaits (score.CURVATURE_DIRECTIONS),
+# kept where it lowers the headroom; "second-order headroom, two directions" = the same, always kept (e8bd8ec)
 NOISEPOWER = "floor-aware jackknife, gradient correlation"  # branch noisepower: the gradient test's inflation from
 # the gradient's own per-cycle influences (score.gradient_correlation), on top of FLOOR
 FLOOR = "floor-aware jackknife"  # branch noisepower's first commit: a noise-corrected connection's
@@ -47,7 +52,9 @@ FLOOR = "floor-aware jackknife"  # branch noisepower's first commit: a noise-cor
 MERGED = "second-order headroom, steps beyond noise"  # merged main: branch headroom's second-order headroom and
 # branch noisecalib's noise floor and gradient test gating 'not-optimal' and the step
 OLDER = "older: refits"  # rows without "code": refits, before the merge of branch consistency
-# newest first: "second-order headroom, P-unit directions" = branch headroom (cost hypothesis to second order, the
+# newest first: "second-order headroom, steps beyond noise" = merged main 8e7b736..61790ae (branch headroom's
+# second-order headroom and branch noisecalib's noise floor and gradient test gating 'not-optimal' and the step);
+# "second-order headroom, P-unit directions" = branch headroom (cost hypothesis to second order, the
 # connection's d2A along the best gait's direction scaled per phase to the noise, gaitlab.curvature);
 # "noise floor, steps beyond noise" = branch noisecalib (a noise-corrected connection's reliability floor and
 # exact jackknife, 'not-optimal' and the step only beyond the gradient's noise); "noise floor" = its first part;
@@ -56,6 +63,9 @@ OLDER = "older: refits"  # rows without "code": refits, before the merge of bran
 # "cheap replicates" = first-order one-step replicates (main 482f64f)
 CODES = (
     CODE,
+    MEASURED_SHAPE,
+    TWO_DIRECTIONS,
+    "second-order headroom, two directions",
     NOISEPOWER,
     FLOOR,
     MERGED,
@@ -208,6 +218,7 @@ NOISE_CODES = {
     "noise floor, steps beyond noise": "after",
     FLOOR: "floor-aware jackknife",
     NOISEPOWER: "floor-aware jackknife + gradient's correlation",
+    CODE: "merged main",
 }
 
 
