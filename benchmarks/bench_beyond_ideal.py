@@ -2,7 +2,8 @@
 own true optimum, a 25-point serpenoid grid and CMA-ES, all at 30 trials x 30 cycles from pair starts.
 
 Cells (case x links x seed x method), each an independent run appended to ``benchmarks/beyond_ideal_runs.jsonl``
-(finished cells are not rerun; ``--cases``, ``--links``, ``--seeds``, ``--methods`` choose a subset):
+(finished cells are not rerun; ``--cases``, ``--links``, ``--seeds``, ``--methods`` choose a subset; ``--runs PATH``
+appends new cells to PATH instead, a file outside the repository that a rebase cannot replace):
 
 - ``gaitlab``: GaitOptimizer with its defaults (trust step, cost measured from the power column with the
   power exponent fitted per trial, best-so-far by lower confidence bound, hold at convergence) through
@@ -23,7 +24,7 @@ The grid and CMA-ES see the measured efficiency of each trial with the body's tr
 (integral P^(1/k) dt, cycles cut on the commanded clock), so they are not handicapped by the exponent fit.
 
 Run: ``python -m benchmarks.bench_beyond_ideal [--cases ideal,k3,lag,noise] [--links 3,9] [--seeds 0,1,2,3]
-[--methods gaitlab,grid,cma] [--table-only] [--optima] [--diagnose] [--write]``
+[--methods gaitlab,grid,cma] [--runs PATH] [--table-only] [--optima] [--diagnose] [--write]``
 (``--optima`` computes the missing true optima,
 minutes of CPU for a 9-link modified body; without it the table uses benchmarks/beyond_ideal_optima.json)
 (one worker process: gaitlab.studies.experiments.make_executor).
@@ -127,7 +128,7 @@ CASES = {
     # gaitlab.lag: tau per body-velocity component at the richest phase order, combined (branch `lagtau`)
     "lag-model-gls": (
         'inertia: body lag 0.1 cycle, lag-aware model (`body_lag="fit"`, tau per component combined: '
-        "gaitlab.lag at branch `lagtau` 928e6cd, f24c24d before the rebase)",
+        "gaitlab.lag as merged on main 8e7b736 from branch `lagtau` 928e6cd; cells of main 61790ae)",
         Departures(lag_cycles=0.1),
         0.9,
     ),
@@ -165,6 +166,21 @@ TARGETS = {
     "lag-model-tau": {3: 0.9, 9: 0.9},
     "lag-model-gls": {3: 0.9, 9: 0.9},
 }
+TRIAL_FIELDS = (  # the per-trial record kept with a gaitlab cell (the optimizer's history entries)
+    "params",
+    "true_efficiency",
+    "measured_efficiency",
+    "measured_se",
+    "predicted_efficiency",
+    "model_efficiency",
+    "gradient_norm",
+    "radius",
+    "trust",
+    "step",
+    "action",
+    "converged",
+    "body_lag",
+)
 GRID_AMPLITUDES = np.linspace(0.3, 1.5, 5)
 GRID_WAVES = -np.linspace(0.3, 1.5, 5)  # negative: the wave runs head to tail and the swimmer moves +x
 SAMPLES = 256
@@ -267,6 +283,7 @@ def _run_cell(cell: dict) -> dict:
             exponents=[(h.get("power_exponent") or {}).get("value") for h in hist],
             true_by_trial=[h["true_efficiency"] for h in hist],
             lag_by_trial=[(h.get("body_lag") or {}).get("cycles") for h in hist],
+            trials_record=[{k: h.get(k) for k in TRIAL_FIELDS} for h in hist],
         )
     elif method == "grid":
         parameterization, _ = parse_gait_spec(start, links - 1)
@@ -383,13 +400,20 @@ def _diagnosis_rows() -> list[str]:
     return [f"| {name} | {', '.join(f'{c:.2f}' for c in cs)} | {np.mean(cs):.2f} |" for name, cs in cosines.items()]
 
 
+def _out() -> Path:
+    """Where new cells are appended: ``--runs PATH`` (a file outside the repository, appended to RUNS later), else
+    RUNS."""
+    return Path(_arg("runs", [str(RUNS)])[0])
+
+
 def _done() -> dict:
     done = {}
-    if RUNS.is_file():
-        for line in RUNS.read_text().splitlines():
-            if line.strip():
-                rec = json.loads(line)
-                done[(rec["case"], rec["links"], rec["seed"], rec["method"])] = rec
+    for path in dict.fromkeys([RUNS, _out()]):
+        if path.is_file():
+            for line in path.read_text().splitlines():
+                if line.strip():
+                    rec = json.loads(line)
+                    done[(rec["case"], rec["links"], rec["seed"], rec["method"])] = rec
     return done
 
 
@@ -398,7 +422,7 @@ def run(cells: list[dict]) -> None:
 
     done = _done()
     todo = [c for c in cells if (c["case"], c["links"], c["seed"], c["method"]) not in done]
-    with make_executor("local:1") as pool, open(RUNS, "a", encoding="utf-8") as log:
+    with make_executor("local:1") as pool, open(_out(), "a", encoding="utf-8") as log:
         for rec in pool.map(run_cell, todo):
             log.write(json.dumps(rec) + "\n")
             log.flush()
