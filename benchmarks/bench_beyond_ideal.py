@@ -132,6 +132,13 @@ CASES = {
         Departures(lag_cycles=0.1),
         0.9,
     ),
+    # gaitlab.lag with the lag in the model's efficiency (ModelField.mix) and body_lag="auto" (branch `lagruns`)
+    "lag-auto": (
+        'inertia: body lag 0.1 cycle, lag-aware model (`body_lag="auto"`, the fitted lag also in the model\'s '
+        "efficiency: branch `lagruns`)",
+        Departures(lag_cycles=0.1),
+        0.9,
+    ),
 }
 MEASUREMENT = {
     case: {"samples_per_cycle": 30, "shape_noise": 0.03, "pose_noise": (0.003, 0.003, 0.03)}
@@ -148,6 +155,7 @@ MODEL_OPTIONS = {
     "noise-truecost": {"shape_noise": "auto"},
     "lag-model-tau": {"body_lag": "fit"},
     "lag-model-gls": {"body_lag": "fit"},
+    "lag-auto": {"body_lag": "auto"},
 }  # LocalModel settings of a case's gaitlab cells
 COST = {"noise-truecost": "swimmer"}  # the gaitlab cells' cost where it is not measured from the power column
 TARGETS = {
@@ -165,6 +173,7 @@ TARGETS = {
     "noise-truecost": {3: 0.9, 9: 0.9},
     "lag-model-tau": {3: 0.9, 9: 0.9},
     "lag-model-gls": {3: 0.9, 9: 0.9},
+    "lag-auto": {3: 0.9, 9: 0.9},
 }
 TRIAL_FIELDS = (  # the per-trial record kept with a gaitlab cell (the optimizer's history entries)
     "params",
@@ -196,6 +205,7 @@ OPTIMUM_OF = {
     "noise-truecost": "ideal",
     "lag-model-tau": "lag",
     "lag-model-gls": "lag",
+    "lag-auto": "lag",
 }  # cases whose body (hence true optimum) is another case's
 # cells of earlier code, kept in the runs file; never run again
 RECORDED_ONLY = {"lag-model-v1", "lag-model", "lag-model-tau"}

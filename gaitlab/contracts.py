@@ -115,8 +115,9 @@ class SegmentMotion(Protocol):
 
 @runtime_checkable
 class MetricField(SegmentMotion, Protocol):
-    """A motion field whose segments are independent and whose cost is a metric (gaitlab.efficiency.SwimmerField,
-    ModelField): ``metric`` gives M (K, d, d) and dM (K, d, d, d) at the segments' midpoints."""
+    """A motion field whose cost is a metric (gaitlab.efficiency.SwimmerField, ModelField): ``metric`` gives M
+    (K, d, d) and dM (K, d, d, d) at the segments' midpoints. Its segments are independent unless it also has
+    CycleCostField's ``mix`` and ``mix_adjoint`` (a fitted model of a lagging body, gaitlab.lag)."""
 
     def metric(self, r_mid: NDArray, phi_mid: NDArray, derivatives: bool = True) -> tuple[NDArray, NDArray | None]: ...
 

@@ -235,6 +235,12 @@ class ModelField:
     default) or 2 (see ``metric``). ``cost_cache`` may be one dict shared by fields of the same cycle, offset
     and cost (bootstrap replicates that keep the cycle and a cost hypothesis): the cost along the cycle is
     then computed once for all of them.
+
+    A model of a lagging body (``body_lag_.cycles`` = tau > 0, gaitlab.lag) has the body's quasi-static
+    connection; its steps are then mixed along the cycle by the lag's periodic steady state with that tau
+    (``mix``: gaitlab.bodies.lag_filter, as BodyField mixes the true body's), so the model's efficiency is
+    the lagging body's, not the quasi-static body's (the two optima differ: benchmarks/RESULTS.md, ## Beyond
+    the ideal swimmer). Without a lag ``mix`` is the identity.
     """
 
     def __init__(
@@ -246,6 +252,19 @@ class ModelField:
         self._cost_cache: dict = {} if cost_cache is None else cost_cache
         self._coef_cache: dict = {}
         self.dim = int(np.asarray(model.cycle_.shape(np.zeros(1))).shape[-1])
+        lag = getattr(model, "body_lag_", None)
+        self.lag_cycles = float(lag.cycles) if lag is not None else 0.0
+
+    def mix(self, xi: NDArray) -> NDArray:
+        """The lagged body's per-segment motion from the quasi-static steps (the identity without a lag)."""
+        from gaitlab.bodies import lag_filter
+
+        return lag_filter(xi, self.lag_cycles)
+
+    def mix_adjoint(self, weights: NDArray) -> NDArray:
+        from gaitlab.bodies import lag_filter_adjoint
+
+        return lag_filter_adjoint(weights, self.lag_cycles)
 
     def steps(self, r_mid: NDArray, dr: NDArray, phi_mid: NDArray, dphi: NDArray, derivatives: bool = True):
         key = phi_mid.tobytes()
@@ -274,13 +293,6 @@ class ModelField:
             theta = np.asarray(self.model.cycle_.shape(phi_m), dtype=float)
             self._cost_cache[key] = CostExpansion(self.model.cost_, theta, phi_m, self.cost_order)
         return self._cost_cache[key]
-
-    def mix(self, xi: NDArray) -> NDArray:
-        """The identity: eq. 12's segments are independent (``cycle_cost`` makes this a CycleCostField)."""
-        return xi
-
-    def mix_adjoint(self, weights: NDArray) -> NDArray:
-        return weights
 
     def cycle_cost(self, r_mid: NDArray, dr: NDArray, phi_mid: NDArray, dphi: NDArray, derivatives: bool = True):
         """(cost (...), d cost / d r_mid, d cost / d dr) of the cycles under ``metric`` (CostExpansion.cost: to

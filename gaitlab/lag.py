@@ -87,13 +87,20 @@ LAG_POLYORDER = 3  # the smoother S: the table's default derivative filter (gait
 LAG_WINDOW = default_window(LAG_POLYORDER)
 
 
+LAG_RULES = ("auto", "fit", "off")  # body_lag's named settings (besides a time constant in cycles)
+
+
 def check_lag(lag: Any) -> float | str | None:
-    """A body_lag setting as given (None, "fit" or a time constant in cycles in [0, 10]), else InputError."""
-    if lag is None or (isinstance(lag, str) and lag == "fit"):
+    """A body_lag setting: "auto", "fit", a time constant in cycles in [0, 10], or None / "off" (no lag model,
+    returned as None); else InputError."""
+    if lag is None or (isinstance(lag, str) and lag == "off"):
+        return None
+    if isinstance(lag, str) and lag in LAG_RULES:
         return lag
     if isinstance(lag, bool) or not isinstance(lag, numbers.Real) or not 0.0 <= float(lag) <= 10.0:
         raise InputError(
-            f"body_lag must be None, 'fit' or a time constant in cycles in [0, 10]; got {lag!r}", field="body_lag"
+            f"body_lag must be 'auto', 'fit', 'off' (or None) or a time constant in cycles in [0, 10]; got {lag!r}",
+            field="body_lag",
         )
     return float(lag)
 
@@ -199,14 +206,21 @@ def integrate_per_trial(t: np.ndarray, labels: np.ndarray, values: np.ndarray) -
 
 def delag(t, labels, phase, r, r_dot, xi, cycle, units, lag) -> tuple[LagEstimate, tuple | None]:
     """The lag estimate and, when tau > 0, the de-lagged data for eq. 13: S r, D[integral r_dot dt] and the
-    target D[integral xi dt] + tau D[xi] (module docstring)."""
+    target D[integral xi dt] + tau D[xi] (module docstring). ``lag`` "auto" (the default, gaitlab.defaults)
+    is "fit" that never refuses a recording: one the estimate cannot use (irregular sampling, too few samples
+    for its regression) gets no lag model, with the reason as its rule."""
     rate = float(cycle.phase_rate_)
     to_cycles = rate / TWO_PI
+    if lag == "auto":
+        try:
+            return delag(t, labels, phase, r, r_dot, xi, cycle, units, "fit")
+        except InputError as exc:
+            return LagEstimate(0.0, None, None, f"not estimated ({exc}): no lag"), None
     r_s = smooth_per_trial(t, labels, r)
     rdot_s = smooth_per_trial(t, labels, integrate_per_trial(t, labels, r_dot), deriv=1)
     y = smooth_per_trial(t, labels, integrate_per_trial(t, labels, xi), deriv=1)
     z = smooth_per_trial(t, labels, xi, deriv=1)
-    if lag == "fit":
+    if lag in ("auto", "fit"):
         tau, se = estimate_lag(phase, r_s, rdot_s, y, z, cycle, units)
         used = tau > LAG_Z * se
         estimate = LagEstimate(

@@ -173,8 +173,11 @@ class LocalModel:
             check_exponent(self.power_exponent)
         metric = measured_metric(self.metric) if isinstance(self.metric, str) else self.metric
         lag = check_lag(self.body_lag)
-        if lag is not None and self.shape_noise not in (None, "off", "auto"):
+        named_noise = self.shape_noise not in (None, "off", "auto")
+        if lag is not None and lag != "auto" and named_noise:
             raise InputError("LocalModel: lag and shape_noise cannot be combined (the lag model smooths the data)")
+        if lag == "auto" and named_noise:  # a named noise correction excludes the lag model; "auto" yields
+            lag = None
         if measured and not all(t.has_power for t in tables):
             raise InputError(
                 "LocalModel.fit: cost 'measured' needs a power column in every table; name a cost "
@@ -200,10 +203,18 @@ class LocalModel:
         r_dot = np.concatenate([t.shape_velocities() for t in tables])
         xi = np.concatenate([t.body_velocities() for t in tables])
         phase, self.cycle_ = self._fit_cycle(tables, phases, r, r_dot)
+        self.body_lag_, delagged = LagEstimate(0.0, None, None, "off"), None
+        if lag is not None:
+            t = np.concatenate([tb.times() for tb in tables])
+            labels = np.concatenate([tb.trial_labels() + 1_000_000 * k for k, tb in enumerate(tables)])
+            units = cycle_units_of(tables, phases)
+            self.body_lag_, delagged = delag(t, labels, phase, r, r_dot, xi, self.cycle_, units, lag)
         self.tracking_noise_ = None
         if self.shape_noise in ("auto", "estimate"):
             self.tracking_noise_ = estimate_tracking_noise(tables, phases, self.cycle_)
-            if self.shape_noise == "estimate" or (self.tracking_noise_.detected and lag is None):
+            # "fit" or a named lag excludes the correction; "auto" without a significant lag keeps it
+            no_lag = lag is None or (lag == "auto" and delagged is None)
+            if self.shape_noise == "estimate" or (self.tracking_noise_.detected and no_lag):
                 known = self.tracking_noise_.sigma
         noise, self.shape_noise_ = None, None
         if known is not None and np.any(known > 0):  # the phase and cycle again, on the smoothed phase
@@ -215,13 +226,7 @@ class LocalModel:
         self.cycle_units_ = cycle_units_of(tables, phases)
         self.n_units_ = int(self.cycle_units_.max()) + 1
         connection = self.connection if self.connection is not None else ConnectionRegression()
-        self.body_lag_, r_c, rdot_c, xi_c = LagEstimate(0.0, None, None, "off"), r, r_dot, xi
-        if lag is not None:
-            t = np.concatenate([tb.times() for tb in tables])
-            labels = np.concatenate([tb.trial_labels() + 1_000_000 * k for k, tb in enumerate(tables)])
-            self.body_lag_, data = delag(t, labels, phase, r, r_dot, xi, self.cycle_, self.cycle_units_, lag)
-            if data is not None:
-                r_c, rdot_c, xi_c = data
+        r_c, rdot_c, xi_c = delagged if delagged is not None else (r, r_dot, xi)
         self.connection_ = copy.deepcopy(connection)
         self.connection_.fit(phase, r_c, rdot_c, xi_c, self.cycle_, units=self.cycle_units_, noise=noise)
         self.metric_ = None
