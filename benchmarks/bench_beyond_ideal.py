@@ -135,7 +135,14 @@ CASES = {
     # gaitlab.lag with the lag in the model's efficiency (ModelField.mix) and body_lag="auto" (branch `lagruns`)
     "lag-auto": (
         'inertia: body lag 0.1 cycle, lag-aware model (`body_lag="auto"`, the fitted lag also in the model\'s '
-        "efficiency: branch `lagruns`)",
+        "efficiency: branch `lagruns` 0a01a1a)",
+        Departures(lag_cycles=0.1),
+        0.9,
+    ),
+    # the same, the lag pooled over the loop's trials (gaitlab.lag.pooled_lag; branch `lagruns`)
+    "lag-pooled": (
+        'inertia: body lag 0.1 cycle, lag-aware model (`body_lag="auto"`, the loop\'s default: the lag pooled '
+        "over the trials and in the model's efficiency; branch `lagruns`)",
         Departures(lag_cycles=0.1),
         0.9,
     ),
@@ -156,6 +163,7 @@ MODEL_OPTIONS = {
     "lag-model-tau": {"body_lag": "fit"},
     "lag-model-gls": {"body_lag": "fit"},
     "lag-auto": {"body_lag": "auto"},
+    "lag-pooled": {"body_lag": "auto"},
 }  # LocalModel settings of a case's gaitlab cells
 COST = {"noise-truecost": "swimmer"}  # the gaitlab cells' cost where it is not measured from the power column
 TARGETS = {
@@ -174,6 +182,7 @@ TARGETS = {
     "lag-model-tau": {3: 0.9, 9: 0.9},
     "lag-model-gls": {3: 0.9, 9: 0.9},
     "lag-auto": {3: 0.9, 9: 0.9},
+    "lag-pooled": {3: 0.9, 9: 0.9},
 }
 TRIAL_FIELDS = (  # the per-trial record kept with a gaitlab cell (the optimizer's history entries)
     "params",
@@ -206,9 +215,10 @@ OPTIMUM_OF = {
     "lag-model-tau": "lag",
     "lag-model-gls": "lag",
     "lag-auto": "lag",
+    "lag-pooled": "lag",
 }  # cases whose body (hence true optimum) is another case's
 # cells of earlier code, kept in the runs file; never run again
-RECORDED_ONLY = {"lag-model-v1", "lag-model", "lag-model-tau"}
+RECORDED_ONLY = {"lag-model-v1", "lag-model", "lag-model-tau", "lag-model-gls", "lag-auto"}
 
 
 def _body(links: int, departures: Departures):

@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 
 from gaitlab.cycle import LimitCycle
+from gaitlab.defaults import DEFAULTS
 from gaitlab.model import LocalModel, trial_phase_rate
 from gaitlab.phase import Phaser
 from gaitlab.table import TrajectoryTable, describe
@@ -80,7 +81,7 @@ def fit_summary(
     record: str | os.PathLike[str] | None = None,
     channels: list[int] | None = None,
     power_exponent: float | None = None,
-    body_lag: float | str | None = None,
+    body_lag: float | str | None = DEFAULTS.body_lag,
 ) -> FitSummary:
     """Fit phase, cycle and (with pose) the local model of ``table``; summarize, and optionally record.
 
@@ -120,7 +121,7 @@ def _fit(
     cost: str,
     summary: dict[str, Any],
     power_exponent: float | None = None,
-    body_lag: float | str | None = None,
+    body_lag: float | str | None = DEFAULTS.body_lag,
 ):
     """The local model with pose; Phaser and LimitCycle alone without (fills summary's model fields)."""
     warnings: list[str] = []

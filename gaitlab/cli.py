@@ -598,18 +598,16 @@ def _channel_list(text: str) -> list[int]:
         ) from None
 
 
-def _body_lag(text: str) -> str | float:
-    """--body-lag: "fit" or a time constant in cycles."""
-    from gaitlab.lag import check_lag
+def _body_lag(text: str) -> str | float | None:
+    """--body-lag: auto, fit, off (None) or a time constant in cycles."""
+    from gaitlab.lag import LAG_RULES, check_lag
 
     try:
-        value = check_lag(text if text == "fit" else float(text))
+        return check_lag(text if text in LAG_RULES else float(text))
     except (ValueError, InputError):
         raise argparse.ArgumentTypeError(
-            f"expected fit or a time constant in cycles in [0, 10]; got {text!r}"
+            f"expected auto, fit, off or a time constant in cycles in [0, 10]; got {text!r}"
         ) from None
-    assert value is not None
-    return value
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -680,9 +678,10 @@ def build_parser() -> argparse.ArgumentParser:
             "--body-lag",
             type=_body_lag,
             default=DEFAULTS.body_lag,
-            help="a body whose velocity lags its shape changes (inertia): fit (estimate the lag's time constant "
-            "and fit the connection to the de-lagged velocity when it is significant) | a time constant in "
-            "cycles; default: no lag model",
+            help="a body whose velocity lags its shape changes (inertia): auto (default: estimate the lag's time "
+            "constant and, when it is significant, fit the connection to the de-lagged velocity; else the fit "
+            "without a lag model) | fit (the same, asked for: refuses a recording the estimate cannot use) | "
+            "off (no lag model) | a time constant in cycles",
         )
 
     gait_specs = "pair:I,J | circle:A | serpenoid:A,WAVES | a gait JSON file"

@@ -314,7 +314,7 @@ class ReplicateFields:
     along the cycle (``cost_cache`` as ModelField's); the models' own measured metrics the same way
     (``gaitlab.metric.stacked_metric_fourier``). Models that are not replicates of one regression are
     refused (``stackable``). A CycleCostField (contracts): its cost comes whole from ``cycle_cost``, and its
-    segments are independent (``mix`` and ``mix_adjoint`` are the identity). ``cost_order``: the expansion of a
+    segments are mixed by the fitted lag as ModelField's (the identity without one). ``cost_order``: the expansion of a
     cost the models share (ModelField's)."""
 
     def __init__(self, models: Sequence[Any], offset: float = 0.0, cost_cache: dict | None = None, cost_order: int = 1):
@@ -330,6 +330,8 @@ class ReplicateFields:
         self.cost_order = int(cost_order)
         self.dim = d = int(np.asarray(first.cycle_.shape(np.zeros(1))).shape[-1])
         self._omega = float(first.phase_rate_)
+        lag = getattr(first, "body_lag_", None)
+        self.lag_cycles = float(lag.cycles) if lag is not None else 0.0
         self._shared_cost = all(m.cost_ is first.cost_ for m in self.models)
         self._cost_cache: dict = {} if cost_cache is None or not self._shared_cost else cost_cache
         self._grids: dict = {}
@@ -349,7 +351,7 @@ class ReplicateFields:
 
     @staticmethod
     def stackable(models: Sequence[Any]) -> bool:
-        """Whether the models can be evaluated together: one cycle object and phase rate, connections of one
+        """Whether the models can be evaluated together: one cycle object, phase rate and body lag, connections of one
         regression class and Fourier layout, and one shared cost or measured costs of one layout."""
         if not models:
             return False
@@ -364,6 +366,7 @@ class ReplicateFields:
             if (
                 m.cycle_ is not first.cycle_
                 or m.phase_rate_ != first.phase_rate_
+                or getattr(m, "body_lag_", None) != getattr(first, "body_lag_", None)
                 or type(c) is not type(con)
                 or f is None
                 or f.smoothing_order != fit.smoothing_order
@@ -425,11 +428,15 @@ class ReplicateFields:
         return self._front(xi, lead), self._front(dxi_dr, lead), self._front(dxi_ddr, lead)
 
     def mix(self, xi: NDArray) -> NDArray:
-        """The identity: eq. 12's segments are independent."""
-        return xi
+        """The models' lag (their fitted model's ``body_lag_``) as ModelField.mix; the identity without one."""
+        from gaitlab.bodies import lag_filter
+
+        return lag_filter(xi, self.lag_cycles)
 
     def mix_adjoint(self, weights: NDArray) -> NDArray:
-        return weights
+        from gaitlab.bodies import lag_filter_adjoint
+
+        return lag_filter_adjoint(weights, self.lag_cycles)
 
     def cycle_cost(self, r_mid: NDArray, dr: NDArray, phi_mid: NDArray, dphi: NDArray, derivatives: bool = True):
         """(cost (B, ...) or (...) for a shared hypothesis, d cost / d r_mid, d cost / d dr) of the cycles:

@@ -70,6 +70,7 @@ lag model).
 from __future__ import annotations
 
 import numbers
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -204,16 +205,31 @@ def integrate_per_trial(t: np.ndarray, labels: np.ndarray, values: np.ndarray) -
     return out
 
 
-def delag(t, labels, phase, r, r_dot, xi, cycle, units, lag) -> tuple[LagEstimate, tuple | None]:
+def pooled_lag(estimates: Sequence[tuple[float, float | None]]) -> tuple[float, str]:
+    """The lag of one body from the estimates (cycles, standard error) of several of its recordings: the median
+    of the significant ones (beyond LAG_Z standard errors) when at least half are significant, else 0 (a
+    lag-free body's rare false detection is outvoted); with the rule that chose it. Measured along a 9-link
+    loop (lag 0.1 cycle, seed 0, main 61790ae): the per-trial estimates drift to 0.12-0.30 on the plateau's
+    gaits (trials 19-29) while their median stays 0.10-0.11 (benchmarks/RESULTS.md, ## Beyond the ideal
+    swimmer)."""
+    significant = [e for e, s in estimates if s is not None and np.isfinite(s) and e > LAG_Z * s]
+    if 2 * len(significant) < len(estimates):
+        return 0.0, f"not significant in {len(estimates) - len(significant)} of {len(estimates)} recordings: no lag"
+    return float(np.median(significant)), f"pooled: median of {len(significant)} significant estimates"
+
+
+def delag(t, labels, phase, r, r_dot, xi, cycle, units, lag, pool=()) -> tuple[LagEstimate, tuple | None]:
     """The lag estimate and, when tau > 0, the de-lagged data for eq. 13: S r, D[integral r_dot dt] and the
     target D[integral xi dt] + tau D[xi] (module docstring). ``lag`` "auto" (the default, gaitlab.defaults)
     is "fit" that never refuses a recording: one the estimate cannot use (irregular sampling, too few samples
-    for its regression) gets no lag model, with the reason as its rule."""
+    for its regression) gets no lag model, with the reason as its rule. ``pool``: the (estimate, standard
+    error) in cycles of earlier recordings of the same body; with it the lag used is ``pooled_lag`` of them
+    and this recording's estimate (the estimate reported stays this recording's own)."""
     rate = float(cycle.phase_rate_)
     to_cycles = rate / TWO_PI
     if lag == "auto":
         try:
-            return delag(t, labels, phase, r, r_dot, xi, cycle, units, "fit")
+            return delag(t, labels, phase, r, r_dot, xi, cycle, units, "fit", pool)
         except InputError as exc:
             return LagEstimate(0.0, None, None, f"not estimated ({exc}): no lag"), None
     r_s = smooth_per_trial(t, labels, r)
@@ -229,6 +245,9 @@ def delag(t, labels, phase, r, r_dot, xi, cycle, units, lag) -> tuple[LagEstimat
             std_error=se * to_cycles if np.isfinite(se) else None,
             rule="fitted" if used else f"not significant (estimate below {LAG_Z:g} standard errors): no lag",
         )
+        if len(pool):
+            cycles, rule = pooled_lag([*pool, (tau * to_cycles, estimate.std_error)])
+            estimate = LagEstimate(cycles, estimate.estimate, estimate.std_error, rule)
     else:
         estimate = LagEstimate(cycles=float(lag), estimate=None, std_error=None, rule="named")
     if estimate.cycles == 0.0:

@@ -22,6 +22,7 @@ from gaitlab import se2
 from gaitlab.connection import ConnectionRegression
 from gaitlab.constants import DIRECTIONS, TWO_PI
 from gaitlab.cycle import LimitCycle
+from gaitlab.defaults import DEFAULTS
 from gaitlab.errors import InputError
 from gaitlab.exponent import PowerExponent, check_exponent
 from gaitlab.finsler import measured_metric
@@ -123,9 +124,16 @@ class LocalModel:
     `metric` may also name a measured cost's form (gaitlab.finsler.measured_metric): "quadratic"
     (metric.ShapeMetricRegression) or "finsler" (gaitlab.finsler.FinslerMetricRegression, a power that is not
     a quadratic form in the shape velocity).
-    `body_lag`, a body that lags its shape changes (gaitlab.lag): None (default) fits eq. 13 to the recorded body
-    velocity; "fit" estimates the lag's time constant and, when it is significant, fits the connection to the
-    de-lagged (quasi-static) velocity, so A is the body's own; a number names the time constant in cycles.
+    `body_lag`, a body that lags its shape changes (gaitlab.lag): "auto" (default, gaitlab.defaults) estimates
+    the lag's time constant and, when it is significant, fits the connection to the de-lagged (quasi-static)
+    velocity, so A is the body's own; otherwise (no significant lag, or a recording the estimate cannot use)
+    the fit is exactly the fit without a lag model, the tracking-noise correction included; a named
+    shape_noise turns it off. "fit" is the same estimate asked for: it refuses what the estimate cannot use
+    and is not combined with the noise correction; a number names the time constant in cycles; None or "off"
+    fits eq. 13 to the recorded body velocity. A model with a lag moves its quasi-static steps through that
+    lag in its efficiency (gaitlab.efficiency.ModelField.mix). `body_lag_pool`: the (estimate, standard error)
+    in cycles of earlier recordings of the same body (GaitOptimizer passes its trials'); with "auto" or "fit"
+    the lag used is then gaitlab.lag.pooled_lag of them and this recording's estimate.
     Learned with it: `body_lag_` (gaitlab.lag.LagEstimate; also `quality_["body_lag"]`).
     Learned: `phaser_`, `phase_` (per row, tables concatenated), `cycle_`, `connection_`, `metric_` (or None),
     `cost_`, `phase_rate_`, `dim_`, `quality_`, `cycle_units_` (per row: its whole cycle, numbered 0..U-1 by
@@ -143,10 +151,12 @@ class LocalModel:
         shape_noise: float | str | None = "auto",
         negative_work: Any = "none",
         power_exponent: float | None = None,
-        body_lag: float | str | None = None,
+        body_lag: float | str | None = DEFAULTS.body_lag,
+        body_lag_pool: Sequence[tuple[float, float | None]] = (),
     ) -> None:
         self.cost = cost
         self.body_lag = body_lag
+        self.body_lag_pool = body_lag_pool
         self.power_exponent = power_exponent
         self.negative_work = negative_work
         self.phaser = phaser
@@ -208,7 +218,8 @@ class LocalModel:
             t = np.concatenate([tb.times() for tb in tables])
             labels = np.concatenate([tb.trial_labels() + 1_000_000 * k for k, tb in enumerate(tables)])
             units = cycle_units_of(tables, phases)
-            self.body_lag_, delagged = delag(t, labels, phase, r, r_dot, xi, self.cycle_, units, lag)
+            pool = [(float(e), None if s is None else float(s)) for e, s in self.body_lag_pool]
+            self.body_lag_, delagged = delag(t, labels, phase, r, r_dot, xi, self.cycle_, units, lag, pool)
         self.tracking_noise_ = None
         if self.shape_noise in ("auto", "estimate"):
             self.tracking_noise_ = estimate_tracking_noise(tables, phases, self.cycle_)
@@ -390,6 +401,7 @@ class LocalModel:
                     ),
                     phase_rate_=self.phase_rate_,
                     dim_=self.dim_,
+                    body_lag_=self.body_lag_,
                 )
                 for con, met in zip(connections, metrics, strict=True)
             ]
@@ -438,6 +450,7 @@ class ReplicateModel:
     cost_: Any
     phase_rate_: float
     dim_: int
+    body_lag_: LagEstimate = LagEstimate(0.0, None, None, "off")  # the fitted model's (its efficiency's mix)
 
     def coefficients(self, phi: np.ndarray):
         return self.connection_.coefficients(phi)

@@ -113,12 +113,12 @@ class GaitOptimizer:
 
     ``cost`` is the LocalModel's cost ("measured" or a hypothesis spec); ``power_exponent`` the power's
     degree k in the shape velocity (None: estimated from each trial's power column, gaitlab.exponent);
-    ``body_lag`` the LocalModel's body lag (gaitlab.lag: None off, "fit" estimated per trial, or a time
-    constant in cycles); ``model_options`` go to LocalModel. The model's phase is estimated on the joints
-    the commanded gait drives (``channel_fraction``). The measured efficiency is in the model's cost: from
-    the power column as integral P^(1/k) dt under a measured cost, from the hypothesis applied to the
-    recorded shape velocities under a hypothesis (so the trust rule compares predicted and measured gains in
-    one unit).
+    ``body_lag`` the LocalModel's body lag (gaitlab.lag: "auto" estimated per trial, "fit", a time constant in
+    cycles, or None / "off"; an estimated lag is pooled over the trials, one body: gaitlab.lag.pooled_lag);
+    ``model_options`` go to LocalModel. The model's phase is estimated on the joints the commanded gait
+    drives (``channel_fraction``). The measured efficiency is in the model's cost: from the power column as
+    integral P^(1/k) dt under a measured cost, from the hypothesis applied to the recorded shape velocities
+    under a hypothesis (so the trust rule compares predicted and measured gains in one unit).
 
     After every trial the report carries ``best`` (gaitlab.loop.best_so_far with ``best_z``: the gait with
     the largest lower bound m - best_z se, repeated trials pooled) and ``converged`` (gaitlab.loop.converged:
@@ -265,6 +265,10 @@ class GaitOptimizer:
             options["phaser"] = ChannelPhaser(channels)
         options.setdefault("power_exponent", self.power_exponent)
         options.setdefault("body_lag", self.body_lag)
+        if options["body_lag"] in ("auto", "fit"):  # one body: its lag pooled over the trials (gaitlab.lag)
+            lags = [h.get("body_lag") or {} for h in self.history]
+            pool = [(b["estimate"], b["std_error"]) for b in lags if b.get("estimate") is not None]
+            options.setdefault("body_lag_pool", pool)
         return LocalModel(cost=self.cost, **options).fit(table)
 
     def tell(self, table: Any) -> TrialReport:

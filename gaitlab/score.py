@@ -63,6 +63,7 @@ from scipy import stats
 from gaitlab import efficiency as eff
 from gaitlab.constants import NOISE_FREE_SAMPLES, TWO_PI
 from gaitlab.curvature import CurvedField, fit_directional_curvature
+from gaitlab.defaults import DEFAULTS
 from gaitlab.errors import InputError
 from gaitlab.gaits import Fourier, cycle_parameterization
 from gaitlab.model import COMPONENTS, LocalModel, trial_phase_rate
@@ -875,7 +876,7 @@ def score_gait(
     ascent_iterations: int = 20,
     negative_work: Any = "none",
     power_exponent: float | None = None,
-    body_lag: float | str | None = None,
+    body_lag: float | str | None = DEFAULTS.body_lag,
 ) -> ScoreReport:
     """Score a recorded gait under a cost hypothesis (spec string or CostModel; "measured" fits the metric
     from the power column).

@@ -211,10 +211,11 @@ class OptimizationRequest(Strict):
         description="measured cost: the power's degree k in the shape velocity "
         "(2 viscous, 3 quadratic drag); null: fitted per trial",
     )
-    body_lag: Literal["fit"] | Annotated[float, Field(ge=0, le=10)] | None = Field(
+    body_lag: Literal["auto", "fit", "off"] | Annotated[float, Field(ge=0, le=10)] | None = Field(
         DEFAULTS.body_lag,
-        description="a body whose velocity lags its shape changes (gaitlab.lag): fit (its time constant "
-        "estimated per trial, used when significant) | a time constant in cycles; null: no lag model",
+        description="a body whose velocity lags its shape changes (gaitlab.lag): auto (default: its time "
+        "constant estimated per trial, used when significant, else no lag model) | fit (the same, refusing a "
+        "trial the estimate cannot use) | a time constant in cycles | off or null: no lag model",
     )
     best_z: float = Field(
         DEFAULTS.best_z,

@@ -21,6 +21,13 @@ def test_python_api_cli_and_service_share_the_defaults():
     assert simulated["step"].default == DEFAULTS.step and simulated["cost"].default == DEFAULTS.simulated_cost
     args = build_parser().parse_args(["optimize"])
     assert (args.step, args.cost) == (DEFAULTS.step, DEFAULTS.simulated_cost)
+    # the body lag: one default for the model, the optimizer, the fit and score commands and the simulator loop
+    from gaitlab.model import LocalModel
+
+    assert LocalModel().body_lag == optimizer.body_lag == DEFAULTS.body_lag == "auto"
+    for command in (["optimize"], ["fit", "t.parquet"], ["score", "t.parquet"]):
+        assert build_parser().parse_args(command).body_lag == DEFAULTS.body_lag, command
+    assert build_parser().parse_args(["fit", "t.parquet", "--body-lag", "off"]).body_lag is None
 
 
 def test_service_request_schema_reads_the_defaults():
@@ -28,6 +35,7 @@ def test_service_request_schema_reads_the_defaults():
 
     request = OptimizationRequest()
     assert request.step == DEFAULTS.step and request.cost is None  # resolved per mode by the router
+    assert request.body_lag == DEFAULTS.body_lag
 
 
 def test_service_request_schema_has_every_optimizer_setting():

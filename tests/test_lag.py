@@ -11,9 +11,11 @@ from gaitlab.errors import InputError
 from gaitlab.gaits import Gait, parse_gait_spec
 from gaitlab.lag import (
     LAG_WINDOW,
+    LAG_Z,
     LagRegression,
     check_lag,
     integrate_per_trial,
+    pooled_lag,
     smooth_per_trial,
 )
 from gaitlab.model import LocalModel
@@ -119,14 +121,49 @@ def test_delagged_connection_converges_to_the_swimmers_at_the_true_lag():
 
 def test_no_lag_is_todays_fit_exactly():
     table = _table(30, 0.0)
-    today = LocalModel(cost="swimmer").fit(table)
-    for lag in (0.0, "fit"):
+    today = LocalModel(cost="swimmer", body_lag=None).fit(table)
+    for lag in (0.0, "fit", "auto"):
         model = LocalModel(cost="swimmer", body_lag=lag).fit(table)
         assert model.body_lag_.cycles == 0.0
         np.testing.assert_array_equal(model.connection_.fit_.fourier, today.connection_.fit_.fourier)
-    fitted = LocalModel(cost="swimmer", body_lag="fit").fit(table).body_lag_
+    fitted = LocalModel(cost="swimmer", body_lag="auto").fit(table).body_lag_
     assert fitted.rule.startswith("not significant") and abs(fitted.estimate) < 3 * fitted.std_error
     assert today.body_lag_.rule == "off" and today.quality_["body_lag"]["cycles"] == 0.0
+    off = LocalModel(cost="swimmer", body_lag="off").fit(table)
+    assert off.body_lag_.rule == "off"
+    np.testing.assert_array_equal(off.connection_.fit_.fourier, today.connection_.fit_.fourier)
+
+
+def test_auto_keeps_the_noise_correction_of_a_lag_free_tracked_recording():
+    """A tracked recording of the lag-free body (30 samples per cycle, 0.03 rad): "auto" finds no lag and fits
+    exactly what the model without a lag model fits, the tracking-noise correction included; "fit" (the
+    lag model asked for) drops the correction, and a named shape_noise makes "auto" yield."""
+    frame = simulate(
+        THREE, Gait(PAR, P0), 40, seed=2, samples_per_cycle=30, shape_noise=0.03, pose_noise=(0.003, 0.003, 0.03)
+    )
+    table = from_frame(frame)
+    none = LocalModel(cost="swimmer", body_lag=None).fit(table)
+    auto = LocalModel(cost="swimmer", body_lag="auto").fit(table)
+    assert none.shape_noise_ is not None  # the noise is detected and corrected
+    assert auto.body_lag_.cycles == 0.0 and auto.body_lag_.estimate is not None
+    np.testing.assert_array_equal(auto.shape_noise_, none.shape_noise_)
+    np.testing.assert_array_equal(auto.connection_.fit_.fourier, none.connection_.fit_.fourier)
+    assert LocalModel(cost="swimmer", body_lag="fit").fit(table).shape_noise_ is None
+    named = LocalModel(cost="swimmer", body_lag="auto", shape_noise=0.03).fit(table)
+    assert named.body_lag_.rule == "off" and named.shape_noise_ is not None
+
+
+def test_auto_gives_no_lag_model_where_the_estimate_cannot_run():
+    """Irregular sampling: "fit" refuses the recording, "auto" fits it without a lag model and says why."""
+    frame = simulate(THREE, Gait(PAR, P0), 12, seed=1)
+    frame = frame.drop(index=frame.index[3::7]).reset_index(drop=True)  # irregular sampling
+    table = from_frame(frame)
+    with pytest.raises(InputError, match="regular sampling"):
+        LocalModel(cost="swimmer", body_lag="fit").fit(table)
+    auto = LocalModel(cost="swimmer", body_lag="auto").fit(table)
+    assert auto.body_lag_.cycles == 0.0 and auto.body_lag_.rule.startswith("not estimated")
+    none = LocalModel(cost="swimmer", body_lag=None).fit(table)
+    np.testing.assert_array_equal(auto.connection_.fit_.fourier, none.connection_.fit_.fourier)
 
 
 def test_named_lag_is_used_as_given():
@@ -135,7 +172,11 @@ def test_named_lag_is_used_as_given():
     assert model.quality_["body_lag"]["interval_95"] is None
 
 
-@pytest.mark.parametrize("bad", [-0.1, 11.0, "auto", True, float("nan")])
+def test_lag_settings_are_read_as_given():
+    assert [check_lag(v) for v in ("auto", "fit", "off", None, 0.1, 0)] == ["auto", "fit", None, None, 0.1, 0.0]
+
+
+@pytest.mark.parametrize("bad", [-0.1, 11.0, "Auto", "yes", True, float("nan")])
 def test_bad_lag_is_refused(bad):
     with pytest.raises(InputError, match="body_lag must be"):
         check_lag(bad)
@@ -158,3 +199,87 @@ def test_optimizer_reports_the_lag_of_each_trial():
     gait = opt.ask()
     report = opt.tell(simulate(THREE, gait, 15, seed=3, departures=Departures(lag_cycles=0.1))).to_dict()
     assert report["body_lag"]["rule"] == "fitted" and abs(report["body_lag"]["cycles"] - 0.1) < 0.01
+
+
+def test_lagged_model_efficiency_is_the_lagging_bodys_and_its_gradient_exact():
+    """A lag-aware model moves its quasi-static steps through the fitted lag's periodic steady state
+    (ModelField.mix), as the lagging body does (gaitlab.bodies.Body, closed form): at 9 links (serpenoid
+    0.6, one wave) the lag raises the true efficiency by 1.8 % and turns its gradient (cosine 0.92 with the
+    quasi-static body's); the model with the lag is within 1 % of the body's efficiency (measured 0.995)
+    where the quasi-static model is 2.2 % off, and its gradient is the closer one. The gradient through the
+    mix is exact (finite differences), and a lag -> 0 is the quasi-static model."""
+    from gaitlab.bodies import Body
+    from gaitlab.efficiency import ModelField, align_phase, efficiency, efficiency_and_gradient
+
+    nine = Swimmer(9)
+    par, p = parse_gait_spec("serpenoid:0.6,-1", 8)
+    body = Body(nine, Departures(lag_cycles=0.1))
+    truth, quasi_static = efficiency_and_gradient(body, par, p), efficiency_and_gradient(nine, par, p)
+    frame = simulate(nine, Gait(par, p), 30, seed=0, departures=Departures(lag_cycles=0.1))
+    model = LocalModel(cost="swimmer", body_lag=0.1).fit(from_frame(frame))
+    field = ModelField(model, align_phase(model, par, p))
+    mixed = efficiency_and_gradient(field, par, p)
+    field.lag_cycles = 0.0
+    plain = efficiency_and_gradient(field, par, p)
+
+    def cosine(a, b):
+        return a @ b / np.linalg.norm(a) / np.linalg.norm(b)
+
+    assert truth.efficiency / quasi_static.efficiency > 1.015
+    assert abs(mixed.efficiency / truth.efficiency - 1) < 0.01 < abs(plain.efficiency / truth.efficiency - 1) - 0.01
+    assert mixed.efficiency / plain.efficiency == pytest.approx(truth.efficiency / quasi_static.efficiency, abs=0.003)
+    assert cosine(mixed.gradient, truth.gradient) > cosine(plain.gradient, truth.gradient) + 0.03
+    field.lag_cycles = 1e-6
+    assert efficiency(field, par, p) == pytest.approx(plain.efficiency, rel=1e-5)
+    field.lag_cycles = 0.1
+    h = 1e-6
+    for i in (0, 1, 3, 9, 20):
+        e = np.zeros_like(p)
+        e[i] = h
+        up, down = efficiency(field, par, np.stack([p + e, p - e]))
+        assert mixed.gradient[i] == pytest.approx((up - down) / (2 * h), rel=1e-5, abs=1e-9)
+
+
+def test_replicates_of_a_lagged_model_carry_its_lag():
+    """ReplicateFields evaluates every bootstrap replicate of a lag-aware model as ModelField does (the lag
+    in the efficiency), and refuses to stack models of different lags."""
+    from gaitlab.efficiency import ModelField, ReplicateFields, align_phase, efficiency
+
+    model = LocalModel(cost="swimmer", body_lag="auto").fit(_table(15, 0.1))
+    assert model.body_lag_.rule == "fitted"
+    offset = align_phase(model, PAR, P0)
+    reps = model.replicates(np.random.default_rng(0).integers(0, 3, size=(3, model.n_units_)).astype(float))
+    together = efficiency(ReplicateFields(reps, offset), PAR, P0)
+    alone = [efficiency(ModelField(rep, offset), PAR, P0) for rep in reps]
+    np.testing.assert_allclose(together, alone, rtol=1e-10)
+    unlagged = ModelField(reps[0], offset)
+    unlagged.lag_cycles = 0.0
+    assert abs(efficiency(unlagged, PAR, P0) - alone[0]) > 1e-4 * abs(alone[0])
+    from dataclasses import replace
+
+    other = replace(reps[1], body_lag_=replace(reps[1].body_lag_, cycles=0.0))
+    assert not ReplicateFields.stackable([reps[0], other])
+
+
+def test_pooled_lag_is_the_median_of_the_significant_estimates_when_most_are():
+    """Made-up estimates (cycles, se): a drifting tail does not move the median; a lag-free body's single
+    false detection is outvoted; half significant is enough; no significant estimate, no lag."""
+    lagging = [(0.10, 0.001), (0.102, 0.001), (0.099, 0.002), (0.17, 0.002), (0.30, 0.003)]
+    assert pooled_lag(lagging) == (0.102, "pooled: median of 5 significant estimates")
+    free = [(0.001, 0.002), (-0.003, 0.002), (0.02, 0.005), (0.0, None), (0.001, 0.001)]
+    tau, rule = pooled_lag(free)
+    assert tau == 0.0 and rule.startswith("not significant in 4 of 5")
+    assert pooled_lag([(0.1, 0.01), (0.02, 0.01)])[0] == 0.1  # half: used (0.02 is below LAG_Z se)
+    assert LAG_Z * 0.01 > 0.02 and pooled_lag([(0.02, 0.01)])[0] == 0.0
+
+
+def test_optimizer_pools_the_lag_over_its_trials():
+    """After two trials of a lagging body the third model's lag is the median of the three estimates, and
+    each trial reports its own estimate."""
+    opt = GaitOptimizer(PAR, P0, cost="swimmer")  # the default body_lag: "auto"
+    for i in range(3):
+        opt.tell(simulate(THREE, opt.ask(), 12, seed=10 + i, departures=Departures(lag_cycles=0.1)))
+    lags = [h["body_lag"] for h in opt.history]
+    assert lags[0]["rule"] == "fitted" and lags[2]["rule"] == "pooled: median of 3 significant estimates"
+    assert lags[2]["cycles"] == pytest.approx(np.median([b["estimate"] for b in lags]), abs=1e-12)
+    assert all(abs(b["estimate"] - 0.1) < 0.01 for b in lags)

@@ -67,7 +67,7 @@ def test_session_bad_input(keyed_server):
             ({"links": 3, "cost": "matrix:/etc/passwd"}, "matrix"),
             ({"links": 3, "on_convergence": "stop"}, "on_convergence"),
             ({"links": 3, "power_exponent": 1.0}, "power_exponent"),
-            ({"links": 3, "body_lag": "auto"}, "body_lag"),
+            ({"links": 3, "body_lag": "sometimes"}, "body_lag"),
             ({"links": 3, "body_lag": -0.1}, "body_lag"),
             ({"links": 3, "exploration": {"amplitude": 2.0, "correlation_cycles": 1}}, "amplitude"),
             ({"links": 3, "simulate": True, "start": {"parameterization": {}, "params": []}}, "spec"),
