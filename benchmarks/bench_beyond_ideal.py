@@ -141,8 +141,8 @@ CASES = {
     ),
     # the same, the lag pooled over the loop's trials (gaitlab.lag.pooled_lag; branch `lagruns`)
     "lag-pooled": (
-        'inertia: body lag 0.1 cycle, lag-aware model (`body_lag="auto"`, the loop\'s default: the lag pooled '
-        "over the trials and in the model's efficiency; branch `lagruns`)",
+        'inertia: body lag 0.1 cycle, lag-aware model (`body_lag="auto"`: the lag pooled over the trials and '
+        "in the model's efficiency; branch `lagruns`)",
         Departures(lag_cycles=0.1),
         0.9,
     ),

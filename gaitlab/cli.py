@@ -678,10 +678,10 @@ def build_parser() -> argparse.ArgumentParser:
             "--body-lag",
             type=_body_lag,
             default=DEFAULTS.body_lag,
-            help="a body whose velocity lags its shape changes (inertia): auto (default: estimate the lag's time "
-            "constant and, when it is significant, fit the connection to the de-lagged velocity; else the fit "
-            "without a lag model) | fit (the same, asked for: refuses a recording the estimate cannot use) | "
-            "off (no lag model) | a time constant in cycles",
+            help="a body whose velocity lags its shape changes (inertia): auto (estimate the lag's time constant "
+            "and, when it is significant, fit the connection to the de-lagged velocity; else the fit without a "
+            "lag model) | fit (the same, asked for: refuses a recording the estimate cannot use) | a time "
+            "constant in cycles | off (default: no lag model)",
         )
 
     gait_specs = "pair:I,J | circle:A | serpenoid:A,WAVES | a gait JSON file"

@@ -43,8 +43,8 @@ class OptimizerDefaults:
     inner_iterations: int = 20
     channel_fraction: float = 0.25
     power_exponent: float | None = None  # degree k of the power in the shape velocity; None = fitted per trial
-    body_lag: float | Literal["auto", "fit"] | None = "auto"  # LocalModel's body lag (gaitlab.lag): "auto", "fit",
-    # a time constant in cycles, None off
+    body_lag: float | Literal["auto", "fit"] | None = None  # LocalModel's body lag (gaitlab.lag): None off, "auto",
+    # "fit", a time constant in cycles
     best_z: float = 1.0  # best so far: the gait whose efficiency's lower bound m - best_z * se is largest
     convergence_patience: int = 3  # trials at the radius floor without a significant gain before converged
     convergence_z: float = 2.0  # a gain is significant beyond convergence_z combined standard errors

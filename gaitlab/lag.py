@@ -220,8 +220,8 @@ def pooled_lag(estimates: Sequence[tuple[float, float | None]]) -> tuple[float, 
 
 def delag(t, labels, phase, r, r_dot, xi, cycle, units, lag, pool=()) -> tuple[LagEstimate, tuple | None]:
     """The lag estimate and, when tau > 0, the de-lagged data for eq. 13: S r, D[integral r_dot dt] and the
-    target D[integral xi dt] + tau D[xi] (module docstring). ``lag`` "auto" (the default, gaitlab.defaults)
-    is "fit" that never refuses a recording: one the estimate cannot use (irregular sampling, too few samples
+    target D[integral xi dt] + tau D[xi] (module docstring). ``lag`` "auto" is "fit" that never refuses a
+    recording: one the estimate cannot use (irregular sampling, too few samples
     for its regression) gets no lag model, with the reason as its rule. ``pool``: the (estimate, standard
     error) in cycles of earlier recordings of the same body; with it the lag used is ``pooled_lag`` of them
     and this recording's estimate (the estimate reported stays this recording's own)."""

@@ -124,16 +124,16 @@ class LocalModel:
     `metric` may also name a measured cost's form (gaitlab.finsler.measured_metric): "quadratic"
     (metric.ShapeMetricRegression) or "finsler" (gaitlab.finsler.FinslerMetricRegression, a power that is not
     a quadratic form in the shape velocity).
-    `body_lag`, a body that lags its shape changes (gaitlab.lag): "auto" (default, gaitlab.defaults) estimates
-    the lag's time constant and, when it is significant, fits the connection to the de-lagged (quasi-static)
-    velocity, so A is the body's own; otherwise (no significant lag, or a recording the estimate cannot use)
-    the fit is exactly the fit without a lag model, the tracking-noise correction included; a named
-    shape_noise turns it off. "fit" is the same estimate asked for: it refuses what the estimate cannot use
-    and is not combined with the noise correction; a number names the time constant in cycles; None or "off"
-    fits eq. 13 to the recorded body velocity. A model with a lag moves its quasi-static steps through that
-    lag in its efficiency (gaitlab.efficiency.ModelField.mix). `body_lag_pool`: the (estimate, standard error)
-    in cycles of earlier recordings of the same body (GaitOptimizer passes its trials'); with "auto" or "fit"
-    the lag used is then gaitlab.lag.pooled_lag of them and this recording's estimate.
+    `body_lag`, a body that lags its shape changes (gaitlab.lag): None (default, gaitlab.defaults) or "off"
+    fits eq. 13 to the recorded body velocity; "auto" estimates the lag's time constant and, when it is
+    significant, fits the connection to the de-lagged (quasi-static) velocity, so A is the body's own;
+    otherwise (no significant lag, or a recording the estimate cannot use) the fit is exactly the fit without
+    a lag model, the tracking-noise correction included; a named shape_noise turns it off. "fit" is the same
+    estimate asked for: it refuses what the estimate cannot use and is not combined with the noise
+    correction; a number names the time constant in cycles. A model with a lag moves its quasi-static steps
+    through that lag in its efficiency (gaitlab.efficiency.ModelField.mix). `body_lag_pool`: the (estimate,
+    standard error) in cycles of earlier recordings of the same body (GaitOptimizer passes its trials'); with
+    "auto" or "fit" the lag used is then gaitlab.lag.pooled_lag of them and this recording's estimate.
     Learned with it: `body_lag_` (gaitlab.lag.LagEstimate; also `quality_["body_lag"]`).
     Learned: `phaser_`, `phase_` (per row, tables concatenated), `cycle_`, `connection_`, `metric_` (or None),
     `cost_`, `phase_rate_`, `dim_`, `quality_`, `cycle_units_` (per row: its whole cycle, numbered 0..U-1 by

@@ -213,9 +213,10 @@ class OptimizationRequest(Strict):
     )
     body_lag: Literal["auto", "fit", "off"] | Annotated[float, Field(ge=0, le=10)] | None = Field(
         DEFAULTS.body_lag,
-        description="a body whose velocity lags its shape changes (gaitlab.lag): auto (default: its time "
-        "constant estimated per trial, used when significant, else no lag model) | fit (the same, refusing a "
-        "trial the estimate cannot use) | a time constant in cycles | off or null: no lag model",
+        description="a body whose velocity lags its shape changes (gaitlab.lag): auto (its time constant "
+        "estimated per trial, pooled over the trials, used when significant, else no lag model) | fit (the "
+        "same, refusing a trial the estimate cannot use) | a time constant in cycles | off or null (default): "
+        "no lag model",
     )
     best_z: float = Field(
         DEFAULTS.best_z,

@@ -266,8 +266,8 @@ def test_fit_a_lagging_body_with_body_lag(tmp_path):
     assert lag["rule"] == "fitted" and lag["cycles"] == pytest.approx(0.1, abs=0.01)
     words = gaitlab("fit", str(table), "--cost", "swimmer", "--body-lag", "0.1")
     assert words.returncode == 0 and "body lag:         tau = 0.1 cycle (named)" in words.stdout, words.stderr
-    default = gaitlab("fit", str(table), "--cost", "swimmer", "--json")  # auto: the default finds the lag
-    assert json.loads(default.stdout)["model"]["body_lag"]["rule"] == "fitted", default.stderr
+    auto = gaitlab("fit", str(table), "--cost", "swimmer", "--body-lag", "auto", "--json")
+    assert json.loads(auto.stdout)["model"]["body_lag"]["rule"] == "fitted", auto.stderr
     off = gaitlab("fit", str(table), "--cost", "swimmer", "--body-lag", "off", "--json")
     assert json.loads(off.stdout)["model"]["body_lag"]["rule"] == "off", off.stderr
     bad = gaitlab("fit", str(table), "--body-lag", "soon")

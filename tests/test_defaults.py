@@ -24,7 +24,7 @@ def test_python_api_cli_and_service_share_the_defaults():
     # the body lag: one default for the model, the optimizer, the fit and score commands and the simulator loop
     from gaitlab.model import LocalModel
 
-    assert LocalModel().body_lag == optimizer.body_lag == DEFAULTS.body_lag == "auto"
+    assert LocalModel().body_lag == optimizer.body_lag == DEFAULTS.body_lag
     for command in (["optimize"], ["fit", "t.parquet"], ["score", "t.parquet"]):
         assert build_parser().parse_args(command).body_lag == DEFAULTS.body_lag, command
     assert build_parser().parse_args(["fit", "t.parquet", "--body-lag", "off"]).body_lag is None

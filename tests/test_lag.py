@@ -276,7 +276,7 @@ def test_pooled_lag_is_the_median_of_the_significant_estimates_when_most_are():
 def test_optimizer_pools_the_lag_over_its_trials():
     """After two trials of a lagging body the third model's lag is the median of the three estimates, and
     each trial reports its own estimate."""
-    opt = GaitOptimizer(PAR, P0, cost="swimmer")  # the default body_lag: "auto"
+    opt = GaitOptimizer(PAR, P0, cost="swimmer", body_lag="auto")
     for i in range(3):
         opt.tell(simulate(THREE, opt.ask(), 12, seed=10 + i, departures=Departures(lag_cycles=0.1)))
     lags = [h["body_lag"] for h in opt.history]
