@@ -10,10 +10,13 @@ rules), the ``gaitlab`` command and the REST service, so the three agree.
   true cost, named as a hypothesis (cheaper: the measured cost's M(r) fit, metric.ShapeMetricRegression, is
   about 4x the CPU of a 9-link trial's fit; both reach about 0.96 of the 9-link optimum).
 - The measured cost's speed exponent k is fitted per trial (``power_exponent=None``, gaitlab.exponent).
-- The body lag (gaitlab.lag) is not modelled unless asked for (``body_lag=None``): "fit" estimates it per
-  trial (+10-40 % CPU per LocalModel fit; on bodies without lag it found none in 17 fits and then fits exactly
-  today's model) and raises a lagging body's loop from 0.82 to 0.98 of its optimum at 3 links, 0.09 to 0.76 at
-  9 (benchmarks/RESULTS.md, ## Beyond the ideal swimmer).
+- The body lag (gaitlab.lag) is not modelled unless asked for (``body_lag=None``, "off"). "auto" estimates it
+  per trial, uses it when significant (pooled over a loop's trials) and otherwise fits exactly the lag-free
+  model; it raises a lagging body's loop from 0.78 to 0.99 of its optimum at 3 links and from 0.09 to 0.96 at
+  9. It is not the default because its significance test is not calibrated: it found a lag in 1 of 36
+  lag-free 3-link recordings at 200 samples per cycle (estimate / se spread 1.6 x a unit normal's) and in 1
+  of 2 at 100 samples per cycle (0.029 +- 0.008 cycle; the connection's error then 0.30 against 0.02), and a
+  false lag costs far more than the estimate's CPU (benchmarks/RESULTS.md, ## Beyond the ideal swimmer).
 - The loop keeps the best gait so far by a lower confidence bound and holds it once converged (gaitlab.loop).
 """
 

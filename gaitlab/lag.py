@@ -64,7 +64,14 @@ Measured (simulator, tau = 0.1 cycle, 200 samples per cycle; tau_hat +- se): 3 l
 shrinking with cycles). At 9 links about +1-2 % is left (the 95 % interval covers 0.1 in 2 of 6 seeds at
 30 cycles): eq. 13's remaining misfit. ``body_lag="fit"`` (LocalModel) uses tau_hat when it exceeds LAG_Z
 standard errors, else tau = 0: today's fit on the raw data exactly; a number names tau in cycles (0 = no
-lag model).
+lag model). ``"auto"`` is "fit" that never refuses a recording (none where the estimate cannot run), yields
+to a named shape_noise and, when it uses no lag, keeps the tracking-noise correction: the fit without a lag
+model exactly. A loop pools its trials' estimates (``pooled_lag``; on the plateau's larger 9-link gaits a
+trial's estimate reaches 0.12-0.30), and a fitted model's efficiency moves its quasi-static steps through
+the lag (gaitlab.efficiency.ModelField.mix). The estimate's standard error is too small on lag-free bodies
+(estimate / se spread 1.6 x a unit normal's over 36 lag-free 3-link recordings) and the estimate is biased at 100
+samples per cycle (0.019, 0.029 +- 0.009 cycle on the ideal 3-link swimmer, 60 cycles), so the default
+stays off (gaitlab.defaults).
 """
 
 from __future__ import annotations
