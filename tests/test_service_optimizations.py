@@ -95,6 +95,7 @@ def test_session_loop_settings_reach_the_optimizer(keyed_server):
                 "exploration": exploration,
                 "convergence_patience": 2,
                 "on_convergence": "explore",
+                "body_lag": "auto",
             },
         )
         assert r.status_code == 201, r.text
