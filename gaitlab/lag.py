@@ -64,12 +64,20 @@ Measured (simulator, tau = 0.1 cycle, 200 samples per cycle; tau_hat +- se): 3 l
 shrinking with cycles). At 9 links about +1-2 % is left (the 95 % interval covers 0.1 in 2 of 6 seeds at
 30 cycles): eq. 13's remaining misfit. ``body_lag="fit"`` (LocalModel) uses tau_hat when it exceeds LAG_Z
 standard errors, else tau = 0: today's fit on the raw data exactly; a number names tau in cycles (0 = no
-lag model).
+lag model). ``"auto"`` is "fit" that never refuses a recording (none where the estimate cannot run), yields
+to a named shape_noise and, when it uses no lag, keeps the tracking-noise correction: the fit without a lag
+model exactly. A loop pools its trials' estimates (``pooled_lag``; on the plateau's larger 9-link gaits a
+trial's estimate reaches 0.12-0.30), and a fitted model's efficiency moves its quasi-static steps through
+the lag (gaitlab.efficiency.ModelField.mix). The estimate's standard error is too small on lag-free bodies
+(estimate / se spread 1.6 x a unit normal's over 36 lag-free 3-link recordings) and the estimate is biased at 100
+samples per cycle (0.019, 0.029 +- 0.009 cycle on the ideal 3-link swimmer, 60 cycles), so the default
+stays off (gaitlab.defaults).
 """
 
 from __future__ import annotations
 
 import numbers
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -87,13 +95,20 @@ LAG_POLYORDER = 3  # the smoother S: the table's default derivative filter (gait
 LAG_WINDOW = default_window(LAG_POLYORDER)
 
 
+LAG_RULES = ("auto", "fit", "off")  # body_lag's named settings (besides a time constant in cycles)
+
+
 def check_lag(lag: Any) -> float | str | None:
-    """A body_lag setting as given (None, "fit" or a time constant in cycles in [0, 10]), else InputError."""
-    if lag is None or (isinstance(lag, str) and lag == "fit"):
+    """A body_lag setting: "auto", "fit", a time constant in cycles in [0, 10], or None / "off" (no lag model,
+    returned as None); else InputError."""
+    if lag is None or (isinstance(lag, str) and lag == "off"):
+        return None
+    if isinstance(lag, str) and lag in LAG_RULES:
         return lag
     if isinstance(lag, bool) or not isinstance(lag, numbers.Real) or not 0.0 <= float(lag) <= 10.0:
         raise InputError(
-            f"body_lag must be None, 'fit' or a time constant in cycles in [0, 10]; got {lag!r}", field="body_lag"
+            f"body_lag must be 'auto', 'fit', 'off' (or None) or a time constant in cycles in [0, 10]; got {lag!r}",
+            field="body_lag",
         )
     return float(lag)
 
@@ -197,16 +212,38 @@ def integrate_per_trial(t: np.ndarray, labels: np.ndarray, values: np.ndarray) -
     return out
 
 
-def delag(t, labels, phase, r, r_dot, xi, cycle, units, lag) -> tuple[LagEstimate, tuple | None]:
+def pooled_lag(estimates: Sequence[tuple[float, float | None]]) -> tuple[float, str]:
+    """The lag of one body from the estimates (cycles, standard error) of several of its recordings: the median
+    of the significant ones (beyond LAG_Z standard errors) when at least half are significant, else 0 (a
+    lag-free body's rare false detection is outvoted); with the rule that chose it. Measured along a 9-link
+    loop (lag 0.1 cycle, seed 0, main 61790ae): the per-trial estimates drift to 0.12-0.30 on the plateau's
+    gaits (trials 19-29) while their median stays 0.10-0.11 (benchmarks/RESULTS.md, ## Beyond the ideal
+    swimmer)."""
+    significant = [e for e, s in estimates if s is not None and np.isfinite(s) and e > LAG_Z * s]
+    if 2 * len(significant) < len(estimates):
+        return 0.0, f"not significant in {len(estimates) - len(significant)} of {len(estimates)} recordings: no lag"
+    return float(np.median(significant)), f"pooled: median of {len(significant)} significant estimates"
+
+
+def delag(t, labels, phase, r, r_dot, xi, cycle, units, lag, pool=()) -> tuple[LagEstimate, tuple | None]:
     """The lag estimate and, when tau > 0, the de-lagged data for eq. 13: S r, D[integral r_dot dt] and the
-    target D[integral xi dt] + tau D[xi] (module docstring)."""
+    target D[integral xi dt] + tau D[xi] (module docstring). ``lag`` "auto" is "fit" that never refuses a
+    recording: one the estimate cannot use (irregular sampling, too few samples
+    for its regression) gets no lag model, with the reason as its rule. ``pool``: the (estimate, standard
+    error) in cycles of earlier recordings of the same body; with it the lag used is ``pooled_lag`` of them
+    and this recording's estimate (the estimate reported stays this recording's own)."""
     rate = float(cycle.phase_rate_)
     to_cycles = rate / TWO_PI
+    if lag == "auto":
+        try:
+            return delag(t, labels, phase, r, r_dot, xi, cycle, units, "fit", pool)
+        except InputError as exc:
+            return LagEstimate(0.0, None, None, f"not estimated ({exc}): no lag"), None
     r_s = smooth_per_trial(t, labels, r)
     rdot_s = smooth_per_trial(t, labels, integrate_per_trial(t, labels, r_dot), deriv=1)
     y = smooth_per_trial(t, labels, integrate_per_trial(t, labels, xi), deriv=1)
     z = smooth_per_trial(t, labels, xi, deriv=1)
-    if lag == "fit":
+    if lag in ("auto", "fit"):
         tau, se = estimate_lag(phase, r_s, rdot_s, y, z, cycle, units)
         used = tau > LAG_Z * se
         estimate = LagEstimate(
@@ -215,6 +252,9 @@ def delag(t, labels, phase, r, r_dot, xi, cycle, units, lag) -> tuple[LagEstimat
             std_error=se * to_cycles if np.isfinite(se) else None,
             rule="fitted" if used else f"not significant (estimate below {LAG_Z:g} standard errors): no lag",
         )
+        if len(pool):
+            cycles, rule = pooled_lag([*pool, (tau * to_cycles, estimate.std_error)])
+            estimate = LagEstimate(cycles, estimate.estimate, estimate.std_error, rule)
     else:
         estimate = LagEstimate(cycles=float(lag), estimate=None, std_error=None, rule="named")
     if estimate.cycles == 0.0:

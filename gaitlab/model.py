@@ -22,6 +22,7 @@ from gaitlab import se2
 from gaitlab.connection import ConnectionRegression
 from gaitlab.constants import DIRECTIONS, TWO_PI
 from gaitlab.cycle import LimitCycle
+from gaitlab.defaults import DEFAULTS
 from gaitlab.errors import InputError
 from gaitlab.exponent import PowerExponent, check_exponent
 from gaitlab.finsler import measured_metric
@@ -125,9 +126,16 @@ class LocalModel:
     (metric.ShapeMetricRegression) or "finsler" (gaitlab.finsler.FinslerMetricRegression, a power that is not
     a quadratic form in the shape velocity), or be a per-phase regression (metric.MetricRegression,
     metric.SeparateRidgeMetricRegression).
-    `body_lag`, a body that lags its shape changes (gaitlab.lag): None (default) fits eq. 13 to the recorded body
-    velocity; "fit" estimates the lag's time constant and, when it is significant, fits the connection to the
-    de-lagged (quasi-static) velocity, so A is the body's own; a number names the time constant in cycles.
+    `body_lag`, a body that lags its shape changes (gaitlab.lag): None (default, gaitlab.defaults) or "off"
+    fits eq. 13 to the recorded body velocity; "auto" estimates the lag's time constant and, when it is
+    significant, fits the connection to the de-lagged (quasi-static) velocity, so A is the body's own;
+    otherwise (no significant lag, or a recording the estimate cannot use) the fit is exactly the fit without
+    a lag model, the tracking-noise correction included; a named shape_noise turns it off. "fit" is the same
+    estimate asked for: it refuses what the estimate cannot use and is not combined with the noise
+    correction; a number names the time constant in cycles. A model with a lag moves its quasi-static steps
+    through that lag in its efficiency (gaitlab.efficiency.ModelField.mix). `body_lag_pool`: the (estimate,
+    standard error) in cycles of earlier recordings of the same body (GaitOptimizer passes its trials'); with
+    "auto" or "fit" the lag used is then gaitlab.lag.pooled_lag of them and this recording's estimate.
     Learned with it: `body_lag_` (gaitlab.lag.LagEstimate; also `quality_["body_lag"]`).
     Learned: `phaser_`, `phase_` (per row, tables concatenated), `cycle_`, `connection_`, `metric_` (or None),
     `cost_`, `phase_rate_`, `dim_`, `quality_`, `cycle_units_` (per row: its whole cycle, numbered 0..U-1 by
@@ -145,10 +153,12 @@ class LocalModel:
         shape_noise: float | str | None = "auto",
         negative_work: Any = "none",
         power_exponent: float | None = None,
-        body_lag: float | str | None = None,
+        body_lag: float | str | None = DEFAULTS.body_lag,
+        body_lag_pool: Sequence[tuple[float, float | None]] = (),
     ) -> None:
         self.cost = cost
         self.body_lag = body_lag
+        self.body_lag_pool = body_lag_pool
         self.power_exponent = power_exponent
         self.negative_work = negative_work
         self.phaser = phaser
@@ -175,8 +185,11 @@ class LocalModel:
             check_exponent(self.power_exponent)
         metric = measured_metric(self.metric) if isinstance(self.metric, str) else self.metric
         lag = check_lag(self.body_lag)
-        if lag is not None and self.shape_noise not in (None, "off", "auto"):
+        named_noise = self.shape_noise not in (None, "off", "auto")
+        if lag is not None and lag != "auto" and named_noise:
             raise InputError("LocalModel: lag and shape_noise cannot be combined (the lag model smooths the data)")
+        if lag == "auto" and named_noise:  # a named noise correction excludes the lag model; "auto" yields
+            lag = None
         if measured and not all(t.has_power for t in tables):
             raise InputError(
                 "LocalModel.fit: cost 'measured' needs a power column in every table; name a cost "
@@ -202,10 +215,19 @@ class LocalModel:
         r_dot = np.concatenate([t.shape_velocities() for t in tables])
         xi = np.concatenate([t.body_velocities() for t in tables])
         phase, self.cycle_ = self._fit_cycle(tables, phases, r, r_dot)
+        self.body_lag_, delagged = LagEstimate(0.0, None, None, "off"), None
+        if lag is not None:
+            t = np.concatenate([tb.times() for tb in tables])
+            labels = np.concatenate([tb.trial_labels() + 1_000_000 * k for k, tb in enumerate(tables)])
+            units = cycle_units_of(tables, phases)
+            pool = [(float(e), None if s is None else float(s)) for e, s in self.body_lag_pool]
+            self.body_lag_, delagged = delag(t, labels, phase, r, r_dot, xi, self.cycle_, units, lag, pool)
         self.tracking_noise_ = None
         if self.shape_noise in ("auto", "estimate"):
             self.tracking_noise_ = estimate_tracking_noise(tables, phases, self.cycle_)
-            if self.shape_noise == "estimate" or (self.tracking_noise_.detected and lag is None):
+            # "fit" or a named lag excludes the correction; "auto" without a significant lag keeps it
+            no_lag = lag is None or (lag == "auto" and delagged is None)
+            if self.shape_noise == "estimate" or (self.tracking_noise_.detected and no_lag):
                 known = self.tracking_noise_.sigma
         noise, self.shape_noise_ = None, None
         if known is not None and np.any(known > 0):  # the phase and cycle again, on the smoothed phase
@@ -217,13 +239,7 @@ class LocalModel:
         self.cycle_units_ = cycle_units_of(tables, phases)
         self.n_units_ = int(self.cycle_units_.max()) + 1
         connection = self.connection if self.connection is not None else ConnectionRegression()
-        self.body_lag_, r_c, rdot_c, xi_c = LagEstimate(0.0, None, None, "off"), r, r_dot, xi
-        if lag is not None:
-            t = np.concatenate([tb.times() for tb in tables])
-            labels = np.concatenate([tb.trial_labels() + 1_000_000 * k for k, tb in enumerate(tables)])
-            self.body_lag_, data = delag(t, labels, phase, r, r_dot, xi, self.cycle_, self.cycle_units_, lag)
-            if data is not None:
-                r_c, rdot_c, xi_c = data
+        r_c, rdot_c, xi_c = delagged if delagged is not None else (r, r_dot, xi)
         self.connection_ = copy.deepcopy(connection)
         self.connection_.fit(phase, r_c, rdot_c, xi_c, self.cycle_, units=self.cycle_units_, noise=noise)
         self.metric_ = None
@@ -387,6 +403,7 @@ class LocalModel:
                     ),
                     phase_rate_=self.phase_rate_,
                     dim_=self.dim_,
+                    body_lag_=self.body_lag_,
                 )
                 for con, met in zip(connections, metrics, strict=True)
             ]
@@ -435,6 +452,7 @@ class ReplicateModel:
     cost_: Any
     phase_rate_: float
     dim_: int
+    body_lag_: LagEstimate = LagEstimate(0.0, None, None, "off")  # the fitted model's (its efficiency's mix)
 
     def coefficients(self, phi: np.ndarray):
         return self.connection_.coefficients(phi)
