@@ -123,6 +123,22 @@ def search(field, space, radius, iterations=50, extra=None):
     return x, (best - base) / abs(base)
 
 
+def over_spans(field_of, x1, space, radius, iterate):
+    """(label, (headroom, best gait)) of the search on field_of(X) for the spans X of the first 1, 2, ...
+    searches' best gaits, until a best gait lies in the span (5 %) or field_of gives None."""
+    X = [x1]
+    for it in range(iterate):
+        f = field_of(X)
+        if f is None:
+            return
+        x, h = search(f, space, radius, extra=X[-1])
+        yield f"it{it + 1},k={len(X)}", (h, x)
+        resid = x - np.array(X).T @ np.linalg.lstsq(np.array(X).T, x, rcond=None)[0]
+        if np.linalg.norm(resid) < 0.05 * np.linalg.norm(x):
+            return
+        X.append(x)
+
+
 def cos(a, b):
     return float(a @ b / max(np.linalg.norm(a) * np.linalg.norm(b), 1e-300))
 
@@ -169,29 +185,18 @@ def main(links, cycles, seeds, gait="optimum", iterate=4):
             x, h = search(field, space, radius, extra=x1)
             res[name] = x
             out[name] = (h, tgain(x), cos(x, xt))
-        # iterate the true curvature's span over the found directions
-        X = [x1]
-        for it in range(iterate):
-            f = Augmented(sw, model, base=m1, proj=span_projector(space, model, np.array(X)))
-            x, h = search(f, space, radius, extra=X[-1])
-            out[f"M1+K*(it{it + 1},k={len(X)})"] = (h, tgain(x), cos(x, xt))
-            resid = x - np.array(X).T @ np.linalg.lstsq(np.array(X).T, x, rcond=None)[0]
-            if np.linalg.norm(resid) < 0.05 * np.linalg.norm(x):
-                break
-            X.append(x)
+        # iterate the true curvature's span over the found directions, then the code's fitted curvature's
         boot = _Bootstrap(model, table)
         curve = _curvature_stage(model, boot, space, m1)
-        X = [x1]
-        for it in range(iterate):
-            f = curve(np.array(X))
-            if f is None:
-                break
-            x, h = search(f, space, radius, extra=X[-1])
-            out[f"curved(it{it + 1},k={len(X)})"] = (h, tgain(x), cos(x, xt))
-            resid = x - np.array(X).T @ np.linalg.lstsq(np.array(X).T, x, rcond=None)[0]
-            if np.linalg.norm(resid) < 0.05 * np.linalg.norm(x):
-                break
-            X.append(x)
+        fields = {
+            "M1+K*": lambda X, model=model, m1=m1, space=space: Augmented(
+                sw, model, base=m1, proj=span_projector(space, model, np.array(X))
+            ),
+            "curved": lambda X, curve=curve: curve(np.array(X)),
+        }
+        for name, field_of in fields.items():
+            for label, entry in over_spans(field_of, x1, space, radius, iterate):
+                out[f"{name}({label})"] = (entry[0], tgain(entry[1]), cos(entry[1], xt))
         out["cpu"] = time.process_time() - t0
         print(json.dumps(out), flush=True)
 
