@@ -20,6 +20,7 @@ import time
 import warnings
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -357,53 +358,46 @@ SPEED_FIT_STAGES = (  # LocalModel.fit's stages timed by the probe: (module, cla
 )
 
 
+def _clocked(owner: Any, name: str, label: str, spent: dict) -> tuple:
+    """Replace ``owner.name`` by a wrapper that adds each call's CPU seconds (time.process_time, inclusive of
+    what it calls) to ``spent[label]``; returns the undo entry (owner, name, original)."""
+    import functools
+
+    original = owner.__dict__[name]
+
+    @functools.wraps(original)
+    def timed(*args, **kwargs):
+        start = time.process_time()
+        try:
+            return original(*args, **kwargs)
+        finally:
+            spent[label] = spent.get(label, 0.0) + time.process_time() - start
+
+    setattr(owner, name, timed)
+    return owner, name, original
+
+
 def _fit_stage_clock(spent: dict) -> list:
     """Wrap the SPEED_FIT_STAGES methods so that each call adds its CPU seconds to ``spent`` under
     'Class.method'; returns the undo list."""
-    import functools
     import importlib
 
-    undo = []
-    for module, cls, name in SPEED_FIT_STAGES:
-        owner = getattr(importlib.import_module(module), cls)
-        original = owner.__dict__[name]
-
-        @functools.wraps(original)
-        def timed(*args, _f=original, _name=f"{cls}.{name}", **kwargs):
-            start = time.process_time()
-            try:
-                return _f(*args, **kwargs)
-            finally:
-                spent[_name] = spent.get(_name, 0.0) + time.process_time() - start
-
-        setattr(owner, name, timed)
-        undo.append((owner, name, original))
-    return undo
+    return [
+        _clocked(getattr(importlib.import_module(module), cls), name, f"{cls}.{name}", spent)
+        for module, cls, name in SPEED_FIT_STAGES
+    ]
 
 
 def _stage_clock(modules: Sequence) -> tuple[dict, list]:
     """Wrap the SPEED_STAGES functions found in ``modules`` so that each call adds its CPU seconds
     (time.process_time, inclusive of the stages it calls) to the returned dict; and the undo list."""
-    import functools
-
     spent: dict = {}
-    undo = []
-    for module in modules:
-        for name in SPEED_STAGES:
-            original = module.__dict__.get(name)
-            if not callable(original):
-                continue
-
-            @functools.wraps(original)
-            def timed(*args, _f=original, _name=name, **kwargs):
-                start = time.process_time()
-                try:
-                    return _f(*args, **kwargs)
-                finally:
-                    spent[_name] = spent.get(_name, 0.0) + time.process_time() - start
-
-            setattr(module, name, timed)
-            undo.append((module, name, original))
+    undo = [
+        _clocked(module, name, name, spent)
+        for module in modules
+        for name in SPEED_STAGES
+        if callable(module.__dict__.get(name))
+    ]
     return spent, undo
 
 
