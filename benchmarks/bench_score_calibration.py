@@ -472,6 +472,17 @@ def _probe(root: Path, stages: bool, costs: Sequence[str], warm: int = 0) -> dic
     return json.loads(done.stdout.strip().splitlines()[-1])
 
 
+def _cpu_row(cost: str, label: str, runs: list, prefix: str) -> str:
+    """A speed table's row up to its target: the medians over ``runs`` of the probes' ``prefix``fit and
+    ``prefix``score CPU seconds and of their sum."""
+    fit = [r[cost][f"{prefix}fit"] for r in runs]
+    score = [r[cost][f"{prefix}score"] for r in runs]
+    return (
+        f"| {cost} | {label} | {np.median(fit):.3f} | {np.median(score):.3f} | "
+        f"{np.median(np.add(fit, score)):.3f} | {SPEED_TARGETS[cost]} |"
+    )
+
+
 def speed(
     repeats: int = 3, baseline: Path | None = None, costs: Sequence[str] = ("measured", "swimmer"), warm: int = 0
 ) -> list[str]:
@@ -502,13 +513,7 @@ def speed(
     ]
     for cost in costs:
         for label in codes:
-            fit = [r[cost]["fit"] for r in runs[label]]
-            score = [r[cost]["score"] for r in runs[label]]
-            verdict = runs[label][0][cost]["verdict_kind"]
-            lines.append(
-                f"| {cost} | {label} | {np.median(fit):.3f} | {np.median(score):.3f} | "
-                f"{np.median(np.add(fit, score)):.3f} | {SPEED_TARGETS[cost]} | {verdict} |"
-            )
+            lines.append(_cpu_row(cost, label, runs[label], "") + f" {runs[label][0][cost]['verdict_kind']} |")
     if warm:
         lines += [
             "",
@@ -520,12 +525,7 @@ def speed(
         ]
         for cost in costs:
             for label in codes:
-                fit = [r[cost]["warm_fit"] for r in runs[label]]
-                score = [r[cost]["warm_score"] for r in runs[label]]
-                lines.append(
-                    f"| {cost} | {label} | {np.median(fit):.3f} | {np.median(score):.3f} | "
-                    f"{np.median(np.add(fit, score)):.3f} | {SPEED_TARGETS[cost]} |"
-                )
+                lines.append(_cpu_row(cost, label, runs[label], "warm_"))
     lines += [
         "",
         "Each child's fit + score CPU s, in run order: "
