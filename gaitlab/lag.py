@@ -243,7 +243,7 @@ def delag(t, labels, phase, r, r_dot, xi, cycle, units, lag, pool=()) -> tuple[L
     rdot_s = smooth_per_trial(t, labels, integrate_per_trial(t, labels, r_dot), deriv=1)
     y = smooth_per_trial(t, labels, integrate_per_trial(t, labels, xi), deriv=1)
     z = smooth_per_trial(t, labels, xi, deriv=1)
-    if lag in ("auto", "fit"):
+    if lag == "fit":  # "auto" was answered above, as "fit" that never refuses
         tau, se = estimate_lag(phase, r_s, rdot_s, y, z, cycle, units)
         used = tau > LAG_Z * se
         estimate = LagEstimate(
