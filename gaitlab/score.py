@@ -442,23 +442,25 @@ def trust_region_gain(g: NDArray, H: NDArray, radius: float) -> tuple[NDArray, N
     """max over |x|^2 <= radius of g . x + x^T H x / 2 (the trust-region subproblem), for g (..., k) and
     symmetric H (..., k, k): (values (...), maximizers (..., k)). Interior when H < 0 and |H^-1 g|^2 <=
     radius; else x = (mu I - H)^-1 g on the boundary, mu > max(0, max eig H) by bisection on
-    |x(mu)|^2 = radius."""
+    |x(mu)|^2 = radius (in mu's distance from that bound)."""
     H = np.asarray(H, dtype=float)
     lam, U = np.linalg.eigh(0.5 * (H + np.swapaxes(H, -1, -2)))
     g = np.asarray(g, dtype=float)
     lead = np.broadcast_shapes(g.shape[:-1], lam.shape[:-1])
     lam, U = np.broadcast_to(lam, lead + lam.shape[-1:]), np.broadcast_to(U, lead + U.shape[-2:])
     gu = np.einsum("...i,...ij->...j", np.broadcast_to(g, lead + g.shape[-1:]), U)
-    lo = np.maximum(lam.max(-1), 0.0)
-    size = lambda mu: np.sum((gu / np.maximum(mu[..., None] - lam, 1e-300)) ** 2, -1)  # noqa: E731
-    hi = lo + np.linalg.norm(gu, axis=-1) / np.sqrt(radius) + 1e-300
-    while np.any(big := size(hi) > radius):
-        hi = np.where(big, 2 * hi - lo, hi)
+    # mu = max(0, max eig H) + delta; the gaps mu - lam_i = gap_i + delta are formed without cancellation (a
+    # curvature of 3.7e39 once left mu - lam below its rounding and the bracket unable to grow), and
+    # delta = |g| / sqrt(radius) already gives |x|^2 <= radius: the bracket [0, that] needs no growing
+    gap = np.maximum(lam.max(-1), 0.0)[..., None] - lam
+    size = lambda delta: np.sum((gu / np.maximum(gap + delta[..., None], 1e-300)) ** 2, -1)  # noqa: E731
+    lo = np.zeros(lead)
+    hi = np.linalg.norm(gu, axis=-1) / np.sqrt(radius) + 1e-300
     for _ in range(80):
         mid = 0.5 * (lo + hi)
         big = size(mid) > radius
         lo, hi = np.where(big, mid, lo), np.where(big, hi, mid)
-    xu = gu / np.maximum(hi[..., None] - lam, 1e-300)
+    xu = gu / np.maximum(gap + hi[..., None], 1e-300)
     with np.errstate(divide="ignore", invalid="ignore"):
         inner = -gu / lam
     fits = (lam.max(-1) < 0) & (np.sum(inner**2, -1) <= radius)  # interior solution where it fits

@@ -76,6 +76,17 @@ def test_block_indices_are_runs_of_consecutive_cycles():
     assert counts[5:25].min() > 0.8 * counts[5:25].mean()
 
 
+def test_trust_region_gain_ends_when_the_gap_is_below_the_curvatures_rounding():
+    """A curvature so large that |g| / sqrt(radius) is below its ulp (a degenerate curvature fit gave 3.7e39
+    at 3 links) once kept the boundary search's bracket from growing, forever. The maximum on the ball is
+    then on the top eigenvector's axis: lam / 2 * radius (closed form), at |x|^2 = radius."""
+    lam, radius = 3.7e39, 2.0
+    H, g = np.diag([lam, -1.0]), np.array([1.0, 1.0])
+    value, x = trust_region_gain(g, H, radius)
+    assert value == pytest.approx(0.5 * lam * radius, rel=1e-9)
+    assert x @ x == pytest.approx(radius, rel=1e-9)
+
+
 def test_trust_region_gain_matches_brute_force_on_the_ball():
     rng = np.random.default_rng(3)
     radius = 2.0
